@@ -1,0 +1,1 @@
+"""MAVLink side of droneswarm: transport, per-drone adapters, commands, missions, signing."""

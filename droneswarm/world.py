@@ -1,0 +1,111 @@
+"""WorldModel: the immutable snapshot the supervisor publishes and planners read.
+
+Frames: the world frame is NED in metres at the swarm's GeoOrigin (droneswarm.geo).
+Each drone's odometry lives in its own local NED frame (origin where it started,
+yaw unknown when GPS-denied); `DroneEstimate.world_from_local` maps it into the world.
+Covariances are in m^2 (positions) and m^2/s^2 (velocities).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+
+from droneswarm.geo import GeoOrigin
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True)
+class LandmarkEstimate:
+    """A fused AprilTag landmark. position_m: (3,) world NED; cov_m2: (3, 3)."""
+
+    tag_id: int
+    position_m: np.ndarray
+    cov_m2: np.ndarray
+    n_accepted: int
+    n_rejected: int
+    rule: str  # which fusion rule produced it: "information-sum" or "covariance-intersection"
+    conflict: bool = False  # two consistent clusters disagree: see fusion's report
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position_m", _frozen(self.position_m))
+        object.__setattr__(self, "cov_m2", _frozen(self.cov_m2))
+
+    @property
+    def sigma_m(self) -> float:
+        """Root of the mean positional variance, sqrt(trace(cov) / 3)."""
+        return float(np.sqrt(np.trace(self.cov_m2) / 3.0))
+
+
+@dataclass(frozen=True)
+class TargetEstimate:
+    """A tracked moving target at time_us. position_m, velocity_mps: (3,); cov: (6, 6)."""
+
+    target_id: int
+    time_us: int
+    position_m: np.ndarray
+    velocity_mps: np.ndarray
+    cov: np.ndarray
+    n_accepted: int
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position_m", _frozen(self.position_m))
+        object.__setattr__(self, "velocity_mps", _frozen(self.velocity_mps))
+        object.__setattr__(self, "cov", _frozen(self.cov))
+
+    def predict_m(self, time_us: int) -> np.ndarray:
+        """Constant-velocity prediction of the position (3,) at time_us."""
+        dt_s = (time_us - self.time_us) * 1e-6
+        return np.asarray(self.position_m + dt_s * self.velocity_mps)
+
+
+@dataclass(frozen=True)
+class DroneEstimate:
+    """One drone as the swarm believes it. position_m: (3,) world NED."""
+
+    sysid: int
+    time_us: int
+    position_m: np.ndarray
+    yaw_rad: float
+    world_from_local: np.ndarray  # (4, 4) homogeneous transform, local NED -> world NED
+    frame_known: bool  # False until GPS or shared landmarks align its frame
+    battery_pct: float
+    mode: str
+    armed: bool
+    link_ok: bool
+    faulty: bool = False
+    fault_evidence: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position_m", _frozen(self.position_m))
+        object.__setattr__(self, "world_from_local", _frozen(self.world_from_local))
+
+
+@dataclass(frozen=True)
+class WorldModel:
+    """One version of the swarm's shared belief. Immutable; a new version replaces it."""
+
+    version: int
+    time_us: int
+    origin: GeoOrigin
+    landmarks: Mapping[int, LandmarkEstimate] = field(default_factory=dict)
+    targets: Mapping[int, TargetEstimate] = field(default_factory=dict)
+    drones: Mapping[int, DroneEstimate] = field(default_factory=dict)
+    rejected_observations: int = 0
+    notes: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        for name in ("landmarks", "targets", "drones"):
+            object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
+
+    @property
+    def faulty_drones(self) -> list[int]:
+        return sorted(s for s, d in self.drones.items() if d.faulty)
