@@ -1,0 +1,1 @@
+"""Run outputs for people: the map picture and the summary tables."""
