@@ -1,0 +1,140 @@
+"""AprilTag 36h11 detection and pose: cv2.aruco.ArucoDetector, then cv2.solvePnP.
+
+The same code runs on sitl's rendered images and on a real companion computer's camera
+frames. Steps:
+1. ArucoDetector finds marker quads and decodes their ids, with sub-pixel corner
+   refinement (CORNER_REFINE_SUBPIX; its window shrinks with the marker's cell size).
+2. solvePnP with SOLVEPNP_IPPE_SQUARE (the planar-square solver) gives the tag pose in
+   the camera frame from the four corners, with the camera's distortion.
+3. A detection whose corner reprojection error (RMS) exceeds
+   `max_reprojection_error_px`, or whose tag centre is not in front of the lens, is
+   dropped: a quad that does not fit a square tag is not reported with a wrong pose.
+
+Frames: camera = OpenCV (x right, y down, z out of the lens); tag = x right of the marker
+image, y to its top, z out of its face. `tag_size_m` is the black square's edge.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from droneswarm.perception._checks import finite_float, positive_float
+from droneswarm.perception.camera import PinholeCamera
+from droneswarm.perception.errors import PerceptionError
+
+DICT_APRILTAG_36h11: int = cv2.aruco.DICT_APRILTAG_36h11
+DEFAULT_MAX_REPROJECTION_ERROR_PX = 1.5
+
+
+@dataclass(frozen=True, eq=False)
+class TagDetection:
+    """One decoded tag and its pose in the camera frame.
+
+    corners_px: (4,2) image corners of the black square, in the marker's own order
+    (top-left, top-right, bottom-right, bottom-left of the marker image).
+    position_cam_m: (3,) tag centre in the camera frame.
+    rotation_cam_from_tag: (3,3) rotation tag frame -> camera frame.
+    reprojection_error_px: RMS distance of the four corners from the fitted pose.
+    """
+
+    tag_id: int
+    corners_px: np.ndarray
+    position_cam_m: np.ndarray
+    rotation_cam_from_tag: np.ndarray
+    reprojection_error_px: float
+
+    @property
+    def range_m(self) -> float:
+        """Distance from the lens to the tag centre."""
+        return float(np.linalg.norm(self.position_cam_m))
+
+    @property
+    def camera_from_tag(self) -> np.ndarray:
+        """(4,4) pose of the tag in the camera frame."""
+        pose = np.eye(4)
+        pose[:3, :3] = self.rotation_cam_from_tag
+        pose[:3, 3] = self.position_cam_m
+        return pose
+
+
+@functools.lru_cache(maxsize=8)
+def _detector(dictionary: int) -> cv2.aruco.ArucoDetector:
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    params.cornerRefinementMaxIterations = 50
+    params.cornerRefinementMinAccuracy = 0.01
+    return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(dictionary), params)
+
+
+def tag_object_points(tag_size_m: float) -> np.ndarray:
+    """(4,3) tag-frame corners in the order SOLVEPNP_IPPE_SQUARE and aruco use."""
+    h = 0.5 * tag_size_m
+    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
+
+def _gray_image(image: object, camera: PinholeCamera) -> np.ndarray:
+    if not isinstance(image, np.ndarray):
+        raise PerceptionError(f"image: expected a numpy array, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise PerceptionError(f"image: expected dtype uint8, got {image.dtype}")
+    if image.ndim == 3 and image.shape[2] == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    elif image.ndim != 2:
+        raise PerceptionError(f"image: expected shape (H, W) or (H, W, 3), got {image.shape}")
+    if image.shape != (camera.height_px, camera.width_px):
+        raise PerceptionError(
+            f"image: shape {image.shape[:2]} does not match the camera "
+            f"({camera.height_px}, {camera.width_px})"
+        )
+    return image
+
+
+def detect_tags(
+    image: np.ndarray,
+    camera: PinholeCamera,
+    tag_size_m: float,
+    *,
+    dictionary: int = DICT_APRILTAG_36h11,
+    max_reprojection_error_px: float = DEFAULT_MAX_REPROJECTION_ERROR_PX,
+) -> list[TagDetection]:
+    """Tags in `image` ((H,W) uint8 grey or (H,W,3) uint8 BGR), sorted by tag_id.
+
+    All tags are assumed to have the same black-square edge `tag_size_m`.
+    """
+    if not isinstance(camera, PinholeCamera):
+        raise PerceptionError(f"camera: expected a PinholeCamera, got {type(camera).__name__}")
+    gray = _gray_image(image, camera)
+    size_m = positive_float("tag_size_m", tag_size_m)
+    max_err = finite_float("max_reprojection_error_px", max_reprojection_error_px, min_value=0.0)
+    try:
+        detector = _detector(int(dictionary))
+    except cv2.error as exc:
+        raise PerceptionError(f"dictionary: unknown aruco dictionary {dictionary!r}") from exc
+    corners_list, ids, _rejected = detector.detectMarkers(gray)
+    if ids is None:
+        return []
+    object_points = tag_object_points(size_m)
+    k, dist = camera.matrix, camera.dist_array
+    out: list[TagDetection] = []
+    for corners, tag_id in zip(corners_list, ids.ravel(), strict=True):
+        corners_px = np.asarray(corners, dtype=np.float64).reshape(4, 2)
+        ok, rvec, tvec = cv2.solvePnP(
+            object_points, corners_px, k, dist, flags=cv2.SOLVEPNP_IPPE_SQUARE
+        )
+        if not ok:
+            continue
+        position = np.asarray(tvec, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(position)) or position[2] <= 0.0:
+            continue
+        reproj, _ = cv2.projectPoints(object_points, rvec, tvec, k, dist)
+        err = float(np.sqrt(np.mean(np.sum((reproj.reshape(4, 2) - corners_px) ** 2, axis=1))))
+        if err > max_err:
+            continue
+        rotation, _ = cv2.Rodrigues(rvec)
+        out.append(TagDetection(int(tag_id), corners_px, position, rotation, err))
+    out.sort(key=lambda d: (d.tag_id, float(d.corners_px[:, 0].mean())))
+    return out
