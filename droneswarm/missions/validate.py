@@ -1,0 +1,366 @@
+"""Validation before anything leaves: geofence, altitude, separation, battery.
+
+`validate_plans` returns a ValidationReport listing every broken rule, each message
+naming the drone, the item index and the rule ("drone 3 item 7: outside geofence by
+12.4 m"). Only a passing report hands out `UploadablePlans`, the one type the upload
+path should accept, so a plan that failed validation cannot be uploaded by mistake.
+
+Separation (`SafetyRules.separation`):
+- "paths" (default, conservative): the least 3-D distance between any leg of one drone
+  and any leg of another, whatever the timing. Paths that cross conflict even if the
+  drones would pass minutes apart.
+- "timed": drones fly their legs at the plan's CHANGE_SPEED (else default_speed_mps),
+  holding where the plan holds, all starting together; the least distance between their
+  positions at the same instant, exactly (piecewise-linear motion, closed form).
+Both exempt the vertical climb over each drone's home at take-off and the final descent
+onto it (co-located launch pads are a ground-operations matter), and drones that have
+finished their plan.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Literal
+
+import numpy as np
+
+from droneswarm.mavlink.mission_items import MissionItemInt
+from droneswarm.missions.errors import MissionValidationError, PlanningError
+from droneswarm.missions.geometry import (
+    as_polygon,
+    contains,
+    distance_to_boundary,
+    segment_crosses_polygon,
+    segment_distances,
+)
+from droneswarm.missions.model import Autopilot, Leg, MissionCommand, MissionPlan
+from droneswarm.world import DroneEstimate
+
+Separation = Literal["paths", "timed"]
+
+
+@dataclass(frozen=True)
+class BatteryModel:
+    """Energy use as percent of a full battery: per km flown and per minute hovering."""
+
+    pct_per_km: float
+    reserve_pct: float = 20.0
+    hover_pct_per_min: float = 0.0
+
+    @classmethod
+    def from_wh(
+        cls,
+        cruise_wh_per_km: float,
+        capacity_wh: float,
+        reserve_pct: float = 20.0,
+        hover_w: float = 0.0,
+    ) -> BatteryModel:
+        """From cruise energy per km, pack capacity and hover power."""
+        if not capacity_wh > 0:
+            raise PlanningError(f"capacity_wh must be > 0, got {capacity_wh}")
+        return cls(
+            100.0 * cruise_wh_per_km / capacity_wh,
+            reserve_pct,
+            100.0 * hover_w / 60.0 / capacity_wh,
+        )
+
+    def used_pct(self, length_m: float, hold_s: float) -> float:
+        return self.pct_per_km * length_m / 1000.0 + self.hover_pct_per_min * hold_s / 60.0
+
+
+@dataclass(frozen=True)
+class SafetyRules:
+    """geofence_ned_m: (N, 2) inclusion polygon (north, east) or None; altitudes above home."""
+
+    geofence_ned_m: np.ndarray | None = None
+    min_alt_m: float = 2.0
+    max_alt_m: float = 120.0
+    min_separation_m: float = 0.0  # 0 disables the separation check
+    separation: Separation = "paths"
+    battery: BatteryModel | None = None
+    default_speed_mps: float = 5.0  # for "timed" separation where a plan sets no speed
+
+    def __post_init__(self) -> None:
+        if self.geofence_ned_m is not None:
+            fence = as_polygon(self.geofence_ned_m, "SafetyRules.geofence_ned_m")
+            fence.setflags(write=False)
+            object.__setattr__(self, "geofence_ned_m", fence)
+        if not self.min_alt_m <= self.max_alt_m:
+            raise PlanningError(
+                f"SafetyRules: min_alt_m {self.min_alt_m} > max_alt_m {self.max_alt_m}"
+            )
+        if self.separation not in ("paths", "timed"):
+            raise PlanningError(
+                f"SafetyRules.separation must be 'paths' or 'timed', got {self.separation!r}"
+            )
+        if not self.default_speed_mps > 0:
+            raise PlanningError("SafetyRules.default_speed_mps must be > 0")
+
+
+@dataclass(frozen=True)
+class Violation:
+    sysid: int
+    item_index: int | None  # None: the plan as a whole or its home
+    rule: str  # "plan", "altitude", "geofence", "separation", "battery"
+    message: str
+
+
+_TOKEN = object()
+
+
+class UploadablePlans:
+    """Plans that passed validation; obtainable only from a passing ValidationReport."""
+
+    def __init__(self, plans: Mapping[int, MissionPlan], rules: SafetyRules, token: object):
+        if token is not _TOKEN:
+            raise TypeError("UploadablePlans come from check_plans / ValidationReport.uploadable")
+        self.plans: Mapping[int, MissionPlan] = MappingProxyType(dict(plans))
+        self.rules = rules
+
+    @property
+    def sysids(self) -> list[int]:
+        return sorted(self.plans)
+
+    def items_for(self, sysid: int, autopilot: Autopilot = "px4") -> list[MissionItemInt]:
+        """The MISSION_ITEM_INT rows to upload to drone `sysid`."""
+        return self.plans[sysid].to_mission_items(autopilot)
+
+
+@dataclass(frozen=True)
+class ValidationReport:
+    plans: Mapping[int, MissionPlan]
+    rules: SafetyRules
+    violations: tuple[Violation, ...] = field(default=())
+
+    @property
+    def ok(self) -> bool:
+        return not self.violations
+
+    def messages(self) -> list[str]:
+        return [v.message for v in self.violations]
+
+    def for_drone(self, sysid: int) -> list[Violation]:
+        return [v for v in self.violations if v.sysid == sysid]
+
+    def uploadable(self) -> UploadablePlans:
+        """The plans, cleared for upload; MissionValidationError if any rule is broken."""
+        if self.violations:
+            n = len(self.violations)
+            head = f"{n} mission rule violation{'s' if n > 1 else ''}: "
+            raise MissionValidationError(head + "; ".join(self.messages()), self.violations)
+        return UploadablePlans(self.plans, self.rules, _TOKEN)
+
+
+def check_plans(
+    plans: Mapping[int, MissionPlan],
+    rules: SafetyRules,
+    drones: Mapping[int, DroneEstimate] | None = None,
+) -> UploadablePlans:
+    """validate_plans(...).uploadable(): the plans, or MissionValidationError naming each rule."""
+    return validate_plans(plans, rules, drones).uploadable()
+
+
+def validate_plans(
+    plans: Mapping[int, MissionPlan],
+    rules: SafetyRules,
+    drones: Mapping[int, DroneEstimate] | None = None,
+) -> ValidationReport:
+    """Check every rule on every plan. drones (optional) give each drone's battery_pct;
+    without them a full battery is assumed."""
+    found: list[Violation] = []
+    legs = {s: plans[s].legs() for s in sorted(plans)}
+    for sysid in sorted(plans):
+        plan = plans[sysid]
+        if plan.sysid != sysid:
+            found.append(
+                Violation(sysid, None, "plan", f"drone {sysid}: plan is for drone {plan.sysid}")
+            )
+        if not plan.items:
+            found.append(Violation(sysid, None, "plan", f"drone {sysid}: plan has no items"))
+        found += _altitude(plan, rules)
+        if rules.geofence_ned_m is not None:
+            found += _geofence(plan, legs[sysid], rules.geofence_ned_m)
+        if rules.battery is not None:
+            pct = 100.0
+            if drones is not None and sysid in drones:
+                pct = float(drones[sysid].battery_pct)
+            found += _battery(plan, legs[sysid], rules.battery, pct)
+    if rules.min_separation_m > 0:
+        found += _separation(plans, legs, rules)
+    return ValidationReport(MappingProxyType(dict(plans)), rules, tuple(found))
+
+
+def _altitude(plan: MissionPlan, rules: SafetyRules) -> list[Violation]:
+    out = []
+    for i, it in enumerate(plan.items):
+        if it.position_m is None or it.command is MissionCommand.LAND:
+            continue
+        alt = float(plan.home_m[2] - it.position_m[2])
+        if alt < rules.min_alt_m:
+            msg = f"altitude {alt:.1f} m below min_alt_m {rules.min_alt_m:g} m"
+        elif alt > rules.max_alt_m:
+            msg = f"altitude {alt:.1f} m above max_alt_m {rules.max_alt_m:g} m"
+        else:
+            continue
+        out.append(Violation(plan.sysid, i, "altitude", f"drone {plan.sysid} item {i}: {msg}"))
+    return out
+
+
+def _geofence(plan: MissionPlan, legs: list[Leg], fence: np.ndarray) -> list[Violation]:
+    out = []
+    s = plan.sysid
+    home = plan.home_m[:2]
+    if not contains(fence, home)[0]:
+        d = distance_to_boundary(fence, home)
+        out.append(Violation(s, None, "geofence", f"drone {s} home: outside geofence by {d:.1f} m"))
+    flagged: set[int] = set()
+    for i, it in enumerate(plan.items):
+        if it.position_m is not None and not contains(fence, it.position_m[:2])[0]:
+            d = distance_to_boundary(fence, it.position_m[:2])
+            flagged.add(i)
+            out.append(
+                Violation(s, i, "geofence", f"drone {s} item {i}: outside geofence by {d:.1f} m")
+            )
+    for leg in legs:
+        if leg.item_index in flagged:
+            continue
+        if segment_crosses_polygon(fence, leg.start_m[:2], leg.end_m[:2]):
+            flagged.add(leg.item_index)
+            out.append(
+                Violation(
+                    s,
+                    leg.item_index,
+                    "geofence",
+                    f"drone {s} item {leg.item_index}: leg to it leaves the geofence",
+                )
+            )
+    return out
+
+
+def _battery(
+    plan: MissionPlan, legs: list[Leg], model: BatteryModel, battery_pct: float
+) -> list[Violation]:
+    total_m = sum(leg.length_m for leg in legs)
+    total_pct = model.used_pct(total_m, sum(leg.hold_s for leg in legs))
+    budget = battery_pct - model.reserve_pct
+    used = 0.0
+    for leg in legs:
+        used += model.used_pct(leg.length_m, leg.hold_s)
+        if used > budget + 1e-9:
+            s, i = plan.sysid, leg.item_index
+            msg = (
+                f"drone {s} item {i}: battery would fall below the {model.reserve_pct:g}% "
+                f"reserve (plan of {total_m / 1000:.2f} km needs {total_pct:.1f}%, "
+                f"{battery_pct:.1f}% available)"
+            )
+            return [Violation(s, i, "battery", msg)]
+    return []
+
+
+def _exempt(leg: Leg, home: np.ndarray) -> bool:
+    """A vertical leg over home: the take-off climb or the landing descent."""
+    horiz = np.linalg.norm(leg.end_m[:2] - leg.start_m[:2])
+    return bool(horiz < 0.5 and np.linalg.norm(leg.start_m[:2] - home[:2]) < 0.5)
+
+
+def _separation(
+    plans: Mapping[int, MissionPlan], legs: Mapping[int, list[Leg]], rules: SafetyRules
+) -> list[Violation]:
+    out = []
+    sysids = sorted(plans)
+    for k, a in enumerate(sysids):
+        for b in sysids[k + 1 :]:
+            hit = (
+                _closest_paths(legs[a], legs[b], plans[a].home_m, plans[b].home_m)
+                if rules.separation == "paths"
+                else _closest_timed(legs[a], legs[b], plans[a].home_m, plans[b].home_m, rules)
+            )
+            if hit is None or hit[0] >= rules.min_separation_m:
+                continue
+            d, ia, ib, when = hit
+            mode = "paths" if when is None else f"at t={when:.1f} s"
+            out.append(
+                Violation(
+                    a,
+                    ia,
+                    "separation",
+                    (
+                        f"drone {a} item {ia}: {d:.1f} m from drone {b} item {ib} ({mode}), below "
+                        f"min_separation_m {rules.min_separation_m:g} m"
+                    ),
+                )
+            )
+    return out
+
+
+def _kept(legs: list[Leg], home: np.ndarray) -> list[Leg]:
+    return [leg for leg in legs if not _exempt(leg, home) and leg.length_m > 0]
+
+
+def _closest_paths(
+    la: list[Leg], lb: list[Leg], ha: np.ndarray, hb: np.ndarray
+) -> tuple[float, int, int, None] | None:
+    ka, kb = _kept(la, ha), _kept(lb, hb)
+    if not ka or not kb:
+        return None
+    d = segment_distances(
+        np.array([x.start_m for x in ka]),
+        np.array([x.end_m for x in ka]),
+        np.array([x.start_m for x in kb]),
+        np.array([x.end_m for x in kb]),
+    )
+    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+    return float(d[i, j]), ka[i].item_index, kb[j].item_index, None
+
+
+def _timeline(
+    legs: list[Leg], home: np.ndarray, rules: SafetyRules
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Knot times (K,), positions (K, 3), and per interval (K-1,) item index and exempt flag."""
+    t, pts, idx, ex = [0.0], [legs[0].start_m if legs else home], [], []
+    for leg in legs:
+        speed = leg.speed_mps or rules.default_speed_mps
+        t.append(t[-1] + leg.length_m / speed)
+        pts.append(leg.end_m)
+        idx.append(leg.item_index)
+        ex.append(_exempt(leg, home))
+        if leg.hold_s > 0:
+            t.append(t[-1] + leg.hold_s)
+            pts.append(leg.end_m)
+            idx.append(leg.item_index)
+            ex.append(False)
+    return np.array(t), np.array(pts), np.array(idx, dtype=int), np.array(ex, dtype=bool)
+
+
+def _closest_timed(
+    la: list[Leg], lb: list[Leg], ha: np.ndarray, hb: np.ndarray, rules: SafetyRules
+) -> tuple[float, int, int, float] | None:
+    ta, pa, ia, ea = _timeline(la, ha, rules)
+    tb, pb, ib, eb = _timeline(lb, hb, rules)
+    end = min(ta[-1], tb[-1])  # after that one drone has finished (landed or holding)
+    knots = np.unique(np.concatenate([ta[ta <= end], tb[tb <= end], [end]]))
+    if len(knots) < 2:
+        return None
+    xa = np.stack([np.interp(knots, ta, pa[:, k]) for k in range(3)], axis=1)
+    xb = np.stack([np.interp(knots, tb, pb[:, k]) for k in range(3)], axis=1)
+    mid = 0.5 * (knots[:-1] + knots[1:])
+    sa = np.clip(np.searchsorted(ta, mid) - 1, 0, max(len(ia) - 1, 0))
+    sb = np.clip(np.searchsorted(tb, mid) - 1, 0, max(len(ib) - 1, 0))
+    if len(ia) == 0 or len(ib) == 0:
+        return None
+    active = ~ea[sa] & ~eb[sb]
+    d0, d1 = xa[:-1] - xb[:-1], xa[1:] - xb[1:]
+    dd = d1 - d0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.clip(-np.einsum("ij,ij->i", d0, dd) / np.einsum("ij,ij->i", dd, dd), 0.0, 1.0)
+    u = np.nan_to_num(u)
+    dist = np.linalg.norm(d0 + u[:, None] * dd, axis=1)
+    dist = np.where(active, dist, math.inf)
+    k = int(np.argmin(dist))
+    if not math.isfinite(dist[k]):
+        return None
+    when = float(knots[k] + u[k] * (knots[k + 1] - knots[k]))
+    return float(dist[k]), int(ia[sa[k]]), int(ib[sb[k]]), when
