@@ -2,7 +2,7 @@
 
 1. Sweep lines run along `SurveyConfig.sweep_angle_deg` (default: the polygon's longest
    edge, which minimises turns); line spacing is the camera's across-track footprint at
-   alt_m times (1 - overlap).
+   alt_m times (1 - overlap) (alt_step_m layers drones higher, which only widens it).
 2. The polygon is cut across the sweep direction into contiguous strips of equal area,
    one per drone (strips ordered along the cut axis).
 3. Each strip gets evenly spaced lines (never wider apart than the spacing); each line
@@ -52,10 +52,16 @@ class SurveyConfig:
     end: Ending = "rtl"
     sweep_angle_deg: float | None = None  # direction of the lines from north; None: longest edge
     acceptance_radius_m: float = 2.0
+    alt_step_m: float = 0.0  # drone k (by sysid) flies at alt_m + k * alt_step_m: layered transit
+
+    def altitude_m(self, rank: int) -> float:
+        return self.alt_m + rank * self.alt_step_m
 
     def __post_init__(self) -> None:
         if not self.alt_m > 0:
             raise PlanningError(f"SurveyConfig.alt_m must be > 0, got {self.alt_m}")
+        if not self.alt_step_m >= 0:
+            raise PlanningError(f"SurveyConfig.alt_step_m must be >= 0, got {self.alt_step_m}")
         if not self.speed_mps > 0:
             raise PlanningError(f"SurveyConfig.speed_mps must be > 0, got {self.speed_mps}")
         if not 0.0 <= self.overlap < 1.0:
@@ -117,7 +123,7 @@ def plan_survey(
     lines_out: dict[int, np.ndarray] = {}
     for i, j in zip(rows, cols, strict=True):
         s, home = sysids[i], homes[sysids[i]]
-        z = home[2] - cfg.alt_m
+        z = home[2] - cfg.altitude_m(i)
         radius = cfg.acceptance_radius_m
         items = [
             MissionItem.takeoff([home[0], home[1], z]),
