@@ -1,0 +1,33 @@
+"""droneswarm.logs: MCAP flight logs that Foxglove opens, deterministic replay, .tlog import.
+
+- `new_run_dir(root, name)`: a fresh `logs/<UTC time>-<name>/` and the `logs/latest` link.
+- `FlightRecorder(path, config=..., scenario=...)`: the RawTap and the decoded channels.
+- `FlightLog(path)`: read by channel and time (truncated files too), world model at t.
+- `recover(path, out)`, `replay_frames(log, feed, rate=...)`, `read_tlog`, `import_tlog`,
+  `export_tum`, `export_landmarks_csv`.
+Layout and encodings: droneswarm.logs.schemas.
+"""
+
+from droneswarm.logs.errors import LogError
+from droneswarm.logs.reader import ChannelInfo, FlightLog, LogMessage
+from droneswarm.logs.recorder import FlightRecorder
+from droneswarm.logs.recover import RecoverReport, recover
+from droneswarm.logs.replay import ReplayStats, replay_frames
+from droneswarm.logs.runs import new_run_dir
+from droneswarm.logs.tlog import ImportReport, import_tlog, read_tlog
+
+__all__ = [
+    "ChannelInfo",
+    "FlightLog",
+    "FlightRecorder",
+    "ImportReport",
+    "LogError",
+    "LogMessage",
+    "RecoverReport",
+    "ReplayStats",
+    "import_tlog",
+    "new_run_dir",
+    "read_tlog",
+    "recover",
+    "replay_frames",
+]

@@ -1,0 +1,282 @@
+"""FlightLog: read a droneswarm MCAP log by channel and time, even a truncated or damaged one.
+
+A complete file is read through its summary (chunk indexes, statistics); a file without
+one (a run killed mid-write) by a linear scan of its complete records. Damage is reported
+in `problems` (LogError, each naming the file and byte offset) and everything else is
+still read: a corrupt chunk is skipped, a channel with an encoding this reader cannot
+decode is skipped (asking for it by topic raises). `strict=True` raises the first problem.
+Not MCAP at all, or written by a newer format version: LogError at open.
+
+Messages come in log-time order (ties in file order), merging chunks that overlap in time.
+"""
+
+from __future__ import annotations
+
+import bisect
+import heapq
+import json
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+from mcap.records import Channel, Message, Schema
+
+from droneswarm.logs.errors import LogError
+from droneswarm.logs.scan import (
+    ChunkRef,
+    FileLayout,
+    check_magic,
+    linear_scan,
+    read_chunk,
+    read_summary,
+)
+from droneswarm.logs.schemas import (
+    ENCODING_JSON,
+    ENCODING_RAW,
+    FORMAT_VERSION,
+    META_CONFIG,
+    META_DRONESWARM,
+    TOPIC_WORLD,
+)
+from droneswarm.logs.worldcodec import world_from_json
+from droneswarm.mavlink.raw import RawFrame
+from droneswarm.world import WorldModel
+
+DECODABLE = (ENCODING_JSON, ENCODING_RAW)
+
+
+@dataclass(frozen=True)
+class ChannelInfo:
+    id: int
+    topic: str
+    message_encoding: str
+    schema_name: str
+    metadata: dict[str, str]
+    message_count: int | None  # from the summary; None for a file read by scan
+
+    @property
+    def decodable(self) -> bool:
+        return self.message_encoding in DECODABLE
+
+
+@dataclass(frozen=True)
+class LogMessage:
+    """One message. decoded: dict for JSON channels, RawFrame for mavlink-raw."""
+
+    topic: str
+    channel_id: int
+    log_time_ns: int
+    data: bytes
+    decoded: Any
+
+    @property
+    def time_us(self) -> int:
+        return self.log_time_ns // 1000
+
+
+class FlightLog:
+    """A flight log opened for reading. Use as a context manager, or call close()."""
+
+    def __init__(self, path: Path | str, *, strict: bool = False) -> None:
+        self.path = Path(path)
+        self.strict = strict
+        try:
+            self._f: IO[bytes] = open(self.path, "rb")  # noqa: SIM115 (closed by close())
+        except OSError as e:
+            raise LogError(self.path, f"cannot open: {e.strerror}") from e
+        try:
+            check_magic(self.path, self._f)
+            lay = read_summary(self.path, self._f)
+            self.layout: FileLayout = lay if lay is not None else linear_scan(self.path, self._f)
+            self.problems: list[LogError] = list(self.layout.problems)
+            self._check_version()
+            for ch in self.layout.channels.values():
+                if ch.message_encoding not in DECODABLE:
+                    self._problem(LogError(
+                        self.path, f"channel {ch.topic!r} has encoding "
+                        f"{ch.message_encoding!r} (schema {self._schema_name(ch)!r}) that this "
+                        "reader cannot decode; its messages are skipped"))
+            if self.strict and self.problems:
+                raise self.problems[0]
+        except BaseException:
+            self._f.close()
+            raise
+        self._world_index: tuple[list[int], list[WorldModel]] | None = None
+
+    # ----- lifetime -----
+
+    def close(self) -> None:
+        self._f.close()
+
+    def __enter__(self) -> FlightLog:
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, e: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    # ----- what is in it -----
+
+    @property
+    def complete(self) -> bool:
+        """True when the file has its summary (the recording finished cleanly)."""
+        return self.layout.complete
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        return {k: dict(v) for k, v in self.layout.metadata.items()}
+
+    def config(self) -> dict[str, Any]:
+        """The effective configuration the run was recorded with ({} if absent)."""
+        text = self.layout.metadata.get(META_CONFIG, {}).get("json")
+        return json.loads(text) if text else {}
+
+    def attachments(self) -> dict[str, bytes]:
+        return {k: bytes(a.data) for k, a in self.layout.attachments.items()}
+
+    def channels(self) -> list[ChannelInfo]:
+        counts = self.layout.message_counts
+        return [ChannelInfo(ch.id, ch.topic, ch.message_encoding, self._schema_name(ch),
+                            dict(ch.metadata), None if counts is None else counts.get(ch.id, 0))
+                for ch in sorted(self.layout.channels.values(), key=lambda c: c.id)]
+
+    # ----- messages -----
+
+    def messages(self, topics: Iterable[str] | None = None, start_us: int | None = None,
+                 end_us: int | None = None) -> Iterator[LogMessage]:
+        """Decoded messages in log-time order; start_us <= time_us < end_us when given."""
+        want = None if topics is None else set(topics)
+        if want is not None:
+            for ch in self.layout.channels.values():
+                if ch.topic in want and ch.message_encoding not in DECODABLE:
+                    raise LogError(self.path, f"channel {ch.topic!r} has encoding "
+                                   f"{ch.message_encoding!r} that this reader cannot decode")
+        start_ns = None if start_us is None else start_us * 1000
+        end_ns = None if end_us is None else end_us * 1000
+        for msg, ch, offset in self._raw_messages(start_ns, end_ns):
+            if ch.message_encoding not in DECODABLE or (want is not None and ch.topic not in want):
+                continue
+            decoded = self._decode(msg, ch, offset)
+            if decoded is not None:
+                yield LogMessage(ch.topic, ch.id, msg.log_time, msg.data, decoded)
+
+    def raw_frames(self, start_us: int | None = None,
+                   end_us: int | None = None) -> Iterator[RawFrame]:
+        """Every recorded MAVLink frame (rx and tx, all links) in time order, for replay."""
+        topics = [c.topic for c in self.layout.channels.values()
+                  if c.message_encoding == ENCODING_RAW]
+        for m in self.messages(topics, start_us, end_us):
+            yield m.decoded
+
+    def world_models(self) -> Iterator[WorldModel]:
+        """The recorded world-model snapshots, in time order."""
+        for m in self.messages([TOPIC_WORLD]):
+            try:
+                yield world_from_json(m.decoded)
+            except (KeyError, ValueError, TypeError) as e:
+                self._problem(LogError(self.path, f"bad {TOPIC_WORLD} message at "
+                                       f"{m.time_us} us: {e!r}"))
+
+    def world_at(self, time_us: int) -> WorldModel | None:
+        """The last world model recorded at or before time_us (None before the first)."""
+        if self._world_index is None:
+            worlds = list(self.world_models())
+            self._world_index = ([w.time_us for w in worlds], worlds)
+        times, worlds = self._world_index
+        i = bisect.bisect_right(times, time_us)
+        return worlds[i - 1] if i else None
+
+    def records(self, start_us: int | None = None,
+                end_us: int | None = None) -> Iterator[tuple[Message, Channel, int]]:
+        """Undecoded (mcap Message, Channel, file offset of its chunk), every channel, in
+        log-time order: what recover() copies."""
+        return self._raw_messages(None if start_us is None else start_us * 1000,
+                                  None if end_us is None else end_us * 1000)
+
+    def schema_of(self, ch: Channel) -> Schema | None:
+        return self.layout.schemas.get(ch.schema_id)
+
+    # ----- internals -----
+
+    def _raw_messages(self, start_ns: int | None,
+                      end_ns: int | None) -> Iterator[tuple[Message, Channel, int]]:
+        chunks = [c for c in self.layout.chunks
+                  if (start_ns is None or c.end_ns >= start_ns)
+                  and (end_ns is None or c.start_ns < end_ns)]
+        heap: list[tuple[int, int, int, Message, int]] = []
+        order = 0
+        for m, off in self.layout.loose:
+            heapq.heappush(heap, (m.log_time, off, order, m, off))
+            order += 1
+        i = 0
+        while i < len(chunks) or heap:
+            # load every chunk that may hold a message before the heap's head
+            while i < len(chunks) and (not heap or chunks[i].start_ns <= heap[0][0]):
+                for rec_order, m in enumerate(self._chunk_messages(chunks[i])):
+                    heapq.heappush(heap, (m.log_time, chunks[i].offset, rec_order, m,
+                                          chunks[i].offset))
+                i += 1
+            if not heap:
+                continue
+            t, _, _, m, off = heapq.heappop(heap)
+            if start_ns is not None and t < start_ns:
+                continue
+            if end_ns is not None and t >= end_ns:
+                continue
+            ch = self.layout.channels.get(m.channel_id)
+            if ch is None:
+                self._problem(LogError(self.path, f"message on unknown channel id "
+                                       f"{m.channel_id}", off))
+                continue
+            yield m, ch, off
+
+    def _chunk_messages(self, ref: ChunkRef) -> list[Message]:
+        try:
+            records = read_chunk(self.path, self._f, ref)
+        except LogError as e:
+            self._problem(e)
+            return []
+        out = []
+        for r in records:
+            if isinstance(r, Message):
+                out.append(r)
+            elif isinstance(r, Channel):
+                self.layout.channels.setdefault(r.id, r)
+            elif isinstance(r, Schema):
+                self.layout.schemas.setdefault(r.id, r)
+        return out
+
+    def _decode(self, msg: Message, ch: Channel, offset: int) -> Any:
+        if ch.message_encoding == ENCODING_RAW:
+            return RawFrame(msg.log_time // 1000, ch.metadata.get("link", ch.topic),
+                            "tx" if ch.metadata.get("direction") == "tx" else "rx",
+                            bytes(msg.data))
+        try:
+            return json.loads(msg.data)
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            self._problem(LogError(self.path, f"message on {ch.topic!r} at {msg.log_time} ns "
+                                   f"is not valid JSON: {e}", offset))
+            return None
+
+    def _schema_name(self, ch: Channel) -> str:
+        sc = self.layout.schemas.get(ch.schema_id)
+        return sc.name if sc is not None else ""
+
+    def _check_version(self) -> None:
+        info = self.layout.metadata.get(META_DRONESWARM)
+        if info is None:
+            return  # a foreign MCAP file (or its metadata was lost): read what we can
+        try:
+            version = int(info.get("format_version", "1"))
+        except ValueError:
+            version = FORMAT_VERSION + 1
+        if version > FORMAT_VERSION:
+            raise LogError(self.path, f"log format version {info.get('format_version')} is "
+                           f"newer than this droneswarm reads ({FORMAT_VERSION}); upgrade "
+                           "droneswarm")
+
+    def _problem(self, e: LogError) -> None:
+        if self.strict:
+            raise e
+        self.problems.append(e)

@@ -1,0 +1,297 @@
+"""FlightRecorder: one MCAP flight log per run, raw MAVLink plus decoded channels for Foxglove.
+
+It is the transport's RawTap (`open_link(url, raw_tap=recorder.tap)`): every frame received
+or sent goes byte for byte onto `/mavlink/raw/<rx|tx>/<link>`, which alone reproduces a run
+on replay. The supervisor adds decoded channels with the `write_*` methods (layout and
+encodings: droneswarm.logs.schemas).
+
+Why mcap + JSON schemas and not foxglove-sdk: measured here (20 000 LocationFix messages,
+zstd, 64 KiB chunks) foxglove-sdk 0.30 took 3.9 us per message and 618 kB, mcap + JSON
+13 us (7 us of it json.dumps) and 566 kB. Decoded channels run at tens to hundreds of
+messages per second, so both cost well under 1% of a core, and the hot path, raw frames,
+is faster with our writer (0.5 us) than with the SDK's custom channel (1.4 us). JSON keeps
+floats exact for the replay equality check, is readable by Node.js and any JSON tool
+without protobuf descriptors, needs no extra compiled dependency, and leaves chunking and
+flushing (crash safety) under our control.
+
+Cheap for the event loop: a write is a struct.pack into the open chunk under a lock;
+compression and file I/O happen in the writer thread (droneswarm.logs.mcapwrite).
+Measured by bench/recording.py.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import json
+import platform
+from collections.abc import Mapping, Sequence
+from datetime import UTC, datetime
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from droneswarm.logs import foxglove_msgs as fx
+from droneswarm.logs.errors import LogError
+from droneswarm.logs.exactjson import dumps, f2j
+from droneswarm.logs.mcapwrite import McapFileWriter, WriterStats
+from droneswarm.logs.schemas import (
+    ENCODING_JSON,
+    ENCODING_RAW,
+    FORMAT_VERSION,
+    META_CONFIG,
+    META_DRONESWARM,
+    SCHEMA_ENCODING,
+    TOPIC_EVENTS,
+    TOPIC_LANDMARKS,
+    TOPIC_POSEGRAPH,
+    TOPIC_TARGETS,
+    TOPIC_WORLD,
+    WORLD_FRAME,
+    drone_topic,
+    local_frame,
+    raw_topic,
+    schema_bytes,
+)
+from droneswarm.logs.worldcodec import observation_to_json, world_to_json
+from droneswarm.mavlink.events import Observation
+from droneswarm.mavlink.mission_items import MissionItemInt
+from droneswarm.mavlink.raw import RawFrame
+from droneswarm.world import WorldModel
+
+FLIGHT_FILE = "flight.mcap"
+VERSIONED_PACKAGES = ("droneswarm", "pymavlink", "numpy", "gtsam", "mcap", "zstandard")
+_GLOBAL_FRAMES = {0, 3, 5, 6, 10, 11}  # MAV_FRAME_GLOBAL* (x, y = lat, lon degE7)
+
+_LANDMARK_RGBA = fx.color(0.1, 0.8, 0.2, 0.5)
+_CONFLICT_RGBA = fx.color(1.0, 0.6, 0.0, 0.6)
+_TARGET_RGBA = fx.color(0.9, 0.1, 0.1, 0.5)
+_TEXT_RGBA = fx.color(1.0, 1.0, 1.0, 1.0)
+_EDGE_RGBA = fx.color(0.2, 0.5, 1.0, 1.0)
+_CLOSURE_RGBA = fx.color(1.0, 0.2, 1.0, 1.0)
+
+
+def package_versions() -> dict[str, str]:
+    out = {}
+    for name in VERSIONED_PACKAGES:
+        try:
+            out[name] = importlib_metadata.version(name)
+        except importlib_metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    out["python"] = platform.python_version()
+    return out
+
+
+def _json_text(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, default=str, indent=2)
+
+
+class FlightRecorder:
+    """Records one run to `path` (a .mcap file, or a folder that gets `flight.mcap`).
+
+    The file is created at construction (never overwriting one); use as a context manager
+    (sync or async) or call close(). Times (`time_us`) are the links' time base: wall clock
+    microseconds live, the recorded times on replay.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        *,
+        config: Mapping[str, Any],
+        scenario: Mapping[str, Any] | None = None,
+        name: str = "flight",
+        chunk_size: int = 32 * 1024,
+        max_chunk_age_s: float = 0.5,
+    ) -> None:
+        path = Path(path)
+        self.path = path / FLIGHT_FILE if path.is_dir() else path
+        self.name = name
+        self._w = McapFileWriter(
+            self.path, chunk_size=chunk_size, max_chunk_age_s=max_chunk_age_s,
+            library=f"droneswarm {package_versions()['droneswarm']} (mcap-python records)",
+        )
+        self._raw: dict[tuple[str, str], int] = {}
+        self._json: dict[str, int] = {}
+        self._schema_ids: dict[str, int] = {}
+        self.frames = 0
+        now = datetime.now(UTC)
+        info = {"format_version": str(FORMAT_VERSION), "name": name,
+                "created_utc": now.isoformat(), **package_versions()}
+        self._w.add_metadata(META_DRONESWARM, info)
+        config_text = _json_text(dict(config))
+        self._w.add_metadata(META_CONFIG, {"json": config_text})
+        t_ns = int(now.timestamp() * 1e9)
+        self._w.add_attachment("config.json", "application/json", config_text.encode(), t_ns)
+        if scenario is not None:
+            scenario_text = _json_text(dict(scenario))
+            self._w.add_metadata("scenario", {"json": scenario_text})
+            self._w.add_attachment("scenario.json", "application/json",
+                                   scenario_text.encode(), t_ns)
+
+    # ----- lifetime -----
+
+    def close(self) -> None:
+        """Finish the file (summary, indexes). Idempotent."""
+        self._w.finish()
+
+    def __enter__(self) -> FlightRecorder:
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, e: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    async def __aenter__(self) -> FlightRecorder:
+        return self
+
+    async def __aexit__(self, et: type[BaseException] | None, e: BaseException | None,
+                        tb: TracebackType | None) -> None:
+        await self.aclose()
+
+    async def aclose(self) -> None:
+        await asyncio.to_thread(self.close)
+
+    @property
+    def stats(self) -> WriterStats:
+        return self._w.stats
+
+    def flush(self) -> None:
+        """Seal the open chunk so it reaches the file shortly (the writer does this anyway
+        every max_chunk_age_s)."""
+        self._w.flush()
+
+    # ----- raw MAVLink -----
+
+    def tap(self, frame: RawFrame) -> None:
+        """RawTap: record one frame byte for byte. Cheap: no I/O, no parsing."""
+        cid = self._raw.get((frame.link, frame.direction))
+        if cid is None:
+            cid = self._raw_channel(frame.link, frame.direction)
+        self._w.add_message(cid, frame.time_us * 1000, frame.data)
+        self.frames += 1
+
+    def _raw_channel(self, link: str, direction: str) -> int:
+        if direction not in ("rx", "tx"):
+            raise LogError(self.path, f"raw frame direction must be rx or tx, not {direction!r}")
+        cid = self._w.register_channel(raw_topic(link, direction), ENCODING_RAW, 0,
+                                       {"link": link, "direction": direction})
+        self._raw[(link, direction)] = cid
+        return cid
+
+    # ----- JSON channels -----
+
+    def write_json(self, topic: str, time_us: int, obj: Mapping[str, Any],
+                   schema: str = "droneswarm.Json") -> None:
+        """Any JSON object on `topic` (floats must be finite: use exactjson.f2j)."""
+        cid = self._json.get(topic)
+        if cid is None:
+            cid = self._json_channel(topic, schema)
+        try:
+            data = dumps(obj)
+        except (TypeError, ValueError) as e:
+            raise LogError(self.path, f"message on {topic} is not JSON: {e}") from e
+        self._w.add_message(cid, int(time_us) * 1000, data)
+
+    def _json_channel(self, topic: str, schema: str) -> int:
+        sid = self._schema_ids.get(schema)
+        if sid is None:
+            sid = self._w.register_schema(schema, SCHEMA_ENCODING, schema_bytes(schema))
+            self._schema_ids[schema] = sid
+        cid = self._w.register_channel(topic, ENCODING_JSON, sid, {})
+        self._json[topic] = cid
+        return cid
+
+    def write_location_fix(self, sysid: int, time_us: int, lat_deg: float, lon_deg: float,
+                           alt_m: float, cov_ned_m2: np.ndarray | None = None) -> None:
+        """GPS fix; cov_ned_m2: (3, 3) NED position covariance or None if unknown."""
+        _check_shape("cov_ned_m2", cov_ned_m2, (3, 3), self.path)
+        msg = fx.location_fix(time_us, f"drone{sysid}", lat_deg, lon_deg, alt_m, cov_ned_m2)
+        self.write_json(drone_topic(sysid, "fix"), time_us, msg, "foxglove.LocationFix")
+
+    def write_pose(self, sysid: int, time_us: int, position_m: np.ndarray, yaw_rad: float,
+                   frame_id: str | None = None) -> None:
+        """position_m: (3,) NED in frame_id (default: the drone's local frame)."""
+        _check_shape("position_m", position_m, (3,), self.path)
+        msg = fx.pose_in_frame(time_us, frame_id or local_frame(sysid), position_m, yaw_rad)
+        self.write_json(drone_topic(sysid, "pose"), time_us, msg, "foxglove.PoseInFrame")
+
+    def write_frame_transform(self, sysid: int, time_us: int,
+                              world_from_local: np.ndarray) -> None:
+        """world_from_local: (4, 4) homogeneous transform, drone local NED -> world NED."""
+        _check_shape("world_from_local", world_from_local, (4, 4), self.path)
+        msg = fx.frame_transform(time_us, WORLD_FRAME, local_frame(sysid), world_from_local)
+        self.write_json(drone_topic(sysid, "tf"), time_us, msg, "foxglove.FrameTransform")
+
+    def write_detection(self, time_us: int, obs: Observation) -> None:
+        """One observation (exact floats) on /drone/<source>/detections."""
+        self.write_json(drone_topic(obs.source, "detections"), time_us,
+                        observation_to_json(obs), "droneswarm.Observation")
+
+    def write_world(self, world: WorldModel, time_us: int | None = None) -> None:
+        """The exact world model on /swarm/world, and landmarks / targets as SceneUpdates."""
+        t = world.time_us if time_us is None else int(time_us)
+        self.write_json(TOPIC_WORLD, t, world_to_json(world), "droneswarm.WorldModel")
+        lms = []
+        for tag_id in sorted(world.landmarks):
+            lm = world.landmarks[tag_id]
+            rgba = _CONFLICT_RGBA if lm.conflict else _LANDMARK_RGBA
+            label = f"tag {tag_id} σ={lm.sigma_m:.2f} m n={lm.n_accepted}"
+            lms.append(fx.entity(t, WORLD_FRAME, f"tag{tag_id}",
+                                 spheres=[fx.ellipsoid(lm.position_m, lm.cov_m2, rgba)],
+                                 texts=[fx.text(lm.position_m, label, _TEXT_RGBA)]))
+        self.write_json(TOPIC_LANDMARKS, t, fx.scene_update(t, lms), "foxglove.SceneUpdate")
+        tgs = []
+        for tid in sorted(world.targets):
+            tg = world.targets[tid]
+            cov = np.asarray(tg.cov)[:3, :3]
+            sigma = float(np.sqrt(max(np.trace(cov), 0.0) / 3.0))
+            tgs.append(fx.entity(t, WORLD_FRAME, f"target{tid}",
+                                 spheres=[fx.ellipsoid(tg.position_m, cov, _TARGET_RGBA)],
+                                 texts=[fx.text(tg.position_m, f"target {tid} σ={sigma:.2f} m",
+                                                _TEXT_RGBA)]))
+        self.write_json(TOPIC_TARGETS, t, fx.scene_update(t, tgs), "foxglove.SceneUpdate")
+
+    def write_pose_graph(self, time_us: int, nodes_m: np.ndarray, edges: np.ndarray,
+                         closures: np.ndarray | None = None) -> None:
+        """nodes_m: (N, 3) world NED; edges, closures: (E, 2) node indices, drawn as lines."""
+        nodes = np.asarray(nodes_m, dtype=float).reshape(-1, 3)
+        lines = []
+        for pairs, rgba in ((edges, _EDGE_RGBA), (closures, _CLOSURE_RGBA)):
+            if pairs is None or len(pairs) == 0:
+                continue
+            idx = np.asarray(pairs, dtype=int).reshape(-1, 2)
+            if idx.min() < 0 or idx.max() >= len(nodes):
+                raise LogError(self.path, f"pose graph edge index out of range 0..{len(nodes)-1}")
+            lines.append(fx.line_list([nodes[i] for i in idx.reshape(-1)], rgba))
+        ent = fx.entity(time_us, WORLD_FRAME, "posegraph", lines=lines)
+        self.write_json(TOPIC_POSEGRAPH, time_us, fx.scene_update(time_us, [ent]),
+                        "foxglove.SceneUpdate")
+
+    def write_mission(self, sysid: int, time_us: int, items: Sequence[MissionItemInt]) -> None:
+        """Mission items as uploaded (exact), and their global waypoints as GeoJSON."""
+        rows = [{k: (f2j(v) if isinstance(v, float) else v)
+                 for k, v in dataclasses.asdict(it).items()} for it in items]
+        self.write_json(drone_topic(sysid, "mission"), time_us,
+                        {"sysid": sysid, "time_us": int(time_us), "items": rows},
+                        "droneswarm.Mission")
+        coords = [[it.y / 1e7, it.x / 1e7] for it in items
+                  if it.frame in _GLOBAL_FRAMES and (it.x or it.y)]
+        geo = {"type": "FeatureCollection", "features": [{
+            "type": "Feature", "properties": {"name": f"drone {sysid} mission"},
+            "geometry": {"type": "LineString", "coordinates": coords}}]}
+        self.write_json(drone_topic(sysid, "mission_map"), time_us,
+                        {"geojson": json.dumps(geo)}, "foxglove.GeoJSON")
+
+    def write_log(self, time_us: int, level: str | int, name: str, message: str) -> None:
+        """An event for the Log panel. level: debug / info / warning / error / fatal or 0-5."""
+        self.write_json(TOPIC_EVENTS, time_us, fx.log(time_us, level, name, message),
+                        "foxglove.Log")
+
+
+def _check_shape(name: str, a: np.ndarray | None, shape: tuple[int, ...], path: Path) -> None:
+    if a is not None and np.shape(a) != shape:
+        raise LogError(path, f"{name} must have shape {shape}, got {np.shape(a)}")

@@ -1,0 +1,148 @@
+"""replay_frames(): feed a recorded run's raw MAVLink back into the transport.
+
+The source is a droneswarm MCAP log (its `/mavlink/raw/rx/...` channels) or a .tlog.
+Received frames go, with their recorded times, to `link.feed(data, time_us)` of the link
+recorded under the same name (a mapping link name -> link), or to any callable. Sent
+frames (tx) are not fed back: the replayed supervisor sends its own.
+
+rate=None replays as fast as the consumer goes, handing control to the event loop every
+`yield_every` frames (consumers' queues must hold that many events: replay must not
+drop what live did not); rate=R paces by recorded time at R times real time. The file
+is read in a worker thread in batches, so the event loop never blocks on disk.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+from droneswarm.logs.errors import LogError
+from droneswarm.logs.reader import FlightLog
+from droneswarm.logs.tlog import read_tlog
+from droneswarm.mavlink.raw import RawFrame
+
+_BATCH = 4096
+
+
+class Feedable(Protocol):
+    def feed(self, data: bytes, time_us: int) -> object: ...
+
+
+FeedTarget = Callable[[RawFrame], object] | Mapping[str, Feedable]
+
+
+@dataclass
+class ReplayStats:
+    frames: int = 0
+    bytes: int = 0
+    skipped_tx: int = 0
+    unrouted: int = 0  # rx frames of links missing from the mapping
+    per_link: dict[str, int] = field(default_factory=dict)
+    first_us: int | None = None
+    last_us: int | None = None
+    wall_s: float = 0.0
+    problems: list[LogError] = field(default_factory=list)
+
+    @property
+    def recorded_s(self) -> float:
+        if self.first_us is None or self.last_us is None:
+            return 0.0
+        return (self.last_us - self.first_us) / 1e6
+
+    @property
+    def speedup(self) -> float:
+        """Recorded time over wall time (inf if instantaneous)."""
+        return self.recorded_s / self.wall_s if self.wall_s > 0 else float("inf")
+
+    def __str__(self) -> str:
+        s = (f"replayed {self.frames} frames ({self.bytes} bytes) from {len(self.per_link)} "
+             f"links: {self.recorded_s:.1f} s of flight in {self.wall_s:.2f} s "
+             f"({self.speedup:.0f}x real time)")
+        if self.skipped_tx or self.unrouted:
+            s += f"; {self.skipped_tx} sent frames skipped, {self.unrouted} unrouted"
+        for p in self.problems:
+            s += f"\nproblem: {p}"
+        return s
+
+
+def _frames(source: FlightLog | Path, start_us: int | None, end_us: int | None,
+            problems: list[LogError]) -> tuple[Iterator[RawFrame], FlightLog | None]:
+    if isinstance(source, FlightLog):
+        return source.raw_frames(start_us, end_us), None
+    path = Path(source)
+    if path.suffix.lower() == ".tlog":
+        it = read_tlog(path, problems)
+        it = (f for f in it if (start_us is None or f.time_us >= start_us)
+              and (end_us is None or f.time_us < end_us))
+        return it, None
+    log = FlightLog(path)
+    problems.extend(log.problems)
+    return log.raw_frames(start_us, end_us), log
+
+
+async def replay_frames(
+    log: FlightLog | Path | str,
+    feed: FeedTarget,
+    *,
+    rate: float | None = None,
+    start_us: int | None = None,
+    end_us: int | None = None,
+    yield_every: int = 32,
+) -> ReplayStats:
+    """Feed recorded rx frames to `feed`; return what was replayed. See the module doc."""
+    if rate is not None and not rate > 0:
+        raise LogError(Path(str(log)) if not isinstance(log, FlightLog) else log.path,
+                       f"replay rate must be > 0, got {rate}")
+    stats = ReplayStats()
+    source = log if isinstance(log, FlightLog) else Path(log)
+    frames, owned = await asyncio.to_thread(_frames, source, start_us, end_us, stats.problems)
+    per_link: Counter[str] = Counter()
+    call: Callable[[RawFrame], object] | None = None if isinstance(feed, Mapping) else feed
+    links = feed if isinstance(feed, Mapping) else {}
+    t0_wall = time.perf_counter()
+    since_yield = 0
+    try:
+        while True:
+            batch = await asyncio.to_thread(lambda: list(itertools.islice(frames, _BATCH)))
+            if not batch:
+                break
+            for fr in batch:
+                if fr.direction != "rx":
+                    stats.skipped_tx += 1
+                    continue
+                if stats.first_us is None:
+                    stats.first_us = fr.time_us
+                stats.last_us = fr.time_us
+                if rate is not None:
+                    due_s = (fr.time_us - stats.first_us) / 1e6 / rate
+                    delay_s = due_s - (time.perf_counter() - t0_wall)
+                    if delay_s > 0:
+                        await asyncio.sleep(delay_s)
+                        since_yield = 0
+                if call is not None:
+                    call(fr)
+                else:
+                    link = links.get(fr.link)
+                    if link is None:
+                        stats.unrouted += 1
+                        continue
+                    link.feed(fr.data, fr.time_us)
+                stats.frames += 1
+                stats.bytes += len(fr.data)
+                per_link[fr.link] += 1
+                since_yield += 1
+                if since_yield >= yield_every:
+                    since_yield = 0
+                    await asyncio.sleep(0)
+    finally:
+        if owned is not None:
+            owned.close()
+        stats.wall_s = time.perf_counter() - t0_wall
+        stats.per_link = dict(per_link)
+    return stats

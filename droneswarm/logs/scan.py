@@ -1,0 +1,190 @@
+"""Record-level access to an MCAP file that may be truncated or damaged.
+
+`read_summary` uses the mcap library's seeking reader (footer -> summary -> indexes).
+`linear_scan` walks the data section record by record from the start, as a file killed
+mid-write must be read: it keeps every complete record, stops at the first one that runs
+past the end of the file (or has an impossible opcode), and reports where. `read_chunk`
+decompresses one chunk and checks its CRC; a damaged chunk is reported, not fatal.
+Records are parsed by the mcap library's record classes.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+from io import BytesIO
+from pathlib import Path
+from typing import IO
+
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.reader import make_reader
+from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import breakup_chunk
+from mcap.writer import MCAP0_MAGIC
+
+from droneswarm.logs.errors import LogError
+
+_HEAD = struct.Struct("<BQ")
+_MAX_OPCODE = max(int(o) for o in Opcode)
+
+
+@dataclass(frozen=True)
+class ChunkRef:
+    """Where a chunk is and which log times (ns) it holds."""
+
+    offset: int
+    start_ns: int
+    end_ns: int
+    messages: int = -1  # unknown until read
+
+
+@dataclass
+class FileLayout:
+    """Everything but the messages: schemas, channels, chunks, metadata, problems."""
+
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    chunks: list[ChunkRef] = field(default_factory=list)
+    loose: list[tuple[Message, int]] = field(default_factory=list)  # unchunked (msg, offset)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    attachments: dict[str, Attachment] = field(default_factory=dict)
+    message_counts: dict[int, int] | None = None  # from the summary's statistics
+    complete: bool = False  # summary and footer present and read
+    end_offset: int = 0  # the first byte not part of a complete record
+    problems: list[LogError] = field(default_factory=list)
+
+
+def check_magic(path: Path, f: IO[bytes]) -> None:
+    f.seek(0)
+    head = f.read(8)
+    if len(head) < 8 or head[:5] != MCAP0_MAGIC[:5] or head[6:] != MCAP0_MAGIC[6:]:
+        raise LogError(path, "not an MCAP file (bad magic bytes)", 0)
+    if head != MCAP0_MAGIC:
+        raise LogError(path, f"MCAP major version {chr(head[5])!r} is newer than this reader "
+                             "supports (0)", 5)
+
+
+def read_summary(path: Path, f: IO[bytes]) -> FileLayout | None:
+    """The layout from the summary section, or None if it is missing or damaged."""
+    try:
+        f.seek(0)
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        if summary is None:
+            return None
+        lay = FileLayout(complete=True)
+        lay.schemas = dict(summary.schemas)
+        lay.channels = dict(summary.channels)
+        lay.chunks = sorted(
+            (ChunkRef(ci.chunk_start_offset, ci.message_start_time, ci.message_end_time)
+             for ci in summary.chunk_indexes), key=lambda c: (c.start_ns, c.offset))
+        if summary.statistics is not None:
+            lay.message_counts = dict(summary.statistics.channel_message_counts)
+        for m in reader.iter_metadata():
+            lay.metadata[m.name] = dict(m.metadata)
+        for a in reader.iter_attachments():
+            lay.attachments[a.name] = a
+        f.seek(0, 2)
+        lay.end_offset = f.tell()
+        return lay
+    except Exception:  # noqa: BLE001 (any damage in the summary: fall back to a scan)
+        return None
+
+
+def linear_scan(path: Path, f: IO[bytes]) -> FileLayout:
+    """Walk records from the start; keep the complete ones; report where reading stopped."""
+    f.seek(0, 2)
+    size = f.tell()
+    lay = FileLayout()
+    pos = 8
+    f.seek(pos)
+    while True:
+        if pos == size:
+            lay.problems.append(LogError(path, "file ends without a summary or footer "
+                                         "(truncated: the recording did not finish)", pos))
+            break
+        head = f.read(9)
+        if len(head) < 9:
+            lay.problems.append(LogError(path, f"truncated record header ({size - pos} of 9 "
+                                         "bytes)", pos))
+            break
+        op, length = _HEAD.unpack(head)
+        if op == 0 or op > _MAX_OPCODE:
+            lay.problems.append(LogError(path, f"corrupt record: invalid opcode 0x{op:02x}", pos))
+            break
+        end = pos + 9 + length
+        if end > size:
+            lay.problems.append(LogError(
+                path, f"truncated {_name(op)} record: needs {length} bytes, file has "
+                      f"{size - pos - 9}", pos))
+            break
+        if op == Opcode.CHUNK:
+            try:
+                chunk = Chunk.read(ReadDataStream(BytesIO(f.read(length))))
+                lay.chunks.append(ChunkRef(pos, chunk.message_start_time,
+                                           chunk.message_end_time))
+            except Exception as e:  # noqa: BLE001
+                lay.problems.append(LogError(path, f"corrupt chunk header: {e}", pos))
+        elif op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.METADATA,
+                    Opcode.ATTACHMENT):
+            _keep(lay, op, f.read(length), length, pos, path)
+        elif op in (Opcode.DATA_END, Opcode.FOOTER):
+            lay.end_offset = end
+            lay.problems.append(LogError(path, "summary section unreadable; data section "
+                                         "read in full by linear scan", end))
+            break
+        else:
+            f.seek(length, 1)
+        pos = end
+        lay.end_offset = pos
+    lay.chunks.sort(key=lambda c: (c.start_ns, c.offset))
+    return lay
+
+
+def _keep(lay: FileLayout, op: int, body: bytes, length: int, pos: int, path: Path) -> None:
+    s = ReadDataStream(BytesIO(body))
+    try:
+        if op == Opcode.SCHEMA:
+            sc = Schema.read(s)
+            lay.schemas[sc.id] = sc
+        elif op == Opcode.CHANNEL:
+            ch = Channel.read(s)
+            lay.channels[ch.id] = ch
+        elif op == Opcode.MESSAGE:
+            lay.loose.append((Message.read(s, length), pos))
+        elif op == Opcode.METADATA:
+            md = Metadata.read(s)
+            lay.metadata[md.name] = dict(md.metadata)
+        elif op == Opcode.ATTACHMENT:
+            at = Attachment.read(s)
+            lay.attachments[at.name] = at
+    except Exception as e:  # noqa: BLE001
+        lay.problems.append(LogError(path, f"corrupt {_name(op)} record: {e}", pos))
+
+
+def read_chunk(path: Path, f: IO[bytes], ref: ChunkRef) -> list[Schema | Channel | Message]:
+    """Decompress one chunk (CRC checked). Raises LogError naming the chunk's offset."""
+    f.seek(ref.offset)
+    head = f.read(9)
+    if len(head) < 9:
+        raise LogError(path, "chunk lies past the end of the file", ref.offset)
+    op, length = _HEAD.unpack(head)
+    if op != Opcode.CHUNK:
+        raise LogError(path, f"expected a chunk, found opcode 0x{op:02x}", ref.offset)
+    body = f.read(length)
+    if len(body) < length:
+        raise LogError(path, "chunk truncated", ref.offset)
+    try:
+        chunk = Chunk.read(ReadDataStream(BytesIO(body)))
+        records = breakup_chunk(chunk, validate_crc=True)
+        return [r for r in records if isinstance(r, Schema | Channel | Message)]
+    except Exception as e:  # noqa: BLE001 (zstd, CRC or record errors: one message)
+        raise LogError(path, f"corrupt chunk: {e}", ref.offset) from e
+
+
+def _name(op: int) -> str:
+    try:
+        return Opcode(op).name.lower()
+    except ValueError:
+        return f"opcode 0x{op:02x}"
