@@ -1,0 +1,173 @@
+"""Framer: cuts a byte stream into MAVLink frames and decodes them, resynchronising on errors.
+
+Why not pymavlink's parse_buffer alone: with robust parsing it skips a whole candidate
+frame when the CRC fails, so a corrupted length byte (or noise that looks like a frame
+start) swallows the valid frames that follow. The Framer finds frame starts itself and
+hands each complete candidate to pymavlink's `MAVLink.decode` (CRC, signature, payload
+unpacking stay pymavlink's). On a failure it steps one byte past the bad start and looks
+again, so every valid frame after garbage is still found. A frame with an id the dialect
+does not know cannot be CRC-checked; it is accepted (and counted, not delivered) only
+when no CRC-valid known frame starts inside it.
+
+Counting: an error inside the span of a frame already counted as bad is not counted
+again, so one corrupted frame is one crc_error. Every discarded byte is in skipped_bytes.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import types
+from typing import Any
+
+from droneswarm.mavlink.stats import LinkStats
+
+log = logging.getLogger(__name__)
+
+_MAGIC = re.compile(b"[\xfd\xfe]")
+_V2 = 0xFD
+_SIGNED = 0x01
+_LOG_FIRST = 5  # warnings per error kind per link, then debug
+
+
+class Framer:
+    """Push bytes in, get decoded pymavlink messages out. Not thread-safe; one per link."""
+
+    def __init__(self, dialect: types.ModuleType, mav: Any, stats: LinkStats, name: str) -> None:
+        self._mav = mav
+        self._decode = mav.decode
+        self._mav_error = dialect.MAVError
+        self._unknown = dialect.MAVLink_unknown
+        self._known = dialect.mavlink_map
+        self._x25 = dialect.x25crc
+        self._stats = stats
+        self._name = name
+        self._buf = bytearray()
+        self._bad_until = 0  # buffer index: positions below it lie inside a counted bad frame
+        self._logged: dict[str, int] = {}
+
+    @property
+    def pending(self) -> int:
+        """Bytes held back waiting for the rest of a frame."""
+        return len(self._buf)
+
+    def push(self, data: bytes | bytearray, *, boundary: bool = False) -> list[Any]:
+        """Add bytes; return the messages completed by them (in stream order).
+
+        boundary=True says no frame continues past this chunk (a UDP datagram): a frame
+        left incomplete is counted as truncated and the bytes after its start are
+        searched again, instead of being held for the next chunk.
+        """
+        buf = self._buf
+        buf += data
+        st = self._stats
+        st.bytes_rx += len(data)
+        out: list[Any] = []
+        n = len(buf)
+        pos = 0
+        search = _MAGIC.search
+        decode = self._decode
+        unknown = self._unknown
+        while pos < n:
+            m = search(buf, pos)
+            if m is None:
+                st.skipped_bytes += n - pos
+                pos = n
+                break
+            p = m.start()
+            if p > pos:
+                st.skipped_bytes += p - pos
+            avail = n - p
+            if buf[p] == _V2:
+                if avail < 3:
+                    total = 0
+                else:
+                    flags = buf[p + 2]
+                    if flags & ~_SIGNED:
+                        self._fail(p, p + 1, "bad_frames", "bad incompat flags")
+                        pos = p + 1
+                        continue
+                    total = buf[p + 1] + (25 if flags & _SIGNED else 12)
+            else:
+                total = buf[p + 1] + 8 if avail >= 2 else 0
+            if total == 0 or avail < total:
+                if not boundary:
+                    pos = p
+                    break
+                self._fail(p, n, "truncated", "datagram ended inside a frame")
+                pos = p + 1
+                continue
+            end = p + total
+            try:
+                msg = decode(buf[p:end])
+            except self._mav_error as exc:
+                reason = str(exc)
+                if "signature" in reason:
+                    signed = buf[p] == _V2 and buf[p + 2] & _SIGNED
+                    kind = "bad_signature_dropped" if signed else "unsigned_dropped"
+                    setattr(st, kind, getattr(st, kind) + 1)
+                    self._note(kind, reason)
+                    pos = end
+                    continue
+                kind = "crc_errors" if "CRC" in reason else "bad_frames"
+                self._fail(p, end, kind, reason)
+                pos = p + 1
+                continue
+            if type(msg) is unknown:
+                if self._valid_frame_inside(buf, p + 1, end):
+                    self._fail(p, end, "bad_frames", "false frame start")
+                    pos = p + 1
+                    continue
+                st.unknown_ids += 1
+                self._note("unknown_ids", msg.get_type())
+                pos = end
+                continue
+            out.append(msg)
+            pos = end
+        del buf[:pos]
+        self._bad_until = max(0, self._bad_until - pos)
+        st.frames += len(out)
+        return out
+
+    def _fail(self, start: int, end: int, kind: str, reason: str) -> None:
+        """A bad frame candidate at buf[start:end]: count it unless inside one already counted."""
+        st = self._stats
+        st.skipped_bytes += 1
+        if start >= self._bad_until:
+            setattr(st, kind, getattr(st, kind) + 1)
+            self._note(kind, reason)
+        self._bad_until = max(self._bad_until, end)
+
+    def _valid_frame_inside(self, buf: bytearray, lo: int, hi: int) -> bool:
+        """True if a complete, CRC-valid frame of a known message starts in buf[lo:hi]."""
+        n = len(buf)
+        for m in _MAGIC.finditer(buf, lo, hi):
+            q = m.start()
+            if buf[q] == _V2:
+                if q + 10 > n or buf[q + 2] & ~_SIGNED:
+                    continue
+                plen, hdr = buf[q + 1], 10
+                msgid = buf[q + 7] | buf[q + 8] << 8 | buf[q + 9] << 16
+                sig = 13 if buf[q + 2] & _SIGNED else 0
+            else:
+                if q + 6 > n:
+                    continue
+                plen, hdr, msgid, sig = buf[q + 1], 6, buf[q + 5], 0
+            total = plen + hdr + 2 + sig
+            cls = self._known.get(msgid)
+            if cls is None or q + total > n:
+                continue
+            crc_end = q + hdr + plen
+            crcbuf = bytearray(buf[q + 1 : crc_end])
+            crcbuf.append(cls.crc_extra)
+            if self._x25(crcbuf).crc == buf[crc_end] | buf[crc_end + 1] << 8:
+                return True
+        return False
+
+    def _note(self, kind: str, reason: str) -> None:
+        seen = self._logged.get(kind, 0) + 1
+        self._logged[kind] = seen
+        level = logging.WARNING if seen <= _LOG_FIRST else logging.DEBUG
+        if seen == _LOG_FIRST:
+            reason += " (further ones at debug level)"
+        log.log(level, "%s: %s: %s", self._name, kind, reason)

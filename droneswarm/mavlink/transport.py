@@ -1,0 +1,595 @@
+"""MavlinkLink: one MAVLink connection (any URL scheme), routing frames by source sysid.
+
+`open_link(url, ...)` is an async context manager that opens the I/O named by the URL
+(asyncio datagram endpoint for UDP, asyncio streams for TCP, a non-blocking tty with
+`loop.add_reader` for serial, a reader task for .tlog, nothing for feed://), cuts the
+bytes into frames with the Framer (pymavlink's decoder from `load_dialect()`), and hands
+each message to the listeners of its source sysid. One link may carry many vehicles.
+
+Consumers:
+- `link.subscribe(sysid)` -> Subscription of (msg, rx_time_us), bounded, drops counted;
+- `link.listen(sysid, callback)` -> a synchronous callback (the DroneAdapter's fast path);
+- `link.on_tick(callback)` -> called with now_us after every chunk of input, so health
+  timers can follow recorded time on replay.
+
+Time: `now_us()` is the wall clock on live links and the last fed time_us on feed:// and
+tlog:// links. Every chunk received and every frame sent goes to `raw_tap` as a RawFrame
+before parsing, so bytes that fail to parse are recorded too. A live link sends a GCS
+HEARTBEAT at `gcs_heartbeat_hz` (peers such as the sitl fleet reply to whoever talks).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import os
+import struct
+import time
+from collections.abc import AsyncIterator, Callable, Iterator
+from typing import Any
+
+from droneswarm.mavlink.dialect import load_dialect
+from droneswarm.mavlink.errors import HeartbeatTimeoutError, LinkClosedError, LinkError
+from droneswarm.mavlink.framing import Framer
+from droneswarm.mavlink.raw import Direction, RawFrame, RawTap
+from droneswarm.mavlink.signing import setup_signing
+from droneswarm.mavlink.stats import LinkStats
+from droneswarm.mavlink.subscription import Subscription
+from droneswarm.mavlink.urls import LinkUrl, parse_url
+
+log = logging.getLogger(__name__)
+
+Listener = Callable[[Any, int], None]
+TickListener = Callable[[int], None]
+Received = tuple[Any, int]  # (pymavlink message, rx_time_us)
+
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_INVALID = 8
+MAV_COMP_AP = 1  # MAV_COMP_ID_AUTOPILOT1
+MSG_ID_HEARTBEAT = 0
+TLOG_STAMP = struct.Struct(">Q")
+
+
+def wall_time_us() -> int:
+    return time.time_ns() // 1000
+
+
+class MavlinkLink:
+    """A MAVLink connection. Create with `open_link`; the I/O part is set by the opener."""
+
+    def __init__(
+        self,
+        url: LinkUrl,
+        *,
+        signing_key: bytes | None = None,
+        source_system: int = 255,
+        source_component: int = 190,
+        raw_tap: RawTap | None = None,
+    ) -> None:
+        self.url = url
+        self.dialect = load_dialect()
+        self.mav = self.dialect.MAVLink(
+            None, srcSystem=source_system, srcComponent=source_component
+        )
+        self.mav.robust_parsing = True
+        self.source_system = source_system
+        self.source_component = source_component
+        if signing_key is not None:
+            setup_signing(self.mav, signing_key)
+        self.signing = signing_key is not None
+        self.stats = LinkStats()
+        self._framer = Framer(self.dialect, self.mav, self.stats, url.url)
+        self._tap = raw_tap
+        self._name = url.url
+        self._listeners: dict[int, list[Listener]] = {}
+        self._wild: list[Listener] = []
+        self._ticks: list[TickListener] = []
+        self._heartbeats: dict[int, Any] = {}
+        self._hb_waiters: list[tuple[int | None, asyncio.Future[int]]] = []
+        self._fed_time_us = 0
+        self._live = url.is_live
+        self._closed = False
+        self._writer: Callable[[bytes, int | None], None] | None = None
+        self.tx_dropped = 0  # frames that had no peer to go to (not connected yet)
+        self._tap_failed = False
+
+    # ---- time -------------------------------------------------------------------------
+    def now_us(self) -> int:
+        """Wall clock (live) or the last fed time_us (feed:// and tlog://)."""
+        return wall_time_us() if self._live else self._fed_time_us
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    # ---- receive path -----------------------------------------------------------------
+    def feed(self, data: bytes, time_us: int, *, boundary: bool = False) -> int:
+        """Parse bytes as if received at time_us; returns how many messages they completed.
+
+        boundary=True: no frame continues past `data` (one UDP datagram).
+        """
+        if not self._live:
+            self._fed_time_us = time_us
+        return self._receive(data, time_us, boundary)
+
+    def _receive(self, data: bytes, time_us: int, boundary: bool, addr: Any = None) -> int:
+        if self._closed:
+            return 0
+        if self._tap is not None:
+            self._emit_tap(time_us, "rx", bytes(data))
+        msgs = self._framer.push(data, boundary=boundary)
+        per = self.stats.per_sysid
+        listeners = self._listeners
+        wild = self._wild
+        for msg in msgs:
+            sysid = msg.get_srcSystem()
+            per[sysid] = per.get(sysid, 0) + 1
+            if addr is not None:
+                self._learn_peer(sysid, addr)
+            if msg.get_msgId() == MSG_ID_HEARTBEAT and msg.get_srcComponent() == MAV_COMP_AP:
+                self._on_heartbeat(sysid, msg)
+            for cb in listeners.get(sysid, ()):
+                try:
+                    cb(msg, time_us)
+                except Exception:  # one consumer's bug must not stop the others
+                    log.exception("%s: listener for sysid %d failed", self._name, sysid)
+            for cb in wild:
+                try:
+                    cb(msg, time_us)
+                except Exception:
+                    log.exception("%s: listener failed", self._name)
+        for tick in self._ticks:
+            try:
+                tick(time_us)
+            except Exception:
+                log.exception("%s: tick listener failed", self._name)
+        return len(msgs)
+
+    def _learn_peer(self, sysid: int, addr: Any) -> None:  # overridden by udpin
+        pass
+
+    def _on_heartbeat(self, sysid: int, msg: Any) -> None:
+        first = sysid not in self._heartbeats
+        self._heartbeats[sysid] = msg
+        if first:
+            log.info("%s: vehicle sysid %d discovered", self._name, sysid)
+        if self._hb_waiters:
+            keep: list[tuple[int | None, asyncio.Future[int]]] = []
+            for want, fut in self._hb_waiters:
+                if fut.done():
+                    continue
+                if want is None or want == sysid:
+                    fut.set_result(sysid)
+                else:
+                    keep.append((want, fut))
+            self._hb_waiters = keep
+
+    # ---- consumers ----------------------------------------------------------------------
+    def listen(self, sysid: int | None, callback: Listener) -> Callable[[], None]:
+        """Call callback(msg, rx_time_us) for every message from sysid (None: from all).
+
+        Returns a function that removes the listener.
+        """
+        if self._closed:
+            raise LinkClosedError(f"{self._name}: link is closed")
+        target = self._wild if sysid is None else self._listeners.setdefault(sysid, [])
+        target.append(callback)
+
+        def remove() -> None:
+            with contextlib.suppress(ValueError):
+                target.remove(callback)
+
+        return remove
+
+    def subscribe(self, sysid: int | None = None, *, maxsize: int = 1000) -> Subscription[Received]:
+        """A bounded subscription of (msg, rx_time_us) from sysid (None: every sysid)."""
+
+        def on_drop() -> None:
+            self.stats.queue_drops += 1
+
+        sub: Subscription[Received] = Subscription(maxsize, on_drop=on_drop)
+        remove = self.listen(sysid, lambda msg, t: sub.put((msg, t)))
+        sub._on_close = lambda _s: remove()
+        return sub
+
+    def on_tick(self, callback: TickListener) -> Callable[[], None]:
+        """Call callback(now_us) after each chunk of input is processed."""
+        self._ticks.append(callback)
+
+        def remove() -> None:
+            with contextlib.suppress(ValueError):
+                self._ticks.remove(callback)
+
+        return remove
+
+    def sysids_seen(self) -> set[int]:
+        """Systems that sent a HEARTBEAT from their autopilot component (compid 1)."""
+        return set(self._heartbeats)
+
+    def last_heartbeat(self, sysid: int) -> Any | None:
+        return self._heartbeats.get(sysid)
+
+    async def wait_heartbeat(self, sysid: int | None = None, *, timeout_s: float = 5.0) -> int:
+        """Wait for a vehicle HEARTBEAT (from `sysid`, or any); returns the sysid."""
+        if sysid is None and self._heartbeats:
+            return next(iter(self._heartbeats))
+        if sysid is not None and sysid in self._heartbeats:
+            return sysid
+        fut: asyncio.Future[int] = asyncio.get_running_loop().create_future()
+        self._hb_waiters.append((sysid, fut))
+        try:
+            async with asyncio.timeout(timeout_s):
+                return await fut
+        except TimeoutError:
+            raise HeartbeatTimeoutError(sysid if sysid is not None else 0, timeout_s) from None
+        finally:
+            fut.cancel()
+
+    # ---- send path ----------------------------------------------------------------------
+    def pack(self, msg: Any) -> bytes:
+        """Pack with this link's ids, sequence number and signing."""
+        data: bytes = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return data
+
+    def send_nowait(self, msg: Any) -> None:
+        """Pack and send without waiting (datagram links never block)."""
+        if self._closed:
+            raise LinkClosedError(f"{self._name}: link is closed")
+        data = self.pack(msg)
+        self.stats.frames_tx += 1
+        self.stats.bytes_tx += len(data)
+        if self._tap is not None:
+            self._emit_tap(self.now_us(), "tx", data)
+        if self._writer is None:
+            if self._live:
+                self.tx_dropped += 1
+            return
+        target = getattr(msg, "target_system", None)
+        self._writer(data, target if isinstance(target, int) else None)
+
+    async def send(self, msg: Any) -> None:
+        """Send one message; on stream links waits until the OS has taken it."""
+        self.send_nowait(msg)
+        await self._drain()
+
+    async def _drain(self) -> None:
+        return None
+
+    def _emit_tap(self, time_us: int, direction: Direction, data: bytes) -> None:
+        tap = self._tap
+        if tap is None:
+            return
+        try:
+            tap(RawFrame(time_us, self._name, direction, data))
+        except Exception:
+            if not self._tap_failed:
+                log.exception("%s: raw tap failed (further failures not logged)", self._name)
+                self._tap_failed = True
+
+    def gcs_heartbeat(self) -> Any:
+        hb = self.dialect.MAVLink_heartbeat_message
+        return hb(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)
+
+    # ---- lifecycle ----------------------------------------------------------------------
+    async def _start(self) -> None:
+        return None
+
+    async def _stop(self) -> None:
+        return None
+
+    async def aclose(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for _want, fut in self._hb_waiters:
+            fut.cancel()
+        self._hb_waiters.clear()
+        await self._stop()
+
+    def __repr__(self) -> str:
+        return f"<MavlinkLink {self._name} frames={self.stats.frames}>"
+
+
+class _TaskLink(MavlinkLink):
+    """A link that owns background tasks (reader, GCS heartbeat), cancelled on close."""
+
+    def __init__(self, *args: Any, gcs_heartbeat_hz: float = 1.0, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self._tasks: list[asyncio.Task[None]] = []
+        self._gcs_hz = gcs_heartbeat_hz
+
+    def _spawn(self, coro: Any, name: str) -> None:
+        self._tasks.append(asyncio.create_task(coro, name=f"{self._name} {name}"))
+
+    async def _heartbeat_loop(self) -> None:
+        period = 1.0 / self._gcs_hz
+        while True:
+            with contextlib.suppress(LinkError, OSError):
+                self.send_nowait(self.gcs_heartbeat())
+            await asyncio.sleep(period)
+
+    def _start_heartbeat(self) -> None:
+        if self._gcs_hz > 0:
+            self._spawn(self._heartbeat_loop(), "gcs heartbeat")
+
+    async def _stop(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+        self._tasks.clear()
+
+
+class _UdpProtocol(asyncio.DatagramProtocol):
+    def __init__(self, link: UdpLink) -> None:
+        self.link = link
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.link._receive(data, wall_time_us(), True, addr)
+
+    def error_received(self, exc: Exception) -> None:  # ICMP port unreachable, ...
+        log.debug("%s: %s", self.link._name, exc)
+
+
+class UdpLink(_TaskLink):
+    """udpin: bind and reply to each vehicle's address; udpout: talk to one address."""
+
+    _transport: asyncio.DatagramTransport | None = None
+
+    async def _start(self) -> None:
+        loop = asyncio.get_running_loop()
+        self._peers: dict[int, Any] = {}
+        self._addrs: list[Any] = []
+        u = self.url
+        try:
+            if u.scheme == "udpin":
+                transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _UdpProtocol(self), local_addr=(u.host, u.port)
+                )
+            else:
+                transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _UdpProtocol(self), remote_addr=(u.host, u.port)
+                )
+        except OSError as exc:
+            raise LinkError(f"{u.url}: cannot open UDP socket: {exc}") from exc
+        self._transport = transport
+        if u.scheme == "udpout":
+            self._writer = lambda data, _target: transport.sendto(data)
+        else:
+            self._writer = self._send_udpin
+        self._start_heartbeat()
+
+    @property
+    def local_port(self) -> int:
+        assert self._transport is not None
+        return int(self._transport.get_extra_info("sockname")[1])
+
+    def _learn_peer(self, sysid: int, addr: Any) -> None:
+        if self._peers.get(sysid) != addr:
+            self._peers[sysid] = addr
+            if addr not in self._addrs:
+                self._addrs.append(addr)
+
+    def _send_udpin(self, data: bytes, target: int | None) -> None:
+        assert self._transport is not None
+        addr = self._peers.get(target) if target else None
+        if addr is not None:
+            self._transport.sendto(data, addr)
+        elif self._addrs:
+            for a in self._addrs:
+                self._transport.sendto(data, a)
+        else:
+            self.tx_dropped += 1
+
+    async def _stop(self) -> None:
+        await super()._stop()
+        if self._transport is not None:
+            self._transport.close()
+
+
+class TcpLink(_TaskLink):
+    """tcpout: connect, read chunks, reconnect with back-off if the server goes away."""
+
+    connect_timeout_s = 5.0
+    reconnect_max_s = 5.0
+
+    async def _start(self) -> None:
+        self._stream: asyncio.StreamWriter | None = None
+        self._connected = asyncio.Event()
+        await self._connect()  # the first connection must work: a wrong URL fails loudly
+        self._spawn(self._reader_loop(), "tcp reader")
+        self._start_heartbeat()
+
+    async def _connect(self) -> asyncio.StreamReader:
+        u = self.url
+        try:
+            async with asyncio.timeout(self.connect_timeout_s):
+                reader, writer = await asyncio.open_connection(u.host, u.port)
+        except (OSError, TimeoutError) as exc:
+            raise LinkError(f"{u.url}: cannot connect: {exc or 'timeout'}") from exc
+        self._reader = reader
+        self._stream = writer
+        self._writer = lambda data, _t: writer.write(data)
+        self._connected.set()
+        return reader
+
+    async def _reader_loop(self) -> None:
+        backoff = 0.2
+        while True:
+            try:
+                data = await self._reader.read(65536)
+            except OSError:
+                data = b""
+            if data:
+                backoff = 0.2
+                self._receive(data, wall_time_us(), False)
+                continue
+            log.warning("%s: connection lost, reconnecting", self._name)
+            self._writer = None
+            self._connected.clear()
+            while True:
+                await asyncio.sleep(backoff)
+                try:
+                    await self._connect()
+                    break
+                except LinkError:
+                    backoff = min(backoff * 2, self.reconnect_max_s)
+
+    async def _drain(self) -> None:
+        if self._stream is not None:
+            with contextlib.suppress(OSError):
+                await self._stream.drain()
+
+    async def _stop(self) -> None:
+        await super()._stop()
+        if self._stream is not None:
+            self._stream.close()
+            with contextlib.suppress(OSError):
+                await self._stream.wait_closed()
+
+
+class SerialLink(_TaskLink):
+    """serial: a POSIX tty in raw mode, non-blocking, read with loop.add_reader."""
+
+    async def _start(self) -> None:
+        import termios
+        import tty
+
+        u = self.url
+        baud_const = getattr(termios, f"B{u.baud}", None)
+        if baud_const is None:
+            raise LinkError(f"{u.url}: baud rate {u.baud} is not supported by this system")
+        try:
+            fd = os.open(u.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as exc:
+            raise LinkError(f"{u.url}: cannot open serial port: {exc}") from exc
+        try:
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            attrs[4] = attrs[5] = baud_const
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except termios.error as exc:
+            os.close(fd)
+            raise LinkError(f"{u.url}: not a serial port: {exc}") from exc
+        self._fd = fd
+        loop = asyncio.get_running_loop()
+        loop.add_reader(fd, self._on_readable)
+        self._writer = self._write
+        self._start_heartbeat()
+
+    def _on_readable(self) -> None:
+        try:
+            data = os.read(self._fd, 4096)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            log.warning("%s: read failed: %s", self._name, exc)
+            asyncio.get_running_loop().remove_reader(self._fd)
+            return
+        if data:
+            self._receive(data, wall_time_us(), False)
+
+    def _write(self, data: bytes, _target: int | None) -> None:
+        try:
+            os.write(self._fd, data)
+        except BlockingIOError:
+            self.tx_dropped += 1  # the port's buffer is full: MAVLink tolerates loss
+
+    async def _stop(self) -> None:
+        await super()._stop()
+        if getattr(self, "_fd", None) is not None:
+            asyncio.get_running_loop().remove_reader(self._fd)
+            os.close(self._fd)
+
+
+class TlogLink(_TaskLink):
+    """tlog: replay a .tlog file (8-byte big-endian time_us, then one frame) as fast as
+    consumers take it; `eof` is set at the end of the file. now_us() follows the file."""
+
+    async def _start(self) -> None:
+        try:
+            self._data = await asyncio.to_thread(_read_file, self.url.path)
+        except OSError as exc:
+            raise LinkError(f"{self.url.url}: cannot read tlog: {exc}") from exc
+        self.eof = asyncio.Event()
+        self._spawn(self._replay(), "tlog replay")
+
+    async def _replay(self) -> None:
+        for time_us, frame in iter_tlog(self._data):
+            self.feed(frame, time_us)
+            await asyncio.sleep(0)  # let consumers run: bounded queues, no drops on replay
+        self.eof.set()
+
+    async def wait_eof(self) -> None:
+        await self.eof.wait()
+
+
+def _read_file(path: str) -> bytes:
+    with open(path, "rb") as f:
+        return f.read()
+
+
+def iter_tlog(data: bytes) -> Iterator[tuple[int, bytes]]:
+    """(time_us, frame bytes) records of a .tlog: each frame is preceded by its time stamp.
+
+    A frame's length is read from its header (v1 or v2, signed or not); a record that
+    does not start with a MAVLink magic after its stamp ends the iteration.
+    """
+    pos, n = 0, len(data)
+    while pos + 9 <= n:
+        (time_us,) = TLOG_STAMP.unpack_from(data, pos)
+        p = pos + 8
+        magic = data[p]
+        if magic == 0xFD and p + 3 <= n:
+            size = data[p + 1] + (25 if data[p + 2] & 1 else 12)
+        elif magic == 0xFE and p + 2 <= n:
+            size = data[p + 1] + 8
+        else:
+            log.warning("tlog: no MAVLink frame at byte %d; stopping", p)
+            return
+        yield time_us, data[p : p + size]
+        pos = p + size
+
+
+@contextlib.asynccontextmanager
+async def open_link(
+    url: str | LinkUrl,
+    *,
+    signing_key: bytes | None = None,
+    source_system: int = 255,
+    source_component: int = 190,
+    raw_tap: RawTap | None = None,
+    gcs_heartbeat_hz: float = 1.0,
+) -> AsyncIterator[MavlinkLink]:
+    """Open a link by URL (see droneswarm.mavlink.urls); closes it on exit."""
+    u = parse_url(url) if isinstance(url, str) else url
+    common: dict[str, Any] = {
+        "signing_key": signing_key,
+        "source_system": source_system,
+        "source_component": source_component,
+        "raw_tap": raw_tap,
+    }
+    link: MavlinkLink
+    if u.scheme == "feed":
+        link = MavlinkLink(u, **common)
+    else:
+        cls: type[_TaskLink] = {
+            "udpin": UdpLink,
+            "udpout": UdpLink,
+            "tcpout": TcpLink,
+            "serial": SerialLink,
+            "tlog": TlogLink,
+        }[u.scheme]
+        link = cls(u, gcs_heartbeat_hz=gcs_heartbeat_hz, **common)
+    try:
+        await link._start()
+    except BaseException:
+        await link.aclose()
+        raise
+    try:
+        yield link
+    finally:
+        await link.aclose()

@@ -1,0 +1,105 @@
+"""DroneAdapter against scripted vehicles on loopback UDP: discovery, routing, link health."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+from mav_fake_vehicle import FakeVehicle
+
+from droneswarm.mavlink import modes
+from droneswarm.mavlink.adapter import AdapterConfig, DroneAdapter
+from droneswarm.mavlink.errors import HeartbeatTimeoutError
+from droneswarm.mavlink.events import LinkEvent, ModeEvent, PoseEvent
+from droneswarm.mavlink.transport import open_link
+
+FAST = AdapterConfig(heartbeat_timeout_s=0.5, connect_timeout_s=2.0, health_check_period_s=0.05)
+
+
+async def test_discovers_vehicle_and_streams_typed_events() -> None:
+    async with FakeVehicle([3]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        sysid = await link.wait_heartbeat(timeout_s=2.0)
+        assert sysid == 3 and link.sysids_seen() == {3}
+        async with DroneAdapter(link, 3, config=FAST) as drone:
+            await asyncio.wait_for(drone.streams_ready.wait(), 3.0)
+            assert drone.state.streams_failed == ()
+            async with drone.events(PoseEvent) as poses:
+                ev = await poses.get(timeout_s=2.0)
+            assert isinstance(ev, PoseEvent) and ev.sysid == 3
+            assert ev.position_ned_m.shape == (3,) and ev.position_ned_m[2] == pytest.approx(-10)
+            st = drone.state
+            assert st.mode == "GUIDED" and not st.armed and st.link_up
+            assert st.autopilot == modes.MAV_AUTOPILOT_PX4
+        # the adapter asked for its streams with SET_MESSAGE_INTERVAL
+        intervals = [c for c in fv.vehicles[3].commands_seen if c.command == 511]
+        assert {int(c.param1) for c in intervals} >= {32, 30, 33, 2}
+
+
+async def test_routes_several_sysids_on_one_link() -> None:
+    async with FakeVehicle([1, 2, 5]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        adapters = [DroneAdapter(link, s, config=FAST) for s in (1, 2, 5)]
+        for a in adapters:
+            await a.__aenter__()
+        try:
+            subs = [a.events(PoseEvent) for a in adapters]
+            for a, sub in zip(adapters, subs, strict=True):
+                for _ in range(5):
+                    ev = await sub.get(timeout_s=2.0)
+                    assert ev.sysid == a.sysid
+            assert link.sysids_seen() == {1, 2, 5}
+            assert all(link.stats.per_sysid[s] > 5 for s in (1, 2, 5))
+            # a command to sysid 2 reaches only vehicle 2
+            await adapters[1].arm()
+            assert fv.vehicles[2].armed and not fv.vehicles[1].armed and not fv.vehicles[5].armed
+        finally:
+            for a in adapters:
+                await a.aclose()
+
+
+async def test_no_heartbeat_raises_named_timeout() -> None:
+    async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        cfg = AdapterConfig(connect_timeout_s=0.3)
+        with pytest.raises(HeartbeatTimeoutError, match="sysid 9"):
+            async with DroneAdapter(link, 9, config=cfg):
+                pass
+
+
+async def test_link_lost_and_recovered() -> None:
+    async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        async with DroneAdapter(link, 1, config=FAST) as drone:
+            async with drone.events(LinkEvent, ModeEvent) as sub:
+                fv.vehicles[1].dead = True
+                ev = await _next_of(sub, LinkEvent, 3.0)
+                assert not ev.up and "no heartbeat" in ev.reason
+                assert not drone.state.link_up and drone.state.link_losses == 1
+                fv.vehicles[1].dead = False
+                ev = await _next_of(sub, LinkEvent, 3.0)
+                assert ev.up and drone.state.link_up
+
+
+async def test_mode_and_arm_events_follow_heartbeat() -> None:
+    async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        async with DroneAdapter(link, 1, config=FAST) as drone:
+            async with drone.events(ModeEvent) as sub:
+                await drone.set_mode("AUTO")
+                await drone.arm()
+                st = await drone.wait_for(lambda s: s.mode == "AUTO" and s.armed, timeout_s=2.0)
+                assert st.armed
+                modes_seen = [e.mode async for e in _drain(sub)]
+            assert "AUTO" in modes_seen
+            assert (
+                fv.vehicles[1].custom_mode == modes.encode_mode(modes.MAV_AUTOPILOT_PX4, "AUTO")[1]
+            )
+
+
+async def _next_of(sub, cls, timeout_s):  # type: ignore[no-untyped-def]
+    async with asyncio.timeout(timeout_s):
+        async for ev in sub:
+            if isinstance(ev, cls):
+                return ev
+    raise AssertionError("subscription closed")
+
+
+async def _drain(sub):  # type: ignore[no-untyped-def]
+    while len(sub):
+        yield sub.get_nowait()
