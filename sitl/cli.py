@@ -1,0 +1,84 @@
+"""`droneswarm-sitl`: run a scenario's simulated fleet as its own process until Ctrl-C.
+
+    droneswarm-sitl --scenario sitl/scenarios/default.json --speedup 1 --seed 0
+
+Prints the port layout (one `udpout://` URL per vehicle, what a ground station passes to
+connect) and runs until interrupted. Exit codes: 0 after Ctrl-C / SIGTERM, 2 for a bad
+scenario or argument, 1 if a port cannot be bound.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import signal
+import sys
+
+from sitl.fleet import SimFleet
+from sitl.scenario import ScenarioError, default_scenario_path, load_scenario
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="droneswarm-sitl", description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default=str(default_scenario_path()), help="scenario JSON file")
+    p.add_argument("--speedup", type=float, default=1.0, help="sim time per wall time (inf ok)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every noise source")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--base-port", type=int, default=14540, help="vehicle i listens on P+i")
+    p.add_argument("--signing-key-hex", default=None, help="32-byte MAVLink 2 key, hex")
+    p.add_argument("--camera", choices=("geometric", "render"), default="geometric")
+    return p
+
+
+async def _run(fleet: SimFleet) -> None:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, stop.set)
+    async with fleet:
+        print(
+            f"sitl: scenario {fleet.scenario.name!r}, {len(fleet.sysids)} vehicles, "
+            f"speed-up {fleet.speedup:g}, seed {fleet.seed}"
+        )
+        for (sysid, port), url in zip(fleet.ports.items(), fleet.urls, strict=True):
+            print(f"  vehicle {sysid}: listens on {fleet.host}:{port}   connect: {url}")
+        print("Ctrl-C to stop.", flush=True)
+        await stop.wait()
+    print(f"sitl: stopped at sim time {fleet.sim_time_s:.1f} s")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario)
+        key = bytes.fromhex(args.signing_key_hex) if args.signing_key_hex else None
+        if key is not None and len(key) != 32:
+            raise ScenarioError("--signing-key-hex: expected 32 bytes (64 hex digits)")
+        if args.speedup <= 0:
+            raise ScenarioError("--speedup: must be > 0")
+        fleet = SimFleet(
+            scenario,
+            speedup=args.speedup,
+            seed=args.seed,
+            host=args.host,
+            base_port=args.base_port,
+            signing_key=key,
+            camera_mode=args.camera,
+        )
+    except (ScenarioError, ValueError) as exc:
+        print(f"droneswarm-sitl: {exc}", file=sys.stderr)
+        return 2
+    try:
+        asyncio.run(_run(fleet))
+    except OSError as exc:
+        print(f"droneswarm-sitl: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
