@@ -225,8 +225,9 @@ def _geofence(plan: MissionPlan, legs: list[Leg], fence: np.ndarray) -> list[Vio
                 Violation(s, i, "geofence", f"drone {s} item {i}: outside geofence by {d:.1f} m")
             )
     for leg in legs:
-        if leg.item_index in flagged:
-            continue
+        ends_inside = contains(fence, np.array([leg.start_m[:2], leg.end_m[:2]]))
+        if leg.item_index in flagged or not ends_inside.all():
+            continue  # a leg from or to a point outside is already reported by that point
         if segment_crosses_polygon(fence, leg.start_m[:2], leg.end_m[:2]):
             flagged.add(leg.item_index)
             out.append(
