@@ -1,0 +1,77 @@
+"""MappingConfig: every threshold of local mapping, alignment, PCM and the merge, in one place.
+
+Defaults suit the GPS-denied drone case (NED metres, gravity-aligned local frames whose yaw
+and origin are unknown). The pose-graph benchmark overrides a few of them per dataset.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from droneswarm.errors import ConfigError
+
+ROBUST_KERNELS = ("none", "dcs")
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    """Typed, flat configuration of droneswarm.mapping (units in the names)."""
+
+    # -- keyframe selection (LocalMap) --
+    keyframe_distance_m: float = 2.0
+    keyframe_angle_rad: float = 0.35
+    keyframe_interval_us: int = 5_000_000
+    # -- odometry edge noise when the caller gives none: sigma grows with distance --
+    odom_sigma_m_per_m: float = 0.02
+    odom_sigma_rad_per_m: float = 0.002
+    odom_min_sigma_m: float = 0.01
+    odom_min_sigma_rad: float = 0.002
+    tilt_sigma_rad: float = 0.01  # roll / pitch of odometry edges (gravity is observed)
+    # -- frames --
+    gravity_aligned: bool = True  # local frames differ by yaw + shift only (4 DOF)
+    anchor_sigma_m: float = 1e-4  # prior on the reference drone's first keyframe
+    anchor_sigma_rad: float = 1e-5
+    # -- PCM-style pairwise consistency and consensus alignment --
+    pcm_gate_m: float = 1.0  # metric gate between two constraints at zero separation
+    pcm_gate_rad: float = 0.1
+    pcm_drift_per_m: float = 0.05  # the gate grows with the constraints' separation
+    pcm_drift_rad_per_m: float = 0.005
+    min_alignment_support: int = 3  # consistent constraints needed to align two frames
+    # -- robust back end --
+    robust_kernel: str = "none"  # "none" or "dcs" on inter-robot factors (see README)
+    dcs_phi: float = 10.0
+    chi2_quantile: float = 0.9999  # verification gate per inter-robot constraint
+    verify_rounds: int = 4
+    trust_intra_closures: bool = True  # a drone's own loop closures are known inliers
+    refine_local: bool = True  # optimize each drone's own graph before aligning frames
+    # -- optimizers --
+    lm_max_iterations: int = 100
+    lm_relative_error_tol: float = 1e-7
+    isam_relinearize_threshold: float = 0.01
+    isam_extra_updates: int = 3
+    compute_marginals: bool = True
+
+    def __post_init__(self) -> None:
+        positive = (
+            "keyframe_distance_m", "keyframe_angle_rad", "keyframe_interval_us",
+            "odom_min_sigma_m", "odom_min_sigma_rad", "tilt_sigma_rad", "anchor_sigma_m",
+            "anchor_sigma_rad", "pcm_gate_m", "pcm_gate_rad", "dcs_phi",
+            "lm_max_iterations", "lm_relative_error_tol", "isam_relinearize_threshold",
+        )
+        for name in positive:
+            if not float(getattr(self, name)) > 0.0:
+                raise ConfigError(f"MappingConfig.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("odom_sigma_m_per_m", "odom_sigma_rad_per_m", "pcm_drift_per_m",
+                     "pcm_drift_rad_per_m"):
+            if not float(getattr(self, name)) >= 0.0:
+                raise ConfigError(f"MappingConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.robust_kernel not in ROBUST_KERNELS:
+            raise ConfigError(
+                f"MappingConfig.robust_kernel must be one of {ROBUST_KERNELS}, "
+                f"got {self.robust_kernel!r}"
+            )
+        if not 0.5 < self.chi2_quantile < 1.0:
+            raise ConfigError(f"MappingConfig.chi2_quantile must be in (0.5, 1), "
+                              f"got {self.chi2_quantile}")
+        if self.min_alignment_support < 1 or self.verify_rounds < 1:
+            raise ConfigError("MappingConfig.min_alignment_support and verify_rounds must be >= 1")

@@ -1,0 +1,81 @@
+"""PCM-style pairwise consistency of inter-robot constraints and a maximum consistent set.
+
+Two constraints between the same pair of frames (r, s) are pairwise consistent when they
+agree on the transform r_from_s up to what the local maps' drift allows: the gate is
+`pcm_gate_m + pcm_drift_per_m * separation` (and likewise in rotation), where separation
+is how far apart the two constraints are. Each constraint is a correspondence
+(p in s's frame -> q in r's frame), oriented when it is a relative-pose closure (it then
+carries its own full hypothesis H = r_from_s), unoriented for a shared tag (rigid motions
+preserve distances, and heights when the frames are gravity-aligned).
+
+The maximum clique of the consistency graph (Mangelson et al., PCM, ICRA 2018) is
+approximated greedily in degree order from a few seeds, deterministically.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from droneswarm.mapping.config import MappingConfig
+from droneswarm.mapping.geometry import rotation_angle
+
+_CHUNK = 256
+
+
+def consistency_matrix(p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray, oriented: np.ndarray,
+                       config: MappingConfig) -> np.ndarray:
+    """(n, n) bool pairwise consistency. p_m, q_m (n, 3); h (n, 4, 4); oriented (n,) bool."""
+    n = len(p_m)
+    adj = np.zeros((n, n), dtype=bool)
+    r = h[:, :3, :3]
+    t = h[:, :3, 3]
+    for i0 in range(0, n, _CHUNK):
+        i1 = min(n, i0 + _CHUNK)
+        dp = p_m[i0:i1, None, :] - p_m[None, :, :]  # (c, n, 3)
+        dq = q_m[i0:i1, None, :] - q_m[None, :, :]
+        lp, lq = np.linalg.norm(dp, axis=2), np.linalg.norm(dq, axis=2)
+        sep = np.maximum(lp, lq)
+        gate = config.pcm_gate_m + config.pcm_drift_per_m * sep
+        ok = np.abs(lp - lq) < gate
+        if config.gravity_aligned:
+            ok &= np.abs(dp[..., 2] - dq[..., 2]) < gate
+        # oriented row i predicts every q_j from p_j
+        pred = np.einsum("cab,nb->cna", r[i0:i1], p_m) + t[i0:i1, None, :]
+        err_row = np.linalg.norm(pred - q_m[None, :, :], axis=2)
+        ok &= ~oriented[i0:i1, None] | (err_row < gate)
+        # oriented column j predicts q_i from p_i
+        pred_c = np.einsum("nab,cb->cna", r, p_m[i0:i1]) + t[None, :, :]
+        err_col = np.linalg.norm(pred_c - q_m[i0:i1, None, :], axis=2)
+        ok &= ~oriented[None, :] | (err_col < gate)
+        both = oriented[i0:i1, None] & oriented[None, :]
+        if np.any(both):
+            rel = np.einsum("cba,nbd->cnad", r[i0:i1], r)  # R_i^T R_j
+            ang = rotation_angle(rel)
+            gate_rad = config.pcm_gate_rad + config.pcm_drift_rad_per_m * sep
+            ok &= ~both | (ang < gate_rad)
+        adj[i0:i1] = ok
+    adj &= adj.T
+    np.fill_diagonal(adj, True)
+    return adj
+
+
+def max_clique(adj: np.ndarray, n_seeds: int = 8) -> np.ndarray:
+    """Indices (sorted) of a large clique of adj (n, n) bool: greedy in degree order."""
+    n = len(adj)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    degree = adj.sum(axis=1)
+    order = np.argsort(-degree, kind="stable")
+    best: list[int] = []
+    for seed in order[:n_seeds]:
+        if degree[seed] <= len(best):
+            break
+        clique = [int(seed)]
+        mask = adj[seed].copy()
+        for v in order:
+            if v != seed and mask[v]:
+                clique.append(int(v))
+                mask &= adj[v]
+        if len(clique) > len(best):
+            best = clique
+    return np.array(sorted(best), dtype=np.int64)

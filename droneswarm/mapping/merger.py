@@ -1,0 +1,236 @@
+"""MapMerger: all drones' submaps -> one robust GTSAM pose graph -> MergeResult.
+
+add_submap applies full submaps and deltas exactly once (droneswarm.mapping.store).
+optimize():
+1. builds a MergeProblem (local refinement, inter-robot constraints, robust alignment);
+2. solves the graph of known inliers (odometry, own closures, priors) plus the consensus
+   set, batch LM or incremental ISAM2;
+3. re-tests every provisional constraint (chi2 gate) at that estimate and re-solves with
+   the passing set until it stops changing (at most verify_rounds), so the answer is the
+   least-squares optimum over the constraints that agree with it;
+4. reads out poses, frames, landmarks and marginal covariances.
+Robust choice (measured by bench/posegraph.py, see the README): PCM consensus + chi2
+verification with Gaussian factors; robust_kernel="dcs" additionally down-weights the
+provisional factors during the verification rounds.
+A failed or non-converging solve returns the last good estimate with converged = False.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Callable
+
+import gtsam
+import numpy as np
+
+from droneswarm.mapping import factors as F
+from droneswarm.mapping.config import MappingConfig
+from droneswarm.mapping.errors import MappingError
+from droneswarm.mapping.geometry import from_gtsam, inverse, project_yaw
+from droneswarm.mapping.problem import Cid, FramePrior, MergeProblem, refine_local
+from droneswarm.mapping.results import ConstraintReport, MergeResult
+from droneswarm.mapping.solver import IsamSession, SolveOutcome, solve_lm
+from droneswarm.mapping.store import DroneStore
+from droneswarm.mapping.submap import Submap
+
+
+class MapMerger:
+    """Merges drones' submaps into one map (see the module docstring)."""
+
+    def __init__(self, config: MappingConfig | None = None) -> None:
+        self.config = config or MappingConfig()
+        self._store = DroneStore()
+        self._priors: dict[int, FramePrior] = {}
+        self._local_cache: dict[int, tuple[int, np.ndarray]] = {}
+        self._isam: IsamSession | None = None
+        self._isam_state: tuple | None = None
+        self._last_good: MergeResult | None = None
+
+    # -- inputs --
+    def add_submap(self, s: Submap | bytes) -> bool:
+        """Apply a full submap or a delta (or its bytes); False for a duplicate.
+
+        Raises MappingError (naming the item) for invalid bytes / items or a broken
+        version sequence; the merger's state is then unchanged.
+        """
+        sub = Submap.from_bytes(s) if isinstance(s, bytes | bytearray | memoryview) else s
+        if not isinstance(sub, Submap):
+            raise MappingError(f"add_submap needs a Submap or bytes, got {type(s).__name__}")
+        return self._store.apply(sub)
+
+    def set_frame_prior(self, drone_id: int, world_from_local: np.ndarray, sigma_m: float,
+                        sigma_rad: float) -> None:
+        """A drone whose frame GPS gives: world_from_local (4, 4), sigmas > 0."""
+        t = np.asarray(world_from_local, dtype=float)
+        if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+            raise MappingError(f"frame prior of drone {drone_id}: need a finite (4, 4) matrix")
+        if not (sigma_m > 0 and sigma_rad > 0):
+            raise MappingError(f"frame prior of drone {drone_id}: sigmas must be > 0")
+        r = t[:3, :3]
+        if not np.allclose(r.T @ r, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
+            raise MappingError(f"frame prior of drone {drone_id}: rotation is not orthonormal")
+        self._priors[int(drone_id)] = FramePrior(t, float(sigma_m), float(sigma_rad))
+
+    @property
+    def versions(self) -> dict[int, int]:
+        """drone id -> the submap version held."""
+        return {d: v.version for d, v in sorted(self._store.drones.items())}
+
+    def received_nbytes(self, drone_id: int) -> int:
+        return self._store.drones[drone_id].received_nbytes
+
+    # -- the problem --
+    def _local(self, d: int) -> np.ndarray:
+        dd = self._store.drones[d]
+        cached = self._local_cache.get(d)
+        if cached is not None and cached[0] == dd.version:
+            return cached[1]
+        poses = (refine_local(dd, self.config)
+                 if self.config.refine_local and dd.has_intra_closures() else dd.kf_poses)
+        self._local_cache[d] = (dd.version, poses)
+        return poses
+
+    def problem(self) -> MergeProblem:
+        """The aligned MergeProblem of what is held now (benchmarks build baselines on it)."""
+        drones = {d: v for d, v in self._store.drones.items() if v.n_kf}
+        local = {d: self._local(d) for d in drones}
+        p = MergeProblem(drones, local, self._priors, self.config)
+        p.align()
+        return p
+
+    # -- solving --
+    def optimize(self, incremental: bool = True) -> MergeResult:
+        """Align, solve, verify, read out. See the module docstring."""
+        t0 = time.perf_counter()
+        p = self.problem()
+        if not p.ids:
+            return MergeResult(converged=True, message="no submaps yet")
+        state = (tuple(p.ids), tuple(sorted(p.anchored())), tuple(p.known[d] for d in p.ids),
+                 tuple(sorted(self._priors)))
+        use_isam = incremental and self._isam is not None and self._isam_state == state
+        if incremental and not use_isam:
+            self._isam = IsamSession(self.config)
+        self._isam_state = state if incremental else None
+        session = self._isam if incremental else None
+        estimate = None
+        if use_isam and session is not None:
+            estimate = session.isam.calculateEstimate()
+        kernel = "none" if incremental else self.config.robust_kernel
+        accepted = set(p.initial_accepted)
+        outcome: SolveOutcome | None = None
+        chi: dict[Cid, float] = {}
+        rounds = 0
+        for rounds in range(1, self.config.verify_rounds + 1):  # noqa: B007
+            outcome = self._solve(p, accepted, estimate, kernel, session)
+            if outcome.values is None or not outcome.converged:
+                return self._failed(outcome, t0)
+            estimate = outcome.values
+            new, chi = p.verify(estimate)
+            if new == accepted:
+                break
+            accepted = new
+        if kernel != "none":
+            outcome = self._solve(p, accepted, estimate, "none", None)
+            if outcome.values is None or not outcome.converged:
+                return self._failed(outcome, t0)
+            estimate = outcome.values
+            _, chi = p.verify(estimate)
+        assert outcome is not None and estimate is not None
+        result = self._read_out(p, estimate, accepted, chi, session)
+        result.converged = True
+        result.incremental = session is not None
+        result.iterations = outcome.iterations
+        result.final_error = outcome.error
+        result.message = f"{outcome.message}; {rounds} verification round(s)"
+        result.wall_time_s = time.perf_counter() - t0
+        self._last_good = result
+        return result
+
+    def _solve(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values | None,
+               kernel: str, session: IsamSession | None) -> SolveOutcome:
+        wanted = p.factors(accepted, kernel)
+        initial = p.initial_values(accepted, estimate)
+        if session is not None:
+            return session.update(wanted, initial)
+        graph = gtsam.NonlinearFactorGraph()
+        for _, f in wanted:
+            graph.add(f)
+        self._graph = graph
+        return solve_lm(graph, initial, self.config)
+
+    def _failed(self, outcome: SolveOutcome, t0: float) -> MergeResult:
+        self._isam = None  # rebuild next time
+        self._isam_state = None
+        if self._last_good is None:
+            return MergeResult(converged=False, wall_time_s=time.perf_counter() - t0,
+                               message=f"{outcome.message}; no earlier estimate to keep")
+        kept = copy.copy(self._last_good)
+        kept.converged = False
+        kept.message = f"{outcome.message}; kept the last good estimate"
+        kept.wall_time_s = time.perf_counter() - t0
+        return kept
+
+    # -- outputs --
+    def _read_out(self, p: MergeProblem, values: gtsam.Values, accepted: set[Cid],
+                  chi: dict[Cid, float], session: IsamSession | None) -> MergeResult:
+        r = MergeResult()
+        for d in p.ids:
+            dd = p.data[d]
+            poses = np.array([from_gtsam(values.atPose2(F.pose_key(d, k)) if p.dim == 2
+                                         else values.atPose3(F.pose_key(d, k)))
+                              for k in range(dd.n_kf)])
+            r.keyframe_poses_world[d] = poses
+            r.keyframe_times_us[d] = dd.kf_times_us.copy()
+            w = poses[-1] @ inverse(dd.kf_poses[-1])
+            r.world_from_local[d] = project_yaw(w) if self.config.gravity_aligned else w
+            r.frame_known[d] = bool(p.known[d])
+        for t in sorted(p.tag_drones):
+            if values.exists(F.tag_key(t)):
+                r.landmarks_world[t] = np.asarray(values.atPoint3(F.tag_key(t)), dtype=float)
+        if self.config.compute_marginals:
+            self._marginals(p, values, r, session)
+        r.constraints = self._reports(p, accepted, chi)
+        r.rejected_closures_per_drone = {d: 0 for d in p.ids}
+        for c in r.constraints:
+            if c.status == "rejected":
+                r.rejected_closures_per_drone[c.drone_id] += 1
+        return r
+
+    def _marginals(self, p: MergeProblem, values: gtsam.Values, r: MergeResult,
+                   session: IsamSession | None) -> None:
+        try:
+            cov: Callable[[int], np.ndarray] = (
+                session.isam.marginalCovariance if session is not None
+                else gtsam.Marginals(self._graph, values).marginalCovariance)
+            for t in r.landmarks_world:
+                r.landmark_cov[t] = np.asarray(cov(F.tag_key(t)))
+            for d in p.ids:
+                r.latest_pose_cov[d] = np.asarray(cov(F.pose_key(d, p.data[d].n_kf - 1)))
+        except RuntimeError as e:
+            r.message += f" (marginals unavailable: {str(e).strip()[:120]})"
+
+    def _reports(self, p: MergeProblem, accepted: set[Cid],
+                 chi: dict[Cid, float]) -> list[ConstraintReport]:
+        out = []
+        g_pose, g_tag = p.gate(p.dof), p.gate(3)
+        for cl in p.closures:
+            ok = cl.cid in accepted
+            reason = "" if ok else (
+                "frame not aligned" if not (p.known[cl.drone] and p.known[cl.other])
+                else f"chi2 {chi.get(cl.cid, float('nan')):.3g} > gate {g_pose:.3g}")
+            out.append(ConstraintReport("closure", cl.drone, cl.edge, cl.other,
+                                        "accepted" if ok else "rejected", reason,
+                                        float(chi.get(cl.cid, float("nan")))))
+        for cl in p.pending:
+            out.append(ConstraintReport("closure", cl.drone, cl.edge, cl.other, "pending",
+                                        f"keyframe {cl.to_kf} of drone {cl.other} not received"))
+        for cid in p.tag_groups:
+            _, d, t = cid
+            ok = cid in accepted
+            reason = "" if ok else (
+                "frame not aligned" if not p.known[d]
+                else f"chi2 {chi.get(cid, float('nan')):.3g} > gate {g_tag:.3g}")
+            out.append(ConstraintReport("landmark", d, t, -1, "accepted" if ok else "rejected",
+                                        reason, float(chi.get(cid, float("nan")))))
+        return out
