@@ -18,7 +18,12 @@ from droneswarm.perception.geometry import (
     quat_wxyz_to_matrix,
     yaw_matrix,
 )
-from droneswarm.perception.noise import DEFAULT_PIXEL_STD_PX, position_cov_m2, position_std_m
+from droneswarm.perception.noise import (
+    DEFAULT_PIXEL_STD_PX,
+    position_cov_m2,
+    position_std_m,
+    rendered_corner_std_px,
+)
 from droneswarm.perception.pipeline import (
     BodyDetection,
     camera_to_body,
@@ -49,5 +54,6 @@ __all__ = [
     "position_std_m",
     "quat_wxyz_to_matrix",
     "render_view",
+    "rendered_corner_std_px",
     "yaw_matrix",
 ]

@@ -4,9 +4,13 @@ The same code runs on sitl's rendered images and on a real companion computer's 
 frames. Steps:
 1. ArucoDetector finds marker quads and decodes their ids, with sub-pixel corner
    refinement (CORNER_REFINE_SUBPIX; its window shrinks with the marker's cell size).
-2. solvePnP with SOLVEPNP_IPPE_SQUARE (the planar-square solver) gives the tag pose in
-   the camera frame from the four corners, with the camera's distortion.
-3. A detection whose corner reprojection error (RMS) exceeds
+2. edges.refine_corners moves those corners onto the four fitted outer edges (cornerSubPix
+   alone leaves them 0.15-0.5 px inside the square: a range bias of up to 5 %). A tag
+   whose edges cannot be refined (smaller than ~10 px, blurred away, cut by the image
+   border) is dropped rather than reported with a biased pose.
+3. solvePnP with SOLVEPNP_IPPE_SQUARE (the planar-square solver) gives the tag pose in
+   the camera frame from the four refined, undistorted corners.
+4. A detection whose corner reprojection error (RMS) exceeds
    `max_reprojection_error_px`, or whose tag centre is not in front of the lens, is
    dropped: a quad that does not fit a square tag is not reported with a wrong pose.
 
@@ -24,6 +28,7 @@ import numpy as np
 
 from droneswarm.perception._checks import finite_float, positive_float
 from droneswarm.perception.camera import PinholeCamera
+from droneswarm.perception.edges import distort_pixels, refine_corners
 from droneswarm.perception.errors import PerceptionError
 
 DICT_APRILTAG_36h11: int = cv2.aruco.DICT_APRILTAG_36h11
@@ -67,6 +72,10 @@ def _detector(dictionary: int) -> cv2.aruco.ArucoDetector:
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     params.cornerRefinementMaxIterations = 50
     params.cornerRefinementMinAccuracy = 0.01
+    # Sample each bit cell more densely, and ignore more of its blurred margin: this
+    # decodes small (14-20 px) tags noticeably more often than the defaults (4, 0.13).
+    params.perspectiveRemovePixelPerCell = 8
+    params.perspectiveRemoveIgnoredMarginPerCell = 0.2
     return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(dictionary), params)
 
 
@@ -118,23 +127,49 @@ def detect_tags(
     if ids is None:
         return []
     object_points = tag_object_points(size_m)
-    k, dist = camera.matrix, camera.dist_array
     out: list[TagDetection] = []
     for corners, tag_id in zip(corners_list, ids.ravel(), strict=True):
-        corners_px = np.asarray(corners, dtype=np.float64).reshape(4, 2)
-        ok, rvec, tvec = cv2.solvePnP(
-            object_points, corners_px, k, dist, flags=cv2.SOLVEPNP_IPPE_SQUARE
+        detection = _pose(
+            gray,
+            np.asarray(corners, dtype=np.float64).reshape(4, 2),
+            camera,
+            object_points,
+            int(tag_id),
+            max_err,
         )
-        if not ok:
-            continue
-        position = np.asarray(tvec, dtype=np.float64).reshape(3)
-        if not np.all(np.isfinite(position)) or position[2] <= 0.0:
-            continue
-        reproj, _ = cv2.projectPoints(object_points, rvec, tvec, k, dist)
-        err = float(np.sqrt(np.mean(np.sum((reproj.reshape(4, 2) - corners_px) ** 2, axis=1))))
-        if err > max_err:
-            continue
-        rotation, _ = cv2.Rodrigues(rvec)
-        out.append(TagDetection(int(tag_id), corners_px, position, rotation, err))
+        if detection is not None:
+            out.append(detection)
     out.sort(key=lambda d: (d.tag_id, float(d.corners_px[:, 0].mean())))
     return out
+
+
+def _pose(
+    gray: np.ndarray,
+    corners_px: np.ndarray,
+    camera: PinholeCamera,
+    object_points: np.ndarray,
+    tag_id: int,
+    max_err: float,
+) -> TagDetection | None:
+    """Refine the corners (edges.py), solve the pose, check it; None if it does not fit."""
+    k = camera.matrix
+    dist = camera.dist_array if camera.is_distorted else None
+    refined = refine_corners(gray, corners_px, k, dist)
+    if refined is None:
+        return None  # aruco's own corners are biased inwards (edges.py): no pose from them
+    image_points, pnp_dist = refined, np.zeros(5)  # refined corners are undistorted
+    corners_px = refined if dist is None else distort_pixels(refined, k, dist)
+    ok, rvec, tvec = cv2.solvePnP(
+        object_points, image_points, k, pnp_dist, flags=cv2.SOLVEPNP_IPPE_SQUARE
+    )
+    if not ok:
+        return None
+    position = np.asarray(tvec, dtype=np.float64).reshape(3)
+    if not np.all(np.isfinite(position)) or position[2] <= 0.0:
+        return None
+    reproj, _ = cv2.projectPoints(object_points, rvec, tvec, k, pnp_dist)
+    err = float(np.sqrt(np.mean(np.sum((reproj.reshape(4, 2) - image_points) ** 2, axis=1))))
+    if err > max_err:
+        return None
+    rotation, _ = cv2.Rodrigues(rvec)
+    return TagDetection(tag_id, corners_px, position, rotation, err)
