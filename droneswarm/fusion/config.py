@@ -1,0 +1,68 @@
+"""FusionConfig: every tunable of droneswarm.fusion in one flat, frozen dataclass.
+
+Flat and made of plain types so the supervisor can override a field by name
+(`--set fusion.gate_confidence=0.99`) and save the effective config next to a run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from droneswarm.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Tunables of the ledger, the gate, trust, conflict reports and the tracker."""
+
+    # Chi-squared gate: probability mass inside the bound for the state's dimension.
+    gate_confidence: float = 0.997
+    # In a landmark with at least gate_batch_min_count contributions, one gating step
+    # also drops every contribution whose distance is >= this fraction of the worst one.
+    gate_batch_fraction: float = 0.5
+    gate_batch_min_count: int = 8
+    gate_max_rounds: int = 4
+    # A source is quarantined once, on some prefix of its seqs (after the last clearance),
+    # at least quarantine_min_count contributions were rejected and the rejected share
+    # reached quarantine_rejection_rate.
+    quarantine_rejection_rate: float = 0.3
+    quarantine_min_count: int = 5
+    # Two clusters are a conflict (not one cluster plus outliers) when the second holds at
+    # least conflict_min_fraction as many contributions as the first, and at least
+    # conflict_min_sources distinct sources (or as many sources as the first).
+    conflict_min_fraction: float = 0.25
+    conflict_min_sources: int = 2
+    # Input checks.
+    max_future_us: int = 5_000_000  # time_us may lead the caller's now_us by this much
+    symmetry_rtol: float = 1e-9  # |A - A^T| <= rtol * max|A|
+    max_condition: float = 1e12  # eigenvalue ratio of a covariance / information matrix
+    # Covariance intersection: "trace" or "det" of the fused covariance is minimised.
+    ci_criterion: str = "trace"
+    # Constant-velocity target tracker (white-acceleration process noise).
+    tracker_accel_std_mps2: float = 1.0
+    tracker_initial_velocity_std_mps: float = 10.0
+
+    def __post_init__(self) -> None:
+        checks: list[tuple[str, bool]] = [
+            ("gate_confidence", 0.0 < self.gate_confidence < 1.0),
+            ("gate_batch_fraction", 0.0 < self.gate_batch_fraction <= 1.0),
+            ("gate_batch_min_count", self.gate_batch_min_count >= 2),
+            ("gate_max_rounds", self.gate_max_rounds >= 1),
+            ("quarantine_rejection_rate", 0.0 < self.quarantine_rejection_rate <= 1.0),
+            ("quarantine_min_count", self.quarantine_min_count >= 1),
+            ("conflict_min_fraction", 0.0 < self.conflict_min_fraction <= 1.0),
+            ("conflict_min_sources", self.conflict_min_sources >= 1),
+            ("max_future_us", self.max_future_us >= 0),
+            ("symmetry_rtol", self.symmetry_rtol >= 0.0),
+            ("max_condition", self.max_condition > 1.0),
+            ("ci_criterion", self.ci_criterion in ("trace", "det")),
+            ("tracker_accel_std_mps2", self.tracker_accel_std_mps2 > 0.0),
+            ("tracker_initial_velocity_std_mps", self.tracker_initial_velocity_std_mps > 0.0),
+        ]
+        for name, ok in checks:
+            if not ok:
+                raise ConfigError(f"fusion.{name}={getattr(self, name)!r} is out of range")
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))

@@ -1,0 +1,309 @@
+"""Contribution: one estimate of one key from one source, and its canonical form.
+
+A contribution is identified by (source, seq) and carries a time stamp, the key it is
+about (("tag", 7), a target id, ...) and an estimate, given either as mean + covariance or
+in information form (Y = P^-1, y = P^-1 x). Construction is cheap and never raises: the
+ledger validates in batches and counts what it rejects. `canonicalize` turns a batch of
+raw inputs into the stored form (packed Y, y), the only form that crosses between
+replicas, so every derived number is a function of the same bits everywhere.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Hashable, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from droneswarm.fusion import symops
+from droneswarm.fusion.config import FusionConfig
+from droneswarm.fusion.errors import InvalidContributionError
+
+Form = Literal["mean_cov", "information"]
+Source = int | str
+ContributionId = tuple[Source, int]
+
+SEQ_LIMIT = 1 << 40
+
+
+def _as_float_array(x: Any) -> np.ndarray | None:
+    try:
+        return np.asarray(x, dtype=float)
+    except (TypeError, ValueError):
+        return None
+
+
+class Contribution:
+    """One source's estimate of one key. Use the from_* constructors.
+
+    mean: (d,), cov: (d, d) in the key's units (m, m^2 for landmarks); or Y: (d, d), y: (d,).
+    correlated=True marks an estimate whose cross-correlation with the others is unknown
+    (it re-uses information already fused); the ledger fuses it by covariance intersection.
+    """
+
+    __slots__ = ("source", "seq", "time_us", "key", "form", "a", "b", "correlated", "pre_error")
+
+    source: Source
+    seq: int
+    time_us: int
+    key: Hashable
+    form: Form
+    a: np.ndarray | None
+    b: np.ndarray | None
+    correlated: bool
+    pre_error: tuple[str, str] | None  # (field, reason) found while building
+
+    def __init__(
+        self, source: Source, seq: int, time_us: int, key: Hashable, form: Form,
+        a: np.ndarray | None, b: np.ndarray | None, correlated: bool = False,
+        pre_error: tuple[str, str] | None = None,
+    ) -> None:
+        object.__setattr__(self, "source", source)
+        object.__setattr__(self, "seq", seq)
+        object.__setattr__(self, "time_us", time_us)
+        object.__setattr__(self, "key", key)
+        object.__setattr__(self, "form", form)
+        object.__setattr__(self, "a", a)
+        object.__setattr__(self, "b", b)
+        object.__setattr__(self, "correlated", correlated)
+        object.__setattr__(self, "pre_error", pre_error)
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError("Contribution is immutable")
+
+    @classmethod
+    def from_mean_cov(
+        cls, source: Source, seq: int, time_us: int, key: Hashable, mean: Any, cov: Any,
+        *, correlated: bool = False,
+    ) -> Contribution:
+        """mean: (d,), cov: (d, d) symmetric positive definite."""
+        return cls(source, seq, time_us, key, "mean_cov", _as_float_array(mean),
+                   _as_float_array(cov), correlated)
+
+    @classmethod
+    def from_mean_std(
+        cls, source: Source, seq: int, time_us: int, key: Hashable, mean: Any, std: Any,
+        *, correlated: bool = False,
+    ) -> Contribution:
+        """mean: (d,), std: scalar or (d,) per-axis standard deviations (> 0)."""
+        m = _as_float_array(mean)
+        s = _as_float_array(std)
+        if m is None or m.ndim != 1:
+            return cls(source, seq, time_us, key, "mean_cov", m, None, correlated)
+        if s is None or s.ndim > 1 or (s.ndim == 1 and s.shape != m.shape):
+            shape = None if s is None else s.shape
+            return cls(source, seq, time_us, key, "mean_cov", m, None, correlated,
+                       ("std", f"must be a scalar or shape {m.shape}, got {shape}"))
+        s = np.broadcast_to(s, m.shape)
+        if not (np.isfinite(s).all() and (s > 0).all()):
+            return cls(source, seq, time_us, key, "mean_cov", m, None, correlated,
+                       ("std", f"must be finite and > 0 on every axis, got {s.tolist()}"))
+        return cls(source, seq, time_us, key, "mean_cov", m, np.diag(s * s), correlated)
+
+    @classmethod
+    def from_information(
+        cls, source: Source, seq: int, time_us: int, key: Hashable, Y: Any, y: Any,
+        *, correlated: bool = False,
+    ) -> Contribution:
+        """Y: (d, d) symmetric positive definite information matrix, y: (d,) = Y x."""
+        return cls(source, seq, time_us, key, "information", _as_float_array(Y),
+                   _as_float_array(y), correlated)
+
+    @property
+    def id(self) -> ContributionId:
+        return (self.source, self.seq)
+
+    @property
+    def dim(self) -> int:
+        arr = self.a if self.form == "mean_cov" else self.b
+        return int(arr.shape[0]) if arr is not None and arr.ndim == 1 else -1
+
+    def canonical(self, config: FusionConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The stored form (Y (d, d), y (d,)). Raises InvalidContributionError."""
+        err = self.problem(config)
+        if err is not None:
+            raise err
+        yp, yv = canonicalize([self], self.dim, config or FusionConfig()).arrays()
+        return symops.unpack(yp)[0], yv[:, 0].copy()
+
+    @property
+    def Y(self) -> np.ndarray:  # noqa: N802 - the textbook's name
+        return self.canonical()[0]
+
+    @property
+    def y(self) -> np.ndarray:
+        return self.canonical()[1]
+
+    @property
+    def mean(self) -> np.ndarray:
+        if self.form == "mean_cov" and self.a is not None:
+            return self.a
+        y_mat, y_vec = self.canonical()
+        return np.asarray(np.linalg.solve(y_mat, y_vec))
+
+    @property
+    def cov(self) -> np.ndarray:
+        if self.form == "mean_cov" and self.b is not None:
+            return self.b
+        return np.asarray(np.linalg.inv(self.canonical()[0]))
+
+    def problem(
+        self, config: FusionConfig | None = None, now_us: int | None = None,
+        dim: int | None = None,
+    ) -> InvalidContributionError | None:
+        """The first thing wrong with this contribution, or None."""
+        err = check_header(self, config or FusionConfig(), now_us, dim)
+        if err is not None:
+            return err
+        bad = canonicalize([self], self.dim, config or FusionConfig()).bad
+        return bad[0][1] if bad else None
+
+    def validate(self, config: FusionConfig | None = None, now_us: int | None = None) -> None:
+        """Raise InvalidContributionError naming the field and the source, if invalid."""
+        err = self.problem(config, now_us)
+        if err is not None:
+            raise err
+
+    def __repr__(self) -> str:
+        return (f"Contribution(source={self.source!r}, seq={self.seq}, time_us={self.time_us}, "
+                f"key={self.key!r}, form={self.form!r}, dim={self.dim})")
+
+
+def _err(c: Contribution, field: str, reason: str) -> InvalidContributionError:
+    return InvalidContributionError(field, reason, c.source, c.seq, c.key)
+
+
+def check_header(
+    c: Contribution, config: FusionConfig, now_us: int | None, dim: int | None,
+) -> InvalidContributionError | None:
+    """Types and ranges of source, seq, time_us, key and the array shapes."""
+    if isinstance(c.source, bool) or not isinstance(c.source, int | str):
+        return _err(c, "source", f"must be an int or a str, got {type(c.source).__name__}")
+    if isinstance(c.seq, bool) or not isinstance(c.seq, int | np.integer) or not (
+        0 <= c.seq < SEQ_LIMIT
+    ):
+        return _err(c, "seq", f"must be an int in [0, 2^40), got {c.seq!r}")
+    if isinstance(c.time_us, bool) or not isinstance(c.time_us, int | np.integer):
+        return _err(c, "time_us", f"must be an int (microseconds), got {c.time_us!r}")
+    if now_us is not None and c.time_us > now_us + config.max_future_us:
+        return _err(c, "time_us", f"is {c.time_us - now_us} us in the future "
+                    f"(limit {config.max_future_us} us)")
+    try:
+        hash(c.key)
+    except TypeError:
+        return _err(c, "key", "must be hashable")
+    if c.pre_error is not None:
+        return _err(c, *c.pre_error)
+    names = ("mean", "cov") if c.form == "mean_cov" else ("y", "Y")
+    vec, mat = (c.a, c.b) if c.form == "mean_cov" else (c.b, c.a)
+    if vec is None:
+        return _err(c, names[0], "is not an array of numbers")
+    if mat is None:
+        return _err(c, names[1], "is not an array of numbers")
+    if vec.ndim != 1 or vec.shape[0] < 1:
+        return _err(c, names[0], f"must have shape (d,), got {vec.shape}")
+    d = vec.shape[0]
+    if mat.shape != (d, d):
+        return _err(c, names[1], f"must have shape ({d}, {d}) to match {names[0]}, "
+                    f"got {mat.shape}")
+    if dim is not None and d != dim:
+        return _err(c, names[0], f"has dimension {d} but key {c.key!r} has dimension {dim}")
+    return None
+
+
+@dataclass
+class Canon:
+    """A canonicalized batch: packed Y (k, n), y (d, n), and the items that failed."""
+
+    yp: np.ndarray
+    yv: np.ndarray
+    ok: np.ndarray
+    bad: list[tuple[int, InvalidContributionError]]
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.yp[:, self.ok], self.yv[:, self.ok]
+
+
+def canonicalize(cs: Sequence[Contribution], d: int, config: FusionConfig) -> Canon:
+    """Validate and convert contributions of one dimension d (headers already checked)."""
+    n = len(cs)
+    forms = np.array([c.form == "mean_cov" for c in cs], dtype=bool)
+    vec = np.empty((n, d))
+    mat = np.empty((n, d, d))
+    for i, c in enumerate(cs):
+        vec[i] = c.a if c.form == "mean_cov" else c.b
+        mat[i] = c.b if c.form == "mean_cov" else c.a
+    return canonicalize_arrays(vec, mat, forms, config, cs)
+
+
+def canonicalize_arrays(
+    vec: np.ndarray, mat: np.ndarray, is_cov: np.ndarray, config: FusionConfig,
+    cs: Sequence[Contribution] | None = None, describe: Any = None,
+) -> Canon:
+    """vec (n, d), mat (n, d, d); is_cov (n,) True where (vec, mat) = (mean, cov).
+
+    Checks, in order: finite values, symmetry, positive diagonal (std), positive
+    definiteness, conditioning. `cs` (or `describe(i) -> (source, seq, key)`) names items.
+    """
+    n, d = vec.shape
+    bad_field: list[str | None] = [None] * n
+    reasons: list[str] = [""] * n
+    ok = np.ones(n, dtype=bool)
+
+    def flag(mask: np.ndarray, field_cov: str, field_info: str, reason: str) -> None:
+        for i in np.flatnonzero(mask & ok):
+            bad_field[i] = field_cov if is_cov[i] else field_info
+            reasons[i] = reason
+        ok[mask] = False
+
+    finite_v = np.isfinite(vec).all(axis=1)
+    flag(~finite_v, "mean", "y", "contains NaN or infinity")
+    finite_m = np.isfinite(mat).all(axis=(1, 2))
+    flag(~finite_m, "cov", "Y", "contains NaN or infinity")
+    mat = np.where(finite_m[:, None, None], mat, 1.0)
+    scale = np.abs(mat).max(axis=(1, 2))
+    asym = np.abs(mat - mat.transpose(0, 2, 1)).max(axis=(1, 2))
+    flag(asym > config.symmetry_rtol * scale, "cov", "Y", "is not symmetric")
+    diag = np.diagonal(mat, axis1=1, axis2=2)
+    flag(np.asarray(~(diag > 0).all(axis=1)), "cov", "Y",
+         "has a zero or negative variance on its diagonal (std <= 0)")
+    packed = symops.pack(mat)
+    inv_p, pd = symops.inv(packed)
+    flag(~pd, "cov", "Y", "is not positive definite")
+    # Conditioning: trace^d / det bounds the eigenvalue ratio from above; confirm with eig.
+    suspect = ok.copy()
+    if d > 1 and suspect.any():
+        tr = diag.sum(axis=1)
+        if d == 3:
+            a00, a01, a02, a11, a12, a22 = packed[:, suspect]
+            det = (a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a02 * a12)
+                   + a02 * (a01 * a12 - a02 * a11))
+        else:
+            det = np.linalg.det(mat[suspect])
+        rough = np.zeros(n)
+        with np.errstate(divide="ignore", over="ignore"):
+            rough[suspect] = tr[suspect] ** d / np.where(det > 0, det, 1e-300)
+        suspect &= rough > config.max_condition
+        if suspect.any():
+            _lo, ratio = symops.min_eig_ratio(packed[:, suspect])
+            ill = np.zeros(n, dtype=bool)
+            ill[np.flatnonzero(suspect)[ratio > config.max_condition]] = True
+            flag(ill, "cov", "Y", f"is ill-conditioned (eigenvalue ratio > "
+                 f"{config.max_condition:g})")
+    yp = np.where(is_cov[None, :], inv_p, packed)
+    y_from_mean = symops.matvec(inv_p, vec.T)
+    yv = np.where(is_cov[None, :], y_from_mean, vec.T)
+    finite_out = np.isfinite(yp).all(axis=0) & np.isfinite(yv).all(axis=0)
+    flag(np.asarray(~finite_out), "cov", "Y", "overflows when converted to information form")
+    bad: list[tuple[int, InvalidContributionError]] = []
+    for i in np.flatnonzero(~ok).tolist():
+        if cs is not None:
+            src, seq, key = cs[i].source, cs[i].seq, cs[i].key
+        elif describe is not None:
+            src, seq, key = describe(i)
+        else:
+            src, seq, key = None, None, None
+        field = bad_field[i] or "cov"
+        bad.append((i, InvalidContributionError(field, reasons[i], src, seq, key)))
+    return Canon(np.ascontiguousarray(yp), np.ascontiguousarray(yv), ok, bad)

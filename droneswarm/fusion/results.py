@@ -1,0 +1,226 @@
+"""Result objects of the ledger: AddResult, Belief, ConflictReport, TrustReport, LedgerStats."""
+
+from __future__ import annotations
+
+from collections.abc import Hashable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from droneswarm.fusion.contribution import ContributionId, Source
+from droneswarm.fusion.errors import InvalidContributionError
+
+AddStatus = Literal["accepted", "duplicate", "invalid"]
+Rule = Literal["information-sum", "covariance-intersection"]
+
+
+@dataclass(frozen=True)
+class AddResult:
+    """What Ledger.add did. "accepted" means stored in the set; gating happens per belief."""
+
+    status: AddStatus
+    id: tuple[object, object]
+    error: InvalidContributionError | None = None
+    replaced: bool = False  # same id, different content: the canonical one was kept
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "accepted"
+
+    @property
+    def reason(self) -> str:
+        return str(self.error) if self.error is not None else self.status
+
+    def raise_for_error(self) -> None:
+        if self.error is not None:
+            raise self.error
+
+
+@dataclass(frozen=True)
+class AddManyResult:
+    accepted: int
+    duplicates: int
+    invalid: int
+    errors: tuple[InvalidContributionError, ...] = ()
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+class _Ids:
+    """Lazy (source, seq) tuples from source codes + seqs, built only when asked for."""
+
+    __slots__ = ("_codes", "_seqs", "_names", "_tuple")
+
+    def __init__(self, codes: np.ndarray, seqs: np.ndarray, names: Sequence[Source]) -> None:
+        self._codes, self._seqs, self._names = codes, seqs, names
+        self._tuple: tuple[ContributionId, ...] | None = None
+
+    def get(self) -> tuple[ContributionId, ...]:
+        if self._tuple is None:
+            names = self._names
+            self._tuple = tuple((names[c], s) for c, s in
+                                zip(self._codes.tolist(), self._seqs.tolist(), strict=True))
+        return self._tuple
+
+    def __len__(self) -> int:
+        return int(self._codes.shape[0])
+
+    def signature(self) -> bytes:
+        return self._codes.tobytes() + self._seqs.tobytes()
+
+
+@dataclass(frozen=True)
+class Cluster:
+    """One group of mutually consistent contributions. mean (d,), cov (d, d)."""
+
+    mean: np.ndarray
+    cov: np.ndarray
+    n: int
+    sources: tuple[Source, ...]
+    ids: tuple[ContributionId, ...]
+
+
+@dataclass(frozen=True)
+class ConflictReport:
+    """Two consistent clusters that disagree: the belief shows clusters[0], not an average.
+
+    distance_d2: squared Mahalanobis distance between the clusters' fusions; bound: the
+    gate's chi-squared bound it exceeds.
+    """
+
+    clusters: tuple[Cluster, Cluster]
+    distance_d2: float
+    bound: float
+
+    def describe(self) -> str:
+        a, b = self.clusters
+        return (f"two clusters disagree (d2={self.distance_d2:.1f} > {self.bound:.1f}): "
+                f"{a.n} contributions from sources {list(a.sources)} at {a.mean.round(3).tolist()}"
+                f" vs {b.n} from {list(b.sources)} at {b.mean.round(3).tolist()}")
+
+
+class Belief:
+    """The fused estimate of one key: a pure function of the set of contributions.
+
+    mean (d,), cov (d, d), Y (d, d), y (d,): read-only arrays. `rule` names the fusion
+    rule; `conflict` is set when two consistent clusters disagree; `quarantined_sources`
+    lists sources whose contributions were excluded. Ids are tuples (source, seq), built
+    on first access. `==` compares the bits of every number and every id.
+    """
+
+    __slots__ = ("key", "dim", "mean", "cov", "Y", "y", "rule", "conflict",
+                 "quarantined_sources", "time_us", "n_accepted", "n_rejected",
+                 "n_conflicting", "n_quarantined", "_ids")
+
+    def __init__(self, key: Hashable, mean: np.ndarray, cov: np.ndarray, Y: np.ndarray,  # noqa: N803
+                 y: np.ndarray, rule: Rule, conflict: ConflictReport | None,
+                 quarantined_sources: tuple[Source, ...], time_us: int,
+                 ids: Mapping[str, _Ids]) -> None:
+        self.key = key
+        self.dim = int(mean.shape[0])
+        self.mean, self.cov, self.Y, self.y = _frozen(mean), _frozen(cov), _frozen(Y), _frozen(y)
+        self.rule: Rule = rule
+        self.conflict = conflict
+        self.quarantined_sources = quarantined_sources
+        self.time_us = time_us
+        self._ids = dict(ids)
+        self.n_accepted = len(self._ids["accepted"])
+        self.n_rejected = len(self._ids["rejected"])
+        self.n_conflicting = len(self._ids["conflicting"])
+        self.n_quarantined = len(self._ids["quarantined"])
+
+    @property
+    def accepted_ids(self) -> tuple[ContributionId, ...]:
+        return self._ids["accepted"].get()
+
+    @property
+    def rejected_ids(self) -> tuple[ContributionId, ...]:
+        """Failed the chi-squared gate (outliers), counted against their source's trust."""
+        return self._ids["rejected"].get()
+
+    @property
+    def conflicting_ids(self) -> tuple[ContributionId, ...]:
+        """In the second cluster of a conflict (not counted against trust)."""
+        return self._ids["conflicting"].get()
+
+    @property
+    def quarantined_ids(self) -> tuple[ContributionId, ...]:
+        return self._ids["quarantined"].get()
+
+    @property
+    def in_conflict(self) -> bool:
+        return self.conflict is not None
+
+    @property
+    def std(self) -> np.ndarray:
+        """(d,) per-axis standard deviations."""
+        return np.sqrt(np.diagonal(self.cov))
+
+    def _signature(self) -> tuple[object, ...]:
+        arrays = b"".join(a.tobytes() for a in (self.mean, self.cov, self.Y, self.y))
+        ids = b"".join(v.signature() for _, v in sorted(self._ids.items()))
+        conflict = None
+        if self.conflict is not None:
+            conflict = (self.conflict.distance_d2,
+                        tuple((c.mean.tobytes(), c.cov.tobytes(), c.ids)
+                              for c in self.conflict.clusters))
+        return (self.key, self.rule, arrays, ids, conflict, self.quarantined_sources,
+                self.time_us)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Belief):
+            return NotImplemented
+        # Source codes are per ledger; compare ids by value when the codes differ.
+        if self._signature() == other._signature():
+            return True
+        return (self._signature()[:3] == other._signature()[:3]
+                and all(self._ids[k].get() == other._ids[k].get() for k in self._ids)
+                and self._signature()[4:] == other._signature()[4:])
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return (f"Belief(key={self.key!r}, mean={self.mean.round(4).tolist()}, "
+                f"std={self.std.round(4).tolist()}, n_accepted={self.n_accepted}, "
+                f"n_rejected={self.n_rejected}, rule={self.rule!r}, "
+                f"conflict={self.in_conflict}, quarantined={list(self.quarantined_sources)})")
+
+
+@dataclass(frozen=True)
+class TrustReport:
+    """Per-source trust, from gating with the source included.
+
+    faulty: quarantined (all its contributions excluded until clear_quarantine).
+    """
+
+    source: Source
+    accepted: int
+    rejected: int
+    conflicting: int
+    invalid: int
+    faulty: bool
+    evidence: str
+    cleared_through: int = -1
+
+    @property
+    def rejection_rate(self) -> float:
+        judged = self.accepted + self.rejected
+        return self.rejected / judged if judged else 0.0
+
+
+@dataclass(frozen=True)
+class LedgerStats:
+    """Local counters (not replicated): what arrived and was not stored, and the gaps."""
+
+    stored: int
+    duplicates: int
+    replaced: int
+    invalid: int
+    invalid_by_field: Mapping[str, int] = field(default_factory=dict)
+    invalid_by_source: Mapping[Source, int] = field(default_factory=dict)
+    gaps: Mapping[Source, int] = field(default_factory=dict)
