@@ -45,6 +45,7 @@ CMD_LOITER_TIME = 19
 CMD_RTL = 20
 CMD_LAND = 21
 CMD_TAKEOFF = 22
+CMD_NAV_DELAY = 93
 CMD_DO_CHANGE_SPEED = 178
 
 RESULT_ACCEPTED = 0
@@ -417,6 +418,16 @@ class Autopilot:
                 self._target_local = None
                 return None
             return self._land_sp()
+        if item.command == CMD_NAV_DELAY:
+            if not self._phase:
+                est = self.est_local()
+                self._target_local = est.copy() if self.in_air else None
+                self._hold_until_us = now_us + int(max(0.0, float(item.param1)) * 1e6)
+                self._phase = "hold"
+            if now_us >= self._hold_until_us:
+                self._reached(self.current_seq)
+                self._advance()
+            return None if self._target_local is None else self._sp(self._target_local)
         # WAYPOINT / LOITER_*: go there, then hold
         if not self._phase:
             self._target_local = self.item_local(item.frame, item.x, item.y, item.z)

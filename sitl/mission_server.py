@@ -26,12 +26,14 @@ MAX_ITEMS = 2000
 GLOBAL_FRAMES = {0, 3, 5, 6, 10, 11}  # GLOBAL(_INT), RELATIVE_ALT(_INT), TERRAIN_ALT(_INT)
 LOCAL_FRAMES = {1, 7}  # LOCAL_NED, LOCAL_OFFSET_NED (x, y in metres * 1e4)
 NAV_COMMANDS = {16, 17, 19, 20, 21, 22}  # WAYPOINT, LOITER_UNLIM, LOITER_TIME, RTL, LAND, TAKEOFF
+NAV_DELAY = 93  # wait param1 seconds where the vehicle is (MAVSDK's loiter_time_s)
 
 
 def command_supported(command: int) -> bool:
     """NAV commands the executor flies; DO_* / camera / gimbal items are accepted as no-ops."""
     return (
         command in NAV_COMMANDS
+        or command == NAV_DELAY
         or 176 <= command <= 252
         or 1000 <= command <= 1100
         or (2000 <= command <= 2600)

@@ -174,6 +174,7 @@ class SimVehicle:
         self.traj_times_us: list[int] = []
         self.traj_positions_m: list[tuple[float, float, float]] = []
         self.detections: list[Detection] = []  # the last camera frame's, for tests
+        self.reached_log: list[int] = []  # every MISSION_ITEM_REACHED seq sent, for tests
         self._record_trajectory()
 
     # --- signing ------------------------------------------------------------------------
@@ -333,6 +334,7 @@ class SimVehicle:
     # --- autopilot events ---------------------------------------------------------------
 
     def _on_item_reached(self, seq: int) -> None:
+        self.reached_log.append(seq)
         self.send(self._m.MAVLink_mission_item_reached_message(seq))
 
     def _on_current_changed(self, seq: int) -> None:
@@ -468,7 +470,7 @@ class SimVehicle:
         ap = self.autopilot
         p1, p2 = msg.param1, msg.param2
         if cmd == 400:  # COMPONENT_ARM_DISARM
-            force = int(p2) == 21196
+            force = _int(p2) == 21196
             return ap.arm(force) if p1 >= 0.5 else ap.disarm(force)
         if cmd == 22:  # NAV_TAKEOFF
             frame, _x, _y, z = self._cmd_position(msg, is_int)
@@ -481,19 +483,19 @@ class SimVehicle:
         if cmd == 20:  # NAV_RETURN_TO_LAUNCH
             return ap.rtl()
         if cmd == 176:  # DO_SET_MODE
-            base = int(p1)
+            base = _int(p1)
             if not base & modes.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return RESULT_UNSUPPORTED
-            custom = modes.px4_custom_mode(int(p2), int(msg.param3))
+            custom = modes.px4_custom_mode(_int(p2), _int(msg.param3))
             name = modes.decode_mode(modes.MAV_AUTOPILOT_PX4, base, custom)
             return ap.set_mode(name)
         if cmd == 300:  # MISSION_START
-            first = int(p1) if p1 > 0 else None
+            first = _int(p1) if p1 > 0 else None
             return ap.mission_start(first)
         if cmd == 224:  # DO_SET_MISSION_CURRENT
-            ok = ap.set_current(int(p1))
+            ok = ap.set_current(_int(p1, -1))
             if ok:
-                self.missions.current_seq = int(p1)
+                self.missions.current_seq = _int(p1)
                 self._send_stream(tm.MISSION_CURRENT)
             return RESULT_ACCEPTED if ok else RESULT_DENIED
         if cmd == 192:  # DO_REPOSITION
@@ -504,10 +506,10 @@ class SimVehicle:
         if cmd == 178:  # DO_CHANGE_SPEED
             return ap.set_speed(p2)
         if cmd == 511:  # SET_MESSAGE_INTERVAL
-            ok = self.streams.set_interval(int(p1), int(p2), self.now_us)
+            ok = self.streams.set_interval(_int(p1, -1), _int(p2), self.now_us)
             return RESULT_ACCEPTED if ok else RESULT_UNSUPPORTED
         if cmd == 512:  # REQUEST_MESSAGE
-            return RESULT_ACCEPTED if self._send_on_request(int(p1)) else RESULT_UNSUPPORTED
+            return RESULT_ACCEPTED if self._send_on_request(_int(p1, -1)) else RESULT_UNSUPPORTED
         if cmd == 520:  # REQUEST_AUTOPILOT_CAPABILITIES
             self._send_on_request(tm.AUTOPILOT_VERSION)
             return RESULT_ACCEPTED
@@ -769,6 +771,11 @@ class SimVehicle:
 
     def msg_extended_sys_state(self) -> Any:
         return self._m.MAVLink_extended_sys_state_message(0, self.autopilot.landed_state)
+
+
+def _int(value: float, default: int = 0) -> int:
+    """A command param as an int; NaN ("unset") and infinities give default."""
+    return int(value) if math.isfinite(value) else default
 
 
 def _wrap(a: float) -> float:
