@@ -27,7 +27,13 @@ from droneswarm.missions.revisit import (
     plan_revisit,
 )
 from droneswarm.missions.rtl import plan_rtl
-from droneswarm.missions.survey import CameraConfig, SurveyConfig, SurveyResult, plan_survey
+from droneswarm.missions.survey import (
+    CameraConfig,
+    SurveyConfig,
+    SurveyResult,
+    plan_survey,
+    replan_lost_region,
+)
 from droneswarm.missions.validate import (
     BatteryModel,
     SafetyRules,
@@ -37,6 +43,7 @@ from droneswarm.missions.validate import (
     check_plans,
     validate_plans,
 )
+from droneswarm.missions.verify import mission_differences
 
 __all__ = [
     "Autopilot",
@@ -61,11 +68,13 @@ __all__ = [
     "Violation",
     "check_plans",
     "information_gain_m2",
+    "mission_differences",
     "plan_intercept",
     "plan_revisit",
     "plan_rtl",
     "plan_survey",
     "positions_m",
+    "replan_lost_region",
     "usable_drones",
     "validate_plans",
 ]

@@ -93,8 +93,14 @@ def plan_survey(
     homes_m: Mapping[int, object],
     origin: GeoOrigin,
     config: SurveyConfig | None = None,
+    *,
+    starts_m: Mapping[int, object] | None = None,
 ) -> SurveyResult:
-    """polygon_m: (N, 2) convex, world NED (north, east); homes_m: sysid -> (3,) launch point."""
+    """polygon_m: (N, 2) convex, world NED (north, east); homes_m: sysid -> (3,) launch point.
+
+    starts_m (sysid -> (3,) NED), for drones already in the air: their plan starts there
+    without a TAKEOFF item, and transit is measured from there.
+    """
     cfg = config or SurveyConfig()
     poly = as_polygon(polygon_m, "survey polygon")
     if not is_convex(poly):
@@ -102,6 +108,7 @@ def plan_survey(
     if not homes_m:
         raise PlanningError("no drones to survey with")
     homes = {s: vector3(h, f"homes_m[{s}]") for s, h in sorted(homes_m.items())}
+    starts = {s: vector3(p, f"starts_m[{s}]") for s, p in (starts_m or {}).items() if s in homes}
     u_hat = _sweep_axis(poly, cfg.sweep_angle_deg)
     v_hat = np.array([-u_hat[1], u_hat[0]])
     spacing = cfg.line_spacing_m()
@@ -115,7 +122,7 @@ def plan_survey(
     best: dict[tuple[int, int], np.ndarray] = {}
     for i, s in enumerate(sysids):
         for j, lines in enumerate(strips):
-            route, cost[i, j] = _best_route(lines, homes[s][:2])
+            route, cost[i, j] = _best_route(lines, starts.get(s, homes[s])[:2], homes[s][:2])
             best[(i, j)] = route
     rows, cols = linear_sum_assignment(cost)
     plans: dict[int, MissionPlan] = {}
@@ -125,15 +132,15 @@ def plan_survey(
         s, home = sysids[i], homes[sysids[i]]
         z = home[2] - cfg.altitude_m(i)
         radius = cfg.acceptance_radius_m
-        items = [
-            MissionItem.takeoff([home[0], home[1], z]),
-            MissionItem.change_speed(cfg.speed_mps),
-        ]
+        items = [] if s in starts else [MissionItem.takeoff([home[0], home[1], z])]
+        items.append(MissionItem.change_speed(cfg.speed_mps))
         items += [
             MissionItem.waypoint([p[0], p[1], z], acceptance_radius_m=radius) for p in best[(i, j)]
         ]
         items += ending_items(cfg.end, home)
-        plans[s] = MissionPlan(sysid=s, items=tuple(items), origin=origin, home_m=home)
+        plans[s] = MissionPlan(
+            sysid=s, items=tuple(items), origin=origin, home_m=home, start_m=starts.get(s)
+        )
         regions[s] = clip_band(poly, v_hat, cuts[j], cuts[j + 1])
         lines_out[s] = strips[j]
     return SurveyResult(plans, regions, lines_out, spacing, cfg.camera.footprint_m(cfg.alt_m))
@@ -185,8 +192,10 @@ def _strip_lines(
     return np.array(lines, dtype=float).reshape(-1, 2, 2)
 
 
-def _best_route(lines: np.ndarray, home_xy: np.ndarray) -> tuple[np.ndarray, float]:
-    """The lawnmower vertices (M, 2) of the 4 orientations with least home transit, and it."""
+def _best_route(
+    lines: np.ndarray, start_xy: np.ndarray, home_xy: np.ndarray
+) -> tuple[np.ndarray, float]:
+    """The lawnmower vertices (M, 2) of the 4 orientations with least transit, and it."""
     if len(lines) == 0:
         raise PlanningError("a survey strip has no sweep lines (polygon too thin?)")
     best: tuple[np.ndarray, float] | None = None
@@ -197,8 +206,31 @@ def _best_route(lines: np.ndarray, home_xy: np.ndarray) -> tuple[np.ndarray, flo
                 forward = (j % 2 == 0) != flip
                 pts += [a, b] if forward else [b, a]
             route = np.array(pts)
-            cost = float(np.linalg.norm(route[0] - home_xy) + np.linalg.norm(route[-1] - home_xy))
+            cost = float(np.linalg.norm(route[0] - start_xy) + np.linalg.norm(route[-1] - home_xy))
             if best is None or cost < best[1]:
                 best = (route, cost)
     assert best is not None  # four candidates were scored
     return best
+
+
+def replan_lost_region(
+    result: SurveyResult,
+    lost_sysid: int,
+    homes_m: Mapping[int, object],
+    origin: GeoOrigin,
+    config: SurveyConfig | None = None,
+    *,
+    starts_m: Mapping[int, object] | None = None,
+) -> SurveyResult:
+    """Split the region of a drone that dropped out among the drones in homes_m.
+
+    The whole region is re-flown (what the lost drone covered before it went is not
+    known for sure). Each remaining drone gets a plan for its share, to fly after its own.
+    """
+    if lost_sysid not in result.regions_m:
+        raise PlanningError(f"drone {lost_sysid} had no survey region")
+    rest = {s: h for s, h in homes_m.items() if s != lost_sysid}
+    if not rest:
+        raise PlanningError(f"no drones left to take over drone {lost_sysid}'s region")
+    starts = {s: p for s, p in (starts_m or {}).items() if s != lost_sysid}
+    return plan_survey(result.regions_m[lost_sysid], rest, origin, config, starts_m=starts)

@@ -11,8 +11,9 @@ from hypothesis import strategies as st
 
 from droneswarm.geo import GeoOrigin
 from droneswarm.mavlink.mission_items import MissionItemInt
-from droneswarm.missions import MissionFormatError, MissionItem, MissionPlan
+from droneswarm.missions import MissionFormatError, MissionItem, MissionPlan, mission_differences
 from droneswarm.missions.formats import (
+    export_plans,
     format_wpl,
     parse_wpl,
     plans_to_geojson,
@@ -185,3 +186,33 @@ def test_bad_wpl_files_name_the_file_and_line(tmp_path, text, match) -> None:
 def test_missing_file_is_a_format_error(tmp_path) -> None:
     with pytest.raises(MissionFormatError, match="cannot read"):
         read_plan(tmp_path / "absent.plan")
+
+
+def test_export_writes_every_drones_files(tmp_path) -> None:
+    plans = {2: _plan(2), 3: _plan(3)}
+    paths = export_plans(tmp_path / "run", plans, "ardupilot")
+    names = sorted(p.name for p in paths)
+    assert names == [
+        "drone_2.plan",
+        "drone_2.waypoints",
+        "drone_3.plan",
+        "drone_3.waypoints",
+        "plans.geojson",
+    ]
+    rows = plans[3].to_mission_items("ardupilot")
+    assert mission_differences(rows, read_wpl(tmp_path / "run" / "drone_3.waypoints")) == []
+    assert mission_differences(rows, read_plan(tmp_path / "run" / "drone_3.plan").items) == []
+
+
+def test_mission_differences_names_item_and_field() -> None:
+    rows = _plan().to_mission_items("px4")
+    changed = list(rows)
+    changed[2] = MissionItemInt(
+        **{
+            **{k: getattr(rows[2], k) for k in MissionItemInt.__slots__},
+            "z": rows[2].z + 1.5,
+            "frame": 3,
+        }
+    )
+    assert mission_differences(rows, changed) == [f"item 2: z {rows[2].z!r} != {rows[2].z + 1.5!r}"]
+    assert mission_differences(rows, rows[:-1]) == ["count: sent 5 items, vehicle has 4"]

@@ -16,6 +16,7 @@ from droneswarm.missions import (
     SafetyRules,
     SurveyConfig,
     plan_survey,
+    replan_lost_region,
     validate_plans,
 )
 from droneswarm.missions.geometry import contains, polygon_area
@@ -139,3 +140,21 @@ def test_sweep_angle_sets_line_direction() -> None:
     d = np.diff(_sweeps(res.plans[1]), axis=1)[:, 0]
     assert np.allclose(d[:, 0], 0.0, atol=1e-9)  # lines run east-west
     assert math.isclose(abs(d[0, 1]), 100.0)
+
+
+def test_lost_drone_region_is_shared_by_the_rest_from_where_they_are() -> None:
+    cfg = SurveyConfig(alt_m=25.0)
+    first = plan_survey(POLYGON, HOMES, ORIGIN, cfg)
+    starts = {1: [100.0, 50.0, -25.0], 2: [120.0, 80.0, -25.0], 3: [50.0, 150.0, -25.0]}
+    again = replan_lost_region(first, 7, HOMES, ORIGIN, cfg, starts_m=starts)
+    assert sorted(again.plans) == [1, 2, 3]
+    lost_area = abs(polygon_area(first.regions_m[7]))
+    assert sum(abs(polygon_area(r)) for r in again.regions_m.values()) == pytest.approx(lost_area)
+    for s, plan in again.plans.items():
+        assert plan.items[0].command is MissionCommand.CHANGE_SPEED  # airborne: no take-off
+        assert np.allclose(plan.start_m, starts[s])
+        assert np.allclose(plan.path_m()[0], starts[s])
+    with pytest.raises(PlanningError, match="no drones left"):
+        replan_lost_region(first, 7, {7: HOMES[7]}, ORIGIN, cfg)
+    with pytest.raises(PlanningError, match="drone 9 had no survey region"):
+        replan_lost_region(first, 9, HOMES, ORIGIN, cfg)

@@ -1,5 +1,6 @@
 """Mission files: QGroundControl .plan, QGC WPL 110 and GeoJSON (write; .plan and WPL read)."""
 
+from droneswarm.missions.formats.export import export_plans
 from droneswarm.missions.formats.geojson import plans_to_geojson, write_geojson
 from droneswarm.missions.formats.qgc_plan import (
     QgcPlan,
@@ -12,6 +13,7 @@ from droneswarm.missions.formats.wpl import format_wpl, parse_wpl, read_wpl, wri
 
 __all__ = [
     "QgcPlan",
+    "export_plans",
     "format_wpl",
     "parse_wpl",
     "plan_to_qgc",
