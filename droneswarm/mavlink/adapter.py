@@ -60,7 +60,7 @@ from droneswarm.mavlink.transport import MavlinkLink, Received
 
 log = logging.getLogger(__name__)
 
-LANDING_TARGET_TYPE_VISION_FIDUCIAL = 3
+LANDING_TARGET_TYPE_VISION_FIDUCIAL = 2
 MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_LOCAL_OFFSET_NED = 7
 MAV_FRAME_BODY_NED = 8

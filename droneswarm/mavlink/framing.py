@@ -114,7 +114,11 @@ class Framer:
                 pos = p + 1
                 continue
             if type(msg) is unknown:
-                if self._valid_frame_inside(buf, p + 1, end):
+                inside = self._valid_frame_inside(buf, p + 1, end)
+                if inside is None and not boundary:
+                    pos = p  # a frame starting inside is not complete yet: decide later
+                    break
+                if inside:
                     self._fail(p, end, "bad_frames", "false frame start")
                     pos = p + 1
                     continue
@@ -138,31 +142,40 @@ class Framer:
             self._note(kind, reason)
         self._bad_until = max(self._bad_until, end)
 
-    def _valid_frame_inside(self, buf: bytearray, lo: int, hi: int) -> bool:
-        """True if a complete, CRC-valid frame of a known message starts in buf[lo:hi]."""
+    def _valid_frame_inside(self, buf: bytearray, lo: int, hi: int) -> bool | None:
+        """True if a complete, CRC-valid frame of a known message starts in buf[lo:hi];
+        None if one might, but the buffer ends before it does."""
         n = len(buf)
+        undecided = False
         for m in _MAGIC.finditer(buf, lo, hi):
             q = m.start()
             if buf[q] == _V2:
-                if q + 10 > n or buf[q + 2] & ~_SIGNED:
+                if q + 10 > n:
+                    undecided = True
+                    continue
+                if buf[q + 2] & ~_SIGNED:
                     continue
                 plen, hdr = buf[q + 1], 10
                 msgid = buf[q + 7] | buf[q + 8] << 8 | buf[q + 9] << 16
                 sig = 13 if buf[q + 2] & _SIGNED else 0
             else:
                 if q + 6 > n:
+                    undecided = True
                     continue
                 plen, hdr, msgid, sig = buf[q + 1], 6, buf[q + 5], 0
             total = plen + hdr + 2 + sig
             cls = self._known.get(msgid)
-            if cls is None or q + total > n:
+            if cls is None:
+                continue
+            if q + total > n:
+                undecided = True
                 continue
             crc_end = q + hdr + plen
             crcbuf = bytearray(buf[q + 1 : crc_end])
             crcbuf.append(cls.crc_extra)
             if self._x25(crcbuf).crc == buf[crc_end] | buf[crc_end + 1] << 8:
                 return True
-        return False
+        return None if undecided else False
 
     def _note(self, kind: str, reason: str) -> None:
         seen = self._logged.get(kind, 0) + 1

@@ -36,6 +36,7 @@ from droneswarm.perception.errors import PerceptionError
 TARGET_OBS_FRAME_LOCAL_NED = 0
 TARGET_OBS_FRAME_BODY_FRD = 1
 TARGET_OBS_FRAME_LOCAL_OFFSET_NED = 2
+_FRAMES = (TARGET_OBS_FRAME_LOCAL_NED, TARGET_OBS_FRAME_BODY_FRD, TARGET_OBS_FRAME_LOCAL_OFFSET_NED)
 
 log = logging.getLogger(__name__)
 
@@ -152,6 +153,9 @@ class ObservationBuilder:
 
     def add_detection(self, det: DetectionEvent) -> None:
         """Convert now if the pose at det.time_us is known, else wait for the next pose."""
+        if det.frame not in _FRAMES:
+            self.rejected.add("bad_frame")
+            return
         last = self._poses.last_us
         if last is None:
             self.rejected.add("no_pose")

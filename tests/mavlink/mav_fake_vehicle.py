@@ -37,6 +37,7 @@ class VehicleSim:
     command_script: dict[int, list[int | None]] = field(default_factory=dict)
     commands_seen: list[Any] = field(default_factory=list)
     use_legacy_request: bool = False
+    mission_reject: int | None = None  # MAV_MISSION_RESULT to answer MISSION_COUNT with
     heartbeats: bool = True
     dead: bool = False
     x_m: float = 0.0
@@ -193,17 +194,17 @@ class FakeVehicle(asyncio.DatagramProtocol):
                 v.armed = m.param1 == 1
             if res is None:
                 return
-            if res == 5:  # IN_PROGRESS then ACCEPTED
-                self.send(v.sysid, D.MAVLink_command_ack_message(m.command, 5, 50, 0, 255, 190))
-                asyncio.get_running_loop().call_later(
-                    0.3,
-                    lambda: self.send(
-                        v.sysid, D.MAVLink_command_ack_message(m.command, 0, 100, 0, 255, 190)
-                    ),
-                )
+            if res == 5:  # IN_PROGRESS at 0 s and 0.15 s, then ACCEPTED at 0.3 s
+                loop = asyncio.get_running_loop()
+                for delay, result, pct in ((0.0, 5, 50), (0.15, 5, 75), (0.3, 0, 100)):
+                    ack = D.MAVLink_command_ack_message(m.command, result, pct, 0, 255, 190)
+                    loop.call_later(delay, self.send, v.sysid, ack)
                 return
             self.send(v.sysid, D.MAVLink_command_ack_message(m.command, res, 0, 0, 255, 190))
         elif t == "MISSION_COUNT":
+            if v.mission_reject is not None:
+                self.send(v.sysid, D.MAVLink_mission_ack_message(255, 190, v.mission_reject, 0))
+                return
             self._upload[v.sysid] = {"count": m.count, "items": {}}
             if m.count == 0:
                 v.mission = []

@@ -11,8 +11,17 @@ def test_target_relative_round_trip() -> None:
     m = load_dialect()
     mav = m.MAVLink(None, srcSystem=3, srcComponent=1)
     msg = m.MAVLink_target_relative_message(
-        123456, 7, m.TARGET_OBS_FRAME_BODY_FRD, 1.5, -2.0, 30.0,
-        [0.1, 0.1, 0.3], 0.05, [1, 0, 0, 0], [1, 0, 0, 0], m.LANDING_TARGET_TYPE_VISION_FIDUCIAL,
+        123456,
+        7,
+        m.TARGET_OBS_FRAME_BODY_FRD,
+        1.5,
+        -2.0,
+        30.0,
+        [0.1, 0.1, 0.3],
+        0.05,
+        [1, 0, 0, 0],
+        [1, 0, 0, 0],
+        m.LANDING_TARGET_TYPE_VISION_FIDUCIAL,
     )
     frame = msg.pack(mav)
     assert len(frame) == 83  # 10 header + 71 payload + 2 CRC (MAVLink 2)

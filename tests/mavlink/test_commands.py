@@ -1,0 +1,102 @@
+"""COMMAND_LONG / COMMAND_ACK: accepted, denied, timeout, retry, in progress; encodings per
+autopilot family."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from mav_fake_vehicle import FakeVehicle
+
+from droneswarm.mavlink import modes
+from droneswarm.mavlink.adapter import AdapterConfig, DroneAdapter
+from droneswarm.mavlink.errors import CommandError, MavlinkError
+from droneswarm.mavlink.results import CommandResult
+from droneswarm.mavlink.transport import open_link
+
+CFG = AdapterConfig(request_streams=False, heartbeat_timeout_s=1.0)
+ARM = 400
+
+
+async def test_accepted_returns_ack() -> None:
+    async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        async with DroneAdapter(link, 1, config=CFG) as drone:
+            ack = await drone.arm()
+            assert ack.result == CommandResult.ACCEPTED and ack.attempts == 1
+            assert fv.vehicles[1].armed
+
+
+async def test_denied_raises_with_result() -> None:
+    async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        fv.vehicles[1].command_script[ARM] = [CommandResult.DENIED]
+        async with DroneAdapter(link, 1, config=CFG) as drone:
+            with pytest.raises(CommandError) as info:
+                await drone.arm()
+            assert info.value.result == CommandResult.DENIED
+            assert info.value.command == ARM
+            assert "DENIED" in str(info.value) and "ARM_DISARM" in str(info.value)
+            assert len(fv.vehicles[1].commands_seen) == 1  # a refusal is not retried
+
+
+async def test_timeout_after_all_retries() -> None:
+    async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        fv.vehicles[1].command_script[ARM] = [None]  # never answers
+        async with DroneAdapter(link, 1, config=CFG) as drone:
+            with pytest.raises(CommandError) as info:
+                await drone.command(ARM, 1, timeout_s=0.1, retries=2)
+            assert info.value.result == CommandResult.TIMEOUT
+            seen = fv.vehicles[1].commands_seen
+            assert [c.confirmation for c in seen] == [0, 1, 2]
+
+
+async def test_retry_succeeds_after_lost_acks() -> None:
+    async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        fv.vehicles[1].command_script[ARM] = [None, None, 0]
+        async with DroneAdapter(link, 1, config=CFG) as drone:
+            ack = await drone.command(ARM, 1, timeout_s=0.1, retries=3)
+            assert ack.attempts == 3
+
+
+async def test_in_progress_extends_the_wait() -> None:
+    async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        fv.vehicles[1].command_script[22] = [CommandResult.IN_PROGRESS]  # final ACK after 0.3 s
+        async with DroneAdapter(link, 1, config=CFG) as drone:
+            ack = await drone.command(22, timeout_s=0.2, retries=0)
+            assert ack.progress == 75 and ack.attempts == 1
+
+
+async def test_set_mode_encoding_per_autopilot() -> None:
+    for ap in (modes.MAV_AUTOPILOT_PX4, modes.MAV_AUTOPILOT_ARDUPILOTMEGA):
+        async with (
+            FakeVehicle([1], autopilot=ap) as fv,
+            open_link(fv.url, gcs_heartbeat_hz=20) as link,
+            DroneAdapter(link, 1, config=CFG) as drone,
+        ):
+            await drone.set_mode("RTL")
+            assert fv.vehicles[1].custom_mode == modes.encode_mode(ap, "RTL")[1]
+            with pytest.raises(MavlinkError, match="FLIP"):
+                await drone.set_mode("FLIP")
+
+
+async def test_takeoff_altitude_per_autopilot() -> None:
+    async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        async with DroneAdapter(link, 1, config=CFG) as drone:
+            with pytest.raises(MavlinkError, match="home"):
+                await drone.takeoff(10.0)  # PX4 wants AMSL, no home known yet
+            drone._s.home = (47.0, 8.0, 400.0)
+            await drone.takeoff(10.0)
+            assert fv.vehicles[1].commands_seen[-1].param7 == pytest.approx(410.0)
+            with pytest.raises(MavlinkError, match="positive"):
+                await drone.takeoff(math.nan)
+    async with FakeVehicle([1], autopilot=modes.MAV_AUTOPILOT_ARDUPILOTMEGA) as fv:
+        async with open_link(fv.url, gcs_heartbeat_hz=20) as link:
+            async with DroneAdapter(link, 1, config=CFG) as drone:
+                await drone.takeoff(10.0)  # ArduPilot: relative altitude
+                assert fv.vehicles[1].commands_seen[-1].param7 == pytest.approx(10.0)
+
+
+async def test_bad_command_arguments_are_named() -> None:
+    async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        async with DroneAdapter(link, 1, config=CFG) as drone:
+            with pytest.raises(MavlinkError, match="at most 7"):
+                await drone.command(ARM, *range(8))

@@ -1,0 +1,84 @@
+"""MAVLink 2 signing: signed both ways with the right key; unsigned and wrongly signed
+frames are dropped and counted separately."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+from mav_fake_vehicle import D, FakeVehicle
+
+from droneswarm.errors import ConfigError
+from droneswarm.mavlink.adapter import AdapterConfig, DroneAdapter
+from droneswarm.mavlink.errors import HeartbeatTimeoutError
+from droneswarm.mavlink.raw import RawFrame
+from droneswarm.mavlink.signing import key_from_passphrase
+from droneswarm.mavlink.transport import open_link
+
+KEY = key_from_passphrase("droneswarm test key")
+OTHER = key_from_passphrase("someone else")
+CFG = AdapterConfig(request_streams=False, connect_timeout_s=1.0)
+
+
+async def _wait_for(link, cond, timeout_s: float = 2.0) -> None:  # type: ignore[no-untyped-def]
+    """Wait until cond() holds, checked after each datagram the link receives."""
+    done = asyncio.Event()
+    remove = link.on_tick(lambda _now: done.set() if cond() else None)
+    try:
+        async with asyncio.timeout(timeout_s):
+            await done.wait()
+    finally:
+        remove()
+
+
+async def test_signed_link_talks_to_signed_vehicle() -> None:
+    taps: list[RawFrame] = []
+    async with FakeVehicle([1], signing_key=KEY) as fv:
+        async with open_link(
+            fv.url, signing_key=KEY, raw_tap=taps.append, gcs_heartbeat_hz=20
+        ) as link:
+            async with DroneAdapter(link, 1, config=CFG) as drone:
+                await drone.arm()
+                assert fv.vehicles[1].armed
+            assert link.stats.unsigned_dropped == 0 and link.stats.bad_signature_dropped == 0
+    tx = [t for t in taps if t.direction == "tx"]
+    assert tx and all(t.data[0] == 0xFD and t.data[2] & 1 for t in tx)  # signed flag
+    assert all(m._signed for m in fv.received)
+
+
+async def test_unsigned_vehicle_is_dropped_and_counted() -> None:
+    async with (
+        FakeVehicle([1]) as fv,
+        open_link(fv.url, signing_key=KEY, gcs_heartbeat_hz=20) as link,
+    ):
+        with pytest.raises(HeartbeatTimeoutError):
+            async with DroneAdapter(link, 1, config=CFG):
+                pass
+        assert link.stats.unsigned_dropped > 5
+        assert link.stats.bad_signature_dropped == 0 and link.stats.frames == 0
+
+
+async def test_wrong_key_is_dropped_and_counted() -> None:
+    async with FakeVehicle([1], signing_key=OTHER) as fv:
+        async with open_link(fv.url, signing_key=KEY, gcs_heartbeat_hz=20) as link:
+            await _wait_for(link, lambda: link.stats.bad_signature_dropped > 5)
+            assert link.stats.unsigned_dropped == 0 and link.stats.frames == 0
+            assert link.sysids_seen() == set()
+
+
+async def test_replayed_signed_frame_is_dropped() -> None:
+    vmav = D.MAVLink(None, srcSystem=1, srcComponent=1)
+    from droneswarm.mavlink.signing import setup_signing
+
+    setup_signing(vmav, KEY)
+    hb = D.MAVLink_heartbeat_message(2, 12, 1, 0, 4, 3).pack(vmav)
+    async with open_link("feed://signed", signing_key=KEY) as link:
+        link.feed(hb, 1)
+        link.feed(hb, 2)  # same timestamp again: a replay
+        assert link.stats.frames == 1 and link.stats.bad_signature_dropped == 1
+
+
+async def test_key_must_be_32_bytes() -> None:
+    with pytest.raises(ConfigError, match="32 bytes"):
+        async with open_link("feed://k", signing_key=b"short"):
+            pass
