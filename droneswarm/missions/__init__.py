@@ -4,7 +4,7 @@
     result = plan_survey(polygon_m, homes_m, world.origin, SurveyConfig(alt_m=30))
     cleared = check_plans(result.plans, SafetyRules(geofence_ned_m=fence, min_separation_m=5))
     for sysid in cleared.sysids:
-        await adapters[sysid].upload_mission(cleared.items_for(sysid, "px4"))
+        await adapters[sysid].upload_mission(cleared.upload_rows(sysid))
 
 Layers: model (MissionItem, MissionPlan <-> MISSION_ITEM_INT) -> planners (survey,
 revisit, intercept, rtl) -> validate (SafetyRules -> UploadablePlans) -> formats (.plan,
@@ -18,6 +18,7 @@ from droneswarm.missions.errors import (
     PlanningError,
 )
 from droneswarm.missions.fleet import positions_m, usable_drones
+from droneswarm.missions.frames import DroneFrame, to_drone_frame
 from droneswarm.missions.intercept import InterceptConfig, InterceptResult, plan_intercept
 from droneswarm.missions.model import Autopilot, MissionCommand, MissionItem, MissionPlan
 from droneswarm.missions.revisit import (
@@ -49,6 +50,7 @@ __all__ = [
     "Autopilot",
     "BatteryModel",
     "CameraConfig",
+    "DroneFrame",
     "InterceptConfig",
     "InterceptResult",
     "MissionCommand",
@@ -75,6 +77,7 @@ __all__ = [
     "plan_survey",
     "positions_m",
     "replan_lost_region",
+    "to_drone_frame",
     "usable_drones",
     "validate_plans",
 ]

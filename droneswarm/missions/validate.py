@@ -4,6 +4,12 @@
 naming the drone, the item index and the rule ("drone 3 item 7: outside geofence by
 12.4 m"). Only a passing report hands out `UploadablePlans`, the one type the upload
 path should accept, so a plan that failed validation cannot be uploaded by mistake.
+Plans are immutable (frozen dataclasses, read-only arrays), so a cleared plan cannot be
+changed after its check either.
+
+Not modelled: an autopilot's own RTL climb (PX4 RTL_RETURN_ALT, ArduPilot RTL_ALT): RTL
+is checked as level flight home at the last altitude, so keep those parameters within
+max_alt_m; wind, and the time spent accelerating.
 
 Separation (`SafetyRules.separation`):
 - "paths" (default, conservative): the least 3-D distance between any leg of one drone
@@ -29,6 +35,7 @@ import numpy as np
 
 from droneswarm.mavlink.mission_items import MissionItemInt
 from droneswarm.missions.errors import MissionValidationError, PlanningError
+from droneswarm.missions.frames import DroneFrame, to_drone_frame
 from droneswarm.missions.geometry import (
     as_polygon,
     contains,
@@ -124,8 +131,15 @@ class UploadablePlans:
     def sysids(self) -> list[int]:
         return sorted(self.plans)
 
+    def upload_rows(self, sysid: int, frame: DroneFrame | None = None) -> list[MissionItemInt]:
+        """Rows for `DroneAdapter.upload_mission`: no home row (the mission protocol client
+        adds ArduPilot's seq 0 itself). frame: the drone's own frame when it is not the
+        world frame (GPS-denied drones; see droneswarm.missions.frames)."""
+        plan = self.plans[sysid]
+        return (plan if frame is None else to_drone_frame(plan, frame)).to_mission_items("px4")
+
     def items_for(self, sysid: int, autopilot: Autopilot = "px4") -> list[MissionItemInt]:
-        """The MISSION_ITEM_INT rows to upload to drone `sysid`."""
+        """The rows as files hold them: ArduPilot's with its home row at seq 0."""
         return self.plans[sysid].to_mission_items(autopilot)
 
 
