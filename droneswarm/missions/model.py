@@ -225,6 +225,17 @@ class MissionPlan:
         """Length in metres of the flown path from home (see `legs`)."""
         return float(sum(leg.length_m for leg in self.legs()))
 
+    def duration_s(self, default_speed_mps: float = 5.0) -> float:
+        """Estimated flight time: each leg at its CHANGE_SPEED (else default), plus holds."""
+        if not default_speed_mps > 0:
+            raise PlanningError(f"default_speed_mps must be > 0, got {default_speed_mps}")
+        return float(
+            sum(
+                leg.length_m / (leg.speed_mps or default_speed_mps) + leg.hold_s
+                for leg in self.legs()
+            )
+        )
+
     def total_hold_s(self) -> float:
         return float(sum(it.hold_s for it in self.items))
 

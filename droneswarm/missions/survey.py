@@ -8,6 +8,8 @@
 3. Each strip gets evenly spaced lines (never wider apart than the spacing); each line
    spans the strip's extent within its band, so every point of the polygon lies under
    some line's footprint.
+   A line may end outside the polygon, by up to half a spacing times the slope of a
+   slanted edge, so that the footprint reaches the corners: give a geofence that margin.
 4. Drones are assigned to strips minimising transit (home -> first waypoint and last
    waypoint -> home, best of the 4 ways to fly each lawnmower) with
    scipy.optimize.linear_sum_assignment.

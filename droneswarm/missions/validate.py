@@ -116,6 +116,7 @@ class Violation:
 
 
 _TOKEN = object()
+_ON_FENCE_M = 0.01  # a point this close to the fence line counts as on it (inside)
 
 
 class UploadablePlans:
@@ -227,13 +228,15 @@ def _geofence(plan: MissionPlan, legs: list[Leg], fence: np.ndarray) -> list[Vio
     out = []
     s = plan.sysid
     home = plan.home_m[:2]
-    if not contains(fence, home)[0]:
-        d = distance_to_boundary(fence, home)
+    d = distance_to_boundary(fence, home)
+    if not contains(fence, home)[0] and d > _ON_FENCE_M:
         out.append(Violation(s, None, "geofence", f"drone {s} home: outside geofence by {d:.1f} m"))
     flagged: set[int] = set()
     for i, it in enumerate(plan.items):
         if it.position_m is not None and not contains(fence, it.position_m[:2])[0]:
             d = distance_to_boundary(fence, it.position_m[:2])
+            if d <= _ON_FENCE_M:
+                continue
             flagged.add(i)
             out.append(
                 Violation(s, i, "geofence", f"drone {s} item {i}: outside geofence by {d:.1f} m")

@@ -6,10 +6,12 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from droneswarm.geo import GeoOrigin
 from droneswarm.mavlink import mission_items as mi
-from droneswarm.missions import MissionCommand, MissionItem, MissionPlan, PlanningError
+from droneswarm.missions import MissionCommand, MissionItem, MissionPlan, PlanningError, plan_rtl
 from droneswarm.missions.errors import MissionFormatError
 
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
@@ -94,6 +96,8 @@ def test_path_and_length() -> None:
     assert plan.waypoints_m().shape == (3, 3)
     path = plan.path_m()
     assert np.allclose(path[0], HOME) and np.allclose(path[-1], HOME)
+    # climb at the default 5 m/s before CHANGE_SPEED, the rest at 4 m/s, 3 s + 5 s of holds
+    assert plan.duration_s(5.0) == pytest.approx(30 / 5 + (expected - 30) / 4 + 8.0)
     airborne = _plan(start_m=[10.0, -5.0, -32.0])  # already at take-off altitude
     assert airborne.path_length_m() == pytest.approx(expected - 30)
 
@@ -119,3 +123,39 @@ def test_plans_are_immutable() -> None:
         plan.home_m[0] = 1.0
     with pytest.raises(ValueError):
         plan.items[2].position_m[0] = 1.0  # type: ignore[index]
+
+
+def test_plan_rtl_returns_each_drone_to_launch() -> None:
+    homes = {2: [0.0, 0.0, 0.0], 5: [10.0, 10.0, -3.0]}
+    plans = plan_rtl(homes, ORIGIN, starts_m={5: [100.0, 10.0, -33.0]})
+    assert sorted(plans) == [2, 5]
+    assert [it.command for it in plans[5].items] == [MissionCommand.RTL]
+    assert np.allclose(plans[5].path_m()[-1], homes[5])
+    assert plans[5].path_length_m() == pytest.approx(90.0 + 30.0)
+    rows = plans[5].to_mission_items("ardupilot")
+    assert [(r.seq, r.command, r.frame) for r in rows] == [(0, 16, 0), (1, 20, 2)]
+
+
+_coord = st.floats(-5000.0, 5000.0, allow_nan=False)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    home=st.tuples(_coord, _coord, st.floats(-300.0, 300.0)),
+    wps=st.lists(st.tuples(_coord, _coord, st.floats(1.0, 400.0)), min_size=1, max_size=6),
+    hold=st.floats(0.0, 600.0),
+    autopilot=st.sampled_from(["px4", "ardupilot"]),
+)
+def test_any_plan_survives_the_row_round_trip(home, wps, hold, autopilot) -> None:
+    h = np.array(home)
+    items = (
+        MissionItem.takeoff([h[0], h[1], h[2] - 20.0]),
+        *(MissionItem.waypoint([n, e, h[2] - a], hold_s=hold) for n, e, a in wps),
+        MissionItem.land([wps[-1][0], wps[-1][1], h[2]]),
+    )
+    plan = MissionPlan(sysid=9, items=items, origin=ORIGIN, home_m=h)
+    rows = plan.to_mission_items(autopilot)
+    back = MissionPlan.from_mission_items(
+        rows, sysid=9, origin=ORIGIN, home_m=None if autopilot == "ardupilot" else h
+    )
+    assert back.same_as(plan, tol_m=0.02)  # degE7 is ~1.1 cm of latitude

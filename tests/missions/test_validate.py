@@ -178,3 +178,8 @@ def test_every_broken_rule_is_listed() -> None:
 def test_plan_keyed_under_the_wrong_sysid() -> None:
     report = validate_plans({2: GOOD[1]}, SafetyRules())
     assert report.messages() == ["drone 2: plan is for drone 1"]
+
+
+def test_points_on_the_fence_line_count_as_inside() -> None:
+    plans = {1: _plan(1, [0, 50, 0], [(100, 50, 20), (100, 100, 20)])}
+    assert validate_plans(plans, SafetyRules(geofence_ned_m=FENCE)).ok
