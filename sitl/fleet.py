@@ -177,12 +177,18 @@ class SimFleet:
 
     # --- stepping -----------------------------------------------------------------------
 
-    def _step_once(self) -> None:
+    def _step_once(self) -> int:
+        """One physics step of every vehicle; returns the most datagrams one vehicle sent."""
         self._now_us += self.dt_us
         dt_s = self.dt_us / 1e6
         now = self._now_us
+        burst = 0
         for v in self._vehicles.values():
+            ep = v.endpoint
+            before = ep.stats.tx_sent if ep is not None else 0
             v.step(dt_s, now)
+            if ep is not None:
+                burst = max(burst, ep.stats.tx_sent - before)
         self.steps += 1
         if self._waiters:
             keep = []
@@ -193,6 +199,17 @@ class SimFleet:
                 else:
                     keep.append((t, fut))
             self._waiters = keep
+        return burst
+
+    @staticmethod
+    async def _yield(burst: int) -> None:
+        """Let the event loop serve sockets after a step run faster than real time.
+
+        asyncio reads one datagram per socket per loop iteration, so a step that sent k
+        datagrams to a client gets k iterations, or the client's socket would back up.
+        """
+        for _ in range(max(1, burst)):
+            await asyncio.sleep(0)
 
     async def step_until(self, sim_time_s: float, timeout_s: float | None = None) -> None:
         """Return once sim time >= sim_time_s.
@@ -206,8 +223,7 @@ class SimFleet:
             return
         if self._task is None:
             while self._now_us < target_us:
-                self._step_once()
-                await asyncio.sleep(0)
+                await self._yield(self._step_once())
             return
         fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         self._waiters.append((target_us, fut))
@@ -219,9 +235,9 @@ class SimFleet:
         sim0 = self._now_us
         free = math.isinf(self.speedup)
         while True:
-            self._step_once()
+            burst = self._step_once()
             if free:
-                await asyncio.sleep(0)
+                await self._yield(burst)
                 continue
             target = wall0 + (self._now_us - sim0) / 1e6 / self.speedup
             delay = target - loop.time()

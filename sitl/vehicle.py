@@ -216,12 +216,19 @@ class SimVehicle:
         self.endpoint.send(msg.pack(self.mav))
 
     def on_bytes(self, data: bytes) -> None:
+        """One UDP datagram in: parse it whole (a frame never spans datagrams)."""
+        p = self._parser
         try:
-            msgs = self._parser.parse_buffer(data) or []
+            msgs = p.parse_buffer(data) or []
         except Exception:  # pymavlink raises bare errors on some garbage even when robust
+            msgs = []
             self.stats.rx_bad_data += 1
-            self._parser = self._fresh_parser()
-            return
+        if p.buf_len() > 0:  # a truncated frame: drop it, the next datagram starts afresh
+            self.stats.rx_bad_data += 1
+            p.buf = bytearray()
+            p.buf_index = 0
+            p.expected_length = self._m.HEADER_LEN_V1 + 2
+            p.have_prefix_error = False
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 if "signature" in str(getattr(msg, "reason", "")).lower():
@@ -237,16 +244,6 @@ class SimVehicle:
                 self._handle(msg)
             except (ValueError, TypeError, OverflowError, KeyError, IndexError):
                 self.stats.rx_bad_data += 1  # a well-formed frame with absurd fields
-
-    def _fresh_parser(self) -> Any:
-        p = self._m.MAVLink(None)
-        p.robust_parsing = True
-        if self.signing:
-            old = self._parser.signing
-            p.signing.secret_key = old.secret_key
-            p.signing.timestamp = old.timestamp
-            p.signing.allow_unsigned_callback = old.allow_unsigned_callback
-        return p
 
     # --- time ---------------------------------------------------------------------------
 

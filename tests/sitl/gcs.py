@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from collections import deque
 from collections.abc import Callable
 from typing import Any, cast
 
@@ -21,7 +22,8 @@ class RawGcs(asyncio.DatagramProtocol):
             self.mav.signing.secret_key = key
             self.mav.signing.sign_outgoing = True
             self.mav.signing.timestamp = 1
-        self.queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=100_000)
+        self.pending: deque[Any] = deque(maxlen=100_000)  # not yet taken by recv()
+        self._arrived = asyncio.Event()
         self.transport: asyncio.DatagramTransport | None = None
         self.received: list[Any] = []
 
@@ -39,8 +41,8 @@ class RawGcs(asyncio.DatagramProtocol):
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         for msg in self.parser.parse_buffer(data) or []:
             self.received.append(msg)
-            if not self.queue.full():
-                self.queue.put_nowait(msg)
+            self.pending.append(msg)
+        self._arrived.set()
 
     def error_received(self, exc: Exception) -> None:
         pass
@@ -57,21 +59,30 @@ class RawGcs(asyncio.DatagramProtocol):
         self.send(self.m.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
 
     async def recv(
-        self, mtype: str, timeout_s: float = 5.0, where: Callable[[Any], bool] | None = None
+        self,
+        mtype: str | tuple[str, ...],
+        timeout_s: float = 5.0,
+        where: Callable[[Any], bool] | None = None,
     ) -> Any:
-        """The next message of type mtype (matching `where`), or TimeoutError."""
+        """The oldest pending message of type mtype (matching `where`), or TimeoutError.
+
+        Messages that do not match stay pending for later calls.
+        """
+        types = (mtype,) if isinstance(mtype, str) else mtype
 
         async def _get() -> Any:
             while True:
-                msg = await self.queue.get()
-                if msg.get_type() == mtype and (where is None or where(msg)):
-                    return msg
+                for msg in self.pending:
+                    if msg.get_type() in types and (where is None or where(msg)):
+                        self.pending.remove(msg)
+                        return msg
+                self._arrived.clear()
+                await self._arrived.wait()
 
         return await asyncio.wait_for(_get(), timeout_s)
 
     def drain(self) -> None:
-        while not self.queue.empty():
-            self.queue.get_nowait()
+        self.pending.clear()
 
     def close(self) -> None:
         if self.transport is not None:
