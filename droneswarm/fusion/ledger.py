@@ -220,18 +220,24 @@ class Ledger:
     def _ingest(self, cs: list[Contribution], now_us: int | None) -> list[AddResult]:
         results: list[AddResult | None] = [None] * len(cs)
         groups: dict[int, list[int]] = {}
+        # A new key takes the dimension of its first well-formed contribution.
+        dims: dict[Hashable, int] = {}
         for i, c in enumerate(cs):
             if not isinstance(c, Contribution):
                 err = InvalidContributionError("contribution", f"is a {type(c).__name__}")
                 self._count_invalid(err)
                 results[i] = AddResult("invalid", (None, None), err)
                 continue
-            ks = self._keys.get(c.key) if _hashable(c.key) else None
-            err = check_header(c, self.config, now_us, ks.d if ks is not None else None)
+            dim = None
+            if _hashable(c.key):
+                ks = self._keys.get(c.key)
+                dim = ks.d if ks is not None else dims.get(c.key)
+            err = check_header(c, self.config, now_us, dim)
             if err is not None:
                 self._count_invalid(err)
                 results[i] = AddResult("invalid", c.id, err)
                 continue
+            dims.setdefault(c.key, c.dim)
             groups.setdefault(c.dim, []).append(i)
         for d, members in groups.items():
             batch = [cs[i] for i in members]
@@ -422,26 +428,32 @@ class Ledger:
         s_inv, ok_s = symops.inv(p1 + p2)
         dist = symops.quad(s_inv, x1 - x2)
         bound = chi2_bound(cfg.gate_confidence, d)
-        strong = ((n2 >= 1) & (n2 >= cfg.conflict_min_fraction * n1)
-                  & ((s2 >= cfg.conflict_min_sources) | (s2 >= s1))
-                  & ok1 & ok2 & ok_s & (dist > bound))
-        for s in np.flatnonzero(strong).tolist():
+        apart = (n2 >= 1) & ok1 & ok2 & ok_s & (dist > bound)
+        for s in np.flatnonzero(apart).tolist():
             in_seg = rows.seg == s
             a_rows, b_rows = in_seg & active, in_seg & second
+            # Rank clusters: more sources, then more contributions, then the lowest id.
+            rank_a = (-int(s1[s]), -int(n1[s]), int(np.flatnonzero(a_rows)[0]))
+            rank_b = (-int(s2[s]), -int(n2[s]), int(np.flatnonzero(b_rows)[0]))
+            swap = rank_b < rank_a
+            major_n, minor_n = (n2[s], n1[s]) if swap else (n1[s], n2[s])
+            major_s, minor_s = (s2[s], s1[s]) if swap else (s1[s], s2[s])
+            conflict = bool(minor_n >= cfg.conflict_min_fraction * major_n
+                            and (minor_s >= cfg.conflict_min_sources or minor_s >= major_s))
+            minor_rows = a_rows if swap else b_rows
+            major_rows = b_rows if swap else a_rows
+            status[major_rows] = ACCEPTED
+            status[minor_rows] = CONFLICTING if conflict else REJECTED
+            if swap:
+                active[a_rows], active[b_rows] = False, True
+                sums[0][:, s], sums[1][:, s] = sums_b[0][:, s], sums_b[1][:, s]
+                sums[2][s] = sums_b[2][s]
+            if not conflict:
+                continue
             ca = self._cluster(x1[:, s], p1[:, s], idx[a_rows], src[a_rows], d)
             cb = self._cluster(x2[:, s], p2[:, s], idx[b_rows], src[b_rows], d)
-            # Rank clusters: more sources, then more contributions, then the lowest id.
-            first_a = int(np.flatnonzero(a_rows)[0])
-            first_b = int(np.flatnonzero(b_rows)[0])
-            if (-s2[s], -n2[s], first_b) < (-s1[s], -n1[s], first_a):
+            if swap:
                 ca, cb = cb, ca
-                active[a_rows], active[b_rows] = False, True
-                status[a_rows], status[b_rows] = CONFLICTING, ACCEPTED
-                # the winner's fusion becomes the segment's sums
-                sums[0][:, s], sums[1][:, s], sums[2][s] = (sums_b[0][:, s], sums_b[1][:, s],
-                                                            sums_b[2][s])
-            else:
-                status[b_rows] = CONFLICTING
             out[s] = ConflictReport((ca, cb), float(dist[s]), bound)
         return out
 
@@ -604,6 +616,10 @@ class Ledger:
                 evidence = f"{rej} of {acc + rej} gated contributions rejected"
             out[name] = TrustReport(name, acc, rej, con, self._invalid_by_source.get(name, 0),
                                     faulty, evidence, self._cleared.get(name, -1))
+        for name, n_bad in self._invalid_by_source.items():
+            if name not in out and isinstance(name, int | str):
+                out[name] = TrustReport(name, 0, 0, 0, n_bad, False,
+                                        f"{n_bad} invalid contributions, none stored")
         return out
 
     def quarantined_sources(self) -> list[Source]:
