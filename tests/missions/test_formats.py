@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -103,10 +104,7 @@ _row = st.builds(
 @settings(max_examples=60, deadline=None)
 @given(st.lists(_row, min_size=1, max_size=8))
 def test_wpl_round_trip_any_rows(rows) -> None:
-    rows = [
-        MissionItemInt(**{**{k: getattr(r, k) for k in MissionItemInt.__slots__}, "seq": i})
-        for i, r in enumerate(rows)
-    ]
+    rows = [dataclasses.replace(r, seq=i) for i, r in enumerate(rows)]
     _same_rows(rows, parse_wpl(format_wpl(rows)))
 
 
@@ -207,12 +205,6 @@ def test_export_writes_every_drones_files(tmp_path) -> None:
 def test_mission_differences_names_item_and_field() -> None:
     rows = _plan().to_mission_items("px4")
     changed = list(rows)
-    changed[2] = MissionItemInt(
-        **{
-            **{k: getattr(rows[2], k) for k in MissionItemInt.__slots__},
-            "z": rows[2].z + 1.5,
-            "frame": 3,
-        }
-    )
+    changed[2] = dataclasses.replace(rows[2], z=rows[2].z + 1.5, frame=3)  # 3 is 6's twin
     assert mission_differences(rows, changed) == [f"item 2: z {rows[2].z!r} != {rows[2].z + 1.5!r}"]
     assert mission_differences(rows, rows[:-1]) == ["count: sent 5 items, vehicle has 4"]

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from droneswarm.geo import GeoOrigin
 from droneswarm.mavlink.mission_items import MissionItemInt
-from droneswarm.missions import MissionItem, MissionPlan
+from droneswarm.missions import MissionItem, MissionPlan, mission_differences
 from droneswarm.missions.formats import write_plan
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
@@ -16,8 +18,6 @@ from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync  # noqa: E402
 
 MAV_AUTOPILOT_PX4 = 12
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-# MAVSDK keeps the file's non-_INT frame; our rows use the _INT twin for the same meaning.
-SAME_FRAME = {6: 3, 0: 5}  # ours -> MAVSDK's (its inserted ArduPilot home is GLOBAL_INT)
 
 
 def _plan() -> MissionPlan:
@@ -34,30 +34,11 @@ def _plan() -> MissionPlan:
     return MissionPlan(sysid=1, items=items, origin=o, home_m=home)
 
 
-def _same(ours: MissionItemInt, theirs: object) -> bool:
-    t = theirs
-    mapped = MissionItemInt(
-        seq=t.seq,
-        frame=t.frame,
-        command=t.command,
-        autocontinue=t.autocontinue,  # type: ignore[attr-defined]
-        param1=t.param1,
-        param2=t.param2,
-        param3=t.param3,
-        param4=t.param4,  # type: ignore[attr-defined]
-        x=t.x,
-        y=t.y,
-        z=t.z,
-        mission_type=t.mission_type,  # type: ignore[attr-defined]
+def _row(t: object) -> MissionItemInt:
+    """A MAVSDK MissionRaw item as our row type (the same fields, by name)."""
+    return MissionItemInt(
+        **{f.name: getattr(t, f.name) for f in dataclasses.fields(MissionItemInt)}
     )
-    expected = MissionItemInt(
-        **{
-            **{k: getattr(ours, k) for k in MissionItemInt.__slots__},  # type: ignore[attr-defined]
-            "frame": SAME_FRAME.get(ours.frame, ours.frame),
-            "current": 0,
-        }
-    )
-    return expected.same_as(mapped)
 
 
 @pytest.mark.parametrize(
@@ -76,9 +57,8 @@ async def test_mavsdk_imports_our_plan(tmp_path, fake_vehicle, autopilot, mav_au
             assert system is not None, "MAVSDK did not discover the heartbeat vehicle"
             data = await MissionRawAsync(system).import_qgroundcontrol_mission(str(path))
     theirs = data.mission_items
-    assert len(theirs) == len(ours)
-    for a, b in zip(ours, theirs, strict=True):
-        assert _same(a, b), f"item {a.seq}: ours {a} vs MAVSDK {vars(b)}"
+    # Same rows up to frame twins (their 3 / 5 for our 6 / 0) and `current`.
+    assert mission_differences(ours, [_row(t) for t in theirs]) == []
     if autopilot == "ardupilot":
         # MAVSDK puts plannedHomePosition at seq 0 for ArduPilot, exactly where our home row is.
         lat, lon, alt = plan.home_geodetic()

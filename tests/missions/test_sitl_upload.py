@@ -4,6 +4,7 @@ vehicle and downloads back equal to our own rows (MAVSDK's MissionRaw as the cli
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 from collections.abc import Awaitable
 from typing import TypeVar
 
@@ -36,7 +37,9 @@ async def within(aw: Awaitable[T], timeout_s: float = 10.0) -> T:
 
 
 def _row(t: object) -> MissionItemInt:
-    return MissionItemInt(**{k: getattr(t, k) for k in MissionItemInt.__slots__})  # type: ignore[attr-defined]
+    return MissionItemInt(
+        **{f.name: getattr(t, f.name) for f in dataclasses.fields(MissionItemInt)}
+    )
 
 
 async def test_survey_plan_uploads_to_sitl_and_downloads_equal(tmp_path) -> None:

@@ -13,6 +13,7 @@ plannedHomePosition, and reading puts it back at seq 0 (frame 0). MAVSDK's
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Sequence
@@ -201,10 +202,7 @@ def parse_plan(doc: Any, name: str = "<plan>") -> QgcPlan:
                 z=home[2],
             ),
         )
-    rows = [
-        MissionItemInt(**{**_fields(r), "seq": k, "current": int(k == 0)})
-        for k, r in enumerate(rows)
-    ]
+    rows = [dataclasses.replace(r, seq=k, current=int(k == 0)) for k, r in enumerate(rows)]
     fences = []
     for k, poly in enumerate((doc.get("geoFence") or {}).get("polygons") or []):
         pts = poly.get("polygon") if isinstance(poly, dict) else None
@@ -268,10 +266,6 @@ def read_plan_as_mission(path: str | Path, *, sysid: int, origin: GeoOrigin) -> 
         return MissionPlan.from_mission_items(q.items, sysid=sysid, origin=origin, home_m=home_m)
     except MissionFormatError as e:
         raise MissionFormatError(f"{path}: {e}") from e
-
-
-def _fields(r: MissionItemInt) -> dict[str, Any]:
-    return {k: getattr(r, k) for k in MissionItemInt.__slots__}  # type: ignore[attr-defined]
 
 
 def _is_num(v: Any) -> bool:
