@@ -182,8 +182,9 @@ class MissionPlan:
         """The flown path as straight legs, from start_m (default: on the ground at home).
 
         TAKEOFF climbs vertically over home to its altitude, then flies to its position;
-        RTL flies level to above home, then descends; LAND without a position descends
-        where the drone is. Items after RTL or LAND are not flown.
+        RTL flies level to above home, then descends; LAND flies level to above its
+        position (none: where the drone is), then descends to home altitude (flat ground).
+        Items after RTL or LAND are not flown.
         """
         legs: list[Leg] = []
         here = (self.home_m if self.start_m is None else self.start_m).copy()
@@ -325,7 +326,12 @@ class MissionPlan:
         else:
             home = vector3(home_m, "home_m")
         home_amsl_m = origin.alt_m - float(home[2])
-        plan_items = [_item_from_row(r, origin, home_amsl_m) for r in rows]
+        plan_items = []
+        for r in rows:
+            try:
+                plan_items.append(_item_from_row(r, origin, home_amsl_m))
+            except PlanningError as e:
+                raise MissionFormatError(f"mission item {r.seq}: {e}") from e
         return cls(sysid=sysid, items=tuple(plan_items), origin=origin, home_m=home)
 
 

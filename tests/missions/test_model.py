@@ -84,6 +84,9 @@ def test_unsupported_command_and_bad_seq_are_named() -> None:
     bad = [*rows[:2], mi.MissionItemInt(seq=2, frame=2, command=183)]
     with pytest.raises(MissionFormatError, match="mission item 2: command 183"):
         MissionPlan.from_mission_items(bad, sysid=4, origin=ORIGIN, home_m=HOME)
+    no_speed = [*rows[:1], mi.MissionItemInt(seq=1, frame=2, command=178, param1=1, param2=-1)]
+    with pytest.raises(MissionFormatError, match="mission item 1: CHANGE_SPEED needs speed_mps"):
+        MissionPlan.from_mission_items(no_speed, sysid=4, origin=ORIGIN, home_m=HOME)
     with pytest.raises(MissionFormatError, match="seq is 3, expected 2"):
         MissionPlan.from_mission_items([*rows[:2], rows[3]], sysid=4, origin=ORIGIN, home_m=HOME)
 
