@@ -213,7 +213,9 @@ class SimVehicle:
     def send(self, msg: Any) -> None:
         if self.endpoint is None or self.endpoint.dead:
             return
-        self.endpoint.send(msg.pack(self.mav))
+        frame = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256  # pack() leaves that to MAVLink.send()
+        self.endpoint.send(frame)
 
     def on_bytes(self, data: bytes) -> None:
         """One UDP datagram in: parse it whole (a frame never spans datagrams)."""

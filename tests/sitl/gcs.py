@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 from collections import deque
 from collections.abc import Callable
 from typing import Any, cast
@@ -18,10 +19,12 @@ class RawGcs(asyncio.DatagramProtocol):
         self.mav = self.m.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.parser = self.m.MAVLink(None)
         self.parser.robust_parsing = True
-        if key is not None:
-            self.mav.signing.secret_key = key
+        if key is not None:  # as mavutil's setup_signing: 10 us ticks since 2015-01-01
+            stamp = int((time.time() - 1_420_070_400) * 1e5)
+            for mav in (self.mav, self.parser):
+                mav.signing.secret_key = key
+                mav.signing.timestamp = stamp
             self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = 1
         self.pending: deque[Any] = deque(maxlen=100_000)  # not yet taken by recv()
         self._arrived = asyncio.Event()
         self.transport: asyncio.DatagramTransport | None = None
@@ -50,6 +53,7 @@ class RawGcs(asyncio.DatagramProtocol):
     def send(self, msg: Any) -> None:
         assert self.transport is not None
         self.transport.sendto(msg.pack(self.mav))
+        self.mav.seq = (self.mav.seq + 1) % 256
 
     def send_raw(self, data: bytes) -> None:
         assert self.transport is not None
