@@ -9,6 +9,7 @@ Layout and encodings: droneswarm.logs.schemas.
 """
 
 from droneswarm.logs.errors import LogError
+from droneswarm.logs.export import ExportReport, export_landmarks_csv, export_tum
 from droneswarm.logs.reader import ChannelInfo, FlightLog, LogMessage
 from droneswarm.logs.recorder import FlightRecorder
 from droneswarm.logs.recover import RecoverReport, recover
@@ -18,6 +19,7 @@ from droneswarm.logs.tlog import ImportReport, import_tlog, read_tlog
 
 __all__ = [
     "ChannelInfo",
+    "ExportReport",
     "FlightLog",
     "FlightRecorder",
     "ImportReport",
@@ -25,6 +27,8 @@ __all__ = [
     "LogMessage",
     "RecoverReport",
     "ReplayStats",
+    "export_landmarks_csv",
+    "export_tum",
     "import_tlog",
     "new_run_dir",
     "read_tlog",

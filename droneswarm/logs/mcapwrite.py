@@ -91,6 +91,8 @@ class McapFileWriter:
             self._f = open(self.path, "xb")  # noqa: SIM115 (closed by finish)
         except FileExistsError as e:
             raise LogError(self.path, "refusing to overwrite an existing log") from e
+        except OSError as e:
+            raise LogError(self.path, f"cannot create the log: {e.strerror}") from e
         self._chunk_size = chunk_size
         self._max_age_s = max_chunk_age_s
         self._fsync = fsync

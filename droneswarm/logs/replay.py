@@ -1,8 +1,9 @@
 """replay_frames(): feed a recorded run's raw MAVLink back into the transport.
 
 The source is a droneswarm MCAP log (its `/mavlink/raw/rx/...` channels) or a .tlog.
-Received frames go, with their recorded times, to `link.feed(data, time_us)` of the link
-recorded under the same name (a mapping link name -> link), or to any callable. Sent
+Received frames go, with their recorded times, to `link.feed(data, time_us, boundary=...)`
+of the link recorded under the same name (a mapping link name -> link; boundary=True for
+UDP links, whose recorded chunks are datagrams), or to any callable taking the RawFrame. Sent
 frames (tx) are not fed back: the replayed supervisor sends its own.
 
 rate=None replays as fast as the consumer goes, handing control to the event loop every
@@ -31,7 +32,15 @@ _BATCH = 4096
 
 
 class Feedable(Protocol):
-    def feed(self, data: bytes, time_us: int) -> object: ...
+    """A MavlinkLink's receive entry point (droneswarm.mavlink.transport)."""
+
+    def feed(self, data: bytes, time_us: int, *, boundary: bool = False) -> object: ...
+
+
+def is_datagram_link(link: str) -> bool:
+    """Frames recorded on a UDP link were whole datagrams: fed back with boundary=True,
+    as the live link parsed them."""
+    return link.startswith(("udpin:", "udpout:", "udp:"))
 
 
 FeedTarget = Callable[[RawFrame], object] | Mapping[str, Feedable]
@@ -132,7 +141,7 @@ async def replay_frames(
                     if link is None:
                         stats.unrouted += 1
                         continue
-                    link.feed(fr.data, fr.time_us)
+                    link.feed(fr.data, fr.time_us, boundary=is_datagram_link(fr.link))
                 stats.frames += 1
                 stats.bytes += len(fr.data)
                 per_link[fr.link] += 1

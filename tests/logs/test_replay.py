@@ -1,0 +1,100 @@
+"""Replay feeds the recorded bytes back through the real transport and gets the same messages."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+from pathlib import Path
+from typing import Any
+
+import pytest
+from logs_fixtures import T0_US, D, flight_frames
+
+from droneswarm.logs import FlightLog, FlightRecorder, LogError, replay_frames
+from droneswarm.mavlink.raw import RawFrame
+from droneswarm.mavlink.transport import open_link
+
+Seen = list[tuple[int, int, bytes, int]]  # (sysid, msgid, frame bytes, rx_time_us)
+
+
+def _collector(seen: Seen, done: asyncio.Event | None = None, want: int = 0) -> Any:
+    def cb(msg: Any, t_us: int) -> None:
+        seen.append((msg.get_srcSystem(), msg.get_msgId(), bytes(msg.get_msgbuf()), t_us))
+        if done is not None and len(seen) >= want:
+            done.set()
+    return cb
+
+
+async def test_udp_run_replays_to_the_same_messages(tmp_path: Path) -> None:
+    frames = flight_frames(3, 20.0, 2.0)
+    datagrams = [f.data for f in frames]
+    datagrams[5] = datagrams[5] + datagrams[6]  # two frames in one datagram
+    datagrams[6] = b"\xfd\x09garbage"  # a truncated frame: boundary=True drops it live
+    n_valid = len(frames)  # frame 6 still arrives, inside datagram 5
+    live: Seen = []
+    path = tmp_path / "flight.mcap"
+    async with FlightRecorder(path, config={}) as rec:
+        async with open_link("udpin://127.0.0.1:0", raw_tap=rec.tap, gcs_heartbeat_hz=0) as link:
+            done = asyncio.Event()
+            link.listen(None, _collector(live, done, n_valid))
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                for d in datagrams:
+                    s.sendto(d, ("127.0.0.1", link.local_port))
+                    await asyncio.sleep(0)
+                async with asyncio.timeout(10):
+                    await done.wait()
+            name = str(link.url)
+    assert len(live) == n_valid
+    replayed: Seen = []
+    async with open_link("feed://replay") as flink:
+        flink.listen(None, _collector(replayed))
+        stats = await replay_frames(path, {name: flink})
+    assert stats.frames == len(datagrams) and stats.unrouted == 0
+    assert replayed == live  # same frames, same order, same receive times
+
+
+async def test_fast_replay_of_a_synthetic_flight_through_feed_links(tmp_path: Path) -> None:
+    frames = flight_frames(4, 25.0, 20.0)  # 2000 frames
+    path = tmp_path / "f.mcap"
+    live: Seen = []
+    with FlightRecorder(path, config={}) as rec:
+        async with open_link("feed://live", raw_tap=rec.tap) as link:
+            link.listen(None, _collector(live))
+            for f in frames:
+                link.feed(f.data, f.time_us)
+    replayed: Seen = []
+    async with open_link("feed://replay") as flink:
+        flink.listen(None, _collector(replayed))
+        with FlightLog(path) as log:
+            stats = await replay_frames(log, {"feed://live": flink}, start_us=None)
+    assert replayed == live and len(live) == 2000
+    assert stats.speedup > 50 and stats.per_link == {"feed://live": 2000}
+
+
+async def test_rate_paces_by_recorded_time_and_range_limits(tmp_path: Path) -> None:
+    frames = [RawFrame(T0_US + i * 10_000, "feed://a", "rx",
+                       D.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(D.MAVLink(None)))
+              for i in range(31)]  # 0.3 s of flight
+    path = tmp_path / "f.mcap"
+    with FlightRecorder(path, config={}) as rec:
+        for f in frames:
+            rec.tap(f)
+        rec.tap(RawFrame(T0_US + 1, "feed://a", "tx", b"\xfe\x00"))
+    got: list[RawFrame] = []
+    stats = await replay_frames(path, got.append, rate=2.0)  # 0.3 s at 2x -> >= 0.15 s
+    assert stats.wall_s >= 0.15 * 0.95 and stats.skipped_tx == 1
+    assert got == frames
+    part: list[RawFrame] = []
+    await replay_frames(path, part.append, start_us=T0_US + 100_000, end_us=T0_US + 200_000)
+    assert [f.time_us for f in part] == [T0_US + i * 10_000 for i in range(10, 20)]
+    with pytest.raises(LogError, match="rate"):
+        await replay_frames(path, got.append, rate=0.0)
+
+
+async def test_unrouted_links_are_counted(tmp_path: Path) -> None:
+    path = tmp_path / "f.mcap"
+    with FlightRecorder(path, config={}) as rec:
+        for f in flight_frames(1, 10.0, 1.0):
+            rec.tap(f)
+    stats = await replay_frames(path, {})
+    assert stats.unrouted == 10 and stats.frames == 0
