@@ -6,7 +6,8 @@
             async for ev in drone.events(PoseEvent):
                 ...
 
-On enter it waits (config.connect_timeout_s) for the vehicle's HEARTBEAT, then asks for
+On enter it waits (config.connect_timeout_s; live links only) for the vehicle's HEARTBEAT,
+then asks for
 the telemetry streams it needs in the background (streams.py). Messages reach it through
 the link's synchronous listener (no queue, no task switch per message); it turns them into
 the events of events.py and hands each to every subscriber's bounded queue
@@ -72,6 +73,9 @@ _NAN3 = (math.nan, math.nan, math.nan)
 @dataclass(frozen=True, slots=True)
 class AdapterConfig:
     connect_timeout_s: float = 5.0  # wait for the first HEARTBEAT on enter
+    # None: wait on live links only; replay links (feed://, tlog://) start at once and the
+    # first HEARTBEAT is processed when it arrives in recorded order
+    wait_for_heartbeat: bool | None = None
     heartbeat_timeout_s: float = 3.0  # link-time without HEARTBEAT -> link down
     health_check_period_s: float = 0.2  # wall-clock polling on live links
     request_streams: bool = True
@@ -216,7 +220,10 @@ class DroneAdapter:
         self._unlisten.append(link.on_tick(self._health.tick))
         try:
             hb = link.last_heartbeat(self.sysid)
-            if hb is None:
+            wait = self.config.wait_for_heartbeat
+            if wait is None:
+                wait = link.url.is_live
+            if hb is None and wait:
                 await link.wait_heartbeat(self.sysid, timeout_s=self.config.connect_timeout_s)
                 hb = link.last_heartbeat(self.sysid)
             if hb is not None and self._s.heartbeats == 0:
@@ -227,7 +234,7 @@ class DroneAdapter:
         self._entered = True
         if link.url.is_live:
             self._spawn(self._health_loop(), "health")
-        if self.config.request_streams:
+        if self.config.request_streams and link.url.is_live:  # a replay cannot answer
             self._spawn(self._request_streams(), "stream requests")
         else:
             self.streams_ready.set()

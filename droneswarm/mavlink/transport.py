@@ -9,8 +9,8 @@ each message to the listeners of its source sysid. One link may carry many vehic
 Consumers:
 - `link.subscribe(sysid)` -> Subscription of (msg, rx_time_us), bounded, drops counted;
 - `link.listen(sysid, callback)` -> a synchronous callback (the DroneAdapter's fast path);
-- `link.on_tick(callback)` -> called with now_us after every chunk of input, so health
-  timers can follow recorded time on replay.
+- `link.on_tick(callback)` -> called with now_us before every chunk of input is parsed,
+  so health timers follow recorded time on replay.
 
 Time: `now_us()` is the wall clock on live links and the last fed time_us on feed:// and
 tlog:// links. Every chunk received and every frame sent goes to `raw_tap` as a RawFrame
@@ -118,6 +118,11 @@ class MavlinkLink:
             return 0
         if self._tap is not None:
             self._emit_tap(time_us, "rx", bytes(data))
+        for tick in self._ticks:  # time moves first: a silence ends before what breaks it
+            try:
+                tick(time_us)
+            except Exception:
+                log.exception("%s: tick listener failed", self._name)
         msgs = self._framer.push(data, boundary=boundary)
         per = self.stats.per_sysid
         listeners = self._listeners
@@ -139,11 +144,6 @@ class MavlinkLink:
                     cb(msg, time_us)
                 except Exception:
                     log.exception("%s: listener failed", self._name)
-        for tick in self._ticks:
-            try:
-                tick(time_us)
-            except Exception:
-                log.exception("%s: tick listener failed", self._name)
         return len(msgs)
 
     def _learn_peer(self, sysid: int, addr: Any) -> None:  # overridden by udpin
@@ -194,7 +194,7 @@ class MavlinkLink:
         return sub
 
     def on_tick(self, callback: TickListener) -> Callable[[], None]:
-        """Call callback(now_us) after each chunk of input is processed."""
+        """Call callback(now_us) when a chunk of input arrives, before it is parsed."""
         self._ticks.append(callback)
 
         def remove() -> None:
@@ -430,6 +430,11 @@ class TcpLink(_TaskLink):
             log.warning("%s: connection lost, reconnecting", self._name)
             self._writer = None
             self._connected.clear()
+            if self._stream is not None:
+                self._stream.close()
+                with contextlib.suppress(OSError):
+                    await self._stream.wait_closed()
+                self._stream = None
             while True:
                 await asyncio.sleep(backoff)
                 try:
@@ -506,8 +511,13 @@ class SerialLink(_TaskLink):
 
 
 class TlogLink(_TaskLink):
-    """tlog: replay a .tlog file (8-byte big-endian time_us, then one frame) as fast as
-    consumers take it; `eof` is set at the end of the file. now_us() follows the file."""
+    """tlog: replay a .tlog file (8-byte big-endian time_us, then one frame).
+
+    Opening reads the file and lists the vehicles in it (`sysids_in_file`, from HEARTBEAT
+    headers) without replaying anything, so adapters can be attached first; `play()`
+    starts the replay, as fast as consumers take it (one frame per event-loop turn), and
+    `wait_eof()` plays if needed and returns at the end. now_us() follows the file.
+    """
 
     async def _start(self) -> None:
         try:
@@ -515,7 +525,13 @@ class TlogLink(_TaskLink):
         except OSError as exc:
             raise LinkError(f"{self.url.url}: cannot read tlog: {exc}") from exc
         self.eof = asyncio.Event()
-        self._spawn(self._replay(), "tlog replay")
+        self.sysids_in_file = _heartbeat_sysids(self._data)
+        self._playing = False
+
+    def play(self) -> None:
+        if not self._playing:
+            self._playing = True
+            self._spawn(self._replay(), "tlog replay")
 
     async def _replay(self) -> None:
         for time_us, frame in iter_tlog(self._data):
@@ -524,7 +540,19 @@ class TlogLink(_TaskLink):
         self.eof.set()
 
     async def wait_eof(self) -> None:
+        self.play()
         await self.eof.wait()
+
+
+def _heartbeat_sysids(data: bytes) -> set[int]:
+    """Sysids of autopilot HEARTBEATs in a .tlog, read from frame headers (no decoding)."""
+    out: set[int] = set()
+    for _t, f in iter_tlog(data):
+        if f[0] == 0xFD and len(f) >= 10 and f[7] == f[8] == f[9] == 0 and f[6] == 1:
+            out.add(f[5])
+        elif f[0] == 0xFE and len(f) >= 6 and f[5] == 0 and f[4] == 1:
+            out.add(f[3])
+    return out
 
 
 def _read_file(path: str) -> bytes:
