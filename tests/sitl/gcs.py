@@ -85,6 +85,24 @@ class RawGcs(asyncio.DatagramProtocol):
 
         return await asyncio.wait_for(_get(), timeout_s)
 
+    async def upload_mission(
+        self, items: list[Any], target: int = 1, lose_request_of: int | None = None
+    ) -> Any:
+        """Upload MISSION_ITEM_INT messages (answering MISSION_REQUEST_INT); the MISSION_ACK.
+
+        lose_request_of: ignore the first request for that seq, as if it had been lost.
+        """
+        self.send(self.m.MAVLink_mission_count_message(target, 1, len(items), 0))
+        skipped = False
+        while True:
+            msg = await self.recv(("MISSION_REQUEST_INT", "MISSION_ACK"), timeout_s=3.0)
+            if msg.get_type() == "MISSION_ACK":
+                return msg
+            if msg.seq == lose_request_of and not skipped:
+                skipped = True
+                continue
+            self.send(items[msg.seq])
+
     def drain(self) -> None:
         self.pending.clear()
 

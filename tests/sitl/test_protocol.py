@@ -170,17 +170,7 @@ def _items(m: Any, n: int) -> list[Any]:
 
 
 async def upload(g: RawGcs, items: list[Any], skip_first_request_of: int | None = None) -> Any:
-    m = g.m
-    g.send(m.MAVLink_mission_count_message(1, 1, len(items), 0))
-    skipped = False
-    while True:
-        msg = await g.recv(("MISSION_REQUEST_INT", "MISSION_ACK"), timeout_s=3.0)
-        if msg.get_type() == "MISSION_ACK":
-            return msg
-        if msg.seq == skip_first_request_of and not skipped:
-            skipped = True  # pretend this request was lost: the vehicle must ask again
-            continue
-        g.send(items[msg.seq])
+    return await g.upload_mission(items, lose_request_of=skip_first_request_of)
 
 
 async def test_mission_upload_download_clear(gcs: RawGcs, fleet: SimFleet) -> None:
