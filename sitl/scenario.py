@@ -15,6 +15,7 @@ unknown to the ground station and is what the swarm must estimate.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import types
@@ -211,11 +212,16 @@ def _join(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
 
 
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)  # evaluates the string annotations: costly, cache it
+
+
 def _build(cls: type, data: Any, path: str) -> Any:
     where = path or "scenario"
     if not isinstance(data, dict):
         raise ScenarioError(f"{where}: expected an object, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
+    hints = _hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
     if unknown:

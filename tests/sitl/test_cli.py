@@ -1,0 +1,65 @@
+"""`droneswarm-sitl` as its own process: prints the port layout, stops cleanly on Ctrl-C;
+a port that is taken gives a clear error."""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+import socket
+import sys
+
+import pytest
+
+from sitl.fleet import SimFleet
+from sitl.scenario import load_scenario, scenario_path
+
+
+async def test_cli_prints_ports_and_exits_cleanly_on_sigint(make_gcs: object) -> None:
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "sitl",
+        "--scenario",
+        str(scenario_path("tiny")),
+        "--base-port",
+        "0",
+        "--speedup",
+        "5",
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+    )
+    try:
+        assert proc.stdout is not None
+        lines = []
+        while not lines or not lines[-1].startswith("Ctrl-C"):
+            raw = await asyncio.wait_for(proc.stdout.readline(), 20.0)
+            assert raw, "droneswarm-sitl ended early"
+            lines.append(raw.decode().strip())
+        urls = [ln.split("connect: ")[1] for ln in lines if "connect: udpout://" in ln]
+        assert len(urls) == 2
+        port = int(urls[0].rsplit(":", 1)[1])
+        g = await make_gcs(port)  # type: ignore[operator]
+        hb = await g.recv("HEARTBEAT", timeout_s=10.0)
+        assert hb.get_srcSystem() == 1
+        proc.send_signal(signal.SIGINT)
+        rc = await asyncio.wait_for(proc.wait(), 20.0)
+        out = (await proc.stdout.read()).decode()
+        assert rc == 0
+        assert "stopped at sim time" in out
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+
+
+async def test_port_in_use_is_a_clear_error() -> None:
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    port = taken.getsockname()[1]
+    try:
+        fleet = SimFleet(load_scenario(scenario_path("tiny")), base_port=port - 1, speedup=0)
+        with pytest.raises(OSError, match=rf"vehicle 1 to 127.0.0.1:{port}"):
+            async with fleet:
+                pass
+    finally:
+        taken.close()
