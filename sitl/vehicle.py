@@ -36,7 +36,6 @@ from droneswarm.geo import GeoOrigin
 from droneswarm.mavlink import modes
 from sitl import telemetry as tm
 from sitl.autopilot import (
-    LANDED_ON_GROUND,
     RESULT_ACCEPTED,
     RESULT_DENIED,
     Autopilot,
@@ -386,11 +385,7 @@ class SimVehicle:
             )
         elif t == "TIMESYNC":
             if msg.tc1 == 0:
-                self.send(
-                    self._m.MAVLink_timesync_message(
-                        self.now_us * 1000, msg.ts1, msg.get_srcSystem(), msg.get_srcComponent()
-                    )
-                )
+                self.send(self._m.MAVLink_timesync_message(self.now_us * 1000, msg.ts1))
         elif t == "SET_POSITION_TARGET_LOCAL_NED":
             if msg.coordinate_frame == 1 and not msg.type_mask & 0b111:
                 self.autopilot.goto_local(np.array([msg.x, msg.y, msg.z]))
@@ -799,4 +794,4 @@ _BUILDERS = {
     tm.EXTENDED_SYS_STATE: SimVehicle.msg_extended_sys_state,
 }
 
-__all__ = ["LANDED_ON_GROUND", "SimVehicle", "VehicleStats"]
+__all__ = ["SimVehicle", "VehicleStats"]

@@ -12,6 +12,7 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from sitl.fleet import SimFleet
@@ -249,3 +250,55 @@ async def test_garbage_is_counted_and_the_vehicle_keeps_answering(
     gcs.send_raw(good)
     assert (await ack(gcs, 31000)).result == m.MAV_RESULT_UNSUPPORTED
     assert fleet.vehicle(1).stats.rx_bad_data >= 2
+
+
+async def test_modes_guided_commands_and_timesync(gcs: RawGcs, fleet: SimFleet) -> None:
+    m = gcs.m
+    from droneswarm.mavlink import modes
+
+    v = fleet.vehicle(1)
+    ap = v.autopilot
+    cmd(gcs, 400, 1)
+    await ack(gcs, 400)
+    base, custom = modes.encode_mode(modes.MAV_AUTOPILOT_PX4, "TAKEOFF")
+    main, sub = (custom >> 16) & 0xFF, (custom >> 24) & 0xFF
+    cmd(gcs, 176, base, main, sub)  # MAVSDK's PX4 DO_SET_MODE: param2 main, param3 sub
+    assert (await ack(gcs, 176)).result == m.MAV_RESULT_ACCEPTED
+    assert ap.mode == "TAKEOFF"
+    await fleet.step_until(fleet.sim_time_s + 8.0)
+    assert ap.mode == "GUIDED" and -fleet.truth.position_world_m(1)[2] > 9.0
+    await barrier(gcs)
+    hb = [x for x in gcs.received if x.get_type() == "HEARTBEAT"][-1]
+    assert modes.decode_mode(hb.autopilot, hb.base_mode, hb.custom_mode) == "GUIDED"
+    assert hb.base_mode & modes.MAV_MODE_FLAG_SAFETY_ARMED
+    gcs.send(
+        m.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 1, 0b110111111000, 5.0, -3.0, -12.0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
+    await barrier(gcs)
+    await fleet.step_until(fleet.sim_time_s + 10.0)
+    assert np.allclose(fleet.truth.position_world_m(1), [5.0, -3.0, -12.0], atol=0.3)
+    lat, lon, alt = fleet.truth.origin.to_geodetic(np.array([-4.0, 6.0, -15.0]))
+    gcs.send(
+        m.MAVLink_command_int_message(
+            1, 1, 5, 192, 0, 0, -1, 1, 0, NAN, round(lat * 1e7), round(lon * 1e7), alt
+        )
+    )
+    assert (await ack(gcs, 192)).result == m.MAV_RESULT_ACCEPTED
+    await fleet.step_until(fleet.sim_time_s + 10.0)
+    assert np.allclose(fleet.truth.position_world_m(1), [-4.0, 6.0, -15.0], atol=0.3)
+    gcs.send(m.MAVLink_timesync_message(0, 123456789))
+    ts = await gcs.recv("TIMESYNC")
+    assert ts.ts1 == 123456789 and ts.tc1 == fleet.sim_time_us * 1000
+    cmd(gcs, 410)  # GET_HOME_POSITION
+    assert (await ack(gcs, 410)).result == m.MAV_RESULT_ACCEPTED
+    home = await gcs.recv("HOME_POSITION")
+    assert home.latitude == round(v.home_geo.lat_deg * 1e7)
+    cmd(gcs, 21)  # land
+    assert (await ack(gcs, 21)).result == m.MAV_RESULT_ACCEPTED
+    await fleet.step_until(fleet.sim_time_s + 30.0)
+    assert not ap.armed and not ap.in_air
+    await barrier(gcs)
+    ext = [x for x in gcs.received if x.get_type() == "EXTENDED_SYS_STATE"][-1]
+    assert ext.landed_state == m.MAV_LANDED_STATE_ON_GROUND
