@@ -28,11 +28,14 @@ import numpy as np
 
 from droneswarm.perception._checks import finite_float, positive_float
 from droneswarm.perception.camera import PinholeCamera
-from droneswarm.perception.edges import distort_pixels, refine_corners
+from droneswarm.perception.edges import distort_pixels, refine_corners_batch
 from droneswarm.perception.errors import PerceptionError
 
 DICT_APRILTAG_36h11: int = cv2.aruco.DICT_APRILTAG_36h11
 DEFAULT_MAX_REPROJECTION_ERROR_PX = 1.5
+_KNOWN_DICTIONARIES = frozenset(
+    int(getattr(cv2.aruco, name)) for name in dir(cv2.aruco) if name.startswith("DICT_")
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,24 +122,21 @@ def detect_tags(
     gray = _gray_image(image, camera)
     size_m = positive_float("tag_size_m", tag_size_m)
     max_err = finite_float("max_reprojection_error_px", max_reprojection_error_px, min_value=0.0)
-    try:
-        detector = _detector(int(dictionary))
-    except cv2.error as exc:
-        raise PerceptionError(f"dictionary: unknown aruco dictionary {dictionary!r}") from exc
+    if isinstance(dictionary, bool) or dictionary not in _KNOWN_DICTIONARIES:
+        raise PerceptionError(f"dictionary: unknown aruco dictionary {dictionary!r}")
+    detector = _detector(int(dictionary))
     corners_list, ids, _rejected = detector.detectMarkers(gray)
     if ids is None:
         return []
     object_points = tag_object_points(size_m)
+    aruco_corners = np.asarray(corners_list, dtype=np.float64).reshape(-1, 4, 2)
+    dist = camera.dist_array if camera.is_distorted else None
+    refined, refined_ok = refine_corners_batch(gray, aruco_corners, camera.matrix, dist)
     out: list[TagDetection] = []
-    for corners, tag_id in zip(corners_list, ids.ravel(), strict=True):
-        detection = _pose(
-            gray,
-            np.asarray(corners, dtype=np.float64).reshape(4, 2),
-            camera,
-            object_points,
-            int(tag_id),
-            max_err,
-        )
+    for k, tag_id in enumerate(ids.ravel()):
+        if not refined_ok[k]:
+            continue  # aruco's own corners are biased inwards (edges.py): no pose from them
+        detection = _pose(refined[k], camera, object_points, int(tag_id), max_err)
         if detection is not None:
             out.append(detection)
     out.sort(key=lambda d: (d.tag_id, float(d.corners_px[:, 0].mean())))
@@ -144,32 +144,29 @@ def detect_tags(
 
 
 def _pose(
-    gray: np.ndarray,
-    corners_px: np.ndarray,
+    ideal_px: np.ndarray,
     camera: PinholeCamera,
     object_points: np.ndarray,
     tag_id: int,
     max_err: float,
 ) -> TagDetection | None:
-    """Refine the corners (edges.py), solve the pose, check it; None if it does not fit."""
+    """Pose from (4,2) refined, undistorted corners; None if it does not fit a square."""
     k = camera.matrix
-    dist = camera.dist_array if camera.is_distorted else None
-    refined = refine_corners(gray, corners_px, k, dist)
-    if refined is None:
-        return None  # aruco's own corners are biased inwards (edges.py): no pose from them
-    image_points, pnp_dist = refined, np.zeros(5)  # refined corners are undistorted
-    corners_px = refined if dist is None else distort_pixels(refined, k, dist)
+    no_dist = np.zeros(5)
     ok, rvec, tvec = cv2.solvePnP(
-        object_points, image_points, k, pnp_dist, flags=cv2.SOLVEPNP_IPPE_SQUARE
+        object_points, ideal_px, k, no_dist, flags=cv2.SOLVEPNP_IPPE_SQUARE
     )
     if not ok:
         return None
     position = np.asarray(tvec, dtype=np.float64).reshape(3)
     if not np.all(np.isfinite(position)) or position[2] <= 0.0:
         return None
-    reproj, _ = cv2.projectPoints(object_points, rvec, tvec, k, pnp_dist)
-    err = float(np.sqrt(np.mean(np.sum((reproj.reshape(4, 2) - image_points) ** 2, axis=1))))
+    reproj, _ = cv2.projectPoints(object_points, rvec, tvec, k, no_dist)
+    err = float(np.sqrt(np.mean(np.sum((reproj.reshape(4, 2) - ideal_px) ** 2, axis=1))))
     if err > max_err:
         return None
     rotation, _ = cv2.Rodrigues(rvec)
+    corners_px = (
+        ideal_px if not camera.is_distorted else distort_pixels(ideal_px, k, camera.dist_array)
+    )
     return TagDetection(tag_id, corners_px, position, rotation, err)

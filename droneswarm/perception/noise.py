@@ -17,11 +17,13 @@ diagonal (per camera axis), `position_cov_m2` the whole (3,3) matrix.
 What sigma is: for a real camera, its measured corner noise (DEFAULT_PIXEL_STD_PX is a
 cautious guess for a calibrated global-shutter camera without motion blur). For sitl's
 rendered images, `rendered_corner_std_px(tag_px)` is the corner error this detector
-actually makes, fitted on renders (2 grey levels of noise, 0.6 px blur) over 13-80 px
-tags: it grows steeply below ~20 px, where a cell is under 2.5 px. Measured against the
-whole chain (tests/perception/test_noise.py), the observed spread over the predicted one
-is about 0.7 laterally (the corner errors are partly anti-correlated) and about 1.0 in
-depth; the test accepts 0.4 to 1.6.
+makes there, fitted on renders (2 grey levels of noise, 0.6 px blur) of 13-80 px tags:
+0.02 px + 0.05 px * (20 / tag_px)^3, steep below ~20 px, where a cell is under 2.5 px.
+It is fitted to the worst case, tags whose edges run along the pixel grid (their
+corner error depends on the sub-pixel phase, see edges.py); tags at a slant do 1.5-3x
+better. Measured over the whole chain (tests/perception/test_noise.py), the observed
+spread over the predicted one is 0.6-1.0 for grid-aligned tags and 0.3-0.7 for slanted
+ones, laterally and in depth: the model is cautious, never over-confident.
 """
 
 from __future__ import annotations
@@ -38,8 +40,8 @@ LATERAL_GAIN = 0.5
 DEPTH_GAIN = 1.0 / math.sqrt(2.0)
 DEFAULT_PIXEL_STD_PX = 0.2
 # rendered_corner_std_px = floor + knee_std * (knee_px / tag_px)^3, fitted on renders
-_RENDER_FLOOR_PX = 0.015
-_RENDER_KNEE_STD_PX = 0.04
+_RENDER_FLOOR_PX = 0.02
+_RENDER_KNEE_STD_PX = 0.05
 _RENDER_KNEE_PX = 20.0
 
 

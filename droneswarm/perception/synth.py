@@ -13,9 +13,11 @@ SOLVEPNP_IPPE_SQUARE uses too). A tag lying on the ground faces up: its z is -z_
 `ground_tag_pose` builds that pose. `size_m` is the edge of the black square, as in
 AprilTag and OpenCV (the quiet border is outside it).
 
-Speed: each tag is warped only into its bounding box, from a marker image whose cell
-size matches its size in the image (so linear interpolation is close to area sampling);
-a 640x480 frame with a few tags renders in a few milliseconds.
+Sampling: each tag is warped into its bounding box at 3x3 sub-pixels per pixel, from a
+marker image whose cell size matches that sub-pixel grid, and each block of 3x3 is
+averaged into one pixel (a sensor integrates over its pixel's area; drawing straight at
+pixel resolution leaves phase-dependent edge errors of ~0.1 px on axis-aligned tags).
+A 640x480 frame with a dozen tags renders in a few milliseconds.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ TAG_LIGHT_GRAY = 230  # printed white
 _NEAR_M = 0.05  # tags with a corner nearer than this to the lens plane are not drawn
 _QUIET_CELLS = 1  # white quiet border around the black square, in cells
 _MAX_CELL_PX = 48
+_SUPERSAMPLE = 3  # sub-pixels per pixel and axis while drawing a tag
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,7 +149,7 @@ def _draw_tag(
         return
     ideal = _ideal_project(camera, corners_cam)
     side_px = float(np.max(np.linalg.norm(ideal - np.roll(ideal, 1, axis=0), axis=1)))
-    cell_px = int(min(_MAX_CELL_PX, max(1, round(side_px / n_cells))))
+    cell_px = int(min(_MAX_CELL_PX, max(1, round(_SUPERSAMPLE * side_px / n_cells))))
     marker = _marker_image(tag.tag_id, cell_px)
     n_px = marker.shape[0]
     src = np.array(
@@ -168,32 +171,43 @@ def _draw_tag(
     y1 = min(camera.height_px, int(math.ceil(outline[:, 1].max() + margin)) + 1)
     if x1 <= x0 or y1 <= y0:
         return
-    roi = image[y0:y1, x0:x1]
+    # Draw into a supersampled copy of the box, then average each ss x ss block back into
+    # one pixel: a sensor integrates light over its pixel area (no pixel-locked edges).
+    ss = _SUPERSAMPLE
+    w, h = x1 - x0, y1 - y0
+    canvas = cv2.resize(image[y0:y1, x0:x1], (w * ss, h * ss), interpolation=cv2.INTER_NEAREST)
     if not camera.is_distorted:
-        dst = (ideal - (x0, y0)).astype(np.float32)
+        dst = ((ideal - (x0, y0) + 0.5) * ss - 0.5).astype(np.float32)
         homography = cv2.getPerspectiveTransform(src, dst)
         cv2.warpPerspective(
             marker,
             homography,
-            (x1 - x0, y1 - y0),
-            dst=roi,
+            (w * ss, h * ss),
+            dst=canvas,
             flags=cv2.INTER_LINEAR,
             borderMode=cv2.BORDER_TRANSPARENT,
         )
-        return
-    # Distorted camera: distorted pixel -> ideal pixel (cached map) -> marker pixel.
-    src_from_ideal = cv2.getPerspectiveTransform(ideal.astype(np.float32), src)
-    ideal_roi = _ideal_from_distorted(camera)[y0:y1, x0:x1]
-    maps = cv2.perspectiveTransform(ideal_roi.reshape(-1, 1, 2), src_from_ideal)
-    maps = maps.reshape(y1 - y0, x1 - x0, 2)
-    cv2.remap(
-        marker,
-        maps[..., 0],
-        maps[..., 1],
-        interpolation=cv2.INTER_LINEAR,
-        dst=roi,
-        borderMode=cv2.BORDER_TRANSPARENT,
-    )
+    else:
+        # Distorted camera: distorted pixel -> ideal pixel (cached map) -> marker pixel.
+        gx, gy = np.meshgrid(
+            (x0 - 0.5 + (np.arange(w * ss) + 0.5) / ss).astype(np.float32),
+            (y0 - 0.5 + (np.arange(h * ss) + 0.5) / ss).astype(np.float32),
+        )
+        ideal_map = cv2.remap(
+            _ideal_from_distorted(camera), gx, gy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        )
+        src_from_ideal = cv2.getPerspectiveTransform(ideal.astype(np.float32), src)
+        maps = cv2.perspectiveTransform(ideal_map.reshape(-1, 1, 2), src_from_ideal)
+        maps = maps.reshape(h * ss, w * ss, 2)
+        cv2.remap(
+            marker,
+            maps[..., 0],
+            maps[..., 1],
+            interpolation=cv2.INTER_LINEAR,
+            dst=canvas,
+            borderMode=cv2.BORDER_TRANSPARENT,
+        )
+    image[y0:y1, x0:x1] = cv2.resize(canvas, (w, h), interpolation=cv2.INTER_AREA)
 
 
 def render_view(
@@ -234,9 +248,28 @@ def render_view(
     if blur > 0.0:
         image = cv2.GaussianBlur(image, (0, 0), blur)
     if rng is not None and noise_std > 0.0:
-        noisy = rng.standard_normal(image.shape, dtype=np.float32)
-        noisy *= noise_std
-        noisy += image
-        np.clip(noisy, 0.0, 255.0, out=noisy)
-        image = np.rint(noisy, out=noisy).astype(np.uint8)
+        image = _add_gaussian_noise(image, noise_std, rng)
     return image
+
+
+@functools.lru_cache(maxsize=32)
+def _noise_tables(std: float) -> tuple[np.ndarray, np.ndarray]:
+    """(256,) uint8 tables: the positive and negative parts of rounded N(0, std^2) noise."""
+    from scipy.special import ndtri
+
+    quantiles = ndtri((np.arange(256, dtype=np.float64) + 0.5) / 256.0) * std
+    noise = np.clip(np.rint(quantiles), -255, 255)
+    return np.maximum(noise, 0).astype(np.uint8), np.maximum(-noise, 0).astype(np.uint8)
+
+
+def _add_gaussian_noise(image: np.ndarray, std: float, rng: np.random.Generator) -> np.ndarray:
+    """clip(image + round(N(0, std^2))) per pixel, as uint8.
+
+    Each pixel draws one random byte and maps it through the normal's quantile table
+    (256 equal-probability levels: the tails are cut at 2.9 sigma, the std is ~2 % low),
+    then two saturating uint8 adds: about ten times faster than rng.standard_normal
+    over a whole frame, and still a pure function of the rng's state.
+    """
+    bits = np.frombuffer(rng.bytes(image.size), dtype=np.uint8).reshape(image.shape)
+    positive, negative = _noise_tables(float(std))
+    return cv2.subtract(cv2.add(image, cv2.LUT(bits, positive)), cv2.LUT(bits, negative))
