@@ -55,6 +55,8 @@ RESULT_FAILED = 4
 
 FLYABLE_MODES = {"GUIDED", "AUTO", "TAKEOFF", "LAND", "RTL"}
 HOLD_ALIASES = {"POSCTL", "ALTCTL", "MANUAL", "OFFBOARD", "READY"}
+MAX_DISTANCE_M = 100_000.0  # farther setpoints are refused (or held, in a mission)
+MAX_ALT_M = 1000.0
 
 
 @dataclass
@@ -154,7 +156,7 @@ class Autopilot:
         if not self.armed:
             return RESULT_DENIED
         alt = self.params.get("MIS_TAKEOFF_ALT") if alt_rel_m is None else alt_rel_m
-        if not alt > 0.5:
+        if not 0.5 < alt <= MAX_ALT_M:
             return RESULT_DENIED
         est = self.est_local()
         self._target_local = np.array([est[0], est[1], -alt])
@@ -182,11 +184,14 @@ class Autopilot:
 
     def goto_local(self, target_local: np.ndarray) -> int:
         """GUIDED go-to (DO_REPOSITION, SET_POSITION_TARGET_*)."""
+        target = np.asarray(target_local, dtype=float)
         if not self.armed or not self.in_air:
             return RESULT_DENIED
+        if target.shape != (3,) or not np.all(np.abs(target) < MAX_DISTANCE_M):
+            return RESULT_DENIED  # NaN, infinite or absurd: refuse, never poison the state
         self.mode = "GUIDED"
         self._phase = ""
-        self._target_local = np.asarray(target_local, dtype=float).copy()
+        self._target_local = target.copy()
         return RESULT_ACCEPTED
 
     def mission_start(self, first_seq: int | None) -> int:
@@ -265,6 +270,13 @@ class Autopilot:
     def _sp(self, local: np.ndarray, speed: float | None = None) -> Setpoint:
         w = self.odom.to_world(local - self.odom.offset_m)
         return Setpoint(float(w[0]), float(w[1]), float(w[2]), speed or self._cruise_mps())
+
+    def _safe_item_local(self, frame: int, x: int, y: int, z: float) -> np.ndarray:
+        """item_local, but an absurd position (e.g. z = 1e30) holds where the vehicle is."""
+        tgt = self.item_local(frame, x, y, z)
+        if not np.all(np.abs(tgt) < MAX_DISTANCE_M) or -tgt[2] > MAX_ALT_M:
+            return self.est_local()
+        return tgt
 
     def _hold_here(self) -> None:
         est = self.est_local()
@@ -387,7 +399,7 @@ class Autopilot:
         if item.command == CMD_TAKEOFF:
             if not self._phase:
                 est = self.est_local()
-                tgt = self.item_local(item.frame, item.x, item.y, item.z)
+                tgt = self._safe_item_local(item.frame, item.x, item.y, item.z)
                 if item.x == 0 and item.y == 0:
                     tgt[0], tgt[1] = est[0], est[1]
                 self._target_local = tgt
@@ -404,7 +416,7 @@ class Autopilot:
                 self.mission_state = MISSION_COMPLETE
                 return self._rtl_sp()
             if not self._phase:
-                self._target_local = self.item_local(item.frame, item.x, item.y, float("nan"))
+                self._target_local = self._safe_item_local(item.frame, item.x, item.y, float("nan"))
                 self._phase = "approach"
             assert self._target_local is not None
             if self._phase == "approach":
@@ -430,7 +442,7 @@ class Autopilot:
             return None if self._target_local is None else self._sp(self._target_local)
         # WAYPOINT / LOITER_*: go there, then hold
         if not self._phase:
-            self._target_local = self.item_local(item.frame, item.x, item.y, item.z)
+            self._target_local = self._safe_item_local(item.frame, item.x, item.y, item.z)
             self._phase = "goto"
         assert self._target_local is not None
         if self._phase == "goto":

@@ -19,6 +19,8 @@ class Param:
     name: str
     value: float
     type: int = MAV_PARAM_TYPE_REAL32
+    min_value: float = 0.0
+    max_value: float = 1e6
 
 
 def encode_value(p: Param) -> float:
@@ -40,14 +42,14 @@ class ParamTable:
 
     def __init__(self, sysid: int, cruise_speed_mps: float, max_speed_mps: float) -> None:
         items = [
-            Param("MAV_SYS_ID", sysid, MAV_PARAM_TYPE_INT32),
-            Param("MIS_TAKEOFF_ALT", 10.0),
-            Param("MPC_XY_CRUISE", cruise_speed_mps),
-            Param("MPC_XY_VEL_MAX", max_speed_mps),
-            Param("MPC_LAND_SPEED", 0.7),
-            Param("NAV_ACC_RAD", 2.0),
-            Param("RTL_RETURN_ALT", 30.0),
-            Param("COM_DISARM_LAND", 2.0),
+            Param("MAV_SYS_ID", sysid, MAV_PARAM_TYPE_INT32, 1, 250),
+            Param("MIS_TAKEOFF_ALT", 10.0, min_value=1.0, max_value=500.0),
+            Param("MPC_XY_CRUISE", cruise_speed_mps, min_value=0.5, max_value=max_speed_mps),
+            Param("MPC_XY_VEL_MAX", max_speed_mps, min_value=0.5, max_value=max_speed_mps),
+            Param("MPC_LAND_SPEED", 0.7, min_value=0.2, max_value=3.0),
+            Param("NAV_ACC_RAD", 2.0, min_value=0.05, max_value=200.0),
+            Param("RTL_RETURN_ALT", 30.0, min_value=0.0, max_value=500.0),
+            Param("COM_DISARM_LAND", 2.0, min_value=0.0, max_value=60.0),
         ]
         self._items = items
         self._by_name = {p.name: i for i, p in enumerate(items)}
@@ -65,9 +67,11 @@ class ParamTable:
         return self._items[self._by_name[name]].value
 
     def set(self, name: str, value: float) -> Param | None:
+        """Set a parameter (clamped to its range, as PARAM_VALUE then reports); None if unknown."""
         i = self._by_name.get(name)
         if i is None:
             return None
         p = self._items[i]
-        p.value = float(int(value)) if p.type == MAV_PARAM_TYPE_INT32 else float(value)
+        v = min(max(float(value), p.min_value), p.max_value)  # out of range: clamped
+        p.value = float(int(v)) if p.type == MAV_PARAM_TYPE_INT32 else v
         return p
