@@ -58,10 +58,15 @@ class Framer:
         left incomplete is counted as truncated and the bytes after its start are
         searched again, instead of being held for the next chunk.
         """
-        buf = self._buf
-        buf += data
         st = self._stats
         st.bytes_rx += len(data)
+        buf = self._buf
+        if boundary and not buf and data:  # fast path: a datagram holding exactly one frame
+            msg = self._one_frame(data)
+            if msg is not None:
+                st.frames += 1
+                return [msg]
+        buf += data
         out: list[Any] = []
         n = len(buf)
         pos = 0
@@ -132,6 +137,26 @@ class Framer:
         self._bad_until = max(0, self._bad_until - pos)
         st.frames += len(out)
         return out
+
+    def _one_frame(self, data: bytes | bytearray) -> Any | None:
+        """The message if data is exactly one valid frame of a known id, else None."""
+        magic = data[0]
+        n = len(data)
+        if magic == _V2:
+            if n < 12 or data[2] & ~_SIGNED:
+                return None
+            total = data[1] + (25 if data[2] & _SIGNED else 12)
+        elif magic == 0xFE and n >= 8:
+            total = data[1] + 8
+        else:
+            return None
+        if total != n:
+            return None
+        try:
+            msg = self._decode(bytearray(data))
+        except self._mav_error:
+            return None  # the general path counts and logs it
+        return None if type(msg) is self._unknown else msg
 
     def _fail(self, start: int, end: int, kind: str, reason: str) -> None:
         """A bad frame candidate at buf[start:end]: count it unless inside one already counted."""

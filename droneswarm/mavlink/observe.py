@@ -2,9 +2,13 @@
 
 Why here: the vehicle reports a detection in its body (or an offset) frame at its capture
 time; fusion wants the tag's position in the drone's local frame with a covariance. This
-module holds the pose history the conversion needs and the bookkeeping around it; the
+module holds the pose history the conversion needs and the bookkeeping around it. The
 math is droneswarm.perception.geometry's (body_to_local, interpolate_position,
-interpolate_yaw), shared with the companion-computer side.
+interpolate_yaw, shared with the companion-computer side); this module re-states it in
+`local_from_body` without the per-call argument validation, because the adapter runs it
+for every detection on the ingest path (the validated version cost ~300 us a call, most
+of the adapter's time in bench/ingest.py). tests/mavlink/test_observe_math.py checks the
+two agree on random inputs; inputs are checked for finiteness here once.
 
 Pose at the detection time: linear interpolation of LOCAL_POSITION_NED samples (yaw and
 attitude from ATTITUDE samples) kept in bounded histories. A detection newer than the
@@ -26,12 +30,11 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from droneswarm.mavlink.events import DetectionEvent, Observation
-from droneswarm.perception import geometry
-from droneswarm.perception.errors import PerceptionError
 
 TARGET_OBS_FRAME_LOCAL_NED = 0
 TARGET_OBS_FRAME_BODY_FRD = 1
@@ -39,8 +42,6 @@ TARGET_OBS_FRAME_LOCAL_OFFSET_NED = 2
 _FRAMES = (TARGET_OBS_FRAME_LOCAL_NED, TARGET_OBS_FRAME_BODY_FRD, TARGET_OBS_FRAME_LOCAL_OFFSET_NED)
 
 log = logging.getLogger(__name__)
-
-_IDENTITY_Q = np.array([1.0, 0.0, 0.0, 0.0])
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,22 +75,89 @@ class RejectCounts:
 
 def euler_to_quat_wxyz(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
     """(4,) body FRD -> local NED from ZYX Euler angles (as ATTITUDE reports them)."""
+    return np.array(_euler_to_quat(roll_rad, pitch_rad, yaw_rad))
+
+
+def _euler_to_quat(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, ...]:
     cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
     cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
     cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
-    return np.array(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ]
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
     )
 
 
 def quat_yaw_rad(q_wxyz: np.ndarray) -> float:
     w, x, y, z = q_wxyz
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def local_from_body(
+    position_m: np.ndarray,
+    pos_std_m: np.ndarray,
+    q_local_from_body_wxyz: tuple[float, ...] | np.ndarray,
+    drone_position_local_m: np.ndarray,
+    drone_var_m2: float,
+    yaw_std_rad: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """perception.geometry.body_to_local with drone_cov = drone_var_m2 * I, unchecked.
+
+    position_m (3,), pos_std_m (3,), q (4,) unit (w, x, y, z) body -> local,
+    drone_position_local_m (3,) -> ((3,) position_local_m, (3,3) cov_m2).
+    """
+    pos, cov = _local_from_body(
+        tuple(np.asarray(position_m, dtype=float).tolist()),
+        tuple(np.asarray(pos_std_m, dtype=float).tolist()),
+        tuple(float(v) for v in q_local_from_body_wxyz),
+        tuple(np.asarray(drone_position_local_m, dtype=float).tolist()),
+        drone_var_m2,
+        yaw_std_rad,
+    )
+    return np.array(pos), np.array(cov)
+
+
+F3 = tuple[float, float, float]
+
+
+def _local_from_body(
+    p: tuple[float, ...],
+    std: tuple[float, ...],
+    q: tuple[float, ...],
+    d: tuple[float, ...],
+    var: float,
+    yaw_std: float,
+) -> tuple[F3, tuple[F3, F3, F3]]:
+    """The arithmetic of local_from_body on plain floats (3x3 products written out)."""
+    w, x, y, z = q
+    r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    px, py, pz = p
+    a, b, c = std[0] * std[0], std[1] * std[1], std[2] * std[2]
+    rx = r00 * px + r01 * py + r02 * pz  # R p
+    ry = r10 * px + r11 * py + r12 * pz
+    rz = r20 * px + r21 * py + r22 * pz
+    yv = yaw_std * yaw_std
+    jx, jy = -ry, rx  # e_z x (R p)
+    c00 = r00 * r00 * a + r01 * r01 * b + r02 * r02 * c + var + yv * jx * jx
+    c01 = r00 * r10 * a + r01 * r11 * b + r02 * r12 * c + yv * jx * jy
+    c02 = r00 * r20 * a + r01 * r21 * b + r02 * r22 * c
+    c11 = r10 * r10 * a + r11 * r11 * b + r12 * r12 * c + var + yv * jy * jy
+    c12 = r10 * r20 * a + r11 * r21 * b + r12 * r22 * c
+    c22 = r20 * r20 * a + r21 * r21 * b + r22 * r22 * c + var
+    pos = (d[0] + rx, d[1] + ry, d[2] + rz)
+    return pos, ((c00, c01, c02), (c01, c11, c12), (c02, c12, c22))
+
+
+def _wrap(angle_rad: float) -> float:
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _finite(values: Any) -> bool:
+    return all(map(math.isfinite, values))
 
 
 class _History:
@@ -115,7 +183,11 @@ class _History:
         times = self.times
         if not times or t_us < times[0] or t_us > times[-1]:
             return None
-        i = bisect.bisect_left(times, t_us)
+        n = len(times)
+        if n >= 2 and t_us > times[-2]:  # the usual case: between the last two samples
+            i = n - 1
+        else:
+            i = bisect.bisect_left(times, t_us)
         if times[i] == t_us:
             return [t_us], [self.values[i]]
         return [times[i - 1], times[i]], [self.values[i - 1], self.values[i]]
@@ -138,8 +210,8 @@ class ObservationBuilder:
         self._pending: deque[DetectionEvent] = deque()
         self.next_seq = 0
         self.rejected = RejectCounts()
-        odo = config.odometry_std_m**2
-        self._drone_cov = np.diag([odo, odo, odo])
+        self._odo_var = config.odometry_std_m**2
+        self._default_std = tuple(float(v) for v in config.default_pos_std_m)
 
     # ---- inputs -------------------------------------------------------------------------
     def add_pose(self, time_us: int, x_m: float, y_m: float, z_m: float) -> None:
@@ -182,57 +254,59 @@ class ObservationBuilder:
             self.rejected.add("before_history")
             return
         times, values = pose
-        try:
-            drone = geometry.interpolate_position(
-                np.asarray(times, dtype=float), np.asarray(values, dtype=float), det.time_us
-            )
-            q, yaw = self._orientation(det)
-            if q is None:
-                self.rejected.add("no_attitude")
-                return
-            std = det.pos_std_m
-            if not np.all(np.isfinite(std)) or not np.any(std > 0.0):
-                std = np.asarray(self.config.default_pos_std_m, dtype=float)
-            if det.frame == TARGET_OBS_FRAME_LOCAL_NED:
-                position = np.asarray(det.position_m, dtype=float)
-                if not np.all(np.isfinite(position)):
-                    raise PerceptionError("position_m: not finite")
-                cov = np.diag(std**2)
-            else:
-                position, cov = geometry.body_to_local(
-                    det.position_m, std, q, drone, self._drone_cov, self.config.yaw_std_rad
-                )
-        except PerceptionError as exc:
-            self.rejected.add("bad_value")
-            log.warning("sysid %d: detection of %d rejected: %s", self.sysid, det.object_id, exc)
+        if len(times) == 1:
+            drone = values[0]
+        else:
+            f = (det.time_us - times[0]) / (times[1] - times[0])
+            (x0, y0, z0), (x1, y1, z1) = values
+            drone = (x0 + f * (x1 - x0), y0 + f * (y1 - y0), z0 + f * (z1 - z0))
+        q, yaw = self._orientation(det)
+        if q is None:
+            self.rejected.add("no_attitude")
             return
+        std = tuple(det.pos_std_m.tolist())
+        if not _finite(std) or not max(std) > 0.0:
+            std = self._default_std
+        position = tuple(det.position_m.tolist())
+        if not (_finite(position) and _finite(q)) or min(std) < 0.0:
+            self.rejected.add("bad_value")
+            log.warning("sysid %d: detection of %d has bad values", self.sysid, det.object_id)
+            return
+        if det.frame == TARGET_OBS_FRAME_LOCAL_NED:
+            cov: Any = ((std[0] ** 2, 0.0, 0.0), (0.0, std[1] ** 2, 0.0), (0.0, 0.0, std[2] ** 2))
+        else:
+            position, cov = _local_from_body(
+                position, std, q, drone, self._odo_var, self.config.yaw_std_rad
+            )
         obs = Observation(
             source=self.sysid,
             seq=self.next_seq,
             time_us=det.time_us,
             kind=det.kind,
             object_id=det.object_id,
-            position_local_m=position,
-            cov_m2=cov,
-            drone_position_local_m=drone,
+            position_local_m=np.array(position),
+            cov_m2=np.array(cov),
+            drone_position_local_m=np.array(drone),
             drone_yaw_rad=yaw,
         )
         self.next_seq += 1
         self._emit(obs)
 
-    def _orientation(self, det: DetectionEvent) -> tuple[np.ndarray | None, float]:
-        """(q local_from_frame, drone yaw) for the detection's frame at its time."""
-        att = self._attitude_at(det.time_us)
+    def _orientation(self, det: DetectionEvent) -> tuple[tuple[float, ...] | None, float]:
+        """(q local_from_frame (w, x, y, z), drone yaw) for the detection's frame and time."""
         if det.frame == TARGET_OBS_FRAME_BODY_FRD:
-            qs = det.q_sensor_wxyz
-            if np.any(qs != 0.0):
-                q = qs / np.linalg.norm(qs)
-                return q, quat_yaw_rad(q)
+            w, x, y, z = det.q_sensor_wxyz.tolist()
+            n2 = w * w + x * x + y * y + z * z
+            if n2 > 0.0:
+                n = math.sqrt(n2)
+                w, x, y, z = w / n, x / n, y / n, z / n
+                return (w, x, y, z), math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+            att = self._attitude_at(det.time_us)
             if att is None:
                 return None, math.nan
-            return euler_to_quat_wxyz(*att), att[2]
-        yaw = att[2] if att is not None else math.nan
-        return _IDENTITY_Q, yaw
+            return _euler_to_quat(*att), att[2]
+        att = self._attitude_at(det.time_us)
+        return (1.0, 0.0, 0.0, 0.0), (att[2] if att is not None else math.nan)
 
     def _attitude_at(self, t_us: int) -> tuple[float, float, float] | None:
         br = self._attitudes.bracket(t_us)
@@ -251,5 +325,5 @@ class ObservationBuilder:
             return r, p, y
         f = (t_us - times[0]) / (times[1] - times[0])
         (r0, p0, y0), (r1, p1, y1) = values
-        yaw = geometry.interpolate_yaw(np.asarray(times, float), np.array([y0, y1]), t_us)
+        yaw = _wrap(y0 + f * _wrap(y1 - y0))  # along the shorter arc
         return r0 + f * (r1 - r0), p0 + f * (p1 - p0), yaw

@@ -9,8 +9,8 @@ each message to the listeners of its source sysid. One link may carry many vehic
 Consumers:
 - `link.subscribe(sysid)` -> Subscription of (msg, rx_time_us), bounded, drops counted;
 - `link.listen(sysid, callback)` -> a synchronous callback (the DroneAdapter's fast path);
-- `link.on_tick(callback)` -> called with now_us before every chunk of input is parsed,
-  so health timers follow recorded time on replay.
+- `link.on_tick(callback)` -> called with now_us before a chunk of input is parsed (at
+  most every TICK_PERIOD_US of link time), so health timers follow recorded time on replay.
 
 Time: `now_us()` is the wall clock on live links and the last fed time_us on feed:// and
 tlog:// links. Every chunk received and every frame sent goes to `raw_tap` as a RawFrame
@@ -49,6 +49,7 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_COMP_AP = 1  # MAV_COMP_ID_AUTOPILOT1
 MSG_ID_HEARTBEAT = 0
 TLOG_STAMP = struct.Struct(">Q")
+TICK_PERIOD_US = 50_000  # tick listeners run at most this often in link time
 
 
 def wall_time_us() -> int:
@@ -88,6 +89,7 @@ class MavlinkLink:
         self._heartbeats: dict[int, Any] = {}
         self._hb_waiters: list[tuple[int | None, asyncio.Future[int]]] = []
         self._fed_time_us = 0
+        self._next_tick_us = 0
         self._live = url.is_live
         self._closed = False
         self._writer: Callable[[bytes, int | None], None] | None = None
@@ -118,11 +120,13 @@ class MavlinkLink:
             return 0
         if self._tap is not None:
             self._emit_tap(time_us, "rx", bytes(data))
-        for tick in self._ticks:  # time moves first: a silence ends before what breaks it
-            try:
-                tick(time_us)
-            except Exception:
-                log.exception("%s: tick listener failed", self._name)
+        if time_us >= self._next_tick_us:  # time moves first: a silence ends before
+            self._next_tick_us = time_us + TICK_PERIOD_US  # what breaks it
+            for tick in self._ticks:
+                try:
+                    tick(time_us)
+                except Exception:
+                    log.exception("%s: tick listener failed", self._name)
         msgs = self._framer.push(data, boundary=boundary)
         per = self.stats.per_sysid
         listeners = self._listeners
