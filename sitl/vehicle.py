@@ -274,10 +274,11 @@ class SimVehicle:
                 self._camera_frame(now_us)
         if now_us - self.traj_times_us[-1] >= TRAJECTORY_PERIOD_US:
             self._record_trajectory()
-        if self.endpoint is not None and not self.endpoint.dead:
-            for mid in self.streams.due(now_us):
-                self._send_stream(mid)
-            self.endpoint.flush(now_us)
+        if self.endpoint is not None:
+            if not self.endpoint.dead:
+                for mid in self.streams.due(now_us):
+                    self._send_stream(mid)
+            self.endpoint.flush(now_us)  # frames in flight when the link died are lost
 
     def _record_trajectory(self) -> None:
         self.traj_times_us.append(self.now_us)
