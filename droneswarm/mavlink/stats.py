@@ -24,6 +24,7 @@ class LinkStats:
     unsigned_dropped: int = 0  # signing on: frame without signature
     bad_signature_dropped: int = 0  # signing on: wrong key, or replayed/old timestamp
     queue_drops: int = 0  # a bounded subscription was full
+    unrouted: int = 0  # decoded frames from a sysid no listener follows
     per_sysid: dict[int, int] = field(default_factory=dict)
 
     def snapshot(self) -> LinkStats:

@@ -90,6 +90,7 @@ class MavlinkLink:
         self._hb_waiters: list[tuple[int | None, asyncio.Future[int]]] = []
         self._fed_time_us = 0
         self._next_tick_us = 0
+        self._unrouted_seen: set[int] = set()
         self._live = url.is_live
         self._closed = False
         self._writer: Callable[[bytes, int | None], None] | None = None
@@ -138,17 +139,27 @@ class MavlinkLink:
                 self._learn_peer(sysid, addr)
             if msg.get_msgId() == MSG_ID_HEARTBEAT and msg.get_srcComponent() == MAV_COMP_AP:
                 self._on_heartbeat(sysid, msg)
-            for cb in listeners.get(sysid, ()):
-                try:
-                    cb(msg, time_us)
-                except Exception:  # one consumer's bug must not stop the others
-                    log.exception("%s: listener for sysid %d failed", self._name, sysid)
+            own = listeners.get(sysid)
+            if own:
+                for cb in own:
+                    try:
+                        cb(msg, time_us)
+                    except Exception:  # one consumer's bug must not stop the others
+                        log.exception("%s: listener for sysid %d failed", self._name, sysid)
+            elif not wild:
+                self._unrouted(sysid)
             for cb in wild:
                 try:
                     cb(msg, time_us)
                 except Exception:
                     log.exception("%s: listener failed", self._name)
         return len(msgs)
+
+    def _unrouted(self, sysid: int) -> None:
+        self.stats.unrouted += 1
+        if sysid not in self._unrouted_seen:
+            self._unrouted_seen.add(sysid)
+            log.info("%s: frames from sysid %d, which no adapter follows", self._name, sysid)
 
     def _learn_peer(self, sysid: int, addr: Any) -> None:  # overridden by udpin
         pass

@@ -80,6 +80,7 @@ async def test_unknown_sysid_is_counted_not_delivered() -> None:
         link.feed(frame(2, 0) + frame(1, 1) + heartbeat(2), 5)
         assert len(got) == 1
         assert link.stats.per_sysid == {2: 2, 1: 1}
+        assert link.stats.unrouted == 2
         assert link.sysids_seen() == {2}
 
 

@@ -9,9 +9,11 @@ import json
 import math
 
 import numpy as np
+import pytest
 
 from droneswarm.geo import GeoOrigin
 from droneswarm.mavlink.adapter import AdapterConfig, DroneAdapter
+from droneswarm.mavlink.errors import CommandError
 from droneswarm.mavlink.events import LinkEvent, MissionProgressEvent, Observation
 from droneswarm.mavlink.mission_items import (
     MAV_CMD_NAV_LAND,
@@ -21,6 +23,8 @@ from droneswarm.mavlink.mission_items import (
     MissionItemInt,
 )
 from droneswarm.mavlink.mission_protocol import MissionConfig
+from droneswarm.mavlink.results import CommandResult
+from droneswarm.mavlink.signing import key_from_passphrase
 from droneswarm.mavlink.transport import open_link
 from sitl.fleet import SimFleet
 from sitl.scenario import load_scenario, scenario_path
@@ -142,3 +146,23 @@ async def test_two_vehicles_and_link_loss_recovery() -> None:
             ev = await links.get(timeout_s=5)
             assert ev.up and d1.state.link_losses == 1
             assert l1.sysids_seen() == {1} and l2.sysids_seen() == {2}
+
+
+async def test_signed_fleet_accepts_only_a_signed_link() -> None:
+    key = key_from_passphrase("fleet key")
+    scen = load_scenario(tiny())
+    async with SimFleet(scen, speedup=SPEEDUP, seed=2, base_port=0, signing_key=key) as fleet:
+        async with open_link(fleet.urls[0], signing_key=key) as link:
+            async with DroneAdapter(link, 1, config=CFG) as drone:
+                await drone.arm()
+                st = await drone.wait_for(lambda s: s.armed, timeout_s=5)
+                assert st.armed and link.stats.unsigned_dropped == 0
+        assert fleet.vehicle(1).stats.rx_bad_signature == 0
+        # without the key we still hear the vehicle (a receiver without a key ignores
+        # signatures), but it drops what we send: a command times out
+        cfg = AdapterConfig(connect_timeout_s=2.0, request_streams=False)
+        async with open_link(fleet.urls[1]) as plain, DroneAdapter(plain, 2, config=cfg) as d2:
+            with pytest.raises(CommandError) as info:
+                await d2.command(400, 1, timeout_s=0.2, retries=1)
+            assert info.value.result == CommandResult.TIMEOUT
+        assert fleet.vehicle(2).stats.rx_bad_signature > 0
