@@ -128,6 +128,8 @@ class AdapterState:
     observations: int
     detections_rejected: dict[str, int]
     streams_failed: tuple[str, ...]
+    handler_errors: int  # messages whose values could not be turned into an event
+    time_resets: int  # vehicle clock went back (reboot): pose history restarted
 
 
 class _Mutable:
@@ -160,6 +162,7 @@ class _Mutable:
         self.detections = 0
         self.unix_offset_us: int | None = None
         self.streams_failed: list[str] = []
+        self.handler_errors = 0
 
 
 class _EventSub:
@@ -397,7 +400,8 @@ class DroneAdapter:
             link_losses=self._health.losses, events_dropped=s.events_dropped,
             detections=s.detections, observations=self._obs.next_seq,
             detections_rejected=dict(self._obs.rejected.by_reason),
-            streams_failed=tuple(s.streams_failed),
+            streams_failed=tuple(s.streams_failed), handler_errors=s.handler_errors,
+            time_resets=self._obs.time_resets,
         )  # fmt: skip
 
     # ---- receive path -------------------------------------------------------------------
@@ -410,7 +414,13 @@ class DroneAdapter:
                 box.put((msg, rx_time_us))
         h = self._handlers.get(mid)
         if h is not None:
-            h(msg, rx_time_us)
+            try:
+                h(msg, rx_time_us)
+            except Exception:  # a value the handler cannot take: count, log, go on
+                s = self._s
+                s.handler_errors += 1
+                if s.handler_errors <= 5:
+                    log.exception("sysid %d: cannot handle %s", self.sysid, msg.get_type())
 
     def _on_health(self, up: bool, reason: str, now_us: int) -> None:
         level = logging.INFO if up else logging.WARNING

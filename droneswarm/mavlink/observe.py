@@ -14,7 +14,9 @@ Pose at the detection time: linear interpolation of LOCAL_POSITION_NED samples (
 attitude from ATTITUDE samples) kept in bounded histories. A detection newer than the
 last pose waits (bounded) for the next pose sample, since telemetry often trails the
 camera by a frame; one older than the history, or further ahead than
-`max_future_us`, is rejected and counted by reason.
+`max_future_us`, is rejected and counted by reason, and so is a duplicated frame (the
+same time stamp and object again), so links that duplicate packets do not make one
+detection count twice downstream.
 
 Frames: BODY_FRD uses q_sensor (body -> local NED) when set, else the interpolated
 ATTITUDE; LOCAL_OFFSET_NED is an offset from the drone in local axes (no rotation, the
@@ -42,6 +44,7 @@ TARGET_OBS_FRAME_LOCAL_OFFSET_NED = 2
 _FRAMES = (TARGET_OBS_FRAME_LOCAL_NED, TARGET_OBS_FRAME_BODY_FRD, TARGET_OBS_FRAME_LOCAL_OFFSET_NED)
 
 log = logging.getLogger(__name__)
+_SEEN_MAX = 512  # recent detection keys remembered to drop duplicated frames
 
 
 @dataclass(frozen=True, slots=True)
@@ -161,15 +164,26 @@ def _finite(values: Any) -> bool:
 
 
 class _History:
-    """Time-ordered (time_us, values) samples, bounded; out-of-order samples are dropped."""
+    """Time-ordered (time_us, values) samples, bounded.
+
+    A sample not newer than the last (a duplicated or reordered frame) is dropped; one more
+    than REBOOT_US older means the vehicle's clock restarted: the history starts over.
+    """
+
+    REBOOT_US = 2_000_000
 
     def __init__(self, maxlen: int) -> None:
         self.times: deque[int] = deque(maxlen=maxlen)
         self.values: deque[tuple[float, ...]] = deque(maxlen=maxlen)
+        self.resets = 0
 
     def add(self, time_us: int, values: tuple[float, ...]) -> bool:
         if self.times and time_us <= self.times[-1]:
-            return False
+            if self.times[-1] - time_us <= self.REBOOT_US:
+                return False
+            self.times.clear()
+            self.values.clear()
+            self.resets += 1
         self.times.append(time_us)
         self.values.append(values)
         return True
@@ -208,10 +222,16 @@ class ObservationBuilder:
         self._poses = _History(config.history_len)  # (x, y, z)
         self._attitudes = _History(config.history_len)  # (roll, pitch, yaw)
         self._pending: deque[DetectionEvent] = deque()
+        self._seen: set[tuple[int, int, str]] = set()
+        self._seen_order: deque[tuple[int, int, str]] = deque()
         self.next_seq = 0
         self.rejected = RejectCounts()
         self._odo_var = config.odometry_std_m**2
         self._default_std = tuple(float(v) for v in config.default_pos_std_m)
+
+    @property
+    def time_resets(self) -> int:
+        return self._poses.resets
 
     # ---- inputs -------------------------------------------------------------------------
     def add_pose(self, time_us: int, x_m: float, y_m: float, z_m: float) -> None:
@@ -224,7 +244,19 @@ class ObservationBuilder:
         self._attitudes.add(time_us, (roll_rad, pitch_rad, yaw_rad))
 
     def add_detection(self, det: DetectionEvent) -> None:
-        """Convert now if the pose at det.time_us is known, else wait for the next pose."""
+        """Convert now if the pose at det.time_us is known, else wait for the next pose.
+
+        A detection already seen (same time and object: a duplicated frame) is counted as
+        "duplicate" and dropped, so one detection never becomes two observations.
+        """
+        key = (det.time_us, det.object_id, det.kind)
+        if key in self._seen:
+            self.rejected.add("duplicate")
+            return
+        self._seen.add(key)
+        self._seen_order.append(key)
+        if len(self._seen_order) > _SEEN_MAX:
+            self._seen.discard(self._seen_order.popleft())
         if det.frame not in _FRAMES:
             self.rejected.add("bad_frame")
             return

@@ -161,3 +161,47 @@ async def test_landing_target_with_noise_model() -> None:
         put(link, no_pos, 1_000_000)
         assert drone.state.detections_rejected == {"no_position": 1}
         await drone.aclose()
+
+
+async def test_duplicated_frames_do_not_double_count() -> None:
+    async with open_link("feed://dup") as link:
+        drone = await start(link)
+        sub = drone.observations()
+        fly(link, 0, 1000)
+        det = target(500, D.TARGET_OBS_FRAME_BODY_FRD, (1.0, 0.0, 5.0))
+        data = det.pack(VMAV)
+        for _ in range(3):  # the link delivers the same frame three times
+            link.feed(data, 1_000_000)
+        assert len(sub) == 1 and drone.state.detections_rejected == {"duplicate": 2}
+        put(link, target(500, D.TARGET_OBS_FRAME_BODY_FRD, (1.0, 0.0, 5.0), tag=8), 1_000_000)
+        assert len(sub) == 2  # another tag in the same camera frame is not a duplicate
+        await drone.aclose()
+
+
+async def test_vehicle_reboot_restarts_the_pose_history() -> None:
+    async with open_link("feed://reboot") as link:
+        drone = await start(link)
+        sub = drone.observations()
+        fly(link, 0, 30_000)
+        fly(link, 0, 1_000)  # boot time starts again from 0
+        put(link, D.MAVLink_system_time_message(BOOT_UNIX_US + 40_000_000, 0), 1)
+        put(link, target(40_500, 1, (0.0, 0.0, 1.0)), 2)  # 0.5 s after the reboot
+        assert drone.state.time_resets == 1
+        obs = sub.get_nowait()
+        np.testing.assert_allclose(obs.drone_position_local_m, [0.5, 2.0, -10.0], atol=1e-9)
+        await drone.aclose()
+
+
+async def test_handler_failure_is_counted_not_raised(caplog) -> None:  # type: ignore[no-untyped-def]
+    async with open_link("feed://bug") as link:
+        drone = await start(link)
+
+        def broken(m: object, t: int) -> None:
+            raise ValueError("cannot take this value")
+
+        drone._handlers[D.MAVLINK_MSG_ID_ATTITUDE] = broken
+        fly(link, 0, 300)
+        assert drone.state.handler_errors == 4
+        assert math.isfinite(drone.state.position_ned_m[0])  # the rest keeps working
+        assert "cannot handle ATTITUDE" in caplog.text
+        await drone.aclose()
