@@ -33,6 +33,8 @@ from droneswarm.mavlink.dialect import load_dialect
 from sitl.fleet import SimFleet
 from sitl.scenario import Scenario, default_scenario_path, load_scenario
 
+MAX_SYSIDS = 250  # MAVLink sysids 1..250 per scenario (251..255 are ground-side by custom)
+
 
 def fleet_scenario(n: int) -> Scenario:
     """The default field with n drones on a grid; half GPS, half GPS-denied; no link loss."""
@@ -115,6 +117,8 @@ async def live_check(n: int, wall_s: float) -> dict[str, Any]:
     try:
         async with SimFleet(fleet_scenario(n), speedup=1.0, base_port=0) as fleet:
             _announce(sink, fleet)
+            await asyncio.sleep(1.0)  # start-up (sockets, first commands) is not measured
+            fleet.max_lag_s = 0.0
             wall0 = time.perf_counter()
             cpu0 = time.process_time()
             sim0 = fleet.sim_time_s
@@ -140,7 +144,7 @@ async def main() -> None:
     ap.add_argument("--quick", action="store_true", help="short run (development)")
     ap.add_argument("--sim-s", type=float, default=10.0, help="sim seconds measured per N")
     args = ap.parse_args()
-    sizes = [1, 10, 50] if args.quick else [1, 10, 25, 50, 100, 200, 400]
+    sizes = [1, 10, 50] if args.quick else [1, 10, 25, 50, 100, 200, MAX_SYSIDS]
     sim_s = 3.0 if args.quick else args.sim_s
     print(f"sitl capacity: default telemetry at 10 Hz, {sim_s:g} sim s per row, one core")
     print(f"{'drones':>7} {'sim/cpu':>8} {'cpu ms/drone/s':>15} {'frames/s':>10} {'dets':>6}")
@@ -162,9 +166,10 @@ async def main() -> None:
     good = [r["n"] for r in rows if r["rt_factor"] >= 1.0]
     print(
         f"largest N measured in real time: {max(good) if good else 0}; "
-        f"linear estimate at sim/cpu = 1: {n_max} drones"
+        f"linear estimate at sim/cpu = 1: {n_max} drones "
+        f"(a scenario holds at most {MAX_SYSIDS}: MAVLink sysids)"
     )
-    check_n = max(1, int(n_max * 0.9))
+    check_n = max(1, min(MAX_SYSIDS, int(n_max * 0.9)))
     live = await live_check(check_n, 3.0 if args.quick else 8.0)
     print(
         f"live check at speed-up 1 with {check_n} drones: {live['sim_s']:.2f} sim s in "
