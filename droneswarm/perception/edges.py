@@ -43,8 +43,10 @@ _MIN_CONTRAST = 12.0  # grey levels between border and quiet zone
 _FIRST_HALF_CELLS = 0.75  # the first pass starts from aruco's corners, up to ~0.5 px off
 _HALF_CELLS = 0.5
 _MAX_PASSES = 6
+_NEXT = np.array([1, 2, 3, 0])  # corner i+1 (mod 4)
+_PREV = np.array([3, 0, 1, 2])  # corner i-1 (mod 4)
 _AREA_MIN_CELL_PX = 3.0  # smaller cells use the half-level crossing
-_CONVERGED_PX = 0.01  # stop iterating a tag once no corner moves more than this
+_CONVERGED_PX = 0.02  # stop iterating a tag once no corner moves more than this
 _SETTLED_PX = 0.05  # a tag still moving more than this after _MAX_PASSES is dropped
 
 
@@ -79,7 +81,7 @@ def _fit_lines(
 
 def _intersections(normals: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(T,4,2) corners i = side i-1 x side i, and a (T,) mask of non-parallel ones."""
-    n1, c1 = np.roll(normals, 1, axis=1), np.roll(offsets, 1, axis=1)
+    n1, c1 = normals[:, _PREV], offsets[:, _PREV]
     det = n1[..., 0] * normals[..., 1] - n1[..., 1] * normals[..., 0]
     good = np.all(np.abs(det) >= 1e-6, axis=1)
     det = np.where(np.abs(det) < 1e-6, 1.0, det)
@@ -107,6 +109,33 @@ def distort_pixels(ideal_px: np.ndarray, camera_matrix: np.ndarray, dist: np.nda
     return uv.reshape(-1, 2)
 
 
+def _by_area(prof: np.ndarray, half: np.ndarray, step: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Area method: (offset, contrast, ok) per (T,4,M,K) profile."""
+    dark = prof[..., :_N_LEVEL].mean(axis=-1)
+    light = prof[..., -_N_LEVEL:].mean(axis=-1)
+    contrast = light - dark
+    norm = (prof - dark[..., None]) / np.maximum(contrast, 1e-9)[..., None]
+    area = (norm.sum(axis=-1) - 0.5 * (norm[..., 0] + norm[..., -1])) * step  # trapezoid
+    return half - area, contrast, np.ones(contrast.shape, dtype=bool)
+
+
+def _by_crossing(prof: np.ndarray, half: np.ndarray, step: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Half-level crossing: (offset, contrast, ok) per (T,4,M,K) profile."""
+    n_half = _N_OFFSETS // 2
+    lo_level = prof[..., :n_half].min(axis=-1)
+    hi_level = prof[..., -n_half:].max(axis=-1)
+    level = 0.5 * (lo_level + hi_level)
+    above = prof >= level[..., None]
+    first = np.argmax(above, axis=-1)  # first sample at or above the level
+    clean = np.all(above | (np.arange(_N_OFFSETS) < first[..., None]), axis=-1)  # one step
+    k = np.clip(first, 1, _N_OFFSETS - 1)[..., None]
+    lo = np.take_along_axis(prof, k - 1, axis=-1)[..., 0]
+    hi = np.take_along_axis(prof, k, axis=-1)[..., 0]
+    frac = np.where(hi > lo, (level - lo) / np.maximum(hi - lo, 1e-9), 0.5)
+    offset = -half + (k[..., 0] - 1 + frac) * step
+    return offset, hi_level - lo_level, clean & (first > 0)
+
+
 def _edge_offsets(
     prof: np.ndarray, half_px: np.ndarray, cell_px: np.ndarray, allow_area: bool
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -120,33 +149,16 @@ def _edge_offsets(
     """
     step = (2.0 * half_px / (_N_OFFSETS - 1))[:, None, None]
     half = half_px[:, None, None]
-    # Area method.
-    dark = prof[..., :_N_LEVEL].mean(axis=-1)
-    light = prof[..., -_N_LEVEL:].mean(axis=-1)
-    norm = (prof - dark[..., None]) / np.maximum(light - dark, 1e-9)[..., None]
-    area = (norm.sum(axis=-1) - 0.5 * (norm[..., 0] + norm[..., -1])) * step  # trapezoid
-    by_area = half - area
-    # Half-level crossing.
-    n_half = _N_OFFSETS // 2
-    lo_level = prof[..., :n_half].min(axis=-1)
-    hi_level = prof[..., -n_half:].max(axis=-1)
-    level = 0.5 * (lo_level + hi_level)
-    above = prof >= level[..., None]
-    first = np.argmax(above, axis=-1)  # first sample at or above the level
-    idx = np.arange(_N_OFFSETS)
-    clean = np.all(above | (idx < first[..., None]), axis=-1)  # one step, no wiggle
-    k = np.clip(first, 1, _N_OFFSETS - 1)
-    lo = np.take_along_axis(prof, (k - 1)[..., None], axis=-1)[..., 0]
-    hi = np.take_along_axis(prof, k[..., None], axis=-1)[..., 0]
-    frac = np.where(hi > lo, (level - lo) / np.maximum(hi - lo, 1e-9), 0.5)
-    by_crossing = -half + (k - 1 + frac) * step
-    crossing_ok = clean & (first > 0)
-
-    use_area = (allow_area & (cell_px >= _AREA_MIN_CELL_PX))[:, None, None]
-    offset = np.where(use_area, by_area, by_crossing)
-    contrast = np.where(use_area, light - dark, hi_level - lo_level)
-    ok = (contrast >= _MIN_CONTRAST) & (np.abs(offset) < half) & (use_area | crossing_ok)
-    return offset, ok
+    use_area = allow_area & (cell_px >= _AREA_MIN_CELL_PX)
+    if use_area.all():
+        offset, contrast, ok = _by_area(prof, half, step)
+    elif not use_area.any():
+        offset, contrast, ok = _by_crossing(prof, half, step)
+    else:
+        pick = use_area[:, None, None]
+        area, crossing = _by_area(prof, half, step), _by_crossing(prof, half, step)
+        offset, contrast, ok = (np.where(pick, a, c) for a, c in zip(area, crossing, strict=True))
+    return offset, ok & (contrast >= _MIN_CONTRAST) & (np.abs(offset) < half)
 
 
 def _refine_pass(
@@ -157,7 +169,7 @@ def _refine_pass(
     half_cells: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One pass over (T,4,2) image corners -> ((T,4,2) ideal-frame corners, (T,) ok)."""
-    sides = np.roll(corners, -1, axis=1) - corners  # side i runs from corner i to i+1
+    sides = corners[:, _NEXT] - corners  # side i runs from corner i to i+1
     lengths = np.linalg.norm(sides, axis=2)
     cell_px = lengths.mean(axis=1) / _BLACK_SQUARE_CELLS
     shape_ok = (cell_px >= _MIN_CELL_PX) & (lengths.min(axis=1) >= 0.5 * lengths.max(axis=1))

@@ -235,6 +235,8 @@ def render_view(
         raise PerceptionError(f"ground_gray: must be in 0..255, got {ground_gray!r}")
     noise_std = finite_float("pixel_noise_std", pixel_noise_std, min_value=0.0)
     blur = finite_float("blur_sigma_px", blur_sigma_px, min_value=0.0)
+    if rng is not None and not isinstance(rng, np.random.Generator):
+        raise PerceptionError(f"rng: expected a numpy Generator or None, got {type(rng).__name__}")
     for i, tag in enumerate(tags):
         if not isinstance(tag, TagPlacement):
             raise PerceptionError(f"tags[{i}]: expected a TagPlacement, got {type(tag).__name__}")

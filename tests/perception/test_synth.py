@@ -94,6 +94,7 @@ def test_nearer_tag_covers_farther_one(camera: PinholeCamera, drone_pose: PoseFa
         ({"tags": [object()]}, "tags\\[0\\]"),
         ({"ground_gray": 300}, "ground_gray"),
         ({"pixel_noise_std": -1.0}, "pixel_noise_std"),
+        ({"rng": 42}, "rng"),
     ],
 )
 def test_render_rejects_bad_input(camera: PinholeCamera, kwargs: dict, field: str) -> None:
