@@ -156,3 +156,21 @@ async def test_same_seed_same_run_other_seed_other_noise() -> None:
     assert np.array_equal(a[0], b[0]) and a[1] == b[1] and np.array_equal(a[2], b[2])
     assert len(a[1]) > 50
     assert a[1] != c[1] and not np.array_equal(a[2], c[2])
+
+
+async def test_mission_ending_in_nav_land_lands_there_and_disarms(make_gcs: Any) -> None:
+    async with SimFleet(_tiny(), speedup=0, base_port=0) as fleet:
+        g = await make_gcs(fleet.ports[1])
+        m = g.m
+        items = [
+            _global_item(m, fleet, 0, 16, (0.0, 15.0), 10.0),  # from the ground: implicit takeoff
+            _global_item(m, fleet, 1, 21, (12.0, 15.0), 0.0),
+        ]
+        assert (await g.upload_mission(items)).type == m.MAV_MISSION_ACCEPTED
+        ap = fleet.vehicle(1).autopilot
+        ap.arm()
+        assert ap.mission_start(None) == 0
+        await fleet.step_until(70.0)
+        assert fleet.vehicle(1).reached_log == [0, 1]
+        assert not ap.armed and not ap.in_air
+        assert np.allclose(fleet.truth.position_world_m(1), [12.0, 15.0, 0.0], atol=0.5)
