@@ -83,7 +83,8 @@ class AdapterConfig:
         default_factory=lambda: dict(streams.DEFAULT_RATES_HZ)
     )
     stream_request_timeout_s: float = 0.5
-    stream_request_retries: int = 2
+    stream_request_retries: int = 4
+    home_timeout_s: float = 3.0  # PX4 takeoff waits this long for HOME_POSITION
     queue_size: int = 1000  # per events() subscriber
     target_component: int = 1
     observation: ObservationConfig = ObservationConfig()
@@ -594,6 +595,17 @@ class DroneAdapter:
         return await self._commands.disarm()
 
     async def takeoff(self, alt_m: float) -> CommandAck:
+        """Take off to alt_m above home (PX4: first waits for home, asking for it)."""
+        if self._s.autopilot != modes.MAV_AUTOPILOT_ARDUPILOTMEGA and self.home_global is None:
+            with contextlib.suppress(CommandError):
+                await self.command(
+                    streams.MAV_CMD_REQUEST_MESSAGE, self.dialect.MAVLINK_MSG_ID_HOME_POSITION,
+                    timeout_s=0.5, retries=2,
+                )  # fmt: skip
+            with contextlib.suppress(TimeoutError):
+                await self.wait_for(
+                    lambda s: s.home is not None, timeout_s=self.config.home_timeout_s
+                )
         return await self._commands.takeoff(alt_m)
 
     async def land(self) -> CommandAck:

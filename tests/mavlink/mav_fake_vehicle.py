@@ -192,6 +192,9 @@ class FakeVehicle(asyncio.DatagramProtocol):
                     v.custom_mode = modes.px4_custom_mode(int(m.param2), int(m.param3))
             if m.command == 400 and res == 0:
                 v.armed = m.param1 == 1
+            if m.command == 512 and res == 0 and int(m.param1) == 242:  # REQUEST_MESSAGE home
+                home = (470000000, 80000000, 400000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
+                self.send(v.sysid, D.MAVLink_home_position_message(*home))
             if res is None:
                 return
             if res == 5:  # IN_PROGRESS at 0 s and 0.15 s, then ACCEPTED at 0.3 s

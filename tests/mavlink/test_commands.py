@@ -81,18 +81,27 @@ async def test_set_mode_encoding_per_autopilot() -> None:
 async def test_takeoff_altitude_per_autopilot() -> None:
     async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
         async with DroneAdapter(link, 1, config=CFG) as drone:
-            with pytest.raises(MavlinkError, match="home"):
-                await drone.takeoff(10.0)  # PX4 wants AMSL, no home known yet
-            drone._s.home = (47.0, 8.0, 400.0)
-            await drone.takeoff(10.0)
+            assert drone.home_global is None
+            await drone.takeoff(10.0)  # PX4 wants AMSL: the adapter asks for HOME_POSITION
+            assert drone.state.home == pytest.approx((47.0, 8.0, 400.0))
             assert fv.vehicles[1].commands_seen[-1].param7 == pytest.approx(410.0)
             with pytest.raises(MavlinkError, match="positive"):
                 await drone.takeoff(math.nan)
     async with FakeVehicle([1], autopilot=modes.MAV_AUTOPILOT_ARDUPILOTMEGA) as fv:
         async with open_link(fv.url, gcs_heartbeat_hz=20) as link:
             async with DroneAdapter(link, 1, config=CFG) as drone:
-                await drone.takeoff(10.0)  # ArduPilot: relative altitude
+                await drone.takeoff(10.0)  # ArduPilot: relative altitude, no home needed
                 assert fv.vehicles[1].commands_seen[-1].param7 == pytest.approx(10.0)
+
+
+async def test_takeoff_without_home_is_a_named_error() -> None:
+    async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        fv.vehicles[1].command_script[512] = [None]  # never answers REQUEST_MESSAGE
+        cfg = AdapterConfig(request_streams=False, home_timeout_s=0.2)
+        async with DroneAdapter(link, 1, config=cfg) as drone:
+            with pytest.raises(MavlinkError, match="home altitude"):
+                await drone.takeoff(10.0)
+            assert not any(c.command == 22 for c in fv.vehicles[1].commands_seen)
 
 
 async def test_bad_command_arguments_are_named() -> None:
