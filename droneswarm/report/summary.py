@@ -1,0 +1,174 @@
+"""The end-of-flight summary: how good the shared world model is, and who lied.
+
+Pure numbers in (world build, per-drone inputs, ground truth when the fleet is
+simulated), a FlightSummary out; `summary_tables` renders it with rich. Without ground
+truth (real vehicles) the error columns are None and not shown.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from rich.table import Table
+
+from droneswarm.dronestate import DroneInputs
+from droneswarm.fusion import Contribution, FusionConfig, FusionError, Ledger
+from droneswarm.worldbuild import WorldBuild
+
+
+@dataclass(frozen=True)
+class LandmarkRow:
+    tag_id: int
+    error_m: float | None  # fused estimate vs truth
+    sigma_m: float
+    n_accepted: int
+    n_rejected: int
+    best_single_error_m: float | None  # the best single drone's own estimate vs truth
+    best_single_drone: int | None
+
+
+@dataclass(frozen=True)
+class DroneRow:
+    sysid: int
+    ate_before_m: float | None  # raw odometry, rigidly best-fit to truth
+    ate_after_m: float | None  # merged trajectory in the world frame, no re-fit
+    accepted: int
+    rejected: int
+    faulty: bool
+    evidence: str
+    frame_known: bool
+
+
+@dataclass(frozen=True)
+class FlightSummary:
+    landmarks: tuple[LandmarkRow, ...]
+    drones: tuple[DroneRow, ...]
+    target_errors_m: Mapping[int, float] = field(default_factory=dict)
+    bytes_shared: int = 0
+    bytes_raw: int = 0
+
+    @property
+    def fused_beats_every_drone(self) -> bool | None:
+        rows = [r for r in self.landmarks if r.error_m is not None and r.best_single_error_m]
+        if not rows:
+            return None
+        fused = float(np.sqrt(np.mean([r.error_m**2 for r in rows])))  # type: ignore[operator]
+        single = float(np.sqrt(np.mean([r.best_single_error_m**2 for r in rows])))  # type: ignore[operator]
+        return fused <= single
+
+
+def umeyama_rigid(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """R (3, 3), t (3,) minimising |R src + t - dst| over (N, 3) point pairs (no scale)."""
+    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
+    H = (src - mu_s).T @ (dst - mu_d)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.eye(3)
+    D[2, 2] = np.sign(np.linalg.det(Vt.T @ U.T))
+    R = Vt.T @ D @ U.T
+    return R, mu_d - R @ mu_s
+
+
+def ate_m(est: np.ndarray, truth: np.ndarray, align: bool) -> float:
+    """RMSE between (N, 3) estimated and true positions, optionally after a rigid fit."""
+    if len(est) == 0:
+        return float("nan")
+    if align and len(est) >= 3:
+        R, t = umeyama_rigid(est, truth)
+        est = est @ R.T + t
+    return float(np.sqrt(np.mean(np.sum((est - truth) ** 2, axis=1))))
+
+
+def solo_tag_estimates(
+    inputs: DroneInputs, T: np.ndarray, fusion_config: FusionConfig
+) -> dict[int, np.ndarray]:
+    """What one drone alone believes of each tag, in the world frame (its frame from T)."""
+    ledger = Ledger(fusion_config)
+    R = T[:3, :3]
+    for obs in inputs.observations:
+        if obs.kind == "tag":
+            mean = R @ obs.position_local_m + T[:3, 3]
+            cov = R @ obs.cov_m2 @ R.T
+            try:
+                ledger.add(Contribution.from_mean_cov(
+                    inputs.sysid, obs.seq, obs.time_us, ("tag", obs.object_id), mean, cov))
+            except FusionError:
+                continue
+    out: dict[int, np.ndarray] = {}
+    for key, b in ledger.beliefs().items():
+        if isinstance(key, tuple):
+            out[int(key[1])] = np.asarray(b.mean)
+    return out
+
+
+def summary_tables(s: FlightSummary, has_truth: bool) -> list[Table]:
+    lt = Table(title="landmarks (fused)")
+    cols = ["tag", "sigma cm", "accepted", "rejected"]
+    if has_truth:
+        cols[1:1] = ["error cm", "best drone cm"]
+    for c in cols:
+        lt.add_column(c, justify="right")
+    for r in s.landmarks:
+        row = [str(r.tag_id), f"{r.sigma_m * 100:.1f}", str(r.n_accepted), str(r.n_rejected)]
+        if has_truth:
+            err = "-" if r.error_m is None else f"{r.error_m * 100:.1f}"
+            best = "-" if r.best_single_error_m is None else (
+                f"{r.best_single_error_m * 100:.1f} (#{r.best_single_drone})")
+            row[1:1] = [err, best]
+        lt.add_row(*row)
+    dt = Table(title="drones")
+    dcols = ["drone", "frame", "accepted", "rejected", "faulty"]
+    if has_truth:
+        dcols[2:2] = ["ATE before m", "ATE after m"]
+    for c in dcols:
+        dt.add_column(c, justify="right" if c != "faulty" else "left")
+    for d in s.drones:
+        faulty = f"[red]YES: {d.evidence}" if d.faulty else "no"
+        row = [str(d.sysid), "known" if d.frame_known else "unaligned", str(d.accepted),
+               str(d.rejected), faulty]
+        if has_truth:
+            b = "-" if d.ate_before_m is None else f"{d.ate_before_m:.2f}"
+            a = "-" if d.ate_after_m is None else f"{d.ate_after_m:.2f}"
+            row[2:2] = [b, a]
+        dt.add_row(*row)
+    ot = Table(title="swarm")
+    ot.add_column("what")
+    ot.add_column("value", justify="right")
+    for tid, e in sorted(s.target_errors_m.items()):
+        ot.add_row(f"target {tid} track error", f"{e:.2f} m")
+    ot.add_row("bytes shared (submaps)", f"{s.bytes_shared:,}")
+    ot.add_row("bytes raw (telemetry + detections)", f"{s.bytes_raw:,}")
+    if s.bytes_shared:
+        ot.add_row("raw / shared", f"{s.bytes_raw / s.bytes_shared:.1f}x")
+    beats = s.fused_beats_every_drone
+    if beats is not None:
+        ot.add_row("fused beats the best single drone", "yes" if beats else "[red]no")
+    return [lt, dt, ot]
+
+
+def landmark_rows(
+    build: WorldBuild,
+    inputs: Mapping[int, DroneInputs],
+    truth_tags_m: Mapping[int, np.ndarray] | None,
+    fusion_config: FusionConfig,
+) -> tuple[LandmarkRow, ...]:
+    solo: dict[int, dict[int, np.ndarray]] = {}
+    for sysid, T in build.world_from_local.items():
+        if not build.world.drones[sysid].faulty:
+            solo[sysid] = solo_tag_estimates(inputs[sysid], np.asarray(T), fusion_config)
+    rows = []
+    for tag_id, lm in sorted(build.world.landmarks.items()):
+        err = best = None
+        best_drone = None
+        if truth_tags_m is not None and tag_id in truth_tags_m:
+            truth = np.asarray(truth_tags_m[tag_id])
+            err = float(np.linalg.norm(lm.position_m - truth))
+            for sysid, est in sorted(solo.items()):
+                if tag_id in est:
+                    e = float(np.linalg.norm(est[tag_id] - truth))
+                    if best is None or e < best:
+                        best, best_drone = e, sysid
+        rows.append(LandmarkRow(tag_id, err, lm.sigma_m, lm.n_accepted, lm.n_rejected, best,
+                                best_drone))
+    return tuple(rows)

@@ -1,0 +1,335 @@
+"""SwarmSupervisor: adapters in, world models out, missions back to the drones.
+
+An async context manager that opens one link per URL, finds the vehicles on each link
+(one adapter per sysid), folds every adapter event into that drone's DroneRecord, and
+publishes immutable WorldModel snapshots built by `worldbuild.build_world` in a worker
+process (or thread), one build at a time: a slow merge never stalls telemetry ingest,
+it only delays the next snapshot. Every stage is recorded when a FlightRecorder is
+given: raw frames (the link tap), poses, GPS fixes, detections, world models, events.
+
+The same supervisor runs live and on replay: for replay, pass `feed://` URLs and feed
+the recorded bytes; `final_build()` is then a pure function of those bytes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import multiprocessing
+from collections.abc import AsyncIterator, Callable, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+
+from droneswarm.dronestate import DroneInputs, DroneRecord
+from droneswarm.errors import DroneswarmError
+from droneswarm.geo import GeoOrigin
+from droneswarm.logs import FlightRecorder
+from droneswarm.mavlink.adapter import DroneAdapter
+from droneswarm.mavlink.events import (
+    Event,
+    GlobalPositionEvent,
+    LinkEvent,
+    Observation,
+    PoseEvent,
+)
+from droneswarm.mavlink.transport import MavlinkLink, open_link
+from droneswarm.settings import SwarmSettings
+from droneswarm.world import WorldModel
+from droneswarm.worldbuild import WorldBuild, build_world
+
+log = logging.getLogger(__name__)
+
+
+class SupervisorError(DroneswarmError):
+    """The swarm could not be brought up or a swarm-wide step failed."""
+
+
+def _build(
+    inputs: dict[int, DroneInputs], origin: GeoOrigin, settings: SwarmSettings, version: int
+) -> WorldBuild:
+    """Module-level so a worker process can run it."""
+    return build_world(
+        inputs, origin=origin, fusion_config=settings.fusion, mapping_config=settings.mapping,
+        config=settings.world, version=version,
+    )
+
+
+class SwarmSupervisor:
+    """See the module docstring. `origin` fixes the world frame; without it the first GPS
+    fix of any drone does (a GPS-less swarm uses the first drone's frame)."""
+
+    def __init__(
+        self,
+        urls: Sequence[str],
+        settings: SwarmSettings | None = None,
+        *,
+        origin: GeoOrigin | None = None,
+        recorder: FlightRecorder | None = None,
+        signing_key: bytes | None = None,
+        expected_sysids: Sequence[int] | None = None,
+    ) -> None:
+        if not urls:
+            raise SupervisorError("no MAVLink URLs to connect to")
+        self.urls = list(urls)
+        self.settings = settings or SwarmSettings()
+        self.origin = origin
+        self.recorder = recorder
+        self.signing_key = signing_key
+        self.expected_sysids = sorted(expected_sysids) if expected_sysids else None
+        self.links: dict[str, MavlinkLink] = {}
+        self.adapters: dict[int, DroneAdapter] = {}
+        self.records: dict[int, DroneRecord] = {}
+        self._stack = contextlib.AsyncExitStack()
+        self._tasks: list[asyncio.Task[None]] = []
+        self._executor: Executor | None = None
+        self._version = 0
+        self._latest: WorldBuild | None = None
+        self._world_changed = asyncio.Condition()
+        self._dirty = False
+        self._build_lock = asyncio.Lock()
+        self._new_drone = asyncio.Event()
+        self._last_pose_log: dict[int, int] = {}
+        self._faulty_logged: set[int] = set()
+
+    # ---- lifecycle ------------------------------------------------------------------------
+    async def __aenter__(self) -> SwarmSupervisor:
+        try:
+            tap = self.recorder.tap if self.recorder is not None else None
+            for url in self.urls:
+                link = await self._stack.enter_async_context(
+                    open_link(url, signing_key=self.signing_key, raw_tap=tap)
+                )
+                self.links[url] = link
+            if self.settings.supervisor.worker == "process":
+                ctx = multiprocessing.get_context("spawn")
+                self._executor = ProcessPoolExecutor(max_workers=1, mp_context=ctx)
+            else:
+                self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="world")
+            for url, link in self.links.items():
+                self._spawn(self._discover(url, link), f"discover {url}")
+            self._spawn(self._world_loop(), "world builds")
+        except BaseException:
+            await self.aclose()
+            raise
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    async def aclose(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+        self._tasks.clear()
+        await self._stack.aclose()
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None
+
+    def _spawn(self, coro: Any, name: str) -> None:
+        task = asyncio.create_task(coro, name=name)
+        task.add_done_callback(self._task_done)
+        self._tasks.append(task)
+
+    def _task_done(self, task: asyncio.Task[None]) -> None:
+        if not task.cancelled() and task.exception() is not None:
+            log.error("supervisor task %s failed: %r", task.get_name(), task.exception())
+
+    # ---- vehicles ---------------------------------------------------------------------------
+    async def _discover(self, url: str, link: MavlinkLink) -> None:
+        """Attach an adapter to every vehicle that shows up on this link."""
+        fresh = asyncio.Event()
+
+        def on_message(msg: Any, _t: int) -> None:
+            if msg.get_msgId() == 0 and msg.get_srcSystem() not in self.adapters:
+                fresh.set()
+
+        remove = link.listen(None, on_message)
+        try:
+            while True:
+                fresh.clear()
+                for sysid in sorted(link.sysids_seen()):
+                    if sysid not in self.adapters and (
+                        self.expected_sysids is None or sysid in self.expected_sysids
+                    ):
+                        await self._attach(link, sysid)
+                await fresh.wait()
+        finally:
+            remove()
+
+    async def _attach(self, link: MavlinkLink, sysid: int) -> None:
+        cfg = self.settings.adapter
+        adapter = DroneAdapter(link, sysid, config=cfg)
+        # subscribe before entering so nothing between discovery and ingest is missed
+        await self._stack.enter_async_context(adapter)
+        sub = adapter.events(maxsize=self.settings.supervisor.event_queue_size)
+        record = DroneRecord(sysid, self.settings.mapping, self.origin)
+        self.adapters[sysid] = adapter
+        self.records[sysid] = record
+        self._spawn(self._ingest(sysid, record, sub), f"ingest {sysid}")
+        self._log_event(link.now_us(), "info", f"drone {sysid} connected on {link.url}")
+        self._new_drone.set()
+
+    async def wait_for_drones(
+        self, n: int | None = None, *, timeout_s: float | None = None
+    ) -> list[int]:
+        """Wait until n drones (default: the expected ones, else 1) have adapters."""
+        want = n if n is not None else (len(self.expected_sysids) if self.expected_sysids else 1)
+        timeout = self.settings.supervisor.discover_timeout_s if timeout_s is None else timeout_s
+        try:
+            async with asyncio.timeout(timeout):
+                while len(self.adapters) < want:
+                    self._new_drone.clear()
+                    await self._new_drone.wait()
+        except TimeoutError:
+            raise SupervisorError(
+                f"only {len(self.adapters)} of {want} drones answered within {timeout:g} s "
+                f"(seen: {sorted(self.adapters)}) on {', '.join(self.urls)}"
+            ) from None
+        return sorted(self.adapters)
+
+    # ---- ingest -----------------------------------------------------------------------------
+    async def _ingest(self, sysid: int, record: DroneRecord, sub: Any) -> None:
+        async with sub:
+            async for ev in sub:
+                self._on_event(sysid, record, ev)
+
+    def _on_event(self, sysid: int, record: DroneRecord, ev: Event) -> None:
+        if self.origin is None and isinstance(ev, GlobalPositionEvent):
+            self.origin = GeoOrigin(ev.lat_deg, ev.lon_deg, ev.alt_m)
+            for r in self.records.values():
+                r.origin = self.origin
+        try:
+            record.on_event(ev)
+        except DroneswarmError as exc:  # a bad sample from one drone is counted, not fatal
+            self._log_event(self._now_us(), "warning", f"drone {sysid}: {exc}")
+            return
+        self._dirty = True
+        rec = self.recorder
+        if rec is None:
+            return
+        if isinstance(ev, PoseEvent):
+            last = self._last_pose_log.get(sysid, -(10**18))
+            if ev.time_us - last >= self.settings.supervisor.pose_log_interval_us:
+                self._last_pose_log[sysid] = ev.time_us
+                rec.write_pose(sysid, ev.rx_time_us, ev.position_ned_m, ev.yaw_rad,
+                               f"drone{sysid}_local")
+        elif isinstance(ev, GlobalPositionEvent):
+            rec.write_location_fix(sysid, ev.rx_time_us, ev.lat_deg, ev.lon_deg, ev.alt_m)
+        elif isinstance(ev, Observation):
+            rec.write_detection(ev.time_us, ev)
+        elif isinstance(ev, LinkEvent):
+            level = "info" if ev.up else "warning"
+            what = "link restored" if ev.up else "link lost"
+            rec.write_log(ev.rx_time_us, level, "link", f"drone {sysid}: {what} ({ev.reason})")
+
+    def _log_event(self, time_us: int, level: str, message: str) -> None:
+        log.info(message)
+        if self.recorder is not None:
+            self.recorder.write_log(time_us, level, "supervisor", message)
+
+    # ---- world models -----------------------------------------------------------------------
+    def inputs(self) -> dict[int, DroneInputs]:
+        """An immutable copy of every drone's contributions (cheap; taken in the loop)."""
+        return {s: self.records[s].inputs() for s in sorted(self.records)}
+
+    def _now_us(self) -> int:
+        return max((link.now_us() for link in self.links.values()), default=0)
+
+    async def build_now(self) -> WorldBuild:
+        """Build and publish a world model from everything received so far."""
+        async with self._build_lock:
+            inputs = self.inputs()
+            origin = self.origin or GeoOrigin(0.0, 0.0, 0.0)
+            self._version += 1
+            version = self._version
+            self._dirty = False
+            loop = asyncio.get_running_loop()
+            build = await loop.run_in_executor(
+                self._executor, _build, inputs, origin, self.settings, version
+            )
+            self._publish(build)
+            return build
+
+    async def final_build(self) -> WorldBuild:
+        """The world model of everything received (what replay must reproduce), recorded
+        on the log's final-world channel."""
+        build = await self.build_now()
+        if self.recorder is not None:
+            self.recorder.write_json("/swarm/world_final", self._now_us(),
+                                     _world_json(build.world), "droneswarm.WorldModel")
+        return build
+
+    def _publish(self, build: WorldBuild) -> None:
+        self._latest = build
+        t = self._now_us()
+        rec = self.recorder
+        if rec is not None:
+            rec.write_world(build.world, t)
+            for sysid, T in sorted(build.world_from_local.items()):
+                rec.write_frame_transform(sysid, t, np.asarray(T))
+        for sysid, d in sorted(build.world.drones.items()):
+            if d.faulty and sysid not in self._faulty_logged:
+                self._faulty_logged.add(sysid)
+                self._log_event(t, "warning", f"drone {sysid} quarantined: {d.fault_evidence}")
+        asyncio.get_running_loop().create_task(self._notify())
+
+    async def _notify(self) -> None:
+        async with self._world_changed:
+            self._world_changed.notify_all()
+
+    async def _world_loop(self) -> None:
+        interval = self.settings.supervisor.world_interval_s
+        while True:
+            await asyncio.sleep(interval)
+            if self._dirty and self.records:
+                try:
+                    await self.build_now()
+                except DroneswarmError as exc:
+                    self._log_event(self._now_us(), "error", f"world build failed: {exc}")
+
+    @property
+    def latest(self) -> WorldBuild | None:
+        return self._latest
+
+    async def world(self) -> AsyncIterator[WorldModel]:
+        """Yield each new world model as it is published (the latest one first, if any)."""
+        seen = 0
+        while True:
+            b = self._latest
+            if b is not None and b.world.version > seen:
+                seen = b.world.version
+                yield b.world
+                continue
+            async with self._world_changed:
+                await self._world_changed.wait()
+
+    # ---- helpers for jobs -------------------------------------------------------------------
+    def drone_ids(self) -> list[int]:
+        return sorted(self.adapters)
+
+    async def for_each(
+        self, sysids: Sequence[int], fn: Callable[[DroneAdapter], Any]
+    ) -> dict[int, Any]:
+        """Run fn(adapter) for every drone at once; results or exceptions by sysid."""
+        results = await asyncio.gather(*(fn(self.adapters[s]) for s in sysids),
+                                       return_exceptions=True)
+        return dict(zip(sysids, results, strict=True))
+
+    def raw_bytes_received(self) -> int:
+        """Bytes received over all links (what 'raw' means in bytes shared vs raw)."""
+        total = 0
+        for link in self.links.values():
+            total += int(getattr(link.stats, "bytes_rx", 0) or getattr(link.stats, "bytes", 0))
+        return total
+
+
+def _world_json(world: WorldModel) -> dict[str, Any]:
+    from droneswarm.logs.worldcodec import world_to_json
+
+    return world_to_json(world)
