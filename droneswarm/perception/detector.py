@@ -102,7 +102,7 @@ def _gray_image(image: object, camera: PinholeCamera) -> np.ndarray:
             f"image: shape {image.shape[:2]} does not match the camera "
             f"({camera.height_px}, {camera.width_px})"
         )
-    return image
+    return np.ascontiguousarray(image)
 
 
 def detect_tags(

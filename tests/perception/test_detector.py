@@ -79,6 +79,7 @@ def test_recovers_ids_and_positions_within_the_noise_model(
             sigma = rendered_corner_std_px(apparent_size_px(truth, camera, size_m))
             cov = position_cov_m2(truth, camera, sigma, size_m)
             assert float(err @ np.linalg.solve(cov, err)) < CHI2_3DOF_999, (det.tag_id, err)
+            assert np.all(np.abs(err) < 3.0 * np.sqrt(np.diag(cov))), (det.tag_id, err)
             assert det.reprojection_error_px < 0.5
             # Orientation: the heading of the tag is sharp; its tilt is the weak part of
             # a small, nearly face-on square (IPPE's two-fold ambiguity), so only bound it.
@@ -162,11 +163,18 @@ def test_distorted_camera(drone_pose: PoseFactory) -> None:
     assert worst > 0.2
 
 
-def test_colour_input_is_accepted(camera: PinholeCamera, drone_pose: PoseFactory) -> None:
+def test_colour_and_strided_input_is_accepted(
+    camera: PinholeCamera, drone_pose: PoseFactory
+) -> None:
     wc = camera_pose_world(drone_pose(0.0, 0.0, 8.0))
     gray = render_view(camera, wc, [TagPlacement(5, ground_tag_pose(0, 0), 1.0)])
     bgr = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
     assert [d.tag_id for d in detect_tags(bgr, camera, 1.0)] == [5]
+    framed = np.zeros((500, 700), np.uint8)
+    framed[10:490, 20:660] = gray
+    crop = framed[10:490, 20:660]  # a view with row padding
+    assert [d.tag_id for d in detect_tags(crop, camera, 1.0)] == [5]
+    assert [d.tag_id for d in detect_tags(np.asfortranarray(gray), camera, 1.0)] == [5]
 
 
 @pytest.mark.parametrize(
