@@ -36,7 +36,7 @@ import numpy as np
 
 from droneswarm.mavlink import modes, streams
 from droneswarm.mavlink.commands import CommandAck, CommandClient
-from droneswarm.mavlink.errors import CommandError, HeartbeatTimeoutError, MavlinkError
+from droneswarm.mavlink.errors import CommandError, MavlinkError
 from droneswarm.mavlink.events import (
     AttitudeEvent,
     BatteryEvent,
@@ -232,7 +232,7 @@ class DroneAdapter:
                 hb = link.last_heartbeat(self.sysid)
             if hb is not None and self._s.heartbeats == 0:
                 self._on_heartbeat(hb, link.now_us())
-        except HeartbeatTimeoutError:
+        except BaseException:  # timeout or cancellation: leave nothing attached
             self._detach()
             raise
         self._entered = True

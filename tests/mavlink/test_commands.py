@@ -3,6 +3,7 @@ autopilot family."""
 
 from __future__ import annotations
 
+import asyncio
 import math
 
 import pytest
@@ -109,3 +110,26 @@ async def test_bad_command_arguments_are_named() -> None:
         async with DroneAdapter(link, 1, config=CFG) as drone:
             with pytest.raises(MavlinkError, match="at most 7"):
                 await drone.command(ARM, *range(8))
+
+
+async def test_cancellation_cleans_up() -> None:
+    async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        # cancelled while waiting for a heartbeat that never comes: nothing stays attached
+        waiting = asyncio.create_task(DroneAdapter(link, 7, config=CFG).__aenter__())
+        await asyncio.sleep(0)
+        waiting.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await waiting
+        assert link._listeners.get(7) == []
+        fv.vehicles[1].command_script[ARM] = [None, 0]
+        async with DroneAdapter(link, 1, config=CFG) as drone:
+            arrived = asyncio.Event()
+            fv.on_message = lambda m: arrived.set() if m.get_type() == "COMMAND_LONG" else None
+            pending = asyncio.create_task(drone.command(ARM, 1, timeout_s=5.0, retries=0))
+            await asyncio.wait_for(arrived.wait(), 2)
+            pending.cancel()
+            with pytest.raises(asyncio.CancelledError):
+                await pending
+            assert drone._inboxes == {}
+            ack = await drone.command(ARM, 1, timeout_s=1.0)  # the lock was released
+            assert ack.result == CommandResult.ACCEPTED
