@@ -26,6 +26,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of every noise source")
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--base-port", type=int, default=14540, help="vehicle i listens on P+i")
+    p.add_argument(
+        "--shared-port",
+        type=int,
+        default=None,
+        help="put every vehicle behind this one port (one link, many sysids)",
+    )
     p.add_argument("--signing-key-hex", default=None, help="32-byte MAVLink 2 key, hex")
     p.add_argument("--camera", choices=("geometric", "render"), default="geometric")
     return p
@@ -42,8 +48,14 @@ async def _run(fleet: SimFleet) -> None:
             f"sitl: scenario {fleet.scenario.name!r}, {len(fleet.sysids)} vehicles, "
             f"speed-up {fleet.speedup:g}, seed {fleet.seed}"
         )
-        for (sysid, port), url in zip(fleet.ports.items(), fleet.urls, strict=True):
-            print(f"  vehicle {sysid}: listens on {fleet.host}:{port}   connect: {url}")
+        if fleet.shared_port is not None:
+            print(
+                f"  vehicles {fleet.sysids} share {fleet.host}:{fleet.ports[fleet.sysids[0]]}"
+                f"   connect: {fleet.urls[0]}"
+            )
+        else:
+            for (sysid, port), url in zip(fleet.ports.items(), fleet.urls, strict=True):
+                print(f"  vehicle {sysid}: listens on {fleet.host}:{port}   connect: {url}")
         print("Ctrl-C to stop.", flush=True)
         await stop.wait()
     print(f"sitl: stopped at sim time {fleet.sim_time_s:.1f} s")
@@ -66,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
             base_port=args.base_port,
             signing_key=key,
             camera_mode=args.camera,
+            shared_port=args.shared_port,
         )
     except (ScenarioError, ValueError) as exc:
         print(f"droneswarm-sitl: {exc}", file=sys.stderr)

@@ -5,6 +5,8 @@ host:(base_port + i), default 127.0.0.1:14541, 14542, ...; with base_port=0 each
 gets an ephemeral port (see `fleet.ports`). A vehicle sends to every address it has heard
 from in the last 30 s of wall time, so a ground station connects with
 `udpout://127.0.0.1:PORT` (`fleet.urls`) and its own heartbeats make it known.
+With shared_port set, every vehicle sits behind that one port instead (one link, many
+sysids, as behind a MAVLink router); `fleet.urls` is then that single URL.
 
 Time: one physics task steps every vehicle at the scenario's physics_rate_hz in sim
 time. `speedup` scales sim time against wall time (1.0 = real time); speedup=inf runs as
@@ -29,6 +31,7 @@ from typing import Any
 
 from droneswarm.mavlink.dialect import load_dialect
 from sitl.camera import CameraMode
+from sitl.link import SharedSocket
 from sitl.scenario import Scenario, ScenarioError
 from sitl.truth import GroundTruth
 from sitl.vehicle import SimVehicle
@@ -50,6 +53,7 @@ class SimFleet:
         base_port: int = 14540,
         signing_key: bytes | None = None,
         camera_mode: CameraMode = "geometric",
+        shared_port: int | None = None,
     ) -> None:
         if not (speedup >= 0.0):
             raise ScenarioError(f"speedup: must be >= 0 (or inf), got {speedup!r}")
@@ -60,6 +64,7 @@ class SimFleet:
         self.seed = seed
         self.host = host
         self.base_port = base_port
+        self.shared_port = shared_port
         self._dialect = load_dialect()
         self.world = World(scenario)
         self._vehicles: dict[int, SimVehicle] = {
@@ -108,8 +113,12 @@ class SimFleet:
 
     @property
     def urls(self) -> list[str]:
-        """What a ground station passes to connect, one per vehicle in sysid order."""
-        return [f"udpout://{self.host}:{p}" for p in self.ports.values()]
+        """What a ground station passes to connect: one per vehicle in sysid order, or a
+        single URL when all vehicles share one port (shared_port)."""
+        ports = list(self.ports.values())
+        if self.shared_port is not None:
+            ports = ports[:1]
+        return [f"udpout://{self.host}:{p}" for p in ports]
 
     def vehicle(self, sysid: int) -> SimVehicle:
         """The vehicle object (test hooks: kill_link(), revive_link(), stats)."""
@@ -140,6 +149,22 @@ class SimFleet:
         if self._started:
             return
         loop = asyncio.get_running_loop()
+        if self.shared_port is not None:
+            eps = [v.make_endpoint() for _, v in sorted(self._vehicles.items())]
+            try:
+                await loop.create_datagram_endpoint(
+                    lambda: SharedSocket(eps), local_addr=(self.host, self.shared_port)
+                )
+            except OSError as exc:
+                raise OSError(
+                    exc.errno,
+                    f"sitl: cannot bind the shared port "
+                    f"{self.host}:{self.shared_port}: {exc.strerror}",
+                ) from exc
+            self._started = True
+            if self.speedup > 0.0:
+                self._task = asyncio.create_task(self._run(), name="sitl-physics")
+            return
         try:
             for sysid, v in sorted(self._vehicles.items()):
                 port = 0 if self.base_port == 0 else self.base_port + sysid

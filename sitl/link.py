@@ -11,7 +11,8 @@ and with reorder_pct held back a little longer so later frames overtake it. Rece
 frames are lost with uplink_loss_pct. Delays are in sim time so a paused or stepped
 fleet delays consistently; the fleet's physics loop releases frames as they fall due.
 `dead` (a test hook) makes the endpoint drop everything both ways, as a vehicle that
-stopped answering would.
+stopped answering would. SharedSocket puts several vehicles behind one port (one link,
+many sysids), as a MAVLink router in front of a real fleet does.
 """
 
 from __future__ import annotations
@@ -189,3 +190,29 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
     def close(self) -> None:
         if self._transport is not None:
             self._transport.close()
+
+
+class SharedSocket(asyncio.DatagramProtocol):
+    """One UDP socket in front of several vehicles, as a MAVLink router would be.
+
+    Every datagram in goes to every vehicle (each drops what is addressed to another
+    sysid); every vehicle sends through this one socket to the peers it has heard.
+    """
+
+    def __init__(self, endpoints: list[VehicleEndpoint]) -> None:
+        self._endpoints = endpoints
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        for ep in self._endpoints:
+            ep.connection_made(transport)
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        for ep in self._endpoints:
+            ep.datagram_received(data, addr)
+
+    def error_received(self, exc: Exception) -> None:
+        pass
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        for ep in self._endpoints:
+            ep.connection_lost(exc)

@@ -140,3 +140,31 @@ async def test_mavsdk_full_flight(fleet: SimFleet) -> None:
         await first(telemetry.subscribe_armed(), lambda a: not a, timeout_s=10.0)
         assert fleet.truth.position_world_m(1)[2] == pytest.approx(0.0, abs=0.05)
         assert vehicle.stats.commands_unsupported <= vehicle.stats.commands
+
+
+async def test_mavsdk_two_vehicles_on_one_link_each_obeys_only_its_own_commands() -> None:
+    scenario = load_scenario(scenario_path("tiny"))
+    async with SimFleet(scenario, speedup=10.0, shared_port=0, seed=4) as fleet:
+        assert len(fleet.urls) == 1
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as sdk:
+            await within(sdk.add_any_connection(fleet.urls[0]))
+
+            async def _two() -> list[Any]:
+                while True:
+                    systems = await sdk.get_systems()
+                    ids = [await s.get_system_id() for s in systems]
+                    if sorted(ids) == [1, 2] and all([await s.has_autopilot() for s in systems]):
+                        return systems
+                    await asyncio.sleep(0.1)
+
+            systems = await within(_two(), 15.0)
+            by_id = {await s.get_system_id(): s for s in systems}
+            telemetry2 = TelemetryAsync(by_id[2])
+            await first(telemetry2.subscribe_health(), lambda h: h.is_global_position_ok)
+            await within(ActionAsync(by_id[2]).arm())
+            await first(telemetry2.subscribe_armed(), lambda a: a)
+            assert fleet.vehicle(2).autopilot.armed
+            assert not fleet.vehicle(1).autopilot.armed
+            assert fleet.vehicle(1).stats.rx_ignored_target > 0  # saw vehicle 2's traffic
+            await within(ActionAsync(by_id[2]).disarm())
