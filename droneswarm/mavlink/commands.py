@@ -79,8 +79,12 @@ class CommandClient:
                         ack, _t = await inbox.get(remaining)
                     except TimeoutError:
                         break
-                    if ack.command != cmd_id or ack.target_system not in (0, ep.gcs_system):
-                        continue
+                    if (
+                        ack.command != cmd_id
+                        or ack.target_system not in (0, ep.gcs_system)
+                        or ack.get_srcComponent() != ep.target_component
+                    ):
+                        continue  # another command's, another GCS's or another component's
                     if ack.result == CommandResult.IN_PROGRESS:
                         progress = ack.progress
                         deadline = loop.time() + timeout_s

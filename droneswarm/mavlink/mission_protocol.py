@@ -72,6 +72,8 @@ class MissionClient:
     def _for_us(self, msg: Any, mission_type: int) -> bool:
         if getattr(msg, "target_system", 0) not in (0, self._ep.gcs_system):
             return False
+        if msg.get_srcComponent() != self._ep.target_component:
+            return False
         return getattr(msg, "mission_type", mission_type) == mission_type
 
     def _wire_items(self, items: Sequence[MissionItemInt]) -> list[MissionItemInt]:
