@@ -246,54 +246,59 @@ def canonicalize_arrays(
     Checks, in order: finite values, symmetry, positive diagonal (std), positive
     definiteness, conditioning. `cs` (or `describe(i) -> (source, seq, key)`) names items.
     """
+    with np.errstate(all="ignore"):  # bad rows are flagged below, never used
+        return _canonicalize(vec, mat, is_cov, config, cs, describe)
+
+
+def _canonicalize(
+    vec: np.ndarray, mat: np.ndarray, is_cov: np.ndarray, config: FusionConfig,
+    cs: Sequence[Contribution] | None, describe: Any,
+) -> Canon:
     n, d = vec.shape
+    pairs = symops.tri_pairs(d)
+    ri, ci = [i for i, _ in pairs], [j for _, j in pairs]
+    packed = np.ascontiguousarray(mat[:, ri, ci].T)  # (k, n) upper triangle
+    lower = mat[:, ci, ri].T
+    diag_rows = [c for c, (i, j) in enumerate(pairs) if i == j]
     bad_field: list[str | None] = [None] * n
     reasons: list[str] = [""] * n
     ok = np.ones(n, dtype=bool)
 
     def flag(mask: np.ndarray, field_cov: str, field_info: str, reason: str) -> None:
-        for i in np.flatnonzero(mask & ok):
+        for i in np.flatnonzero(mask & ok).tolist():
             bad_field[i] = field_cov if is_cov[i] else field_info
             reasons[i] = reason
         ok[mask] = False
 
-    finite_v = np.isfinite(vec).all(axis=1)
-    flag(~finite_v, "mean", "y", "contains NaN or infinity")
-    finite_m = np.isfinite(mat).all(axis=(1, 2))
-    flag(~finite_m, "cov", "Y", "contains NaN or infinity")
-    mat = np.where(finite_m[:, None, None], mat, 1.0)
-    scale = np.abs(mat).max(axis=(1, 2))
-    asym = np.abs(mat - mat.transpose(0, 2, 1)).max(axis=(1, 2))
+    flag(~np.isfinite(vec).all(axis=1), "mean", "y", "contains NaN or infinity")
+    flag(~(np.isfinite(packed).all(axis=0) & np.isfinite(lower).all(axis=0)), "cov", "Y",
+         "contains NaN or infinity")
+    scale = np.abs(packed).max(axis=0)
+    asym = np.abs(packed - lower).max(axis=0)
     flag(asym > config.symmetry_rtol * scale, "cov", "Y", "is not symmetric")
-    diag = np.diagonal(mat, axis1=1, axis2=2)
-    flag(np.asarray(~(diag > 0).all(axis=1)), "cov", "Y",
+    diag = packed[diag_rows]
+    flag(np.asarray(~(diag > 0).all(axis=0)), "cov", "Y",
          "has a zero or negative variance on its diagonal (std <= 0)")
-    packed = symops.pack(mat)
     inv_p, pd = symops.inv(packed)
     flag(~pd, "cov", "Y", "is not positive definite")
-    # Conditioning: trace^d / det bounds the eigenvalue ratio from above; confirm with eig.
-    suspect = ok.copy()
-    if d > 1 and suspect.any():
-        tr = diag.sum(axis=1)
+    if d > 1 and ok.any():
+        # trace^d / det bounds the eigenvalue ratio from above; confirm suspects with eig.
         if d == 3:
-            a00, a01, a02, a11, a12, a22 = packed[:, suspect]
+            a00, a01, a02, a11, a12, a22 = packed
             det = (a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a02 * a12)
                    + a02 * (a01 * a12 - a02 * a11))
         else:
-            det = np.linalg.det(mat[suspect])
-        rough = np.zeros(n)
-        with np.errstate(divide="ignore", over="ignore"):
-            rough[suspect] = tr[suspect] ** d / np.where(det > 0, det, 1e-300)
-        suspect &= rough > config.max_condition
+            det = np.linalg.det(np.where(ok[:, None, None], mat, np.eye(d)))
+        rough = diag.sum(axis=0) ** d / np.where(det > 0, det, 1e-300)
+        suspect = ok & (rough > config.max_condition)
         if suspect.any():
             _lo, ratio = symops.min_eig_ratio(packed[:, suspect])
             ill = np.zeros(n, dtype=bool)
             ill[np.flatnonzero(suspect)[ratio > config.max_condition]] = True
-            flag(ill, "cov", "Y", f"is ill-conditioned (eigenvalue ratio > "
-                 f"{config.max_condition:g})")
+            flag(ill, "cov", "Y",
+                 f"is ill-conditioned (eigenvalue ratio > {config.max_condition:g})")
     yp = np.where(is_cov[None, :], inv_p, packed)
-    y_from_mean = symops.matvec(inv_p, vec.T)
-    yv = np.where(is_cov[None, :], y_from_mean, vec.T)
+    yv = np.where(is_cov[None, :], symops.matvec(inv_p, vec.T), vec.T)
     finite_out = np.isfinite(yp).all(axis=0) & np.isfinite(yv).all(axis=0)
     flag(np.asarray(~finite_out), "cov", "Y", "overflows when converted to information form")
     bad: list[tuple[int, InvalidContributionError]] = []

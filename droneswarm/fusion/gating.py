@@ -1,13 +1,15 @@
 """Order-independent chi-squared gating, vectorized over many keys ("segments") at once.
 
 Rows are contributions in canonical order (key, source, seq); `seg` says which key each
-belongs to. Each step tests every contribution against the fusion of the *others* in its
-key (leave-one-out): d2 = (x_i - x_o)^T (P_i + P_o)^-1 (x_i - x_o). Per key the worst
-offender above the bound is removed (ties: the larger id goes), plus, in large keys, every
-offender at least gate_batch_fraction as bad as the worst; repeat until every survivor
-passes, then re-admit rejected rows that pass against the survivors' fusion, and repeat.
-Sums are sequential in canonical order over masked rows (adding 0.0 is exact), so the
-accepted set and the fused bits are a function of the set, not of arrival order.
+belongs to. Every contribution is tested against the fusion of the *others* in its key
+(leave-one-out), d2 = (x_i - x_o)^T (P_i + P_o)^-1 (x_i - x_o), computed through the
+identity d2 = (x_i - x_T)^T (P_i - P_T)^-1 (x_i - x_T) with the fusion T of the whole
+active set (no per-row inverse of the others' information). Per key: when at most half
+of the survivors fail, all failures go at once (large keys only); otherwise only the
+worst (ties: the larger id). Repeat until every survivor passes, re-admit rejected rows
+that pass against the survivors' fusion, repeat. Sums are sequential in canonical order
+over masked rows (adding 0.0 is exact), so the accepted subset and the fused bits are a
+function of the set, not of the arrival order.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from scipy.stats import chi2
 
 from droneswarm.fusion import symops
 from droneswarm.fusion.config import FusionConfig
+
+Sums = tuple[np.ndarray, np.ndarray, np.ndarray]  # Y (k, S), y (d, S), count (S,)
 
 
 @cache
@@ -44,34 +48,65 @@ class Rows:
     def m(self) -> int:
         return int(self.seg.shape[0])
 
-    def starts(self) -> np.ndarray:
-        return np.searchsorted(self.seg, np.arange(self.nseg))
+    def take(self, idx: np.ndarray) -> Rows:
+        """The rows idx (sorted), keeping segment numbers."""
+        return Rows(self.seg[idx], self.nseg, self.src[idx], self.yp[:, idx], self.yv[:, idx],
+                    self.pp[:, idx], self.xv[:, idx])
 
 
-def segment_sums(rows: Rows, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def segment_sums(rows: Rows, mask: np.ndarray) -> Sums:
     """Sequential per-segment sums of Y, y over rows where mask: (k, S), (d, S), count (S,)."""
     w = mask.astype(float)
-    ys_mat = np.stack([np.bincount(rows.seg, weights=c * w, minlength=rows.nseg)
+    n = rows.nseg
+    buf = np.empty_like(w)
+    ys_mat = np.stack([np.bincount(rows.seg, weights=np.multiply(c, w, out=buf), minlength=n)
                        for c in rows.yp])
-    ys_vec = np.stack([np.bincount(rows.seg, weights=c * w, minlength=rows.nseg)
+    ys_vec = np.stack([np.bincount(rows.seg, weights=np.multiply(c, w, out=buf), minlength=n)
                        for c in rows.yv])
-    cnt = np.bincount(rows.seg, weights=w, minlength=rows.nseg).astype(np.int64)
+    cnt = np.bincount(rows.seg, weights=w, minlength=n).astype(np.int64)
     return ys_mat, ys_vec, cnt
 
 
-def distances(rows: Rows, active: np.ndarray, sums: tuple[np.ndarray, np.ndarray, np.ndarray],
-              ) -> np.ndarray:
+def fused(sums_mat: np.ndarray, sums_vec: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Covariance (k, S), mean (d, S) and ok (S,) from summed information."""
+    p, ok = symops.inv(sums_mat)
+    return p, symops.matvec(p, sums_vec), ok
+
+
+CHUNK = 16384  # rows per elementwise pass: temporaries stay in cache
+
+
+def distances(rows: Rows, active: np.ndarray, sums: Sums) -> np.ndarray:
     """(m,) squared distance of each row from the fusion of the other active rows."""
     ys_mat, ys_vec, cnt = sums
-    own = active.astype(float)
-    yo = ys_mat[:, rows.seg] - rows.yp * own
-    vo = ys_vec[:, rows.seg] - rows.yv * own
-    po, ok_o = symops.inv(yo)
-    xo = symops.matvec(po, vo)
-    s_inv, ok_s = symops.inv(rows.pp + po)
-    d2 = symops.quad(s_inv, rows.xv - xo)
-    usable = ok_o & ok_s & ((cnt[rows.seg] - active) >= 1)
-    return np.where(usable, d2, 0.0)
+    p_t, x_t, ok_t = fused(ys_mat, ys_vec)
+    out = np.empty(rows.m)
+    for a in range(0, rows.m, CHUNK):
+        sl = slice(a, a + CHUNK)
+        out[sl] = _distances(rows, sl, active[sl], sums, p_t, x_t, ok_t, cnt)
+    return out
+
+
+def _distances(rows: Rows, sl: slice, active: np.ndarray, sums: Sums, p_t: np.ndarray,
+               x_t: np.ndarray, ok_t: np.ndarray, cnt: np.ndarray) -> np.ndarray:
+    seg = rows.seg[sl]
+    pp, xv = rows.pp[:, sl], rows.xv[:, sl]
+    sign = np.where(active, -1.0, 1.0)
+    d2, ok = symops.quad_inv(pp + sign * p_t[:, seg], xv - x_t[:, seg])
+    usable = ok_t[seg] & ((cnt[seg] - active) >= 1)
+    # Where P_i - P_T lost its precision (one row holds nearly all the information), use
+    # the direct form with the others' information.
+    redo = np.flatnonzero(usable & ~ok & active)
+    if redo.size:
+        ys_mat, ys_vec, _cnt = sums
+        s2 = seg[redo]
+        yo = ys_mat[:, s2] - rows.yp[:, sl][:, redo]
+        po, ok_o = symops.inv(yo)
+        xo = symops.matvec(po, ys_vec[:, s2] - rows.yv[:, sl][:, redo])
+        d2_sub, ok_s = symops.quad_inv(pp[:, redo] + po, xv[:, redo] - xo)
+        d2[redo] = np.where(ok_o & ok_s, d2_sub, 0.0)
+        ok[redo] = ok_o & ok_s
+    return np.where(usable & ok, d2, 0.0)
 
 
 def _last_per_segment(idx: np.ndarray, seg: np.ndarray) -> np.ndarray:
@@ -81,38 +116,77 @@ def _last_per_segment(idx: np.ndarray, seg: np.ndarray) -> np.ndarray:
     return idx[np.r_[s[1:] != s[:-1], True]]
 
 
-def gate(rows: Rows, eligible: np.ndarray, dim: int, config: FusionConfig,
-         ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Largest mutually consistent subset per segment (see module doc).
+def _segments_of(seg: np.ndarray) -> np.ndarray:
+    """Distinct values of a sorted segment array."""
+    if seg.size == 0:
+        return seg
+    return seg[np.r_[True, seg[1:] != seg[:-1]]]
 
-    Returns (active (m,), d2 (m,) against the final fusion, final sums).
+
+def gate(rows: Rows, eligible: np.ndarray, dim: int, config: FusionConfig,
+         start: np.ndarray | None = None, skip: np.ndarray | None = None,
+         ) -> tuple[np.ndarray, Sums, np.ndarray]:
+    """The consistent subset per segment (see module doc).
+
+    start: initial active rows (default: every eligible row). skip (S,): segments known
+    to be converged from `start`, not gated again. Returns (active (m,), the active rows'
+    sums per segment, converged (S,): False where gate_max_rounds cut the search short).
     """
     thr = chi2_bound(config.gate_confidence, dim)
-    active = eligible.copy()
-    starts = rows.starts()
+    active = eligible.copy() if start is None else (start & eligible)
     d2 = np.zeros(rows.m)
-    sums = segment_sums(rows, active)
+    k, d = rows.yp.shape[0], rows.yv.shape[0]
+    converged = np.ones(rows.nseg, dtype=bool)
     if rows.m == 0:
-        return active, d2, sums
+        return active, (np.zeros((k, rows.nseg)), np.zeros((d, rows.nseg)),
+                        np.zeros(rows.nseg, dtype=np.int64)), converged
+    sums = segment_sums(rows, active)
+    if skip is None:
+        sel = np.arange(rows.m)
+    else:
+        sel = np.flatnonzero(~skip[rows.seg])
+    first = sel.size == rows.m  # the initial sums already cover every row
     for _round in range(config.gate_max_rounds):
-        while True:
-            sums = segment_sums(rows, active)
-            d2 = distances(rows, active, sums)
-            exceed = active & (d2 > thr)
+        while sel.size:
+            sub = rows if sel.size == rows.m else rows.take(sel)
+            act = active[sel]
+            s_sub = sums if first else segment_sums(sub, act)
+            first = False
+            live = _segments_of(sub.seg)
+            sums[0][:, live], sums[1][:, live], sums[2][live] = (
+                s_sub[0][:, live], s_sub[1][:, live], s_sub[2][live])
+            dd = distances(sub, act, s_sub)
+            d2[sel] = dd
+            exceed = act & (dd > thr)
             if not exceed.any():
                 break
-            masked = np.where(active, d2, -np.inf)
-            segmax = np.maximum.reduceat(masked, starts)[rows.seg]
-            worst = _last_per_segment(np.flatnonzero(exceed & (masked == segmax)), rows.seg)
-            big = sums[2][rows.seg] >= config.gate_batch_min_count
-            batch = exceed & big & (masked >= config.gate_batch_fraction * segmax)
-            active[worst] = False
-            active[batch] = False
-        readmit = eligible & ~active & (d2 <= thr)
+            n_exceed = np.bincount(sub.seg, weights=exceed, minlength=rows.nseg)
+            n_act = s_sub[2]
+            batch_seg = (n_exceed <= (n_act - 1) / 2) & (n_act >= config.gate_batch_min_count)
+            masked = np.where(act, dd, -np.inf)
+            starts = np.searchsorted(sub.seg, live)
+            segmax = np.full(rows.nseg, -np.inf)
+            segmax[live] = np.maximum.reduceat(masked, starts)
+            worst = _last_per_segment(np.flatnonzero(exceed & (masked == segmax[sub.seg])),
+                                      sub.seg)
+            remove = exceed & batch_seg[sub.seg]
+            remove[worst] = True
+            active[sel[remove]] = False
+            changed = np.zeros(rows.nseg, dtype=bool)
+            changed[sub.seg[remove]] = True
+            sel = sel[changed[sub.seg]]
+        has_active = sums[2] > 0
+        readmit = eligible & ~active & (d2 <= thr) & has_active[rows.seg]
+        if skip is not None:
+            readmit &= ~skip[rows.seg]
         if not readmit.any():
-            break
+            return active, sums, converged
         active |= readmit
-    return active, d2, sums
+        changed = np.zeros(rows.nseg, dtype=bool)
+        changed[rows.seg[readmit]] = True
+        sel = np.flatnonzero(changed[rows.seg])
+    converged[_segments_of(rows.seg[sel])] = False
+    return active, segment_sums(rows, active), converged
 
 
 def distinct_sources(rows: Rows, mask: np.ndarray) -> np.ndarray:
@@ -123,9 +197,3 @@ def distinct_sources(rows: Rows, mask: np.ndarray) -> np.ndarray:
     s, r = rows.seg[a], rows.src[a]
     first = np.r_[True, (s[1:] != s[:-1]) | (r[1:] != r[:-1])]
     return np.bincount(s[first], minlength=rows.nseg)
-
-
-def fused(sums_mat: np.ndarray, sums_vec: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Covariance (k, S), mean (d, S) and ok (S,) from summed information."""
-    p, ok = symops.inv(sums_mat)
-    return p, symops.matvec(p, sums_vec), ok

@@ -14,7 +14,8 @@ Refresh, in order (see gating.py for the gate):
     conflicting; this is the trust evidence;
  2. quarantine every source that, on some prefix of its seqs after its last clearance,
     had >= quarantine_min_count rejections at a rate >= quarantine_rejection_rate;
- 3. gate again, without the quarantined sources, every key they contributed to;
+ 3. gate again, without the quarantined sources, every key they contributed to
+    (starting from round 0's accepted rows);
  4. fuse the accepted rows (information sum), then fold in correlated contributions by
     covariance intersection.
 """
@@ -22,7 +23,8 @@ Refresh, in order (see gating.py for the gate):
 from __future__ import annotations
 
 from collections.abc import Hashable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from itertools import compress
 from typing import Any
 
 import numpy as np
@@ -39,17 +41,19 @@ from droneswarm.fusion.contribution import (
     check_header,
 )
 from droneswarm.fusion.errors import FusionError, InvalidContributionError
-from droneswarm.fusion.gating import Rows, chi2_bound, distinct_sources, fused, gate
+from droneswarm.fusion.gating import Rows, Sums, chi2_bound, distinct_sources, fused, gate
+from droneswarm.fusion.ids import IdIndex
 from droneswarm.fusion.results import (
     AddManyResult,
     AddResult,
+    AddStatus,
     Belief,
     Cluster,
     ConflictReport,
+    IdSource,
     LedgerStats,
     Rule,
     TrustReport,
-    _Ids,
 )
 from droneswarm.fusion.store import (
     ACCEPTED,
@@ -61,7 +65,8 @@ from droneswarm.fusion.store import (
 )
 from droneswarm.fusion.summary import LedgerSummary, SourceSummary
 
-SHIFT = 40  # composite id = source code << 40 | seq
+SHIFT = 40  # composite id = source code << 40 | seq; a row location = dim << 40 | row
+LOW = (1 << SHIFT) - 1
 
 
 class NoEstimateError(FusionError, KeyError):
@@ -76,16 +81,16 @@ class _KeyState:
     key: Hashable
     code: int
     d: int
-    order: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    comp: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    rank_version: int = -1
-    pending: list[np.ndarray] = field(default_factory=list)
-    sources: set[int] = field(default_factory=set)
-    dirty: bool = True
-    final_q: frozenset[int] | None = None  # quarantined sources the cached belief excluded
-    conflict: ConflictReport | None = None
+    final_q: frozenset[int] = frozenset()  # quarantined sources the cached belief excluded
     belief: Belief | None = None
-    note: str = ""
+    make: Any = None  # builds the belief on first access after an evaluation
+    note: str = "not evaluated yet"
+
+    def get(self) -> Belief | None:
+        if self.make is not None:
+            self.belief = self.make()
+            self.make = None
+        return self.belief
 
 
 class Ledger:
@@ -96,15 +101,20 @@ class Ledger:
         self._src_code: dict[Source, int] = {}
         self._src_names: list[Source] = []
         self._rank = np.zeros(0, dtype=np.int64)
-        self._rank_version = 0
         self._stores: dict[int, Store] = {}
         self._keys: dict[Hashable, _KeyState] = {}
         self._key_list: list[_KeyState] = []
-        self._row_of: dict[int, tuple[int, int]] = {}  # composite id -> (d, row)
+        self._key_src = np.zeros((16, 16), dtype=bool)  # key code x source code
+        self._where = IdIndex()  # composite id -> dim << 40 | row
         self._cleared: dict[Source, int] = {}
         self._quarantined: frozenset[int] = frozenset()
         self._trust_evidence: dict[int, str] = {}
-        self._dirty = False
+        self._dirty = np.zeros(16, dtype=bool)  # per key code: touched since last refresh
+        self._any_dirty = False
+        self._converged0 = np.zeros(16, dtype=bool)  # per key: round 0's gate converged
+        self._gathered: tuple[Any, Any] | None = None  # last evaluation's canonical rows
+        self._clearance_changed = False
+        self._keys_with_q: set[int] = set()
         self._beliefs_cache: dict[Hashable, Belief] | None = None
         self._n_duplicates = 0
         self._n_replaced = 0
@@ -118,21 +128,44 @@ class Ledger:
             code = len(self._src_names)
             self._src_code[source] = code
             self._src_names.append(source)
-            order = sorted(range(len(self._src_names)), key=lambda c: _source_sort_key(
-                self._src_names[c]))
+            order = sorted(range(len(self._src_names)),
+                           key=lambda c: _source_sort_key(self._src_names[c]))
             rank = np.empty(len(order), dtype=np.int64)
             rank[order] = np.arange(len(order))
             self._rank = rank
-            self._rank_version += 1
         return code
 
-    def _key_state(self, key: Hashable, d: int) -> _KeyState:
-        ks = self._keys.get(key)
-        if ks is None:
-            ks = _KeyState(key, len(self._key_list), d)
-            self._keys[key] = ks
-            self._key_list.append(ks)
-        return ks
+    def _codes(self, sources: list[Source]) -> np.ndarray:
+        if sources and all(type(s) is int for s in sources[:1]):
+            try:
+                arr = np.asarray(sources, dtype=np.int64)
+            except (TypeError, ValueError, OverflowError):
+                arr = None
+            if arr is not None and arr.ndim == 1 and all(type(s) is int for s in sources):
+                uniq, inv = np.unique(arr, return_inverse=True)
+                table = np.array([self._code(int(u)) for u in uniq.tolist()], dtype=np.int64)
+                return table[inv]
+        return np.array([self._code(s) for s in sources], dtype=np.int64)
+
+    def _key_codes(self, keys: list[Hashable], d: int, ok: np.ndarray) -> tuple[np.ndarray,
+                                                                               list[int]]:
+        """(n,) codes of the keys of rows where ok (-1 elsewhere), creating new keys with
+        dimension d; and the rows whose key already has another dimension."""
+        okl = ok.tolist()
+        chosen = list(compress(keys, okl))
+        lut: dict[Hashable, int] = {}
+        for k in dict.fromkeys(chosen):
+            ks = self._keys.get(k)
+            if ks is None:
+                ks = _KeyState(k, len(self._key_list), d)
+                self._keys[k] = ks
+                self._key_list.append(ks)
+            lut[k] = ks.code if ks.d == d else -1
+        sub = np.fromiter(map(lut.__getitem__, chosen), dtype=np.int64, count=len(chosen))
+        out = np.full(len(keys), -1, dtype=np.int64)
+        rows = np.flatnonzero(ok)
+        out[rows] = sub
+        return out, rows[sub < 0].tolist()
 
     def _store(self, d: int) -> Store:
         st = self._stores.get(d)
@@ -143,8 +176,7 @@ class Ledger:
     # ----------------------------------------------------------------- adding
     def add(self, c: Contribution, now_us: int | None = None) -> AddResult:
         """Add one contribution. now_us (same clock as time_us) enables the future check."""
-        res = self._ingest([c], now_us)
-        return res[0]
+        return self._ingest([c], now_us)[0]
 
     def add_many(self, cs: Iterable[Contribution], now_us: int | None = None) -> AddManyResult:
         """Add a batch (validated and converted together: much faster than add per item)."""
@@ -159,8 +191,8 @@ class Ledger:
     ) -> AddManyResult:
         """Columnar batch of mean + covariance contributions, all of one dimension d.
 
-        sources: one source or (n,); seqs, times_us: (n,) ints; keys: one key or (n,);
-        means: (n, d); covs: (n, d, d).
+        sources: one source or (n,); seqs, times_us: (n,) ints (or one time); keys: one
+        key or a list of n; means: (n, d); covs: (n, d, d).
         """
         seq = np.asarray(seqs, dtype=np.int64)
         n = int(seq.shape[0])
@@ -172,9 +204,14 @@ class Ledger:
                 "covs", f"must have shape (n, d, d) matching means (n, d); got means "
                 f"{vec.shape}, covs {mat.shape}, seqs ({n},)")
         d = int(vec.shape[1])
-        src_list = ([sources] * n if isinstance(sources, int | str)
-                    else list(sources))  # type: ignore[arg-type]
-        key_list = keys if isinstance(keys, list) else [keys] * n
+        if isinstance(sources, np.ndarray) and sources.dtype.kind in "iu":
+            src_list: list[Source] = sources.astype(np.int64).tolist()
+        elif isinstance(sources, int | str | np.integer):
+            one = int(sources) if isinstance(sources, np.integer) else sources
+            src_list = [one] * n
+        else:
+            src_list = [int(s) if isinstance(s, np.integer) else s for s in sources]
+        key_list = list(keys) if isinstance(keys, list) else [keys] * n
         if len(src_list) != n or len(key_list) != n:
             raise InvalidContributionError("sources", f"sources and keys need {n} entries")
 
@@ -186,31 +223,34 @@ class Ledger:
         errors: list[InvalidContributionError] = [e for _i, e in canon.bad]
         ok = canon.ok.copy()
         bad_seq = (seq < 0) | (seq >= SEQ_LIMIT)
-        if now_us is not None:
-            future = t_us > now_us + self.config.max_future_us
-        else:
-            future = np.zeros(n, dtype=bool)
+        future = (t_us > now_us + self.config.max_future_us if now_us is not None
+                  else np.zeros(n, dtype=bool))
         for i in np.flatnonzero(ok & (bad_seq | future)).tolist():
-            field_name = "seq" if bad_seq[i] else "time_us"
-            reason = ("must be an int in [0, 2^40)" if bad_seq[i]
-                      else f"is {int(t_us[i]) - now_us} us in the future")  # type: ignore[operator]
-            errors.append(InvalidContributionError(field_name, reason, *describe(i)))
-        ok &= ~(bad_seq | future)
-        for i in np.flatnonzero(ok).tolist():
-            ks = self._keys.get(key_list[i])
-            if ks is not None and ks.d != d:
-                ok[i] = False
+            if bad_seq[i]:
+                errors.append(InvalidContributionError("seq", "must be an int in [0, 2^40)",
+                                                       *describe(i)))
+            else:
                 errors.append(InvalidContributionError(
-                    "mean", f"has dimension {d} but key {key_list[i]!r} has dimension {ks.d}",
-                    *describe(i)))
+                    "time_us", f"is {int(t_us[i]) - int(now_us or 0)} us in the future "
+                    f"(limit {self.config.max_future_us} us)", *describe(i)))
+        ok &= ~(bad_seq | future)
+        try:
+            kcodes, wrong = self._key_codes(key_list, d, ok)
+        except TypeError as exc:
+            raise InvalidContributionError("keys", f"must all be hashable ({exc})") from exc
+        for i in wrong:
+            ok[i] = False
+            errors.append(InvalidContributionError(
+                "mean", f"has dimension {d} but key {key_list[i]!r} has dimension "
+                f"{self._keys[key_list[i]].d}", *describe(i)))
         for e in errors:
             self._count_invalid(e)
         idx = np.flatnonzero(ok)
-        codes = np.array([self._code(s) for s in src_list], dtype=np.int64)
-        accepted, dups = self._insert(
-            d, idx, codes, seq, t_us, [key_list[i] for i in idx.tolist()],
-            np.zeros(n, dtype=bool), canon.yp, canon.yv)
-        return AddManyResult(accepted, dups, len(errors), tuple(errors))
+        codes = self._codes([src_list[i] for i in idx.tolist()])
+        status = self._insert(d, codes, seq[idx], t_us[idx], kcodes[idx],
+                              np.zeros(idx.size, dtype=bool), canon.yp[:, idx], canon.yv[:, idx])
+        accepted = sum(1 for s in status if s[0] == "accepted")
+        return AddManyResult(accepted, len(status) - accepted, len(errors), tuple(errors))
 
     def _count_invalid(self, e: InvalidContributionError) -> None:
         self._invalid_by_field[e.field] = self._invalid_by_field.get(e.field, 0) + 1
@@ -220,8 +260,7 @@ class Ledger:
     def _ingest(self, cs: list[Contribution], now_us: int | None) -> list[AddResult]:
         results: list[AddResult | None] = [None] * len(cs)
         groups: dict[int, list[int]] = {}
-        # A new key takes the dimension of its first well-formed contribution.
-        dims: dict[Hashable, int] = {}
+        dims: dict[Hashable, int] = {}  # a new key takes its first good contribution's d
         for i, c in enumerate(cs):
             if not isinstance(c, Contribution):
                 err = InvalidContributionError("contribution", f"is a {type(c).__name__}")
@@ -249,210 +288,227 @@ class Ledger:
             if good.size == 0:
                 continue
             goods = [batch[j] for j in good.tolist()]
-            n = len(batch)
-            codes = np.zeros(n, dtype=np.int64)
-            codes[good] = [self._code(c.source) for c in goods]
-            seq = np.array([c.seq for c in batch], dtype=np.int64)
-            t_us = np.array([c.time_us for c in batch], dtype=np.int64)
-            corr = np.array([c.correlated for c in batch], dtype=bool)
-            status = self._insert(d, good, codes, seq, t_us, [c.key for c in goods], corr,
-                                  canon.yp, canon.yv, per_item=True)
+            kcodes, _wrong = self._key_codes([c.key for c in goods], d,
+                                             np.ones(len(goods), dtype=bool))
+            status = self._insert(
+                d, self._codes([c.source for c in goods]),
+                np.array([c.seq for c in goods], dtype=np.int64),
+                np.array([c.time_us for c in goods], dtype=np.int64), kcodes,
+                np.array([c.correlated for c in goods], dtype=bool),
+                canon.yp[:, good], canon.yv[:, good])
             for j, st in zip(good.tolist(), status, strict=True):
                 results[members[j]] = AddResult(st[0], batch[j].id, replaced=st[1])
         return [r if r is not None else AddResult("invalid", (None, None)) for r in results]
 
-    def _insert(self, d: int, idx: np.ndarray, codes: np.ndarray, seq: np.ndarray,
-                t_us: np.ndarray, keys: list[Hashable], corr: np.ndarray, yp: np.ndarray,
-                yv: np.ndarray, per_item: bool = False) -> Any:
-        """Store rows idx (valid) of a canonical batch; dedup by composite id."""
-        store = self._store(d)
-        comp = (codes[idx] << SHIFT) | seq[idx]
-        comp_list = comp.tolist()
-        row_of = self._row_of
-        fresh: list[int] = []
-        seen_here: set[int] = set()
-        status: list[tuple[str, bool]] = []
-        n_dup = 0
-        for j, cid in enumerate(comp_list):
-            if cid in row_of or cid in seen_here:
-                n_dup += 1
-                status.append(("duplicate", self._maybe_replace(cid, d, idx[j], t_us, corr,
-                                                                yp, yv, keys[j])))
-                continue
-            seen_here.add(cid)
-            fresh.append(j)
-            status.append(("accepted", False))
-        self._n_duplicates += n_dup - sum(s[1] for s in status)
-        if fresh:
-            sel = idx[np.array(fresh, dtype=np.int64)]
-            kcodes = np.empty(len(fresh), dtype=np.int64)
-            last_key: Hashable = object()
-            last_ks: _KeyState | None = None
-            for m, j in enumerate(fresh):
-                k = keys[j]
-                if last_ks is None or k != last_key:
-                    last_ks = self._key_state(k, d)
-                    last_key = k
-                kcodes[m] = last_ks.code
-            rows = store.append(codes[sel], seq[sel], t_us[sel], kcodes, corr[sel],
+    def _insert(self, d: int, codes: np.ndarray, seq: np.ndarray, t_us: np.ndarray,
+                kcodes: np.ndarray, corr: np.ndarray, yp: np.ndarray, yv: np.ndarray,
+                ) -> list[tuple[AddStatus, bool]]:
+        """Store valid canonical rows, dedup by composite id. Returns (status, replaced)."""
+        m = int(seq.shape[0])
+        if m == 0:
+            return []
+        comp = (codes << SHIFT) | seq
+        _u, first_idx = np.unique(comp, return_index=True)
+        first = np.zeros(m, dtype=bool)
+        first[first_idx] = True
+        loc = self._where.lookup(comp)
+        fresh = first & (loc < 0)
+        status: list[tuple[AddStatus, bool]] = [("accepted", False)] * m
+        for j in np.flatnonzero(~fresh).tolist():
+            replaced = bool(loc[j] >= 0) and self._maybe_replace(
+                int(comp[j]), int(loc[j]), d, codes[j], seq[j], t_us[j], kcodes[j], corr[j],
+                yp[:, j], yv[:, j])
+            status[j] = ("accepted", True) if replaced else ("duplicate", False)
+            self._n_duplicates += 0 if replaced else 1
+        sel = np.flatnonzero(fresh)
+        if sel.size:
+            rows = self._append(d, codes[sel], seq[sel], t_us[sel], kcodes[sel], corr[sel],
                                 yp[:, sel], yv[:, sel])
-            row_of.update(zip(comp[fresh].tolist(), ((d, r) for r in rows.tolist()),
-                              strict=True))
-            self._attach(kcodes, rows, codes[sel])
-        if per_item:
-            return [("accepted", True) if s[1] else s for s in status]
-        return len(fresh), n_dup
+            self._where.add(comp[sel], (d << SHIFT) | rows)
+        return status
 
-    def _attach(self, kcodes: np.ndarray, rows: np.ndarray, srcs: np.ndarray) -> None:
-        groups: list[tuple[int, Any]]
-        if kcodes.size and (kcodes == kcodes[0]).all():
-            groups = [(int(kcodes[0]), slice(None))]
-        else:
-            order = np.argsort(kcodes, kind="stable")
-            ks_sorted = kcodes[order]
-            cuts = np.flatnonzero(np.diff(ks_sorted)) + 1
-            groups = [(int(ks_sorted[a]), order[a:b]) for a, b in
-                      zip(np.r_[0, cuts].tolist(), np.r_[cuts, len(order)].tolist(),
-                          strict=True)]
-        for kc, sel in groups:
-            ks = self._key_list[kc]
-            ks.pending.append(rows[sel])
-            ks.sources.update(np.unique(srcs[sel]).tolist())
-            ks.dirty = True
-        self._dirty = True
+    def _append(self, d: int, codes: np.ndarray, seq: np.ndarray, t_us: np.ndarray,
+                kcodes: np.ndarray, corr: np.ndarray, yp: np.ndarray, yv: np.ndarray,
+                ) -> np.ndarray:
+        rows = self._store(d).append(codes, seq, t_us, kcodes, corr, yp, yv)
+        nk, ns = len(self._key_list), len(self._src_names)
+        if nk > self._key_src.shape[0] or ns > self._key_src.shape[1]:
+            grown = np.zeros((max(nk, 2 * self._key_src.shape[0]),
+                              max(ns, 2 * self._key_src.shape[1])), dtype=bool)
+            grown[: self._key_src.shape[0], : self._key_src.shape[1]] = self._key_src
+            self._key_src = grown
+            dirty = np.zeros(grown.shape[0], dtype=bool)
+            dirty[: self._dirty.size] = self._dirty
+            self._dirty = dirty
+        self._key_src[kcodes, codes] = True
+        self._dirty[kcodes] = True
+        self._any_dirty = True
         self._beliefs_cache = None
+        return rows
 
-    def _maybe_replace(self, cid: int, d: int, i: int, t_us: np.ndarray, corr: np.ndarray,
-                       yp: np.ndarray, yv: np.ndarray, key: Hashable) -> bool:
+    def _maybe_replace(self, cid: int, where: int, d: int, code: int, seq: int, t_us: int,
+                       kcode: int, corr: bool, yp: np.ndarray, yv: np.ndarray) -> bool:
         """Same id seen again: keep whichever content has the smaller bits (order-free)."""
-        where = self._row_of.get(cid)
-        if where is None or where[0] != d:
+        old_d, row = where >> SHIFT, where & LOW
+        if old_d != d:
             return False
         store = self._stores[d]
-        row = where[1]
-        new = (yp[:, i].tobytes() + yv[:, i].tobytes()
-               + int(t_us[i]).to_bytes(8, "little", signed=True) + bytes([bool(corr[i])]))
+        new = (yp.tobytes() + yv.tobytes() + int(t_us).to_bytes(8, "little", signed=True)
+               + bytes([bool(corr)]))
         old = store.content(row)
         old_key = self._key_list[int(store.keyc[row])].key
+        key = self._key_list[int(kcode)].key
         if new == old and key == old_key:
             return False
-        if (new, repr(key)) >= (old, repr(old_key)):
-            self._n_replaced += 1
-            return False
-        # The new content wins: retire the old row, store the new one.
-        store.live[row] = False
-        ks_old = self._key_list[int(store.keyc[row])]
-        self._flush_pending(ks_old)
-        keep = ks_old.order != row
-        ks_old.order, ks_old.comp = ks_old.order[keep], ks_old.comp[keep]
-        ks_old.dirty = True
-        del self._row_of[cid]
-        code, seq = cid >> SHIFT, cid & ((1 << SHIFT) - 1)
-        self._insert(d, np.array([0]), np.array([code]), np.array([seq]),
-                     t_us[i: i + 1], [key], corr[i: i + 1], yp[:, i: i + 1], yv[:, i: i + 1])
         self._n_replaced += 1
+        if (new, repr(key)) >= (old, repr(old_key)):
+            return False
+        store.live[row] = False
+        self._dirty[int(store.keyc[row])] = True
+        rows = self._append(d, np.array([code]), np.array([seq]), np.array([t_us]),
+                            np.array([kcode]), np.array([corr]), yp[:, None], yv[:, None])
+        self._where.set(cid, (d << SHIFT) | int(rows[0]))
         return True
 
-    # ----------------------------------------------------------------- ordering
-    def _flush_pending(self, ks: _KeyState) -> None:
-        store = self._stores[ks.d]
-        if ks.rank_version != self._rank_version:
-            rows = np.concatenate([ks.order, *ks.pending]) if ks.pending else ks.order
-            comp = (self._rank[store.src[rows]] << SHIFT) | store.seq[rows]
-            perm = np.argsort(comp, kind="stable")
-            ks.order, ks.comp = rows[perm], comp[perm]
-            ks.rank_version = self._rank_version
-        elif ks.pending:
-            new = np.concatenate(ks.pending)
-            comp = (self._rank[store.src[new]] << SHIFT) | store.seq[new]
-            perm = np.argsort(comp, kind="stable")
-            new, comp = new[perm], comp[perm]
-            pos = np.searchsorted(ks.comp, comp)
-            ks.order = np.insert(ks.order, pos, new)
-            ks.comp = np.insert(ks.comp, pos, comp)
-        ks.pending = []
-
     # ----------------------------------------------------------------- evaluation
-    def _evaluate(self, d: int, kss: list[_KeyState], exclude: frozenset[int],
-                  final: bool) -> None:
-        """Gate and fuse keys of dimension d, excluding sources `exclude`."""
+    def _evaluate(self, d: int, codes: list[int], exclude: frozenset[int], final: bool,
+                  ) -> None:
+        """Gate and fuse keys `codes` of dimension d without the sources `exclude`."""
         store = self._stores[d]
-        for ks in kss:
-            self._flush_pending(ks)
-        lens = np.array([len(ks.order) for ks in kss], dtype=np.int64)
-        idx = np.concatenate([ks.order for ks in kss]) if kss else np.zeros(0, np.int64)
-        seg = np.repeat(np.arange(len(kss)), lens)
-        rows = Rows(seg, len(kss), self._rank[store.src[idx]], store.yp[:, idx],
-                    store.yv[:, idx], store.pp[:, idx], store.xv[:, idx])
-        src = store.src[idx]
+        store.derive()
+        key = (d, tuple(codes))
+        if self._gathered is not None and self._gathered[0] == key:
+            idx, src, seg, seg_codes, nseg, starts, ends, rows = self._gathered[1]
+        else:
+            n = store.n
+            lut = np.zeros(len(self._key_list), dtype=bool)
+            lut[codes] = True
+            idx = np.flatnonzero(store.live[:n] & lut[store.keyc[:n]])
+            src = store.src[idx]
+            order = np.lexsort((store.seq[idx], self._rank[src], store.keyc[idx]))
+            idx, src = idx[order], src[order]
+            kc = store.keyc[idx]
+            first = np.r_[True, kc[1:] != kc[:-1]] if idx.size else np.zeros(0, dtype=bool)
+            seg = np.cumsum(first) - 1
+            seg_codes = kc[first]
+            nseg = int(seg_codes.size)
+            starts = np.flatnonzero(first)
+            ends = np.r_[starts[1:], idx.size].astype(np.int64)
+            rows = Rows(seg, nseg, self._rank[src], store.yp[:, idx], store.yv[:, idx],
+                        store.pp[:, idx], store.xv[:, idx])
+            self._gathered = (key, (idx, src, seg, seg_codes, nseg, starts, ends, rows))
         corr = store.corr[idx]
         excluded = (np.isin(src, np.fromiter(exclude, dtype=np.int64)) if exclude
                     else np.zeros(idx.size, dtype=bool))
         eligible = ~corr & ~excluded
-        active, _d2, sums = gate(rows, eligible, d, self.config)
+        start = skip = None
+        if final:
+            # Round 1 starts from round 0's accepted rows; where none of them is excluded
+            # and round 0 converged, the gate would find the same subset: reuse it.
+            start = store.status0[idx] == ACCEPTED
+            hit = np.bincount(seg, weights=start & excluded, minlength=nseg) > 0
+            skip = self._converged0[seg_codes] & ~hit
+        active, sums, converged = gate(rows, eligible, d, self.config, start, skip)
+        if not final:
+            if self._converged0.size < self._dirty.size:
+                grown = np.zeros(self._dirty.size, dtype=bool)
+                grown[: self._converged0.size] = self._converged0
+                self._converged0 = grown
+            self._converged0[seg_codes] = converged
         status = np.where(active, ACCEPTED, REJECTED).astype(np.int8)
         status[excluded] = QUARANTINED
         status[corr & ~excluded] = PENDING
-        conflicts = self._conflicts(rows, eligible & ~active, active, sums, d, idx, src, status)
-        if final:
-            store.status[idx] = status
-        else:
+        conflicts = self._conflicts(rows, eligible & ~active, active, sums, d, idx, src,
+                                    status, starts, ends)
+        if not final:
             store.status0[idx] = status
-            store.status[idx] = status
+        store.status[idx] = status
         p_all, x_all, ok_all = fused(sums[0], sums[1])
-        starts = np.r_[0, np.cumsum(lens)]
-        for s, ks in enumerate(kss):
-            sl = slice(int(starts[s]), int(starts[s + 1]))
-            ks.conflict = conflicts.get(s)
-            ks.belief = self._make_belief(
-                ks, store, idx[sl], status[sl], corr[sl], sums[0][:, s], sums[1][:, s],
-                p_all[:, s], x_all[:, s], bool(ok_all[s]) and sums[2][s] > 0, exclude)
-            if final:
-                store.status[idx[sl]] = status[sl]
-            ks.final_q = exclude & ks.sources if final else frozenset()
-            ks.dirty = False
+        means, covs = _readonly(x_all.T), _readonly(symops.unpack(p_all))
+        y_mats, y_vecs = _readonly(symops.unpack(sums[0])), _readonly(sums[1].T)
+        have = ok_all & (sums[2] > 0)
+        counts = np.bincount(seg * 5 + status, minlength=nseg * 5).reshape(nseg, 5)
+        t_acc = np.where(status == ACCEPTED, store.time_us[idx], np.iinfo(np.int64).min)
+        t_max = np.maximum.reduceat(t_acc, starts) if nseg else np.zeros(0, dtype=np.int64)
+        q_of: list[frozenset[int]] = [frozenset()] * nseg
+        if final and exclude:
+            qa = np.array(sorted(exclude), dtype=np.int64)
+            touch = self._key_src[seg_codes][:, qa]
+            q_of = [frozenset(qa[t].tolist()) for t in touch]
+        names = self._src_names
+        pending_l, have_l = counts[:, PENDING].tolist(), have.tolist()
+        quar_l, t_max_l = counts[:, QUARANTINED].tolist(), t_max.tolist()
+        for s, (kc, a, b) in enumerate(zip(seg_codes.tolist(), starts.tolist(), ends.tolist(),
+                                           strict=True)):
+            ks = self._key_list[kc]
+            q = q_of[s]
+            ks.final_q = q
+            if q:
+                self._keys_with_q.add(ks.code)
+            else:
+                self._keys_with_q.discard(ks.code)
+            ks.belief = None
+            if pending_l[s]:
+                est = (means[s].copy(), covs[s].copy(), y_mats[s], y_vecs[s])
+                ks.belief = self._make_belief_ci(ks, store, idx[a:b], status[a:b].copy(), est,
+                                                 have_l[s], q, conflicts.get(s), t_max_l[s])
+                ks.make = None
+                continue
+            if not have_l[s]:
+                ks.make = None
+                ks.note = ("every contribution is quarantined" if quar_l[s] == b - a
+                           else "no contribution passed the gate")
+                continue
+            ks.make = _BeliefMaker(ks.key, means, covs, y_mats, y_vecs, s, conflicts.get(s), q,
+                                   t_max_l[s], counts, store, idx, status, a, b, names)
 
-    def _conflicts(self, rows: Rows, rest: np.ndarray, active: np.ndarray,
-                   sums: tuple[np.ndarray, np.ndarray, np.ndarray], d: int, idx: np.ndarray,
-                   src: np.ndarray, status: np.ndarray) -> dict[int, ConflictReport]:
-        """Gate the rejected rows again; a strong second cluster is a conflict, not outliers."""
+    def _conflicts(self, rows: Rows, rest: np.ndarray, active: np.ndarray, sums: Sums, d: int,
+                   idx: np.ndarray, src: np.ndarray, status: np.ndarray, starts: np.ndarray,
+                   ends: np.ndarray) -> dict[int, ConflictReport]:
+        """Gate the rejected rows again. A second cluster that is better supported wins;
+        one about as well supported is a conflict, reported instead of averaged."""
         out: dict[int, ConflictReport] = {}
-        if not rest.any():
+        ri = np.flatnonzero(rest)
+        if ri.size == 0:
             return out
         cfg = self.config
-        second, _d2b, sums_b = gate(rows, rest, d, cfg)
+        sub = rows.take(ri)
+        second_sub, sums_b, _conv = gate(sub, np.ones(ri.size, dtype=bool), d, cfg)
+        second = np.zeros(rows.m, dtype=bool)
+        second[ri[second_sub]] = True
         n1, n2 = sums[2], sums_b[2]
         s1, s2 = distinct_sources(rows, active), distinct_sources(rows, second)
         p1, x1, ok1 = fused(sums[0], sums[1])
         p2, x2, ok2 = fused(sums_b[0], sums_b[1])
-        s_inv, ok_s = symops.inv(p1 + p2)
-        dist = symops.quad(s_inv, x1 - x2)
+        dist, ok_s = symops.quad_inv(p1 + p2, x1 - x2)
         bound = chi2_bound(cfg.gate_confidence, d)
-        apart = (n2 >= 1) & ok1 & ok2 & ok_s & (dist > bound)
-        for s in np.flatnonzero(apart).tolist():
-            in_seg = rows.seg == s
-            a_rows, b_rows = in_seg & active, in_seg & second
-            # Rank clusters: more sources, then more contributions, then the lowest id.
-            rank_a = (-int(s1[s]), -int(n1[s]), int(np.flatnonzero(a_rows)[0]))
-            rank_b = (-int(s2[s]), -int(n2[s]), int(np.flatnonzero(b_rows)[0]))
-            swap = rank_b < rank_a
-            major_n, minor_n = (n2[s], n1[s]) if swap else (n1[s], n2[s])
-            major_s, minor_s = (s2[s], s1[s]) if swap else (s1[s], s2[s])
-            conflict = bool(minor_n >= cfg.conflict_min_fraction * major_n
-                            and (minor_s >= cfg.conflict_min_sources or minor_s >= major_s))
-            minor_rows = a_rows if swap else b_rows
-            major_rows = b_rows if swap else a_rows
-            status[major_rows] = ACCEPTED
-            status[minor_rows] = CONFLICTING if conflict else REJECTED
-            if swap:
-                active[a_rows], active[b_rows] = False, True
-                sums[0][:, s], sums[1][:, s] = sums_b[0][:, s], sums_b[1][:, s]
-                sums[2][s] = sums_b[2][s]
-            if not conflict:
-                continue
-            ca = self._cluster(x1[:, s], p1[:, s], idx[a_rows], src[a_rows], d)
-            cb = self._cluster(x2[:, s], p2[:, s], idx[b_rows], src[b_rows], d)
-            if swap:
+        apart = (n2 >= 1) & (n1 >= 1) & ok1 & ok2 & ok_s & (dist > bound)
+        if not apart.any():
+            return out
+        first_a, first_b = _first_row(rows.seg, active, rows.nseg), _first_row(
+            rows.seg, second, rows.nseg)
+        # Rank clusters: more sources, then more contributions, then the lowest id.
+        swap = apart & _lex_less((-s2, -n2, first_b), (-s1, -n1, first_a))
+        major_n, minor_n = np.where(swap, n2, n1), np.where(swap, n1, n2)
+        major_s, minor_s = np.where(swap, s2, s1), np.where(swap, s1, s2)
+        conflict = apart & (minor_n >= cfg.conflict_min_fraction * major_n) & (
+            (minor_s >= cfg.conflict_min_sources) | (minor_s >= major_s))
+        sw_row = swap[rows.seg]
+        a_rows, b_rows = active & apart[rows.seg], second & apart[rows.seg]
+        minor_rows = np.where(sw_row, a_rows, b_rows)
+        major_rows = np.where(sw_row, b_rows, a_rows)
+        status[major_rows] = ACCEPTED
+        status[minor_rows] = np.where(conflict[rows.seg], CONFLICTING, REJECTED)[minor_rows]
+        active[major_rows], active[minor_rows] = True, False
+        for s in np.flatnonzero(swap).tolist():
+            sums[0][:, s], sums[1][:, s], sums[2][s] = sums_b[0][:, s], sums_b[1][:, s], n2[s]
+        for s in np.flatnonzero(conflict).tolist():
+            sl = slice(int(starts[s]), int(ends[s]))
+            ma = np.flatnonzero(a_rows[sl]) + sl.start
+            mb = np.flatnonzero(b_rows[sl]) + sl.start
+            ca = self._cluster(x1[:, s], p1[:, s], idx[ma], src[ma], d)
+            cb = self._cluster(x2[:, s], p2[:, s], idx[mb], src[mb], d)
+            if swap[s]:
                 ca, cb = cb, ca
             out[s] = ConflictReport((ca, cb), float(dist[s]), bound)
         return out
@@ -465,72 +521,77 @@ class Ledger:
                     zip(store.src[rows].tolist(), store.seq[rows].tolist(), strict=True))
         return Cluster(np.array(x), symops.unpack(p[:, None])[0], int(rows.size), srcs, ids)
 
-    def _make_belief(self, ks: _KeyState, store: Store, rows: np.ndarray, status: np.ndarray,
-                     corr: np.ndarray, ysum: np.ndarray, yvec: np.ndarray, p: np.ndarray,
-                     x: np.ndarray, have: bool, exclude: frozenset[int]) -> Belief | None:
+    def _make_belief_ci(self, ks: _KeyState, store: Store, rows: np.ndarray,
+                        status: np.ndarray, est: tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                       np.ndarray],
+                        have: bool, q: frozenset[int], conflict: ConflictReport | None,
+                        t_max: int) -> Belief | None:
+        """A key with correlated contributions: gate each against the running estimate and
+        fuse it by covariance intersection, in canonical order."""
+        mean, cov, y_mat, y_vec = est
         rule: Rule = "information-sum"
-        y_mat = symops.unpack(ysum[:, None])[0]
-        cov = symops.unpack(p[:, None])[0]
-        mean, y_vec = np.array(x), np.array(yvec)
-        pend = np.flatnonzero(status == PENDING)
-        if pend.size:
-            # Correlated contributions: gate against the running estimate, fuse by CI, in
-            # canonical order.
-            bound = chi2_bound(self.config.gate_confidence, ks.d)
-            for j in pend.tolist():
-                r = rows[j]
-                xc = store.xv[:, r]
-                pc = symops.unpack(store.pp[:, r: r + 1])[0]
-                if not have:
-                    mean, cov, have, ok = xc.copy(), pc, True, True
-                else:
-                    diff = xc - mean
-                    ok = float(diff @ np.linalg.solve(cov + pc, diff)) <= bound
-                    if ok:
-                        res = covariance_intersection(
-                            [(mean, cov), (xc, pc)], criterion=self.config.ci_criterion)
-                        mean, cov = res.mean, res.cov
-                status[j] = ACCEPTED if ok else REJECTED
+        bound = chi2_bound(self.config.gate_confidence, ks.d)
+        for j in np.flatnonzero(status == PENDING).tolist():
+            r = int(rows[j])
+            xc = store.xv[:, r].copy()
+            pc = symops.unpack(store.pp[:, r: r + 1])[0]
+            ok = True
+            if not have:
+                mean, cov, have = xc, pc, True
+            else:
+                diff = xc - mean
+                ok = float(diff @ np.linalg.solve(cov + pc, diff)) <= bound
                 if ok:
-                    rule = "covariance-intersection"
-            if rule == "covariance-intersection":
-                y_mat = np.linalg.inv(cov)
-                y_mat = (y_mat + y_mat.T) / 2.0
-                y_vec = y_mat @ mean
+                    res = covariance_intersection([(mean, cov), (xc, pc)],
+                                                  criterion=self.config.ci_criterion)
+                    mean, cov = res.mean, res.cov
+            status[j] = ACCEPTED if ok else REJECTED
+            if ok:
+                rule = "covariance-intersection"
+                t_max = max(t_max, int(store.time_us[r]))
+        store.status[rows] = status
+        if rule == "covariance-intersection":
+            y_mat = np.linalg.inv(cov)
+            y_mat = (y_mat + y_mat.T) / 2.0
+            y_vec = y_mat @ mean
         if not have:
-            reasons = {int(v) for v in status.tolist()}
-            ks.note = ("every contribution is quarantined" if reasons == {QUARANTINED}
-                       else "no contribution passed the gate")
+            ks.note = "no contribution passed the gate"
             return None
-        ids = {name: _Ids(store.src[rows[status == code]], store.seq[rows[status == code]],
-                          self._src_names)
-               for name, code in (("accepted", ACCEPTED), ("rejected", REJECTED),
-                                  ("conflicting", CONFLICTING), ("quarantined", QUARANTINED))}
-        acc_t = store.time_us[rows[status == ACCEPTED]]
-        q_names = tuple(sorted((self._src_names[c] for c in exclude & ks.sources),
-                               key=_source_sort_key))
-        return Belief(ks.key, mean, cov, y_mat, y_vec, rule, ks.conflict, q_names,
-                      int(acc_t.max()) if acc_t.size else 0, ids)
+        counts = np.bincount(status, minlength=5)[None, :]
+        one = (_readonly(mean[None]), _readonly(cov[None]), _readonly(y_mat[None]),
+               _readonly(y_vec[None]))
+        return _BeliefMaker(ks.key, *one, 0, conflict, q, t_max, counts, store, rows, status,
+                            0, len(rows), self._src_names, rule)()
 
     def _refresh(self) -> None:
-        if not self._dirty:
+        if not self._any_dirty and not self._clearance_changed:
             return
-        dirty = [ks for ks in self._key_list if ks.dirty]
-        by_dim: dict[int, list[_KeyState]] = {}
-        for ks in dirty:
-            by_dim.setdefault(ks.d, []).append(ks)
-        for d, kss in by_dim.items():
-            self._evaluate(d, kss, frozenset(), final=False)
+        by_dim: dict[int, list[int]] = {}
+        for kc in np.flatnonzero(self._dirty).tolist():
+            by_dim.setdefault(self._key_list[kc].d, []).append(kc)
+        for d, codes in by_dim.items():
+            self._evaluate(d, codes, frozenset(), final=False)
         q = self._compute_quarantine()
         self._quarantined = q
-        redo: dict[int, list[_KeyState]] = {}
-        for ks in self._key_list:
-            want = q & ks.sources
-            if ks.final_q != want:
-                redo.setdefault(ks.d, []).append(ks)
-        for d, kss in redo.items():
-            self._evaluate(d, kss, q, final=True)
-        self._dirty = False
+        redo: dict[int, list[int]] = {}
+        candidates = set(self._keys_with_q)
+        if q:
+            nk = len(self._key_list)
+            qa = np.fromiter(q, dtype=np.int64)
+            candidates.update(np.flatnonzero(self._key_src[:nk][:, qa].any(axis=1)).tolist())
+        cand = np.array(sorted(candidates), dtype=np.int64)
+        qa = np.array(sorted(q), dtype=np.int64)
+        touch = self._key_src[cand][:, qa] if cand.size else np.zeros((0, 0), dtype=bool)
+        for kc, t in zip(cand.tolist(), touch, strict=True):
+            ks = self._key_list[kc]
+            if ks.final_q != frozenset(qa[t].tolist()):
+                redo.setdefault(ks.d, []).append(kc)
+        for d, codes in redo.items():
+            self._evaluate(d, codes, q, final=True)
+        self._dirty[:] = False
+        self._any_dirty = False
+        self._clearance_changed = False
+        self._gathered = None
         self._beliefs_cache = None
 
     def _compute_quarantine(self) -> frozenset[int]:
@@ -585,20 +646,22 @@ class Ledger:
         ks = self._keys.get(key)
         if ks is None:
             raise NoEstimateError(f"no contribution for key {key!r}")
-        if ks.belief is None:
+        belief = ks.get()
+        if belief is None:
             raise NoEstimateError(f"key {key!r} has no estimate: {ks.note}")
-        return ks.belief
+        return belief
 
     def beliefs(self) -> dict[Hashable, Belief]:
         """Every key that has an estimate. Cheap when nothing changed (cached)."""
         self._refresh()
         if self._beliefs_cache is None:
-            self._beliefs_cache = {ks.key: ks.belief for ks in self._key_list
-                                   if ks.belief is not None}
+            self._beliefs_cache = {ks.key: b for ks in self._key_list
+                                   if (b := ks.get()) is not None}
         return dict(self._beliefs_cache)
 
     def trust(self) -> dict[Source, TrustReport]:
-        """Per source: round-0 accepted / rejected counts, faulty flag and evidence."""
+        """Per source: accepted / rejected counts with the source included (the evidence),
+        faulty flag and evidence text."""
         self._refresh()
         n_src = len(self._src_names)
         counts = np.zeros((3, n_src), dtype=np.int64)
@@ -633,7 +696,7 @@ class Ledger:
             raise FusionError(f"unknown source {source!r}")
         top = -1
         for st in self._stores.values():
-            m = st.src[: st.n] == code
+            m = st.live[: st.n] & (st.src[: st.n] == code)
             if m.any():
                 top = max(top, int(st.seq[: st.n][m].max()))
         self._set_cleared(source, top)
@@ -641,38 +704,39 @@ class Ledger:
     def _set_cleared(self, source: Source, through: int) -> None:
         if through > self._cleared.get(source, -1):
             self._cleared[source] = through
-            self._dirty = True
+            self._clearance_changed = True
             self._beliefs_cache = None
 
     # ----------------------------------------------------------------- replication
     def summary(self) -> LedgerSummary:
         """Per source: highest contiguous seq and holes; plus quarantine clearances."""
-        per: dict[int, list[np.ndarray]] = {}
-        for st in self._stores.values():
-            n = st.n
-            live = st.live[:n]
-            for c in np.unique(st.src[:n][live]).tolist():
-                per.setdefault(c, []).append(st.seq[:n][live & (st.src[:n] == c)])
-        sources = {self._src_names[c]: SourceSummary.of(np.unique(np.concatenate(v)))
-                   for c, v in sorted(per.items(), key=lambda t: _source_sort_key(
-                       self._src_names[t[0]]))}
+        ids = self._sorted_ids()[0]
+        codes = ids >> SHIFT
+        seqs = ids & LOW
+        cuts = np.flatnonzero(np.diff(codes)) + 1
+        per = {int(codes[a]): seqs[a:b] for a, b in
+               zip(np.r_[0, cuts].tolist(), np.r_[cuts, codes.size].tolist(), strict=True)
+               if b > a}
+        sources = {self._src_names[c]: SourceSummary.of(v) for c, v in sorted(
+            per.items(), key=lambda t: _source_sort_key(self._src_names[t[0]]))}
         return LedgerSummary(sources, dict(self._cleared))
 
     def missing_from(self, summary: LedgerSummary) -> list[Contribution]:
         """The contributions this ledger holds that `summary` says the other lacks."""
         out: list[Contribution] = []
-        for st in self._stores.values():
-            n = st.n
-            live = np.flatnonzero(st.live[:n])
-            want = np.ones(live.size, dtype=bool)
-            src = st.src[live]
-            for c in np.unique(src).tolist():
-                other = summary.sources.get(self._src_names[c])
-                if other is not None:
-                    m = src == c
-                    want[m] = ~other.holds(st.seq[live[m]])
-            rows = live[want]
-            full = symops.unpack(st.yp[:, rows]) if rows.size else np.zeros((0, st.d, st.d))
+        ids, where = self._sorted_ids()
+        codes = ids >> SHIFT
+        want = np.ones(ids.size, dtype=bool)
+        for c in np.unique(codes).tolist():
+            other = summary.sources.get(self._src_names[c])
+            if other is not None:
+                m = codes == c
+                want[m] = ~other.holds(ids[m] & LOW)
+        where = where[want]
+        for d in np.unique(where >> SHIFT).tolist():
+            st = self._stores[d]
+            rows = where[(where >> SHIFT) == d] & LOW
+            full = symops.unpack(st.yp[:, rows])
             for j, r in enumerate(rows.tolist()):
                 out.append(Contribution.from_information(
                     self._src_names[int(st.src[r])], int(st.seq[r]), int(st.time_us[r]),
@@ -695,21 +759,80 @@ class Ledger:
         return out
 
     def copy(self) -> Ledger:
+        """An independent ledger holding the same set and clearances (not the counters)."""
         out = Ledger(self.config)
         out.add_many(self.missing_from(LedgerSummary()))
-        out._cleared = dict(self._cleared)
-        out._dirty = True
+        for s, v in self._cleared.items():
+            out._set_cleared(s, v)
         return out
 
     @property
     def stats(self) -> LedgerStats:
         gaps = {s: v.n_missing for s, v in self.summary().sources.items()}
-        return LedgerStats(len(self._row_of), self._n_duplicates, self._n_replaced,
+        return LedgerStats(len(self._where), self._n_duplicates, self._n_replaced,
                            sum(self._invalid_by_field.values()), dict(self._invalid_by_field),
                            dict(self._invalid_by_source), gaps)
 
     def __len__(self) -> int:
-        return len(self._row_of)
+        return len(self._where)
+
+    def _sorted_ids(self) -> tuple[np.ndarray, np.ndarray]:
+        """(ids, locations) sorted by composite id (source code, seq)."""
+        return self._where.items()
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    a.setflags(write=False)
+    return a
+
+
+class _BeliefMaker:
+    """Everything a Belief needs (views into one evaluation's arrays), kept until asked."""
+
+    __slots__ = ("key", "means", "covs", "y_mats", "y_vecs", "s", "conflict", "q", "t_max",
+                 "counts", "store", "rows", "status", "a", "b", "names", "rule")
+
+    def __init__(self, key: Hashable, means: np.ndarray, covs: np.ndarray,
+                 y_mats: np.ndarray, y_vecs: np.ndarray, s: int,
+                 conflict: ConflictReport | None, q: frozenset[int], t_max: int,
+                 counts: np.ndarray, store: Store, rows: np.ndarray, status: np.ndarray,
+                 a: int, b: int, names: list[Source], rule: Rule = "information-sum") -> None:
+        self.key, self.means, self.covs, self.y_mats, self.y_vecs = key, means, covs, y_mats, y_vecs
+        self.s, self.conflict, self.q, self.t_max, self.counts = s, conflict, q, t_max, counts
+        self.store, self.rows, self.status, self.a, self.b = store, rows, status, a, b
+        self.names, self.rule = names, rule
+
+    def __call__(self) -> Belief:
+        store, rows = self.store, self.rows[self.a: self.b]
+        ids = IdSource(lambda: store.src[rows], lambda: store.seq[rows],
+                       self.status[self.a: self.b], self.names)
+        q_names = tuple(sorted((self.names[c] for c in self.q), key=_source_sort_key))
+        s = self.s
+        return Belief(self.key, self.means[s], self.covs[s], self.y_mats[s], self.y_vecs[s],
+                      self.rule, self.conflict, q_names, self.t_max,
+                      [int(c) for c in self.counts[s, :4]], ids)
+
+
+def _first_row(seg: np.ndarray, mask: np.ndarray, nseg: int) -> np.ndarray:
+    """(S,) index of the first masked row per segment (a large number where none)."""
+    out = np.full(nseg, np.iinfo(np.int64).max, dtype=np.int64)
+    a = np.flatnonzero(mask)
+    if a.size:
+        s = seg[a]
+        f = np.r_[True, s[1:] != s[:-1]]
+        out[s[f]] = a[f]
+    return out
+
+
+def _lex_less(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...]) -> np.ndarray:
+    """Elementwise lexicographic a < b for tuples of equal-shape arrays."""
+    less = np.zeros(a[0].shape, dtype=bool)
+    equal = np.ones(a[0].shape, dtype=bool)
+    for x, y in zip(a, b, strict=True):
+        less |= equal & (x < y)
+        equal &= x == y
+    return less
 
 
 def _source_sort_key(s: Source) -> tuple[int, int, str]:

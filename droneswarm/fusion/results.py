@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -46,32 +46,40 @@ class AddManyResult:
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
+    """Read-only float view; copies only when the array could still be written."""
+    if isinstance(a, np.ndarray) and a.dtype == float and not a.flags.writeable:
+        return a
     a = np.array(a, dtype=float)
     a.setflags(write=False)
     return a
 
 
-class _Ids:
-    """Lazy (source, seq) tuples from source codes + seqs, built only when asked for."""
+STATUS_CODES = {"accepted": 0, "rejected": 1, "conflicting": 2, "quarantined": 3}
 
-    __slots__ = ("_codes", "_seqs", "_names", "_tuple")
 
-    def __init__(self, codes: np.ndarray, seqs: np.ndarray, names: Sequence[Source]) -> None:
-        self._codes, self._seqs, self._names = codes, seqs, names
-        self._tuple: tuple[ContributionId, ...] | None = None
+class IdSource:
+    """A key's rows in canonical order (source codes, seqs) and their statuses; the
+    (source, seq) tuples are built on first access."""
 
-    def get(self) -> tuple[ContributionId, ...]:
-        if self._tuple is None:
+    __slots__ = ("_codes", "_seqs", "_status", "_names", "_cache")
+
+    def __init__(self, codes: Any, seqs: Any, status: np.ndarray,
+                 names: Sequence[Source]) -> None:
+        # codes / seqs: arrays, or zero-argument callables producing them (lazy).
+        self._codes, self._seqs, self._status, self._names = codes, seqs, status, names
+        self._cache: dict[str, tuple[ContributionId, ...]] = {}
+
+    def get(self, name: str) -> tuple[ContributionId, ...]:
+        out = self._cache.get(name)
+        if out is None:
+            if callable(self._codes):
+                self._codes, self._seqs = self._codes(), self._seqs()
+            m = self._status == STATUS_CODES[name]
             names = self._names
-            self._tuple = tuple((names[c], s) for c, s in
-                                zip(self._codes.tolist(), self._seqs.tolist(), strict=True))
-        return self._tuple
-
-    def __len__(self) -> int:
-        return int(self._codes.shape[0])
-
-    def signature(self) -> bytes:
-        return self._codes.tobytes() + self._seqs.tobytes()
+            out = tuple((names[c], q) for c, q in
+                        zip(self._codes[m].tolist(), self._seqs[m].tolist(), strict=True))
+            self._cache[name] = out
+        return out
 
 
 @dataclass(frozen=True)
@@ -120,7 +128,7 @@ class Belief:
     def __init__(self, key: Hashable, mean: np.ndarray, cov: np.ndarray, Y: np.ndarray,  # noqa: N803
                  y: np.ndarray, rule: Rule, conflict: ConflictReport | None,
                  quarantined_sources: tuple[Source, ...], time_us: int,
-                 ids: Mapping[str, _Ids]) -> None:
+                 counts: Sequence[int], ids: IdSource) -> None:
         self.key = key
         self.dim = int(mean.shape[0])
         self.mean, self.cov, self.Y, self.y = _frozen(mean), _frozen(cov), _frozen(Y), _frozen(y)
@@ -128,29 +136,27 @@ class Belief:
         self.conflict = conflict
         self.quarantined_sources = quarantined_sources
         self.time_us = time_us
-        self._ids = dict(ids)
-        self.n_accepted = len(self._ids["accepted"])
-        self.n_rejected = len(self._ids["rejected"])
-        self.n_conflicting = len(self._ids["conflicting"])
-        self.n_quarantined = len(self._ids["quarantined"])
+        self.n_accepted, self.n_rejected, self.n_conflicting, self.n_quarantined = (
+            int(c) for c in counts)
+        self._ids = ids
 
     @property
     def accepted_ids(self) -> tuple[ContributionId, ...]:
-        return self._ids["accepted"].get()
+        return self._ids.get("accepted")
 
     @property
     def rejected_ids(self) -> tuple[ContributionId, ...]:
         """Failed the chi-squared gate (outliers), counted against their source's trust."""
-        return self._ids["rejected"].get()
+        return self._ids.get("rejected")
 
     @property
     def conflicting_ids(self) -> tuple[ContributionId, ...]:
         """In the second cluster of a conflict (not counted against trust)."""
-        return self._ids["conflicting"].get()
+        return self._ids.get("conflicting")
 
     @property
     def quarantined_ids(self) -> tuple[ContributionId, ...]:
-        return self._ids["quarantined"].get()
+        return self._ids.get("quarantined")
 
     @property
     def in_conflict(self) -> bool:
@@ -163,24 +169,19 @@ class Belief:
 
     def _signature(self) -> tuple[object, ...]:
         arrays = b"".join(a.tobytes() for a in (self.mean, self.cov, self.Y, self.y))
-        ids = b"".join(v.signature() for _, v in sorted(self._ids.items()))
         conflict = None
         if self.conflict is not None:
             conflict = (self.conflict.distance_d2,
                         tuple((c.mean.tobytes(), c.cov.tobytes(), c.ids)
                               for c in self.conflict.clusters))
-        return (self.key, self.rule, arrays, ids, conflict, self.quarantined_sources,
-                self.time_us)
+        ids = tuple(self._ids.get(name) for name in STATUS_CODES)
+        return (self.key, self.rule, arrays, conflict, self.quarantined_sources,
+                self.time_us, ids)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Belief):
             return NotImplemented
-        # Source codes are per ledger; compare ids by value when the codes differ.
-        if self._signature() == other._signature():
-            return True
-        return (self._signature()[:3] == other._signature()[:3]
-                and all(self._ids[k].get() == other._ids[k].get() for k in self._ids)
-                and self._signature()[4:] == other._signature()[4:])
+        return self._signature() == other._signature()
 
     __hash__ = None  # type: ignore[assignment]
 

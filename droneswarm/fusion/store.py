@@ -23,6 +23,7 @@ class Store:
         self.d = d
         self.k = symops.packed_size(d)
         self.n = 0
+        self.derived = 0  # rows [0, derived) have pp and xv
         self._cap = 0
         self.src = np.zeros(0, dtype=np.int64)
         self.seq = np.zeros(0, dtype=np.int64)
@@ -66,12 +67,18 @@ class Store:
         self.status0[sl] = PENDING
         self.status[sl] = PENDING
         self.yp[:, sl], self.yv[:, sl] = yp, yv
-        pp, _ok = symops.inv(yp)
-        self.pp[:, sl] = pp
-        self.xv[:, sl] = symops.matvec(pp, yv)
         rows = np.arange(self.n, self.n + m)
         self.n += m
         return rows
+
+    def derive(self) -> None:
+        """Covariance and mean of the rows appended since the last call (one batch)."""
+        if self.derived < self.n:
+            sl = slice(self.derived, self.n)
+            pp, _ok = symops.inv(self.yp[:, sl])
+            self.pp[:, sl] = pp
+            self.xv[:, sl] = symops.matvec(pp, self.yv[:, sl])
+            self.derived = self.n
 
     def content(self, row: int) -> bytes:
         """The stored bits of a row, to compare two contributions with the same id."""
@@ -87,4 +94,5 @@ class Store:
         for name in ("yp", "yv", "pp", "xv"):
             getattr(new, name)[:, : self.n] = getattr(self, name)[:, : self.n]
         new.n = self.n
+        new.derived = self.derived
         return new

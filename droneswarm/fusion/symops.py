@@ -73,9 +73,13 @@ def inv(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         out[:, ~ok] = 0.0
         return out, ok
     full = unpack(a)
-    ok = np.linalg.eigvalsh(full)[:, 0] > 0 if n else np.zeros(0, dtype=bool)
+    if n == 0:
+        return np.zeros((k, 0)), np.zeros(0, dtype=bool)
+    finite = np.isfinite(full).all(axis=(1, 2))
+    full[~finite] = np.eye(full.shape[-1])
+    ok = finite & (np.linalg.eigvalsh(full)[:, 0] > 0)
     full[~ok] = np.eye(full.shape[-1])
-    out = pack(np.linalg.inv(full)) if n else np.zeros((k, 0))
+    out = pack(np.linalg.inv(full))
     out[:, ~ok] = 0.0
     return out, ok
 
@@ -99,3 +103,25 @@ def min_eig_ratio(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(lo > 0, hi / np.where(lo > 0, lo, 1.0), np.inf)
     return lo, ratio
+
+
+def quad_inv(a: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """v^T A^-1 v for (k, n) matrices, (d, n) vectors -> ((n,), ok (n,) positive definite)."""
+    if a.shape[0] == 6:
+        a00, a01, a02, a11, a12, a22 = a
+        v0, v1, v2 = v
+        c00 = a11 * a22 - a12 * a12
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        c11 = a00 * a22 - a02 * a02
+        c12 = a01 * a02 - a00 * a12
+        c22 = a00 * a11 - a01 * a01
+        det = a00 * c00 + a01 * c01 + a02 * c02
+        num = (c00 * v0 * v0 + c11 * v1 * v1 + c22 * v2 * v2
+               + 2.0 * (c01 * v0 * v1 + c02 * v0 * v2 + c12 * v1 * v2))
+        # Relative determinant guard: cancellation can leave a barely positive det.
+        scale = (a00 * a11 * a22) + 1e-300
+        ok = (a00 > 0) & (c22 > 0) & (det > 1e-10 * scale)
+        return num / np.where(ok, det, 1.0), ok
+    inv_a, ok = inv(a)
+    return quad(inv_a, v), ok
