@@ -4,6 +4,8 @@ The same code runs on sitl's rendered images and on a real companion computer's 
 frames. Steps:
 1. ArucoDetector finds marker quads and decodes their ids, with sub-pixel corner
    refinement (CORNER_REFINE_SUBPIX; its window shrinks with the marker's cell size).
+   Small tags (12-24 px) whose bits it could not read get a second look on a 2x
+   upsampled crop (rescue.py).
 2. edges.refine_corners moves those corners onto the four fitted outer edges (cornerSubPix
    alone leaves them 0.15-0.5 px inside the square: a range bias of up to 5 %). A tag
    whose edges cannot be refined (smaller than ~10 px, blurred away, cut by the image
@@ -30,6 +32,7 @@ from droneswarm.perception._checks import finite_float, positive_float
 from droneswarm.perception.camera import PinholeCamera
 from droneswarm.perception.edges import distort_pixels, refine_corners_batch
 from droneswarm.perception.errors import PerceptionError
+from droneswarm.perception.rescue import rescue_small_tags
 
 DICT_APRILTAG_36h11: int = cv2.aruco.DICT_APRILTAG_36h11
 DEFAULT_MAX_REPROJECTION_ERROR_PX = 1.5
@@ -125,15 +128,21 @@ def detect_tags(
     if isinstance(dictionary, bool) or dictionary not in _KNOWN_DICTIONARIES:
         raise PerceptionError(f"dictionary: unknown aruco dictionary {dictionary!r}")
     detector = _detector(int(dictionary))
-    corners_list, ids, _rejected = detector.detectMarkers(gray)
-    if ids is None:
+    corners_list, ids, rejected = detector.detectMarkers(gray)
+    aruco_corners = np.asarray(corners_list, dtype=np.float64).reshape(-1, 4, 2)
+    aruco_ids = np.zeros(0, dtype=int) if ids is None else np.asarray(ids, dtype=int).ravel()
+    small_corners, small_ids = rescue_small_tags(
+        gray, rejected, detector, aruco_corners.mean(axis=1)
+    )
+    aruco_corners = np.concatenate([aruco_corners, small_corners])
+    aruco_ids = np.concatenate([aruco_ids, small_ids])
+    if aruco_ids.size == 0:
         return []
     object_points = tag_object_points(size_m)
-    aruco_corners = np.asarray(corners_list, dtype=np.float64).reshape(-1, 4, 2)
     dist = camera.dist_array if camera.is_distorted else None
     refined, refined_ok = refine_corners_batch(gray, aruco_corners, camera.matrix, dist)
     out: list[TagDetection] = []
-    for k, tag_id in enumerate(ids.ravel()):
+    for k, tag_id in enumerate(aruco_ids):
         if not refined_ok[k]:
             continue  # aruco's own corners are biased inwards (edges.py): no pose from them
         detection = _pose(refined[k], camera, object_points, int(tag_id), max_err)
