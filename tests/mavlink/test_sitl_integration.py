@@ -166,3 +166,29 @@ async def test_signed_fleet_accepts_only_a_signed_link() -> None:
                 await d2.command(400, 1, timeout_s=0.2, retries=1)
             assert info.value.result == CommandResult.TIMEOUT
         assert fleet.vehicle(2).stats.rx_bad_signature > 0
+
+
+async def test_one_link_many_vehicles_behind_a_shared_port() -> None:
+    scen = load_scenario(tiny())
+    async with SimFleet(scen, speedup=SPEEDUP, seed=4, base_port=0, shared_port=0) as fleet:
+        (url,) = fleet.urls
+        async with open_link(url) as link:
+            await link.wait_heartbeat(1, timeout_s=5)
+            await link.wait_heartbeat(2, timeout_s=5)
+            async with (
+                DroneAdapter(link, 1, config=CFG) as d1,
+                DroneAdapter(link, 2, config=CFG) as d2,
+            ):
+                st = await d1.wait_for(lambda s: s.home is not None, timeout_s=5)
+                items = survey_mission(GeoOrigin(*st.home))  # type: ignore[misc]
+                r1, r2 = await asyncio.gather(
+                    d1.upload_and_verify(items), d2.upload_and_verify(items[:3])
+                )
+                assert r1.verified and r2.verified
+                assert len(fleet.vehicle(1).missions.missions[0]) == len(items)
+                assert len(fleet.vehicle(2).missions.missions[0]) == 3
+                await d2.arm()
+                await d2.wait_for(lambda s: s.armed, timeout_s=5)
+                assert not d1.state.armed  # the command reached vehicle 2 only
+                assert link.sysids_seen() == {1, 2}
+                assert link.stats.per_sysid[1] > 20 and link.stats.per_sysid[2] > 20

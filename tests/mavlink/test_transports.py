@@ -73,7 +73,7 @@ async def test_tcpout_reads_writes_and_reconnects() -> None:
     port = server.sockets[0].getsockname()[1]
     try:
         async with open_link(f"tcpout://127.0.0.1:{port}", gcs_heartbeat_hz=0) as link:
-            link.__class__.reconnect_max_s = 0.2  # type: ignore[attr-defined]
+            link.reconnect_max_s = 0.2  # type: ignore[attr-defined]
             async with DroneAdapter(link, 1, config=CFG) as drone:
                 await drone.send(HB)
                 assert D.MAVLink(None).parse_buffer(await asyncio.wait_for(got.get(), 2))

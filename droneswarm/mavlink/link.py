@@ -1,0 +1,333 @@
+"""MavlinkLink: the receive and send paths of one MAVLink connection, whatever carries it.
+
+Bytes come in through `feed` (replay) or a transport's `_receive` (udp.py, tcp.py,
+serialport.py, tlog.py); the Framer (pymavlink's decoder from `load_dialect()`) cuts them
+into messages, which go to the listeners of their source sysid. One link may carry many
+vehicles. Consumers:
+- `link.subscribe(sysid)` -> Subscription of (msg, rx_time_us), bounded, drops counted;
+- `link.listen(sysid, callback)` -> a synchronous callback (the DroneAdapter's fast path);
+- `link.on_tick(callback)` -> called with now_us before a chunk of input is parsed (at
+  most every TICK_PERIOD_US of link time), so health timers follow recorded time on replay.
+
+Time: `now_us()` is the wall clock on live links and the last fed time_us on feed:// and
+tlog:// links. Every chunk received and every frame sent goes to `raw_tap` as a RawFrame
+before parsing, so bytes that fail to parse are recorded too. TaskLink adds owned
+background tasks and a GCS HEARTBEAT at `gcs_heartbeat_hz` (peers such as the sitl fleet
+reply to whoever talks to them).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import Callable
+from typing import Any
+
+from droneswarm.mavlink.dialect import load_dialect
+from droneswarm.mavlink.errors import HeartbeatTimeoutError, LinkClosedError, LinkError
+from droneswarm.mavlink.framing import Framer
+from droneswarm.mavlink.raw import Direction, RawFrame, RawTap
+from droneswarm.mavlink.signing import setup_signing
+from droneswarm.mavlink.stats import LinkStats
+from droneswarm.mavlink.subscription import Subscription
+from droneswarm.mavlink.urls import LinkUrl
+
+log = logging.getLogger(__name__)
+
+Listener = Callable[[Any, int], None]
+TickListener = Callable[[int], None]
+Received = tuple[Any, int]  # (pymavlink message, rx_time_us)
+
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_INVALID = 8
+MAV_COMP_AP = 1  # MAV_COMP_ID_AUTOPILOT1
+MSG_ID_HEARTBEAT = 0
+TICK_PERIOD_US = 50_000  # tick listeners run at most this often in link time
+
+
+def wall_time_us() -> int:
+    return time.time_ns() // 1000
+
+
+class MavlinkLink:
+    """A MAVLink connection. Create with `open_link`; the I/O part is set by the opener."""
+
+    def __init__(
+        self,
+        url: LinkUrl,
+        *,
+        signing_key: bytes | None = None,
+        source_system: int = 255,
+        source_component: int = 190,
+        raw_tap: RawTap | None = None,
+    ) -> None:
+        self.url = url
+        self.dialect = load_dialect()
+        self.mav = self.dialect.MAVLink(
+            None, srcSystem=source_system, srcComponent=source_component
+        )
+        self.mav.robust_parsing = True
+        self.source_system = source_system
+        self.source_component = source_component
+        if signing_key is not None:
+            setup_signing(self.mav, signing_key)
+        self.signing = signing_key is not None
+        self.stats = LinkStats()
+        self._framer = Framer(self.dialect, self.mav, self.stats, url.url)
+        self._tap = raw_tap
+        self._name = url.url
+        self._listeners: dict[int, list[Listener]] = {}
+        self._wild: list[Listener] = []
+        self._ticks: list[TickListener] = []
+        self._heartbeats: dict[int, Any] = {}
+        self._hb_waiters: list[tuple[int | None, asyncio.Future[int]]] = []
+        self._fed_time_us = 0
+        self._next_tick_us = 0
+        self._unrouted_seen: set[int] = set()
+        self._live = url.is_live
+        self._closed = False
+        self._writer: Callable[[bytes, int | None], None] | None = None
+        self.tx_dropped = 0  # frames that had no peer to go to (not connected yet)
+        self._tap_failed = False
+
+    # ---- time -------------------------------------------------------------------------
+    def now_us(self) -> int:
+        """Wall clock (live) or the last fed time_us (feed:// and tlog://)."""
+        return wall_time_us() if self._live else self._fed_time_us
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    # ---- receive path -----------------------------------------------------------------
+    def feed(self, data: bytes, time_us: int, *, boundary: bool = False) -> int:
+        """Parse bytes as if received at time_us; returns how many messages they completed.
+
+        boundary=True: no frame continues past `data` (one UDP datagram).
+        """
+        if not self._live:
+            self._fed_time_us = time_us
+        return self._receive(data, time_us, boundary)
+
+    def _receive(self, data: bytes, time_us: int, boundary: bool, addr: Any = None) -> int:
+        if self._closed:
+            return 0
+        if self._tap is not None:
+            self._emit_tap(time_us, "rx", bytes(data))
+        if time_us >= self._next_tick_us:  # time moves first: a silence ends before
+            self._next_tick_us = time_us + TICK_PERIOD_US  # what breaks it
+            for tick in self._ticks:
+                try:
+                    tick(time_us)
+                except Exception:
+                    log.exception("%s: tick listener failed", self._name)
+        msgs = self._framer.push(data, boundary=boundary)
+        per = self.stats.per_sysid
+        listeners = self._listeners
+        wild = self._wild
+        for msg in msgs:
+            sysid = msg.get_srcSystem()
+            per[sysid] = per.get(sysid, 0) + 1
+            if addr is not None:
+                self._learn_peer(sysid, addr)
+            if msg.get_msgId() == MSG_ID_HEARTBEAT and msg.get_srcComponent() == MAV_COMP_AP:
+                self._on_heartbeat(sysid, msg)
+            own = listeners.get(sysid)
+            if own:
+                for cb in own:
+                    try:
+                        cb(msg, time_us)
+                    except Exception:  # one consumer's bug must not stop the others
+                        log.exception("%s: listener for sysid %d failed", self._name, sysid)
+            elif not wild:
+                self._unrouted(sysid)
+            for cb in wild:
+                try:
+                    cb(msg, time_us)
+                except Exception:
+                    log.exception("%s: listener failed", self._name)
+        return len(msgs)
+
+    def _unrouted(self, sysid: int) -> None:
+        self.stats.unrouted += 1
+        if sysid not in self._unrouted_seen:
+            self._unrouted_seen.add(sysid)
+            log.info("%s: frames from sysid %d, which no adapter follows", self._name, sysid)
+
+    def _learn_peer(self, sysid: int, addr: Any) -> None:  # overridden by udpin
+        pass
+
+    def _on_heartbeat(self, sysid: int, msg: Any) -> None:
+        first = sysid not in self._heartbeats
+        self._heartbeats[sysid] = msg
+        if first:
+            log.info("%s: vehicle sysid %d discovered", self._name, sysid)
+        if self._hb_waiters:
+            keep: list[tuple[int | None, asyncio.Future[int]]] = []
+            for want, fut in self._hb_waiters:
+                if fut.done():
+                    continue
+                if want is None or want == sysid:
+                    fut.set_result(sysid)
+                else:
+                    keep.append((want, fut))
+            self._hb_waiters = keep
+
+    # ---- consumers ----------------------------------------------------------------------
+    def listen(self, sysid: int | None, callback: Listener) -> Callable[[], None]:
+        """Call callback(msg, rx_time_us) for every message from sysid (None: from all).
+
+        Returns a function that removes the listener.
+        """
+        if self._closed:
+            raise LinkClosedError(f"{self._name}: link is closed")
+        target = self._wild if sysid is None else self._listeners.setdefault(sysid, [])
+        target.append(callback)
+
+        def remove() -> None:
+            with contextlib.suppress(ValueError):
+                target.remove(callback)
+
+        return remove
+
+    def subscribe(self, sysid: int | None = None, *, maxsize: int = 1000) -> Subscription[Received]:
+        """A bounded subscription of (msg, rx_time_us) from sysid (None: every sysid)."""
+
+        def on_drop() -> None:
+            self.stats.queue_drops += 1
+
+        sub: Subscription[Received] = Subscription(maxsize, on_drop=on_drop)
+        remove = self.listen(sysid, lambda msg, t: sub.put((msg, t)))
+        sub._on_close = lambda _s: remove()
+        return sub
+
+    def on_tick(self, callback: TickListener) -> Callable[[], None]:
+        """Call callback(now_us) when a chunk of input arrives, before it is parsed."""
+        self._ticks.append(callback)
+
+        def remove() -> None:
+            with contextlib.suppress(ValueError):
+                self._ticks.remove(callback)
+
+        return remove
+
+    def sysids_seen(self) -> set[int]:
+        """Systems that sent a HEARTBEAT from their autopilot component (compid 1)."""
+        return set(self._heartbeats)
+
+    def last_heartbeat(self, sysid: int) -> Any | None:
+        return self._heartbeats.get(sysid)
+
+    async def wait_heartbeat(self, sysid: int | None = None, *, timeout_s: float = 5.0) -> int:
+        """Wait for a vehicle HEARTBEAT (from `sysid`, or any); returns the sysid."""
+        if sysid is None and self._heartbeats:
+            return next(iter(self._heartbeats))
+        if sysid is not None and sysid in self._heartbeats:
+            return sysid
+        fut: asyncio.Future[int] = asyncio.get_running_loop().create_future()
+        self._hb_waiters.append((sysid, fut))
+        try:
+            async with asyncio.timeout(timeout_s):
+                return await fut
+        except TimeoutError:
+            raise HeartbeatTimeoutError(sysid if sysid is not None else 0, timeout_s) from None
+        finally:
+            fut.cancel()
+
+    # ---- send path ----------------------------------------------------------------------
+    def pack(self, msg: Any) -> bytes:
+        """Pack with this link's ids, sequence number and signing."""
+        data: bytes = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return data
+
+    def send_nowait(self, msg: Any) -> None:
+        """Pack and send without waiting (datagram links never block)."""
+        if self._closed:
+            raise LinkClosedError(f"{self._name}: link is closed")
+        data = self.pack(msg)
+        self.stats.frames_tx += 1
+        self.stats.bytes_tx += len(data)
+        if self._tap is not None:
+            self._emit_tap(self.now_us(), "tx", data)
+        if self._writer is None:
+            if self._live:
+                self.tx_dropped += 1
+            return
+        target = getattr(msg, "target_system", None)
+        self._writer(data, target if isinstance(target, int) else None)
+
+    async def send(self, msg: Any) -> None:
+        """Send one message; on stream links waits until the OS has taken it."""
+        self.send_nowait(msg)
+        await self._drain()
+
+    async def _drain(self) -> None:
+        return None
+
+    def _emit_tap(self, time_us: int, direction: Direction, data: bytes) -> None:
+        tap = self._tap
+        if tap is None:
+            return
+        try:
+            tap(RawFrame(time_us, self._name, direction, data))
+        except Exception:
+            if not self._tap_failed:
+                log.exception("%s: raw tap failed (further failures not logged)", self._name)
+                self._tap_failed = True
+
+    def gcs_heartbeat(self) -> Any:
+        hb = self.dialect.MAVLink_heartbeat_message
+        return hb(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)
+
+    # ---- lifecycle ----------------------------------------------------------------------
+    async def _start(self) -> None:
+        return None
+
+    async def _stop(self) -> None:
+        return None
+
+    async def aclose(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for _want, fut in self._hb_waiters:
+            fut.cancel()
+        self._hb_waiters.clear()
+        await self._stop()
+
+    def __repr__(self) -> str:
+        return f"<MavlinkLink {self._name} frames={self.stats.frames}>"
+
+
+class TaskLink(MavlinkLink):
+    """A link that owns background tasks (reader, GCS heartbeat), cancelled on close."""
+
+    def __init__(self, *args: Any, gcs_heartbeat_hz: float = 1.0, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self._tasks: list[asyncio.Task[None]] = []
+        self._gcs_hz = gcs_heartbeat_hz
+
+    def _spawn(self, coro: Any, name: str) -> None:
+        self._tasks.append(asyncio.create_task(coro, name=f"{self._name} {name}"))
+
+    async def _heartbeat_loop(self) -> None:
+        period = 1.0 / self._gcs_hz
+        while True:
+            with contextlib.suppress(LinkError, OSError):
+                self.send_nowait(self.gcs_heartbeat())
+            await asyncio.sleep(period)
+
+    def _start_heartbeat(self) -> None:
+        if self._gcs_hz > 0:
+            self._spawn(self._heartbeat_loop(), "gcs heartbeat")
+
+    async def _stop(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+        self._tasks.clear()
