@@ -14,9 +14,9 @@ floats exact for the replay equality check, is readable by Node.js and any JSON 
 without protobuf descriptors, needs no extra compiled dependency, and leaves chunking and
 flushing (crash safety) under our control.
 
-Cheap for the event loop: a write is a struct.pack into the open chunk under a lock;
-compression and file I/O happen in the writer thread (droneswarm.logs.mcapwrite).
-Measured by bench/recording.py.
+Cheap for the event loop: `tap` is a deque append, `write_*` a json.dumps and a deque
+append; a writer thread packs the queue in vectorised batches (mcapwrite), compresses
+(zstd, level 1) and writes. Measured by bench/recording.py.
 """
 
 from __future__ import annotations
@@ -25,9 +25,13 @@ import asyncio
 import dataclasses
 import json
 import platform
+import threading
+import time
+from collections import deque
 from collections.abc import Mapping, Sequence
 from datetime import UTC, datetime
 from importlib import metadata as importlib_metadata
+from operator import attrgetter
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -42,6 +46,7 @@ from droneswarm.logs.schemas import (
     ENCODING_JSON,
     ENCODING_RAW,
     FORMAT_VERSION,
+    KNOWN_SCHEMAS,
     META_CONFIG,
     META_DRONESWARM,
     SCHEMA_ENCODING,
@@ -59,10 +64,11 @@ from droneswarm.logs.schemas import (
 from droneswarm.logs.worldcodec import observation_to_json, world_to_json
 from droneswarm.mavlink.events import Observation
 from droneswarm.mavlink.mission_items import MissionItemInt
-from droneswarm.mavlink.raw import RawFrame
+from droneswarm.mavlink.raw import RawFrame, RawTap
 from droneswarm.world import WorldModel
 
 FLIGHT_FILE = "flight.mcap"
+_LINK, _DIR, _TIME, _DATA = (attrgetter(a) for a in ("link", "direction", "time_us", "data"))
 VERSIONED_PACKAGES = ("droneswarm", "pymavlink", "numpy", "gtsam", "mcap", "zstandard")
 _GLOBAL_FRAMES = {0, 3, 5, 6, 10, 11}  # MAV_FRAME_GLOBAL* (x, y = lat, lon degE7)
 
@@ -95,7 +101,18 @@ class FlightRecorder:
     The file is created at construction (never overwriting one); use as a context manager
     (sync or async) or call close(). Times (`time_us`) are the links' time base: wall clock
     microseconds live, the recorded times on replay.
+
+    Threading: `tap` is a deque's append (about 30 ns, never blocks, never raises); the
+    `write_*` methods encode JSON in the caller and queue it. A writer thread wakes every
+    `drain_interval_s`, packs what is queued in one vectorised batch, seals chunks (by size,
+    or when `max_chunk_age_s` old) and writes them. A run killed with SIGKILL loses what
+    was queued or in the open chunk: at most max_chunk_age_s + drain_interval_s of data.
+    If writing fails (disk full), further frames are counted in `dropped` and close()
+    raises LogError.
     """
+
+    tap: RawTap
+    """RawTap: record one frame byte for byte (no I/O, no parsing, any thread)."""
 
     def __init__(
         self,
@@ -104,20 +121,32 @@ class FlightRecorder:
         config: Mapping[str, Any],
         scenario: Mapping[str, Any] | None = None,
         name: str = "flight",
-        chunk_size: int = 32 * 1024,
+        chunk_size: int = 128 * 1024,
         max_chunk_age_s: float = 0.5,
+        drain_interval_s: float = 0.05,
     ) -> None:
         path = Path(path)
         self.path = path / FLIGHT_FILE if path.is_dir() else path
         self.name = name
         self._w = McapFileWriter(
-            self.path, chunk_size=chunk_size, max_chunk_age_s=max_chunk_age_s,
+            self.path, chunk_size=chunk_size,
             library=f"droneswarm {package_versions()['droneswarm']} (mcap-python records)",
         )
-        self._raw: dict[tuple[str, str], int] = {}
-        self._json: dict[str, int] = {}
+        self._raw_q: deque[RawFrame] = deque()
+        self.tap = self._raw_q.append
+        self._q: deque[tuple[Any, ...]] = deque()
+        self._raw_ids: dict[tuple[str, str], int] = {}
+        self._json_ids: dict[str, int] = {}
         self._schema_ids: dict[str, int] = {}
-        self.frames = 0
+        self.frames = 0  # raw frames written
+        self.dropped = 0  # frames and messages lost to a write failure
+        self.writer_cpu_s = 0.0  # CPU time the writer thread spent packing and writing
+        self._error: BaseException | None = None
+        self._max_age_s = max_chunk_age_s
+        self._interval_s = drain_interval_s
+        self._wake = threading.Event()
+        self._stopping = False
+        self._closed = False
         now = datetime.now(UTC)
         info = {"format_version": str(FORMAT_VERSION), "name": name,
                 "created_utc": now.isoformat(), **package_versions()}
@@ -131,12 +160,33 @@ class FlightRecorder:
             self._w.add_metadata("scenario", {"json": scenario_text})
             self._w.add_attachment("scenario.json", "application/json",
                                    scenario_text.encode(), t_ns)
+        self._thread = threading.Thread(target=self._run, name=f"recorder {self.path.name}",
+                                        daemon=True)
+        self._thread.start()
 
     # ----- lifetime -----
 
     def close(self) -> None:
-        """Finish the file (summary, indexes). Idempotent."""
-        self._w.finish()
+        """Write what is queued, finish the file (summary, indexes). Idempotent.
+
+        Blocks for the last batch (milliseconds); from a coroutine use `await aclose()`.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        self._stopping = True
+        self._wake.set()
+        self._thread.join()
+        if self._error is None:
+            try:
+                self._w.finish()
+            except OSError as e:
+                self._error = e
+        else:
+            self._w.abandon()
+        if self._error is not None:
+            raise LogError(self.path, f"writing the log failed ({self.dropped} messages lost): "
+                           f"{self._error}") from self._error
 
     def __enter__(self) -> FlightRecorder:
         return self
@@ -157,44 +207,100 @@ class FlightRecorder:
 
     @property
     def stats(self) -> WriterStats:
+        """What has reached the file (messages, chunks, bytes)."""
         return self._w.stats
 
-    def flush(self) -> None:
-        """Seal the open chunk so it reaches the file shortly (the writer does this anyway
-        every max_chunk_age_s)."""
-        self._w.flush()
+    def flush(self, timeout_s: float = 10.0) -> None:
+        """Write everything queued so far to the file (seals the open chunk); blocks until
+        done or timeout_s."""
+        self._check()
+        done = threading.Event()
+        self._q.append(("flush", done))
+        self._wake.set()
+        if not done.wait(timeout_s):
+            raise LogError(self.path, f"flush did not finish in {timeout_s} s")
 
-    # ----- raw MAVLink -----
+    def _check(self) -> None:
+        if self._closed:
+            raise LogError(self.path, "the log is already finished")
+        if self._error is not None:
+            raise LogError(self.path, f"writing the log failed: {self._error}") from self._error
 
-    def tap(self, frame: RawFrame) -> None:
-        """RawTap: record one frame byte for byte. Cheap: no I/O, no parsing."""
-        cid = self._raw.get((frame.link, frame.direction))
+    # ----- writer thread -----
+
+    def _run(self) -> None:
+        while True:
+            self._wake.wait(self._interval_s)
+            self._wake.clear()
+            stopping = self._stopping  # read before draining: all earlier items are queued
+            if self._error is None:
+                t_cpu = time.thread_time()
+                try:
+                    self._drain()
+                    if not stopping:
+                        self._w.seal_if_older(self._max_age_s)
+                except Exception as e:  # disk full, bad item: stop writing, keep counting
+                    self._error = e
+                self.writer_cpu_s += time.thread_time() - t_cpu
+            if self._error is not None:
+                self._discard()
+            if stopping:
+                return
+
+    def _drain(self) -> None:
+        q, raw = self._q, self._raw_q
+        items = [q.popleft() for _ in range(len(q))]
+        frames = [raw.popleft() for _ in range(len(raw))]
+        if frames:
+            self._write_frames(frames)
+        for item in items:
+            kind = item[0]
+            if kind == "json":
+                _, topic, schema, t_ns, data = item
+                cid = self._json_ids.get(topic)
+                if cid is None:
+                    cid = self._json_channel(topic, schema)
+                self._w.add_message(cid, t_ns, data)
+            elif kind == "flush":
+                self._w.flush()
+                item[1].set()
+
+    def _write_frames(self, frames: list[RawFrame]) -> None:
+        links = list(map(_LINK, frames))
+        dirs = list(map(_DIR, frames))
+        n = len(frames)
+        if links.count(links[0]) == n and dirs.count(dirs[0]) == n:  # one link: the usual
+            cids = np.full(n, self._raw_id(links[0], dirs[0]), dtype=np.uint16)
+        else:
+            ids = self._raw_ids
+            keys = list(zip(links, dirs, strict=True))
+            for key in dict.fromkeys(keys):
+                self._raw_id(*key)
+            cids = np.array(list(map(ids.__getitem__, keys)), dtype=np.uint16)
+        times_ns = np.fromiter(map(_TIME, frames), np.uint64, n) * np.uint64(1000)
+        self._w.add_batch(cids, times_ns, list(map(_DATA, frames)))
+        self.frames += n
+
+    def _raw_id(self, link: str, direction: str) -> int:
+        cid = self._raw_ids.get((link, direction))
         if cid is None:
-            cid = self._raw_channel(frame.link, frame.direction)
-        self._w.add_message(cid, frame.time_us * 1000, frame.data)
-        self.frames += 1
-
-    def _raw_channel(self, link: str, direction: str) -> int:
-        if direction not in ("rx", "tx"):
-            raise LogError(self.path, f"raw frame direction must be rx or tx, not {direction!r}")
-        cid = self._w.register_channel(raw_topic(link, direction), ENCODING_RAW, 0,
-                                       {"link": link, "direction": direction})
-        self._raw[(link, direction)] = cid
+            cid = self._raw_ids[(link, direction)] = self._w.register_channel(
+                raw_topic(link, direction), ENCODING_RAW, 0,
+                {"link": link, "direction": direction})
         return cid
 
-    # ----- JSON channels -----
-
-    def write_json(self, topic: str, time_us: int, obj: Mapping[str, Any],
-                   schema: str = "droneswarm.Json") -> None:
-        """Any JSON object on `topic` (floats must be finite: use exactjson.f2j)."""
-        cid = self._json.get(topic)
-        if cid is None:
-            cid = self._json_channel(topic, schema)
-        try:
-            data = dumps(obj)
-        except (TypeError, ValueError) as e:
-            raise LogError(self.path, f"message on {topic} is not JSON: {e}") from e
-        self._w.add_message(cid, int(time_us) * 1000, data)
+    def _discard(self) -> None:
+        q, raw = self._q, self._raw_q
+        for _ in range(len(q)):
+            item = q.popleft()
+            if item[0] == "flush":
+                item[1].set()
+            else:
+                self.dropped += 1
+        n = len(raw)
+        for _ in range(n):
+            raw.popleft()
+        self.dropped += n
 
     def _json_channel(self, topic: str, schema: str) -> int:
         sid = self._schema_ids.get(schema)
@@ -202,8 +308,22 @@ class FlightRecorder:
             sid = self._w.register_schema(schema, SCHEMA_ENCODING, schema_bytes(schema))
             self._schema_ids[schema] = sid
         cid = self._w.register_channel(topic, ENCODING_JSON, sid, {})
-        self._json[topic] = cid
+        self._json_ids[topic] = cid
         return cid
+
+    # ----- JSON channels -----
+
+    def write_json(self, topic: str, time_us: int, obj: Mapping[str, Any],
+                   schema: str = "droneswarm.Json") -> None:
+        """Any JSON object on `topic` (floats must be finite: use exactjson.f2j)."""
+        self._check()
+        try:
+            data = dumps(obj)
+        except (TypeError, ValueError) as e:
+            raise LogError(self.path, f"message on {topic} is not JSON: {e}") from e
+        if schema not in KNOWN_SCHEMAS:
+            raise LogError(self.path, f"unknown schema {schema!r} for {topic}")
+        self._q.append(("json", topic, schema, int(time_us) * 1000, data))
 
     def write_location_fix(self, sysid: int, time_us: int, lat_deg: float, lon_deg: float,
                            alt_m: float, cov_ned_m2: np.ndarray | None = None) -> None:

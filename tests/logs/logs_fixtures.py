@@ -68,12 +68,13 @@ def sample_world(version: int = 1, time_us: int = T0_US) -> WorldModel:
                       notes=("test",))
 
 
-def write_full_log(path: Path, frames: list[RawFrame] | None = None) -> dict[str, int]:
+def write_full_log(path: Path, frames: list[RawFrame] | None = None,
+                   chunk_size: int = 128 * 1024) -> dict[str, int]:
     """A log using every recorder method. Returns messages written per topic."""
     frames = flight_frames(2, 20.0, 2.0) if frames is None else frames
     counts: dict[str, int] = {}
     with FlightRecorder(path, config={"fusion": {"gate": 0.99}, "n": 2},
-                        scenario={"name": "unit", "drones": 2}) as rec:
+                        scenario={"name": "unit", "drones": 2}, chunk_size=chunk_size) as rec:
         for f in frames:
             rec.tap(f)
         counts["raw"] = len(frames)

@@ -78,7 +78,7 @@ def test_unknown_encoding_channel_is_reported_and_the_rest_read(tmp_path: Path) 
 
 def test_corrupt_chunk_is_skipped_and_named(tmp_path: Path) -> None:
     src = tmp_path / "f.mcap"
-    write_full_log(src, flight_frames(4, 50.0, 10.0))
+    write_full_log(src, flight_frames(4, 50.0, 10.0), chunk_size=8 * 1024)
     with open(src, "rb") as f:
         chunks = make_reader(f).get_summary().chunk_indexes  # type: ignore[union-attr]
     assert len(chunks) > 4
@@ -95,13 +95,13 @@ def test_corrupt_chunk_is_skipped_and_named(tmp_path: Path) -> None:
     assert bad.chunk_start_offset in offsets
     assert all("corrupt chunk" in str(e) for e in log.problems)
     assert 0 < len(frames) < total  # one chunk lost, the rest read
-    assert total - len(frames) <= 32 * 1024 // 20  # at most one chunk's worth
+    assert total - len(frames) <= 8 * 1024 // 20  # at most one chunk's worth
 
 
 def test_truncation_anywhere_reads_a_prefix(tmp_path: Path) -> None:
     """Cut a log at 40 seeded offsets: never a crash, always a prefix of the frames."""
     src = tmp_path / "f.mcap"
-    write_full_log(src, flight_frames(2, 50.0, 8.0))
+    write_full_log(src, flight_frames(2, 50.0, 8.0), chunk_size=4096)
     with FlightLog(src) as log:
         order = [m.data for m in log.messages() if m.topic.startswith("/mavlink/raw/rx")]
     data = src.read_bytes()

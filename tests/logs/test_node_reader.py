@@ -41,7 +41,7 @@ def python_counts(path: Path) -> dict[str, int]:
 
 def test_recorded_log_reads_in_mcap_core(tmp_path: Path) -> None:
     path = tmp_path / "flight.mcap"
-    write_full_log(path, flight_frames(4, 40.0, 5.0))
+    write_full_log(path, flight_frames(4, 40.0, 5.0), chunk_size=8 * 1024)
     out = node_read(path)
     assert out["counts"] == python_counts(path)
     assert out["stream_counts"] == out["counts"]

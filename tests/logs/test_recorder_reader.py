@@ -130,8 +130,8 @@ def test_bad_calls_raise_clear_errors_and_recording_goes_on(tmp_path: Path) -> N
             rec.write_pose(1, T0_US, np.zeros(2), 0.0)
         with pytest.raises(LogError, match="not JSON"):
             rec.write_json("/x", T0_US, {"v": float("nan")})
-        with pytest.raises(LogError, match="direction"):
-            rec.tap(RawFrame(1, "feed://a", "up", b"x"))  # type: ignore[arg-type]
+        with pytest.raises(LogError, match="unknown schema"):
+            rec.write_json("/x", T0_US, {"v": 1}, schema="pkg.Nope")
         rec.write_log(T0_US, "info", "t", "still fine")
     with pytest.raises(LogError, match="already finished"):
         rec.write_log(T0_US, "info", "t", "late")
