@@ -6,13 +6,13 @@
             async for ev in drone.events(PoseEvent):
                 ...
 
-On enter it waits (config.connect_timeout_s; live links only) for the vehicle's HEARTBEAT,
-then asks for
-the telemetry streams it needs in the background (streams.py). Messages reach it through
-the link's synchronous listener (no queue, no task switch per message); it turns them into
-the events of events.py and hands each to every subscriber's bounded queue
-(`events(*types)`, `observations()`), where overflow drops the oldest and is counted in
-`state.events_dropped`. `state` is a frozen snapshot of the latest values.
+On enter it waits (config.connect_timeout_s; live links only) for the vehicle's
+HEARTBEAT, then asks for the telemetry streams it needs in the background (streams.py).
+Messages reach it through the link's synchronous listener (no queue, no task switch per
+message); telemetry.py turns them into the events of events.py and the adapter hands each
+to every subscriber's bounded queue (`events(*types)`, `observations()`), where overflow
+drops the oldest and is counted in `state.events_dropped`. `state` is a frozen snapshot
+of the latest values (state.py).
 
 Link health (health.py) follows `link.now_us()`: LinkEvent(up=False) after
 config.heartbeat_timeout_s without HEARTBEAT, LinkEvent(up=True) when it returns.
@@ -32,42 +32,24 @@ from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from droneswarm.mavlink import modes, streams
 from droneswarm.mavlink.commands import CommandAck, CommandClient
 from droneswarm.mavlink.errors import CommandError, MavlinkError
 from droneswarm.mavlink.events import (
-    AttitudeEvent,
-    BatteryEvent,
-    DetectionEvent,
     Event,
-    GlobalPositionEvent,
-    GpsEvent,
     LinkEvent,
-    MissionProgressEvent,
-    ModeEvent,
     Observation,
-    ObservationKind,
-    PoseEvent,
-    StatusTextEvent,
 )
 from droneswarm.mavlink.health import LinkHealth
 from droneswarm.mavlink.mission_items import MissionItemInt
 from droneswarm.mavlink.mission_protocol import MissionClient, MissionConfig, UploadResult
 from droneswarm.mavlink.observe import ObservationBuilder, ObservationConfig
+from droneswarm.mavlink.state import AdapterState, VehicleState
 from droneswarm.mavlink.subscription import Subscription
+from droneswarm.mavlink.telemetry import Telemetry
 from droneswarm.mavlink.transport import MavlinkLink, Received
 
 log = logging.getLogger(__name__)
-
-LANDING_TARGET_TYPE_VISION_FIDUCIAL = 2
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_LOCAL_OFFSET_NED = 7
-MAV_FRAME_BODY_NED = 8
-MAV_FRAME_BODY_FRD = 12
-_UNIX_US_MIN = 10**15  # a timestamp above this is UNIX time (after 2001), below boot time
-_NAN3 = (math.nan, math.nan, math.nan)
 
 
 @dataclass(frozen=True, slots=True)
@@ -89,81 +71,6 @@ class AdapterConfig:
     target_component: int = 1
     observation: ObservationConfig = ObservationConfig()
     mission: MissionConfig = MissionConfig()
-
-
-@dataclass(frozen=True, slots=True)
-class AdapterState:
-    """Latest values of one vehicle. Vectors are (3,) tuples, NED metres, local frame."""
-
-    sysid: int
-    autopilot: int
-    vehicle_type: int
-    mode: str
-    armed: bool
-    system_status: int
-    link_up: bool
-    time_boot_us: int  # latest vehicle time seen
-    position_ned_m: tuple[float, float, float]
-    velocity_ned_mps: tuple[float, float, float]
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-    relative_alt_m: float
-    home: tuple[float, float, float] | None  # (lat_deg, lon_deg, alt_amsl_m)
-    battery_pct: float
-    voltage_v: float
-    gps_fix_type: int
-    satellites_visible: int
-    landed_state: int
-    mission_seq: int
-    mission_total: int
-    mission_reached: int  # last MISSION_ITEM_REACHED seq, -1 before any
-    messages: int
-    heartbeats: int
-    link_losses: int
-    events_dropped: int
-    detections: int
-    observations: int
-    detections_rejected: dict[str, int]
-    streams_failed: tuple[str, ...]
-    handler_errors: int  # messages whose values could not be turned into an event
-    time_resets: int  # vehicle clock went back (reboot): pose history restarted
-
-
-class _Mutable:
-    """The adapter's working state (a plain object; `AdapterState` is its frozen copy)."""
-
-    def __init__(self, sysid: int) -> None:
-        self.sysid = sysid
-        self.autopilot = modes.MAV_AUTOPILOT_PX4
-        self.vehicle_type = 0
-        self.mode = "UNKNOWN"
-        self.armed = False
-        self.system_status = 0
-        self.time_boot_us = 0
-        self.position: tuple[float, float, float] = _NAN3
-        self.velocity: tuple[float, float, float] = _NAN3
-        self.roll = self.pitch = self.yaw = math.nan
-        self.lat = self.lon = self.alt = self.rel_alt = math.nan
-        self.home: tuple[float, float, float] | None = None
-        self.battery_pct = self.voltage_v = math.nan
-        self.battery_status_seen = False
-        self.fix_type = 0
-        self.satellites = 0
-        self.landed_state = 0
-        self.mission_seq = -1
-        self.mission_total = 0
-        self.mission_reached = -1
-        self.messages = 0
-        self.heartbeats = 0
-        self.events_dropped = 0
-        self.detections = 0
-        self.unix_offset_us: int | None = None
-        self.streams_failed: list[str] = []
-        self.handler_errors = 0
 
 
 class _EventSub:
@@ -188,7 +95,7 @@ class DroneAdapter:
         self.target_component = self.config.target_component
         self.gcs_system = link.source_system
         self.dialect: types.ModuleType = link.dialect
-        self._s = _Mutable(sysid)
+        self._s = VehicleState(sysid)
         self._subs: list[_EventSub] = []
         self._inboxes: dict[int, list[Subscription[Received]]] = {}
         self._tasks: list[asyncio.Task[None]] = []
@@ -198,23 +105,11 @@ class DroneAdapter:
         self._commands = CommandClient(self)
         self._missions = MissionClient(self, self.config.mission)
         self.streams_ready = asyncio.Event()
-        self._handlers: dict[int, Callable[[Any, int], None]] = {
-            0: self._on_heartbeat,
-            1: self._on_sys_status,
-            2: self._on_system_time,
-            24: self._on_gps_raw,
-            30: self._on_attitude,
-            32: self._on_local_position,
-            33: self._on_global_position,
-            42: self._on_mission_current,
-            46: self._on_mission_item_reached,
-            147: self._on_battery_status,
-            149: self._on_landing_target,
-            242: self._on_home_position,
-            245: self._on_extended_sys_state,
-            253: self._on_statustext,
-            511: self._on_target_relative,
-        }
+        self._telemetry = Telemetry(
+            sysid, self.target_component, self._s, self._emit, self._obs,
+            self.config.observation, self._health, link.now_us,
+        )  # fmt: skip
+        self._handlers = self._telemetry.handlers
         self._entered = False
 
     # ---- lifecycle ----------------------------------------------------------------------
@@ -231,7 +126,7 @@ class DroneAdapter:
                 await link.wait_heartbeat(self.sysid, timeout_s=self.config.connect_timeout_s)
                 hb = link.last_heartbeat(self.sysid)
             if hb is not None and self._s.heartbeats == 0:
-                self._on_heartbeat(hb, link.now_us())
+                self._telemetry._on_heartbeat(hb, link.now_us())
         except BaseException:  # timeout or cancellation: leave nothing attached
             self._detach()
             raise
@@ -427,160 +322,6 @@ class DroneAdapter:
         level = logging.INFO if up else logging.WARNING
         log.log(level, "sysid %d: link %s (%s)", self.sysid, "up" if up else "down", reason)
         self._emit(LinkEvent(self.sysid, now_us, up, reason))
-
-    def _on_heartbeat(self, m: Any, t: int) -> None:
-        if m.get_srcComponent() != self.target_component:
-            return
-        s = self._s
-        s.heartbeats += 1
-        s.autopilot = m.autopilot
-        s.vehicle_type = m.type
-        self._health.heartbeat(self.link.now_us())
-        mode = modes.decode_mode(m.autopilot, m.base_mode, m.custom_mode)
-        armed = bool(m.base_mode & modes.MAV_MODE_FLAG_SAFETY_ARMED)
-        if mode != s.mode or armed != s.armed or m.system_status != s.system_status:
-            s.mode, s.armed, s.system_status = mode, armed, m.system_status
-            self._emit(ModeEvent(self.sysid, t, mode, armed, m.system_status))
-
-    def _on_sys_status(self, m: Any, t: int) -> None:
-        s = self._s
-        if s.battery_status_seen:
-            return
-        pct = float(m.battery_remaining) if m.battery_remaining >= 0 else math.nan
-        volt = m.voltage_battery / 1000.0 if m.voltage_battery != 0xFFFF else math.nan
-        amp = m.current_battery / 100.0 if m.current_battery >= 0 else math.nan
-        s.battery_pct, s.voltage_v = pct, volt
-        self._emit(BatteryEvent(self.sysid, t, pct, volt, amp))
-
-    def _on_battery_status(self, m: Any, t: int) -> None:
-        s = self._s
-        s.battery_status_seen = True
-        pct = float(m.battery_remaining) if m.battery_remaining >= 0 else math.nan
-        cells = [v for v in m.voltages if v != 0xFFFF]
-        volt = sum(cells) / 1000.0 if cells else math.nan
-        amp = m.current_battery / 100.0 if m.current_battery >= 0 else math.nan
-        s.battery_pct, s.voltage_v = pct, volt
-        self._emit(BatteryEvent(self.sysid, t, pct, volt, amp))
-
-    def _on_system_time(self, m: Any, t: int) -> None:
-        if m.time_unix_usec:
-            self._s.unix_offset_us = m.time_unix_usec - m.time_boot_ms * 1000
-
-    def _on_gps_raw(self, m: Any, t: int) -> None:
-        s = self._s
-        if m.fix_type != s.fix_type or m.satellites_visible != s.satellites:
-            s.fix_type, s.satellites = m.fix_type, m.satellites_visible
-            self._emit(GpsEvent(self.sysid, t, m.fix_type, m.satellites_visible))
-
-    def _on_attitude(self, m: Any, t: int) -> None:
-        s = self._s
-        time_us = m.time_boot_ms * 1000
-        s.roll, s.pitch, s.yaw = m.roll, m.pitch, m.yaw
-        if time_us > s.time_boot_us:
-            s.time_boot_us = time_us
-        self._obs.add_attitude(time_us, m.roll, m.pitch, m.yaw)
-        self._emit(AttitudeEvent(self.sysid, time_us, t, m.roll, m.pitch, m.yaw))
-
-    def _on_local_position(self, m: Any, t: int) -> None:
-        s = self._s
-        time_us = m.time_boot_ms * 1000
-        s.position = (m.x, m.y, m.z)
-        s.velocity = (m.vx, m.vy, m.vz)
-        if time_us > s.time_boot_us:
-            s.time_boot_us = time_us
-        self._emit(
-            PoseEvent(self.sysid, time_us, t, np.array(s.position), np.array(s.velocity), s.yaw)
-        )
-        self._obs.add_pose(time_us, m.x, m.y, m.z)
-
-    def _on_global_position(self, m: Any, t: int) -> None:
-        s = self._s
-        s.lat, s.lon = m.lat * 1e-7, m.lon * 1e-7
-        s.alt, s.rel_alt = m.alt * 1e-3, m.relative_alt * 1e-3
-        hdg = m.hdg / 100.0 if m.hdg != 0xFFFF else math.nan
-        vel = np.array((m.vx * 0.01, m.vy * 0.01, m.vz * 0.01))
-        self._emit(
-            GlobalPositionEvent(
-                self.sysid, m.time_boot_ms * 1000, t, s.lat, s.lon, s.alt, s.rel_alt, vel, hdg
-            )
-        )
-
-    def _on_home_position(self, m: Any, t: int) -> None:
-        self._s.home = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
-
-    def _on_extended_sys_state(self, m: Any, t: int) -> None:
-        self._s.landed_state = m.landed_state
-
-    def _on_mission_current(self, m: Any, t: int) -> None:
-        s = self._s
-        total = getattr(m, "total", 0xFFFF)
-        if total != 0xFFFF:
-            s.mission_total = total
-        if m.seq != s.mission_seq:
-            s.mission_seq = m.seq
-            self._emit(MissionProgressEvent(self.sysid, t, m.seq, None, s.mission_total))
-
-    def _on_mission_item_reached(self, m: Any, t: int) -> None:
-        s = self._s
-        s.mission_reached = m.seq
-        self._emit(MissionProgressEvent(self.sysid, t, s.mission_seq, m.seq, s.mission_total))
-
-    def _on_statustext(self, m: Any, t: int) -> None:
-        text = m.text.decode("utf-8", "replace") if isinstance(m.text, bytes) else str(m.text)
-        self._emit(StatusTextEvent(self.sysid, t, m.severity, text))
-
-    # ---- detections ---------------------------------------------------------------------
-    def _detection_time_us(self, stamp_us: int) -> int | None:
-        """A sender's time stamp (UNIX or boot time) -> vehicle boot time, or None."""
-        if stamp_us < _UNIX_US_MIN:
-            return int(stamp_us)
-        off = self._s.unix_offset_us
-        return None if off is None else int(stamp_us - off)
-
-    def _on_target_relative(self, m: Any, t: int) -> None:
-        self._s.detections += 1
-        time_us = self._detection_time_us(m.timestamp)
-        if time_us is None:
-            self._obs.rejected.add("no_system_time")
-            return
-        kind: ObservationKind = "tag" if m.type == LANDING_TARGET_TYPE_VISION_FIDUCIAL else "target"
-        det = DetectionEvent(
-            self.sysid, time_us, t, kind, m.id, m.frame,
-            np.array((m.x, m.y, m.z)), np.array(m.pos_std, dtype=float),
-            np.array(m.q_sensor, dtype=float),
-        )  # fmt: skip
-        self._emit(det)
-        self._obs.add_detection(det)
-
-    def _on_landing_target(self, m: Any, t: int) -> None:
-        self._s.detections += 1
-        rej = self._obs.rejected
-        frame = {
-            MAV_FRAME_LOCAL_NED: 0,
-            MAV_FRAME_BODY_FRD: 1,
-            MAV_FRAME_LOCAL_OFFSET_NED: 2,
-            MAV_FRAME_BODY_NED: 2,
-        }.get(m.frame)
-        if not getattr(m, "position_valid", 0):
-            rej.add("no_position")
-            return
-        if frame is None:
-            rej.add("unsupported_frame")
-            return
-        time_us = self._detection_time_us(m.time_usec)
-        if time_us is None:
-            rej.add("no_system_time")
-            return
-        oc = self.config.observation
-        pos = np.array((m.x, m.y, m.z))
-        rng = float(np.linalg.norm(pos)) if frame != 0 else float(m.distance)
-        std = np.asarray(oc.landing_target_base_std_m) + oc.landing_target_std_per_m * rng
-        kind: ObservationKind = "tag" if m.type == LANDING_TARGET_TYPE_VISION_FIDUCIAL else "target"
-        det = DetectionEvent(
-            self.sysid, time_us, t, kind, m.target_num, frame, pos, std, np.zeros(4)
-        )
-        self._emit(det)
-        self._obs.add_detection(det)
 
     # ---- actions ------------------------------------------------------------------------
     async def command(
