@@ -29,8 +29,11 @@ where the 1-cell quiet zone's far edge tilts the light level; noise.py's floor c
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
+from scipy.special import ndtr
 
 _BLACK_SQUARE_CELLS = 8  # 36h11: 6 data cells + 1 black border cell each side
 _MIN_CELL_PX = 1.2  # below this the border cell is too thin to sample across
@@ -43,6 +46,9 @@ _MIN_CONTRAST = 12.0  # grey levels between border and quiet zone
 _FIRST_HALF_CELLS = 0.75  # the first pass starts from aruco's corners, up to ~0.5 px off
 _HALF_CELLS = 0.5
 _MAX_PASSES = 6
+_SLOPE_HALF_STEPS = 2
+_TAIL_GAIN = 2.0  # the first-order tail model under-corrects by half: fitted on renders
+_NEIGHBOUR_CELLS = 1.5  # where the data-bit and ground levels are read
 _NEXT = np.array([1, 2, 3, 0])  # corner i+1 (mod 4)
 _PREV = np.array([3, 0, 1, 2])  # corner i-1 (mod 4)
 _AREA_MIN_CELL_PX = 3.0  # smaller cells use the half-level crossing
@@ -119,12 +125,37 @@ def _by_area(prof: np.ndarray, half: np.ndarray, step: np.ndarray) -> tuple[np.n
     return half - area, contrast, np.ones(contrast.shape, dtype=bool)
 
 
-def _by_crossing(prof: np.ndarray, half: np.ndarray, step: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Half-level crossing: (offset, contrast, ok) per (T,4,M,K) profile."""
+def _by_crossing(
+    prof: np.ndarray, half: np.ndarray, step: np.ndarray, cell: np.ndarray, beyond: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """Half-level crossing: (offset, contrast, ok) per (T,4,M,K) profile.
+
+    The dark and light levels are the extremes of the profile, at the centres of the
+    one-cell border and quiet zone; on a small tag the blur of the edges one cell
+    further out (a white data bit inside, darker ground outside) leaks into them, by
+    eps = Phi(-cell / (2 sigma)) of each neighbour's step. Their mean is then off by
+    eps/2 * ((bit - dark) - (light - ground)); the correction removes it, with sigma from
+    the profile's slope at the crossing and the bit and ground levels from `beyond`
+    ((T,4,M,2) samples 1.5 cells inside and outside the edge). That first-order model
+    removes about half of the bias; _TAIL_GAIN = 2 was fitted on renders of 14-28 px
+    tags on grey (128) and white (230) ground, where it brings the range bias from
+    +-0.08 px of apparent size to under 0.02 px.
+    """
     n_half = _N_OFFSETS // 2
     lo_level = prof[..., :n_half].min(axis=-1)
     hi_level = prof[..., -n_half:].max(axis=-1)
     level = 0.5 * (lo_level + hi_level)
+    above = prof >= level[..., None]
+    # Slope over a few samples around the crossing (one step alone is mostly noise).
+    first = np.argmax(above, axis=-1)[..., None]
+    lo_k = np.clip(first - 1 - _SLOPE_HALF_STEPS, 0, _N_OFFSETS - 1)
+    hi_k = np.clip(first + _SLOPE_HALF_STEPS, 0, _N_OFFSETS - 1)
+    rise = np.take_along_axis(prof, hi_k, axis=-1) - np.take_along_axis(prof, lo_k, axis=-1)
+    slope = rise[..., 0] / (np.maximum(hi_k - lo_k, 1)[..., 0] * step)
+    sigma = (hi_level - lo_level) / (np.maximum(slope, 1e-6) * math.sqrt(2.0 * math.pi))
+    eps = ndtr(-cell / (2.0 * np.maximum(sigma, 0.1)))
+    bit, ground = beyond[..., 0], beyond[..., 1]
+    level -= _TAIL_GAIN * 0.5 * eps * ((bit - lo_level) - (hi_level - ground))
     above = prof >= level[..., None]
     first = np.argmax(above, axis=-1)  # first sample at or above the level
     clean = np.all(above | (np.arange(_N_OFFSETS) < first[..., None]), axis=-1)  # one step
@@ -137,7 +168,11 @@ def _by_crossing(prof: np.ndarray, half: np.ndarray, step: np.ndarray) -> tuple[
 
 
 def _edge_offsets(
-    prof: np.ndarray, half_px: np.ndarray, cell_px: np.ndarray, allow_area: bool
+    prof: np.ndarray,
+    half_px: np.ndarray,
+    cell_px: np.ndarray,
+    beyond: np.ndarray,
+    allow_area: bool,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Edge position along each (T,4,M,K) profile (dark -> light).
 
@@ -149,14 +184,15 @@ def _edge_offsets(
     """
     step = (2.0 * half_px / (_N_OFFSETS - 1))[:, None, None]
     half = half_px[:, None, None]
+    cell = cell_px[:, None, None]
     use_area = allow_area & (cell_px >= _AREA_MIN_CELL_PX)
     if use_area.all():
         offset, contrast, ok = _by_area(prof, half, step)
     elif not use_area.any():
-        offset, contrast, ok = _by_crossing(prof, half, step)
+        offset, contrast, ok = _by_crossing(prof, half, step, cell, beyond)
     else:
         pick = use_area[:, None, None]
-        area, crossing = _by_area(prof, half, step), _by_crossing(prof, half, step)
+        area, crossing = _by_area(prof, half, step), _by_crossing(prof, half, step, cell, beyond)
         offset, contrast, ok = (np.where(pick, a, c) for a, c in zip(area, crossing, strict=True))
     return offset, ok & (contrast >= _MIN_CONTRAST) & (np.abs(offset) < half)
 
@@ -194,9 +230,24 @@ def _refine_pass(
         borderMode=cv2.BORDER_REPLICATE,
     ).astype(np.float64)
     prof = prof.reshape(pts.shape[:4])
+    # Levels one cell further out on each side: the data bit inside the border cell, the
+    # ground outside the quiet zone (their blur tails tilt the crossing of small tags).
+    reach = (_NEIGHBOUR_CELLS * cell_px)[:, None, None, None, None] * np.array([-1.0, 1.0])[
+        None, None, None, :, None
+    ]
+    far = (base[:, :, :, None, :] + reach * normals[:, :, None, None, :]).astype(np.float32)
+    far_rows = far.reshape(-1, 2, 2)
+    beyond = cv2.remap(
+        gray,
+        np.ascontiguousarray(far_rows[..., 0]),
+        np.ascontiguousarray(far_rows[..., 1]),
+        interpolation=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    ).astype(np.float64)
+    beyond = beyond.reshape(*pts.shape[:3], 2)
 
     # 2. Edge point on each profile.
-    s_edge, ok = _edge_offsets(prof, half_px, cell_px, allow_area=half_cells <= _HALF_CELLS)
+    s_edge, ok = _edge_offsets(prof, half_px, cell_px, beyond, allow_area=half_cells <= _HALF_CELLS)
     edge_pts = base + s_edge[..., None] * normals[:, :, None, :]
 
     # 3. Undistort, fit a line per side, intersect neighbours.

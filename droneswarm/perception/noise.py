@@ -18,11 +18,11 @@ What sigma is: for a real camera, its measured corner noise (DEFAULT_PIXEL_STD_P
 cautious guess for a calibrated global-shutter camera without motion blur). For sitl's
 rendered images, `rendered_corner_std_px(tag_px)` is the corner error this detector
 makes there, fitted on renders (2 grey levels of noise, 0.6 px blur) of 13-80 px tags:
-0.02 px + 0.06 px * (20 / tag_px)^3, steep below ~20 px, where a cell is under 2.5 px.
+0.02 px + 0.07 px * (20 / tag_px)^3, steep below ~20 px, where a cell is under 2.5 px.
 Measured over the whole chain (tests/perception/test_noise.py, seeded Monte
-Carlo, 80 frames per point), the observed spread over the predicted one is 0.55-1.0
+Carlo, 80 frames per point), the observed spread over the predicted one is 0.5-1.0
 for 14-30 px tags, laterally and in depth, whether the tag's edges run along the pixel
-grid or at a slant; above 30 px the 0.02 px floor makes it cautious (0.35-0.6), on
+grid or at a slant; above 30 px the 0.02 px floor makes it cautious (0.3-0.6), on
 purpose: the floor absorbs the sub-pixel-phase error of grid-aligned edges (edges.py),
 and an over-confident model is the failure that matters (fusion would reject good
 observations).
@@ -43,7 +43,7 @@ DEPTH_GAIN = 1.0 / math.sqrt(2.0)
 DEFAULT_PIXEL_STD_PX = 0.2
 # rendered_corner_std_px = floor + knee_std * (knee_px / tag_px)^3, fitted on renders
 _RENDER_FLOOR_PX = 0.02
-_RENDER_KNEE_STD_PX = 0.06
+_RENDER_KNEE_STD_PX = 0.07
 _RENDER_KNEE_PX = 20.0
 
 

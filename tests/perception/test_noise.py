@@ -121,7 +121,7 @@ def test_detector_errors_are_consistent_with_the_model(
 ) -> None:
     """Monte Carlo over rendered frames (seeded), observed RMS / predicted RMS.
 
-    Measured 0.6-1.0 for 14-30 px tags and 0.35-0.6 above (the model's 0.02 px floor).
+    Measured 0.5-1.0 for 14-30 px tags and 0.3-0.6 above (the model's 0.02 px floor).
     Bounds: above 1.35 the model would be over-confident, the failure that matters
     (fusion would reject good observations; 1.35 leaves ~3 standard errors of a
     50-frame RMS with these heavy tails); below 0.25 it would be uselessly cautious.
