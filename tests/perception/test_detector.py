@@ -199,3 +199,32 @@ def test_bad_arguments_are_refused(camera: PinholeCamera) -> None:
         detect_tags(image, camera, 1.0, dictionary=9999)
     with pytest.raises(PerceptionError, match="camera"):
         detect_tags(image, "camera", 1.0)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(("tag_px", "min_rate"), [(14.0, 0.8), (18.0, 0.95)])
+def test_small_tags_are_still_found(
+    camera: PinholeCamera, drone_pose: PoseFactory, tag_px: float, min_rate: float
+) -> None:
+    """sitl's default survey (0.6 m tags from 20 m) puts tags at ~14 px: the 2x-crop
+    second look (rescue.py) is what keeps most of them."""
+    rng = np.random.default_rng(int(tag_px))
+    size_m = 0.6
+    alt_m = camera.fx_px * size_m / tag_px
+    found = 0
+    frames = 40
+    for _ in range(frames):
+        w_m, h_m = camera.footprint_m(alt_m)
+        pose = drone_pose(
+            rng.uniform(-0.3, 0.3) * h_m,
+            rng.uniform(-0.3, 0.3) * w_m,
+            alt_m,
+            0.0,
+            0.0,
+            rng.uniform(-math.pi, math.pi),
+        )
+        tag = TagPlacement(21, ground_tag_pose(0.0, 0.0, yaw_rad=rng.uniform(-3, 3)), size_m)
+        wc = camera_pose_world(pose)
+        dets = detect_tags(render_view(camera, wc, [tag], rng=rng), camera, size_m)
+        assert [d.tag_id for d in dets] in ([], [21])
+        found += len(dets)
+    assert found / frames >= min_rate
