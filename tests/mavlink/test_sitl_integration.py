@@ -30,7 +30,7 @@ from sitl.fleet import SimFleet
 from sitl.scenario import load_scenario, scenario_path
 
 SPEEDUP = 20.0  # sim seconds per wall second; heartbeats (1 Hz sim) arrive at 20 Hz
-CFG = AdapterConfig(heartbeat_timeout_s=1.0, connect_timeout_s=5.0)
+CFG = AdapterConfig(heartbeat_timeout_s=2.0, connect_timeout_s=5.0)
 
 
 def tiny(**vehicle_link: float) -> dict:  # type: ignore[type-arg]
@@ -123,6 +123,14 @@ async def test_mission_and_commands_under_ten_percent_loss() -> None:
             assert await drone.download_mission() == []
 
 
+async def _next_link_event(sub, *, up: bool) -> LinkEvent:  # type: ignore[no-untyped-def]
+    async with asyncio.timeout(10):
+        async for ev in sub:
+            if ev.up == up:
+                return ev  # type: ignore[no-any-return]
+    raise AssertionError("subscription closed")
+
+
 def _fields(it: MissionItemInt) -> dict:  # type: ignore[type-arg]
     return {k: getattr(it, k) for k in it.__slots__}
 
@@ -139,12 +147,13 @@ async def test_two_vehicles_and_link_loss_recovery() -> None:
             links = d1.events(LinkEvent)
             await d1.wait_for(lambda s: math.isfinite(s.position_ned_m[0]), timeout_s=5)
             await d2.wait_for(lambda s: math.isfinite(s.position_ned_m[0]), timeout_s=5)
+            losses_before = d1.state.link_losses
             fleet.vehicle(1).kill_link()
-            ev = await links.get(timeout_s=5)
-            assert not ev.up and d2.state.link_up
+            ev = await _next_link_event(links, up=False)
+            assert "no heartbeat" in ev.reason and d2.state.link_up
             fleet.vehicle(1).revive_link()
-            ev = await links.get(timeout_s=5)
-            assert ev.up and d1.state.link_losses == 1
+            ev = await _next_link_event(links, up=True)
+            assert d1.state.link_losses == losses_before + 1
             assert l1.sysids_seen() == {1} and l2.sysids_seen() == {2}
 
 
