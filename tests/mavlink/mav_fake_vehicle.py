@@ -41,6 +41,8 @@ class VehicleSim:
     heartbeats: bool = True
     dead: bool = False
     x_m: float = 0.0
+    streaming: bool = True  # False: only HEARTBEAT until asked (ArduPilot)
+    data_stream_requests: list[Any] = field(default_factory=list)
 
 
 class FakeVehicle(asyncio.DatagramProtocol):
@@ -146,6 +148,8 @@ class FakeVehicle(asyncio.DatagramProtocol):
                 self.send_raw(data)
             self.extra_frames.clear()
             for v in self.vehicles.values():
+                if not v.streaming:
+                    continue
                 ms = self.boot_ms(v)
                 v.x_m = ms / 1000.0  # flies north at 1 m/s
                 self.send(v.sysid, D.MAVLink_local_position_ned_message(ms, v.x_m, 0, -10, 1, 0, 0))
@@ -174,7 +178,10 @@ class FakeVehicle(asyncio.DatagramProtocol):
 
     def _handle(self, v: VehicleSim, m: Any) -> None:
         t = m.get_type()
-        if t == "COMMAND_LONG":
+        if t == "REQUEST_DATA_STREAM":
+            v.data_stream_requests.append(m)
+            v.streaming = True
+        elif t == "COMMAND_LONG":
             v.commands_seen.append(m)
             script = v.command_script.get(m.command)
             if script is None:

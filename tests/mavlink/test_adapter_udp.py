@@ -11,6 +11,7 @@ from droneswarm.mavlink import modes
 from droneswarm.mavlink.adapter import AdapterConfig, DroneAdapter
 from droneswarm.mavlink.errors import HeartbeatTimeoutError
 from droneswarm.mavlink.events import LinkEvent, ModeEvent, PoseEvent
+from droneswarm.mavlink.results import CommandResult
 from droneswarm.mavlink.transport import open_link
 
 FAST = AdapterConfig(heartbeat_timeout_s=0.5, connect_timeout_s=2.0, health_check_period_s=0.05)
@@ -103,3 +104,31 @@ async def _next_of(sub, cls, timeout_s):  # type: ignore[no-untyped-def]
 async def _drain(sub):  # type: ignore[no-untyped-def]
     while len(sub):
         yield sub.get_nowait()
+
+
+async def test_ardupilot_streams_only_after_being_asked() -> None:
+    ap = modes.MAV_AUTOPILOT_ARDUPILOTMEGA
+    async with FakeVehicle([1], autopilot=ap) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        fv.vehicles[1].streaming = False  # like ArduCopter: HEARTBEAT only until asked
+        fv.vehicles[1].command_script[511] = [CommandResult.UNSUPPORTED]  # old firmware
+        async with DroneAdapter(link, 1, config=FAST) as drone:
+            async with drone.events(PoseEvent) as poses:
+                ev = await poses.get(timeout_s=3.0)
+            assert ev.sysid == 1
+            (req,) = fv.vehicles[1].data_stream_requests
+            assert req.req_stream_id == 0 and req.start_stop == 1 and req.req_message_rate >= 1
+            await asyncio.wait_for(drone.streams_ready.wait(), 5.0)
+            assert "LOCAL_POSITION_NED" in drone.state.streams_failed
+
+
+async def test_mavlink1_frames_are_understood() -> None:
+    from mav_fake_vehicle import D
+
+    v1 = D.MAVLink(None, srcSystem=3, srcComponent=1)
+    hb = D.MAVLink_heartbeat_message(2, 3, 1, 4, 4, 3).pack(v1, force_mavlink1=True)
+    assert hb[0] == 0xFE
+    async with open_link("feed://v1") as link:
+        link.feed(hb, 1)
+        assert link.sysids_seen() == {3}
+        async with DroneAdapter(link, 3, config=FAST) as drone:
+            assert drone.state.mode == "GUIDED" and drone.state.autopilot == 3
