@@ -6,6 +6,7 @@ of the frames that arrive. Bounds are 4.5 binomial standard deviations.
 
 from __future__ import annotations
 
+import asyncio
 import copy
 import json
 import math
@@ -191,3 +192,32 @@ async def test_gps_loss_stops_global_position() -> None:
         sys_status = [m for m in g.received if m.get_type() == "SYS_STATUS"][-1]
         assert sys_status.onboard_control_sensors_present & 32
         assert not sys_status.onboard_control_sensors_health & 32
+
+
+async def test_uplink_loss_drops_commands() -> None:
+    async with connected(tiny(loss_pct=0.0, uplink_loss_pct=25.0)) as (fleet, g):
+        m = g.m
+        v = fleet.vehicle(1)
+        ep = v.endpoint
+        assert ep is not None
+        for burst in range(30):  # in bursts the receiving socket buffer can hold
+            for _ in range(20):
+                g.send(m.MAVLink_command_long_message(1, 1, 31000, 0, 0, 0, 0, 0, 0, 0, 0))
+            async with asyncio.timeout(5):
+                while ep.stats.rx_datagrams < 1 + 20 * (burst + 1):
+                    await fleet.step_until(fleet.sim_time_s + 0.02)  # serves the socket
+        n = ep.stats.rx_datagrams
+        assert n == 601  # 600 commands + the heartbeat: none lost on the way
+        lost = ep.stats.rx_lost
+        assert abs(lost - 0.25 * n) < 4.5 * math.sqrt(n * 0.25 * 0.75)
+        assert v.stats.rx_messages == n - lost
+        cmd_for = m.MAVLINK_MSG_ID_SYSTEM_TIME
+        while True:  # a barrier (retried, it may be lost too): all ACKs are in after it
+            g.send(m.MAVLink_command_long_message(1, 1, 512, 0, cmd_for, 0, 0, 0, 0, 0, 0))
+            try:
+                await g.recv("COMMAND_ACK", timeout_s=0.5, where=lambda x: x.command == 512)
+                break
+            except TimeoutError:
+                continue
+        acks = [x for x in g.received if x.get_type() == "COMMAND_ACK" and x.command == 31000]
+        assert len(acks) == v.stats.commands_unsupported
