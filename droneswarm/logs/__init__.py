@@ -4,10 +4,11 @@
 - `FlightRecorder(path, config=..., scenario=...)`: the RawTap and the decoded channels.
 - `FlightLog(path)`: read by channel and time (truncated files too), world model at t.
 - `recover(path, out)`, `replay_frames(log, feed, rate=...)`, `read_tlog`, `import_tlog`,
-  `export_tum`, `export_landmarks_csv`.
+  `export_tum`, `export_landmarks_csv`, `compare_logs` (replay equality).
 Layout and encodings: droneswarm.logs.schemas.
 """
 
+from droneswarm.logs.compare import LogComparison, compare_logs
 from droneswarm.logs.errors import LogError
 from droneswarm.logs.export import ExportReport, export_landmarks_csv, export_tum
 from droneswarm.logs.reader import ChannelInfo, FlightLog, LogMessage
@@ -23,10 +24,12 @@ __all__ = [
     "FlightLog",
     "FlightRecorder",
     "ImportReport",
+    "LogComparison",
     "LogError",
     "LogMessage",
     "RecoverReport",
     "ReplayStats",
+    "compare_logs",
     "export_landmarks_csv",
     "export_tum",
     "import_tlog",

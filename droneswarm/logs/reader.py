@@ -163,11 +163,39 @@ class FlightLog:
 
     def raw_frames(self, start_us: int | None = None,
                    end_us: int | None = None) -> Iterator[RawFrame]:
-        """Every recorded MAVLink frame (rx and tx, all links) in time order, for replay."""
-        topics = [c.topic for c in self.layout.channels.values()
-                  if c.message_encoding == ENCODING_RAW]
-        for m in self.messages(topics, start_us, end_us):
-            yield m.decoded
+        """Every recorded MAVLink frame (rx and tx, all links), for replay, in the order the
+        transport handed them to the recorder (file order), which is the order live
+        processing saw them, even if the wall clock stepped back during the run.
+        start_us <= time_us < end_us when given."""
+        start_ns = None if start_us is None else start_us * 1000
+        end_ns = None if end_us is None else end_us * 1000
+        chunks = sorted((c for c in self.layout.chunks
+                         if (start_ns is None or c.end_ns >= start_ns)
+                         and (end_ns is None or c.start_ns < end_ns)), key=lambda c: c.offset)
+        loose = iter(sorted(self.layout.loose, key=lambda mo: mo[1]))
+        pending = next(loose, None)
+        for ref in chunks:
+            while pending is not None and pending[1] < ref.offset:
+                yield from self._raw_in([pending[0]], start_ns, end_ns, pending[1])
+                pending = next(loose, None)
+            yield from self._raw_in(self._chunk_messages(ref), start_ns, end_ns, ref.offset)
+        while pending is not None:
+            yield from self._raw_in([pending[0]], start_ns, end_ns, pending[1])
+            pending = next(loose, None)
+
+    def _raw_in(self, msgs: list[Message], start_ns: int | None, end_ns: int | None,
+                offset: int) -> Iterator[RawFrame]:
+        channels = self.layout.channels
+        for m in msgs:
+            ch = channels.get(m.channel_id)
+            if ch is None or ch.message_encoding != ENCODING_RAW:
+                continue
+            if (start_ns is not None and m.log_time < start_ns) or (
+                    end_ns is not None and m.log_time >= end_ns):
+                continue
+            frame = self._decode(m, ch, offset)
+            if frame is not None:
+                yield frame
 
     def world_models(self) -> Iterator[WorldModel]:
         """The recorded world-model snapshots, in time order."""

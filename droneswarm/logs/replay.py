@@ -53,7 +53,7 @@ class ReplayStats:
     skipped_tx: int = 0
     unrouted: int = 0  # rx frames of links missing from the mapping
     per_link: dict[str, int] = field(default_factory=dict)
-    first_us: int | None = None
+    first_us: int | None = None  # earliest and latest recorded time fed
     last_us: int | None = None
     wall_s: float = 0.0
     problems: list[LogError] = field(default_factory=list)
@@ -115,6 +115,7 @@ async def replay_frames(
     call: Callable[[RawFrame], object] | None = None if isinstance(feed, Mapping) else feed
     links = feed if isinstance(feed, Mapping) else {}
     t0_wall = time.perf_counter()
+    t_start = 0
     since_yield = 0
     try:
         while True:
@@ -126,10 +127,11 @@ async def replay_frames(
                     stats.skipped_tx += 1
                     continue
                 if stats.first_us is None:
-                    stats.first_us = fr.time_us
-                stats.last_us = fr.time_us
+                    stats.first_us = t_start = fr.time_us
+                stats.first_us = min(stats.first_us, fr.time_us)
+                stats.last_us = max(stats.last_us or fr.time_us, fr.time_us)
                 if rate is not None:
-                    due_s = (fr.time_us - stats.first_us) / 1e6 / rate
+                    due_s = (fr.time_us - t_start) / 1e6 / rate
                     delay_s = due_s - (time.perf_counter() - t0_wall)
                     if delay_s > 0:
                         await asyncio.sleep(delay_s)

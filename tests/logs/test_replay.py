@@ -98,3 +98,20 @@ async def test_unrouted_links_are_counted(tmp_path: Path) -> None:
             rec.tap(f)
     stats = await replay_frames(path, {})
     assert stats.unrouted == 10 and stats.frames == 0
+
+
+async def test_replay_keeps_the_live_order_when_the_clock_steps_back(tmp_path: Path) -> None:
+    frames = flight_frames(1, 10.0, 2.0)
+    stepped = [RawFrame(f.time_us - (3_000_000 if i >= 10 else 0), f.link, f.direction, f.data)
+               for i, f in enumerate(frames)]  # an NTP step of -3 s after frame 10
+    path = tmp_path / "f.mcap"
+    with FlightRecorder(path, config={}) as rec:
+        for f in stepped:
+            rec.tap(f)
+    with FlightLog(path) as log:
+        assert list(log.raw_frames()) == stepped  # the order live processing saw
+        by_time = [m.decoded for m in log.messages()]
+    assert by_time == sorted(stepped, key=lambda f: f.time_us)
+    got: list[RawFrame] = []
+    await replay_frames(path, got.append)
+    assert got == stepped
