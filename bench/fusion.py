@@ -60,7 +60,7 @@ def ledger_arrays(data: dict[str, np.ndarray | list[object]], batch: int) -> tup
     t0 = time.perf_counter()
     for a in range(0, n, batch):
         sl = slice(a, a + batch)
-        ledger.add_arrays(data["src"][sl].tolist(), data["seq"][sl], 0,  # type: ignore[union-attr,index]
+        ledger.add_arrays(data["src"][sl], data["seq"][sl], 0,  # type: ignore[arg-type,index]
                           data["keys"][sl], data["means"][sl], data["covs"][sl])  # type: ignore[index]
     ledger.beliefs()
     return time.perf_counter() - t0, ledger
@@ -82,18 +82,19 @@ def best_of(fn: Callable[[], float], reps: int) -> float:
 
 
 def throughput(n: int, reps: int) -> None:
-    print(f"throughput: {n} contributions (3-D, 1/8 from a liar source), batches of 1000, "
-          "then every belief gated; best of", reps)
-    print(f"{'landmarks':>10} {'baseline/s':>12} {'add_arrays/s':>13} {'x':>6} "
-          f"{'add_many/s':>11} {'x':>6}  quarantined")
+    print(f"throughput: {n} contributions (3-D, 1/8 from a liar source +5 m), added in batches,"
+          f" then every belief gated and fused; contributions/s, best of {reps}, same run")
+    print(f"{'landmarks':>10} {'baseline':>10} {'arrays/1k':>10} {'x':>5} {'arrays/10k':>11} "
+          f"{'x':>5} {'objects/1k':>11} {'x':>5}  quarantined")
     for n_lm in (1, 10, 1000):
         data = make_stream(n, n_lm, seed=n_lm)
         tb = best_of(lambda d=data, k=n_lm: baseline(d, k), reps)  # type: ignore[misc]
         ta = min(ledger_arrays(data, 1000)[0] for _ in range(reps))
+        tc = min(ledger_arrays(data, 10_000)[0] for _ in range(reps))
         to = best_of(lambda d=data: ledger_objects(d, 1000), reps)  # type: ignore[misc]
-        q = ledger_arrays(data, 1000)[1].quarantined_sources()
-        print(f"{n_lm:>10} {n / tb:>12,.0f} {n / ta:>13,.0f} {tb / ta:>6.1f} "
-              f"{n / to:>11,.0f} {tb / to:>6.1f}  {q}")
+        q = ledger_arrays(data, 10_000)[1].quarantined_sources()
+        print(f"{n_lm:>10} {n / tb:>10,.0f} {n / ta:>10,.0f} {tb / ta:>5.1f} {n / tc:>11,.0f} "
+              f"{tb / tc:>5.1f} {n / to:>11,.0f} {tb / to:>5.1f}  {q}")
 
 
 def query_latency(n: int) -> None:

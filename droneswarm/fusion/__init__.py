@@ -7,9 +7,13 @@ constant-velocity target tracker. Five lines:
 
     from droneswarm.fusion import Contribution, Ledger
     ledger = Ledger()
-    ledger.add(Contribution.from_mean_cov(source=1, seq=0, time_us=0, key=("tag", 7),
-                                          mean=[4.0, -2.0, 1.0], cov=np.diag([0.5, 0.8, 0.3])))
-    print(ledger.belief(("tag", 7)).mean, ledger.trust())
+    ledger.add(Contribution.from_mean_std(1, 0, 0, ("tag", 7), [4.0, -2.0, 1.0], 0.5))
+    ledger.add(Contribution.from_mean_std(2, 0, 0, ("tag", 7), [4.2, -2.1, 0.9], 0.7))
+    print(ledger.belief(("tag", 7)), ledger.trust())
+
+Contributions are (source, seq, time_us, key, estimate); the belief of a key is a pure
+function of the set received, identical on every replica. See ledger.py for the order of
+work, gating.py for the gate, FusionConfig for every tunable.
 """
 
 from droneswarm.fusion.ci import CIResult, covariance_intersection

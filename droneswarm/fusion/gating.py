@@ -129,64 +129,74 @@ def gate(rows: Rows, eligible: np.ndarray, dim: int, config: FusionConfig,
     """The consistent subset per segment (see module doc).
 
     start: initial active rows (default: every eligible row). skip (S,): segments known
-    to be converged from `start`, not gated again. Returns (active (m,), the active rows'
-    sums per segment, converged (S,): False where gate_max_rounds cut the search short).
+    to be converged from `start`, not gated again. Each step removes failing survivors
+    and re-admits rejected rows that pass against the survivors' fusion; a row is
+    re-admitted at most gate_max_rounds times. Returns (active (m,), the active rows'
+    sums per segment, converged (S,): False where that limit cut the search short).
     """
     thr = chi2_bound(config.gate_confidence, dim)
     active = eligible.copy() if start is None else (start & eligible)
-    d2 = np.zeros(rows.m)
     k, d = rows.yp.shape[0], rows.yv.shape[0]
     converged = np.ones(rows.nseg, dtype=bool)
     if rows.m == 0:
         return active, (np.zeros((k, rows.nseg)), np.zeros((d, rows.nseg)),
                         np.zeros(rows.nseg, dtype=np.int64)), converged
     sums = segment_sums(rows, active)
-    if skip is None:
-        sel = np.arange(rows.m)
-    else:
-        sel = np.flatnonzero(~skip[rows.seg])
+    sel = np.arange(rows.m) if skip is None else np.flatnonzero(~skip[rows.seg])
     first = sel.size == rows.m  # the initial sums already cover every row
-    for _round in range(config.gate_max_rounds):
-        while sel.size:
-            sub = rows if sel.size == rows.m else rows.take(sel)
-            act = active[sel]
-            s_sub = sums if first else segment_sums(sub, act)
-            first = False
-            live = _segments_of(sub.seg)
-            sums[0][:, live], sums[1][:, live], sums[2][live] = (
-                s_sub[0][:, live], s_sub[1][:, live], s_sub[2][live])
-            dd = distances(sub, act, s_sub)
-            d2[sel] = dd
-            exceed = act & (dd > thr)
-            if not exceed.any():
-                break
-            n_exceed = np.bincount(sub.seg, weights=exceed, minlength=rows.nseg)
-            n_act = s_sub[2]
-            batch_seg = (n_exceed <= (n_act - 1) / 2) & (n_act >= config.gate_batch_min_count)
-            masked = np.where(act, dd, -np.inf)
-            starts = np.searchsorted(sub.seg, live)
-            segmax = np.full(rows.nseg, -np.inf)
-            segmax[live] = np.maximum.reduceat(masked, starts)
-            worst = _last_per_segment(np.flatnonzero(exceed & (masked == segmax[sub.seg])),
-                                      sub.seg)
-            remove = exceed & batch_seg[sub.seg]
-            remove[worst] = True
-            active[sel[remove]] = False
-            changed = np.zeros(rows.nseg, dtype=bool)
-            changed[sub.seg[remove]] = True
-            sel = sel[changed[sub.seg]]
-        has_active = sums[2] > 0
-        readmit = eligible & ~active & (d2 <= thr) & has_active[rows.seg]
+    readmitted = np.zeros(rows.m, dtype=np.int64)
+    while sel.size:
+        # Segments outside sel are converged: recomputing them changes nothing, so when
+        # sel is most of the rows, work on all rows instead of copying a subset.
+        in_sel = None
+        if 2 * sel.size > rows.m:
+            if sel.size != rows.m:
+                in_sel = np.zeros(rows.m, dtype=bool)
+                in_sel[sel] = True
+            sel = np.arange(rows.m)
+        sub = rows if sel.size == rows.m else rows.take(sel)
+        act = active[sel]
+        s_sub = sums if first else segment_sums(sub, act)
+        first = False
+        live = _segments_of(sub.seg)
+        sums[0][:, live], sums[1][:, live], sums[2][live] = (
+            s_sub[0][:, live], s_sub[1][:, live], s_sub[2][live])
+        dd = distances(sub, act, s_sub)
+        exceed = act & (dd > thr)
+        back = (eligible[sel] & ~act & (dd <= thr) & (s_sub[2][sub.seg] > 0))
+        if in_sel is not None:
+            exceed &= in_sel
+            back &= in_sel
         if skip is not None:
-            readmit &= ~skip[rows.seg]
-        if not readmit.any():
-            return active, sums, converged
-        active |= readmit
+            back &= ~skip[sub.seg]
+        capped = back & (readmitted[sel] >= config.gate_max_rounds)
+        if capped.any():
+            converged[sub.seg[capped]] = False
+            back &= ~capped
+        if not exceed.any() and not back.any():
+            break
+        n_exceed = np.bincount(sub.seg, weights=exceed, minlength=rows.nseg)
+        n_act = s_sub[2]
+        batch_seg = (n_exceed <= (n_act - 1) / 2) & (n_act >= config.gate_batch_min_count)
+        masked = np.where(act, dd, -np.inf)
+        starts = np.searchsorted(sub.seg, live)
+        segmax = np.full(rows.nseg, -np.inf)
+        segmax[live] = np.maximum.reduceat(masked, starts)
+        worst = _last_per_segment(np.flatnonzero(exceed & (masked == segmax[sub.seg])),
+                                  sub.seg)
+        remove = exceed & batch_seg[sub.seg]
+        remove[worst] = True
+        # Re-admit only where the survivors are settled or the step is a batch step (the
+        # fusion they were tested against is not dominated by what leaves).
+        settle = (n_exceed == 0) | batch_seg
+        back &= settle[sub.seg]
+        active[sel[remove]] = False
+        active[sel[back]] = True
+        readmitted[sel[back]] += 1
         changed = np.zeros(rows.nseg, dtype=bool)
-        changed[rows.seg[readmit]] = True
-        sel = np.flatnonzero(changed[rows.seg])
-    converged[_segments_of(rows.seg[sel])] = False
-    return active, segment_sums(rows, active), converged
+        changed[sub.seg[remove | back]] = True
+        sel = sel[changed[sub.seg]]
+    return active, sums, converged
 
 
 def distinct_sources(rows: Rows, mask: np.ndarray) -> np.ndarray:

@@ -468,16 +468,24 @@ class Ledger:
         """Gate the rejected rows again. A second cluster that is better supported wins;
         one about as well supported is a conflict, reported instead of averaged."""
         out: dict[int, ConflictReport] = {}
-        ri = np.flatnonzero(rest)
-        if ri.size == 0:
+        if not rest.any():
             return out
         cfg = self.config
+        # A second cluster can only matter (conflict, or outranking the first) where the
+        # rejected rows are numerous enough or come from at least as many sources.
+        n1, s1 = sums[2], distinct_sources(rows, active)
+        n_rest = np.bincount(rows.seg, weights=rest, minlength=rows.nseg)
+        s_rest = distinct_sources(rows, rest)
+        need = (n_rest > 0) & ((n_rest >= cfg.conflict_min_fraction * n1) | (s_rest > s1)
+                               | ((s_rest == s1) & (n_rest >= n1)))
+        ri = np.flatnonzero(rest & need[rows.seg])
+        if ri.size == 0:
+            return out
         sub = rows.take(ri)
         second_sub, sums_b, _conv = gate(sub, np.ones(ri.size, dtype=bool), d, cfg)
         second = np.zeros(rows.m, dtype=bool)
         second[ri[second_sub]] = True
-        n1, n2 = sums[2], sums_b[2]
-        s1, s2 = distinct_sources(rows, active), distinct_sources(rows, second)
+        n2, s2 = sums_b[2], distinct_sources(rows, second)
         p1, x1, ok1 = fused(sums[0], sums[1])
         p2, x2, ok2 = fused(sums_b[0], sums_b[1])
         dist, ok_s = symops.quad_inv(p1 + p2, x1 - x2)
