@@ -23,6 +23,7 @@ image, y to its top, z out of its face. `tag_size_m` is the black square's edge.
 from __future__ import annotations
 
 import functools
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import cv2
@@ -91,6 +92,12 @@ def tag_object_points(tag_size_m: float) -> np.ndarray:
     return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
 
 
+def _tag_sizes(tag_size_m: object) -> float | dict[int, float]:
+    if isinstance(tag_size_m, Mapping):
+        return {int(k): positive_float(f"tag_size_m[{k!r}]", v) for k, v in tag_size_m.items()}
+    return positive_float("tag_size_m", tag_size_m)
+
+
 def _gray_image(image: object, camera: PinholeCamera) -> np.ndarray:
     if not isinstance(image, np.ndarray):
         raise PerceptionError(f"image: expected a numpy array, got {type(image).__name__}")
@@ -111,19 +118,20 @@ def _gray_image(image: object, camera: PinholeCamera) -> np.ndarray:
 def detect_tags(
     image: np.ndarray,
     camera: PinholeCamera,
-    tag_size_m: float,
+    tag_size_m: float | Mapping[int, float],
     *,
     dictionary: int = DICT_APRILTAG_36h11,
     max_reprojection_error_px: float = DEFAULT_MAX_REPROJECTION_ERROR_PX,
 ) -> list[TagDetection]:
     """Tags in `image` ((H,W) uint8 grey or (H,W,3) uint8 BGR), sorted by tag_id.
 
-    All tags are assumed to have the same black-square edge `tag_size_m`.
+    tag_size_m: the black-square edge of every tag, or a mapping tag_id -> edge for a
+    field of mixed sizes (tags whose id it lacks are not reported: no size, no range).
     """
     if not isinstance(camera, PinholeCamera):
         raise PerceptionError(f"camera: expected a PinholeCamera, got {type(camera).__name__}")
     gray = _gray_image(image, camera)
-    size_m = positive_float("tag_size_m", tag_size_m)
+    sizes_m = _tag_sizes(tag_size_m)
     max_err = finite_float("max_reprojection_error_px", max_reprojection_error_px, min_value=0.0)
     if isinstance(dictionary, bool) or dictionary not in _KNOWN_DICTIONARIES:
         raise PerceptionError(f"dictionary: unknown aruco dictionary {dictionary!r}")
@@ -138,13 +146,14 @@ def detect_tags(
     aruco_ids = np.concatenate([aruco_ids, small_ids])
     if aruco_ids.size == 0:
         return []
-    object_points = tag_object_points(size_m)
     dist = camera.dist_array if camera.is_distorted else None
     refined, refined_ok = refine_corners_batch(gray, aruco_corners, camera.matrix, dist)
     out: list[TagDetection] = []
     for k, tag_id in enumerate(aruco_ids):
-        if not refined_ok[k]:
-            continue  # aruco's own corners are biased inwards (edges.py): no pose from them
+        size_m = sizes_m.get(int(tag_id)) if isinstance(sizes_m, dict) else sizes_m
+        if size_m is None or not refined_ok[k]:
+            continue  # unknown size; or aruco's own corners, biased inwards (edges.py)
+        object_points = tag_object_points(size_m)
         detection = _pose(refined[k], camera, object_points, int(tag_id), max_err)
         if detection is not None:
             out.append(detection)

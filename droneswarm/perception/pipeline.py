@@ -11,7 +11,7 @@ default) and the noise model of noise.py.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,12 +32,15 @@ def detect_in_render(
     camera: PinholeCamera,
     world_from_camera: np.ndarray,
     tags: Sequence[TagPlacement],
-    tag_size_m: float,
+    tag_size_m: float | Mapping[int, float],
     rng: np.random.Generator | None,
     *,
     pixel_noise_std: float = 2.0,
 ) -> list[TagDetection]:
-    """Detections in the rendered view from (4,4) world_from_camera, sorted by tag_id."""
+    """Detections in the rendered view from (4,4) world_from_camera, sorted by tag_id.
+
+    tag_size_m: as detect_tags (one edge for all tags, or tag_id -> edge).
+    """
     image = render_view(camera, world_from_camera, tags, rng=rng, pixel_noise_std=pixel_noise_std)
     return detect_tags(image, camera, tag_size_m)
 

@@ -191,6 +191,26 @@ def test_bad_images_are_refused(camera: PinholeCamera, image: object, field: str
         detect_tags(image, camera, 1.0)  # type: ignore[arg-type]
 
 
+def test_mixed_tag_sizes(camera: PinholeCamera, drone_pose: PoseFactory) -> None:
+    tags = [
+        TagPlacement(1, ground_tag_pose(-1.5, 0.0), 0.6),
+        TagPlacement(2, ground_tag_pose(1.5, 0.0), 1.2),
+        TagPlacement(3, ground_tag_pose(0.0, 2.5), 0.9),
+    ]
+    wc = camera_pose_world(drone_pose(0.0, 0.0, 10.0))
+    image = render_view(camera, wc, tags, rng=np.random.default_rng(2))
+    found = detect_tags(image, camera, {1: 0.6, 2: 1.2})
+    assert [d.tag_id for d in found] == [1, 2]  # 3: size unknown, not reported
+    for det in found:
+        size_m = tags[det.tag_id - 1].size_m
+        truth = _truth_cam(wc, tags[det.tag_id - 1])
+        sigma = rendered_corner_std_px(apparent_size_px(truth, camera, size_m))
+        std = np.sqrt(np.diag(position_cov_m2(truth, camera, sigma, size_m)))
+        assert np.all(np.abs(det.position_cam_m - truth) < 3.0 * std)
+    with pytest.raises(PerceptionError, match="tag_size_m\\[2\\]"):
+        detect_tags(image, camera, {1: 0.6, 2: -1.0})
+
+
 def test_bad_arguments_are_refused(camera: PinholeCamera) -> None:
     image = np.zeros((480, 640), np.uint8)
     with pytest.raises(PerceptionError, match="tag_size_m"):
