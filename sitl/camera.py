@@ -6,8 +6,9 @@ tag and target; one whose centre projects inside the image (a margin of half a t
 lies within `range_m` is a detection.
 
 Two modes:
-- "geometric": the true body-FRD position of the object, plus the camera's world-frame
-  bias (the "confidently wrong" camera), plus Gaussian noise with per-body-axis std
+- "geometric": the true body-FRD position of the object, plus the camera's bias (the
+  "confidently wrong" camera; fixed in the world, or in the body for a miscalibrated
+  mount, `bias_frame`), plus Gaussian noise with per-body-axis std
   (std_xy_m, std_xy_m, std_z_m) + std_per_m * range. The std reported is that same std,
   or `reported_std_m` when the scenario makes the camera lie about it. Honest cameras are
   therefore consistent: (measured - truth) / reported std has unit variance per axis.
@@ -105,7 +106,7 @@ class DownwardCamera:
             return []
         world_pts = np.vstack(pts)  # (N,3)
         truth_body = (world_pts - pos_world_m) @ r_world_body  # rows: R^T (p - x)
-        seen_body = (world_pts + self._bias - pos_world_m) @ r_world_body
+        seen_body = (world_pts + self._bias_world(r_world_body) - pos_world_m) @ r_world_body
         cam = seen_body @ BODY_FROM_CAMERA_DOWN  # rows: R_bc^T body
         rng_m = np.linalg.norm(seen_body, axis=1)
         uv = self.model.project(cam)  # (N,2), NaN behind the lens
@@ -151,6 +152,13 @@ class DownwardCamera:
             )
         return out
 
+    def _bias_world(self, r_world_body: np.ndarray) -> np.ndarray:
+        """The camera's bias (3,) in the world frame: fixed ("world") or a miscalibrated
+        mount that turns with the vehicle ("body", forward-right-down)."""
+        if self.spec.bias_frame == "body":
+            return np.asarray(r_world_body @ self._bias)
+        return self._bias
+
     def _render(
         self,
         pos_world_m: np.ndarray,
@@ -166,7 +174,7 @@ class DownwardCamera:
 
         assert self._placements is not None
         # the biased camera: render the world shifted by -bias (everything appears +bias)
-        world_from_body = se3(r_world_body, pos_world_m - self._bias)
+        world_from_body = se3(r_world_body, pos_world_m - self._bias_world(r_world_body))
         world_from_cam = world_from_body @ se3(BODY_FROM_CAMERA_DOWN, np.zeros(3))
         wanted = {ids[i][1] for i in rows}
         tags = [p for p in self._placements if p.tag_id in wanted]

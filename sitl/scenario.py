@@ -105,7 +105,8 @@ class Camera:
     std_xy_m: float = 0.05
     std_z_m: float = 0.10
     std_per_m: float = 0.004
-    bias_m: Vec3 = (0.0, 0.0, 0.0)  # world frame, added to what the camera sees
+    bias_m: Vec3 = (0.0, 0.0, 0.0)  # added to what the camera sees, in bias_frame
+    bias_frame: str = "world"  # "world" (fixed offset) or "body" (miscalibrated mount, FRD)
     reported_std_m: Vec3 | None = None  # when set, reported instead of the true std
     detect_prob: float = 1.0  # probability of detecting an object in view
 
@@ -351,6 +352,8 @@ def _validate_vehicle(v: Vehicle, p: str) -> None:
     _check(c.range_m > 0.0, f"{p}.camera.range_m", "must be positive")
     for name in ("std_xy_m", "std_z_m", "std_per_m"):
         _check(getattr(c, name) >= 0.0, f"{p}.camera.{name}", "must be >= 0")
+    _check(c.bias_frame in ("world", "body"), f"{p}.camera.bias_frame",
+           f"must be 'world' or 'body', got {c.bias_frame!r}")
     if c.reported_std_m is not None:
         _check(all(x > 0 for x in c.reported_std_m), f"{p}.camera.reported_std_m", "must be > 0")
     _check(0.0 <= c.detect_prob <= 1.0, f"{p}.camera.detect_prob", "must be in [0, 1]")
