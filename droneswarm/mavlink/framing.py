@@ -118,6 +118,10 @@ class Framer:
                 self._fail(p, end, kind, reason)
                 pos = p + 1
                 continue
+            except Exception as exc:  # a decoder bug must not wedge the link on these bytes
+                self._fail(p, end, "bad_frames", f"decoder error: {exc!r}")
+                pos = p + 1
+                continue
             if type(msg) is unknown:
                 inside = self._valid_frame_inside(buf, p + 1, end)
                 if inside is None and not boundary:
@@ -154,7 +158,7 @@ class Framer:
             return None
         try:
             msg = self._decode(bytearray(data))
-        except self._mav_error:
+        except Exception:
             return None  # the general path counts and logs it
         return None if type(msg) is self._unknown else msg
 

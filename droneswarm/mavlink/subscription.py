@@ -3,8 +3,10 @@
 Every consumer of a link or an adapter gets its own Subscription, so one slow consumer
 never stalls the link or another consumer. When full, the oldest item is dropped (the
 freshest telemetry wins) and counted in `dropped` (and in the owner's counter through
-`on_drop`), never silently. Iterate with `async for`; `close()` ends the iteration after
-the items already queued; it is an async context manager that closes on exit.
+`on_drop`), never silently. One consumer per Subscription: a second concurrent get()
+raises RuntimeError (ask the owner for another Subscription instead). Iterate with
+`async for`; `close()` ends the iteration after the items already queued; it is an async
+context manager that closes on exit.
 """
 
 from __future__ import annotations
@@ -72,6 +74,8 @@ class Subscription(Generic[T]):
             while not self._items:
                 if self._closed:
                     raise StopAsyncIteration
+                if self._waiter is not None:
+                    raise RuntimeError("this Subscription already has a waiting consumer")
                 self._waiter = asyncio.get_running_loop().create_future()
                 try:
                     await self._waiter

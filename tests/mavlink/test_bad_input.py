@@ -180,3 +180,22 @@ def _drain(sub) -> list:  # type: ignore[no-untyped-def, type-arg]
     while len(sub):
         out.append(sub.get_nowait())
     return out
+
+
+async def test_a_decoder_crash_is_counted_and_the_link_goes_on(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    async with open_link("feed://crash") as link:
+        got = []
+        link.listen(1, lambda m, t: got.append(m.time_boot_ms))
+        real = link.mav.decode
+        calls = {"n": 0}
+
+        def flaky(buf):  # type: ignore[no-untyped-def]
+            calls["n"] += 1
+            if calls["n"] <= 2:  # the first frame, on both the fast and the general path
+                raise IndexError("decoder bug")
+            return real(buf)
+
+        monkeypatch.setattr(link._framer, "_decode", flaky)
+        link.feed(frame(1, 1), 1, boundary=True)
+        link.feed(frame(1, 2), 2, boundary=True)
+        assert got == [2] and link.stats.bad_frames == 1
