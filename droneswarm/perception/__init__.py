@@ -4,7 +4,9 @@ A pure library on numpy and OpenCV (cv2.aruco, DICT_APRILTAG_36h11), shared by s
 "render" camera mode, the MAVLink adapters (detection -> local frame) and a real
 companion computer. Modules, lowest first: camera (PinholeCamera, BODY_FROM_CAMERA_DOWN),
 geometry (quaternions, body -> local with covariance, pose interpolation), synth
-(render_view), detector (detect_tags), noise (position_std_m), pipeline.
+(render_view), edges + rescue (corner refinement, small-tag second look, used by the
+detector), detector (detect_tags), noise (position_std_m), pipeline. Measured accuracy
+and speed: `python tests/perception/accuracy_report.py`.
 """
 
 from droneswarm.perception.camera import BODY_FROM_CAMERA_DOWN, PinholeCamera, camera_pose_world
@@ -20,6 +22,7 @@ from droneswarm.perception.geometry import (
 )
 from droneswarm.perception.noise import (
     DEFAULT_PIXEL_STD_PX,
+    apparent_size_px,
     position_cov_m2,
     position_std_m,
     rendered_corner_std_px,
@@ -40,6 +43,7 @@ __all__ = [
     "PinholeCamera",
     "TagDetection",
     "TagPlacement",
+    "apparent_size_px",
     "body_to_local",
     "camera_pose_world",
     "camera_to_body",

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from droneswarm.perception import (
@@ -181,3 +183,34 @@ def test_interpolate_yaw_wraps_across_pi() -> None:
     assert three_q == pytest.approx(math.radians(-179.5))
     assert interpolate_yaw(times, np.array([0.1, 0.3]), 50.0) == pytest.approx(0.2)
     assert -math.pi <= interpolate_yaw(times[:1], np.array([7.0]), 0.0) < math.pi
+
+
+_finite = st.floats(-1e3, 1e3, allow_nan=False)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    q=st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=4, max_size=4).filter(
+        lambda v: float(np.linalg.norm(v)) > 0.1
+    ),
+    p_body=st.lists(_finite, min_size=3, max_size=3),
+    std=st.lists(st.floats(1e-3, 10.0), min_size=3, max_size=3),
+    yaw_std=st.floats(0.0, 1.0),
+)
+def test_body_to_local_properties(
+    q: list[float], p_body: list[float], std: list[float], yaw_std: float
+) -> None:
+    quat = np.asarray(q) / np.linalg.norm(q)
+    rot = quat_wxyz_to_matrix(quat)
+    np.testing.assert_allclose(quat_wxyz_to_matrix(matrix_to_quat_wxyz(rot)), rot, atol=1e-9)
+    pos, cov = body_to_local(
+        np.asarray(p_body), np.asarray(std), quat, np.zeros(3), np.zeros((3, 3)), yaw_std
+    )
+    np.testing.assert_allclose(np.linalg.norm(pos), np.linalg.norm(p_body), rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(cov, cov.T)
+    assert np.linalg.eigvalsh(cov)[0] > -1e-9 * max(1.0, float(np.abs(cov).max()))
+    # The vertical variance never depends on the heading error.
+    sensor_only = body_to_local(
+        np.asarray(p_body), np.asarray(std), quat, np.zeros(3), np.zeros((3, 3)), 0.0
+    )[1]
+    assert cov[2, 2] == pytest.approx(sensor_only[2, 2], rel=1e-12, abs=1e-12)
