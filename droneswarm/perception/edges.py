@@ -9,11 +9,15 @@ slower on a 640x480 frame.
 
 How: along each side, away from the corners, the intensity profile across the edge is
 sampled (bilinear) over a window from inside the black border cell to inside the white
-quiet-zone cell. The edge is located by the area under the normalised profile: for a
-step from level d to level l at position e, the integral of (I - d) / (l - d) over a
-window [a, b] is b - e, whatever the (symmetric) blur and whatever the pixel phase. (The
-half-level crossing of the interpolated profile, the obvious alternative, is off by up to
-0.1 px on an edge aligned with the pixel grid, and all such edges of a tag err together.)
+quiet-zone cell, and an edge point found on it in one of two ways:
+- area method (cells >= 3 px, once the window is centred): for a step from level d to
+  level l at e, the integral of (I - d) / (l - d) over a window [a, b] is b - e,
+  whatever the symmetric blur and the pixel phase. (The half-level crossing of the
+  interpolated profile is off by up to 0.1 px on an edge aligned with the pixel grid,
+  and all such edges of a tag err together.)
+- half-level crossing (small cells, and the first pass, whose window may overhang the
+  one-cell plateaus), with its level corrected for the blur of the data bit and the
+  ground one cell further out (see _by_crossing).
 A least-squares line through those points per side, and the corners are the
 intersections of adjacent lines. The window is centred on the current estimate, so the
 pass repeats from its own output until the corners settle. With lens distortion the
