@@ -180,19 +180,24 @@ class SimFleet:
             self._task = asyncio.create_task(self._run(), name="sitl-physics")
 
     async def aclose(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            try:
-                await self._task
-            except asyncio.CancelledError:
-                pass
-            self._task = None
-        for _, fut in self._waiters:
-            if not fut.done():
-                fut.cancel()
-        self._waiters.clear()
-        self._close_endpoints()
-        self._started = False
+        """Stop the physics task and close every socket (re-raises a crash of the task)."""
+        task, self._task = self._task, None
+        try:
+            if task is not None:
+                task.cancel()
+                try:
+                    await task
+                except asyncio.CancelledError:
+                    current = asyncio.current_task()
+                    if current is not None and current.cancelling():
+                        raise  # we are being cancelled ourselves: do not swallow it
+        finally:
+            for _, fut in self._waiters:
+                if not fut.done():
+                    fut.cancel()
+            self._waiters.clear()
+            self._close_endpoints()
+            self._started = False
 
     def _close_endpoints(self) -> None:
         for v in self._vehicles.values():
@@ -250,11 +255,24 @@ class SimFleet:
             while self._now_us < target_us:
                 await self._yield(self._step_once())
             return
+        if self._task.done():  # the physics task died: say why instead of waiting forever
+            self._task.result()
+            raise RuntimeError("sitl: the physics task has stopped")
         fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         self._waiters.append((target_us, fut))
         await asyncio.wait_for(fut, timeout_s)
 
     async def _run(self) -> None:
+        try:
+            await self._pace()
+        except Exception as exc:  # a bug in the simulation: fail every waiter loudly
+            for _, fut in self._waiters:
+                if not fut.done():
+                    fut.set_exception(exc)
+            self._waiters.clear()
+            raise
+
+    async def _pace(self) -> None:
         loop = asyncio.get_running_loop()
         wall0 = loop.time()
         sim0 = self._now_us

@@ -352,8 +352,11 @@ def _validate_vehicle(v: Vehicle, p: str) -> None:
     _check(c.range_m > 0.0, f"{p}.camera.range_m", "must be positive")
     for name in ("std_xy_m", "std_z_m", "std_per_m"):
         _check(getattr(c, name) >= 0.0, f"{p}.camera.{name}", "must be >= 0")
-    _check(c.bias_frame in ("world", "body"), f"{p}.camera.bias_frame",
-           f"must be 'world' or 'body', got {c.bias_frame!r}")
+    _check(
+        c.bias_frame in ("world", "body"),
+        f"{p}.camera.bias_frame",
+        f"must be 'world' or 'body', got {c.bias_frame!r}",
+    )
     if c.reported_std_m is not None:
         _check(all(x > 0 for x in c.reported_std_m), f"{p}.camera.reported_std_m", "must be > 0")
     _check(0.0 <= c.detect_prob <= 1.0, f"{p}.camera.detect_prob", "must be in [0, 1]")

@@ -174,3 +174,23 @@ async def test_mission_ending_in_nav_land_lands_there_and_disarms(make_gcs: Any)
         assert fleet.vehicle(1).reached_log == [0, 1]
         assert not ap.armed and not ap.in_air
         assert np.allclose(fleet.truth.position_world_m(1), [12.0, 15.0, 0.0], atol=0.5)
+
+
+class _Boom(RuntimeError):
+    pass
+
+
+async def test_a_crash_in_the_physics_task_reaches_the_waiters(monkeypatch: Any) -> None:
+    fleet = SimFleet(_tiny(), speedup=float("inf"), base_port=0)
+    v = fleet.vehicle(1)
+    real_step = v.step
+
+    def step(dt_s: float, now_us: int) -> None:
+        if now_us > 1_000_000:
+            raise _Boom("simulated bug")
+        real_step(dt_s, now_us)
+
+    monkeypatch.setattr(v, "step", step)
+    with pytest.raises(_Boom):
+        async with fleet:
+            await fleet.step_until(5.0, timeout_s=10.0)
