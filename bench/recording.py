@@ -180,6 +180,35 @@ async def bench_replay(frames: list[RawFrame], tmp: Path) -> dict[str, float]:
             "mbytes": path.stat().st_size / 1e6}
 
 
+def bench_writes(tmp: Path, n: int = 2000) -> dict[str, float]:
+    """Caller-side (event loop) cost of the decoded-channel writes, in us per call."""
+    import numpy as np
+
+    from droneswarm.geo import GeoOrigin
+    from droneswarm.world import DroneEstimate, LandmarkEstimate, TargetEstimate, WorldModel
+
+    rng = np.random.default_rng(3)
+    lms = {t: LandmarkEstimate(t, rng.normal(size=3) * 50, np.eye(3) * 0.02, 20, 1,
+                               "information-sum") for t in range(12)}
+    drones = {s: DroneEstimate(s, T0_US, rng.normal(size=3), 0.3, np.eye(4), True, 80.0,
+                               "AUTO", True, True) for s in range(1, 5)}
+    tgt = {1: TargetEstimate(1, T0_US, np.zeros(3), np.ones(3), np.eye(6), 9)}
+    world = WorldModel(1, T0_US, GeoOrigin(47.4, 8.5, 500.0), lms, tgt, drones)
+    out = {}
+    with FlightRecorder(tmp / "writes.mcap", config={}) as rec:
+        for name, call in (
+            ("write_world (12 landmarks, 4 drones, 1 target)", lambda i: rec.write_world(world)),
+            ("write_pose", lambda i: rec.write_pose(1, T0_US + i, np.zeros(3), 0.1)),
+            ("write_location_fix", lambda i: rec.write_location_fix(1, T0_US + i, 47.4, 8.5,
+                                                                    500.0, np.eye(3))),
+        ):
+            t = time.perf_counter()
+            for i in range(n):
+                call(i)
+            out[name] = (time.perf_counter() - t) / n * 1e6
+    return out
+
+
 async def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ingest-seconds", type=int, default=60)
@@ -200,6 +229,9 @@ async def main() -> None:
                   f"with -> recording overhead {100 * r['overhead']:.1f}% (of which "
                   f"{100 * r['rawframe']:.1f}% is the transport building RawFrames for a tap; "
                   f"writer thread {r['writer_us']:.2f} us/frame)")
+        writes = bench_writes(tmp)
+        print("caller cost of decoded writes (JSON encoding; packing is in the writer "
+              "thread): " + ", ".join(f"{k} {v:.0f} us" for k, v in writes.items()))
         frames = synth_flight(4, a.flight_seconds)
         rep = await bench_replay(frames, tmp)
         print(f"fast replay: {rep['recorded_s']:.0f} s flight, 4 drones x "

@@ -24,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import json
+import logging
 import platform
 import threading
 import time
@@ -66,6 +67,8 @@ from droneswarm.mavlink.events import Observation
 from droneswarm.mavlink.mission_items import MissionItemInt
 from droneswarm.mavlink.raw import RawFrame, RawTap
 from droneswarm.world import WorldModel
+
+log = logging.getLogger(__name__)
 
 FLIGHT_FILE = "flight.mcap"
 _LINK, _DIR, _TIME, _DATA = (attrgetter(a) for a in ("link", "direction", "time_us", "data"))
@@ -141,6 +144,7 @@ class FlightRecorder:
         self.frames = 0  # raw frames written
         self.dropped = 0  # frames and messages lost to a write failure
         self.writer_cpu_s = 0.0  # CPU time the writer thread spent packing and writing
+        self.bad_items = 0  # queued items that could not be encoded (logged, skipped)
         self._error: BaseException | None = None
         self._max_age_s = max_chunk_age_s
         self._interval_s = drain_interval_s
@@ -261,6 +265,20 @@ class FlightRecorder:
                 if cid is None:
                     cid = self._json_channel(topic, schema)
                 self._w.add_message(cid, t_ns, data)
+            elif kind == "world":
+                _, t_us, world = item
+                try:
+                    encoded = self._encode_world(t_us, world)
+                except (ValueError, TypeError) as e:  # a bad snapshot must not stop the log
+                    self.bad_items += 1
+                    log.warning("%s: world model v%s not recorded: %s", self.path,
+                                getattr(world, "version", "?"), e)
+                    continue
+                for topic, schema, data in encoded:
+                    cid = self._json_ids.get(topic)
+                    if cid is None:
+                        cid = self._json_channel(topic, schema)
+                    self._w.add_message(cid, t_us * 1000, data)
             elif kind == "flush":
                 self._w.flush()
                 item[1].set()
@@ -352,28 +370,42 @@ class FlightRecorder:
                         observation_to_json(obs), "droneswarm.Observation")
 
     def write_world(self, world: WorldModel, time_us: int | None = None) -> None:
-        """The exact world model on /swarm/world, and landmarks / targets as SceneUpdates."""
+        """The exact world model on /swarm/world, and landmarks / targets as SceneUpdates.
+
+        The snapshot is immutable, so it is encoded in the writer thread: the caller pays
+        a deque append, not the ~1.5 ms of JSON for a dozen landmarks."""
+        self._check()
+        if not isinstance(world, WorldModel):
+            raise LogError(self.path, f"write_world needs a WorldModel, got {type(world)}")
         t = world.time_us if time_us is None else int(time_us)
-        self.write_json(TOPIC_WORLD, t, world_to_json(world), "droneswarm.WorldModel")
+        self._q.append(("world", t, world))
+
+    def _encode_world(self, t: int, world: WorldModel) -> list[tuple[str, str, bytes]]:
+        """(topic, schema, JSON bytes) of the three world channels. Writer thread."""
         lms = []
         for tag_id in sorted(world.landmarks):
             lm = world.landmarks[tag_id]
+            if not np.isfinite(lm.position_m).all():
+                continue  # nothing to draw; /swarm/world still has it
             rgba = _CONFLICT_RGBA if lm.conflict else _LANDMARK_RGBA
             label = f"tag {tag_id} σ={lm.sigma_m:.2f} m n={lm.n_accepted}"
             lms.append(fx.entity(t, WORLD_FRAME, f"tag{tag_id}",
                                  spheres=[fx.ellipsoid(lm.position_m, lm.cov_m2, rgba)],
                                  texts=[fx.text(lm.position_m, label, _TEXT_RGBA)]))
-        self.write_json(TOPIC_LANDMARKS, t, fx.scene_update(t, lms), "foxglove.SceneUpdate")
         tgs = []
         for tid in sorted(world.targets):
             tg = world.targets[tid]
+            if not np.isfinite(tg.position_m).all():
+                continue
             cov = np.asarray(tg.cov)[:3, :3]
             sigma = float(np.sqrt(max(np.trace(cov), 0.0) / 3.0))
             tgs.append(fx.entity(t, WORLD_FRAME, f"target{tid}",
                                  spheres=[fx.ellipsoid(tg.position_m, cov, _TARGET_RGBA)],
                                  texts=[fx.text(tg.position_m, f"target {tid} σ={sigma:.2f} m",
                                                 _TEXT_RGBA)]))
-        self.write_json(TOPIC_TARGETS, t, fx.scene_update(t, tgs), "foxglove.SceneUpdate")
+        return [(TOPIC_WORLD, "droneswarm.WorldModel", dumps(world_to_json(world))),
+                (TOPIC_LANDMARKS, "foxglove.SceneUpdate", dumps(fx.scene_update(t, lms))),
+                (TOPIC_TARGETS, "foxglove.SceneUpdate", dumps(fx.scene_update(t, tgs)))]
 
     def write_pose_graph(self, time_us: int, nodes_m: np.ndarray, edges: np.ndarray,
                          closures: np.ndarray | None = None) -> None:

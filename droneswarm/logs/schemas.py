@@ -18,7 +18,8 @@ Layout of a droneswarm MCAP log (format version 1):
 
 Raw channels (`mavlink-raw`): each message's data is exactly the bytes the transport
 received or sent; log_time = publish_time = the link's time in ns (time_us * 1000);
-sequence = the channel's frame counter; channel metadata `link` (the link URL) and
+sequence = the writer's running message counter (mod 2^32); channel metadata `link` (the
+link URL) and
 `direction` ("rx" / "tx"). JSON channels carry UTF-8 JSON whose floats are Python's
 shortest round-trip repr (bit-exact on reading back); non-finite floats are the strings
 "NaN", "Infinity", "-Infinity". Metadata records: `droneswarm` (format_version and

@@ -145,3 +145,24 @@ async def test_async_context_manager(tmp_path: Path) -> None:
             rec.tap(f)
     with FlightLog(tmp_path / "a.mcap") as log:
         assert log.complete and len(list(log.raw_frames())) == 10
+
+
+def test_nan_landmark_and_unencodable_world_do_not_stop_the_log(tmp_path: Path) -> None:
+    w = sample_world(1)
+    lm = w.landmarks[1]
+    nan_lm = type(lm)(1, np.array([np.nan, 0.0, 0.0]), lm.cov_m2, 1, 0, "information-sum")
+    w_nan = type(w)(2, T0_US + 1, w.origin, {**w.landmarks, 1: nan_lm}, w.targets, w.drones)
+    w_bad = type(w)(3, T0_US + 2, w.origin, notes=({1, 2},))  # type: ignore[arg-type]
+    with FlightRecorder(tmp_path / "f.mcap", config={}) as rec:
+        rec.write_world(w_nan)
+        rec.write_world(w_bad)
+        rec.write_world(sample_world(4, T0_US + 3))
+        with pytest.raises(LogError, match="needs a WorldModel"):
+            rec.write_world({"version": 1})  # type: ignore[arg-type]
+    assert rec.bad_items == 1
+    with FlightLog(tmp_path / "f.mcap") as log:
+        assert [x.version for x in log.world_models()] == [2, 4]
+        got = log.world_at(T0_US + 1)
+        scenes = [m.decoded for m in log.messages(["/swarm/landmarks"])]
+    assert got is not None and math.isnan(got.landmarks[1].position_m[0])
+    assert [e["id"] for e in scenes[0]["entities"]] == ["tag2", "tag3"]  # the NaN one skipped
