@@ -204,8 +204,10 @@ class Ledger:
                 "covs", f"must have shape (n, d, d) matching means (n, d); got means "
                 f"{vec.shape}, covs {mat.shape}, seqs ({n},)")
         d = int(vec.shape[1])
+        src_arr: np.ndarray | None = None
         if isinstance(sources, np.ndarray) and sources.dtype.kind in "iu":
-            src_list: list[Source] = sources.astype(np.int64).tolist()
+            src_arr = np.broadcast_to(sources.astype(np.int64), (n,))
+            src_list: Any = _LazyList(src_arr)
         elif isinstance(sources, int | str | np.integer):
             one = int(sources) if isinstance(sources, np.integer) else sources
             src_list = [one] * n
@@ -246,7 +248,12 @@ class Ledger:
         for e in errors:
             self._count_invalid(e)
         idx = np.flatnonzero(ok)
-        codes = self._codes([src_list[i] for i in idx.tolist()])
+        if src_arr is not None:
+            uniq, inv = np.unique(src_arr[idx], return_inverse=True)
+            table = np.array([self._code(int(u)) for u in uniq.tolist()], dtype=np.int64)
+            codes = table[inv.reshape(-1)] if idx.size else np.zeros(0, dtype=np.int64)
+        else:
+            codes = self._codes([src_list[i] for i in idx.tolist()])
         status = self._insert(d, codes, seq[idx], t_us[idx], kcodes[idx],
                               np.zeros(idx.size, dtype=bool), canon.yp[:, idx], canon.yv[:, idx])
         accepted = sum(1 for s in status if s[0] == "accepted")
@@ -787,6 +794,19 @@ class Ledger:
     def _sorted_ids(self) -> tuple[np.ndarray, np.ndarray]:
         """(ids, locations) sorted by composite id (source code, seq)."""
         return self._where.items()
+
+
+class _LazyList:
+    """Python ints from an int array, one at a time (for error messages)."""
+
+    def __init__(self, arr: np.ndarray) -> None:
+        self._arr = arr
+
+    def __len__(self) -> int:
+        return int(self._arr.shape[0])
+
+    def __getitem__(self, i: int) -> int:
+        return int(self._arr[i])
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:

@@ -14,6 +14,7 @@ from droneswarm.fusion import symops
 # Row statuses after gating.
 ACCEPTED, REJECTED, CONFLICTING, QUARANTINED, PENDING = 0, 1, 2, 3, 4
 STATUS_NAMES = ("accepted", "rejected", "conflicting", "quarantined", "pending")
+CHUNK = 16384  # rows per elementwise pass (temporaries stay in cache)
 
 
 class Store:
@@ -73,12 +74,12 @@ class Store:
 
     def derive(self) -> None:
         """Covariance and mean of the rows appended since the last call (one batch)."""
-        if self.derived < self.n:
-            sl = slice(self.derived, self.n)
+        for a in range(self.derived, self.n, CHUNK):
+            sl = slice(a, min(a + CHUNK, self.n))
             pp, _ok = symops.inv(self.yp[:, sl])
             self.pp[:, sl] = pp
             self.xv[:, sl] = symops.matvec(pp, self.yv[:, sl])
-            self.derived = self.n
+        self.derived = self.n
 
     def content(self, row: int) -> bytes:
         """The stored bits of a row, to compare two contributions with the same id."""

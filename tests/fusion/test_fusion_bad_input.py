@@ -83,3 +83,15 @@ def test_add_arrays_reports_each_bad_row() -> None:
     assert (res.accepted, res.invalid) == (1, 3)
     assert sorted((e.source, e.field) for e in res.errors) == [
         (2, "mean"), (3, "cov"), (4, "time_us")]
+
+
+def test_add_arrays_with_an_int_array_of_sources_names_the_source() -> None:
+    ledger = Ledger()
+    means = np.zeros((3, 3))
+    means[2, 1] = np.inf
+    res = ledger.add_arrays(np.array([5, 6, 7]), np.arange(3), 0, [KEY, KEY, ("tag", 9)],
+                            means, np.stack([np.eye(3)] * 3))
+    assert (res.accepted, res.invalid) == (2, 1)
+    err = res.errors[0]
+    assert (err.source, err.seq, err.key, err.field) == (7, 2, ("tag", 9), "mean")
+    assert isinstance(err.source, int) and sorted(ledger.trust()) == [5, 6, 7]
