@@ -88,9 +88,9 @@ def timing(camera: PinholeCamera, n_tags: int, frames: int) -> str:
         render_s.append(t1 - t0)
         detect_s.append(t2 - t1)
     return (
-        f"{n_tags} tag(s) at 15 m: render median {1e3 * np.median(render_s):.1f} ms, "
-        f"detect median {1e3 * np.median(detect_s):.1f} ms, "
-        f"found {found / frames:.1f} per frame"
+        f"{n_tags} tag(s) at 15 m: render median {1e3 * np.median(render_s):.1f} "
+        f"(min {1e3 * np.min(render_s):.1f}) ms, detect median {1e3 * np.median(detect_s):.1f} "
+        f"(min {1e3 * np.min(detect_s):.1f}) ms, found {found / frames:.1f} per frame"
     )
 
 
