@@ -9,7 +9,8 @@ Why mcap + JSON schemas and not foxglove-sdk: measured here (20 000 LocationFix 
 zstd, 64 KiB chunks) foxglove-sdk 0.30 took 3.9 us per message and 618 kB, mcap + JSON
 13 us (7 us of it json.dumps) and 566 kB. Decoded channels run at tens to hundreds of
 messages per second, so both cost well under 1% of a core, and the hot path, raw frames,
-is faster with our writer (0.5 us) than with the SDK's custom channel (1.4 us). JSON keeps
+costs the caller a deque append here (0.03 us; packing ~0.6 us in the writer thread)
+against 1.4 us in the caller through the SDK's custom channel. JSON keeps
 floats exact for the replay equality check, is readable by Node.js and any JSON tool
 without protobuf descriptors, needs no extra compiled dependency, and leaves chunking and
 flushing (crash safety) under our control.

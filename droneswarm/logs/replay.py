@@ -81,18 +81,18 @@ class ReplayStats:
 
 
 def _frames(source: FlightLog | Path, start_us: int | None, end_us: int | None,
-            problems: list[LogError]) -> tuple[Iterator[RawFrame], FlightLog | None]:
+            problems: list[LogError]) -> tuple[Iterator[RawFrame], FlightLog | None, bool]:
+    """(frames, the FlightLog read if any, whether this call opened it)."""
     if isinstance(source, FlightLog):
-        return source.raw_frames(start_us, end_us), None
+        return source.raw_frames(start_us, end_us), source, False
     path = Path(source)
     if path.suffix.lower() == ".tlog":
         it = read_tlog(path, problems)
         it = (f for f in it if (start_us is None or f.time_us >= start_us)
               and (end_us is None or f.time_us < end_us))
-        return it, None
+        return it, None, False
     log = FlightLog(path)
-    problems.extend(log.problems)
-    return log.raw_frames(start_us, end_us), log
+    return log.raw_frames(start_us, end_us), log, True
 
 
 async def replay_frames(
@@ -110,7 +110,8 @@ async def replay_frames(
                        f"replay rate must be > 0, got {rate}")
     stats = ReplayStats()
     source = log if isinstance(log, FlightLog) else Path(log)
-    frames, owned = await asyncio.to_thread(_frames, source, start_us, end_us, stats.problems)
+    frames, flog, owned = await asyncio.to_thread(_frames, source, start_us, end_us,
+                                                  stats.problems)
     per_link: Counter[str] = Counter()
     call: Callable[[RawFrame], object] | None = None if isinstance(feed, Mapping) else feed
     links = feed if isinstance(feed, Mapping) else {}
@@ -152,8 +153,10 @@ async def replay_frames(
                     since_yield = 0
                     await asyncio.sleep(0)
     finally:
-        if owned is not None:
-            owned.close()
+        if flog is not None:
+            stats.problems.extend(flog.problems)  # includes damage found while reading
+            if owned:
+                flog.close()
         stats.wall_s = time.perf_counter() - t0_wall
         stats.per_link = dict(per_link)
     return stats
