@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from droneswarm.mapping.config import MappingConfig
-from droneswarm.mapping.consistency import consistency_matrix, max_clique
+from droneswarm.mapping.consistency import consistency_matrix, max_clique, prefilter
 from droneswarm.mapping.geometry import inverse, project_yaw, umeyama
 
 WORLD = -1  # the node of the GPS world frame in the alignment tree
@@ -63,7 +63,9 @@ def fit_pair(c: Correspondences, config: MappingConfig, yaw_only: bool) -> PairA
         return None
     p, q = np.array(c.p_m), np.array(c.q_m)
     h, oriented = np.array(c.h), np.array(c.oriented, dtype=bool)
-    clique = max_clique(consistency_matrix(p, q, h, oriented, config))
+    keep = prefilter(p, q, h, oriented, config)
+    clique = keep[max_clique(consistency_matrix(p[keep], q[keep], h[keep], oriented[keep],
+                                                config))]
     support = len(clique)
     if support < config.min_alignment_support:
         return None

@@ -68,7 +68,7 @@ def _unpack_poses(v: np.ndarray, dim: int) -> np.ndarray:
 def _upper(c: np.ndarray) -> np.ndarray:
     n = c.shape[-1]
     iu = np.triu_indices(n)
-    return c[:, iu[0], iu[1]].reshape(len(c), -1)
+    return c[:, iu[0], iu[1]].reshape(len(c), len(iu[0]))
 
 
 def _full(u: np.ndarray, n: int) -> np.ndarray:
@@ -77,6 +77,13 @@ def _full(u: np.ndarray, n: int) -> np.ndarray:
     c[:, iu[0], iu[1]] = u
     c[:, iu[1], iu[0]] = u
     return c
+
+
+def encoded_size(s: Submap) -> int:
+    """len(encode(s)) without encoding."""
+    kf_dt, edge_dt, obs_dt = _dtypes(s.dim)
+    return (_HEADER.size + s.n_keyframes * kf_dt.itemsize + len(s.edge_kind) * edge_dt.itemsize
+            + len(s.obs_kf) * obs_dt.itemsize + 4)
 
 
 def encode(s: Submap) -> bytes:

@@ -22,41 +22,66 @@ from droneswarm.mapping.geometry import rotation_angle
 _CHUNK = 256
 
 
+def consistency_rows(rows: np.ndarray, p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray,
+                     oriented: np.ndarray, config: MappingConfig) -> np.ndarray:
+    """(len(rows), n) bool: is row i (an index into the n constraints) consistent with j."""
+    r = h[:, :3, :3]
+    t = h[:, :3, 3]
+    dp = p_m[rows, None, :] - p_m[None, :, :]  # (c, n, 3)
+    dq = q_m[rows, None, :] - q_m[None, :, :]
+    lp, lq = np.linalg.norm(dp, axis=2), np.linalg.norm(dq, axis=2)
+    sep = np.maximum(lp, lq)
+    gate = config.pcm_gate_m + config.pcm_drift_per_m * sep
+    ok = np.abs(lp - lq) < gate
+    if config.gravity_aligned:
+        ok &= np.abs(dp[..., 2] - dq[..., 2]) < gate
+    # oriented row i predicts every q_j from p_j
+    pred = np.einsum("cab,nb->cna", r[rows], p_m) + t[rows, None, :]
+    ok &= ~oriented[rows, None] | (np.linalg.norm(pred - q_m[None, :, :], axis=2) < gate)
+    # oriented column j predicts q_i from p_i
+    pred_c = np.einsum("nab,cb->cna", r, p_m[rows]) + t[None, :, :]
+    ok &= ~oriented[None, :] | (np.linalg.norm(pred_c - q_m[rows, None, :], axis=2) < gate)
+    both = oriented[rows, None] & oriented[None, :]
+    if np.any(both):
+        ang = rotation_angle(np.einsum("cba,nbd->cnad", r[rows], r))  # R_i^T R_j
+        gate_rad = config.pcm_gate_rad + config.pcm_drift_rad_per_m * sep
+        ok &= ~both | (ang < gate_rad)
+    return ok
+
+
 def consistency_matrix(p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray, oriented: np.ndarray,
                        config: MappingConfig) -> np.ndarray:
     """(n, n) bool pairwise consistency. p_m, q_m (n, 3); h (n, 4, 4); oriented (n,) bool."""
     n = len(p_m)
     adj = np.zeros((n, n), dtype=bool)
-    r = h[:, :3, :3]
-    t = h[:, :3, 3]
     for i0 in range(0, n, _CHUNK):
-        i1 = min(n, i0 + _CHUNK)
-        dp = p_m[i0:i1, None, :] - p_m[None, :, :]  # (c, n, 3)
-        dq = q_m[i0:i1, None, :] - q_m[None, :, :]
-        lp, lq = np.linalg.norm(dp, axis=2), np.linalg.norm(dq, axis=2)
-        sep = np.maximum(lp, lq)
-        gate = config.pcm_gate_m + config.pcm_drift_per_m * sep
-        ok = np.abs(lp - lq) < gate
-        if config.gravity_aligned:
-            ok &= np.abs(dp[..., 2] - dq[..., 2]) < gate
-        # oriented row i predicts every q_j from p_j
-        pred = np.einsum("cab,nb->cna", r[i0:i1], p_m) + t[i0:i1, None, :]
-        err_row = np.linalg.norm(pred - q_m[None, :, :], axis=2)
-        ok &= ~oriented[i0:i1, None] | (err_row < gate)
-        # oriented column j predicts q_i from p_i
-        pred_c = np.einsum("nab,cb->cna", r, p_m[i0:i1]) + t[None, :, :]
-        err_col = np.linalg.norm(pred_c - q_m[i0:i1, None, :], axis=2)
-        ok &= ~oriented[None, :] | (err_col < gate)
-        both = oriented[i0:i1, None] & oriented[None, :]
-        if np.any(both):
-            rel = np.einsum("cba,nbd->cnad", r[i0:i1], r)  # R_i^T R_j
-            ang = rotation_angle(rel)
-            gate_rad = config.pcm_gate_rad + config.pcm_drift_rad_per_m * sep
-            ok &= ~both | (ang < gate_rad)
-        adj[i0:i1] = ok
+        rows = np.arange(i0, min(n, i0 + _CHUNK))
+        adj[rows] = consistency_rows(rows, p_m, q_m, h, oriented, config)
     adj &= adj.T
     np.fill_diagonal(adj, True)
     return adj
+
+
+def prefilter(p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray, oriented: np.ndarray,
+              config: MappingConfig, max_n: int = 1500, n_hypotheses: int = 256) -> np.ndarray:
+    """Indices worth a full PCM when there are more than max_n constraints.
+
+    Each of n_hypotheses oriented constraints (a fixed-seed sample, so replicas agree) is a
+    hypothesis of r_from_s; the constraints consistent with any hypothesis scoring at least
+    half the best one survive. O(n_hypotheses * n) instead of O(n^2).
+    """
+    n = len(p_m)
+    if n <= max_n or not np.any(oriented):
+        return np.arange(n)
+    cand = np.flatnonzero(oriented)
+    if len(cand) > n_hypotheses:
+        cand = np.sort(np.random.default_rng(0).choice(cand, n_hypotheses, replace=False))
+    rows = np.vstack([consistency_rows(cand[i:i + 32], p_m, q_m, h, oriented, config)
+                      for i in range(0, len(cand), 32)])
+    count = rows.sum(axis=1)
+    good = count >= max(2, count.max() // 2)
+    keep = np.flatnonzero(rows[good].any(axis=0))
+    return keep
 
 
 def max_clique(adj: np.ndarray, n_seeds: int = 8) -> np.ndarray:

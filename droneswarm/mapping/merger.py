@@ -28,6 +28,7 @@ from droneswarm.mapping import factors as F
 from droneswarm.mapping.config import MappingConfig
 from droneswarm.mapping.errors import MappingError
 from droneswarm.mapping.geometry import from_gtsam, inverse, project_yaw
+from droneswarm.mapping.leave_one_out import loo_chi2
 from droneswarm.mapping.problem import Cid, FramePrior, MergeProblem, refine_local
 from droneswarm.mapping.results import ConstraintReport, MergeResult
 from droneswarm.mapping.solver import IsamSession, SolveOutcome, solve_lm
@@ -121,17 +122,28 @@ class MapMerger:
         outcome: SolveOutcome | None = None
         chi: dict[Cid, float] = {}
         rounds = 0
+        settled = False
+        banned: set[Cid] = set()  # failed the leave-one-out test: stays out
+        pruning = False  # phase 1 grows with the nominal gate, phase 2 prunes (adaptive)
         for rounds in range(1, self.config.verify_rounds + 1):  # noqa: B007
             outcome = self._solve(p, accepted, estimate, kernel, session)
             if outcome.values is None or not outcome.converged:
                 return self._failed(outcome, t0)
             estimate = outcome.values
-            new, chi = p.verify(estimate)
-            if new == accepted:
+            if self.config.leave_one_out and kernel == "none":
+                banned |= self._loo_rejects(p, accepted, estimate, session, rounds == 1)
+            new, chi = p.verify(estimate, adaptive=pruning)
+            if new - banned == accepted and not pruning and self.config.adaptive_gate:
+                pruning = True
+                p.calibrate(chi, p.initial_accepted)
+                new, chi = p.verify(estimate, adaptive=True)
+            new -= banned
+            settled = new == accepted
+            if settled:
                 break
             accepted = new
-        if kernel != "none":
-            outcome = self._solve(p, accepted, estimate, "none", None)
+        if kernel != "none" or not settled:  # the answer is the optimum of `accepted`
+            outcome = self._solve(p, accepted, estimate, "none", session)
             if outcome.values is None or not outcome.converged:
                 return self._failed(outcome, t0)
             estimate = outcome.values
@@ -150,6 +162,7 @@ class MapMerger:
     def _solve(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values | None,
                kernel: str, session: IsamSession | None) -> SolveOutcome:
         wanted = p.factors(accepted, kernel)
+        self._last_wanted = wanted
         initial = p.initial_values(accepted, estimate)
         if session is not None:
             return session.update(wanted, initial)
@@ -158,6 +171,26 @@ class MapMerger:
             graph.add(f)
         self._graph = graph
         return solve_lm(graph, initial, self.config)
+
+    def _loo_rejects(self, p: MergeProblem, accepted: set[Cid], values: gtsam.Values,
+                     session: IsamSession | None, calibrate: bool) -> set[Cid]:
+        """Accepted closures the rest of the graph does not predict (leave_one_out)."""
+        graph = session.isam.getFactorsUnsafe() if session is not None else self._graph
+        fs = {cid: f for cid, f in self._last_wanted if cid[0] == "closure"}
+        if not fs:
+            return set()
+        try:
+            loo = loo_chi2(graph, values, fs)
+        except RuntimeError:
+            return set()
+        if calibrate:
+            trusted = [loo[c] for c in fs if c in p.initial_accepted]
+            p.gate_loo = p.gate(p.dof)
+            if len(trusted) >= self.config.adaptive_gate_min and self.config.adaptive_gate:
+                p.gate_loo = min(p.gate_loo, self.config.adaptive_gate_factor
+                                 * float(np.quantile(trusted, 0.99)))
+        p.loo = loo
+        return {c for c, v in loo.items() if v > p.gate_loo}
 
     def _failed(self, outcome: SolveOutcome, t0: float) -> MergeResult:
         self._isam = None  # rebuild next time
@@ -213,11 +246,14 @@ class MapMerger:
     def _reports(self, p: MergeProblem, accepted: set[Cid],
                  chi: dict[Cid, float]) -> list[ConstraintReport]:
         out = []
-        g_pose, g_tag = p.gate(p.dof), p.gate(3)
+        g_pose, g_tag = p.gate_pose, p.gate_tag
         for cl in p.closures:
             ok = cl.cid in accepted
+            loo = p.loo.get(cl.cid, 0.0)
             reason = "" if ok else (
                 "frame not aligned" if not (p.known[cl.drone] and p.known[cl.other])
+                else f"leave-one-out chi2 {loo:.3g} > gate {p.gate_loo:.3g}"
+                if loo > p.gate_loo
                 else f"chi2 {chi.get(cl.cid, float('nan')):.3g} > gate {g_pose:.3g}")
             out.append(ConstraintReport("closure", cl.drone, cl.edge, cl.other,
                                         "accepted" if ok else "rejected", reason,

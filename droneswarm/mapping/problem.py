@@ -108,6 +108,9 @@ class MergeProblem:
         self.known: dict[int, bool] = {}
         self.tree: list[PairAlignment] = []
         self.initial_accepted: set[Cid] = set()
+        self.gate_pose, self.gate_tag = self.gate(self.dof), self.gate(3)
+        self.gate_loo = self.gate(self.dof)
+        self.loo: dict[Cid, float] = {}
 
     # -- step 2 --
     def _collect_closures(self) -> None:
@@ -165,10 +168,25 @@ class MergeProblem:
         priors = {d: p.world_from_local for d, p in self.priors.items()}
         self.frames, self.known, self.tree = spanning_frames(self.ids, fits, priors)
         accepted: set[Cid] = set()
-        for pa in self.tree:
+        tree = {(pa.r, pa.s) for pa in self.tree}
+        for pa in fits:
+            if (pa.r, pa.s) not in tree and not self._agrees_with_tree(pairs[(pa.r, pa.s)], pa):
+                continue
             for i in pa.inliers:
                 accepted.update(pairs[(pa.r, pa.s)].ids[int(i)])
         self.initial_accepted = accepted
+
+    def _agrees_with_tree(self, corr: Correspondences, pa: PairAlignment) -> bool:
+        """Does a pair's own consensus agree with the frames the tree composed for it?"""
+        if not (self.known[pa.r] and self.known[pa.s]):
+            return False
+        t = inverse(self.frames[pa.r]) @ self.frames[pa.s]
+        p = np.array(corr.p_m)[pa.inliers]
+        q = np.array(corr.q_m)[pa.inliers]
+        res = np.linalg.norm(p @ t[:3, :3].T + t[:3, 3] - q, axis=1)
+        spread = float(np.sqrt(np.mean(np.sum((p - p.mean(axis=0)) ** 2, axis=1))))
+        c = self.config
+        return bool(np.median(res) < c.pcm_gate_m + c.pcm_drift_per_m * spread)
 
     # -- step 4 --
     def anchored(self) -> list[int]:
@@ -292,11 +310,37 @@ class MergeProblem:
             out[cid] = float(np.mean(np.einsum("na,nab,nb->n", res, info, res)))
         return out
 
-    def verify(self, values: gtsam.Values) -> tuple[set[Cid], dict[Cid, float]]:
-        """The provisional constraints whose chi2 passes the gate, both ends aligned."""
+    def calibrate(self, chi: dict[Cid, float], trusted: set[Cid]) -> None:
+        """Tighten the gates to the residual scale the trusted constraints show.
+
+        Datasets often state covariances far looser than their real noise; then a random
+        constraint can pass the nominal chi2 gate. With at least `adaptive_gate_min`
+        trusted constraints of a kind, its gate becomes
+        min(nominal, adaptive_gate_factor * 0.99-quantile of their chi2).
+        """
+        c = self.config
+        self.gate_pose, self.gate_tag = self.gate(self.dof), self.gate(3)
+        if not c.adaptive_gate:
+            return
+        pose = [chi[x] for x in trusted if x[0] == "closure" and x in chi]
+        tag = [chi[x] for x in trusted if x[0] == "tag" and x in chi]
+        if len(pose) >= c.adaptive_gate_min:
+            self.gate_pose = min(self.gate_pose,
+                                 c.adaptive_gate_factor * float(np.quantile(pose, 0.99)))
+        if len(tag) >= c.adaptive_gate_min:
+            self.gate_tag = min(self.gate_tag,
+                                c.adaptive_gate_factor * float(np.quantile(tag, 0.99)))
+
+    def verify(self, values: gtsam.Values, adaptive: bool = True
+               ) -> tuple[set[Cid], dict[Cid, float]]:
+        """The provisional constraints whose chi2 passes the gate, both ends aligned.
+
+        adaptive=False uses the nominal chi2 gates (the growing phase).
+        """
         chi = self.chi2(values)
         ok: set[Cid] = set()
-        g_pose, g_tag = self.gate(self.dof), self.gate(3)
+        g_pose, g_tag = ((self.gate_pose, self.gate_tag) if adaptive
+                         else (self.gate(self.dof), self.gate(3)))
         for cl in self.closures:
             if self.known[cl.drone] and self.known[cl.other] and chi[cl.cid] < g_pose:
                 ok.add(cl.cid)

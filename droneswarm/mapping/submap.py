@@ -222,9 +222,7 @@ class Submap:
 
     @property
     def nbytes(self) -> int:
-        """Size of the binary form in bytes."""
-        cached = self.__dict__.get("_nbytes")
-        if cached is None:
-            cached = len(self.to_bytes())
-            object.__setattr__(self, "_nbytes", cached)
-        return int(cached)
+        """Size of the binary form in bytes (== len(self.to_bytes()))."""
+        from droneswarm.mapping.codec import encoded_size
+
+        return encoded_size(self)

@@ -1,0 +1,313 @@
+"""Multi-robot pose-graph benchmark: split public g2o graphs among K robots, add outliers.
+
+Protocol (issue 6, as in the multi-robot SLAM literature):
+1. read the dataset (M3500, intel: 2D; sphere2500, parking-garage: 3D) from
+   ../shared/data/posegraph (or $DRONESWARM_SHARED_DATA/posegraph), in place;
+2. reference = the outlier-free centralized optimum (LM over every edge of the file);
+3. split the vertices into K consecutive trajectories, one per robot; each robot's part
+   lives in its own frame (a random rigid transform per robot) and starts from its own
+   odometry; edges inside a robot are odometry / intra-robot closures (known inliers),
+   edges between robots are the inter-robot closures;
+4. add outliers: random closures between random pose pairs of different robots with random
+   relative poses (translation uniform in +-10 m per axis, rotation uniform), a fraction p
+   of all inter-robot closures, fixed seeds;
+5. every method starts from the same robust frame alignment (droneswarm.mapping's PCM
+   consensus + Umeyama) and is scored by ATE RMSE against the reference (after a rigid
+   alignment), precision / recall of outlier rejection (outlier = positive class) and
+   wall time (alignment included).
+Methods: ours (droneswarm.mapping.MapMerger, batch), lm (plain LM, no robustness),
+gnc (GTSAM GncLMOptimizer with TLS, odometry + intra closures as known inliers),
+dcs (DCS kernel on inter-robot closures).
+
+    python bench/posegraph.py --datasets intel --K 3 --p 0.5 --seeds 2   # about a minute
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import gtsam
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from droneswarm.mapping import MapMerger, MappingConfig, Submap, read_g2o  # noqa: E402
+from droneswarm.mapping import factors as F  # noqa: E402
+from droneswarm.mapping.g2o import PoseGraphData  # noqa: E402
+from droneswarm.mapping.geometry import from_gtsam, to_gtsam, umeyama, yaw_pose  # noqa: E402
+from droneswarm.mapping.problem import MergeProblem  # noqa: E402
+from droneswarm.mapping.solver import solve_lm  # noqa: E402
+from droneswarm.mapping.submap import EdgeKind  # noqa: E402
+
+DATASETS = ("M3500", "intel", "sphere2500", "parking-garage")
+METHODS = ("ours", "lm", "gnc", "dcs")
+
+
+def data_dir() -> Path:
+    env = os.environ.get("DRONESWARM_SHARED_DATA")
+    base = Path(env) if env else ROOT.parent / "shared" / "data"
+    return base / "posegraph"
+
+
+VARIANTS = {  # verification policies compared by --variant (see the README)
+    "nominal": {"adaptive_gate": False, "leave_one_out": False},
+    "nominal+loo": {"adaptive_gate": False, "leave_one_out": True},
+    "adaptive": {"adaptive_gate": True, "leave_one_out": False},
+    "adaptive+loo": {"adaptive_gate": True, "leave_one_out": True},
+}
+VARIANT = "default"
+
+
+def bench_config(dim: int) -> MappingConfig:
+    """The merge configuration the benchmark uses (datasets are not gravity-aligned)."""
+    extra = VARIANTS.get(VARIANT, {})
+    return MappingConfig(gravity_aligned=False, compute_marginals=False, **extra)
+
+
+# -- reference and split --
+def reference(data: PoseGraphData) -> np.ndarray:
+    """(N, 4, 4) outlier-free centralized LM optimum, anchored at pose 0."""
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    graph.add(F.prior(0, data.poses[0], 1e-6, 1e-6, data.dim))
+    for i, j, rel, cov in data.edges:
+        graph.add(F.between(i, j, rel, F.gaussian(cov), data.dim))
+    for i, t in data.poses.items():
+        values.insert(i, to_gtsam(t, data.dim))
+    cfg = MappingConfig(lm_max_iterations=200)
+    out = solve_lm(graph, values, cfg)
+    if out.values is None:
+        raise RuntimeError(f"reference solve failed: {out.message}")
+    get = out.values.atPose2 if data.dim == 2 else out.values.atPose3
+    return np.array([from_gtsam(get(i)) for i in range(len(data.poses))])
+
+
+def random_transform(rng: np.random.Generator, dim: int, shift_m: float) -> np.ndarray:
+    if dim == 2:
+        return yaw_pose(np.r_[rng.uniform(-shift_m, shift_m, 2), 0.0], rng.uniform(-np.pi, np.pi))
+    q = rng.normal(size=4)
+    t = np.eye(4)
+    t[:3, :3] = gtsam.Rot3.Quaternion(*(q / np.linalg.norm(q))).matrix()
+    t[:3, 3] = rng.uniform(-shift_m, shift_m, 3)
+    return t
+
+
+def random_rel(rng: np.random.Generator, dim: int) -> np.ndarray:
+    t = random_transform(rng, dim, 10.0)
+    return t
+
+
+@dataclass
+class Split:
+    submaps: list[Submap]
+    bounds: list[int]  # robot r owns vertices bounds[r] .. bounds[r+1]-1
+    outliers: set[tuple[str, int, int]]  # constraint ids of the injected closures
+    n_inter: int
+
+
+def split(data: PoseGraphData, k: int, p: float, seed: int) -> Split:
+    rng = np.random.default_rng([seed, k, int(round(p * 100))])
+    n = len(data.poses)
+    bounds = [round(i * n / k) for i in range(k + 1)]
+    robot = np.searchsorted(bounds, np.arange(n), side="right") - 1
+    odom = {(i, j): (rel, cov) for i, j, rel, cov in data.edges if j == i + 1}
+    extent = float(np.ptp(np.array([t[:3, 3] for t in data.poses.values()]), axis=0).max())
+    per: dict[int, dict[str, list]] = {r: {k_: [] for k_ in ("kind", "frm", "td", "to", "rel",
+                                                              "cov")} for r in range(k)}
+    n_inter = 0
+    inter_covs = []
+
+    def add(r: int, kind: int, a: int, td: int, b: int, rel: np.ndarray,
+            cov: np.ndarray) -> int:
+        e = per[r]
+        e["kind"].append(kind)
+        e["frm"].append(a)
+        e["td"].append(td)
+        e["to"].append(b)
+        e["rel"].append(rel)
+        e["cov"].append(cov)
+        return len(e["kind"]) - 1
+
+    for i, j, rel, cov in data.edges:
+        ri, rj = int(robot[i]), int(robot[j])
+        kind = EdgeKind.ODOMETRY if (j == i + 1 and ri == rj) else EdgeKind.CLOSURE
+        add(ri, kind, i - bounds[ri], rj, j - bounds[rj], rel, cov)
+        if ri != rj:
+            n_inter += 1
+            inter_covs.append(cov)
+    outliers = set()
+    n_out = int(round(p / (1.0 - p) * n_inter)) if p < 1 else 0
+    cov_out = np.median(np.array(inter_covs), axis=0) if inter_covs else np.eye(
+        3 if data.dim == 2 else 6)
+    for _ in range(n_out):
+        ri, rj = rng.choice(k, size=2, replace=False)
+        a = int(rng.integers(bounds[ri], bounds[ri + 1]))
+        b = int(rng.integers(bounds[rj], bounds[rj + 1]))
+        e = add(int(ri), EdgeKind.CLOSURE, a - bounds[ri], int(rj), b - bounds[rj],
+                random_rel(rng, data.dim), cov_out)
+        outliers.add(("closure", int(ri), e))
+    submaps = []
+    for r in range(k):
+        frame = random_transform(rng, data.dim, extent)
+        poses = [frame @ data.poses[bounds[r]]]
+        for i in range(bounds[r], bounds[r + 1] - 1):
+            poses.append(poses[-1] @ odom[(i, i + 1)][0])
+        e = per[r]
+        submaps.append(Submap(
+            drone_id=r, version=1, dim=data.dim,
+            kf_times_us=np.arange(len(poses), dtype=np.int64),
+            kf_poses=np.array(poses), edge_kind=np.array(e["kind"]),
+            edge_from=np.array(e["frm"]), edge_to_drone=np.array(e["td"]),
+            edge_to=np.array(e["to"]), edge_rel=np.array(e["rel"]),
+            edge_cov=np.array(e["cov"])))
+    return Split(submaps, bounds, outliers, n_inter)
+
+
+# -- scoring --
+def ate_m(est: np.ndarray, ref: np.ndarray, dim: int) -> float:
+    """RMSE of positions after the best rigid alignment of est (N, 4, 4) onto ref."""
+    t = umeyama(est[:, :3, 3], ref[:, :3, 3], yaw_only=dim == 2)
+    moved = est[:, :3, 3] @ t[:3, :3].T + t[:3, 3]
+    return float(np.sqrt(np.mean(np.sum((moved - ref[:, :3, 3]) ** 2, axis=1))))
+
+
+def pr(rejected: set, outliers: set) -> tuple[float, float]:
+    tp = len(rejected & outliers)
+    precision = tp / len(rejected) if rejected else 1.0
+    recall = tp / len(outliers) if outliers else 1.0
+    return precision, recall
+
+
+@dataclass
+class Run:
+    ate_m: float
+    precision: float
+    recall: float
+    time_s: float
+    ok: bool
+
+
+def _stack(values: gtsam.Values, sp: Split, dim: int) -> np.ndarray:
+    get = values.atPose2 if dim == 2 else values.atPose3
+    return np.array([from_gtsam(get(F.pose_key(r, i - sp.bounds[r])))
+                     for r in range(len(sp.bounds) - 1)
+                     for i in range(sp.bounds[r], sp.bounds[r + 1])])
+
+
+def run_ours(sp: Split, dim: int) -> tuple[np.ndarray, set, bool]:
+    m = MapMerger(bench_config(dim))
+    for s in sp.submaps:
+        m.add_submap(s)
+    res = m.optimize(incremental=False)
+    est = np.concatenate([res.keyframe_poses_world[r] for r in range(len(sp.submaps))])
+    rejected = {("closure", c.drone_id, c.item) for c in res.constraints
+                if c.kind == "closure" and c.status == "rejected"}
+    return est, rejected, res.converged
+
+
+def run_baseline(method: str, sp: Split, dim: int) -> tuple[np.ndarray, set, bool]:
+    cfg = bench_config(dim)
+    m = MapMerger(cfg)
+    for s in sp.submaps:
+        m.add_submap(s)
+    prob: MergeProblem = m.problem()
+    everything = set(prob.provisional)
+    kernel = "dcs" if method == "dcs" else "none"
+    wanted = prob.factors(everything, kernel)
+    graph = gtsam.NonlinearFactorGraph()
+    known = []
+    for idx, (fid, f) in enumerate(wanted):
+        graph.add(f)
+        if fid[0] != "closure":
+            known.append(idx)
+    initial = prob.initial_values(everything)
+    ok = True
+    if method == "gnc":
+        params = gtsam.GncLMParams()
+        params.setLossType(gtsam.GncLossType.TLS)
+        params.setKnownInliers(known)
+        opt = gtsam.GncLMOptimizer(graph, initial, params)
+        values = opt.optimize()
+        weights = np.asarray(opt.getWeights())
+        rejected = {wanted[i][0] for i in range(len(wanted)) if weights[i] < 0.5}
+    else:
+        out = solve_lm(graph, initial, cfg)
+        ok = out.converged
+        values = out.values if out.values is not None else initial
+        chi = prob.chi2(values)
+        gate = prob.gate(prob.dof)
+        rejected = {c for c in everything if chi[c] > gate} if method == "dcs" else set()
+    return _stack(values, sp, dim), rejected, ok
+
+
+def run(method: str, sp: Split, ref: np.ndarray, dim: int) -> Run:
+    t0 = time.perf_counter()
+    if method == "ours":
+        est, rejected, ok = run_ours(sp, dim)
+    else:
+        est, rejected, ok = run_baseline(method, sp, dim)
+    dt = time.perf_counter() - t0
+    prec, rec = pr(rejected, sp.outliers)
+    return Run(ate_m(est, ref, dim), prec, rec, dt, ok)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--datasets", nargs="+", default=list(DATASETS), choices=DATASETS)
+    ap.add_argument("--K", nargs="+", type=int, default=[3, 5])
+    ap.add_argument("--p", nargs="+", type=float, default=[0.0, 0.3, 0.5, 0.7, 0.9])
+    ap.add_argument("--seeds", type=int, default=10, help="seeds 0 .. N-1 per cell")
+    ap.add_argument("--seed-list", nargs="+", type=int, default=None)
+    ap.add_argument("--methods", nargs="+", default=["ours", "lm", "dcs"], choices=METHODS)
+    ap.add_argument("--gnc-max-seeds", type=int, default=None,
+                    help="run gnc on only the first N seeds of each cell (it is slow)")
+    ap.add_argument("--verbose", action="store_true", help="one line per run")
+    ap.add_argument("--variant", default="default", choices=["default", *VARIANTS],
+                    help="verification policy of 'ours' (default: MappingConfig's)")
+    args = ap.parse_args(argv)
+    global VARIANT
+    VARIANT = args.variant
+    seeds = args.seed_list if args.seed_list is not None else list(range(args.seeds))
+    print(f"# {' '.join(sys.argv)}")
+    print(f"{'dataset':15s} {'K':>2s} {'p':>4s} {'method':6s} {'n':>3s} "
+          f"{'ATE med':>8s} {'ATE max':>8s} {'<=.05':>6s} {'prec med':>8s} {'prec min':>8s} "
+          f"{'rec med':>7s} {'rec min':>7s} {'t med s':>7s} {'t max s':>7s}")
+    for name in args.datasets:
+        data = read_g2o(data_dir() / f"{name}.g2o")
+        ref = reference(data)
+        for k in args.K:
+            for p in args.p:
+                splits = {s: split(data, k, p, s) for s in seeds}
+                for method in args.methods:
+                    use = seeds
+                    if method == "gnc" and args.gnc_max_seeds is not None:
+                        use = seeds[: args.gnc_max_seeds]
+                    runs = []
+                    for s in use:
+                        r = run(method, splits[s], ref, data.dim)
+                        runs.append(r)
+                        if args.verbose:
+                            print(f"  {name} K={k} p={p} {method} seed={s}: ATE {r.ate_m:.4f} "
+                                  f"P {r.precision:.4f} R {r.recall:.4f} {r.time_s:.2f}s"
+                                  f"{'' if r.ok else ' (not converged)'}", flush=True)
+                    if not runs:
+                        continue
+                    a = np.array([r.ate_m for r in runs])
+                    pc = np.array([r.precision for r in runs])
+                    rc = np.array([r.recall for r in runs])
+                    ts = np.array([r.time_s for r in runs])
+                    print(f"{name:15s} {k:2d} {p:4.1f} {method:6s} {len(runs):3d} "
+                          f"{np.median(a):8.4f} {a.max():8.4f} {np.mean(a <= 0.05):6.2f} "
+                          f"{np.median(pc):8.4f} {pc.min():8.4f} {np.median(rc):7.4f} "
+                          f"{rc.min():7.4f} {np.median(ts):7.2f} {ts.max():7.2f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,34 @@
+"""Leave-one-out (deleted-residual) chi2 of accepted factors, from one factorization.
+
+A constraint that is included can bend the estimate towards itself until its own residual
+looks small: a wrong closure at a weakly held place passes any test at the optimum it
+helped to make. The deleted residual asks instead how well the *other* factors predict
+it. For a whitened linearised factor (A, b) with joint marginal covariance S of its keys at
+the full solution, the leave-one-out chi2 is b^T (I - A S A^T)^-1 b (the standardized
+deleted residual of linear least squares), exact at the linearisation point.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+
+def loo_chi2(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+             factors: dict[tuple, gtsam.NonlinearFactor]) -> dict[tuple, float]:
+    """Deleted-residual chi2 of each factor (already in graph) at values; inf if singular."""
+    marginals = gtsam.Marginals(graph, values)
+    out: dict[tuple, float] = {}
+    for cid, f in factors.items():
+        lin = f.linearize(values)
+        a, b = lin.jacobian()
+        keys = list(f.keys())
+        s = marginals.jointMarginalCovariance(keys).fullMatrix()
+        m = np.eye(len(b)) - a @ s @ a.T
+        try:
+            out[cid] = float(b @ np.linalg.solve(m, b))
+        except np.linalg.LinAlgError:
+            out[cid] = float("inf")
+        if not out[cid] >= 0:
+            out[cid] = float("inf")
+    return out
