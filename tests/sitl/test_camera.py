@@ -49,10 +49,27 @@ def test_lying_camera_is_biased_and_overconfident() -> None:
     cam = DownwardCamera(liar, World(s), s.tag_size_m, np.random.default_rng(12))
     z, raw = _normalized_errors(cam, 300)
     r = euler_to_matrix(0.05, -0.03, 0.7)
-    expected_bias_body = r.T @ np.array(liar.bias_m)
-    assert np.linalg.norm(raw.mean(axis=0) - expected_bias_body) < 0.1
+    bias = np.array(liar.bias_m)
+    expected_body = bias if liar.bias_frame == "body" else r.T @ bias
+    assert np.linalg.norm(raw.mean(axis=0) - expected_body) < 0.1
     assert np.linalg.norm(raw.mean(axis=0)) > 2.5
     assert np.linalg.norm(z.mean(axis=0)) > 20  # tens of reported sigmas off
+
+
+def test_bias_frames_world_and_body() -> None:
+    s = load_scenario(default_scenario_path())
+    world = World(s)
+    pos = np.array([16.0, 11.0, -18.0])
+    bias = (2.0, 0.0, 0.0)
+    for frame in ("world", "body"):
+        spec = Camera(bias_m=bias, bias_frame=frame, std_xy_m=0, std_z_m=0, std_per_m=0)
+        cam = DownwardCamera(spec, world, s.tag_size_m, np.random.default_rng(0))
+        for yaw in (0.0, math.pi / 2):
+            r = euler_to_matrix(0.0, 0.0, yaw)
+            (d,) = [d for d in cam.observe(pos, r, 0) if d.object_id == 0]
+            err_world = r @ (d.position_body_m - d.truth_body_m)
+            expected = np.array(bias) if frame == "world" else r @ np.array(bias)
+            assert np.allclose(err_world, expected, atol=1e-9), (frame, yaw)
 
 
 def test_camera_sees_only_its_footprint() -> None:
