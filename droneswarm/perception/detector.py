@@ -59,6 +59,12 @@ class TagDetection:
     rotation_cam_from_tag: np.ndarray
     reprojection_error_px: float
 
+    def __post_init__(self) -> None:
+        for name in ("corners_px", "position_cam_m", "rotation_cam_from_tag"):
+            value = np.array(getattr(self, name), dtype=np.float64)
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
     @property
     def range_m(self) -> float:
         """Distance from the lens to the tag centre."""
