@@ -124,3 +124,14 @@ def test_truncation_anywhere_reads_a_prefix(tmp_path: Path) -> None:
         with FlightLog(rep.out) as rlog:
             assert rlog.complete and rlog.problems == []
     assert T0_US > 0
+
+
+def test_recover_a_complete_log_writes_nothing_and_never_overwrites(full_log: Path) -> None:
+    rep = recover(full_log)
+    assert rep.was_complete and rep.out is None and rep.bytes_lost == 0
+    assert "nothing written" in str(rep) and rep.per_topic["/swarm/world"] == 3
+    out = full_log.with_name("copy.mcap")
+    rep2 = recover(full_log, out)
+    assert rep2.out == out and _raw_count(out) == _raw_count(full_log)
+    with pytest.raises(LogError, match="overwrite"):
+        recover(full_log, out)
