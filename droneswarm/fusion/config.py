@@ -17,10 +17,10 @@ class FusionConfig:
 
     # Chi-squared gate: probability mass inside the bound for the state's dimension.
     gate_confidence: float = 0.997
-    # In a landmark with at least gate_batch_min_count contributions, one gating step
-    # also drops every contribution whose distance is >= this fraction of the worst one.
-    gate_batch_fraction: float = 0.5
+    # A key with at least gate_batch_min_count survivors drops all failing contributions
+    # in one step when they are at most half of them; otherwise only the worst goes.
     gate_batch_min_count: int = 8
+    # How many times one contribution may be re-admitted after a rejection (stops cycles).
     gate_max_rounds: int = 4
     # A source is quarantined once, on some prefix of its seqs (after the last clearance),
     # at least quarantine_min_count contributions were rejected and the rejected share
@@ -45,7 +45,6 @@ class FusionConfig:
     def __post_init__(self) -> None:
         checks: list[tuple[str, bool]] = [
             ("gate_confidence", 0.0 < self.gate_confidence < 1.0),
-            ("gate_batch_fraction", 0.0 < self.gate_batch_fraction <= 1.0),
             ("gate_batch_min_count", self.gate_batch_min_count >= 2),
             ("gate_max_rounds", self.gate_max_rounds >= 1),
             ("quarantine_rejection_rate", 0.0 < self.quarantine_rejection_rate <= 1.0),

@@ -4,12 +4,13 @@ Rows are contributions in canonical order (key, source, seq); `seg` says which k
 belongs to. Every contribution is tested against the fusion of the *others* in its key
 (leave-one-out), d2 = (x_i - x_o)^T (P_i + P_o)^-1 (x_i - x_o), computed through the
 identity d2 = (x_i - x_T)^T (P_i - P_T)^-1 (x_i - x_T) with the fusion T of the whole
-active set (no per-row inverse of the others' information). Per key: when at most half
-of the survivors fail, all failures go at once (large keys only); otherwise only the
-worst (ties: the larger id). Repeat until every survivor passes, re-admit rejected rows
-that pass against the survivors' fusion, repeat. Sums are sequential in canonical order
-over masked rows (adding 0.0 is exact), so the accepted subset and the fused bits are a
-function of the set, not of the arrival order.
+active set (no per-row inverse of the others' information). Each step, per key: when at
+most half of the survivors fail (and the key is large), all failures go at once and
+rejected rows that pass against the survivors' fusion come back; otherwise only the
+worst goes (ties: the larger id). Steps repeat until nothing changes. Sums are
+sequential in canonical order over masked rows (adding 0.0 is exact) and every other
+operation is elementwise per row or per key, so the accepted subset and the fused bits
+are a function of the set: not of arrival order, nor of which keys are evaluated together.
 """
 
 from __future__ import annotations

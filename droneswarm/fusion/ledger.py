@@ -468,6 +468,7 @@ class Ledger:
                 continue
             ks.make = _BeliefMaker(ks.key, means, covs, y_mats, y_vecs, s, conflicts.get(s), q,
                                    t_max_l[s], counts, store, idx, status, a, b, names)
+            ks.make.evidence = self._trust_evidence
 
     def _conflicts(self, rows: Rows, rest: np.ndarray, active: np.ndarray, sums: Sums, d: int,
                    idx: np.ndarray, src: np.ndarray, status: np.ndarray, starts: np.ndarray,
@@ -575,8 +576,10 @@ class Ledger:
         counts = np.bincount(status, minlength=5)[None, :]
         one = (_readonly(mean[None]), _readonly(cov[None]), _readonly(y_mat[None]),
                _readonly(y_vec[None]))
-        return _BeliefMaker(ks.key, *one, 0, conflict, q, t_max, counts, store, rows, status,
-                            0, len(rows), self._src_names, rule)()
+        maker = _BeliefMaker(ks.key, *one, 0, conflict, q, t_max, counts, store, rows, status,
+                             0, len(rows), self._src_names, rule)
+        maker.evidence = self._trust_evidence
+        return maker()
 
     def _refresh(self) -> None:
         if not self._any_dirty and not self._clearance_changed:
@@ -819,7 +822,7 @@ class _BeliefMaker:
     """Everything a Belief needs (views into one evaluation's arrays), kept until asked."""
 
     __slots__ = ("key", "means", "covs", "y_mats", "y_vecs", "s", "conflict", "q", "t_max",
-                 "counts", "store", "rows", "status", "a", "b", "names", "rule")
+                 "counts", "store", "rows", "status", "a", "b", "names", "rule", "evidence")
 
     def __init__(self, key: Hashable, means: np.ndarray, covs: np.ndarray,
                  y_mats: np.ndarray, y_vecs: np.ndarray, s: int,
@@ -830,16 +833,18 @@ class _BeliefMaker:
         self.s, self.conflict, self.q, self.t_max, self.counts = s, conflict, q, t_max, counts
         self.store, self.rows, self.status, self.a, self.b = store, rows, status, a, b
         self.names, self.rule = names, rule
+        self.evidence: dict[int, str] = {}
 
     def __call__(self) -> Belief:
         store, rows = self.store, self.rows[self.a: self.b]
         ids = IdSource(lambda: store.src[rows], lambda: store.seq[rows],
                        self.status[self.a: self.b], self.names)
-        q_names = tuple(sorted((self.names[c] for c in self.q), key=_source_sort_key))
+        q = sorted(self.q, key=lambda c: _source_sort_key(self.names[c]))
         s = self.s
         return Belief(self.key, self.means[s], self.covs[s], self.y_mats[s], self.y_vecs[s],
-                      self.rule, self.conflict, q_names, self.t_max,
-                      [int(c) for c in self.counts[s, :4]], ids)
+                      self.rule, self.conflict, tuple(self.names[c] for c in q), self.t_max,
+                      [int(c) for c in self.counts[s, :4]], ids,
+                      tuple(self.evidence.get(c, "") for c in q))
 
 
 def _first_row(seg: np.ndarray, mask: np.ndarray, nseg: int) -> np.ndarray:

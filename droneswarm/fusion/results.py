@@ -117,18 +117,20 @@ class Belief:
 
     mean (d,), cov (d, d), Y (d, d), y (d,): read-only arrays. `rule` names the fusion
     rule; `conflict` is set when two consistent clusters disagree; `quarantined_sources`
-    lists sources whose contributions were excluded. Ids are tuples (source, seq), built
-    on first access. `==` compares the bits of every number and every id.
+    lists sources whose contributions were excluded, `quarantine_evidence` says why. Ids
+    are tuples (source, seq), built on first access. `==` compares the bits of every
+    number and every id.
     """
 
     __slots__ = ("key", "dim", "mean", "cov", "Y", "y", "rule", "conflict",
                  "quarantined_sources", "time_us", "n_accepted", "n_rejected",
-                 "n_conflicting", "n_quarantined", "_ids")
+                 "n_conflicting", "n_quarantined", "_ids", "quarantine_evidence")
 
     def __init__(self, key: Hashable, mean: np.ndarray, cov: np.ndarray, Y: np.ndarray,  # noqa: N803
                  y: np.ndarray, rule: Rule, conflict: ConflictReport | None,
                  quarantined_sources: tuple[Source, ...], time_us: int,
-                 counts: Sequence[int], ids: IdSource) -> None:
+                 counts: Sequence[int], ids: IdSource,
+                 quarantine_evidence: tuple[str, ...] = ()) -> None:
         self.key = key
         self.dim = int(mean.shape[0])
         self.mean, self.cov, self.Y, self.y = _frozen(mean), _frozen(cov), _frozen(Y), _frozen(y)
@@ -139,6 +141,7 @@ class Belief:
         self.n_accepted, self.n_rejected, self.n_conflicting, self.n_quarantined = (
             int(c) for c in counts)
         self._ids = ids
+        self.quarantine_evidence = quarantine_evidence  # one line per quarantined source
 
     @property
     def accepted_ids(self) -> tuple[ContributionId, ...]:

@@ -75,6 +75,7 @@ class TargetTracker:
     def __init__(self, config: FusionConfig | None = None) -> None:
         self.config = config if config is not None else FusionConfig()
         self._obs: list[_Obs] = []
+        self._orders: list[tuple[int, tuple[int, int, str], int]] = []  # _obs[i].order
         self._by_id: dict[ContributionId, _Obs] = {}
         self._states: list[_State] = []  # filtered state after each of _obs[: len]
         self.duplicates = 0
@@ -103,8 +104,9 @@ class TargetTracker:
             if content >= old.content:
                 return AddResult("duplicate", c.id)
             self._remove(old)  # keep the canonical (smallest) content: order-free
-        pos = bisect.bisect_left([o.order for o in self._obs], obs.order)
+        pos = bisect.bisect_left(self._orders, obs.order)
         self._obs.insert(pos, obs)
+        self._orders.insert(pos, obs.order)
         self._by_id[c.id] = obs
         del self._states[pos:]
         return AddResult("accepted", c.id, replaced=old is not None)
@@ -112,6 +114,7 @@ class TargetTracker:
     def _remove(self, obs: _Obs) -> None:
         pos = self._obs.index(obs)
         del self._obs[pos]
+        del self._orders[pos]
         del self._states[pos:]
         del self._by_id[obs.id]
 
@@ -169,7 +172,7 @@ class TargetTracker:
     def estimate(self, time_us: int) -> TrackEstimate:
         """The track at time_us from every observation up to time_us, predicted forward."""
         self._run()
-        pos = bisect.bisect_right([o.time_us for o in self._obs], time_us)
+        pos = bisect.bisect_right(self._orders, (time_us, (2, 0, ""), 0))
         if pos == 0:
             raise FusionError(f"no observation at or before time_us={time_us}")
         st = self._states[pos - 1]

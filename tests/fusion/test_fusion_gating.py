@@ -56,6 +56,7 @@ def test_persistent_liar_is_quarantined_and_reported_until_cleared() -> None:
     assert not any(t.faulty for s, t in trust.items() if s != "liar")
     for b in ledger.beliefs().values():
         assert b.quarantined_sources == ("liar",)
+        assert "rejected by the chi-squared gate" in b.quarantine_evidence[0]
         assert b.n_quarantined == 5 and b.n_accepted == 20
         assert all(s != "liar" for s, _ in b.accepted_ids)
     ledger.clear_quarantine("liar")
