@@ -8,6 +8,10 @@ is sent again, up to `retries` times per step, so the protocol survives packet l
 either direction. A MISSION_ACK with an error, or a step that never gets an answer,
 raises MissionProtocolError(result, reason) with the MAV_MISSION_RESULT (or TIMEOUT).
 
+A MISSION_ACK of INVALID_SEQUENCE during an upload (a resent item that arrived after the
+vehicle had moved on) is not fatal: the upload goes on with the vehicle's next request,
+and starts over with MISSION_COUNT if none comes.
+
 ArduPilot keeps home in mission seq 0. The caller's list never contains it: for an
 ArduPilot vehicle, upload sends a home item first (the vehicle's HOME_POSITION if known,
 else zeros; ArduPilot overwrites it with its own home) and shifts the caller's items by
@@ -121,9 +125,10 @@ class MissionClient:
         resends = 0
         ids = (MSG_MISSION_REQUEST_INT, MSG_MISSION_REQUEST, MSG_MISSION_ACK)
         async with self._lock, ep.expect(*ids) as inbox:
-            last = d.MAVLink_mission_count_message(
+            count_msg = d.MAVLink_mission_count_message(
                 ep.sysid, ep.target_component, count, mission_type
             )
+            last = count_msg
             await ep.send(last)
             requested: set[int] = set()
             tries = 0
@@ -145,6 +150,13 @@ class MissionClient:
                 if not self._for_us(msg, mission_type):
                     continue
                 if msg.get_msgId() == MSG_MISSION_ACK:
+                    if msg.type == MissionResult.INVALID_SEQUENCE:
+                        # a resent item arrived after the vehicle moved on; some autopilots
+                        # then go on, others drop the transfer: if nothing follows, the next
+                        # timeout starts over with MISSION_COUNT
+                        log.info("sysid %d: MISSION_ACK INVALID_SEQUENCE (%s)", ep.sysid, step)
+                        last = count_msg
+                        continue
                     if msg.type != MissionResult.ACCEPTED:
                         raise MissionProtocolError(
                             msg.type, f"vehicle rejected the upload ({step})"

@@ -38,6 +38,8 @@ class VehicleSim:
     commands_seen: list[Any] = field(default_factory=list)
     use_legacy_request: bool = False
     mission_reject: int | None = None  # MAV_MISSION_RESULT to answer MISSION_COUNT with
+    strict_sequence: bool = False  # an item out of sequence: NACK INVALID_SEQUENCE, go idle
+    sequence_nacks: int = 0
     heartbeats: bool = True
     dead: bool = False
     x_m: float = 0.0
@@ -226,6 +228,12 @@ class FakeVehicle(asyncio.DatagramProtocol):
             if up is None:
                 if v.mission and m.seq == len(v.mission) - 1:  # repeated last item: re-ack
                     self.send(v.sysid, D.MAVLink_mission_ack_message(255, 190, 0, 0))
+                return
+            nxt_expected = next((i for i in range(up["count"]) if i not in up["items"]), None)
+            if v.strict_sequence and m.seq != nxt_expected:
+                del self._upload[v.sysid]
+                v.sequence_nacks += 1
+                self.send(v.sysid, D.MAVLink_mission_ack_message(255, 190, 13, 0))
                 return
             up["items"][m.seq] = MissionItemInt(
                 m.seq, m.frame, m.command, m.current, m.autocontinue, m.param1, m.param2,

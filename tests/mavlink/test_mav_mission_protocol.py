@@ -122,3 +122,14 @@ async def test_bad_items_are_named() -> None:
                 await drone.upload_mission(items)
             with pytest.raises(MissionProtocolError, match="not MissionItemInt"):
                 await drone.upload_mission([{"seq": 0}])  # type: ignore[list-item]
+
+
+async def test_strict_vehicle_nacking_a_resent_item_still_gets_the_mission() -> None:
+    async with FakeVehicle([1], loss=0.15, seed=11) as fv:
+        fv.vehicles[1].strict_sequence = True
+        async with open_link(fv.url, gcs_heartbeat_hz=20) as link:
+            async with DroneAdapter(link, 1, config=CFG) as drone:
+                items = mission(10)
+                res = await drone.upload_and_verify(items)
+                assert res.verified and fv.vehicles[1].mission == items
+        assert fv.vehicles[1].sequence_nacks >= 1  # the case this test is about happened
