@@ -1,1 +1,19 @@
-"""MAVLink side of droneswarm: transport, per-drone adapters, commands, missions, signing."""
+"""MAVLink side of droneswarm: transport, per-drone adapters, commands, missions, signing.
+
+Modules, lowest first (nothing is imported here, so `import droneswarm.mavlink.dialect`
+stays cheap for sitl):
+  dialect, events, raw, mission_items, modes   shared types (the dialect, typed events)
+  urls            parse_url(url) -> LinkUrl
+  framing         Framer: bytes -> pymavlink messages, resynchronising, counted errors
+  stats, subscription, signing, results, errors
+  link            MavlinkLink: receive/send paths, routing by sysid, raw tap, clock
+  udp, tcp, serialport, tlog                   one module per carrier
+  transport       open_link(url, ...) -> MavlinkLink (async context manager)
+  health          LinkHealth: heartbeat timeout on the link's clock
+  observe         detections -> Observations (pose interpolation, covariance)
+  telemetry, state                             messages -> VehicleState + typed events
+  commands        COMMAND_LONG / COMMAND_ACK with retries, CommandError(result)
+  mission_protocol  upload / download / clear / verify, MissionProtocolError(result)
+  streams         which streams an adapter asks for
+  adapter         DroneAdapter(link, sysid): events(), observations(), state, actions
+"""
