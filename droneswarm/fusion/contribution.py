@@ -265,7 +265,10 @@ def _canonicalize(
     ok = np.ones(n, dtype=bool)
 
     def flag(mask: np.ndarray, field_cov: str, field_info: str, reason: str) -> None:
-        for i in np.flatnonzero(mask & ok).tolist():
+        new = mask & ok
+        if not new.any():
+            return
+        for i in np.flatnonzero(new).tolist():
             bad_field[i] = field_cov if is_cov[i] else field_info
             reasons[i] = reason
         ok[mask] = False
