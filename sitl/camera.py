@@ -75,6 +75,10 @@ class DownwardCamera:
         self._bias = np.array(spec.bias_m, dtype=float)
         self._reported = None if spec.reported_std_m is None else np.array(spec.reported_std_m)
         self.period_us = int(round(1e6 / spec.rate_hz))
+        # row order of the points observe() looks at: tags (sorted ids), then targets
+        self._ids: list[tuple[str, int]] = [(KIND_TAG, int(i)) for i in world.tag_ids] + [
+            (KIND_TARGET, gid) for gid in world.targets
+        ]
         self._placements = None
         if mode == "render":
             from droneswarm.perception.synth import TagPlacement, ground_tag_pose
@@ -96,33 +100,38 @@ class DownwardCamera:
         if not self.spec.enabled:
             return []
         w = self._world
-        ids: list[tuple[str, int]] = [(KIND_TAG, int(i)) for i in w.tag_ids]
-        pts = [w.tag_positions_m]
-        t_s = time_us / 1e6
-        for gid, motion in w.targets.items():
-            ids.append((KIND_TARGET, gid))
-            pts.append(motion.position_m(t_s)[None, :])
+        ids = self._ids
+        if w.targets:
+            t_s = time_us / 1e6
+            moving = [m.position_m(t_s) for m in w.targets.values()]
+            world_pts = np.vstack([w.tag_positions_m, *moving])  # (N,3)
+        else:
+            world_pts = w.tag_positions_m
         if not ids:
             return []
-        world_pts = np.vstack(pts)  # (N,3)
         truth_body = (world_pts - pos_world_m) @ r_world_body  # rows: R^T (p - x)
         seen_body = (world_pts + self._bias_world(r_world_body) - pos_world_m) @ r_world_body
         cam = seen_body @ BODY_FROM_CAMERA_DOWN  # rows: R_bc^T body
-        rng_m = np.linalg.norm(seen_body, axis=1)
-        uv = self.model.project(cam)  # (N,2), NaN behind the lens
-        # the whole tag must be in the image: a margin of half its size in pixels
-        margin = 0.5 * self._tag_size_m * self.model.fx_px / np.maximum(cam[:, 2], 1e-6)
-        with np.errstate(invalid="ignore"):
-            visible = (
-                np.isfinite(uv[:, 0])
-                & (uv[:, 0] >= margin - 0.5)
-                & (uv[:, 0] <= self.spec.width_px - 0.5 - margin)
-                & (uv[:, 1] >= margin - 0.5)
-                & (uv[:, 1] <= self.spec.height_px - 0.5 - margin)
-                & (rng_m <= self.spec.range_m)
-            )
+        rng_m = np.sqrt(np.einsum("ij,ij->i", seen_body, seen_body))
+        # in front of the lens and in range; then the pinhole projection (no distortion:
+        # PinholeCamera.from_hfov) with the whole tag inside the image (half a tag margin)
+        near = np.flatnonzero((cam[:, 2] > 0.05) & (rng_m <= self.spec.range_m))
+        if near.size == 0:
+            return []
+        c = cam[near]
+        mdl = self.model
+        u = mdl.fx_px * c[:, 0] / c[:, 2] + mdl.cx_px
+        v = mdl.fy_px * c[:, 1] / c[:, 2] + mdl.cy_px
+        margin = 0.5 * self._tag_size_m * mdl.fx_px / c[:, 2]
+        inside = (
+            (u >= margin - 0.5)
+            & (u <= self.spec.width_px - 0.5 - margin)
+            & (v >= margin - 0.5)
+            & (v <= self.spec.height_px - 0.5 - margin)
+        )
+        visible_rows = near[inside]
         out: list[Detection] = []
-        sel = np.flatnonzero(visible)
+        sel = visible_rows
         if self.mode == "render":
             tag_rows = [int(i) for i in sel if ids[i][0] == KIND_TAG]
             out.extend(self._render(pos_world_m, r_world_body, time_us, truth_body, ids, tag_rows))

@@ -27,7 +27,10 @@ class Odometry:
         self.yaw_offset_rad = math.radians(spec.local_frame.yaw_offset_deg)
         self.start_m = np.array(spec.start_ned_m, dtype=float)
         self.world_from_local = se3(rot_z(self.yaw_offset_rad), self.start_m)
-        self._r_lw = rot_z(-self.yaw_offset_rad)  # local_from_world rotation
+        self._c, self._s = math.cos(self.yaw_offset_rad), math.sin(self.yaw_offset_rad)
+        self._start = (float(self.start_m[0]), float(self.start_m[1]), float(self.start_m[2]))
+        self._block = np.empty((0, 3))
+        self._k = 0
         self._drift_sigma = spec.odometry.drift_m_per_sqrt_s
         self._yaw_sigma = math.radians(spec.odometry.yaw_drift_deg_per_sqrt_s)
         self.noise_std_m = spec.odometry.noise_std_m
@@ -35,33 +38,56 @@ class Odometry:
         self.yaw_error_rad = 0.0
         self.aided = spec.gps.enabled
 
+    # plain-float rotations: these run several times per vehicle per physics step
+
     def to_local(self, world_m: np.ndarray) -> np.ndarray:
         """(3,) world NED -> (3,) true local-frame position."""
-        return self._r_lw @ (world_m - self.start_m)
+        c, s = self._c, self._s
+        dx = float(world_m[0]) - self._start[0]
+        dy = float(world_m[1]) - self._start[1]
+        return np.array([c * dx + s * dy, -s * dx + c * dy, float(world_m[2]) - self._start[2]])
 
     def vector_to_local(self, world_v: np.ndarray) -> np.ndarray:
-        return self._r_lw @ world_v
+        """(3,) world vector -> local frame (rotation only)."""
+        c, s = self._c, self._s
+        x, y = float(world_v[0]), float(world_v[1])
+        return np.array([c * x + s * y, -s * x + c * y, float(world_v[2])])
+
+    def vector_to_world(self, local_v: np.ndarray) -> np.ndarray:
+        c, s = self._c, self._s
+        x, y = float(local_v[0]), float(local_v[1])
+        return np.array([c * x - s * y, s * x + c * y, float(local_v[2])])
 
     def to_world(self, local_m: np.ndarray) -> np.ndarray:
-        return self.world_from_local[:3, :3] @ local_m + self.start_m
+        """(3,) local-frame position -> (3,) world NED."""
+        w = self.vector_to_world(local_m)
+        w[0] += self._start[0]
+        w[1] += self._start[1]
+        w[2] += self._start[2]
+        return w
+
+    def _normals(self) -> np.ndarray:
+        """Three standard normals from a pre-drawn block (one RNG call per 512 steps)."""
+        if self._k >= len(self._block):
+            self._block = self._rng.standard_normal((512, 3))
+            self._k = 0
+        row = self._block[self._k]
+        self._k += 1
+        return row
 
     def step(self, dt_s: float, vel_world_mps: list[float]) -> None:
         """Integrate the drift over dt_s (nothing while GPS aids the estimate)."""
         if self.aided or (self._drift_sigma == 0.0 and self._yaw_sigma == 0.0):
             return
-        v_local = self._r_lw @ np.asarray(vel_world_mps)
+        c0, s0 = self._c, self._s
+        vx, vy = vel_world_mps[0], vel_world_mps[1]
+        lx, ly = c0 * vx + s0 * vy, -s0 * vx + c0 * vy  # velocity in the local frame
         c, s = math.cos(self.yaw_error_rad), math.sin(self.yaw_error_rad)
-        err_v = np.array(
-            [
-                c * v_local[0] - s * v_local[1] - v_local[0],
-                s * v_local[0] + c * v_local[1] - v_local[1],
-                0.0,
-            ]
-        )
-        walk = self._rng.normal(0.0, self._drift_sigma * math.sqrt(dt_s), 2)
-        self.offset_m[0] += err_v[0] * dt_s + walk[0]
-        self.offset_m[1] += err_v[1] * dt_s + walk[1]
-        self.yaw_error_rad += float(self._rng.normal(0.0, self._yaw_sigma * math.sqrt(dt_s)))
+        n = self._normals()
+        sq = math.sqrt(dt_s)
+        self.offset_m[0] += (c * lx - s * ly - lx) * dt_s + self._drift_sigma * sq * n[0]
+        self.offset_m[1] += (s * lx + c * ly - ly) * dt_s + self._drift_sigma * sq * n[1]
+        self.yaw_error_rad += self._yaw_sigma * sq * float(n[2])
 
     def estimate_local(self, world_m: np.ndarray) -> np.ndarray:
         """(3,) local-frame position the vehicle believes it is at (no white noise)."""
