@@ -176,6 +176,10 @@ class McapFileWriter:
         if ch.shape != (n,) or times.shape != (n,):
             raise LogError(self.path, f"batch arrays must have shape ({n},), got "
                            f"{ch.shape} and {times.shape}")
+        ids, counts = np.unique(ch, return_counts=True)
+        unknown = [int(c) for c in ids if int(c) not in self._counts]
+        if unknown:
+            raise LogError(self.path, f"messages on unregistered channels {unknown}")
         lens = np.fromiter(map(len, datas), np.int64, n)
         cum = np.cumsum(lens + _HEADER_SIZE)  # end of each record, from the batch start
         start = 0
@@ -189,11 +193,8 @@ class McapFileWriter:
             start += k
             if self._size >= self._chunk_size:
                 self._seal()
-        for cid, cnt in zip(*np.unique(ch, return_counts=True), strict=True):
-            c = int(cid)
-            if c not in self._counts:
-                raise LogError(self.path, f"message on unregistered channel {c}")
-            self._counts[c] += int(cnt)
+        for cid, cnt in zip(ids, counts, strict=True):
+            self._counts[int(cid)] += int(cnt)
 
     def _append(self, ch: np.ndarray, times: np.ndarray, lens: np.ndarray,
                 datas: list[bytes], ends: np.ndarray) -> None:
