@@ -15,9 +15,11 @@ floats exact for the replay equality check, is readable by Node.js and any JSON 
 without protobuf descriptors, needs no extra compiled dependency, and leaves chunking and
 flushing (crash safety) under our control.
 
-Cheap for the event loop: `tap` is a deque append, `write_*` a json.dumps and a deque
-append; a writer thread packs the queue in vectorised batches (mcapwrite), compresses
-(zstd, level 1) and writes. Measured by bench/recording.py.
+Cheap for the event loop: `tap` is a deque append (0.03 us), `write_pose` and friends a
+json.dumps and a deque append (12-22 us), `write_world` a deque append (the snapshot is
+immutable and encoded in the writer thread). The writer thread packs the queue in
+vectorised batches (mcapwrite), compresses (zstd level 1) and writes: about 1 us of CPU
+per raw frame. bench/recording.py measures it on the ingest benchmark's paths.
 """
 
 from __future__ import annotations
