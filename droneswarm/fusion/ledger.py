@@ -32,6 +32,7 @@ import numpy as np
 from droneswarm.fusion import symops
 from droneswarm.fusion.ci import covariance_intersection
 from droneswarm.fusion.config import FusionConfig
+from droneswarm.fusion.conflict import find_conflicts
 from droneswarm.fusion.contribution import (
     SEQ_LIMIT,
     Contribution,
@@ -41,7 +42,7 @@ from droneswarm.fusion.contribution import (
     check_header,
 )
 from droneswarm.fusion.errors import FusionError, InvalidContributionError
-from droneswarm.fusion.gating import Rows, Sums, chi2_bound, distinct_sources, fused, gate
+from droneswarm.fusion.gating import Rows, chi2_bound, fused, gate
 from droneswarm.fusion.ids import IdIndex
 from droneswarm.fusion.results import (
     AddManyResult,
@@ -57,13 +58,13 @@ from droneswarm.fusion.results import (
 )
 from droneswarm.fusion.store import (
     ACCEPTED,
-    CONFLICTING,
     PENDING,
     QUARANTINED,
     REJECTED,
     Store,
 )
 from droneswarm.fusion.summary import LedgerSummary, SourceSummary
+from droneswarm.fusion.trust import quarantine, trust_counts
 
 SHIFT = 40  # composite id = source code << 40 | seq; a row location = dim << 40 | row
 LOW = (1 << SHIFT) - 1
@@ -425,8 +426,11 @@ class Ledger:
         status = np.where(active, ACCEPTED, REJECTED).astype(np.int8)
         status[excluded] = QUARANTINED
         status[corr & ~excluded] = PENDING
-        conflicts = self._conflicts(rows, eligible & ~active, active, sums, d, idx, src,
-                                    status, starts, ends)
+        def cluster(x: np.ndarray, p: np.ndarray, pos: np.ndarray) -> Cluster:
+            return self._cluster(x, p, idx[pos], src[pos], d)
+
+        conflicts = find_conflicts(rows, eligible & ~active, active, sums, status, starts, ends,
+                                   d, self.config, cluster)
         if not final:
             store.status0[idx] = status
         store.status[idx] = status
@@ -469,65 +473,6 @@ class Ledger:
             ks.make = _BeliefMaker(ks.key, means, covs, y_mats, y_vecs, s, conflicts.get(s), q,
                                    t_max_l[s], counts, store, idx, status, a, b, names)
             ks.make.evidence = self._trust_evidence
-
-    def _conflicts(self, rows: Rows, rest: np.ndarray, active: np.ndarray, sums: Sums, d: int,
-                   idx: np.ndarray, src: np.ndarray, status: np.ndarray, starts: np.ndarray,
-                   ends: np.ndarray) -> dict[int, ConflictReport]:
-        """Gate the rejected rows again. A second cluster that is better supported wins;
-        one about as well supported is a conflict, reported instead of averaged."""
-        out: dict[int, ConflictReport] = {}
-        if not rest.any():
-            return out
-        cfg = self.config
-        # A second cluster can only matter (conflict, or outranking the first) where the
-        # rejected rows are numerous enough or come from at least as many sources.
-        n1, s1 = sums[2], distinct_sources(rows, active)
-        n_rest = np.bincount(rows.seg, weights=rest, minlength=rows.nseg)
-        s_rest = distinct_sources(rows, rest)
-        need = (n_rest > 0) & ((n_rest >= cfg.conflict_min_fraction * n1) | (s_rest > s1)
-                               | ((s_rest == s1) & (n_rest >= n1)))
-        ri = np.flatnonzero(rest & need[rows.seg])
-        if ri.size == 0:
-            return out
-        sub = rows.take(ri)
-        second_sub, sums_b, _conv = gate(sub, np.ones(ri.size, dtype=bool), d, cfg)
-        second = np.zeros(rows.m, dtype=bool)
-        second[ri[second_sub]] = True
-        n2, s2 = sums_b[2], distinct_sources(rows, second)
-        p1, x1, ok1 = fused(sums[0], sums[1])
-        p2, x2, ok2 = fused(sums_b[0], sums_b[1])
-        dist, ok_s = symops.quad_inv(p1 + p2, x1 - x2)
-        bound = chi2_bound(cfg.gate_confidence, d)
-        apart = (n2 >= 1) & (n1 >= 1) & ok1 & ok2 & ok_s & (dist > bound)
-        if not apart.any():
-            return out
-        first_a, first_b = _first_row(rows.seg, active, rows.nseg), _first_row(
-            rows.seg, second, rows.nseg)
-        # Rank clusters: more sources, then more contributions, then the lowest id.
-        swap = apart & _lex_less((-s2, -n2, first_b), (-s1, -n1, first_a))
-        major_n, minor_n = np.where(swap, n2, n1), np.where(swap, n1, n2)
-        major_s, minor_s = np.where(swap, s2, s1), np.where(swap, s1, s2)
-        conflict = apart & (minor_n >= cfg.conflict_min_fraction * major_n) & (
-            (minor_s >= cfg.conflict_min_sources) | (minor_s >= major_s))
-        sw_row = swap[rows.seg]
-        a_rows, b_rows = active & apart[rows.seg], second & apart[rows.seg]
-        minor_rows = np.where(sw_row, a_rows, b_rows)
-        major_rows = np.where(sw_row, b_rows, a_rows)
-        status[major_rows] = ACCEPTED
-        status[minor_rows] = np.where(conflict[rows.seg], CONFLICTING, REJECTED)[minor_rows]
-        active[major_rows], active[minor_rows] = True, False
-        for s in np.flatnonzero(swap).tolist():
-            sums[0][:, s], sums[1][:, s], sums[2][s] = sums_b[0][:, s], sums_b[1][:, s], n2[s]
-        for s in np.flatnonzero(conflict).tolist():
-            sl = slice(int(starts[s]), int(ends[s]))
-            ma = np.flatnonzero(a_rows[sl]) + sl.start
-            mb = np.flatnonzero(b_rows[sl]) + sl.start
-            ca = self._cluster(x1[:, s], p1[:, s], idx[ma], src[ma], d)
-            cb = self._cluster(x2[:, s], p2[:, s], idx[mb], src[mb], d)
-            if swap[s]:
-                ca, cb = cb, ca
-            out[s] = ConflictReport((ca, cb), float(dist[s]), bound)
-        return out
 
     def _cluster(self, x: np.ndarray, p: np.ndarray, rows: np.ndarray, src: np.ndarray,
                  d: int) -> Cluster:
@@ -613,45 +558,14 @@ class Ledger:
         self._beliefs_cache = None
 
     def _compute_quarantine(self) -> frozenset[int]:
-        cfg = self.config
-        n_src = len(self._src_names)
-        cleared = np.full(n_src, -1, dtype=np.int64)
+        cleared = np.full(len(self._src_names), -1, dtype=np.int64)
         for s, v in self._cleared.items():
             c = self._src_code.get(s)
             if c is not None:
                 cleared[c] = v
-        rej = np.zeros(n_src)
-        for st in self._stores.values():
-            n = st.n
-            counted = st.live[:n] & (st.seq[:n] > cleared[st.src[:n]])
-            rej += np.bincount(st.src[:n], weights=counted & (st.status0[:n] == REJECTED),
-                               minlength=n_src)
-        out: set[int] = set()
-        self._trust_evidence = {}
-        for c in np.flatnonzero(rej >= cfg.quarantine_min_count).tolist():
-            seqs, bad = [], []
-            for st in self._stores.values():
-                n = st.n
-                m = st.live[:n] & (st.src[:n] == c) & (st.seq[:n] > cleared[c])
-                m &= (st.status0[:n] == REJECTED) | (st.status0[:n] == ACCEPTED)
-                seqs.append(st.seq[:n][m])
-                bad.append(st.status0[:n][m] == REJECTED)
-            sq, bd = np.concatenate(seqs), np.concatenate(bad)
-            order = np.argsort(sq, kind="stable")
-            r = np.cumsum(bd[order])
-            t = np.arange(1, sq.size + 1)
-            hit = np.flatnonzero((r >= cfg.quarantine_min_count)
-                                 & (r >= cfg.quarantine_rejection_rate * t))
-            if hit.size:
-                k = int(hit[0])
-                out.add(c)
-                self._trust_evidence[c] = (
-                    f"quarantined: {int(r[k])} of the first {k + 1} gated contributions after "
-                    f"seq {int(cleared[c])} were rejected by the chi-squared gate "
-                    f"(>= {cfg.quarantine_rejection_rate:.0%} with >= "
-                    f"{cfg.quarantine_min_count} rejections), crossing at seq "
-                    f"{int(sq[order][k])}; overall {int(r[-1])} of {sq.size} rejected")
-        return frozenset(out)
+        q, self._trust_evidence = quarantine(list(self._stores.values()), cleared,
+                                             self.config)
+        return q
 
     # ----------------------------------------------------------------- queries
     def keys(self) -> list[Hashable]:
@@ -681,13 +595,7 @@ class Ledger:
         """Per source: accepted / rejected counts with the source included (the evidence),
         faulty flag and evidence text."""
         self._refresh()
-        n_src = len(self._src_names)
-        counts = np.zeros((3, n_src), dtype=np.int64)
-        for st in self._stores.values():
-            n = st.n
-            for i, code in enumerate((ACCEPTED, REJECTED, CONFLICTING)):
-                m = st.live[:n] & (st.status0[:n] == code)
-                counts[i] += np.bincount(st.src[:n][m], minlength=n_src)
+        counts = trust_counts(list(self._stores.values()), len(self._src_names))
         out: dict[Source, TrustReport] = {}
         for c, name in sorted(enumerate(self._src_names), key=lambda t: _source_sort_key(t[1])):
             faulty = c in self._quarantined
@@ -845,27 +753,6 @@ class _BeliefMaker:
                       self.rule, self.conflict, tuple(self.names[c] for c in q), self.t_max,
                       [int(c) for c in self.counts[s, :4]], ids,
                       tuple(self.evidence.get(c, "") for c in q))
-
-
-def _first_row(seg: np.ndarray, mask: np.ndarray, nseg: int) -> np.ndarray:
-    """(S,) index of the first masked row per segment (a large number where none)."""
-    out = np.full(nseg, np.iinfo(np.int64).max, dtype=np.int64)
-    a = np.flatnonzero(mask)
-    if a.size:
-        s = seg[a]
-        f = np.r_[True, s[1:] != s[:-1]]
-        out[s[f]] = a[f]
-    return out
-
-
-def _lex_less(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...]) -> np.ndarray:
-    """Elementwise lexicographic a < b for tuples of equal-shape arrays."""
-    less = np.zeros(a[0].shape, dtype=bool)
-    equal = np.ones(a[0].shape, dtype=bool)
-    for x, y in zip(a, b, strict=True):
-        less |= equal & (x < y)
-        equal &= x == y
-    return less
 
 
 def _source_sort_key(s: Source) -> tuple[int, int, str]:
