@@ -12,7 +12,9 @@
    A recorded round ends when the writer thread has packed, compressed and written every
    frame (`flush`), so all recording work is inside it. The overhead is split into the
    transport building a RawFrame per frame for its tap (measured with a no-op tap) and
-   the recorder itself (the tap, a deque append, plus its writer thread's CPU).
+   the recorder itself (the tap, a deque append, plus its writer thread's CPU). A what-if
+   row shows a transport handing frames to `FlightRecorder.raw_sink` (no RawFrame per
+   frame; emulated by replacing the link's `_emit_tap`, which the transport does not do).
 2. Fast replay. A 10-minute flight of 4 drones at ~60 messages/s each (HEARTBEAT,
    SYS_STATUS, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, ATTITUDE, BATTERY_STATUS,
    TARGET_RELATIVE) is recorded, then `replay_frames` feeds it back through a feed://
@@ -88,9 +90,21 @@ def synth_flight(n_drones: int, seconds: float) -> list[RawFrame]:
 Tap = Callable[[RawFrame], object] | None
 
 
-async def transport_round(datagrams: list[bytes], tap: Tap, rec: FlightRecorder | None) -> float:
+def use_sink(link: Any, rec: FlightRecorder | None, sink: bool) -> None:
+    """What-if: make the link hand frames to FlightRecorder.raw_sink (data, time_us) instead
+    of building a RawFrame for the tap. The transport does not do this; this replaces its
+    `_emit_tap` on the instance to measure what it would save."""
+    if rec is None or not sink:
+        return
+    sinks = {d: rec.raw_sink(str(link.url), d) for d in ("rx", "tx")}
+    link._emit_tap = lambda time_us, direction, data: sinks[direction](data, time_us)
+
+
+async def transport_round(datagrams: list[bytes], tap: Tap, rec: FlightRecorder | None,
+                          sink: bool = False) -> float:
     """CPU seconds to feed every datagram through a link whose raw tap is `tap`."""
     async with open_link("feed://bench-transport", raw_tap=tap) as link:
+        use_sink(link, rec, sink)
         t0 = time.process_time()
         n = 0
         for i, d in enumerate(datagrams):
@@ -103,10 +117,11 @@ async def transport_round(datagrams: list[bytes], tap: Tap, rec: FlightRecorder 
 
 
 async def adapter_round(datagrams: list[bytes], tap: Tap, rec: FlightRecorder | None,
-                        batch: int = 200) -> float:
+                        sink: bool = False, batch: int = 200) -> float:
     """As bench/ingest.py's adapter path, with `tap` as the link's raw tap."""
     cfg = AdapterConfig(queue_size=4 * batch)
     async with open_link("feed://bench-adapter", raw_tap=tap) as link:
+        use_sink(link, rec, sink)
         adapters = [DroneAdapter(link, s, config=cfg) for s in range(1, N_VEHICLES + 1)]
         for a in adapters:
             await a.__aenter__()
@@ -138,7 +153,7 @@ async def adapter_round(datagrams: list[bytes], tap: Tap, rec: FlightRecorder | 
 async def bench_ingest(datagrams: list[bytes], rounds: int, tmp: Path) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for path_name, run in (("transport", transport_round), ("adapter", adapter_round)):
-        plain, noop, recd, writer = [], [], [], []
+        plain, noop, recd, writer, sinkd = [], [], [], [], []
         for r in range(rounds):  # interleaved, so load from other processes hits all alike
             plain.append(await run(datagrams, None, None))
             noop.append(await run(datagrams, lambda f: None, None))
@@ -146,11 +161,15 @@ async def bench_ingest(datagrams: list[bytes], rounds: int, tmp: Path) -> dict[s
                 recd.append(await run(datagrams, rec.tap, rec))
             assert rec.frames == len(datagrams)
             writer.append(rec.writer_cpu_s)
+            with FlightRecorder(tmp / f"{path_name}{r}s.mcap", config={"bench": True}) as rec:
+                sinkd.append(await run(datagrams, rec.tap, rec, True))
+            assert rec.frames == len(datagrams)
         n = len(datagrams)
-        p, o, w = min(plain), min(noop), min(recd)
+        p, o, w, k = min(plain), min(noop), min(recd), min(sinkd)
         out[path_name] = {"plain_us": p / n * 1e6, "noop_us": o / n * 1e6, "rec_us": w / n * 1e6,
                           "overhead": w / p - 1.0, "rawframe": o / p - 1.0,
-                          "writer_us": min(writer) / n * 1e6}
+                          "writer_us": min(writer) / n * 1e6, "sink_us": k / n * 1e6,
+                          "sink_overhead": k / p - 1.0}
     return out
 
 
@@ -228,7 +247,9 @@ async def main() -> None:
             print(f"  {name:<9} {r['plain_us']:.2f} us without recorder, {r['rec_us']:.2f} us "
                   f"with -> recording overhead {100 * r['overhead']:.1f}% (of which "
                   f"{100 * r['rawframe']:.1f}% is the transport building RawFrames for a tap; "
-                  f"writer thread {r['writer_us']:.2f} us/frame)")
+                  f"writer thread {r['writer_us']:.2f} us/frame); with raw_sink instead "
+                  f"of RawFrames (what-if): {r['sink_us']:.2f} us -> "
+                  f"{100 * r['sink_overhead']:.1f}%")
         writes = bench_writes(tmp)
         print("caller cost of decoded writes (JSON encoding; packing is in the writer "
               "thread): " + ", ".join(f"{k} {v:.0f} us" for k, v in writes.items()))

@@ -32,7 +32,7 @@ import platform
 import threading
 import time
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from datetime import UTC, datetime
 from importlib import metadata as importlib_metadata
 from operator import attrgetter
@@ -68,7 +68,7 @@ from droneswarm.logs.schemas import (
 from droneswarm.logs.worldcodec import observation_to_json, world_to_json
 from droneswarm.mavlink.events import Observation
 from droneswarm.mavlink.mission_items import MissionItemInt
-from droneswarm.mavlink.raw import RawFrame, RawTap
+from droneswarm.mavlink.raw import Direction, RawTap
 from droneswarm.world import WorldModel
 
 log = logging.getLogger(__name__)
@@ -138,7 +138,7 @@ class FlightRecorder:
             self.path, chunk_size=chunk_size,
             library=f"droneswarm {package_versions()['droneswarm']} (mcap-python records)",
         )
-        self._raw_q: deque[RawFrame] = deque()
+        self._raw_q: deque[Any] = deque()  # RawFrames (tap) and (key, t, data) (raw_sink)
         self.tap = self._raw_q.append
         self._q: deque[tuple[Any, ...]] = deque()
         self._raw_ids: dict[tuple[str, str], int] = {}
@@ -286,20 +286,29 @@ class FlightRecorder:
                 self._w.flush()
                 item[1].set()
 
-    def _write_frames(self, frames: list[RawFrame]) -> None:
-        links = list(map(_LINK, frames))
-        dirs = list(map(_DIR, frames))
+    def _write_frames(self, frames: list[Any]) -> None:
+        """Frames in recorded order: RawFrames (from tap) and/or (key, time_us, data)
+        tuples (from raw_sink)."""
         n = len(frames)
-        if links.count(links[0]) == n and dirs.count(dirs[0]) == n:  # one link: the usual
-            cids = np.full(n, self._raw_id(links[0], dirs[0]), dtype=np.uint16)
+        kinds = set(map(type, frames))
+        if tuple in kinds:
+            if len(kinds) > 1:  # both paths in one batch: normalise, keeping the order
+                frames = [x if type(x) is tuple else ((x.link, x.direction), x.time_us, x.data)
+                          for x in frames]
+            keys, times, datas = zip(*frames, strict=True)
+            times_ns = np.array(times, dtype=np.uint64) * np.uint64(1000)
+            data_list = list(datas)
         else:
-            ids = self._raw_ids
-            keys = list(zip(links, dirs, strict=True))
+            keys = tuple(zip(map(_LINK, frames), map(_DIR, frames), strict=True))
+            times_ns = np.fromiter(map(_TIME, frames), np.uint64, n) * np.uint64(1000)
+            data_list = list(map(_DATA, frames))
+        if keys.count(keys[0]) == n:  # one link and direction: the usual
+            cids = np.full(n, self._raw_id(*keys[0]), dtype=np.uint16)
+        else:
             for key in dict.fromkeys(keys):
                 self._raw_id(*key)
-            cids = np.array(list(map(ids.__getitem__, keys)), dtype=np.uint16)
-        times_ns = np.fromiter(map(_TIME, frames), np.uint64, n) * np.uint64(1000)
-        self._w.add_batch(cids, times_ns, list(map(_DATA, frames)))
+            cids = np.array(list(map(self._raw_ids.__getitem__, keys)), dtype=np.uint16)
+        self._w.add_batch(cids, times_ns, data_list)
         self.frames += n
 
     def _raw_id(self, link: str, direction: str) -> int:
@@ -331,6 +340,19 @@ class FlightRecorder:
         cid = self._w.register_channel(topic, ENCODING_JSON, sid, {})
         self._json_ids[topic] = cid
         return cid
+
+    def raw_sink(self, link: str, direction: Direction) -> Callable[[bytes, int], None]:
+        """A faster tap for one link and direction: `sink(data, time_us)` records exactly
+        what `tap(RawFrame(time_us, link, direction, data))` would, without building a
+        RawFrame per frame (a transport that knows its link name can hold one sink per
+        direction). Frames from sinks and from `tap` keep one recorded order."""
+        key = (link, direction)
+        append = self._raw_q.append
+
+        def sink(data: bytes, time_us: int) -> None:
+            append((key, time_us, data))
+
+        return sink
 
     # ----- JSON channels -----
 

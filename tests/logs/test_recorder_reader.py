@@ -166,3 +166,25 @@ def test_nan_landmark_and_unencodable_world_do_not_stop_the_log(tmp_path: Path) 
         scenes = [m.decoded for m in log.messages(["/swarm/landmarks"])]
     assert got is not None and math.isnan(got.landmarks[1].position_m[0])
     assert [e["id"] for e in scenes[0]["entities"]] == ["tag2", "tag3"]  # the NaN one skipped
+
+
+def test_raw_sink_records_like_tap_and_keeps_one_order(tmp_path: Path) -> None:
+    frames = flight_frames(2, 20.0, 2.0)
+    path = tmp_path / "f.mcap"
+    with FlightRecorder(path, config={}) as rec:
+        rx = rec.raw_sink("udpin://127.0.0.1:14550", "rx")
+        tx = rec.raw_sink("udpin://127.0.0.1:14550", "tx")
+        for i, f in enumerate(frames):
+            if i % 3 == 0:
+                rec.tap(f)
+            else:
+                rx(f.data, f.time_us)
+            if i == 40:
+                rec.flush()  # a batch boundary in the middle
+        tx(b"\xfe\x00", T0_US + 7)
+        rec.tap(RawFrame(T0_US + 8, "feed://other", "rx", b"\xfd"))
+    with FlightLog(path) as log:
+        back = list(log.raw_frames())
+    assert back[: len(frames)] == frames
+    assert back[-2] == RawFrame(T0_US + 7, "udpin://127.0.0.1:14550", "tx", b"\xfe\x00")
+    assert back[-1].link == "feed://other" and rec.frames == len(frames) + 2
