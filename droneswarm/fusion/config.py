@@ -6,7 +6,8 @@ Flat and made of plain types so the supervisor can override a field by name
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from collections.abc import Mapping
+from dataclasses import dataclass, fields, replace
 
 from droneswarm.errors import ConfigError
 
@@ -65,3 +66,21 @@ class FusionConfig:
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in fields(cls))
+
+    def with_overrides(self, values: Mapping[str, object]) -> FusionConfig:
+        """A copy with fields set by name; strings ("0.99", "12") are converted to the
+        field's type. Unknown names and bad values raise ConfigError naming the field."""
+        types = {f.name: f.type for f in fields(self)}
+        changes: dict[str, object] = {}
+        for name, raw in values.items():
+            if name not in types:
+                raise ConfigError(f"fusion.{name} is not a setting; known: "
+                                  f"{', '.join(types)}")
+            kind = {"float": float, "int": int, "str": str}[str(types[name])]
+            try:
+                changes[name] = kind(raw) if isinstance(raw, str) or kind is float else raw
+            except ValueError as exc:
+                raise ConfigError(f"fusion.{name}={raw!r} is not of type {kind.__name__}") from exc
+            if not isinstance(changes[name], kind) or isinstance(changes[name], bool):
+                raise ConfigError(f"fusion.{name}={raw!r} is not of type {kind.__name__}")
+        return replace(self, **changes)  # type: ignore[arg-type]
