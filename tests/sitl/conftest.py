@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from gcs import RawGcs  # noqa: E402
+from sitl_gcs import RawGcs  # noqa: E402
 
 GcsFactory = Callable[..., Awaitable[RawGcs]]
 

@@ -19,7 +19,7 @@ from sitl.fleet import SimFleet
 from sitl.scenario import load_scenario, scenario_path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from gcs import RawGcs  # noqa: E402
+from sitl_gcs import RawGcs  # noqa: E402
 
 NAN = float("nan")
 

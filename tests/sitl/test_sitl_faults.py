@@ -24,7 +24,7 @@ from sitl.link import FaultyPipe
 from sitl.scenario import load_scenario, scenario_path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from gcs import RawGcs  # noqa: E402
+from sitl_gcs import RawGcs  # noqa: E402
 
 NAN = float("nan")
 KEY = bytes(range(32))
