@@ -25,11 +25,14 @@ def reference(stream: list[Contribution]) -> Ledger:
 
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 10_000), shuffle_seed=st.integers(0, 10_000),
-       n_replicas=st.integers(1, 4), liar=st.booleans())
+       n_replicas=st.integers(1, 4), liar=st.booleans(), correlated=st.booleans())
 def test_shuffled_duplicated_split_streams_give_identical_beliefs(
-    seed: int, shuffle_seed: int, n_replicas: int, liar: bool,
+    seed: int, shuffle_seed: int, n_replicas: int, liar: bool, correlated: bool,
 ) -> None:
     stream = landmark_stream(seed, n_sources=4, per_source=8, liar=liar)
+    if correlated:  # re-observations through fused poses: fused by covariance intersection
+        stream += [Contribution.from_mean_cov("relay", q, 0, x.key, x.mean + 0.01, x.cov,
+                                              correlated=True) for q, x in enumerate(stream[:3])]
     ref = reference(stream)
     rng = np.random.default_rng(shuffle_seed)
     # Every contribution reaches at least one replica, some reach several, some twice.
@@ -55,6 +58,8 @@ def test_shuffled_duplicated_split_streams_give_identical_beliefs(
         step = int(rng.integers(1, 9))
         batched.add_many(stream[i] for i in order[k: k + step])
         k += step
+    if correlated:
+        assert any(b.rule == "covariance-intersection" for b in ref.beliefs().values())
     for other in (merged, batched):
         assert other.beliefs() == ref.beliefs()
         assert bits(other.beliefs()) == bits(ref.beliefs())
