@@ -41,10 +41,10 @@ class MappingConfig:
     robust_kernel: str = "none"  # "none" or "dcs" on inter-robot factors (see README)
     dcs_phi: float = 10.0
     chi2_quantile: float = 0.9999  # verification gate per inter-robot constraint
-    verify_rounds: int = 8
+    verify_rounds: int = 5  # per phase (grow, then prune)
     leave_one_out: bool = False  # accepted closures must be predicted by the others
     adaptive_gate: bool = True  # gates follow the residual scale of the consensus set
-    adaptive_gate_factor: float = 3.0
+    adaptive_gate_factor: float = 10.0
     adaptive_gate_min: int = 30
     trust_intra_closures: bool = True  # a drone's own loop closures are known inliers
     refine_local: bool = True  # optimize each drone's own graph before aligning frames

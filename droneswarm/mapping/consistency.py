@@ -17,9 +17,12 @@ from __future__ import annotations
 import numpy as np
 
 from droneswarm.mapping.config import MappingConfig
-from droneswarm.mapping.geometry import rotation_angle
 
 _CHUNK = 256
+
+
+def _dist(a: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.einsum("...k,...k->...", a, a))
 
 
 def consistency_rows(rows: np.ndarray, p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray,
@@ -29,21 +32,23 @@ def consistency_rows(rows: np.ndarray, p_m: np.ndarray, q_m: np.ndarray, h: np.n
     t = h[:, :3, 3]
     dp = p_m[rows, None, :] - p_m[None, :, :]  # (c, n, 3)
     dq = q_m[rows, None, :] - q_m[None, :, :]
-    lp, lq = np.linalg.norm(dp, axis=2), np.linalg.norm(dq, axis=2)
+    lp, lq = _dist(dp), _dist(dq)
     sep = np.maximum(lp, lq)
     gate = config.pcm_gate_m + config.pcm_drift_per_m * sep
     ok = np.abs(lp - lq) < gate
     if config.gravity_aligned:
         ok &= np.abs(dp[..., 2] - dq[..., 2]) < gate
-    # oriented row i predicts every q_j from p_j
-    pred = np.einsum("cab,nb->cna", r[rows], p_m) + t[rows, None, :]
-    ok &= ~oriented[rows, None] | (np.linalg.norm(pred - q_m[None, :, :], axis=2) < gate)
-    # oriented column j predicts q_i from p_i
-    pred_c = np.einsum("nab,cb->cna", r, p_m[rows]) + t[None, :, :]
-    ok &= ~oriented[None, :] | (np.linalg.norm(pred_c - q_m[rows, None, :], axis=2) < gate)
-    both = oriented[rows, None] & oriented[None, :]
-    if np.any(both):
-        ang = rotation_angle(np.einsum("cba,nbd->cnad", r[rows], r))  # R_i^T R_j
+    o_rows = oriented[rows]
+    if np.any(o_rows):  # oriented row i predicts every q_j from p_j
+        pred = np.swapaxes(r[rows] @ p_m.T, 1, 2) + t[rows, None, :]  # (c, n, 3)
+        ok &= ~o_rows[:, None] | (_dist(pred - q_m[None, :, :]) < gate)
+    if np.any(oriented):  # oriented column j predicts q_i from p_i
+        pred_c = np.swapaxes(r @ p_m[rows].T, 1, 2) + t[:, None, :]  # (n, c, 3)
+        ok &= ~oriented[None, :] | (_dist(pred_c - q_m[None, rows, :]).T < gate)
+    both = o_rows[:, None] & oriented[None, :]
+    if np.any(both):  # angle of R_i^T R_j from its trace = <R_i, R_j> (Frobenius)
+        tr = r[rows].reshape(-1, 9) @ r.reshape(-1, 9).T
+        ang = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
         gate_rad = config.pcm_gate_rad + config.pcm_drift_rad_per_m * sep
         ok &= ~both | (ang < gate_rad)
     return ok
@@ -63,12 +68,13 @@ def consistency_matrix(p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray, oriented
 
 
 def prefilter(p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray, oriented: np.ndarray,
-              config: MappingConfig, max_n: int = 1500, n_hypotheses: int = 256) -> np.ndarray:
-    """Indices worth a full PCM when there are more than max_n constraints.
+              config: MappingConfig, max_n: int = 600, n_hypotheses: int = 256) -> np.ndarray:
+    """At most max_n indices worth a full PCM, when there are more than max_n constraints.
 
     Each of n_hypotheses oriented constraints (a fixed-seed sample, so replicas agree) is a
-    hypothesis of r_from_s; the constraints consistent with any hypothesis scoring at least
-    half the best one survive. O(n_hypotheses * n) instead of O(n^2).
+    hypothesis of r_from_s; the constraints consistent with the hypotheses scoring at least
+    half the best one survive, most-voted first. O(n_hypotheses * n) instead of O(n^2); the
+    consensus only has to seed the alignment, verification grows the accepted set.
     """
     n = len(p_m)
     if n <= max_n or not np.any(oriented):
@@ -80,7 +86,10 @@ def prefilter(p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray, oriented: np.ndar
                       for i in range(0, len(cand), 32)])
     count = rows.sum(axis=1)
     good = count >= max(2, count.max() // 2)
-    keep = np.flatnonzero(rows[good].any(axis=0))
+    votes = rows[good].sum(axis=0)
+    keep = np.flatnonzero(votes > 0)
+    if len(keep) > max_n:  # the best-supported ones; verification grows the rest later
+        keep = np.sort(keep[np.argsort(-votes[keep], kind="stable")[:max_n]])
     return keep
 
 

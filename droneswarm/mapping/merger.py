@@ -105,6 +105,7 @@ class MapMerger:
         """Align, solve, verify, read out. See the module docstring."""
         t0 = time.perf_counter()
         p = self.problem()
+        self._last_problem = p
         if not p.ids:
             return MergeResult(converged=True, message="no submaps yet")
         state = (tuple(p.ids), tuple(sorted(p.anchored())), tuple(p.known[d] for d in p.ids),
@@ -125,7 +126,8 @@ class MapMerger:
         settled = False
         banned: set[Cid] = set()  # failed the leave-one-out test: stays out
         pruning = False  # phase 1 grows with the nominal gate, phase 2 prunes (adaptive)
-        for rounds in range(1, self.config.verify_rounds + 1):  # noqa: B007
+        budget = self.config.verify_rounds
+        for rounds in range(1, 2 * self.config.verify_rounds + 1):  # noqa: B007
             outcome = self._solve(p, accepted, estimate, kernel, session)
             if outcome.values is None or not outcome.converged:
                 return self._failed(outcome, t0)
@@ -133,10 +135,15 @@ class MapMerger:
             if self.config.leave_one_out and kernel == "none":
                 banned |= self._loo_rejects(p, accepted, estimate, session, rounds == 1)
             new, chi = p.verify(estimate, adaptive=pruning)
-            if new - banned == accepted and not pruning and self.config.adaptive_gate:
+            grown = new - banned == accepted or rounds >= budget
+            if grown and not pruning and self.config.adaptive_gate:
                 pruning = True
+                budget = rounds + self.config.verify_rounds
                 p.calibrate(chi, p.initial_accepted)
                 new, chi = p.verify(estimate, adaptive=True)
+            elif rounds >= budget:
+                accepted = new - banned
+                break
             new -= banned
             settled = new == accepted
             if settled:

@@ -315,21 +315,25 @@ class MergeProblem:
 
         Datasets often state covariances far looser than their real noise; then a random
         constraint can pass the nominal chi2 gate. With at least `adaptive_gate_min`
-        trusted constraints of a kind, its gate becomes
-        min(nominal, adaptive_gate_factor * 0.99-quantile of their chi2).
+        trusted constraints of a kind, the covariances of that kind are rescaled by the
+        robust factor s2 = median(chi2) / median of chi2(dof), and the gate becomes
+        min(nominal, adaptive_gate_factor * s2 * nominal): the median ignores the few
+        trusted ones an outlier may still distort.
         """
         c = self.config
         self.gate_pose, self.gate_tag = self.gate(self.dof), self.gate(3)
         if not c.adaptive_gate:
             return
-        pose = [chi[x] for x in trusted if x[0] == "closure" and x in chi]
-        tag = [chi[x] for x in trusted if x[0] == "tag" and x in chi]
-        if len(pose) >= c.adaptive_gate_min:
-            self.gate_pose = min(self.gate_pose,
-                                 c.adaptive_gate_factor * float(np.quantile(pose, 0.99)))
-        if len(tag) >= c.adaptive_gate_min:
-            self.gate_tag = min(self.gate_tag,
-                                c.adaptive_gate_factor * float(np.quantile(tag, 0.99)))
+        for kind, dof in (("closure", self.dof), ("tag", 3)):
+            vals = [chi[x] for x in trusted if x[0] == kind and x in chi]
+            if len(vals) < c.adaptive_gate_min:
+                continue
+            s2 = float(np.median(vals)) / float(chi2_dist.ppf(0.5, dof))
+            gate = min(self.gate(dof), c.adaptive_gate_factor * s2 * self.gate(dof))
+            if kind == "closure":
+                self.gate_pose = gate
+            else:
+                self.gate_tag = gate
 
     def verify(self, values: gtsam.Values, adaptive: bool = True
                ) -> tuple[set[Cid], dict[Cid, float]]:
