@@ -118,6 +118,7 @@ class Ledger:
         self._keys_with_q: set[int] = set()
         self._beliefs_cache: dict[Hashable, Belief] | None = None
         self._n_duplicates = 0
+        self._last_dups = 0  # rows of the last _insert that were not fresh
         self._n_replaced = 0
         self._invalid_by_field: dict[str, int] = {}
         self._invalid_by_source: dict[Source, int] = {}
@@ -257,8 +258,8 @@ class Ledger:
             codes = self._codes([src_list[i] for i in idx.tolist()])
         status = self._insert(d, codes, seq[idx], t_us[idx], kcodes[idx],
                               np.zeros(idx.size, dtype=bool), canon.yp[:, idx], canon.yv[:, idx])
-        accepted = sum(1 for s in status if s[0] == "accepted")
-        return AddManyResult(accepted, len(status) - accepted, len(errors), tuple(errors))
+        dups = sum(1 for s in status if s[0] == "duplicate") if self._last_dups else 0
+        return AddManyResult(len(status) - dups, dups, len(errors), tuple(errors))
 
     def _count_invalid(self, e: InvalidContributionError) -> None:
         self._invalid_by_field[e.field] = self._invalid_by_field.get(e.field, 0) + 1
@@ -328,6 +329,7 @@ class Ledger:
                 yp[:, j], yv[:, j])
             status[j] = ("accepted", True) if replaced else ("duplicate", False)
             self._n_duplicates += 0 if replaced else 1
+        self._last_dups = int(m - fresh.sum())
         sel = np.flatnonzero(fresh)
         if sel.size:
             rows = self._append(d, codes[sel], seq[sel], t_us[sel], kcodes[sel], corr[sel],

@@ -47,12 +47,12 @@ class Store:
             return
         for name in ("src", "seq", "time_us", "keyc", "corr", "live", "status0", "status"):
             old = getattr(self, name)
-            new = np.zeros(cap, dtype=old.dtype)
+            new = np.empty(cap, dtype=old.dtype)
             new[: self.n] = old[: self.n]
             setattr(self, name, new)
         for name in ("yp", "yv", "pp", "xv"):
             old = getattr(self, name)
-            new = np.zeros((old.shape[0], cap))
+            new = np.empty((old.shape[0], cap))
             new[:, : self.n] = old[:, : self.n]
             setattr(self, name, new)
         self._cap = cap
