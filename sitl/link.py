@@ -8,8 +8,9 @@ with `udpout://127.0.0.1:PORT`; its own heartbeats make it known.
 Faults (per vehicle, from the scenario's `link`): each frame sent is lost with
 loss_pct, duplicated with duplicate_pct, delayed by delay_ms +- jitter_ms of *sim* time,
 and with reorder_pct held back a little longer so later frames overtake it. Received
-frames are lost with uplink_loss_pct. Delays are in sim time so a paused or stepped
-fleet delays consistently; the fleet's physics loop releases frames as they fall due.
+frames are lost with uplink_loss_pct and delayed by uplink_delay_ms (both default to the
+downlink values). Delays are in sim time, so a paused or stepped fleet delays
+consistently: the physics loop releases (or handles) a frame when its due time comes.
 `dead` (a test hook) makes the endpoint drop everything both ways, as a vehicle that
 stopped answering would. SharedSocket puts several vehicles behind one port (one link,
 many sysids), as a MAVLink router in front of a real fleet does.
@@ -104,10 +105,11 @@ class FaultyPipe:
 def make_pipes(spec: Link, rng_tx: np.random.Generator, rng_rx: np.random.Generator):
     """(tx pipe, rx pipe) for a vehicle's link spec."""
     up = spec.loss_pct if spec.uplink_loss_pct is None else spec.uplink_loss_pct
+    up_delay = spec.delay_ms if spec.uplink_delay_ms is None else spec.uplink_delay_ms
     tx = FaultyPipe(
         spec.loss_pct, rng_tx, spec.duplicate_pct, spec.reorder_pct, spec.delay_ms, spec.jitter_ms
     )
-    rx = FaultyPipe(up, rng_rx)
+    rx = FaultyPipe(up, rng_rx, delay_ms=up_delay, jitter_ms=spec.jitter_ms if up_delay else 0.0)
     return tx, rx
 
 
@@ -170,10 +172,13 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
         self.stats.tx_duplicated = self._tx.duplicated
 
     def flush(self, now_us: int) -> None:
-        """Release delayed frames that are due (called by the physics loop each step)."""
+        """Release delayed frames that are due, both ways (the physics loop, every step)."""
         for out in self._tx.due(now_us):
             if not self.dead:
                 self._write(out)
+        for frame in self._rx.due(now_us):
+            if not self.dead:
+                self._on_bytes(frame)
 
     def _write(self, data: bytes) -> None:
         if self._transport is None:

@@ -118,6 +118,7 @@ class Link:
     duplicate_pct: float = 0.0
     reorder_pct: float = 0.0
     delay_ms: float = 0.0
+    uplink_delay_ms: float | None = None  # frames it receives; None = delay_ms
     jitter_ms: float = 0.0
 
 
@@ -366,6 +367,8 @@ def _validate_vehicle(v: Vehicle, p: str) -> None:
     _pct(lk.duplicate_pct, f"{p}.link.duplicate_pct")
     _pct(lk.reorder_pct, f"{p}.link.reorder_pct")
     _check(lk.delay_ms >= 0.0, f"{p}.link.delay_ms", "must be >= 0")
+    if lk.uplink_delay_ms is not None:
+        _check(lk.uplink_delay_ms >= 0.0, f"{p}.link.uplink_delay_ms", "must be >= 0")
     _check(lk.jitter_ms >= 0.0, f"{p}.link.jitter_ms", "must be >= 0")
     b = v.battery
     _check(b.capacity_mah > 0.0, f"{p}.battery.capacity_mah", "must be positive")

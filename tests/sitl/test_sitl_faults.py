@@ -221,3 +221,24 @@ async def test_uplink_loss_drops_commands() -> None:
                 continue
         acks = [x for x in g.received if x.get_type() == "COMMAND_ACK" and x.command == 31000]
         assert len(acks) == v.stats.commands_unsupported
+
+
+async def test_uplink_delay_holds_commands_in_sim_time() -> None:
+    async with connected(tiny(delay_ms=100.0, uplink_delay_ms=250.0)) as (fleet, g):
+        m = g.m
+        v = fleet.vehicle(1)
+        await fleet.step_until(1.0)
+        g.send(m.MAVLink_command_long_message(1, 1, 31000, 0, 0, 0, 0, 0, 0, 0, 0))
+        ep = v.endpoint
+        assert ep is not None
+        while ep.stats.rx_datagrams < 2:  # heartbeat + command arrived at the socket
+            await fleet.step_until(fleet.sim_time_s + 0.02)
+        t_rx = fleet.sim_time_s
+        assert v.stats.commands == 0  # held by the uplink delay
+        await fleet.step_until(t_rx + 0.2)
+        assert v.stats.commands == 0
+        await fleet.step_until(t_rx + 0.3)
+        assert v.stats.commands == 1
+        await fleet.step_until(t_rx + 0.45)
+        ackmsg = await g.recv("COMMAND_ACK", timeout_s=2.0)
+        assert ackmsg.command == 31000
