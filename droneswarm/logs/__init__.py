@@ -1,7 +1,8 @@
 """droneswarm.logs: MCAP flight logs that Foxglove opens, deterministic replay, .tlog import.
 
 - `new_run_dir(root, name)`: a fresh `logs/<UTC time>-<name>/` and the `logs/latest` link.
-- `FlightRecorder(path, config=..., scenario=...)`: the RawTap and the decoded channels.
+- `FlightRecorder(path, config=..., scenario=...)`: `.tap` (a RawTap), `.raw_sink(link,
+  direction)` (the same without a RawFrame per frame) and the decoded channels.
 - `FlightLog(path)`: read by channel and time (truncated files too), world model at t.
 - `recover(path, out)`, `replay_frames(log, feed, rate=...)`, `read_tlog`, `import_tlog`,
   `export_tum`, `export_landmarks_csv`, `compare_logs` (replay equality).
