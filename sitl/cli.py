@@ -32,6 +32,14 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="put every vehicle behind this one port (one link, many sysids)",
     )
+    p.add_argument(
+        "--push-to",
+        action="append",
+        default=[],
+        metavar="HOST:PORT",
+        help="also send to this address from the start (repeatable), e.g. a "
+        "ground station listening with udpin://",
+    )
     p.add_argument("--signing-key-hex", default=None, help="32-byte MAVLink 2 key, hex")
     p.add_argument("--camera", choices=("geometric", "render"), default="geometric")
     return p
@@ -61,6 +69,13 @@ async def _run(fleet: SimFleet) -> None:
     print(f"sitl: stopped at sim time {fleet.sim_time_s:.1f} s")
 
 
+def _host_port(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ScenarioError(f"--push-to: expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -70,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ScenarioError("--signing-key-hex: expected 32 bytes (64 hex digits)")
         if args.speedup <= 0:
             raise ScenarioError("--speedup: must be > 0")
+        push_to = tuple(_host_port(a) for a in args.push_to)
         fleet = SimFleet(
             scenario,
             speedup=args.speedup,
@@ -79,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
             signing_key=key,
             camera_mode=args.camera,
             shared_port=args.shared_port,
+            push_to=push_to,
         )
     except (ScenarioError, ValueError) as exc:
         print(f"droneswarm-sitl: {exc}", file=sys.stderr)

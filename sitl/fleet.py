@@ -5,6 +5,8 @@ host:(base_port + i), default 127.0.0.1:14541, 14542, ...; with base_port=0 each
 gets an ephemeral port (see `fleet.ports`). A vehicle sends to every address it has heard
 from in the last 30 s of wall time, so a ground station connects with
 `udpout://127.0.0.1:PORT` (`fleet.urls`) and its own heartbeats make it known.
+`push_to` adds addresses every vehicle sends to from the start, heard or not (like PX4
+SITL's GCS link to udp 14550, for a ground station that only listens: `udpin://`).
 With shared_port set, every vehicle sits behind that one port instead (one link, many
 sysids, as behind a MAVLink router); `fleet.urls` is then that single URL.
 
@@ -54,6 +56,7 @@ class SimFleet:
         signing_key: bytes | None = None,
         camera_mode: CameraMode = "geometric",
         shared_port: int | None = None,
+        push_to: tuple[tuple[str, int], ...] = (),
     ) -> None:
         if not (speedup >= 0.0):
             raise ScenarioError(f"speedup: must be >= 0 (or inf), got {speedup!r}")
@@ -65,6 +68,7 @@ class SimFleet:
         self.host = host
         self.base_port = base_port
         self.shared_port = shared_port
+        self.push_to = tuple(push_to)
         self._dialect = load_dialect()
         self.world = World(scenario)
         self._vehicles: dict[int, SimVehicle] = {
@@ -161,6 +165,7 @@ class SimFleet:
                     f"sitl: cannot bind the shared port "
                     f"{self.host}:{self.shared_port}: {exc.strerror}",
                 ) from exc
+            self._add_fixed_peers()
             self._started = True
             if self.speedup > 0.0:
                 self._task = asyncio.create_task(self._run(), name="sitl-physics")
@@ -175,9 +180,16 @@ class SimFleet:
                 exc.errno,
                 f"sitl: cannot bind vehicle {sysid} to {self.host}:{port}: {exc.strerror}",
             ) from exc
+        self._add_fixed_peers()
         self._started = True
         if self.speedup > 0.0:
             self._task = asyncio.create_task(self._run(), name="sitl-physics")
+
+    def _add_fixed_peers(self) -> None:
+        for v in self._vehicles.values():
+            if v.endpoint is not None:
+                for addr in self.push_to:
+                    v.endpoint.add_fixed_peer(addr)
 
     async def aclose(self) -> None:
         """Stop the physics task and close every socket (re-raises a crash of the task)."""

@@ -21,6 +21,7 @@ from __future__ import annotations
 import asyncio
 import heapq
 import itertools
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -160,6 +161,10 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
     @property
     def peers(self) -> list[tuple[str, int]]:
         return list(self._peers)
+
+    def add_fixed_peer(self, addr: tuple[str, int]) -> None:
+        """Send to addr from now on whether or not it is ever heard (PX4's GCS link)."""
+        self._peers[addr] = math.inf
 
     def send(self, frame: bytes) -> None:
         """Send one packed MAVLink frame to every live peer, through the faults."""

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from droneswarm.mavlink.dialect import load_dialect
 from sitl.fleet import SimFleet
 from sitl.scenario import load_scenario, scenario_path
 
@@ -302,3 +303,24 @@ async def test_modes_guided_commands_and_timesync(gcs: RawGcs, fleet: SimFleet) 
     await barrier(gcs)
     ext = [x for x in gcs.received if x.get_type() == "EXTENDED_SYS_STATE"][-1]
     assert ext.landed_state == m.MAV_LANDED_STATE_ON_GROUND
+
+
+async def test_push_to_reaches_a_listener_that_never_spoke() -> None:
+    import asyncio
+    import socket
+
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.setblocking(False)
+    addr = listener.getsockname()
+    loop = asyncio.get_running_loop()
+    try:
+        scen = load_scenario(scenario_path("tiny"))
+        async with SimFleet(scen, speedup=0, base_port=0, push_to=(addr,)) as fleet:
+            await fleet.step_until(1.1)
+            data = await asyncio.wait_for(loop.sock_recv(listener, 300), 5.0)
+            m = load_dialect()
+            (msg,) = m.MAVLink(None).parse_buffer(data)
+            assert msg.get_srcSystem() in (1, 2)
+    finally:
+        listener.close()
