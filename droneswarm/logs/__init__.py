@@ -15,7 +15,7 @@ from droneswarm.logs.export import ExportReport, export_landmarks_csv, export_tu
 from droneswarm.logs.reader import ChannelInfo, FlightLog, LogMessage
 from droneswarm.logs.recorder import FlightRecorder
 from droneswarm.logs.recover import RecoverReport, recover
-from droneswarm.logs.replay import ReplayStats, replay_frames
+from droneswarm.logs.replay import ReplayStats, recorded_links, replay_frames
 from droneswarm.logs.runs import new_run_dir
 from droneswarm.logs.tlog import ImportReport, import_tlog, read_tlog
 
@@ -36,6 +36,7 @@ __all__ = [
     "import_tlog",
     "new_run_dir",
     "read_tlog",
+    "recorded_links",
     "recover",
     "replay_frames",
 ]

@@ -141,6 +141,12 @@ class FlightLog:
                             dict(ch.metadata), None if counts is None else counts.get(ch.id, 0))
                 for ch in sorted(self.layout.channels.values(), key=lambda c: c.id)]
 
+    def links(self) -> list[str]:
+        """Names (URLs) of the links whose received frames were recorded, for replay."""
+        return sorted({c.metadata.get("link", c.topic) for c in self.layout.channels.values()
+                       if c.message_encoding == ENCODING_RAW
+                       and c.metadata.get("direction") == "rx"})
+
     # ----- messages -----
 
     def messages(self, topics: Iterable[str] | None = None, start_us: int | None = None,

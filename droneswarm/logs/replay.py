@@ -25,7 +25,7 @@ from typing import Protocol
 
 from droneswarm.logs.errors import LogError
 from droneswarm.logs.reader import FlightLog
-from droneswarm.logs.tlog import read_tlog
+from droneswarm.logs.tlog import read_tlog, tlog_link_name
 from droneswarm.mavlink.raw import RawFrame
 
 _BATCH = 4096
@@ -93,6 +93,18 @@ def _frames(source: FlightLog | Path, start_us: int | None, end_us: int | None,
         return it, None, False
     log = FlightLog(path)
     return log.raw_frames(start_us, end_us), log, True
+
+
+def recorded_links(source: FlightLog | Path | str) -> list[str]:
+    """The link names a replay feeds (keys of the mapping replay_frames takes): the
+    recorded links of an MCAP log, or `tlog://<file name>` for a .tlog."""
+    if isinstance(source, FlightLog):
+        return source.links()
+    path = Path(source)
+    if path.suffix.lower() == ".tlog":
+        return [tlog_link_name(path)]
+    with FlightLog(path) as log:
+        return log.links()
 
 
 async def replay_frames(

@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 from logs_fixtures import T0_US, D, flight_frames
 
-from droneswarm.logs import FlightLog, FlightRecorder, LogError, replay_frames
+from droneswarm.logs import FlightLog, FlightRecorder, LogError, recorded_links, replay_frames
 from droneswarm.mavlink.raw import RawFrame
 from droneswarm.mavlink.transport import open_link
 
@@ -50,6 +50,7 @@ async def test_udp_run_replays_to_the_same_messages(tmp_path: Path) -> None:
         flink.listen(None, _collector(replayed))
         stats = await replay_frames(path, {name: flink})
     assert stats.frames == len(datagrams) and stats.unrouted == 0
+    assert recorded_links(path) == [name]
     assert replayed == live  # same frames, same order, same receive times
 
 

@@ -8,7 +8,14 @@ from pathlib import Path
 
 import pytest
 
-from droneswarm.logs import FlightLog, LogError, import_tlog, read_tlog, replay_frames
+from droneswarm.logs import (
+    FlightLog,
+    LogError,
+    import_tlog,
+    read_tlog,
+    recorded_links,
+    replay_frames,
+)
 from droneswarm.logs.tlog import tlog_parser
 from droneswarm.mavlink.raw import RawFrame
 
@@ -109,3 +116,4 @@ async def test_replay_accepts_a_tlog_directly(tlog: Path) -> None:
     assert stats.frames == len(got) == len(list(read_tlog(tlog)))
     assert stats.recorded_s > 100 and stats.speedup > 50
     assert "replayed" in str(stats)
+    assert recorded_links(tlog) == ["tlog://arduplane_vtol_sitl.tlog"] == list(stats.per_link)
