@@ -103,9 +103,6 @@ class Autopilot:
     def est_local(self) -> np.ndarray:
         return self.odom.estimate_local(np.asarray(self.mc.pos))
 
-    def _alt_local_m(self) -> float:
-        return -float(self.est_local()[2])
-
     @property
     def in_air(self) -> bool:
         return self.landed_state != LANDED_ON_GROUND
