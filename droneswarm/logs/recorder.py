@@ -226,6 +226,7 @@ class FlightRecorder:
         self._wake.set()
         if not done.wait(timeout_s):
             raise LogError(self.path, f"flush did not finish in {timeout_s} s")
+        self._check()  # the write may have failed
 
     def _check(self) -> None:
         if self._closed:
@@ -258,6 +259,17 @@ class FlightRecorder:
         q, raw = self._q, self._raw_q
         items = [q.popleft() for _ in range(len(q))]
         frames = [raw.popleft() for _ in range(len(raw))]
+        try:
+            self._write_items(frames, items)
+        except Exception as e:
+            self._error = e  # before waking flush() callers, so they see it
+            self.dropped += len(frames) + sum(1 for it in items if it[0] != "flush")
+            for item in items:  # nobody waits forever on a flush the failure swallowed
+                if item[0] == "flush":
+                    item[1].set()
+            raise
+
+    def _write_items(self, frames: list[Any], items: list[tuple[Any, ...]]) -> None:
         if frames:
             self._write_frames(frames)
         for item in items:

@@ -188,3 +188,23 @@ def test_raw_sink_records_like_tap_and_keeps_one_order(tmp_path: Path) -> None:
     assert back[: len(frames)] == frames
     assert back[-2] == RawFrame(T0_US + 7, "udpin://127.0.0.1:14550", "tx", b"\xfe\x00")
     assert back[-1].link == "feed://other" and rec.frames == len(frames) + 2
+
+
+def test_a_write_failure_is_reported_not_hidden(tmp_path: Path) -> None:
+    rec = FlightRecorder(tmp_path / "f.mcap", config={})
+    frames = flight_frames(1, 10.0, 1.0)
+
+    def disk_full(data: bytes) -> int:
+        raise OSError(28, "No space left on device")
+
+    rec._w._f.write = disk_full  # type: ignore[method-assign]
+    for f in frames:
+        rec.tap(f)  # never raises: the tap is on the ingest path
+    with pytest.raises(LogError, match="No space left"):
+        rec.flush()  # seal -> write fails in the writer thread
+    with pytest.raises(LogError, match="writing the log failed"):
+        rec.write_log(T0_US, "info", "t", "after the failure")
+    rec.tap(frames[0])
+    with pytest.raises(LogError, match="messages lost"):
+        rec.close()
+    assert rec.dropped >= 1
