@@ -9,9 +9,10 @@ HEARTBEAT 1 Hz; SYS_STATUS (sensor bits present/enabled/healthy, PREARM_CHECK);
 GLOBAL_POSITION_INT and a 3D fix in GPS_RAW_INT only while GPS works; LOCAL_POSITION_NED
 and ATTITUDE in the local odometry frame; EXTENDED_SYS_STATE; BATTERY_STATUS;
 HOME_POSITION; SYSTEM_TIME (scenario epoch + sim time); MISSION_CURRENT; AUTOPILOT_VERSION
-on request; TARGET_RELATIVE for every camera detection. COMMAND_LONG / COMMAND_INT are
-all answered with COMMAND_ACK (MAV_RESULT_UNSUPPORTED for what it does not do); the
-mission protocol (sitl.mission_server); PARAM_REQUEST_LIST / READ / SET; TIMESYNC.
+on request; TARGET_RELATIVE for every camera detection (builders: sitl.outbound; rates:
+sitl.telemetry). COMMAND_LONG / COMMAND_INT are all answered with COMMAND_ACK
+(sitl.commands; MAV_RESULT_UNSUPPORTED for what it does not do); the mission protocol
+(sitl.mission_server); PARAM_REQUEST_LIST / READ / SET (sitl.params); TIMESYNC.
 Messages whose target_system is neither 0 nor this sysid are ignored (counted): one link
 may carry many vehicles and MAVSDK sends every message to every one of them.
 
