@@ -111,7 +111,8 @@ def safety_rules(settings: SwarmSettings, polygon_m: np.ndarray) -> SafetyRules:
     f = settings.fly
     return SafetyRules(
         geofence_ned_m=grow_polygon(polygon_m, f.geofence_margin_m), min_alt_m=f.min_alt_m,
-        max_alt_m=f.max_alt_m, min_separation_m=f.min_separation_m, separation=f.separation,
+        max_alt_m=f.max_alt_m, min_separation_m=f.min_separation_m,
+        separation=f.separation,  # type: ignore[arg-type]  # SafetyRules checks the value
     )
 
 
@@ -349,8 +350,13 @@ class FlightJob:
         merge = build.merge
         for s in sorted(inputs):
             t_us, local = sup.records[s].trajectory_local()
-            T = np.asarray(build.world_from_local.get(s, self.launch_frames.get(s, np.eye(4))))
-            world_track = local @ T[:3, :3].T + T[:3, 3] if len(local) else local
+            fr = build.frames.get(s)
+            if fr is not None and len(local):
+                world_track = np.array([fr.at(int(t))[:3, :3] @ p + fr.at(int(t))[:3, 3]
+                                        for t, p in zip(t_us, local, strict=True)])
+            else:
+                T = self.launch_frames.get(s, np.eye(4))
+                world_track = local @ T[:3, :3].T + T[:3, 3] if len(local) else local
             tracks[s] = world_track
             before = after = None
             if fleet is not None and len(t_us) >= 3:

@@ -23,6 +23,7 @@ from droneswarm.dronestate import DroneInputs
 from droneswarm.fusion import Contribution, FusionConfig, FusionError, Ledger, TargetTracker
 from droneswarm.geo import GeoOrigin
 from droneswarm.mapping import MapMerger, MappingConfig, MappingError, MergeResult
+from droneswarm.mavlink.events import Observation
 from droneswarm.world import DroneEstimate, LandmarkEstimate, TargetEstimate, WorldModel
 
 
@@ -31,9 +32,9 @@ class WorldBuildConfig:
     """How observations become world contributions. Std values in metres."""
 
     gps_min_samples: int = 5  # GPS/odometry pairs before a drone's frame counts as known
-    gps_frame_sigma_m: float = 0.5  # prior on a GPS drone's frame translation
-    gps_frame_sigma_rad: float = 0.02  # and rotation (GPS local frames are north-aligned)
-    frame_sigma_m: float = 0.05  # added to every observation for its frame's uncertainty
+    gps_frame_min_sigma_m: float = 0.03  # floor on a GPS frame's translation sigma
+    gps_frame_sigma_rad: float = 0.02  # rotation sigma (GPS local frames are north-aligned)
+    frame_sigma_m: float = 0.1  # floor on a merged (GPS-denied) frame's sigma
     obs_std_floor_m: float = 0.02  # no observation is trusted beyond this
     exclude_faulty_from_map: bool = True  # drop quarantined drones' tags from the merge
 
@@ -43,8 +44,9 @@ class WorldBuild:
     """A world model and the evidence behind it."""
 
     world: WorldModel
-    world_from_local: Mapping[int, np.ndarray]  # sysid -> (4, 4)
+    world_from_local: Mapping[int, np.ndarray]  # sysid -> (4, 4), now (latest keyframe)
     merge: MergeResult | None
+    frames: Mapping[int, DroneFrame] = field(default_factory=dict)
     excluded_from_map: tuple[int, ...] = ()
     accepted: Mapping[int, int] = field(default_factory=dict)  # per drone
     rejected: Mapping[int, int] = field(default_factory=dict)
@@ -52,24 +54,70 @@ class WorldBuild:
     notes: tuple[str, ...] = ()
 
 
-def gps_frame(offsets_m: np.ndarray, min_samples: int) -> np.ndarray | None:
-    """world_from_local (4, 4) of a GPS drone from (K, 3) offsets, or None if too few."""
-    if offsets_m.shape[0] < min_samples:
+@dataclass(frozen=True)
+class DroneFrame:
+    """How one drone's local observations map into the world.
+
+    Either one rigid transform (GPS drones: `world_from_local`), or per-keyframe
+    corrections from the merge (`kf_times_us` (N,), `corrections` (N, 4, 4) world_from_local
+    at each keyframe) that undo odometry drift. `frame_cov_m2` (3, 3): uncertainty of the
+    frame itself, shared by all of the drone's observations.
+    """
+
+    world_from_local: np.ndarray
+    frame_cov_m2: np.ndarray
+    kf_times_us: np.ndarray | None = None
+    corrections: np.ndarray | None = None
+
+    def at(self, time_us: int) -> np.ndarray:
+        """world_from_local (4, 4) for an observation made at time_us."""
+        if self.kf_times_us is None or self.corrections is None or not len(self.kf_times_us):
+            return self.world_from_local
+        i = int(np.searchsorted(self.kf_times_us, time_us))
+        if i <= 0:
+            return self.corrections[0]
+        if i >= len(self.kf_times_us):
+            return self.corrections[-1]
+        before = time_us - self.kf_times_us[i - 1] <= self.kf_times_us[i] - time_us
+        return self.corrections[i - 1] if before else self.corrections[i]
+
+
+def gps_frame(
+    offsets_m: np.ndarray, min_samples: int, min_sigma_m: float
+) -> tuple[np.ndarray, float] | None:
+    """(world_from_local (4, 4), sigma_m) of a GPS drone from (K, 3) GPS-minus-odometry
+    offsets (the median; sigma from the spread), or None with fewer than min_samples."""
+    k = offsets_m.shape[0]
+    if k < min_samples:
         return None
     t = np.median(offsets_m, axis=0)
     T = np.eye(4)
     T[:3, 3] = t
-    return T
+    spread = float(np.max(np.std(offsets_m[:, :2], axis=0)))
+    sigma = max(min_sigma_m, 1.2533 * spread / np.sqrt(k))  # std of a median
+    return T, sigma
 
 
-def _transform(T: np.ndarray, p: np.ndarray, cov: np.ndarray, extra_var: float) -> tuple:
-    R = T[:3, :3]
-    return R @ p + T[:3, 3], R @ cov @ R.T + extra_var * np.eye(3)
+def _merged_frame(sysid: int, inp: DroneInputs, merge: MergeResult,
+                  cfg: WorldBuildConfig) -> DroneFrame:
+    T = np.asarray(merge.world_from_local[sysid], dtype=float)
+    cov = np.eye(3) * cfg.frame_sigma_m**2
+    pc = merge.latest_pose_cov.get(sysid)
+    if pc is not None and np.asarray(pc).shape == (6, 6):
+        R = T[:3, :3]
+        cov = cov + R @ np.asarray(pc)[3:, 3:] @ R.T
+    kw = merge.keyframe_poses_world.get(sysid)
+    kt = merge.keyframe_times_us.get(sysid)
+    local = inp.submap.kf_poses
+    if kw is None or kt is None or len(kw) != len(local) or not len(kw):
+        return DroneFrame(T, cov)
+    corr = np.asarray(kw) @ np.linalg.inv(local)
+    return DroneFrame(T, cov, np.asarray(kt, dtype=np.int64), corr)
 
 
 def _merge(
     inputs: Mapping[int, DroneInputs],
-    gps: Mapping[int, np.ndarray],
+    gps: Mapping[int, tuple[np.ndarray, float]],
     mapping_config: MappingConfig,
     cfg: WorldBuildConfig,
     exclude: frozenset[int],
@@ -80,9 +128,8 @@ def _merge(
         if sysid in exclude:
             continue
         if sysid in gps:
-            merger.set_frame_prior(
-                sysid, gps[sysid], cfg.gps_frame_sigma_m, cfg.gps_frame_sigma_rad
-            )
+            T, sigma = gps[sysid]
+            merger.set_frame_prior(sysid, T, sigma, cfg.gps_frame_sigma_rad)
         merger.add_submap(inputs[sysid].submap)
         added += 1
     if added == 0:
@@ -94,32 +141,58 @@ def _merge(
 
 
 def _frames(
-    inputs: Mapping[int, DroneInputs], gps: Mapping[int, np.ndarray], merge: MergeResult | None
-) -> dict[int, np.ndarray]:
-    frames: dict[int, np.ndarray] = {}
+    inputs: Mapping[int, DroneInputs],
+    gps: Mapping[int, tuple[np.ndarray, float]],
+    merge: MergeResult | None,
+    cfg: WorldBuildConfig,
+) -> dict[int, DroneFrame]:
+    """GPS drones keep their GPS frame (absolute, drift-free); the others take the merge's."""
+    frames: dict[int, DroneFrame] = {}
     for sysid in sorted(inputs):
-        if merge is not None and merge.frame_known.get(sysid, False):
-            frames[sysid] = np.asarray(merge.world_from_local[sysid], dtype=float)
-        elif sysid in gps:
-            frames[sysid] = gps[sysid]
+        if sysid in gps:
+            T, sigma = gps[sysid]
+            frames[sysid] = DroneFrame(T, np.eye(3) * sigma**2)
+        elif merge is not None and merge.frame_known.get(sysid, False):
+            frames[sysid] = _merged_frame(sysid, inputs[sysid], merge, cfg)
     return frames
+
+
+def _world_obs(
+    obs: Observation, frame: DroneFrame, n_same: int, cfg: WorldBuildConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """An observation in the world frame. Its drone's n_same observations of the same object
+    share one frame error, so each carries n_same x the frame covariance: together they
+    are then worth at most one frame's information (a conservative, set-determined rule)."""
+    T = frame.at(obs.time_us)
+    R = T[:3, :3]
+    mean = R @ obs.position_local_m + T[:3, 3]
+    cov = R @ obs.cov_m2 @ R.T + n_same * frame.frame_cov_m2 + cfg.obs_std_floor_m**2 * np.eye(3)
+    return mean, cov
+
+
+def _counts(observations: tuple[Observation, ...], kind: str) -> dict[int, int]:
+    out: dict[int, int] = {}
+    for o in observations:
+        if o.kind == kind:
+            out[o.object_id] = out.get(o.object_id, 0) + 1
+    return out
 
 
 def _fuse_tags(
     inputs: Mapping[int, DroneInputs],
-    frames: Mapping[int, np.ndarray],
+    frames: Mapping[int, DroneFrame],
     fusion_config: FusionConfig,
     cfg: WorldBuildConfig,
 ) -> tuple[Ledger, dict[int, int]]:
     ledger = Ledger(fusion_config)
     invalid: dict[int, int] = {}
-    extra = cfg.frame_sigma_m**2 + cfg.obs_std_floor_m**2
     for sysid in sorted(frames):
-        T = frames[sysid]
+        frame = frames[sysid]
+        n_same = _counts(inputs[sysid].observations, "tag")
         for obs in inputs[sysid].observations:
             if obs.kind != "tag":
                 continue
-            mean, cov = _transform(T, obs.position_local_m, obs.cov_m2, extra)
+            mean, cov = _world_obs(obs, frame, n_same[obs.object_id], cfg)
             try:
                 c = Contribution.from_mean_cov(sysid, obs.seq, obs.time_us, ("tag", obs.object_id),
                                                mean, cov)
@@ -133,22 +206,23 @@ def _fuse_tags(
 
 def _targets(
     inputs: Mapping[int, DroneInputs],
-    frames: Mapping[int, np.ndarray],
+    frames: Mapping[int, DroneFrame],
     fusion_config: FusionConfig,
     cfg: WorldBuildConfig,
     faulty: frozenset[int],
 ) -> dict[int, TargetEstimate]:
     trackers: dict[int, TargetTracker] = {}
     latest: dict[int, int] = {}
-    extra = cfg.frame_sigma_m**2 + cfg.obs_std_floor_m**2
     for sysid in sorted(frames):
         if sysid in faulty:
             continue
-        T = frames[sysid]
+        frame = frames[sysid]
         for obs in inputs[sysid].observations:
             if obs.kind != "target":
                 continue
-            mean, cov = _transform(T, obs.position_local_m, obs.cov_m2, extra)
+            # a moving target is seen at different places: its frame errors are not the
+            # same landmark's, so each observation carries the frame covariance once
+            mean, cov = _world_obs(obs, frame, 1, cfg)
             tr = trackers.setdefault(obs.object_id, TargetTracker(fusion_config))
             try:
                 tr.add(Contribution.from_mean_cov(sysid, obs.seq, obs.time_us,
@@ -180,14 +254,15 @@ def build_world(
     notes: list[str] = []
     # 1. frames from GPS
     gps = {
-        s: T for s in sorted(inputs)
-        if (T := gps_frame(inputs[s].gps_offsets_m, config.gps_min_samples)) is not None
+        s: g for s in sorted(inputs)
+        if (g := gps_frame(inputs[s].gps_offsets_m, config.gps_min_samples,
+                           config.gps_frame_min_sigma_m)) is not None
     }
     # 2-4. merge, fuse; once more without the quarantined drones' landmark evidence
     exclude: frozenset[int] = frozenset()
     for _ in range(2):
         merge, why = _merge(inputs, gps, mapping_config, config, exclude)
-        frames = _frames(inputs, gps, merge)
+        frames = _frames(inputs, gps, merge, config)
         ledger, invalid = _fuse_tags(inputs, frames, fusion_config, config)
         trust = ledger.trust()
         faulty = frozenset(s for s, t in trust.items() if t.faulty and isinstance(s, int))
@@ -215,9 +290,9 @@ def build_world(
     for sysid in sorted(inputs):
         d = inputs[sysid]
         t_max = max(t_max, d.last_time_us)
-        T = frames.get(sysid)
-        known = T is not None
-        T = T if T is not None else np.eye(4)
+        fr = frames.get(sysid)
+        known = fr is not None
+        T = fr.at(d.last_time_us) if fr is not None else np.eye(4)
         pos = T[:3, :3] @ d.last_position_local_m + T[:3, 3]
         yaw = d.last_yaw_rad + float(np.arctan2(T[1, 0], T[0, 0]))
         tr = trust.get(sysid)
@@ -235,6 +310,7 @@ def build_world(
         drones=drones, rejected_observations=rejected_total, notes=tuple(notes),
     )
     return WorldBuild(
-        world=world, world_from_local=frames, merge=merge, excluded_from_map=tuple(sorted(exclude)),
+        world=world, world_from_local={s: f.at(inputs[s].last_time_us) for s, f in frames.items()},
+        frames=frames, merge=merge, excluded_from_map=tuple(sorted(exclude)),
         accepted=accepted, rejected=rejected, invalid=invalid, notes=tuple(notes),
     )

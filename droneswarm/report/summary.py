@@ -15,7 +15,7 @@ from rich.table import Table
 
 from droneswarm.dronestate import DroneInputs
 from droneswarm.fusion import Contribution, FusionConfig, FusionError, Ledger
-from droneswarm.worldbuild import WorldBuild
+from droneswarm.worldbuild import DroneFrame, WorldBuild
 
 
 @dataclass(frozen=True)
@@ -81,13 +81,14 @@ def ate_m(est: np.ndarray, truth: np.ndarray, align: bool) -> float:
 
 
 def solo_tag_estimates(
-    inputs: DroneInputs, T: np.ndarray, fusion_config: FusionConfig
+    inputs: DroneInputs, frame: DroneFrame, fusion_config: FusionConfig
 ) -> dict[int, np.ndarray]:
-    """What one drone alone believes of each tag, in the world frame (its frame from T)."""
+    """What one drone alone believes of each tag, in the world frame (its merged frame)."""
     ledger = Ledger(fusion_config)
-    R = T[:3, :3]
     for obs in inputs.observations:
         if obs.kind == "tag":
+            T = frame.at(obs.time_us)
+            R = T[:3, :3]
             mean = R @ obs.position_local_m + T[:3, 3]
             cov = R @ obs.cov_m2 @ R.T
             try:
@@ -154,9 +155,9 @@ def landmark_rows(
     fusion_config: FusionConfig,
 ) -> tuple[LandmarkRow, ...]:
     solo: dict[int, dict[int, np.ndarray]] = {}
-    for sysid, T in build.world_from_local.items():
+    for sysid, frame in build.frames.items():
         if not build.world.drones[sysid].faulty:
-            solo[sysid] = solo_tag_estimates(inputs[sysid], np.asarray(T), fusion_config)
+            solo[sysid] = solo_tag_estimates(inputs[sysid], frame, fusion_config)
     rows = []
     for tag_id, lm in sorted(build.world.landmarks.items()):
         err = best = None
