@@ -10,6 +10,7 @@ replicas, so every derived number is a function of the same bits everywhere.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -225,8 +226,56 @@ class Canon:
         return self.yp[:, self.ok], self.yv[:, self.ok]
 
 
+def _one3(c: Contribution, config: FusionConfig) -> Canon | None:
+    """A single well-formed 3-D contribution in Python floats, or None (use the batch
+    path). The same operations in the same order as symops / _canonicalize, so the bits
+    are identical; anything unusual (NaN, asymmetry, near-singular) goes the batch way."""
+    vec, mat = (c.a, c.b) if c.form == "mean_cov" else (c.b, c.a)
+    if vec is None or mat is None:
+        return None
+    v0, v1, v2 = (float(x) for x in vec.tolist())
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = mat.tolist()
+    vals = (v0, v1, v2, m00, m01, m02, m10, m11, m12, m20, m21, m22)
+    if not all(math.isfinite(x) for x in vals):
+        return None
+    scale = max(abs(m00), abs(m01), abs(m02), abs(m11), abs(m12), abs(m22))
+    tol = config.symmetry_rtol * scale
+    if abs(m01 - m10) > tol or abs(m02 - m20) > tol or abs(m12 - m21) > tol:
+        return None
+    a00, a01, a02, a11, a12, a22 = m00, m01, m02, m11, m12, m22
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if not (a00 > 0 and a11 > 0 and a22 > 0 and c22 > 0 and det > 0):
+        return None
+    tr = a00 + a11 + a22
+    if tr * tr * tr > 0.5 * config.max_condition * det:
+        return None
+    if c.form == "mean_cov":
+        p = [c00 / det, c01 / det, c02 / det, c11 / det, c12 / det, c22 / det]
+        y0 = 0 + p[0] * v0 + p[1] * v1 + p[2] * v2
+        y1 = 0 + p[1] * v0 + p[3] * v1 + p[4] * v2
+        y2 = 0 + p[2] * v0 + p[4] * v1 + p[5] * v2
+        yv = [y0, y1, y2]
+    else:
+        p = [a00, a01, a02, a11, a12, a22]
+        yv = [v0, v1, v2]
+    if not all(math.isfinite(x) for x in (*p, *yv)):
+        return None
+    return Canon(np.array(p).reshape(6, 1), np.array(yv).reshape(3, 1),
+                 np.ones(1, dtype=bool), [])
+
+
 def canonicalize(cs: Sequence[Contribution], d: int, config: FusionConfig) -> Canon:
     """Validate and convert contributions of one dimension d (headers already checked)."""
+    if len(cs) == 1 and d == 3:
+        one = _one3(cs[0], config)
+        if one is not None:
+            return one
     n = len(cs)
     forms = np.array([c.form == "mean_cov" for c in cs], dtype=bool)
     vec = np.empty((n, d))

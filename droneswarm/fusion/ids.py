@@ -41,8 +41,9 @@ class IdIndex:
 
     def add(self, keys: np.ndarray, locs: np.ndarray) -> None:
         """Insert new (absent, distinct) keys."""
-        o = np.argsort(keys, kind="stable")
-        keys, locs = keys[o], locs[o]
+        if keys.size > 1:
+            o = np.argsort(keys, kind="stable")
+            keys, locs = keys[o], locs[o]
         at = np.searchsorted(self._recent, keys)
         self._recent = np.insert(self._recent, at, keys)
         self._recent_loc = np.insert(self._recent_loc, at, locs)

@@ -138,6 +138,8 @@ class Ledger:
         return code
 
     def _codes(self, sources: list[Source]) -> np.ndarray:
+        if len(sources) == 1:
+            return np.array([self._code(sources[0])], dtype=np.int64)
         if sources and all(type(s) is int for s in sources[:1]):
             try:
                 arr = np.asarray(sources, dtype=np.int64)
@@ -317,9 +319,12 @@ class Ledger:
         if m == 0:
             return []
         comp = (codes << SHIFT) | seq
-        _u, first_idx = np.unique(comp, return_index=True)
-        first = np.zeros(m, dtype=bool)
-        first[first_idx] = True
+        if m == 1:
+            first = np.ones(1, dtype=bool)
+        else:
+            _u, first_idx = np.unique(comp, return_index=True)
+            first = np.zeros(m, dtype=bool)
+            first[first_idx] = True
         loc = self._where.lookup(comp)
         fresh = first & (loc < 0)
         status: list[tuple[AddStatus, bool]] = [("accepted", False)] * m
