@@ -6,7 +6,9 @@ the last one. Each new keyframe gets an odometry edge from the previous one whos
 covariance is either the growth of the autopilot's position covariance (when given) or
 the configured drift per metre. A tag observation (its position in the drone's local NED
 frame, as droneswarm.mavlink.events.Observation carries it) is attached to the keyframe
-nearest in time and stored relative to it, in that keyframe's body frame.
+nearest in time and stored relative to it, in that keyframe's body frame. Looks at one
+tag from the open (latest) keyframe are summarised into one observation when the keyframe
+closes (the next keyframe starts, or `flush()`), so they ship at most one keyframe late.
 
 Every change bumps `version`; `delta_since(v)` returns exactly the items added after v.
 """
@@ -66,6 +68,7 @@ class LocalMap:
         self._o_tag: list[int] = []
         self._o_pos: list[np.ndarray] = []
         self._o_cov: list[np.ndarray] = []
+        self._pending: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
         self._raw_nbytes = 0
         self._last_time_us: int | None = None
         self._history: list[_Counts] = [_Counts(0, 0, 0, 0)]  # index = version
@@ -114,6 +117,7 @@ class LocalMap:
         if self._kf_t and not self._is_keyframe(int(time_us), pose):
             return False
         if self._kf_t:
+            self._flush_pending()
             self._add_odometry_edge(pose, cov)
         self._kf_t.append(int(time_us))
         self._kf_pose.append(pose)
@@ -177,13 +181,44 @@ class LocalMap:
         k = int(np.argmin(np.abs(times - int(time_us))))
         kf = self._kf_pose[k]
         r = kf[:3, :3]
-        self._o_kf.append(k)
-        self._o_tag.append(int(tag_id))
-        self._o_pos.append(r.T @ (p - kf[:3, 3]))
-        self._o_cov.append(r.T @ cov @ r)
+        pos_kf, cov_kf = r.T @ (p - kf[:3, 3]), r.T @ cov @ r
         self._raw_nbytes += OBSERVATION_RAW_NBYTES
+        if k == len(self._kf_t) - 1:  # the open keyframe: summarise until it closes
+            self._pending.setdefault(int(tag_id), []).append((pos_kf, cov_kf))
+            return k
+        self._append_obs(k, int(tag_id), pos_kf, cov_kf)
         self._commit()
         return k
+
+    def _append_obs(self, k: int, tag: int, pos_kf: np.ndarray, cov_kf: np.ndarray) -> None:
+        self._o_kf.append(k)
+        self._o_tag.append(tag)
+        self._o_pos.append(pos_kf)
+        self._o_cov.append(cov_kf)
+
+    def _flush_pending(self) -> None:
+        """One observation per tag for the keyframe that just closed.
+
+        Mean: information-weighted. Covariance: equal-weight covariance intersection,
+        n (sum C_i^-1)^-1, because repeated looks from one keyframe share its pose error
+        and are not independent (no information is invented by looking again).
+        """
+        k = len(self._kf_t) - 1
+        for tag in sorted(self._pending):
+            obs = self._pending[tag]
+            info = [np.linalg.inv(c) for _, c in obs]
+            total = np.sum(info, axis=0)
+            mean = np.linalg.solve(total, np.sum([i @ p for i, (p, _) in
+                                                  zip(info, obs, strict=True)], axis=0))
+            cov = len(obs) * np.linalg.inv(total)
+            self._append_obs(k, tag, mean, 0.5 * (cov + cov.T))
+        self._pending.clear()
+
+    def flush(self) -> None:
+        """Close the open keyframe's observations now (e.g. at the end of a flight)."""
+        if self._pending:
+            self._flush_pending()
+            self._commit()
 
     def add_loop_closure(self, from_kf: int, to_drone: int, to_kf: int, rel: np.ndarray,
                          cov: np.ndarray) -> None:

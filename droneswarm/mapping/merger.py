@@ -226,6 +226,8 @@ class MapMerger:
             r.world_from_local[d] = project_yaw(w) if self.config.gravity_aligned else w
             r.frame_known[d] = bool(p.known[d])
         for t in sorted(p.tag_drones):
+            if not any(p.known[d] for d in p.tag_drones[t]):
+                continue  # seen only from frames that are not aligned: no world position
             if values.exists(F.tag_key(t)):
                 r.landmarks_world[t] = np.asarray(values.atPoint3(F.tag_key(t)), dtype=float)
         if self.config.compute_marginals:

@@ -299,9 +299,10 @@ class MergeProblem:
             key = F.tag_key(t)
             if values.exists(key):
                 ref = np.asarray(values.atPoint3(key))
-            else:
-                ref = np.median([world[("tag", e, t)].mean(axis=0)
-                                 for e in self.tag_drones[t]], axis=0)
+            else:  # no accepted group: test against the other aligned views
+                others = [e for e in self.tag_drones[t] if e != d and self.known[e]]
+                ref = (np.median([world[("tag", e, t)].mean(axis=0) for e in others], axis=0)
+                       if others else world[cid].mean(axis=0))
             dd = self.data[d]
             sel = np.flatnonzero(dd.o_tag == t)
             kf = np.array([from_gtsam(values.atPose3(F.pose_key(d, dd.o_kf[o]))) for o in sel])
@@ -349,6 +350,8 @@ class MergeProblem:
             if self.known[cl.drone] and self.known[cl.other] and chi[cl.cid] < g_pose:
                 ok.add(cl.cid)
         for cid in self.tag_groups:
-            if self.known[cid[1]] and chi[cid] < g_tag:
-                ok.add(cid)
+            _, d, t = cid
+            aligned = [e for e in self.tag_drones[t] if self.known[e]]
+            if self.known[d] and (chi[cid] < g_tag or aligned == [d]):
+                ok.add(cid)  # passes, or the only aligned view of the tag (nothing to test)
         return ok, chi
