@@ -16,12 +16,20 @@ import signal
 import sys
 
 from sitl.fleet import SimFleet
+from sitl.generate import grid_fleet
 from sitl.scenario import ScenarioError, default_scenario_path, load_scenario
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="droneswarm-sitl", description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default=str(default_scenario_path()), help="scenario JSON file")
+    p.add_argument(
+        "--drones",
+        type=int,
+        default=None,
+        metavar="N",
+        help="N vehicles on a grid, cycling through the scenario's vehicle specs",
+    )
     p.add_argument("--speedup", type=float, default=1.0, help="sim time per wall time (inf ok)")
     p.add_argument("--seed", type=int, default=0, help="seed of every noise source")
     p.add_argument("--host", default="127.0.0.1")
@@ -79,7 +87,10 @@ def _host_port(text: str) -> tuple[str, int]:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        scenario = load_scenario(args.scenario)
+        if args.drones is not None:
+            scenario = grid_fleet(args.drones, args.scenario)
+        else:
+            scenario = load_scenario(args.scenario)
         key = bytes.fromhex(args.signing_key_hex) if args.signing_key_hex else None
         if key is not None and len(key) != 32:
             raise ScenarioError("--signing-key-hex: expected 32 bytes (64 hex digits)")

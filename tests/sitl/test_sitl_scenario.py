@@ -102,3 +102,21 @@ def test_cli_exits_2_on_a_bad_scenario(tmp_path: Path, capsys: pytest.CaptureFix
     assert sitl_main(["--scenario", str(path)]) == 2
     err = capsys.readouterr().err
     assert "vehicles[0].camera.bias_m: expected 3 numbers" in err
+
+
+def test_grid_fleet_scales_the_default_mix() -> None:
+    from sitl.generate import grid_fleet
+
+    s = grid_fleet(16)
+    assert [v.sysid for v in s.vehicles] == list(range(1, 17))
+    starts = {v.start_ned_m for v in s.vehicles}
+    assert len(starts) == 16  # nobody starts on another drone
+    assert sum(not v.gps.enabled for v in s.vehicles) == 8  # same mix as default.json
+    assert s.tags == load_scenario(default_scenario_path()).tags
+    clean = grid_fleet(5, faults=False)
+    assert all(v.gps.enabled and v.link.loss_pct == 0 for v in clean.vehicles)
+    assert all(v.camera.bias_m == (0.0, 0.0, 0.0) for v in clean.vehicles)
+    with pytest.raises(ScenarioError, match="n: expected 1..250"):
+        grid_fleet(0)
+    with pytest.raises(ScenarioError, match="n: expected 1..250"):
+        grid_fleet(251)
