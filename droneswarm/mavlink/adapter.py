@@ -32,6 +32,7 @@ from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from droneswarm.errors import ConfigError
 from droneswarm.mavlink import modes, streams
 from droneswarm.mavlink.commands import CommandAck, CommandClient
 from droneswarm.mavlink.errors import CommandError, MavlinkError
@@ -71,6 +72,24 @@ class AdapterConfig:
     target_component: int = 1
     observation: ObservationConfig = ObservationConfig()
     mission: MissionConfig = MissionConfig()
+
+    def __post_init__(self) -> None:
+        positive = (
+            "connect_timeout_s", "heartbeat_timeout_s", "health_check_period_s",
+            "stream_request_timeout_s", "home_timeout_s", "queue_size",
+        )  # fmt: skip
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and value > 0):
+                raise ConfigError(f"AdapterConfig.{name} must be > 0, got {value!r}")
+        if self.stream_request_retries < 0:
+            raise ConfigError(
+                f"AdapterConfig.stream_request_retries must be >= 0, got "
+                f"{self.stream_request_retries!r}"
+            )
+        for msg, rate in self.stream_rates_hz.items():
+            if not isinstance(rate, int | float) or rate != rate:
+                raise ConfigError(f"AdapterConfig.stream_rates_hz[{msg!r}] is not a rate: {rate!r}")
 
 
 class _EventSub:

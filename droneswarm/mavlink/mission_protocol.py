@@ -5,12 +5,14 @@ answered with MISSION_ITEM_INT too) until MISSION_ACK. Download: MISSION_REQUEST
 MISSION_COUNT, MISSION_REQUEST_INT per item -> MISSION_ITEM_INT, then our MISSION_ACK.
 Every step has its own timeout (`item_timeout_s`); on a timeout the last message we sent
 is sent again, up to `retries` times per step, so the protocol survives packet loss in
-either direction. A MISSION_ACK with an error, or a step that never gets an answer,
-raises MissionProtocolError(result, reason) with the MAV_MISSION_RESULT (or TIMEOUT).
+either direction; during an upload, every RESTART_AFTER-th silent timeout in a row sends
+MISSION_COUNT instead, which restarts a transfer the vehicle has given up on. A
+MISSION_ACK with an error, or a step that never gets an answer, raises
+MissionProtocolError(result, reason) with the MAV_MISSION_RESULT (or TIMEOUT).
 
 A MISSION_ACK of INVALID_SEQUENCE during an upload (a resent item that arrived after the
 vehicle had moved on) is not fatal: the upload goes on with the vehicle's next request,
-and starts over with MISSION_COUNT if none comes.
+and starts over with MISSION_COUNT (the RESTART_AFTER rule) if none comes.
 
 ArduPilot keeps home in mission seq 0. The caller's list never contains it: for an
 ArduPilot vehicle, upload sends a home item first (the vehicle's HOME_POSITION if known,
@@ -28,6 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from droneswarm.errors import ConfigError
 from droneswarm.mavlink import modes
 from droneswarm.mavlink.endpoint import Endpoint
 from droneswarm.mavlink.errors import MissionProtocolError
@@ -47,12 +50,21 @@ MSG_MISSION_COUNT = 44
 MSG_MISSION_ACK = 47
 MSG_MISSION_REQUEST_INT = 51
 MSG_MISSION_ITEM_INT = 73
+RESTART_AFTER = 3  # upload: after this many silent timeouts in a row, resend MISSION_COUNT
 
 
 @dataclass(frozen=True, slots=True)
 class MissionConfig:
     item_timeout_s: float = 0.5  # wait per protocol step before resending
     retries: int = 8  # resends per step before giving up
+
+    def __post_init__(self) -> None:
+        if not self.item_timeout_s > 0:
+            raise ConfigError(
+                f"MissionConfig.item_timeout_s must be > 0, got {self.item_timeout_s!r}"
+            )
+        if self.retries < 0:
+            raise ConfigError(f"MissionConfig.retries must be >= 0, got {self.retries!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,6 +156,8 @@ class MissionClient:
                         )
                         err.all_items_sent = len(requested) == count  # type: ignore[attr-defined]
                         raise err from None
+                    if tries % RESTART_AFTER == 0:
+                        last = count_msg  # start a transfer the vehicle gave up on over
                     await ep.send(last)
                     resends += 1
                     continue
@@ -152,10 +166,9 @@ class MissionClient:
                 if msg.get_msgId() == MSG_MISSION_ACK:
                     if msg.type == MissionResult.INVALID_SEQUENCE:
                         # a resent item arrived after the vehicle moved on; some autopilots
-                        # then go on, others drop the transfer: if nothing follows, the next
-                        # timeout starts over with MISSION_COUNT
+                        # then go on, others drop the transfer (then the restart rule below
+                        # starts it over)
                         log.info("sysid %d: MISSION_ACK INVALID_SEQUENCE (%s)", ep.sysid, step)
-                        last = count_msg
                         continue
                     if msg.type != MissionResult.ACCEPTED:
                         raise MissionProtocolError(

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from droneswarm.errors import ConfigError
 from droneswarm.mavlink.events import DetectionEvent, Observation
 
 TARGET_OBS_FRAME_LOCAL_NED = 0
@@ -60,6 +61,25 @@ class ObservationConfig:
     # LANDING_TARGET carries no std: std_i = base_i + per_m * range
     landing_target_base_std_m: tuple[float, float, float] = (0.2, 0.2, 0.3)
     landing_target_std_per_m: float = 0.02
+
+    def __post_init__(self) -> None:
+        checks = {
+            "odometry_std_m": self.odometry_std_m >= 0,
+            "yaw_std_rad": self.yaw_std_rad >= 0,
+            "history_len": self.history_len >= 2,
+            "max_future_us": self.max_future_us >= 0,
+            "max_pending": self.max_pending >= 1,
+            "default_pos_std_m": len(self.default_pos_std_m) == 3
+            and all(v > 0 for v in self.default_pos_std_m),
+            "landing_target_base_std_m": len(self.landing_target_base_std_m) == 3
+            and all(v >= 0 for v in self.landing_target_base_std_m),
+            "landing_target_std_per_m": self.landing_target_std_per_m >= 0,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ConfigError(
+                    f"ObservationConfig.{name} is out of range: {getattr(self, name)!r}"
+                )
 
 
 @dataclass(slots=True)

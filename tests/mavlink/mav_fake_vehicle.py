@@ -38,8 +38,10 @@ class VehicleSim:
     commands_seen: list[Any] = field(default_factory=list)
     use_legacy_request: bool = False
     mission_reject: int | None = None  # MAV_MISSION_RESULT to answer MISSION_COUNT with
-    strict_sequence: bool = False  # an item out of sequence: NACK INVALID_SEQUENCE, go idle
+    # an item out of sequence is NACKed with INVALID_SEQUENCE; "idle" also drops the transfer
+    strict_sequence: str | None = None  # None | "continue" | "idle"
     sequence_nacks: int = 0
+    drop_request_once: int | None = None  # lose our first MISSION_REQUEST for this seq
     heartbeats: bool = True
     dead: bool = False
     x_m: float = 0.0
@@ -231,9 +233,13 @@ class FakeVehicle(asyncio.DatagramProtocol):
                 return
             nxt_expected = next((i for i in range(up["count"]) if i not in up["items"]), None)
             if v.strict_sequence and m.seq != nxt_expected:
-                del self._upload[v.sysid]
                 v.sequence_nacks += 1
                 self.send(v.sysid, D.MAVLink_mission_ack_message(255, 190, 13, 0))
+                if v.strict_sequence == "idle":
+                    timer = up.get("timer")
+                    if timer is not None:
+                        timer.cancel()
+                    del self._upload[v.sysid]
                 return
             up["items"][m.seq] = MissionItemInt(
                 m.seq, m.frame, m.command, m.current, m.autocontinue, m.param1, m.param2,
@@ -264,11 +270,18 @@ class FakeVehicle(asyncio.DatagramProtocol):
             self.send(v.sysid, D.MAVLink_mission_ack_message(255, 190, 0, 0))
 
     def _request(self, v: VehicleSim, seq: int) -> None:
+        if v.drop_request_once == seq:
+            v.drop_request_once = None
+            self._arm_rerequest(v, seq)
+            return
         if v.use_legacy_request:
             self.send(v.sysid, D.MAVLink_mission_request_message(255, 190, seq, 0))
         else:
             self.send(v.sysid, D.MAVLink_mission_request_int_message(255, 190, seq, 0))
-        # a real vehicle re-requests on its own timeout too
+        self._arm_rerequest(v, seq)
+
+    def _arm_rerequest(self, v: VehicleSim, seq: int) -> None:
+        """A real vehicle re-requests on its own timeout too."""
         up = self._upload.get(v.sysid)
         if up is not None:
             handle = up.get("timer")

@@ -7,10 +7,13 @@ import asyncio
 import pytest
 from mav_fake_vehicle import FakeVehicle
 
+from droneswarm.errors import ConfigError
 from droneswarm.mavlink import modes
 from droneswarm.mavlink.adapter import AdapterConfig, DroneAdapter
 from droneswarm.mavlink.errors import HeartbeatTimeoutError
 from droneswarm.mavlink.events import LinkEvent, ModeEvent, PoseEvent
+from droneswarm.mavlink.mission_protocol import MissionConfig
+from droneswarm.mavlink.observe import ObservationConfig
 from droneswarm.mavlink.results import CommandResult
 from droneswarm.mavlink.transport import open_link
 
@@ -132,3 +135,21 @@ async def test_mavlink1_frames_are_understood() -> None:
         assert link.sysids_seen() == {3}
         async with DroneAdapter(link, 3, config=FAST) as drone:
             assert drone.state.mode == "GUIDED" and drone.state.autopilot == 3
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "names"),
+    [
+        ({"heartbeat_timeout_s": 0}, "heartbeat_timeout_s"),
+        ({"queue_size": -1}, "queue_size"),
+        ({"stream_request_retries": -2}, "stream_request_retries"),
+        ({"stream_rates_hz": {"ATTITUDE": "fast"}}, "ATTITUDE"),
+    ],
+)
+def test_bad_config_is_named(kwargs: dict, names: str) -> None:  # type: ignore[type-arg]
+    with pytest.raises(ConfigError, match=names):
+        AdapterConfig(**kwargs)
+    with pytest.raises(ConfigError, match="odometry_std_m"):
+        ObservationConfig(odometry_std_m=-1.0)
+    with pytest.raises(ConfigError, match="item_timeout_s"):
+        MissionConfig(item_timeout_s=0.0)

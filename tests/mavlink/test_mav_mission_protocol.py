@@ -124,12 +124,26 @@ async def test_bad_items_are_named() -> None:
                 await drone.upload_mission([{"seq": 0}])  # type: ignore[list-item]
 
 
-async def test_strict_vehicle_nacking_a_resent_item_still_gets_the_mission() -> None:
+async def test_vehicle_nacking_resent_items_under_loss_gets_the_mission() -> None:
     async with FakeVehicle([1], loss=0.15, seed=11) as fv:
-        fv.vehicles[1].strict_sequence = True
+        fv.vehicles[1].strict_sequence = "continue"
         async with open_link(fv.url, gcs_heartbeat_hz=20) as link:
             async with DroneAdapter(link, 1, config=CFG) as drone:
                 items = mission(10)
                 res = await drone.upload_and_verify(items)
                 assert res.verified and fv.vehicles[1].mission == items
-        assert fv.vehicles[1].sequence_nacks >= 1  # the case this test is about happened
+
+
+async def test_vehicle_that_drops_the_transfer_on_a_resent_item_gets_it_on_restart() -> None:
+    async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        v = fv.vehicles[1]
+        v.strict_sequence = "idle"
+        v.drop_request_once = 2  # we time out on item 2 and resend item 1: NACK, idle
+        cfg = AdapterConfig(
+            request_streams=False, mission=MissionConfig(item_timeout_s=0.15, retries=10)
+        )
+        async with DroneAdapter(link, 1, config=cfg) as drone:
+            items = mission(3)
+            res = await drone.upload_and_verify(items)
+            assert res.verified and v.mission == items
+        assert v.sequence_nacks == 1  # the case this test is about happened, once
