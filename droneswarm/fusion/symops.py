@@ -106,22 +106,29 @@ def min_eig_ratio(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def quad_inv(a: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """v^T A^-1 v for (k, n) matrices, (d, n) vectors -> ((n,), ok (n,) positive definite)."""
+    """v^T A^-1 v for (k, n) matrices, (d, n) vectors -> ((n,), ok (n,) positive definite).
+
+    d = 3: an LDL^T factorisation in closed form, ok where every pivot is positive and not
+    lost to cancellation (pivot > 1e-10 of its diagonal entry).
+    """
     if a.shape[0] == 6:
-        a00, a01, a02, a11, a12, a22 = a
-        v0, v1, v2 = v
-        c00 = a11 * a22 - a12 * a12
-        c01 = a02 * a12 - a01 * a22
-        c02 = a01 * a12 - a02 * a11
-        c11 = a00 * a22 - a02 * a02
-        c12 = a01 * a02 - a00 * a12
-        c22 = a00 * a11 - a01 * a01
-        det = a00 * c00 + a01 * c01 + a02 * c02
-        num = (c00 * v0 * v0 + c11 * v1 * v1 + c22 * v2 * v2
-               + 2.0 * (c01 * v0 * v1 + c02 * v0 * v2 + c12 * v1 * v2))
-        # Relative determinant guard: cancellation can leave a barely positive det.
-        scale = (a00 * a11 * a22) + 1e-300
-        ok = (a00 > 0) & (c22 > 0) & (det > 1e-10 * scale)
-        return num / np.where(ok, det, 1.0), ok
+        with np.errstate(all="ignore"):  # failed pivots are masked by ok
+            return _quad_inv3(a, v)
     inv_a, ok = inv(a)
     return quad(inv_a, v), ok
+
+
+def _quad_inv3(a: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a00, a01, a02, a11, a12, a22 = a
+    v0, v1, v2 = v
+    l10 = a01 / a00
+    l20 = a02 / a00
+    d1 = a11 - l10 * a01
+    e12 = a12 - l20 * a01
+    l21 = e12 / d1
+    d2 = a22 - l20 * a02 - l21 * e12
+    z1 = v1 - l10 * v0
+    z2 = v2 - l20 * v0 - l21 * z1
+    ok = (a00 > 0) & (d1 > 1e-10 * a11) & (d2 > 1e-10 * a22)
+    q = v0 * v0 / a00 + z1 * z1 / d1 + z2 * z2 / d2
+    return np.where(ok, q, 0.0), ok
