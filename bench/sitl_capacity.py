@@ -1,8 +1,10 @@
 """How many simulated drones one sitl process keeps in real time on one CPU core.
 
 Each drone streams the default telemetry (position / attitude at 10 Hz, status at 1 Hz,
-camera detections at 5 Hz) to a ground-station socket, is airborne, and flies between
-points over the default field. For N drones the fleet steps `SIM_S` seconds of sim time
+camera detections at 5 Hz) to a ground-station socket through the default scenario's
+faults (10 % loss), is airborne, and flies between points over the default field; the
+fleet is sitl.generate.grid_fleet(N) (the default mix of GPS, liar and GPS-denied
+drones). For N drones the fleet steps `SIM_S` seconds of sim time
 as fast as it can (speedup = inf) and we measure the process CPU time it took: the fleet
 keeps up in real time while sim_s / cpu_s >= 1 (one core, one thread: the event loop).
 CPU time rather than wall time, so other work on the machine does not skew the figure.
@@ -20,9 +22,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import copy
-import json
-import math
 import socket
 import time
 from typing import Any
@@ -31,25 +30,15 @@ import numpy as np
 
 from droneswarm.mavlink.dialect import load_dialect
 from sitl.fleet import SimFleet
-from sitl.scenario import Scenario, default_scenario_path, load_scenario
+from sitl.generate import MAX_VEHICLES, grid_fleet
+from sitl.scenario import Scenario
 
-MAX_SYSIDS = 250  # MAVLink sysids 1..250 per scenario (251..255 are ground-side by custom)
+MAX_SYSIDS = MAX_VEHICLES  # MAVLink sysids 1..250 per scenario
 
 
 def fleet_scenario(n: int) -> Scenario:
-    """The default field with n drones on a grid; half GPS, half GPS-denied; no link loss."""
-    base = json.loads(default_scenario_path().read_text())
-    gps, denied = base["vehicles"][0], base["vehicles"][2]
-    side = math.ceil(math.sqrt(n))
-    vehicles = []
-    for i in range(n):
-        v = copy.deepcopy(gps if i % 2 == 0 else denied)
-        v["sysid"] = i + 1
-        v["start_ned_m"] = [100.0 * (i // side) / side, 100.0 * (i % side) / side, 0.0]
-        v["link"] = {"loss_pct": 0.0}
-        vehicles.append(v)
-    base["vehicles"] = vehicles
-    return load_scenario(base)
+    """The default field and fleet mix (GPS, liar, GPS-denied, 10 % loss) with n drones."""
+    return grid_fleet(n)
 
 
 def _announce(sink: socket.socket, fleet: SimFleet) -> None:
@@ -68,7 +57,10 @@ def _fly(fleet: SimFleet, rng: np.random.Generator) -> None:
             ap.arm()
             ap.takeoff(20.0)
         elif ap.mode == "GUIDED" and ap.in_air:
-            ap.goto_local(np.array([*rng.uniform(-20, 20, 2), -20.0]))
+            tgt = ap.target_local_m
+            if tgt is None or np.linalg.norm(ap.est_local()[:2] - tgt[:2]) < 3.0:
+                # arrived (or just took off): on to another point over the field
+                ap.goto_local(v.odom.to_local(np.array([*rng.uniform(0, 100, 2), -20.0])))
 
 
 async def measure(n: int, sim_s: float) -> dict[str, Any]:
@@ -81,7 +73,9 @@ async def measure(n: int, sim_s: float) -> dict[str, Any]:
             _announce(sink, fleet)
             await fleet.step_until(0.1)
             _fly(fleet, rng)
-            await fleet.step_until(6.0)  # everyone airborne before we measure
+            while fleet.sim_time_s < 15.0:  # airborne and over the field before we measure
+                await fleet.step_until(fleet.sim_time_s + 1.0)
+                _fly(fleet, rng)
             sent0 = sum(v.endpoint.stats.tx_sent for v in fleet.vehicles if v.endpoint)
             t_sim0 = fleet.sim_time_s
             cpu0 = time.process_time()

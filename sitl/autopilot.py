@@ -104,6 +104,11 @@ class Autopilot:
         return self.odom.estimate_local(np.asarray(self.mc.pos))
 
     @property
+    def target_local_m(self) -> np.ndarray | None:
+        """(3,) the point it is flying to / holding, local frame; None when it has none."""
+        return None if self._target_local is None else self._target_local.copy()
+
+    @property
     def in_air(self) -> bool:
         return self.landed_state != LANDED_ON_GROUND
 
