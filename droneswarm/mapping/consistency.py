@@ -79,11 +79,16 @@ def prefilter(p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray, oriented: np.ndar
     n = len(p_m)
     if n <= max_n or not np.any(oriented):
         return np.arange(n)
-    cand = np.flatnonzero(oriented)
-    if len(cand) > n_hypotheses:
-        cand = np.sort(np.random.default_rng(0).choice(cand, n_hypotheses, replace=False))
-    rows = np.vstack([consistency_rows(cand[i:i + 32], p_m, q_m, h, oriented, config)
-                      for i in range(0, len(cand), 32)])
+    cand = np.random.default_rng(0).permutation(np.flatnonzero(oriented))[:n_hypotheses]
+    blocks: list[np.ndarray] = []
+    tried = 0
+    while tried < len(cand):  # RANSAC stopping rule: P(no inlier hypothesis) < 1e-4
+        blocks.append(consistency_rows(cand[tried:tried + 32], p_m, q_m, h, oriented, config))
+        tried += len(blocks[-1])
+        w = max(int(b.sum(axis=1).max()) for b in blocks) / n
+        if 0 < w < 1 and tried >= np.log(1e-4) / np.log(1.0 - w):
+            break
+    rows = np.vstack(blocks)
     count = rows.sum(axis=1)
     good = count >= max(2, count.max() // 2)
     votes = rows[good].sum(axis=0)
