@@ -93,10 +93,14 @@ class AdapterConfig:
 
 
 class _EventSub:
-    __slots__ = ("sub", "types", "__weakref__")
+    """A subscriber, held weakly: an abandoned Subscription is dropped, not kept filling."""
 
-    def __init__(self, sub: Subscription[Any], types_: tuple[type, ...] | None) -> None:
-        self.sub = sub
+    __slots__ = ("ref", "types")
+
+    def __init__(
+        self, ref: weakref.ReferenceType[Subscription[Any]], types_: tuple[type, ...] | None
+    ) -> None:
+        self.ref = ref
         self.types = types_
 
 
@@ -170,7 +174,9 @@ class DroneAdapter:
         self._tasks.clear()
         self._detach()
         for es in list(self._subs):
-            es.sub.close()
+            sub = es.ref()
+            if sub is not None:
+                sub.close()
         self._subs.clear()
 
     def _detach(self) -> None:
@@ -241,23 +247,24 @@ class DroneAdapter:
             s.events_dropped += 1
 
         sub: Subscription[Any] = Subscription(maxsize, on_drop=on_drop)
-        es = _EventSub(sub, types_)
-        self._subs.append(es)
-        ref = weakref.ref(es)
+        subs = self._subs
 
-        def on_close(_s: Subscription[Any]) -> None:
-            e = ref()
-            if e is not None and e in self._subs:
-                self._subs.remove(e)
+        def forget(_ref: object) -> None:
+            with contextlib.suppress(ValueError):
+                subs.remove(es)
 
-        sub._on_close = on_close
+        es = _EventSub(weakref.ref(sub, forget), types_)
+        subs.append(es)
+        sub._on_close = lambda _s: forget(None)
         return sub
 
     def _emit(self, ev: Any) -> None:
         for es in self._subs:
             t = es.types
             if t is None or isinstance(ev, t):
-                es.sub.put(ev)
+                sub = es.ref()
+                if sub is not None:
+                    sub.put(ev)
 
     @contextlib.asynccontextmanager
     async def expect(

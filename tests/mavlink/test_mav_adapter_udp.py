@@ -153,3 +153,24 @@ def test_bad_config_is_named(kwargs: dict, names: str) -> None:  # type: ignore[
         ObservationConfig(odometry_std_m=-1.0)
     with pytest.raises(ConfigError, match="item_timeout_s"):
         MissionConfig(item_timeout_s=0.0)
+
+
+async def test_abandoned_subscription_is_forgotten_not_overflowing() -> None:
+    from mav_fake_vehicle import D
+
+    mav = D.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def put(msg: object, t: int) -> None:
+        link.feed(msg.pack(mav), t)  # type: ignore[attr-defined]
+
+    async with open_link("feed://abandon") as link:
+        put(D.MAVLink_heartbeat_message(2, 12, 1, 0, 4, 3), 0)
+        async with DroneAdapter(link, 1, config=AdapterConfig(queue_size=4)) as drone:
+            kept = drone.events(PoseEvent)
+            drone.events(PoseEvent)  # never read, never closed, not referenced
+            for ms in range(10):
+                put(D.MAVLink_local_position_ned_message(ms, 0, 0, 0, 0, 0, 0), ms)
+            assert len(drone._subs) == 1  # the abandoned one is gone
+            assert kept.dropped == 6 and drone.state.events_dropped == 6  # only the real one
+            kept.close()
+            assert drone._subs == []
