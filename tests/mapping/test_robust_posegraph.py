@@ -1,0 +1,64 @@
+"""The benchmark protocol on a slice of intel: outlier closures rejected, ATE ~ 0."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from droneswarm.mapping import MapMerger, read_g2o
+from droneswarm.mapping.g2o import PoseGraphData
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_posegraph", ROOT / "bench/posegraph.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["bench_posegraph"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def intel_slice() -> PoseGraphData:
+    env = os.environ.get("DRONESWARM_SHARED_DATA")
+    path = (Path(env) if env else ROOT.parent / "shared" / "data") / "posegraph" / "intel.g2o"
+    if not path.is_file():
+        pytest.skip(f"{path} is missing (set DRONESWARM_SHARED_DATA)")
+    d = read_g2o(path)
+    n = 700
+    return PoseGraphData(dim=2, poses={i: d.poses[i] for i in range(n)},
+                         edges=[e for e in d.edges if e[0] < n and e[1] < n])
+
+
+@pytest.mark.parametrize("k, p", [(3, 0.0), (3, 0.7), (5, 0.5)])
+def test_outliers_rejected_and_optimum_recovered(intel_slice, k, p) -> None:
+    bench = _bench()
+    ref = bench.reference(intel_slice)
+    sp = bench.split(intel_slice, k, p, seed=3)
+    m = MapMerger(bench.bench_config(2))
+    for s in sp.submaps:
+        m.add_submap(s)
+    r = m.optimize(incremental=False)
+    assert r.converged, r.message
+    est = np.concatenate([r.keyframe_poses_world[i] for i in range(k)])
+    assert bench.ate_m(est, ref, 2) < 0.05
+    rejected = {("closure", c.drone_id, c.item) for c in r.rejected()}
+    precision, recall = bench.pr(rejected, sp.outliers)
+    assert precision >= 0.99 and recall >= 0.999, (precision, recall)
+    per_drone = sum(r.rejected_closures_per_drone.values())
+    assert per_drone == len(rejected)
+
+
+def test_plain_lm_is_ruined_by_the_same_outliers(intel_slice) -> None:
+    bench = _bench()
+    ref = bench.reference(intel_slice)
+    sp = bench.split(intel_slice, 3, 0.5, seed=3)
+    est, rejected, _ = bench.run_baseline("lm", sp, 2)
+    assert bench.ate_m(est, ref, 2) > 0.5 and not rejected
