@@ -257,6 +257,61 @@ def run(method: str, sp: Split, ref: np.ndarray, dim: int) -> Run:
     return Run(ate_m(est, ref, dim), prec, rec, dt, ok)
 
 
+def world_table(seeds: list[int]) -> None:
+    """Synthetic 4-drone GPS-denied world (tests/mapping/synthetic.py): before / after merge.
+
+    before: each drone's own odometry with an oracle rigid fit to truth (drift only), tags
+    from the drones' own views under those fits, averaged; after: the merged map under one
+    rigid fit for the whole swarm. "wrong" runs make drone 3 mislabel every tag.
+    """
+    sys.path.insert(0, str(ROOT / "tests" / "mapping"))
+    from synthetic import make_world
+
+    def fit_rmse(est: np.ndarray, true: np.ndarray) -> tuple[float, np.ndarray]:
+        t = umeyama(est, true, yaw_only=True)
+        moved = est @ t[:3, :3].T + t[:3, 3]
+        return float(np.sqrt(np.mean(np.sum((moved - true) ** 2, axis=1)))), t
+
+    print("synthetic world (4 drones, 12 tags, 60 s, GPS-denied): RMSE in m")
+    print(f"{'seed':>4s} {'case':6s} {'ATE before':>10s} {'ATE after':>9s} {'tags before':>11s} "
+          f"{'tags after':>10s} {'rejected per drone':>20s} {'merge s':>7s}")
+    for seed in seeds:
+        for wrong in (None, 3):
+            w = make_world(seed, wrong_tags_drone=wrong)
+            m = MapMerger(MappingConfig())
+            before_sq, tag_views = [], {}
+            for d, lm in w.maps.items():
+                lm.flush()
+                sub = lm.submap()
+                m.add_submap(sub.to_bytes())
+                true = np.array([w.true_pose_at(d, int(t))[:3, 3] for t in sub.kf_times_us])
+                err, t = fit_rmse(sub.kf_poses[:, :3, 3], true)
+                if d != wrong:
+                    before_sq.append(err**2)
+                for k, tag, pos in zip(sub.obs_kf, sub.obs_tag, sub.obs_pos_m, strict=True):
+                    local = sub.kf_poses[k][:3, :3] @ pos + sub.kf_poses[k][:3, 3]
+                    tag_views.setdefault(int(tag), []).append(t[:3, :3] @ local + t[:3, 3])
+            tags = sorted(t for t in tag_views if t in w.tags_world)
+            tb = np.sqrt(np.mean([np.sum((np.mean(tag_views[t], axis=0) - w.tags_world[t]) ** 2)
+                                  for t in tags]))
+            t0 = time.perf_counter()
+            r = m.optimize(incremental=False)
+            dt = time.perf_counter() - t0
+            honest = [d for d in w.maps if d != wrong and r.frame_known[d]]
+            est = np.concatenate([r.keyframe_poses_world[d][:, :3, 3] for d in honest])
+            true = np.concatenate([[w.true_pose_at(d, int(t))[:3, 3]
+                                    for t in r.keyframe_times_us[d]] for d in honest])
+            ate_after, t = fit_rmse(est, true)
+            lt = sorted(r.landmarks_world)
+            moved = np.array([t[:3, :3] @ r.landmarks_world[x] + t[:3, 3] for x in lt])
+            ta = np.sqrt(np.mean(np.sum((moved - np.array([w.tags_world[x] for x in lt])) ** 2,
+                                        axis=1)))
+            rej = ",".join(f"{d}:{n}" for d, n in sorted(r.rejected_closures_per_drone.items()))
+            print(f"{seed:4d} {'wrong' if wrong else 'clean':6s} "
+                  f"{np.sqrt(np.mean(before_sq)):10.3f} {ate_after:9.3f} {tb:11.3f} {ta:10.3f} "
+                  f"{rej:>20s} {dt:7.2f}", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--datasets", nargs="+", default=list(DATASETS), choices=DATASETS)
@@ -270,11 +325,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--verbose", action="store_true", help="one line per run")
     ap.add_argument("--variant", default="default", choices=["default", *VARIANTS],
                     help="verification policy of 'ours' (default: MappingConfig's)")
+    ap.add_argument("--world", action="store_true",
+                    help="the synthetic 4-drone world table instead of the g2o datasets")
     args = ap.parse_args(argv)
     global VARIANT
     VARIANT = args.variant
     seeds = args.seed_list if args.seed_list is not None else list(range(args.seeds))
     print(f"# {' '.join(sys.argv)}")
+    if args.world:
+        world_table(seeds)
+        return 0
     print(f"{'dataset':15s} {'K':>2s} {'p':>4s} {'method':6s} {'n':>3s} "
           f"{'ATE med':>8s} {'ATE max':>8s} {'<=.05':>6s} {'prec med':>8s} {'prec min':>8s} "
           f"{'rec med':>7s} {'rec min':>7s} {'t med s':>7s} {'t max s':>7s}")

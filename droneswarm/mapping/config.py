@@ -36,7 +36,8 @@ class MappingConfig:
     pcm_gate_rad: float = 0.1
     pcm_drift_per_m: float = 0.05  # the gate grows with the constraints' separation
     pcm_drift_rad_per_m: float = 0.005
-    min_alignment_support: int = 3  # consistent constraints needed to align two frames
+    min_alignment_support: int = 4  # consistent constraints needed to align two frames
+    quarantine_fraction: float = 0.5  # a drone passing fewer of its constraints is cut off
     # -- robust back end --
     robust_kernel: str = "none"  # "none" or "dcs" on inter-robot factors (see README)
     dcs_phi: float = 10.0

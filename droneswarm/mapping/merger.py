@@ -260,7 +260,9 @@ class MapMerger:
             ok = cl.cid in accepted
             loo = p.loo.get(cl.cid, 0.0)
             reason = "" if ok else (
-                "frame not aligned" if not (p.known[cl.drone] and p.known[cl.other])
+                "drone quarantined: most of its constraints failed"
+                if {cl.drone, cl.other} & p.quarantined
+                else "frame not aligned" if not (p.known[cl.drone] and p.known[cl.other])
                 else f"leave-one-out chi2 {loo:.3g} > gate {p.gate_loo:.3g}"
                 if loo > p.gate_loo
                 else f"chi2 {chi.get(cl.cid, float('nan')):.3g} > gate {g_pose:.3g}")
@@ -274,7 +276,8 @@ class MapMerger:
             _, d, t = cid
             ok = cid in accepted
             reason = "" if ok else (
-                "frame not aligned" if not p.known[d]
+                "drone quarantined: most of its constraints failed" if d in p.quarantined
+                else "frame not aligned" if not p.known[d]
                 else f"chi2 {chi.get(cid, float('nan')):.3g} > gate {g_tag:.3g}")
             out.append(ConstraintReport("landmark", d, t, -1, "accepted" if ok else "rejected",
                                         reason, float(chi.get(cid, float("nan")))))

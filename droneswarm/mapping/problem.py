@@ -110,6 +110,7 @@ class MergeProblem:
         self.initial_accepted: set[Cid] = set()
         self.gate_pose, self.gate_tag = self.gate(self.dof), self.gate(3)
         self.gate_loo = self.gate(self.dof)
+        self.quarantined: set[int] = set()
         self.loo: dict[Cid, float] = {}
 
     # -- step 2 --
@@ -354,4 +355,29 @@ class MergeProblem:
             aligned = [e for e in self.tag_drones[t] if self.known[e]]
             if self.known[d] and (chi[cid] < g_tag or aligned == [d]):
                 ok.add(cid)  # passes, or the only aligned view of the tag (nothing to test)
+        self._quarantine(ok)
         return ok, chi
+
+    def _quarantine(self, ok: set[Cid]) -> None:
+        """A drone most of whose inter-robot constraints fail is not trusted to align.
+
+        Most = fewer than quarantine_fraction of them pass, and fewer than
+        min_alignment_support (so a drone with many good closures among many outliers stays).
+        Its frame goes back to unknown (anchored on its own), its constraints are all
+        rejected; the reference drone and GPS-anchored drones are never quarantined.
+        """
+        own: dict[int, list[Cid]] = {}
+        for cid in self.provisional:
+            own.setdefault(cid[1], []).append(cid)
+        for cl in self.closures:
+            own.setdefault(cl.other, []).append(cl.cid)
+        fixed = set(self.priors) | ({self.ids[0]} if not self.priors else set())
+        for d, cids in sorted(own.items()):
+            if d in fixed or not self.known.get(d, False):
+                continue
+            passed = sum(1 for c in cids if c in ok)
+            if (passed < self.config.quarantine_fraction * len(cids)
+                    and passed < self.config.min_alignment_support):
+                self.known[d] = False
+                self.quarantined.add(d)
+                ok.difference_update(cids)
