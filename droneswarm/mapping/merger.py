@@ -2,16 +2,23 @@
 
 add_submap applies full submaps and deltas exactly once (droneswarm.mapping.store).
 optimize():
-1. builds a MergeProblem (local refinement, inter-robot constraints, robust alignment);
-2. solves the graph of known inliers (odometry, own closures, priors) plus the consensus
-   set, batch LM or incremental ISAM2;
-3. re-tests every provisional constraint (chi2 gate) at that estimate and re-solves with
-   the passing set until it stops changing (at most verify_rounds), so the answer is the
-   least-squares optimum over the constraints that agree with it;
-4. reads out poses, frames, landmarks and marginal covariances.
-Robust choice (measured by bench/posegraph.py, see the README): PCM consensus + chi2
-verification with Gaussian factors; robust_kernel="dcs" additionally down-weights the
-provisional factors during the verification rounds.
+1. builds a MergeProblem (local refinement, inter-robot constraints, PCM consensus and
+   closed-form alignment of every drone's frame);
+2. solves the known inliers (odometry, own closures, priors) plus the consensus set,
+   batch LM or incremental ISAM2;
+3. grows: re-tests every provisional constraint against that estimate with the nominal
+   chi2 gate and re-solves until the accepted set stops changing; then prunes: the gates
+   shrink to the residual scale the consensus set shows (datasets and sensors often state
+   covariances far looser than their noise) and the set is re-tested and re-solved until
+   it settles again. A drone most of whose constraints fail is quarantined. The answer is
+   the plain least-squares optimum over the accepted constraints;
+4. reads out poses, frames, landmarks and marginal covariances (gtsam.Marginals / ISAM2).
+
+Why this and not GNC-TLS or DCS alone (measured by bench/posegraph.py, see the README):
+on the public graphs with up to 90% random inter-robot outliers, PCM + grow/prune reaches
+the outlier-free optimum in seconds where GncLMOptimizer(TLS) takes minutes and DCS leaves
+decimetres of error. robust_kernel="dcs" additionally down-weights provisional factors in
+the batch rounds; leave_one_out=True adds a deleted-residual test (slower, off by default).
 A failed or non-converging solve returns the last good estimate with converged = False.
 """
 

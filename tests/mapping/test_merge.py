@@ -195,3 +195,33 @@ def test_non_converging_optimizer_keeps_the_last_good_estimate(world) -> None:
     assert "kept the last good estimate" in bad.message
     for d in good.keyframe_poses_world:
         assert np.array_equal(bad.keyframe_poses_world[d], good.keyframe_poses_world[d])
+
+
+def test_bad_submap_bytes_leave_the_merger_intact(world) -> None:
+    import struct
+    import zlib
+
+    from droneswarm.mapping.codec import _HEADER
+
+    m = MapMerger(CFG)
+    m.add_submap(world.maps[1].submap().to_bytes())
+    b = bytearray(world.maps[2].submap().to_bytes())
+    off = _HEADER.size + 2 * (8 + 7 * 8) + 8  # keyframe 2, x
+    b[off:off + 8] = struct.pack("<d", float("nan"))
+    b[-4:] = struct.pack("<I", zlib.crc32(bytes(b[:-4])))
+    with pytest.raises(MappingError, match="drone 2 submap .* keyframe 2: pose is not finite"):
+        m.add_submap(bytes(b))
+    assert m.versions == {1: world.maps[1].version}
+    r = m.optimize(incremental=False)
+    assert r.converged and set(r.keyframe_poses_world) == {1}
+
+
+def test_the_readme_example_runs(world) -> None:
+    import droneswarm.mapping as mapping
+
+    doc = mapping.__doc__ or ""
+    code = "\n".join(line[4:] for line in doc.splitlines() if line.startswith("    "))
+    scope = {"map_a": world.maps[1], "map_b": world.maps[3]}
+    exec(compile(code, "<droneswarm.mapping docstring>", "exec"), scope)  # noqa: S102
+    result = scope["result"]
+    assert result.converged and result.frame_known[3]
