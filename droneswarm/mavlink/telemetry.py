@@ -4,7 +4,9 @@ One method per message id (`handlers`), each small: update the state, build the 
 events.py with unit-named fields, hand it to `emit`. Detections (TARGET_RELATIVE,
 LANDING_TARGET) become DetectionEvents and go on to the ObservationBuilder. Time base as
 events.py says: time_us is vehicle boot time; a UNIX time stamp (TARGET_RELATIVE) is
-mapped with the SYSTEM_TIME offset, a stamp below 1e15 us is taken as boot time already.
+mapped with the SYSTEM_TIME offset, a stamp below 1e15 us is taken as boot time already;
+UNIX-stamped detections that arrive before the first SYSTEM_TIME wait for it (at most
+ObservationConfig.max_pending of them; beyond that they are rejected as no_system_time).
 """
 
 from __future__ import annotations
@@ -60,6 +62,7 @@ class Telemetry:
         self.obs_config = obs_config
         self.health = health
         self.now_us = now_us
+        self._awaiting_time: list[tuple[Any, int]] = []
         self.handlers: dict[int, Callable[[Any, int], None]] = {
             0: self._on_heartbeat,
             1: self._on_sys_status,
@@ -115,6 +118,18 @@ class Telemetry:
     def _on_system_time(self, m: Any, t: int) -> None:
         if m.time_unix_usec:
             self.s.unix_offset_us = m.time_unix_usec - m.time_boot_ms * 1000
+            if self._awaiting_time:  # detections that came before the first SYSTEM_TIME
+                waiting, self._awaiting_time = self._awaiting_time, []
+                for msg, rx in waiting:
+                    self.s.detections -= 1  # counted when first seen
+                    self.handlers[msg.get_msgId()](msg, rx)
+
+    def _wait_for_time(self, m: Any, t: int) -> None:
+        """Hold a UNIX-stamped detection until SYSTEM_TIME gives the offset (bounded)."""
+        if len(self._awaiting_time) < self.obs_config.max_pending:
+            self._awaiting_time.append((m, t))
+        else:
+            self.obs.rejected.add("no_system_time")
 
     def _on_gps_raw(self, m: Any, t: int) -> None:
         s = self.s
@@ -191,7 +206,7 @@ class Telemetry:
         self.s.detections += 1
         time_us = self._detection_time_us(m.timestamp)
         if time_us is None:
-            self.obs.rejected.add("no_system_time")
+            self._wait_for_time(m, t)
             return
         kind: ObservationKind = "tag" if m.type == LANDING_TARGET_TYPE_VISION_FIDUCIAL else "target"
         det = DetectionEvent(
@@ -219,7 +234,7 @@ class Telemetry:
             return
         time_us = self._detection_time_us(m.time_usec)
         if time_us is None:
-            rej.add("no_system_time")
+            self._wait_for_time(m, t)
             return
         oc = self.obs_config
         pos = np.array((m.x, m.y, m.z))

@@ -126,19 +126,26 @@ async def test_rejections_are_counted_by_reason() -> None:
         await drone.aclose()
 
 
-async def test_unix_stamp_without_system_time_is_rejected() -> None:
+async def test_unix_stamp_waits_for_system_time_bounded() -> None:
+    small = AdapterConfig(request_streams=False, observation=ObservationConfig(max_pending=2))
     async with open_link("feed://obs6") as link:
         put(link, D.MAVLink_heartbeat_message(2, 12, 1, 0, 4, 3), 0)
-        async with DroneAdapter(link, 4, config=CFG) as drone:
+        async with DroneAdapter(link, 4, config=small) as drone:
+            sub = drone.observations()
             fly(link, 0, 1000)
-            put(link, target(500, 1, (0.0, 0.0, 1.0)), 1_000_000)
-            assert drone.state.detections_rejected == {"no_system_time": 1}
+            for ms in (500, 600, 700):  # UNIX stamps, and no SYSTEM_TIME yet
+                put(link, target(ms, 1, (0.0, 0.0, 1.0)), 1_000_000)
+            assert drone.state.detections_rejected == {"no_system_time": 1}  # beyond 2 held
+            assert len(sub) == 0
+            put(link, D.MAVLink_system_time_message(BOOT_UNIX_US + 1_000_000, 1000), 1_000_000)
+            assert [o.time_us for o in (sub.get_nowait(), sub.get_nowait())] == [500_000, 600_000]
+            assert drone.state.detections == 3
             # a boot-time stamp (some senders use one) needs no SYSTEM_TIME
             boot = D.MAVLink_target_relative_message(
-                500_000, 1, 1, 0, 0, 1, [0.1] * 3, 0, [1, 0, 0, 0], [0] * 4, 0
+                800_000, 1, 1, 0, 0, 1, [0.1] * 3, 0, [1, 0, 0, 0], [0] * 4, 0
             )
             put(link, boot, 1_000_000)
-            assert drone.state.observations == 1
+            assert sub.get_nowait().time_us == 800_000
 
 
 async def test_landing_target_with_noise_model() -> None:
