@@ -25,7 +25,7 @@ from droneswarm.mapping import factors as F
 from droneswarm.mapping.alignment import Correspondences, PairAlignment, fit_pair, spanning_frames
 from droneswarm.mapping.config import MappingConfig
 from droneswarm.mapping.errors import MappingError
-from droneswarm.mapping.geometry import from_gtsam, inverse, to_gtsam
+from droneswarm.mapping.geometry import from_gtsam, inverse, rotation_angle, to_gtsam
 from droneswarm.mapping.store import DroneData
 from droneswarm.mapping.submap import EdgeKind, dof_of
 
@@ -104,6 +104,7 @@ class MergeProblem:
                                       for d in self.tag_drones[t]]
         self.tag_groups.sort(key=lambda c: (c[1], c[2]))
         self._between_cache: dict[Cid, F.Factor] = {}
+        self._closure_arrays: tuple[np.ndarray, np.ndarray] | None = None
         self.frames: dict[int, np.ndarray] = {}
         self.known: dict[int, bool] = {}
         self.tree: list[PairAlignment] = []
@@ -279,7 +280,12 @@ class MergeProblem:
         holds the tag, against the median of the groups' world positions).
         """
         out: dict[Cid, float] = {}
-        for cl in self.closures:
+        approx = self._approx_closure_chi2(values)
+        far = 10.0 * self.gate(self.dof)
+        for i, cl in enumerate(self.closures):
+            if approx[i] > far:  # clearly out: the exact value changes no decision
+                out[cl.cid] = float(approx[i])
+                continue
             f = self._between_cache.get(cl.cid)
             if f is None:
                 dd = self.data[cl.drone]
@@ -336,6 +342,35 @@ class MergeProblem:
                 self.gate_pose = gate
             else:
                 self.gate_tag = gate
+
+    def _approx_closure_chi2(self, values: gtsam.Values) -> np.ndarray:
+        """(n,) chi2 of every closure with the residual (rotvec, translation) of
+        z^-1 a^-1 b: equal to GTSAM's Logmap to first order, vectorised."""
+        n = len(self.closures)
+        if n == 0:
+            return np.zeros(0)
+        if self._closure_arrays is None:
+            info = np.array([np.linalg.inv(self.data[c.drone].e_cov[c.edge])
+                             for c in self.closures])
+            zinv = inverse(np.array([self.data[c.drone].e_rel[c.edge] for c in self.closures]))
+            self._closure_arrays = (info, zinv)
+        info, zinv = self._closure_arrays
+        world = {d: np.array([from_gtsam(_pose(values, F.pose_key(d, k), self.dim))
+                              for k in range(self.data[d].n_kf)]) for d in self.ids}
+        a = np.array([world[c.drone][self.data[c.drone].e_from[c.edge]] for c in self.closures])
+        b = np.array([world[c.other][c.to_kf] for c in self.closures])
+        dlt = zinv @ inverse(a) @ b
+        r = dlt[:, :3, :3]
+        ang = rotation_angle(r)
+        axis = np.stack([r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0],
+                         r[:, 1, 0] - r[:, 0, 1]], axis=1)
+        scale = np.where(ang > 1e-9, ang / np.maximum(2.0 * np.sin(ang), 1e-12), 0.5)
+        rotvec = axis * scale[:, None]
+        if self.dim == 2:
+            xi = np.column_stack([dlt[:, 0, 3], dlt[:, 1, 3], rotvec[:, 2]])
+        else:
+            xi = np.column_stack([rotvec, dlt[:, :3, 3]])
+        return np.asarray(np.einsum("na,nab,nb->n", xi, info, xi))
 
     def verify(self, values: gtsam.Values, adaptive: bool = True
                ) -> tuple[set[Cid], dict[Cid, float]]:
