@@ -116,8 +116,11 @@ class MavlinkLink:
             return 0
         if self._tap is not None:
             self._emit_tap(time_us, "rx", bytes(data))
-        if time_us >= self._next_tick_us:  # time moves first: a silence ends before
-            self._next_tick_us = time_us + TICK_PERIOD_US  # what breaks it
+        # time moves first, so a silence ends before the frame that breaks it; a clock that
+        # went back (another recording) restarts the throttle
+        nt = self._next_tick_us
+        if time_us >= nt or time_us < nt - 2 * TICK_PERIOD_US:
+            self._next_tick_us = time_us + TICK_PERIOD_US
             for tick in self._ticks:
                 try:
                     tick(time_us)
