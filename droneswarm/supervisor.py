@@ -35,12 +35,16 @@ from droneswarm.mavlink.events import (
     Observation,
     PoseEvent,
 )
+from droneswarm.mavlink.raw import RawFrame
 from droneswarm.mavlink.transport import MavlinkLink, open_link
 from droneswarm.settings import SwarmSettings
 from droneswarm.world import WorldModel
 from droneswarm.worldbuild import WorldBuild, build_world
 
 log = logging.getLogger(__name__)
+
+TOPIC_WORLD_FINAL = "/swarm/world_final"  # the world model of everything a run received
+TOPIC_REPLAY_CUT = "/swarm/replay_cut"  # frames per link that world model is built from
 
 
 class SupervisorError(DroneswarmError):
@@ -93,23 +97,26 @@ class SwarmSupervisor:
         self._new_drone = asyncio.Event()
         self._last_pose_log: dict[int, int] = {}
         self._faulty_logged: set[int] = set()
+        self._unwatch: list[Callable[[], None]] = []
+        self._subs: dict[int, Any] = {}
+        self._ingest_tasks: dict[int, asyncio.Task[None]] = {}
+        self._rx_frames: dict[str, int] = {}
 
     # ---- lifecycle ------------------------------------------------------------------------
     async def __aenter__(self) -> SwarmSupervisor:
         try:
-            tap = self.recorder.tap if self.recorder is not None else None
+            tap = self._tap
             for url in self.urls:
                 link = await self._stack.enter_async_context(
                     open_link(url, signing_key=self.signing_key, raw_tap=tap)
                 )
                 self.links[url] = link
+                self._watch(link)  # before any await: no frame may pass unwatched
             if self.settings.supervisor.worker == "process":
                 ctx = multiprocessing.get_context("spawn")
                 self._executor = ProcessPoolExecutor(max_workers=1, mp_context=ctx)
             else:
                 self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="world")
-            for url, link in self.links.items():
-                self._spawn(self._discover(url, link), f"discover {url}")
             self._spawn(self._world_loop(), "world builds")
         except BaseException:
             await self.aclose()
@@ -126,10 +133,20 @@ class SwarmSupervisor:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
         self._tasks.clear()
+        for unwatch in self._unwatch:
+            unwatch()
+        self._unwatch.clear()
         await self._stack.aclose()
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
+
+    def _tap(self, frame: RawFrame) -> None:
+        """Count received frames per link (the replay cut), then record them."""
+        if frame.direction == "rx":
+            self._rx_frames[frame.link] = self._rx_frames.get(frame.link, 0) + 1
+        if self.recorder is not None:
+            self.recorder.tap(frame)
 
     def _spawn(self, coro: Any, name: str) -> None:
         task = asyncio.create_task(coro, name=name)
@@ -141,37 +158,45 @@ class SwarmSupervisor:
             log.error("supervisor task %s failed: %r", task.get_name(), task.exception())
 
     # ---- vehicles ---------------------------------------------------------------------------
-    async def _discover(self, url: str, link: MavlinkLink) -> None:
-        """Attach an adapter to every vehicle that shows up on this link."""
-        fresh = asyncio.Event()
+    def _watch(self, link: MavlinkLink) -> None:
+        """Attach an adapter to each vehicle on `link` at its first HEARTBEAT, synchronously.
+
+        Attaching inside the link's receive path (not in a task woken later) makes the
+        adapter see exactly the frames after that HEARTBEAT, live and on replay alike, so
+        a replayed run numbers the same observations the same way.
+        """
 
         def on_message(msg: Any, _t: int) -> None:
-            if msg.get_msgId() == 0 and msg.get_srcSystem() not in self.adapters:
-                fresh.set()
+            sysid = msg.get_srcSystem()
+            if (
+                msg.get_msgId() == 0
+                and sysid not in self.adapters
+                and sysid in link.sysids_seen()
+                and (self.expected_sysids is None or sysid in self.expected_sysids)
+            ):
+                self._attach(link, sysid)
 
-        remove = link.listen(None, on_message)
-        try:
-            while True:
-                fresh.clear()
-                for sysid in sorted(link.sysids_seen()):
-                    if sysid not in self.adapters and (
-                        self.expected_sysids is None or sysid in self.expected_sysids
-                    ):
-                        await self._attach(link, sysid)
-                await fresh.wait()
-        finally:
-            remove()
+        self._unwatch.append(link.listen(None, on_message))
 
-    async def _attach(self, link: MavlinkLink, sysid: int) -> None:
-        cfg = self.settings.adapter
-        adapter = DroneAdapter(link, sysid, config=cfg)
-        # subscribe before entering so nothing between discovery and ingest is missed
-        await self._stack.enter_async_context(adapter)
+    def _attach(self, link: MavlinkLink, sysid: int) -> None:
+        adapter = DroneAdapter(link, sysid, config=self.settings.adapter)
         sub = adapter.events(maxsize=self.settings.supervisor.event_queue_size)
+        # The adapter's __aenter__ does not suspend once the vehicle's HEARTBEAT is known
+        # (it is: we are inside its dispatch); drive it here so nothing is missed.
+        enter = adapter.__aenter__()
+        try:
+            enter.send(None)
+        except StopIteration:
+            pass
+        else:  # it did suspend after all: let a task finish it
+            self._spawn(_finish(enter), f"attach {sysid}")
+        self._stack.push_async_exit(adapter)
         record = DroneRecord(sysid, self.settings.mapping, self.origin)
         self.adapters[sysid] = adapter
         self.records[sysid] = record
+        self._subs[sysid] = sub
         self._spawn(self._ingest(sysid, record, sub), f"ingest {sysid}")
+        self._ingest_tasks[sysid] = self._tasks[-1]
         self._log_event(link.now_us(), "info", f"drone {sysid} connected on {link.url}")
         self._new_drone.set()
 
@@ -233,6 +258,13 @@ class SwarmSupervisor:
         if self.recorder is not None:
             self.recorder.write_log(time_us, level, "supervisor", message)
 
+    async def drain(self, timeout_s: float = 30.0) -> None:
+        """Wait until every drone's event queue is empty (after replay feeding ends)."""
+        async with asyncio.timeout(timeout_s):
+            # queues are filled synchronously by feed(); no event says "empty": yield and look
+            while any(len(sub) for sub in self._subs.values()):  # noqa: ASYNC110
+                await asyncio.sleep(0)
+
     # ---- world models -----------------------------------------------------------------------
     def inputs(self) -> dict[int, DroneInputs]:
         """An immutable copy of every drone's contributions (cheap; taken in the loop)."""
@@ -257,12 +289,27 @@ class SwarmSupervisor:
             return build
 
     async def final_build(self) -> WorldBuild:
-        """The world model of everything received (what replay must reproduce), recorded
-        on the log's final-world channel."""
+        """Stop listening to the drones and build the world model of everything received.
+
+        This is what a replay must reproduce: the number of frames each link had received
+        at this cut goes to the log (TOPIC_REPLAY_CUT), so a replay feeds exactly those,
+        and the world model to TOPIC_WORLD_FINAL, stamped with vehicle time. The adapters
+        are closed: call it once, at the end of a run.
+        """
+        for adapter in self.adapters.values():  # one instant for every drone: no await here
+            adapter.detach()
+        cut = dict(self._rx_frames)
+        for adapter in self.adapters.values():
+            await adapter.aclose()  # closes the event queues once what they hold is delivered
+        for task in self._ingest_tasks.values():
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
         build = await self.build_now()
         if self.recorder is not None:
-            self.recorder.write_json("/swarm/world_final", self._now_us(),
-                                     _world_json(build.world), "droneswarm.WorldModel")
+            t = build.world.time_us
+            self.recorder.write_json(TOPIC_REPLAY_CUT, t, {"rx_frames": cut}, "droneswarm.Json")
+            self.recorder.write_json(TOPIC_WORLD_FINAL, t, _world_json(build.world),
+                                     "droneswarm.WorldModel")
         return build
 
     def _publish(self, build: WorldBuild) -> None:
@@ -327,6 +374,10 @@ class SwarmSupervisor:
         for link in self.links.values():
             total += int(getattr(link.stats, "bytes_rx", 0) or getattr(link.stats, "bytes", 0))
         return total
+
+
+async def _finish(coro: Any) -> None:
+    await coro
 
 
 def _world_json(world: WorldModel) -> dict[str, Any]:

@@ -106,6 +106,12 @@ class WorldModel:
         for name in ("landmarks", "targets", "drones"):
             object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
 
+    def __reduce__(self) -> tuple[type, tuple[object, ...]]:
+        # read-only mapping views do not pickle; rebuild them (world models cross processes)
+        return (type(self), (self.version, self.time_us, self.origin, dict(self.landmarks),
+                             dict(self.targets), dict(self.drones), self.rejected_observations,
+                             self.notes))
+
     @property
     def faulty_drones(self) -> list[int]:
         return sorted(s for s, d in self.drones.items() if d.faulty)

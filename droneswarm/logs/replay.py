@@ -52,6 +52,7 @@ class ReplayStats:
     bytes: int = 0
     skipped_tx: int = 0
     unrouted: int = 0  # rx frames of links missing from the mapping
+    beyond_cut: int = 0  # rx frames after max_frames_per_link (received after the final build)
     per_link: dict[str, int] = field(default_factory=dict)
     first_us: int | None = None  # earliest and latest recorded time fed
     last_us: int | None = None
@@ -115,8 +116,13 @@ async def replay_frames(
     start_us: int | None = None,
     end_us: int | None = None,
     yield_every: int = 32,
+    max_frames_per_link: Mapping[str, int] | None = None,
 ) -> ReplayStats:
-    """Feed recorded rx frames to `feed`; return what was replayed. See the module doc."""
+    """Feed recorded rx frames to `feed`; return what was replayed. See the module doc.
+
+    max_frames_per_link: feed at most this many rx frames of each named link (the cut a
+    live run recorded when it built its final world model); other links are not limited.
+    """
     if rate is not None and not rate > 0:
         raise LogError(Path(str(log)) if not isinstance(log, FlightLog) else log.path,
                        f"replay rate must be > 0, got {rate}")
@@ -138,6 +144,10 @@ async def replay_frames(
             for fr in batch:
                 if fr.direction != "rx":
                     stats.skipped_tx += 1
+                    continue
+                if (max_frames_per_link is not None and fr.link in max_frames_per_link
+                        and per_link[fr.link] >= max_frames_per_link[fr.link]):
+                    stats.beyond_cut += 1
                     continue
                 if stats.first_us is None:
                     stats.first_us = t_start = fr.time_us

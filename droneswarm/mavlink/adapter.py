@@ -184,6 +184,12 @@ class DroneAdapter:
             f()
         self._unlisten.clear()
 
+    def detach(self) -> None:
+        """Stop taking frames from the link, at once and synchronously: no event after this
+        call comes from a frame received after it (events already queued still arrive).
+        The supervisor uses it to cut all drones at one instant before its final build."""
+        self._detach()
+
     def _spawn(self, coro: Any, name: str) -> None:
         self._tasks.append(asyncio.create_task(coro, name=f"sysid {self.sysid} {name}"))
 

@@ -1,0 +1,192 @@
+"""`droneswarm replay`: re-run the supervisor on a recorded flight (MCAP or .tlog).
+
+The recorded raw MAVLink frames are fed, in their recorded order and with their
+recorded receive times, into `feed://` links, through the same adapters and supervisor
+as a live run. With the recorded settings the final world model must come out
+bit-identical to the one the live run wrote (`ReplayResult.reproduced`); with other
+settings (`--set fusion.gate_confidence=0.99`) it is a what-if. Either way the replay
+writes a new log beside the old one and never overwrites anything.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from droneswarm.config import apply_overrides, as_dict, from_dict, load_config_file
+from droneswarm.errors import ConfigError
+from droneswarm.geo import GeoOrigin
+from droneswarm.logs import FlightLog, FlightRecorder, LogError, ReplayStats, replay_frames
+from droneswarm.logs.replay import recorded_links
+from droneswarm.settings import SwarmSettings
+from droneswarm.supervisor import TOPIC_REPLAY_CUT, TOPIC_WORLD_FINAL, SwarmSupervisor
+from droneswarm.worldbuild import WorldBuild
+
+
+@dataclass(frozen=True)
+class ReplayRequest:
+    log: Path
+    overrides: tuple[str, ...] = ()
+    config_file: Path | None = None
+    rate: float | None = None  # None: as fast as possible
+    start_s: float | None = None
+    end_s: float | None = None
+    out: Path | None = None
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    out_log: Path
+    build: WorldBuild
+    stats: ReplayStats
+    what_if: bool  # settings differ from the recorded ones
+    reproduced: bool | None  # final world bit-identical to the recorded one (None: none recorded)
+    difference: str = ""
+
+    def __str__(self) -> str:
+        w = self.build.world
+        lines = [str(self.stats), f"new log: {self.out_log}",
+                 f"world v{w.version}: {len(w.landmarks)} landmarks, {len(w.targets)} targets, "
+                 f"faulty drones {w.faulty_drones or 'none'}"]
+        if self.what_if:
+            lines.append("what-if run (settings differ from the recording)")
+        elif self.reproduced is None:
+            lines.append("the log holds no final world model to compare with")
+        else:
+            lines.append("final world model bit-identical to the recording" if self.reproduced
+                         else f"final world model DIFFERS from the recording: {self.difference}")
+        return "\n".join(lines)
+
+
+def _final_world_bytes(path: Path) -> bytes | None:
+    """The recorded final world model, without its publication counter (`version` counts
+    the snapshots published during the run, which a faster replay publishes fewer of)."""
+    with FlightLog(path) as log:
+        msgs = list(log.messages([TOPIC_WORLD_FINAL]))
+    if not msgs:
+        return None
+    doc = json.loads(msgs[-1].data)
+    doc.pop("version", None)
+    return json.dumps(doc, sort_keys=True).encode()
+
+
+def _recorded_cut(path: Path) -> dict[str, int] | None:
+    """Frames per link the live run's final world model was built from."""
+    if path.suffix.lower() != ".mcap":
+        return None
+    with FlightLog(path) as log:
+        msgs = list(log.messages([TOPIC_REPLAY_CUT]))
+    if not msgs:
+        return None
+    return {str(k): int(v) for k, v in json.loads(msgs[-1].data)["rx_frames"].items()}
+
+
+def _recorded(path: Path) -> tuple[dict[str, Any], GeoOrigin | None]:
+    if path.suffix.lower() == ".tlog":
+        return {}, None
+    with FlightLog(path) as log:
+        cfg = log.config()
+        scen = log.attachments().get("scenario.json")
+    origin = None
+    if scen:
+        o = json.loads(scen).get("origin")
+        if o:
+            origin = GeoOrigin(float(o["lat_deg"]), float(o["lon_deg"]), float(o.get("alt_m", 0)))
+    return cfg, origin
+
+
+def _out_path(req: ReplayRequest) -> Path:
+    if req.out is not None:
+        if req.out.exists():
+            raise LogError(req.out, "exists; replay never overwrites a log")
+        return req.out
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    base = req.log.parent / f"replay-{stamp}"
+    out, n = base.with_suffix(".mcap"), 2
+    while out.exists():
+        out, n = req.log.parent / f"replay-{stamp}-{n}.mcap", n + 1
+    return out
+
+
+async def replay(req: ReplayRequest) -> ReplayResult:
+    """Replay `req.log` through a fresh supervisor; see the module docstring."""
+    if not req.log.exists():
+        raise LogError(req.log, "no such file")
+    recorded_cfg, origin = _recorded(req.log)
+    try:
+        recorded = from_dict(SwarmSettings, recorded_cfg) if recorded_cfg else SwarmSettings()
+    except ConfigError as exc:
+        raise LogError(req.log, f"recorded configuration does not load: {exc}") from exc
+    settings = load_config_file(SwarmSettings, req.config_file) if req.config_file else recorded
+    settings = apply_overrides(settings, req.overrides)
+    what_if = as_dict(settings) != as_dict(recorded)
+    # the worker kind changes no number; a thread starts faster than a process
+    settings = dataclasses.replace(
+        settings, supervisor=dataclasses.replace(settings.supervisor, worker="thread"))
+    names = recorded_links(req.log)
+    if not names:
+        raise LogError(req.log, "holds no recorded MAVLink frames to replay")
+    urls = [f"feed://link{i}" for i in range(len(names))]
+    out = _out_path(req)
+    start_us = None if req.start_s is None else int(req.start_s * 1e6)
+    end_us = None if req.end_s is None else int(req.end_s * 1e6)
+    with FlightRecorder(out, config=as_dict(settings), name="replay") as recorder:
+        async with SwarmSupervisor(urls, settings, origin=origin, recorder=recorder) as sup:
+            links = {name: sup.links[url] for name, url in zip(names, urls, strict=True)}
+            stats = await replay_frames(req.log, links, rate=req.rate, start_us=start_us,
+                                        end_us=end_us, max_frames_per_link=_recorded_cut(req.log))
+            await sup.drain()
+            build = await sup.final_build()
+    reproduced: bool | None = None
+    difference = ""
+    if not what_if and req.start_s is None and req.end_s is None:
+        old = _final_world_bytes(req.log) if req.log.suffix.lower() == ".mcap" else None
+        if old is not None:
+            new = _final_world_bytes(out)
+            reproduced = old == new
+            if not reproduced:
+                difference = _first_difference(old, new)
+    return ReplayResult(out, build, stats, what_if, reproduced, difference)
+
+
+def _first_difference(a: bytes, b: bytes | None) -> str:
+    if b is None:
+        return "the replay wrote no final world model"
+    ja, jb = json.loads(a), json.loads(b)
+
+    def walk(x: Any, y: Any, path: str) -> str | None:
+        if type(x) is not type(y):
+            return f"{path}: {x!r} vs {y!r}"
+        if isinstance(x, dict):
+            for k in sorted(set(x) | set(y)):
+                if k not in x or k not in y:
+                    return f"{path}.{k}: present in only one"
+                r = walk(x[k], y[k], f"{path}.{k}")
+                if r:
+                    return r
+            return None
+        if isinstance(x, list):
+            if len(x) != len(y):
+                return f"{path}: {len(x)} vs {len(y)} items"
+            for i, (u, v) in enumerate(zip(x, y, strict=True)):
+                r = walk(u, v, f"{path}[{i}]")
+                if r:
+                    return r
+            return None
+        return None if x == y else f"{path}: {x!r} vs {y!r}"
+
+    return walk(ja, jb, "world") or "bytes differ"
+
+
+async def run_replay_command(args: Any) -> int:
+    req = ReplayRequest(
+        log=args.log, overrides=tuple(args.overrides), config_file=args.config,
+        rate=args.rate, start_s=args.start, end_s=args.end, out=args.out,
+    )
+    result = await replay(req)
+    print(result)
+    return 1 if result.reproduced is False else 0
