@@ -315,7 +315,7 @@ class FlightJob:
                           f"{build.world.faulty_drones}")
                 # revisit the weakest landmarks, with the merged frames
                 plans: dict[int, MissionPlan] = dict(survey.plans)
-                if req.revisit:
+                if req.revisit and settings.fly.revisit:
                     try:
                         usable = {s: d for s, d in build.world.drones.items()
                                   if not d.faulty and d.link_ok and d.frame_known}

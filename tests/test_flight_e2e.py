@@ -1,0 +1,80 @@
+"""The main job end to end on the bundled sitl fleet, and its replay, bit for bit.
+
+The tiny scenario (two GPS drones, three tags) flies the whole `droneswarm fly` job in
+seconds: survey, fuse, merge, revisit, final world, files; then `replay` of its log must
+reproduce the recorded final world model exactly, and a what-if replay must write a new
+log beside it. The default scenario (4 drones, a confident liar, GPS-denied drones, 10%
+loss) runs once to check the liar is flagged and fusion beats every single drone.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from droneswarm.config import apply_overrides
+from droneswarm.errors import ConfigError
+from droneswarm.flight import FlightResult, FlyRequest, fly
+from droneswarm.missions.formats import read_plan
+from droneswarm.replay_job import ReplayRequest, replay
+from droneswarm.settings import SwarmSettings
+from sitl.scenario import scenario_path
+
+FAST = ["supervisor.worker=thread", "sim.base_port=0", "sim.speedup=25"]
+
+
+async def _fly(tmp_path: Path, scenario: str, sim: int, extra: list[str] | None = None
+               ) -> FlightResult:
+    settings = apply_overrides(SwarmSettings(), FAST + (extra or []))
+    req = FlyRequest(sim=sim, scenario=scenario_path(scenario), settings=settings,
+                     logs_root=tmp_path / "logs", name="test")
+    return await fly(req)
+
+
+@pytest.mark.timeout(180)
+async def test_tiny_flight_then_replay_bit_identical(tmp_path: Path) -> None:
+    r = await _fly(tmp_path, "tiny", 2)
+    w = r.build.world
+    assert sorted(w.landmarks) == [0, 1, 2]
+    for row in r.summary.landmarks:
+        assert row.error_m is not None and row.error_m < 0.5, row
+    assert not w.faulty_drones
+    assert [p.name for p in r.phases][0] == "survey"
+    assert r.log_path.exists() and (r.run_dir / "map.png").stat().st_size > 10_000
+    plans = sorted((r.run_dir / "missions").glob("drone_*.plan"))
+    assert len(plans) == 2 and read_plan(plans[0]).items
+    config = json.loads((r.run_dir / "config.json").read_text())
+    assert config["supervisor"]["worker"] == "thread"
+    # replay with the recorded settings: the same final world model, bit for bit
+    same = await replay(ReplayRequest(log=r.log_path))
+    assert same.reproduced is True, same.difference
+    assert same.out_log.exists() and same.out_log != r.log_path
+    for tag_id, lm in w.landmarks.items():
+        assert np.array_equal(same.build.world.landmarks[tag_id].position_m, lm.position_m)
+    # a what-if: other settings, a new log, the old one untouched
+    before = r.log_path.read_bytes()
+    other = await replay(ReplayRequest(log=r.log_path,
+                                       overrides=("fusion.gate_confidence=0.9",)))
+    assert other.what_if and other.reproduced is None
+    assert other.out_log not in (r.log_path, same.out_log)
+    assert r.log_path.read_bytes() == before
+
+
+async def test_unknown_config_key_is_refused_before_flying(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="gate_confidense"):
+        apply_overrides(SwarmSettings(), ["fusion.gate_confidense=0.9"])
+    with pytest.raises(Exception, match="has 2 vehicles"):
+        await _fly(tmp_path, "tiny", 5)
+
+
+@pytest.mark.timeout(300)
+async def test_default_scenario_flags_the_liar_and_fusion_wins(tmp_path: Path) -> None:
+    r = await _fly(tmp_path, "default", 4, ["fly.revisit=false"])
+    w = r.build.world
+    assert w.faulty_drones == [2], [(d.sysid, d.fault_evidence) for d in w.drones.values()]
+    assert len(w.landmarks) >= 10
+    assert r.summary.fused_beats_every_drone
+    assert all(d.frame_known for d in w.drones.values())
