@@ -1,0 +1,465 @@
+"""End to end at speed-up 1: telemetry-to-world-model latency and supervisor CPU per drone.
+
+For each fleet size N (default 4, 16, 64) the bundled sitl fleet `grid_fleet(N)` (the
+default field and fault mix: GPS, liar and GPS-denied drones, 10 % packet loss) runs in
+real time in its OWN process (`python -m sitl --drones N --speedup 1 --base-port 0`),
+and a SwarmSupervisor with the default settings (world builds in a worker process every
+`supervisor.world_interval_s` = 1 s, no recorder) connects to every drone over UDP
+loopback. The drones arm, take off to 20 m and are sent (DO_REPOSITION) to random points
+over the field every few seconds, so poses and tag observations flow. After a warm-up
+the run is measured for a fixed wall duration.
+
+Latencies (wall clock, time.time_ns, all in this process):
+  ingest  from the wall time a LOCAL_POSITION_NED datagram is handed to the link by the
+          event loop (PoseEvent.rx_time_us) to the wall time its PoseEvent has been folded
+          into the drone's DroneRecord (the supervisor's ingest task).
+  world   from the same rx_time_us to the wall time the first WorldModel that includes
+          that pose is published (its drone entry's time_us >= the frame's vehicle
+          time_us). World builds are periodic, so this is about interval/2 + build time.
+  backlog rx_time_us is taken when the event loop reads the socket, so time a datagram
+          waits in the kernel buffer is not in the two figures above. The backlog column
+          catches it: per drone, (rx wall time - vehicle boot time of the frame) minus its
+          minimum over the run, i.e. extra one-way delay against the fastest frame; its
+          growth from the first to the last third of the run is shown. (It also grows if
+          the sitl fleet itself falls behind real time: see its CPU column.)
+CPU: time.process_time of this process (event loop: transport, adapters, ingest, the
+world loop's hand-off) plus the world-build worker process(es) (/proc/PID/stat), over the
+measured window, as % of one core and as CPU ms per drone per wall second; the sitl
+fleet's process is shown separately and is not part of the supervisor's figure.
+
+"Keeps up": over the measured window the ingest queues do not grow (median depth in the
+last third <= first third + N), neither the ingest latency nor the backlog trends up
+(last-third median <= first-third median + 20 ms), the world latency does not trend up
+(last third <= 1.5 x first third + 250 ms), no event was dropped, and the supervisor
+(ingest + builds) uses at most one core. The largest N that keeps up is printed, with a
+linear estimate of N at one core from the CPU per drone of the largest N measured.
+
+    .venv/bin/python bench/e2e.py                    # 4, 16, 64 drones, 40 s each
+    .venv/bin/python bench/e2e.py --quick            # 4 and 16 drones, 10 s each
+    .venv/bin/python bench/e2e.py --sizes 8 --duration-s 20 --worker thread
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import dataclasses
+import math
+import os
+import signal
+import statistics
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from droneswarm.dronestate import DroneRecord
+from droneswarm.geo import GeoOrigin
+from droneswarm.mavlink.adapter import DroneAdapter
+from droneswarm.mavlink.events import Event, Observation, PoseEvent
+from droneswarm.mavlink.link import wall_time_us
+from droneswarm.settings import SwarmSettings
+from droneswarm.supervisor import SwarmSupervisor
+from droneswarm.world import WorldModel
+from droneswarm.worldbuild import WorldBuild
+from sitl.generate import grid_fleet
+
+ROOT = Path(__file__).resolve().parent.parent
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+MAV_CMD_DO_REPOSITION = 192
+ALT_M = 20.0  # flight altitude above the origin
+FIELD_M = 100.0  # the default survey field: 0..100 m north and east
+GOTO_PERIOD_S = 6.0  # each drone gets a new point this often
+SAMPLE_PERIOD_S = 0.5  # queue depth / loop lag sampling
+
+
+# ---- CPU time of other processes --------------------------------------------------------
+def proc_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process pid (Linux /proc), 0 if it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return 0.0
+    fields = text.rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def worker_pids(sup: SwarmSupervisor) -> list[int]:
+    """PIDs of the supervisor's world-build worker processes (none for a thread worker)."""
+    procs = getattr(sup._executor, "_processes", None) or {}
+    return sorted(int(p) for p in procs)
+
+
+# ---- the fleet in its own process -------------------------------------------------------
+class FleetProcess:
+    """`python -m sitl --drones N --speedup 1 --base-port 0` as a child process."""
+
+    def __init__(self, n: int, seed: int) -> None:
+        self.n = n
+        self.seed = seed
+        self.proc: asyncio.subprocess.Process | None = None
+        self.urls: list[str] = []
+
+    async def __aenter__(self) -> FleetProcess:
+        self.proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "sitl", "--drones", str(self.n), "--speedup", "1",
+            "--base-port", "0", "--seed", str(self.seed),
+            cwd=ROOT, stdout=asyncio.subprocess.PIPE,
+        )  # fmt: skip
+        assert self.proc.stdout is not None
+        try:
+            async with asyncio.timeout(60.0):
+                while True:
+                    line = (await self.proc.stdout.readline()).decode()
+                    if not line:
+                        raise RuntimeError(f"sitl exited early (code {self.proc.returncode})")
+                    if "connect:" in line:
+                        self.urls.append(line.rsplit("connect:", 1)[1].strip())
+                    if line.startswith("Ctrl-C"):
+                        break
+        except BaseException:
+            await self.aclose()
+            raise
+        if len(self.urls) != self.n:
+            await self.aclose()
+            raise RuntimeError(f"sitl printed {len(self.urls)} URLs for {self.n} drones")
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    async def aclose(self) -> None:
+        p = self.proc
+        if p is None or p.returncode is not None:
+            return
+        p.send_signal(signal.SIGTERM)
+        try:
+            await asyncio.wait_for(p.communicate(), 10.0)
+        except TimeoutError:
+            p.kill()
+            await p.wait()
+
+    def cpu_s(self) -> float:
+        return proc_cpu_s(self.proc.pid) if self.proc is not None else 0.0
+
+
+# ---- probes on the supervisor -----------------------------------------------------------
+@dataclass
+class Probe:
+    """Latency and queue samples of one run; times in wall microseconds / seconds."""
+
+    n: int
+    window_start_us: int = 0
+    window_end_us: int = 2**62
+    pending: dict[int, deque[tuple[int, int]]] = field(default_factory=dict)
+    ingest: list[tuple[float, float]] = field(default_factory=list)  # (t_s, latency_ms)
+    world: list[tuple[float, float]] = field(default_factory=list)
+    offsets: list[tuple[float, int, int]] = field(default_factory=list)  # (t_s, sysid, us)
+    queue: list[tuple[float, int]] = field(default_factory=list)
+    loop_lag_ms: list[float] = field(default_factory=list)
+    build_s: list[float] = field(default_factory=list)
+    worlds: int = 0
+    observations: int = 0  # tag / target observations folded in the window
+
+    def _in_window(self, rx_us: int) -> bool:
+        return 0 < self.window_start_us <= rx_us < self.window_end_us
+
+    def on_pose(self, sysid: int, ev: PoseEvent, now_us: int) -> None:
+        self.pending.setdefault(sysid, deque()).append((ev.time_us, ev.rx_time_us))
+        if self._in_window(ev.rx_time_us):
+            t_s = (ev.rx_time_us - self.window_start_us) / 1e6
+            self.ingest.append((t_s, (now_us - ev.rx_time_us) / 1e3))
+            self.offsets.append((t_s, sysid, ev.rx_time_us - ev.time_us))
+
+    def on_world(self, world: WorldModel, now_us: int) -> None:
+        self.worlds += 1
+        for sysid, d in world.drones.items():
+            q = self.pending.get(sysid)
+            while q and q[0][0] <= d.time_us:
+                _, rx_us = q.popleft()
+                if self._in_window(rx_us):
+                    t_s = (rx_us - self.window_start_us) / 1e6
+                    self.world.append((t_s, (now_us - rx_us) / 1e3))
+
+    def backlog_ms(self) -> list[tuple[float, float]]:
+        """(t_s, extra one-way delay ms) against each drone's fastest frame."""
+        best: dict[int, int] = {}
+        for _, s, off in self.offsets:
+            best[s] = min(best.get(s, off), off)
+        return [(t, (off - best[s]) / 1e3) for t, s, off in self.offsets]
+
+
+def attach_probe(sup: SwarmSupervisor, probe: Probe) -> None:
+    """Wrap the supervisor's fold, publish and build steps (instance attributes only)."""
+    fold = sup._on_event
+    publish = sup._publish
+    build_now = sup.build_now
+
+    def on_event(sysid: int, record: DroneRecord, ev: Event) -> None:
+        fold(sysid, record, ev)
+        if type(ev) is PoseEvent:
+            probe.on_pose(sysid, ev, wall_time_us())
+        elif type(ev) is Observation and probe._in_window(wall_time_us()):
+            probe.observations += 1
+
+    def on_publish(build: WorldBuild) -> None:
+        publish(build)
+        probe.on_world(build.world, wall_time_us())
+
+    async def timed_build() -> WorldBuild:
+        t0 = time.perf_counter()
+        try:
+            return await build_now()
+        finally:
+            if probe.window_start_us:
+                probe.build_s.append(time.perf_counter() - t0)
+
+    setattr(sup, "_on_event", on_event)  # noqa: B010  (instance override, bench only)
+    setattr(sup, "_publish", on_publish)  # noqa: B010
+    setattr(sup, "build_now", timed_build)  # noqa: B010
+
+
+async def sample(sup: SwarmSupervisor, probe: Probe) -> None:
+    """Ingest queue depth (events waiting in every drone's queue) and event-loop lag."""
+    while True:
+        t0 = time.perf_counter()
+        await asyncio.sleep(SAMPLE_PERIOD_S)
+        lag_s = time.perf_counter() - t0 - SAMPLE_PERIOD_S
+        if probe.window_start_us:
+            t_s = (wall_time_us() - probe.window_start_us) / 1e6
+            probe.queue.append((t_s, sum(len(s) for s in sup._subs.values())))
+            probe.loop_lag_ms.append(1e3 * lag_s)
+
+
+# ---- flying -----------------------------------------------------------------------------
+async def take_off(sup: SwarmSupervisor) -> int:
+    """Arm and take off every drone; returns how many failed."""
+
+    async def up(a: DroneAdapter) -> None:
+        await a.arm()
+        await a.takeoff(ALT_M)
+
+    res = await sup.for_each(sup.drone_ids(), up)
+    return sum(1 for r in res.values() if isinstance(r, BaseException))
+
+
+async def wander(sup: SwarmSupervisor, origin: GeoOrigin, seed: int, fails: list[int]) -> None:
+    """Send drones to random points over the field, spread evenly over GOTO_PERIOD_S."""
+    rng = np.random.default_rng(seed)
+    sysids = sup.drone_ids()
+    step_s = GOTO_PERIOD_S / len(sysids)
+    pending: set[asyncio.Task[Any]] = set()
+
+    async def goto(a: DroneAdapter) -> None:
+        north, east = rng.uniform(0.0, FIELD_M, 2)
+        lat, lon, _ = origin.to_geodetic(np.array([north, east, -ALT_M]))
+        try:
+            await a.command(MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon,
+                            origin.alt_m + ALT_M, timeout_s=1.0, retries=2)
+        except Exception:
+            fails[0] += 1
+
+    try:
+        i = 0
+        while True:
+            t = asyncio.create_task(goto(sup.adapters[sysids[i % len(sysids)]]))
+            pending.add(t)
+            t.add_done_callback(pending.discard)
+            i += 1
+            await asyncio.sleep(step_s)
+    finally:
+        for t in list(pending):
+            t.cancel()
+        for t in list(pending):
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+
+
+# ---- one fleet size ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class Row:
+    n: int
+    wall_s: float
+    ingest_ms: tuple[float, float]  # median, p99
+    world_ms: tuple[float, float]
+    backlog_growth_ms: float
+    ingest_growth_ms: float
+    world_first_last_ms: tuple[float, float]
+    queue_first_last: tuple[float, float]
+    queue_max: int
+    sup_cpu_pct: float  # ingest + builds, % of one core
+    ingest_cpu_pct: float  # this process only
+    fleet_cpu_pct: float
+    cpu_ms_per_drone_s: float
+    builds: int
+    build_median_s: float
+    loop_lag_p99_ms: float
+    dropped: int
+    cmd_fails: int
+    poses: int
+    observations: int
+    keeps_up: bool
+    why: str
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else math.nan
+
+
+def _thirds(samples: list[tuple[float, float]], dur_s: float) -> tuple[float, float]:
+    """Median of the values in the first and in the last third of the window."""
+    first = [v for t, v in samples if t < dur_s / 3]
+    last = [v for t, v in samples if t >= 2 * dur_s / 3]
+    med = statistics.median
+    return (med(first) if first else math.nan, med(last) if last else math.nan)
+
+
+async def run_size(n: int, args: argparse.Namespace) -> Row:
+    scenario = grid_fleet(n)
+    origin = scenario.origin.geo()
+    base = SwarmSettings()
+    settings = dataclasses.replace(
+        base, supervisor=dataclasses.replace(base.supervisor, worker=args.worker)
+    )
+    probe = Probe(n)
+    fails = [0]
+    async with FleetProcess(n, args.seed) as fleet:
+        sup = SwarmSupervisor(fleet.urls, settings, origin=origin,
+                              expected_sysids=list(range(1, n + 1)))
+        attach_probe(sup, probe)
+        async with sup:
+            await sup.wait_for_drones(n, timeout_s=60.0)
+            failed = await take_off(sup)
+            if failed:
+                print(f"  {failed} of {n} drones did not take off", file=sys.stderr)
+            tasks = [asyncio.create_task(wander(sup, origin, args.seed, fails)),
+                     asyncio.create_task(sample(sup, probe))]
+            try:
+                await asyncio.sleep(args.warmup_s)  # climbing, first builds, worker started
+                pids = worker_pids(sup)
+                cpu0 = time.process_time()
+                wcpu0 = sum(proc_cpu_s(p) for p in pids)
+                fcpu0 = fleet.cpu_s()
+                wall0 = time.perf_counter()
+                fails[0] = 0
+                probe.window_start_us = wall_time_us()
+                await asyncio.sleep(args.duration_s)
+                probe.window_end_us = wall_time_us()
+                wall = time.perf_counter() - wall0
+                cpu = time.process_time() - cpu0
+                wcpu = sum(proc_cpu_s(p) for p in pids) - wcpu0
+                fcpu = fleet.cpu_s() - fcpu0
+                await sup.build_now()  # publishes the window's last poses
+            finally:
+                for t in tasks:
+                    t.cancel()
+                for t in tasks:
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await t
+            dropped = sum(a.state.events_dropped for a in sup.adapters.values())
+    return summarize(probe, n, wall, cpu, wcpu, fcpu, dropped, fails[0], args.duration_s)
+
+
+def summarize(probe: Probe, n: int, wall: float, cpu: float, wcpu: float, fcpu: float,
+              dropped: int, cmd_fails: int, dur_s: float) -> Row:
+    ing = [v for _, v in probe.ingest]
+    wld = [v for _, v in probe.world]
+    b0, b1 = _thirds(probe.backlog_ms(), dur_s)
+    i0, i1 = _thirds(probe.ingest, dur_s)
+    w0, w1 = _thirds(probe.world, dur_s)
+    q0, q1 = _thirds([(t, float(d)) for t, d in probe.queue], dur_s)
+    sup_pct = 100.0 * (cpu + wcpu) / wall
+    why = []
+    if not q1 <= q0 + n:
+        why.append("queue")
+    if not i1 <= i0 + 20.0:
+        why.append("ingest")
+    if not b1 <= b0 + 20.0:
+        why.append("backlog")
+    if not w1 <= 1.5 * w0 + 250.0:
+        why.append("world")
+    if dropped:
+        why.append("dropped")
+    if sup_pct > 100.0:
+        why.append("cpu")
+    return Row(
+        n=n, wall_s=wall,
+        ingest_ms=(_pct(ing, 50), _pct(ing, 99)), world_ms=(_pct(wld, 50), _pct(wld, 99)),
+        backlog_growth_ms=b1 - b0, ingest_growth_ms=i1 - i0, world_first_last_ms=(w0, w1),
+        queue_first_last=(q0, q1), queue_max=max((d for _, d in probe.queue), default=0),
+        sup_cpu_pct=sup_pct, ingest_cpu_pct=100.0 * cpu / wall, fleet_cpu_pct=100.0 * fcpu / wall,
+        cpu_ms_per_drone_s=1e3 * (cpu + wcpu) / wall / n,
+        builds=len(probe.build_s),
+        build_median_s=statistics.median(probe.build_s) if probe.build_s else math.nan,
+        loop_lag_p99_ms=_pct(probe.loop_lag_ms, 99), dropped=dropped, cmd_fails=cmd_fails,
+        poses=len(ing), observations=probe.observations, keeps_up=not why, why=",".join(why) or "-",
+    )  # fmt: skip
+
+
+def print_table(rows: list[Row]) -> None:
+    print(f"{'drones':>6} | {'median ms':>9} | {'p99 ms':>7} | {'sup CPU %':>9} | "
+          f"{'CPU ms/drone/s':>14} | keeps up")
+    for r in rows:
+        print(f"{r.n:>6} | {r.world_ms[0]:>9.0f} | {r.world_ms[1]:>7.0f} | "
+              f"{r.sup_cpu_pct:>9.1f} | {r.cpu_ms_per_drone_s:>14.2f} | "
+              f"{'yes' if r.keeps_up else 'NO (' + r.why + ')'}")
+    print("(latency: LOCAL_POSITION_NED receipt -> first published WorldModel holding it)")
+    print()
+    print(f"{'drones':>6} {'ingest med/p99 ms':>18} {'backlog +ms':>11} {'world 1st/3rd ms':>17} "
+          f"{'queue 1st/3rd':>13} {'q max':>6} {'ingest %':>8} {'fleet %':>7} "
+          f"{'builds':>6} {'build s':>7} {'loop lag p99':>12} {'poses':>6} {'obs':>6} {'drop':>5} "
+          f"{'cmd fail':>8}")
+    for r in rows:
+        print(f"{r.n:>6} {r.ingest_ms[0]:>8.2f}/{r.ingest_ms[1]:<9.2f} "
+              f"{r.backlog_growth_ms:>11.1f} "
+              f"{r.world_first_last_ms[0]:>8.0f}/{r.world_first_last_ms[1]:<8.0f} "
+              f"{r.queue_first_last[0]:>6.0f}/{r.queue_first_last[1]:<6.0f} {r.queue_max:>6} "
+              f"{r.ingest_cpu_pct:>8.1f} {r.fleet_cpu_pct:>7.1f} {r.builds:>6} "
+              f"{r.build_median_s:>7.2f} {r.loop_lag_p99_ms:>12.1f} {r.poses:>6} "
+              f"{r.observations:>6} {r.dropped:>5} {r.cmd_fails:>8}")
+
+
+async def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default=None, help="comma-separated fleet sizes (4,16,64)")
+    ap.add_argument("--duration-s", type=float, default=None, help="measured wall s per size")
+    ap.add_argument("--warmup-s", type=float, default=8.0, help="wall s before measuring")
+    ap.add_argument("--worker", choices=("process", "thread"), default="process",
+                    help="where world builds run (settings.supervisor.worker)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quick", action="store_true", help="4 and 16 drones, 10 s each")
+    args = ap.parse_args()
+    if args.sizes is None:
+        args.sizes = "4,16" if args.quick else "4,16,64"
+    if args.duration_s is None:
+        args.duration_s = 10.0 if args.quick else 40.0
+    sizes = [int(s) for s in args.sizes.split(",")]
+    print(f"e2e at speed-up 1: grid_fleet(N) in its own process, supervisor defaults "
+          f"(worker={args.worker}), {args.duration_s:g} s measured after "
+          f"{args.warmup_s:g} s warm-up; {os.cpu_count()} CPUs", flush=True)
+    rows: list[Row] = []
+    for n in sizes:
+        rows.append(await run_size(n, args))
+        r = rows[-1]
+        print(f"  {n} drones: world latency {r.world_ms[0]:.0f}/{r.world_ms[1]:.0f} ms, "
+              f"ingest {r.ingest_ms[0]:.2f}/{r.ingest_ms[1]:.2f} ms, supervisor "
+              f"{r.sup_cpu_pct:.1f} % of a core, keeps up: {r.keeps_up} ({r.why})", flush=True)
+    print()
+    print_table(rows)
+    good = [r.n for r in rows if r.keeps_up]
+    big = max(rows, key=lambda r: r.n)
+    est_total = int(1000.0 / big.cpu_ms_per_drone_s)
+    est_ingest = int(100.0 * big.n / big.ingest_cpu_pct) if big.ingest_cpu_pct > 0 else 0
+    print()
+    print(f"largest fleet measured that keeps up: {max(good) if good else 'none'} drones; "
+          f"linear estimate at one core from the {big.n}-drone row: {est_total} drones "
+          f"(ingest alone, builds elsewhere: {est_ingest})")
+
+
+if __name__ == "__main__":
+    asyncio.run(main())
