@@ -1,0 +1,132 @@
+"""Intercept the moving targets: fly each to where its assigned target will be.
+
+    python missions/intercept.py                    # the bundled sitl fleet, default scenario
+    python missions/intercept.py --scenario sitl/scenarios/tiny.json --speedup 20
+
+When the world model tracks no target yet, the drones fly the survey to look for one,
+and are re-tasked the moment a track is good enough (velocity sigma under
+--track-sigma-mps). plan_intercept pairs drones with targets (linear_sum_assignment on
+the time to intercept) and sends each to its target's predicted position, to loiter
+there and return home; drones not chasing anything finish their survey. Plans are
+validated, uploaded (verified by download) and flown. With the sitl fleet it prints how
+far the true target was when each drone arrived.
+Exit code 0 on success, 2 with a message on a droneswarm error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import dataclasses
+from typing import Any
+
+import _common
+import numpy as np
+
+from droneswarm.missions import InterceptConfig, MissionCommand, plan_intercept, plan_survey
+from droneswarm.world import WorldModel
+
+
+def tracked(world: WorldModel, max_sigma_mps: float) -> bool:
+    """Some target's velocity is known to max_sigma_mps (1-sigma, worst axis)."""
+    return any(float(np.sqrt(np.diag(t.cov)[3:].max())) <= max_sigma_mps
+               for t in world.targets.values())
+
+
+async def intercept(args: argparse.Namespace) -> None:
+    async with _common.connect(args) as swarm:
+        sup = swarm.sup
+        build = await sup.build_now()
+        flights: dict[int, asyncio.Task[_common.DroneResult]] = {}
+        lead_us = 0
+        results: dict[int, _common.DroneResult] = {}
+        try:
+            async with _common.phase_timeout("intercept", args.timeout):
+                if not tracked(build.world, args.track_sigma_mps):
+                    print("intercept: no target tracked yet: surveying to find one")
+                    survey = plan_survey(swarm.polygon_m, swarm.homes_m, swarm.origin,
+                                         swarm.settings.survey)
+                    t0_us = vehicle_time_us(swarm)
+                    totals = await swarm.upload("survey", survey.plans, build)
+                    lead_us = vehicle_time_us(swarm) - t0_us  # what an upload takes
+                    flights = {s: asyncio.create_task(swarm.fly_one(s, n))
+                               for s, n in totals.items()}
+                    async for world in sup.world():
+                        if tracked(world, args.track_sigma_mps):
+                            break
+                        if all(t.done() for t in flights.values()):
+                            raise _common.ScriptError("survey done, no target tracked: "
+                                                      "nothing to intercept")
+                    build = sup.latest or await sup.build_now()
+                results = await chase(args, swarm, build, flights, lead_us)
+        finally:
+            for t in flights.values():
+                t.cancel()
+            for t in flights.values():
+                with contextlib.suppress(asyncio.CancelledError):
+                    await t
+        _common.print_results("intercept", results)
+
+
+async def chase(args: argparse.Namespace, swarm: _common.Swarm, build: Any,
+                flights: dict[int, asyncio.Task[_common.DroneResult]], lead_us: int,
+                ) -> dict[int, _common.DroneResult]:
+    """Plan and fly the intercept with the airborne drones (else all, from the ground).
+
+    Targets are predicted from now (vehicle time) plus lead_us, the time the upload will
+    take, not from the world model's time: that may be a build interval old."""
+    world = dataclasses.replace(build.world, time_us=vehicle_time_us(swarm) + lead_us)
+    usable = {s: d for s, d in world.drones.items()
+              if not d.faulty and d.link_ok and d.frame_known}
+    airborne = {s: d for s, d in usable.items() if s in flights and not flights[s].done()}
+    cfg = InterceptConfig(takeoff=not airborne, alt_m=swarm.settings.survey.alt_m,
+                          speed_mps=args.intercept_speed)
+    plan = plan_intercept(world, cfg, drones=airborne or usable, homes_m=swarm.homes_m)
+    for s, tid in sorted(plan.assignment.items()):
+        aim = plan.aim_m[s]
+        print(f"intercept: drone {s} -> target {tid} at ({aim[0]:.1f}, {aim[1]:.1f}) m "
+              f"in {plan.time_s[s]:.1f} s")
+        if s in flights:  # re-tasked: stop following its survey
+            flights[s].cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await flights.pop(s)
+    arrivals: dict[int, float] = {}
+
+    def on_reached(s: int, seq: int) -> None:
+        items = plan.plans[s].items
+        if (swarm.sim is not None and s not in arrivals and 0 <= seq < len(items)
+                and items[seq].command == MissionCommand.LOITER_TIME):
+            arrivals[s] = _miss_m(swarm.sim, s, plan.assignment[s])
+
+    totals = await swarm.upload("intercept", plan.plans, build)
+    chasing = {s: swarm.fly_one(s, n, on_reached) for s, n in totals.items()}
+    done = await _common.gather_all("intercept", "flight", {**chasing, **flights})
+    for s, miss in sorted(arrivals.items()):
+        print(f"intercept: drone {s} arrived {miss:.2f} m from target "
+              f"{plan.assignment[s]} (true, horizontal)")
+    return done
+
+
+def vehicle_time_us(swarm: _common.Swarm) -> int:
+    """The latest vehicle time seen (the clock world models and tracks are stamped in)."""
+    return max(a.state.time_boot_us for a in swarm.sup.adapters.values())
+
+
+def _miss_m(sim: Any, sysid: int, target_id: int) -> float:
+    """Horizontal distance (m) between the drone and the target now, from ground truth."""
+    target = sim.truth.target_position_m(target_id, sim.sim_time_us)
+    return float(np.linalg.norm(sim.truth.position_world_m(sysid)[:2] - target[:2]))
+
+
+async def main(argv: list[str] | None = None) -> int:
+    parser = _common.script_parser(__doc__)
+    parser.add_argument("--intercept-speed", type=float,
+                        default=InterceptConfig.speed_mps, help="m/s towards the target")
+    parser.add_argument("--track-sigma-mps", type=float, default=1.0,
+                        help="chase once a target's velocity is known this well (1-sigma)")
+    return await _common.run_script("intercept", intercept, parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    _common.main_entry(main)

@@ -1,0 +1,112 @@
+"""The runnable scripts in missions/ against the bundled sitl fleet (tiny scenario).
+
+Each script's `async def main(argv) -> int` runs in the test's event loop with its own
+in-process SimFleet on ephemeral ports, at a high speed-up; the tests read what it
+printed (ground-truth lines included) and its exit code.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+import time
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+from sitl.scenario import scenario_path
+
+MISSIONS = Path(__file__).resolve().parent.parent / "missions"
+FAST = ["--scenario", str(scenario_path("tiny")), "--base-port", "0", "--timeout", "90",
+        "--set", "supervisor.worker=thread"]
+
+
+@pytest.fixture
+def script(monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
+    monkeypatch.syspath_prepend(str(MISSIONS))  # the scripts import _common beside them
+
+    def load(name: str) -> ModuleType:
+        spec = importlib.util.spec_from_file_location(f"mission_script_{name}",
+                                                      MISSIONS / f"{name}.py")
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load
+
+
+async def _run(script, capsys: pytest.CaptureFixture[str], name: str,  # type: ignore[no-untyped-def]
+               *extra: str) -> tuple[int, str, str]:
+    t0 = time.monotonic()
+    rc = await script(name).main([*FAST, *extra])
+    out, err = capsys.readouterr()
+    print(f"{name}: {time.monotonic() - t0:.1f} s wall")
+    return rc, out, err
+
+
+def _completed(out: str, phase: str) -> dict[int, tuple[int, int]]:
+    """sysid -> (reached, total) from 'phase: drone S reached item R/T (completed)' lines."""
+    found = re.findall(rf"^{phase}: drone (\d+) reached item (\d+)/(\d+) \((\w+)\)$", out, re.M)
+    return {int(s): (int(r), int(t)) for s, r, t, state in found if state == "completed"}
+
+
+@pytest.mark.timeout(120)
+async def test_survey_flies_every_drone_to_its_last_item(script, capsys) -> None:  # type: ignore[no-untyped-def]
+    rc, out, err = await _run(script, capsys, "survey", "--speedup", "25")
+    assert rc == 0, err
+    done = _completed(out, "survey")
+    assert sorted(done) == [1, 2], out
+    assert all(r == t and t >= 3 for r, t in done.values()), out
+    assert re.search(r"^survey: 3 landmarks", out, re.M), out
+
+
+@pytest.mark.timeout(120)
+async def test_revisit_surveys_first_then_passes_over_the_planned_tags(script, capsys  # type: ignore[no-untyped-def]
+                                                                       ) -> None:
+    rc, out, err = await _run(script, capsys, "revisit", "--speedup", "25")
+    assert rc == 0, err
+    assert "surveying first (0 landmarks known)" in out
+    assert sorted(_completed(out, "survey")) == [1, 2], out
+    planned = re.findall(r"^revisit: drone (\d+) planned tags \[([\d, ]+)\]$", out, re.M)
+    assert planned, out
+    assert sorted(int(s) for s, _ in planned) == sorted(_completed(out, "revisit")), out
+    tags = sorted(int(t) for _, ts in planned for t in ts.split(","))
+    passes = {int(t): float(d) for t, d in
+              re.findall(r"^revisit:   tag (\d+): .* closest pass ([\d.]+) m$", out, re.M)}
+    assert sorted(passes) == tags == [0, 1, 2], out
+    assert max(passes.values()) < 1.5, passes
+
+
+@pytest.mark.timeout(120)
+async def test_intercept_arrives_near_the_true_target(script, capsys) -> None:  # type: ignore[no-untyped-def]
+    rc, out, err = await _run(script, capsys, "intercept", "--speedup", "10")
+    assert rc == 0, err
+    chasers = re.findall(r"^intercept: drone (\d+) -> target 1 ", out, re.M)
+    assert len(chasers) == 1, out  # one target, one drone assigned
+    miss = re.findall(rf"^intercept: drone {chasers[0]} arrived ([\d.]+) m from target 1",
+                      out, re.M)
+    assert miss and float(miss[0]) < 8.0, out
+    assert sorted(_completed(out, "intercept")) == [1, 2], out
+
+
+async def test_unknown_scenario_key_exits_2_naming_it(script, capsys, tmp_path: Path  # type: ignore[no-untyped-def]
+                                                      ) -> None:
+    bad = json.loads(scenario_path("tiny").read_text())
+    bad["vehicles"][1]["camera_tilt_deg"] = 10
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(bad))
+    rc = await script("survey").main(["--scenario", str(path), "--base-port", "0"])
+    _, err = capsys.readouterr()
+    assert rc == 2
+    assert "vehicles[1].camera_tilt_deg: unknown key" in err, err
+
+
+async def test_plan_breaking_a_rule_exits_2_before_upload(script, capsys) -> None:  # type: ignore[no-untyped-def]
+    rc, out, err = await _run(script, capsys, "survey", "--speedup", "25",
+                              "--set", "fly.max_alt_m=10")
+    assert rc == 2
+    assert "mission rule violation" in err and "altitude" in err, err
+    assert "reached item" not in out
