@@ -67,15 +67,17 @@ def script_parser(doc: str | None) -> argparse.ArgumentParser:
 
 @dataclass(frozen=True)
 class DroneResult:
-    """How one drone's mission ended: last MISSION_ITEM_REACHED seq of `total` items."""
+    """How one drone's mission ended: `last` is the furthest item seq it reported (reached,
+    or current: a lost MISSION_ITEM_REACHED is made up for by the streamed MISSION_CURRENT)
+    of `total` items; it was back on the ground when this was made."""
 
     sysid: int
-    reached: int
+    last: int
     total: int
 
     @property
     def completed(self) -> bool:
-        return self.total > 0 and self.reached == self.total - 1
+        return self.total > 0 and self.last == self.total - 1
 
 
 @dataclass
@@ -122,19 +124,19 @@ class Swarm:
         """Arm, start the uploaded mission and follow it until the drone is on the ground
         again. on_reached(sysid, seq) is called at each MISSION_ITEM_REACHED."""
         adapter = self.sup.adapters[sysid]
-        reached, seen_air = -1, False
+        last, seen_air = -1, False
         async with adapter.events(maxsize=self.settings.adapter.queue_size) as sub:
             await adapter.arm()
             await adapter.start_mission()
             async for ev in sub:
-                if isinstance(ev, MissionProgressEvent) and ev.reached_seq is not None:
-                    reached = ev.reached_seq
-                    if on_reached is not None:
-                        on_reached(sysid, reached)
+                if isinstance(ev, MissionProgressEvent):
+                    last = max(last, ev.current_seq if ev.reached_seq is None else ev.reached_seq)
+                    if ev.reached_seq is not None and on_reached is not None:
+                        on_reached(sysid, ev.reached_seq)
                 st = adapter.state
                 seen_air = seen_air or st.armed or st.landed_state != LANDED_ON_GROUND
                 if seen_air and not st.armed and st.landed_state == LANDED_ON_GROUND:
-                    return DroneResult(sysid, reached, total)
+                    return DroneResult(sysid, last, total)
         raise ScriptError(f"drone {sysid}: adapter closed during the mission")
 
     async def fly(self, name: str, plans: Mapping[int, MissionPlan], build: WorldBuild,
@@ -251,9 +253,13 @@ async def run_script(name: str, body: Callable[[argparse.Namespace], Awaitable[N
 
 
 def print_results(name: str, results: Mapping[int, DroneResult]) -> None:
+    """One line per drone; then ScriptError if any landed before its last item."""
     for s, r in sorted(results.items()):
         state = "completed" if r.completed else "INCOMPLETE"
-        print(f"{name}: drone {s} reached item {r.reached + 1}/{r.total} ({state})")
+        print(f"{name}: drone {s} got to item {r.last + 1}/{r.total} and landed ({state})")
+    short = [s for s, r in sorted(results.items()) if not r.completed]
+    if short:
+        raise ScriptError(f"{name}: drones {short} landed before their last mission item")
 
 
 def main_entry(main: Callable[[list[str]], Coroutine[Any, Any, int]]) -> None:

@@ -28,9 +28,11 @@ from droneswarm.missions import InterceptConfig, MissionCommand, plan_intercept,
 from droneswarm.world import WorldModel
 
 
-def tracked(world: WorldModel, max_sigma_mps: float) -> bool:
-    """Some target's velocity is known to max_sigma_mps (1-sigma, worst axis)."""
-    return any(float(np.sqrt(np.diag(t.cov)[3:].max())) <= max_sigma_mps
+def tracked(world: WorldModel, now_us: int, args: argparse.Namespace) -> bool:
+    """Some target was seen in the last --track-max-age-s (vehicle time) and its velocity
+    is known to --track-sigma-mps (1-sigma, worst axis)."""
+    return any(now_us - t.time_us <= args.track_max_age_s * 1e6
+               and float(np.sqrt(np.diag(t.cov)[3:].max())) <= args.track_sigma_mps
                for t in world.targets.values())
 
 
@@ -43,7 +45,7 @@ async def intercept(args: argparse.Namespace) -> None:
         results: dict[int, _common.DroneResult] = {}
         try:
             async with _common.phase_timeout("intercept", args.timeout):
-                if not tracked(build.world, args.track_sigma_mps):
+                if not tracked(build.world, vehicle_time_us(swarm), args):
                     print("intercept: no target tracked yet: surveying to find one")
                     survey = plan_survey(swarm.polygon_m, swarm.homes_m, swarm.origin,
                                          swarm.settings.survey)
@@ -53,11 +55,14 @@ async def intercept(args: argparse.Namespace) -> None:
                     flights = {s: asyncio.create_task(swarm.fly_one(s, n))
                                for s, n in totals.items()}
                     async for world in sup.world():
-                        if tracked(world, args.track_sigma_mps):
+                        if tracked(world, vehicle_time_us(swarm), args):
                             break
                         if all(t.done() for t in flights.values()):
-                            raise _common.ScriptError("survey done, no target tracked: "
-                                                      "nothing to intercept")
+                            raise _common.ScriptError(
+                                "survey done, no target tracked well enough to chase "
+                                f"({_newest(world, vehicle_time_us(swarm))}; world builds "
+                                "lag the vehicles: at a high --speedup that is many "
+                                "sim seconds, try a lower one)")
                     build = sup.latest or await sup.build_now()
                 results = await chase(args, swarm, build, flights, lead_us)
         finally:
@@ -87,6 +92,13 @@ async def chase(args: argparse.Namespace, swarm: _common.Swarm, build: Any,
         aim = plan.aim_m[s]
         print(f"intercept: drone {s} -> target {tid} at ({aim[0]:.1f}, {aim[1]:.1f}) m "
               f"in {plan.time_s[s]:.1f} s")
+        if swarm.sim is not None:
+            tg = world.targets[tid]
+            true_m = swarm.sim.truth.target_position_m(tid, tg.time_us)
+            age_s = (world.time_us - tg.time_us) / 1e6
+            off_m = np.linalg.norm(tg.position_m[:2] - true_m[:2])
+            print(f"intercept:   its track is {age_s:.1f} s old (upload lead included), "
+                  f"{off_m:.2f} m off the truth when last seen")
         if s in flights:  # re-tasked: stop following its survey
             flights[s].cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -108,6 +120,13 @@ async def chase(args: argparse.Namespace, swarm: _common.Swarm, build: Any,
     return done
 
 
+def _newest(world: WorldModel, now_us: int) -> str:
+    if not world.targets:
+        return "none seen"
+    age_s = min(now_us - t.time_us for t in world.targets.values()) / 1e6
+    return f"the newest track is {age_s:.1f} s old"
+
+
 def vehicle_time_us(swarm: _common.Swarm) -> int:
     """The latest vehicle time seen (the clock world models and tracks are stamped in)."""
     return max(a.state.time_boot_us for a in swarm.sup.adapters.values())
@@ -125,6 +144,8 @@ async def main(argv: list[str] | None = None) -> int:
                         default=InterceptConfig.speed_mps, help="m/s towards the target")
     parser.add_argument("--track-sigma-mps", type=float, default=1.0,
                         help="chase once a target's velocity is known this well (1-sigma)")
+    parser.add_argument("--track-max-age-s", type=float, default=10.0,
+                        help="chase only a target seen this recently (vehicle time)")
     return await _common.run_script("intercept", intercept, parser.parse_args(argv))
 
 

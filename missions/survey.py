@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 
 import _common
+import numpy as np
 
 from droneswarm.missions import plan_survey
 
@@ -32,6 +33,12 @@ async def survey(args: argparse.Namespace) -> None:
         world = (await swarm.sup.build_now()).world
         print(f"survey: {len(world.landmarks)} landmarks, {len(world.targets)} targets, "
               f"faulty drones {world.faulty_drones or 'none'}")
+        if swarm.sim is not None and world.landmarks:  # simulated: score against the truth
+            truth = swarm.sim.truth.tags
+            err_m = [float(np.linalg.norm(lm.position_m - truth[t]))
+                     for t, lm in world.landmarks.items() if t in truth]
+            print(f"survey: landmark error vs truth: median {np.median(err_m):.2f} m, "
+                  f"max {max(err_m):.2f} m")
 
 
 async def main(argv: list[str] | None = None) -> int:

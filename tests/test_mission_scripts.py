@@ -48,8 +48,9 @@ async def _run(script, capsys: pytest.CaptureFixture[str], name: str,  # type: i
 
 
 def _completed(out: str, phase: str) -> dict[int, tuple[int, int]]:
-    """sysid -> (reached, total) from 'phase: drone S reached item R/T (completed)' lines."""
-    found = re.findall(rf"^{phase}: drone (\d+) reached item (\d+)/(\d+) \((\w+)\)$", out, re.M)
+    """sysid -> (item, total) from 'PHASE: drone S got to item R/T and landed (completed)'."""
+    line = rf"^{phase}: drone (\d+) got to item (\d+)/(\d+) and landed \((\w+)\)$"
+    found = re.findall(line, out, re.M)
     return {int(s): (int(r), int(t)) for s, r, t, state in found if state == "completed"}
 
 
@@ -61,6 +62,9 @@ async def test_survey_flies_every_drone_to_its_last_item(script, capsys) -> None
     assert sorted(done) == [1, 2], out
     assert all(r == t and t >= 3 for r, t in done.values()), out
     assert re.search(r"^survey: 3 landmarks", out, re.M), out
+    worst = re.findall(r"^survey: landmark error vs truth: median [\d.]+ m, max ([\d.]+) m$",
+                       out, re.M)
+    assert worst and float(worst[0]) < 0.5, out
 
 
 @pytest.mark.timeout(120)
@@ -109,4 +113,4 @@ async def test_plan_breaking_a_rule_exits_2_before_upload(script, capsys) -> Non
                               "--set", "fly.max_alt_m=10")
     assert rc == 2
     assert "mission rule violation" in err and "altitude" in err, err
-    assert "reached item" not in out
+    assert "got to item" not in out
