@@ -163,6 +163,7 @@ class Probe:
     queue: list[tuple[float, int]] = field(default_factory=list)
     loop_lag_ms: list[float] = field(default_factory=list)
     build_s: list[float] = field(default_factory=list)
+    inputs_ms: list[float] = field(default_factory=list)  # snapshot taken in the event loop
     worlds: int = 0
     observations: int = 0  # tag / target observations folded in the window
 
@@ -199,6 +200,7 @@ def attach_probe(sup: SwarmSupervisor, probe: Probe) -> None:
     fold = sup._on_event
     publish = sup._publish
     build_now = sup.build_now
+    inputs = sup.inputs
 
     def on_event(sysid: int, record: DroneRecord, ev: Event) -> None:
         fold(sysid, record, ev)
@@ -219,6 +221,15 @@ def attach_probe(sup: SwarmSupervisor, probe: Probe) -> None:
             if probe.window_start_us:
                 probe.build_s.append(time.perf_counter() - t0)
 
+    def timed_inputs() -> Any:
+        t0 = time.perf_counter()
+        try:
+            return inputs()
+        finally:
+            if probe.window_start_us:
+                probe.inputs_ms.append(1e3 * (time.perf_counter() - t0))
+
+    setattr(sup, "inputs", timed_inputs)  # noqa: B010
     setattr(sup, "_on_event", on_event)  # noqa: B010  (instance override, bench only)
     setattr(sup, "_publish", on_publish)  # noqa: B010
     setattr(sup, "build_now", timed_build)  # noqa: B010
@@ -303,8 +314,19 @@ class Row:
     cmd_fails: int
     poses: int
     observations: int
-    keeps_up: bool
-    why: str
+    inputs_ms: tuple[float, float]  # median, max of the event-loop snapshot per build
+    ingest_why: str  # "-" when ingest keeps up, else the failed criteria
+    world_why: str
+    setup_s: float
+    teardown_s: float
+
+    @property
+    def ingest_keeps_up(self) -> bool:
+        return self.ingest_why == "-"
+
+    @property
+    def world_keeps_up(self) -> bool:
+        return self.world_why == "-"
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -328,6 +350,7 @@ async def run_size(n: int, args: argparse.Namespace) -> Row:
     )
     probe = Probe(n)
     fails = [0]
+    t_setup = time.perf_counter()
     async with FleetProcess(n, args.seed) as fleet:
         sup = SwarmSupervisor(fleet.urls, settings, origin=origin,
                               expected_sysids=list(range(1, n + 1)))
@@ -341,6 +364,7 @@ async def run_size(n: int, args: argparse.Namespace) -> Row:
                      asyncio.create_task(sample(sup, probe))]
             try:
                 await asyncio.sleep(args.warmup_s)  # climbing, first builds, worker started
+                setup_s = time.perf_counter() - t_setup
                 pids = worker_pids(sup)
                 cpu0 = time.process_time()
                 wcpu0 = sum(proc_cpu_s(p) for p in pids)
@@ -354,6 +378,7 @@ async def run_size(n: int, args: argparse.Namespace) -> Row:
                 cpu = time.process_time() - cpu0
                 wcpu = sum(proc_cpu_s(p) for p in pids) - wcpu0
                 fcpu = fleet.cpu_s() - fcpu0
+                t_down = time.perf_counter()
                 await sup.build_now()  # publishes the window's last poses
             finally:
                 for t in tasks:
@@ -362,11 +387,14 @@ async def run_size(n: int, args: argparse.Namespace) -> Row:
                     with contextlib.suppress(asyncio.CancelledError):
                         await t
             dropped = sum(a.state.events_dropped for a in sup.adapters.values())
-    return summarize(probe, n, wall, cpu, wcpu, fcpu, dropped, fails[0], args.duration_s)
+    teardown_s = time.perf_counter() - t_down
+    return summarize(probe, n, wall, cpu, wcpu, fcpu, dropped, fails[0], args.duration_s,
+                     setup_s, teardown_s)
 
 
 def summarize(probe: Probe, n: int, wall: float, cpu: float, wcpu: float, fcpu: float,
-              dropped: int, cmd_fails: int, dur_s: float) -> Row:
+              dropped: int, cmd_fails: int, dur_s: float, setup_s: float,
+              teardown_s: float) -> Row:
     ing = [v for _, v in probe.ingest]
     wld = [v for _, v in probe.world]
     b0, b1 = _thirds(probe.backlog_ms(), dur_s)
@@ -378,15 +406,18 @@ def summarize(probe: Probe, n: int, wall: float, cpu: float, wcpu: float, fcpu: 
     if not q1 <= q0 + n:
         why.append("queue")
     if not i1 <= i0 + 20.0:
-        why.append("ingest")
+        why.append("latency")
     if not b1 <= b0 + 20.0:
         why.append("backlog")
-    if not w1 <= 1.5 * w0 + 250.0:
-        why.append("world")
     if dropped:
         why.append("dropped")
-    if sup_pct > 100.0:
+    if 100.0 * cpu / wall > 100.0:
         why.append("cpu")
+    wwhy = []
+    if not w1 <= 1.5 * w0 + 250.0:
+        wwhy.append("latency")
+    if sup_pct > 100.0:
+        wwhy.append("cpu")
     return Row(
         n=n, wall_s=wall,
         ingest_ms=(_pct(ing, 50), _pct(ing, 99)), world_ms=(_pct(wld, 50), _pct(wld, 99)),
@@ -397,31 +428,42 @@ def summarize(probe: Probe, n: int, wall: float, cpu: float, wcpu: float, fcpu: 
         builds=len(probe.build_s),
         build_median_s=statistics.median(probe.build_s) if probe.build_s else math.nan,
         loop_lag_p99_ms=_pct(probe.loop_lag_ms, 99), dropped=dropped, cmd_fails=cmd_fails,
-        poses=len(ing), observations=probe.observations, keeps_up=not why, why=",".join(why) or "-",
+        poses=len(ing), observations=probe.observations, ingest_why=",".join(why) or "-",
+        world_why=",".join(wwhy) or "-", setup_s=setup_s, teardown_s=teardown_s,
+        inputs_ms=(_pct(probe.inputs_ms, 50), max(probe.inputs_ms, default=math.nan)),
     )  # fmt: skip
+
+
+def _verdict(why: str) -> str:
+    return "yes" if why == "-" else f"NO ({why})"
 
 
 def print_table(rows: list[Row]) -> None:
     print(f"{'drones':>6} | {'median ms':>9} | {'p99 ms':>7} | {'sup CPU %':>9} | "
-          f"{'CPU ms/drone/s':>14} | keeps up")
+          f"{'CPU ms/drone/s':>14} | {'keeps up: ingest':<16} | world")
     for r in rows:
         print(f"{r.n:>6} | {r.world_ms[0]:>9.0f} | {r.world_ms[1]:>7.0f} | "
               f"{r.sup_cpu_pct:>9.1f} | {r.cpu_ms_per_drone_s:>14.2f} | "
-              f"{'yes' if r.keeps_up else 'NO (' + r.why + ')'}")
-    print("(latency: LOCAL_POSITION_NED receipt -> first published WorldModel holding it)")
+              f"{_verdict(r.ingest_why):<16} | {_verdict(r.world_why)}")
+    print("latency: LOCAL_POSITION_NED receipt -> first published WorldModel holding it;")
+    print("sup CPU: event loop + world-build worker; keeps up: see the module docstring")
     print()
     print(f"{'drones':>6} {'ingest med/p99 ms':>18} {'backlog +ms':>11} {'world 1st/3rd ms':>17} "
-          f"{'queue 1st/3rd':>13} {'q max':>6} {'ingest %':>8} {'fleet %':>7} "
-          f"{'builds':>6} {'build s':>7} {'loop lag p99':>12} {'poses':>6} {'obs':>6} {'drop':>5} "
-          f"{'cmd fail':>8}")
+          f"{'queue 1st/3rd':>13} {'q max':>6} {'loop %':>6} {'fleet %':>7} "
+          f"{'builds':>6} {'build s':>7} {'snapshot ms':>12} {'loop lag p99':>12} "
+          f"{'poses':>6} {'obs':>6} {'drop':>5} {'cmd fail':>8}")
     for r in rows:
         print(f"{r.n:>6} {r.ingest_ms[0]:>8.2f}/{r.ingest_ms[1]:<9.2f} "
               f"{r.backlog_growth_ms:>11.1f} "
               f"{r.world_first_last_ms[0]:>8.0f}/{r.world_first_last_ms[1]:<8.0f} "
               f"{r.queue_first_last[0]:>6.0f}/{r.queue_first_last[1]:<6.0f} {r.queue_max:>6} "
-              f"{r.ingest_cpu_pct:>8.1f} {r.fleet_cpu_pct:>7.1f} {r.builds:>6} "
-              f"{r.build_median_s:>7.2f} {r.loop_lag_p99_ms:>12.1f} {r.poses:>6} "
+              f"{r.ingest_cpu_pct:>6.1f} {r.fleet_cpu_pct:>7.1f} {r.builds:>6} "
+              f"{r.build_median_s:>7.2f} {r.inputs_ms[0]:>5.1f}/{r.inputs_ms[1]:<6.1f} "
+              f"{r.loop_lag_p99_ms:>12.1f} {r.poses:>6} "
               f"{r.observations:>6} {r.dropped:>5} {r.cmd_fails:>8}")
+    print("backlog: growth of the extra one-way delay, first to last third; loop %: this "
+          "process's CPU (transport, adapters, ingest); snapshot: sup.inputs() in the loop, "
+          "median/max per build")
 
 
 async def main() -> None:
@@ -448,17 +490,22 @@ async def main() -> None:
         r = rows[-1]
         print(f"  {n} drones: world latency {r.world_ms[0]:.0f}/{r.world_ms[1]:.0f} ms, "
               f"ingest {r.ingest_ms[0]:.2f}/{r.ingest_ms[1]:.2f} ms, supervisor "
-              f"{r.sup_cpu_pct:.1f} % of a core, keeps up: {r.keeps_up} ({r.why})", flush=True)
+              f"{r.sup_cpu_pct:.1f} % of a core; ingest keeps up: {_verdict(r.ingest_why)}, "
+              f"world: {_verdict(r.world_why)} (setup {r.setup_s:.0f} s, teardown "
+              f"{r.teardown_s:.0f} s)", flush=True)
     print()
     print_table(rows)
-    good = [r.n for r in rows if r.keeps_up]
+    good = [r.n for r in rows if r.ingest_keeps_up]
+    good_world = [r.n for r in rows if r.world_keeps_up and r.ingest_keeps_up]
     big = max(rows, key=lambda r: r.n)
     est_total = int(1000.0 / big.cpu_ms_per_drone_s)
     est_ingest = int(100.0 * big.n / big.ingest_cpu_pct) if big.ingest_cpu_pct > 0 else 0
     print()
-    print(f"largest fleet measured that keeps up: {max(good) if good else 'none'} drones; "
-          f"linear estimate at one core from the {big.n}-drone row: {est_total} drones "
-          f"(ingest alone, builds elsewhere: {est_ingest})")
+    print(f"largest fleet measured whose ingest keeps up: {max(good) if good else 'none'}; "
+          f"whose world models keep up too: {max(good_world) if good_world else 'none'}")
+    print(f"linear CPU estimate at one core from the {big.n}-drone row: {est_total} drones "
+          f"(event loop alone, builds on another core: {est_ingest}); CPU is not the only "
+          f"limit: see the backlog, loop lag and build columns")
 
 
 if __name__ == "__main__":
