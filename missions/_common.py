@@ -146,8 +146,8 @@ class Swarm:
         """upload, then fly_one on every drone at once, within timeout_s."""
         totals = await self.upload(name, plans, build)
         async with phase_timeout(name, timeout_s):
-            return await gather_all(name, "flight",
-                              {s: self.fly_one(s, n, on_reached) for s, n in totals.items()})
+            jobs = {s: self.fly_one(s, n, on_reached) for s, n in totals.items()}
+            return await gather_all(name, "flight", jobs)
 
 
 @contextlib.asynccontextmanager
@@ -162,7 +162,7 @@ async def phase_timeout(name: str, timeout_s: float) -> AsyncIterator[None]:
 async def gather_all(name: str, step: str, jobs: Mapping[int, Awaitable[Any]]) -> dict[int, Any]:
     """Run one job per drone at once; any failure fails the step, naming every drone."""
     results = await asyncio.gather(*jobs.values(), return_exceptions=True)
-    failed = [f"drone {s}: {r!r}" for s, r in zip(jobs, results, strict=True)
+    failed = [f"drone {s}: {type(r).__name__}: {r}" for s, r in zip(jobs, results, strict=True)
               if isinstance(r, BaseException)]
     if failed:
         raise ScriptError(f"{name}: {step} failed: " + "; ".join(failed))
@@ -201,7 +201,7 @@ async def connect(args: argparse.Namespace) -> AsyncIterator[Swarm]:
                 launch[v.sysid] = np.eye(4)
                 launch[v.sysid][:3, 3] = v.start_ned_m
         sup = await stack.enter_async_context(SwarmSupervisor(
-            urls, settings, origin=scenario.origin.geo() if sim is not None else None,
+            urls, settings, origin=scenario.origin.geo() if scenario is not None else None,
             expected_sysids=sim.sysids if sim is not None else None))
         sysids = await sup.wait_for_drones(len(sim.sysids) if sim is not None else len(urls))
         await _wait_ready(sup, sysids)

@@ -19,13 +19,15 @@ import argparse
 import asyncio
 import contextlib
 import dataclasses
-from typing import Any
+from collections.abc import AsyncGenerator
+from typing import Any, cast
 
 import _common
 import numpy as np
 
 from droneswarm.missions import InterceptConfig, MissionCommand, plan_intercept, plan_survey
 from droneswarm.world import WorldModel
+from droneswarm.worldbuild import WorldBuild
 
 
 def tracked(world: WorldModel, now_us: int, args: argparse.Namespace) -> bool:
@@ -38,11 +40,9 @@ def tracked(world: WorldModel, now_us: int, args: argparse.Namespace) -> bool:
 
 async def intercept(args: argparse.Namespace) -> None:
     async with _common.connect(args) as swarm:
-        sup = swarm.sup
-        build = await sup.build_now()
+        build = await swarm.sup.build_now()
         flights: dict[int, asyncio.Task[_common.DroneResult]] = {}
         lead_us = 0
-        results: dict[int, _common.DroneResult] = {}
         try:
             async with _common.phase_timeout("intercept", args.timeout):
                 if not tracked(build.world, vehicle_time_us(swarm), args):
@@ -54,30 +54,41 @@ async def intercept(args: argparse.Namespace) -> None:
                     lead_us = vehicle_time_us(swarm) - t0_us  # what an upload takes
                     flights = {s: asyncio.create_task(swarm.fly_one(s, n))
                                for s, n in totals.items()}
-                    async for world in sup.world():
-                        if tracked(world, vehicle_time_us(swarm), args):
-                            break
-                        if all(t.done() for t in flights.values()):
-                            raise _common.ScriptError(
-                                "survey done, no target tracked well enough to chase "
-                                f"({_newest(world, vehicle_time_us(swarm))}; world builds "
-                                "lag the vehicles: at a high --speedup that is many "
-                                "sim seconds, try a lower one)")
-                    build = sup.latest or await sup.build_now()
+                    build = await wait_for_track(args, swarm, flights)
                 results = await chase(args, swarm, build, flights, lead_us)
-        finally:
+        finally:  # on error: stop following the drones (their missions carry on)
             for t in flights.values():
                 t.cancel()
-            for t in flights.values():
-                with contextlib.suppress(asyncio.CancelledError):
-                    await t
+            await asyncio.gather(*flights.values(), return_exceptions=True)
         _common.print_results("intercept", results)
 
 
-async def chase(args: argparse.Namespace, swarm: _common.Swarm, build: Any,
+async def wait_for_track(args: argparse.Namespace, swarm: _common.Swarm,
+                         flights: dict[int, asyncio.Task[_common.DroneResult]]) -> WorldBuild:
+    """The first world build with a target good enough to chase while the survey flies;
+    once the survey is over, the last build if it tracks any target at all."""
+    worlds = cast(AsyncGenerator[WorldModel, None], swarm.sup.world())
+    async with contextlib.aclosing(worlds):
+        async for world in worlds:
+            now_us = vehicle_time_us(swarm)
+            if tracked(world, now_us, args):
+                return swarm.sup.latest or await swarm.sup.build_now()
+            if all(t.done() for t in flights.values()):
+                break
+    build = await swarm.sup.build_now()
+    if not build.world.targets:
+        raise _common.ScriptError("survey done and no target seen: nothing to intercept")
+    print(f"intercept: warning: survey done without a fresh track "
+          f"({_newest(build.world, vehicle_time_us(swarm))}; world builds lag the vehicles, "
+          "by many sim seconds at a high --speedup): chasing the last known one")
+    return build
+
+
+async def chase(args: argparse.Namespace, swarm: _common.Swarm, build: WorldBuild,
                 flights: dict[int, asyncio.Task[_common.DroneResult]], lead_us: int,
                 ) -> dict[int, _common.DroneResult]:
-    """Plan and fly the intercept with the airborne drones (else all, from the ground).
+    """Plan and fly the intercept with the airborne drones (else all, from the ground);
+    the others finish their survey. Returns the chasers' results.
 
     Targets are predicted from now (vehicle time) plus lead_us, the time the upload will
     take, not from the world model's time: that may be a build interval old."""
@@ -114,10 +125,11 @@ async def chase(args: argparse.Namespace, swarm: _common.Swarm, build: Any,
     totals = await swarm.upload("intercept", plan.plans, build)
     chasing = {s: swarm.fly_one(s, n, on_reached) for s, n in totals.items()}
     done = await _common.gather_all("intercept", "flight", {**chasing, **flights})
+    _common.print_results("survey", {s: r for s, r in done.items() if s in flights})
     for s, miss in sorted(arrivals.items()):
         print(f"intercept: drone {s} arrived {miss:.2f} m from target "
               f"{plan.assignment[s]} (true, horizontal)")
-    return done
+    return {s: r for s, r in done.items() if s in chasing}
 
 
 def _newest(world: WorldModel, now_us: int) -> str:

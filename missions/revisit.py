@@ -38,14 +38,16 @@ async def revisit(args: argparse.Namespace) -> None:
         plan = plan_revisit(world, swarm.settings.revisit, drones=usable,
                             homes_m=swarm.homes_m)
         before = {t: world.landmarks[t].sigma_m for ts in plan.assignment.values() for t in ts}
-        t0_us = swarm.sim.sim_time_us if swarm.sim is not None else 0
-        flown = await swarm.fly("revisit", plan.plans, build, args.timeout)
-        _common.print_results("revisit", flown)
-        after = (await swarm.sup.build_now()).world.landmarks
         for s, tags in sorted(plan.assignment.items()):
             print(f"revisit: drone {s} planned tags {tags}")
+        t0_us = swarm.sim.sim_time_us if swarm.sim is not None else 0
+        _common.print_results("revisit", await swarm.fly("revisit", plan.plans, build,
+                                                         args.timeout))
+        after = (await swarm.sup.build_now()).world.landmarks
+        for s, tags in sorted(plan.assignment.items()):
             for t in tags:
-                line = f"revisit:   tag {t}: sigma {before[t]:.3f} -> {after[t].sigma_m:.3f} m"
+                now = f"{after[t].sigma_m:.3f}" if t in after else "(dropped)"
+                line = f"revisit:   tag {t} (drone {s}): sigma {before[t]:.3f} -> {now} m"
                 if swarm.sim is not None:
                     line += f", closest pass {_closest_pass_m(swarm.sim, s, t, t0_us):.2f} m"
                 print(line)

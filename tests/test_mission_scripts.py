@@ -16,7 +16,8 @@ from types import ModuleType
 
 import pytest
 
-from sitl.scenario import scenario_path
+from sitl.fleet import SimFleet
+from sitl.scenario import load_scenario, scenario_path
 
 MISSIONS = Path(__file__).resolve().parent.parent / "missions"
 FAST = ["--scenario", str(scenario_path("tiny")), "--base-port", "0", "--timeout", "90",
@@ -78,8 +79,8 @@ async def test_revisit_surveys_first_then_passes_over_the_planned_tags(script, c
     assert planned, out
     assert sorted(int(s) for s, _ in planned) == sorted(_completed(out, "revisit")), out
     tags = sorted(int(t) for _, ts in planned for t in ts.split(","))
-    passes = {int(t): float(d) for t, d in
-              re.findall(r"^revisit:   tag (\d+): .* closest pass ([\d.]+) m$", out, re.M)}
+    line = r"^revisit:   tag (\d+) \(drone \d+\): sigma .* closest pass ([\d.]+) m$"
+    passes = {int(t): float(d) for t, d in re.findall(line, out, re.M)}
     assert sorted(passes) == tags == [0, 1, 2], out
     assert max(passes.values()) < 1.5, passes
 
@@ -93,7 +94,25 @@ async def test_intercept_arrives_near_the_true_target(script, capsys) -> None:  
     miss = re.findall(rf"^intercept: drone {chasers[0]} arrived ([\d.]+) m from target 1",
                       out, re.M)
     assert miss and float(miss[0]) < 8.0, out
-    assert sorted(_completed(out, "intercept")) == [1, 2], out
+    chaser = int(chasers[0])
+    assert sorted(_completed(out, "intercept")) == [chaser], out
+    assert sorted(_completed(out, "survey")) == [3 - chaser], out  # the other one finished
+
+
+@pytest.mark.timeout(120)
+async def test_survey_over_connect_urls_like_real_vehicles(script, capsys) -> None:  # type: ignore[no-untyped-def]
+    """--connect: the script starts no fleet; the scenario only gives the polygon."""
+    async with SimFleet(load_scenario(scenario_path("tiny")), speedup=25, base_port=0,
+                        seed=5) as fleet:
+        urls = [a for u in fleet.urls for a in ("--connect", u)]
+        rc, out, err = await _run(script, capsys, "survey", *urls)
+        reached = {s: fleet.vehicle(s).reached_log for s in fleet.sysids}
+    assert rc == 0, err
+    done = _completed(out, "survey")
+    assert sorted(done) == [1, 2], out
+    for s, (item, total) in done.items():  # the vehicles agree: they reached the last item
+        assert reached[s] and reached[s][-1] == total - 1 == item - 1, (s, reached[s])
+    assert "landmark error vs truth" not in out  # no ground truth over real links
 
 
 async def test_unknown_scenario_key_exits_2_naming_it(script, capsys, tmp_path: Path  # type: ignore[no-untyped-def]
