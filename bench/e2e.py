@@ -25,7 +25,11 @@ Latencies (wall clock, time.time_ns, all in this process):
 CPU: time.process_time of this process (event loop: transport, adapters, ingest, the
 world loop's hand-off) plus the world-build worker process(es) (/proc/PID/stat), over the
 measured window, as % of one core and as CPU ms per drone per wall second; the sitl
-fleet's process is shown separately and is not part of the supervisor's figure.
+fleet's process is shown separately and is not part of the supervisor's figure. Also
+shown: event-loop lag (a 0.5 s sleep's oversleep), the wall and CPU time of the input
+snapshot (`sup.inputs()`) each build takes on the event loop, build wall times, and the
+load average (the machine may be shared: wall-clock figures then include waiting for a
+core, CPU figures do not).
 
 "Keeps up": over the measured window the ingest queues do not grow (median depth in the
 last third <= first third + N), neither the ingest latency nor the backlog trends up
@@ -164,6 +168,7 @@ class Probe:
     loop_lag_ms: list[float] = field(default_factory=list)
     build_s: list[float] = field(default_factory=list)
     inputs_ms: list[float] = field(default_factory=list)  # snapshot taken in the event loop
+    inputs_cpu_ms: list[float] = field(default_factory=list)  # the same, thread CPU time
     worlds: int = 0
     observations: int = 0  # tag / target observations folded in the window
 
@@ -222,12 +227,13 @@ def attach_probe(sup: SwarmSupervisor, probe: Probe) -> None:
                 probe.build_s.append(time.perf_counter() - t0)
 
     def timed_inputs() -> Any:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         try:
             return inputs()
         finally:
             if probe.window_start_us:
                 probe.inputs_ms.append(1e3 * (time.perf_counter() - t0))
+                probe.inputs_cpu_ms.append(1e3 * (time.thread_time() - c0))
 
     setattr(sup, "inputs", timed_inputs)  # noqa: B010
     setattr(sup, "_on_event", on_event)  # noqa: B010  (instance override, bench only)
@@ -315,6 +321,8 @@ class Row:
     poses: int
     observations: int
     inputs_ms: tuple[float, float]  # median, max of the event-loop snapshot per build
+    inputs_cpu_ms: float  # median CPU time of that snapshot
+    load: float  # 1-minute load average at the end of the window
     ingest_why: str  # "-" when ingest keeps up, else the failed criteria
     world_why: str
     setup_s: float
@@ -431,6 +439,7 @@ def summarize(probe: Probe, n: int, wall: float, cpu: float, wcpu: float, fcpu: 
         poses=len(ing), observations=probe.observations, ingest_why=",".join(why) or "-",
         world_why=",".join(wwhy) or "-", setup_s=setup_s, teardown_s=teardown_s,
         inputs_ms=(_pct(probe.inputs_ms, 50), max(probe.inputs_ms, default=math.nan)),
+        inputs_cpu_ms=_pct(probe.inputs_cpu_ms, 50), load=os.getloadavg()[0],
     )  # fmt: skip
 
 
@@ -450,20 +459,21 @@ def print_table(rows: list[Row]) -> None:
     print()
     print(f"{'drones':>6} {'ingest med/p99 ms':>18} {'backlog +ms':>11} {'world 1st/3rd ms':>17} "
           f"{'queue 1st/3rd':>13} {'q max':>6} {'loop %':>6} {'fleet %':>7} "
-          f"{'builds':>6} {'build s':>7} {'snapshot ms':>12} {'loop lag p99':>12} "
-          f"{'poses':>6} {'obs':>6} {'drop':>5} {'cmd fail':>8}")
+          f"{'builds':>6} {'build s':>7} {'snapshot ms':>12} {'cpu':>5} {'loop lag p99':>12} "
+          f"{'poses':>6} {'obs':>6} {'drop':>5} {'cmd fail':>8} {'load':>5}")
     for r in rows:
         print(f"{r.n:>6} {r.ingest_ms[0]:>8.2f}/{r.ingest_ms[1]:<9.2f} "
               f"{r.backlog_growth_ms:>11.1f} "
               f"{r.world_first_last_ms[0]:>8.0f}/{r.world_first_last_ms[1]:<8.0f} "
               f"{r.queue_first_last[0]:>6.0f}/{r.queue_first_last[1]:<6.0f} {r.queue_max:>6} "
               f"{r.ingest_cpu_pct:>6.1f} {r.fleet_cpu_pct:>7.1f} {r.builds:>6} "
-              f"{r.build_median_s:>7.2f} {r.inputs_ms[0]:>5.1f}/{r.inputs_ms[1]:<6.1f} "
+              f"{r.build_median_s:>7.2f} {r.inputs_ms[0]:>5.0f}/{r.inputs_ms[1]:<6.0f} "
+              f"{r.inputs_cpu_ms:>5.0f} "
               f"{r.loop_lag_p99_ms:>12.1f} {r.poses:>6} "
-              f"{r.observations:>6} {r.dropped:>5} {r.cmd_fails:>8}")
+              f"{r.observations:>6} {r.dropped:>5} {r.cmd_fails:>8} {r.load:>5.1f}")
     print("backlog: growth of the extra one-way delay, first to last third; loop %: this "
           "process's CPU (transport, adapters, ingest); snapshot: sup.inputs() in the loop, "
-          "median/max per build")
+          "wall median/max and CPU median per build; load: 1-min load average")
 
 
 async def main() -> None:
