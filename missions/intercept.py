@@ -25,7 +25,7 @@ from typing import Any, cast
 import _common
 import numpy as np
 
-from droneswarm.missions import InterceptConfig, MissionCommand, plan_intercept, plan_survey
+from droneswarm.missions import InterceptConfig, plan_intercept, plan_survey
 from droneswarm.world import WorldModel
 from droneswarm.worldbuild import WorldBuild
 
@@ -91,8 +91,13 @@ async def chase(args: argparse.Namespace, swarm: _common.Swarm, build: WorldBuil
     the others finish their survey. Returns the chasers' results.
 
     Targets are predicted from now (vehicle time) plus lead_us, the time the upload will
-    take, not from the world model's time: that may be a build interval old."""
-    world = dataclasses.replace(build.world, time_us=vehicle_time_us(swarm) + lead_us)
+    take, not from the world model's time: that may be a build interval old. But never
+    further than --track-max-age-s past the newest sighting: constant velocity is only
+    a short-term guess (a target on a loop turns)."""
+    newest_us = max(t.time_us for t in build.world.targets.values())
+    plan_us = min(vehicle_time_us(swarm) + lead_us,
+                  newest_us + int(args.track_max_age_s * 1e6))
+    world = dataclasses.replace(build.world, time_us=plan_us)
     usable = {s: d for s, d in world.drones.items()
               if not d.faulty and d.link_ok and d.frame_known}
     airborne = {s: d for s, d in usable.items() if s in flights and not flights[s].done()}
@@ -106,29 +111,22 @@ async def chase(args: argparse.Namespace, swarm: _common.Swarm, build: WorldBuil
         if swarm.sim is not None:
             tg = world.targets[tid]
             true_m = swarm.sim.truth.target_position_m(tid, tg.time_us)
-            age_s = (world.time_us - tg.time_us) / 1e6
+            age_s = (vehicle_time_us(swarm) - tg.time_us) / 1e6
             off_m = np.linalg.norm(tg.position_m[:2] - true_m[:2])
-            print(f"intercept:   its track is {age_s:.1f} s old (upload lead included), "
-                  f"{off_m:.2f} m off the truth when last seen")
+            print(f"intercept:   target {tid} last seen {age_s:.1f} s ago, {off_m:.2f} m off "
+                  f"the truth then; predicted {(world.time_us - tg.time_us) / 1e6:.1f} s on")
         if s in flights:  # re-tasked: stop following its survey
             flights[s].cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await flights.pop(s)
-    arrivals: dict[int, float] = {}
-
-    def on_reached(s: int, seq: int) -> None:
-        items = plan.plans[s].items
-        if (swarm.sim is not None and s not in arrivals and 0 <= seq < len(items)
-                and items[seq].command == MissionCommand.LOITER_TIME):
-            arrivals[s] = _miss_m(swarm.sim, s, plan.assignment[s])
-
+    start_us = swarm.sim.sim_time_us if swarm.sim is not None else 0
     totals = await swarm.upload("intercept", plan.plans, build)
-    chasing = {s: swarm.fly_one(s, n, on_reached) for s, n in totals.items()}
+    chasing = {s: swarm.fly_one(s, n) for s, n in totals.items()}
     done = await _common.gather_all("intercept", "flight", {**chasing, **flights})
     _common.print_results("survey", {s: r for s, r in done.items() if s in flights})
-    for s, miss in sorted(arrivals.items()):
-        print(f"intercept: drone {s} arrived {miss:.2f} m from target "
-              f"{plan.assignment[s]} (true, horizontal)")
+    for s, tid in sorted(plan.assignment.items()):
+        if swarm.sim is not None:
+            print(f"intercept: drone {s} {_arrival(swarm.sim, s, tid, plan.aim_m[s], start_us)}")
     return {s: r for s, r in done.items() if s in chasing}
 
 
@@ -144,10 +142,19 @@ def vehicle_time_us(swarm: _common.Swarm) -> int:
     return max(a.state.time_boot_us for a in swarm.sup.adapters.values())
 
 
-def _miss_m(sim: Any, sysid: int, target_id: int) -> float:
-    """Horizontal distance (m) between the drone and the target now, from ground truth."""
-    target = sim.truth.target_position_m(target_id, sim.sim_time_us)
-    return float(np.linalg.norm(sim.truth.position_world_m(sysid)[:2] - target[:2]))
+def _arrival(sim: Any, sysid: int, target_id: int, aim_m: np.ndarray, since_us: int,
+             radius_m: float = 2.0) -> str:
+    """From ground truth: how far the target was (horizontally) when the drone first came
+    within radius_m of its aim point after since_us."""
+    t_us, pos_m = sim.truth.trajectory(sysid)
+    near = np.flatnonzero((t_us >= since_us)
+                          & (np.linalg.norm(pos_m[:, :2] - aim_m[:2], axis=1) <= radius_m))
+    if not near.size:
+        return f"never came within {radius_m:g} m of its aim point"
+    k = int(near[0])
+    target_m = sim.truth.target_position_m(target_id, int(t_us[k]))
+    miss_m = float(np.linalg.norm(pos_m[k, :2] - target_m[:2]))
+    return f"arrived {miss_m:.2f} m from target {target_id} (true, horizontal)"
 
 
 async def main(argv: list[str] | None = None) -> int:
