@@ -4,10 +4,11 @@ The scripts beside this file (survey.py, revisit.py, intercept.py) import it by 
 (`import _common`), so copy it along with the one you start from.
 
     args = script_parser(__doc__).parse_args(argv)
-    async with connect(args) as swarm:          # sitl fleet in-process, or --connect URLs
+    async with connect(args) as swarm:  # sitl fleet in-process, or --connect URLs
         build = await swarm.sup.build_now()
         plans = plan_survey(swarm.polygon_m, swarm.homes_m, swarm.origin, swarm.settings.survey)
-        report = await swarm.fly("survey", plans.plans, build)   # validate, upload, fly
+        flown = await swarm.fly("survey", plans.plans, build, timeout_s=600)
+        print_results("survey", flown)   # one line per drone; ScriptError if one fell short
 
 Frames: GPS drones read mission positions in the world frame. A GPS-denied drone flies
 global items as offsets in its own local axes, so its plans are converted with its
@@ -119,10 +120,9 @@ class Swarm:
 
         return await gather_all(name, "upload", {s: one(s) for s in cleared.sysids})
 
-    async def fly_one(self, sysid: int, total: int,
-                      on_reached: Callable[[int, int], None] | None = None) -> DroneResult:
-        """Arm, start the uploaded mission and follow it until the drone is on the ground
-        again. on_reached(sysid, seq) is called at each MISSION_ITEM_REACHED."""
+    async def fly_one(self, sysid: int, total: int) -> DroneResult:
+        """Arm, start the uploaded mission of `total` items and follow it until the drone
+        is on the ground again."""
         adapter = self.sup.adapters[sysid]
         last, seen_air = -1, False
         async with adapter.events(maxsize=self.settings.adapter.queue_size) as sub:
@@ -131,8 +131,6 @@ class Swarm:
             async for ev in sub:
                 if isinstance(ev, MissionProgressEvent):
                     last = max(last, ev.current_seq if ev.reached_seq is None else ev.reached_seq)
-                    if ev.reached_seq is not None and on_reached is not None:
-                        on_reached(sysid, ev.reached_seq)
                 st = adapter.state
                 seen_air = seen_air or st.armed or st.landed_state != LANDED_ON_GROUND
                 if seen_air and not st.armed and st.landed_state == LANDED_ON_GROUND:
@@ -140,13 +138,11 @@ class Swarm:
         raise ScriptError(f"drone {sysid}: adapter closed during the mission")
 
     async def fly(self, name: str, plans: Mapping[int, MissionPlan], build: WorldBuild,
-                  timeout_s: float,
-                  on_reached: Callable[[int, int], None] | None = None,
-                  ) -> dict[int, DroneResult]:
+                  timeout_s: float) -> dict[int, DroneResult]:
         """upload, then fly_one on every drone at once, within timeout_s."""
         totals = await self.upload(name, plans, build)
         async with phase_timeout(name, timeout_s):
-            jobs = {s: self.fly_one(s, n, on_reached) for s, n in totals.items()}
+            jobs = {s: self.fly_one(s, n) for s, n in totals.items()}
             return await gather_all(name, "flight", jobs)
 
 
