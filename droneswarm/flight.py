@@ -34,7 +34,9 @@ from droneswarm.logs import FlightRecorder, new_run_dir
 from droneswarm.mavlink.adapter import DroneAdapter
 from droneswarm.missions import (
     DroneFrame,
+    MissionCommand,
     MissionPlan,
+    MissionValidationError,
     PlanningError,
     SafetyRules,
     UploadablePlans,
@@ -49,6 +51,8 @@ from droneswarm.report.summary import (
     FlightSummary,
     ate_m,
     landmark_rows,
+    solo_estimates,
+    solo_rows,
     summary_tables,
 )
 from droneswarm.settings import SwarmSettings
@@ -114,6 +118,22 @@ def safety_rules(settings: SwarmSettings, polygon_m: np.ndarray) -> SafetyRules:
         max_alt_m=f.max_alt_m, min_separation_m=f.min_separation_m,
         separation=f.separation,  # type: ignore[arg-type]  # SafetyRules checks the value
     )
+
+
+def layered(plans: Mapping[int, MissionPlan], step_m: float) -> dict[int, MissionPlan]:
+    """The plans with drone k (in sysid order) flying step_m * k higher: drones whose paths
+    cross in plan view then pass above each other."""
+    out: dict[int, MissionPlan] = {}
+    for rank, sysid in enumerate(sorted(plans)):
+        plan = plans[sysid]
+        lift = np.array([0.0, 0.0, -step_m * rank])
+        items = tuple(
+            it if it.position_m is None or it.command is MissionCommand.LAND
+            else dataclasses.replace(it, position_m=np.asarray(it.position_m) + lift)
+            for it in plan.items
+        )
+        out[sysid] = dataclasses.replace(plan, items=items)
+    return out
 
 
 def drone_frame(adapter: DroneAdapter, world_from_local: np.ndarray) -> DroneFrame | None:
@@ -314,23 +334,28 @@ class FlightJob:
                 self._log(f"survey done: {len(build.world.landmarks)} landmarks, faulty drones "
                           f"{build.world.faulty_drones}")
                 # revisit the weakest landmarks, with the merged frames
-                plans: dict[int, MissionPlan] = dict(survey.plans)
+                phase_plans: dict[str, Mapping[int, MissionPlan]] = {"survey": survey.plans}
                 if req.revisit and settings.fly.revisit:
                     try:
                         usable = {s: d for s, d in build.world.drones.items()
                                   if not d.faulty and d.link_ok and d.frame_known}
                         rv = plan_revisit(build.world, settings.revisit, drones=usable,
                                           homes_m=self.homes_m)
-                        if rv.plans:
-                            await self._phase(sup, "revisit", rv.plans, polygon_m, build,
+                        rv_plans = layered(rv.plans, settings.survey.alt_step_m)
+                        if rv_plans:
+                            await self._phase(sup, "revisit", rv_plans, polygon_m, build,
                                               gps_drones)
-                            plans = {**plans, **{f: p for f, p in rv.plans.items()}}
-                    except PlanningError as exc:
-                        self._log(f"no revisit: {exc}", "warning")
+                            phase_plans["revisit"] = rv_plans
+                    except (PlanningError, MissionValidationError) as exc:
+                        # nothing was uploaded: the survey's world model stands
+                        self._log(f"revisit refused: {exc}", "warning")
+                        self.phases.append(PhaseReport(f"revisit refused: {exc}", (), 0.0, {}))
                 build = await sup.final_build()
                 self.display.update(build.world, 1.0, "done")
             fence = safety_rules(settings, polygon_m).geofence_ned_m
-            files = list(export_plans(run_dir / "missions", survey.plans, geofence_ned_m=fence))
+            files: list[Path] = []
+            for phase, plans in phase_plans.items():
+                files += export_plans(run_dir / "missions" / phase, plans, geofence_ned_m=fence)
             summary, has_truth, truth_tags, truth_tracks, tracks = self._summarize(sup, build)
             png = plot_map(build.world, run_dir / "map.png", trajectories_m=tracks,
                            truth_tags_m=truth_tags, truth_trajectories_m=truth_tracks,
@@ -383,9 +408,11 @@ class FlightJob:
                         tg.position_m - fleet.truth.target_position_m(tid, tg.time_us)))
         shared = sum(inp.submap.nbytes for inp in inputs.values())
         raw = sum(inp.submap.raw_nbytes for inp in inputs.values())
+        solo = solo_estimates(build, inputs, self.settings.fusion)
         summary = FlightSummary(
-            landmarks=landmark_rows(build, inputs, truth_tags, self.settings.fusion),
+            landmarks=landmark_rows(build, solo, truth_tags),
             drones=tuple(drones), target_errors_m=target_err, bytes_shared=shared, bytes_raw=raw,
+            solo=solo_rows(build, solo, truth_tags) if truth_tags is not None else (),
         )
         return summary, fleet is not None, truth_tags, truth_tracks, tracks
 

@@ -23,7 +23,7 @@ class SupervisorConfig:
     world_interval_s: float = 1.0  # a new world model at most this often
     discover_timeout_s: float = 15.0  # wait for every expected drone's first HEARTBEAT
     event_queue_size: int = 500_000  # per drone; overflow is counted, never silent
-    worker: str = "process"  # "process" (default) or "thread" for the world builds
+    worker: str = "thread"  # "thread" or "process" (experimental) for the world builds
     pose_log_interval_us: int = 200_000  # decoded pose channels at 5 Hz
 
 

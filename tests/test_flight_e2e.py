@@ -44,7 +44,7 @@ async def test_tiny_flight_then_replay_bit_identical(tmp_path: Path) -> None:
     assert not w.faulty_drones
     assert [p.name for p in r.phases][0] == "survey"
     assert r.log_path.exists() and (r.run_dir / "map.png").stat().st_size > 10_000
-    plans = sorted((r.run_dir / "missions").glob("drone_*.plan"))
+    plans = sorted((r.run_dir / "missions" / "survey").glob("drone_*.plan"))
     assert len(plans) == 2 and read_plan(plans[0]).items
     config = json.loads((r.run_dir / "config.json").read_text())
     assert config["supervisor"]["worker"] == "thread"

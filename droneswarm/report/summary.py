@@ -42,21 +42,30 @@ class DroneRow:
 
 
 @dataclass(frozen=True)
+class SoloRow:
+    """One honest drone's own map vs the fused one, over the tags that drone saw."""
+
+    sysid: int
+    n_tags: int
+    solo_rms_m: float  # its own estimates vs truth
+    fused_rms_m: float  # the fused estimates of the same tags vs truth
+
+
+@dataclass(frozen=True)
 class FlightSummary:
     landmarks: tuple[LandmarkRow, ...]
     drones: tuple[DroneRow, ...]
     target_errors_m: Mapping[int, float] = field(default_factory=dict)
     bytes_shared: int = 0
     bytes_raw: int = 0
+    solo: tuple[SoloRow, ...] = ()
 
     @property
     def fused_beats_every_drone(self) -> bool | None:
-        rows = [r for r in self.landmarks if r.error_m is not None and r.best_single_error_m]
-        if not rows:
+        """Fused map better (RMS vs truth) than each honest drone's own, on its own tags."""
+        if not self.solo:
             return None
-        fused = float(np.sqrt(np.mean([r.error_m**2 for r in rows])))  # type: ignore[operator]
-        single = float(np.sqrt(np.mean([r.best_single_error_m**2 for r in rows])))  # type: ignore[operator]
-        return fused <= single
+        return all(r.fused_rms_m < r.solo_rms_m for r in self.solo)
 
 
 def umeyama_rigid(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -138,26 +147,52 @@ def summary_tables(s: FlightSummary, has_truth: bool) -> list[Table]:
     ot.add_column("value", justify="right")
     for tid, e in sorted(s.target_errors_m.items()):
         ot.add_row(f"target {tid} track error", f"{e:.2f} m")
+    for so in s.solo:
+        ot.add_row(f"drone {so.sysid} alone vs fused ({so.n_tags} tags, RMS)",
+                   f"{so.solo_rms_m * 100:.1f} vs {so.fused_rms_m * 100:.1f} cm")
     ot.add_row("bytes shared (submaps)", f"{s.bytes_shared:,}")
     ot.add_row("bytes raw (telemetry + detections)", f"{s.bytes_raw:,}")
     if s.bytes_shared:
         ot.add_row("raw / shared", f"{s.bytes_raw / s.bytes_shared:.1f}x")
     beats = s.fused_beats_every_drone
     if beats is not None:
-        ot.add_row("fused beats the best single drone", "yes" if beats else "[red]no")
+        ot.add_row("fused map beats every honest drone's own", "yes" if beats else "[red]no")
     return [lt, dt, ot]
+
+
+def solo_estimates(
+    build: WorldBuild, inputs: Mapping[int, DroneInputs], fusion_config: FusionConfig
+) -> dict[int, dict[int, np.ndarray]]:
+    """sysid -> tag id -> (3,) what each honest drone alone believes (its merged frame)."""
+    return {
+        sysid: solo_tag_estimates(inputs[sysid], frame, fusion_config)
+        for sysid, frame in sorted(build.frames.items())
+        if not build.world.drones[sysid].faulty
+    }
+
+
+def solo_rows(
+    build: WorldBuild, solo: Mapping[int, Mapping[int, np.ndarray]],
+    truth_tags_m: Mapping[int, np.ndarray],
+) -> tuple[SoloRow, ...]:
+    rows = []
+    for sysid, est in sorted(solo.items()):
+        tags = [t for t in sorted(est) if t in truth_tags_m and t in build.world.landmarks]
+        if not tags:
+            continue
+        own = [float(np.sum((est[t] - truth_tags_m[t]) ** 2)) for t in tags]
+        fused = [float(np.sum((build.world.landmarks[t].position_m - truth_tags_m[t]) ** 2))
+                 for t in tags]
+        rows.append(SoloRow(sysid, len(tags), float(np.sqrt(np.mean(own))),
+                            float(np.sqrt(np.mean(fused)))))
+    return tuple(rows)
 
 
 def landmark_rows(
     build: WorldBuild,
-    inputs: Mapping[int, DroneInputs],
+    solo: Mapping[int, Mapping[int, np.ndarray]],
     truth_tags_m: Mapping[int, np.ndarray] | None,
-    fusion_config: FusionConfig,
 ) -> tuple[LandmarkRow, ...]:
-    solo: dict[int, dict[int, np.ndarray]] = {}
-    for sysid, frame in build.frames.items():
-        if not build.world.drones[sysid].faulty:
-            solo[sysid] = solo_tag_estimates(inputs[sysid], frame, fusion_config)
     rows = []
     for tag_id, lm in sorted(build.world.landmarks.items()):
         err = best = None
