@@ -15,9 +15,13 @@ from typing import Literal
 Direction = Literal["rx", "tx"]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class RawFrame:
-    """time_us: link receive/send time (wall clock live, recorded time on replay)."""
+    """time_us: link receive/send time (wall clock live, recorded time on replay).
+
+    Not frozen: one is built per frame on the ingest hot path, and a frozen dataclass's
+    __init__ costs three times as much. Treat it as read-only all the same.
+    """
 
     time_us: int
     link: str  # the link's URL, e.g. "udpin://127.0.0.1:14541"
