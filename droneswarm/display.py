@@ -21,7 +21,8 @@ from droneswarm.world import WorldModel
 class Display(Protocol):
     def __enter__(self) -> Display: ...
     def __exit__(self, *exc: object) -> None: ...
-    def update(self, world: WorldModel, progress: float, phase: str) -> None: ...
+    def update(self, world: WorldModel, progress: float, phase: str,
+               detections: dict[int, int] | None = None) -> None: ...
 
 
 class QuietDisplay:
@@ -33,7 +34,8 @@ class QuietDisplay:
     def __exit__(self, *exc: object) -> None:
         return None
 
-    def update(self, world: WorldModel, progress: float, phase: str) -> None:
+    def update(self, world: WorldModel, progress: float, phase: str,
+               detections: dict[int, int] | None = None) -> None:
         return None
 
 
@@ -54,7 +56,7 @@ def fleet_table(world: WorldModel, detections: dict[int, int] | None = None) -> 
         )
     table.caption = (
         f"{len(world.landmarks)} landmarks, {len(world.targets)} targets, "
-        f"{world.rejected_observations} observations rejected"
+        f"{world.rejected_observations} observations rejected or quarantined"
     )
     return table
 
@@ -79,7 +81,10 @@ class LiveDisplay:
     def __exit__(self, *exc: object) -> None:
         self._live.__exit__(None, None, None)
 
-    def update(self, world: WorldModel, progress: float, phase: str) -> None:
+    def update(self, world: WorldModel, progress: float, phase: str,
+               detections: dict[int, int] | None = None) -> None:
+        if detections is not None:
+            self.detections = dict(detections)
         self._progress.update(self._task, completed=max(0.0, min(1.0, progress)), description=phase)
         self._live.update(Group(fleet_table(world, self.detections), self._progress))
 

@@ -96,6 +96,7 @@ class FlightResult:
     has_truth: bool
     phases: tuple[PhaseReport, ...]
     files: tuple[Path, ...]
+    warnings: tuple[str, ...] = ()
 
 
 # ---- planning helpers --------------------------------------------------------------------
@@ -159,9 +160,12 @@ class FlightJob:
         self.sup: SwarmSupervisor | None = None
         self.homes_m: dict[int, np.ndarray] = {}
         self.launch_frames: dict[int, np.ndarray] = {}
+        self.warnings: list[str] = []
 
     # ---- helpers ----
     def _log(self, message: str, level: str = "info") -> None:
+        if level in ("warning", "error"):
+            self.warnings.append(message)
         sup = self.sup
         if sup is not None and sup.recorder is not None:
             sup.recorder.write_log(sup._now_us(), level, "flight", message)
@@ -231,8 +235,8 @@ class FlightJob:
         t0 = time.monotonic()
         fly_cfg = self.settings.fly
         seen_air: set[int] = set()
+        finished: set[int] = set()
         while True:
-            done = 0
             progress = 0.0
             for s in flying:
                 st = sup.adapters[s].state
@@ -240,18 +244,30 @@ class FlightJob:
                     seen_air.add(s)
                 total = max(1, st.mission_total)
                 progress += min(1.0, (st.mission_reached + 1) / total)
-                if s in seen_air and not st.armed and st.landed_state == LANDED_ON_GROUND:
-                    done += 1
-                elif not st.link_up and time.monotonic() - t0 > fly_cfg.link_lost_replan_s:
-                    done += 1  # a lost drone does not hold up the others
+                if s in finished:
+                    continue
+                waited = time.monotonic() - t0
+                on_ground = not st.armed and st.landed_state == LANDED_ON_GROUND
+                if s in seen_air and on_ground:
+                    finished.add(s)
+                elif on_ground and waited > fly_cfg.takeoff_grace_s:
+                    finished.add(s)  # it never left the ground: do not wait for it
+                    self._log(f"{phase}: drone {s} did not take off within "
+                              f"{fly_cfg.takeoff_grace_s:g} s (mode {st.mode}, mission item "
+                              f"{st.mission_seq}/{st.mission_total}); not waiting for it",
+                              "warning")
+                elif not st.link_up and waited > fly_cfg.link_lost_replan_s:
+                    finished.add(s)  # a lost drone does not hold up the others
+                    self._log(f"{phase}: drone {s} lost its link; not waiting for it", "warning")
             latest = sup.latest
             if latest is not None:
-                self.display.update(latest.world, progress / len(flying), phase)
-            if done == len(flying):
+                detections = {s: r.status.detections for s, r in sup.records.items()}
+                self.display.update(latest.world, progress / len(flying), phase, detections)
+            if len(finished) == len(flying):
                 return
-            if time.monotonic() - t0 > self.settings.fly.mission_timeout_s:
+            if time.monotonic() - t0 > fly_cfg.mission_timeout_s:
                 raise FlightError(f"{phase}: missions not finished after "
-                                  f"{self.settings.fly.mission_timeout_s:g} s")
+                                  f"{fly_cfg.mission_timeout_s:g} s")
             await asyncio.sleep(0.25)
 
     async def _phase(self, sup: SwarmSupervisor, name: str, plans: Mapping[int, MissionPlan],
@@ -351,7 +367,7 @@ class FlightJob:
                         self._log(f"revisit refused: {exc}", "warning")
                         self.phases.append(PhaseReport(f"revisit refused: {exc}", (), 0.0, {}))
                 build = await sup.final_build()
-                self.display.update(build.world, 1.0, "done")
+                self.display.update(build.world, 1.0, "done", None)
             fence = safety_rules(settings, polygon_m).geofence_ned_m
             files: list[Path] = []
             for phase, plans in phase_plans.items():
@@ -363,7 +379,7 @@ class FlightJob:
             files.append(png)
             log_path = recorder.path
         return FlightResult(run_dir, log_path, build, summary, has_truth, tuple(self.phases),
-                            tuple(files))
+                            tuple(files), tuple(self.warnings))
 
     def _summarize(self, sup: SwarmSupervisor, build: WorldBuild) -> tuple:
         inputs = sup.inputs()
@@ -464,6 +480,8 @@ async def run_fly_command(args: Any) -> int:
         console.print(table)
     for ph in result.phases:
         console.print(f"{ph.name}: drones {list(ph.drones)} in {ph.wall_s:.1f} s")
+    for w in result.warnings:
+        console.print(f"[yellow]warning:[/yellow] {w}")
     console.print(f"run folder: {result.run_dir}")
     console.print(f"flight log: {result.log_path}")
     for f in result.files:

@@ -49,6 +49,7 @@ class FlySettings:
     min_alt_m: float = 2.0
     max_alt_m: float = 120.0
     geofence_margin_m: float = 30.0  # fence = survey polygon grown by this
+    takeoff_grace_s: float = 5.0  # a drone still on the ground this long after start is skipped
     link_lost_replan_s: float = 10.0  # a drone silent this long gets its region re-planned
 
 

@@ -279,9 +279,10 @@ def build_world(
         if not (isinstance(key, tuple) and key[0] == "tag"):
             continue
         tag_id = int(key[1])
-        rejected_total += b.n_rejected
+        excluded = b.n_rejected + b.n_quarantined  # neither is counted in the estimate
+        rejected_total += excluded
         landmarks[tag_id] = LandmarkEstimate(
-            tag_id, b.mean, b.cov, b.n_accepted, b.n_rejected, str(b.rule), b.conflict is not None
+            tag_id, b.mean, b.cov, b.n_accepted, excluded, str(b.rule), b.conflict is not None
         )
     drones: dict[int, DroneEstimate] = {}
     accepted: dict[int, int] = {}
