@@ -52,7 +52,6 @@ def build_parser() -> argparse.ArgumentParser:
     speed.add_argument("--rate", type=float, help="replay at R times recorded speed")
     rep.add_argument("--start", type=float, help="start at S seconds into the log")
     rep.add_argument("--end", type=float, help="stop at E seconds into the log")
-    rep.add_argument("--topics", nargs="*", help="only re-record these decoded topics")
     rep.add_argument("--out", type=Path, help="where to write the new log (default: beside)")
     _add_config_args(rep)
 
