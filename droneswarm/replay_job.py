@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -105,10 +106,13 @@ def _out_path(req: ReplayRequest) -> Path:
             raise LogError(req.out, "exists; replay never overwrites a log")
         return req.out
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    base = req.log.parent / f"replay-{stamp}"
-    out, n = base.with_suffix(".mcap"), 2
+    folder = req.log.parent
+    if not os.access(folder, os.W_OK):  # a log on read-only media: write into ./logs
+        folder = Path("logs")
+        folder.mkdir(exist_ok=True)
+    out, n = folder / f"replay-{stamp}.mcap", 2
     while out.exists():
-        out, n = req.log.parent / f"replay-{stamp}-{n}.mcap", n + 1
+        out, n = folder / f"replay-{stamp}-{n}.mcap", n + 1
     return out
 
 
