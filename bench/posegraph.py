@@ -172,6 +172,8 @@ def split(data: PoseGraphData, k: int, p: float, seed: int) -> Split:
 # -- scoring --
 def ate_m(est: np.ndarray, ref: np.ndarray, dim: int) -> float:
     """RMSE of positions after the best rigid alignment of est (N, 4, 4) onto ref."""
+    if not np.all(np.isfinite(est)):
+        return float("inf")
     t = umeyama(est[:, :3, 3], ref[:, :3, 3], yaw_only=dim == 2)
     moved = est[:, :3, 3] @ t[:3, :3].T + t[:3, 3]
     return float(np.sqrt(np.mean(np.sum((moved - ref[:, :3, 3]) ** 2, axis=1))))
@@ -205,6 +207,9 @@ def run_ours(sp: Split, dim: int) -> tuple[np.ndarray, set, bool]:
     for s in sp.submaps:
         m.add_submap(s)
     res = m.optimize(incremental=False)
+    if len(res.keyframe_poses_world) < len(sp.submaps):  # failed with no estimate to keep
+        n = sp.bounds[-1]
+        return np.full((n, 4, 4), np.nan), set(), False
     est = np.concatenate([res.keyframe_poses_world[r] for r in range(len(sp.submaps))])
     rejected = {("closure", c.drone_id, c.item) for c in res.constraints
                 if c.kind == "closure" and c.status == "rejected"}

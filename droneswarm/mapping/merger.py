@@ -136,9 +136,9 @@ class MapMerger:
         budget = self.config.verify_rounds
         for rounds in range(1, 2 * self.config.verify_rounds + 1):  # noqa: B007
             outcome = self._solve(p, accepted, estimate, kernel, session)
-            if outcome.values is None or not outcome.converged:
+            if outcome.values is None:
                 return self._failed(outcome, t0)
-            estimate = outcome.values
+            estimate = outcome.values  # an iteration cap mid-way still improved it: go on
             if self.config.leave_one_out and kernel == "none":
                 banned |= self._loo_rejects(p, accepted, estimate, session, rounds == 1)
             new, chi = p.verify(estimate, adaptive=pruning)
@@ -163,6 +163,8 @@ class MapMerger:
             estimate = outcome.values
             _, chi = p.verify(estimate)
         assert outcome is not None and estimate is not None
+        if not outcome.converged:
+            return self._failed(outcome, t0)
         result = self._read_out(p, estimate, accepted, chi, session)
         result.converged = True
         result.incremental = session is not None
