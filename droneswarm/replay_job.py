@@ -22,6 +22,7 @@ from droneswarm.config import apply_overrides, as_dict, from_dict, load_config_f
 from droneswarm.errors import ConfigError
 from droneswarm.geo import GeoOrigin
 from droneswarm.logs import FlightLog, FlightRecorder, LogError, ReplayStats, replay_frames
+from droneswarm.logs.compare import first_difference
 from droneswarm.logs.replay import recorded_links
 from droneswarm.settings import SwarmSettings
 from droneswarm.supervisor import TOPIC_REPLAY_CUT, TOPIC_WORLD_FINAL, SwarmSupervisor
@@ -160,30 +161,7 @@ async def replay(req: ReplayRequest) -> ReplayResult:
 def _first_difference(a: bytes, b: bytes | None) -> str:
     if b is None:
         return "the replay wrote no final world model"
-    ja, jb = json.loads(a), json.loads(b)
-
-    def walk(x: Any, y: Any, path: str) -> str | None:
-        if type(x) is not type(y):
-            return f"{path}: {x!r} vs {y!r}"
-        if isinstance(x, dict):
-            for k in sorted(set(x) | set(y)):
-                if k not in x or k not in y:
-                    return f"{path}.{k}: present in only one"
-                r = walk(x[k], y[k], f"{path}.{k}")
-                if r:
-                    return r
-            return None
-        if isinstance(x, list):
-            if len(x) != len(y):
-                return f"{path}: {len(x)} vs {len(y)} items"
-            for i, (u, v) in enumerate(zip(x, y, strict=True)):
-                r = walk(u, v, f"{path}[{i}]")
-                if r:
-                    return r
-            return None
-        return None if x == y else f"{path}: {x!r} vs {y!r}"
-
-    return walk(ja, jb, "world") or "bytes differ"
+    return first_difference(json.loads(a), json.loads(b), "world") or "bytes differ"
 
 
 async def run_replay_command(args: Any) -> int:

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from droneswarm.aio import cancel_all
 from droneswarm.dronestate import DroneInputs, DroneRecord
 from droneswarm.errors import DroneswarmError
 from droneswarm.geo import GeoOrigin
@@ -127,12 +128,7 @@ class SwarmSupervisor:
         await self.aclose()
 
     async def aclose(self) -> None:
-        for t in self._tasks:
-            t.cancel()
-        for t in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await t
-        self._tasks.clear()
+        await cancel_all(self._tasks)
         for unwatch in self._unwatch:
             unwatch()
         self._unwatch.clear()

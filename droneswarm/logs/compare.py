@@ -48,7 +48,7 @@ def compare_logs(a: Path | str, b: Path | str,
             out.counts[topic] = (len(ma), len(mb))
             for i, (x, y) in enumerate(zip(ma, mb, strict=False)):
                 if x != y:
-                    where = _first_diff(json.loads(x[1]), json.loads(y[1]), "") or "log time"
+                    where = first_difference(json.loads(x[1]), json.loads(y[1]), "") or "log time"
                     out.differences.append(f"{topic} message #{i} (t={x[0] // 1000} us vs "
                                            f"{y[0] // 1000} us): {where}")
                     break
@@ -58,12 +58,13 @@ def compare_logs(a: Path | str, b: Path | str,
     return out
 
 
-def _first_diff(x: Any, y: Any, path: str) -> str | None:
+def first_difference(x: Any, y: Any, path: str) -> str | None:
+    """The path and values of the first difference of two JSON documents, or None."""
     if isinstance(x, dict) and isinstance(y, dict):
         for k in sorted(set(x) | set(y)):
             if k not in x or k not in y:
                 return f"{path}.{k}: only in {'b' if k not in x else 'a'}"
-            d = _first_diff(x[k], y[k], f"{path}.{k}")
+            d = first_difference(x[k], y[k], f"{path}.{k}")
             if d:
                 return d
         return None
@@ -71,7 +72,7 @@ def _first_diff(x: Any, y: Any, path: str) -> str | None:
         if len(x) != len(y):
             return f"{path}: length {len(x)} vs {len(y)}"
         for i, (u, v) in enumerate(zip(x, y, strict=True)):
-            d = _first_diff(u, v, f"{path}[{i}]")
+            d = first_difference(u, v, f"{path}[{i}]")
             if d:
                 return d
         return None

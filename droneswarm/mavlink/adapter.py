@@ -32,6 +32,7 @@ from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from droneswarm.aio import cancel_all
 from droneswarm.errors import ConfigError
 from droneswarm.mavlink import modes, streams
 from droneswarm.mavlink.commands import CommandAck, CommandClient
@@ -166,12 +167,7 @@ class DroneAdapter:
         await self.aclose()
 
     async def aclose(self) -> None:
-        for t in self._tasks:
-            t.cancel()
-        for t in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await t
-        self._tasks.clear()
+        await cancel_all(self._tasks)
         self._detach()
         for es in list(self._subs):
             sub = es.ref()

@@ -25,6 +25,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from droneswarm.aio import cancel_all
 from droneswarm.mavlink.dialect import load_dialect
 from droneswarm.mavlink.errors import HeartbeatTimeoutError, LinkClosedError, LinkError
 from droneswarm.mavlink.framing import Framer
@@ -328,9 +329,4 @@ class TaskLink(MavlinkLink):
             self._spawn(self._heartbeat_loop(), "gcs heartbeat")
 
     async def _stop(self) -> None:
-        for t in self._tasks:
-            t.cancel()
-        for t in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await t
-        self._tasks.clear()
+        await cancel_all(self._tasks)
