@@ -43,6 +43,7 @@ from droneswarm.missions import (
     check_plans,
     plan_revisit,
     plan_survey,
+    replan_lost_region,
 )
 from droneswarm.missions.formats import export_plans
 from droneswarm.report.mapplot import plot_map
@@ -161,6 +162,8 @@ class FlightJob:
         self.homes_m: dict[int, np.ndarray] = {}
         self.launch_frames: dict[int, np.ndarray] = {}
         self.warnings: list[str] = []
+        self.lost: set[int] = set()  # drones that dropped out of a phase (link, start, takeoff)
+        self.on_phase_started: Any = None  # test hook: called with (job, phase name)
 
     # ---- helpers ----
     def _log(self, message: str, level: str = "info") -> None:
@@ -219,56 +222,68 @@ class FlightJob:
                 out[sysid] = r
         return out
 
-    async def _fly_missions(self, sup: SwarmSupervisor, sysids: Sequence[int], phase: str) -> None:
-        """Arm, start, and wait until each drone finished its mission and is on the ground."""
-        async def start(a: DroneAdapter) -> None:
+    async def _fly_one(self, a: DroneAdapter, phase: str) -> bool:
+        """Arm, start, and follow one drone until it is back on the ground (True), or until
+        it drops out (False, logged): no takeoff, or a link lost for link_lost_replan_s."""
+        cfg = self.settings.fly
+        s = a.sysid
+
+        def airborne(st: Any) -> bool:
+            return bool(st.armed and st.landed_state != LANDED_ON_GROUND)
+
+        def down_or_lost(st: Any) -> bool:
+            return (not st.armed and st.landed_state == LANDED_ON_GROUND) or not st.link_up
+
+        try:
             await a.arm()
             await a.start_mission()
-
-        started = await sup.for_each(sysids, start)
-        flying = [s for s, r in started.items() if not isinstance(r, BaseException)]
-        for s, r in started.items():
-            if isinstance(r, BaseException):
-                self._log(f"drone {s}: could not start its mission: {r}", "error")
-        if not flying:
-            raise FlightError(f"{phase}: no drone could start its mission")
-        t0 = time.monotonic()
-        fly_cfg = self.settings.fly
-        seen_air: set[int] = set()
-        finished: set[int] = set()
+        except DroneswarmError as exc:
+            self._log(f"{phase}: drone {s} could not start its mission: {exc}", "error")
+            return False
+        try:
+            await a.wait_for(airborne, timeout_s=cfg.takeoff_grace_s)
+        except TimeoutError:
+            st = a.state
+            self._log(f"{phase}: drone {s} did not take off within {cfg.takeoff_grace_s:g} s "
+                      f"(mode {st.mode}, mission item {st.mission_seq}/{st.mission_total})",
+                      "warning")
+            return False
         while True:
-            progress = 0.0
-            for s in flying:
-                st = sup.adapters[s].state
-                if st.armed or st.landed_state != LANDED_ON_GROUND:
-                    seen_air.add(s)
-                total = max(1, st.mission_total)
-                progress += min(1.0, (st.mission_reached + 1) / total)
-                if s in finished:
-                    continue
-                waited = time.monotonic() - t0
-                on_ground = not st.armed and st.landed_state == LANDED_ON_GROUND
-                if s in seen_air and on_ground:
-                    finished.add(s)
-                elif on_ground and waited > fly_cfg.takeoff_grace_s:
-                    finished.add(s)  # it never left the ground: do not wait for it
-                    self._log(f"{phase}: drone {s} did not take off within "
-                              f"{fly_cfg.takeoff_grace_s:g} s (mode {st.mode}, mission item "
-                              f"{st.mission_seq}/{st.mission_total}); not waiting for it",
-                              "warning")
-                elif not st.link_up and waited > fly_cfg.link_lost_replan_s:
-                    finished.add(s)  # a lost drone does not hold up the others
-                    self._log(f"{phase}: drone {s} lost its link; not waiting for it", "warning")
-            latest = sup.latest
-            if latest is not None:
-                detections = {s: r.status.detections for s, r in sup.records.items()}
-                self.display.update(latest.world, progress / len(flying), phase, detections)
-            if len(finished) == len(flying):
-                return
-            if time.monotonic() - t0 > fly_cfg.mission_timeout_s:
-                raise FlightError(f"{phase}: missions not finished after "
-                                  f"{fly_cfg.mission_timeout_s:g} s")
-            await asyncio.sleep(0.25)
+            try:
+                st = await a.wait_for(down_or_lost, timeout_s=cfg.mission_timeout_s)
+            except TimeoutError:
+                self._log(f"{phase}: drone {s} still flying after {cfg.mission_timeout_s:g} s",
+                          "error")
+                return False
+            if st.link_up:
+                return True
+            try:  # the link dropped: give it link_lost_replan_s to come back
+                await a.wait_for(lambda st: st.link_up, timeout_s=cfg.link_lost_replan_s)
+            except TimeoutError:
+                self._log(f"{phase}: drone {s} lost its link; not waiting for it", "warning")
+                return False
+
+    async def _fly_missions(self, sup: SwarmSupervisor, sysids: Sequence[int], phase: str
+                            ) -> list[int]:
+        """Fly every drone's mission at once; the drones that completed it, in order."""
+        tasks = {s: asyncio.create_task(self._fly_one(sup.adapters[s], phase)) for s in sysids}
+        try:
+            while not all(t.done() for t in tasks.values()):
+                latest = sup.latest
+                if latest is not None:
+                    progress = 0.0
+                    for s in sysids:
+                        st = sup.adapters[s].state
+                        progress += min(1.0, (st.mission_reached + 1) / max(1, st.mission_total))
+                    detections = {s: r.status.detections for s, r in sup.records.items()}
+                    self.display.update(latest.world, progress / len(sysids), phase, detections)
+                await asyncio.wait(tasks.values(), timeout=0.25)
+        finally:
+            for t in tasks.values():
+                t.cancel()
+        done = [s for s, t in tasks.items() if not t.cancelled() and t.result()]
+        self.lost.update(s for s in sysids if s not in done)
+        return done
 
     async def _phase(self, sup: SwarmSupervisor, name: str, plans: Mapping[int, MissionPlan],
                      polygon_m: np.ndarray, build: WorldBuild, gps_drones: set[int]) -> None:
@@ -276,9 +291,15 @@ class FlightJob:
         cleared = check_plans(plans, safety_rules(self.settings, polygon_m), build.world.drones)
         uploads = await self._upload(sup, cleared, self._world_frames(build), gps_drones)
         ok = [s for s in cleared.sysids if not uploads[s].startswith("FAILED")]
+        self.lost.update(s for s in cleared.sysids if s not in ok)
+        flown: list[int] = []
         if ok:
-            await self._fly_missions(sup, ok, name)
-        self.phases.append(PhaseReport(name, tuple(ok), time.monotonic() - t0, uploads))
+            if self.on_phase_started is not None:
+                self.on_phase_started(self, name)
+            flown = await self._fly_missions(sup, ok, name)
+            if not flown:
+                raise FlightError(f"{name}: no drone completed its mission (see warnings)")
+        self.phases.append(PhaseReport(name, tuple(flown), time.monotonic() - t0, uploads))
 
     # ---- the run ----
     async def run(self) -> FlightResult:
@@ -346,11 +367,20 @@ class FlightJob:
                 # survey
                 survey = plan_survey(polygon_m, self.homes_m, origin, settings.survey)
                 await self._phase(sup, "survey", survey.plans, polygon_m, build, gps_drones)
+                phase_plans: dict[str, Mapping[int, MissionPlan]] = {"survey": survey.plans}
+                for lost in sorted(self.lost):  # the others fly what the dropped drone did not
+                    rest = {s: h for s, h in self.homes_m.items() if s not in self.lost}
+                    if not rest:
+                        break
+                    survey = replan_lost_region(survey, lost, rest, origin, settings.survey)
+                    name = f"survey re-plan for drone {lost}"
+                    self._log(f"{name}: its region goes to drones {sorted(rest)}", "warning")
+                    await self._phase(sup, name, survey.plans, polygon_m, build, gps_drones)
+                    phase_plans[f"replan-{lost}"] = survey.plans
                 build = await sup.build_now()
                 self._log(f"survey done: {len(build.world.landmarks)} landmarks, faulty drones "
                           f"{build.world.faulty_drones}")
                 # revisit the weakest landmarks, with the merged frames
-                phase_plans: dict[str, Mapping[int, MissionPlan]] = {"survey": survey.plans}
                 if req.revisit and settings.fly.revisit:
                     try:
                         usable = {s: d for s, d in build.world.drones.items()
