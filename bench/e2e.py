@@ -16,6 +16,8 @@ Latencies (wall clock, time.time_ns, all in this process):
   world   from the same rx_time_us to the wall time the first WorldModel that includes
           that pose is published (its drone entry's time_us >= the frame's vehicle
           time_us). World builds are periodic, so this is about interval/2 + build time.
+          After the window one more build is awaited (--final-build-s); poses that no
+          world model holds by then count with (then - rx_time_us), a lower bound.
   backlog rx_time_us is taken when the event loop reads the socket, so time a datagram
           waits in the kernel buffer is not in the two figures above. The backlog column
           catches it: per drone, (rx wall time - vehicle boot time of the frame) minus its
@@ -171,6 +173,7 @@ class Probe:
     inputs_cpu_ms: list[float] = field(default_factory=list)  # the same, thread CPU time
     worlds: int = 0
     observations: int = 0  # tag / target observations folded in the window
+    unpublished: int = 0  # window poses no world model had included at the end
 
     def _in_window(self, rx_us: int) -> bool:
         return 0 < self.window_start_us <= rx_us < self.window_end_us
@@ -191,6 +194,17 @@ class Probe:
                 if self._in_window(rx_us):
                     t_s = (rx_us - self.window_start_us) / 1e6
                     self.world.append((t_s, (now_us - rx_us) / 1e3))
+
+    def censor(self, now_us: int) -> None:
+        """Poses of the window no world model included by now count with now - rx (a
+        lower bound of their latency), so slow builds cannot hide from the percentiles."""
+        for q in self.pending.values():
+            for _, rx_us in q:
+                if self._in_window(rx_us):
+                    t_s = (rx_us - self.window_start_us) / 1e6
+                    self.world.append((t_s, (now_us - rx_us) / 1e3))
+                    self.unpublished += 1
+            q.clear()
 
     def backlog_ms(self) -> list[tuple[float, float]]:
         """(t_s, extra one-way delay ms) against each drone's fastest frame."""
@@ -319,6 +333,7 @@ class Row:
     dropped: int
     cmd_fails: int
     poses: int
+    unpublished: int
     observations: int
     inputs_ms: tuple[float, float]  # median, max of the event-loop snapshot per build
     inputs_cpu_ms: float  # median CPU time of that snapshot
@@ -387,7 +402,12 @@ async def run_size(n: int, args: argparse.Namespace) -> Row:
                 wcpu = sum(proc_cpu_s(p) for p in pids) - wcpu0
                 fcpu = fleet.cpu_s() - fcpu0
                 t_down = time.perf_counter()
-                await sup.build_now()  # publishes the window's last poses
+                with contextlib.suppress(TimeoutError):  # publishes the window's last poses
+                    await asyncio.wait_for(sup.build_now(), args.final_build_s)
+                probe.censor(wall_time_us())
+                for pid in worker_pids(sup):  # a build still running: do not wait for it
+                    with contextlib.suppress(OSError):
+                        os.kill(pid, signal.SIGTERM)
             finally:
                 for t in tasks:
                     t.cancel()
@@ -436,7 +456,8 @@ def summarize(probe: Probe, n: int, wall: float, cpu: float, wcpu: float, fcpu: 
         builds=len(probe.build_s),
         build_median_s=statistics.median(probe.build_s) if probe.build_s else math.nan,
         loop_lag_p99_ms=_pct(probe.loop_lag_ms, 99), dropped=dropped, cmd_fails=cmd_fails,
-        poses=len(ing), observations=probe.observations, ingest_why=",".join(why) or "-",
+        poses=len(ing), unpublished=probe.unpublished, observations=probe.observations,
+        ingest_why=",".join(why) or "-",
         world_why=",".join(wwhy) or "-", setup_s=setup_s, teardown_s=teardown_s,
         inputs_ms=(_pct(probe.inputs_ms, 50), max(probe.inputs_ms, default=math.nan)),
         inputs_cpu_ms=_pct(probe.inputs_cpu_ms, 50), load=os.getloadavg()[0],
@@ -460,7 +481,7 @@ def print_table(rows: list[Row]) -> None:
     print(f"{'drones':>6} {'ingest med/p99 ms':>18} {'backlog +ms':>11} {'world 1st/3rd ms':>17} "
           f"{'queue 1st/3rd':>13} {'q max':>6} {'loop %':>6} {'fleet %':>7} "
           f"{'builds':>6} {'build s':>7} {'snapshot ms':>12} {'cpu':>5} {'loop lag p99':>12} "
-          f"{'poses':>6} {'obs':>6} {'drop':>5} {'cmd fail':>8} {'load':>5}")
+          f"{'poses':>6} {'unpub':>6} {'obs':>6} {'drop':>5} {'cmd fail':>8} {'load':>5}")
     for r in rows:
         print(f"{r.n:>6} {r.ingest_ms[0]:>8.2f}/{r.ingest_ms[1]:<9.2f} "
               f"{r.backlog_growth_ms:>11.1f} "
@@ -469,11 +490,13 @@ def print_table(rows: list[Row]) -> None:
               f"{r.ingest_cpu_pct:>6.1f} {r.fleet_cpu_pct:>7.1f} {r.builds:>6} "
               f"{r.build_median_s:>7.2f} {r.inputs_ms[0]:>5.0f}/{r.inputs_ms[1]:<6.0f} "
               f"{r.inputs_cpu_ms:>5.0f} "
-              f"{r.loop_lag_p99_ms:>12.1f} {r.poses:>6} "
+              f"{r.loop_lag_p99_ms:>12.1f} {r.poses:>6} {r.unpublished:>6} "
               f"{r.observations:>6} {r.dropped:>5} {r.cmd_fails:>8} {r.load:>5.1f}")
     print("backlog: growth of the extra one-way delay, first to last third; loop %: this "
           "process's CPU (transport, adapters, ingest); snapshot: sup.inputs() in the loop, "
-          "wall median/max and CPU median per build; load: 1-min load average")
+          "wall median/max and CPU median per build; unpub: window poses no world model "
+          "held at the end (counted in the percentiles as at least end - receipt); "
+          "load: 1-min load average")
 
 
 async def main() -> None:
@@ -484,6 +507,8 @@ async def main() -> None:
     ap.add_argument("--worker", choices=("process", "thread"), default="process",
                     help="where world builds run (settings.supervisor.worker)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--final-build-s", type=float, default=30.0,
+                    help="wait this long for the build after the window, then give up")
     ap.add_argument("--quick", action="store_true", help="4 and 16 drones, 10 s each")
     args = ap.parse_args()
     if args.sizes is None:
