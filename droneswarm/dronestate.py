@@ -10,11 +10,13 @@ world builder, which may run in a worker thread while ingest goes on.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from droneswarm.geo import GeoOrigin
 from droneswarm.mapping import LocalMap, MappingConfig, Submap
+from droneswarm.mapping.local_map import LocalMapView
 from droneswarm.mavlink.events import (
     BatteryEvent,
     Event,
@@ -32,16 +34,29 @@ _TRACK_EVERY_US = 250_000  # trajectory kept at 4 Hz for plots and TUM export
 
 @dataclass(frozen=True)
 class DroneInputs:
-    """An immutable copy of one drone's contributions, for the world builder."""
+    """An immutable copy of one drone's contributions, for the world builder.
+
+    Taking it costs O(1) per drone on the event loop: the local map is a frozen view
+    whose Submap is built (and validated) on first use, in the world builder's worker.
+    """
 
     sysid: int
-    submap: Submap
+    local_map: LocalMapView
     observations: tuple[Observation, ...]
     gps_offsets_m: np.ndarray  # (K, 3) world NED minus local NED of paired samples
     last_position_local_m: np.ndarray  # (3,)
     last_yaw_rad: float
     last_time_us: int
     status: DroneStatus
+
+    @cached_property
+    def submap(self) -> Submap:
+        """The drone's submap at the view's version (MappingError if nothing mapped yet)."""
+        return self.local_map.submap()
+
+    @property
+    def mapped(self) -> bool:
+        return self.local_map.version > 0
 
 
 @dataclass(frozen=True)
@@ -118,8 +133,8 @@ class DroneRecord:
         offsets = np.array(self.gps_offsets_m, dtype=float).reshape(-1, 3)
         return DroneInputs(
             sysid=self.sysid,
-            submap=self.local_map.submap(),
-            observations=tuple(self.observations),
+            local_map=self.local_map.view(),
+            observations=tuple(self.observations),  # O(n) pointer copy, no data copied
             gps_offsets_m=offsets,
             last_position_local_m=(
                 np.array(pose.position_ned_m, dtype=float) if pose else np.zeros(3)

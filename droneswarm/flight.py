@@ -452,8 +452,8 @@ class FlightJob:
                 if tid in fleet.truth.targets:
                     target_err[tid] = float(np.linalg.norm(
                         tg.position_m - fleet.truth.target_position_m(tid, tg.time_us)))
-        shared = sum(inp.submap.nbytes for inp in inputs.values())
-        raw = sum(inp.submap.raw_nbytes for inp in inputs.values())
+        shared = sum(inp.submap.nbytes for inp in inputs.values() if inp.mapped)
+        raw = sum(inp.submap.raw_nbytes for inp in inputs.values() if inp.mapped)
         solo = solo_estimates(build, inputs, self.settings.fusion)
         summary = FlightSummary(
             landmarks=landmark_rows(build, solo, truth_tags),

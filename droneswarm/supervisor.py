@@ -102,6 +102,7 @@ class SwarmSupervisor:
         self._subs: dict[int, Any] = {}
         self._ingest_tasks: dict[int, asyncio.Task[None]] = {}
         self._rx_frames: dict[str, int] = {}
+        self._notifying: set[asyncio.Task[None]] = set()
 
     # ---- lifecycle ------------------------------------------------------------------------
     async def __aenter__(self) -> SwarmSupervisor:
@@ -320,7 +321,9 @@ class SwarmSupervisor:
             if d.faulty and sysid not in self._faulty_logged:
                 self._faulty_logged.add(sysid)
                 self._log_event(t, "warning", f"drone {sysid} quarantined: {d.fault_evidence}")
-        asyncio.get_running_loop().create_task(self._notify())
+        task = asyncio.get_running_loop().create_task(self._notify())
+        self._notifying.add(task)  # owned until done
+        task.add_done_callback(self._notifying.discard)
 
     async def _notify(self) -> None:
         async with self._world_changed:
@@ -333,8 +336,9 @@ class SwarmSupervisor:
             if self._dirty and self.records:
                 try:
                     await self.build_now()
-                except DroneswarmError as exc:
-                    self._log_event(self._now_us(), "error", f"world build failed: {exc}")
+                except Exception as exc:  # one failed build must not end the builds
+                    log.exception("world build failed")
+                    self._log_event(self._now_us(), "error", f"world build failed: {exc!r}")
 
     @property
     def latest(self) -> WorldBuild | None:

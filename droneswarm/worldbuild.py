@@ -125,7 +125,7 @@ def _merge(
     merger = MapMerger(mapping_config)
     added = 0
     for sysid in sorted(inputs):
-        if sysid in exclude:
+        if sysid in exclude or not inputs[sysid].mapped:
             continue
         if sysid in gps:
             T, sigma = gps[sysid]

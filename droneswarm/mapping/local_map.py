@@ -243,6 +243,11 @@ class LocalMap:
         """The full submap at the current version."""
         return self._slice(_Counts(0, 0, 0, 0), 0)
 
+    def view(self) -> LocalMapView:
+        """The current version, frozen in O(1): its submap can be built later, in another
+        thread, while this map keeps growing (its lists are only ever appended to)."""
+        return LocalMapView(self, self.version)
+
     def delta_since(self, version: int) -> Submap:
         """Items added after `version` (base_version = version); version 0 = full."""
         if not 0 <= version <= self.version:
@@ -252,20 +257,35 @@ class LocalMap:
             raise MappingError(f"drone {self.drone_id}: nothing mapped yet")
         return self._slice(self._history[version], version)
 
-    def _slice(self, at: _Counts, base: int) -> Submap:
-        if self.version == 0:
+    def _slice(self, at: _Counts, base: int, version: int | None = None) -> Submap:
+        v = self.version if version is None else version
+        if v == 0:
             raise MappingError(f"drone {self.drone_id}: nothing mapped yet")
+        end = self._history[v]
         k, e, o = at.n_kf, at.n_edge, at.n_obs
+        k1, e1, o1 = end.n_kf, end.n_edge, end.n_obs
         return Submap(
-            drone_id=self.drone_id, version=self.version, base_version=base, dim=3,
-            kf_start=k, kf_times_us=np.array(self._kf_t[k:], np.int64),
-            kf_poses=np.array(self._kf_pose[k:]).reshape(-1, 4, 4),
-            edge_kind=np.array(self._e_kind[e:]), edge_from=np.array(self._e_from[e:]),
-            edge_to_drone=np.array(self._e_to_drone[e:]), edge_to=np.array(self._e_to[e:]),
-            edge_rel=np.array(self._e_rel[e:]).reshape(-1, 4, 4),
-            edge_cov=np.array(self._e_cov[e:]).reshape(-1, 6, 6),
-            obs_kf=np.array(self._o_kf[o:]), obs_tag=np.array(self._o_tag[o:]),
-            obs_pos_m=np.array(self._o_pos[o:]).reshape(-1, 3),
-            obs_cov_m2=np.array(self._o_cov[o:]).reshape(-1, 3, 3),
-            raw_nbytes=self._raw_nbytes - at.raw_nbytes,
+            drone_id=self.drone_id, version=v, base_version=base, dim=3,
+            kf_start=k, kf_times_us=np.array(self._kf_t[k:k1], np.int64),
+            kf_poses=np.array(self._kf_pose[k:k1]).reshape(-1, 4, 4),
+            edge_kind=np.array(self._e_kind[e:e1]), edge_from=np.array(self._e_from[e:e1]),
+            edge_to_drone=np.array(self._e_to_drone[e:e1]), edge_to=np.array(self._e_to[e:e1]),
+            edge_rel=np.array(self._e_rel[e:e1]).reshape(-1, 4, 4),
+            edge_cov=np.array(self._e_cov[e:e1]).reshape(-1, 6, 6),
+            obs_kf=np.array(self._o_kf[o:o1]), obs_tag=np.array(self._o_tag[o:o1]),
+            obs_pos_m=np.array(self._o_pos[o:o1]).reshape(-1, 3),
+            obs_cov_m2=np.array(self._o_cov[o:o1]).reshape(-1, 3, 3),
+            raw_nbytes=end.raw_nbytes - at.raw_nbytes,
         )
+
+
+class LocalMapView:
+    """One version of a LocalMap, taken in O(1); `submap()` builds (and validates) it."""
+
+    def __init__(self, local_map: LocalMap, version: int) -> None:
+        self._map = local_map
+        self.version = version
+        self.drone_id = local_map.drone_id
+
+    def submap(self) -> Submap:
+        return self._map._slice(_Counts(0, 0, 0, 0), 0, self.version)
