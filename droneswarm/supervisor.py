@@ -301,6 +301,8 @@ class SwarmSupervisor:
         for task in self._ingest_tasks.values():
             with contextlib.suppress(asyncio.CancelledError):
                 await task
+        for record in self.records.values():
+            record.local_map.flush()  # the open keyframe's tag observations join the map
         build = await self.build_now()
         if self.recorder is not None:
             t = build.world.time_us
