@@ -178,15 +178,7 @@ class SwarmSupervisor:
     def _attach(self, link: MavlinkLink, sysid: int) -> None:
         adapter = DroneAdapter(link, sysid, config=self.settings.adapter)
         sub = adapter.events(maxsize=self.settings.supervisor.event_queue_size)
-        # The adapter's __aenter__ does not suspend once the vehicle's HEARTBEAT is known
-        # (it is: we are inside its dispatch); drive it here so nothing is missed.
-        enter = adapter.__aenter__()
-        try:
-            enter.send(None)
-        except StopIteration:
-            pass
-        else:  # it did suspend after all: let a task finish it
-            self._spawn(_finish(enter), f"attach {sysid}")
+        adapter.attach()  # synchronously: we are inside the dispatch of its first HEARTBEAT
         self._stack.push_async_exit(adapter)
         record = DroneRecord(sysid, self.settings.mapping, self.origin)
         self.adapters[sysid] = adapter
@@ -370,16 +362,6 @@ class SwarmSupervisor:
                                        return_exceptions=True)
         return dict(zip(sysids, results, strict=True))
 
-    def raw_bytes_received(self) -> int:
-        """Bytes received over all links (what 'raw' means in bytes shared vs raw)."""
-        total = 0
-        for link in self.links.values():
-            total += int(getattr(link.stats, "bytes_rx", 0) or getattr(link.stats, "bytes", 0))
-        return total
-
-
-async def _finish(coro: Any) -> None:
-    await coro
 
 
 def _world_json(world: WorldModel) -> dict[str, Any]:

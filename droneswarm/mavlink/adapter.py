@@ -139,21 +139,38 @@ class DroneAdapter:
     # ---- lifecycle ----------------------------------------------------------------------
     async def __aenter__(self) -> DroneAdapter:
         link = self.link
-        self._unlisten.append(link.listen(self.sysid, self._on_message))
-        self._unlisten.append(link.on_tick(self._health.tick))
+        self._listen()  # frames that arrive while we wait for the heartbeat are kept
         try:
-            hb = link.last_heartbeat(self.sysid)
             wait = self.config.wait_for_heartbeat
             if wait is None:
                 wait = link.url.is_live
-            if hb is None and wait:
+            if link.last_heartbeat(self.sysid) is None and wait:
                 await link.wait_heartbeat(self.sysid, timeout_s=self.config.connect_timeout_s)
-                hb = link.last_heartbeat(self.sysid)
-            if hb is not None and self._s.heartbeats == 0:
-                self._telemetry._on_heartbeat(hb, link.now_us())
         except BaseException:  # timeout or cancellation: leave nothing attached
             self._detach()
             raise
+        self._start()
+        return self
+
+    def attach(self) -> DroneAdapter:
+        """Start following the vehicle now, synchronously, without waiting for a heartbeat:
+        for a caller inside the link's dispatch of the vehicle's first HEARTBEAT (the
+        supervisor), so exactly the frames after it are seen, live and on replay. Close
+        with `aclose()` (or `async with`) as after entering."""
+        self._listen()
+        self._start()
+        return self
+
+    def _listen(self) -> None:
+        link = self.link
+        self._unlisten.append(link.listen(self.sysid, self._on_message))
+        self._unlisten.append(link.on_tick(self._health.tick))
+
+    def _start(self) -> None:
+        link = self.link
+        hb = link.last_heartbeat(self.sysid)
+        if hb is not None and self._s.heartbeats == 0:
+            self._telemetry._on_heartbeat(hb, link.now_us())
         self._entered = True
         if link.url.is_live:
             self._spawn(self._health_loop(), "health")
@@ -161,7 +178,6 @@ class DroneAdapter:
             self._spawn(self._request_streams(), "stream requests")
         else:
             self.streams_ready.set()
-        return self
 
     async def __aexit__(self, *exc: object) -> None:
         await self.aclose()
