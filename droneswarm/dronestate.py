@@ -9,7 +9,7 @@ world builder, which may run in a worker thread while ingest goes on.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -91,8 +91,6 @@ class DroneRecord:
 
     def on_event(self, ev: Event) -> None:
         """Fold one adapter event into the record."""
-        from dataclasses import replace
-
         if isinstance(ev, PoseEvent):
             self.last_pose = ev
             self.local_map.add_odometry(ev.time_us, ev.position_ned_m, ev.yaw_rad)

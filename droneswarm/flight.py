@@ -15,9 +15,9 @@ Everything a phase does is recorded in the run's MCAP log.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import json
-import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -310,7 +310,7 @@ class FlightJob:
         origin: GeoOrigin | None = None
         urls: list[str] = list(req.connect)
         polygon_m: np.ndarray | None = None
-        async with contextlib_stack() as stack:
+        async with contextlib.AsyncExitStack() as stack:
             if req.sim is not None:
                 from sitl.fleet import SimFleet
                 from sitl.scenario import default_scenario_path, load_scenario
@@ -463,12 +463,6 @@ class FlightJob:
         return summary, fleet is not None, truth_tags, truth_tracks, tracks
 
 
-def contextlib_stack() -> Any:
-    import contextlib
-
-    return contextlib.AsyncExitStack()
-
-
 async def fly(req: FlyRequest, display: Display | None = None) -> FlightResult:
     """Run the main job (see the module docstring) and return its result."""
     if (req.sim is None) == (not req.connect):
@@ -520,6 +514,4 @@ async def run_fly_command(args: Any) -> int:
     console.print(f"faulty drones: {faulty if faulty else 'none'}; "
                   f"{len(result.build.world.landmarks)} landmarks; "
                   f"wall time {time.monotonic() - t0:.1f} s")
-    if not math.isfinite(time.monotonic()):
-        return 1
     return 0
