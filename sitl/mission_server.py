@@ -208,45 +208,15 @@ class MissionServer:
             return
         it = items[seq]
         current = int(mt == 0 and seq == self.current_seq)
+        # the legacy MISSION_ITEM carries the same fields with float x, y
         if legacy:
+            build = self._m.MAVLink_mission_item_message
             x, y = _int_to_float_xy(it.frame, it.x, it.y)
-            self._send(
-                self._m.MAVLink_mission_item_message(
-                    *partner,
-                    seq,
-                    it.frame,
-                    it.command,
-                    current,
-                    it.autocontinue,
-                    it.param1,
-                    it.param2,
-                    it.param3,
-                    it.param4,
-                    x,
-                    y,
-                    it.z,
-                    mt,
-                )
-            )
-            return
-        self._send(
-            self._m.MAVLink_mission_item_int_message(
-                *partner,
-                seq,
-                it.frame,
-                it.command,
-                current,
-                it.autocontinue,
-                it.param1,
-                it.param2,
-                it.param3,
-                it.param4,
-                it.x,
-                it.y,
-                it.z,
-                mt,
-            )
-        )
+        else:
+            build = self._m.MAVLink_mission_item_int_message
+            x, y = it.x, it.y
+        self._send(build(*partner, seq, it.frame, it.command, current, it.autocontinue,
+                         it.param1, it.param2, it.param3, it.param4, x, y, it.z, mt))
 
     def _to_int_item(self, msg: Any) -> Any:
         if msg.frame in LOCAL_FRAMES:
