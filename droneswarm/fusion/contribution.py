@@ -26,6 +26,7 @@ Source = int | str
 ContributionId = tuple[Source, int]
 
 SEQ_LIMIT = 1 << 40
+OVERFLOW_REASON = "overflows when converted between covariance and information form"
 
 
 def _as_float_array(x: Any) -> np.ndarray | None:
@@ -215,12 +216,17 @@ def check_header(
 
 @dataclass
 class Canon:
-    """A canonicalized batch: packed Y (k, n), y (d, n), and the items that failed."""
+    """A canonicalized batch: packed Y (k, n), y (d, n), and the items that failed.
+
+    rec (n, 2k + 2d), when set: the store records (Y, y, and the derived P, x) the
+    compiled 3-D path computed on the way; yp and yv are then views of it.
+    """
 
     yp: np.ndarray
     yv: np.ndarray
     ok: np.ndarray
     bad: list[tuple[int, InvalidContributionError]]
+    rec: np.ndarray | None = None
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         return self.yp[:, self.ok], self.yv[:, self.ok]
@@ -264,8 +270,8 @@ def _one3(c: Contribution, config: FusionConfig) -> Canon | None:
     else:
         p = [a00, a01, a02, a11, a12, a22]
         yv = [v0, v1, v2]
-    if not all(math.isfinite(x) for x in (*p, *yv)):
-        return None
+    if not all(math.isfinite(x) and abs(x) < 1e150 for x in (*p, *yv)):
+        return None  # the batch path checks the derived mean and covariance too
     return Canon(np.array(p).reshape(6, 1), np.array(yv).reshape(3, 1),
                  np.ones(1, dtype=bool), [])
 
@@ -295,8 +301,60 @@ def canonicalize_arrays(
     Checks, in order: finite values, symmetry, positive diagonal (std), positive
     definiteness, conditioning. `cs` (or `describe(i) -> (source, seq, key)`) names items.
     """
+    if vec.shape[1] == 3 and vec.shape[0] > 1:
+        return _canonicalize3(vec, mat, is_cov, config, cs, describe)
     with np.errstate(all="ignore"):  # bad rows are flagged below, never used
         return _canonicalize(vec, mat, is_cov, config, cs, describe)
+
+
+_REASONS = {  # kernels.canon3 code -> (field for mean/cov, field for y/Y, reason)
+    1: ("mean", "y", "contains NaN or infinity"),
+    2: ("cov", "Y", "contains NaN or infinity"),
+    3: ("cov", "Y", "is not symmetric"),
+    4: ("cov", "Y", "has a zero or negative variance on its diagonal (std <= 0)"),
+    5: ("cov", "Y", "is not positive definite"),
+    7: ("cov", "Y", OVERFLOW_REASON),
+}
+_ILL = 8
+
+
+def _canonicalize3(
+    vec: np.ndarray, mat: np.ndarray, is_cov: np.ndarray, config: FusionConfig,
+    cs: Sequence[Contribution] | None, describe: Any,
+) -> Canon:
+    """The compiled 3-D path: the same checks and bits as _canonicalize (a test holds
+    them to it), and the derived covariance and mean in the same pass."""
+    from droneswarm.fusion import kernels
+
+    rec, code = kernels.canon3(np.ascontiguousarray(vec, dtype=float),
+                               np.ascontiguousarray(mat, dtype=float),
+                               np.ascontiguousarray(is_cov, dtype=bool),
+                               float(config.symmetry_rtol), float(config.max_condition))
+    suspect = np.flatnonzero(code == kernels.SUSPECT)
+    if suspect.size:
+        packed = np.ascontiguousarray(symops.pack(mat[suspect]))
+        _lo, ratio = symops.min_eig_ratio(packed)
+        ill = ratio > config.max_condition
+        overflow = ~np.isfinite(rec[suspect]).all(axis=1)
+        code[suspect] = np.where(ill, _ILL, np.where(overflow, kernels.OVERFLOW, kernels.OK))
+    ok = code == kernels.OK
+    bad: list[tuple[int, InvalidContributionError]] = []
+    for i in np.flatnonzero(~ok).tolist():
+        c = int(code[i])
+        if c == _ILL:
+            fields = ("cov", "Y", f"is ill-conditioned (eigenvalue ratio > "
+                      f"{config.max_condition:g})")
+        else:
+            fields = _REASONS[c]
+        if cs is not None:
+            src, seq, key = cs[i].source, cs[i].seq, cs[i].key
+        elif describe is not None:
+            src, seq, key = describe(i)
+        else:
+            src, seq, key = None, None, None
+        field = fields[0] if is_cov[i] else fields[1]
+        bad.append((i, InvalidContributionError(field, fields[2], src, seq, key)))
+    return Canon(rec[:, :6].T, rec[:, 6:9].T, ok, bad, rec)
 
 
 def _canonicalize(
@@ -351,8 +409,12 @@ def _canonicalize(
                  f"is ill-conditioned (eigenvalue ratio > {config.max_condition:g})")
     yp = np.where(is_cov[None, :], inv_p, packed)
     yv = np.where(is_cov[None, :], symops.matvec(inv_p, vec.T), vec.T)
-    finite_out = np.isfinite(yp).all(axis=0) & np.isfinite(yv).all(axis=0)
-    flag(np.asarray(~finite_out), "cov", "Y", "overflows when converted to information form")
+    # The store derives the covariance and mean back from (Y, y): both forms must be finite.
+    pp_back, _pd = symops.inv(yp)
+    xv_back = symops.matvec(pp_back, yv)
+    finite_out = (np.isfinite(yp).all(axis=0) & np.isfinite(yv).all(axis=0)
+                  & np.isfinite(pp_back).all(axis=0) & np.isfinite(xv_back).all(axis=0))
+    flag(np.asarray(~finite_out), "cov", "Y", OVERFLOW_REASON)
     bad: list[tuple[int, InvalidContributionError]] = []
     for i in np.flatnonzero(~ok).tolist():
         if cs is not None:

@@ -15,7 +15,6 @@ are a function of the set: not of arrival order, nor of which keys are evaluated
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from functools import cache
 
 import numpy as np
@@ -33,26 +32,63 @@ def chi2_bound(confidence: float, dim: int) -> float:
     return float(chi2.ppf(confidence, dim))
 
 
-@dataclass
 class Rows:
-    """Contributions of several keys in canonical order. Shapes: (m,), (k, m), (d, m)."""
+    """Contributions of several keys in canonical order, as positions into a record array.
 
-    seg: np.ndarray  # (m,) segment index, non-decreasing
-    nseg: int
-    src: np.ndarray  # (m,) source rank (canonical), for distinct-source counts
-    yp: np.ndarray  # (k, m) packed information matrices
-    yv: np.ndarray  # (d, m) information vectors
-    pp: np.ndarray  # (k, m) packed covariances, inv(yp)
-    xv: np.ndarray  # (d, m) means, pp @ yv
+    seg (m,): segment index, non-decreasing; src (m,): source rank (canonical), for
+    distinct-source counts; idx (m,): each row's position in `rec` (N, 2k + 2d), whose
+    columns are the packed information matrix Y (k), information vector y (d), packed
+    covariance P = inv(Y) (k) and mean P y (d) (store.Store's layout). The compiled gate
+    reads `rec` in place; the numpy path takes (k, m) / (d, m) copies (`yp`, `yv`, `pp`,
+    `xv`) on first use.
+    """
+
+    __slots__ = ("seg", "nseg", "src", "idx", "rec", "k", "d", "_taken")
+
+    def __init__(self, seg: np.ndarray, nseg: int, src: np.ndarray, idx: np.ndarray,
+                 rec: np.ndarray, k: int, d: int) -> None:
+        self.seg, self.nseg, self.src, self.idx = seg, nseg, src, idx
+        self.rec, self.k, self.d = rec, k, d
+        self._taken: tuple[np.ndarray, ...] | None = None
+
+    @classmethod
+    def of(cls, seg: np.ndarray, nseg: int, src: np.ndarray, yp: np.ndarray, yv: np.ndarray,
+           pp: np.ndarray, xv: np.ndarray) -> Rows:
+        """Rows holding exactly yp (k, m), yv (d, m), pp (k, m), xv (d, m)."""
+        rec = np.ascontiguousarray(np.concatenate([yp, yv, pp, xv]).T)
+        return cls(seg, nseg, src, np.arange(seg.shape[0]), rec, yp.shape[0], yv.shape[0])
 
     @property
     def m(self) -> int:
         return int(self.seg.shape[0])
 
-    def take(self, idx: np.ndarray) -> Rows:
-        """The rows idx (sorted), keeping segment numbers."""
-        return Rows(self.seg[idx], self.nseg, self.src[idx], self.yp[:, idx], self.yv[:, idx],
-                    self.pp[:, idx], self.xv[:, idx])
+    def _arrays(self) -> tuple[np.ndarray, ...]:
+        if self._taken is None:
+            k, d = self.k, self.d
+            t = self.rec[self.idx].T
+            self._taken = (t[:k], t[k: k + d], t[k + d: 2 * k + d], t[2 * k + d:])
+        return self._taken
+
+    @property
+    def yp(self) -> np.ndarray:
+        return self._arrays()[0]
+
+    @property
+    def yv(self) -> np.ndarray:
+        return self._arrays()[1]
+
+    @property
+    def pp(self) -> np.ndarray:
+        return self._arrays()[2]
+
+    @property
+    def xv(self) -> np.ndarray:
+        return self._arrays()[3]
+
+    def take(self, sel: np.ndarray) -> Rows:
+        """The rows sel (sorted positions), keeping segment numbers."""
+        return Rows(self.seg[sel], self.nseg, self.src[sel], self.idx[sel], self.rec,
+                    self.k, self.d)
 
 
 def segment_sums(rows: Rows, mask: np.ndarray) -> Sums:
@@ -127,7 +163,31 @@ def _segments_of(seg: np.ndarray) -> np.ndarray:
 def gate(rows: Rows, eligible: np.ndarray, dim: int, config: FusionConfig,
          start: np.ndarray | None = None, skip: np.ndarray | None = None,
          ) -> tuple[np.ndarray, Sums, np.ndarray]:
-    """The consistent subset per segment (see module doc).
+    """The consistent subset per segment (see module doc and gate_reference).
+
+    d = 3 runs the compiled kernel (kernels.gate3, bit-identical to gate_reference).
+    """
+    if rows.k != 6 or rows.m == 0:
+        return gate_reference(rows, eligible, dim, config, start, skip)
+    from droneswarm.fusion.kernels import gate3
+
+    active = eligible.copy() if start is None else (start & eligible)
+    bounds = np.arange(rows.nseg)
+    starts = np.searchsorted(rows.seg, bounds, side="left")
+    ends = np.searchsorted(rows.seg, bounds, side="right")
+    skip_arr = np.zeros(rows.nseg, dtype=bool) if skip is None else skip
+    sy, sv, cnt, converged = gate3(
+        rows.idx, starts, ends, rows.rec,
+        np.ascontiguousarray(eligible), active, np.ascontiguousarray(skip_arr),
+        chi2_bound(config.gate_confidence, dim), config.gate_batch_min_count,
+        config.gate_max_rounds)
+    return active, (sy, sv, cnt), converged
+
+
+def gate_reference(rows: Rows, eligible: np.ndarray, dim: int, config: FusionConfig,
+                   start: np.ndarray | None = None, skip: np.ndarray | None = None,
+                   ) -> tuple[np.ndarray, Sums, np.ndarray]:
+    """The consistent subset per segment, in numpy (see module doc).
 
     start: initial active rows (default: every eligible row). skip (S,): segments known
     to be converged from `start`, not gated again. Each step removes failing survivors
@@ -137,7 +197,7 @@ def gate(rows: Rows, eligible: np.ndarray, dim: int, config: FusionConfig,
     """
     thr = chi2_bound(config.gate_confidence, dim)
     active = eligible.copy() if start is None else (start & eligible)
-    k, d = rows.yp.shape[0], rows.yv.shape[0]
+    k, d = rows.k, rows.d
     converged = np.ones(rows.nseg, dtype=bool)
     if rows.m == 0:
         return active, (np.zeros((k, rows.nseg)), np.zeros((d, rows.nseg)),
@@ -202,9 +262,6 @@ def gate(rows: Rows, eligible: np.ndarray, dim: int, config: FusionConfig,
 
 def distinct_sources(rows: Rows, mask: np.ndarray) -> np.ndarray:
     """(S,) number of distinct sources among masked rows per segment."""
-    a = np.flatnonzero(mask)
-    if a.size == 0:
-        return np.zeros(rows.nseg, dtype=np.int64)
-    s, r = rows.seg[a], rows.src[a]
-    first = np.r_[True, (s[1:] != s[:-1]) | (r[1:] != r[:-1])]
-    return np.bincount(s[first], minlength=rows.nseg)
+    from droneswarm.fusion.kernels import distinct_sources as count
+
+    return count(rows.seg, rows.src, np.ascontiguousarray(mask), rows.nseg)

@@ -24,12 +24,12 @@ from __future__ import annotations
 
 from collections.abc import Hashable, Iterable, Sequence
 from dataclasses import dataclass
-from itertools import compress
+from itertools import repeat
 from typing import Any
 
 import numpy as np
 
-from droneswarm.fusion import symops
+from droneswarm.fusion import kernels, symops
 from droneswarm.fusion.ci import covariance_intersection
 from droneswarm.fusion.config import FusionConfig
 from droneswarm.fusion.conflict import find_conflicts
@@ -84,12 +84,13 @@ class _KeyState:
     d: int
     final_q: frozenset[int] = frozenset()  # quarantined sources the cached belief excluded
     belief: Belief | None = None
-    make: Any = None  # builds the belief on first access after an evaluation
+    make: _Evaluation | None = None  # builds the belief on first access after an evaluation
+    seg: int = 0  # this key's segment in `make`
     note: str = "not evaluated yet"
 
     def get(self) -> Belief | None:
         if self.make is not None:
-            self.belief = self.make()
+            self.belief = self.make(self.seg, self.key, self.final_q)
             self.make = None
         return self.belief
 
@@ -104,6 +105,8 @@ class Ledger:
         self._rank = np.zeros(0, dtype=np.int64)
         self._stores: dict[int, Store] = {}
         self._keys: dict[Hashable, _KeyState] = {}
+        self._key_code: dict[Hashable, int] = {}
+        self._key_dim = np.zeros(16, dtype=np.int64)  # per key code
         self._key_list: list[_KeyState] = []
         self._key_src = np.zeros((16, 16), dtype=bool)  # key code x source code
         self._where = IdIndex()  # composite id -> dim << 40 | row
@@ -155,21 +158,38 @@ class Ledger:
                                                                                list[int]]:
         """(n,) codes of the keys of rows where ok (-1 elsewhere), creating new keys with
         dimension d; and the rows whose key already has another dimension."""
-        okl = ok.tolist()
-        chosen = list(compress(keys, okl))
-        lut: dict[Hashable, int] = {}
-        for k in dict.fromkeys(chosen):
-            ks = self._keys.get(k)
-            if ks is None:
-                ks = _KeyState(k, len(self._key_list), d)
-                self._keys[k] = ks
-                self._key_list.append(ks)
-            lut[k] = ks.code if ks.d == d else -1
-        sub = np.fromiter(map(lut.__getitem__, chosen), dtype=np.int64, count=len(chosen))
-        out = np.full(len(keys), -1, dtype=np.int64)
-        rows = np.flatnonzero(ok)
-        out[rows] = sub
-        return out, rows[sub < 0].tolist()
+        n = len(keys)
+        try:  # one C-level pass over the keys (the common case: all are known)
+            found = np.fromiter(map(self._key_code.get, keys, repeat(-1)), dtype=np.int64,
+                                count=n)
+        except TypeError:  # an unhashable key: only the rows where ok must be hashable
+            found = np.full(n, -1, dtype=np.int64)
+            for i in np.flatnonzero(ok).tolist():
+                found[i] = self._key_code.get(keys[i], -1)
+        new = np.flatnonzero(ok & (found < 0))
+        if new.size:
+            for i in new.tolist():
+                k = keys[i]
+                code = self._key_code.get(k)
+                if code is None:
+                    code = self._new_key(k, d)
+                found[i] = code
+        out = np.where(ok, found, -1)
+        wrong = np.flatnonzero(ok & (self._key_dim[np.maximum(out, 0)] != d))
+        out[wrong] = -1
+        return out, wrong.tolist()
+
+    def _new_key(self, key: Hashable, d: int) -> int:
+        ks = _KeyState(key, len(self._key_list), d)
+        self._keys[key] = ks
+        self._key_code[key] = ks.code
+        self._key_list.append(ks)
+        if ks.code >= self._key_dim.size:
+            grown = np.zeros(2 * self._key_dim.size, dtype=np.int64)
+            grown[: self._key_dim.size] = self._key_dim
+            self._key_dim = grown
+        self._key_dim[ks.code] = d
+        return ks.code
 
     def _store(self, d: int) -> Store:
         st = self._stores.get(d)
@@ -258,8 +278,13 @@ class Ledger:
             codes = table[inv.reshape(-1)] if idx.size else np.zeros(0, dtype=np.int64)
         else:
             codes = self._codes([src_list[i] for i in idx.tolist()])
-        status = self._insert(d, codes, seq[idx], t_us[idx], kcodes[idx],
-                              np.zeros(idx.size, dtype=bool), canon.yp[:, idx], canon.yv[:, idx])
+        rec = canon.rec if canon.rec is not None else self._store(d).records(canon.yp, canon.yv)
+        if idx.size == n:
+            status = self._insert(d, codes, seq, t_us, kcodes, np.zeros(n, dtype=bool), rec,
+                                  canon.rec is not None)
+        else:
+            status = self._insert(d, codes, seq[idx], t_us[idx], kcodes[idx],
+                                  np.zeros(idx.size, dtype=bool), rec[idx], canon.rec is not None)
         dups = sum(1 for s in status if s[0] == "duplicate") if self._last_dups else 0
         return AddManyResult(len(status) - dups, dups, len(errors), tuple(errors))
 
@@ -306,15 +331,19 @@ class Ledger:
                 np.array([c.seq for c in goods], dtype=np.int64),
                 np.array([c.time_us for c in goods], dtype=np.int64), kcodes,
                 np.array([c.correlated for c in goods], dtype=bool),
-                canon.yp[:, good], canon.yv[:, good])
+                (canon.rec if canon.rec is not None
+                 else self._store(d).records(canon.yp, canon.yv))[good],
+                canon.rec is not None)
             for j, st in zip(good.tolist(), status, strict=True):
                 results[members[j]] = AddResult(st[0], batch[j].id, replaced=st[1])
         return [r if r is not None else AddResult("invalid", (None, None)) for r in results]
 
     def _insert(self, d: int, codes: np.ndarray, seq: np.ndarray, t_us: np.ndarray,
-                kcodes: np.ndarray, corr: np.ndarray, yp: np.ndarray, yv: np.ndarray,
+                kcodes: np.ndarray, corr: np.ndarray, rec: np.ndarray, derived: bool,
                 ) -> list[tuple[AddStatus, bool]]:
-        """Store valid canonical rows, dedup by composite id. Returns (status, replaced)."""
+        """Store valid canonical rows, dedup by composite id. Returns (status, replaced).
+
+        rec (m, width): the rows' store records (Store.records; `derived`: complete)."""
         m = int(seq.shape[0])
         if m == 0:
             return []
@@ -331,21 +360,24 @@ class Ledger:
         for j in np.flatnonzero(~fresh).tolist():
             replaced = bool(loc[j] >= 0) and self._maybe_replace(
                 int(comp[j]), int(loc[j]), d, codes[j], seq[j], t_us[j], kcodes[j], corr[j],
-                yp[:, j], yv[:, j])
+                rec[j], derived)
             status[j] = ("accepted", True) if replaced else ("duplicate", False)
             self._n_duplicates += 0 if replaced else 1
         self._last_dups = int(m - fresh.sum())
-        sel = np.flatnonzero(fresh)
-        if sel.size:
+        if self._last_dups == 0:
+            rows = self._append(d, codes, seq, t_us, kcodes, corr, rec, derived)
+            self._where.add(comp, (d << SHIFT) | rows)
+        elif self._last_dups < m:
+            sel = np.flatnonzero(fresh)
             rows = self._append(d, codes[sel], seq[sel], t_us[sel], kcodes[sel], corr[sel],
-                                yp[:, sel], yv[:, sel])
+                                rec[sel], derived)
             self._where.add(comp[sel], (d << SHIFT) | rows)
         return status
 
     def _append(self, d: int, codes: np.ndarray, seq: np.ndarray, t_us: np.ndarray,
-                kcodes: np.ndarray, corr: np.ndarray, yp: np.ndarray, yv: np.ndarray,
+                kcodes: np.ndarray, corr: np.ndarray, rec: np.ndarray, derived: bool,
                 ) -> np.ndarray:
-        rows = self._store(d).append(codes, seq, t_us, kcodes, corr, yp, yv)
+        rows = self._store(d).append(codes, seq, t_us, kcodes, corr, rec, derived)
         nk, ns = len(self._key_list), len(self._src_names)
         if nk > self._key_src.shape[0] or ns > self._key_src.shape[1]:
             grown = np.zeros((max(nk, 2 * self._key_src.shape[0]),
@@ -362,13 +394,15 @@ class Ledger:
         return rows
 
     def _maybe_replace(self, cid: int, where: int, d: int, code: int, seq: int, t_us: int,
-                       kcode: int, corr: bool, yp: np.ndarray, yv: np.ndarray) -> bool:
-        """Same id seen again: keep whichever content has the smaller bits (order-free)."""
+                       kcode: int, corr: bool, rec: np.ndarray, derived: bool) -> bool:
+        """Same id seen again: keep whichever content has the smaller bits (order-free).
+
+        rec (width,): the new content's store record."""
         old_d, row = where >> SHIFT, where & LOW
         if old_d != d:
             return False
         store = self._stores[d]
-        new = (yp.tobytes() + yv.tobytes() + int(t_us).to_bytes(8, "little", signed=True)
+        new = (rec[: store.k + d].tobytes() + int(t_us).to_bytes(8, "little", signed=True)
                + bytes([bool(corr)]))
         old = store.content(row)
         old_key = self._key_list[int(store.keyc[row])].key
@@ -381,7 +415,7 @@ class Ledger:
         store.live[row] = False
         self._dirty[int(store.keyc[row])] = True
         rows = self._append(d, np.array([code]), np.array([seq]), np.array([t_us]),
-                            np.array([kcode]), np.array([corr]), yp[:, None], yv[:, None])
+                            np.array([kcode]), np.array([corr]), rec[None, :], derived)
         self._where.set(cid, (d << SHIFT) | int(rows[0]))
         return True
 
@@ -409,8 +443,7 @@ class Ledger:
             nseg = int(seg_codes.size)
             starts = np.flatnonzero(first)
             ends = np.r_[starts[1:], idx.size].astype(np.int64)
-            rows = Rows(seg, nseg, self._rank[src], store.yp[:, idx], store.yv[:, idx],
-                        store.pp[:, idx], store.xv[:, idx])
+            rows = Rows(seg, nseg, self._rank[src], idx, store.rec, store.k, d)
             self._gathered = (key, (idx, src, seg, seg_codes, nseg, starts, ends, rows))
         corr = store.corr[idx]
         excluded = (np.isin(src, np.fromiter(exclude, dtype=np.int64)) if exclude
@@ -445,41 +478,41 @@ class Ledger:
         means, covs = _readonly(x_all.T), _readonly(symops.unpack(p_all))
         y_mats, y_vecs = _readonly(symops.unpack(sums[0])), _readonly(sums[1].T)
         have = ok_all & (sums[2] > 0)
-        counts = np.bincount(seg * 5 + status, minlength=nseg * 5).reshape(nseg, 5)
-        t_acc = np.where(status == ACCEPTED, store.time_us[idx], np.iinfo(np.int64).min)
-        t_max = np.maximum.reduceat(t_acc, starts) if nseg else np.zeros(0, dtype=np.int64)
-        q_of: list[frozenset[int]] = [frozenset()] * nseg
+        counts, t_max = kernels.segment_stats(seg, status, idx, store.time_us, nseg, ACCEPTED)
+        q_of: list[frozenset[int]] | None = None
         if final and exclude:
             qa = np.array(sorted(exclude), dtype=np.int64)
-            touch = self._key_src[seg_codes][:, qa]
-            q_of = [frozenset(qa[t].tolist()) for t in touch]
-        names = self._src_names
-        pending_l, have_l = counts[:, PENDING].tolist(), have.tolist()
-        quar_l, t_max_l = counts[:, QUARANTINED].tolist(), t_max.tolist()
-        for s, (kc, a, b) in enumerate(zip(seg_codes.tolist(), starts.tolist(), ends.tolist(),
-                                           strict=True)):
-            ks = self._key_list[kc]
-            q = q_of[s]
-            ks.final_q = q
-            if q:
-                self._keys_with_q.add(ks.code)
-            else:
-                self._keys_with_q.discard(ks.code)
+            q_of = _row_sets(self._key_src[seg_codes][:, qa], qa)
+        ev = _Evaluation(means, covs, y_mats, y_vecs, conflicts, counts, t_max, store, idx,
+                         status, starts, ends, self._src_names, "information-sum",
+                         self._trust_evidence)
+        seg_l = seg_codes.tolist()
+        key_list = self._key_list
+        empty: frozenset[int] = frozenset()
+        for s, kc in enumerate(seg_l):
+            ks = key_list[kc]
+            ks.final_q = q_of[s] if q_of is not None else empty
             ks.belief = None
-            if pending_l[s]:
+            ks.make = ev
+            ks.seg = s
+        self._keys_with_q.difference_update(seg_l)
+        if q_of is not None:
+            self._keys_with_q.update(kc for kc, q in zip(seg_l, q_of, strict=True) if q)
+        # Keys with correlated contributions (fused now, by CI) or without an estimate.
+        special = np.flatnonzero((counts[:, PENDING] > 0) | ~have).tolist()
+        for s in special:
+            ks = key_list[seg_l[s]]
+            a, b = int(starts[s]), int(ends[s])
+            ks.make = None
+            if counts[s, PENDING]:
                 est = (means[s].copy(), covs[s].copy(), y_mats[s], y_vecs[s])
                 ks.belief = self._make_belief_ci(ks, store, idx[a:b], status[a:b].copy(), est,
-                                                 have_l[s], q, conflicts.get(s), t_max_l[s])
-                ks.make = None
-                continue
-            if not have_l[s]:
-                ks.make = None
-                ks.note = ("every contribution is quarantined" if quar_l[s] == b - a
+                                                 bool(have[s]), ks.final_q, conflicts.get(s),
+                                                 int(t_max[s]))
+            else:
+                ks.note = ("every contribution is quarantined"
+                           if counts[s, QUARANTINED] == b - a
                            else "no contribution passed the gate")
-                continue
-            ks.make = _BeliefMaker(ks.key, means, covs, y_mats, y_vecs, s, conflicts.get(s), q,
-                                   t_max_l[s], counts, store, idx, status, a, b, names)
-            ks.make.evidence = self._trust_evidence
 
     def _cluster(self, x: np.ndarray, p: np.ndarray, rows: np.ndarray, src: np.ndarray,
                  d: int) -> Cluster:
@@ -528,10 +561,10 @@ class Ledger:
         counts = np.bincount(status, minlength=5)[None, :]
         one = (_readonly(mean[None]), _readonly(cov[None]), _readonly(y_mat[None]),
                _readonly(y_vec[None]))
-        maker = _BeliefMaker(ks.key, *one, 0, conflict, q, t_max, counts, store, rows, status,
-                             0, len(rows), self._src_names, rule)
-        maker.evidence = self._trust_evidence
-        return maker()
+        ev = _Evaluation(*one, {} if conflict is None else {0: conflict}, counts,
+                         np.array([t_max]), store, rows, status, np.zeros(1, dtype=np.int64),
+                         np.array([len(rows)]), self._src_names, rule, self._trust_evidence)
+        return ev(0, ks.key, q)
 
     def _refresh(self) -> None:
         if not self._any_dirty and not self._clearance_changed:
@@ -551,10 +584,10 @@ class Ledger:
             candidates.update(np.flatnonzero(self._key_src[:nk][:, qa].any(axis=1)).tolist())
         cand = np.array(sorted(candidates), dtype=np.int64)
         qa = np.array(sorted(q), dtype=np.int64)
-        touch = self._key_src[cand][:, qa] if cand.size else np.zeros((0, 0), dtype=bool)
-        for kc, t in zip(cand.tolist(), touch, strict=True):
+        wanted = _row_sets(self._key_src[cand][:, qa], qa)
+        for kc, want in zip(cand.tolist(), wanted, strict=True):
             ks = self._key_list[kc]
-            if ks.final_q != frozenset(qa[t].tolist()):
+            if ks.final_q != want:
                 redo.setdefault(ks.d, []).append(kc)
         for d, codes in redo.items():
             self._evaluate(d, codes, q, final=True)
@@ -733,33 +766,46 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-class _BeliefMaker:
-    """Everything a Belief needs (views into one evaluation's arrays), kept until asked."""
+class _Evaluation:
+    """One evaluation's arrays, per segment (key): everything its Beliefs need, kept until
+    each is asked for. Shapes: means (S, d), covs (S, d, d), y_mats (S, d, d),
+    y_vecs (S, d), counts (S, 5), t_max (S,); rows (m,) and status (m,) with segment s at
+    starts[s]..ends[s]."""
 
-    __slots__ = ("key", "means", "covs", "y_mats", "y_vecs", "s", "conflict", "q", "t_max",
-                 "counts", "store", "rows", "status", "a", "b", "names", "rule", "evidence")
+    __slots__ = ("means", "covs", "y_mats", "y_vecs", "conflicts", "counts", "t_max",
+                 "store", "rows", "status", "starts", "ends", "names", "rule", "evidence")
 
-    def __init__(self, key: Hashable, means: np.ndarray, covs: np.ndarray,
-                 y_mats: np.ndarray, y_vecs: np.ndarray, s: int,
-                 conflict: ConflictReport | None, q: frozenset[int], t_max: int,
-                 counts: np.ndarray, store: Store, rows: np.ndarray, status: np.ndarray,
-                 a: int, b: int, names: list[Source], rule: Rule = "information-sum") -> None:
-        self.key, self.means, self.covs, self.y_mats, self.y_vecs = key, means, covs, y_mats, y_vecs
-        self.s, self.conflict, self.q, self.t_max, self.counts = s, conflict, q, t_max, counts
-        self.store, self.rows, self.status, self.a, self.b = store, rows, status, a, b
-        self.names, self.rule = names, rule
-        self.evidence: dict[int, str] = {}
+    def __init__(self, means: np.ndarray, covs: np.ndarray, y_mats: np.ndarray,
+                 y_vecs: np.ndarray, conflicts: dict[int, ConflictReport], counts: np.ndarray,
+                 t_max: np.ndarray, store: Store, rows: np.ndarray, status: np.ndarray,
+                 starts: np.ndarray, ends: np.ndarray, names: list[Source], rule: Rule,
+                 evidence: dict[int, str]) -> None:
+        self.means, self.covs, self.y_mats, self.y_vecs = means, covs, y_mats, y_vecs
+        self.conflicts, self.counts, self.t_max = conflicts, counts, t_max
+        self.store, self.rows, self.status = store, rows, status
+        self.starts, self.ends, self.names, self.rule = starts, ends, names, rule
+        self.evidence = evidence
 
-    def __call__(self) -> Belief:
-        store, rows = self.store, self.rows[self.a: self.b]
-        ids = IdSource(lambda: store.src[rows], lambda: store.seq[rows],
-                       self.status[self.a: self.b], self.names)
-        q = sorted(self.q, key=lambda c: _source_sort_key(self.names[c]))
-        s = self.s
-        return Belief(self.key, self.means[s], self.covs[s], self.y_mats[s], self.y_vecs[s],
-                      self.rule, self.conflict, tuple(self.names[c] for c in q), self.t_max,
-                      [int(c) for c in self.counts[s, :4]], ids,
-                      tuple(self.evidence.get(c, "") for c in q))
+    def __call__(self, s: int, key: Hashable, q: frozenset[int]) -> Belief:
+        store, names = self.store, self.names
+        a, b = int(self.starts[s]), int(self.ends[s])
+        ids = IdSource(store.src, store.seq, self.rows[a:b], self.status[a:b], names)
+        qs = sorted(q, key=lambda c: _source_sort_key(names[c])) if q else []
+        return Belief(key, self.means[s], self.covs[s], self.y_mats[s], self.y_vecs[s],
+                      self.rule, self.conflicts.get(s), tuple(names[c] for c in qs),
+                      int(self.t_max[s]), self.counts[s, :4].tolist(), ids,
+                      tuple(self.evidence.get(c, "") for c in qs))
+
+
+def _row_sets(touch: np.ndarray, codes: np.ndarray) -> list[frozenset[int]]:
+    """Per row of touch (n, q) bool: the frozenset of codes (q,) where it is True."""
+    if touch.shape[0] == 0:
+        return []
+    if touch.shape[1] == 0:
+        return [frozenset()] * touch.shape[0]
+    uniq, inv = np.unique(touch, axis=0, return_inverse=True)
+    sets = [frozenset(codes[u].tolist()) for u in uniq]
+    return [sets[i] for i in inv.reshape(-1).tolist()]
 
 
 def _source_sort_key(s: Source) -> tuple[int, int, str]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -58,26 +58,25 @@ STATUS_CODES = {"accepted": 0, "rejected": 1, "conflicting": 2, "quarantined": 3
 
 
 class IdSource:
-    """A key's rows in canonical order (source codes, seqs) and their statuses; the
-    (source, seq) tuples are built on first access."""
+    """A key's rows in canonical order and their statuses; the (source, seq) tuples are
+    built on first access. codes, seqs: the store's (N,) source-code and seq arrays;
+    rows (m,): the key's positions in them; status (m,)."""
 
-    __slots__ = ("_codes", "_seqs", "_status", "_names", "_cache")
+    __slots__ = ("_codes", "_seqs", "_rows", "_status", "_names", "_cache")
 
-    def __init__(self, codes: Any, seqs: Any, status: np.ndarray,
-                 names: Sequence[Source]) -> None:
-        # codes / seqs: arrays, or zero-argument callables producing them (lazy).
-        self._codes, self._seqs, self._status, self._names = codes, seqs, status, names
+    def __init__(self, codes: np.ndarray, seqs: np.ndarray, rows: np.ndarray,
+                 status: np.ndarray, names: Sequence[Source]) -> None:
+        self._codes, self._seqs, self._rows = codes, seqs, rows
+        self._status, self._names = status, names
         self._cache: dict[str, tuple[ContributionId, ...]] = {}
 
     def get(self, name: str) -> tuple[ContributionId, ...]:
         out = self._cache.get(name)
         if out is None:
-            if callable(self._codes):
-                self._codes, self._seqs = self._codes(), self._seqs()
-            m = self._status == STATUS_CODES[name]
+            rows = self._rows[self._status == STATUS_CODES[name]]
             names = self._names
             out = tuple((names[c], q) for c, q in
-                        zip(self._codes[m].tolist(), self._seqs[m].tolist(), strict=True))
+                        zip(self._codes[rows].tolist(), self._seqs[rows].tolist(), strict=True))
             self._cache[name] = out
         return out
 
@@ -138,8 +137,9 @@ class Belief:
         self.conflict = conflict
         self.quarantined_sources = quarantined_sources
         self.time_us = time_us
-        self.n_accepted, self.n_rejected, self.n_conflicting, self.n_quarantined = (
-            int(c) for c in counts)
+        n_acc, n_rej, n_con, n_qua = counts
+        self.n_accepted, self.n_rejected = int(n_acc), int(n_rej)
+        self.n_conflicting, self.n_quarantined = int(n_con), int(n_qua)
         self._ids = ids
         self.quarantine_evidence = quarantine_evidence  # one line per quarantined source
 

@@ -1,8 +1,11 @@
 """Columnar storage of one dimension's contributions, in the canonical (Y, y) form.
 
-Rows are appended in arrival order and never move; a key keeps its rows' indices sorted
-in canonical (source rank, seq) order. Per row: packed Y (k,), y (d,), and the derived
-covariance and mean computed once from them (so every replica derives the same bits).
+Rows are appended in arrival order and never move. Per row: packed Y (k,), y (d,), and the
+derived covariance and mean computed once from them (so every replica derives the same
+bits). The four live side by side in one row-major record array `rec` (N, 2k + 2d), so
+the compiled gate, which visits rows key by key (not in arrival order), reads each row
+from one or two cache lines; `yp`, `yv`, `pp`, `xv` are component-major views of it
+((k, N), (d, N), (k, N), (d, N)) for the numpy code.
 """
 
 from __future__ import annotations
@@ -34,10 +37,28 @@ class Store:
         self.live = np.zeros(0, dtype=bool)
         self.status0 = np.zeros(0, dtype=np.int8)
         self.status = np.zeros(0, dtype=np.int8)
-        self.yp = np.zeros((self.k, 0))
-        self.yv = np.zeros((d, 0))
-        self.pp = np.zeros((self.k, 0))
-        self.xv = np.zeros((d, 0))
+        self.width = 2 * self.k + 2 * d
+        self.rec = np.zeros((0, self.width))
+
+    @property
+    def yp(self) -> np.ndarray:
+        """(k, N) packed information matrices (a view)."""
+        return self.rec[:, : self.k].T
+
+    @property
+    def yv(self) -> np.ndarray:
+        """(d, N) information vectors (a view)."""
+        return self.rec[:, self.k: self.k + self.d].T
+
+    @property
+    def pp(self) -> np.ndarray:
+        """(k, N) packed covariances inv(Y) (a view)."""
+        return self.rec[:, self.k + self.d: 2 * self.k + self.d].T
+
+    @property
+    def xv(self) -> np.ndarray:
+        """(d, N) means P y (a view)."""
+        return self.rec[:, 2 * self.k + self.d:].T
 
     def _grow(self, need: int) -> None:
         cap = max(64, self._cap)
@@ -50,16 +71,22 @@ class Store:
             new = np.empty(cap, dtype=old.dtype)
             new[: self.n] = old[: self.n]
             setattr(self, name, new)
-        for name in ("yp", "yv", "pp", "xv"):
-            old = getattr(self, name)
-            new = np.empty((old.shape[0], cap))
-            new[:, : self.n] = old[:, : self.n]
-            setattr(self, name, new)
+        rec = np.empty((cap, self.width))
+        rec[: self.n] = self.rec[: self.n]
+        self.rec = rec
         self._cap = cap
 
+    def records(self, yp: np.ndarray, yv: np.ndarray) -> np.ndarray:
+        """(m, width) records holding yp (k, m) and yv (d, m); P and x not derived yet."""
+        rec = np.zeros((yv.shape[1], self.width))
+        rec[:, : self.k] = yp.T
+        rec[:, self.k: self.k + self.d] = yv.T
+        return rec
+
     def append(self, src: np.ndarray, seq: np.ndarray, time_us: np.ndarray, keyc: np.ndarray,
-               corr: np.ndarray, yp: np.ndarray, yv: np.ndarray) -> np.ndarray:
-        """Append m rows (yp (k, m), yv (d, m)); returns their row indices (m,)."""
+               corr: np.ndarray, rec: np.ndarray, derived: bool) -> np.ndarray:
+        """Append m rows, rec (m, width) (see `records`; `derived`: P and x are filled in
+        too). Returns their row indices (m,)."""
         m = int(seq.shape[0])
         self._grow(self.n + m)
         sl = slice(self.n, self.n + m)
@@ -67,7 +94,9 @@ class Store:
         self.keyc[sl], self.corr[sl], self.live[sl] = keyc, corr, True
         self.status0[sl] = PENDING
         self.status[sl] = PENDING
-        self.yp[:, sl], self.yv[:, sl] = yp, yv
+        self.rec[sl] = rec
+        if derived and self.derived == self.n:
+            self.derived = self.n + m
         rows = np.arange(self.n, self.n + m)
         self.n += m
         return rows
@@ -92,8 +121,7 @@ class Store:
         new._grow(self.n)
         for name in ("src", "seq", "time_us", "keyc", "corr", "live", "status0", "status"):
             getattr(new, name)[: self.n] = getattr(self, name)[: self.n]
-        for name in ("yp", "yv", "pp", "xv"):
-            getattr(new, name)[:, : self.n] = getattr(self, name)[:, : self.n]
+        new.rec[: self.n] = self.rec[: self.n]
         new.n = self.n
         new.derived = self.derived
         return new

@@ -33,6 +33,11 @@ BAD = [
      "not an array of numbers"),
     (Contribution.from_mean_cov(None, 13, 0, KEY, [0, 0, 0], np.eye(3)),  # type: ignore[arg-type]
      "source", "int or a str"),
+    # Finite on the way in, but the mean x = Y^-1 y the store derives would be infinite.
+    (Contribution.from_information(7, 14, 0, KEY, np.eye(3) * 1e-3, [1e306, 0, 0]),
+     "Y", "overflows"),
+    (Contribution.from_mean_cov(7, 15, 0, KEY, [1e306, 0, 0], np.eye(3) * 1e-3),
+     "cov", "overflows"),
 ]
 
 
