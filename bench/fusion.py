@@ -145,7 +145,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="smaller sizes, one repetition")
     args = ap.parse_args()
-    n, reps = (20_000, 1) if args.quick else (100_000, 3)
+    n, reps = (20_000, 1) if args.quick else (100_000, 5)
     throughput(n, reps)
     query_latency(10_000)
     nees(200)

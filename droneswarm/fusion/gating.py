@@ -162,10 +162,12 @@ def _segments_of(seg: np.ndarray) -> np.ndarray:
 
 def gate(rows: Rows, eligible: np.ndarray, dim: int, config: FusionConfig,
          start: np.ndarray | None = None, skip: np.ndarray | None = None,
-         ) -> tuple[np.ndarray, Sums, np.ndarray]:
+         prior: Sums | None = None) -> tuple[np.ndarray, Sums, np.ndarray]:
     """The consistent subset per segment (see module doc and gate_reference).
 
     d = 3 runs the compiled kernel (kernels.gate3, bit-identical to gate_reference).
+    prior: per-segment sums (S columns) of the start set, known to the caller: skipped
+    segments take theirs instead of summing again.
     """
     if rows.k != 6 or rows.m == 0:
         return gate_reference(rows, eligible, dim, config, start, skip)
@@ -180,8 +182,12 @@ def gate(rows: Rows, eligible: np.ndarray, dim: int, config: FusionConfig,
         rows.idx, starts, ends, rows.rec,
         np.ascontiguousarray(eligible), active, np.ascontiguousarray(skip_arr),
         chi2_bound(config.gate_confidence, dim), config.gate_batch_min_count,
-        config.gate_max_rounds)
+        config.gate_max_rounds, *(prior if prior is not None and skip is not None
+                                  else _NO_PRIOR))
     return active, (sy, sv, cnt), converged
+
+
+_NO_PRIOR = (np.zeros((6, 0)), np.zeros((3, 0)), np.zeros(0, dtype=np.int64))
 
 
 def gate_reference(rows: Rows, eligible: np.ndarray, dim: int, config: FusionConfig,

@@ -153,12 +153,15 @@ def _distances(idx: np.ndarray, a: int, b: int, active: np.ndarray, rec: np.ndar
 def gate3(idx: np.ndarray, starts: np.ndarray, ends: np.ndarray, rec: np.ndarray,
           eligible: np.ndarray,
           active: np.ndarray, skip: np.ndarray, thr: float, batch_min: int,
-          max_rounds: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+          max_rounds: int, prior_sy: np.ndarray, prior_sv: np.ndarray,
+          prior_cnt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """gating.gate for d = 3, one segment at a time.
 
     idx (m,): positions of the rows (canonical order) in rec (N, 18), whose columns are
     packed Y (6), y (3), packed P (6), x (3); segment s is rows starts[s]..ends[s]. eligible (m,);
-    active (m,): the start set, updated in place; skip (S,): converged segments. Returns
+    active (m,): the start set, updated in place; skip (S,): converged segments, whose
+    sums are taken from prior_sy (6, S), prior_sv (3, S), prior_cnt (S,) when those have
+    S columns (the caller vouches they are the sums of the start set). Returns
     sums Y (6, S), y (3, S), count (S,) of the active rows, and converged (S,).
     """
     nseg = starts.shape[0]
@@ -172,6 +175,13 @@ def gate3(idx: np.ndarray, starts: np.ndarray, ends: np.ndarray, rec: np.ndarray
     for s in range(nseg):
         a, b = starts[s], ends[s]
         if b <= a:
+            continue
+        if skip[s] and prior_cnt.shape[0] == nseg:
+            for c in range(6):
+                sy[c, s] = prior_sy[c, s]
+            for c in range(3):
+                sv[c, s] = prior_sv[c, s]
+            cnt[s] = prior_cnt[s]
             continue
         _segment_sum(idx, a, b, active, rec, sy, sv, cnt, s)
         if skip[s]:
@@ -367,3 +377,78 @@ def rejection_scan(src: np.ndarray, seq: np.ndarray, live: np.ndarray, status0: 
             crossed[c] = True
             at_t[c], at_r[c], at_seq[c] = t[c], rej[c], q
     return in_order, crossed, at_t, at_r, at_seq, t, rej
+
+
+@njit(**_JIT)
+def canonical_rows(live: np.ndarray, keyc: np.ndarray, src: np.ndarray, seq: np.ndarray,
+                   rank: np.ndarray, want: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The live rows of the wanted keys in canonical order (key code, source rank, seq).
+
+    live, keyc, src, seq: the store's (n,) columns; rank (n_src,): each source code's
+    canonical rank; want (n_keys,) bool. Two stable counting sorts (by rank, then key)
+    leave each (key, source) run in arrival order, which is seq order when the source
+    sent in order; a run that is not is sorted by seq. (key, rank, seq) is unique among
+    live rows, so this is the same total order as numpy.lexsort. Returns idx (m,), seg
+    (m,), and per segment its key code, start and end (S,).
+    """
+    n = live.shape[0]
+    n_ranks = rank.shape[0]
+    n_keys = want.shape[0]
+    by_rank = np.zeros(n_ranks + 1, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        if live[i] and want[keyc[i]]:
+            m += 1
+            by_rank[rank[src[i]] + 1] += 1
+    for r in range(n_ranks):
+        by_rank[r + 1] += by_rank[r]
+    tmp = np.empty(m, dtype=np.int64)
+    for i in range(n):
+        if live[i] and want[keyc[i]]:
+            r = rank[src[i]]
+            tmp[by_rank[r]] = i
+            by_rank[r] += 1
+    by_key = np.zeros(n_keys + 1, dtype=np.int64)
+    for j in range(m):
+        by_key[keyc[tmp[j]] + 1] += 1
+    for k in range(n_keys):
+        by_key[k + 1] += by_key[k]
+    idx = np.empty(m, dtype=np.int64)
+    for j in range(m):
+        i = tmp[j]
+        k = keyc[i]
+        idx[by_key[k]] = i
+        by_key[k] += 1
+    a = 0
+    n_seg = 0
+    while a < m:
+        k, c = keyc[idx[a]], src[idx[a]]
+        b = a + 1
+        in_order = True
+        while b < m and keyc[idx[b]] == k and src[idx[b]] == c:
+            if seq[idx[b]] < seq[idx[b - 1]]:
+                in_order = False
+            b += 1
+        if not in_order:
+            run = idx[a:b].copy()
+            idx[a:b] = run[np.argsort(seq[run], kind="mergesort")]
+        if a == 0 or keyc[idx[a - 1]] != k:
+            n_seg += 1
+        a = b
+    seg = np.empty(m, dtype=np.int64)
+    seg_codes = np.empty(n_seg, dtype=np.int64)
+    starts = np.empty(n_seg, dtype=np.int64)
+    ends = np.empty(n_seg, dtype=np.int64)
+    s = -1
+    for j in range(m):
+        k = keyc[idx[j]]
+        if j == 0 or keyc[idx[j - 1]] != k:
+            s += 1
+            seg_codes[s] = k
+            starts[s] = j
+            if s > 0:
+                ends[s - 1] = j
+        seg[j] = s
+    if n_seg:
+        ends[n_seg - 1] = m
+    return idx, seg, seg_codes, starts, ends

@@ -68,6 +68,7 @@ from droneswarm.fusion.trust import quarantine, trust_counts
 
 SHIFT = 40  # composite id = source code << 40 | seq; a row location = dim << 40 | row
 LOW = (1 << SHIFT) - 1
+INT_LUT = 1 << 16  # int sources below this are coded through a table
 
 
 class NoEstimateError(FusionError, KeyError):
@@ -102,6 +103,7 @@ class Ledger:
         self.config = config if config is not None else FusionConfig()
         self._src_code: dict[Source, int] = {}
         self._src_names: list[Source] = []
+        self._int_lut = np.full(0, -1, dtype=np.int64)  # int source id -> code (-1: none)
         self._rank = np.zeros(0, dtype=np.int64)
         self._stores: dict[int, Store] = {}
         self._keys: dict[Hashable, _KeyState] = {}
@@ -117,6 +119,7 @@ class Ledger:
         self._any_dirty = False
         self._converged0 = np.zeros(16, dtype=bool)  # per key: round 0's gate converged
         self._gathered: tuple[Any, Any] | None = None  # last evaluation's canonical rows
+        self._sums0: tuple[Any, Any] | None = None  # round 0's sums of those rows
         self._clearance_changed = False
         self._keys_with_q: set[int] = set()
         self._beliefs_cache: dict[Hashable, Belief] | None = None
@@ -139,6 +142,27 @@ class Ledger:
             rank[order] = np.arange(len(order))
             self._rank = rank
         return code
+
+    def _int_codes(self, values: np.ndarray) -> np.ndarray:
+        """Source codes of int sources (m,): a table lookup for small non-negative ids
+        (drone system ids, 0..65535), a sort otherwise."""
+        if values.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        lo, hi = int(values.min()), int(values.max())
+        if lo < 0 or hi >= INT_LUT:
+            uniq, inv = np.unique(values, return_inverse=True)
+            table = np.array([self._code(int(u)) for u in uniq.tolist()], dtype=np.int64)
+            return table[inv.reshape(-1)]
+        if self._int_lut.size <= hi:
+            grown = np.full(max(hi + 1, 2 * self._int_lut.size), -1, dtype=np.int64)
+            grown[: self._int_lut.size] = self._int_lut
+            self._int_lut = grown
+        codes = self._int_lut[values]
+        if (codes < 0).any():
+            for v in np.unique(values[codes < 0]).tolist():
+                self._int_lut[v] = self._code(v)
+            codes = self._int_lut[values]
+        return codes
 
     def _codes(self, sources: list[Source]) -> np.ndarray:
         if len(sources) == 1:
@@ -273,9 +297,7 @@ class Ledger:
             self._count_invalid(e)
         idx = np.flatnonzero(ok)
         if src_arr is not None:
-            uniq, inv = np.unique(src_arr[idx], return_inverse=True)
-            table = np.array([self._code(int(u)) for u in uniq.tolist()], dtype=np.int64)
-            codes = table[inv.reshape(-1)] if idx.size else np.zeros(0, dtype=np.int64)
+            codes = self._int_codes(src_arr if idx.size == n else src_arr[idx])
         else:
             codes = self._codes([src_list[i] for i in idx.tolist()])
         rec = canon.rec if canon.rec is not None else self._store(d).records(canon.yp, canon.yv)
@@ -432,17 +454,10 @@ class Ledger:
             n = store.n
             lut = np.zeros(len(self._key_list), dtype=bool)
             lut[codes] = True
-            idx = np.flatnonzero(store.live[:n] & lut[store.keyc[:n]])
+            idx, seg, seg_codes, starts, ends = kernels.canonical_rows(
+                store.live[:n], store.keyc[:n], store.src[:n], store.seq[:n], self._rank, lut)
             src = store.src[idx]
-            order = np.lexsort((store.seq[idx], self._rank[src], store.keyc[idx]))
-            idx, src = idx[order], src[order]
-            kc = store.keyc[idx]
-            first = np.r_[True, kc[1:] != kc[:-1]] if idx.size else np.zeros(0, dtype=bool)
-            seg = np.cumsum(first) - 1
-            seg_codes = kc[first]
             nseg = int(seg_codes.size)
-            starts = np.flatnonzero(first)
-            ends = np.r_[starts[1:], idx.size].astype(np.int64)
             rows = Rows(seg, nseg, self._rank[src], idx, store.rec, store.k, d)
             self._gathered = (key, (idx, src, seg, seg_codes, nseg, starts, ends, rows))
         corr = store.corr[idx]
@@ -456,7 +471,10 @@ class Ledger:
             start = store.status0[idx] == ACCEPTED
             hit = np.bincount(seg, weights=start & excluded, minlength=nseg) > 0
             skip = self._converged0[seg_codes] & ~hit
-        active, sums, converged = gate(rows, eligible, d, self.config, start, skip)
+        prior = None
+        if final and self._sums0 is not None and self._sums0[0] == key:
+            prior = self._sums0[1]  # round 0's sums are the sums of `start` (accepted)
+        active, sums, converged = gate(rows, eligible, d, self.config, start, skip, prior)
         if not final:
             if self._converged0.size < self._dirty.size:
                 grown = np.zeros(self._dirty.size, dtype=bool)
@@ -473,6 +491,7 @@ class Ledger:
                                    d, self.config, cluster)
         if not final:
             store.status0[idx] = status
+            self._sums0 = (key, sums)
         store.status[idx] = status
         p_all, x_all, ok_all = fused(sums[0], sums[1])
         means, covs = _readonly(x_all.T), _readonly(symops.unpack(p_all))
@@ -595,6 +614,7 @@ class Ledger:
         self._any_dirty = False
         self._clearance_changed = False
         self._gathered = None
+        self._sums0 = None
         self._beliefs_cache = None
 
     def _compute_quarantine(self) -> frozenset[int]:
@@ -790,11 +810,15 @@ class _Evaluation:
         store, names = self.store, self.names
         a, b = int(self.starts[s]), int(self.ends[s])
         ids = IdSource(store.src, store.seq, self.rows[a:b], self.status[a:b], names)
-        qs = sorted(q, key=lambda c: _source_sort_key(names[c])) if q else []
-        return Belief(key, self.means[s], self.covs[s], self.y_mats[s], self.y_vecs[s],
-                      self.rule, self.conflicts.get(s), tuple(names[c] for c in qs),
-                      int(self.t_max[s]), self.counts[s, :4].tolist(), ids,
-                      tuple(self.evidence.get(c, "") for c in qs))
+        if q:
+            qs = sorted(q, key=lambda c: _source_sort_key(names[c]))
+            q_names = tuple(names[c] for c in qs)
+            q_evidence = tuple(self.evidence.get(c, "") for c in qs)
+        else:
+            q_names = q_evidence = ()
+        return Belief._trusted(key, self.means[s], self.covs[s], self.y_mats[s],
+                               self.y_vecs[s], self.rule, self.conflicts.get(s), q_names,
+                               int(self.t_max[s]), self.counts[s, :4].tolist(), ids, q_evidence)
 
 
 def _row_sets(touch: np.ndarray, codes: np.ndarray) -> list[frozenset[int]]:

@@ -61,9 +61,12 @@ class Store:
         return self.rec[:, 2 * self.k + self.d:].T
 
     def _grow(self, need: int) -> None:
+        # Grow 8x while small: np.empty only reserves address space (pages are touched
+        # as rows arrive), so a generous capacity is cheap, and every growth copies and
+        # touches the whole store again.
         cap = max(64, self._cap)
         while cap < need:
-            cap *= 2
+            cap *= 8 if cap < (1 << 20) else 2
         if cap == self._cap:
             return
         for name in ("src", "seq", "time_us", "keyc", "corr", "live", "status0", "status"):

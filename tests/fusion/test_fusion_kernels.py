@@ -222,3 +222,61 @@ def test_id_index_dense_and_sparse_ids_agree_with_a_dict() -> None:
     assert locs.tolist() == [model[i] for i in sorted(model)]
     with pytest.raises(KeyError):
         index.set((9 << 40) | 1, 0)
+
+
+def test_canonical_rows_is_lexsort_order() -> None:
+    rng = np.random.default_rng(6)
+    n, n_src, n_keys = 5000, 7, 40
+    src = rng.integers(0, n_src, n)
+    seq = np.zeros(n, dtype=np.int64)
+    for c in range(n_src):
+        seq[src == c] = np.arange(int((src == c).sum()))
+    late = src == 3
+    seq[late] = rng.permutation(seq[late])  # source 3 arrives out of order
+    keyc = rng.integers(0, n_keys, n)
+    live = rng.random(n) < 0.95
+    want = rng.random(n_keys) < 0.7
+    rank = rng.permutation(n_src)
+    idx, seg, seg_codes, starts, ends = kernels.canonical_rows(live, keyc, src, seq, rank, want)
+    sel = np.flatnonzero(live & want[keyc])
+    ref = sel[np.lexsort((seq[sel], rank[src[sel]], keyc[sel]))]
+    assert np.array_equal(idx, ref)
+    assert np.array_equal(seg_codes, np.unique(keyc[ref]))
+    assert np.array_equal(keyc[idx], seg_codes[seg])
+    assert np.array_equal(starts[1:], ends[:-1]) and ends[-1] == idx.size and starts[0] == 0
+
+
+def test_round_one_reuses_round_zero_sums_without_changing_a_bit(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """After a quarantine the ledger gates again without the source; keys it never got
+    into take round 0's sums. Beliefs are the same bits as summing again."""
+    import droneswarm.fusion.ledger as ledger_mod
+
+    rng = np.random.default_rng(9)
+    n, n_keys = 3000, 30
+    key = rng.integers(0, n_keys, n)
+    src = np.arange(n) % 6
+    means = rng.normal(size=(n, 3)) * 0.3 + key[:, None]
+    means[src == 5, 0] += 4.0  # source 5 lies and gets quarantined
+    covs = np.tile(np.diag([0.09, 0.09, 0.09]), (n, 1, 1))
+
+    def run() -> tuple[Ledger, dict[object, object]]:
+        ledger = Ledger()
+        ledger.add_arrays(src, np.arange(n) // 6, 0, [("tag", int(k)) for k in key], means,
+                          covs)
+        return ledger, ledger.beliefs()  # type: ignore[return-value]
+
+    fast_ledger, fast = run()
+    assert fast_ledger.quarantined_sources() == [5]
+    real_gate = ledger_mod.gate
+    seen: list[bool] = []
+
+    def no_prior(*args: object, **kwargs: object) -> object:
+        seen.append(len(args) > 6 and args[6] is not None)
+        return real_gate(*args[:6])  # type: ignore[arg-type]
+
+    monkeypatch.setattr(ledger_mod, "gate", no_prior)
+    _slow_ledger, slow = run()
+    assert any(seen)  # the fast run did pass round 0's sums
+    assert fast == slow
