@@ -13,6 +13,8 @@ $(PY):
 $(STAMP): pyproject.toml | $(PY)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test]'
+	# Compile the fusion kernels (numba) once, into their cache, instead of mid-flight.
+	$(PY) -c "from droneswarm.fusion.kernels import warm; warm()"
 	touch $(STAMP)
 
 # @mcap/core (the MCAP library Foxglove uses) reads our logs in a test; Node.js is a

@@ -382,14 +382,14 @@ def rejection_scan(src: np.ndarray, seq: np.ndarray, live: np.ndarray, status0: 
 @njit(**_JIT)
 def canonical_rows(live: np.ndarray, keyc: np.ndarray, src: np.ndarray, seq: np.ndarray,
                    rank: np.ndarray, want: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The live rows of the wanted keys in canonical order (key code, source rank, seq).
+    """The live rows of the wanted keys, ordered by (key code, source rank), by arrival.
 
     live, keyc, src, seq: the store's (n,) columns; rank (n_src,): each source code's
     canonical rank; want (n_keys,) bool. Two stable counting sorts (by rank, then key)
     leave each (key, source) run in arrival order, which is seq order when the source
-    sent in order; a run that is not is sorted by seq. (key, rank, seq) is unique among
-    live rows, so this is the same total order as numpy.lexsort. Returns idx (m,), seg
-    (m,), and per segment its key code, start and end (S,).
+    sent in order. Returns idx (m,), seg (m,), per segment its key code, start and end
+    (S,), and the (start, end) positions (R, 2) of the runs that are not in seq order:
+    the caller sorts those (see canonical_order).
     """
     n = live.shape[0]
     n_ranks = rank.shape[0]
@@ -419,36 +419,64 @@ def canonical_rows(live: np.ndarray, keyc: np.ndarray, src: np.ndarray, seq: np.
         k = keyc[i]
         idx[by_key[k]] = i
         by_key[k] += 1
-    a = 0
-    n_seg = 0
-    while a < m:
-        k, c = keyc[idx[a]], src[idx[a]]
-        b = a + 1
-        in_order = True
-        while b < m and keyc[idx[b]] == k and src[idx[b]] == c:
-            if seq[idx[b]] < seq[idx[b - 1]]:
-                in_order = False
-            b += 1
-        if not in_order:
-            run = idx[a:b].copy()
-            idx[a:b] = run[np.argsort(seq[run], kind="mergesort")]
-        if a == 0 or keyc[idx[a - 1]] != k:
-            n_seg += 1
-        a = b
     seg = np.empty(m, dtype=np.int64)
-    seg_codes = np.empty(n_seg, dtype=np.int64)
-    starts = np.empty(n_seg, dtype=np.int64)
-    ends = np.empty(n_seg, dtype=np.int64)
+    seg_codes = np.empty(m, dtype=np.int64)
+    starts = np.empty(m, dtype=np.int64)
+    ends = np.empty(m, dtype=np.int64)
+    runs = np.empty((m, 2), dtype=np.int64)
+    n_runs = 0
     s = -1
+    run_start = 0
     for j in range(m):
-        k = keyc[idx[j]]
-        if j == 0 or keyc[idx[j - 1]] != k:
+        i = idx[j]
+        k = keyc[i]
+        new_key = j == 0 or keyc[idx[j - 1]] != k
+        if new_key:
             s += 1
             seg_codes[s] = k
             starts[s] = j
             if s > 0:
                 ends[s - 1] = j
+        if new_key or src[idx[j - 1]] != src[i]:
+            run_start = j
+        elif seq[i] < seq[idx[j - 1]] and (n_runs == 0 or runs[n_runs - 1, 0] != run_start):
+            runs[n_runs, 0] = run_start
+            n_runs += 1
         seg[j] = s
-    if n_seg:
-        ends[n_seg - 1] = m
+    for r in range(n_runs):  # each unsorted run ends where its (key, source) run ends
+        j = runs[r, 0] + 1
+        while j < m and keyc[idx[j]] == keyc[idx[runs[r, 0]]] and src[idx[j]] == src[
+                idx[runs[r, 0]]]:
+            j += 1
+        runs[r, 1] = j
+    if s >= 0:
+        ends[s] = m
+    return idx, seg, seg_codes[: s + 1], starts[: s + 1], ends[: s + 1], runs[:n_runs]
+
+
+def canonical_order(live: np.ndarray, keyc: np.ndarray, src: np.ndarray, seq: np.ndarray,
+                    rank: np.ndarray, want: np.ndarray) -> tuple[np.ndarray, ...]:
+    """canonical_rows with its unsorted runs sorted by seq: (key, source rank, seq) order,
+    the same total order as numpy.lexsort ((key, rank, seq) is unique among live rows).
+    Returns idx (m,), seg (m,), and per segment its key code, start and end (S,)."""
+    idx, seg, seg_codes, starts, ends, runs = canonical_rows(live, keyc, src, seq, rank, want)
+    for a, b in runs.tolist():
+        run = idx[a:b]
+        idx[a:b] = run[np.argsort(seq[run], kind="stable")]
     return idx, seg, seg_codes, starts, ends
+
+
+def warm() -> None:
+    """Compile every kernel now (about 5 s the first time, then loaded from the cache
+    next to this module): `make` runs it at install so no flight pays it mid-air."""
+    i64 = np.zeros(4, dtype=np.int64)
+    ok = np.ones(4, dtype=np.bool_)
+    canon3(np.ones((4, 3)), np.tile(np.eye(3), (4, 1, 1)), ok, 1e-9, 1e12)
+    gate3(np.arange(4), np.zeros(1, dtype=np.int64), np.full(1, 4, dtype=np.int64),
+          np.ones((4, 18)), ok, ok.copy(), np.zeros(1, dtype=np.bool_), 14.0, 8, 4,
+          np.zeros((6, 0)), np.zeros((3, 0)), np.zeros(0, dtype=np.int64))
+    canonical_order(ok, i64, i64, i64, np.zeros(1, dtype=np.int64), np.ones(1, dtype=np.bool_))
+    segment_stats(i64, np.zeros(4, dtype=np.int8), i64, i64, 1, 0)
+    distinct_sources(i64, i64, ok, 1)
+    rejection_scan(i64, i64, ok, np.zeros(4, dtype=np.int8), np.full(1, -1, dtype=np.int64),
+                   1, 0, 1, 5, 0.3)

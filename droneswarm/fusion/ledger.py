@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from droneswarm.fusion import kernels, symops
+from droneswarm.fusion import symops
 from droneswarm.fusion.ci import covariance_intersection
 from droneswarm.fusion.config import FusionConfig
 from droneswarm.fusion.conflict import find_conflicts
@@ -445,6 +445,8 @@ class Ledger:
     def _evaluate(self, d: int, codes: list[int], exclude: frozenset[int], final: bool,
                   ) -> None:
         """Gate and fuse keys `codes` of dimension d without the sources `exclude`."""
+        from droneswarm.fusion import kernels  # numba: imported on first use
+
         store = self._stores[d]
         store.derive()
         key = (d, tuple(codes))
@@ -454,7 +456,7 @@ class Ledger:
             n = store.n
             lut = np.zeros(len(self._key_list), dtype=bool)
             lut[codes] = True
-            idx, seg, seg_codes, starts, ends = kernels.canonical_rows(
+            idx, seg, seg_codes, starts, ends = kernels.canonical_order(
                 store.live[:n], store.keyc[:n], store.src[:n], store.seq[:n], self._rank, lut)
             src = store.src[idx]
             nseg = int(seg_codes.size)

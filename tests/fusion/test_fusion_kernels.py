@@ -224,7 +224,7 @@ def test_id_index_dense_and_sparse_ids_agree_with_a_dict() -> None:
         index.set((9 << 40) | 1, 0)
 
 
-def test_canonical_rows_is_lexsort_order() -> None:
+def test_canonical_order_is_lexsort_order() -> None:
     rng = np.random.default_rng(6)
     n, n_src, n_keys = 5000, 7, 40
     src = rng.integers(0, n_src, n)
@@ -237,7 +237,7 @@ def test_canonical_rows_is_lexsort_order() -> None:
     live = rng.random(n) < 0.95
     want = rng.random(n_keys) < 0.7
     rank = rng.permutation(n_src)
-    idx, seg, seg_codes, starts, ends = kernels.canonical_rows(live, keyc, src, seq, rank, want)
+    idx, seg, seg_codes, starts, ends = kernels.canonical_order(live, keyc, src, seq, rank, want)
     sel = np.flatnonzero(live & want[keyc])
     ref = sel[np.lexsort((seq[sel], rank[src[sel]], keyc[sel]))]
     assert np.array_equal(idx, ref)
