@@ -180,14 +180,18 @@ def check_header(
     c: Contribution, config: FusionConfig, now_us: int | None, dim: int | None,
 ) -> InvalidContributionError | None:
     """Types and ranges of source, seq, time_us, key and the array shapes."""
-    if isinstance(c.source, bool) or not isinstance(c.source, int | str):
-        return _err(c, "source", f"must be an int or a str, got {type(c.source).__name__}")
-    if isinstance(c.seq, bool) or not isinstance(c.seq, int | np.integer) or not (
-        0 <= c.seq < SEQ_LIMIT
-    ):
-        return _err(c, "seq", f"must be an int in [0, 2^40), got {c.seq!r}")
-    if isinstance(c.time_us, bool) or not isinstance(c.time_us, int | np.integer):
-        return _err(c, "time_us", f"must be an int (microseconds), got {c.time_us!r}")
+    src, seq, t_us = c.source, c.seq, c.time_us
+    if type(src) is not int and type(src) is not str and (  # the common cases first
+            isinstance(src, bool) or not isinstance(src, (int, str))):
+        return _err(c, "source", f"must be an int or a str, got {type(src).__name__}")
+    if type(seq) is not int and (isinstance(seq, bool)
+                                 or not isinstance(seq, (int, np.integer))):
+        return _err(c, "seq", f"must be an int in [0, 2^40), got {seq!r}")
+    if not 0 <= seq < SEQ_LIMIT:
+        return _err(c, "seq", f"must be an int in [0, 2^40), got {seq!r}")
+    if type(t_us) is not int and (isinstance(t_us, bool)
+                                  or not isinstance(t_us, (int, np.integer))):
+        return _err(c, "time_us", f"must be an int (microseconds), got {t_us!r}")
     if now_us is not None and c.time_us > now_us + config.max_future_us:
         return _err(c, "time_us", f"is {c.time_us - now_us} us in the future "
                     f"(limit {config.max_future_us} us)")

@@ -71,6 +71,9 @@ LOW = (1 << SHIFT) - 1
 INT_LUT = 1 << 16  # int sources below this are coded through a table
 
 
+_Outcome = tuple[AddStatus, tuple[object, object], InvalidContributionError | None, bool]
+
+
 class NoEstimateError(FusionError, KeyError):
     """A key has no belief: unknown, or every contribution was rejected or excluded."""
 
@@ -224,14 +227,15 @@ class Ledger:
     # ----------------------------------------------------------------- adding
     def add(self, c: Contribution, now_us: int | None = None) -> AddResult:
         """Add one contribution. now_us (same clock as time_us) enables the future check."""
-        return self._ingest([c], now_us)[0]
+        status, cid, err, replaced = self._ingest([c], now_us)[0]
+        return AddResult(status, cid, err, replaced)
 
     def add_many(self, cs: Iterable[Contribution], now_us: int | None = None) -> AddManyResult:
         """Add a batch (validated and converted together: much faster than add per item)."""
         results = self._ingest(list(cs), now_us)
-        errors = tuple(r.error for r in results if r.error is not None)
-        return AddManyResult(sum(r.ok for r in results),
-                             sum(r.status == "duplicate" for r in results), len(errors), errors)
+        errors = tuple(r[2] for r in results if r[2] is not None)
+        return AddManyResult(sum(1 for r in results if r[0] == "accepted"),
+                             sum(1 for r in results if r[0] == "duplicate"), len(errors), errors)
 
     def add_arrays(
         self, sources: Sequence[Source] | Source, seqs: Any, times_us: Any, keys: Any,
@@ -315,50 +319,59 @@ class Ledger:
         src = e.source if isinstance(e.source, int | str) else repr(e.source)
         self._invalid_by_source[src] = self._invalid_by_source.get(src, 0) + 1
 
-    def _ingest(self, cs: list[Contribution], now_us: int | None) -> list[AddResult]:
-        results: list[AddResult | None] = [None] * len(cs)
+    def _ingest(self, cs: list[Contribution], now_us: int | None) -> list[_Outcome]:
+        """(status, id, error, replaced) per contribution, in order."""
+        results: list[_Outcome | None] = [None] * len(cs)
         groups: dict[int, list[int]] = {}
         dims: dict[Hashable, int] = {}  # a new key takes its first good contribution's d
+        keys = self._keys
         for i, c in enumerate(cs):
-            if not isinstance(c, Contribution):
+            if type(c) is not Contribution and not isinstance(c, Contribution):
                 err = InvalidContributionError("contribution", f"is a {type(c).__name__}")
                 self._count_invalid(err)
-                results[i] = AddResult("invalid", (None, None), err)
+                results[i] = ("invalid", (None, None), err, False)
                 continue
-            dim = None
-            if _hashable(c.key):
-                ks = self._keys.get(c.key)
+            try:
+                ks = keys.get(c.key)
                 dim = ks.d if ks is not None else dims.get(c.key)
+            except TypeError:  # unhashable: check_header names it
+                dim = None
             err = check_header(c, self.config, now_us, dim)
             if err is not None:
                 self._count_invalid(err)
-                results[i] = AddResult("invalid", c.id, err)
+                results[i] = ("invalid", c.id, err, False)
                 continue
-            dims.setdefault(c.key, c.dim)
-            groups.setdefault(c.dim, []).append(i)
+            d = c.dim
+            if dim is None:
+                dims[c.key] = d
+            members = groups.get(d)
+            if members is None:
+                members = groups[d] = []
+            members.append(i)
         for d, members in groups.items():
             batch = [cs[i] for i in members]
             canon = canonicalize(batch, d, self.config)
             for j, err in canon.bad:
                 self._count_invalid(err)
-                results[members[j]] = AddResult("invalid", batch[j].id, err)
+                results[members[j]] = ("invalid", batch[j].id, err, False)
             good = np.flatnonzero(canon.ok)
             if good.size == 0:
                 continue
-            goods = [batch[j] for j in good.tolist()]
+            goods = batch if good.size == len(batch) else [batch[j] for j in good.tolist()]
             kcodes, _wrong = self._key_codes([c.key for c in goods], d,
                                              np.ones(len(goods), dtype=bool))
+            rec = canon.rec if canon.rec is not None else self._store(d).records(canon.yp,
+                                                                                 canon.yv)
             status = self._insert(
                 d, self._codes([c.source for c in goods]),
                 np.array([c.seq for c in goods], dtype=np.int64),
                 np.array([c.time_us for c in goods], dtype=np.int64), kcodes,
                 np.array([c.correlated for c in goods], dtype=bool),
-                (canon.rec if canon.rec is not None
-                 else self._store(d).records(canon.yp, canon.yv))[good],
-                canon.rec is not None)
+                rec if good.size == len(batch) else rec[good], canon.rec is not None)
             for j, st in zip(good.tolist(), status, strict=True):
-                results[members[j]] = AddResult(st[0], batch[j].id, replaced=st[1])
-        return [r if r is not None else AddResult("invalid", (None, None)) for r in results]
+                results[members[j]] = (st[0], (batch[j].source, batch[j].seq), None, st[1])
+        return [r if r is not None else ("invalid", (None, None), None, False)
+                for r in results]
 
     def _insert(self, d: int, codes: np.ndarray, seq: np.ndarray, t_us: np.ndarray,
                 kcodes: np.ndarray, corr: np.ndarray, rec: np.ndarray, derived: bool,
@@ -836,11 +849,3 @@ def _row_sets(touch: np.ndarray, codes: np.ndarray) -> list[frozenset[int]]:
 
 def _source_sort_key(s: Source) -> tuple[int, int, str]:
     return (0, s, "") if isinstance(s, int) else (1, 0, s)
-
-
-def _hashable(key: object) -> bool:
-    try:
-        hash(key)
-    except TypeError:
-        return False
-    return True
