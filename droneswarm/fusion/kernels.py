@@ -197,40 +197,20 @@ def gate3(idx: np.ndarray, starts: np.ndarray, ends: np.ndarray, rec: np.ndarray
             n_act = cnt[s]
             batch = n_exceed <= (n_act - 1) / 2 and n_act >= batch_min
             settle = n_exceed == 0 or batch
-            # Apply the step and sum the new active set in the same (canonical) order.
             changed = False
-            t0 = t1 = t2 = t3 = t4 = t5 = 0.0
-            u0 = u1 = u2 = 0.0
-            k = 0
             for r in range(a, b):
-                act = active[r]
-                if act:
+                if active[r]:
                     if (dd[r] > thr and batch) or r == worst:
-                        act = False
+                        active[r] = False
                         changed = True
                 elif (settle and eligible[r] and dd[r] <= thr and n_act > 0
                       and readmitted[r] < max_rounds):
-                    act = True
+                    active[r] = True
                     readmitted[r] += 1
                     changed = True
-                active[r] = act
-                if act:
-                    i = idx[r]
-                    t0 += rec[i, 0]
-                    t1 += rec[i, 1]
-                    t2 += rec[i, 2]
-                    t3 += rec[i, 3]
-                    t4 += rec[i, 4]
-                    t5 += rec[i, 5]
-                    u0 += rec[i, 6]
-                    u1 += rec[i, 7]
-                    u2 += rec[i, 8]
-                    k += 1
             if not changed:
                 break
-            sy[0, s], sy[1, s], sy[2, s], sy[3, s], sy[4, s], sy[5, s] = t0, t1, t2, t3, t4, t5
-            sv[0, s], sv[1, s], sv[2, s] = u0, u1, u2
-            cnt[s] = k
+            _segment_sum(idx, a, b, active, rec, sy, sv, cnt, s)
     return sy, sv, cnt, converged
 
 
@@ -427,28 +407,28 @@ def canonical_rows(live: np.ndarray, keyc: np.ndarray, src: np.ndarray, seq: np.
     n_runs = 0
     s = -1
     run_start = 0
+    run_unsorted = False
     for j in range(m):
         i = idx[j]
         k = keyc[i]
         new_key = j == 0 or keyc[idx[j - 1]] != k
+        if new_key or src[idx[j - 1]] != src[i]:  # a new (key, source) run
+            if run_unsorted:
+                runs[n_runs, 0], runs[n_runs, 1] = run_start, j
+                n_runs += 1
+            run_start, run_unsorted = j, False
+        elif seq[i] < seq[idx[j - 1]]:
+            run_unsorted = True
         if new_key:
             s += 1
             seg_codes[s] = k
             starts[s] = j
             if s > 0:
                 ends[s - 1] = j
-        if new_key or src[idx[j - 1]] != src[i]:
-            run_start = j
-        elif seq[i] < seq[idx[j - 1]] and (n_runs == 0 or runs[n_runs - 1, 0] != run_start):
-            runs[n_runs, 0] = run_start
-            n_runs += 1
         seg[j] = s
-    for r in range(n_runs):  # each unsorted run ends where its (key, source) run ends
-        j = runs[r, 0] + 1
-        while j < m and keyc[idx[j]] == keyc[idx[runs[r, 0]]] and src[idx[j]] == src[
-                idx[runs[r, 0]]]:
-            j += 1
-        runs[r, 1] = j
+    if run_unsorted:
+        runs[n_runs, 0], runs[n_runs, 1] = run_start, m
+        n_runs += 1
     if s >= 0:
         ends[s] = m
     return idx, seg, seg_codes[: s + 1], starts[: s + 1], ends[: s + 1], runs[:n_runs]

@@ -176,9 +176,7 @@ class Ledger:
             except (TypeError, ValueError, OverflowError):
                 arr = None
             if arr is not None and arr.ndim == 1 and all(type(s) is int for s in sources):
-                uniq, inv = np.unique(arr, return_inverse=True)
-                table = np.array([self._code(int(u)) for u in uniq.tolist()], dtype=np.int64)
-                return table[inv]
+                return self._int_codes(arr)
         return np.array([self._code(s) for s in sources], dtype=np.int64)
 
     def _key_codes(self, keys: list[Hashable], d: int, ok: np.ndarray) -> tuple[np.ndarray,
@@ -305,12 +303,9 @@ class Ledger:
         else:
             codes = self._codes([src_list[i] for i in idx.tolist()])
         rec = canon.rec if canon.rec is not None else self._store(d).records(canon.yp, canon.yv)
-        if idx.size == n:
-            status = self._insert(d, codes, seq, t_us, kcodes, np.zeros(n, dtype=bool), rec,
-                                  canon.rec is not None)
-        else:
-            status = self._insert(d, codes, seq[idx], t_us[idx], kcodes[idx],
-                                  np.zeros(idx.size, dtype=bool), rec[idx], canon.rec is not None)
+        sel = slice(None) if idx.size == n else idx  # a view when every row is good
+        status = self._insert(d, codes, seq[sel], t_us[sel], kcodes[sel],
+                              np.zeros(idx.size, dtype=bool), rec[sel], canon.rec is not None)
         dups = sum(1 for s in status if s[0] == "duplicate") if self._last_dups else 0
         return AddManyResult(len(status) - dups, dups, len(errors), tuple(errors))
 
@@ -399,11 +394,8 @@ class Ledger:
             status[j] = ("accepted", True) if replaced else ("duplicate", False)
             self._n_duplicates += 0 if replaced else 1
         self._last_dups = int(m - fresh.sum())
-        if self._last_dups == 0:
-            rows = self._append(d, codes, seq, t_us, kcodes, corr, rec, derived)
-            self._where.add(comp, (d << SHIFT) | rows)
-        elif self._last_dups < m:
-            sel = np.flatnonzero(fresh)
+        if self._last_dups < m:
+            sel = slice(None) if self._last_dups == 0 else np.flatnonzero(fresh)  # no copy
             rows = self._append(d, codes[sel], seq[sel], t_us[sel], kcodes[sel], corr[sel],
                                 rec[sel], derived)
             self._where.add(comp[sel], (d << SHIFT) | rows)
@@ -437,8 +429,7 @@ class Ledger:
         if old_d != d:
             return False
         store = self._stores[d]
-        new = (rec[: store.k + d].tobytes() + int(t_us).to_bytes(8, "little", signed=True)
-               + bytes([bool(corr)]))
+        new = Store.content_of(rec[: store.k + d], t_us, corr)
         old = store.content(row)
         old_key = self._key_list[int(store.keyc[row])].key
         key = self._key_list[int(kcode)].key
@@ -831,9 +822,9 @@ class _Evaluation:
             q_evidence = tuple(self.evidence.get(c, "") for c in qs)
         else:
             q_names = q_evidence = ()
-        return Belief._trusted(key, self.means[s], self.covs[s], self.y_mats[s],
-                               self.y_vecs[s], self.rule, self.conflicts.get(s), q_names,
-                               int(self.t_max[s]), self.counts[s, :4].tolist(), ids, q_evidence)
+        return Belief(key, self.means[s], self.covs[s], self.y_mats[s], self.y_vecs[s],
+                      self.rule, self.conflicts.get(s), q_names, int(self.t_max[s]),
+                      self.counts[s, :4].tolist(), ids, q_evidence)
 
 
 def _row_sets(touch: np.ndarray, codes: np.ndarray) -> list[frozenset[int]]:

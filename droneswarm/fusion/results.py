@@ -143,22 +143,6 @@ class Belief:
         self._ids = ids
         self.quarantine_evidence = quarantine_evidence  # one line per quarantined source
 
-    @classmethod
-    def _trusted(cls, key: Hashable, mean: np.ndarray, cov: np.ndarray, Y: np.ndarray,  # noqa: N803
-                 y: np.ndarray, rule: Rule, conflict: ConflictReport | None,
-                 quarantined_sources: tuple[Source, ...], time_us: int,
-                 counts: list[int], ids: IdSource,
-                 quarantine_evidence: tuple[str, ...]) -> Belief:
-        """The ledger's constructor: arrays already read-only float views, counts ints."""
-        b = cls.__new__(cls)
-        b.key, b.dim = key, mean.shape[0]
-        b.mean, b.cov, b.Y, b.y = mean, cov, Y, y
-        b.rule, b.conflict, b.quarantined_sources, b.time_us = (
-            rule, conflict, quarantined_sources, time_us)
-        b.n_accepted, b.n_rejected, b.n_conflicting, b.n_quarantined = counts
-        b._ids, b.quarantine_evidence = ids, quarantine_evidence
-        return b
-
     @property
     def accepted_ids(self) -> tuple[ContributionId, ...]:
         return self._ids.get("accepted")

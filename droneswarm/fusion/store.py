@@ -115,9 +115,14 @@ class Store:
 
     def content(self, row: int) -> bytes:
         """The stored bits of a row, to compare two contributions with the same id."""
-        return (self.yp[:, row].tobytes() + self.yv[:, row].tobytes()
-                + int(self.time_us[row]).to_bytes(8, "little", signed=True)
-                + bytes([bool(self.corr[row])]))
+        return self.content_of(self.rec[row, : self.k + self.d], self.time_us[row],
+                               self.corr[row])
+
+    @staticmethod
+    def content_of(y: np.ndarray, time_us: int, corr: bool) -> bytes:
+        """The bits that define a contribution: y (k + d,) = packed Y then y, time, flag."""
+        return (y.tobytes() + int(time_us).to_bytes(8, "little", signed=True)
+                + bytes([bool(corr)]))
 
     def copy(self) -> Store:
         new = Store(self.d)
