@@ -1,21 +1,31 @@
 # The two commands: `make demo` and `make test`. Both set up .venv on first use.
+# `make demo` installs what droneswarm needs to fly; `make test` adds the test tools
+# (pytest, mavsdk, ruff, mypy) and Node.js packages for the MCAP/Foxglove reader tests.
 PYTHON ?= python3.11
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+TEST_STAMP := $(VENV)/.installed-test
 NODE_STAMP := tests/node/node_modules/.installed
 
 .PHONY: demo test lint typecheck pytest bench clean
 
 $(PY):
+	@echo "droneswarm: creating $(VENV) (first run only)"
 	$(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
 
 $(STAMP): pyproject.toml | $(PY)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
-	# Compile the fusion kernels (numba) once, into their cache, instead of mid-flight.
+	@echo "droneswarm: installing droneswarm and its dependencies into $(VENV) (first run: a few minutes)"
+	$(PY) -m pip install --upgrade pip --progress-bar on
+	$(PY) -m pip install -e . --progress-bar on
+	@echo "droneswarm: compiling the fusion kernels (numba, once, about 10 s)"
 	$(PY) -c "from droneswarm.fusion.kernels import warm; warm()"
 	touch $(STAMP)
+
+$(TEST_STAMP): $(STAMP)
+	@echo "droneswarm: installing the test tools into $(VENV)"
+	$(PY) -m pip install -e '.[test]' --progress-bar on
+	touch $(TEST_STAMP)
 
 # @mcap/core (the MCAP library Foxglove uses) reads our logs in a test; Node.js is a
 # system package, @mcap/core comes from the npm registry.
@@ -25,18 +35,18 @@ $(NODE_STAMP): tests/node/package.json
 	touch $(NODE_STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/droneswarm fly --sim 4
+	$(VENV)/bin/droneswarm fly --drones 4
 
-lint: $(STAMP)
+lint: $(TEST_STAMP)
 	$(VENV)/bin/ruff check droneswarm sitl tests bench missions
 
-typecheck: $(STAMP)
+typecheck: $(TEST_STAMP)
 	$(VENV)/bin/mypy droneswarm sitl
 
-pytest: $(STAMP)
+pytest: $(TEST_STAMP) $(NODE_STAMP)
 	$(VENV)/bin/pytest -q
 
-test: $(STAMP) $(NODE_STAMP)
+test: $(TEST_STAMP) $(NODE_STAMP)
 	$(VENV)/bin/ruff check droneswarm sitl tests bench missions
 	$(VENV)/bin/mypy droneswarm sitl
 	$(VENV)/bin/pytest -q

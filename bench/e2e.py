@@ -42,7 +42,7 @@ linear estimate of N at one core from the CPU per drone of the largest N measure
 
     .venv/bin/python bench/e2e.py                    # 4, 16, 64 drones, 40 s each
     .venv/bin/python bench/e2e.py --quick            # 4 and 16 drones, 10 s each
-    .venv/bin/python bench/e2e.py --sizes 8 --duration-s 20 --worker thread
+    .venv/bin/python bench/e2e.py --sizes 8 --duration-s 20
 """
 
 from __future__ import annotations
@@ -50,7 +50,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import dataclasses
 import math
 import os
 import signal
@@ -64,15 +63,15 @@ from typing import Any
 
 import numpy as np
 
-from droneswarm.dronestate import DroneRecord
 from droneswarm.geo import GeoOrigin
 from droneswarm.mavlink.adapter import DroneAdapter
 from droneswarm.mavlink.events import Event, Observation, PoseEvent
 from droneswarm.mavlink.link import wall_time_us
 from droneswarm.settings import SwarmSettings
-from droneswarm.supervisor import SwarmSupervisor
+from droneswarm.swarm.supervisor import SwarmSupervisor
 from droneswarm.world import WorldModel
-from droneswarm.worldbuild import WorldBuild
+from droneswarm.world.build import WorldBuild
+from droneswarm.world.records import DroneRecord
 from sitl.generate import grid_fleet
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -367,15 +366,12 @@ def _thirds(samples: list[tuple[float, float]], dur_s: float) -> tuple[float, fl
 async def run_size(n: int, args: argparse.Namespace) -> Row:
     scenario = grid_fleet(n)
     origin = scenario.origin.geo()
-    base = SwarmSettings()
-    settings = dataclasses.replace(
-        base, supervisor=dataclasses.replace(base.supervisor, worker=args.worker)
-    )
+    settings = SwarmSettings()
     probe = Probe(n)
     fails = [0]
     t_setup = time.perf_counter()
     async with FleetProcess(n, args.seed) as fleet:
-        sup = SwarmSupervisor(fleet.urls, settings, origin=origin,
+        sup = SwarmSupervisor.from_settings(fleet.urls, settings, origin=origin,
                               expected_sysids=list(range(1, n + 1)))
         attach_probe(sup, probe)
         async with sup:
@@ -504,8 +500,6 @@ async def main() -> None:
     ap.add_argument("--sizes", default=None, help="comma-separated fleet sizes (4,16,64)")
     ap.add_argument("--duration-s", type=float, default=None, help="measured wall s per size")
     ap.add_argument("--warmup-s", type=float, default=8.0, help="wall s before measuring")
-    ap.add_argument("--worker", choices=("process", "thread"), default="process",
-                    help="where world builds run (settings.supervisor.worker)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--final-build-s", type=float, default=30.0,
                     help="wait this long for the build after the window, then give up")
@@ -517,7 +511,7 @@ async def main() -> None:
         args.duration_s = 10.0 if args.quick else 40.0
     sizes = [int(s) for s in args.sizes.split(",")]
     print(f"e2e at speed-up 1: grid_fleet(N) in its own process, supervisor defaults "
-          f"(worker={args.worker}), {args.duration_s:g} s measured after "
+          f"(worker=thread), {args.duration_s:g} s measured after "
           f"{args.warmup_s:g} s warm-up; {os.cpu_count()} CPUs", flush=True)
     rows: list[Row] = []
     for n in sizes:

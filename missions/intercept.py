@@ -26,8 +26,9 @@ import _common
 import numpy as np
 
 from droneswarm.missions import InterceptConfig, plan_intercept, plan_survey
+from droneswarm.swarm.swarm import Swarm
 from droneswarm.world import WorldModel
-from droneswarm.worldbuild import WorldBuild
+from droneswarm.world.build import WorldBuild
 
 
 def tracked(world: WorldModel, now_us: int, args: argparse.Namespace) -> bool:
@@ -50,9 +51,9 @@ async def intercept(args: argparse.Namespace) -> None:
                     survey = plan_survey(swarm.polygon_m, swarm.homes_m, swarm.origin,
                                          swarm.settings.survey)
                     t0_us = vehicle_time_us(swarm)
-                    totals = await swarm.upload("survey", survey.plans, build)
+                    totals = await _common.upload(swarm, "survey", survey.plans, build)
                     lead_us = vehicle_time_us(swarm) - t0_us  # what an upload takes
-                    flights = {s: asyncio.create_task(swarm.fly_one(s, n))
+                    flights = {s: asyncio.create_task(swarm.fly_one(s, "survey"))
                                for s, n in totals.items()}
                     build = await wait_for_track(args, swarm, flights)
                 results = await chase(args, swarm, build, flights, lead_us)
@@ -63,7 +64,7 @@ async def intercept(args: argparse.Namespace) -> None:
         _common.print_results("intercept", results)
 
 
-async def wait_for_track(args: argparse.Namespace, swarm: _common.Swarm,
+async def wait_for_track(args: argparse.Namespace, swarm: Swarm,
                          flights: dict[int, asyncio.Task[_common.DroneResult]]) -> WorldBuild:
     """The first world build with a target good enough to chase while the survey flies;
     once the survey is over, the last build if it tracks any target at all."""
@@ -84,7 +85,7 @@ async def wait_for_track(args: argparse.Namespace, swarm: _common.Swarm,
     return build
 
 
-async def chase(args: argparse.Namespace, swarm: _common.Swarm, build: WorldBuild,
+async def chase(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
                 flights: dict[int, asyncio.Task[_common.DroneResult]], lead_us: int,
                 ) -> dict[int, _common.DroneResult]:
     """Plan and fly the intercept with the airborne drones (else all, from the ground);
@@ -108,9 +109,9 @@ async def chase(args: argparse.Namespace, swarm: _common.Swarm, build: WorldBuil
         aim = plan.aim_m[s]
         print(f"intercept: drone {s} -> target {tid} at ({aim[0]:.1f}, {aim[1]:.1f}) m "
               f"in {plan.time_s[s]:.1f} s")
-        if swarm.sim is not None:
+        if swarm.fleet is not None:
             tg = world.targets[tid]
-            true_m = swarm.sim.truth.target_position_m(tid, tg.time_us)
+            true_m = swarm.fleet.truth.target_position_m(tid, tg.time_us)
             age_s = (vehicle_time_us(swarm) - tg.time_us) / 1e6
             off_m = np.linalg.norm(tg.position_m[:2] - true_m[:2])
             print(f"intercept:   target {tid} last seen {age_s:.1f} s ago, {off_m:.2f} m off "
@@ -119,14 +120,14 @@ async def chase(args: argparse.Namespace, swarm: _common.Swarm, build: WorldBuil
             flights[s].cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await flights.pop(s)
-    start_us = swarm.sim.sim_time_us if swarm.sim is not None else 0
-    totals = await swarm.upload("intercept", plan.plans, build)
-    chasing = {s: swarm.fly_one(s, n) for s, n in totals.items()}
+    start_us = swarm.fleet.sim_time_us if swarm.fleet is not None else 0
+    totals = await _common.upload(swarm, "intercept", plan.plans, build)
+    chasing = {s: swarm.fly_one(s, "intercept") for s in totals}
     done = await _common.gather_all("intercept", "flight", {**chasing, **flights})
     _common.print_results("survey", {s: r for s, r in done.items() if s in flights})
     for s, tid in sorted(plan.assignment.items()):
-        if swarm.sim is not None:
-            print(f"intercept: drone {s} {_arrival(swarm.sim, s, tid, plan.aim_m[s], start_us)}")
+        if swarm.fleet is not None:
+            print(f"intercept: drone {s} {_arrival(swarm.fleet, s, tid, plan.aim_m[s], start_us)}")
     return {s: r for s, r in done.items() if s in chasing}
 
 
@@ -137,7 +138,7 @@ def _newest(world: WorldModel, now_us: int) -> str:
     return f"the newest track is {age_s:.1f} s old"
 
 
-def vehicle_time_us(swarm: _common.Swarm) -> int:
+def vehicle_time_us(swarm: Swarm) -> int:
     """The latest vehicle time seen (the clock world models and tracks are stamped in)."""
     return max(a.state.time_boot_us for a in swarm.sup.adapters.values())
 

@@ -29,7 +29,7 @@ async def revisit(args: argparse.Namespace) -> None:
             survey = plan_survey(swarm.polygon_m, swarm.homes_m, swarm.origin,
                                  swarm.settings.survey)
             print(f"revisit: surveying first ({len(build.world.landmarks)} landmarks known)")
-            _common.print_results("survey", await swarm.fly("survey", survey.plans, build,
+            _common.print_results("survey", await _common.fly(swarm, "survey", survey.plans, build,
                                                             args.timeout))
             build = await swarm.sup.build_now()
         world = build.world
@@ -40,16 +40,16 @@ async def revisit(args: argparse.Namespace) -> None:
         before = {t: world.landmarks[t].sigma_m for ts in plan.assignment.values() for t in ts}
         for s, tags in sorted(plan.assignment.items()):
             print(f"revisit: drone {s} planned tags {tags}")
-        t0_us = swarm.sim.sim_time_us if swarm.sim is not None else 0
-        _common.print_results("revisit", await swarm.fly("revisit", plan.plans, build,
+        t0_us = swarm.fleet.sim_time_us if swarm.fleet is not None else 0
+        _common.print_results("revisit", await _common.fly(swarm, "revisit", plan.plans, build,
                                                          args.timeout))
         after = (await swarm.sup.build_now()).world.landmarks
         for s, tags in sorted(plan.assignment.items()):
             for t in tags:
                 now = f"{after[t].sigma_m:.3f}" if t in after else "(dropped)"
                 line = f"revisit:   tag {t} (drone {s}): sigma {before[t]:.3f} -> {now} m"
-                if swarm.sim is not None:
-                    line += f", closest pass {_closest_pass_m(swarm.sim, s, t, t0_us):.2f} m"
+                if swarm.fleet is not None:
+                    line += f", closest pass {_closest_pass_m(swarm.fleet, s, t, t0_us):.2f} m"
                 print(line)
 
 

@@ -28,13 +28,13 @@ async def survey(args: argparse.Namespace) -> None:
         for s, plan in sorted(result.plans.items()):
             print(f"survey: drone {s}: {len(result.lines_m[s])} lines, "
                   f"{plan.path_length_m():.0f} m")
-        flown = await swarm.fly("survey", result.plans, build, args.timeout)
+        flown = await _common.fly(swarm, "survey", result.plans, build, args.timeout)
         _common.print_results("survey", flown)
         world = (await swarm.sup.build_now()).world
         print(f"survey: {len(world.landmarks)} landmarks, {len(world.targets)} targets, "
               f"faulty drones {world.faulty_drones or 'none'}")
-        if swarm.sim is not None and world.landmarks:  # simulated: score against the truth
-            truth = swarm.sim.truth.tags
+        if swarm.fleet is not None and world.landmarks:  # simulated: score against the truth
+            truth = swarm.fleet.truth.tags
             err_m = [float(np.linalg.norm(lm.position_m - truth[t]))
                      for t, lm in world.landmarks.items() if t in truth]
             print(f"survey: landmark error vs truth: median {np.median(err_m):.2f} m, "

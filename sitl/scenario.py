@@ -3,7 +3,7 @@
 A scenario is a JSON file (sitl/scenarios/*.json) or a dict with the same shape. The
 loader is strict: an unknown key, a wrong type or an out-of-range value raises
 ScenarioError whose message starts with the field path, e.g.
-"vehicles[2].camera.bias_m: expected 3 numbers". Missing keys take the dataclass
+"vehicles[2].camera.bias_m: wrong number of items". Missing keys take the dataclass
 defaults below, so a scenario only writes what differs.
 
 Frames: the world frame is NED metres at `origin` (droneswarm.geo.GeoOrigin). Each
@@ -15,14 +15,12 @@ unknown to the ground station and is what the swarm must estimate.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
-import math
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from pydantic import ConfigDict, TypeAdapter, ValidationError
 
 from droneswarm.errors import ConfigError
 from droneswarm.geo import GeoOrigin
@@ -186,107 +184,71 @@ def scenario_path(name: str) -> Path:
     return SCENARIO_DIR / f"{name}.json"
 
 
+def read_scenario_file(path: Path) -> dict[str, Any]:
+    """A scenario file's JSON object, or a ScenarioError naming the file and the problem."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"scenario file {path} does not exist") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read scenario: {exc.strerror}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ScenarioError(
+            f"{path}: not valid JSON (line {exc.lineno} col {exc.colno}): {exc.msg}"
+        ) from None
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
 def load_scenario(source: str | Path | dict[str, Any]) -> Scenario:
     """Read and validate a scenario from a JSON file path or a dict."""
-    if isinstance(source, dict):
-        data: Any = source
-    else:
-        path = Path(source)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ScenarioError(f"{path}: cannot read scenario: {exc.strerror}") from exc
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ScenarioError(
-                f"{path}: not valid JSON (line {exc.lineno} col {exc.colno}): {exc.msg}"
-            ) from exc
-    scenario = _build(Scenario, data, "")
+    data: Any = source if isinstance(source, dict) else read_scenario_file(Path(source))
+    try:
+        scenario = _ADAPTER.validate_json(json.dumps(data))  # JSON mode: lists are tuples
+    except ValidationError as exc:
+        raise ScenarioError(_explain(exc)) from None
     _validate(scenario)
     return scenario
 
 
-# --- generic typed conversion ------------------------------------------------------------
+_WHAT = {
+    "unexpected_keyword_argument": "unknown key", "extra_forbidden": "unknown key",
+    "missing": "required", "missing_argument": "required",
+    "float_type": "expected a finite number", "float_parsing": "expected a finite number",
+    "finite_number": "expected a finite number", "bool_type": "expected true or false",
+    "int_type": "expected an integer", "int_from_float": "expected an integer",
+    "string_type": "expected a string", "dataclass_type": "expected an object",
+    "dataclass_exact_type": "expected an object", "dict_type": "expected an object",
+    "tuple_type": "expected a list", "list_type": "expected a list",
+    "too_short": "wrong number of items", "too_long": "wrong number of items",
+}
 
 
-def _join(path: str, key: str) -> str:
-    return f"{path}.{key}" if path else key
+def _explain(exc: ValidationError) -> str:
+    """pydantic's first error as one line naming the field: `vehicles[2].camera: ...`."""
+    err = exc.errors()[0]
+    loc = list(err["loc"])
+    what = _WHAT.get(err["type"], str(err["msg"]).removeprefix("Value error, "))
+    if len(loc) > 1 and isinstance(loc[-1], int) and what == "required":
+        loc, what = loc[:-1], "wrong number of items"  # a short fixed-size tuple
+    path = ""
+    for part in loc:
+        path += f"[{part}]" if isinstance(part, int) else (f".{part}" if path else str(part))
+    got = err.get("input")
+    shown = "" if isinstance(got, dict | list) or what in ("required", "unknown key") \
+        else f", got {got!r}"
+    return f"{path or 'scenario'}: {what}{shown}"
 
 
-@functools.cache
-def _hints(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)  # evaluates the string annotations: costly, cache it
-
-
-def _build(cls: type, data: Any, path: str) -> Any:
-    where = path or "scenario"
-    if not isinstance(data, dict):
-        raise ScenarioError(f"{where}: expected an object, got {type(data).__name__}")
-    hints = _hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ScenarioError(
-            f"{_join(path, unknown[0])}: unknown key (known: {', '.join(sorted(fields))})"
-        )
-    kwargs: dict[str, Any] = {}
-    for name, f in fields.items():
-        if name in data:
-            kwargs[name] = _convert(hints[name], data[name], _join(path, name))
-        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise ScenarioError(f"{_join(path, name)}: required")
-    return cls(**kwargs)
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
-
-
-def _convert(tp: Any, value: Any, path: str) -> Any:
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if origin in (typing.Union, types.UnionType):
-        non_none = [a for a in args if a is not type(None)]
-        if value is None:
-            return None
-        return _convert(non_none[0], value, path)
-    if dataclasses.is_dataclass(tp):
-        return _build(tp, value, path)  # type: ignore[arg-type]
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ScenarioError(f"{path}: expected true or false, got {value!r}")
-        return value
-    if tp is int:
-        if not _is_number(value) or float(value) != int(value):
-            raise ScenarioError(f"{path}: expected an integer, got {value!r}")
-        return int(value)
-    if tp is float:
-        if not _is_number(value) or not math.isfinite(float(value)):
-            raise ScenarioError(f"{path}: expected a finite number, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ScenarioError(f"{path}: expected a string, got {value!r}")
-        return value
-    if origin is tuple:
-        if not isinstance(value, list | tuple):
-            raise ScenarioError(f"{path}: expected a list, got {type(value).__name__}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(args[0], v, f"{path}[{i}]") for i, v in enumerate(value))
-        if all(a is float for a in args):
-            if len(value) != len(args) or not all(_is_number(v) for v in value):
-                raise ScenarioError(f"{path}: expected {len(args)} numbers, got {value!r}")
-            if not all(math.isfinite(float(v)) for v in value):
-                raise ScenarioError(f"{path}: expected finite numbers, got {value!r}")
-            return tuple(float(v) for v in value)
-        if len(value) != len(args):
-            raise ScenarioError(f"{path}: expected {len(args)} items, got {len(value)}")
-        return tuple(
-            _convert(a, v, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True))
-        )
-    raise ScenarioError(f"{path}: unsupported field type {tp!r}")  # pragma: no cover
-
+# strict types (no "1" for 1.0, no true for 1), no NaN, no unknown keys; lists as tuples
+_STRICT = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+for _cls in (Origin, Tag, Target, Survey, Gps, LocalFrame, Odometry, Camera, Link, Battery,
+             Limits, Vehicle, Scenario):
+    setattr(_cls, "__pydantic_config__", _STRICT)  # noqa: B010 (pydantic reads it)
+_ADAPTER: TypeAdapter[Scenario] = TypeAdapter(Scenario)
 
 # --- semantic checks --------------------------------------------------------------------
 

@@ -15,21 +15,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from droneswarm.config import apply_overrides
 from droneswarm.errors import ConfigError
-from droneswarm.flight import FlightResult, FlyRequest, fly
+from droneswarm.jobs.fly import FlightResult, FlyRequest, fly
+from droneswarm.jobs.replay import ReplayRequest, replay
 from droneswarm.missions.formats import read_plan
-from droneswarm.replay_job import ReplayRequest, replay
 from droneswarm.settings import SwarmSettings
+from droneswarm.swarm.swarm import FleetSpec
 from sitl.scenario import scenario_path
 
-FAST = ["supervisor.worker=thread", "sim.base_port=0", "sim.speedup=25"]
+FAST = ["sim.base_port=0", "sim.speedup=25"]
 
 
 async def _fly(tmp_path: Path, scenario: str, sim: int, extra: list[str] | None = None
                ) -> FlightResult:
-    settings = apply_overrides(SwarmSettings(), FAST + (extra or []))
-    req = FlyRequest(sim=sim, scenario=scenario_path(scenario), settings=settings,
+    settings = SwarmSettings().override(FAST + (extra or []))
+    req = FlyRequest(FleetSpec(sim=sim, scenario=scenario_path(scenario)), settings=settings,
                      logs_root=tmp_path / "logs", name="test")
     return await fly(req)
 
@@ -47,16 +47,17 @@ async def test_tiny_flight_then_replay_bit_identical(tmp_path: Path) -> None:
     plans = sorted((r.run_dir / "missions" / "survey").glob("drone_*.plan"))
     assert len(plans) == 2 and read_plan(plans[0]).items
     config = json.loads((r.run_dir / "config.json").read_text())
-    assert config["supervisor"]["worker"] == "thread"
+    assert config["sim"]["speedup"] == 25.0
+    assert config["survey"]["alt_m"] == 15.0  # the scenario's survey, as it flew
     # replay with the recorded settings: the same final world model, bit for bit
-    same = await replay(ReplayRequest(log=r.log_path))
+    same = await replay(ReplayRequest(log=r.log_path, logs_root=tmp_path / "replays"))
     assert same.reproduced is True, same.difference
     assert same.out_log.exists() and same.out_log != r.log_path
     for tag_id, lm in w.landmarks.items():
         assert np.array_equal(same.build.world.landmarks[tag_id].position_m, lm.position_m)
     # a what-if: other settings, a new log, the old one untouched
     before = r.log_path.read_bytes()
-    other = await replay(ReplayRequest(log=r.log_path,
+    other = await replay(ReplayRequest(log=r.log_path, logs_root=tmp_path / "replays",
                                        overrides=("fusion.gate_confidence=0.9",)))
     assert other.what_if and other.reproduced is None
     assert other.out_log not in (r.log_path, same.out_log)
@@ -65,7 +66,7 @@ async def test_tiny_flight_then_replay_bit_identical(tmp_path: Path) -> None:
 
 async def test_unknown_config_key_is_refused_before_flying(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="gate_confidense"):
-        apply_overrides(SwarmSettings(), ["fusion.gate_confidense=0.9"])
+        SwarmSettings().override(["fusion.gate_confidense=0.9"])
     with pytest.raises(Exception, match="has 2 vehicles"):
         await _fly(tmp_path, "tiny", 5)
 
@@ -93,18 +94,18 @@ async def test_default_scenario_flags_the_liar_and_fusion_wins(tmp_path: Path) -
 
 @pytest.mark.timeout(180)
 async def test_lost_drone_region_is_replanned_to_the_rest(tmp_path: Path) -> None:
-    from droneswarm.display import QuietDisplay
-    from droneswarm.flight import FlightJob
+    from droneswarm.cli.display import QuietDisplay
+    from droneswarm.jobs.fly import FlightJob
 
-    settings = apply_overrides(SwarmSettings(), FAST + [
+    settings = SwarmSettings().override(FAST + [
         "adapter.heartbeat_timeout_s=1.0", "fly.link_lost_replan_s=2.0", "fly.revisit=false"])
-    req = FlyRequest(sim=2, scenario=scenario_path("tiny"), settings=settings,
+    req = FlyRequest(FleetSpec(sim=2, scenario=scenario_path("tiny")), settings=settings,
                      logs_root=tmp_path / "logs", name="lost")
     job = FlightJob(req, QuietDisplay())
 
     def cut_drone_2(j: FlightJob, phase: str) -> None:
         if phase == "survey":
-            j.fleet.vehicle(2).kill_link()  # out of radio range as the survey starts
+            j.swarm.fleet.vehicle(2).kill_link()  # out of radio range as the survey starts
 
     job.on_phase_started = cut_drone_2
     r = await job.run()

@@ -20,8 +20,7 @@ from sitl.fleet import SimFleet
 from sitl.scenario import load_scenario, scenario_path
 
 MISSIONS = Path(__file__).resolve().parent.parent / "missions"
-FAST = ["--scenario", str(scenario_path("tiny")), "--base-port", "0", "--timeout", "90",
-        "--set", "supervisor.worker=thread"]
+FAST = ["--scenario", str(scenario_path("tiny")), "--base-port", "0", "--timeout", "90"]
 
 
 @pytest.fixture

@@ -1,7 +1,7 @@
 """A slow world build never stalls telemetry ingest (issue 5, SwarmSupervisor).
 
 The supervisor runs on a feed:// link (no sockets) with the world builds in a worker
-thread. `droneswarm.supervisor._build` is replaced by one that, on its first call,
+thread. `droneswarm.swarm.supervisor._build` is replaced by one that, on its first call,
 signals that it started and then blocks in the worker until the test releases it (a
 stand-in for a merge that takes seconds). While that build is stuck, the test feeds a
 stream of MAVLink frames (LOCAL_POSITION_NED, ATTITUDE, tag detections) and checks that
@@ -14,20 +14,19 @@ No wall-clock sleeps: the test waits on events and futures, each with a timeout.
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import threading
 from typing import Any
 
 import numpy as np
 import pytest
 
-import droneswarm.supervisor as supervisor_mod
+import droneswarm.swarm.supervisor as supervisor_mod
 from droneswarm.geo import GeoOrigin
 from droneswarm.mavlink.dialect import load_dialect
 from droneswarm.settings import SwarmSettings
-from droneswarm.supervisor import SwarmSupervisor
+from droneswarm.swarm.supervisor import SwarmSupervisor
 from droneswarm.world import WorldModel
-from droneswarm.worldbuild import WorldBuild
+from droneswarm.world.build import WorldBuild
 
 D = load_dialect()
 SYSID = 1
@@ -109,11 +108,7 @@ async def _next_world(sup: SwarmSupervisor, newer_than: int) -> WorldModel:
 
 
 def _settings() -> SwarmSettings:
-    s = SwarmSettings()
-    return dataclasses.replace(
-        s,
-        supervisor=dataclasses.replace(s.supervisor, worker="thread", world_interval_s=0.01),
-    )
+    return SwarmSettings().override(["supervisor.world_interval_s=0.01"])
 
 
 async def test_ingest_keeps_up_while_a_world_build_is_stuck(
@@ -123,7 +118,8 @@ async def test_ingest_keeps_up_while_a_world_build_is_stuck(
     monkeypatch.setattr(supervisor_mod, "_build", stuck)
     vehicle = _Vehicle(SYSID)
     origin = GeoOrigin(47.397742, 8.545594, 488.0)
-    async with SwarmSupervisor([URL], _settings(), origin=origin, expected_sysids=[SYSID]) as sup:
+    async with SwarmSupervisor.from_settings([URL], _settings(), origin=origin,
+                                             expected_sysids=[SYSID]) as sup:
         link = sup.links[URL]
         t_us = T0_US
 

@@ -16,7 +16,7 @@ from droneswarm.logs.reader import ChannelInfo, FlightLog, LogMessage
 from droneswarm.logs.recorder import FlightRecorder
 from droneswarm.logs.recover import RecoverReport, recover
 from droneswarm.logs.replay import ReplayStats, recorded_links, replay_frames
-from droneswarm.logs.runs import new_run_dir
+from droneswarm.logs.runs import new_run_dir, point_latest
 from droneswarm.logs.tlog import ImportReport, import_tlog, read_tlog
 
 __all__ = [
@@ -35,6 +35,7 @@ __all__ = [
     "export_tum",
     "import_tlog",
     "new_run_dir",
+    "point_latest",
     "read_tlog",
     "recorded_links",
     "recover",

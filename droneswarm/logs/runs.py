@@ -20,9 +20,12 @@ LATEST = "latest"
 
 
 def new_run_dir(
-    root: Path = Path("logs"), name: str = "flight", *, now: datetime | None = None
+    root: Path = Path("logs"), name: str = "flight", *, now: datetime | None = None,
+    latest: bool = True,
 ) -> Path:
-    """Create and return `root/<YYYYmmddTHHMMSSZ>-<name>[-k]/`; point `root/latest` at it.
+    """Create and return `root/<YYYYmmddTHHMMSSZ>-<name>[-k]/`; point `root/latest` at it
+    (unless latest=False: a job that may still fail points it with `point_latest` once
+    it has something worth finding).
 
     name: letters, digits, '.', '_' or '-' (it becomes part of a path).
     now: the UTC time to stamp (default: the current time), for tests.
@@ -38,12 +41,14 @@ def new_run_dir(
             run.mkdir(exist_ok=False)
         except FileExistsError:
             continue
-        _point_latest(root, run)
+        if latest:
+            point_latest(root, run)
         return run
     raise LogError(root, f"could not find a free run folder name for {base!r}")
 
 
-def _point_latest(root: Path, run: Path) -> None:
+def point_latest(root: Path, run: Path) -> None:
+    """Repoint `root/latest` at run folder `run` (atomically)."""
     link = root / LATEST
     tmp = root / f".{LATEST}.{os.getpid()}.tmp"
     tmp.unlink(missing_ok=True)

@@ -7,7 +7,9 @@
     tlog://PATH           read a MAVLink .tlog file (8-byte big-endian time_us per frame)
     feed://NAME           no I/O at all: the caller feeds bytes (replay of recorded frames)
 
-A URL that does not fit raises LinkUrlError naming the part that is wrong.
+A URL that does not fit raises LinkUrlError naming the part that is wrong; the spellings
+of MAVSDK 1.x (`udp://:14540`, `tcp://HOST:PORT`), MAVProxy / pymavlink (`udpin:0.0.0.0:14550`,
+`tcp:HOST:PORT`, `/dev/ttyUSB0,57600`) are answered with the URL that means the same here.
 """
 
 from __future__ import annotations
@@ -63,15 +65,43 @@ def _host_port(url: str, rest: str) -> tuple[str, int]:
     return host, port
 
 
+# other tools' scheme -> ours (MAVSDK 1.x `udp://` and MAVProxy `udp:` both listen)
+_OTHER_SCHEMES = {"udp": "udpin", "udpin": "udpin", "udpout": "udpout", "tcp": "tcpout",
+                  "tcpout": "tcpout", "tcpin": "", "serial": "serial", "udpbcast": ""}
+
+
+def spelling_hint(url: str) -> str | None:
+    """The URL in our spelling for another tool's spelling of the same link, or None."""
+    if url.startswith("/dev/"):  # pymavlink / MAVProxy: /dev/ttyUSB0,57600
+        dev, _, baud = url.replace(",", ":").partition(":")
+        return f"serial://{dev}:{baud or DEFAULT_BAUD}"
+    scheme, sep, rest = url.partition("://")
+    if not sep:
+        scheme, sep, rest = url.partition(":")
+    ours = _OTHER_SCHEMES.get(scheme.lower())
+    if not sep or not ours:
+        return None
+    if ours == "serial":
+        return f"serial://{rest}" if rest.startswith("/") else None
+    host, _, port = rest.rpartition(":")
+    if not port.isdigit():
+        return None
+    return f"{ours}://{host or '0.0.0.0'}:{port}"
+
+
 def parse_url(url: str) -> LinkUrl:
     """Parse a connection URL; raises LinkUrlError naming the bad part."""
     if not isinstance(url, str):
         raise LinkUrlError(f"connection URL must be a string, got {type(url).__name__}")
     scheme_s, sep, rest = url.partition("://")
-    if not sep:
-        raise LinkUrlError(f"{url!r}: missing 'SCHEME://' (one of {', '.join(SCHEMES)})")
     scheme = scheme_s.lower()
-    if scheme not in SCHEMES:
+    if not sep or scheme not in SCHEMES:
+        hint = spelling_hint(url)
+        if hint is not None and hint != url:
+            raise LinkUrlError(f"{url!r}: droneswarm spells this link {hint!r} "
+                               "(MAVSDK's udpin/udpout/tcpout spelling)")
+        if not sep:
+            raise LinkUrlError(f"{url!r}: missing 'SCHEME://' (one of {', '.join(SCHEMES)})")
         raise LinkUrlError(f"{url!r}: unknown scheme {scheme_s!r} (one of {', '.join(SCHEMES)})")
     if scheme in ("udpin", "udpout", "tcpout"):
         host, port = _host_port(url, rest)

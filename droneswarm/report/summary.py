@@ -9,13 +9,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from rich.table import Table
 
-from droneswarm.dronestate import DroneInputs
 from droneswarm.fusion import Contribution, FusionConfig, FusionError, Ledger
-from droneswarm.worldbuild import DroneFrame, WorldBuild
+from droneswarm.world.build import DroneFrame, WorldBuild
+from droneswarm.world.records import DroneInputs
 
 
 @dataclass(frozen=True)
@@ -208,3 +209,49 @@ def landmark_rows(
         rows.append(LandmarkRow(tag_id, err, lm.sigma_m, lm.n_accepted, lm.n_rejected, best,
                                 best_drone))
     return tuple(rows)
+
+
+def summary_json(s: FlightSummary) -> dict[str, object]:
+    """The summary as plain JSON-able data (summary.json in the run folder)."""
+    import dataclasses
+
+    def plain(v: object) -> object:
+        if isinstance(v, float) and not np.isfinite(v):
+            return None
+        if isinstance(v, np.generic):
+            return plain(v.item())
+        if isinstance(v, dict):
+            return {str(k): plain(x) for k, x in v.items()}
+        if isinstance(v, list | tuple):
+            return [plain(x) for x in v]
+        return v
+
+    out = plain(dataclasses.asdict(s))
+    assert isinstance(out, dict)
+    out["fused_beats_every_drone"] = s.fused_beats_every_drone
+    return out
+
+
+def summary_text(s: FlightSummary, has_truth: bool, width: int = 100) -> str:
+    """The summary tables as plain text that fits `width` columns (summary.txt, pipes)."""
+    import io
+
+    from rich.console import Console
+
+    buf = io.StringIO()
+    console = Console(file=buf, width=width, no_color=True, force_terminal=False)
+    for table in summary_tables(s, has_truth):
+        console.print(table)
+    return buf.getvalue()
+
+
+def write_summary_files(run_dir: Path, s: FlightSummary, has_truth: bool,
+                        extra: Mapping[str, object] | None = None) -> tuple[Path, Path]:
+    """summary.txt and summary.json in run_dir; extra keys join the JSON (phases, ...)."""
+    import json
+
+    txt = run_dir / "summary.txt"
+    txt.write_text(summary_text(s, has_truth))
+    js = run_dir / "summary.json"
+    js.write_text(json.dumps({**summary_json(s), **(extra or {})}, indent=2, default=str))
+    return txt, js

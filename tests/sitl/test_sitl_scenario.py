@@ -57,7 +57,7 @@ def test_tiny_scenario_is_small_and_fault_free() -> None:
     [
         (
             lambda d: d["vehicles"][2].update(camera={"bias_m": [1, 2]}),
-            "vehicles[2].camera.bias_m: expected 3 numbers",
+            "vehicles[2].camera.bias_m: wrong number of items",
         ),
         (lambda d: d["vehicles"][0].update(colour="red"), "vehicles[0].colour: unknown key"),
         (lambda d: d.update(extra=1), "extra: unknown key"),
@@ -90,7 +90,7 @@ def test_bad_json_and_missing_file(tmp_path: Path) -> None:
     bad.write_text('{"name": "x",\n "vehicles": [}')
     with pytest.raises(ScenarioError, match=r"not valid JSON \(line 2"):
         load_scenario(bad)
-    with pytest.raises(ScenarioError, match="cannot read scenario"):
+    with pytest.raises(ScenarioError, match="does not exist"):
         load_scenario(tmp_path / "nope.json")
 
 
@@ -101,7 +101,7 @@ def test_cli_exits_2_on_a_bad_scenario(tmp_path: Path, capsys: pytest.CaptureFix
     path.write_text(json.dumps(d))
     assert sitl_main(["--scenario", str(path)]) == 2
     err = capsys.readouterr().err
-    assert "vehicles[0].camera.bias_m: expected 3 numbers" in err
+    assert "vehicles[0].camera.bias_m: wrong number of items" in err
 
 
 def test_grid_fleet_scales_the_default_mix() -> None:

@@ -19,12 +19,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from droneswarm.dronestate import DroneInputs
 from droneswarm.fusion import Contribution, FusionConfig, FusionError, Ledger, TargetTracker
 from droneswarm.geo import GeoOrigin
 from droneswarm.mapping import MapMerger, MappingConfig, MappingError, MergeResult
 from droneswarm.mavlink.events import Observation
-from droneswarm.world import DroneEstimate, LandmarkEstimate, TargetEstimate, WorldModel
+from droneswarm.world.model import DroneEstimate, LandmarkEstimate, TargetEstimate, WorldModel
+from droneswarm.world.records import DroneInputs
 
 
 @dataclass(frozen=True)
@@ -37,6 +37,15 @@ class WorldBuildConfig:
     frame_sigma_m: float = 0.1  # floor on a merged (GPS-denied) frame's sigma
     obs_std_floor_m: float = 0.02  # no observation is trusted beyond this
     exclude_faulty_from_map: bool = True  # drop quarantined drones' tags from the merge
+
+
+@dataclass(frozen=True)
+class BuildSettings:
+    """The sections of the settings a world build reads (SwarmSettings.build)."""
+
+    world: WorldBuildConfig = field(default_factory=WorldBuildConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    mapping: MappingConfig = field(default_factory=MappingConfig)
 
 
 @dataclass(frozen=True)

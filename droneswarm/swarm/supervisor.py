@@ -2,9 +2,9 @@
 
 An async context manager that opens one link per URL, finds the vehicles on each link
 (one adapter per sysid), folds every adapter event into that drone's DroneRecord, and
-publishes immutable WorldModel snapshots built by `worldbuild.build_world` in a worker
-process (or thread), one build at a time: a slow merge never stalls telemetry ingest,
-it only delays the next snapshot. Every stage is recorded when a FlightRecorder is
+publishes immutable WorldModel snapshots built by `droneswarm.world.build.build_world` in a
+worker thread, one build at a time: a slow merge never stalls telemetry ingest, it only
+delays the next snapshot. Every stage is recorded when a FlightRecorder is
 given: raw frames (the link tap), poses, GPS fixes, detections, world models, events.
 
 The same supervisor runs live and on replay: for replay, pass `feed://` URLs and feed
@@ -16,19 +16,18 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import multiprocessing
 from collections.abc import AsyncIterator, Callable, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from droneswarm.aio import cancel_all
-from droneswarm.dronestate import DroneInputs, DroneRecord
-from droneswarm.errors import DroneswarmError
+from droneswarm.errors import ConfigError, DroneswarmError
 from droneswarm.geo import GeoOrigin
 from droneswarm.logs import FlightRecorder
-from droneswarm.mavlink.adapter import DroneAdapter
+from droneswarm.mavlink.adapter import AdapterConfig, DroneAdapter
 from droneswarm.mavlink.events import (
     Event,
     GlobalPositionEvent,
@@ -38,9 +37,9 @@ from droneswarm.mavlink.events import (
 )
 from droneswarm.mavlink.raw import RawFrame
 from droneswarm.mavlink.transport import MavlinkLink, open_link
-from droneswarm.settings import SwarmSettings
 from droneswarm.world import WorldModel
-from droneswarm.worldbuild import WorldBuild, build_world
+from droneswarm.world.build import BuildSettings, WorldBuild, build_world
+from droneswarm.world.records import DroneInputs, DroneRecord
 
 log = logging.getLogger(__name__)
 
@@ -52,34 +51,69 @@ class SupervisorError(DroneswarmError):
     """The swarm could not be brought up or a swarm-wide step failed."""
 
 
-def _build(
-    inputs: dict[int, DroneInputs], origin: GeoOrigin, settings: SwarmSettings, version: int
-) -> WorldBuild:
-    """Module-level so a worker process can run it."""
-    return build_world(
-        inputs, origin=origin, fusion_config=settings.fusion, mapping_config=settings.mapping,
-        config=settings.world, version=version,
-    )
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """The supervisor's own section: cadence of world builds, queues, timeouts."""
+
+    world_interval_s: float = 1.0  # a new world model at most this often
+    discover_timeout_s: float = 15.0  # wait for every expected drone's first HEARTBEAT
+    event_queue_size: int = 500_000  # per drone; overflow is counted, never silent
+    pose_log_interval_us: int = 200_000  # decoded pose channels at 5 Hz
+
+    def __post_init__(self) -> None:
+        for name in ("world_interval_s", "discover_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"supervisor.{name} must be > 0, got {getattr(self, name)}")
+        if self.event_queue_size < 1:
+            raise ConfigError(f"supervisor.event_queue_size must be >= 1, got "
+                              f"{self.event_queue_size}")
+
+
+def _build(inputs: dict[int, DroneInputs], origin: GeoOrigin, build: BuildSettings,
+           version: int) -> WorldBuild:
+    return build_world(inputs, origin=origin, fusion_config=build.fusion,
+                       mapping_config=build.mapping, config=build.world, version=version)
 
 
 class SwarmSupervisor:
     """See the module docstring. `origin` fixes the world frame; without it the first GPS
-    fix of any drone does (a GPS-less swarm uses the first drone's frame)."""
+    fix of any drone does (a GPS-less swarm uses the first drone's frame).
+
+    Its own section is `config`; `build` (world, fusion, mapping) goes to the world
+    builds and `adapter` to every DroneAdapter. With a SwarmSettings tree at hand use
+    `SwarmSupervisor.from_settings(urls, settings, ...)`.
+    """
 
     def __init__(
         self,
         urls: Sequence[str],
-        settings: SwarmSettings | None = None,
+        config: SupervisorConfig | None = None,
         *,
+        build: BuildSettings | None = None,
+        adapter: AdapterConfig | None = None,
         origin: GeoOrigin | None = None,
         recorder: FlightRecorder | None = None,
         signing_key: bytes | None = None,
         expected_sysids: Sequence[int] | None = None,
     ) -> None:
+        if isinstance(urls, str) or not all(isinstance(u, str) for u in urls):
+            raise SupervisorError(f"urls must be a list of URL strings, got {urls!r}")
         if not urls:
             raise SupervisorError("no MAVLink URLs to connect to")
+        if origin is not None and not isinstance(origin, GeoOrigin):
+            raise SupervisorError(
+                f"origin must be a droneswarm.geo.GeoOrigin(lat_deg, lon_deg, alt_m) or None, "
+                f"got {type(origin).__name__}")
+        for name, value, cls in (("config", config, SupervisorConfig),
+                                 ("build", build, BuildSettings),
+                                 ("adapter", adapter, AdapterConfig)):
+            if value is not None and not isinstance(value, cls):
+                raise SupervisorError(f"{name} must be a {cls.__name__}, got "
+                                      f"{type(value).__name__}")
         self.urls = list(urls)
-        self.settings = settings or SwarmSettings()
+        self.config = config or SupervisorConfig()
+        self.build_settings = build or BuildSettings()
+        self.adapter_config = adapter or AdapterConfig()
         self.origin = origin
         self.recorder = recorder
         self.signing_key = signing_key
@@ -89,7 +123,7 @@ class SwarmSupervisor:
         self.records: dict[int, DroneRecord] = {}
         self._stack = contextlib.AsyncExitStack()
         self._tasks: list[asyncio.Task[None]] = []
-        self._executor: Executor | None = None
+        self._executor: ThreadPoolExecutor | None = None
         self._version = 0
         self._latest: WorldBuild | None = None
         self._world_changed = asyncio.Condition()
@@ -104,6 +138,13 @@ class SwarmSupervisor:
         self._rx_frames: dict[str, int] = {}
         self._notifying: set[asyncio.Task[None]] = set()
 
+    @classmethod
+    def from_settings(cls, urls: Sequence[str], settings: Any, **kw: Any) -> SwarmSupervisor:
+        """A supervisor configured from a SwarmSettings tree (its supervisor, build and
+        adapter sections)."""
+        return cls(urls, settings.supervisor, build=settings.build, adapter=settings.adapter,
+                   **kw)
+
     # ---- lifecycle ------------------------------------------------------------------------
     async def __aenter__(self) -> SwarmSupervisor:
         try:
@@ -114,11 +155,7 @@ class SwarmSupervisor:
                 )
                 self.links[url] = link
                 self._watch(link)  # before any await: no frame may pass unwatched
-            if self.settings.supervisor.worker == "process":
-                ctx = multiprocessing.get_context("spawn")
-                self._executor = ProcessPoolExecutor(max_workers=1, mp_context=ctx)
-            else:
-                self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="world")
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="world")
             self._spawn(self._world_loop(), "world builds")
         except BaseException:
             await self.aclose()
@@ -176,11 +213,11 @@ class SwarmSupervisor:
         self._unwatch.append(link.listen(None, on_message))
 
     def _attach(self, link: MavlinkLink, sysid: int) -> None:
-        adapter = DroneAdapter(link, sysid, config=self.settings.adapter)
-        sub = adapter.events(maxsize=self.settings.supervisor.event_queue_size)
+        adapter = DroneAdapter(link, sysid, config=self.adapter_config)
+        sub = adapter.events(maxsize=self.config.event_queue_size)
         adapter.attach()  # synchronously: we are inside the dispatch of its first HEARTBEAT
         self._stack.push_async_exit(adapter)
-        record = DroneRecord(sysid, self.settings.mapping, self.origin)
+        record = DroneRecord(sysid, self.build_settings.mapping, self.origin)
         self.adapters[sysid] = adapter
         self.records[sysid] = record
         self._subs[sysid] = sub
@@ -194,7 +231,7 @@ class SwarmSupervisor:
     ) -> list[int]:
         """Wait until n drones (default: the expected ones, else 1) have adapters."""
         want = n if n is not None else (len(self.expected_sysids) if self.expected_sysids else 1)
-        timeout = self.settings.supervisor.discover_timeout_s if timeout_s is None else timeout_s
+        timeout = self.config.discover_timeout_s if timeout_s is None else timeout_s
         try:
             async with asyncio.timeout(timeout):
                 while len(self.adapters) < want:
@@ -229,7 +266,7 @@ class SwarmSupervisor:
             return
         if isinstance(ev, PoseEvent):
             last = self._last_pose_log.get(sysid, -(10**18))
-            if ev.time_us - last >= self.settings.supervisor.pose_log_interval_us:
+            if ev.time_us - last >= self.config.pose_log_interval_us:
                 self._last_pose_log[sysid] = ev.time_us
                 rec.write_pose(sysid, ev.rx_time_us, ev.position_ned_m, ev.yaw_rad,
                                f"drone{sysid}_local")
@@ -272,7 +309,7 @@ class SwarmSupervisor:
             self._dirty = False
             loop = asyncio.get_running_loop()
             build = await loop.run_in_executor(
-                self._executor, _build, inputs, origin, self.settings, version
+                self._executor, _build, inputs, origin, self.build_settings, version
             )
             self._publish(build)
             return build
@@ -324,7 +361,7 @@ class SwarmSupervisor:
             self._world_changed.notify_all()
 
     async def _world_loop(self) -> None:
-        interval = self.settings.supervisor.world_interval_s
+        interval = self.config.world_interval_s
         while True:
             await asyncio.sleep(interval)
             if self._dirty and self.records:

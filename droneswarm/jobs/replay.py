@@ -5,28 +5,27 @@ recorded receive times, into `feed://` links, through the same adapters and supe
 as a live run. With the recorded settings the final world model must come out
 bit-identical to the one the live run wrote (`ReplayResult.reproduced`); with other
 settings (`--set fusion.gate_confidence=0.99`) it is a what-if. Either way the replay
-writes a new log beside the old one and never overwrites anything.
+writes a new log (under ./logs unless `out` is given) and never overwrites anything.
+Recorded settings this version does not know (a log from another droneswarm version, an
+imported .tlog) are reported in `ReplayResult.ignored_settings` and otherwise ignored.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
-import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from droneswarm.config import apply_overrides, as_dict, from_dict, load_config_file
 from droneswarm.errors import ConfigError
 from droneswarm.geo import GeoOrigin
 from droneswarm.logs import FlightLog, FlightRecorder, LogError, ReplayStats, replay_frames
 from droneswarm.logs.compare import first_difference
 from droneswarm.logs.replay import recorded_links
-from droneswarm.settings import SwarmSettings
-from droneswarm.supervisor import TOPIC_REPLAY_CUT, TOPIC_WORLD_FINAL, SwarmSupervisor
-from droneswarm.worldbuild import WorldBuild
+from droneswarm.settings import SwarmSettings, settings_from
+from droneswarm.swarm.supervisor import TOPIC_REPLAY_CUT, TOPIC_WORLD_FINAL, SwarmSupervisor
+from droneswarm.world.build import WorldBuild
 
 
 @dataclass(frozen=True)
@@ -38,6 +37,7 @@ class ReplayRequest:
     start_s: float | None = None
     end_s: float | None = None
     out: Path | None = None
+    logs_root: Path = Path("logs")
 
 
 @dataclass(frozen=True)
@@ -48,11 +48,15 @@ class ReplayResult:
     what_if: bool  # settings differ from the recorded ones
     reproduced: bool | None  # final world bit-identical to the recorded one (None: none recorded)
     difference: str = ""
+    ignored_settings: tuple[str, ...] = field(default=())
 
     def __str__(self) -> str:
         w = self.build.world
-        lines = [str(self.stats), f"new log: {self.out_log}",
-                 f"world v{w.version}: {len(w.landmarks)} landmarks, {len(w.targets)} targets, "
+        lines = [str(self.stats), f"new log: {self.out_log}"]
+        if self.ignored_settings:
+            lines.append("recorded settings this version does not know, ignored: "
+                         + ", ".join(self.ignored_settings))
+        lines += [f"world v{w.version}: {len(w.landmarks)} landmarks, {len(w.targets)} targets, "
                  f"faulty drones {w.faulty_drones or 'none'}"]
         if self.what_if:
             lines.append("what-if run (settings differ from the recording)")
@@ -107,10 +111,8 @@ def _out_path(req: ReplayRequest) -> Path:
             raise LogError(req.out, "exists; replay never overwrites a log")
         return req.out
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    folder = req.log.parent
-    if not os.access(folder, os.W_OK):  # a log on read-only media: write into ./logs
-        folder = Path("logs")
-        folder.mkdir(exist_ok=True)
+    folder = req.logs_root
+    folder.mkdir(parents=True, exist_ok=True)
     out, n = folder / f"replay-{stamp}.mcap", 2
     while out.exists():
         out, n = folder / f"replay-{stamp}-{n}.mcap", n + 1
@@ -123,15 +125,13 @@ async def replay(req: ReplayRequest) -> ReplayResult:
         raise LogError(req.log, "no such file")
     recorded_cfg, origin = _recorded(req.log)
     try:
-        recorded = from_dict(SwarmSettings, recorded_cfg) if recorded_cfg else SwarmSettings()
+        recorded, ignored = (SwarmSettings.from_dict_lenient(recorded_cfg) if recorded_cfg
+                             else (SwarmSettings(), []))
     except ConfigError as exc:
         raise LogError(req.log, f"recorded configuration does not load: {exc}") from exc
-    settings = load_config_file(SwarmSettings, req.config_file) if req.config_file else recorded
-    settings = apply_overrides(settings, req.overrides)
-    what_if = as_dict(settings) != as_dict(recorded)
-    # the worker kind changes no number; a thread starts faster than a process
-    settings = dataclasses.replace(
-        settings, supervisor=dataclasses.replace(settings.supervisor, worker="thread"))
+    settings = (settings_from(req.config_file, req.overrides) if req.config_file
+                else recorded.override(req.overrides))
+    what_if = settings.as_dict() != recorded.as_dict()
     names = recorded_links(req.log)
     if not names:
         raise LogError(req.log, "holds no recorded MAVLink frames to replay")
@@ -139,8 +139,9 @@ async def replay(req: ReplayRequest) -> ReplayResult:
     out = _out_path(req)
     start_us = None if req.start_s is None else int(req.start_s * 1e6)
     end_us = None if req.end_s is None else int(req.end_s * 1e6)
-    with FlightRecorder(out, config=as_dict(settings), name="replay") as recorder:
-        async with SwarmSupervisor(urls, settings, origin=origin, recorder=recorder) as sup:
+    with FlightRecorder(out, config=settings.as_dict(), name="replay") as recorder:
+        async with SwarmSupervisor.from_settings(urls, settings, origin=origin,
+                                                 recorder=recorder) as sup:
             links = {name: sup.links[url] for name, url in zip(names, urls, strict=True)}
             stats = await replay_frames(req.log, links, rate=req.rate, start_us=start_us,
                                         end_us=end_us, max_frames_per_link=_recorded_cut(req.log))
@@ -155,20 +156,10 @@ async def replay(req: ReplayRequest) -> ReplayResult:
             reproduced = old == new
             if not reproduced:
                 difference = _first_difference(old, new)
-    return ReplayResult(out, build, stats, what_if, reproduced, difference)
+    return ReplayResult(out, build, stats, what_if, reproduced, difference, tuple(ignored))
 
 
 def _first_difference(a: bytes, b: bytes | None) -> str:
     if b is None:
         return "the replay wrote no final world model"
     return first_difference(json.loads(a), json.loads(b), "world") or "bytes differ"
-
-
-async def run_replay_command(args: Any) -> int:
-    req = ReplayRequest(
-        log=args.log, overrides=tuple(args.overrides), config_file=args.config,
-        rate=args.rate, start_s=args.start, end_s=args.end, out=args.out,
-    )
-    result = await replay(req)
-    print(result)
-    return 1 if result.reproduced is False else 0

@@ -1,0 +1,98 @@
+"""`droneswarm fly`: arguments -> FlyRequest -> droneswarm.jobs.fly -> printed summary."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from droneswarm.cli.common import HelpFormatter, add_config_args, run, settings_of
+from droneswarm.cli.display import make_display, print_result
+from droneswarm.jobs.fly import FlightJob, FlyRequest
+from droneswarm.settings import ON_EXIT_CHOICES
+from droneswarm.swarm.swarm import FleetSpec
+
+DESCRIPTION = """\
+Fly a survey with the whole swarm, fuse what it sees, merge the drones' maps, re-plan a
+revisit of the weakest landmarks and fly it; write the log, plans, map and summary to a
+new run folder (logs/<UTC time>-<name>/, and logs/latest).
+
+  droneswarm fly                                   # the bundled 4-drone sitl fleet
+  droneswarm fly --drones 2 --scenario sitl/scenarios/tiny.json
+  droneswarm fly --connect tcpout://127.0.0.1:5760 --connect tcpout://127.0.0.1:5770
+"""
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("fly", help="fly the swarm: survey, fuse, merge, revisit, log",
+                       description=DESCRIPTION, formatter_class=HelpFormatter)
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--drones", "--sim", dest="sim", type=int, metavar="N",
+                     help="start the bundled sitl fleet with the scenario's first N drones "
+                          "(default: 4, when no --connect is given)")
+    src.add_argument("--connect", action="append", metavar="URL", default=[],
+                     help="a vehicle or router: udpin://, udpout://, tcpout://, "
+                          "serial:///dev/X:BAUD (repeatable)")
+    p.add_argument("--scenario", type=Path, metavar="FILE",
+                   help="sitl scenario JSON (default: sitl/scenarios/default.json); with "
+                        "--connect it only gives the field")
+    p.add_argument("--speedup", type=float, help="sim seconds per wall second "
+                   "(default: settings sim.speedup, 10)")
+    p.add_argument("--seed", type=int, help="sitl random seed (default: sim.seed, 0)")
+    p.add_argument("--base-port", type=int, metavar="P",
+                   help="sitl vehicle i listens on UDP 127.0.0.1:P+i (default: sim.base_port, "
+                        "0 = free ports chosen by the system)")
+    p.add_argument("--push-to", action="append", default=[], metavar="HOST:PORT",
+                   help="every sitl vehicle also sends to HOST:PORT, e.g. 127.0.0.1:14550 "
+                        "for QGroundControl (repeatable)")
+    p.add_argument("--on-exit", choices=ON_EXIT_CHOICES,
+                   help="what the vehicles are told when the flight is interrupted "
+                        "(default: fly.on_exit, rtl)")
+    p.add_argument("--no-revisit", action="store_true", help="stop after the survey")
+    p.add_argument("--quiet", action="store_true",
+                   help="no live table and no progress lines; only the summary")
+    p.add_argument("--logs", type=Path, default=Path("logs"), metavar="DIR",
+                   help="folder for run folders")
+    p.add_argument("--name", default="fly", help="run name (the run folder's suffix)")
+    add_config_args(p)
+    p.set_defaults(handler=main)
+
+
+def request_of(args: argparse.Namespace) -> FlyRequest:
+    settings = settings_of(args)
+    sim: dict[str, object] = {}
+    for flag, key in (("speedup", "speedup"), ("seed", "seed"), ("base_port", "base_port")):
+        if getattr(args, flag) is not None:
+            sim[key] = getattr(args, flag)
+    if args.push_to:
+        sim["push_to"] = list(args.push_to)
+    overrides = [f"sim.{k}={v}" if not isinstance(v, list) else f"sim.{k}={_json(v)}"
+                 for k, v in sim.items()]
+    if args.on_exit is not None:
+        overrides.append(f"fly.on_exit={args.on_exit}")
+    settings = settings.override(overrides)
+    n = args.sim if args.sim is not None else (None if args.connect else 4)
+    fleet = FleetSpec(sim=n, connect=tuple(args.connect), scenario=args.scenario)
+    return FlyRequest(fleet, settings, logs_root=args.logs, name=args.name,
+                      revisit=not args.no_revisit)
+
+
+def _json(v: object) -> str:
+    import json
+
+    return json.dumps(v)
+
+
+def main(args: argparse.Namespace) -> int:
+    req = request_of(args)
+    t0 = time.monotonic()
+
+    async def go(register: Callable[[Callable[[], None]], None]) -> int:
+        job = FlightJob(req, make_display(args.quiet))
+        register(job.stop)
+        result = await job.run()
+        print_result(result, time.monotonic() - t0)
+        return 130 if result.interrupted else 0
+
+    return run(go)

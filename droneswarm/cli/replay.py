@@ -1,0 +1,54 @@
+"""`droneswarm replay`: arguments -> ReplayRequest -> droneswarm.jobs.replay -> report."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from pathlib import Path
+
+from droneswarm.cli.common import HelpFormatter, add_config_args, run
+
+DESCRIPTION = """\
+Re-run the supervisor on a recorded flight (a droneswarm MCAP log, or a MAVLink .tlog):
+the recorded MAVLink bytes go through the same links, adapters and world builds. With
+the recorded settings it checks that the final world model is bit-identical to the
+recorded one (exit 1 if not); with --set or --config it is a what-if. It always writes
+a new log, under --logs.
+
+  droneswarm replay logs/latest/flight.mcap
+  droneswarm replay logs/latest/flight.mcap --set fusion.gate_confidence=0.99
+"""
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("replay", help="re-run the supervisor on a recorded flight",
+                       description=DESCRIPTION, formatter_class=HelpFormatter)
+    p.add_argument("log", type=Path, help="the flight to replay: FILE.mcap or FILE.tlog")
+    speed = p.add_mutually_exclusive_group()
+    speed.add_argument("--fast", action="store_true",
+                       help="as fast as possible (the default when --rate is not given)")
+    speed.add_argument("--rate", type=float, metavar="R",
+                       help="replay at R times the recorded speed")
+    p.add_argument("--start", type=float, metavar="S", help="start S seconds into the log")
+    p.add_argument("--end", type=float, metavar="E", help="stop E seconds into the log")
+    p.add_argument("--out", type=Path, metavar="FILE",
+                   help="the new log (default: --logs/replay-<UTC time>.mcap)")
+    p.add_argument("--logs", type=Path, default=Path("logs"), metavar="DIR",
+                   help="folder for the new log")
+    add_config_args(p)
+    p.set_defaults(handler=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from droneswarm.jobs.replay import ReplayRequest, replay
+
+    req = ReplayRequest(log=args.log, overrides=tuple(args.overrides), config_file=args.config,
+                        rate=args.rate, start_s=args.start, end_s=args.end, out=args.out,
+                        logs_root=args.logs)
+
+    async def go(_register: Callable[[Callable[[], None]], None]) -> int:
+        result = await replay(req)
+        print(result)
+        return 1 if result.reproduced is False else 0
+
+    return run(go, graceful=False)

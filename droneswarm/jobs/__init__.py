@@ -1,0 +1,1 @@
+"""Jobs: whole runs built on the Swarm handle (fly: survey, merge, revisit; replay)."""
