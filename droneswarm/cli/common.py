@@ -89,6 +89,4 @@ def run(main: Callable[[Register], Coroutine[Any, Any, int]], graceful: bool = T
                 loop.remove_signal_handler(sig)
 
     code = asyncio.run(wrapper())
-    if got and code == 0:
-        return 128 + got[0]
-    return code
+    return 128 + got[0] if got else code

@@ -30,7 +30,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     src = p.add_mutually_exclusive_group()
     src.add_argument("--drones", "--sim", dest="sim", type=int, metavar="N",
                      help="start the bundled sitl fleet with the scenario's first N drones "
-                          "(default: 4, when no --connect is given)")
+                          "(default: all of the scenario's, when no --connect is given)")
     src.add_argument("--connect", action="append", metavar="URL", default=[],
                      help="a vehicle or router: udpin://, udpout://, tcpout://, "
                           "serial:///dev/X:BAUD (repeatable)")
@@ -72,7 +72,7 @@ def request_of(args: argparse.Namespace) -> FlyRequest:
     if args.on_exit is not None:
         overrides.append(f"fly.on_exit={args.on_exit}")
     settings = settings.override(overrides)
-    n = args.sim if args.sim is not None else (None if args.connect else 4)
+    n = args.sim if args.sim is not None else (None if args.connect else 0)  # 0: all
     fleet = FleetSpec(sim=n, connect=tuple(args.connect), scenario=args.scenario)
     return FlyRequest(fleet, settings, logs_root=args.logs, name=args.name,
                       revisit=not args.no_revisit)
