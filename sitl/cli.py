@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import errno
 import signal
 import sys
 
@@ -114,8 +115,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         asyncio.run(_run(fleet))
     except OSError as exc:
-        print(f"droneswarm-sitl: {exc}", file=sys.stderr)
-        return 1
+        fix = (" (another fleet running?); pick other ports with --base-port P, or "
+               "--base-port 0 for free ones" if exc.errno == errno.EADDRINUSE else "")
+        print(f"droneswarm-sitl: error: {exc.strerror or exc}{fix}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         pass
     return 0

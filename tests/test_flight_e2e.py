@@ -9,7 +9,9 @@ loss) runs once to check the liar is flagged and fusion beats every single drone
 
 from __future__ import annotations
 
+import contextlib
 import json
+import socket
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +20,7 @@ import pytest
 from droneswarm.errors import ConfigError
 from droneswarm.jobs.fly import FlightResult, FlyRequest, fly
 from droneswarm.jobs.replay import ReplayRequest, replay
+from droneswarm.mavlink.dialect import load_dialect
 from droneswarm.missions.formats import read_plan
 from droneswarm.settings import SwarmSettings
 from droneswarm.swarm.swarm import FleetSpec
@@ -36,7 +39,18 @@ async def _fly(tmp_path: Path, scenario: str, sim: int, extra: list[str] | None 
 
 @pytest.mark.timeout(180)
 async def test_tiny_flight_then_replay_bit_identical(tmp_path: Path) -> None:
-    r = await _fly(tmp_path, "tiny", 2)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as qgc:  # a listening ground station
+        qgc.bind(("127.0.0.1", 0))
+        qgc.setblocking(False)
+        push = json.dumps([f"127.0.0.1:{qgc.getsockname()[1]}"])
+        r = await _fly(tmp_path, "tiny", 2, [f"sim.push_to={push}"])
+        heard = set()
+        mav = load_dialect().MAVLink(None)
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                for msg in mav.parse_buffer(qgc.recv(65536)) or []:
+                    heard.add(msg.get_srcSystem())
+    assert heard == {1, 2}  # --push-to: both vehicles talk to it unasked
     w = r.build.world
     assert sorted(w.landmarks) == [0, 1, 2]
     for row in r.summary.landmarks:
