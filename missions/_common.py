@@ -22,6 +22,7 @@ from collections.abc import AsyncIterator, Awaitable, Callable, Coroutine, Mappi
 from pathlib import Path
 from typing import Any
 
+from droneswarm.cli.common import HelpFormatter
 from droneswarm.errors import DroneswarmError
 from droneswarm.missions import MissionPlan, check_plans
 from droneswarm.settings import settings_from
@@ -38,17 +39,17 @@ class ScriptError(DroneswarmError):
 def script_parser(doc: str | None) -> argparse.ArgumentParser:
     """The options every mission script takes."""
     p = argparse.ArgumentParser(description=(doc or "").split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                formatter_class=HelpFormatter)
     p.add_argument("--connect", action="append", default=[], metavar="URL",
                    help="a vehicle or router (repeatable); none: start the sitl fleet")
-    p.add_argument("--scenario", type=Path, default=None,
+    p.add_argument("--scenario", type=Path, default=None, metavar="FILE",
                    help="sitl scenario JSON (none: the bundled default scenario); with "
                         "--connect it only gives the survey polygon")
     p.add_argument("--speedup", type=float, default=10.0, help="sitl sim seconds per second")
     p.add_argument("--seed", type=int, default=0, help="sitl random seed")
-    p.add_argument("--base-port", type=int, default=0,
+    p.add_argument("--base-port", type=int, default=0, metavar="P",
                    help="sitl vehicle i listens on base+i (0: free ports)")
-    p.add_argument("--timeout", type=float, default=600.0,
+    p.add_argument("--timeout", type=float, default=600.0, metavar="S",
                    help="wall seconds each flight phase may take")
     p.add_argument("--config", type=Path, default=None, metavar="FILE",
                    help="JSON settings file (droneswarm.settings.SwarmSettings)")
