@@ -16,6 +16,8 @@ import errno
 import signal
 import sys
 
+from droneswarm.mavlink.keys import load_key_file
+from droneswarm.mavlink.signing import SigningKeyError
 from sitl.fleet import SimFleet
 from sitl.generate import grid_fleet
 from sitl.scenario import ScenarioError, default_scenario_path, load_scenario
@@ -49,7 +51,16 @@ def _parser() -> argparse.ArgumentParser:
         help="also send to this address from the start (repeatable), e.g. a "
         "ground station listening with udpin://",
     )
-    p.add_argument("--signing-key-hex", default=None, help="32-byte MAVLink 2 key, hex")
+    key = p.add_mutually_exclusive_group()
+    key.add_argument(
+        "--signing-key-hex", default=None,
+        help="sign with this 32-byte MAVLink 2 key (64 hex digits, as `droneswarm keys new` "
+        "prints it)",
+    )  # fmt: skip
+    key.add_argument(
+        "--signing-key", default=None, metavar="FILE",
+        help="sign with the key in FILE (made by `droneswarm keys new FILE`)",
+    )  # fmt: skip
     p.add_argument("--camera", choices=("geometric", "render"), default="geometric")
     return p
 
@@ -85,6 +96,20 @@ def _host_port(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def _signing_key(args: argparse.Namespace) -> bytes | None:
+    if args.signing_key:
+        return load_key_file(args.signing_key).key
+    if args.signing_key_hex is None:
+        return None
+    try:
+        key = bytes.fromhex(args.signing_key_hex)
+    except ValueError:
+        raise ScenarioError("--signing-key-hex: not hex digits") from None
+    if len(key) != 32:
+        raise ScenarioError("--signing-key-hex: expected 32 bytes (64 hex digits)")
+    return key
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -92,9 +117,7 @@ def main(argv: list[str] | None = None) -> int:
             scenario = grid_fleet(args.drones, args.scenario)
         else:
             scenario = load_scenario(args.scenario)
-        key = bytes.fromhex(args.signing_key_hex) if args.signing_key_hex else None
-        if key is not None and len(key) != 32:
-            raise ScenarioError("--signing-key-hex: expected 32 bytes (64 hex digits)")
+        key = _signing_key(args)
         if args.speedup <= 0:
             raise ScenarioError("--speedup: must be > 0")
         push_to = tuple(_host_port(a) for a in args.push_to)
@@ -109,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
             shared_port=args.shared_port,
             push_to=push_to,
         )
-    except (ScenarioError, ValueError) as exc:
+    except (ScenarioError, SigningKeyError, ValueError) as exc:
         print(f"droneswarm-sitl: {exc}", file=sys.stderr)
         return 2
     try:

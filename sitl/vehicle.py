@@ -20,20 +20,22 @@ GPS-denied vehicles still send HOME_POSITION: their home is the geodetic point o
 start as the operator entered it (as with SET_GPS_GLOBAL_ORIGIN on a real one), but the
 rotation of their local frame (yaw_offset_deg) is not told to anyone.
 
-Signing: with a key, every frame is signed and an unsigned or wrongly signed frame in is
-dropped and counted (stats.rx_bad_signature).
+Signing: with a key, droneswarm's LinkSigning (droneswarm.mavlink.signing) signs every
+frame with a wall-clock timestamp and verifies every frame in before its stream timestamp
+is recorded; a refused frame is dropped and counted (stats.rx_bad_signature, and by
+reason in stats.rx_refused), so one forged frame cannot lock out the real ground station.
 """
 
 from __future__ import annotations
 
 import math
-import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from droneswarm.geo import GeoOrigin
+from droneswarm.mavlink.signing import LinkSigning, SigningConfig
 from sitl import commands, outbound
 from sitl import telemetry as tm
 from sitl.autopilot import (
@@ -53,7 +55,6 @@ from sitl.world import World
 
 COMPID = 1  # MAV_COMP_ID_AUTOPILOT1
 TRAJECTORY_PERIOD_US = 100_000
-SIGNING_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01, MAVLink signing timestamps count from it
 
 
 @dataclass
@@ -61,7 +62,8 @@ class VehicleStats:
     rx_messages: int = 0
     rx_ignored_target: int = 0  # addressed to another sysid
     rx_bad_data: int = 0  # CRC errors, garbage, unknown ids
-    rx_bad_signature: int = 0  # unsigned or wrongly signed while signing is required
+    rx_bad_signature: int = 0  # refused by signing (any reason) while signing is required
+    rx_refused: dict[str, int] = field(default_factory=dict)  # signing refusals by reason
     commands: int = 0
     commands_unsupported: int = 0
     detections_sent: int = 0
@@ -138,6 +140,7 @@ class SimVehicle:
         self._parser = dialect.MAVLink(None)
         self._parser.robust_parsing = True
         self.signing = signing_key is not None
+        self._signer: LinkSigning | None = None
         if signing_key is not None:
             self._setup_signing(signing_key)
         self.missions = MissionServer(dialect, self.send, self._on_mission_change)
@@ -153,15 +156,12 @@ class SimVehicle:
     # --- signing ------------------------------------------------------------------------
 
     def _setup_signing(self, key: bytes) -> None:
+        """droneswarm's signing: wall-clock stamps out, verify-first in (the parser has no
+        key, so pymavlink's record-then-verify check never runs)."""
         if len(key) != 32:
             raise ValueError(f"signing_key: expected 32 bytes, got {len(key)}")
-        stamp = int((time.time() - SIGNING_EPOCH_UNIX_S) * 1e5)
-        for mav in (self.mav, self._parser):
-            mav.signing.secret_key = key
-            mav.signing.timestamp = stamp
-            mav.signing.link_id = 0
-            mav.signing.allow_unsigned_callback = lambda _mav, _msg_id: False
-        self.mav.signing.sign_outgoing = True
+        self._signer = LinkSigning(SigningConfig(key))
+        self._signer.attach(self.mav)
 
     # --- link ---------------------------------------------------------------------------
 
@@ -186,6 +186,8 @@ class SimVehicle:
     def send(self, msg: Any) -> None:
         if self.endpoint is None or self.endpoint.dead:
             return
+        if self._signer is not None:
+            self._signer.stamp(self.mav)
         frame = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256  # pack() leaves that to MAVLink.send()
         self.endpoint.send(frame)
@@ -214,6 +216,13 @@ class SimVehicle:
             if msg.get_type() == "UNKNOWN" or msg.get_msgId() < 0:
                 self.stats.rx_bad_data += 1
                 continue
+            if self._signer is not None:
+                why = self._signer.check(msg.get_msgbuf())
+                if why is not None:
+                    st = self.stats
+                    st.rx_bad_signature += 1
+                    st.rx_refused[why] = st.rx_refused.get(why, 0) + 1
+                    continue
             self.stats.rx_messages += 1
             try:
                 self._handle(msg)

@@ -15,6 +15,10 @@ from typing import Literal
 import numpy as np
 
 ObservationKind = Literal["tag", "target"]
+SecurityReason = Literal[
+    "unsigned", "bad_signature", "replayed", "clock_ahead", "spoofed_peer", "crc",
+    "truncated", "repinned",
+]  # fmt: skip
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,6 +99,20 @@ class LinkEvent:
 
 
 @dataclass(frozen=True, slots=True)
+class SecurityEvent:
+    """Frames claiming `sysid` were refused for `reason` (or the sysid was re-pinned to a
+    new peer address). Coalesced (security.py): `count` is the running total for this
+    sysid and reason, so events may skip numbers but never lose them."""
+
+    sysid: int  # the sysid the frame claims (unauthenticated when refused)
+    rx_time_us: int
+    reason: SecurityReason
+    count: int
+    detail: str  # e.g. "from ('127.0.0.1', 40112), pinned to ('127.0.0.1', 14541)"
+    link: str  # the link's URL
+
+
+@dataclass(frozen=True, slots=True)
 class MissionProgressEvent:
     """MISSION_CURRENT / MISSION_ITEM_REACHED."""
 
@@ -156,6 +174,7 @@ Event = (
     | ModeEvent
     | GpsEvent
     | LinkEvent
+    | SecurityEvent
     | MissionProgressEvent
     | StatusTextEvent
     | DetectionEvent

@@ -11,6 +11,13 @@ when no CRC-valid known frame starts inside it.
 
 Counting: an error inside the span of a frame already counted as bad is not counted
 again, so one corrupted frame is one crc_error. Every discarded byte is in skipped_bytes.
+
+Signing: the decoder has no key (pymavlink's own check records a stream's timestamp
+before it verifies, see signing.py). With `verify` set, every CRC-valid frame of a known
+message is handed to it whole and delivered only if it returns None; a refusal is passed
+to `reject(reason, claimed_sysid, detail)`, as are CRC errors and truncated frames (the
+link counts them per reason and sysid, security.py). Without `reject` they are counted in
+LinkStats here.
 """
 
 from __future__ import annotations
@@ -18,8 +25,10 @@ from __future__ import annotations
 import logging
 import re
 import types
+from collections.abc import Callable
 from typing import Any
 
+from droneswarm.mavlink.security import STAT_FIELD
 from droneswarm.mavlink.stats import LinkStats
 
 log = logging.getLogger(__name__)
@@ -28,13 +37,34 @@ _MAGIC = re.compile(b"[\xfd\xfe]")
 _V2 = 0xFD
 _SIGNED = 0x01
 _LOG_FIRST = 5  # warnings per error kind per link, then debug
+_SECURITY = {"crc_errors": "crc", "truncated": "truncated"}  # kinds reported per sysid
+
+_WHY = {
+    "unsigned": "unsigned frame on a signed link",
+    "bad_signature": "signature does not match the key (forged, or another key)",
+    "replayed": "timestamp not newer than its stream's last, or too old for a new stream",
+    "clock_ahead": "correctly signed, but its clock is too far ahead of ours",
+}
+Verify = Callable[[bytes | bytearray], str | None]  # None: accept; else the refusal reason
+Reject = Callable[[str, int, str], None]  # (reason, claimed sysid, detail)
 
 
 class Framer:
     """Push bytes in, get decoded pymavlink messages out. Not thread-safe; one per link."""
 
-    def __init__(self, dialect: types.ModuleType, mav: Any, stats: LinkStats, name: str) -> None:
+    def __init__(
+        self,
+        dialect: types.ModuleType,
+        mav: Any,
+        stats: LinkStats,
+        name: str,
+        *,
+        verify: Verify | None = None,
+        reject: Reject | None = None,
+    ) -> None:
         self._mav = mav
+        self._verify = verify
+        self._reject = reject
         self._decode = mav.decode
         self._mav_error = dialect.MAVError
         self._unknown = dialect.MAVLink_unknown
@@ -64,6 +94,8 @@ class Framer:
         if boundary and not buf and data:  # fast path: a datagram holding exactly one frame
             msg = self._one_frame(data)
             if msg is not None:
+                if self._verify is not None and not self._verified(data, 0):
+                    return []
                 st.frames += 1
                 return [msg]
         buf += data
@@ -107,13 +139,6 @@ class Framer:
                 msg = decode(buf[p:end])
             except self._mav_error as exc:
                 reason = str(exc)
-                if "signature" in reason:
-                    signed = buf[p] == _V2 and buf[p + 2] & _SIGNED
-                    kind = "bad_signature_dropped" if signed else "unsigned_dropped"
-                    setattr(st, kind, getattr(st, kind) + 1)
-                    self._note(kind, reason)
-                    pos = end
-                    continue
                 kind = "crc_errors" if "CRC" in reason else "bad_frames"
                 self._fail(p, end, kind, reason)
                 pos = p + 1
@@ -134,6 +159,9 @@ class Framer:
                 st.unknown_ids += 1
                 self._note("unknown_ids", msg.get_type())
                 pos = end
+                continue
+            if self._verify is not None and not self._verified(buf[p:end], p):
+                pos = end  # a refused frame is skipped whole: it was a valid frame
                 continue
             out.append(msg)
             pos = end
@@ -162,14 +190,38 @@ class Framer:
             return None  # the general path counts and logs it
         return None if type(msg) is self._unknown else msg
 
+    def _verified(self, frame: bytes | bytearray, start: int) -> bool:
+        """True if `verify` accepts the frame; else the refusal is reported."""
+        assert self._verify is not None
+        why = self._verify(frame)
+        if why is None:
+            return True
+        sysid = frame[5] if frame[0] == _V2 else frame[3]
+        if self._reject is not None:
+            self._reject(why, sysid, _WHY.get(why, why))
+        else:
+            field = STAT_FIELD[why]
+            setattr(self._stats, field, getattr(self._stats, field) + 1)
+        return False
+
     def _fail(self, start: int, end: int, kind: str, reason: str) -> None:
         """A bad frame candidate at buf[start:end]: count it unless inside one already counted."""
         st = self._stats
         st.skipped_bytes += 1
         if start >= self._bad_until:
-            setattr(st, kind, getattr(st, kind) + 1)
-            self._note(kind, reason)
+            sec = _SECURITY.get(kind)
+            if sec is not None and self._reject is not None:
+                self._reject(sec, self._claimed_sysid(start), reason)
+            else:
+                setattr(st, kind, getattr(st, kind) + 1)
+                self._note(kind, reason)
         self._bad_until = max(self._bad_until, end)
+
+    def _claimed_sysid(self, p: int) -> int:
+        """The sysid in the header of the candidate at buf[p] (0 if the header is cut)."""
+        buf = self._buf
+        i = p + (5 if buf[p] == _V2 else 3)
+        return buf[i] if i < len(buf) else 0
 
     def _valid_frame_inside(self, buf: bytearray, lo: int, hi: int) -> bool | None:
         """True if a complete, CRC-valid frame of a known message starts in buf[lo:hi];

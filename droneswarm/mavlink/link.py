@@ -9,6 +9,13 @@ vehicles. Consumers:
 - `link.on_tick(callback)` -> called with now_us before a chunk of input is parsed (at
   most every TICK_PERIOD_US of link time), so health timers follow recorded time on replay.
 
+Security (signing.py, pinning.py, security.py): with a signing key, the Framer verifies
+each frame before it is delivered (signature first, then its stream's timestamp), and the
+key's stream timestamps are loaded before the link opens and saved while it runs (live
+links with a `state_path`). Refusals are counted per reason and claimed sysid
+(`security_counts(sysid)`) and reported as coalesced SecurityEvents to
+`listen_security(sysid, callback)`. udpin adds peer pinning (udp.py).
+
 Time: `now_us()` is the wall clock on live links and the last fed time_us on feed:// and
 tlog:// links. Every chunk received and every frame sent goes to `raw_tap` as a RawFrame
 before parsing, so bytes that fail to parse are recorded too. TaskLink adds owned
@@ -27,10 +34,17 @@ from typing import Any
 
 from droneswarm.aio import cancel_all
 from droneswarm.mavlink.dialect import load_dialect
-from droneswarm.mavlink.errors import HeartbeatTimeoutError, LinkClosedError, LinkError
+from droneswarm.mavlink.errors import (
+    HeartbeatTimeoutError,
+    LinkClosedError,
+    LinkError,
+    MavlinkError,
+)
 from droneswarm.mavlink.framing import Framer
 from droneswarm.mavlink.raw import Direction, RawFrame, RawTap
-from droneswarm.mavlink.signing import setup_signing
+from droneswarm.mavlink.security import SecurityLedger, SecurityListener
+from droneswarm.mavlink.signing import LinkSigning, SigningConfig
+from droneswarm.mavlink.signing_state import SigningState, load_state, save_state
 from droneswarm.mavlink.stats import LinkStats
 from droneswarm.mavlink.subscription import Subscription
 from droneswarm.mavlink.urls import LinkUrl
@@ -59,7 +73,7 @@ class MavlinkLink:
         self,
         url: LinkUrl,
         *,
-        signing_key: bytes | None = None,
+        signing_key: bytes | SigningConfig | None = None,
         source_system: int = 255,
         source_component: int = 190,
         raw_tap: RawTap | None = None,
@@ -72,11 +86,24 @@ class MavlinkLink:
         self.mav.robust_parsing = True
         self.source_system = source_system
         self.source_component = source_component
-        if signing_key is not None:
-            setup_signing(self.mav, signing_key)
-        self.signing = signing_key is not None
+        self._live = url.is_live
+        self._fed_time_us = 0
+        config = SigningConfig.coerce(signing_key)
+        self.signer: LinkSigning | None = None
+        if config is not None:
+            self.signer = LinkSigning(config, self.now_us)
+            self.signer.attach(self.mav)  # self.mav packs; the Framer's decoder has no key
+        self.signing = config is not None
         self.stats = LinkStats()
-        self._framer = Framer(self.dialect, self.mav, self.stats, url.url)
+        self.security = SecurityLedger(self.stats, url.url)
+        self._rx_time_us = 0
+        rx_mav = self.dialect.MAVLink(None)
+        rx_mav.robust_parsing = True
+        self._framer = Framer(
+            self.dialect, rx_mav, self.stats, url.url,
+            verify=self.signer.check if self.signer is not None else None,
+            reject=self._reject,
+        )  # fmt: skip
         self._tap = raw_tap
         self._name = url.url
         self._listeners: dict[int, list[Listener]] = {}
@@ -84,10 +111,8 @@ class MavlinkLink:
         self._ticks: list[TickListener] = []
         self._heartbeats: dict[int, Any] = {}
         self._hb_waiters: list[tuple[int | None, asyncio.Future[int]]] = []
-        self._fed_time_us = 0
         self._next_tick_us = 0
         self._unrouted_seen: set[int] = set()
-        self._live = url.is_live
         self._closed = False
         self._writer: Callable[[bytes, int | None], None] | None = None
         self.tx_dropped = 0  # frames that had no peer to go to (not connected yet)
@@ -127,15 +152,17 @@ class MavlinkLink:
                     tick(time_us)
                 except Exception:
                     log.exception("%s: tick listener failed", self._name)
+        self._rx_time_us = time_us
         msgs = self._framer.push(data, boundary=boundary)
         per = self.stats.per_sysid
         listeners = self._listeners
         wild = self._wild
         for msg in msgs:
             sysid = msg.get_srcSystem()
+            if addr is not None and not self._admit(sysid, addr, time_us):
+                self.stats.frames -= 1  # decoded, but refused: never delivered
+                continue
             per[sysid] = per.get(sysid, 0) + 1
-            if addr is not None:
-                self._learn_peer(sysid, addr)
             if msg.get_msgId() == MSG_ID_HEARTBEAT and msg.get_srcComponent() == MAV_COMP_AP:
                 self._on_heartbeat(sysid, msg)
             own = listeners.get(sysid)
@@ -160,8 +187,12 @@ class MavlinkLink:
             self._unrouted_seen.add(sysid)
             log.info("%s: frames from sysid %d, which no adapter follows", self._name, sysid)
 
-    def _learn_peer(self, sysid: int, addr: Any) -> None:  # overridden by udpin
-        pass
+    def _admit(self, sysid: int, addr: Any, time_us: int) -> bool:  # overridden by udp
+        """May a frame from sysid at peer address addr be delivered? (learns the peer)"""
+        return True
+
+    def _reject(self, reason: str, sysid: int, detail: str) -> None:
+        self.security.record(reason, sysid, self._rx_time_us, detail)
 
     def _on_heartbeat(self, sysid: int, msg: Any) -> None:
         first = sysid not in self._heartbeats
@@ -217,6 +248,23 @@ class MavlinkLink:
 
         return remove
 
+    def listen_security(
+        self, sysid: int | None, callback: SecurityListener
+    ) -> Callable[[], None]:
+        """Call callback(SecurityEvent) for refusals claiming sysid (None: any sysid)."""
+        target = self.security.listeners.setdefault(sysid, [])
+        target.append(callback)
+
+        def remove() -> None:
+            with contextlib.suppress(ValueError):
+                target.remove(callback)
+
+        return remove
+
+    def security_counts(self, sysid: int) -> dict[str, int]:
+        """Refusals (and re-pins) of frames claiming sysid, by reason (security.py)."""
+        return self.security.of(sysid)
+
     def sysids_seen(self) -> set[int]:
         """Systems that sent a HEARTBEAT from their autopilot component (compid 1)."""
         return set(self._heartbeats)
@@ -242,7 +290,9 @@ class MavlinkLink:
 
     # ---- send path ----------------------------------------------------------------------
     def pack(self, msg: Any) -> bytes:
-        """Pack with this link's ids, sequence number and signing."""
+        """Pack with this link's ids, sequence number and signing (clock on wall time)."""
+        if self.signer is not None:
+            self.signer.stamp(self.mav)
         data: bytes = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         return data
@@ -286,9 +336,36 @@ class MavlinkLink:
         hb = self.dialect.MAVLink_heartbeat_message
         return hb(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)
 
+    # ---- signing state ------------------------------------------------------------------
+    @property
+    def _state_path(self) -> Any:
+        s = self.signer
+        return s.config.state_path if s is not None and self._live else None
+
+    async def _load_signing_state(self) -> None:
+        """Before the link opens: the key's stream timestamps from the last runs."""
+        path = self._state_path
+        if path is not None and self.signer is not None:
+            st = await asyncio.to_thread(load_state, path)
+            self.signer.restore(st.streams, st.tx_timestamp)
+            self.signer.attach(self.mav)  # outgoing clock after what was sent before
+
+    async def _save_signing_state(self) -> None:
+        path = self._state_path
+        s = self.signer
+        if path is None or s is None or not s.changed:
+            return
+        s.changed = False
+        snap = SigningState(dict(s.streams), s.tx_timestamp)
+        merged = await asyncio.to_thread(save_state, path, snap)
+        s.restore(merged.streams, merged.tx_timestamp)
+
     # ---- lifecycle ----------------------------------------------------------------------
     async def _start(self) -> None:
         return None
+
+    def _started(self) -> None:
+        """After _start: background work that needs the link open (TaskLink)."""
 
     async def _stop(self) -> None:
         return None
@@ -301,6 +378,10 @@ class MavlinkLink:
             fut.cancel()
         self._hb_waiters.clear()
         await self._stop()
+        try:
+            await self._save_signing_state()
+        except MavlinkError:
+            log.exception("%s: signing state not saved", self._name)
 
     def __repr__(self) -> str:
         return f"<MavlinkLink {self._name} frames={self.stats.frames}>"
@@ -327,6 +408,21 @@ class TaskLink(MavlinkLink):
     def _start_heartbeat(self) -> None:
         if self._gcs_hz > 0:
             self._spawn(self._heartbeat_loop(), "gcs heartbeat")
+
+    def _started(self) -> None:
+        if self._state_path is not None and self.signer is not None:
+            self._spawn(self._persist_loop(self.signer.config.persist_period_s), "signing state")
+
+    async def _persist_loop(self, period_s: float) -> None:
+        failed = False
+        while True:
+            await asyncio.sleep(period_s)
+            try:
+                await self._save_signing_state()
+            except MavlinkError as exc:
+                if not failed:
+                    log.error("%s: %s (retrying every %.1f s)", self._name, exc, period_s)
+                failed = True
 
     async def _stop(self) -> None:
         await cancel_all(self._tasks)

@@ -2,7 +2,8 @@
 
 Counters only grow. `frames` counts frames decoded into messages; everything else that
 arrived is in one of the error counters. `per_sysid` counts decoded frames by source
-system; `queue_drops` counts messages a full subscription could not take.
+system; `queue_drops` counts messages a full subscription could not take. The security
+counters (signing and pinning) are also kept per claimed sysid by security.py.
 """
 
 from __future__ import annotations
@@ -22,7 +23,11 @@ class LinkStats:
     skipped_bytes: int = 0  # bytes discarded while looking for a frame start
     truncated: int = 0  # a datagram ended inside a frame
     unsigned_dropped: int = 0  # signing on: frame without signature
-    bad_signature_dropped: int = 0  # signing on: wrong key, or replayed/old timestamp
+    bad_signature_dropped: int = 0  # signing on: signature does not match (another key, forged)
+    replayed_dropped: int = 0  # signing on: timestamp not newer than its stream's, or too old
+    clock_ahead_dropped: int = 0  # signing on: correctly signed, clock too far ahead of ours
+    spoofed_dropped: int = 0  # unsigned udpin: a pinned sysid from another peer address
+    repinned: int = 0  # unsigned udpin: a sysid moved to a new peer by the re-pin rule
     queue_drops: int = 0  # a bounded subscription was full
     unrouted: int = 0  # decoded frames from a sysid no listener follows
     per_sysid: dict[int, int] = field(default_factory=dict)
@@ -36,3 +41,11 @@ class LinkStats:
     @property
     def errors(self) -> int:
         return self.crc_errors + self.bad_frames + self.truncated
+
+    @property
+    def security_dropped(self) -> int:
+        """Frames refused by signing or pinning."""
+        return (
+            self.unsigned_dropped + self.bad_signature_dropped + self.replayed_dropped
+            + self.clock_ahead_dropped + self.spoofed_dropped
+        )  # fmt: skip

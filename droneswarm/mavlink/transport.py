@@ -14,6 +14,7 @@ re-exported here.
 from __future__ import annotations
 
 import contextlib
+import logging
 from collections.abc import AsyncIterator
 from typing import Any
 
@@ -27,6 +28,7 @@ from droneswarm.mavlink.link import (
 )
 from droneswarm.mavlink.raw import RawTap
 from droneswarm.mavlink.serialport import SerialLink
+from droneswarm.mavlink.signing import SigningConfig
 from droneswarm.mavlink.tcp import TcpLink
 from droneswarm.mavlink.tlog import TlogLink, iter_tlog
 from droneswarm.mavlink.udp import UdpLink
@@ -47,18 +49,25 @@ __all__ = [
     "wall_time_us",
 ]
 
+log = logging.getLogger(__name__)
+
 
 @contextlib.asynccontextmanager
 async def open_link(
     url: str | LinkUrl,
     *,
-    signing_key: bytes | None = None,
+    signing_key: bytes | SigningConfig | None = None,
     source_system: int = 255,
     source_component: int = 190,
     raw_tap: RawTap | None = None,
     gcs_heartbeat_hz: float = 1.0,
 ) -> AsyncIterator[MavlinkLink]:
-    """Open a link by URL (see droneswarm.mavlink.urls); closes it on exit."""
+    """Open a link by URL (see droneswarm.mavlink.urls); closes it on exit.
+
+    signing_key: a 32-byte key or a SigningConfig (keys.py makes one from a key file,
+    with stream timestamps persisted beside it). A live link without one says so, once,
+    as a warning: anyone who can reach it can speak for its vehicles.
+    """
     u = parse_url(url) if isinstance(url, str) else url
     common: dict[str, Any] = {
         "signing_key": signing_key,
@@ -79,10 +88,17 @@ async def open_link(
         }[u.scheme]
         link = cls(u, gcs_heartbeat_hz=gcs_heartbeat_hz, **common)
     try:
+        await link._load_signing_state()
         await link._start()
+        link._started()
     except BaseException:
         await link.aclose()
         raise
+    if u.is_live and not link.signing:
+        log.warning(
+            "%s: MAVLink signing is OFF: anyone who can send to this link can command its "
+            "vehicles or feed them false data (give a signing key to turn it on)", u.url
+        )
     try:
         yield link
     finally:

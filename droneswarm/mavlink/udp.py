@@ -2,8 +2,13 @@
 
 udpin learns the address of every sysid that sends to it and sends a message to the
 address of its target_system (to all known addresses when the target is 0 or unknown),
-as a MAVLink router does. Each datagram is parsed as a boundary: MAVLink over UDP never
-splits a frame across datagrams, so a truncated frame cannot swallow the next datagram.
+as a MAVLink router does. Unsigned, a sysid is pinned to the first address it was heard
+from (pinning.py): frames for it from another address are refused and reported, so a
+spoofer never receives the vehicle's commands and its ACKs never complete one; the
+re-pin rule (pinned address silent for `repin_after_s`) is reported too. Signed, the
+signature is the authority: the sysid follows the address of its latest verified frame.
+Each datagram is parsed as a boundary: MAVLink over UDP never splits a frame across
+datagrams, so a truncated frame cannot swallow the next datagram.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from typing import Any
 
 from droneswarm.mavlink.errors import LinkError
 from droneswarm.mavlink.link import TaskLink, wall_time_us
+from droneswarm.mavlink.pinning import REPIN_AFTER_US, PeerPins
 
 log = logging.getLogger(__name__)
 
@@ -33,11 +39,16 @@ class UdpLink(TaskLink):
     """udpin: bind and reply to each vehicle's address; udpout: talk to one address."""
 
     _transport: asyncio.DatagramTransport | None = None
+    repin_after_s = REPIN_AFTER_US / 1e6
+
+    def __init__(self, *args: Any, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self._peers: dict[int, Any] = {}
+        self._addrs: list[Any] = []
+        self._pins = PeerPins(round(self.repin_after_s * 1e6))
 
     async def _start(self) -> None:
         loop = asyncio.get_running_loop()
-        self._peers: dict[int, Any] = {}
-        self._addrs: list[Any] = []
         u = self.url
         try:
             if u.scheme == "udpin":
@@ -61,6 +72,22 @@ class UdpLink(TaskLink):
     def local_port(self) -> int:
         assert self._transport is not None
         return int(self._transport.get_extra_info("sockname")[1])
+
+    def _admit(self, sysid: int, addr: Any, time_us: int) -> bool:
+        if not self.signing:
+            verdict = self._pins.check(sysid, addr, time_us)
+            if verdict == "spoofed":
+                pinned = self._pins.peer(sysid)
+                self._reject("spoofed_peer", sysid, f"from {addr}, pinned to {pinned}")
+                return False
+            if verdict == "repinned":
+                old = self._peers.get(sysid)
+                self._reject(
+                    "repinned", sysid,
+                    f"now at {addr}; {old} silent >= {self.repin_after_s:.1f} s",
+                )  # fmt: skip
+        self._learn_peer(sysid, addr)
+        return True
 
     def _learn_peer(self, sysid: int, addr: Any) -> None:
         if self._peers.get(sysid) != addr:

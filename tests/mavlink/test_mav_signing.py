@@ -1,9 +1,10 @@
-"""MAVLink 2 signing: signed both ways with the right key; unsigned and wrongly signed
-frames are dropped and counted separately."""
+"""MAVLink 2 signing: signed both ways with the right key; unsigned, wrongly signed and
+replayed frames are dropped and counted separately (attacks: test_mav_signing_attacks.py)."""
 
 from __future__ import annotations
 
 import asyncio
+import time
 
 import pytest
 from mav_fake_vehicle import D, FakeVehicle
@@ -72,10 +73,13 @@ async def test_replayed_signed_frame_is_dropped() -> None:
 
     setup_signing(vmav, KEY)
     hb = D.MAVLink_heartbeat_message(2, 12, 1, 0, 4, 3).pack(vmav)
+    now_us = time.time_ns() // 1000  # a replay link's clock is the time fed with the bytes
     async with open_link("feed://signed", signing_key=KEY) as link:
-        link.feed(hb, 1)
-        link.feed(hb, 2)  # same timestamp again: a replay
-        assert link.stats.frames == 1 and link.stats.bad_signature_dropped == 1
+        link.feed(hb, now_us)
+        link.feed(hb, now_us + 1)  # same timestamp again: a replay
+        assert link.stats.frames == 1 and link.stats.replayed_dropped == 1
+        assert link.stats.bad_signature_dropped == 0
+        assert link.security_counts(1) == {"replayed": 1}
 
 
 async def test_key_must_be_32_bytes() -> None:
