@@ -14,6 +14,10 @@ to every subscriber's bounded queue (`events(*types)`, `observations()`), where 
 drops the oldest and is counted in `state.events_dropped`. `state` is a frozen snapshot
 of the latest values (state.py).
 
+Security: the link's refusals of frames claiming this sysid (signing, pinning, CRC,
+truncation; security.py) arrive as SecurityEvents on the event stream and are counted in
+`state.security`.
+
 Link health (health.py) follows `link.now_us()`: LinkEvent(up=False) after
 config.heartbeat_timeout_s without HEARTBEAT, LinkEvent(up=True) when it returns.
 Commands (commands.py) and the mission protocol (mission_protocol.py) use `expect()`,
@@ -165,6 +169,7 @@ class DroneAdapter:
         link = self.link
         self._unlisten.append(link.listen(self.sysid, self._on_message))
         self._unlisten.append(link.on_tick(self._health.tick))
+        self._unlisten.append(link.listen_security(self.sysid, self._emit))
 
     def _start(self) -> None:
         link = self.link
@@ -342,6 +347,7 @@ class DroneAdapter:
             detections_rejected=dict(self._obs.rejected.by_reason),
             streams_failed=tuple(s.streams_failed), handler_errors=s.handler_errors,
             time_resets=self._obs.time_resets,
+            security=self.link.security_counts(self.sysid),
         )  # fmt: skip
 
     # ---- receive path -------------------------------------------------------------------

@@ -7,7 +7,9 @@ vehicles. Consumers:
 - `link.subscribe(sysid)` -> Subscription of (msg, rx_time_us), bounded, drops counted;
 - `link.listen(sysid, callback)` -> a synchronous callback (the DroneAdapter's fast path);
 - `link.on_tick(callback)` -> called with now_us before a chunk of input is parsed (at
-  most every TICK_PERIOD_US of link time), so health timers follow recorded time on replay.
+  most every TICK_PERIOD_US of link time), so health timers follow recorded time on replay;
+- `link.on_received(callback)` -> called after every chunk is parsed and dispatched (for
+  whoever waits until input was handled, e.g. tests, instead of sleeping).
 
 Security (signing.py, pinning.py, security.py): with a signing key, the Framer verifies
 each frame before it is delivered (signature first, then its stream's timestamp), and the
@@ -109,6 +111,7 @@ class MavlinkLink:
         self._listeners: dict[int, list[Listener]] = {}
         self._wild: list[Listener] = []
         self._ticks: list[TickListener] = []
+        self._after: list[Callable[[], None]] = []
         self._heartbeats: dict[int, Any] = {}
         self._hb_waiters: list[tuple[int | None, asyncio.Future[int]]] = []
         self._next_tick_us = 0
@@ -179,6 +182,8 @@ class MavlinkLink:
                     cb(msg, time_us)
                 except Exception:
                     log.exception("%s: listener failed", self._name)
+        for after in self._after:
+            after()
         return len(msgs)
 
     def _unrouted(self, sysid: int) -> None:
@@ -264,6 +269,16 @@ class MavlinkLink:
     def security_counts(self, sysid: int) -> dict[str, int]:
         """Refusals (and re-pins) of frames claiming sysid, by reason (security.py)."""
         return self.security.of(sysid)
+
+    def on_received(self, callback: Callable[[], None]) -> Callable[[], None]:
+        """Call callback() after each chunk of input has been parsed and dispatched."""
+        self._after.append(callback)
+
+        def remove() -> None:
+            with contextlib.suppress(ValueError):
+                self._after.remove(callback)
+
+        return remove
 
     def sysids_seen(self) -> set[int]:
         """Systems that sent a HEARTBEAT from their autopilot component (compid 1)."""

@@ -7,7 +7,7 @@ copies them into an immutable AdapterState only when someone asks for `adapter.s
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from droneswarm.mavlink import modes
 
@@ -54,6 +54,9 @@ class AdapterState:
     streams_failed: tuple[str, ...]
     handler_errors: int  # messages whose values could not be turned into an event
     time_resets: int  # vehicle clock went back (reboot): pose history restarted
+    # frames claiming this sysid refused by signing or pinning, CRC errors and truncated
+    # frames, and re-pins, by reason (droneswarm.mavlink.security); absent reasons: 0
+    security: dict[str, int] = field(default_factory=dict)
 
 
 class VehicleState:

@@ -86,3 +86,63 @@ async def test_key_must_be_32_bytes() -> None:
     with pytest.raises(ConfigError, match="32 bytes"):
         async with open_link("feed://k", signing_key=b"short"):
             pass
+
+
+def test_outgoing_stamps_follow_the_clock_and_never_repeat() -> None:
+    from droneswarm.mavlink.signing import LinkSigning, SigningConfig, ticks_from_unix_us
+
+    clock = {"us": 1_767_225_600_000_000}
+    signing = LinkSigning(SigningConfig(KEY), clock_us=lambda: clock["us"])
+    mav = D.MAVLink(None, srcSystem=255, srcComponent=190)
+    signing.attach(mav)
+
+    def send() -> int:
+        signing.stamp(mav)
+        frame = D.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav)
+        return int.from_bytes(frame[-12:-6], "little")
+
+    t0 = ticks_from_unix_us(clock["us"])
+    assert [send(), send(), send()] == [t0, t0 + 1, t0 + 2]  # a burst: +1 each
+    clock["us"] += 3_600_000_000  # an hour without sending
+    assert send() == t0 + 360_000_000  # on the wall clock, not t0 + 3
+    clock["us"] -= 7_200_000_000  # the wall clock steps back two hours
+    assert send() == t0 + 360_000_001  # still strictly increasing
+
+
+async def test_live_link_saves_its_streams_while_running_and_resumes_its_clock(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from mav_attacker import Peer, eventually, send_all, signed, ticks_now
+
+    from droneswarm.mavlink.signing import SigningConfig
+    from droneswarm.mavlink.signing_state import load_state
+
+    cfg = SigningConfig(KEY, state_path=tmp_path / "k.state.json", persist_period_s=0.02)
+    ts = ticks_now()
+    hb = D.MAVLink_heartbeat_message(2, 12, 1, 0, 4, 3)
+    async with open_link("udpin://127.0.0.1:0", signing_key=cfg, gcs_heartbeat_hz=0) as link:
+        async with Peer() as vehicle:
+            await send_all(vehicle, [signed(hb, KEY, ts)], link.local_port, link)
+            link.send_nowait(hb)  # to the vehicle: our clock moves
+            sent = link.signer.tx_timestamp if link.signer else 0
+
+            saves = 0
+            done = asyncio.Event()
+            real_save = link._save_signing_state
+
+            async def counted_save() -> None:
+                nonlocal saves
+                await real_save()
+                saves += 1
+                done.set()
+
+            link._save_signing_state = counted_save  # type: ignore[method-assign]
+            async with asyncio.timeout(5):  # the running link saves (a crash loses <= 20 ms)
+                await done.wait()
+            st = await asyncio.to_thread(load_state, cfg.state_path)  # type: ignore[arg-type]
+            assert st.streams.get((0, 1, 1)) == ts and st.tx_timestamp == sent
+    async with open_link("udpin://127.0.0.1:0", signing_key=cfg, gcs_heartbeat_hz=0) as link:
+        assert link.signer is not None
+        assert link.signer.streams[(0, 1, 1)] == ts
+        assert link.mav.signing.timestamp > sent
+        async with Peer() as attacker:
+            await send_all(attacker, [signed(hb, KEY, ts)], link.local_port, link)
+            await eventually(lambda: link.stats.replayed_dropped == 1, link)

@@ -11,6 +11,7 @@ import copy
 import json
 import math
 import sys
+import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -154,6 +155,44 @@ async def test_signing_rejects_unsigned_and_wrong_keys() -> None:
         g.send(m.MAVLink_command_long_message(1, 1, 400, 0, 1, NAN, 0, 0, 0, 0, 0))
         assert (await g.recv("COMMAND_ACK")).result == m.MAV_RESULT_ACCEPTED
         assert v.autopilot.armed
+
+
+async def test_a_forged_future_frame_on_our_stream_costs_the_real_gcs_nothing() -> None:
+    """The attack pymavlink's record-then-verify check allowed: a wrongly signed frame on
+    the ground station's own stream (same link id, sysid, compid) with a far-future
+    timestamp. The vehicle must still answer every genuine command after it."""
+    async with connected(tiny(), signing_key=KEY, gcs_key=KEY) as (fleet, g):
+        m = g.m
+        v = fleet.vehicle(1)
+        forger = RawGcs.__new__(RawGcs)
+        RawGcs.__init__(forger, key=bytes(32))  # another key, the ground station's ids
+        forger.mav.signing.timestamp = 2**48 - 10  # far in the future
+        g.send_raw(
+            m.MAVLink_command_long_message(1, 1, 400, 0, 1, NAN, 0, 0, 0, 0, 0).pack(forger.mav)
+        )
+        for i in range(5):  # genuine commands after the forged one, all answered
+            g.send(m.MAVLink_command_long_message(1, 1, 31000, i, 0, 0, 0, 0, 0, 0, 0))
+            assert (await g.recv("COMMAND_ACK")).command == 31000
+        assert not v.autopilot.armed
+        assert v.stats.rx_refused == {"bad_signature": 1}
+        g.send(m.MAVLink_command_long_message(1, 1, 400, 0, 1, NAN, 0, 0, 0, 0, 0))
+        assert (await g.recv("COMMAND_ACK")).result == m.MAV_RESULT_ACCEPTED
+        assert v.autopilot.armed
+
+
+async def test_vehicle_signing_clock_follows_wall_time() -> None:
+    """Frames the vehicle signs carry wall-clock timestamps, not setup time + 1 per frame."""
+    async with connected(tiny(), signing_key=KEY, gcs_key=KEY) as (fleet, g):
+        await fleet.step_until(2.0)
+        await g.recv("HEARTBEAT")
+        v = fleet.vehicle(1)
+        hour_later_us = time.time_ns() // 1000 + 3_600_000_000
+        assert v._signer is not None
+        v._signer._clock_us = lambda: hour_later_us  # an hour passes with no frame sent
+        v.send(g.m.MAVLink_statustext_message(6, b"clock"))
+        msg = await g.recv("STATUSTEXT")
+        sent = int.from_bytes(msg.get_msgbuf()[-12:-6], "little")
+        assert sent == (hour_later_us - 1_420_070_400_000_000) // 10
 
 
 async def test_dead_link_and_revival() -> None:
