@@ -201,10 +201,11 @@ def main(argv: list[str] | None = None) -> int:
     times = [t for t, _d in timed]
     datagrams = [d for _t, d in timed]
     signed = [d for _t, d in timed_signed]
-    nbytes = sum(map(len, datagrams))
+    mb, smb = sum(map(len, datagrams)) / 1e6, sum(map(len, signed)) / 1e6
     print(f"stream: {N_VEHICLES} vehicles x {args.seconds} s, {len(datagrams)} frames, "
-          f"{nbytes / 1e6:.2f} MB ({sum(map(len, signed)) / 1e6:.2f} MB signed), seed 7")  # fmt: skip
-    runs: dict[str, list] = {k: [] for k in ("bare", "trans", "adapt", "sbare", "strans", "sadapt")}  # type: ignore[type-arg]
+          f"{mb:.2f} MB ({smb:.2f} MB signed), seed 7")  # fmt: skip
+    paths = ("bare", "trans", "adapt", "sbare", "strans", "sadapt")
+    runs: dict[str, list] = {k: [] for k in paths}  # type: ignore[type-arg]
     for _ in range(args.rounds):  # interleaved, so load from other processes hits all paths
         runs["bare"].append(run_bare(datagrams))
         runs["trans"].append(asyncio.run(run_transport(datagrams, times)))
