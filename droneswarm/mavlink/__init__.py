@@ -5,7 +5,10 @@ stays cheap for sitl):
   dialect, events, raw, mission_items, modes   shared types (the dialect, typed events)
   urls            parse_url(url) -> LinkUrl
   framing         Framer: bytes -> pymavlink messages, resynchronising, counted errors
-  stats, subscription, signing, results, errors
+  stats, subscription, results, errors
+  signing         LinkSigning: verify-first MAVLink 2 signing, wall-clock stamps
+  signing_state, keys   stream timestamps beside the key; key files (make, load)
+  pinning, security     sysid -> peer pins (unsigned udpin); refusals counted, SecurityEvents
   link            MavlinkLink: receive/send paths, routing by sysid, raw tap, clock
   udp, tcp, serialport, tlog                   one module per carrier
   transport       open_link(url, ...) -> MavlinkLink (async context manager)
