@@ -27,6 +27,7 @@ from droneswarm.fusion import FusionConfig
 from droneswarm.mapping import MappingConfig
 from droneswarm.mavlink.adapter import AdapterConfig
 from droneswarm.missions import RevisitConfig, SurveyConfig
+from droneswarm.swarm.signing import SigningSettings
 from droneswarm.swarm.supervisor import SupervisorConfig
 from droneswarm.world.build import BuildSettings, WorldBuildConfig
 
@@ -93,6 +94,7 @@ class SwarmSettings(BaseModel):
     revisit: RevisitConfig = Field(default_factory=RevisitConfig)
     sim: SimSettings = Field(default_factory=SimSettings)
     fly: FlySettings = Field(default_factory=FlySettings)
+    signing: SigningSettings = Field(default_factory=SigningSettings)
 
     # ---- reading ----------------------------------------------------------------------
     @classmethod

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import json
 import sys
 from collections.abc import AsyncIterator, Awaitable, Callable, Coroutine, Mapping
 from pathlib import Path
@@ -51,6 +52,9 @@ def script_parser(doc: str | None) -> argparse.ArgumentParser:
                    help="sitl vehicle i listens on base+i (0: free ports)")
     p.add_argument("--timeout", type=float, default=600.0, metavar="S",
                    help="wall seconds each flight phase may take")
+    p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                   help="sign every link with this key file (`droneswarm keys new FILE`); "
+                        "none: the sitl fleet flies signed with a key made for the run")
     p.add_argument("--config", type=Path, default=None, metavar="FILE",
                    help="JSON settings file (droneswarm.settings.SwarmSettings)")
     p.add_argument("--set", dest="overrides", action="append", default=[],
@@ -64,7 +68,9 @@ async def connect(args: argparse.Namespace) -> AsyncIterator[Swarm]:
     and wait until every drone is ready to plan for."""
     settings = settings_from(args.config, [
         f"sim.speedup={args.speedup}", f"sim.seed={args.seed}",
-        f"sim.base_port={args.base_port}", *args.overrides])
+        f"sim.base_port={args.base_port}",
+        *([f"signing.key_file={json.dumps(str(args.signing_key))}"] if args.signing_key else []),
+        *args.overrides])
     spec = FleetSpec(sim=None if args.connect else 0, connect=tuple(args.connect),
                      scenario=args.scenario)
     async with Swarm(spec, settings) as swarm:

@@ -31,7 +31,8 @@ QuietDisplay = NullProgress  # the name the tests and older scripts use
 def fleet_table(world: WorldModel, detections: dict[int, int] | None = None) -> Table:
     """One row per drone; positions in the world frame (NED m) when the frame is known."""
     table = Table(title=f"droneswarm: world v{world.version}", expand=False)
-    for col in ("drone", "mode", "armed", "N m", "E m", "alt m", "frame", "battery", "link", "obs"):
+    for col in ("drone", "mode", "armed", "N m", "E m", "alt m", "frame", "battery", "link", "obs",
+                "refused"):
         table.add_column(col, justify="right" if col not in ("mode", "frame", "link") else "left")
     for sysid, d in sorted(world.drones.items()):
         n, e, down = (float(v) for v in d.position_m)
@@ -39,9 +40,11 @@ def fleet_table(world: WorldModel, detections: dict[int, int] | None = None) -> 
         frame = "known" if d.frame_known else "[yellow]unaligned"
         mode = f"[red]{d.mode} (faulty)" if d.faulty else d.mode
         obs = (detections or {}).get(sysid, 0)
+        refused = d.security_refused  # frames refused by signing or pinning (security.py)
         table.add_row(
             str(sysid), mode, "yes" if d.armed else "no", f"{n:7.1f}", f"{e:7.1f}",
             f"{-down:5.1f}", frame, f"{d.battery_pct:5.1f}%", link, str(obs),
+            f"[red]{refused}" if refused else "0",
         )
     table.caption = (
         f"{len(world.landmarks)} landmarks, {len(world.targets)} targets, "

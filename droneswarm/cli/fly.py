@@ -49,6 +49,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--on-exit", choices=ON_EXIT_CHOICES,
                    help="what the vehicles are told when the flight is interrupted "
                         "(default: fly.on_exit, rtl)")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="sign every link with the key in FILE (`droneswarm keys new FILE`); "
+                        "default: settings signing.key_file, else the bundled fleet flies "
+                        "signed with a key made for the run (in the run folder's keys/)")
+    p.add_argument("--no-signing", action="store_true",
+                   help="fly the bundled fleet unsigned (signing.sim=false)")
     p.add_argument("--no-revisit", action="store_true", help="stop after the survey")
     p.add_argument("--quiet", action="store_true",
                    help="no live table and no progress lines; only the summary")
@@ -71,6 +77,10 @@ def request_of(args: argparse.Namespace) -> FlyRequest:
                  for k, v in sim.items()]
     if args.on_exit is not None:
         overrides.append(f"fly.on_exit={args.on_exit}")
+    if args.signing_key:
+        overrides.append(f"signing.key_file={_json(str(args.signing_key))}")
+    if args.no_signing:
+        overrides.append("signing.sim=false")
     settings = settings.override(overrides)
     n = args.sim if args.sim is not None else (None if args.connect else 0)  # 0: all
     fleet = FleetSpec(sim=n, connect=tuple(args.connect), scenario=args.scenario)

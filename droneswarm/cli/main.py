@@ -3,6 +3,7 @@
     droneswarm fly [--drones N | --connect URL ...]     fly, fuse, merge, revisit, log
     droneswarm replay LOG.mcap|FLIGHT.tlog              re-run a recorded flight
     droneswarm logs import|recover|info|export FILE     flight log tools
+    droneswarm keys new FILE                            a MAVLink 2 signing key file
 
 Every error a user can cause is one line on stderr and exit code 2 (`droneswarm: error:
 ...`, naming what was wrong and the fix when there is one); SIGINT / SIGTERM exit 130 /
@@ -16,7 +17,7 @@ import os
 import sys
 
 from droneswarm import __version__
-from droneswarm.cli import fly, logs, replay
+from droneswarm.cli import fly, keys, logs, replay
 from droneswarm.cli.common import HelpFormatter, Interrupted
 from droneswarm.errors import DroneswarmError
 
@@ -31,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_parser(sub)
     replay.add_parser(sub)
     logs.add_parser(sub)
+    keys.add_parser(sub)
     return parser
 
 

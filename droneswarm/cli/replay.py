@@ -35,6 +35,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="the new log (default: --logs/replay-<UTC time>.mcap)")
     p.add_argument("--logs", type=Path, default=Path("logs"), metavar="DIR",
                    help="folder for the new log")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="verify the recorded frames' signatures with this key file, as live "
+                        "(default: the recorded signing.key_file, while it exists)")
     add_config_args(p)
     p.set_defaults(handler=main)
 
@@ -44,7 +47,7 @@ def main(args: argparse.Namespace) -> int:
 
     req = ReplayRequest(log=args.log, overrides=tuple(args.overrides), config_file=args.config,
                         rate=args.rate, start_s=args.start, end_s=args.end, out=args.out,
-                        logs_root=args.logs)
+                        logs_root=args.logs, signing_key=args.signing_key)
 
     async def go(_register: Callable[[Callable[[], None]], None]) -> int:
         result = await replay(req)

@@ -215,7 +215,7 @@ class FlightJob:
         interrupted = False
         on_exit: Mapping[int, str] = {}
         async with Swarm(req.fleet, self.settings, open_recorder=self._open_recorder,
-                         on_status=self.progress.status) as sw:
+                         on_status=self.progress.status, keys_dir=self.run_dir / "keys") as sw:
             self.swarm = sw
             self.settings = settings = sw.settings  # with the scenario's survey settings
             try:

@@ -12,7 +12,9 @@ imported .tlog) are reported in `ReplayResult.ignored_settings` and otherwise ig
 
 from __future__ import annotations
 
+import asyncio
 import json
+import logging
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -23,9 +25,12 @@ from droneswarm.geo import GeoOrigin
 from droneswarm.logs import FlightLog, FlightRecorder, LogError, ReplayStats, replay_frames
 from droneswarm.logs.compare import first_difference
 from droneswarm.logs.replay import recorded_links
+from droneswarm.mavlink.keys import load_key_file
 from droneswarm.settings import SwarmSettings, settings_from
 from droneswarm.swarm.supervisor import TOPIC_REPLAY_CUT, TOPIC_WORLD_FINAL, SwarmSupervisor
 from droneswarm.world.build import WorldBuild
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -38,6 +43,7 @@ class ReplayRequest:
     end_s: float | None = None
     out: Path | None = None
     logs_root: Path = Path("logs")
+    signing_key: Path | None = None  # None: the recorded signing.key_file, if it is there
 
 
 @dataclass(frozen=True)
@@ -136,12 +142,13 @@ async def replay(req: ReplayRequest) -> ReplayResult:
     if not names:
         raise LogError(req.log, "holds no recorded MAVLink frames to replay")
     urls = [f"feed://link{i}" for i in range(len(names))]
+    key = await _replay_key(req, settings)
     out = _out_path(req)
     start_us = None if req.start_s is None else int(req.start_s * 1e6)
     end_us = None if req.end_s is None else int(req.end_s * 1e6)
     with FlightRecorder(out, config=settings.as_dict(), name="replay") as recorder:
         async with SwarmSupervisor.from_settings(urls, settings, origin=origin,
-                                                 recorder=recorder) as sup:
+                                                 recorder=recorder, signing_key=key) as sup:
             links = {name: sup.links[url] for name, url in zip(names, urls, strict=True)}
             stats = await replay_frames(req.log, links, rate=req.rate, start_us=start_us,
                                         end_us=end_us, max_frames_per_link=_recorded_cut(req.log))
@@ -157,6 +164,21 @@ async def replay(req: ReplayRequest) -> ReplayResult:
             if not reproduced:
                 difference = _first_difference(old, new)
     return ReplayResult(out, build, stats, what_if, reproduced, difference, tuple(ignored))
+
+
+async def _replay_key(req: ReplayRequest, settings: SwarmSettings) -> bytes | None:
+    """The key the recorded frames are verified with, as they were live: --signing-key, or
+    the recorded key file while it still exists (else unverified, with a warning)."""
+    if req.signing_key is not None:
+        return (await asyncio.to_thread(load_key_file, req.signing_key)).key
+    recorded = settings.signing.key_file
+    if not recorded:
+        return None
+    if not await asyncio.to_thread(Path(recorded).exists):
+        log.warning("the flight was signed with %s, which is gone: its frames are replayed "
+                    "without verifying signatures (give --signing-key FILE)", recorded)
+        return None
+    return (await asyncio.to_thread(load_key_file, recorded)).key
 
 
 def _first_difference(a: bytes, b: bytes | None) -> str:

@@ -14,7 +14,8 @@ Layout of a droneswarm MCAP log (format version 1):
 | `/swarm/world` | json / droneswarm.WorldModel | the world model, exact floats (replay checks) |
 | `/swarm/landmarks`, `/swarm/targets` | json / foxglove.SceneUpdate | 2-sigma ellipsoids, labels |
 | `/swarm/posegraph` | json / foxglove.SceneUpdate | pose-graph nodes and edges as lines |
-| `/events` | json / foxglove.Log | link lost, outlier rejected, quarantine, upload |
+| `/events` | json / foxglove.Log | link lost, outlier rejected, quarantine, upload, security |
+| `/swarm/security` | json / droneswarm.Json | each SecurityEvent: sysid, reason, count, link |
 
 Raw channels (`mavlink-raw`): each message's data is exactly the bytes the transport
 received or sent; log_time = publish_time = the link's time in ns (time_us * 1000);
@@ -92,6 +93,7 @@ _DRONE = {
         "mode": {"type": "string"}, "armed": {"type": "boolean"},
         "link_ok": {"type": "boolean"}, "faulty": {"type": "boolean"},
         "fault_evidence": {"type": "string"},
+        "security": {"type": "object", "additionalProperties": {"type": "integer"}},
     },
     "required": ["sysid", "time_us", "position_m", "yaw_rad", "world_from_local",
                  "frame_known", "mode", "armed", "link_ok"],

@@ -96,7 +96,8 @@ def _drone(d: DroneEstimate) -> dict[str, Any]:
             "yaw_rad": f2j(d.yaw_rad), "world_from_local": a2j(d.world_from_local),
             "frame_known": bool(d.frame_known), "battery_pct": f2j(d.battery_pct),
             "mode": d.mode, "armed": bool(d.armed), "link_ok": bool(d.link_ok),
-            "faulty": bool(d.faulty), "fault_evidence": d.fault_evidence}
+            "faulty": bool(d.faulty), "fault_evidence": d.fault_evidence,
+            "security": {r: int(n) for r, n in d.security}}
 
 
 def _drone_from(x: dict[str, Any]) -> DroneEstimate:
@@ -106,4 +107,5 @@ def _drone_from(x: dict[str, Any]) -> DroneEstimate:
         frame_known=bool(x["frame_known"]), battery_pct=j2f(x.get("battery_pct", "NaN")),
         mode=str(x["mode"]), armed=bool(x["armed"]), link_ok=bool(x["link_ok"]),
         faulty=bool(x.get("faulty", False)), fault_evidence=str(x.get("fault_evidence", "")),
+        security=tuple(sorted((str(r), int(n)) for r, n in x.get("security", {}).items())),
     )

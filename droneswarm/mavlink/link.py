@@ -150,6 +150,7 @@ class MavlinkLink:
         nt = self._next_tick_us
         if time_us >= nt or time_us < nt - 2 * TICK_PERIOD_US:
             self._next_tick_us = time_us + TICK_PERIOD_US
+            self.security.flush(time_us)
             for tick in self._ticks:
                 try:
                     tick(time_us)

@@ -10,7 +10,9 @@ but it is the vehicle the frame tried to speak for.
 Counts are exact. SecurityEvents are coalesced so that a flood cannot push a drone's
 telemetry out of its subscribers' queues: per (sysid, reason) the first refusal is
 reported at once, then at most one event per `event_period_us` of link time, each with
-the running count (a last partial period is reported on the next refusal after it).
+the running count; a count not yet reported goes out with the first input after its
+period (`flush`, called by the link as its clock moves), so the last event of a burst
+carries its final count.
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ class SecurityLedger:
         self._period = event_period_us
         self.counts: dict[int, dict[str, int]] = {}  # sysid -> reason -> count
         self._last_emit: dict[tuple[int, str], int] = {}
+        self._pending: dict[tuple[int, str], str] = {}  # unreported counts -> last detail
         self._logged: dict[str, int] = {}
         self.listeners: dict[int | None, list[SecurityListener]] = {}
 
@@ -68,10 +71,25 @@ class SecurityLedger:
         key = (sysid, reason)
         last = self._last_emit.get(key)
         if last is not None and 0 <= time_us - last < self._period:
+            self._pending[key] = detail
             return
+        self._emit(key, time_us, n, detail)
+
+    def flush(self, time_us: int) -> None:
+        """Report the counts held back whose period has passed (see the module docstring)."""
+        if not self._pending:
+            return
+        for key, detail in list(self._pending.items()):
+            last = self._last_emit.get(key, time_us)
+            if not 0 <= time_us - last < self._period:
+                self._emit(key, time_us, self.counts[key[0]][key[1]], detail)
+
+    def _emit(self, key: tuple[int, str], time_us: int, n: int, detail: str) -> None:
+        self._pending.pop(key, None)
         self._last_emit[key] = time_us
         if not self.listeners:
             return
+        sysid, reason = key
         ev = SecurityEvent(sysid, time_us, reason, n, detail, self._name)  # type: ignore[arg-type]
         for lst in (self.listeners.get(sysid), self.listeners.get(None)):
             for cb in lst or ():

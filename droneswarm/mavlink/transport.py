@@ -61,12 +61,13 @@ async def open_link(
     source_component: int = 190,
     raw_tap: RawTap | None = None,
     gcs_heartbeat_hz: float = 1.0,
+    warn_unsigned: bool = True,
 ) -> AsyncIterator[MavlinkLink]:
     """Open a link by URL (see droneswarm.mavlink.urls); closes it on exit.
 
     signing_key: a 32-byte key or a SigningConfig (keys.py makes one from a key file,
     with stream timestamps persisted beside it). A live link without one says so, once,
-    as a warning: anyone who can reach it can speak for its vehicles.
+    as a warning (unless warn_unsigned=False: a caller that says it for all its links).
     """
     u = parse_url(url) if isinstance(url, str) else url
     common: dict[str, Any] = {
@@ -94,7 +95,7 @@ async def open_link(
     except BaseException:
         await link.aclose()
         raise
-    if u.is_live and not link.signing:
+    if u.is_live and not link.signing and warn_unsigned:
         log.warning(
             "%s: MAVLink signing is OFF: anyone who can send to this link can command its "
             "vehicles or feed them false data (give a signing key to turn it on)", u.url

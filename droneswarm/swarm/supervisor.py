@@ -34,8 +34,10 @@ from droneswarm.mavlink.events import (
     LinkEvent,
     Observation,
     PoseEvent,
+    SecurityEvent,
 )
 from droneswarm.mavlink.raw import RawFrame
+from droneswarm.mavlink.signing import SigningConfig
 from droneswarm.mavlink.transport import MavlinkLink, open_link
 from droneswarm.world import WorldModel
 from droneswarm.world.build import BuildSettings, WorldBuild, build_world
@@ -45,6 +47,7 @@ log = logging.getLogger(__name__)
 
 TOPIC_WORLD_FINAL = "/swarm/world_final"  # the world model of everything a run received
 TOPIC_REPLAY_CUT = "/swarm/replay_cut"  # frames per link that world model is built from
+TOPIC_SECURITY = "/swarm/security"  # every SecurityEvent of every link, as JSON
 
 
 class SupervisorError(DroneswarmError):
@@ -93,7 +96,7 @@ class SwarmSupervisor:
         adapter: AdapterConfig | None = None,
         origin: GeoOrigin | None = None,
         recorder: FlightRecorder | None = None,
-        signing_key: bytes | None = None,
+        signing_key: bytes | SigningConfig | None = None,
         expected_sysids: Sequence[int] | None = None,
     ) -> None:
         if isinstance(urls, str) or not all(isinstance(u, str) for u in urls):
@@ -151,10 +154,18 @@ class SwarmSupervisor:
             tap = self._tap
             for url in self.urls:
                 link = await self._stack.enter_async_context(
-                    open_link(url, signing_key=self.signing_key, raw_tap=tap)
+                    open_link(url, signing_key=self.signing_key, raw_tap=tap,
+                              warn_unsigned=False)  # said once below, for all links
                 )
                 self.links[url] = link
                 self._watch(link)  # before any await: no frame may pass unwatched
+            live = [u for u, lk in self.links.items() if lk.url.is_live]
+            if live and self.signing_key is None:
+                msg = (f"MAVLink signing is OFF on {', '.join(live)}: anyone who can reach "
+                       "them can command the vehicles")
+                log.warning(msg)
+                if self.recorder is not None:
+                    self.recorder.write_log(self._now_us(), "warning", "supervisor", msg)
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="world")
             self._spawn(self._world_loop(), "world builds")
         except BaseException:
@@ -211,6 +222,18 @@ class SwarmSupervisor:
                 self._attach(link, sysid)
 
         self._unwatch.append(link.listen(None, on_message))
+        self._unwatch.append(link.listen_security(None, self._on_security))
+
+    def _on_security(self, ev: SecurityEvent) -> None:
+        """Every link's SecurityEvents (any claimed sysid) go to the log."""
+        rec = self.recorder
+        if rec is None:
+            return
+        rec.write_log(ev.rx_time_us, "warning", "security",
+                      f"drone {ev.sysid}: {ev.reason} (#{ev.count}) on {ev.link}: {ev.detail}")
+        rec.write_json(TOPIC_SECURITY, ev.rx_time_us, {
+            "sysid": ev.sysid, "reason": ev.reason, "count": ev.count, "detail": ev.detail,
+            "link": ev.link}, "droneswarm.Json")  # fmt: skip
 
     def _attach(self, link: MavlinkLink, sysid: int) -> None:
         adapter = DroneAdapter(link, sysid, config=self.adapter_config)

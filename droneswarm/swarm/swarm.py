@@ -16,6 +16,11 @@ Frames: GPS drones read mission positions in the world frame. A GPS-denied drone
 global items as offsets in its own local axes, so its plans are converted with its
 `world_from_local`: merged by the world build when known, else the assumed launch frame
 (the scenario's start point, yaw unknown and taken as zero).
+
+Signing (droneswarm.swarm.signing): `spec.signing_key` if given, else the settings' key
+file, else (the bundled fleet) a key made for the run in `keys_dir` (a temporary folder
+when none is given), shared by the fleet and the supervisor; the effective key file is
+recorded in `settings.signing.key_file`. Unsigned links are announced once.
 """
 
 from __future__ import annotations
@@ -24,6 +29,8 @@ import asyncio
 import contextlib
 import dataclasses
 import errno
+import shutil
+import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -36,6 +43,7 @@ from droneswarm.errors import DroneswarmError
 from droneswarm.geo import GeoOrigin
 from droneswarm.logs import FlightRecorder
 from droneswarm.mavlink.adapter import DroneAdapter
+from droneswarm.mavlink.signing import SigningConfig
 from droneswarm.mavlink.state import AdapterState
 from droneswarm.missions import (
     DroneFrame,
@@ -45,6 +53,7 @@ from droneswarm.missions import (
     check_plans,
 )
 from droneswarm.settings import SwarmSettings
+from droneswarm.swarm.signing import FleetSigning, fleet_signing, with_key_file
 from droneswarm.swarm.supervisor import SwarmSupervisor
 from droneswarm.world.build import WorldBuild
 
@@ -68,7 +77,7 @@ class FleetSpec:
     connect: tuple[str, ...] = ()
     scenario: Path | None = None
     field_polygon_ned_m: np.ndarray | None = None
-    signing_key: bytes | None = None
+    signing_key: bytes | SigningConfig | None = None  # None: from the settings (see above)
 
     def __post_init__(self) -> None:
         if (self.sim is None) == (not self.connect):
@@ -157,7 +166,8 @@ class Swarm:
     def __init__(self, spec: FleetSpec, settings: SwarmSettings | None = None, *,
                  recorder: FlightRecorder | None = None,
                  open_recorder: Callable[[Swarm], FlightRecorder] | None = None,
-                 on_status: Callable[[str], None] | None = None) -> None:
+                 on_status: Callable[[str], None] | None = None,
+                 keys_dir: Path | None = None) -> None:
         """recorder: one the caller owns; or open_recorder(swarm), called once the scenario
         and the effective settings are known and before any frame arrives, whose recorder
         the swarm closes."""
@@ -180,6 +190,8 @@ class Swarm:
         self.homes_m: dict[int, np.ndarray] = {}
         self.gps_drones: set[int] = set()
         self._stack = contextlib.AsyncExitStack()
+        self._keys_dir = keys_dir
+        self.signing = FleetSigning(None)
 
     # ---- lifecycle ------------------------------------------------------------------------
     async def __aenter__(self) -> Swarm:
@@ -200,14 +212,31 @@ class Swarm:
         spec = self.spec
         if spec.scenario is not None or spec.sim is not None:
             await self._load_scenario()
+        await self._resolve_signing()
         if self._open_recorder is not None:
             self.recorder = self._stack.enter_context(self._open_recorder(self))
         if spec.sim is not None:
             await self._start_fleet()
         self._sup = await self._stack.enter_async_context(SwarmSupervisor.from_settings(
             self.urls, self.settings, origin=self.origin_hint, recorder=self.recorder,
-            signing_key=spec.signing_key,
+            signing_key=self.signing.config,
             expected_sysids=self.fleet.sysids if self.fleet is not None else None))
+
+    async def _resolve_signing(self) -> None:
+        spec = self.spec
+        if spec.signing_key is not None:
+            self.signing = FleetSigning(SigningConfig.coerce(spec.signing_key))
+        else:
+            keys = self._keys_dir
+            if keys is None and spec.sim is not None and self.settings.signing.sim:
+                tmp = Path(await asyncio.to_thread(tempfile.mkdtemp, prefix="droneswarm-keys-"))
+                self._stack.callback(shutil.rmtree, tmp, ignore_errors=True)
+                keys = tmp
+            self.signing = await fleet_signing(self.settings.signing,
+                                               simulated=spec.sim is not None, keys_dir=keys)
+            self.settings = self.settings.replace(
+                signing=with_key_file(self.settings.signing, self.signing))
+        self._status(self.signing.describe())
 
     async def _load_scenario(self) -> None:
         from sitl.scenario import default_scenario_path, load_scenario, read_scenario_file
@@ -244,7 +273,8 @@ class Swarm:
             self.fleet = await self._stack.enter_async_context(SimFleet(
                 self.scenario, speedup=sim.speedup, seed=sim.seed, base_port=sim.base_port,
                 camera_mode=sim.camera_mode,  # type: ignore[arg-type]
-                signing_key=self.spec.signing_key, push_to=push))
+                signing_key=self.signing.config.key if self.signing.config else None,
+                push_to=push))
         except OSError as exc:
             if exc.errno == errno.EADDRINUSE:
                 first, last = sim.base_port + 1, sim.base_port + len(self.scenario.vehicles)

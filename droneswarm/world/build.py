@@ -314,6 +314,7 @@ def build_world(
             frame_known=known, battery_pct=st.battery_pct, mode=st.mode, armed=st.armed,
             link_ok=st.link_ok, faulty=sysid in faulty,
             fault_evidence=tr.evidence if tr and sysid in faulty else "",
+            security=st.security,
         )
     world = WorldModel(
         version=version, time_us=t_max, origin=origin, landmarks=landmarks, targets=targets,

@@ -83,6 +83,15 @@ class DroneEstimate:
     link_ok: bool
     faulty: bool = False
     fault_evidence: str = ""
+    # frames claiming this drone refused by link security (signing, pinning) and CRC or
+    # truncation, by reason, as (reason, count) pairs sorted by reason; see
+    # droneswarm.mavlink.security
+    security: tuple[tuple[str, int], ...] = ()
+
+    @property
+    def security_refused(self) -> int:
+        """Frames refused by signing or pinning (not CRC errors or truncation)."""
+        return sum(n for r, n in self.security if r not in ("crc", "truncated", "repinned"))
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position_m", _frozen(self.position_m))

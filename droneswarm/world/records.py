@@ -26,6 +26,7 @@ from droneswarm.mavlink.events import (
     ModeEvent,
     Observation,
     PoseEvent,
+    SecurityEvent,
 )
 
 _GPS_PAIR_MAX_DT_US = 150_000  # a GPS fix pairs with the odometry sample this close in time
@@ -71,6 +72,7 @@ class DroneStatus:
     mission_total: int = 0
     mission_reached: int = -1
     detections: int = 0
+    security: tuple[tuple[str, int], ...] = ()  # (reason, count) sorted by reason
 
 
 @dataclass
@@ -119,6 +121,10 @@ class DroneRecord:
         elif isinstance(ev, LinkEvent):
             self.link_events.append(ev)
             self.status = replace(self.status, link_ok=ev.up)
+        elif isinstance(ev, SecurityEvent):  # counts are running totals: the latest wins
+            counts = dict(self.status.security)
+            counts[ev.reason] = max(ev.count, counts.get(ev.reason, 0))
+            self.status = replace(self.status, security=tuple(sorted(counts.items())))
         elif isinstance(ev, MissionProgressEvent):
             reached = ev.reached_seq if ev.reached_seq is not None else self.status.mission_reached
             self.status = replace(

@@ -212,3 +212,18 @@ async def test_refusals_reach_security_listeners_coalesced() -> None:
         assert 1 <= len(events) <= 3  # the flood took well under 3 s
         assert events[0].reason == "bad_signature" and events[0].count == 1
         assert events[0].sysid == 1 and events[0].link.startswith("udpin://")
+
+
+async def test_the_last_count_of_a_burst_is_reported_once_its_period_passes() -> None:
+    """Coalescing never hides the final count: the first input after the period reports it."""
+    rng = random.Random(4)
+    t0 = 1_767_225_600_000_000
+    ts = (t0 - 1_420_070_400_000_000) // 10
+    async with open_link("feed://burst", signing_key=KEY) as link:
+        events: list[SecurityEvent] = []
+        link.listen_security(None, events.append)
+        for i in range(50):  # 50 forged frames within 50 ms of link time
+            link.feed(forged(heartbeat(), ts, rng=rng), t0 + i * 1000, boundary=True)
+        assert [e.count for e in events] == [1]
+        link.feed(signed(heartbeat(), KEY, ts + 200_000), t0 + 1_100_000, boundary=True)
+        assert [e.count for e in events] == [1, 50] and link.stats.frames == 1
