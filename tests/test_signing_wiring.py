@@ -128,3 +128,19 @@ def test_mission_scripts_take_the_key_flag(flag: str, tmp_path) -> None:  # type
 
     args = _common.script_parser(None).parse_args([flag, str(tmp_path / "k")])
     assert args.signing_key == tmp_path / "k"
+
+
+async def test_replay_verifies_with_the_recorded_key_or_the_given_one(tmp_path, caplog) -> None:  # type: ignore[no-untyped-def]
+    from droneswarm.jobs.replay import ReplayRequest, _replay_key
+
+    kf = new_key_file(tmp_path / "run.key")
+    recorded = SwarmSettings().override([f'signing.key_file="{kf.path}"'])
+    req = ReplayRequest(log=tmp_path / "f.mcap")
+    assert await _replay_key(req, recorded) == kf.key
+    other = new_key_file(tmp_path / "other.key")
+    given = ReplayRequest(log=tmp_path / "f.mcap", signing_key=other.path)
+    assert await _replay_key(given, recorded) == other.key
+    assert await _replay_key(req, SwarmSettings()) is None  # an unsigned flight
+    kf.path.unlink()
+    assert await _replay_key(req, recorded) is None
+    assert "replayed without verifying" in caplog.text
