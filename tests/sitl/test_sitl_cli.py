@@ -63,3 +63,30 @@ async def test_port_in_use_is_a_clear_error() -> None:
                 pass
     finally:
         taken.close()
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [(["--signing-key-hex", "zz"], "not hex digits"),
+     (["--signing-key-hex", "ab" * 16], "expected 32 bytes"),
+     (["--signing-key", "/nonexistent/fleet.key"], "no such key file")],
+)  # fmt: skip
+def test_bad_signing_keys_are_one_line_errors(flags: list[str], message: str, capsys) -> None:  # type: ignore[no-untyped-def]
+    from sitl.cli import main
+
+    assert main(["--scenario", str(scenario_path("tiny")), *flags]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("droneswarm-sitl: ") and message in err
+
+
+def test_signing_key_file_gives_the_fleet_its_key(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import argparse
+
+    from droneswarm.mavlink.keys import new_key_file
+    from sitl.cli import _signing_key
+
+    kf = new_key_file(tmp_path / "fleet.key")
+    from_file = argparse.Namespace(signing_key=str(kf.path), signing_key_hex=None)
+    assert _signing_key(from_file) == kf.key
+    hexed = argparse.Namespace(signing_key=None, signing_key_hex=kf.key_hex)
+    assert _signing_key(hexed) == kf.key  # the hex `droneswarm keys new` prints: the same key
