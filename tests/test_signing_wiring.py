@@ -144,3 +144,27 @@ async def test_replay_verifies_with_the_recorded_key_or_the_given_one(tmp_path, 
     kf.path.unlink()
     assert await _replay_key(req, recorded) is None
     assert "replayed without verifying" in caplog.text
+
+
+def test_live_table_shows_refused_frames_per_drone() -> None:
+    import numpy as np
+    from rich.console import Console
+
+    from droneswarm.cli.display import fleet_table
+    from droneswarm.geo import GeoOrigin
+    from droneswarm.world import DroneEstimate, WorldModel
+
+    def drone(sysid: int, security: tuple[tuple[str, int], ...]) -> DroneEstimate:
+        return DroneEstimate(sysid, 0, np.zeros(3), 0.0, np.eye(4), True, 90.0, "AUTO", True,
+                             True, security=security)
+
+    world = WorldModel(1, 0, GeoOrigin(0, 0, 0), drones={
+        1: drone(1, (("bad_signature", 7), ("crc", 3), ("spoofed_peer", 2))),
+        2: drone(2, ())})  # fmt: skip
+    assert world.drones[1].security_refused == 9  # CRC errors are noise, not refusals
+    console = Console(width=200, record=True)
+    console.print(fleet_table(world))
+    text = console.export_text()
+    rows = {line.split()[1]: line for line in text.splitlines() if line.count("│") > 5}
+    assert "refused" in text and rows["1"].rstrip(" │").endswith("9")
+    assert rows["2"].rstrip(" │").endswith("0")
