@@ -105,3 +105,27 @@ async def test_any_altered_copy_is_refused_by_the_link(data) -> None:  # type: i
             link.feed(bytes(bad), t + 1, boundary=True)
             t += 2
         assert got == list(range(n))
+
+
+@PROPS
+@given(
+    n=st.integers(1, 15),
+    forged_at=st.lists(st.integers(0, 15), max_size=6),
+    cuts=st.lists(st.integers(1, 2000), max_size=12),
+)
+async def test_a_stream_split_anywhere_delivers_every_genuine_frame(n, forged_at, cuts) -> None:  # type: ignore[no-untyped-def]
+    """TCP-like input (no datagram boundaries), forged frames (far-future timestamps) in
+    between, the byte stream cut at arbitrary points: exactly the genuine frames arrive."""
+    rng = random.Random(n)
+    frames = [(True, signed(position(i), KEY, NOW + i)) for i in range(n)]
+    for k in sorted(forged_at, reverse=True):
+        frames.insert(min(k, len(frames)), (False, forged(heartbeat(), 2**48 - 1, rng=rng)))
+    stream = b"".join(f for _g, f in frames)
+    bounds = sorted({c % (len(stream) + 1) for c in cuts} | {0, len(stream)})
+    async with open_link("feed://stream", signing_key=KEY) as link:
+        got: list[int] = []
+        link.listen(None, lambda m, _t: got.append(m.time_boot_ms))
+        for a, b in zip(bounds, bounds[1:], strict=False):
+            link.feed(stream[a:b], NOW_US)
+        assert got == list(range(n))
+        assert link.stats.bad_signature_dropped == len(forged_at)
