@@ -14,7 +14,6 @@ a superset of common), GLOBAL_POSITION_INT into foxglove.LocationFix, LOCAL_POSI
 
 from __future__ import annotations
 
-import os
 import struct
 from collections import Counter
 from collections.abc import Iterator
@@ -128,12 +127,11 @@ class ImportReport:
 
 
 def tlog_parser() -> Any:
-    """A pymavlink parser for autopilot logs: the ardupilotmega dialect (v2 parser, which
-    reads v1 frames too). Why not droneswarm's dialect: it has only common + TARGET_RELATIVE."""
-    os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink.dialects.v20 import ardupilotmega
+    """A pymavlink parser for autopilot logs: droneswarm's dialect (ardupilotmega + common +
+    TARGET_RELATIVE; the v2 parser, which reads v1 frames too)."""
+    from droneswarm.mavlink.dialect import load_dialect
 
-    mav = ardupilotmega.MAVLink(None)
+    mav = load_dialect().MAVLink(None)
     mav.robust_parsing = True
     return mav
 

@@ -1,7 +1,9 @@
-"""The droneswarm MAVLink dialect: common.xml plus TARGET_RELATIVE (id 511).
+"""The droneswarm MAVLink dialect: ardupilotmega.xml (with common.xml) plus TARGET_RELATIVE.
 
 Why: TARGET_RELATIVE carries a detection's position with its standard deviation, which
-fusion needs, but no dialect shipped with pymavlink 2.4.50 contains it. We ship the XML
+fusion needs, but no dialect shipped with pymavlink 2.4.50 contains it; ardupilotmega.xml
+(which includes common.xml) is the base so that ArduPilot's own messages (AHRS,
+EKF_STATUS_REPORT, SIMSTATE, ...) decode on live links, replay and import. We ship the XML
 (droneswarm.xml, beside this file) and build the Python module with pymavlink's own mavgen
 the first time it is needed. The module is cached under a name that hashes the XML and
 the pymavlink version, so an upgrade of either regenerates it; generation writes to a
@@ -59,8 +61,8 @@ def _generate(out_py: Path) -> None:
     with tempfile.TemporaryDirectory(prefix="droneswarm-dialect-") as tmp:
         tmp_dir = Path(tmp)
         # mavgen resolves <include> relative to the XML: put pymavlink's XMLs beside ours.
-        for name in ("common.xml", "standard.xml", "minimal.xml"):
-            shutil.copy(v20 / name, tmp_dir / name)
+        for src in v20.glob("*.xml"):  # ardupilotmega.xml's includes, transitively
+            shutil.copy(src, tmp_dir / src.name)
         xml = tmp_dir / "droneswarm.xml"
         shutil.copy(XML_PATH, xml)
         opts = types.SimpleNamespace(

@@ -6,13 +6,14 @@
   TARGET_RELATIVE (id 511), which carries a position *with its standard deviation*.
   TARGET_RELATIVE lives in upstream mavlink's development.xml, but no dialect shipped
   with pymavlink 2.4.50 (or MAVSDK 4.1) contains it. This file includes pymavlink's own
-  common.xml and adds the upstream definitions unchanged (same ids, fields and CRC
-  extra), so frames stay wire-compatible with any autopilot that implements them.
+  ardupilotmega.xml (which includes common.xml), so ArduPilot's own messages (AHRS,
+  EKF_STATUS_REPORT, SIMSTATE, ...) decode on every link, and adds the upstream
+  definitions unchanged (same ids, fields and CRC extra), so frames stay wire-compatible with any autopilot that implements them.
   droneswarm.mavlink.dialect builds the Python module from this file with pymavlink's
   mavgen on first use.
 -->
 <mavlink>
-  <include>common.xml</include>
+  <include>ardupilotmega.xml</include>
   <version>3</version>
   <dialect>0</dialect>
   <enums>

@@ -37,3 +37,19 @@ def test_common_messages_present() -> None:
     m = load_dialect()
     assert m.MAVLINK_MSG_ID_MISSION_ITEM_INT == 73
     assert m.MAVLINK_MSG_ID_HEARTBEAT == 0
+
+
+@pytest.mark.parametrize(
+    ("msg_id", "name"),
+    [(152, "MEMINFO"), (163, "AHRS"), (164, "SIMSTATE"), (178, "AHRS2"),
+     (193, "EKF_STATUS_REPORT")],  # fmt: skip
+)
+def test_ardupilot_messages_decode(msg_id: int, name: str) -> None:
+    """The ids ArduCopter SITL sends that used to come out as UNKNOWN_<id>."""
+    m = load_dialect()
+    cls = m.mavlink_map[msg_id]
+    assert cls.msgname == name
+    msg = cls(*[0 for _ in cls.fieldnames])  # these messages have scalar fields only
+    frame = msg.pack(m.MAVLink(None, srcSystem=1, srcComponent=1))
+    (out,) = m.MAVLink(None).parse_buffer(frame)
+    assert out.get_type() == name
