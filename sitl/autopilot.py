@@ -39,14 +39,14 @@ MISSION_ACTIVE = 3
 MISSION_PAUSED = 4
 MISSION_COMPLETE = 5
 
-CMD_WAYPOINT = 16
-CMD_LOITER_UNLIM = 17
-CMD_LOITER_TIME = 19
-CMD_RTL = 20
-CMD_LAND = 21
-CMD_TAKEOFF = 22
-CMD_NAV_DELAY = 93
-CMD_DO_CHANGE_SPEED = 178
+from droneswarm.mavlink.enums import MAV_CMD_DO_CHANGE_SPEED as CMD_DO_CHANGE_SPEED  # noqa: E402
+from droneswarm.mavlink.enums import MAV_CMD_NAV_DELAY as CMD_NAV_DELAY  # noqa: E402
+from droneswarm.mavlink.enums import MAV_CMD_NAV_LAND as CMD_LAND  # noqa: E402
+from droneswarm.mavlink.enums import MAV_CMD_NAV_LOITER_TIME as CMD_LOITER_TIME  # noqa: E402
+from droneswarm.mavlink.enums import MAV_CMD_NAV_LOITER_UNLIM as CMD_LOITER_UNLIM  # noqa: E402
+from droneswarm.mavlink.enums import MAV_CMD_NAV_RETURN_TO_LAUNCH as CMD_RTL  # noqa: E402
+from droneswarm.mavlink.enums import MAV_CMD_NAV_TAKEOFF as CMD_TAKEOFF  # noqa: E402
+from droneswarm.mavlink.enums import MAV_CMD_NAV_WAYPOINT as CMD_WAYPOINT  # noqa: E402
 
 RESULT_ACCEPTED = 0
 RESULT_TEMPORARILY_REJECTED = 1

@@ -20,9 +20,12 @@ from sitl import telemetry as tm
 if TYPE_CHECKING:
     from sitl.vehicle import SimVehicle
 
-MAV_TYPE_QUADROTOR = 2
-MAV_STATE_STANDBY = 3
-MAV_STATE_ACTIVE = 4
+from droneswarm.mavlink.enums import (  # noqa: E402
+    MAV_STATE_ACTIVE,
+    MAV_STATE_STANDBY,
+    MAV_TYPE_QUADROTOR,
+)
+
 _S = {  # MAV_SYS_STATUS_SENSOR bits
     "gyro": 1, "accel": 2, "mag": 4, "baro": 8, "gps": 32, "vision": 128,
     "rate": 1024, "att": 2048, "yaw": 4096, "z": 8192, "xy": 16384, "motors": 32768,

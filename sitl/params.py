@@ -10,8 +10,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
-MAV_PARAM_TYPE_INT32 = 6
-MAV_PARAM_TYPE_REAL32 = 9
+from droneswarm.mavlink.enums import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32
 
 
 @dataclass

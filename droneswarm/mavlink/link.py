@@ -41,9 +41,9 @@ Listener = Callable[[Any, int], None]
 TickListener = Callable[[int], None]
 Received = tuple[Any, int]  # (pymavlink message, rx_time_us)
 
-MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_INVALID = 8
-MAV_COMP_AP = 1  # MAV_COMP_ID_AUTOPILOT1
+from droneswarm.mavlink.enums import MAV_AUTOPILOT_INVALID, MAV_TYPE_GCS  # noqa: E402
+from droneswarm.mavlink.enums import MAV_COMP_ID_AUTOPILOT1 as MAV_COMP_AP  # noqa: E402
+
 MSG_ID_HEARTBEAT = 0
 TICK_PERIOD_US = 50_000  # tick listeners run at most this often in link time
 

@@ -9,19 +9,21 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-MAV_FRAME_GLOBAL = 0
-MAV_FRAME_MISSION = 2
-MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
-MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-
-MAV_CMD_NAV_WAYPOINT = 16
-MAV_CMD_NAV_LOITER_TIME = 19
-MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
-MAV_CMD_NAV_LAND = 21
-MAV_CMD_NAV_TAKEOFF = 22
-MAV_CMD_DO_CHANGE_SPEED = 178
-
-MAV_MISSION_TYPE_MISSION = 0
+from droneswarm.mavlink.enums import (  # re-exported: missions/ reads them from here
+    MAV_CMD_DO_CHANGE_SPEED as MAV_CMD_DO_CHANGE_SPEED,
+)
+from droneswarm.mavlink.enums import MAV_CMD_NAV_LAND as MAV_CMD_NAV_LAND
+from droneswarm.mavlink.enums import MAV_CMD_NAV_LOITER_TIME as MAV_CMD_NAV_LOITER_TIME
+from droneswarm.mavlink.enums import MAV_CMD_NAV_RETURN_TO_LAUNCH as MAV_CMD_NAV_RETURN_TO_LAUNCH
+from droneswarm.mavlink.enums import MAV_CMD_NAV_TAKEOFF as MAV_CMD_NAV_TAKEOFF
+from droneswarm.mavlink.enums import MAV_CMD_NAV_WAYPOINT as MAV_CMD_NAV_WAYPOINT
+from droneswarm.mavlink.enums import MAV_FRAME_GLOBAL as MAV_FRAME_GLOBAL
+from droneswarm.mavlink.enums import MAV_FRAME_GLOBAL_RELATIVE_ALT as MAV_FRAME_GLOBAL_RELATIVE_ALT
+from droneswarm.mavlink.enums import (
+    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT as MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+)
+from droneswarm.mavlink.enums import MAV_FRAME_MISSION as MAV_FRAME_MISSION
+from droneswarm.mavlink.enums import MAV_MISSION_TYPE_MISSION as MAV_MISSION_TYPE_MISSION
 
 
 @dataclass(frozen=True, slots=True)

@@ -9,10 +9,14 @@ its PX4 logic; real ArduPilot vehicles decode through the ArduCopter table.
 
 from __future__ import annotations
 
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_PX4 = 12
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_MODE_FLAG_SAFETY_ARMED = 128
+from droneswarm.mavlink.enums import (
+    MAV_AUTOPILOT_ARDUPILOTMEGA as MAV_AUTOPILOT_ARDUPILOTMEGA,
+)
+from droneswarm.mavlink.enums import MAV_AUTOPILOT_PX4 as MAV_AUTOPILOT_PX4
+from droneswarm.mavlink.enums import (
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED as MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+)
+from droneswarm.mavlink.enums import MAV_MODE_FLAG_SAFETY_ARMED as MAV_MODE_FLAG_SAFETY_ARMED
 
 # PX4 main modes and AUTO sub modes (px4_custom_mode.h)
 PX4_MAIN_MANUAL = 1

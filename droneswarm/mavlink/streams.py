@@ -25,9 +25,13 @@ DEFAULT_RATES_HZ = MappingProxyType(
     }
 )
 
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
-MAV_DATA_STREAM_ALL = 0
+from droneswarm.mavlink.enums import (  # noqa: E402
+    MAV_CMD_REQUEST_MESSAGE as MAV_CMD_REQUEST_MESSAGE,
+)
+from droneswarm.mavlink.enums import (  # noqa: E402
+    MAV_CMD_SET_MESSAGE_INTERVAL as MAV_CMD_SET_MESSAGE_INTERVAL,
+)
+from droneswarm.mavlink.enums import MAV_DATA_STREAM_ALL as MAV_DATA_STREAM_ALL  # noqa: E402
 
 
 def interval_us(rate_hz: float) -> int:

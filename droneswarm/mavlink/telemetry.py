@@ -35,10 +35,13 @@ from droneswarm.mavlink.observe import ObservationBuilder, ObservationConfig
 from droneswarm.mavlink.state import VehicleState
 
 LANDING_TARGET_TYPE_VISION_FIDUCIAL = 2
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_LOCAL_OFFSET_NED = 7
-MAV_FRAME_BODY_NED = 8
-MAV_FRAME_BODY_FRD = 12
+from droneswarm.mavlink.enums import (  # noqa: E402
+    MAV_FRAME_BODY_FRD,
+    MAV_FRAME_BODY_NED,
+    MAV_FRAME_LOCAL_NED,
+    MAV_FRAME_LOCAL_OFFSET_NED,
+)
+
 _UNIX_US_MIN = 10**15  # a timestamp above this is UNIX time (after 2001), below boot time
 
 
