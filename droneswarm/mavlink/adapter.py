@@ -34,7 +34,7 @@ from typing import Any
 
 from droneswarm.aio import cancel_all
 from droneswarm.errors import ConfigError
-from droneswarm.mavlink import modes, streams
+from droneswarm.mavlink import profiles, streams
 from droneswarm.mavlink.commands import CommandAck, CommandClient
 from droneswarm.mavlink.errors import CommandError, MavlinkError
 from droneswarm.mavlink.events import (
@@ -212,18 +212,13 @@ class DroneAdapter:
             self._health.tick(self.link.now_us())
 
     async def _request_streams(self) -> None:
+        """SET_MESSAGE_INTERVAL per stream (the caller's rates plus the profile's extras);
+        REQUEST_DATA_STREAM for the groups of refused ones where the profile falls back."""
         d = self.dialect
         cfg = self.config
+        prof = self.profile
         failed: list[str] = []
-        if self._s.autopilot == modes.MAV_AUTOPILOT_ARDUPILOTMEGA:
-            rate = max(cfg.stream_rates_hz.values(), default=0.0)
-            await self.send(
-                d.MAVLink_request_data_stream_message(
-                    self.sysid, self.target_component, streams.MAV_DATA_STREAM_ALL,
-                    max(1, round(rate)), 1,
-                )
-            )  # fmt: skip
-        for name, rate_hz in cfg.stream_rates_hz.items():
+        for name, rate_hz in {**prof.extra_rates_hz, **cfg.stream_rates_hz}.items():
             msg_id = getattr(d, f"MAVLINK_MSG_ID_{name}", None)
             if msg_id is None:
                 log.warning("sysid %d: no message %s in the dialect", self.sysid, name)
@@ -237,6 +232,14 @@ class DroneAdapter:
             except CommandError as exc:
                 log.info("sysid %d: stream %s not set: %s", self.sysid, name, exc)
                 failed.append(name)
+        if failed and prof.data_stream_fallback:
+            rates = {**prof.extra_rates_hz, **cfg.stream_rates_hz}
+            for group, rate_hz in streams.data_stream_groups(failed, rates).items():
+                await self.send(
+                    d.MAVLink_request_data_stream_message(
+                        self.sysid, self.target_component, group, max(1, round(rate_hz)), 1
+                    )
+                )
         with contextlib.suppress(CommandError):
             await self.command(
                 streams.MAV_CMD_REQUEST_MESSAGE, d.MAVLINK_MSG_ID_HOME_POSITION,
@@ -313,6 +316,15 @@ class DroneAdapter:
         return self._s.autopilot
 
     @property
+    def profile(self) -> profiles.AutopilotProfile:
+        """How this vehicle's firmware is flown (profiles.py), from its latest HEARTBEAT."""
+        return profiles.profile_for(self._s.autopilot, self._s.vehicle_type)
+
+    @property
+    def mode(self) -> str:
+        return self._s.mode
+
+    @property
     def home_global(self) -> tuple[float, float, float] | None:
         s = self._s
         if s.home is not None:
@@ -381,7 +393,7 @@ class DroneAdapter:
 
     async def takeoff(self, alt_m: float) -> CommandAck:
         """Take off to alt_m above home (PX4: first waits for home, asking for it)."""
-        if self._s.autopilot != modes.MAV_AUTOPILOT_ARDUPILOTMEGA and self.home_global is None:
+        if self.profile.takeoff_alt_amsl and self.home_global is None:
             with contextlib.suppress(CommandError):
                 await self.command(
                     streams.MAV_CMD_REQUEST_MESSAGE, self.dialect.MAVLINK_MSG_ID_HOME_POSITION,

@@ -8,9 +8,10 @@ without a resend. Anything but ACCEPTED raises CommandError(result, command); no
 at all raises CommandError(CommandResult.TIMEOUT, command). Commands with the same id
 are serialised (an ACK names only the command id); different ids run concurrently.
 
-The helpers encode per autopilot family: PX4's DO_SET_MODE takes main and sub mode in
-param2/param3, ArduPilot's the mode number in param2; PX4's NAV_TAKEOFF altitude is
-AMSL (home + alt_m), ArduPilot's is relative to home.
+The helpers follow the vehicle's profile (profiles.py): PX4's DO_SET_MODE takes main and
+sub mode in param2/param3, ArduPilot's the mode number in param2; ArduCopter takes off
+only in GUIDED (the helper switches first), PX4 in any mode with an AMSL altitude; RTL
+and LAND are modes on ArduPilot and commands on PX4.
 """
 
 from __future__ import annotations
@@ -109,44 +110,53 @@ class CommandClient:
         return await self.command(MAV_CMD_COMPONENT_ARM_DISARM, 0)
 
     async def takeoff(self, alt_m: float) -> CommandAck:
-        """Take off to alt_m above home."""
+        """Take off to alt_m above home (switching to the profile's takeoff mode first)."""
         if not math.isfinite(alt_m) or alt_m <= 0:
             raise MavlinkError(f"takeoff alt_m must be a positive number, got {alt_m}")
         ep = self._ep
-        if ep.autopilot == modes.MAV_AUTOPILOT_ARDUPILOTMEGA:
-            return await self.command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, alt_m)
+        prof = ep.profile
+        if not prof.can_take_off:
+            raise MavlinkError(f"sysid {ep.sysid}: a {prof.name} vehicle does not take off")
+        if prof.takeoff_mode is not None and ep.mode != prof.takeoff_mode:
+            ack = await self.set_mode(prof.takeoff_mode)
+            if not prof.takeoff_by_command:
+                return ack
         home = ep.home_global
-        if home is None:
+        try:
+            params = prof.takeoff_params(alt_m, None if home is None else home[2])
+        except ValueError as exc:
             raise MavlinkError(
                 f"sysid {ep.sysid}: takeoff needs the home altitude (no HOME_POSITION or "
                 "GLOBAL_POSITION_INT received yet)"
-            )
-        nan = math.nan
-        return await self.command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, home[2] + alt_m)
+            ) from exc
+        return await self.command(MAV_CMD_NAV_TAKEOFF, *params)
 
     async def land(self) -> CommandAck:
+        prof = self._ep.profile
+        if prof.land_mode is not None:
+            return await self.set_mode(prof.land_mode)
         nan = math.nan
         return await self.command(MAV_CMD_NAV_LAND, 0, 0, 0, nan, nan, nan, nan)
 
     async def return_to_launch(self) -> CommandAck:
+        prof = self._ep.profile
+        if prof.rtl_mode is not None:
+            return await self.set_mode(prof.rtl_mode)
         return await self.command(MAV_CMD_NAV_RETURN_TO_LAUNCH)
 
     async def set_mode(self, name: str) -> CommandAck:
-        """Canonical mode name (modes.py) for this vehicle's autopilot family."""
-        ap = self._ep.autopilot
+        """A mode name (modes.py: canonical or the firmware's own) for this vehicle."""
         try:
-            base, custom = modes.encode_mode(ap, name)
+            params = self._ep.profile.set_mode_params(name)
         except modes.UnknownModeError as exc:
             raise MavlinkError(str(exc)) from exc
-        if ap == modes.MAV_AUTOPILOT_ARDUPILOTMEGA:
-            return await self.command(MAV_CMD_DO_SET_MODE, base, custom)
-        main, sub = (custom >> 16) & 0xFF, (custom >> 24) & 0xFF
-        return await self.command(MAV_CMD_DO_SET_MODE, base, main, sub)
+        return await self.command(MAV_CMD_DO_SET_MODE, *params)
 
     async def start_mission(self) -> CommandAck:
         """MAV_CMD_MISSION_START from the first item (the vehicle should be armed)."""
         return await self.command(MAV_CMD_MISSION_START, 0, 0)
 
     async def hold(self) -> CommandAck:
-        """Stop and hold position: GUIDED (PX4 AUTO_LOITER, ArduCopter GUIDED)."""
-        return await self.set_mode("GUIDED")
+        """Stop and hold position: the profile's hold mode (PX4 AUTO_LOITER, ArduCopter
+        GUIDED, Rover HOLD)."""
+        return await self.set_mode(self._ep.profile.hold_mode)

@@ -10,6 +10,7 @@ import types
 from contextlib import AbstractAsyncContextManager
 from typing import Any, Protocol
 
+from droneswarm.mavlink.profiles import AutopilotProfile
 from droneswarm.mavlink.subscription import Subscription
 
 Received = tuple[Any, int]  # (pymavlink message, rx_time_us)
@@ -23,6 +24,16 @@ class Endpoint(Protocol):
 
     @property
     def autopilot(self) -> int: ...
+
+    @property
+    def profile(self) -> AutopilotProfile:
+        """How this vehicle's firmware is flown (profiles.py), from its HEARTBEAT."""
+        ...
+
+    @property
+    def mode(self) -> str:
+        """The current flight mode name (HEARTBEAT)."""
+        ...
 
     @property
     def home_global(self) -> tuple[float, float, float] | None:

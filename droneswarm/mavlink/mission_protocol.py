@@ -14,11 +14,11 @@ A MISSION_ACK of INVALID_SEQUENCE during an upload (a resent item that arrived a
 vehicle had moved on) is not fatal: the upload goes on with the vehicle's next request,
 and starts over with MISSION_COUNT (the RESTART_AFTER rule) if none comes.
 
-ArduPilot keeps home in mission seq 0. The caller's list never contains it: for an
-ArduPilot vehicle, upload sends a home item first (the vehicle's HOME_POSITION if known,
-else zeros; ArduPilot overwrites it with its own home) and shifts the caller's items by
-one, and download drops seq 0 and renumbers from 0. So the same list round-trips on PX4,
-ArduPilot and the sitl fleet (PX4-style).
+ArduPilot keeps home in mission seq 0 (the profile says so). The caller's list never
+contains it: for an ArduPilot vehicle, upload sends a home item first (the vehicle's
+HOME_POSITION if known, else zeros; ArduPilot overwrites it with its own home) and
+shifts the caller's items by one, and download drops seq 0 and renumbers from 0. So the
+same list round-trips on PX4, ArduPilot and the sitl fleet (PX4-style).
 """
 
 from __future__ import annotations
@@ -31,9 +31,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from droneswarm.errors import ConfigError
-from droneswarm.mavlink import modes
 from droneswarm.mavlink.endpoint import Endpoint
 from droneswarm.mavlink.errors import MissionProtocolError
+from droneswarm.mavlink.mission_compare import first_difference
 from droneswarm.mavlink.mission_items import (
     MAV_CMD_NAV_WAYPOINT,
     MAV_FRAME_GLOBAL,
@@ -82,7 +82,7 @@ class MissionClient:
 
     @property
     def _home_in_seq0(self) -> bool:
-        return self._ep.autopilot == modes.MAV_AUTOPILOT_ARDUPILOTMEGA
+        return self._ep.profile.home_in_mission_seq0
 
     # ---- helpers ------------------------------------------------------------------------
     def _for_us(self, msg: Any, mission_type: int) -> bool:
@@ -192,7 +192,8 @@ class MissionClient:
     async def upload_and_verify(
         self, items: Sequence[MissionItemInt], *, mission_type: int = MAV_MISSION_TYPE_MISSION
     ) -> UploadResult:
-        """Upload, then download and compare item by item (MissionItemInt.same_as).
+        """Upload, then download and compare item by item as the vehicle stores them
+        (mission_compare.py: float32 on PX4, ArduPilot's int / centimetre storage there).
 
         A lost final MISSION_ACK is not fatal here: if every item was sent, the download
         decides. A mismatch raises MissionProtocolError naming the first differing item.
@@ -209,10 +210,14 @@ class MissionClient:
             raise MissionProtocolError(
                 MissionResult.ERROR, f"read back {len(back)} items, uploaded {len(items)}"
             )
+        profile = self._ep.profile
         for a, b in zip(items, back, strict=True):
-            if not a.same_as(b):
+            diff = first_difference(a, b, profile)
+            if diff is not None:
                 raise MissionProtocolError(
-                    MissionResult.ERROR, f"item {a.seq} differs on read back: sent {a}, got {b}"
+                    MissionResult.ERROR,
+                    f"item {a.seq} differs on read back in {diff} ({profile.name}): "
+                    f"sent {a}, got {b}",
                 )
         return dataclasses.replace(result, verified=True)
 

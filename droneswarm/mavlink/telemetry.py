@@ -92,7 +92,7 @@ class Telemetry:
         s.autopilot = m.autopilot
         s.vehicle_type = m.type
         self.health.heartbeat(self.now_us())
-        mode = modes.decode_mode(m.autopilot, m.base_mode, m.custom_mode)
+        mode = modes.decode_mode(m.autopilot, m.base_mode, m.custom_mode, m.type)
         armed = bool(m.base_mode & modes.MAV_MODE_FLAG_SAFETY_ARMED)
         if mode != s.mode or armed != s.armed or m.system_status != s.system_status:
             s.mode, s.armed, s.system_status = mode, armed, m.system_status

@@ -118,10 +118,24 @@ async def test_ardupilot_streams_only_after_being_asked() -> None:
             async with drone.events(PoseEvent) as poses:
                 ev = await poses.get(timeout_s=3.0)
             assert ev.sysid == 1
-            (req,) = fv.vehicles[1].data_stream_requests
-            assert req.req_stream_id == 0 and req.start_stop == 1 and req.req_message_rate >= 1
             await asyncio.wait_for(drone.streams_ready.wait(), 5.0)
             assert "LOCAL_POSITION_NED" in drone.state.streams_failed
+            reqs = fv.vehicles[1].data_stream_requests
+            # the groups of the refused streams, never MAV_DATA_STREAM_ALL (which floods)
+            assert {r.req_stream_id for r in reqs} == {2, 6, 10, 12}
+            assert all(r.start_stop == 1 and r.req_message_rate >= 1 for r in reqs)
+            pos = next(r for r in reqs if r.req_stream_id == 6)
+            assert pos.req_message_rate == 10  # LOCAL_POSITION_NED's 10 Hz, not SYS_STATUS's
+
+
+async def test_ardupilot_no_data_stream_when_intervals_accepted() -> None:
+    ap = modes.MAV_AUTOPILOT_ARDUPILOTMEGA
+    async with FakeVehicle([1], autopilot=ap) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        async with DroneAdapter(link, 1, config=FAST) as drone:
+            await asyncio.wait_for(drone.streams_ready.wait(), 5.0)
+            assert fv.vehicles[1].data_stream_requests == []
+            asked = {int(c.param1) for c in fv.vehicles[1].commands_seen if c.command == 511}
+            assert {193, 242, 32, 33, 1, 24} <= asked  # EKF_STATUS_REPORT, HOME_POSITION too
 
 
 async def test_mavlink1_frames_are_understood() -> None:

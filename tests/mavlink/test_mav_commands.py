@@ -75,8 +75,8 @@ async def test_set_mode_encoding_per_autopilot() -> None:
         ):
             await drone.set_mode("RTL")
             assert fv.vehicles[1].custom_mode == modes.encode_mode(ap, "RTL")[1]
-            with pytest.raises(MavlinkError, match="FLIP"):
-                await drone.set_mode("FLIP")
+            with pytest.raises(MavlinkError, match="NOSUCHMODE"):
+                await drone.set_mode("NOSUCHMODE")
 
 
 async def test_takeoff_altitude_per_autopilot() -> None:
@@ -92,7 +92,13 @@ async def test_takeoff_altitude_per_autopilot() -> None:
         async with open_link(fv.url, gcs_heartbeat_hz=20) as link:
             async with DroneAdapter(link, 1, config=CFG) as drone:
                 await drone.takeoff(10.0)  # ArduPilot: relative altitude, no home needed
-                assert fv.vehicles[1].commands_seen[-1].param7 == pytest.approx(10.0)
+                seen = fv.vehicles[1].commands_seen
+                assert seen[-1].command == 22 and seen[-1].param7 == pytest.approx(10.0)
+                # ArduCopter takes off only in GUIDED: the mode is switched first
+                assert (seen[-2].command, seen[-2].param2) == (176, 4)
+                await drone.wait_for(lambda s: s.mode == "GUIDED", timeout_s=3.0)
+                await drone.takeoff(5.0)  # already GUIDED: no second mode switch
+                assert [c.command for c in seen[-2:]] == [22, 22]
 
 
 async def test_takeoff_without_home_is_a_named_error() -> None:
