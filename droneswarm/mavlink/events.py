@@ -96,7 +96,8 @@ class LinkEvent:
 
 @dataclass(frozen=True, slots=True)
 class MissionProgressEvent:
-    """MISSION_CURRENT / MISSION_ITEM_REACHED."""
+    """MISSION_CURRENT / MISSION_ITEM_REACHED, numbered as the uploaded list (ArduPilot's
+    home item 0 is not counted: its seq k is item k - 1 here, and total excludes it)."""
 
     sysid: int
     rx_time_us: int

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from droneswarm.mavlink import modes
+from droneswarm.mavlink import modes, profiles
 from droneswarm.mavlink.events import (
     AttitudeEvent,
     BatteryEvent,
@@ -179,19 +179,28 @@ class Telemetry:
     def _on_extended_sys_state(self, m: Any, t: int) -> None:
         self.s.landed_state = m.landed_state
 
+    def _home_items(self) -> int:
+        """1 where mission seq 0 is home (ArduPilot): progress is reported in the caller's
+        numbering (item 0 = the first uploaded item), as the mission protocol uploads."""
+        s = self.s
+        return int(profiles.profile_for(s.autopilot, s.vehicle_type).home_in_mission_seq0)
+
     def _on_mission_current(self, m: Any, t: int) -> None:
         s = self.s
+        off = self._home_items()
         total = getattr(m, "total", 0xFFFF)
         if total != 0xFFFF:
-            s.mission_total = total
-        if m.seq != s.mission_seq:
-            s.mission_seq = m.seq
-            self.emit(MissionProgressEvent(self.sysid, t, m.seq, None, s.mission_total))
+            s.mission_total = max(total - off, 0)
+        seq = m.seq - off
+        if seq != s.mission_seq:
+            s.mission_seq = seq
+            self.emit(MissionProgressEvent(self.sysid, t, seq, None, s.mission_total))
 
     def _on_mission_item_reached(self, m: Any, t: int) -> None:
         s = self.s
-        s.mission_reached = m.seq
-        self.emit(MissionProgressEvent(self.sysid, t, s.mission_seq, m.seq, s.mission_total))
+        seq = m.seq - self._home_items()
+        s.mission_reached = seq
+        self.emit(MissionProgressEvent(self.sysid, t, s.mission_seq, seq, s.mission_total))
 
     def _on_statustext(self, m: Any, t: int) -> None:
         text = m.text.decode("utf-8", "replace") if isinstance(m.text, bytes) else str(m.text)
