@@ -45,10 +45,16 @@ def interval_us(rate_hz: float) -> int:
 # ArduPilot's REQUEST_DATA_STREAM groups (GCS_Common.cpp stream lists), by message
 _ARDUPILOT_GROUP = MappingProxyType(
     {
-        "SYS_STATUS": 2, "GPS_RAW_INT": 2, "MISSION_CURRENT": 2, "EXTENDED_SYS_STATE": 2,
-        "GLOBAL_POSITION_INT": 6, "LOCAL_POSITION_NED": 6,
+        "SYS_STATUS": 2,
+        "GPS_RAW_INT": 2,
+        "MISSION_CURRENT": 2,
+        "EXTENDED_SYS_STATE": 2,
+        "GLOBAL_POSITION_INT": 6,
+        "LOCAL_POSITION_NED": 6,
         "ATTITUDE": 10,
-        "SYSTEM_TIME": 12, "BATTERY_STATUS": 12, "EKF_STATUS_REPORT": 12,
+        "SYSTEM_TIME": 12,
+        "BATTERY_STATUS": 12,
+        "EKF_STATUS_REPORT": 12,
     }
 )  # fmt: skip  (2 EXTENDED_STATUS, 6 POSITION, 10 EXTRA1, 12 EXTRA3)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 
 import numpy as np
 import pytest
@@ -21,6 +22,7 @@ from droneswarm.missions.formats import (
     read_plan,
     read_plan_as_mission,
     read_wpl,
+    wpl_rows,
     write_geojson,
     write_plan,
     write_wpl,
@@ -72,16 +74,47 @@ def test_plan_file_round_trip(tmp_path, autopilot) -> None:
     assert read_plan_as_mission(path, sysid=2, origin=ORIGIN).same_as(plan, tol_m=0.02)
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
-def test_wpl_round_trip(tmp_path, autopilot) -> None:
-    rows = _plan().to_mission_items(autopilot)
+def _nan_to_zero(rows: list[MissionItemInt]) -> list[MissionItemInt]:
+    """What a WPL file keeps of rows: NaN ("unchanged") params are written as 0."""
+    z = lambda v: 0.0 if math.isnan(v) else v  # noqa: E731
+    return [
+        dataclasses.replace(r, param1=z(r.param1), param2=z(r.param2), param3=z(r.param3),
+                            param4=z(r.param4))
+        for r in rows
+    ]  # fmt: skip
+
+
+def test_wpl_round_trip(tmp_path) -> None:
+    rows = wpl_rows(_plan())
     path = write_wpl(tmp_path / "m.waypoints", rows)
     lines = path.read_text().splitlines()
     assert lines[0] == "QGC WPL 110"
     assert all(len(line.split("\t")) == 12 for line in lines[1:])
-    if autopilot == "ardupilot":
-        assert lines[1].split("\t")[:4] == ["0", "1", "0", "16"]  # seq 0 is home
-    _same_rows(rows, read_wpl(path))
+    assert lines[1].split("\t")[:4] == ["0", "1", "0", "16"]  # seq 0 is home
+    assert sum(line.split("\t")[1] == "1" for line in lines[1:]) == 1  # only home is current
+    assert "nan" not in path.read_text()
+    _same_rows(_nan_to_zero(rows), read_wpl(path))
+
+
+def test_wpl_loads_in_mavproxy_loader(tmp_path) -> None:
+    """MAVProxy's `wp load` reads files with pymavlink's MAVWPLoader: it takes ours, with
+    home at seq 0 and every row as we wrote it."""
+    from pymavlink import mavwp
+
+    rows = wpl_rows(_plan())
+    path = write_wpl(tmp_path / "m.waypoints", rows)
+    loader = mavwp.MAVWPLoader()
+    assert loader.load(str(path)) == len(rows)
+    w0 = loader.wp(0)
+    assert (w0.seq, w0.frame, w0.command) == (0, 0, 16)  # home
+    assert (w0.x, w0.y) == pytest.approx((rows[0].x / 1e7, rows[0].y / 1e7))
+    for k, r in enumerate(_nan_to_zero(rows)):
+        w = loader.wp(k)
+        assert (w.seq, w.frame, w.command, w.autocontinue) == (k, r.frame, r.command, 1)
+        assert [w.param1, w.param2, w.param3, w.param4] == pytest.approx(
+            [r.param1, r.param2, r.param3, r.param4]
+        )
+        assert w.z == pytest.approx(r.z)
 
 
 _row = st.builds(
@@ -105,7 +138,7 @@ _row = st.builds(
 @given(st.lists(_row, min_size=1, max_size=8))
 def test_wpl_round_trip_any_rows(rows) -> None:
     rows = [dataclasses.replace(r, seq=i) for i, r in enumerate(rows)]
-    _same_rows(rows, parse_wpl(format_wpl(rows)))
+    _same_rows(_nan_to_zero(rows), parse_wpl(format_wpl(rows)))
 
 
 def test_geojson_has_a_path_per_drone_and_a_point_per_item(tmp_path) -> None:
@@ -198,7 +231,8 @@ def test_export_writes_every_drones_files(tmp_path) -> None:
         "plans.geojson",
     ]
     rows = plans[3].to_mission_items("ardupilot")
-    assert mission_differences(rows, read_wpl(tmp_path / "run" / "drone_3.waypoints")) == []
+    wpl = _nan_to_zero(rows)
+    assert mission_differences(wpl, read_wpl(tmp_path / "run" / "drone_3.waypoints")) == []
     assert mission_differences(rows, read_plan(tmp_path / "run" / "drone_3.plan").items) == []
 
 

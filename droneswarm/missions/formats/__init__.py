@@ -9,7 +9,7 @@ from droneswarm.missions.formats.qgc_plan import (
     read_plan_as_mission,
     write_plan,
 )
-from droneswarm.missions.formats.wpl import format_wpl, parse_wpl, read_wpl, write_wpl
+from droneswarm.missions.formats.wpl import format_wpl, parse_wpl, read_wpl, wpl_rows, write_wpl
 
 __all__ = [
     "QgcPlan",
@@ -21,6 +21,7 @@ __all__ = [
     "read_plan",
     "read_plan_as_mission",
     "read_wpl",
+    "wpl_rows",
     "write_geojson",
     "write_plan",
     "write_wpl",

@@ -3,8 +3,10 @@
 A header line `QGC WPL 110`, then one tab-separated row per item:
     seq current frame command p1 p2 p3 p4 x y z autocontinue
 x, y are degrees for global frames, metres for local ones, integers for
-MAV_FRAME_MISSION. ArduPilot's seq 0 is home: write `plan.to_mission_items("ardupilot")`
-to get it (PX4 rows start with the first real item). NaN params are written as `nan`.
+MAV_FRAME_MISSION. Row 0 is home for every reader of this format (MAVProxy `wp load`,
+Mission Planner): write `wpl_rows(plan)` (= `plan.to_mission_items("ardupilot")`, home at
+seq 0 whichever autopilot flies it). NaN params ("unchanged") are written as 0, as
+Mission Planner and MAVProxy write them; `nan` is still read.
 """
 
 from __future__ import annotations
@@ -16,12 +18,18 @@ from pathlib import Path
 from droneswarm.mavlink.mission_items import MissionItemInt
 from droneswarm.missions.errors import MissionFormatError
 from droneswarm.missions.formats._coords import GLOBAL_FRAMES, xy_from_file, xy_to_file
+from droneswarm.missions.model import MissionPlan
 
 HEADER = "QGC WPL 110"
 
 
 def _f(v: float) -> str:
-    return "nan" if math.isnan(v) else format(float(v), ".9g")
+    return "0" if math.isnan(v) else format(float(v), ".9g")
+
+
+def wpl_rows(plan: MissionPlan) -> list[MissionItemInt]:
+    """The rows of a WPL file for `plan`: home at seq 0, then the plan's items."""
+    return plan.to_mission_items("ardupilot")
 
 
 def _xy(frame: int, v: int) -> str:
