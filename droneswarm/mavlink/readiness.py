@@ -14,7 +14,7 @@ checks, each with what is missing in words:
 - home: HOME_POSITION received.
 
 `wait_ready(adapter, timeout_s=..., on_progress=...)` waits until all pass, calling
-on_progress with a Readiness whenever what is missing changes, and at most every
+on_progress with a Readiness whenever a check or its detail changes, and every
 progress_period_s otherwise; on timeout it raises ReadinessError naming every check
 still failing, with its detail and the last PreArm messages.
 """
@@ -184,7 +184,7 @@ class ReadinessTracker:
             return Check("position", False, "no LOCAL_POSITION_NED yet")
         if not (math.isfinite(st.lat_deg) and (st.lat_deg, st.lon_deg) != (0.0, 0.0)):
             return Check("position", False, "GLOBAL_POSITION_INT still at lat = lon = 0")
-        return Check("position", True, f"{st.lat_deg:.6f}, {st.lon_deg:.6f}")
+        return Check("position", True, "LOCAL_POSITION_NED and GLOBAL_POSITION_INT")
 
 
 class ReadinessSource(Protocol):
@@ -218,7 +218,7 @@ async def wait_ready(
     start = loop.time()
     tracker = ReadinessTracker(adapter.profile, adapter.dialect.enums.get("MAV_SYS_STATUS_SENSOR"))
     ids = (MSG_SYS_STATUS, MSG_GPS_RAW_INT, MSG_EKF_STATUS_REPORT, MSG_STATUSTEXT)
-    last_missing: tuple[str, ...] | None = None
+    last_checks: tuple[Check, ...] | None = None
     last_report = -math.inf
 
     def evaluate() -> Readiness:
@@ -232,10 +232,10 @@ async def wait_ready(
             r = evaluate()
             now = loop.time()
             if on_progress is not None and (
-                r.missing != last_missing or now - last_report >= progress_period_s or r.ready
+                r.checks != last_checks or now - last_report >= progress_period_s
             ):
                 on_progress(r)
-                last_missing, last_report = r.missing, now
+                last_checks, last_report = r.checks, now
             if r.ready:
                 return r
             remaining = start + timeout_s - now
