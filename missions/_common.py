@@ -45,6 +45,9 @@ def script_parser(doc: str | None) -> argparse.ArgumentParser:
     p.add_argument("--scenario", type=Path, default=None, metavar="FILE",
                    help="sitl scenario JSON (none: the bundled default scenario); with "
                         "--connect it only gives the survey polygon")
+    p.add_argument("--field", type=Path, default=None, metavar="FILE",
+                   help="the area to cover, in lat/lon: GeoJSON polygon or QGC .plan "
+                        "(overrides the scenario's field)")
     p.add_argument("--speedup", type=float, default=10.0, help="sitl sim seconds per second")
     p.add_argument("--seed", type=int, default=0, help="sitl random seed")
     p.add_argument("--base-port", type=int, default=0, metavar="P",
@@ -66,7 +69,7 @@ async def connect(args: argparse.Namespace) -> AsyncIterator[Swarm]:
         f"sim.speedup={args.speedup}", f"sim.seed={args.seed}",
         f"sim.base_port={args.base_port}", *args.overrides])
     spec = FleetSpec(sim=None if args.connect else 0, connect=tuple(args.connect),
-                     scenario=args.scenario)
+                     scenario=args.scenario, field=args.field)
     async with Swarm(spec, settings) as swarm:
         await swarm.ready(timeout_s=settings.supervisor.discover_timeout_s)
         yield swarm

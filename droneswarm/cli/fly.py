@@ -20,7 +20,8 @@ new run folder (logs/<UTC time>-<name>/, and logs/latest).
 
   droneswarm fly                                   # the bundled 4-drone sitl fleet
   droneswarm fly --drones 2 --scenario sitl/scenarios/tiny.json
-  droneswarm fly --connect tcpout://127.0.0.1:5760 --connect tcpout://127.0.0.1:5770
+  droneswarm fly --connect tcpout://127.0.0.1:5760 --connect tcpout://127.0.0.1:5770 \
+                 --field field.geojson             # ArduPilot / PX4 vehicles, a drawn field
 """
 
 
@@ -37,6 +38,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--scenario", type=Path, metavar="FILE",
                    help="sitl scenario JSON (default: sitl/scenarios/default.json); with "
                         "--connect it only gives the field")
+    p.add_argument("--field", type=Path, metavar="FILE",
+                   help="the area to survey, in lat/lon: a GeoJSON polygon or a QGC .plan's "
+                        "geofence / survey polygon (overrides the scenario's field); with "
+                        "--connect the geofence is this field grown by fly.geofence_margin_m "
+                        "and must contain every vehicle's home")
     p.add_argument("--speedup", type=float, help="sim seconds per wall second "
                    "(default: settings sim.speedup, 10)")
     p.add_argument("--seed", type=int, help="sitl random seed (default: sim.seed, 0)")
@@ -73,7 +79,8 @@ def request_of(args: argparse.Namespace) -> FlyRequest:
         overrides.append(f"fly.on_exit={args.on_exit}")
     settings = settings.override(overrides)
     n = args.sim if args.sim is not None else (None if args.connect else 0)  # 0: all
-    fleet = FleetSpec(sim=n, connect=tuple(args.connect), scenario=args.scenario)
+    fleet = FleetSpec(sim=n, connect=tuple(args.connect), scenario=args.scenario,
+                      field=args.field)
     return FlyRequest(fleet, settings, logs_root=args.logs, name=args.name,
                       revisit=not args.no_revisit)
 

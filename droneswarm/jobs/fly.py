@@ -285,7 +285,7 @@ class FlightJob:
         fence = sw.rules().geofence_ned_m if sw.polygon_m is not None else None
         for folder, plans in self.phase_plans.items():
             files += export_plans(self.run_dir / "missions" / folder, plans,
-                                  geofence_ned_m=fence)
+                                  sw.autopilots(), geofence_ned_m=fence)
         summary, has_truth, truth_tags, truth_tracks, tracks = self._summarize(sw, build)
         self._summary = (summary, has_truth)
         files.append(plot_map(build.world, self.run_dir / "map.png", trajectories_m=tracks,
@@ -294,7 +294,11 @@ class FlightJob:
         extra = {
             "interrupted": interrupted,
             "phases": [{"name": p.name, "drones": list(p.drones), "wall_s": p.wall_s,
-                        "uploads": {str(k): str(v) for k, v in p.uploads.items()}}
+                        "uploads": {str(k): str(v) for k, v in p.uploads.items()},
+                        "outcomes": {str(k): {"completed": o.completed, "finished": o.finished,
+                                              "last_item": o.last_item, "total": o.total,
+                                              "reason": o.reason}
+                                     for k, o in p.outcomes.items()}}
                        for p in self.phases],
             "warnings": list(self.warnings),
             "faulty_drones": list(build.world.faulty_drones),

@@ -353,7 +353,7 @@ class DroneAdapter:
             detections=s.detections, observations=self._obs.next_seq,
             detections_rejected=dict(self._obs.rejected.by_reason),
             streams_failed=tuple(s.streams_failed), handler_errors=s.handler_errors,
-            time_resets=self._obs.time_resets,
+            time_resets=self._obs.time_resets, global_positions_no_fix=s.global_positions_no_fix,
         )  # fmt: skip
 
     # ---- receive path -------------------------------------------------------------------

@@ -104,6 +104,11 @@ class CommandClient:
 
     # ---- helpers ------------------------------------------------------------------------
     async def arm(self) -> CommandAck:
+        """Arm; from a mode the firmware cannot arm in (ArduCopter AUTO, RTL, LAND, ...),
+        switch to the profile's arm mode (GUIDED) first."""
+        prof = self._ep.profile
+        if prof.arm_mode is not None and self._ep.mode in prof.unarmable_modes:
+            await self.set_mode(prof.arm_mode)
         return await self.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
 
     async def disarm(self) -> CommandAck:

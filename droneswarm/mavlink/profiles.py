@@ -10,6 +10,8 @@ for one firmware:
 - how to return and land (ArduPilot: the RTL / LAND mode; PX4: NAV_RETURN_TO_LAUNCH /
   NAV_LAND commands), and how to start a mission (MAV_CMD_MISSION_START; ArduPilot
   switches to AUTO itself, it cannot be armed in AUTO);
+- where it can be armed (ArduCopter not in AUTO, RTL, LAND, BRAKE...: the profile's
+  arm_mode, GUIDED, is chosen first; a mission then starts from the ground);
 - whether mission seq 0 is home (ArduPilot) or the first item (PX4);
 - which streams to ask for beyond the supervisor's (ArduPilot: EKF_STATUS_REPORT and
   HOME_POSITION, for readiness and homes), and whether REQUEST_DATA_STREAM is the
@@ -36,6 +38,11 @@ Family = Literal["ardupilot", "px4", "generic"]
 
 _ARDUPILOT_EXTRA_RATES = MappingProxyType({"EKF_STATUS_REPORT": 1.0, "HOME_POSITION": 0.5})
 _NONE: Mapping[str, float] = MappingProxyType({})
+# ArduCopter modes whose allows_arming() is false (mode.h), so arming there is refused
+_COPTER_UNARMABLE = frozenset(
+    {"AUTO", "RTL", "LAND", "BRAKE", "CIRCLE", "SMART_RTL", "AUTO_RTL", "AVOID_ADSB",
+     "FOLLOW", "AUTOROTATE"}
+)  # fmt: skip
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,6 +59,8 @@ class AutopilotProfile:
     rtl_mode: str | None  # None: MAV_CMD_NAV_RETURN_TO_LAUNCH
     land_mode: str | None  # None: MAV_CMD_NAV_LAND
     hold_mode: str
+    arm_mode: str | None  # switch here before arming from a mode that cannot arm
+    unarmable_modes: frozenset[str]  # ArduCopter: "Arm: AUTO mode not armable", RTL, LAND...
     extra_rates_hz: Mapping[str, float]  # streams asked for beyond the caller's
     data_stream_fallback: bool  # REQUEST_DATA_STREAM when SET_MESSAGE_INTERVAL is refused
     sends_ekf_status: bool  # EKF_STATUS_REPORT (ArduPilot) is part of readiness
@@ -98,17 +107,19 @@ def _ardupilot(vehicle_type: int) -> AutopilotProfile:
         return AutopilotProfile(
             name=fw, takeoff_mode="TAKEOFF", takeoff_by_command=False, can_take_off=True,
             land_mode="QLAND" if vehicle_type != E.MAV_TYPE_FIXED_WING else None,
-            hold_mode="LOITER", **common,  # type: ignore[arg-type]
+            hold_mode="LOITER", arm_mode=None, unarmable_modes=frozenset(),
+            **common,  # type: ignore[arg-type]
         )  # fmt: skip
     if fw in ("Rover", "ArduSub"):
         return AutopilotProfile(
             name=fw, takeoff_mode=None, takeoff_by_command=False, can_take_off=False,
             land_mode=None, hold_mode="HOLD" if fw == "Rover" else "POSHOLD",
-            **common,  # type: ignore[arg-type]
+            arm_mode=None, unarmable_modes=frozenset(), **common,  # type: ignore[arg-type]
         )  # fmt: skip
     return AutopilotProfile(
         name=fw, takeoff_mode="GUIDED", takeoff_by_command=True, can_take_off=True,
-        land_mode="LAND", hold_mode="GUIDED", **common,  # type: ignore[arg-type]
+        land_mode="LAND", hold_mode="GUIDED", arm_mode="GUIDED",
+        unarmable_modes=_COPTER_UNARMABLE, **common,  # type: ignore[arg-type]
     )  # fmt: skip
 
 
@@ -118,7 +129,8 @@ def _px4_like(name: str, family: Family, autopilot: int, vehicle_type: int) -> A
         home_in_mission_seq0=False, takeoff_mode=None, takeoff_by_command=True,
         takeoff_alt_amsl=True,
         can_take_off=vehicle_type not in (E.MAV_TYPE_GROUND_ROVER, E.MAV_TYPE_SURFACE_BOAT),
-        rtl_mode=None, land_mode=None, hold_mode="GUIDED", extra_rates_hz=_NONE,
+        rtl_mode=None, land_mode=None, hold_mode="GUIDED", arm_mode=None,
+        unarmable_modes=frozenset(), extra_rates_hz=_NONE,
         data_stream_fallback=False, sends_ekf_status=False,
     )  # fmt: skip
 

@@ -54,6 +54,7 @@ class AdapterState:
     streams_failed: tuple[str, ...]
     handler_errors: int  # messages whose values could not be turned into an event
     time_resets: int  # vehicle clock went back (reboot): pose history restarted
+    global_positions_no_fix: int = 0  # GLOBAL_POSITION_INT at lat = lon = 0 (no fix), skipped
 
 
 class VehicleState:
@@ -87,3 +88,4 @@ class VehicleState:
         self.unix_offset_us: int | None = None
         self.streams_failed: list[str] = []
         self.handler_errors = 0
+        self.global_positions_no_fix = 0

@@ -163,6 +163,9 @@ class Telemetry:
 
     def _on_global_position(self, m: Any, t: int) -> None:
         s = self.s
+        if m.lat == 0 and m.lon == 0:  # ArduPilot before GPS lock: no position, not (0, 0)
+            s.global_positions_no_fix += 1
+            return
         s.lat, s.lon = m.lat * 1e-7, m.lon * 1e-7
         s.alt, s.rel_alt = m.alt * 1e-3, m.relative_alt * 1e-3
         hdg = m.hdg / 100.0 if m.hdg != 0xFFFF else math.nan

@@ -36,6 +36,7 @@ from droneswarm.errors import DroneswarmError
 from droneswarm.geo import GeoOrigin
 from droneswarm.logs import FlightRecorder
 from droneswarm.mavlink.adapter import DroneAdapter
+from droneswarm.mavlink.readiness import Readiness, ReadinessError, wait_ready
 from droneswarm.mavlink.state import AdapterState
 from droneswarm.missions import (
     DroneFrame,
@@ -44,6 +45,9 @@ from droneswarm.missions import (
     UploadablePlans,
     check_plans,
 )
+from droneswarm.missions.fence import fence_from_field
+from droneswarm.missions.field import Field, load_field
+from droneswarm.missions.model import Autopilot
 from droneswarm.settings import SwarmSettings
 from droneswarm.swarm.supervisor import SwarmSupervisor
 from droneswarm.world.build import WorldBuild
@@ -62,13 +66,17 @@ class FleetSpec:
     0: all of them) or `connect` (URLs of real vehicles, SITL or a router). `scenario`:
     the sitl scenario (sim), or, with connect, only the field it holds.
     `field_polygon_ned_m` (N, 2): the area to cover in world NED metres, overriding the
-    scenario's."""
+    scenario's; `field`: a field file in lat/lon (GeoJSON polygon, or a QGC .plan's
+    geofence / survey polygon) overriding both. With `connect`, homes come from the
+    vehicles' HOME_POSITION and the geofence is the field grown by fly.geofence_margin_m,
+    refused (naming the home) when a home is outside it."""
 
     sim: int | None = None
     connect: tuple[str, ...] = ()
     scenario: Path | None = None
     field_polygon_ned_m: np.ndarray | None = None
     signing_key: bytes | None = None
+    field: Path | None = None
 
     def __post_init__(self) -> None:
         if (self.sim is None) == (not self.connect):
@@ -179,6 +187,8 @@ class Swarm:
         self.sysids: list[int] = []
         self.homes_m: dict[int, np.ndarray] = {}
         self.gps_drones: set[int] = set()
+        self.field: Field | None = None  # from spec.field, read before anything connects
+        self.fence_m: np.ndarray | None = None  # (M, 2) derived from the field and real homes
         self._stack = contextlib.AsyncExitStack()
 
     # ---- lifecycle ------------------------------------------------------------------------
@@ -198,6 +208,8 @@ class Swarm:
 
     async def _start(self) -> None:
         spec = self.spec
+        if spec.field is not None:
+            self.field = await asyncio.to_thread(load_field, spec.field)
         if spec.scenario is not None or spec.sim is not None:
             await self._load_scenario()
         if self._open_recorder is not None:
@@ -285,12 +297,28 @@ class Swarm:
         self.gps_drones = {s for s in self.sysids if s in build.world_from_local}
         frames = self.frames(build)
         self.homes_m = {s: frames[s][:3, 3].copy() for s in self.sysids}
+        if self.fleet is None:  # real vehicles: home is where each one is (HOME_POSITION)
+            for s in self.sysids:
+                home = sup.adapters[s].state.home
+                if home is not None:
+                    self.homes_m[s] = self.origin.to_ned(*home)
+        if self.field is not None:
+            self.polygon_m = self.field.to_ned(self.origin)
         if self.polygon_m is None:  # real vehicles without a field: 60 m beside drone 1
             h = self.homes_m[self.sysids[0]]
             self.polygon_m = np.array([[h[0] + 5, h[1]], [h[0] + 65, h[1]],
                                        [h[0] + 65, h[1] + 60], [h[0] + 5, h[1] + 60]])
+        if self.fleet is None:  # refused here, before anything is uploaded
+            self.fence_m = fence_from_field(self.polygon_m, self.homes_m,
+                                            margin_m=self.settings.fly.geofence_margin_m
+                                            ).polygon_ned_m
         self._status(f"drones {self.sysids} ready; GPS frames: {sorted(self.gps_drones)}")
         return build
+
+    def autopilots(self) -> dict[int, Autopilot]:
+        """sysid -> the mission convention of its autopilot (from its HEARTBEAT)."""
+        return {s: "ardupilot" if a.profile.home_in_mission_seq0 else "px4"
+                for s, a in self.sup.adapters.items()}
 
     def missing(self, sysid: int) -> list[str]:
         """What drone `sysid` has not reported yet (empty: ready)."""
@@ -313,7 +341,22 @@ class Swarm:
         t0 = time.monotonic()
         last_said = t0
 
+        async def vehicle_ready(s: int) -> None:
+            """Real vehicles: EKF / GPS / pre-arm state as the vehicle reports it."""
+            said: tuple[str, ...] | None = None
+
+            def progress(r: Readiness) -> None:
+                nonlocal said
+                if r.missing != said:
+                    said = r.missing
+                    self._status(r.line())
+
+            await wait_ready(sup.adapters[s], timeout_s=timeout_s, on_progress=progress)
+
         async def one(s: int) -> None:
+            if self.fleet is None:
+                await vehicle_ready(s)
+
             def check(_st: AdapterState) -> bool:
                 nonlocal last_said
                 now = time.monotonic()
@@ -330,7 +373,11 @@ class Swarm:
             async with asyncio.TaskGroup() as tg:
                 for s in self.sysids:
                     tg.create_task(one(s))
-        except* TimeoutError:
+        except* TimeoutError as group:
+            refused = [str(e) for e in group.exceptions if isinstance(e, ReadinessError)]
+            if refused:  # what the vehicles themselves say is missing
+                raise SwarmError("; ".join(refused)
+                                 + " (raise fly.ready_timeout_s for slow EKFs)") from None
             late = {s: m for s in self.sysids if (m := self.missing(s))}
             raise SwarmError(
                 f"not ready after {timeout_s:g} s: " + "; ".join(
@@ -348,7 +395,10 @@ class Swarm:
     def rules(self) -> SafetyRules:
         if self.polygon_m is None:
             raise SwarmError("no field to fly: call ready() first or give a field")
-        return safety_rules(self.settings, self.polygon_m)
+        rules = safety_rules(self.settings, self.polygon_m)
+        if self.fence_m is not None:
+            rules = dataclasses.replace(rules, geofence_ned_m=self.fence_m)
+        return rules
 
     # ---- upload and fly ---------------------------------------------------------------------
     async def upload(self, cleared: UploadablePlans, build: WorldBuild
