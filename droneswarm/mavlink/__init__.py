@@ -2,7 +2,9 @@
 
 Modules, lowest first (nothing is imported here, so `import droneswarm.mavlink.dialect`
 stays cheap for sitl):
+  enums           MAVLink constants, one source (pymavlink's ardupilotmega module)
   dialect, events, raw, mission_items, modes   shared types (the dialect, typed events)
+  profiles        autopilot profiles from HEARTBEAT: modes, take-off, RTL/land, streams
   urls            parse_url(url) -> LinkUrl
   framing         Framer: bytes -> pymavlink messages, resynchronising, counted errors
   stats, subscription, signing, results, errors
@@ -13,7 +15,9 @@ stays cheap for sitl):
   observe         detections -> Observations (pose interpolation, covariance)
   telemetry, state                             messages -> VehicleState + typed events
   commands        COMMAND_LONG / COMMAND_ACK with retries, CommandError(result)
+  mission_compare   read-back comparison as each firmware stores items (ArduPilot rules)
   mission_protocol  upload / download / clear / verify, MissionProtocolError(result)
+  readiness       wait_ready(adapter): SYS_STATUS / GPS / EKF / home, progress, errors
   streams         which streams an adapter asks for
   adapter         DroneAdapter(link, sysid): events(), observations(), state, actions
 """

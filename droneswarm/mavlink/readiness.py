@@ -6,7 +6,8 @@ checks, each with what is missing in words:
 - sensors: every SYS_STATUS sensor that is present and enabled is healthy;
 - prearm: the MAV_SYS_STATUS_PREARM_CHECK bit is healthy, where the vehicle reports it
   (ArduPilot does; the refusal reasons arrive as "PreArm: ..." STATUSTEXTs, kept);
-- gps: GPS_RAW_INT fix type 3D or better;
+- gps: GPS_RAW_INT fix type 3D or better (passed, said so, where SYS_STATUS reports no
+  GPS present: a GPS-denied vehicle flies on its local position);
 - ekf (ArduPilot profiles): EKF_STATUS_REPORT has attitude, horizontal velocity,
   absolute horizontal and vertical position and a predicted absolute position, and is
   neither uninitialised nor in constant-position mode;
@@ -162,7 +163,13 @@ class ReadinessTracker:
         ok = bool(health & E.MAV_SYS_STATUS_PREARM_CHECK)
         return Check("prearm", ok, "pre-arm checks " + ("pass" if ok else "fail"))
 
+    def _has_gps(self) -> bool:
+        """False only when SYS_STATUS says no GPS is present (a GPS-denied vehicle)."""
+        return self.sys_status is None or bool(self.sys_status[0] & E.MAV_SYS_STATUS_SENSOR_GPS)
+
     def _gps(self) -> Check:
+        if not self._has_gps():
+            return Check("gps", True, "no GPS on this vehicle (SYS_STATUS)")
         if self.gps_fix is None:
             return Check("gps", False, "no GPS_RAW_INT yet")
         ok = self.gps_fix >= E.GPS_FIX_TYPE_3D_FIX
@@ -182,6 +189,8 @@ class ReadinessTracker:
     def _position(self, st: AdapterState) -> Check:
         if not all(math.isfinite(v) for v in st.position_ned_m):
             return Check("position", False, "no LOCAL_POSITION_NED yet")
+        if not self._has_gps():
+            return Check("position", True, "LOCAL_POSITION_NED (no GPS)")
         if not (math.isfinite(st.lat_deg) and (st.lat_deg, st.lon_deg) != (0.0, 0.0)):
             return Check("position", False, "GLOBAL_POSITION_INT still at lat = lon = 0")
         return Check("position", True, "LOCAL_POSITION_NED and GLOBAL_POSITION_INT")

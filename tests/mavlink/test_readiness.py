@@ -169,3 +169,17 @@ async def test_bad_arguments() -> None:
 
     with pytest.raises(MavlinkError, match="timeout_s"):
         await wait_ready(FakeSource(), timeout_s=0)
+
+
+async def test_gps_denied_vehicle_needs_no_fix() -> None:
+    """A vehicle whose SYS_STATUS has no GPS present (the bundled fleet's GPS-denied
+    drones) is ready on its local position alone."""
+    src = FakeSource(E.MAV_AUTOPILOT_PX4)
+    src.update(position_ned_m=(1.0, 2.0, -3.0), home=(47.0, 8.0, 400.0))
+    task = asyncio.create_task(wait_ready(src, timeout_s=2.0))
+    await _ticks()
+    no_gps = 0x2F & ~E.MAV_SYS_STATUS_SENSOR_GPS
+    src.feed(D.MAVLink_sys_status_message(no_gps, no_gps, no_gps, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0))
+    r = await asyncio.wait_for(task, 2.0)
+    detail = {c.name: c.detail for c in r.checks}
+    assert r.ready and "no GPS" in detail["gps"] and "no GPS" in detail["position"]
