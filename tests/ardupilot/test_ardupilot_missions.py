@@ -28,6 +28,14 @@ from droneswarm.missions.field import load_field
 from droneswarm.missions.formats import export_plans, read_plan
 
 CFG = AdapterConfig(connect_timeout_s=15.0, heartbeat_timeout_s=5.0)
+# (MAV_CMD, has a position): what ArduCopter accepts beyond the planners' commands
+OTHER_COMMANDS = [
+    (17, True), (18, True), (19, True), (21, True), (31, True), (82, True), (93, False),
+    (94, True), (112, False), (115, False), (179, True), (181, False), (183, False),
+    (184, False), (189, True), (195, True), (197, False), (201, True), (203, False),
+    (205, False), (206, False), (207, False), (208, False), (211, False), (218, False),
+    (222, False),
+]  # fmt: skip
 READY_TIMEOUT_S = 40.0
 
 
@@ -79,6 +87,13 @@ async def test_readiness_then_odd_values_then_a_file_we_wrote(ardupilot_sitl, tm
         # ...and a mission that is really different is caught
         wrong = dataclasses.replace(back[3], z=back[3].z + 0.5)
         assert first_difference(items[3], wrong, drone.profile) is not None
+        # every other command ArduCopter takes, with fractional params, verifies too
+        lat, lon = round(home[0] * 1e7), round(home[1] * 1e7)
+        for cmd, pos in OTHER_COMMANDS:
+            it = MissionItemInt(0, 6 if pos else 2, cmd, param1=3.4, param2=2.6, param3=3.4,
+                                param4=4.9, x=lat + 100 if pos else 0,
+                                y=lon + 100 if pos else 0, z=12.345 if pos else 0.0)  # fmt: skip
+            assert (await drone.upload_and_verify([it])).verified, cmd
 
         # 3. a file we wrote: export, load as MAVProxy does (pymavlink's MAVWPLoader)
         from pymavlink import mavwp

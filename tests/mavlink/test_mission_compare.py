@@ -28,11 +28,14 @@ def ardupilot_stores(it: MissionItemInt) -> MissionItemInt:
     frame = {5: 0, 6: 3, 11: 10}.get(it.frame, it.frame)
     z0 = lambda v: 0.0 if math.isnan(v) else v  # noqa: E731
     p = [z0(it.param1), z0(it.param2), z0(it.param3), z0(it.param4)]
+    trunc = lambda v: float(math.trunc(v))  # noqa: E731
     if it.command == 16:
-        p = [float(math.trunc(p[0])), 0.0, 0.0, 0.0]
+        p = [trunc(p[0]), 0.0, 0.0, 0.0]
     elif it.command == 19:
-        p = [float(math.trunc(p[0])), 0.0, -1.0 if p[2] < 0 else 1.0, 0.0]
-    elif it.command in (20, 21, 22):
+        p = [trunc(p[0]), 0.0, -1.0 if p[2] < 0 else 1.0, float(p[3] != 0)]
+    elif it.command == 21:
+        p = [trunc(p[0]), 0.0, 0.0, float(p[3] != 0)]
+    elif it.command in (20, 22):
         p = [0.0, 0.0, 0.0, 0.0]
     elif it.command == 178:
         p[3] = 0.0
@@ -46,6 +49,13 @@ def ardupilot_stores(it: MissionItemInt) -> MissionItemInt:
     )
 
 
+def _as_planned(it: MissionItemInt) -> MissionItemInt:
+    """Items without a position go out as planners write them: frame 2, x = y = z = 0."""
+    if it.command in POSITIONAL:
+        return it
+    return dataclasses.replace(it, frame=2, x=0, y=0, z=0.0)
+
+
 _item = st.builds(
     MissionItemInt,
     seq=st.just(0),
@@ -55,10 +65,10 @@ _item = st.builds(
     param2=st.floats(0, 100, allow_nan=False),
     param3=st.floats(-100, 100, allow_nan=False),
     param4=st.one_of(st.just(math.nan), st.floats(-180, 180)),
-    x=st.integers(-900_000_000, 900_000_000),
-    y=st.integers(-1_800_000_000, 1_800_000_000),
+    x=st.integers(-900_000_000, 900_000_000).filter(bool),
+    y=st.integers(-1_800_000_000, 1_800_000_000).filter(bool),
     z=st.floats(-100, 5000, allow_nan=False),
-)
+).map(_as_planned)
 
 
 @settings(max_examples=200, deadline=None, derandomize=True)
@@ -107,3 +117,18 @@ def test_int_frames_read_back_without_suffix(frame: int) -> None:
     plain = {5: 0, 6: 3, 11: 10}[frame]
     assert first_difference(wp, dataclasses.replace(wp, frame=plain), COPTER) is None
     assert first_difference(wp, dataclasses.replace(wp, frame=1), COPTER) is not None
+
+
+def test_other_commands_by_storage_class() -> None:
+    """Commands without a measured rule: each param may come back float, truncated, 0,
+    a sign or a flag; anything else is a difference. Location fields count only where a
+    position was sent (DO_MOUNT_CONTROL keeps its mode in z)."""
+    servo = MissionItemInt(0, 2, 183, param1=3.4, param2=1500.0)  # DO_SET_SERVO
+    assert first_difference(servo, dataclasses.replace(servo, frame=0, param1=3.0), COPTER) is None
+    moved = dataclasses.replace(servo, frame=0, param2=1400.0)
+    assert "param2" in (first_difference(servo, moved, COPTER) or "")
+    mount = MissionItemInt(0, 2, 205, param1=1.7)
+    assert first_difference(mount, dataclasses.replace(mount, frame=0, z=2.0), COPTER) is None
+    roi = MissionItemInt(0, 6, 201, x=100, y=200, z=30.0)  # DO_SET_ROI: a position
+    assert first_difference(roi, dataclasses.replace(roi, frame=3), COPTER) is None
+    assert first_difference(roi, dataclasses.replace(roi, frame=3, y=201), COPTER) == "x / y"
