@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from droneswarm.mavlink import modes
+from droneswarm.mavlink import modes, profiles
 from droneswarm.mavlink.events import (
     AttitudeEvent,
     BatteryEvent,
@@ -35,10 +35,13 @@ from droneswarm.mavlink.observe import ObservationBuilder, ObservationConfig
 from droneswarm.mavlink.state import VehicleState
 
 LANDING_TARGET_TYPE_VISION_FIDUCIAL = 2
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_LOCAL_OFFSET_NED = 7
-MAV_FRAME_BODY_NED = 8
-MAV_FRAME_BODY_FRD = 12
+from droneswarm.mavlink.enums import (  # noqa: E402
+    MAV_FRAME_BODY_FRD,
+    MAV_FRAME_BODY_NED,
+    MAV_FRAME_LOCAL_NED,
+    MAV_FRAME_LOCAL_OFFSET_NED,
+)
+
 _UNIX_US_MIN = 10**15  # a timestamp above this is UNIX time (after 2001), below boot time
 
 
@@ -89,7 +92,7 @@ class Telemetry:
         s.autopilot = m.autopilot
         s.vehicle_type = m.type
         self.health.heartbeat(self.now_us())
-        mode = modes.decode_mode(m.autopilot, m.base_mode, m.custom_mode)
+        mode = modes.decode_mode(m.autopilot, m.base_mode, m.custom_mode, m.type)
         armed = bool(m.base_mode & modes.MAV_MODE_FLAG_SAFETY_ARMED)
         if mode != s.mode or armed != s.armed or m.system_status != s.system_status:
             s.mode, s.armed, s.system_status = mode, armed, m.system_status
@@ -160,6 +163,9 @@ class Telemetry:
 
     def _on_global_position(self, m: Any, t: int) -> None:
         s = self.s
+        if m.lat == 0 and m.lon == 0:  # ArduPilot before GPS lock: no position, not (0, 0)
+            s.global_positions_no_fix += 1
+            return
         s.lat, s.lon = m.lat * 1e-7, m.lon * 1e-7
         s.alt, s.rel_alt = m.alt * 1e-3, m.relative_alt * 1e-3
         hdg = m.hdg / 100.0 if m.hdg != 0xFFFF else math.nan
@@ -176,19 +182,28 @@ class Telemetry:
     def _on_extended_sys_state(self, m: Any, t: int) -> None:
         self.s.landed_state = m.landed_state
 
+    def _home_items(self) -> int:
+        """1 where mission seq 0 is home (ArduPilot): progress is reported in the caller's
+        numbering (item 0 = the first uploaded item), as the mission protocol uploads."""
+        s = self.s
+        return int(profiles.profile_for(s.autopilot, s.vehicle_type).home_in_mission_seq0)
+
     def _on_mission_current(self, m: Any, t: int) -> None:
         s = self.s
+        off = self._home_items()
         total = getattr(m, "total", 0xFFFF)
         if total != 0xFFFF:
-            s.mission_total = total
-        if m.seq != s.mission_seq:
-            s.mission_seq = m.seq
-            self.emit(MissionProgressEvent(self.sysid, t, m.seq, None, s.mission_total))
+            s.mission_total = max(total - off, 0)
+        seq = m.seq - off
+        if seq != s.mission_seq:
+            s.mission_seq = seq
+            self.emit(MissionProgressEvent(self.sysid, t, seq, None, s.mission_total))
 
     def _on_mission_item_reached(self, m: Any, t: int) -> None:
         s = self.s
-        s.mission_reached = m.seq
-        self.emit(MissionProgressEvent(self.sysid, t, s.mission_seq, m.seq, s.mission_total))
+        seq = m.seq - self._home_items()
+        s.mission_reached = seq
+        self.emit(MissionProgressEvent(self.sysid, t, s.mission_seq, seq, s.mission_total))
 
     def _on_statustext(self, m: Any, t: int) -> None:
         text = m.text.decode("utf-8", "replace") if isinstance(m.text, bytes) else str(m.text)
