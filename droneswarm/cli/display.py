@@ -22,28 +22,45 @@ from rich.table import Table
 
 from droneswarm.jobs.fly import FlightResult
 from droneswarm.jobs.progress import NullProgress, Progress
-from droneswarm.report.summary import summary_text
+from droneswarm.report.summary import RunInfo
+from droneswarm.report.tables import WIDTH, summary_text
 from droneswarm.world import WorldModel
+from droneswarm.world.model import DroneEstimate
 
 QuietDisplay = NullProgress  # the name the tests and older scripts use
+
+
+def drone_issues(d: DroneEstimate) -> list[str]:
+    """Short words for what is wrong with one drone, for the live table's "issues" column
+    and the progress lines. The hook for link and security findings: when the world model
+    reports more per drone (signing failures, spoofed or forged frames, equivocation,
+    packet loss), add one short word per finding here and both displays show it."""
+    out = []
+    if d.faulty:
+        out.append("QUARANTINED")
+    if not d.link_ok:
+        out.append("LINK LOST")
+    return out
 
 
 def fleet_table(world: WorldModel, detections: dict[int, int] | None = None) -> Table:
     """One row per drone; positions in the world frame (NED m) when the frame is known."""
     table = Table(title=f"droneswarm: world v{world.version}", expand=False)
-    for col in ("drone", "mode", "armed", "N m", "E m", "alt m", "frame", "battery", "link", "obs",
-                "refused"):
-        table.add_column(col, justify="right" if col not in ("mode", "frame", "link") else "left")
+    left = ("mode", "frame", "link", "issues")
+    for col in ("drone", "mode", "armed", "N m", "E m", "alt m", "frame", "battery", "link",
+                "obs", "issues", "refused"):
+        table.add_column(col, justify="left" if col in left else "right", no_wrap=True)
     for sysid, d in sorted(world.drones.items()):
         n, e, down = (float(v) for v in d.position_m)
         link = "[green]ok" if d.link_ok else "[red]LOST"
         frame = "known" if d.frame_known else "[yellow]unaligned"
-        mode = f"[red]{d.mode} (faulty)" if d.faulty else d.mode
         obs = (detections or {}).get(sysid, 0)
+        issues = drone_issues(d)
         refused = d.security_refused  # frames refused by signing or pinning (security.py)
         table.add_row(
-            str(sysid), mode, "yes" if d.armed else "no", f"{n:7.1f}", f"{e:7.1f}",
+            str(sysid), d.mode, "yes" if d.armed else "no", f"{n:7.1f}", f"{e:7.1f}",
             f"{-down:5.1f}", frame, f"{d.battery_pct:5.1f}%", link, str(obs),
+            f"[red]{' '.join(issues)}" if issues else "-",
             f"[red]{refused}" if refused else "0",
         )
     table.caption = (
@@ -85,8 +102,17 @@ class LiveDisplay:
 
 
 class LineDisplay:
-    """Plain progress lines for logs and pipes: every status line, and one line per drone
-    state summary at most every `every_s` wall seconds (and at each phase change)."""
+    """Plain progress lines for logs and pipes (make, CI, nohup): every status line; a
+    progress line at each phase change and at most every `every_s` wall seconds; and a
+    line as soon as a drone's mode, frame, link or quarantine changes. Lines look like
+
+        [  32.5 s] revisit  78% | world v8: 12 tags, 147 obs rejected
+                   | drone 1 AUTO 120 obs | drone 2 RTL 147 obs QUARANTINED | ...
+        [  33.0 s] drone 3: link LOST
+        [  40.1 s] drones 1, 3, 4: mode RTL -> AUTO
+
+    (one line each; wrapped here). Times are wall seconds since the display was made.
+    """
 
     def __init__(self, out: TextIO | None = None, every_s: float = 5.0) -> None:
         self._out = out or sys.stdout
@@ -94,6 +120,7 @@ class LineDisplay:
         self._last = -float("inf")
         self._phase = ""
         self._t0 = time.monotonic()
+        self._states: dict[int, tuple[str, bool, bool, bool]] = {}
 
     def __enter__(self) -> LineDisplay:
         return self
@@ -107,18 +134,44 @@ class LineDisplay:
     def status(self, message: str) -> None:
         self._say(message)
 
+    def _changes(self, world: WorldModel) -> list[str]:
+        """One line per kind of change since the last update, naming the drones."""
+        out: dict[str, list[int]] = {}
+        for s, d in sorted(world.drones.items()):
+            now = (d.mode, d.frame_known, d.link_ok, d.faulty)
+            was = self._states.get(s)
+            self._states[s] = now
+            if was is None or was == now:
+                continue
+            what = []
+            if was[0] != now[0]:
+                what.append(f"mode {was[0]} -> {now[0]}")
+            if was[1] != now[1]:
+                what.append("frame known" if now[1] else "frame LOST")
+            if was[2] != now[2]:
+                what.append("link back" if now[2] else "link LOST")
+            if was[3] != now[3]:
+                what.append("QUARANTINED" if now[3] else "quarantine cleared")
+            out.setdefault(", ".join(what), []).append(s)
+        return [f"drone{'s' if len(ss) > 1 else ''} {', '.join(map(str, ss))}: {what}"
+                for what, ss in out.items()]
+
     def update(self, world: WorldModel, progress: float, phase: str,
                detections: dict[int, int] | None = None) -> None:
+        for line in self._changes(world):
+            self._say(line)
         now = time.monotonic()
         if phase == self._phase and now - self._last < self._every_s:
             return
         self._phase, self._last = phase, now
-        drones = " ".join(
-            f"{s}:{d.mode}{'!' if d.faulty else ''}{'' if d.link_ok else '(lost)'}"
+        det = detections or {}
+        drones = " | ".join(
+            " ".join([f"drone {s} {d.mode}", *([f"{det[s]} obs"] if s in det else []),
+                      *drone_issues(d)])
             for s, d in sorted(world.drones.items()))
         self._say(f"{phase} {progress * 100:3.0f}% | world v{world.version}: "
-                  f"{len(world.landmarks)} landmarks, {world.rejected_observations} rejected | "
-                  f"{drones}")
+                  f"{len(world.landmarks)} tags, {world.rejected_observations} obs rejected"
+                  + (f" | {drones}" if drones else ""))
 
 
 def make_display(quiet: bool = False) -> Progress:
@@ -131,23 +184,37 @@ def make_display(quiet: bool = False) -> Progress:
 
 
 def print_result(result: FlightResult, wall_s: float, out: TextIO | None = None) -> None:
-    """The end of `droneswarm fly`: summary tables, phases, warnings, where things are."""
+    """The end of `droneswarm fly`: the summary (the text of summary.txt: tables, notes,
+    verdict, phases, warnings, INTERRUPTED), then where everything is."""
     out = out or sys.stdout
-    print(summary_text(result.summary, result.has_truth), file=out, end="")
-    for ph in result.phases:
-        print(f"{ph.name}: drones {list(ph.drones)} in {ph.wall_s:.1f} s", file=out)
-    for w in result.warnings:
-        print(f"warning: {w}", file=out)
-    if result.interrupted:
-        told = ", ".join(f"drone {s}: {w}" for s, w in sorted(result.on_exit.items()))
-        print(f"INTERRUPTED: {told or 'vehicles not told anything (on_exit none)'}", file=out)
+    run = RunInfo.of(result.phases, result.warnings, result.interrupted, result.on_exit)
+    print(summary_text(result.summary, run, WIDTH), file=out, end="")
     print(f"run folder: {result.run_dir}", file=out)
     print(f"flight log: {result.log_path}", file=out)
-    for f in result.files:
-        print(f"  {_rel(f, result.run_dir)}", file=out)
+    for line in _file_lines(result.files, result.run_dir):
+        print(f"  {line}", file=out)
     faulty = result.build.world.faulty_drones
-    print(f"faulty drones: {faulty if faulty else 'none'}; "
-          f"{len(result.build.world.landmarks)} landmarks; wall time {wall_s:.1f} s", file=out)
+    print(f"quarantined drones: {faulty if faulty else 'none'}; "
+          f"{len(result.build.world.landmarks)} landmarks; wall time {wall_s:.1f} s"
+          + ("; INTERRUPTED" if result.interrupted else ""), file=out)
+
+
+def _file_lines(files: tuple[Path, ...], root: Path) -> list[str]:
+    """The written files relative to the run folder; a folder with several files is one
+    line ("missions/survey/: 9 files (.plan, .waypoints, .geojson)")."""
+    groups: dict[str, list[str]] = {}
+    for f in files:
+        rel = _rel(f, root)
+        folder, _, name = rel.rpartition("/")
+        groups.setdefault(folder, []).append(name)
+    out = []
+    for folder, names in groups.items():
+        if not folder or len(names) == 1:
+            out += [f"{folder}/{n}" if folder else n for n in names]
+        else:
+            kinds = sorted({Path(n).suffix for n in names if Path(n).suffix})
+            out.append(f"{folder}/: {len(names)} files ({', '.join(kinds)})")
+    return out
 
 
 def _rel(f: Path, root: Path) -> str:

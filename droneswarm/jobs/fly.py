@@ -44,15 +44,18 @@ from droneswarm.missions import (
     replan_lost_region,
 )
 from droneswarm.missions.formats import export_plans
+from droneswarm.report.jsondoc import write_summary_files
 from droneswarm.report.mapplot import plot_map
 from droneswarm.report.summary import (
     DroneRow,
     FlightSummary,
+    RunInfo,
     ate_m,
+    detections_world_m,
+    frame_kind,
     landmark_rows,
     solo_estimates,
     solo_rows,
-    write_summary_files,
 )
 from droneswarm.settings import SwarmSettings
 from droneswarm.swarm.swarm import FleetSpec, PhaseReport, Swarm
@@ -235,7 +238,7 @@ class FlightJob:
                         self._log(f"drone {s}: {what}")
                 build = await sw.sup.final_build()
                 self.progress.update(build.world, 1.0, "interrupted" if interrupted else "done")
-            files = self._write_outputs(sw, build, interrupted)
+            files = self._write_outputs(sw, build, interrupted, on_exit)
             log_path = sw.recorder.path if sw.recorder is not None else self.run_dir
             summary, has_truth = self._summary
         return FlightResult(self.run_dir, log_path, build, summary, has_truth,
@@ -280,7 +283,8 @@ class FlightJob:
             self.phases.append(PhaseReport(f"revisit refused: {exc}", (), 0.0, {}))
         return build
 
-    def _write_outputs(self, sw: Swarm, build: WorldBuild, interrupted: bool) -> list[Path]:
+    def _write_outputs(self, sw: Swarm, build: WorldBuild, interrupted: bool,
+                       on_exit: Mapping[int, str]) -> list[Path]:
         files: list[Path] = []
         fence = sw.rules().geofence_ned_m if sw.polygon_m is not None else None
         for folder, plans in self.phase_plans.items():
@@ -288,22 +292,17 @@ class FlightJob:
                                   sw.autopilots(), geofence_ned_m=fence)
         summary, has_truth, truth_tags, truth_tracks, tracks = self._summarize(sw, build)
         self._summary = (summary, has_truth)
+        inputs = sw.sup.inputs()
+        excluded = {s: detections_world_m(inputs[s].observations, build.frames.get(s),
+                                          sw.launch_frames.get(s))
+                    for s in build.world.faulty_drones if s in inputs}
         files.append(plot_map(build.world, self.run_dir / "map.png", trajectories_m=tracks,
                               truth_tags_m=truth_tags, truth_trajectories_m=truth_tracks,
-                              title=f"droneswarm {self.req.name}"))
-        extra = {
-            "interrupted": interrupted,
-            "phases": [{"name": p.name, "drones": list(p.drones), "wall_s": p.wall_s,
-                        "uploads": {str(k): str(v) for k, v in p.uploads.items()},
-                        "outcomes": {str(k): {"completed": o.completed, "finished": o.finished,
-                                              "last_item": o.last_item, "total": o.total,
-                                              "reason": o.reason}
-                                     for k, o in p.outcomes.items()}}
-                       for p in self.phases],
-            "warnings": list(self.warnings),
-            "faulty_drones": list(build.world.faulty_drones),
-        }
-        files += write_summary_files(self.run_dir, summary, has_truth, extra)
+                              frames={d.sysid: d.frame for d in summary.drones},
+                              field_ne_m=sw.polygon_m, geofence_ne_m=fence,
+                              rejected_m=excluded, title=f"droneswarm {self.req.name}"))
+        run = RunInfo.of(self.phases, self.warnings, interrupted, on_exit)
+        files += write_summary_files(self.run_dir, summary, run)
         return files
 
     def _summarize(self, sw: Swarm, build: WorldBuild) -> tuple[Any, ...]:
@@ -341,7 +340,8 @@ class FlightJob:
             d = build.world.drones[s]
             drones.append(DroneRow(s, before, after, build.accepted.get(s, 0),
                                    build.rejected.get(s, 0), d.faulty, d.fault_evidence,
-                                   d.frame_known))
+                                   d.frame_known, frame_kind(s, build, sw.gps_drones),
+                                   d.link_ok))
         target_err: dict[int, float] = {}
         if truth is not None:
             for tid, tg in build.world.targets.items():
@@ -355,6 +355,7 @@ class FlightJob:
             landmarks=landmark_rows(build, solo, truth_tags),
             drones=tuple(drones), target_errors_m=target_err, bytes_shared=shared, bytes_raw=raw,
             solo=solo_rows(build, solo, truth_tags) if truth_tags is not None else (),
+            has_truth=truth is not None, notes=build.notes,
         )
         return summary, truth is not None, truth_tags, truth_tracks, tracks
 

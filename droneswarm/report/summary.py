@@ -1,33 +1,39 @@
 """The end-of-flight summary: how good the shared world model is, and who lied.
 
 Pure numbers in (world build, per-drone inputs, ground truth when the fleet is
-simulated), a FlightSummary out; `summary_tables` renders it with rich. Without ground
-truth (real vehicles) the error columns are None and not shown.
+simulated), a FlightSummary out. Without ground truth (real vehicles) the error fields
+are None. How it is shown: droneswarm.report.tables (text), droneswarm.report.jsondoc
+(summary.json), droneswarm.report.verdict (the fused-vs-solo verdict and its reasons).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
+from typing import Literal, Protocol
 
 import numpy as np
-from rich.table import Table
 
 from droneswarm.fusion import Contribution, FusionConfig, FusionError, Ledger
+from droneswarm.mapping.geometry import umeyama
+from droneswarm.mavlink.events import Observation
 from droneswarm.world.build import DroneFrame, WorldBuild
 from droneswarm.world.records import DroneInputs
+
+FrameKind = Literal["gps", "merged", "unaligned"]
 
 
 @dataclass(frozen=True)
 class LandmarkRow:
     tag_id: int
     error_m: float | None  # fused estimate vs truth
-    sigma_m: float
+    sigma_m: float  # sqrt(trace(cov) / 3): the 1-sigma RMS over x, y, z
     n_accepted: int
-    n_rejected: int
-    best_single_error_m: float | None  # the best single drone's own estimate vs truth
+    n_rejected: int  # rejected by the gate or quarantined
+    best_single_error_m: float | None  # the best single honest drone's own estimate vs truth
     best_single_drone: int | None
+    seen_by: tuple[int, ...] = ()  # honest drones that have an own estimate of it
+    rule: str = "information-sum"  # or "covariance-intersection"
 
 
 @dataclass(frozen=True)
@@ -38,8 +44,24 @@ class DroneRow:
     accepted: int
     rejected: int
     faulty: bool
-    evidence: str
+    evidence: str  # the ledger's full quarantine evidence ("" when not faulty)
     frame_known: bool
+    frame: FrameKind = "gps"  # how its frame was fixed: GPS, the map merge, or not at all
+    link_ok: bool = True
+
+    @property
+    def evidence_short(self) -> str:
+        """One cell's worth: "YES 126/147 rejected" (the full text goes in the notes)."""
+        if not self.faulty:
+            return "no"
+        return f"YES {self.rejected}/{self.accepted + self.rejected} rejected"
+
+
+@dataclass(frozen=True)
+class SoloTag:
+    tag_id: int
+    own_error_m: float  # the drone's own estimate vs truth
+    fused_error_m: float  # the fused estimate vs truth
 
 
 @dataclass(frozen=True)
@@ -50,6 +72,7 @@ class SoloRow:
     n_tags: int
     solo_rms_m: float  # its own estimates vs truth
     fused_rms_m: float  # the fused estimates of the same tags vs truth
+    tags: tuple[SoloTag, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -60,6 +83,8 @@ class FlightSummary:
     bytes_shared: int = 0
     bytes_raw: int = 0
     solo: tuple[SoloRow, ...] = ()
+    has_truth: bool = True
+    notes: tuple[str, ...] = ()  # the world build's notes (a failed merge, ...)
 
     @property
     def fused_beats_every_drone(self) -> bool | None:
@@ -68,16 +93,56 @@ class FlightSummary:
             return None
         return all(r.fused_rms_m < r.solo_rms_m for r in self.solo)
 
+    @property
+    def quarantined(self) -> tuple[int, ...]:
+        return tuple(d.sysid for d in self.drones if d.faulty)
 
-def umeyama_rigid(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """R (3, 3), t (3,) minimising |R src + t - dst| over (N, 3) point pairs (no scale)."""
-    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
-    H = (src - mu_s).T @ (dst - mu_d)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.eye(3)
-    D[2, 2] = np.sign(np.linalg.det(Vt.T @ U.T))
-    R = Vt.T @ D @ U.T
-    return R, mu_d - R @ mu_s
+
+class PhaseLike(Protocol):
+    """What the report reads of a flight phase (droneswarm.swarm's PhaseReport has it)."""
+
+    @property
+    def name(self) -> str: ...
+    @property
+    def drones(self) -> tuple[int, ...]: ...
+    @property
+    def wall_s(self) -> float: ...
+    @property
+    def uploads(self) -> Mapping[int, object]: ...  # str() of each says how it went
+
+
+@dataclass(frozen=True)
+class PhaseRow:
+    name: str
+    drones: tuple[int, ...]  # the drones that completed it
+    wall_s: float
+    uploads: Mapping[int, str] = field(default_factory=dict)  # "31 items" or "FAILED: ..."
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """How the run went, beside what it mapped: phases, warnings, the interruption."""
+
+    phases: tuple[PhaseRow, ...] = ()
+    warnings: tuple[str, ...] = ()
+    interrupted: bool = False
+    on_exit: Mapping[int, str] = field(default_factory=dict)  # what each vehicle was told
+
+    @classmethod
+    def of(cls, phases: Sequence[PhaseLike], warnings: Sequence[str] = (),
+           interrupted: bool = False, on_exit: Mapping[int, str] | None = None) -> RunInfo:
+        rows = tuple(
+            PhaseRow(p.name, tuple(p.drones), float(p.wall_s),
+                     {int(k): str(v) for k, v in p.uploads.items()})
+            for p in phases)
+        return cls(rows, tuple(warnings), interrupted, dict(on_exit or {}))
+
+
+def frame_kind(sysid: int, build: WorldBuild, gps_drones: frozenset[int] | set[int]) -> FrameKind:
+    """GPS when the drone's frame came from its GPS, merged when from the map merge."""
+    if sysid not in build.frames:
+        return "unaligned"
+    return "gps" if sysid in gps_drones else "merged"
 
 
 def ate_m(est: np.ndarray, truth: np.ndarray, align: bool) -> float:
@@ -85,9 +150,23 @@ def ate_m(est: np.ndarray, truth: np.ndarray, align: bool) -> float:
     if len(est) == 0:
         return float("nan")
     if align and len(est) >= 3:
-        R, t = umeyama_rigid(est, truth)
-        est = est @ R.T + t
+        T = umeyama(est, truth)
+        est = est @ T[:3, :3].T + T[:3, 3]
     return float(np.sqrt(np.mean(np.sum((est - truth) ** 2, axis=1))))
+
+
+def detections_world_m(observations: Sequence[Observation], frame: DroneFrame | None,
+                       fallback: np.ndarray | None = None) -> np.ndarray:
+    """(K, 3) world NED positions of one drone's tag detections, through its frame (or the
+    (4, 4) `fallback` when it has none; (0, 3) when neither)."""
+    obs = [o for o in observations if o.kind == "tag"]
+    if not obs or (frame is None and fallback is None):
+        return np.zeros((0, 3))
+    out = np.empty((len(obs), 3))
+    for i, o in enumerate(obs):
+        T = frame.at(o.time_us) if frame is not None else np.asarray(fallback)
+        out[i] = T[:3, :3] @ o.position_local_m + T[:3, 3]
+    return out
 
 
 def solo_tag_estimates(
@@ -113,54 +192,6 @@ def solo_tag_estimates(
     return out
 
 
-def summary_tables(s: FlightSummary, has_truth: bool) -> list[Table]:
-    lt = Table(title="landmarks (fused)")
-    cols = ["tag", "sigma cm", "accepted", "rejected"]
-    if has_truth:
-        cols[1:1] = ["error cm", "best drone cm"]
-    for c in cols:
-        lt.add_column(c, justify="right")
-    for r in s.landmarks:
-        row = [str(r.tag_id), f"{r.sigma_m * 100:.1f}", str(r.n_accepted), str(r.n_rejected)]
-        if has_truth:
-            err = "-" if r.error_m is None else f"{r.error_m * 100:.1f}"
-            best = "-" if r.best_single_error_m is None else (
-                f"{r.best_single_error_m * 100:.1f} (#{r.best_single_drone})")
-            row[1:1] = [err, best]
-        lt.add_row(*row)
-    dt = Table(title="drones")
-    dcols = ["drone", "frame", "accepted", "rejected", "faulty"]
-    if has_truth:
-        dcols[2:2] = ["ATE before m", "ATE after m"]
-    for c in dcols:
-        dt.add_column(c, justify="right" if c != "faulty" else "left")
-    for d in s.drones:
-        faulty = f"[red]YES: {d.evidence}" if d.faulty else "no"
-        row = [str(d.sysid), "known" if d.frame_known else "unaligned", str(d.accepted),
-               str(d.rejected), faulty]
-        if has_truth:
-            b = "-" if d.ate_before_m is None else f"{d.ate_before_m:.2f}"
-            a = "-" if d.ate_after_m is None else f"{d.ate_after_m:.2f}"
-            row[2:2] = [b, a]
-        dt.add_row(*row)
-    ot = Table(title="swarm")
-    ot.add_column("what")
-    ot.add_column("value", justify="right")
-    for tid, e in sorted(s.target_errors_m.items()):
-        ot.add_row(f"target {tid} track error", f"{e:.2f} m")
-    for so in s.solo:
-        ot.add_row(f"drone {so.sysid} alone vs fused ({so.n_tags} tags, RMS)",
-                   f"{so.solo_rms_m * 100:.1f} vs {so.fused_rms_m * 100:.1f} cm")
-    ot.add_row("bytes shared (submaps)", f"{s.bytes_shared:,}")
-    ot.add_row("bytes raw (telemetry + detections)", f"{s.bytes_raw:,}")
-    if s.bytes_shared:
-        ot.add_row("raw / shared", f"{s.bytes_raw / s.bytes_shared:.1f}x")
-    beats = s.fused_beats_every_drone
-    if beats is not None:
-        ot.add_row("fused map beats every honest drone's own", "yes" if beats else "[red]no")
-    return [lt, dt, ot]
-
-
 def solo_estimates(
     build: WorldBuild, inputs: Mapping[int, DroneInputs], fusion_config: FusionConfig
 ) -> dict[int, dict[int, np.ndarray]]:
@@ -181,11 +212,14 @@ def solo_rows(
         tags = [t for t in sorted(est) if t in truth_tags_m and t in build.world.landmarks]
         if not tags:
             continue
-        own = [float(np.sum((est[t] - truth_tags_m[t]) ** 2)) for t in tags]
-        fused = [float(np.sum((build.world.landmarks[t].position_m - truth_tags_m[t]) ** 2))
-                 for t in tags]
-        rows.append(SoloRow(sysid, len(tags), float(np.sqrt(np.mean(own))),
-                            float(np.sqrt(np.mean(fused)))))
+        pairs = tuple(
+            SoloTag(t, float(np.linalg.norm(est[t] - truth_tags_m[t])),
+                    float(np.linalg.norm(build.world.landmarks[t].position_m - truth_tags_m[t])))
+            for t in tags)
+        own = np.array([p.own_error_m for p in pairs])
+        fused = np.array([p.fused_error_m for p in pairs])
+        rows.append(SoloRow(sysid, len(tags), float(np.sqrt(np.mean(own**2))),
+                            float(np.sqrt(np.mean(fused**2))), pairs))
     return tuple(rows)
 
 
@@ -198,60 +232,14 @@ def landmark_rows(
     for tag_id, lm in sorted(build.world.landmarks.items()):
         err = best = None
         best_drone = None
+        seen_by = tuple(s for s, est in sorted(solo.items()) if tag_id in est)
         if truth_tags_m is not None and tag_id in truth_tags_m:
             truth = np.asarray(truth_tags_m[tag_id])
             err = float(np.linalg.norm(lm.position_m - truth))
-            for sysid, est in sorted(solo.items()):
-                if tag_id in est:
-                    e = float(np.linalg.norm(est[tag_id] - truth))
-                    if best is None or e < best:
-                        best, best_drone = e, sysid
+            for sysid in seen_by:
+                e = float(np.linalg.norm(solo[sysid][tag_id] - truth))
+                if best is None or e < best:
+                    best, best_drone = e, sysid
         rows.append(LandmarkRow(tag_id, err, lm.sigma_m, lm.n_accepted, lm.n_rejected, best,
-                                best_drone))
+                                best_drone, seen_by, lm.rule))
     return tuple(rows)
-
-
-def summary_json(s: FlightSummary) -> dict[str, object]:
-    """The summary as plain JSON-able data (summary.json in the run folder)."""
-    import dataclasses
-
-    def plain(v: object) -> object:
-        if isinstance(v, float) and not np.isfinite(v):
-            return None
-        if isinstance(v, np.generic):
-            return plain(v.item())
-        if isinstance(v, dict):
-            return {str(k): plain(x) for k, x in v.items()}
-        if isinstance(v, list | tuple):
-            return [plain(x) for x in v]
-        return v
-
-    out = plain(dataclasses.asdict(s))
-    assert isinstance(out, dict)
-    out["fused_beats_every_drone"] = s.fused_beats_every_drone
-    return out
-
-
-def summary_text(s: FlightSummary, has_truth: bool, width: int = 100) -> str:
-    """The summary tables as plain text that fits `width` columns (summary.txt, pipes)."""
-    import io
-
-    from rich.console import Console
-
-    buf = io.StringIO()
-    console = Console(file=buf, width=width, no_color=True, force_terminal=False)
-    for table in summary_tables(s, has_truth):
-        console.print(table)
-    return buf.getvalue()
-
-
-def write_summary_files(run_dir: Path, s: FlightSummary, has_truth: bool,
-                        extra: Mapping[str, object] | None = None) -> tuple[Path, Path]:
-    """summary.txt and summary.json in run_dir; extra keys join the JSON (phases, ...)."""
-    import json
-
-    txt = run_dir / "summary.txt"
-    txt.write_text(summary_text(s, has_truth))
-    js = run_dir / "summary.json"
-    js.write_text(json.dumps({**summary_json(s), **(extra or {})}, indent=2, default=str))
-    return txt, js

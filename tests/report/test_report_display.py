@@ -1,0 +1,89 @@
+"""What `droneswarm fly` prints: the final result, the live table, the progress lines."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+from pathlib import Path
+
+import report_data as rd
+from rich.console import Console
+
+from droneswarm.cli.display import LineDisplay, drone_issues, fleet_table, print_result
+from droneswarm.jobs.fly import FlightResult
+from droneswarm.swarm.swarm import PhaseReport, UploadOutcome
+from droneswarm.world.build import WorldBuild
+from droneswarm.world.model import WorldModel
+
+
+def _result(tmp_path: Path, interrupted: bool) -> FlightResult:
+    run_dir = tmp_path / "20261216T000000Z-fly"
+    files = tuple(run_dir / "missions" / "survey" / f"drone_{s}.plan" for s in (1, 2)) + (
+        run_dir / "map.png", run_dir / "summary.txt", run_dir / "summary.json")
+    build = WorldBuild(rd.world(), {}, None)
+    phases = (PhaseReport("survey", (1, 3), 12.0, {1: UploadOutcome(31),
+                                                  2: UploadOutcome(error="no answer")}),)
+    return FlightResult(run_dir, run_dir / "flight.mcap", build, rd.summary(), True, phases,
+                        files, ("drone 2 dropped out",), interrupted,
+                        {1: "rtl", 3: "rtl"} if interrupted else {})
+
+
+def test_print_result_interrupted_names_the_run_folder_and_what_vehicles_were_told(
+        tmp_path: Path) -> None:
+    out = io.StringIO()
+    print_result(_result(tmp_path, True), 42.0, out)
+    text = out.getvalue()
+    assert "INTERRUPTED: drone 1: rtl, drone 3: rtl" in text
+    assert f"run folder: {tmp_path / '20261216T000000Z-fly'}" in text
+    assert "flight log: " in text and "missions/survey/: 2 files (.plan)" in text
+    assert "phase survey: drones [1, 3] in 12.0 s; drone 2 upload FAILED: no answer" in text
+    assert "warning: drone 2 dropped out" in text
+    assert text.splitlines()[-1].endswith("wall time 42.0 s; INTERRUPTED")
+    table_part = text[:text.index("run folder:")]
+    assert max(len(line) for line in table_part.splitlines()) <= 100
+
+
+def test_print_result_of_a_whole_flight_says_no_interruption(tmp_path: Path) -> None:
+    out = io.StringIO()
+    print_result(_result(tmp_path, False), 1.0, out)
+    assert "INTERRUPTED" not in out.getvalue()
+    assert "run folder: " in out.getvalue()
+
+
+def test_the_live_table_has_an_issues_column() -> None:
+    w = rd.world()  # drone 2 quarantined, drone 3 link lost
+    assert drone_issues(w.drones[2]) == ["QUARANTINED"]
+    assert drone_issues(w.drones[3]) == ["LINK LOST"]
+    assert drone_issues(w.drones[1]) == []
+    buf = io.StringIO()
+    Console(file=buf, width=160, no_color=True).print(fleet_table(w, {1: 5}))
+    rows = {line.split("│")[1].strip(): line for line in buf.getvalue().splitlines()
+            if line.count("│") > 5 and line.split("│")[1].strip().isdigit()}
+    assert "issues" in buf.getvalue()
+    assert "QUARANTINED" in rows["2"] and "LINK LOST" in rows["3"]
+    assert "QUARANTINED" not in rows["1"] and "LINK LOST" not in rows["1"]
+
+
+def _with(w: WorldModel, sysid: int, **kw: object) -> WorldModel:
+    drones = dict(w.drones)
+    drones[sysid] = dataclasses.replace(drones[sysid], **kw)
+    return dataclasses.replace(w, drones=drones)
+
+
+def test_line_display_prints_changes_at_once_and_progress_at_most_every_period() -> None:
+    out = io.StringIO()
+    d = LineDisplay(out, every_s=3600.0)  # no second progress line within a phase
+    w = rd.world(faulty=None)
+    d.update(w, 0.1, "survey", {1: 3})
+    d.update(w, 0.2, "survey", {1: 4})  # same phase, too soon: nothing
+    w2 = _with(_with(_with(w, 1, mode="RTL"), 4, mode="RTL"), 3, link_ok=True, faulty=True)
+    d.update(w2, 0.3, "survey")
+    d.update(w2, 0.0, "revisit")  # a new phase: a progress line
+    lines = [line.split("] ", 1)[1] for line in out.getvalue().splitlines()]
+    assert lines[0].startswith("survey  10% | world v9: 6 tags, 147 obs rejected | "
+                               "drone 1 AUTO 3 obs | drone 2 AUTO | drone 3 AUTO LINK LOST")
+    assert lines[1:3] == ["drones 1, 4: mode AUTO -> RTL", "drone 3: link back, QUARANTINED"]
+    assert lines[3].startswith("revisit   0% |") and "drone 3 AUTO QUARANTINED" in lines[3]
+    assert len(lines) == 4
+    d.status("survey: uploading")
+    assert out.getvalue().splitlines()[-1].endswith("] survey: uploading")
