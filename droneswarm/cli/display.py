@@ -30,36 +30,46 @@ from droneswarm.world.model import DroneEstimate
 QuietDisplay = NullProgress  # the name the tests and older scripts use
 
 
+_REFUSED = " frames REFUSED"  # the security word's suffix (the live table has a column)
+
+
 def drone_issues(d: DroneEstimate) -> list[str]:
     """Short words for what is wrong with one drone, for the live table's "issues" column
     and the progress lines. The hook for link and security findings: when the world model
-    reports more per drone (signing failures, spoofed or forged frames, equivocation,
-    packet loss), add one short word per finding here and both displays show it."""
+    reports more per drone (equivocation, packet loss, ...), add one short word per
+    finding here and both displays show it. Frames refused by link security (signing,
+    pinning) are here already."""
     out = []
     if d.faulty:
         out.append("QUARANTINED")
     if not d.link_ok:
         out.append("LINK LOST")
+    if d.security_refused:
+        out.append(f"{d.security_refused}{_REFUSED}")
     return out
 
 
 def fleet_table(world: WorldModel, detections: dict[int, int] | None = None) -> Table:
-    """One row per drone; positions in the world frame (NED m) when the frame is known."""
+    """One row per drone; positions in the world frame (NED m) when the frame is known.
+    Fits 100 columns: link loss and quarantine are words in "issues", the one column that
+    may wrap, so a narrower terminal does not cut a number short first; "refused" counts
+    the frames claiming the drone that link security refused (signing, pinning;
+    droneswarm.mavlink.security)."""
     table = Table(title=f"droneswarm: world v{world.version}", expand=False)
-    left = ("mode", "frame", "link", "issues")
-    for col in ("drone", "mode", "armed", "N m", "E m", "alt m", "frame", "battery", "link",
-                "obs", "issues", "refused"):
-        table.add_column(col, justify="left" if col in left else "right", no_wrap=True)
+    left = ("mode", "frame", "issues")
+    for col in ("id", "mode", "arm", "N m", "E m", "alt m", "frame", "bat%", "obs",
+                "issues", "refused"):
+        table.add_column(col, justify="left" if col in left else "right",
+                         no_wrap=col != "issues")
     for sysid, d in sorted(world.drones.items()):
         n, e, down = (float(v) for v in d.position_m)
-        link = "[green]ok" if d.link_ok else "[red]LOST"
         frame = "known" if d.frame_known else "[yellow]unaligned"
         obs = (detections or {}).get(sysid, 0)
-        issues = drone_issues(d)
-        refused = d.security_refused  # frames refused by signing or pinning (security.py)
+        issues = [w for w in drone_issues(d) if not w.endswith(_REFUSED)]  # own column
+        refused = d.security_refused
         table.add_row(
-            str(sysid), d.mode, "yes" if d.armed else "no", f"{n:7.1f}", f"{e:7.1f}",
-            f"{-down:5.1f}", frame, f"{d.battery_pct:5.1f}%", link, str(obs),
+            str(sysid), d.mode, "yes" if d.armed else "no", f"{n:.1f}", f"{e:.1f}",
+            f"{-down:.1f}", frame, f"{d.battery_pct:.0f}", str(obs),
             f"[red]{' '.join(issues)}" if issues else "-",
             f"[red]{refused}" if refused else "0",
         )

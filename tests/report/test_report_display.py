@@ -56,12 +56,23 @@ def test_the_live_table_has_an_issues_column() -> None:
     assert drone_issues(w.drones[3]) == ["LINK LOST"]
     assert drone_issues(w.drones[1]) == []
     buf = io.StringIO()
-    Console(file=buf, width=160, no_color=True).print(fleet_table(w, {1: 5}))
-    rows = {line.split("│")[1].strip(): line for line in buf.getvalue().splitlines()
+    Console(file=buf, width=100, no_color=True).print(fleet_table(w, {1: 5}))
+    text = buf.getvalue()
+    rows = {line.split("│")[1].strip(): line for line in text.splitlines()
             if line.count("│") > 5 and line.split("│")[1].strip().isdigit()}
-    assert "issues" in buf.getvalue()
+    assert sorted(rows) == ["1", "2", "3", "4"] and "…" not in text, text
+    assert "issues" in text and max(map(len, text.splitlines())) <= 100
     assert "QUARANTINED" in rows["2"] and "LINK LOST" in rows["3"]
     assert "QUARANTINED" not in rows["1"] and "LINK LOST" not in rows["1"]
+    assert rows["1"].rstrip(" │").endswith("0")  # refused frames, the last column
+
+
+def test_refused_frames_are_an_issue_in_the_progress_lines() -> None:
+    w = _with(rd.world(faulty=None), 1, security=(("bad_signature", 7), ("crc", 3)))
+    assert drone_issues(w.drones[1]) == ["7 frames REFUSED"]
+    out = io.StringIO()
+    LineDisplay(out).update(w, 0.5, "survey")
+    assert "drone 1 AUTO 7 frames REFUSED" in out.getvalue()
 
 
 def _with(w: WorldModel, sysid: int, **kw: object) -> WorldModel:
