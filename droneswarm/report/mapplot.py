@@ -75,8 +75,9 @@ def _drones(ax: Axes, world: WorldModel, tracks: Mapping[int, np.ndarray],
     for i, sysid in enumerate(sysids):
         c = _DRONE_COLORS[i % len(_DRONE_COLORS)]
         d = world.drones.get(sysid)
-        kind = frames.get(sysid, "gps" if d is None or d.frame_known else "unaligned")
-        label = f"drone {sysid} ({_FRAME_LABEL.get(kind, kind)})"
+        # without `frames` only "unaligned" is known from the world model
+        kind = frames.get(sysid, "" if d is None or d.frame_known else "unaligned")
+        label = f"drone {sysid}" + (f" ({_FRAME_LABEL.get(kind, kind)})" if kind else "")
         faulty = d is not None and d.faulty
         if faulty:
             label += " QUARANTINED"

@@ -68,6 +68,13 @@ def test_the_png_is_a_real_picture(tmp_path: Path) -> None:
         assert crimson.sum() > 50  # the tags and their ellipses
 
 
+def test_without_frames_only_the_unaligned_drone_is_labelled() -> None:
+    fig = map_figure(rd.world(faulty=None), trajectories_m=rd.tracks())
+    labels = _legend(fig)
+    assert "drone 1" in labels and "drone 3" in labels
+    assert "drone 4 (unaligned, launch-frame guess)" in labels
+
+
 def test_an_empty_world_still_draws() -> None:
     fig = map_figure(rd.world(faulty=None, n_drones=0))
     assert fig.axes[0].get_title().startswith("droneswarm map")
