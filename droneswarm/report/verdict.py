@@ -9,13 +9,16 @@ the tags where fused is worse, and the likely reason for each group of them:
   drone's frame error is common to all its observations of the tag, so fusing more of
   them does not average it away, and fusing another GPS-denied drone adds that frame's
   error to the estimate;
-- "pulled by drone k": another drone's own estimate of the tag is further off and the
-  fused estimate moves toward it;
+- "shared frame errors" too when a GPS drone's tag was also seen through GPS-denied
+  frames whose own estimates are further off: their frame errors pull the fused estimate;
+- "pulled toward drone k": another drone's own estimate of the tag is further off and
+  the fused estimate moves toward it;
 - "a tie": every tag the drone saw was seen by it alone, so fused equals own.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from droneswarm.report.summary import FlightSummary, SoloRow
@@ -74,14 +77,19 @@ def _reasons(s: FlightSummary, row: SoloRow, worse: list[int]) -> tuple[str, ...
         if all(seers.get(t.tag_id, ()) in ((), (row.sysid,)) for t in row.tags):
             return ("a tie: every tag it saw was seen by it alone, so fused equals own",)
         return ("no single tag is worse; the RMS margin is rounding-level",)
-    denied, pulled = [], {}
+    alone, denied, pulled = [], [], {}
     for t in worse:
         others = [k for k in seers.get(t, ()) if k != row.sysid]
-        if all(frames.get(k) != "gps" for k in (*others, row.sysid)):
+        if not others:
+            alone.append(t)
+        elif all(frames.get(k) != "gps" for k in (*others, row.sysid)):
             denied.append(t)
         else:
             pulled[t] = others
     out = []
+    if alone:
+        out.append(f"{_tags(alone)} seen by it alone: the fused estimate differs from its "
+                   "own by the gate's choice of observations and the frame uncertainty added")
     if denied:
         drones = sorted({k for t in denied for k in seers.get(t, ())} | {row.sysid})
         out.append(f"shared frame errors: {_tags(denied)} seen only through GPS-denied "
@@ -89,20 +97,37 @@ def _reasons(s: FlightSummary, row: SoloRow, worse: list[int]) -> tuple[str, ...
                    "error is common to all of a drone's observations and does not "
                    "average away")
     if pulled:
-        own = {(r.sysid, t.tag_id): t.own_error_m for r in s.solo for t in r.tags}
-        mine = {t.tag_id: t.own_error_m for t in row.tags}
-        worse_by = sorted({k for t, ks in pulled.items() for k in ks
-                           if own.get((k, t), 0.0) > mine[t]})
-        if worse_by:
-            who = ", ".join(f"drone {k}" + (" (GPS-denied)" if frames.get(k) != "gps" else "")
-                            for k in worse_by)
-            it = "it" if len(pulled) == 1 else "them"
-            out.append(f"{_tags(sorted(pulled))} pulled toward {who}, whose own estimate "
-                       f"of {it} is further off")
-        else:
-            out.append(f"{_tags(sorted(pulled))}: the weighting of the drones' observations "
-                       "(each drone's own estimate is closer than the fused one)")
+        out.append(_pulled(s, row, pulled, frames))
     return tuple(out)
+
+
+def _span_cm(values: list[float]) -> str:
+    lo, hi = min(values) * 100, max(values) * 100
+    return f"{lo:.0f} cm" if round(lo) == round(hi) else f"{lo:.0f}-{hi:.0f} cm"
+
+
+def _pulled(s: FlightSummary, row: SoloRow, pulled: dict[int, list[int]],
+            frames: Mapping[int, str]) -> str:
+    """The reason for tags that another drone also saw: whose estimates pulled them."""
+    own = {(r.sysid, t.tag_id): t.own_error_m for r in s.solo for t in r.tags}
+    mine = {t.tag_id: t.own_error_m for t in row.tags}
+    by = {t: [k for k in ks if own.get((k, t), 0.0) > mine[t]] for t, ks in pulled.items()}
+    tags = sorted(pulled)
+    drones = sorted({k for ks in by.values() for k in ks})
+    if not drones:
+        return (f"{_tags(tags)}: the weighting of the drones' observations (no other drone's "
+                "own estimate of them is further off than this one's)")
+    theirs = _span_cm([own[(k, t)] for t, ks in by.items() for k in ks])
+    ours = _span_cm([mine[t] for t in tags])
+    who = "drone " + str(drones[0]) if len(drones) == 1 else \
+        "drones " + ", ".join(map(str, drones))
+    if all(frames.get(k) != "gps" for k in drones):
+        return (f"shared frame errors: {_tags(tags)} also seen through the GPS-denied "
+                f"frames of {who}, whose own estimates are {theirs} off (drone {row.sysid}'s: "
+                f"{ours}); a merged frame's error is common to all of its observations of "
+                "a tag, so it pulls the fused estimate instead of averaging away")
+    return (f"{_tags(tags)} pulled toward {who}, whose own estimates are {theirs} off "
+            f"(drone {row.sysid}'s: {ours})")
 
 
 def verdict(s: FlightSummary) -> Verdict:
