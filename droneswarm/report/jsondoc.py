@@ -28,7 +28,9 @@ metres, times in seconds; drone and tag ids are ints in lists and strings as obj
                   "shortfalls": [{"sysid", "n_tags", "solo_rms_m", "fused_rms_m",
                                   "margin_m", "margin_pct", "worse_tags": [tag_id],
                                   "reasons": [str]}]},
-      "phases": [{"name", "drones": [sysid], "wall_s", "uploads": {"<sysid>": str}}],
+      "phases": [{"name", "drones": [sysid], "wall_s", "uploads": {"<sysid>": str},
+                  "outcomes": {"<sysid>": {"completed", "finished", "last_item", "total",
+                                           "reason"}}}],
       "warnings": [str],
       "notes": [str]                          # the world build's notes
     }
@@ -39,6 +41,7 @@ of the above).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Mapping
@@ -123,7 +126,9 @@ def summary_json(s: FlightSummary, run: RunInfo | None = None) -> dict[str, obje
             "margin_pct": _num(f.margin_pct), "worse_tags": list(f.worse_tags),
             "reasons": list(f.reasons)} for f in v.shortfalls]},
         "phases": [{"name": p.name, "drones": list(p.drones), "wall_s": _num(p.wall_s),
-                    "uploads": {str(k): u for k, u in sorted(p.uploads.items())}}
+                    "uploads": {str(k): u for k, u in sorted(p.uploads.items())},
+                    "outcomes": {str(k): dataclasses.asdict(o)
+                                 for k, o in sorted(p.outcomes.items())}}
                    for p in run.phases],
         "warnings": list(run.warnings),
         "notes": list(s.notes),

@@ -98,6 +98,30 @@ class FlightSummary:
         return tuple(d.sysid for d in self.drones if d.faulty)
 
 
+class OutcomeLike(Protocol):
+    """How one drone's part of a phase ended (droneswarm.swarm's DroneOutcome has it)."""
+
+    @property
+    def completed(self) -> bool: ...
+    @property
+    def finished(self) -> bool: ...
+    @property
+    def last_item(self) -> int: ...
+    @property
+    def total(self) -> int: ...
+    @property
+    def reason(self) -> str: ...
+
+
+@dataclass(frozen=True)
+class OutcomeRow:
+    completed: bool  # back on the ground with its link up
+    finished: bool  # and it had reached its last mission item
+    last_item: int  # furthest mission item it reported, -1 none
+    total: int
+    reason: str = ""  # why it did not complete
+
+
 class PhaseLike(Protocol):
     """What the report reads of a flight phase (droneswarm.swarm's PhaseReport has it)."""
 
@@ -109,6 +133,8 @@ class PhaseLike(Protocol):
     def wall_s(self) -> float: ...
     @property
     def uploads(self) -> Mapping[int, object]: ...  # str() of each says how it went
+    @property
+    def outcomes(self) -> Mapping[int, OutcomeLike]: ...
 
 
 @dataclass(frozen=True)
@@ -117,6 +143,7 @@ class PhaseRow:
     drones: tuple[int, ...]  # the drones that completed it
     wall_s: float
     uploads: Mapping[int, str] = field(default_factory=dict)  # "31 items" or "FAILED: ..."
+    outcomes: Mapping[int, OutcomeRow] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -133,7 +160,9 @@ class RunInfo:
            interrupted: bool = False, on_exit: Mapping[int, str] | None = None) -> RunInfo:
         rows = tuple(
             PhaseRow(p.name, tuple(p.drones), float(p.wall_s),
-                     {int(k): str(v) for k, v in p.uploads.items()})
+                     {int(k): str(v) for k, v in p.uploads.items()},
+                     {int(k): OutcomeRow(o.completed, o.finished, o.last_item, o.total,
+                                         o.reason) for k, o in p.outcomes.items()})
             for p in phases)
         return cls(rows, tuple(warnings), interrupted, dict(on_exit or {}))
 

@@ -11,7 +11,8 @@ from rich.console import Console
 
 from droneswarm.cli.display import LineDisplay, drone_issues, fleet_table, print_result
 from droneswarm.jobs.fly import FlightResult
-from droneswarm.swarm.swarm import PhaseReport, UploadOutcome
+from droneswarm.report.summary import RunInfo
+from droneswarm.swarm.swarm import DroneOutcome, PhaseReport, UploadOutcome
 from droneswarm.world.build import WorldBuild
 from droneswarm.world.model import WorldModel
 
@@ -22,7 +23,8 @@ def _result(tmp_path: Path, interrupted: bool) -> FlightResult:
         run_dir / "map.png", run_dir / "summary.txt", run_dir / "summary.json")
     build = WorldBuild(rd.world(), {}, None)
     phases = (PhaseReport("survey", (1, 3), 12.0, {1: UploadOutcome(31),
-                                                  2: UploadOutcome(error="no answer")}),)
+                                                  2: UploadOutcome(error="no answer")},
+                          {1: DroneOutcome(1, True, 30, 31)}),)
     return FlightResult(run_dir, run_dir / "flight.mcap", build, rd.summary(), True, phases,
                         files, ("drone 2 dropped out",), interrupted,
                         {1: "rtl", 3: "rtl"} if interrupted else {})
@@ -34,6 +36,8 @@ def test_print_result_interrupted_names_the_run_folder_and_what_vehicles_were_to
     print_result(_result(tmp_path, True), 42.0, out)
     text = out.getvalue()
     assert "INTERRUPTED: drone 1: rtl, drone 3: rtl" in text
+    doc_phase = RunInfo.of(_result(tmp_path, True).phases).phases[0]
+    assert doc_phase.outcomes[1].finished and doc_phase.uploads[2] == "FAILED: no answer"
     assert f"run folder: {tmp_path / '20261216T000000Z-fly'}" in text
     assert "flight log: " in text and "missions/survey/: 2 files (.plan)" in text
     assert "phase survey: drones [1, 3] in 12.0 s; drone 2 upload FAILED: no answer" in text

@@ -13,11 +13,19 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from droneswarm.report.jsondoc import dumps, plain, summary_json, write_summary_files
-from droneswarm.report.summary import DroneRow, FlightSummary, PhaseRow, RunInfo, SoloRow
+from droneswarm.report.summary import (
+    DroneRow,
+    FlightSummary,
+    OutcomeRow,
+    PhaseRow,
+    RunInfo,
+    SoloRow,
+)
 from droneswarm.report.tables import summary_text
 
-RUN = RunInfo((PhaseRow("survey", (1, 3), 12.5, {1: "31 items"}),), ("drone 2 dropped",),
-              True, {1: "rtl", 3: "hold"})
+RUN = RunInfo((PhaseRow("survey", (1, 3), 12.5, {1: "31 items"},
+                        {2: OutcomeRow(False, False, 3, 9, "link lost")}),),
+              ("drone 2 dropped",), True, {1: "rtl", 3: "hold"})
 
 
 def _strict(text: str) -> object:
@@ -52,7 +60,9 @@ def test_round_trips_with_no_nan_and_every_section(tmp_path: Path) -> None:
     assert doc["verdict"]["shortfalls"][0]["sysid"] == 4
     assert doc["verdict"]["shortfalls"][0]["worse_tags"] == [2, 7]
     assert doc["phases"] == [{"name": "survey", "drones": [1, 3], "wall_s": 12.5,
-                              "uploads": {"1": "31 items"}}]
+                              "uploads": {"1": "31 items"}, "outcomes": {"2": {
+                                  "completed": False, "finished": False, "last_item": 3,
+                                  "total": 9, "reason": "link lost"}}}]
     assert doc["seed"] == 3 and doc["odd"] is None
     assert txt.read_text() == summary_text(s, RUN)
 
