@@ -49,6 +49,20 @@ Verify = Callable[[bytes | bytearray], str | None]  # None: accept; else the ref
 Reject = Callable[[str, int, str], None]  # (reason, claimed sysid, detail)
 
 
+def frame_length(buf: bytes | bytearray, i: int = 0) -> int:
+    """Length in bytes of the MAVLink frame starting at buf[i], read from its header (v1,
+    v2, signed or not); 0 if buf[i] is no frame start or the header is not all there."""
+    n = len(buf)
+    if i + 2 > n:
+        return 0
+    magic = buf[i]
+    if magic == 0xFE:
+        return buf[i + 1] + 8
+    if magic == _V2 and i + 3 <= n:
+        return buf[i + 1] + (25 if buf[i + 2] & _SIGNED else 12)
+    return 0
+
+
 class Framer:
     """Push bytes in, get decoded pymavlink messages out. Not thread-safe; one per link."""
 

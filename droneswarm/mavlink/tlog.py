@@ -1,7 +1,16 @@
-"""TlogLink: replay a MAVLink .tlog file; `iter_tlog` reads its records.
+"""The .tlog reader (`read_tlog_records`, `iter_tlog`) and TlogLink, which replays one.
 
-A .tlog is a sequence of records: an 8-byte big-endian time stamp in microseconds, then
-one MAVLink frame. The link's clock (`now_us()`) follows those stamps.
+A .tlog is a sequence of records: an 8-byte big-endian UNIX time stamp in microseconds,
+then one MAVLink frame (v1: 0xFE, v2: 0xFD, maybe signed), as pymavlink and
+QGroundControl write it. This is the one reader of the format in droneswarm (the log
+import in droneswarm.logs uses it too), so live replay and import see the same records.
+
+Damage is counted, never fatal: a record that does not hold a frame is skipped and
+reading resynchronises on the next run of well-formed records; a frame cut by the end of
+the file is reported; a time stamp more than a day from the file's median is corrupt and
+is repaired from its neighbours (interpolated between the good stamps around it, or
+copied from the one good neighbour at either end). Frames themselves are not decoded
+here (CRC, dialect: the parser's job).
 """
 
 from __future__ import annotations
@@ -10,13 +19,162 @@ import asyncio
 import logging
 import struct
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 
 from droneswarm.mavlink.errors import LinkError
+from droneswarm.mavlink.framing import frame_length
 from droneswarm.mavlink.link import TaskLink
 
 log = logging.getLogger(__name__)
 
 TLOG_STAMP = struct.Struct(">Q")
+_MAGICS = (0xFD, 0xFE)
+MAX_STAMP_SPREAD_US = 86_400 * 1_000_000
+"""A stamp further than this from the file's median stamp is corrupt (a log spans less)."""
+
+
+@dataclass(frozen=True, slots=True)
+class TlogProblem:
+    """Damage found in a .tlog. kind: bad_record | truncated | trailing | bad_stamp."""
+
+    offset: int
+    kind: str
+    detail: str
+
+
+@dataclass
+class TlogRecords:
+    """Every intact record of a .tlog, in file order, with repaired time stamps.
+
+    times_us[i], frames[i], offsets[i]: record i's time stamp, frame bytes, and the byte
+    offset of its stamp. skipped_bytes: bytes that belong to no record."""
+
+    times_us: list[int] = field(default_factory=list)
+    frames: list[bytes] = field(default_factory=list)
+    offsets: list[int] = field(default_factory=list)
+    problems: list[TlogProblem] = field(default_factory=list)
+    skipped_bytes: int = 0
+    repaired_stamps: int = 0
+
+    def count(self, kind: str) -> int:
+        return sum(1 for p in self.problems if p.kind == kind)
+
+
+def _record_end(data: bytes, i: int) -> int:
+    """End offset of a well-formed record at i (stamp + frame inside the file), else 0."""
+    if i + 9 > len(data) or data[i + 8] not in _MAGICS:
+        return 0
+    flen = frame_length(data, i + 8)
+    end = i + 8 + flen
+    return end if flen and end <= len(data) else 0
+
+
+def _starts_run(data: bytes, i: int) -> bool:
+    """A well-formed record at i followed by the end of file or another one (and that
+    one by the end or a record start): where reading can resume after damage."""
+    end = _record_end(data, i)
+    if not end:
+        return False
+    if end == len(data):
+        return True
+    end2 = _record_end(data, end)
+    return bool(end2) and (end2 == len(data) or (end2 + 8 < len(data)
+                                                  and data[end2 + 8] in _MAGICS))
+
+
+def _resync(data: bytes, start: int) -> int | None:
+    for i in range(start, len(data) - 8):
+        if data[i + 8] in _MAGICS and _starts_run(data, i):
+            return i
+    return None
+
+
+def read_tlog_records(data: bytes) -> TlogRecords:
+    """Split .tlog bytes into records (see the module doc for what damage does)."""
+    out = TlogRecords()
+    pos, n = 0, len(data)
+    while pos + 9 <= n:
+        end = _record_end(data, pos)
+        if end and (end == n or (end + 9 <= n and data[end + 8] in _MAGICS)
+                    or end + 9 > n):
+            _keep(out, data, pos, end)
+            pos = end
+            continue
+        nxt = _resync(data, pos + 1)
+        if end and (nxt is None or nxt >= end):  # this record is fine, damage after it
+            _keep(out, data, pos, end)
+            pos = end
+            if nxt is None:
+                break
+            if nxt > pos:
+                _skip(out, pos, nxt - pos, "bad_record", f"{nxt - pos} bytes with no record")
+            pos = nxt
+            continue
+        if nxt is None:
+            flen = frame_length(data, pos + 8) if pos + 8 < n else 0
+            if flen and pos + 8 + flen > n:
+                _skip(out, pos, n - pos, "truncated", f"frame cut by the end of the file "
+                      f"({n - pos - 8} of {flen} bytes)")
+            else:
+                _skip(out, pos, n - pos, "bad_record", f"{n - pos} bytes with no record")
+            pos = n
+            break
+        _skip(out, pos, nxt - pos, "bad_record",
+              f"no MAVLink frame after the time stamp ({nxt - pos} bytes skipped)")
+        pos = nxt
+    if pos < n:
+        _skip(out, pos, n - pos, "trailing", f"{n - pos} trailing bytes")
+    _repair_stamps(out)
+    return out
+
+
+def _keep(out: TlogRecords, data: bytes, pos: int, end: int) -> None:
+    out.times_us.append(TLOG_STAMP.unpack_from(data, pos)[0])
+    out.frames.append(data[pos + 8 : end])
+    out.offsets.append(pos)
+
+
+def _skip(out: TlogRecords, pos: int, nbytes: int, kind: str, detail: str) -> None:
+    out.skipped_bytes += nbytes
+    out.problems.append(TlogProblem(pos, kind, detail))
+
+
+def _repair_stamps(out: TlogRecords) -> None:
+    """Replace stamps far from the median by values from their good neighbours."""
+    t = out.times_us
+    if not t:
+        return
+    median = sorted(t)[len(t) // 2]
+    bad = [abs(x - median) > MAX_STAMP_SPREAD_US for x in t]
+    if not any(bad):
+        return
+    good_idx = [i for i, b in enumerate(bad) if not b]
+    for i in (i for i, b in enumerate(bad) if b):
+        out.problems.append(TlogProblem(out.offsets[i], "bad_stamp",
+                                        f"time stamp {t[i]} us is corrupt (median "
+                                        f"{median} us); repaired from its neighbours"))
+    gi = 0
+    for i, b in enumerate(bad):
+        if not b:
+            continue
+        while gi < len(good_idx) and good_idx[gi] < i:
+            gi += 1
+        lo = good_idx[gi - 1] if gi > 0 else None
+        hi = good_idx[gi] if gi < len(good_idx) else None
+        if lo is not None and hi is not None:
+            t[i] = t[lo] + (t[hi] - t[lo]) * (i - lo) // (hi - lo)
+        else:
+            t[i] = t[lo if lo is not None else hi]  # type: ignore[index]
+        out.repaired_stamps += 1
+
+
+def iter_tlog(data: bytes) -> Iterator[tuple[int, bytes]]:
+    """(time_us, frame bytes) of every intact record of a .tlog, in file order (damage
+    skipped and logged; `read_tlog_records` returns it)."""
+    recs = read_tlog_records(data)
+    for p in recs.problems:
+        log.warning("tlog: byte %d: %s", p.offset, p.detail)
+    yield from zip(recs.times_us, recs.frames, strict=True)
 
 
 class TlogLink(TaskLink):
@@ -26,15 +184,18 @@ class TlogLink(TaskLink):
     headers) without replaying anything, so adapters can be attached first; `play()`
     starts the replay, as fast as consumers take it (one frame per event-loop turn), and
     `wait_eof()` plays if needed and returns at the end. now_us() follows the file.
+    `records.problems` lists the damage found in the file.
     """
 
     async def _start(self) -> None:
         try:
-            self._data = await asyncio.to_thread(_read_file, self.url.path)
+            self.records = await asyncio.to_thread(_read_records, self.url.path)
         except OSError as exc:
             raise LinkError(f"{self.url.url}: cannot read tlog: {exc}") from exc
+        for p in self.records.problems:
+            log.warning("%s: byte %d: %s", self.url.url, p.offset, p.detail)
         self.eof = asyncio.Event()
-        self.sysids_in_file = _heartbeat_sysids(self._data)
+        self.sysids_in_file = _heartbeat_sysids(self.records.frames)
         self._playing = False
 
     def play(self) -> None:
@@ -43,7 +204,7 @@ class TlogLink(TaskLink):
             self._spawn(self._replay(), "tlog replay")
 
     async def _replay(self) -> None:
-        for time_us, frame in iter_tlog(self._data):
+        for time_us, frame in zip(self.records.times_us, self.records.frames, strict=True):
             self.feed(frame, time_us)
             await asyncio.sleep(0)  # let consumers run: bounded queues, no drops on replay
         self.eof.set()
@@ -53,10 +214,10 @@ class TlogLink(TaskLink):
         await self.eof.wait()
 
 
-def _heartbeat_sysids(data: bytes) -> set[int]:
-    """Sysids of autopilot HEARTBEATs in a .tlog, read from frame headers (no decoding)."""
+def _heartbeat_sysids(frames: list[bytes]) -> set[int]:
+    """Sysids of autopilot HEARTBEATs, read from frame headers (no decoding)."""
     out: set[int] = set()
-    for _t, f in iter_tlog(data):
+    for f in frames:
         if f[0] == 0xFD and len(f) >= 10 and f[7] == f[8] == f[9] == 0 and f[6] == 1:
             out.add(f[5])
         elif f[0] == 0xFE and len(f) >= 6 and f[5] == 0 and f[4] == 1:
@@ -64,28 +225,6 @@ def _heartbeat_sysids(data: bytes) -> set[int]:
     return out
 
 
-def _read_file(path: str) -> bytes:
+def _read_records(path: str) -> TlogRecords:
     with open(path, "rb") as f:
-        return f.read()
-
-
-def iter_tlog(data: bytes) -> Iterator[tuple[int, bytes]]:
-    """(time_us, frame bytes) records of a .tlog: each frame is preceded by its time stamp.
-
-    A frame's length is read from its header (v1 or v2, signed or not); a record that
-    does not start with a MAVLink magic after its stamp ends the iteration.
-    """
-    pos, n = 0, len(data)
-    while pos + 9 <= n:
-        (time_us,) = TLOG_STAMP.unpack_from(data, pos)
-        p = pos + 8
-        magic = data[p]
-        if magic == 0xFD and p + 3 <= n:
-            size = data[p + 1] + (25 if data[p + 2] & 1 else 12)
-        elif magic == 0xFE and p + 2 <= n:
-            size = data[p + 1] + 8
-        else:
-            log.warning("tlog: no MAVLink frame at byte %d; stopping", p)
-            return
-        yield time_us, data[p : p + size]
-        pos = p + size
+        return read_tlog_records(f.read())
