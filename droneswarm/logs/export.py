@@ -66,7 +66,7 @@ LANDMARK_COLUMNS = ["tag_id", "x_m", "y_m", "z_m", "sigma_m", "cov_xx", "cov_xy"
 
 def export_landmarks_csv(log: FlightLog, out: Path, time_us: int | None = None) -> ExportReport:
     """The landmarks of the world model at time_us (default: the last one) as CSV."""
-    world = log.world_at(time_us if time_us is not None else 2**63 - 1)
+    world = log.world_at_us(time_us if time_us is not None else 2**63 - 1)
     if world is None:
         raise LogError(log.path, "no world model recorded (channel /swarm/world is empty)")
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -146,8 +146,10 @@ class McapFileWriter:
         self._record(channel)
         return cid
 
-    def add_message(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
-        """One message (scalar path, for the occasional decoded message)."""
+    def add_message(self, channel_id: int, log_time_ns: int, data: bytes,
+                    publish_time_ns: int | None = None) -> None:
+        """One message (scalar path, for the occasional decoded message). publish_time_ns
+        defaults to log_time_ns."""
         self._check_open()
         if channel_id not in self._counts:
             raise LogError(self.path, f"message on unregistered channel {channel_id}")
@@ -156,7 +158,9 @@ class McapFileWriter:
         self._idx.append((np.array([channel_id], np.uint16), np.array([log_time_ns], np.uint64),
                           np.array([self._size], np.uint64)))
         self._parts.append(_MESSAGE.pack(Opcode.MESSAGE, 22 + len(data), channel_id,
-                                         self._seq & 0xFFFFFFFF, log_time_ns, log_time_ns))
+                                         self._seq & 0xFFFFFFFF, log_time_ns,
+                                         log_time_ns if publish_time_ns is None
+                                         else publish_time_ns))
         self._parts.append(data)
         self._size += _HEADER_SIZE + len(data)
         self._seq += 1

@@ -8,6 +8,10 @@ decode is skipped (asking for it by topic raises). `strict=True` raises the firs
 Not MCAP at all, or written by a newer format version: LogError at open.
 
 Messages come in log-time order (ties in file order), merging chunks that overlap in time.
+
+One clock: every log time is receipt time in Unix microseconds, so the log's start is
+its earliest message. Times given to `world_at`, `time_range_us` (and replay's
+--start/--end) are seconds from that start, checked against the log's duration.
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ from __future__ import annotations
 import bisect
 import heapq
 import json
+import math
+from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,7 +60,7 @@ class ChannelInfo:
     message_encoding: str
     schema_name: str
     metadata: dict[str, str]
-    message_count: int | None  # from the summary; None for a file read by scan
+    message_count: int  # from the summary, or counted by reading (incomplete files)
 
     @property
     def decodable(self) -> bool:
@@ -104,6 +110,9 @@ class FlightLog:
             self._f.close()
             raise
         self._world_index: tuple[list[int], list[WorldModel]] | None = None
+        self._counted: dict[int, int] | None = None
+        self._span: tuple[int, int] | None = None
+        self._span_known = False
 
     # ----- lifetime -----
 
@@ -136,10 +145,102 @@ class FlightLog:
         return {k: bytes(a.data) for k, a in self.layout.attachments.items()}
 
     def channels(self) -> list[ChannelInfo]:
-        counts = self.layout.message_counts
+        """Every channel with its message count: the summary's for a complete, undamaged
+        file; otherwise counted from the messages that can be read."""
+        counts = self.message_counts()
         return [ChannelInfo(ch.id, ch.topic, ch.message_encoding, self._schema_name(ch),
-                            dict(ch.metadata), None if counts is None else counts.get(ch.id, 0))
+                            dict(ch.metadata), counts.get(ch.id, 0))
                 for ch in sorted(self.layout.channels.values(), key=lambda c: c.id)]
+
+    def message_counts(self) -> dict[int, int]:
+        """Channel id -> messages readable (one pass over the file unless it is complete)."""
+        if self.layout.message_counts is not None and not self.problems:
+            return dict(self.layout.message_counts)
+        if self._counted is None:
+            self._counted = self._count()
+        return dict(self._counted)
+
+    def _count(self) -> dict[int, int]:
+        counts: Counter[int] = Counter()
+        lo, hi = None, None
+        for ref in self.layout.chunks:
+            for m in self._chunk_messages(ref):
+                counts[m.channel_id] += 1
+                lo = m.log_time if lo is None else min(lo, m.log_time)
+                hi = m.log_time if hi is None else max(hi, m.log_time)
+        for m, _ in self.layout.loose:
+            counts[m.channel_id] += 1
+            lo = m.log_time if lo is None else min(lo, m.log_time)
+            hi = m.log_time if hi is None else max(hi, m.log_time)
+        self._span = None if lo is None or hi is None else (lo // 1000, hi // 1000)
+        self._span_known = True
+        return dict(counts)
+
+    def verify(self) -> list[LogError]:
+        """Read every chunk (CRCs checked) and count the messages; return all problems.
+        A complete file is otherwise trusted from its summary without reading chunks."""
+        if self._counted is None:
+            self._counted = self._count()
+        return list(self.problems)
+
+    @property
+    def damaged(self) -> bool:
+        """True if any damage has been found (truncation, corrupt records or chunks)."""
+        return bool(self.problems)
+
+    # ----- time -----
+
+    @property
+    def span_us(self) -> tuple[int, int] | None:
+        """(first, last) log time in us of the readable messages; None if there are none."""
+        if not self._span_known:
+            if self.layout.complete and not self.problems and self.layout.chunks:
+                starts = [c.start_ns for c in self.layout.chunks]
+                ends = [c.end_ns for c in self.layout.chunks]
+                loose = [m.log_time for m, _ in self.layout.loose]
+                self._span = (min(starts + loose) // 1000, max(ends + loose) // 1000)
+                self._span_known = True
+            else:
+                self._counted = self._count()
+        return self._span
+
+    @property
+    def start_us(self) -> int | None:
+        return None if self.span_us is None else self.span_us[0]
+
+    @property
+    def end_us(self) -> int | None:
+        return None if self.span_us is None else self.span_us[1]
+
+    @property
+    def duration_s(self) -> float:
+        span = self.span_us
+        return 0.0 if span is None else (span[1] - span[0]) / 1e6
+
+    def to_time_us(self, t_s: float, what: str = "time") -> int:
+        """Seconds from the log's start -> log time in us. LogError unless
+        0 <= t_s <= duration (and finite), naming `what`."""
+        if not isinstance(t_s, int | float) or not math.isfinite(t_s):
+            raise LogError(self.path, f"{what} must be a finite number of seconds, got {t_s!r}")
+        span = self.span_us
+        if span is None:
+            raise LogError(self.path, f"{what} {t_s} s: the log has no messages")
+        if t_s < 0 or t_s > self.duration_s:
+            raise LogError(self.path, f"{what} {t_s} s is outside the log (0 to "
+                           f"{self.duration_s:.3f} s from its start)")
+        return span[0] + round(t_s * 1e6)
+
+    def time_range_us(self, start_s: float | None = None,
+                      end_s: float | None = None) -> tuple[int | None, int | None]:
+        """(start_us, end_us) for messages/raw_frames from seconds after the log's start,
+        validated (each in the log, start before end)."""
+        start = None if start_s is None else self.to_time_us(start_s, "start")
+        end = None if end_s is None else self.to_time_us(end_s, "end")
+        if start is not None and end is not None and end <= start:
+            raise LogError(self.path, f"end {end_s} s is not after start {start_s} s")
+        if end is not None and end_s is not None and end_s >= self.duration_s:
+            end = None  # up to the end: the last message is included
+        return start, end
 
     def links(self) -> list[str]:
         """Names (URLs) of the links whose received frames were recorded, for replay."""
@@ -212,11 +313,23 @@ class FlightLog:
                 self._problem(LogError(self.path, f"bad {TOPIC_WORLD} message at "
                                        f"{m.time_us} us: {e!r}"))
 
-    def world_at(self, time_us: int) -> WorldModel | None:
-        """The last world model recorded at or before time_us (None before the first)."""
+    def world_at(self, t_s: float) -> WorldModel | None:
+        """The last world model recorded at or before t_s seconds from the log's start
+        (None before the first). LogError if t_s is not in the log."""
+        return self.world_at_us(self.to_time_us(t_s, "world_at time"))
+
+    def world_at_us(self, time_us: int) -> WorldModel | None:
+        """The last world model logged at or before log time time_us (None before the first)."""
         if self._world_index is None:
-            worlds = list(self.world_models())
-            self._world_index = ([w.time_us for w in worlds], worlds)
+            times, worlds = [], []
+            for m in self.messages([TOPIC_WORLD]):
+                try:
+                    worlds.append(world_from_json(m.decoded))
+                    times.append(m.time_us)
+                except (KeyError, ValueError, TypeError) as e:
+                    self._problem(LogError(self.path, f"bad {TOPIC_WORLD} message at "
+                                           f"{m.time_us} us: {e!r}"))
+            self._world_index = (times, worlds)
         times, worlds = self._world_index
         i = bisect.bisect_right(times, time_us)
         return worlds[i - 1] if i else None

@@ -74,6 +74,11 @@ from droneswarm.world import WorldModel
 log = logging.getLogger(__name__)
 
 FLIGHT_FILE = "flight.mcap"
+UNIX_2001_US = 978_307_200_000_000
+"""Receipt times are Unix microseconds; a log time before 2001 is vehicle or sim time
+given where receipt time belongs (counted in FlightRecorder.off_clock)."""
+Mirror = Callable[[str, str, int, bytes], None]
+"""mirror(topic, schema name, log_time_ns, JSON bytes): a decoded message as written."""
 _LINK, _DIR, _TIME, _DATA = (attrgetter(a) for a in ("link", "direction", "time_us", "data"))
 VERSIONED_PACKAGES = ("droneswarm", "pymavlink", "numpy", "gtsam", "mcap", "zstandard")
 _GLOBAL_FRAMES = {0, 3, 5, 6, 10, 11}  # MAV_FRAME_GLOBAL* (x, y = lat, lon degE7)
@@ -130,6 +135,7 @@ class FlightRecorder:
         chunk_size: int = 128 * 1024,
         max_chunk_age_s: float = 0.5,
         drain_interval_s: float = 0.05,
+        mirror: Mirror | None = None,
     ) -> None:
         path = Path(path)
         self.path = path / FLIGHT_FILE if path.is_dir() else path
@@ -148,6 +154,9 @@ class FlightRecorder:
         self.dropped = 0  # frames and messages lost to a write failure
         self.writer_cpu_s = 0.0  # CPU time the writer thread spent packing and writing
         self.bad_items = 0  # queued items that could not be encoded (logged, skipped)
+        self.off_clock = 0  # decoded messages whose log time is not Unix time (see UNIX_2001_US)
+        self.mirror_errors = 0  # mirror calls that raised (logged; the file is unaffected)
+        self._mirror = mirror
         self._error: BaseException | None = None
         self._max_age_s = max_chunk_age_s
         self._interval_s = drain_interval_s
@@ -275,11 +284,12 @@ class FlightRecorder:
         for item in items:
             kind = item[0]
             if kind == "json":
-                _, topic, schema, t_ns, data = item
+                _, topic, schema, t_ns, data, pub_ns = item
                 cid = self._json_ids.get(topic)
                 if cid is None:
                     cid = self._json_channel(topic, schema)
-                self._w.add_message(cid, t_ns, data)
+                self._w.add_message(cid, t_ns, data, pub_ns)
+                self._mirrored(topic, schema, t_ns, data)
             elif kind == "world":
                 _, t_us, world = item
                 try:
@@ -293,10 +303,22 @@ class FlightRecorder:
                     cid = self._json_ids.get(topic)
                     if cid is None:
                         cid = self._json_channel(topic, schema)
-                    self._w.add_message(cid, t_us * 1000, data)
+                    self._w.add_message(cid, t_us * 1000, data, world.time_us * 1000)
+                    self._mirrored(topic, schema, t_us * 1000, data)
             elif kind == "flush":
                 self._w.flush()
                 item[1].set()
+
+    def _mirrored(self, topic: str, schema: str, t_ns: int, data: bytes) -> None:
+        if self._mirror is None:
+            return
+        try:
+            self._mirror(topic, schema, t_ns, data)
+        except Exception as e:  # a live viewer's failure must not stop the log
+            self.mirror_errors += 1
+            if self.mirror_errors == 1:
+                log.warning("%s: live mirror failed: %r (further failures counted)",
+                            self.path, e)
 
     def _write_frames(self, frames: list[Any]) -> None:
         """Frames in recorded order: RawFrames (from tap) and/or (key, time_us, data)
@@ -369,16 +391,30 @@ class FlightRecorder:
     # ----- JSON channels -----
 
     def write_json(self, topic: str, time_us: int, obj: Mapping[str, Any],
-                   schema: str = "droneswarm.Json") -> None:
-        """Any JSON object on `topic` (floats must be finite: use exactjson.f2j)."""
+                   schema: str = "droneswarm.Json", publish_time_us: int | None = None) -> None:
+        """Any JSON object on `topic` (floats must be finite: use exactjson.f2j).
+
+        time_us: receipt time, Unix microseconds (the log's one clock: log_time);
+        publish_time_us: the vehicle's or simulator's own time, if any (publish_time)."""
         self._check()
+        time_us = int(time_us)
+        if time_us < UNIX_2001_US:
+            self._off_clock(topic, time_us)
         try:
             data = dumps(obj)
         except (TypeError, ValueError) as e:
             raise LogError(self.path, f"message on {topic} is not JSON: {e}") from e
         if schema not in KNOWN_SCHEMAS:
             raise LogError(self.path, f"unknown schema {schema!r} for {topic}")
-        self._q.append(("json", topic, schema, int(time_us) * 1000, data))
+        pub_ns = None if publish_time_us is None else max(int(publish_time_us), 0) * 1000
+        self._q.append(("json", topic, schema, time_us * 1000, data, pub_ns))
+
+    def _off_clock(self, topic: str, time_us: int) -> None:
+        self.off_clock += 1
+        if self.off_clock == 1:
+            log.warning("%s: %s written at %d us, which is not receipt time on the Unix "
+                        "clock (vehicle time?); further ones are counted in off_clock",
+                        self.path, topic, time_us)
 
     def write_location_fix(self, sysid: int, time_us: int, lat_deg: float, lon_deg: float,
                            alt_m: float, cov_ned_m2: np.ndarray | None = None) -> None:
@@ -402,19 +438,34 @@ class FlightRecorder:
         self.write_json(drone_topic(sysid, "tf"), time_us, msg, "foxglove.FrameTransform")
 
     def write_detection(self, time_us: int, obs: Observation) -> None:
-        """One observation (exact floats) on /drone/<source>/detections."""
+        """One observation (exact floats) on /drone/<source>/detections, logged at receipt
+        time_us; the vehicle's time (obs.time_us) is its publish_time and in the message."""
         self.write_json(drone_topic(obs.source, "detections"), time_us,
-                        observation_to_json(obs), "droneswarm.Observation")
+                        observation_to_json(obs), "droneswarm.Observation",
+                        publish_time_us=obs.time_us)
+
+    def write_truth(self, sysid: int, time_us: int, position_m: np.ndarray, yaw_rad: float,
+                    sim_time_us: int | None = None) -> None:
+        """The simulator's true pose of a drone (when there is one), in the world frame:
+        position_m (3,) NED. Logged at receipt time_us; sim_time_us as publish_time."""
+        _check_shape("position_m", position_m, (3,), self.path)
+        msg = fx.pose_in_frame(time_us, WORLD_FRAME, position_m, yaw_rad)
+        self.write_json(drone_topic(sysid, "truth"), time_us, msg, "foxglove.PoseInFrame",
+                        publish_time_us=sim_time_us)
 
     def write_world(self, world: WorldModel, time_us: int | None = None) -> None:
         """The exact world model on /swarm/world, and landmarks / targets as SceneUpdates.
 
-        The snapshot is immutable, so it is encoded in the writer thread: the caller pays
+        time_us: receipt time of the build (the log's clock); the world's own time
+        (world.time_us, vehicle time) is the publish_time and in the message. The
+        snapshot is immutable, so it is encoded in the writer thread: the caller pays
         a deque append, not the ~1.5 ms of JSON for a dozen landmarks."""
         self._check()
         if not isinstance(world, WorldModel):
             raise LogError(self.path, f"write_world needs a WorldModel, got {type(world)}")
         t = world.time_us if time_us is None else int(time_us)
+        if t < UNIX_2001_US:
+            self._off_clock("/swarm/world", t)
         self._q.append(("world", t, world))
 
     def _encode_world(self, t: int, world: WorldModel) -> list[tuple[str, str, bytes]]:

@@ -1,21 +1,32 @@
-""".tlog (MAVLink telemetry log) reading and import into the droneswarm MCAP layout.
+""".tlog import into the droneswarm MCAP layout (records read by droneswarm.mavlink.tlog).
 
-A .tlog, as pymavlink and QGroundControl write it, is a sequence of records: an 8-byte
-big-endian microsecond UNIX time stamp, then one MAVLink frame (v1: 0xFE, v2: 0xFD; a v2
-frame may carry a 13-byte signature). `read_tlog` splits it into RawFrames with exact
-integer times (no float round trip); a record that does not start a frame is counted and
-reported with its offset, and reading resynchronises on the next plausible record.
+`read_tlog` gives a .tlog's frames as RawFrames with exact integer times (the reader in
+droneswarm.mavlink.tlog: damage skipped and reported, corrupt time stamps repaired from
+their neighbours). `import_tlog` writes them to the raw channel (so replay works on the
+import) and decodes each frame with pymavlink's ardupilotmega dialect (a superset of
+common) into Foxglove channels:
 
-`import_tlog` writes the frames to the raw channel (so replay works on the import) and
-decodes, with a dialect that knows the autopilot's messages (pymavlink's ardupilotmega,
-a superset of common), GLOBAL_POSITION_INT into foxglove.LocationFix, LOCAL_POSITION_NED
-(+ ATTITUDE yaw) into foxglove.PoseInFrame and STATUSTEXT into foxglove.Log.
+- GLOBAL_POSITION_INT -> foxglove.LocationFix, only with a position fix: not at
+  lat = lon = 0 (an EKF without an origin) and not while the vehicle's last GPS_RAW_INT
+  says fix_type < 2 (no fix);
+- LOCAL_POSITION_NED (+ ATTITUDE yaw) -> foxglove.PoseInFrame in `drone<N>_local`;
+- LOCAL_POSITION_NED / GLOBAL_POSITION_INT pairs (same time_boot_ms within 50 ms) ->
+  foxglove.FrameTransform `world` -> `drone<N>_local`, world being NED at the first fix
+  (the median offset of the last 25 pairs, at most once a second);
+- STATUSTEXT -> foxglove.Log.
+
+Every bad frame is counted by kind (records with no frame, frames cut by the end of the
+file, CRC failures, unknown message ids, other decode errors, repaired time stamps).
+The output is written to a temporary file and renamed at the end: a failed import
+leaves nothing behind. An MCAP file or a file that holds no .tlog records is refused
+with a LogError naming it.
 """
 
 from __future__ import annotations
 
-import struct
-from collections import Counter
+import os
+import statistics
+from collections import Counter, deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,86 +34,77 @@ from typing import Any
 
 import numpy as np
 
+from droneswarm.geo import GeoOrigin
 from droneswarm.logs.errors import LogError
 from droneswarm.mavlink.raw import RawFrame
+from droneswarm.mavlink.tlog import TlogRecords, read_tlog_records
 
-_STAMP = struct.Struct(">Q")
-_V1, _V2 = 0xFE, 0xFD
-_MAX_JUMP_US = 86_400 * 1_000_000  # a resync candidate's stamp must be within a day
+IMPORT_DIALECT = "ardupilotmega"
 _STATUS_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}  # MAV_SEVERITY -> Log level
+_MCAP_MAGIC = b"\x89MCAP"
+_PAIR_MAX_DT_MS = 50
+_TF_WINDOW = 25
+_TF_INTERVAL_US = 1_000_000
 
 
 def tlog_link_name(path: Path) -> str:
     return f"tlog://{Path(path).name}"
 
 
-def _frame_len(buf: bytes, i: int) -> int:
-    """Length of the frame starting at buf[i] (0 if buf[i] is not a frame start)."""
-    magic = buf[i]
-    if i + 2 > len(buf):
-        return 0
-    if magic == _V1:
-        return 8 + buf[i + 1]
-    if magic == _V2:
-        if i + 3 > len(buf):
-            return 0
-        return 12 + buf[i + 1] + (13 if buf[i + 2] & 0x01 else 0)
-    return 0
+def load_tlog(path: Path | str) -> TlogRecords:
+    """The records of a .tlog file. LogError if it cannot be read, is an MCAP file, or
+    holds no .tlog records (or more than half of it is not records)."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise LogError(path, f"cannot read: {e.strerror}") from e
+    if data.startswith(_MCAP_MAGIC):
+        raise LogError(path, "is an MCAP log, not a .tlog: nothing to import (read it "
+                             "with `logs info` or replay it directly)", 0)
+    recs = read_tlog_records(data)
+    if not recs.frames:
+        raise LogError(path, f"not a .tlog: no MAVLink frame after a time stamp in its "
+                             f"{len(data)} bytes", 0)
+    if recs.skipped_bytes * 2 > len(data):
+        raise LogError(path, f"not a .tlog: {recs.skipped_bytes} of its {len(data)} bytes "
+                             "are not tlog records", 0)
+    return recs
 
 
 def read_tlog(path: Path | str, problems: list[LogError] | None = None) -> Iterator[RawFrame]:
-    """Frames of a .tlog in file order. Bad records go to `problems` (if given), not raised.
+    """Frames of a .tlog in file order. Damage goes to `problems` (if given), not raised.
 
-    Raises LogError if the file cannot be read at all.
+    Raises LogError if the file cannot be read, or is not a .tlog at all.
     """
     path = Path(path)
-    try:
-        buf = path.read_bytes()
-    except OSError as e:
-        raise LogError(path, f"cannot read: {e.strerror}") from e
-    link = tlog_link_name(path)
-    pos, n = 0, len(buf)
-    last_us: int | None = None
-    while pos + 8 < n:
-        (t_us,) = _STAMP.unpack_from(buf, pos)
-        flen = _frame_len(buf, pos + 8)
-        plausible = last_us is None or abs(t_us - last_us) <= _MAX_JUMP_US
-        if flen and plausible and pos + 8 + flen <= n:
-            yield RawFrame(t_us, link, "rx", buf[pos + 8 : pos + 8 + flen])
-            last_us = t_us
-            pos += 8 + flen
-            continue
-        if flen and plausible:
-            _report(problems, LogError(path, f"truncated frame at the end ({n - pos - 8} of "
-                                       f"{flen} bytes)", pos))
-            return
-        nxt = _resync(buf, pos + 1, last_us)
-        _report(problems, LogError(path, f"bad record ({(nxt or n) - pos} bytes skipped): no "
-                                   "MAVLink frame after the time stamp", pos))
-        if nxt is None:
-            return
-        pos = nxt
-    if pos < n:
-        _report(problems, LogError(path, f"{n - pos} trailing bytes", pos))
-
-
-def _resync(buf: bytes, start: int, last_us: int | None) -> int | None:
-    for i in range(start, len(buf) - 9):
-        if buf[i + 8] not in (_V1, _V2):
-            continue
-        (t_us,) = _STAMP.unpack_from(buf, i)
-        if last_us is not None and abs(t_us - last_us) > _MAX_JUMP_US:
-            continue
-        flen = _frame_len(buf, i + 8)
-        end = i + 8 + flen
-        if flen and (end == len(buf) or (end + 8 < len(buf) and buf[end + 8] in (_V1, _V2))):
-            return i
-    return None
-
-
-def _report(problems: list[LogError] | None, e: LogError) -> None:
+    recs = load_tlog(path)
     if problems is not None:
-        problems.append(e)
+        problems.extend(LogError(path, p.detail, p.offset) for p in recs.problems)
+    link = tlog_link_name(path)
+    for t_us, data in zip(recs.times_us, recs.frames, strict=True):
+        yield RawFrame(t_us, link, "rx", data)
+
+
+@dataclass
+class BadFrames:
+    """Frames of a .tlog that did not decode, by kind."""
+
+    bad_records: int = 0  # bytes between records that hold no frame (each run counted once)
+    truncated: int = 0  # a frame cut by the end of the file
+    crc_errors: int = 0
+    unknown_ids: int = 0  # message ids the dialect does not know (cannot be CRC-checked)
+    decode_errors: int = 0  # any other pymavlink decode failure
+
+    @property
+    def total(self) -> int:
+        return (self.bad_records + self.truncated + self.crc_errors + self.unknown_ids
+                + self.decode_errors)
+
+    def __str__(self) -> str:
+        return (f"{self.total} bad frames ({self.crc_errors} CRC errors, {self.unknown_ids} "
+                f"unknown ids, {self.decode_errors} other decode errors, {self.bad_records} "
+                f"records with no frame, {self.truncated} cut by the end)")
 
 
 @dataclass
@@ -112,8 +114,15 @@ class ImportReport:
     frames: int
     messages_by_type: dict[str, int]
     location_fixes: int
-    bad_frames: int
+    bad: BadFrames
+    repaired_stamps: int = 0
+    no_fix: int = 0  # GLOBAL_POSITION_INT without a fix (not written as LocationFix)
+    frame_transforms: int = 0
     problems: list[LogError] = field(default_factory=list)
+
+    @property
+    def bad_frames(self) -> int:
+        return self.bad.total
 
     def __str__(self) -> str:
         top = ", ".join(f"{k} {v}" for k, v in sorted(self.messages_by_type.items(),
@@ -121,55 +130,152 @@ class ImportReport:
         lines = [f"imported {self.tlog} -> {self.out}",
                  f"{self.frames} frames, {sum(self.messages_by_type.values())} decoded "
                  f"messages of {len(self.messages_by_type)} types ({top}, ...)",
-                 f"{self.location_fixes} LocationFix, {self.bad_frames} bad frames"]
-        lines += [f"problem: {p}" for p in self.problems]
+                 f"{self.location_fixes} LocationFix ({self.no_fix} positions without a fix "
+                 f"left out), {self.frame_transforms} FrameTransform",
+                 f"{self.bad}; {self.repaired_stamps} corrupt time stamps repaired"]
+        lines += [f"problem: {p}" for p in self.problems[:20]]
+        if len(self.problems) > 20:
+            lines.append(f"... and {len(self.problems) - 20} more problems")
         return "\n".join(lines)
 
 
 def tlog_parser() -> Any:
-    """A pymavlink parser for autopilot logs: droneswarm's dialect (ardupilotmega + common +
-    TARGET_RELATIVE; the v2 parser, which reads v1 frames too)."""
-    from droneswarm.mavlink.dialect import load_dialect
+    """A pymavlink parser for autopilot logs: the ardupilotmega dialect (v2 parser, which
+    reads v1 frames too). Why not droneswarm's dialect: it has only common + TARGET_RELATIVE."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import ardupilotmega
 
-    mav = load_dialect().MAVLink(None)
+    mav = ardupilotmega.MAVLink(None)
     mav.robust_parsing = True
     return mav
 
 
+class _Frames:
+    """world -> drone<N>_local from GPS / local position pairs, per vehicle."""
+
+    def __init__(self) -> None:
+        self.origin: GeoOrigin | None = None
+        self.local: dict[int, tuple[int, np.ndarray]] = {}  # sysid -> (time_boot_ms, NED)
+        self.fix: dict[int, tuple[int, np.ndarray]] = {}  # sysid -> (time_boot_ms, world NED)
+        self.offsets: dict[int, deque[np.ndarray]] = {}
+        self.last_tf_us: dict[int, int] = {}
+
+    def on_local(self, sysid: int, t_us: int, boot_ms: int,
+                 ned_m: np.ndarray) -> np.ndarray | None:
+        self.local[sysid] = (boot_ms, ned_m)
+        return self._pair(sysid, t_us)
+
+    def on_fix(self, sysid: int, t_us: int, boot_ms: int, lat: float, lon: float,
+               alt_m: float) -> np.ndarray | None:
+        if self.origin is None:
+            self.origin = GeoOrigin(lat, lon, alt_m)
+        self.fix[sysid] = (boot_ms, self.origin.to_ned(lat, lon, alt_m))
+        return self._pair(sysid, t_us)
+
+    def _pair(self, sysid: int, t_us: int) -> np.ndarray | None:
+        """The world_from_local (4, 4) to write now, or None."""
+        loc, fix = self.local.get(sysid), self.fix.get(sysid)
+        if loc is None or fix is None or abs(loc[0] - fix[0]) > _PAIR_MAX_DT_MS:
+            return None
+        del self.local[sysid], self.fix[sysid]  # each message pairs once
+        offs = self.offsets.setdefault(sysid, deque(maxlen=_TF_WINDOW))
+        offs.append(fix[1] - loc[1])
+        if t_us - self.last_tf_us.get(sysid, -(10**18)) < _TF_INTERVAL_US:
+            return None
+        self.last_tf_us[sysid] = t_us
+        T = np.eye(4)
+        T[:3, 3] = [statistics.median(float(o[k]) for o in offs) for k in range(3)]
+        return T
+
+
 def import_tlog(tlog_path: Path | str, out_mcap: Path | str) -> ImportReport:
-    """Convert a .tlog to a droneswarm MCAP log at out_mcap (which must not exist)."""
+    """Convert a .tlog to a droneswarm MCAP log at out_mcap (which must not exist).
+
+    LogError (and no file left at out_mcap) if the input is not a .tlog or the output
+    cannot be written."""
     from droneswarm.logs.recorder import FlightRecorder
 
     tlog_path, out = Path(tlog_path), Path(out_mcap)
-    problems: list[LogError] = []
-    counts: Counter[str] = Counter()
+    if out.exists():
+        raise LogError(out, "refusing to overwrite an existing log")
+    recs = load_tlog(tlog_path)
+    problems = [LogError(tlog_path, p.detail, p.offset) for p in recs.problems]
+    bad = BadFrames(bad_records=recs.count("bad_record") + recs.count("trailing"),
+                    truncated=recs.count("truncated"))
+    part = out.with_name(f".{out.name}.part")
+    part.unlink(missing_ok=True)
+    cfg = {"imported_from": str(tlog_path), "dialect": IMPORT_DIALECT}
+    try:
+        report = _convert(recs, tlog_path, part, cfg, bad, problems, FlightRecorder)
+        os.replace(part, out)
+    except BaseException:
+        part.unlink(missing_ok=True)
+        raise
+    report.out = out
+    return report
+
+
+def _convert(recs: TlogRecords, tlog_path: Path, part: Path, cfg: dict[str, str],
+             bad: BadFrames, problems: list[LogError], recorder: Any) -> ImportReport:
+    from pymavlink.dialects.v20 import ardupilotmega as dialect
+
     mav = tlog_parser()
-    frames = fixes = 0
+    counts: Counter[str] = Counter()
+    fixes = no_fix = tfs = 0
+    T: np.ndarray | None = None
     yaw: dict[int, float] = {}
-    cfg = {"imported_from": str(tlog_path), "dialect": "ardupilotmega"}
-    with FlightRecorder(out, config=cfg, name="tlog-import") as rec:
-        for fr in read_tlog(tlog_path, problems):
-            frames += 1
-            rec.tap(fr)
-            for m in mav.parse_buffer(fr.data) or []:
-                mtype = m.get_type()
-                if mtype == "BAD_DATA":
+    gps_fix: dict[int, int] = {}
+    frames_tf = _Frames()
+    link = tlog_link_name(tlog_path)
+    with recorder(part, config=cfg, name="tlog-import") as rec:
+        sink = rec.raw_sink(link, "rx")
+        for t_us, data in zip(recs.times_us, recs.frames, strict=True):
+            sink(data, t_us)
+            try:
+                m = mav.decode(bytearray(data))
+            except dialect.MAVError as e:
+                if "CRC" in str(e):
+                    bad.crc_errors += 1
+                elif "nknown" in str(e):
+                    bad.unknown_ids += 1
+                else:
+                    bad.decode_errors += 1
+                continue
+            except Exception:  # noqa: BLE001 (a pymavlink unpacking bug: count it)
+                bad.decode_errors += 1
+                continue
+            mtype = m.get_type()
+            if mtype.startswith("UNKNOWN_") or mtype == "BAD_DATA":
+                bad.unknown_ids += 1
+                continue
+            counts[mtype] += 1
+            sysid = m.get_srcSystem()
+            T = None
+            if mtype == "GLOBAL_POSITION_INT":
+                if (m.lat == 0 and m.lon == 0) or gps_fix.get(sysid, 3) < 2:
+                    no_fix += 1
                     continue
-                counts[mtype] += 1
-                sysid = m.get_srcSystem()
-                if mtype == "GLOBAL_POSITION_INT":
-                    rec.write_location_fix(sysid, fr.time_us, m.lat / 1e7, m.lon / 1e7,
-                                           m.alt / 1000.0, None)
-                    fixes += 1
-                elif mtype == "ATTITUDE":
-                    yaw[sysid] = float(m.yaw)
-                elif mtype == "LOCAL_POSITION_NED":
-                    rec.write_pose(sysid, fr.time_us, np.array([m.x, m.y, m.z], dtype=float),
-                                   yaw.get(sysid, 0.0))
-                elif mtype == "STATUSTEXT":
-                    rec.write_log(fr.time_us, _STATUS_LEVEL.get(m.severity, 0),
-                                  f"sysid {sysid}", str(m.text))
-        bad = len(problems)
-        rec.write_log(0 if frames == 0 else fr.time_us, "info", "import",
-                      f"imported {frames} frames from {tlog_path.name}, {bad} bad records")
-    return ImportReport(tlog_path, out, frames, dict(counts), fixes, bad, problems)
+                lat, lon, alt = m.lat / 1e7, m.lon / 1e7, m.alt / 1000.0
+                rec.write_location_fix(sysid, t_us, lat, lon, alt, None)
+                fixes += 1
+                T = frames_tf.on_fix(sysid, t_us, m.time_boot_ms, lat, lon, alt)
+            elif mtype == "GPS_RAW_INT":
+                gps_fix[sysid] = int(m.fix_type)
+            elif mtype == "ATTITUDE":
+                yaw[sysid] = float(m.yaw)
+            elif mtype == "LOCAL_POSITION_NED":
+                ned = np.array([m.x, m.y, m.z], dtype=float)
+                rec.write_pose(sysid, t_us, ned, yaw.get(sysid, 0.0))
+                T = frames_tf.on_local(sysid, t_us, m.time_boot_ms, ned)
+            elif mtype == "STATUSTEXT":
+                rec.write_log(t_us, _STATUS_LEVEL.get(m.severity, 0), f"sysid {sysid}",
+                              str(m.text))
+            if T is not None:
+                rec.write_frame_transform(sysid, t_us, T)
+                tfs += 1
+        last_us = recs.times_us[-1]
+        rec.write_log(last_us, "info", "import",
+                      f"imported {len(recs.frames)} frames from {tlog_path.name}: {bad}; "
+                      f"{recs.repaired_stamps} corrupt time stamps repaired")
+    return ImportReport(tlog_path, part, len(recs.frames), dict(counts), fixes, bad,
+                        recs.repaired_stamps, no_fix, tfs, problems)

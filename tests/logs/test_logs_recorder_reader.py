@@ -65,9 +65,9 @@ def test_world_models_are_bit_exact(full_log: Path) -> None:
     with FlightLog(full_log) as log:
         worlds = list(log.world_models())
         assert [w.version for w in worlds] == [1, 2, 3]
-        w = log.world_at(T0_US + 600_000)
+        w = log.world_at_us(T0_US + 600_000)
         assert w is not None and w.version == 2
-        assert log.world_at(T0_US - 1) is None
+        assert log.world_at_us(T0_US - 1) is None
     ref = sample_world(2, T0_US + 500_000)
     assert world_to_json(w) == world_to_json(ref)
     for tid, lm in ref.landmarks.items():
@@ -162,7 +162,7 @@ def test_nan_landmark_and_unencodable_world_do_not_stop_the_log(tmp_path: Path) 
     assert rec.bad_items == 1
     with FlightLog(tmp_path / "f.mcap") as log:
         assert [x.version for x in log.world_models()] == [2, 4]
-        got = log.world_at(T0_US + 1)
+        got = log.world_at_us(T0_US + 1)
         scenes = [m.decoded for m in log.messages(["/swarm/landmarks"])]
     assert got is not None and math.isnan(got.landmarks[1].position_m[0])
     assert [e["id"] for e in scenes[0]["entities"]] == ["tag2", "tag3"]  # the NaN one skipped
