@@ -1,62 +1,151 @@
-"""Export a flight log for other tools: per-drone trajectories in TUM format, landmarks as CSV.
+"""Export a flight log for other tools: trajectories in TUM format, landmarks as CSV.
 
-TUM (what evo reads): one line per pose, `timestamp tx ty tz qx qy qz qw`, timestamp in
-seconds, from a drone's `/drone/<sysid>/pose` channel (positions in the pose's frame, as
-recorded; the frame is named in the file's first comment line). Landmarks: the last
-world model's landmarks, one row each with position, covariance and counts.
+TUM (what evo reads, `evo_ape tum truth.tum estimate.tum`): one line per pose,
+`timestamp tx ty tz qx qy qz qw`, timestamp in seconds of log time (receipt time, the
+same clock for every file, so evo can associate them), after one `#` comment line. Per
+drone, from its channels:
+
+- `drone<N>.tum`: the poses as recorded (`/drone/<N>/pose`, in the drone's local frame);
+- `drone<N>_world.tum`: the same poses in the world frame, through the latest
+  `world -> drone<N>_local` transform (`/drone/<N>/tf`, from the merge or the import) at
+  or before each pose (poses before the first transform are left out and counted);
+- `drone<N>_truth.tum`: the simulator's true poses (`/drone/<N>/truth`), when the log has
+  them: compare it with `drone<N>_world.tum`.
+
+A damaged log is exported as far as it can be read, and the report says so
+(`ExportReport.warnings`). Landmarks: the last world model's, one row each with
+position, covariance and counts.
 """
 
 from __future__ import annotations
 
+import bisect
 import csv
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from droneswarm.logs.errors import LogError
-from droneswarm.logs.reader import FlightLog
+from droneswarm.logs.reader import FlightLog, LogMessage
 
-_POSE_TOPIC = re.compile(r"^/drone/(\d+)/pose$")
+_DRONE_TOPIC = re.compile(r"^/drone/(\d+)/(pose|tf|truth)$")
 
 
 @dataclass
 class ExportReport:
     files: dict[str, Path]  # what -> path
     rows: dict[str, int]
+    warnings: list[str] = field(default_factory=list)
+    left_out: dict[str, int] = field(default_factory=dict)  # what -> poses not exported
 
     def __str__(self) -> str:
-        return "\n".join(f"{what}: {self.rows[what]} rows -> {p}" for what, p in self.files.items())
+        lines = [f"warning: {w}" for w in self.warnings]
+        for what, p in self.files.items():
+            extra = f" ({self.left_out[what]} left out)" if self.left_out.get(what) else ""
+            lines.append(f"{what}: {self.rows[what]} rows{extra} -> {p}")
+        return "\n".join(lines)
+
+
+def _stamp(log_time_ns: int) -> str:
+    return f"{log_time_ns // 1_000_000_000}.{log_time_ns % 1_000_000_000:09d}"
+
+
+def _pose(log: FlightLog, msg: LogMessage) -> tuple[np.ndarray, np.ndarray]:
+    """(position (3,), quaternion xyzw (4,)) of a PoseInFrame message."""
+    try:
+        p, q = msg.decoded["pose"]["position"], msg.decoded["pose"]["orientation"]
+        return (np.array([p["x"], p["y"], p["z"]], dtype=float),
+                np.array([q["x"], q["y"], q["z"], q["w"]], dtype=float))
+    except (KeyError, TypeError, ValueError) as e:
+        raise LogError(log.path, f"bad pose message on {msg.topic} at {msg.time_us} us: "
+                       f"{e!r}") from e
+
+
+def _transform(log: FlightLog, msg: LogMessage) -> np.ndarray:
+    """(4, 4) parent_from_child of a FrameTransform message."""
+    try:
+        t, q = msg.decoded["translation"], msg.decoded["rotation"]
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_quat([q["x"], q["y"], q["z"], q["w"]]).as_matrix()
+        T[:3, 3] = [t["x"], t["y"], t["z"]]
+        return T
+    except (KeyError, TypeError, ValueError) as e:
+        raise LogError(log.path, f"bad transform on {msg.topic} at {msg.time_us} us: "
+                       f"{e!r}") from e
+
+
+def _line(t_ns: int, p: np.ndarray, q: np.ndarray) -> str:
+    return f"{_stamp(t_ns)} " + " ".join(repr(float(v)) for v in (*p, *q))
 
 
 def export_tum(log: FlightLog, out_dir: Path) -> ExportReport:
-    """Write `drone<sysid>.tum` per drone with a pose channel into out_dir (created)."""
+    """Write the TUM files of the module doc into out_dir (created)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    topics = {c.topic: int(m.group(1)) for c in log.channels()
-              if (m := _POSE_TOPIC.match(c.topic))}
-    lines: dict[int, list[str]] = {s: [] for s in topics.values()}
-    frames: dict[int, str] = {}
+    topics = {c.topic: (int(m.group(1)), m.group(2)) for c in log.channels()
+              if (m := _DRONE_TOPIC.match(c.topic))}
+    poses: dict[int, list[tuple[int, np.ndarray, np.ndarray, str]]] = {}
+    tfs: dict[int, tuple[list[int], list[np.ndarray]]] = {}
+    truth: dict[int, list[str]] = {}
     for msg in log.messages(list(topics)):
-        sysid = topics[msg.topic]
-        d = msg.decoded
-        try:
-            ts = d["timestamp"]
-            p, q = d["pose"]["position"], d["pose"]["orientation"]
-            stamp_s = f"{int(ts['sec'])}.{int(ts['nsec']):09d}"  # exact, no float rounding
-            lines[sysid].append(f"{stamp_s} {p['x']!r} {p['y']!r} {p['z']!r} "
-                                f"{q['x']!r} {q['y']!r} {q['z']!r} {q['w']!r}")
-            frames.setdefault(sysid, str(d.get("frame_id", "")))
-        except (KeyError, TypeError, ValueError) as e:
-            raise LogError(log.path, f"bad pose message on {msg.topic} at {msg.time_us} us: "
-                           f"{e!r}") from e
-    files, rows = {}, {}
-    for sysid, ls in sorted(lines.items()):
-        path = out_dir / f"drone{sysid}.tum"
-        header = f"# droneswarm drone {sysid} poses in frame {frames.get(sysid, '')}\n"
-        path.write_text(header + "".join(x + "\n" for x in ls))
-        files[f"drone{sysid}"], rows[f"drone{sysid}"] = path, len(ls)
-    return ExportReport(files, rows)
+        sysid, what = topics[msg.topic]
+        if what == "pose":
+            p, q = _pose(log, msg)
+            frame = str(msg.decoded.get("frame_id", ""))
+            poses.setdefault(sysid, []).append((msg.log_time_ns, p, q, frame))
+        elif what == "tf":
+            times, mats = tfs.setdefault(sysid, ([], []))
+            times.append(msg.log_time_ns)
+            mats.append(_transform(log, msg))
+        else:
+            p, q = _pose(log, msg)
+            truth.setdefault(sysid, []).append(_line(msg.log_time_ns, p, q))
+    rep = ExportReport({}, {})
+    problems = log.verify()
+    if problems:
+        rep.warnings.append(f"{log.path} is damaged ({len(problems)} problems, first: "
+                            f"{problems[0]}); exported what could be read")
+    for sysid, rows in sorted(poses.items()):
+        frame = rows[0][3] if rows else ""
+        _write(rep, out_dir, f"drone{sysid}", f"drone {sysid} poses in frame {frame}",
+               [_line(t, p, q) for t, p, q, _ in rows])
+        world_rows, left = _to_world(rows, tfs.get(sysid))
+        if world_rows or sysid in tfs:
+            _write(rep, out_dir, f"drone{sysid}_world",
+                   f"drone {sysid} poses in frame world (through /drone/{sysid}/tf)",
+                   world_rows)
+            rep.left_out[f"drone{sysid}_world"] = left
+    for sysid, lines in sorted(truth.items()):
+        _write(rep, out_dir, f"drone{sysid}_truth",
+               f"drone {sysid} true poses in frame world (simulator)", lines)
+    return rep
+
+
+def _to_world(rows: list[tuple[int, np.ndarray, np.ndarray, str]],
+              tf: tuple[list[int], list[np.ndarray]] | None) -> tuple[list[str], int]:
+    """World-frame lines of the poses, and how many had no transform yet."""
+    out, left = [], 0
+    for t, p, q, frame in rows:
+        if frame == "world":
+            out.append(_line(t, p, q))
+            continue
+        i = 0 if tf is None else bisect.bisect_right(tf[0], t)
+        if tf is None or i == 0:
+            left += 1
+            continue
+        T = tf[1][i - 1]
+        pw = T[:3, :3] @ p + T[:3, 3]
+        qw = (Rotation.from_matrix(T[:3, :3]) * Rotation.from_quat(q)).as_quat()
+        out.append(_line(t, pw, qw))
+    return out, left
+
+
+def _write(rep: ExportReport, out_dir: Path, what: str, header: str, lines: list[str]) -> None:
+    path = out_dir / f"{what}.tum"
+    path.write_text(f"# droneswarm {header}\n" + "".join(x + "\n" for x in lines))
+    rep.files[what], rep.rows[what] = path, len(lines)
 
 
 LANDMARK_COLUMNS = ["tag_id", "x_m", "y_m", "z_m", "sigma_m", "cov_xx", "cov_xy", "cov_xz",

@@ -51,6 +51,7 @@ from droneswarm.mavlink.raw import RawFrame
 from droneswarm.world import WorldModel
 
 DECODABLE = (ENCODING_JSON, ENCODING_RAW)
+UNIX_2001_NS = 978_307_200_000_000_000  # log times before this are not on the Unix clock
 
 
 @dataclass(frozen=True)
@@ -113,6 +114,7 @@ class FlightLog:
         self._counted: dict[int, int] | None = None
         self._span: tuple[int, int] | None = None
         self._span_known = False
+        self.off_clock_messages: int | None = None  # known after verify()
 
     # ----- lifetime -----
 
@@ -163,9 +165,11 @@ class FlightLog:
     def _count(self) -> dict[int, int]:
         counts: Counter[int] = Counter()
         lo, hi = None, None
+        off = 0
         for ref in self.layout.chunks:
             for m in self._chunk_messages(ref):
                 counts[m.channel_id] += 1
+                off += m.log_time < UNIX_2001_NS
                 lo = m.log_time if lo is None else min(lo, m.log_time)
                 hi = m.log_time if hi is None else max(hi, m.log_time)
         for m, _ in self.layout.loose:
@@ -174,6 +178,7 @@ class FlightLog:
             hi = m.log_time if hi is None else max(hi, m.log_time)
         self._span = None if lo is None or hi is None else (lo // 1000, hi // 1000)
         self._span_known = True
+        self.off_clock_messages = off + sum(m.log_time < UNIX_2001_NS for m, _ in self.layout.loose)
         return dict(counts)
 
     def verify(self) -> list[LogError]:

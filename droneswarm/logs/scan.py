@@ -2,14 +2,17 @@
 
 `read_summary` uses the mcap library's seeking reader (footer -> summary -> indexes).
 `linear_scan` walks the data section record by record from the start, as a file killed
-mid-write must be read: it keeps every complete record, stops at the first one that runs
-past the end of the file (or has an impossible opcode), and reports where. `read_chunk`
+mid-write must be read: it keeps every complete record; at a damaged one (impossible
+opcode, a length past the end of the file, a chunk header that does not parse) it
+reports where, and resynchronises on the next intact chunk after it, so the chunks after
+any damage are still read. `read_chunk`
 decompresses one chunk and checks its CRC; a damaged chunk is reported, not fatal.
 Records are parsed by the mcap library's record classes.
 """
 
 from __future__ import annotations
 
+import mmap
 import struct
 from dataclasses import dataclass, field
 from io import BytesIO
@@ -27,6 +30,8 @@ from droneswarm.logs.errors import LogError
 
 _HEAD = struct.Struct("<BQ")
 _MAX_OPCODE = max(int(o) for o in Opcode)
+_CHUNK_OP = bytes([int(Opcode.CHUNK)])
+_COMPRESSIONS = ("", "zstd", "lz4")
 
 
 @dataclass(frozen=True)
@@ -52,6 +57,7 @@ class FileLayout:
     message_counts: dict[int, int] | None = None  # from the summary's statistics
     complete: bool = False  # summary and footer present and read
     end_offset: int = 0  # the first byte not part of a complete record
+    skipped_bytes: int = 0  # damaged bytes stepped over to reach the next intact chunk
     problems: list[LogError] = field(default_factory=list)
 
 
@@ -93,7 +99,8 @@ def read_summary(path: Path, f: IO[bytes]) -> FileLayout | None:
 
 
 def linear_scan(path: Path, f: IO[bytes]) -> FileLayout:
-    """Walk records from the start; keep the complete ones; report where reading stopped."""
+    """Walk records from the start; keep the complete ones; after damage, resume at the
+    next intact chunk; report every damaged stretch (offset and bytes skipped)."""
     f.seek(0, 2)
     size = f.tell()
     lay = FileLayout()
@@ -105,41 +112,74 @@ def linear_scan(path: Path, f: IO[bytes]) -> FileLayout:
                                          "(truncated: the recording did not finish)", pos))
             break
         head = f.read(9)
+        bad: str | None = None
         if len(head) < 9:
-            lay.problems.append(LogError(path, f"truncated record header ({size - pos} of 9 "
-                                         "bytes)", pos))
-            break
-        op, length = _HEAD.unpack(head)
-        if op == 0 or op > _MAX_OPCODE:
-            lay.problems.append(LogError(path, f"corrupt record: invalid opcode 0x{op:02x}", pos))
-            break
-        end = pos + 9 + length
-        if end > size:
-            lay.problems.append(LogError(
-                path, f"truncated {_name(op)} record: needs {length} bytes, file has "
-                      f"{size - pos - 9}", pos))
-            break
-        if op == Opcode.CHUNK:
-            try:
-                chunk = Chunk.read(ReadDataStream(BytesIO(f.read(length))))
-                lay.chunks.append(ChunkRef(pos, chunk.message_start_time,
-                                           chunk.message_end_time))
-            except Exception as e:  # noqa: BLE001
-                lay.problems.append(LogError(path, f"corrupt chunk header: {e}", pos))
-        elif op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.METADATA,
-                    Opcode.ATTACHMENT):
-            _keep(lay, op, f.read(length), length, pos, path)
-        elif op in (Opcode.DATA_END, Opcode.FOOTER):
-            lay.end_offset = end
-            lay.problems.append(LogError(path, "summary section unreadable; data section "
-                                         "read in full by linear scan", end))
-            break
+            bad = f"truncated record header ({size - pos} of 9 bytes)"
         else:
-            f.seek(length, 1)
+            op, length = _HEAD.unpack(head)
+            end = pos + 9 + length
+            if op == 0 or op > _MAX_OPCODE:
+                bad = f"corrupt record: invalid opcode 0x{op:02x}"
+            elif end > size:
+                bad = (f"truncated {_name(op)} record: needs {length} bytes, file has "
+                       f"{size - pos - 9}")
+            elif op == Opcode.CHUNK:
+                try:
+                    chunk = Chunk.read(ReadDataStream(BytesIO(f.read(length))))
+                    lay.chunks.append(ChunkRef(pos, chunk.message_start_time,
+                                               chunk.message_end_time))
+                except Exception as e:  # noqa: BLE001
+                    bad = f"corrupt chunk header: {e}"
+            elif op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.METADATA,
+                        Opcode.ATTACHMENT):
+                _keep(lay, op, f.read(length), length, pos, path)
+            elif op in (Opcode.DATA_END, Opcode.FOOTER):
+                lay.end_offset = end
+                lay.problems.append(LogError(path, "summary section unreadable; data "
+                                             "section read in full by linear scan", end))
+                break
+            else:
+                f.seek(length, 1)
+        if bad is not None:
+            nxt = next_intact_chunk(f, pos + 1, size)
+            if nxt is None:
+                lay.problems.append(LogError(path, bad, pos))
+                break
+            lay.problems.append(LogError(path, f"{bad}; {nxt - pos} bytes skipped, reading "
+                                         f"resumed at the next intact chunk (byte {nxt})", pos))
+            lay.skipped_bytes += nxt - pos
+            pos = nxt
+            f.seek(pos)
+            continue
         pos = end
         lay.end_offset = pos
     lay.chunks.sort(key=lambda c: (c.start_ns, c.offset))
     return lay
+
+
+def next_intact_chunk(f: IO[bytes], start: int, size: int) -> int | None:
+    """Offset of the first chunk record at or after `start` whose header parses, whose
+    length fits in the file, and whose compressed data has the size it declares (its CRC
+    is checked when it is read). None if there is none."""
+    if start >= size:
+        return None
+    with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        i = mm.find(_CHUNK_OP, start)
+        while i != -1 and i + 9 <= size:
+            _, length = _HEAD.unpack_from(mm, i)
+            if 40 <= length <= size - i - 9 and _chunk_parses(mm, i, length):
+                return i
+            i = mm.find(_CHUNK_OP, i + 1)
+    return None
+
+
+def _chunk_parses(mm: mmap.mmap, i: int, length: int) -> bool:
+    try:
+        chunk = Chunk.read(ReadDataStream(BytesIO(mm[i + 9 : i + 9 + length])))
+    except Exception:  # noqa: BLE001 (not a chunk)
+        return False
+    return (chunk.compression in _COMPRESSIONS
+            and chunk.message_start_time <= chunk.message_end_time)
 
 
 def _keep(lay: FileLayout, op: int, body: bytes, length: int, pos: int, path: Path) -> None:
