@@ -83,6 +83,30 @@ class LogMessage:
         return self.log_time_ns // 1000
 
 
+def to_time_us(path: Path, first_us: int, last_us: int, t_s: float, what: str) -> int:
+    """first_us + t_s seconds; LogError unless t_s is finite and in 0..duration."""
+    if isinstance(t_s, bool) or not isinstance(t_s, int | float) or not math.isfinite(t_s):
+        raise LogError(path, f"{what} must be a finite number of seconds, got {t_s!r}")
+    duration_s = (last_us - first_us) / 1e6
+    if t_s < 0 or t_s > duration_s:
+        raise LogError(path, f"{what} {t_s} s is outside the log (0 to {duration_s:.3f} s "
+                       "from its start)")
+    return first_us + round(t_s * 1e6)
+
+
+def seconds_range(path: Path, first_us: int, last_us: int, start_s: float | None,
+                  end_s: float | None) -> tuple[int | None, int | None]:
+    """(start_us, end_us) of [start_s, end_s) seconds after first_us, validated; an end at
+    the log's last message includes it (end_us None)."""
+    start = None if start_s is None else to_time_us(path, first_us, last_us, start_s, "start")
+    end = None if end_s is None else to_time_us(path, first_us, last_us, end_s, "end")
+    if start is not None and end is not None and end <= start:
+        raise LogError(path, f"end {end_s} s is not after start {start_s} s")
+    if end is not None and end >= last_us:
+        end = None  # up to the end: the last message is included
+    return start, end
+
+
 class FlightLog:
     """A flight log opened for reading. Use as a context manager, or call close()."""
 
@@ -225,27 +249,19 @@ class FlightLog:
     def to_time_us(self, t_s: float, what: str = "time") -> int:
         """Seconds from the log's start -> log time in us. LogError unless
         0 <= t_s <= duration (and finite), naming `what`."""
-        if not isinstance(t_s, int | float) or not math.isfinite(t_s):
-            raise LogError(self.path, f"{what} must be a finite number of seconds, got {t_s!r}")
         span = self.span_us
         if span is None:
             raise LogError(self.path, f"{what} {t_s} s: the log has no messages")
-        if t_s < 0 or t_s > self.duration_s:
-            raise LogError(self.path, f"{what} {t_s} s is outside the log (0 to "
-                           f"{self.duration_s:.3f} s from its start)")
-        return span[0] + round(t_s * 1e6)
+        return to_time_us(self.path, span[0], span[1], t_s, what)
 
     def time_range_us(self, start_s: float | None = None,
                       end_s: float | None = None) -> tuple[int | None, int | None]:
         """(start_us, end_us) for messages/raw_frames from seconds after the log's start,
         validated (each in the log, start before end)."""
-        start = None if start_s is None else self.to_time_us(start_s, "start")
-        end = None if end_s is None else self.to_time_us(end_s, "end")
-        if start is not None and end is not None and end <= start:
-            raise LogError(self.path, f"end {end_s} s is not after start {start_s} s")
-        if end is not None and end_s is not None and end_s >= self.duration_s:
-            end = None  # up to the end: the last message is included
-        return start, end
+        span = self.span_us
+        if span is None:
+            raise LogError(self.path, "the log has no messages to select from")
+        return seconds_range(self.path, span[0], span[1], start_s, end_s)
 
     def links(self) -> list[str]:
         """Names (URLs) of the links whose received frames were recorded, for replay."""

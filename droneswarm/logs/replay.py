@@ -6,6 +6,10 @@ of the link recorded under the same name (a mapping link name -> link; boundary=
 UDP links, whose recorded chunks are datagrams), or to any callable taking the RawFrame. Sent
 frames (tx) are not fed back: the replayed supervisor sends its own.
 
+start_s / end_s select a part of the flight in seconds from the log's start (its first
+message; for a .tlog its first record), validated against the log's duration; start_us /
+end_us are the same in absolute log time.
+
 rate=None replays as fast as the consumer goes, handing control to the event loop every
 `yield_every` frames (consumers' queues must hold that many events: replay must not
 drop what live did not); rate=R paces by recorded time at R times real time. The file
@@ -24,7 +28,7 @@ from pathlib import Path
 from typing import Protocol
 
 from droneswarm.logs.errors import LogError
-from droneswarm.logs.reader import FlightLog
+from droneswarm.logs.reader import FlightLog, seconds_range
 from droneswarm.logs.tlog import read_tlog, tlog_link_name
 from droneswarm.mavlink.raw import RawFrame
 
@@ -82,17 +86,29 @@ class ReplayStats:
 
 
 def _frames(source: FlightLog | Path, start_us: int | None, end_us: int | None,
+            start_s: float | None, end_s: float | None,
             problems: list[LogError]) -> tuple[Iterator[RawFrame], FlightLog | None, bool]:
     """(frames, the FlightLog read if any, whether this call opened it)."""
     if isinstance(source, FlightLog):
+        if start_s is not None or end_s is not None:
+            start_us, end_us = source.time_range_us(start_s, end_s)
         return source.raw_frames(start_us, end_us), source, False
     path = Path(source)
     if path.suffix.lower() == ".tlog":
-        it = read_tlog(path, problems)
-        it = (f for f in it if (start_us is None or f.time_us >= start_us)
+        frames = list(read_tlog(path, problems))
+        if start_s is not None or end_s is not None:
+            times = [f.time_us for f in frames]
+            start_us, end_us = seconds_range(path, min(times), max(times), start_s, end_s)
+        it = (f for f in frames if (start_us is None or f.time_us >= start_us)
               and (end_us is None or f.time_us < end_us))
         return it, None, False
     log = FlightLog(path)
+    try:
+        if start_s is not None or end_s is not None:
+            start_us, end_us = log.time_range_us(start_s, end_s)
+    except BaseException:
+        log.close()
+        raise
     return log.raw_frames(start_us, end_us), log, True
 
 
@@ -115,6 +131,8 @@ async def replay_frames(
     rate: float | None = None,
     start_us: int | None = None,
     end_us: int | None = None,
+    start_s: float | None = None,
+    end_s: float | None = None,
     yield_every: int = 32,
     max_frames_per_link: Mapping[str, int] | None = None,
 ) -> ReplayStats:
@@ -129,7 +147,7 @@ async def replay_frames(
     stats = ReplayStats()
     source = log if isinstance(log, FlightLog) else Path(log)
     frames, flog, owned = await asyncio.to_thread(_frames, source, start_us, end_us,
-                                                  stats.problems)
+                                                  start_s, end_s, stats.problems)
     per_link: Counter[str] = Counter()
     call: Callable[[RawFrame], object] | None = None if isinstance(feed, Mapping) else feed
     links = feed if isinstance(feed, Mapping) else {}

@@ -3,8 +3,9 @@
 `read_tlog` gives a .tlog's frames as RawFrames with exact integer times (the reader in
 droneswarm.mavlink.tlog: damage skipped and reported, corrupt time stamps repaired from
 their neighbours). `import_tlog` writes them to the raw channel (so replay works on the
-import) and decodes each frame with pymavlink's ardupilotmega dialect (a superset of
-common) into Foxglove channels:
+import) and decodes each frame with droneswarm's dialect (droneswarm.mavlink.dialect: ardupilotmega,
+which includes common, plus TARGET_RELATIVE; the dialect live links and replay decode
+with, so a replay of the import sees the same messages) into Foxglove channels:
 
 - GLOBAL_POSITION_INT -> foxglove.LocationFix, only with a position fix: not at
   lat = lon = 0 (an EKF without an origin) and not while the vehicle's last GPS_RAW_INT
@@ -36,10 +37,11 @@ import numpy as np
 
 from droneswarm.geo import GeoOrigin
 from droneswarm.logs.errors import LogError
+from droneswarm.mavlink.dialect import load_dialect
 from droneswarm.mavlink.raw import RawFrame
 from droneswarm.mavlink.tlog import TlogRecords, read_tlog_records
 
-IMPORT_DIALECT = "ardupilotmega"
+IMPORT_DIALECT = "droneswarm"  # ardupilotmega + TARGET_RELATIVE, droneswarm.mavlink.dialect
 _STATUS_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}  # MAV_SEVERITY -> Log level
 _MCAP_MAGIC = b"\x89MCAP"
 _PAIR_MAX_DT_MS = 50
@@ -140,12 +142,9 @@ class ImportReport:
 
 
 def tlog_parser() -> Any:
-    """A pymavlink parser for autopilot logs: the ardupilotmega dialect (v2 parser, which
-    reads v1 frames too). Why not droneswarm's dialect: it has only common + TARGET_RELATIVE."""
-    os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink.dialects.v20 import ardupilotmega
-
-    mav = ardupilotmega.MAVLink(None)
+    """A pymavlink parser with droneswarm's dialect (ardupilotmega + TARGET_RELATIVE; a v2
+    parser, which reads v1 frames too)."""
+    mav = load_dialect().MAVLink(None)
     mav.robust_parsing = True
     return mav
 
@@ -217,8 +216,7 @@ def import_tlog(tlog_path: Path | str, out_mcap: Path | str) -> ImportReport:
 
 def _convert(recs: TlogRecords, tlog_path: Path, part: Path, cfg: dict[str, str],
              bad: BadFrames, problems: list[LogError], recorder: Any) -> ImportReport:
-    from pymavlink.dialects.v20 import ardupilotmega as dialect
-
+    dialect = load_dialect()
     mav = tlog_parser()
     counts: Counter[str] = Counter()
     fixes = no_fix = tfs = 0

@@ -42,7 +42,7 @@ def test_generated_tlog_imports_with_fixes_only_and_transforms(tmp_path: Path) -
     with FlightLog(tmp_path / "gen.mcap") as log:
         fixes = [m.decoded for m in log.messages(["/drone/1/fix"])]
         tfs = [m.decoded for m in log.messages(["/drone/1/tf"])]
-        assert log.config()["dialect"] == "ardupilotmega"
+        assert log.config()["dialect"] == "droneswarm"
     assert all(f["latitude"] != 0 and f["longitude"] != 0 for f in fixes)
     # world = NED at the first fix; local origin is 10 m N, 5 m E of where the fix
     # would put it, and the first fix is at local (6, 3, -20): local -> world = (-6, -3, 20)

@@ -166,3 +166,22 @@ def test_export_of_a_damaged_log_warns(chunked: Path, tmp_path: Path) -> None:
     with FlightLog(bad) as log:
         rep = export_tum(log, tmp_path / "tum")
     assert rep.warnings and "damaged" in rep.warnings[0] and "warning:" in str(rep)
+
+
+async def test_replay_selects_seconds_from_the_start(chunked: Path, tmp_path: Path) -> None:
+    from tlog_fixtures import tlog_records, write_tlog
+
+    from droneswarm.logs import replay_frames
+
+    got: list[int] = []
+    stats = await replay_frames(chunked, lambda f: got.append(f.time_us), start_s=2.0, end_s=3.0)
+    assert stats.frames == 40 and T0_US + 2_000_000 <= min(got) and max(got) < T0_US + 3_000_000
+    with pytest.raises(LogError, match="outside the log"):
+        await replay_frames(chunked, got.append, start_s=10.0)
+    recs = tlog_records(seconds=10.0)
+    src = write_tlog(tmp_path / "r.tlog", recs)
+    part: list[int] = []
+    await replay_frames(src, lambda f: part.append(f.time_us), start_s=5.0)
+    assert min(part) >= recs[0][0] + 5_000_000 and len(part) == len(recs) // 2
+    with pytest.raises(LogError, match="end"):
+        await replay_frames(src, part.append, start_s=5.0, end_s=1.0)
