@@ -16,3 +16,7 @@ class LogError(DroneswarmError):
         self.detail = message
         where = f" at byte {offset}" if offset is not None else ""
         super().__init__(f"{self.path}{where}: {message}")
+
+
+class LiveError(DroneswarmError):
+    """The live view cannot be served (a non-loopback host, a port in use)."""
