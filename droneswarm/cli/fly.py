@@ -67,6 +67,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--logs", type=Path, default=Path("logs"), metavar="DIR",
                    help="folder for run folders")
     p.add_argument("--name", default="fly", help="run name (the run folder's suffix)")
+    p.add_argument("--live", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                   help="serve the log's channels live to Foxglove (WebSocket, 127.0.0.1 "
+                        "only) on PORT (8765 if not given; 0 picks a free port)")
     add_config_args(p)
     p.set_defaults(handler=main)
 
@@ -92,7 +95,7 @@ def request_of(args: argparse.Namespace) -> FlyRequest:
     fleet = FleetSpec(sim=n, connect=tuple(args.connect), scenario=args.scenario,
                       field=args.field)
     return FlyRequest(fleet, settings, logs_root=args.logs, name=args.name,
-                      revisit=not args.no_revisit)
+                      revisit=not args.no_revisit, live_port=args.live)
 
 
 def _json(v: object) -> str:

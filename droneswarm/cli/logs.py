@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
 from droneswarm.cli.common import HelpFormatter
 from droneswarm.logs import FlightLog, export_landmarks_csv, export_tum, import_tlog, recover
+from droneswarm.logs.info import log_info
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -24,7 +26,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     rec.add_argument("file", type=Path, help="the damaged or unfinished MCAP log")
     rec.add_argument("--out", type=Path, metavar="FILE",
                      help="the repaired log (default: beside it, .recovered.mcap)")
-    info = lsub.add_parser("info", help="channels, counts, duration and metadata of a log",
+    info = lsub.add_parser("info", help="duration, start/end, metadata, channels with counts "
+                           "and damage of a log (every chunk is checked)",
                            formatter_class=HelpFormatter)
     info.add_argument("file", type=Path, help="the MCAP log to describe")
     exp = lsub.add_parser("export", help="trajectories (TUM, for evo) and landmarks (CSV)",
@@ -45,17 +48,19 @@ def run_logs_command(args: Any) -> int:
         print(recover(args.file, args.out))
         return 0
     if cmd == "info":
-        with FlightLog(args.file) as log:
-            print(f"{args.file}: {'complete' if log.complete else 'INCOMPLETE (see problems)'}")
-            for ch in log.channels():
-                print(f"  {ch.topic:48s} {ch.schema_name:28s} {ch.message_count}")
-            for p in log.problems:
-                print(f"  problem: {p}")
+        print(log_info(args.file))
         return 0
     if cmd == "export":
         out_dir = args.out or Path(args.file).parent / "export"
         with FlightLog(args.file) as log:
-            print(export_tum(log, out_dir))
-            print(export_landmarks_csv(log, out_dir / "landmarks.csv"))
+            rep = export_tum(log, out_dir)
+            for w in rep.warnings:
+                print(f"droneswarm: warning: {w}", file=sys.stderr)
+            rep.warnings = []
+            print(rep)
+            if log.world_at_us(2**63 - 1) is not None:
+                print(export_landmarks_csv(log, out_dir / "landmarks.csv"))
+            else:
+                print("landmarks: none (the log has no world model)")
         return 0
     raise AssertionError(cmd)

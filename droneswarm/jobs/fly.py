@@ -34,6 +34,7 @@ import numpy as np
 from droneswarm.errors import DroneswarmError
 from droneswarm.jobs.progress import NullProgress, Progress
 from droneswarm.logs import FlightRecorder, new_run_dir, point_latest
+from droneswarm.logs.live import LiveServer
 from droneswarm.missions import (
     MissionCommand,
     MissionPlan,
@@ -78,6 +79,7 @@ class FlyRequest:
     logs_root: Path = Path("logs")
     name: str = "fly"
     revisit: bool = True
+    live_port: int | None = None  # serve the live view on 127.0.0.1:<port> (0: a free one)
 
 
 @dataclass(frozen=True)
@@ -124,6 +126,7 @@ class FlightJob:
         self.phase_plans: dict[str, Mapping[int, MissionPlan]] = {}
         self.commanded = False  # a vehicle was sent a mission: the run folder is kept
         self.on_phase_started: Any = None  # test hook: called with (job, phase name)
+        self.live: LiveServer | None = None  # the live view, while the flight runs
         self._stop = asyncio.Event()
 
     def stop(self) -> None:
@@ -162,7 +165,8 @@ class FlightJob:
 
     def _open_recorder(self, swarm: Swarm) -> FlightRecorder:
         return FlightRecorder(self.run_dir, config=swarm.settings.as_dict(),
-                              scenario=swarm.scenario_dict, name=self.req.name)
+                              scenario=swarm.scenario_dict, name=self.req.name,
+                              mirror=None if self.live is None else self.live.publish)
 
     async def _phase(self, name: str, plans: Mapping[int, MissionPlan], build: WorldBuild,
                      folder: str | None = None) -> None:
@@ -211,6 +215,17 @@ class FlightJob:
         return result
 
     async def _run(self) -> FlightResult:
+        if self.req.live_port is None:
+            return await self._fly()
+        async with LiveServer(port=self.req.live_port) as live:
+            self.live = live
+            self._log(f"live view (Foxglove WebSocket): {live.url}")
+            try:
+                return await self._fly()
+            finally:
+                self.live = None
+
+    async def _fly(self) -> FlightResult:
         req = self.req
         interrupted = False
         on_exit: Mapping[int, str] = {}

@@ -24,10 +24,13 @@ from droneswarm.errors import ConfigError
 from droneswarm.geo import GeoOrigin
 from droneswarm.logs import FlightLog, FlightRecorder, LogError, ReplayStats, replay_frames
 from droneswarm.logs.compare import first_difference
-from droneswarm.logs.replay import recorded_links
+from droneswarm.logs.replay import check_range, recorded_links
+from droneswarm.logs.whatif import WhatIfDiff, whatif_diff
+from droneswarm.logs.worldcodec import world_from_json
 from droneswarm.mavlink.keys import load_key_file
 from droneswarm.settings import SwarmSettings, settings_from
 from droneswarm.swarm.supervisor import TOPIC_REPLAY_CUT, TOPIC_WORLD_FINAL, SwarmSupervisor
+from droneswarm.world import WorldModel
 from droneswarm.world.build import WorldBuild
 
 log = logging.getLogger(__name__)
@@ -55,6 +58,7 @@ class ReplayResult:
     reproduced: bool | None  # final world bit-identical to the recorded one (None: none recorded)
     difference: str = ""
     ignored_settings: tuple[str, ...] = field(default=())
+    what_if_diff: WhatIfDiff | None = None  # a what-if against the recorded final world
 
     def __str__(self) -> str:
         w = self.build.world
@@ -66,6 +70,10 @@ class ReplayResult:
                  f"faulty drones {w.faulty_drones or 'none'}"]
         if self.what_if:
             lines.append("what-if run (settings differ from the recording)")
+            if self.what_if_diff is not None:
+                lines.append(str(self.what_if_diff))
+            else:
+                lines.append("the log holds no final world model to compare with")
         elif self.reproduced is None:
             lines.append("the log holds no final world model to compare with")
         else:
@@ -84,6 +92,14 @@ def _final_world_bytes(path: Path) -> bytes | None:
     doc = json.loads(msgs[-1].data)
     doc.pop("version", None)
     return json.dumps(doc, sort_keys=True).encode()
+
+
+def _final_world(path: Path) -> WorldModel | None:
+    if path.suffix.lower() != ".mcap":
+        return None
+    with FlightLog(path) as log:
+        msgs = list(log.messages([TOPIC_WORLD_FINAL]))
+    return world_from_json(msgs[-1].decoded) if msgs else None
 
 
 def _recorded_cut(path: Path) -> dict[str, int] | None:
@@ -143,15 +159,15 @@ async def replay(req: ReplayRequest) -> ReplayResult:
         raise LogError(req.log, "holds no recorded MAVLink frames to replay")
     urls = [f"feed://link{i}" for i in range(len(names))]
     key = await _replay_key(req, settings)
+    check_range(req.log, req.start_s, req.end_s)  # before anything is written
     out = _out_path(req)
-    start_us = None if req.start_s is None else int(req.start_s * 1e6)
-    end_us = None if req.end_s is None else int(req.end_s * 1e6)
     with FlightRecorder(out, config=settings.as_dict(), name="replay") as recorder:
         async with SwarmSupervisor.from_settings(urls, settings, origin=origin,
                                                  recorder=recorder, signing_key=key) as sup:
             links = {name: sup.links[url] for name, url in zip(names, urls, strict=True)}
-            stats = await replay_frames(req.log, links, rate=req.rate, start_us=start_us,
-                                        end_us=end_us, max_frames_per_link=_recorded_cut(req.log))
+            stats = await replay_frames(req.log, links, rate=req.rate, start_s=req.start_s,
+                                        end_s=req.end_s,
+                                        max_frames_per_link=_recorded_cut(req.log))
             await sup.drain()
             build = await sup.final_build()
     reproduced: bool | None = None
@@ -163,7 +179,13 @@ async def replay(req: ReplayRequest) -> ReplayResult:
             reproduced = old == new
             if not reproduced:
                 difference = _first_difference(old, new)
-    return ReplayResult(out, build, stats, what_if, reproduced, difference, tuple(ignored))
+    diff = None
+    if what_if:
+        old_world = _final_world(req.log)
+        if old_world is not None:
+            diff = whatif_diff(old_world, build.world, recorded.as_dict(), settings.as_dict())
+    return ReplayResult(out, build, stats, what_if, reproduced, difference, tuple(ignored),
+                        diff)
 
 
 async def _replay_key(req: ReplayRequest, settings: SwarmSettings) -> bytes | None:

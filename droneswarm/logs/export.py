@@ -46,6 +46,8 @@ class ExportReport:
         for what, p in self.files.items():
             extra = f" ({self.left_out[what]} left out)" if self.left_out.get(what) else ""
             lines.append(f"{what}: {self.rows[what]} rows{extra} -> {p}")
+        if not self.files:
+            lines.append("trajectories: none (the log has no /drone/<N>/pose channel)")
         return "\n".join(lines)
 
 

@@ -112,6 +112,23 @@ def _frames(source: FlightLog | Path, start_us: int | None, end_us: int | None,
     return log.raw_frames(start_us, end_us), log, True
 
 
+def check_range(source: FlightLog | Path | str, start_s: float | None,
+                end_s: float | None) -> tuple[int | None, int | None]:
+    """Validate start_s / end_s (seconds from the log's start) against `source` before a
+    replay writes anything: (start_us, end_us), or LogError naming what is wrong."""
+    if start_s is None and end_s is None:
+        return None, None
+    frames, flog, owned = _frames(source if isinstance(source, FlightLog) else Path(source),
+                                  None, None, start_s, end_s, [])
+    try:
+        if flog is not None:
+            return flog.time_range_us(start_s, end_s)
+        return None, None  # a .tlog: _frames validated it
+    finally:
+        if owned and flog is not None:
+            flog.close()
+
+
 def recorded_links(source: FlightLog | Path | str) -> list[str]:
     """The link names a replay feeds (keys of the mapping replay_frames takes): the
     recorded links of an MCAP log, or `tlog://<file name>` for a .tlog."""

@@ -295,8 +295,8 @@ class SwarmSupervisor:
                                f"drone{sysid}_local")
         elif isinstance(ev, GlobalPositionEvent):
             rec.write_location_fix(sysid, ev.rx_time_us, ev.lat_deg, ev.lon_deg, ev.alt_m)
-        elif isinstance(ev, Observation):
-            rec.write_detection(ev.time_us, ev)
+        elif isinstance(ev, Observation):  # receipt time; the vehicle's is in the message
+            rec.write_detection(self._now_us(), ev)
         elif isinstance(ev, LinkEvent):
             level = "info" if ev.up else "warning"
             what = "link restored" if ev.up else "link lost"
@@ -342,7 +342,8 @@ class SwarmSupervisor:
 
         This is what a replay must reproduce: the number of frames each link had received
         at this cut goes to the log (TOPIC_REPLAY_CUT), so a replay feeds exactly those,
-        and the world model to TOPIC_WORLD_FINAL, stamped with vehicle time. The adapters
+        and the world model to TOPIC_WORLD_FINAL, logged at receipt time (the world's
+        vehicle time is its publish_time and in the message). The adapters
         are closed: call it once, at the end of a run.
         """
         for adapter in self.adapters.values():  # one instant for every drone: no await here
@@ -356,11 +357,12 @@ class SwarmSupervisor:
         for record in self.records.values():
             record.local_map.flush()  # the open keyframe's tag observations join the map
         build = await self.build_now()
-        if self.recorder is not None:
-            t = build.world.time_us
-            self.recorder.write_json(TOPIC_REPLAY_CUT, t, {"rx_frames": cut}, "droneswarm.Json")
+        if self.recorder is not None:  # on the log's clock; the world's own time as publish_time
+            t, vt = self._now_us(), build.world.time_us
+            self.recorder.write_json(TOPIC_REPLAY_CUT, t, {"rx_frames": cut}, "droneswarm.Json",
+                                     publish_time_us=vt)
             self.recorder.write_json(TOPIC_WORLD_FINAL, t, _world_json(build.world),
-                                     "droneswarm.WorldModel")
+                                     "droneswarm.WorldModel", publish_time_us=vt)
         return build
 
     def _publish(self, build: WorldBuild) -> None:

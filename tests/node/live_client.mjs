@@ -2,7 +2,8 @@
 // connects to the live view, subscribes to the wanted topics as they are advertised,
 // and prints one JSON line once each topic has delivered its count of messages:
 //   node live_client.mjs ws://127.0.0.1:PORT '{"/drone/1/fix": 3, "/swarm/landmarks": 1}'
-// Exit 0 when satisfied, 3 after 20 s without (the JSON then says what arrived).
+// Exit 0 when satisfied, 3 after TIMEOUT_S seconds (4th argument, default 20) without
+// (the JSON then says what arrived).
 import wsProtocol from "@foxglove/ws-protocol";
 import WebSocket from "ws";
 
@@ -10,6 +11,7 @@ const { FoxgloveClient } = wsProtocol;
 
 const url = process.argv[2];
 const want = JSON.parse(process.argv[3]);
+const timeoutS = Number(process.argv[4] ?? "20");
 // foxglove-sdk servers speak the protocol under the subprotocol name foxglove.sdk.v1
 // (the same messages as foxglove.websocket.v1, the name this client library knows)
 const ws = new WebSocket(url, ["foxglove.sdk.v1", FoxgloveClient.SUPPORTED_SUBPROTOCOL]);
@@ -48,4 +50,4 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
   }
   if (Object.entries(want).every(([t, n]) => got[t] && got[t].count >= n)) done(0, {});
 });
-setTimeout(() => done(3, { timeout: true }), 20000);
+setTimeout(() => done(3, { timeout: true }), timeoutS * 1000);

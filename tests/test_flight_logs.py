@@ -1,0 +1,101 @@
+"""A flight's log on the one clock, its live view, and its what-if replay, end to end.
+
+The tiny sitl scenario flies with `--live` (FlyRequest.live_port): a Foxglove WebSocket
+protocol client (@foxglove/ws-protocol under Node) connects while the drones fly and
+must receive LocationFix and SceneUpdate messages. The MCAP written alongside must span
+only the flight (every log time is receipt time on the Unix clock), `world_at` takes
+seconds from its start, `logs info` reports it complete, and a what-if replay prints what
+changed or says it is the same result.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from droneswarm.cli.main import main as cli_main
+from droneswarm.jobs.fly import FlightJob, FlyRequest
+from droneswarm.jobs.replay import ReplayRequest, replay
+from droneswarm.logs import FlightLog
+from droneswarm.logs.info import log_info
+from droneswarm.logs.whatif import SAME
+from droneswarm.settings import SwarmSettings
+from droneswarm.swarm.swarm import FleetSpec
+from sitl.scenario import scenario_path
+
+NODE_DIR = Path(__file__).resolve().parent / "node"
+FAST = ["sim.base_port=0", "sim.speedup=25"]
+
+
+async def _client(url: str, want: dict[str, int]) -> tuple[int, dict[str, Any], bytes]:
+    node = shutil.which("node")
+    if node is None or not (NODE_DIR / "node_modules" / "@foxglove" / "ws-protocol").is_dir():
+        pytest.fail("Node.js and tests/node's npm packages are needed: run `make test`")
+    proc = await asyncio.create_subprocess_exec(
+        node, str(NODE_DIR / "live_client.mjs"), url, json.dumps(want), "120", cwd=NODE_DIR,
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+    try:
+        out, err = await proc.communicate()
+    finally:
+        if proc.returncode is None:  # cancelled (the test gave up): end the client
+            proc.kill()
+            await proc.wait()
+    assert proc.returncode is not None
+    return proc.returncode, json.loads(out or b"{}"), err
+
+
+@pytest.mark.timeout(180)
+async def test_live_view_during_a_flight_and_one_clock_in_its_log(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    settings = SwarmSettings().override(FAST)
+    req = FlyRequest(FleetSpec(sim=2, scenario=scenario_path("tiny")), settings=settings,
+                     logs_root=tmp_path / "logs", name="live", live_port=0)
+    job = FlightJob(req)
+    tasks: list[asyncio.Task[tuple[int, dict[str, Any], bytes]]] = []
+
+    def started(j: FlightJob, phase: str) -> None:
+        if not tasks and j.live is not None:
+            assert j.live.host == "127.0.0.1"
+            tasks.append(asyncio.ensure_future(_client(
+                j.live.url, {"/drone/1/fix": 3, "/drone/2/fix": 3, "/swarm/landmarks": 1})))
+
+    job.on_phase_started = started
+    t0_us = time.time_ns() // 1000
+    r = await job.run()
+    t1_us = time.time_ns() // 1000
+    assert tasks, "the flight never started a phase"
+    code, res, err = await asyncio.wait_for(tasks[0], timeout=10)
+    assert code == 0, (res, err)
+    got = res["got"]
+    assert got["/drone/1/fix"]["schemaName"] == "foxglove.LocationFix"
+    assert got["/swarm/landmarks"]["schemaName"] == "foxglove.SceneUpdate"
+    assert t0_us * 1000 <= int(got["/drone/1/fix"]["firstLogTimeNs"]) <= t1_us * 1000
+
+    # the flight's MCAP spans only the flight: every message on the Unix receipt clock
+    info = log_info(r.log_path)
+    assert info.state == "complete" and info.off_clock == 0
+    assert info.start_us is not None and info.end_us is not None
+    assert t0_us <= info.start_us and info.end_us <= t1_us
+    counts = {c.topic: c.message_count for c in info.channels}
+    assert counts["/swarm/world_final"] == 1 and counts.get("/drone/1/detections", 0) > 0
+    with FlightLog(r.log_path) as log:
+        assert log.world_at(log.duration_s) is not None
+        det = next(iter(log.messages(["/drone/1/detections"])))
+        assert det.decoded["time_us"] < 10**15 <= det.time_us  # vehicle time in the message
+    assert cli_main(["logs", "info", str(r.log_path)]) == 0
+    assert "duration" in capsys.readouterr().out
+
+    # a what-if replay prints what changed (or that nothing did)
+    other = await replay(ReplayRequest(log=r.log_path, logs_root=tmp_path / "replays",
+                                       overrides=("fusion.gate_confidence=0.9",)))
+    assert other.what_if and other.what_if_diff is not None
+    text = str(other)
+    assert "setting fusion.gate_confidence:" in text
+    assert (SAME in text) == other.what_if_diff.same_result
+    assert other.out_log.parent == tmp_path / "replays"
