@@ -195,9 +195,9 @@ def import_tlog(tlog_path: Path | str, out_mcap: Path | str) -> ImportReport:
     from droneswarm.logs.recorder import FlightRecorder
 
     tlog_path, out = Path(tlog_path), Path(out_mcap)
+    recs = load_tlog(tlog_path)  # first: what the input is says more than where it goes
     if out.exists():
         raise LogError(out, "refusing to overwrite an existing log")
-    recs = load_tlog(tlog_path)
     problems = [LogError(tlog_path, p.detail, p.offset) for p in recs.problems]
     bad = BadFrames(bad_records=recs.count("bad_record") + recs.count("trailing"),
                     truncated=recs.count("truncated"))
