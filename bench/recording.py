@@ -10,11 +10,10 @@
      transport  MavlinkLink.feed: framing, pymavlink decode, routing
      adapter    MavlinkLink.feed -> a DroneAdapter per vehicle -> events consumed
    A recorded round ends when the writer thread has packed, compressed and written every
-   frame (`flush`), so all recording work is inside it. The overhead is split into the
-   transport building a RawFrame per frame for its tap (measured with a no-op tap) and
-   the recorder itself (the tap, a deque append, plus its writer thread's CPU). A what-if
-   row shows a transport handing frames to `FlightRecorder.raw_sink` (no RawFrame per
-   frame; emulated by replacing the link's `_emit_tap`, which the transport does not do).
+   frame (`flush`), so all recording work is inside it. Two ways to record: the link's
+   `raw_sinks=recorder.raw_sink` (what the supervisor uses: (data, time_us) appended to
+   a deque, no RawFrame per frame) and the older `raw_tap=recorder.tap` (a RawFrame per
+   frame; its cost alone is measured with a no-op tap). Both include the writer thread.
 2. Fast replay. A 10-minute flight of 4 drones at ~60 messages/s each (HEARTBEAT,
    SYS_STATUS, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, ATTITUDE, BATTERY_STATUS,
    TARGET_RELATIVE) is recorded, then `replay_frames` feeds it back through a feed://
@@ -90,21 +89,17 @@ def synth_flight(n_drones: int, seconds: float) -> list[RawFrame]:
 Tap = Callable[[RawFrame], object] | None
 
 
-def use_sink(link: Any, rec: FlightRecorder | None, sink: bool) -> None:
-    """What-if: make the link hand frames to FlightRecorder.raw_sink (data, time_us) instead
-    of building a RawFrame for the tap. The transport does not do this; this replaces its
-    `_emit_tap` on the instance to measure what it would save."""
-    if rec is None or not sink:
-        return
-    sinks = {d: rec.raw_sink(str(link.url), d) for d in ("rx", "tx")}
-    link._emit_tap = lambda time_us, direction, data: sinks[direction](data, time_us)
+def _link_args(tap: Tap, rec: FlightRecorder | None, sink: bool) -> dict[str, Any]:
+    """open_link's recording arguments: the recorder's raw sinks, or a RawFrame tap."""
+    if sink and rec is not None:
+        return {"raw_sinks": rec.raw_sink}
+    return {"raw_tap": tap}
 
 
 async def transport_round(datagrams: list[bytes], tap: Tap, rec: FlightRecorder | None,
                           sink: bool = False) -> float:
     """CPU seconds to feed every datagram through a link whose raw tap is `tap`."""
-    async with open_link("feed://bench-transport", raw_tap=tap) as link:
-        use_sink(link, rec, sink)
+    async with open_link("feed://bench-transport", **_link_args(tap, rec, sink)) as link:
         t0 = time.process_time()
         n = 0
         for i, d in enumerate(datagrams):
@@ -120,8 +115,7 @@ async def adapter_round(datagrams: list[bytes], tap: Tap, rec: FlightRecorder | 
                         sink: bool = False, batch: int = 200) -> float:
     """As bench/ingest.py's adapter path, with `tap` as the link's raw tap."""
     cfg = AdapterConfig(queue_size=4 * batch)
-    async with open_link("feed://bench-adapter", raw_tap=tap) as link:
-        use_sink(link, rec, sink)
+    async with open_link("feed://bench-adapter", **_link_args(tap, rec, sink)) as link:
         adapters = [DroneAdapter(link, s, config=cfg) for s in range(1, N_VEHICLES + 1)]
         for a in adapters:
             await a.__aenter__()
@@ -153,7 +147,7 @@ async def adapter_round(datagrams: list[bytes], tap: Tap, rec: FlightRecorder | 
 async def bench_ingest(datagrams: list[bytes], rounds: int, tmp: Path) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for path_name, run in (("transport", transport_round), ("adapter", adapter_round)):
-        plain, noop, recd, writer, sinkd = [], [], [], [], []
+        plain, noop, recd, writer, sinkd, swriter = [], [], [], [], [], []
         for r in range(rounds):  # interleaved, so load from other processes hits all alike
             plain.append(await run(datagrams, None, None))
             noop.append(await run(datagrams, lambda f: None, None))
@@ -162,14 +156,15 @@ async def bench_ingest(datagrams: list[bytes], rounds: int, tmp: Path) -> dict[s
             assert rec.frames == len(datagrams)
             writer.append(rec.writer_cpu_s)
             with FlightRecorder(tmp / f"{path_name}{r}s.mcap", config={"bench": True}) as rec:
-                sinkd.append(await run(datagrams, rec.tap, rec, True))
+                sinkd.append(await run(datagrams, None, rec, True))
             assert rec.frames == len(datagrams)
+            swriter.append(rec.writer_cpu_s)
         n = len(datagrams)
         p, o, w, k = min(plain), min(noop), min(recd), min(sinkd)
         out[path_name] = {"plain_us": p / n * 1e6, "noop_us": o / n * 1e6, "rec_us": w / n * 1e6,
                           "overhead": w / p - 1.0, "rawframe": o / p - 1.0,
                           "writer_us": min(writer) / n * 1e6, "sink_us": k / n * 1e6,
-                          "sink_overhead": k / p - 1.0}
+                          "sink_overhead": k / p - 1.0, "sink_writer_us": min(swriter) / n * 1e6}
     return out
 
 
@@ -244,12 +239,12 @@ async def main() -> None:
         print(f"ingest stream (bench/ingest.py): {N_VEHICLES} vehicles x {a.ingest_seconds} s, "
               f"{len(datagrams)} frames; CPU per frame, best of {a.rounds} interleaved rounds")
         for name, r in ing.items():
-            print(f"  {name:<9} {r['plain_us']:.2f} us without recorder, {r['rec_us']:.2f} us "
-                  f"with -> recording overhead {100 * r['overhead']:.1f}% (of which "
-                  f"{100 * r['rawframe']:.1f}% is the transport building RawFrames for a tap; "
-                  f"writer thread {r['writer_us']:.2f} us/frame); with raw_sink instead "
-                  f"of RawFrames (what-if): {r['sink_us']:.2f} us -> "
-                  f"{100 * r['sink_overhead']:.1f}%")
+            print(f"  {name:<9} {r['plain_us']:.2f} us without recorder, {r['sink_us']:.2f} us "
+                  f"recording through raw_sinks -> recording overhead "
+                  f"{100 * r['sink_overhead']:.1f}% (writer thread {r['sink_writer_us']:.2f} "
+                  f"us/frame); through raw_tap: {r['rec_us']:.2f} us -> "
+                  f"{100 * r['overhead']:.1f}% (of which {100 * r['rawframe']:.1f}% is building "
+                  f"RawFrames; writer {r['writer_us']:.2f} us/frame)")
         writes = bench_writes(tmp)
         print("caller cost of decoded writes (JSON encoding; packing is in the writer "
               "thread): " + ", ".join(f"{k} {v:.0f} us" for k, v in writes.items()))

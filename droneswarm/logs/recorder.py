@@ -134,7 +134,7 @@ class FlightRecorder:
         name: str = "flight",
         chunk_size: int = 128 * 1024,
         max_chunk_age_s: float = 0.5,
-        drain_interval_s: float = 0.05,
+        drain_interval_s: float = 0.2,
         mirror: Mirror | None = None,
     ) -> None:
         path = Path(path)
@@ -333,9 +333,16 @@ class FlightRecorder:
             times_ns = np.array(times, dtype=np.uint64) * np.uint64(1000)
             data_list = list(datas)
         else:
-            keys = tuple(zip(map(_LINK, frames), map(_DIR, frames), strict=True))
             times_ns = np.fromiter(map(_TIME, frames), np.uint64, n) * np.uint64(1000)
             data_list = list(map(_DATA, frames))
+            links, dirs = set(map(_LINK, frames)), set(map(_DIR, frames))
+            if len(links) == 1 and len(dirs) == 1:  # one link and direction: no key tuples
+                key = (links.pop(), dirs.pop())
+                cids = np.full(n, self._raw_id(*key), dtype=np.uint16)
+                self._w.add_batch(cids, times_ns, data_list)
+                self.frames += n
+                return
+            keys = tuple(zip(map(_LINK, frames), map(_DIR, frames), strict=True))
         if keys.count(keys[0]) == n:  # one link and direction: the usual
             cids = np.full(n, self._raw_id(*keys[0]), dtype=np.uint16)
         else:

@@ -8,6 +8,7 @@ Layout of a droneswarm MCAP log (format version 1):
 | `/drone/<sysid>/fix` | json / foxglove.LocationFix | GPS position (Map panel) |
 | `/drone/<sysid>/pose` | json / foxglove.PoseInFrame | pose in `world` or `drone<sysid>_local` |
 | `/drone/<sysid>/tf` | json / foxglove.FrameTransform | `world` -> `drone<sysid>_local` |
+| `/drone/<sysid>/truth` | json / foxglove.PoseInFrame | the simulator's true pose, `world` |
 | `/drone/<sysid>/detections` | json / droneswarm.Observation | observations, exact floats |
 | `/drone/<sysid>/mission` | json / droneswarm.Mission | mission items as uploaded |
 | `/drone/<sysid>/mission_map` | json / foxglove.GeoJSON | the mission path on the Map panel |
@@ -16,6 +17,10 @@ Layout of a droneswarm MCAP log (format version 1):
 | `/swarm/posegraph` | json / foxglove.SceneUpdate | pose-graph nodes and edges as lines |
 | `/events` | json / foxglove.Log | link lost, outlier rejected, quarantine, upload, security |
 | `/swarm/security` | json / droneswarm.Json | each SecurityEvent: sysid, reason, count, link |
+
+One clock: every message's log_time is receipt time, Unix ns (the link's time: the wall
+clock live, the recorded time on replay); a vehicle's or simulator's own time, where a
+message has one (detections, world models), is its publish_time and in the message.
 
 Raw channels (`mavlink-raw`): each message's data is exactly the bytes the transport
 received or sent; log_time = publish_time = the link's time in ns (time_us * 1000);
@@ -31,10 +36,14 @@ JSON under key "json"); attachments: `config.json`, `scenario.json`.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any
 
 from droneswarm.logs.foxglove_schemas import FOXGLOVE_SCHEMAS
 
+FOXGLOVE_LAYOUT = Path(__file__).with_name("foxglove_layout.json")
+"""A Foxglove layout for these logs (Map, 3D in `world`, link health and rejection plots,
+the event log): Foxglove's Layout menu -> Import from file."""
 FORMAT_VERSION = 1
 ENCODING_JSON = "json"
 ENCODING_RAW = "mavlink-raw"

@@ -20,9 +20,10 @@ links with a `state_path`). Refusals are counted per reason and claimed sysid
 
 Time: `now_us()` is the wall clock on live links and the last fed time_us on feed:// and
 tlog:// links. Every chunk received and every frame sent goes to `raw_tap` as a RawFrame
-before parsing, so bytes that fail to parse are recorded too. TaskLink adds owned
-background tasks and a GCS HEARTBEAT at `gcs_heartbeat_hz` (peers such as the sitl fleet
-reply to whoever talks to them).
+before parsing, so bytes that fail to parse are recorded too; `raw_sinks` (a recorder's
+`raw_sink`) gets the same as (data, time_us) with no RawFrame built, the cheaper path.
+TaskLink adds owned background tasks and a GCS HEARTBEAT at `gcs_heartbeat_hz` (peers
+such as the sitl fleet reply to whoever talks to them).
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from droneswarm.mavlink.errors import (
     MavlinkError,
 )
 from droneswarm.mavlink.framing import Framer
-from droneswarm.mavlink.raw import Direction, RawFrame, RawTap
+from droneswarm.mavlink.raw import Direction, RawFrame, RawSinks, RawTap
 from droneswarm.mavlink.security import SecurityLedger, SecurityListener
 from droneswarm.mavlink.signing import LinkSigning, SigningConfig
 from droneswarm.mavlink.signing_state import SigningState, load_state, save_state
@@ -79,6 +80,7 @@ class MavlinkLink:
         source_system: int = 255,
         source_component: int = 190,
         raw_tap: RawTap | None = None,
+        raw_sinks: RawSinks | None = None,
     ) -> None:
         self.url = url
         self.dialect = load_dialect()
@@ -107,6 +109,9 @@ class MavlinkLink:
             reject=self._reject,
         )  # fmt: skip
         self._tap = raw_tap
+        self._rx_sink = None if raw_sinks is None else raw_sinks(url.url, "rx")
+        self._tx_sink = None if raw_sinks is None else raw_sinks(url.url, "tx")
+        self.rx_chunks = 0  # chunks (datagrams, reads, fed buffers) received: a replay cut
         self._name = url.url
         self._listeners: dict[int, list[Listener]] = {}
         self._wild: list[Listener] = []
@@ -143,6 +148,9 @@ class MavlinkLink:
     def _receive(self, data: bytes, time_us: int, boundary: bool, addr: Any = None) -> int:
         if self._closed:
             return 0
+        self.rx_chunks += 1
+        if self._rx_sink is not None:
+            self._rx_sink(data if type(data) is bytes else bytes(data), time_us)
         if self._tap is not None:
             self._emit_tap(time_us, "rx", bytes(data))
         # time moves first, so a silence ends before the frame that breaks it; a clock that
@@ -320,6 +328,8 @@ class MavlinkLink:
         data = self.pack(msg)
         self.stats.frames_tx += 1
         self.stats.bytes_tx += len(data)
+        if self._tx_sink is not None:
+            self._tx_sink(data, self.now_us())
         if self._tap is not None:
             self._emit_tap(self.now_us(), "tx", data)
         if self._writer is None:

@@ -30,3 +30,10 @@ class RawFrame:
 
 
 RawTap = Callable[[RawFrame], None]
+
+RawSink = Callable[[bytes, int], None]
+"""sink(data, time_us): record one frame of a known link and direction; must not raise."""
+
+RawSinks = Callable[[str, Direction], RawSink]
+"""sinks(link, direction) -> the RawSink for that link and direction (a recorder's
+`raw_sink`): the hot path's tap, with no RawFrame built per frame."""

@@ -26,7 +26,7 @@ from droneswarm.mavlink.link import (
     TickListener,
     wall_time_us,
 )
-from droneswarm.mavlink.raw import RawTap
+from droneswarm.mavlink.raw import RawSinks, RawTap
 from droneswarm.mavlink.serialport import SerialLink
 from droneswarm.mavlink.signing import SigningConfig
 from droneswarm.mavlink.tcp import TcpLink
@@ -60,6 +60,7 @@ async def open_link(
     source_system: int = 255,
     source_component: int = 190,
     raw_tap: RawTap | None = None,
+    raw_sinks: RawSinks | None = None,
     gcs_heartbeat_hz: float = 1.0,
     warn_unsigned: bool = True,
 ) -> AsyncIterator[MavlinkLink]:
@@ -75,6 +76,7 @@ async def open_link(
         "source_system": source_system,
         "source_component": source_component,
         "raw_tap": raw_tap,
+        "raw_sinks": raw_sinks,
     }
     link: MavlinkLink
     if u.scheme == "feed":

@@ -36,7 +36,6 @@ from droneswarm.mavlink.events import (
     PoseEvent,
     SecurityEvent,
 )
-from droneswarm.mavlink.raw import RawFrame
 from droneswarm.mavlink.signing import SigningConfig
 from droneswarm.mavlink.transport import MavlinkLink, open_link
 from droneswarm.world import WorldModel
@@ -138,7 +137,6 @@ class SwarmSupervisor:
         self._unwatch: list[Callable[[], None]] = []
         self._subs: dict[int, Any] = {}
         self._ingest_tasks: dict[int, asyncio.Task[None]] = {}
-        self._rx_frames: dict[str, int] = {}
         self._notifying: set[asyncio.Task[None]] = set()
 
     @classmethod
@@ -151,10 +149,10 @@ class SwarmSupervisor:
     # ---- lifecycle ------------------------------------------------------------------------
     async def __aenter__(self) -> SwarmSupervisor:
         try:
-            tap = self._tap
+            sinks = None if self.recorder is None else self.recorder.raw_sink
             for url in self.urls:
                 link = await self._stack.enter_async_context(
-                    open_link(url, signing_key=self.signing_key, raw_tap=tap,
+                    open_link(url, signing_key=self.signing_key, raw_sinks=sinks,
                               warn_unsigned=False)  # said once below, for all links
                 )
                 self.links[url] = link
@@ -185,13 +183,6 @@ class SwarmSupervisor:
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
-
-    def _tap(self, frame: RawFrame) -> None:
-        """Count received frames per link (the replay cut), then record them."""
-        if frame.direction == "rx":
-            self._rx_frames[frame.link] = self._rx_frames.get(frame.link, 0) + 1
-        if self.recorder is not None:
-            self.recorder.tap(frame)
 
     def _spawn(self, coro: Any, name: str) -> None:
         task = asyncio.create_task(coro, name=name)
@@ -348,7 +339,7 @@ class SwarmSupervisor:
         """
         for adapter in self.adapters.values():  # one instant for every drone: no await here
             adapter.detach()
-        cut = dict(self._rx_frames)
+        cut = {link.url.url: link.rx_chunks for link in self.links.values()}
         for adapter in self.adapters.values():
             await adapter.aclose()  # closes the event queues once what they hold is delivered
         for task in self._ingest_tasks.values():
