@@ -24,6 +24,7 @@ before the first chunk that uses them, and repeated in the summary. A message's
 
 from __future__ import annotations
 
+import operator
 import os
 import struct
 import time
@@ -60,6 +61,8 @@ from droneswarm.logs.errors import LogError
 _HEADER = np.dtype([("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"),
                     ("log", "<u8"), ("pub", "<u8")])
 _HEADER_SIZE = _HEADER.itemsize
+_HEADER_SLICE = struct.Struct(f"{_HEADER_SIZE}s")
+_FIRST = operator.itemgetter(0)
 _MESSAGE = struct.Struct("<BQHIQQ")
 _MESSAGE_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel_id, array bytes
 assert _HEADER_SIZE == _MESSAGE.size == 31
@@ -214,7 +217,7 @@ class McapFileWriter:
         hdr["pub"] = times
         hb = hdr.tobytes()
         parts: list[bytes] = [b""] * (2 * n)
-        parts[0::2] = [hb[i:i + _HEADER_SIZE] for i in range(0, n * _HEADER_SIZE, _HEADER_SIZE)]
+        parts[0::2] = map(_FIRST, _HEADER_SLICE.iter_unpack(hb))  # n 31-byte headers, in C
         parts[1::2] = datas
         self._parts.append(b"".join(parts))
         starts = (self._size + np.concatenate(([0], ends[:-1]))).astype(np.uint64)
