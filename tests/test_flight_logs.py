@@ -4,8 +4,9 @@ The tiny sitl scenario flies with `--live` (FlyRequest.live_port): a Foxglove We
 protocol client (@foxglove/ws-protocol under Node) connects while the drones fly and
 must receive LocationFix and SceneUpdate messages. The MCAP written alongside must span
 only the flight (every log time is receipt time on the Unix clock), `world_at` takes
-seconds from its start, `logs info` reports it complete, and a what-if replay prints what
-changed or says it is the same result.
+seconds from its start, `logs info` reports it complete, a what-if replay prints what
+changed or says it is the same result, and the flight's frames written as a .tlog import,
+replay and export like an autopilot's.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import json
 import shutil
+import struct
 import time
 from pathlib import Path
 from typing import Any
@@ -22,9 +24,10 @@ import pytest
 from droneswarm.cli.main import main as cli_main
 from droneswarm.jobs.fly import FlightJob, FlyRequest
 from droneswarm.jobs.replay import ReplayRequest, replay
-from droneswarm.logs import FlightLog
+from droneswarm.logs import FlightLog, export_tum, import_tlog
 from droneswarm.logs.info import log_info
 from droneswarm.logs.whatif import SAME
+from droneswarm.mavlink.framing import frame_length
 from droneswarm.settings import SwarmSettings
 from droneswarm.swarm.swarm import FleetSpec
 from sitl.scenario import scenario_path
@@ -48,6 +51,21 @@ async def _client(url: str, want: dict[str, int]) -> tuple[int, dict[str, Any], 
             await proc.wait()
     assert proc.returncode is not None
     return proc.returncode, json.loads(out or b"{}"), err
+
+
+def _pymavlink_fixes(path: Path) -> int:
+    """GLOBAL_POSITION_INT messages with a position (lat, lon not both 0), as mavutil reads
+    the file (the sitl fleet sends GPS_RAW_INT with a 3-D fix throughout)."""
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    n = 0
+    try:
+        while (m := conn.recv_match(type="GLOBAL_POSITION_INT")) is not None:
+            n += bool(m.lat or m.lon)
+    finally:
+        conn.close()
+    return n
 
 
 @pytest.mark.timeout(180)
@@ -99,3 +117,26 @@ async def test_live_view_during_a_flight_and_one_clock_in_its_log(
     assert "setting fusion.gate_confidence:" in text
     assert (SAME in text) == other.what_if_diff.same_result
     assert other.out_log.parent == tmp_path / "replays"
+
+    # the flight as a .tlog (a log we generated, not one of the public ones): it imports,
+    # with a fix per GLOBAL_POSITION_INT, transforms, and it replays and exports
+    tlog = tmp_path / "flight.tlog"
+    with FlightLog(r.log_path) as log:
+        rx = [f for f in log.raw_frames() if f.direction == "rx"]
+        n_fix_live = sum(1 for _ in log.messages(["/drone/1/fix", "/drone/2/fix"]))
+    records = []
+    for f in rx:  # one record per frame (a datagram may hold several)
+        i = 0
+        while i < len(f.data) and (n := frame_length(f.data, i)):
+            records.append(struct.pack(">Q", f.time_us) + f.data[i:i + n])
+            i += n
+    tlog.write_bytes(b"".join(records))
+    imp = import_tlog(tlog, tmp_path / "flight-import.mcap")
+    assert imp.frames == len(records) and imp.bad_frames == 0
+    with_fix = _pymavlink_fixes(tlog)  # an independent reading of the same file
+    assert imp.location_fixes == with_fix >= n_fix_live and imp.frame_transforms > 0
+    again = await replay(ReplayRequest(log=imp.out, logs_root=tmp_path / "replays"))
+    assert again.stats.frames == imp.frames and "imported_from" in again.ignored_settings
+    with FlightLog(imp.out) as log:
+        ex = export_tum(log, tmp_path / "tum")
+    assert ex.rows["drone1_world"] > 0 and not ex.warnings

@@ -13,10 +13,12 @@ from hypothesis import strategies as st
 from tlog_fixtures import T0_US, corrupt_crc, tlog_bytes, tlog_records, write_tlog
 
 from droneswarm.errors import DroneswarmError
-from droneswarm.logs import FlightLog, LogError, import_tlog, read_tlog
+from droneswarm.logs import FlightLog, LogError, export_tum, import_tlog, read_tlog, replay_frames
 from droneswarm.logs import recorder as recorder_mod
+from droneswarm.logs.tlog import tlog_link_name
 from droneswarm.mavlink.framing import frame_length
 from droneswarm.mavlink.tlog import read_tlog_records
+from droneswarm.mavlink.transport import open_link
 
 
 def _pymavlink_bad_data(path: Path) -> int:
@@ -141,18 +143,32 @@ def test_failed_import_leaves_nothing_and_can_be_retried(tmp_path: Path,
         import_tlog(src, out)
 
 
-def test_public_tlogs_import_without_null_island(shared_data: Path, tmp_path: Path) -> None:
-    paths = sorted((shared_data / "tlogs").glob("*.tlog"))
-    assert len(paths) >= 4
-    for p in paths:
-        rep = import_tlog(p, tmp_path / f"{p.stem}.mcap")
-        assert rep.frames > 0
-        with FlightLog(rep.out) as log:
-            fixes = [m.decoded for m in log.messages([c.topic for c in log.channels()
-                                                      if c.topic.endswith("/fix")])]
-            assert log.duration_s < 86_400
-        assert all(abs(f["latitude"]) + abs(f["longitude"]) > 0 for f in fixes)
-        assert len(fixes) == rep.location_fixes
+PUBLIC_TLOGS = ("arduplane_vtol_sitl", "ardusub_small", "bruno_2021-12-08", "dronekit_test")
+
+
+@pytest.mark.parametrize("name", PUBLIC_TLOGS)
+async def test_public_tlogs_import_replay_and_export(shared_data: Path, tmp_path: Path,
+                                                     name: str) -> None:
+    p = shared_data / "tlogs" / f"{name}.tlog"
+    if not p.is_file():
+        pytest.fail(f"{p} is missing from the public data folder")
+    rep = import_tlog(p, tmp_path / f"{p.stem}.mcap")
+    assert rep.frames > 0
+    with FlightLog(rep.out) as log:
+        fixes = [m.decoded for m in log.messages([c.topic for c in log.channels()
+                                                  if c.topic.endswith("/fix")])]
+        assert log.duration_s < 86_400
+        has_pose = any(c.topic.endswith("/pose") for c in log.channels())
+        ex = export_tum(log, tmp_path / p.stem)
+    assert all(abs(f["latitude"]) + abs(f["longitude"]) > 0 for f in fixes)
+    assert len(fixes) == rep.location_fixes
+    if has_pose:  # poses and GPS in the log: the world-frame trajectory too
+        assert any(k.endswith("_world") and v > 0 for k, v in ex.rows.items()), p.name
+    # replay decodes with the import's dialect: ArduPilot messages are not unknown
+    async with open_link("feed://replay") as link:
+        stats = await replay_frames(rep.out, {tlog_link_name(p): link})
+    assert stats.frames == rep.frames
+    assert link.stats.unknown_ids == 0 and link.stats.crc_errors == rep.bad.crc_errors
 
 
 def test_signed_frame_length_in_records() -> None:
