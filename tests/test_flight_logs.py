@@ -108,6 +108,18 @@ async def test_live_view_during_a_flight_and_one_clock_in_its_log(
         assert det.decoded["time_us"] < 10**15 <= det.time_us  # vehicle time in the message
     assert cli_main(["logs", "info", str(r.log_path)]) == 0
     assert "duration" in capsys.readouterr().out
+    # the world-frame trajectory against the simulator's truth, as evo_ape compares them
+    from evo.core import metrics, sync
+    from evo.tools import file_interface
+
+    with FlightLog(r.log_path) as log:
+        ex = export_tum(log, tmp_path / "flight-tum")
+    truth = file_interface.read_tum_trajectory_file(str(ex.files["drone1_truth"]))
+    est = file_interface.read_tum_trajectory_file(str(ex.files["drone1_world"]))
+    truth, est = sync.associate_trajectories(truth, est, max_diff=0.3)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((truth, est))
+    assert truth.num_poses > 10 and ape.get_statistic(metrics.StatisticsType.rmse) < 3.0
 
     # a what-if replay prints what changed (or that nothing did)
     other = await replay(ReplayRequest(log=r.log_path, logs_root=tmp_path / "replays",

@@ -168,6 +168,20 @@ class FlightJob:
                               scenario=swarm.scenario_dict, name=self.req.name,
                               mirror=None if self.live is None else self.live.publish)
 
+    def _record_truth(self, sw: Swarm) -> None:
+        """The simulator's true drone poses to /drone/<N>/truth (world frame), when the
+        fleet is simulated: what `logs export` compares the world-frame estimates with."""
+        truth, rec = sw.truth, sw.recorder
+        if truth is None or rec is None:
+            return
+        t_us = sw.sup._now_us()
+        for sysid in sorted(sw.sup.records):
+            try:
+                pos, yaw = truth.position_world_m(sysid), truth.yaw_world_rad(sysid)
+            except KeyError:  # not a simulated vehicle
+                continue
+            rec.write_truth(sysid, t_us, pos, yaw)
+
     async def _phase(self, name: str, plans: Mapping[int, MissionPlan], build: WorldBuild,
                      folder: str | None = None) -> None:
         """One flight phase; its plans are written to missions/<folder or name>/."""
@@ -175,6 +189,7 @@ class FlightJob:
         assert sw is not None
 
         def tick(progress: float) -> None:
+            self._record_truth(sw)
             latest = sw.sup.latest
             if latest is not None:
                 detections = {s: r.status.detections for s, r in sw.sup.records.items()}
