@@ -285,7 +285,8 @@ class SwarmSupervisor:
                 rec.write_pose(sysid, ev.rx_time_us, ev.position_ned_m, ev.yaw_rad,
                                f"drone{sysid}_local")
         elif isinstance(ev, GlobalPositionEvent):
-            rec.write_location_fix(sysid, ev.rx_time_us, ev.lat_deg, ev.lon_deg, ev.alt_m)
+            if ev.lat_deg or ev.lon_deg:  # lat = lon = 0: no fix yet (no line to Null Island)
+                rec.write_location_fix(sysid, ev.rx_time_us, ev.lat_deg, ev.lon_deg, ev.alt_m)
         elif isinstance(ev, Observation):  # receipt time; the vehicle's is in the message
             rec.write_detection(self._now_us(), ev)
         elif isinstance(ev, LinkEvent):

@@ -1,0 +1,79 @@
+"""What the supervisor records (issue 15): one clock, LocationFix only with a fix, the
+replay cut from the links, raw frames through the links' raw sinks.
+
+A feed:// link (no sockets) carries one vehicle at receipt times on the Unix clock,
+while its own clock (time_boot_ms) starts near zero, as a real autopilot's does. The
+log must hold every message at receipt time, the vehicle's times in the messages (and
+as publish_time), no LocationFix for GLOBAL_POSITION_INT at lat = lon = 0, and a replay
+cut that counts every received chunk.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from droneswarm.geo import GeoOrigin
+from droneswarm.logs import FlightLog, FlightRecorder
+from droneswarm.logs.info import log_info
+from droneswarm.mavlink.dialect import load_dialect
+from droneswarm.settings import SwarmSettings
+from droneswarm.swarm.supervisor import TOPIC_REPLAY_CUT, TOPIC_WORLD_FINAL, SwarmSupervisor
+
+D = load_dialect()
+URL = "feed://rec-test"
+T0_US = 1_765_000_000_000_000  # receipt time of the first frame (Unix us)
+PERIOD_US = 100_000
+WAIT_S = 5.0
+
+
+def _frames(mav: object, k: int) -> list[bytes]:
+    ms = 1000 + k * 100  # the vehicle's clock: a second after boot
+    fix = k >= 5  # no GPS fix for the first half second
+    lat, lon = (473977420 + 10 * k, 85455940) if fix else (0, 0)
+    msgs = [
+        D.MAVLink_heartbeat_message(D.MAV_TYPE_QUADROTOR, D.MAV_AUTOPILOT_PX4, 129, 0, 4, 3),
+        D.MAVLink_attitude_message(ms, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0),
+        D.MAVLink_local_position_ned_message(ms, 0.5 * k, 0.0, -15.0, 5.0, 0.0, 0.0),
+        D.MAVLink_global_position_int_message(ms, lat, lon, 503000, 15000, 0, 0, 0, 0),
+    ]
+    if k % 2 == 0 and k > 0:
+        msgs.append(D.MAVLink_target_relative_message(
+            ms * 1000 - 20_000, 7, D.TARGET_OBS_FRAME_LOCAL_NED, 20.0, 5.0, 0.0,
+            [0.1, 0.1, 0.2], 0.0, [1, 0, 0, 0], [1, 0, 0, 0],
+            D.LANDING_TARGET_TYPE_VISION_FIDUCIAL))
+    return [bytes(m.pack(mav)) for m in msgs]
+
+
+async def test_one_clock_fixes_only_and_the_cut(tmp_path: Path) -> None:
+    mav = D.MAVLink(None, srcSystem=1, srcComponent=1)
+    settings = SwarmSettings().override(["supervisor.world_interval_s=0.01"])
+    path = tmp_path / "f.mcap"
+    chunks = 0
+    async with FlightRecorder(path, config=settings.as_dict()) as rec:
+        async with SwarmSupervisor.from_settings(
+                [URL], settings, origin=GeoOrigin(47.397742, 8.545594, 488.0), recorder=rec,
+                expected_sysids=[1]) as sup:
+            link = sup.links[URL]
+            for k in range(20):
+                for f in _frames(mav, k):
+                    link.feed(f, T0_US + k * PERIOD_US + chunks, boundary=True)
+                    chunks += 1
+            await sup.drain(timeout_s=WAIT_S)
+            await sup.final_build()
+    info = log_info(path)
+    assert info.off_clock == 0 and info.state == "complete"
+    assert info.start_us is not None and info.start_us >= T0_US
+    assert info.duration_s < 2.5  # the feed's 2 s, not 55 years
+    with FlightLog(path) as log:
+        fixes = [m.decoded for m in log.messages(["/drone/1/fix"])]
+        dets = list(log.messages(["/drone/1/detections"]))
+        cut = json.loads(next(iter(log.messages([TOPIC_REPLAY_CUT]))).data)["rx_frames"]
+        pubs = {ch.topic: m.publish_time for m, ch, _ in log.records()
+                if ch.topic in (TOPIC_WORLD_FINAL, "/drone/1/detections")}
+        raw = [f for f in log.raw_frames() if f.direction == "rx"]
+    assert len(fixes) == 15 and all(f["latitude"] != 0 for f in fixes)
+    assert dets and all(d.time_us >= T0_US > d.decoded["time_us"] for d in dets)
+    assert pubs["/drone/1/detections"] < T0_US * 1000  # vehicle time as publish_time
+    assert pubs[TOPIC_WORLD_FINAL] < T0_US * 1000
+    assert cut == {URL: chunks} and len(raw) == chunks
