@@ -80,3 +80,13 @@ def test_failures_are_one_line_and_exit_2(tmp_path: Path, capsys: pytest.Capture
     assert code == 2
     assert err.count("\n") == 1 and err.startswith("droneswarm: error:") and message in err
     assert sorted(p.name for p in tmp_path.rglob("*")) == before  # nothing left behind
+
+
+@pytest.mark.parametrize("argv, port", [([], None), (["--live"], 8765), (["--live", "0"], 0),
+                                        (["--live", "9000"], 9000)])
+def test_fly_live_flag(argv: list[str], port: int | None) -> None:
+    from droneswarm.cli.fly import request_of
+    from droneswarm.cli.main import build_parser
+
+    args = build_parser().parse_args(["fly", "--drones", "2", *argv])
+    assert request_of(args).live_port == port
