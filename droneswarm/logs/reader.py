@@ -188,21 +188,16 @@ class FlightLog:
 
     def _count(self) -> dict[int, int]:
         counts: Counter[int] = Counter()
-        lo, hi = None, None
-        off = 0
-        for ref in self.layout.chunks:
-            for m in self._chunk_messages(ref):
-                counts[m.channel_id] += 1
-                off += m.log_time < UNIX_2001_NS
-                lo = m.log_time if lo is None else min(lo, m.log_time)
-                hi = m.log_time if hi is None else max(hi, m.log_time)
-        for m, _ in self.layout.loose:
+        on: list[int] = []  # log times on the Unix clock
+        off: list[int] = []  # vehicle time given as log time (older droneswarm versions)
+        msgs = [m for ref in self.layout.chunks for m in self._chunk_messages(ref)]
+        for m in [*msgs, *(m for m, _ in self.layout.loose)]:
             counts[m.channel_id] += 1
-            lo = m.log_time if lo is None else min(lo, m.log_time)
-            hi = m.log_time if hi is None else max(hi, m.log_time)
-        self._span = None if lo is None or hi is None else (lo // 1000, hi // 1000)
+            (on if m.log_time >= UNIX_2001_NS else off).append(m.log_time)
+        times = on or off  # the span of the flight: what is on the clock, if anything is
+        self._span = (min(times) // 1000, max(times) // 1000) if times else None
         self._span_known = True
-        self.off_clock_messages = off + sum(m.log_time < UNIX_2001_NS for m, _ in self.layout.loose)
+        self.off_clock_messages = len(off)
         return dict(counts)
 
     def verify(self) -> list[LogError]:
@@ -221,15 +216,18 @@ class FlightLog:
 
     @property
     def span_us(self) -> tuple[int, int] | None:
-        """(first, last) log time in us of the readable messages; None if there are none."""
+        """(first, last) log time in us of the readable messages; None if there are none.
+        Messages logged at vehicle time (before 2001: older droneswarm versions) are left
+        out when others are on the Unix clock, so an old log's span is its flight's."""
         if not self._span_known:
-            if self.layout.complete and not self.problems and self.layout.chunks:
-                starts = [c.start_ns for c in self.layout.chunks]
+            starts = [c.start_ns for c in self.layout.chunks]
+            if (self.layout.complete and not self.problems and starts
+                    and min(starts) >= UNIX_2001_NS):
                 ends = [c.end_ns for c in self.layout.chunks]
                 loose = [m.log_time for m, _ in self.layout.loose]
                 self._span = (min(starts + loose) // 1000, max(ends + loose) // 1000)
                 self._span_known = True
-            else:
+            else:  # damaged, or messages off the clock (an older log): read them
                 self._counted = self._count()
         return self._span
 

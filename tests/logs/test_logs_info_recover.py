@@ -134,12 +134,14 @@ def test_off_clock_times_are_counted_not_hidden(tmp_path: Path) -> None:
     with FlightRecorder(tmp_path / "f.mcap", config={}) as rec:
         rec.write_detection(T0_US, obs)  # receipt time: on the clock
         rec.write_detection(obs.time_us, obs)  # vehicle time: the old bug
+        rec.write_log(T0_US + 1_500_000, "info", "t", "later")
     assert rec.off_clock == 1
     info = log_info(tmp_path / "f.mcap")
     assert info.off_clock == 1 and "not on the Unix clock" in str(info)
+    assert info.start_us == T0_US and info.duration_s == 1.5  # the span of the flight
     with FlightLog(tmp_path / "f.mcap") as log:
         pub = [m.publish_time for m, _, _ in log.records()]
-    assert pub == [33_000_000_000, 33_000_000_000]
+    assert pub == [33_000_000_000, 33_000_000_000, (T0_US + 1_500_000) * 1000]
 
 
 def test_export_writes_world_and_truth_that_evo_compares(chunked: Path, tmp_path: Path) -> None:
