@@ -36,7 +36,6 @@ from droneswarm.mavlink.events import (
     PoseEvent,
     SecurityEvent,
 )
-from droneswarm.mavlink.raw import RawFrame
 from droneswarm.mavlink.signing import SigningConfig
 from droneswarm.mavlink.transport import MavlinkLink, open_link
 from droneswarm.world import WorldModel
@@ -138,7 +137,6 @@ class SwarmSupervisor:
         self._unwatch: list[Callable[[], None]] = []
         self._subs: dict[int, Any] = {}
         self._ingest_tasks: dict[int, asyncio.Task[None]] = {}
-        self._rx_frames: dict[str, int] = {}
         self._notifying: set[asyncio.Task[None]] = set()
 
     @classmethod
@@ -151,10 +149,10 @@ class SwarmSupervisor:
     # ---- lifecycle ------------------------------------------------------------------------
     async def __aenter__(self) -> SwarmSupervisor:
         try:
-            tap = self._tap
+            sinks = None if self.recorder is None else self.recorder.raw_sink
             for url in self.urls:
                 link = await self._stack.enter_async_context(
-                    open_link(url, signing_key=self.signing_key, raw_tap=tap,
+                    open_link(url, signing_key=self.signing_key, raw_sinks=sinks,
                               warn_unsigned=False)  # said once below, for all links
                 )
                 self.links[url] = link
@@ -185,13 +183,6 @@ class SwarmSupervisor:
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
-
-    def _tap(self, frame: RawFrame) -> None:
-        """Count received frames per link (the replay cut), then record them."""
-        if frame.direction == "rx":
-            self._rx_frames[frame.link] = self._rx_frames.get(frame.link, 0) + 1
-        if self.recorder is not None:
-            self.recorder.tap(frame)
 
     def _spawn(self, coro: Any, name: str) -> None:
         task = asyncio.create_task(coro, name=name)
@@ -294,9 +285,10 @@ class SwarmSupervisor:
                 rec.write_pose(sysid, ev.rx_time_us, ev.position_ned_m, ev.yaw_rad,
                                f"drone{sysid}_local")
         elif isinstance(ev, GlobalPositionEvent):
-            rec.write_location_fix(sysid, ev.rx_time_us, ev.lat_deg, ev.lon_deg, ev.alt_m)
-        elif isinstance(ev, Observation):
-            rec.write_detection(ev.time_us, ev)
+            if ev.lat_deg or ev.lon_deg:  # lat = lon = 0: no fix yet (no line to Null Island)
+                rec.write_location_fix(sysid, ev.rx_time_us, ev.lat_deg, ev.lon_deg, ev.alt_m)
+        elif isinstance(ev, Observation):  # receipt time; the vehicle's is in the message
+            rec.write_detection(self._now_us(), ev)
         elif isinstance(ev, LinkEvent):
             level = "info" if ev.up else "warning"
             what = "link restored" if ev.up else "link lost"
@@ -342,12 +334,13 @@ class SwarmSupervisor:
 
         This is what a replay must reproduce: the number of frames each link had received
         at this cut goes to the log (TOPIC_REPLAY_CUT), so a replay feeds exactly those,
-        and the world model to TOPIC_WORLD_FINAL, stamped with vehicle time. The adapters
+        and the world model to TOPIC_WORLD_FINAL, logged at receipt time (the world's
+        vehicle time is its publish_time and in the message). The adapters
         are closed: call it once, at the end of a run.
         """
         for adapter in self.adapters.values():  # one instant for every drone: no await here
             adapter.detach()
-        cut = dict(self._rx_frames)
+        cut = {link.url.url: link.rx_chunks for link in self.links.values()}
         for adapter in self.adapters.values():
             await adapter.aclose()  # closes the event queues once what they hold is delivered
         for task in self._ingest_tasks.values():
@@ -356,11 +349,12 @@ class SwarmSupervisor:
         for record in self.records.values():
             record.local_map.flush()  # the open keyframe's tag observations join the map
         build = await self.build_now()
-        if self.recorder is not None:
-            t = build.world.time_us
-            self.recorder.write_json(TOPIC_REPLAY_CUT, t, {"rx_frames": cut}, "droneswarm.Json")
+        if self.recorder is not None:  # on the log's clock; the world's own time as publish_time
+            t, vt = self._now_us(), build.world.time_us
+            self.recorder.write_json(TOPIC_REPLAY_CUT, t, {"rx_frames": cut}, "droneswarm.Json",
+                                     publish_time_us=vt)
             self.recorder.write_json(TOPIC_WORLD_FINAL, t, _world_json(build.world),
-                                     "droneswarm.WorldModel")
+                                     "droneswarm.WorldModel", publish_time_us=vt)
         return build
 
     def _publish(self, build: WorldBuild) -> None:
