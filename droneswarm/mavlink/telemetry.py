@@ -195,6 +195,8 @@ class Telemetry:
         if total != 0xFFFF:
             s.mission_total = max(total - off, 0)
         seq = m.seq - off
+        if s.mission_total and seq >= s.mission_total:  # ArduPilot, mission over: one past
+            seq = s.mission_total - 1
         if seq != s.mission_seq:
             s.mission_seq = seq
             self.emit(MissionProgressEvent(self.sysid, t, seq, None, s.mission_total))

@@ -69,3 +69,10 @@ async def test_arm_from_rtl_goes_through_guided() -> None:
             await drone.arm()  # armable already: no mode change
             assert fv.vehicles[1].commands_seen[-1].command == 400
             assert fv.vehicles[1].commands_seen[-2].command == 400
+
+
+def test_mission_over_is_the_last_item_not_one_past() -> None:
+    """ArduCopter reports MISSION_CURRENT seq = count once the mission is over."""
+    t, s, out = telemetry(E.MAV_AUTOPILOT_ARDUPILOTMEGA)
+    t.handlers[42](D.MAVLink_mission_current_message(7, 7), 1)  # home + 6 items, over
+    assert (s.mission_seq, s.mission_total) == (5, 6)
