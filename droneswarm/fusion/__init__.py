@@ -13,7 +13,7 @@ constant-velocity target tracker. Five lines:
 
 Contributions are (source, seq, time_us, key, estimate); the belief of a key is a pure
 function of the set received, identical on every replica. See ledger.py for the order of
-work, gating.py for the gate, FusionConfig for every tunable.
+work, robust.py for the gate, trust.py for quarantine, FusionConfig for every tunable.
 """
 
 from droneswarm.fusion.ci import CIResult, covariance_intersection
@@ -40,6 +40,7 @@ from droneswarm.fusion.results import (
 )
 from droneswarm.fusion.summary import LedgerSummary, SourceSummary
 from droneswarm.fusion.tracker import TargetTracker, TrackEstimate
+from droneswarm.fusion.trust import SourceTests
 
 __all__ = [
     "AddManyResult",
@@ -59,6 +60,7 @@ __all__ = [
     "NoEstimateError",
     "Source",
     "SourceSummary",
+    "SourceTests",
     "TargetTracker",
     "TrackEstimate",
     "TrustReport",

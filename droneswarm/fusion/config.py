@@ -18,16 +18,25 @@ class FusionConfig:
 
     # Chi-squared gate: probability mass inside the bound for the state's dimension.
     gate_confidence: float = 0.997
-    # A key with at least gate_batch_min_count survivors drops all failing contributions
-    # in one step when they are at most half of them; otherwise only the worst goes.
-    gate_batch_min_count: int = 8
-    # How many times one contribution may be re-admitted after a rejection (stops cycles).
-    gate_max_rounds: int = 4
-    # A source is quarantined once, on some prefix of its seqs (after the last clearance),
-    # at least quarantine_min_count contributions were rejected and the rejected share
-    # reached quarantine_rejection_rate.
-    quarantine_rejection_rate: float = 0.3
-    quarantine_min_count: int = 5
+    # The gate starts from the rows near a robust centre (median over sources of each
+    # source's median) and then takes at most gate_max_steps batch steps: every row is
+    # tested against the fusion of the OTHER sources' accepted rows, every source's block
+    # on the key against the same fusion. The step count does not grow with the outliers.
+    gate_max_steps: int = 8
+    # Trust: a source is quarantined when one of its whole-history tests is significant at
+    # trust_alpha (false alarms per source and test): rejected rows against a binomial with
+    # trust_rejection_base_rate (the gate's 1 - gate_confidence plus model error), at least
+    # trust_min_gated tested rows; the consistency of its blocks with the other sources
+    # (sum of chi-squared distances over at least trust_min_keys keys); being the minority
+    # cluster of a conflict (trust_minority_base_rate per key); equivocated ids
+    # (trust_equivocation_base_rate per id). Sources are quarantined one at a time, the
+    # most significant first, each decision re-tested without the sources already out.
+    trust_alpha: float = 1e-4
+    trust_rejection_base_rate: float = 0.01
+    trust_min_gated: int = 5
+    trust_min_keys: int = 5
+    trust_minority_base_rate: float = 0.05
+    trust_equivocation_base_rate: float = 0.01
     # Two clusters are a conflict (not one cluster plus outliers) when the second holds at
     # least conflict_min_fraction as many contributions as the first, and at least
     # conflict_min_sources distinct sources (or as many sources as the first).
@@ -42,14 +51,23 @@ class FusionConfig:
     # Constant-velocity target tracker (white-acceleration process noise).
     tracker_accel_std_mps2: float = 1.0
     tracker_initial_velocity_std_mps: float = 10.0
+    # The track starts only from tracker_init_count mutually consistent observations
+    # from at least two sources (within tracker_init_window_us), and starts again from the
+    # next such group after tracker_reinit_after consecutive rejections.
+    tracker_init_count: int = 3
+    tracker_init_window_us: int = 2_000_000
+    tracker_reinit_after: int = 8
 
     def __post_init__(self) -> None:
         checks: list[tuple[str, bool]] = [
             ("gate_confidence", 0.0 < self.gate_confidence < 1.0),
-            ("gate_batch_min_count", self.gate_batch_min_count >= 2),
-            ("gate_max_rounds", self.gate_max_rounds >= 1),
-            ("quarantine_rejection_rate", 0.0 < self.quarantine_rejection_rate <= 1.0),
-            ("quarantine_min_count", self.quarantine_min_count >= 1),
+            ("gate_max_steps", self.gate_max_steps >= 1),
+            ("trust_alpha", 0.0 < self.trust_alpha < 1.0),
+            ("trust_rejection_base_rate", 0.0 < self.trust_rejection_base_rate < 1.0),
+            ("trust_min_gated", self.trust_min_gated >= 1),
+            ("trust_min_keys", self.trust_min_keys >= 1),
+            ("trust_minority_base_rate", 0.0 < self.trust_minority_base_rate < 1.0),
+            ("trust_equivocation_base_rate", 0.0 < self.trust_equivocation_base_rate < 1.0),
             ("conflict_min_fraction", 0.0 < self.conflict_min_fraction <= 1.0),
             ("conflict_min_sources", self.conflict_min_sources >= 1),
             ("max_future_us", self.max_future_us >= 0),
@@ -58,6 +76,9 @@ class FusionConfig:
             ("ci_criterion", self.ci_criterion in ("trace", "det")),
             ("tracker_accel_std_mps2", self.tracker_accel_std_mps2 > 0.0),
             ("tracker_initial_velocity_std_mps", self.tracker_initial_velocity_std_mps > 0.0),
+            ("tracker_init_count", self.tracker_init_count >= 2),
+            ("tracker_init_window_us", self.tracker_init_window_us > 0),
+            ("tracker_reinit_after", self.tracker_reinit_after >= 1),
         ]
         for name, ok in checks:
             if not ok:

@@ -176,29 +176,62 @@ def _err(c: Contribution, field: str, reason: str) -> InvalidContributionError:
     return InvalidContributionError(field, reason, c.source, c.seq, c.key)
 
 
+TIME_LIMIT_US = 1 << 62  # |time_us| below this (int64 arithmetic stays exact)
+SOURCE_LIMIT = 1 << 63  # int sources fit in int64
+STR_SOURCE_MAX = 256
+
+
+def source_problem(src: object) -> str | None:
+    """Why `src` is not a valid source (an int in int64 range or a non-empty str), or None."""
+    if type(src) is int:
+        return None if -SOURCE_LIMIT <= src < SOURCE_LIMIT else (
+            f"must be an int in [-2^63, 2^63), got {src!r}")
+    if type(src) is str:
+        return None if 0 < len(src) <= STR_SOURCE_MAX else (
+            f"must be a non-empty str of at most {STR_SOURCE_MAX} characters")
+    return f"must be an int or a str, got {type(src).__name__}"
+
+
+def int_problem(value: object, name: str, lo: int, hi: int) -> str | None:
+    """Why value is not an int (numpy ints allowed, bools and floats not) in [lo, hi)."""
+    if type(value) is not int and (isinstance(value, bool | np.bool_)
+                                   or not isinstance(value, int | np.integer)):
+        return f"must be an int in [{lo}, {hi}), got {value!r}"
+    if not lo <= int(value) < hi:  # type: ignore[call-overload]
+        return f"must be an int in [{lo}, {hi}), got {value!r}"
+    return None
+
+
+SEQ_RANGE = "[0, 2^40)"
+
+
 def check_header(
     c: Contribution, config: FusionConfig, now_us: int | None, dim: int | None,
 ) -> InvalidContributionError | None:
     """Types and ranges of source, seq, time_us, key and the array shapes."""
-    src, seq, t_us = c.source, c.seq, c.time_us
-    if type(src) is not int and type(src) is not str and (  # the common cases first
-            isinstance(src, bool) or not isinstance(src, (int, str))):
-        return _err(c, "source", f"must be an int or a str, got {type(src).__name__}")
-    if type(seq) is not int and (isinstance(seq, bool)
-                                 or not isinstance(seq, (int, np.integer))):
-        return _err(c, "seq", f"must be an int in [0, 2^40), got {seq!r}")
-    if not 0 <= seq < SEQ_LIMIT:
-        return _err(c, "seq", f"must be an int in [0, 2^40), got {seq!r}")
-    if type(t_us) is not int and (isinstance(t_us, bool)
-                                  or not isinstance(t_us, (int, np.integer))):
-        return _err(c, "time_us", f"must be an int (microseconds), got {t_us!r}")
-    if now_us is not None and c.time_us > now_us + config.max_future_us:
-        return _err(c, "time_us", f"is {c.time_us - now_us} us in the future "
+    from droneswarm.fusion.coding import canonical_key
+
+    if type(c.source) is not int or not -SOURCE_LIMIT <= c.source < SOURCE_LIMIT:
+        why = source_problem(c.source)
+        if why is not None:
+            return _err(c, "source", why)
+    if type(c.seq) is not int or not 0 <= c.seq < SEQ_LIMIT:
+        if int_problem(c.seq, "seq", 0, SEQ_LIMIT) is not None:
+            return _err(c, "seq", f"must be an int in {SEQ_RANGE}, got {c.seq!r}")
+    t_us = c.time_us
+    if type(t_us) is not int or not -TIME_LIMIT_US <= t_us < TIME_LIMIT_US:
+        if int_problem(t_us, "time_us", -TIME_LIMIT_US, TIME_LIMIT_US) is not None:
+            return _err(c, "time_us", f"must be an int (microseconds) in [-2^62, 2^62), "
+                        f"got {t_us!r}")
+    if now_us is not None and int(t_us) > now_us + config.max_future_us:
+        return _err(c, "time_us", f"is {int(t_us) - now_us} us in the future "
                     f"(limit {config.max_future_us} us)")
-    try:
-        hash(c.key)
-    except TypeError:
-        return _err(c, "key", "must be hashable")
+    key = c.key
+    if not (type(key) is tuple and len(key) == 2 and type(key[0]) is str
+            and type(key[1]) is int) and type(key) is not str:
+        got, why = canonical_key(key)
+        if got is None:
+            return _err(c, "key", why)
     if c.pre_error is not None:
         return _err(c, *c.pre_error)
     names = ("mean", "cov") if c.form == "mean_cov" else ("y", "Y")

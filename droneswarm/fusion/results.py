@@ -11,18 +11,23 @@ import numpy as np
 from droneswarm.fusion.contribution import ContributionId, Source
 from droneswarm.fusion.errors import InvalidContributionError
 
-AddStatus = Literal["accepted", "duplicate", "invalid"]
+AddStatus = Literal["accepted", "duplicate", "invalid", "equivocation"]
 Rule = Literal["information-sum", "covariance-intersection"]
 
 
 @dataclass(frozen=True)
 class AddResult:
-    """What Ledger.add did. "accepted" means stored in the set; gating happens per belief."""
+    """What Ledger.add did. "accepted" means stored in the set; gating happens per belief.
+    "equivocation": the id is held with another content; every version of it is excluded
+    from fusion and charged to its source (see TrustReport.equivocated)."""
 
     status: AddStatus
     id: tuple[object, object]
     error: InvalidContributionError | None = None
-    replaced: bool = False  # same id, different content: the canonical one was kept
+
+    @property
+    def equivocated(self) -> bool:
+        return self.status == "equivocation"
 
     @property
     def ok(self) -> bool:
@@ -43,6 +48,8 @@ class AddManyResult:
     duplicates: int
     invalid: int
     errors: tuple[InvalidContributionError, ...] = ()
+    equivocations: int = 0
+    equivocated_ids: tuple[tuple[object, int], ...] = ()
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -123,13 +130,15 @@ class Belief:
 
     __slots__ = ("key", "dim", "mean", "cov", "Y", "y", "rule", "conflict",
                  "quarantined_sources", "time_us", "n_accepted", "n_rejected",
-                 "n_conflicting", "n_quarantined", "_ids", "quarantine_evidence")
+                 "n_conflicting", "n_quarantined", "_ids", "quarantine_evidence",
+                 "equivocated_ids")
 
     def __init__(self, key: Hashable, mean: np.ndarray, cov: np.ndarray, Y: np.ndarray,  # noqa: N803
                  y: np.ndarray, rule: Rule, conflict: ConflictReport | None,
                  quarantined_sources: tuple[Source, ...], time_us: int,
                  counts: Sequence[int], ids: IdSource,
-                 quarantine_evidence: tuple[str, ...] = ()) -> None:
+                 quarantine_evidence: tuple[str, ...] = (),
+                 equivocated_ids: tuple[ContributionId, ...] = ()) -> None:
         self.key = key
         self.dim = int(mean.shape[0])
         self.mean, self.cov, self.Y, self.y = _frozen(mean), _frozen(cov), _frozen(Y), _frozen(y)
@@ -142,6 +151,11 @@ class Belief:
         self.n_conflicting, self.n_quarantined = int(n_con), int(n_qua)
         self._ids = ids
         self.quarantine_evidence = quarantine_evidence  # one line per quarantined source
+        self.equivocated_ids = equivocated_ids  # ids held with two contents: excluded
+
+    @property
+    def n_equivocated(self) -> int:
+        return len(self.equivocated_ids)
 
     @property
     def accepted_ids(self) -> tuple[ContributionId, ...]:
@@ -179,7 +193,7 @@ class Belief:
                               for c in self.conflict.clusters))
         ids = tuple(self._ids.get(name) for name in STATUS_CODES)
         return (self.key, self.rule, arrays, conflict, self.quarantined_sources,
-                self.time_us, ids)
+                self.time_us, ids, self.equivocated_ids)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Belief):
@@ -197,9 +211,12 @@ class Belief:
 
 @dataclass(frozen=True)
 class TrustReport:
-    """Per-source trust, from gating with the source included.
+    """Per-source trust from the whole history (see trust.py for the tests).
 
-    faulty: quarantined (all its contributions excluded until clear_quarantine).
+    faulty: quarantined (its contributions are excluded from every belief, still tested).
+    accepted / rejected / conflicting: its tested contributions, gated against the other
+    sources; equivocated: its ids held with two contents; log10_p: the p-value of each
+    test (rejections, consistency, minority, equivocation); evidence: the same in words.
     """
 
     source: Source
@@ -210,6 +227,13 @@ class TrustReport:
     faulty: bool
     evidence: str
     cleared_through: int = -1
+    equivocated: int = 0
+    consistency_d2: float = 0.0
+    consistency_dof: int = 0
+    minority_keys: int = 0
+    keys: int = 0
+    log10_p: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    reason: str = ""  # the test that quarantined it
 
     @property
     def rejection_rate(self) -> float:
@@ -223,7 +247,7 @@ class LedgerStats:
 
     stored: int
     duplicates: int
-    replaced: int
+    equivocations: int
     invalid: int
     invalid_by_field: Mapping[str, int] = field(default_factory=dict)
     invalid_by_source: Mapping[Source, int] = field(default_factory=dict)

@@ -34,9 +34,9 @@ class Store:
         self.time_us = np.zeros(0, dtype=np.int64)
         self.keyc = np.zeros(0, dtype=np.int64)
         self.corr = np.zeros(0, dtype=bool)
-        self.live = np.zeros(0, dtype=bool)
-        self.status0 = np.zeros(0, dtype=np.int8)
-        self.status = np.zeros(0, dtype=np.int8)
+        self.live = np.zeros(0, dtype=bool)  # fused and gated (held, not equivocated)
+        self.held = np.zeros(0, dtype=bool)  # kept and passed on to replicas
+        self.digest = np.zeros(0, dtype=np.uint64)  # content digest (see digests)
         self.width = 2 * self.k + 2 * d
         self.rec = np.zeros((0, self.width))
 
@@ -69,7 +69,7 @@ class Store:
             cap *= 8 if cap < (1 << 20) else 2
         if cap == self._cap:
             return
-        for name in ("src", "seq", "time_us", "keyc", "corr", "live", "status0", "status"):
+        for name in ("src", "seq", "time_us", "keyc", "corr", "live", "held", "digest"):
             old = getattr(self, name)
             new = np.empty(cap, dtype=old.dtype)
             new[: self.n] = old[: self.n]
@@ -87,16 +87,17 @@ class Store:
         return rec
 
     def append(self, src: np.ndarray, seq: np.ndarray, time_us: np.ndarray, keyc: np.ndarray,
-               corr: np.ndarray, rec: np.ndarray, derived: bool) -> np.ndarray:
+               corr: np.ndarray, rec: np.ndarray, derived: bool, digest: np.ndarray,
+               live: np.ndarray | bool = True) -> np.ndarray:
         """Append m rows, rec (m, width) (see `records`; `derived`: P and x are filled in
         too). Returns their row indices (m,)."""
         m = int(seq.shape[0])
         self._grow(self.n + m)
         sl = slice(self.n, self.n + m)
         self.src[sl], self.seq[sl], self.time_us[sl] = src, seq, time_us
-        self.keyc[sl], self.corr[sl], self.live[sl] = keyc, corr, True
-        self.status0[sl] = PENDING
-        self.status[sl] = PENDING
+        self.keyc[sl], self.corr[sl], self.live[sl] = keyc, corr, live
+        self.held[sl] = True
+        self.digest[sl] = digest
         self.rec[sl] = rec
         if derived and self.derived == self.n:
             self.derived = self.n + m
@@ -113,21 +114,30 @@ class Store:
             self.xv[:, sl] = symops.matvec(pp, self.yv[:, sl])
         self.derived = self.n
 
-    def content(self, row: int) -> bytes:
-        """The stored bits of a row, to compare two contributions with the same id."""
-        return self.content_of(self.rec[row, : self.k + self.d], self.time_us[row],
-                               self.corr[row])
-
-    @staticmethod
-    def content_of(y: np.ndarray, time_us: int, corr: bool) -> bytes:
-        """The bits that define a contribution: y (k + d,) = packed Y then y, time, flag."""
-        return (y.tobytes() + int(time_us).to_bytes(8, "little", signed=True)
-                + bytes([bool(corr)]))
+    def digests(self, rec: np.ndarray, time_us: np.ndarray, corr: np.ndarray,
+                key_digest: np.ndarray) -> np.ndarray:
+        """(m,) uint64 content digests of rows rec (m, width): the stored (Y, y) bits, the
+        time, the correlated flag and the key's digest, mixed (FNV-1a over 64-bit words,
+        then a splitmix64 finaliser). Equal on every replica for equal content."""
+        words = np.ascontiguousarray(rec[:, : self.k + self.d]).view(np.uint64)
+        h = np.full(words.shape[0], 0xCBF29CE484222325, dtype=np.uint64)
+        prime = np.uint64(0x100000001B3)
+        cols = [words[:, i] for i in range(words.shape[1])]
+        cols += [time_us.astype(np.int64).view(np.uint64), corr.astype(np.uint64),
+                 key_digest.astype(np.uint64)]
+        for w in cols:
+            h = (h ^ w) * prime
+        h ^= h >> np.uint64(30)
+        h *= np.uint64(0xBF58476D1CE4E5B9)
+        h ^= h >> np.uint64(27)
+        h *= np.uint64(0x94D049BB133111EB)
+        h ^= h >> np.uint64(31)
+        return h
 
     def copy(self) -> Store:
         new = Store(self.d)
         new._grow(self.n)
-        for name in ("src", "seq", "time_us", "keyc", "corr", "live", "status0", "status"):
+        for name in ("src", "seq", "time_us", "keyc", "corr", "live", "held", "digest"):
             getattr(new, name)[: self.n] = getattr(self, name)[: self.n]
         new.rec[: self.n] = self.rec[: self.n]
         new.n = self.n

@@ -3,10 +3,18 @@
 State (6,): position (3,) and velocity (3,) in world NED metres (m, m/s). Observations
 are position contributions (d = 3) identified by (source, seq). They are filtered in
 canonical order (time_us, source, seq), each gated by a chi-squared test of its
-innovation against the prediction, so the track is a function of the set of observations:
-a late or out-of-order observation re-filters from the last state before it, which gives
-the same bits as filtering the whole set again. Process noise: white acceleration of std
-tracker_accel_std_mps2.
+innovation against the prediction, so the track is a function of the set of observations
+(the filter runs again over the set after a change, which gives the same bits whatever
+the arrival order). Process noise: white acceleration of std tracker_accel_std_mps2.
+
+Robust start: the track starts at the first observation that has, within
+tracker_init_window_us after it, tracker_init_count - 1 others consistent with it (their
+difference within the chi-squared bound, allowing tracker_initial_velocity_std_mps of
+motion), from at least two sources when more than one source observes the target. A lone
+outlier therefore never seeds the track. After tracker_reinit_after consecutive
+rejections the track starts again, the same way, from the first rejected observation of
+the streak: a track that lost the target finds it again. The same id with two contents is
+an equivocation: both versions are excluded.
 """
 
 from __future__ import annotations
@@ -19,7 +27,7 @@ import numpy as np
 from droneswarm.fusion import symops
 from droneswarm.fusion.config import FusionConfig
 from droneswarm.fusion.contribution import Contribution, ContributionId, canonicalize, check_header
-from droneswarm.fusion.errors import FusionError
+from droneswarm.fusion.errors import FusionError, InvalidContributionError
 from droneswarm.fusion.gating import chi2_bound
 from droneswarm.fusion.results import AddResult
 
@@ -69,6 +77,11 @@ def _src_key(s: int | str) -> tuple[int, int, str]:
     return (0, s, "") if isinstance(s, int) else (1, 0, s)
 
 
+def _not_a_contribution(c: object) -> InvalidContributionError:
+    return InvalidContributionError("contribution", f"is a {type(c).__name__}, not a "
+                                    "Contribution")
+
+
 class TargetTracker:
     """One target's constant-velocity track from position observations (d = 3)."""
 
@@ -77,7 +90,9 @@ class TargetTracker:
         self._obs: list[_Obs] = []
         self._orders: list[tuple[int, tuple[int, int, str], int]] = []  # _obs[i].order
         self._by_id: dict[ContributionId, _Obs] = {}
-        self._states: list[_State] = []  # filtered state after each of _obs[: len]
+        self._states: list[_State] = []  # filtered state after each of _obs (empty: stale)
+        self._accepted: list[bool] = []
+        self._equivocated: dict[ContributionId, set[bytes]] = {}
         self.duplicates = 0
         self.invalid = 0
 
@@ -86,6 +101,9 @@ class TargetTracker:
 
     def add(self, c: Contribution, now_us: int | None = None) -> AddResult:
         """Add one position observation (mean (3,), cov (3, 3) in m, m^2)."""
+        if not isinstance(c, Contribution):
+            self.invalid += 1
+            return AddResult("invalid", (None, None), _not_a_contribution(c))
         err = check_header(c, self.config, now_us, _H_DIM)
         if err is None:
             canon = canonicalize([c], _H_DIM, self.config)
@@ -96,27 +114,41 @@ class TargetTracker:
         yp, yv = canon.yp[:, 0:1], canon.yv[:, 0]
         content = yp.tobytes() + yv.tobytes() + int(c.time_us).to_bytes(8, "little",
                                                                        signed=True)
-        obs = _Obs((int(c.time_us), _src_key(c.source), int(c.seq)), c.id, int(c.time_us),
-                   symops.unpack(yp)[0], yv.copy(), content)
-        old = self._by_id.get(c.id)
+        cid = (c.source, int(c.seq))
+        seen = self._equivocated.get(cid)
+        if seen is not None:
+            if content in seen:
+                self.duplicates += 1
+                return AddResult("duplicate", cid)
+            seen.add(content)
+            return AddResult("equivocation", cid)
+        old = self._by_id.get(cid)
         if old is not None:
-            self.duplicates += 1
-            if content >= old.content:
-                return AddResult("duplicate", c.id)
-            self._remove(old)  # keep the canonical (smallest) content: order-free
+            if content == old.content:
+                self.duplicates += 1
+                return AddResult("duplicate", cid)
+            self._remove(old)  # two contents for one id: neither is used
+            self._equivocated[cid] = {old.content, content}
+            return AddResult("equivocation", cid)
+        obs = _Obs((int(c.time_us), _src_key(c.source), int(c.seq)), cid, int(c.time_us),
+                   symops.unpack(yp)[0], yv.copy(), content)
         pos = bisect.bisect_left(self._orders, obs.order)
         self._obs.insert(pos, obs)
         self._orders.insert(pos, obs.order)
-        self._by_id[c.id] = obs
-        del self._states[pos:]
-        return AddResult("accepted", c.id, replaced=old is not None)
+        self._by_id[cid] = obs
+        self._states = []
+        return AddResult("accepted", cid)
+
+    @property
+    def equivocated_ids(self) -> tuple[ContributionId, ...]:
+        return tuple(sorted(self._equivocated, key=lambda i: (_src_key(i[0]), i[1])))
 
     def _remove(self, obs: _Obs) -> None:
         pos = self._obs.index(obs)
         del self._obs[pos]
         del self._orders[pos]
-        del self._states[pos:]
         del self._by_id[obs.id]
+        self._states = []
 
     # ------------------------------------------------------------------ filtering
     def _q(self, dt_s: float) -> np.ndarray:
@@ -139,35 +171,89 @@ class TargetTracker:
         y2 = (y2 + y2.T) / 2.0
         return y2, y2 @ (f @ x)
 
-    def _run(self) -> None:
-        bound = chi2_bound(self.config.gate_confidence, _H_DIM)
+    def _consistent_start(self, i: int) -> bool:
+        """Whether observation i can start the track (see the module doc)."""
+        cfg = self.config
+        obs = self._obs
+        a = obs[i]
+        bound = chi2_bound(cfg.gate_confidence, _H_DIM)
+        r_a = np.linalg.inv(a.y_mat)
+        z_a = r_a @ a.y_vec
+        sources = {a.id[0]}
+        n = 1
+        end = bisect.bisect_right(self._orders, (a.time_us + cfg.tracker_init_window_us,
+                                                 (3, 0, ""), 0))
+        for b in obs[i + 1: end]:
+            dt = (b.time_us - a.time_us) * 1e-6
+            r_b = np.linalg.inv(b.y_mat)
+            spread = r_a + r_b + np.eye(3) * (dt * cfg.tracker_initial_velocity_std_mps) ** 2
+            diff = r_b @ b.y_vec - z_a
+            if float(diff @ np.linalg.solve(spread, diff)) <= bound:
+                n += 1
+                sources.add(b.id[0])
+        need_two = len({o.id[0] for o in obs}) > 1
+        return n >= cfg.tracker_init_count and (len(sources) >= 2 or not need_two)
+
+    def _start(self, ob: _Obs) -> _State:
         v0 = self.config.tracker_initial_velocity_std_mps
-        for i in range(len(self._states), len(self._obs)):
-            ob = self._obs[i]
-            if i == 0:
-                y_mat = np.zeros((6, 6))
-                y_mat[:3, :3] = ob.y_mat
-                y_mat[3:, 3:] = np.eye(3) / v0 ** 2
-                y_vec = np.zeros(6)
-                y_vec[:3] = ob.y_vec
-                self._states.append(_State(ob.time_us, y_mat, y_vec, True))
+        y_mat = np.zeros((6, 6))
+        y_mat[:3, :3] = ob.y_mat
+        y_mat[3:, 3:] = np.eye(3) / v0 ** 2
+        y_vec = np.zeros(6)
+        y_vec[:3] = ob.y_vec
+        return _State(ob.time_us, y_mat, y_vec, True)
+
+    def _run(self) -> None:
+        """Filter the whole set in canonical order (cached until the next change)."""
+        if len(self._states) == len(self._obs):
+            return
+        bound = chi2_bound(self.config.gate_confidence, _H_DIM)
+        obs = self._obs
+        states: list[_State | None] = [None] * len(obs)
+        accepted = [False] * len(obs)
+        track: _State | None = None
+        i, streak, streak_start = 0, 0, 0
+        while i < len(obs):
+            ob = obs[i]
+            if track is None:
+                if self._consistent_start(i):
+                    track = self._start(ob)
+                    accepted[i], streak = True, 0
+                states[i] = track
+                i += 1
                 continue
-            prev = self._states[-1]
-            y_mat, y_vec = self._predict(prev.y_mat, prev.y_vec,
-                                         (ob.time_us - prev.time_us) * 1e-6)
+            y_mat, y_vec = self._predict(track.y_mat, track.y_vec,
+                                         (ob.time_us - track.time_us) * 1e-6)
             p = np.linalg.inv(y_mat)
             x = p @ y_vec
             r = np.linalg.inv(ob.y_mat)
-            z = r @ ob.y_vec
-            innov = z - x[:3]
+            innov = r @ ob.y_vec - x[:3]
             d2 = float(innov @ np.linalg.solve(p[:3, :3] + r, innov))
-            accepted = d2 <= bound
-            if accepted:
+            if d2 <= bound:
                 y_mat = y_mat.copy()
                 y_vec = y_vec.copy()
                 y_mat[:3, :3] += ob.y_mat
                 y_vec[:3] += ob.y_vec
-            self._states.append(_State(ob.time_us, y_mat, y_vec, accepted))
+                track = _State(ob.time_us, y_mat, y_vec, True)
+                accepted[i], streak = True, 0
+                states[i] = track
+                i += 1
+                continue
+            streak += 1
+            if streak == 1:
+                streak_start = i
+            states[i] = track
+            if streak >= self.config.tracker_reinit_after:
+                # Lost: start again from the first rejection of the streak.
+                for j in range(streak_start, i + 1):
+                    states[j] = None
+                track, streak, i = None, 0, streak_start
+                continue
+            i += 1
+        self._states = [s if s is not None else _State(o.time_us, np.zeros((0, 0)),
+                                                         np.zeros(0), False)
+                        for s, o in zip(states, obs, strict=True)]
+        self._accepted = accepted
 
     def estimate(self, time_us: int) -> TrackEstimate:
         """The track at time_us from every observation up to time_us, predicted forward."""
@@ -175,13 +261,19 @@ class TargetTracker:
         pos = bisect.bisect_right(self._orders, (time_us, (2, 0, ""), 0))
         if pos == 0:
             raise FusionError(f"no observation at or before time_us={time_us}")
-        st = self._states[pos - 1]
+        back = pos - 1
+        while back >= 0 and self._states[back].y_mat.size == 0:
+            back -= 1
+        if back < 0:
+            raise FusionError(f"no track at time_us={time_us}: no observation before it "
+                              f"started one (see tracker_init_count)")
+        st = self._states[back]
         y_mat, y_vec = self._predict(st.y_mat, st.y_vec, (time_us - st.time_us) * 1e-6)
         cov = np.linalg.inv(y_mat)
         cov = (cov + cov.T) / 2.0
         mean = cov @ y_vec
-        acc = tuple(o.id for o, s in zip(self._obs[:pos], self._states[:pos], strict=True)
-                    if s.accepted)
-        rej = tuple(o.id for o, s in zip(self._obs[:pos], self._states[:pos], strict=True)
-                    if not s.accepted)
+        acc = tuple(o.id for o, a in zip(self._obs[:pos], self._accepted[:pos], strict=True)
+                    if a)
+        rej = tuple(o.id for o, a in zip(self._obs[:pos], self._accepted[:pos], strict=True)
+                    if not a)
         return TrackEstimate(int(time_us), mean, cov, len(acc), len(rej), acc, rej)

@@ -1,105 +1,140 @@
-"""Trust: per-source evidence from the gate, and the quarantine decision.
+"""Trust: whole-history tests per source, and the quarantine decision with its numbers.
 
-The evidence is round 0 of the gate (every source included). A source is quarantined when,
-on some prefix of its seqs after its last clearance, at least quarantine_min_count of its
-gated contributions were rejected and the rejected share reached quarantine_rejection_rate.
-Prefixes by seq make the flag sticky (later good data does not clear it; only
-Ledger.clear_quarantine does) and keep it a function of the set.
+Evidence per source is summed over keys (evaluation.EVIDENCE, integers, so the totals do
+not depend on the order of the keys). Four one-sided tests, each a p-value:
+ - rejections: r of n tested rows rejected, against Binomial(n, trust_rejection_base_rate)
+   (the gate's false-alarm rate plus model error), n >= trust_min_gated;
+ - consistency: the sum of the chi-squared distances of its blocks from the other
+   sources' fusion, against chi-squared with the summed degrees of freedom, on at least
+   trust_min_keys keys (finds a small bias claimed precisely);
+ - minority: keys where it is the minority cluster of a conflict, against
+   Binomial(keys, trust_minority_base_rate), at least trust_min_keys keys;
+ - equivocation: ids it sent with two contents, against Binomial(ids,
+   trust_equivocation_base_rate).
+A source is flagged when its smallest p-value is below trust_alpha. The ledger quarantines
+one source at a time, the most significant first, and re-runs the tests without it (the
+liar's pull on the others' fusion goes with it), so honest sources are not blamed for the
+distortion a liar caused. Nothing is sticky: the tests run on the whole history every
+time, so a burst early in a flight is outweighed by the good data that follows.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import binom, chi2
 
 from droneswarm.fusion.config import FusionConfig
-from droneswarm.fusion.store import ACCEPTED, CONFLICTING, REJECTED, Store
+from droneswarm.fusion.evaluation import (
+    D2_SCALE,
+    E_ACCEPTED,
+    E_BLOCKS,
+    E_CONFLICTING,
+    E_D2Q,
+    E_DOF,
+    E_MINORITY,
+    E_PRESENT,
+    E_REJECTED,
+    E_TESTED,
+    EVIDENCE,
+)
+
+TESTS = ("rejections", "consistency", "minority", "equivocation")
 
 
-def trust_counts(stores: Sequence[Store], n_src: int) -> np.ndarray:
-    """(3, n_src): accepted, rejected, conflicting contributions per source code."""
-    counts = np.zeros((3, n_src), dtype=np.int64)
-    for st in stores:
-        n = st.n
-        for i, code in enumerate((ACCEPTED, REJECTED, CONFLICTING)):
-            m = st.live[:n] & (st.status0[:n] == code)
-            counts[i] += np.bincount(st.src[:n][m], minlength=n_src)
-    return counts
+@dataclass(frozen=True)
+class SourceTests:
+    """The numbers behind one source's trust: totals and the log10 p-value of each test
+    (0.0 where the minimum sample is not reached)."""
+
+    tested: int
+    rejected: int
+    accepted: int
+    conflicting: int
+    consistency_d2: float
+    consistency_dof: int
+    keys_tested: int
+    minority_keys: int
+    keys_present: int
+    equivocated: int
+    ids: int
+    log10_p: tuple[float, float, float, float]
+
+    @property
+    def worst(self) -> tuple[float, str]:
+        i = int(np.argmin(self.log10_p))
+        return self.log10_p[i], TESTS[i]
+
+    def describe(self, cfg: FusionConfig) -> str:
+        lp = self.log10_p
+        return (f"{self.rejected} of {self.tested} tested contributions rejected by the "
+                f"chi-squared gate (expected {cfg.trust_rejection_base_rate:.1%}, "
+                f"log10 p={lp[0]:.1f}); consistency with the other sources: chi2 "
+                f"{self.consistency_d2:.1f} over {self.consistency_dof} dof on "
+                f"{self.keys_tested} keys (log10 p={lp[1]:.1f}); minority of a conflict "
+                f"on {self.minority_keys} of {self.keys_present} keys (log10 p={lp[2]:.1f}); "
+                f"{self.equivocated} of {self.ids} ids equivocated (log10 p={lp[3]:.1f})")
 
 
-def quarantine(stores: Sequence[Store], cleared: np.ndarray, cfg: FusionConfig,
-               ) -> tuple[frozenset[int], dict[int, str]]:
-    """Quarantined source codes and the evidence for each. cleared: (n_src,) seq."""
-    out: dict[int, str] = {}
-    if len(stores) == 1:
-        # One compiled pass in store order; a source whose seqs did not arrive in order
-        # (store order is not seq order) takes the sorting path.
-        out, todo = quarantine_in_order(stores[0], cleared, cfg)
-    else:
-        n_src = cleared.shape[0]
-        rej = np.zeros(n_src)
-        for st in stores:
-            n = st.n
-            counted = st.live[:n] & (st.seq[:n] > cleared[st.src[:n]])
-            rej += np.bincount(st.src[:n], weights=counted & (st.status0[:n] == REJECTED),
-                               minlength=n_src)
-        todo = np.flatnonzero(rej >= cfg.quarantine_min_count).tolist()
-    for c in todo:
-        found = quarantine_sorted(stores, c, int(cleared[c]), cfg)
-        if found is not None:
-            out[c] = found
-    return frozenset(out), out
+def totals(n_src: int) -> np.ndarray:
+    return np.zeros((n_src, len(EVIDENCE)), dtype=np.int64)
 
 
-def quarantine_in_order(st: Store, cleared: np.ndarray, cfg: FusionConfig,
-                        ) -> tuple[dict[int, str], list[int]]:
-    """The prefix test in one pass over one store: (evidence per quarantined source, the
-    candidate sources whose seqs are out of store order, left to quarantine_sorted)."""
-    from droneswarm.fusion import kernels
-
-    n = st.n
-    in_order, crossed, at_t, at_r, at_seq, total, rej = kernels.rejection_scan(
-        st.src[:n], st.seq[:n], st.live[:n], st.status0[:n], cleared, cleared.shape[0],
-        ACCEPTED, REJECTED, cfg.quarantine_min_count, float(cfg.quarantine_rejection_rate))
-    out: dict[int, str] = {}
-    todo: list[int] = []
-    for c in np.flatnonzero(rej >= cfg.quarantine_min_count).tolist():
-        if not in_order[c]:
-            todo.append(c)
-        elif crossed[c]:
-            out[c] = _evidence(int(at_r[c]), int(at_t[c]), int(cleared[c]), int(at_seq[c]),
-                               int(rej[c]), int(total[c]), cfg)
-    return out, todo
+def _log10_binom_sf(r: np.ndarray, n: np.ndarray, p: float, ok: np.ndarray) -> np.ndarray:
+    """log10 P(X >= r), X ~ Binomial(n, p); 0 where not ok or r == 0."""
+    out = np.zeros(r.shape)
+    use = ok & (r > 0)
+    if use.any():
+        out[use] = binom.logsf(r[use] - 1, n[use], p) / math.log(10)
+    return out
 
 
-def quarantine_sorted(stores: Sequence[Store], c: int, cleared: int, cfg: FusionConfig,
-                      ) -> str | None:
-    """The prefix test for source code c with its rows sorted by seq: evidence or None."""
-    seqs, bad = [], []
-    for st in stores:
-        n = st.n
-        m = st.live[:n] & (st.src[:n] == c) & (st.seq[:n] > cleared)
-        m &= (st.status0[:n] == REJECTED) | (st.status0[:n] == ACCEPTED)
-        seqs.append(st.seq[:n][m])
-        bad.append(st.status0[:n][m] == REJECTED)
-    sq, bd = np.concatenate(seqs), np.concatenate(bad)
-    order = np.argsort(sq, kind="stable")
-    r = np.cumsum(bd[order])
-    t = np.arange(1, sq.size + 1)
-    hit = np.flatnonzero((r >= cfg.quarantine_min_count)
-                         & (r >= cfg.quarantine_rejection_rate * t))
-    if not hit.size:
+def tests(tot: np.ndarray, equivocated: np.ndarray, ids: np.ndarray, cfg: FusionConfig,
+          ) -> list[SourceTests]:
+    """Per source code: the four tests on totals (n_src, len(EVIDENCE))."""
+    n = tot.shape[0]
+    tested, rej = tot[:, E_TESTED], tot[:, E_REJECTED]
+    lp_r = _log10_binom_sf(rej, tested, cfg.trust_rejection_base_rate,
+                           tested >= cfg.trust_min_gated)
+    d2 = tot[:, E_D2Q] / D2_SCALE
+    dof, keys = tot[:, E_DOF], tot[:, E_BLOCKS]
+    lp_c = np.zeros(n)
+    use = (keys >= cfg.trust_min_keys) & (dof > 0)
+    if use.any():
+        lp_c[use] = np.minimum(chi2.logsf(d2[use], dof[use]) / math.log(10), 0.0)
+    mino, present = tot[:, E_MINORITY], tot[:, E_PRESENT]
+    lp_m = _log10_binom_sf(mino, present, cfg.trust_minority_base_rate,
+                           present >= cfg.trust_min_keys)
+    lp_e = _log10_binom_sf(equivocated, np.maximum(ids, equivocated),
+                           cfg.trust_equivocation_base_rate, ids > 0)
+    return [SourceTests(int(tested[c]), int(rej[c]), int(tot[c, E_ACCEPTED]),
+                        int(tot[c, E_CONFLICTING]), float(d2[c]), int(dof[c]), int(keys[c]),
+                        int(mino[c]), int(present[c]), int(equivocated[c]), int(ids[c]),
+                        (float(lp_r[c]), float(lp_c[c]), float(lp_m[c]), float(lp_e[c])))
+            for c in range(n)]
+
+
+def next_quarantine(found: list[SourceTests], out: frozenset[int], rank: np.ndarray,
+                    cfg: FusionConfig) -> int | None:
+    """The most significant flagged source not yet out (lowest rank on ties), or None.
+    At least one source always stays in."""
+    if len(out) + 1 >= len(found):
         return None
-    k = int(hit[0])
-    return _evidence(int(r[k]), k + 1, cleared, int(sq[order][k]), int(r[-1]), int(sq.size),
-                     cfg)
+    limit = math.log10(cfg.trust_alpha)
+    best: tuple[float, int] | None = None
+    for c, t in enumerate(found):
+        if c in out:
+            continue
+        lp, _name = t.worst
+        if lp < limit and (best is None or (lp, int(rank[c])) < (best[0], int(rank[best[1]]))):
+            best = (lp, c)
+    return None if best is None else best[1]
 
 
-def _evidence(n_bad: int, n_first: int, after: int, at_seq: int, bad_total: int,
-              total: int, cfg: FusionConfig) -> str:
-    return (f"quarantined: {n_bad} of the first {n_first} gated contributions after "
-            f"seq {after} were rejected by the chi-squared gate "
-            f"(>= {cfg.quarantine_rejection_rate:.0%} with >= "
-            f"{cfg.quarantine_min_count} rejections), crossing at seq "
-            f"{at_seq}; overall {bad_total} of {total} rejected")
+def evidence_text(t: SourceTests, faulty: bool, cfg: FusionConfig) -> str:
+    lp, name = t.worst
+    head = (f"quarantined: the {name} test is significant (log10 p={lp:.1f} < "
+            f"{math.log10(cfg.trust_alpha):.1f}); " if faulty else "")
+    return head + t.describe(cfg)

@@ -93,7 +93,7 @@ def test_two_consistent_clusters_are_reported_not_averaged() -> None:
 
 def test_one_liar_against_a_consensus_is_not_a_conflict() -> None:
     stream = landmark_stream(8, n_sources=4, per_source=4, keys=(KEY,), liar=True)
-    ledger = Ledger(FusionConfig(quarantine_min_count=100))
+    ledger = Ledger(FusionConfig(trust_min_gated=100))
     ledger.add_many(stream)
     b = ledger.belief(KEY)
     assert b.conflict is None
@@ -101,7 +101,7 @@ def test_one_liar_against_a_consensus_is_not_a_conflict() -> None:
 
 
 def test_everything_quarantined_means_no_estimate() -> None:
-    ledger = Ledger(FusionConfig(quarantine_min_count=3, quarantine_rejection_rate=0.5))
+    ledger = Ledger(FusionConfig(trust_min_gated=3))
     ledger.add_many(landmark_stream(2, n_sources=3, per_source=4, keys=(KEY,)))
     ledger.add(Contribution.from_mean_std("liar", 100, 0, ("tag", 9), [0, 0, 0], 0.1))
     assert ledger.trust()["liar"].rejected == 4 and ledger.trust()["liar"].accepted == 1

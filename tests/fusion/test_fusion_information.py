@@ -92,12 +92,12 @@ def test_config_overrides_by_name() -> None:
     from droneswarm.errors import ConfigError
     from droneswarm.fusion import FusionConfig
 
-    cfg = FusionConfig().with_overrides({"gate_confidence": "0.99", "quarantine_min_count": "7"})
-    assert cfg.gate_confidence == 0.99 and cfg.quarantine_min_count == 7
+    cfg = FusionConfig().with_overrides({"gate_confidence": "0.99", "trust_min_gated": "7"})
+    assert cfg.gate_confidence == 0.99 and cfg.trust_min_gated == 7
     assert FusionConfig().with_overrides({"ci_criterion": "det"}).ci_criterion == "det"
     with pytest.raises(ConfigError, match="fusion.gate_confidence"):
         FusionConfig().with_overrides({"gate_confidence": "1.5"})
     with pytest.raises(ConfigError, match="not a setting"):
         FusionConfig().with_overrides({"gate_confidance": "0.9"})
     with pytest.raises(ConfigError, match="is not of type int"):
-        FusionConfig().with_overrides({"quarantine_min_count": "many"})
+        FusionConfig().with_overrides({"trust_min_gated": "many"})

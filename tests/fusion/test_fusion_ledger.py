@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from fusion_data import landmark_stream
 
-from droneswarm.fusion import Contribution, Ledger, LedgerSummary, SourceSummary
+from droneswarm.fusion import Contribution, Ledger, LedgerSummary
 
 KEY = ("tag", 1)
 
@@ -25,27 +25,33 @@ def test_duplicates_are_dropped_and_counted() -> None:
     assert ledger.belief(KEY).n_accepted == 3
 
 
-def test_same_id_different_content_keeps_the_canonical_one_whatever_the_order() -> None:
+def test_same_id_different_content_is_an_equivocation_whatever_the_order() -> None:
     a, b = c(1, 0, 0.0), c(1, 0, 0.5)
     one, two = Ledger(), Ledger()
-    one.add(a)
-    one.add(b)
-    two.add(b)
-    two.add(a)
-    assert len(one) == len(two) == 1
+    one.add_many([a, c(2, 0)])
+    assert one.add(b).status == "equivocation" and one.add(b).status == "duplicate"
+    two.add_many([c(2, 0), b, a])  # inside one batch
+    for led in (one, two):
+        assert len(led) == 2
+        bel = led.belief(KEY)
+        assert bel.n_accepted == 1 and bel.equivocated_ids == ((1, 0),)
+        assert led.trust()[1].equivocated == 1 and led.equivocated_ids() == [(1, 0)]
     assert one.belief(KEY) == two.belief(KEY)
-    assert one.stats.replaced == two.stats.replaced == 1
+    assert one.stats.equivocations >= 1 and two.stats.equivocations >= 1  # local counters
+    assert one.summary() == two.summary()
 
 
 def test_gaps_are_visible_in_the_summary() -> None:
     ledger = Ledger()
     ledger.add_many([c(1, q) for q in (0, 1, 2, 5, 6, 9)] + [c("b", 3), c("b", 4)])
     s = ledger.summary()
-    assert s.sources[1] == SourceSummary(2, 9, ((3, 4), (7, 8)))
-    assert s.sources["b"] == SourceSummary(-1, 4, ((0, 2),))
+    one, two = s.sources[1], s.sources["b"]
+    assert (one.contiguous_through, one.max_seq, one.holes) == (2, 9, ((3, 4), (7, 8)))
+    assert (two.contiguous_through, two.max_seq, two.holes) == (-1, 4, ((0, 2),))
+    assert len(one.digests) == 6 * 8 and len(two.digests) == 2 * 8  # 8 bytes per id
     assert ledger.stats.gaps == {1: 4, "b": 3}
     assert LedgerSummary.from_bytes(s.to_bytes()) == s
-    assert len(s.to_bytes()) < 120
+    assert len(s.to_bytes()) < 100 + 12 * 8
 
 
 def test_exchange_sends_only_what_the_other_lacks() -> None:

@@ -26,7 +26,9 @@ def test_many_ids_dedup_and_summary() -> None:
     s = ledger.summary().sources[3]
     missing = sorted(set(range(int(seqs.max()) + 1)) - set(seqs.tolist()))
     assert s.max_seq == int(seqs.max()) and s.n_missing == len(missing)
-    assert s == SourceSummary.of(np.sort(seqs))
+    ref = SourceSummary.of(np.sort(seqs))
+    assert (s.contiguous_through, s.max_seq, s.holes) == (ref.contiguous_through, ref.max_seq,
+                                                          ref.holes)
     other = Ledger()
     other.add_many(ledger.missing_from(other.summary())[:100])
     assert len(ledger.missing_from(other.summary())) == n - 100

@@ -73,7 +73,10 @@ def test_late_out_of_order_duplicated_observations_give_the_same_track() -> None
         if rng.random() < 0.3:
             assert shuffled.add(obs[i]).status == "duplicate"
         if rng.random() < 0.2:
-            shuffled.estimate(t_query)  # interleaved queries must not change the result
+            try:  # interleaved queries must not change the result
+                shuffled.estimate(t_query)
+            except FusionError:  # too few observations yet to start a track
+                assert len(shuffled) < FusionConfig().tracker_init_count
     a, b = ordered.estimate(t_query), shuffled.estimate(t_query)
     assert a.mean.tobytes() == b.mean.tobytes() and a.cov.tobytes() == b.cov.tobytes()
     assert a.accepted_ids == b.accepted_ids

@@ -1,0 +1,282 @@
+"""Evaluation: gate, conflict search, evidence and fusion of a batch of keys.
+
+Each key is evaluated with a set of excluded (quarantined) sources: their rows are not
+fused but still tested against the fusion of the others, so their evidence keeps
+accumulating (and can clear). The output per key (KeyEval) holds the row statuses, the
+fused sums, the conflict report and one evidence row per source block (see EVIDENCE):
+everything trust.py needs, and a function of (the key's rows, the excluded set, the
+clearances) only, so it can be cached per (key, excluded set) and reused by the ledger
+whenever only other keys changed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Hashable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from droneswarm.fusion import symops
+from droneswarm.fusion.ci import covariance_intersection
+from droneswarm.fusion.config import FusionConfig
+from droneswarm.fusion.contribution import Source
+from droneswarm.fusion.gating import chi2_bound
+from droneswarm.fusion.results import Belief, Cluster, ConflictReport, IdSource, Rule
+from droneswarm.fusion.robust import Rows, block_test, fused, gate, group_sums, verdict
+from droneswarm.fusion.store import (
+    ACCEPTED,
+    CONFLICTING,
+    PENDING,
+    QUARANTINED,
+    REJECTED,
+    Store,
+)
+
+# Columns of a KeyEval's evidence (one row per source block on the key), all int64.
+EVIDENCE = ("tested", "rejected", "accepted", "conflicting", "d2q", "dof", "blocks",
+            "minority", "present")
+E_TESTED, E_REJECTED, E_ACCEPTED, E_CONFLICTING, E_D2Q, E_DOF, E_BLOCKS, E_MINORITY, \
+    E_PRESENT = range(len(EVIDENCE))
+D2_SCALE = 1 << 20  # block distances are summed as integers of 2^-20 (exact, any order)
+D2_CAP = 1e9  # one key adds at most this much
+
+
+@dataclass
+class KeyEval:
+    """One key evaluated with `excluded` sources. idx (m,): its live rows in canonical
+    order, status (m,); y_mat (d, d), y_vec (d,), mean (d,), cov (d, d) or None (see
+    note); codes (b,) source code of each block, evidence (b, len(EVIDENCE))."""
+
+    key: Hashable
+    excluded: frozenset[int]
+    idx: np.ndarray
+    status: np.ndarray
+    estimate: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None
+    rule: Rule
+    conflict: ConflictReport | None
+    codes: np.ndarray
+    evidence: np.ndarray
+    time_us: int
+    n_equivocated: int
+    note: str = ""
+    _belief: Belief | None = field(default=None, repr=False)
+
+    def belief(self, store: Store, names: Sequence[Source], q_names: tuple[Source, ...],
+               q_evidence: tuple[str, ...], equivocated: tuple[tuple[Source, int], ...],
+               ) -> Belief | None:
+        if self.estimate is None:
+            return None
+        if self._belief is None:
+            mean, cov, y_mat, y_vec = self.estimate
+            counts = np.bincount(self.status, minlength=5)[:4].tolist()
+            ids = IdSource(store.src, store.seq, self.idx, self.status, names)
+            self._belief = Belief(self.key, mean, cov, y_mat, y_vec, self.rule, self.conflict,
+                                  q_names, self.time_us, counts, ids, q_evidence, equivocated)
+        return self._belief
+
+
+ClusterFn = Callable[[np.ndarray, np.ndarray, np.ndarray], Cluster]
+
+
+def evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset[int], int]],
+             cleared: np.ndarray, rank: np.ndarray, names: Sequence[Source],
+             config: FusionConfig) -> list[KeyEval]:
+    """Evaluate keys [(key, live rows in canonical order, excluded codes, n equivocated)]
+    of one store together (vectorised over all their rows)."""
+    d, k = store.d, store.k
+    sizes = np.array([len(x[1]) for x in keys], dtype=np.int64)
+    idx = np.concatenate([x[1] for x in keys]) if keys else np.zeros(0, dtype=np.int64)
+    nseg = len(keys)
+    seg = np.repeat(np.arange(nseg), sizes)
+    src = store.src[idx]
+    m = idx.size
+    new_blk = np.ones(m, dtype=bool)
+    if m > 1:
+        new_blk[1:] = (seg[1:] != seg[:-1]) | (src[1:] != src[:-1])
+    blk = np.cumsum(new_blk) - 1
+    blk_first = np.flatnonzero(new_blk)
+    blk_seg, blk_src = seg[blk_first], src[blk_first]
+    rec = store.rec[idx]
+    t = rec.T
+    rows = Rows(seg, nseg, blk, blk_seg, t[:k], t[k: k + d], t[k + d: 2 * k + d],
+                t[2 * k + d:])
+    corr = store.corr[idx]
+    excl_b = np.array([int(c) in keys[s][2] for s, c in zip(blk_seg.tolist(), blk_src.tolist(),
+                                                              strict=True)], dtype=bool)
+    excluded = excl_b[blk] if m else np.zeros(0, dtype=bool)
+    testable = ~corr
+    eligible = testable & ~excluded
+    thr = chi2_bound(config.gate_confidence, d)
+    res = gate(rows, eligible, d, config.gate_confidence, config.gate_max_steps)
+    active, sums, v = res.active, res.sums, res.verdict
+    minor, conflicts, swapped = _conflicts(rows, testable & ~active, active, sums, excluded,
+                                           config, d, store, idx, names, rank)
+    if swapped is not None:
+        active = swapped
+        sums = group_sums(rows, active, seg, nseg)
+        v = verdict(rows, active, thr)
+    status = np.where(active, ACCEPTED, REJECTED).astype(np.int8)
+    conflict_seg = np.zeros(nseg, dtype=bool)
+    conflict_seg[list(conflicts)] = True
+    status[minor & conflict_seg[seg] & eligible] = CONFLICTING
+    status[excluded] = QUARANTINED
+    status[corr] = PENDING
+    # Evidence, on the rows counted after each source's clearance.
+    counted = testable & (store.seq[idx] > cleared[src])
+    minor_c = minor & conflict_seg[seg]
+    cand = counted & (active | (excluded & v.passed)) & ~minor_c
+    d2b, tested_b, _cnt = block_test(rows, cand, v)
+    blk_fail = tested_b & (d2b > thr)
+    tested_e = counted & v.tested & ~minor_c
+    rejected_e = tested_e & np.where(excluded, ~v.passed | blk_fail[blk], ~active)
+    accepted_e = counted & ~minor_c & ~rejected_e
+    nb = rows.nblk
+    ev = np.zeros((nb, len(EVIDENCE)), dtype=np.int64)
+    ev[:, E_TESTED] = np.bincount(blk, weights=tested_e, minlength=nb)
+    ev[:, E_REJECTED] = np.bincount(blk, weights=rejected_e, minlength=nb)
+    ev[:, E_ACCEPTED] = np.bincount(blk, weights=accepted_e, minlength=nb)
+    ev[:, E_CONFLICTING] = np.bincount(blk, weights=minor_c & counted, minlength=nb)
+    ev[:, E_D2Q] = np.where(tested_b, np.round(np.minimum(d2b, D2_CAP) * D2_SCALE), 0)
+    ev[:, E_DOF] = np.where(tested_b, d, 0)
+    ev[:, E_BLOCKS] = tested_b
+    act_b = np.bincount(blk, weights=active, minlength=nb) > 0
+    ev[:, E_MINORITY] = (ev[:, E_CONFLICTING] > 0) & ~act_b
+    ev[:, E_PRESENT] = np.bincount(blk, weights=counted, minlength=nb) > 0
+    # Fusion.
+    p_all, x_all, ok_all = fused(sums)
+    t_us = store.time_us[idx]
+    out: list[KeyEval] = []
+    starts = np.cumsum(sizes) - sizes
+    b_starts = np.searchsorted(blk_seg, np.arange(nseg))
+    b_ends = np.searchsorted(blk_seg, np.arange(nseg), side="right")
+    for s, (key, _rows, excl, n_eq) in enumerate(keys):
+        a, b = int(starts[s]), int(starts[s] + sizes[s])
+        st = status[a:b].copy()
+        acc = st == ACCEPTED
+        t_max = int(t_us[a:b][acc].max()) if acc.any() else 0
+        est: tuple[np.ndarray, ...] | None = None
+        note = ""
+        rule: Rule = "information-sum"
+        if ok_all[s]:
+            est = (x_all[:, s].copy(), symops.unpack(p_all[:, s: s + 1])[0],
+                   symops.unpack(sums[0][:, s: s + 1])[0], sums[1][:, s].copy())
+        if (st == PENDING).any():
+            est, rule, t_max = _fold_ci(store, idx[a:b], st, est, t_max, thr, config)
+        if est is not None and not all(np.isfinite(x).all() for x in est):
+            est, note = None, "the fused estimate is not finite (it overflows)"
+        if est is None and not note:
+            note = ("every contribution is quarantined" if (st == QUARANTINED).all()
+                    else "no contribution passed the gate")
+        bsl = slice(int(b_starts[s]), int(b_ends[s]))
+        out.append(KeyEval(key, excl, idx[a:b], st, est, rule,  # type: ignore[arg-type]
+                           conflicts.get(s), blk_src[bsl].copy(), ev[bsl].copy(), t_max,
+                           n_eq, note))
+    return out
+
+
+def _fold_ci(store: Store, rows: np.ndarray, status: np.ndarray,
+             est: tuple[np.ndarray, ...] | None, t_max: int, thr: float, config: FusionConfig,
+             ) -> tuple[tuple[np.ndarray, ...] | None, Rule, int]:
+    """Correlated contributions: each gated against the running estimate and fused by
+    covariance intersection, in canonical order. Updates status in place."""
+    have = est is not None
+    mean, cov = (est[0], est[1]) if est is not None else (np.zeros(0), np.zeros(0))
+    rule: Rule = "information-sum"
+    for j in np.flatnonzero(status == PENDING).tolist():
+        r = int(rows[j])
+        xc = store.xv[:, r].copy()
+        pc = symops.unpack(store.pp[:, r: r + 1])[0]
+        ok = True
+        if not have:
+            mean, cov, have = xc, pc, True
+        else:
+            diff = xc - mean
+            ok = float(diff @ np.linalg.solve(cov + pc, diff)) <= thr
+            if ok:
+                res = covariance_intersection([(mean, cov), (xc, pc)],
+                                              criterion=config.ci_criterion)
+                mean, cov = res.mean, res.cov
+                rule = "covariance-intersection"
+        status[j] = ACCEPTED if ok else REJECTED
+        if ok:
+            t_max = max(t_max, int(store.time_us[r]))
+    if not have:
+        return None, rule, t_max
+    if rule == "information-sum" and est is not None:
+        return est, rule, t_max
+    y_mat = np.linalg.inv(cov)
+    y_mat = (y_mat + y_mat.T) / 2.0
+    return (mean, cov, y_mat, y_mat @ mean), rule, t_max
+
+
+def _conflicts(rows: Rows, rest: np.ndarray, active: np.ndarray, sums: tuple[np.ndarray, ...],
+               excluded: np.ndarray, cfg: FusionConfig, d: int, store: Store,
+               idx: np.ndarray, names: Sequence[Source], rank: np.ndarray,
+               ) -> tuple[np.ndarray, dict[int, ConflictReport], np.ndarray | None]:
+    """Gate the rows left out again, per key. A second cluster far from the first that is
+    better supported (more sources, then more rows) and has no quarantined source wins;
+    one about as well supported is a conflict (reported, not averaged). Returns the rows
+    of the minority cluster (m,), the reports per segment, and the new accepted set if a
+    second cluster won somewhere (else None)."""
+    minor = np.zeros(rows.m, dtype=bool)
+    if not rest.any():
+        return minor, {}, None
+    nseg, nb = rows.nseg, rows.nblk
+    n1 = sums[2]
+    s1 = np.bincount(rows.blk_seg, weights=np.bincount(rows.blk, weights=active,
+                                                       minlength=nb) > 0, minlength=nseg)
+    n_rest = np.bincount(rows.seg, weights=rest, minlength=nseg)
+    s_rest = np.bincount(rows.blk_seg, weights=np.bincount(rows.blk, weights=rest,
+                                                           minlength=nb) > 0, minlength=nseg)
+    need = (n_rest > 0) & (n_rest >= cfg.conflict_min_fraction * n1) & (
+        (s_rest >= cfg.conflict_min_sources) | (s_rest >= s1))
+    ri = np.flatnonzero(rest & need[rows.seg])
+    if ri.size == 0:
+        return minor, {}, None
+    sub = rows.take(ri)
+    res2 = gate(sub, np.ones(ri.size, dtype=bool), d, cfg.gate_confidence, cfg.gate_max_steps)
+    second = np.zeros(rows.m, dtype=bool)
+    second[ri[res2.active]] = True
+    n2 = res2.sums[2]
+    s2 = np.bincount(rows.blk_seg, weights=np.bincount(rows.blk, weights=second,
+                                                       minlength=nb) > 0, minlength=nseg)
+    p1, x1, ok1 = fused(sums)  # type: ignore[arg-type]
+    p2, x2, ok2 = fused(res2.sums)
+    dist, ok_s = symops.quad_inv(p1 + p2, x1 - x2)
+    bound = chi2_bound(cfg.gate_confidence, d)
+    apart = ok1 & ok2 & ok_s & (dist > bound)
+    if not apart.any():
+        return minor, {}, None
+    q2 = np.bincount(rows.seg, weights=second & excluded, minlength=nseg) > 0
+    swap = apart & ~q2 & ((s2 > s1) | ((s2 == s1) & (n2 > n1)))
+    major_n, minor_n = np.where(swap, n2, n1), np.where(swap, n1, n2)
+    major_s, minor_s = np.where(swap, s2, s1), np.where(swap, s1, s2)
+    conflict = apart & (minor_n >= cfg.conflict_min_fraction * major_n) & (
+        (minor_s >= cfg.conflict_min_sources) | (minor_s >= major_s))
+    sw = swap[rows.seg]
+    a_rows, b_rows = active & apart[rows.seg], second & apart[rows.seg]
+    minor = np.where(sw, a_rows, b_rows)
+    new_active = None
+    if swap.any():
+        new_active = np.where(sw, second, active)
+    out: dict[int, ConflictReport] = {}
+    for s in np.flatnonzero(conflict).tolist():
+        in_s = rows.seg == s
+        ca = _cluster(x1[:, s], p1[:, s], np.flatnonzero(a_rows & in_s), store, idx, names,
+                      rank)
+        cb = _cluster(x2[:, s], p2[:, s], np.flatnonzero(b_rows & in_s), store, idx, names,
+                      rank)
+        if swap[s]:
+            ca, cb = cb, ca
+        out[s] = ConflictReport((ca, cb), float(dist[s]), bound)
+    return minor, out, new_active
+
+
+def _cluster(x: np.ndarray, p: np.ndarray, pos: np.ndarray, store: Store, idx: np.ndarray,
+             names: Sequence[Source], rank: np.ndarray) -> Cluster:
+    rows = idx[pos]
+    codes = sorted(set(store.src[rows].tolist()), key=lambda c: int(rank[c]))
+    ids = tuple((names[c], q) for c, q in
+                zip(store.src[rows].tolist(), store.seq[rows].tolist(), strict=True))
+    return Cluster(np.array(x), symops.unpack(p[:, None])[0], int(rows.size),
+                   tuple(names[c] for c in codes), ids)
