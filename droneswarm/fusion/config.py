@@ -16,13 +16,22 @@ from droneswarm.errors import ConfigError
 class FusionConfig:
     """Tunables of the ledger, the gate, trust, conflict reports and the tracker."""
 
-    # Chi-squared gate: probability mass inside the bound for the state's dimension.
+    # Chi-squared gate: probability mass inside the bound for the state's dimension. A
+    # row beyond the gate_confidence bound counts as a rejection in its source's trust
+    # evidence (the false-alarm rate trust tests against); it is left out of the fusion
+    # only beyond the (wider) fuse_confidence bound, so the gate's own false alarms do
+    # not cost honest information while a persistent liar is quarantined on evidence.
     gate_confidence: float = 0.997
+    fuse_confidence: float = 0.9999
     # The gate starts from the rows near a robust centre (median over sources of each
     # source's median) and then takes at most gate_max_steps batch steps: every row is
     # tested against the fusion of the OTHER sources' accepted rows, every source's block
     # on the key against the same fusion. The step count does not grow with the outliers.
     gate_max_steps: int = 8
+    # A source's block on a key is left out when its distance exceeds the bound at this
+    # (stricter) confidence: a few false alarms per flight cost honest information, and
+    # the trust tests, which sum the same distances over keys, find the small biases.
+    gate_block_confidence: float = 0.99999
     # Trust: a source is quarantined when one of its whole-history tests is significant at
     # trust_alpha (false alarms per source and test): rejected rows against a binomial with
     # trust_rejection_base_rate (the gate's 1 - gate_confidence plus model error), at least
@@ -61,7 +70,9 @@ class FusionConfig:
     def __post_init__(self) -> None:
         checks: list[tuple[str, bool]] = [
             ("gate_confidence", 0.0 < self.gate_confidence < 1.0),
+            ("fuse_confidence", 0.0 < self.fuse_confidence < 1.0),
             ("gate_max_steps", self.gate_max_steps >= 1),
+            ("gate_block_confidence", 0.0 < self.gate_block_confidence < 1.0),
             ("trust_alpha", 0.0 < self.trust_alpha < 1.0),
             ("trust_rejection_base_rate", 0.0 < self.trust_rejection_base_rate < 1.0),
             ("trust_min_gated", self.trust_min_gated >= 1),

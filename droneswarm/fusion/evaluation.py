@@ -106,8 +106,10 @@ def evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset[
     excluded = excl_b[blk] if m else np.zeros(0, dtype=bool)
     testable = ~corr
     eligible = testable & ~excluded
-    thr = chi2_bound(config.gate_confidence, d)
-    res = gate(rows, eligible, d, config.gate_confidence, config.gate_max_steps)
+    thr = chi2_bound(config.fuse_confidence, d)
+    thr_e = chi2_bound(config.gate_confidence, d)  # evidence: a rejection
+    res = gate(rows, eligible, d, config.fuse_confidence, config.gate_max_steps,
+               config.gate_block_confidence)
     active, sums, v = res.active, res.sums, res.verdict
     minor, conflicts, swapped = _conflicts(rows, testable & ~active, active, sums, excluded,
                                            config, d, store, idx, names, rank)
@@ -124,11 +126,11 @@ def evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset[
     # Evidence, on the rows counted after each source's clearance.
     counted = testable & (store.seq[idx] > cleared[src])
     minor_c = minor & conflict_seg[seg]
-    cand = counted & (active | (excluded & v.passed)) & ~minor_c
+    cand = counted & (active | (excluded & (v.d2 <= thr_e))) & ~minor_c
     d2b, tested_b, _cnt = block_test(rows, cand, v)
-    blk_fail = tested_b & (d2b > thr)
+    blk_fail = tested_b & (d2b > chi2_bound(config.gate_block_confidence, d))
     tested_e = counted & v.tested & ~minor_c
-    rejected_e = tested_e & np.where(excluded, ~v.passed | blk_fail[blk], ~active)
+    rejected_e = tested_e & ((v.d2 > thr_e) | blk_fail[blk] | (~excluded & ~active))
     accepted_e = counted & ~minor_c & ~rejected_e
     nb = rows.nblk
     ev = np.zeros((nb, len(EVIDENCE)), dtype=np.int64)
@@ -234,7 +236,8 @@ def _conflicts(rows: Rows, rest: np.ndarray, active: np.ndarray, sums: tuple[np.
     if ri.size == 0:
         return minor, {}, None
     sub = rows.take(ri)
-    res2 = gate(sub, np.ones(ri.size, dtype=bool), d, cfg.gate_confidence, cfg.gate_max_steps)
+    res2 = gate(sub, np.ones(ri.size, dtype=bool), d, cfg.fuse_confidence, cfg.gate_max_steps,
+                cfg.gate_block_confidence)
     second = np.zeros(rows.m, dtype=bool)
     second[ri[res2.active]] = True
     n2 = res2.sums[2]

@@ -12,7 +12,7 @@ The search (a fixed number of batch steps, not one row per step):
     median of those over blocks (one vote per source); the rows within the chi-squared
     bound of that centre start accepted (if none, the rows of the block nearest to it);
  2. each step accepts exactly the eligible rows that pass the row test and whose block
-    passes the block test against the current accepted set; it stops when the set
+    passes the block test (at gate_block_confidence) against the current accepted set; it stops when the set
     repeats, after gate_max_steps at most (a key whose accepted set would empty keeps
     its most consistent block).
 Sums are sequential (np.bincount) in canonical order and every other operation is
@@ -201,9 +201,11 @@ class GateResult:
 
 
 def gate(rows: Rows, eligible: np.ndarray, dim: int, confidence: float, max_steps: int,
-         ) -> GateResult:
-    """The accepted subset per segment (see the module doc)."""
+         block_confidence: float) -> GateResult:
+    """The accepted subset per segment (see the module doc). Rows are tested at
+    `confidence`, blocks at `block_confidence`."""
     thr = chi2_bound(confidence, dim)
+    thr_b = chi2_bound(block_confidence, dim)
     active = robust_start(rows, eligible, thr)
     v = verdict(rows, active, thr)
     steps, converged = 0, False
@@ -211,7 +213,7 @@ def gate(rows: Rows, eligible: np.ndarray, dim: int, confidence: float, max_step
         steps += 1
         cand = eligible & v.passed
         d2b, tested_b, _cnt = block_test(rows, cand, v)
-        new = cand & ~(tested_b & (d2b > thr))[rows.blk]
+        new = cand & ~(tested_b & (d2b > thr_b))[rows.blk]
         new = _keep_nonempty(rows, active, new, d2b)
         if np.array_equal(new, active):
             converged = True
