@@ -11,10 +11,10 @@ The search (a fixed number of batch steps, not one row per step):
  1. robust start: per block the component-wise median of its rows' means, per key the
     median of those over blocks (one vote per source); the rows within the chi-squared
     bound of that centre start accepted (if none, the rows of the block nearest to it);
- 2. each step accepts exactly the eligible rows that pass the row test and whose block
-    passes the block test (at gate_block_confidence) against the current accepted set; it stops when the set
-    repeats, after gate_max_steps at most (a key whose accepted set would empty keeps
-    its most consistent block).
+ 2. each step accepts exactly the eligible rows that pass the row test (fuse_confidence)
+    and whose block passes the block test (gate_block_confidence) against the current
+    accepted set; it stops when the set repeats, after gate_max_steps at most (a key
+    whose accepted set would empty keeps its most consistent block).
 Sums are sequential (np.bincount) in canonical order and every other operation is
 elementwise per row, block or key, so the result is a function of the set of rows: not of
 arrival order, nor of which keys are evaluated together.
