@@ -82,7 +82,15 @@ def evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset[
              cleared: np.ndarray, rank: np.ndarray, names: Sequence[Source],
              config: FusionConfig) -> list[KeyEval]:
     """Evaluate keys [(key, live rows in canonical order, excluded codes, n equivocated)]
-    of one store together (vectorised over all their rows)."""
+    of one store together (vectorised over all their rows). Sums that overflow give
+    non-finite numbers, masked by the ok flags and refused as estimates (see the note)."""
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return _evaluate(store, keys, cleared, rank, names, config)
+
+
+def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset[int], int]],
+              cleared: np.ndarray, rank: np.ndarray, names: Sequence[Source],
+              config: FusionConfig) -> list[KeyEval]:
     d, k = store.d, store.k
     sizes = np.array([len(x[1]) for x in keys], dtype=np.int64)
     idx = np.concatenate([x[1] for x in keys]) if keys else np.zeros(0, dtype=np.int64)

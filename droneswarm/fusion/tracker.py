@@ -172,27 +172,42 @@ class TargetTracker:
         return y2, y2 @ (f @ x)
 
     def _consistent_start(self, i: int) -> bool:
-        """Whether observation i can start the track (see the module doc)."""
+        """Whether observation i can start the track: the observations within the window
+        after it that a constant-velocity line through them fits (residuals inside the
+        chi-squared bound, with white-acceleration slack) include i and number at least
+        tracker_init_count, from two sources when more than one observes the target."""
         cfg = self.config
         obs = self._obs
         a = obs[i]
         bound = chi2_bound(cfg.gate_confidence, _H_DIM)
-        r_a = np.linalg.inv(a.y_mat)
-        z_a = r_a @ a.y_vec
-        sources = {a.id[0]}
-        n = 1
         end = bisect.bisect_right(self._orders, (a.time_us + cfg.tracker_init_window_us,
                                                  (3, 0, ""), 0))
-        for b in obs[i + 1: end]:
-            dt = (b.time_us - a.time_us) * 1e-6
-            r_b = np.linalg.inv(b.y_mat)
-            spread = r_a + r_b + np.eye(3) * (dt * cfg.tracker_initial_velocity_std_mps) ** 2
-            diff = r_b @ b.y_vec - z_a
-            if float(diff @ np.linalg.solve(spread, diff)) <= bound:
-                n += 1
-                sources.add(b.id[0])
+        group = obs[i:end]
+        if len(group) < cfg.tracker_init_count:
+            return False
+        dt = np.array([(o.time_us - a.time_us) * 1e-6 for o in group])
+        z = np.array([np.linalg.solve(o.y_mat, o.y_vec) for o in group])
+        slack = (cfg.tracker_accel_std_mps2 * dt ** 2 / 2.0) ** 2
+        w = [np.linalg.inv(np.linalg.inv(o.y_mat) + np.eye(3) * q)
+             for o, q in zip(group, slack.tolist(), strict=True)]
+        keep = np.ones(len(group), dtype=bool)
+        for _round in range(2):  # fit, drop what does not fit, fit again
+            n_mat = np.zeros((6, 6))
+            n_mat[3:, 3:] = np.eye(3) / cfg.tracker_initial_velocity_std_mps ** 2
+            rhs = np.zeros(6)
+            for k in np.flatnonzero(keep).tolist():
+                h = np.hstack([np.eye(3), dt[k] * np.eye(3)])
+                n_mat += h.T @ w[k] @ h
+                rhs += h.T @ w[k] @ z[k]
+            sol = np.linalg.solve(n_mat, rhs)
+            res = z - (sol[:3] + dt[:, None] * sol[3:])
+            d2 = np.array([float(r @ wk @ r) for r, wk in zip(res, w, strict=True)])
+            keep = d2 <= bound
+        if not keep[0] or int(keep.sum()) < cfg.tracker_init_count:
+            return False
+        sources = {group[k].id[0] for k in np.flatnonzero(keep).tolist()}
         need_two = len({o.id[0] for o in obs}) > 1
-        return n >= cfg.tracker_init_count and (len(sources) >= 2 or not need_two)
+        return len(sources) >= 2 or not need_two
 
     def _start(self, ob: _Obs) -> _State:
         v0 = self.config.tracker_initial_velocity_std_mps

@@ -103,3 +103,57 @@ def test_tracker_gates_a_liar_and_rejects_bad_input() -> None:
     assert trk.estimate(obs[-1].time_us).mean.tobytes() == est.mean.tobytes()
     with pytest.raises(FusionError, match="no observation"):
         trk.estimate(-1)
+
+
+def test_an_outlier_first_does_not_seed_the_track() -> None:
+    """One 50 m outlier before 900 good observations (the old tracker took it as its
+    start, then rejected 898 of them and ended 2 km off)."""
+    obs, p0, v0 = observations(5, n=900)
+    first = obs[0]
+    outlier = Contribution.from_mean_cov(7, 0, first.time_us - 1, "target",
+                                         first.mean + [50.0, 0, 0], R)
+    trk = TargetTracker()
+    for o in [outlier, *obs]:
+        trk.add(o)
+    t = obs[-1].time_us
+    est = trk.estimate(t)
+    assert est.rejected_ids[0] == (7, 0) and est.n_rejected <= 5
+    assert np.linalg.norm(est.position_m - (p0 + v0 * t * 1e-6)) < 1.0
+
+
+def test_the_track_starts_again_after_a_streak_of_rejections() -> None:
+    """The target jumps 40 m (a mis-association, a teleport): after tracker_reinit_after
+    rejections the track restarts on the new observations instead of rejecting all."""
+    obs, p0, v0 = observations(6, n=60)
+    jump = np.array([40.0, 0.0, 0.0])
+    later = [Contribution.from_mean_cov(o.source, o.seq + 100, o.time_us + 6_000_000,
+                                        "target", o.mean + jump + v0 * 6.0, R) for o in obs]
+    trk = TargetTracker()
+    for o in obs + later:
+        trk.add(o)
+    t = later[-1].time_us
+    est = trk.estimate(t)
+    truth = p0 + v0 * t * 1e-6 + jump
+    assert np.linalg.norm(est.position_m - truth) < 1.0
+    # The restart begins at the first rejection of the streak: the new observations count.
+    assert est.n_rejected <= 3 and est.n_accepted >= len(obs + later) - 3
+    plain = TargetTracker(FusionConfig(tracker_reinit_after=10_000))
+    for o in obs + later:
+        plain.add(o)
+    assert plain.estimate(t).n_rejected >= len(later) - 3  # without the restart: lost
+
+
+def test_an_equivocated_observation_is_excluded_in_any_order() -> None:
+    obs, _, _ = observations(7)
+    twin = Contribution.from_mean_cov(obs[5].source, obs[5].seq, obs[5].time_us, "target",
+                                      obs[5].mean + 0.3, R)
+    a, b = TargetTracker(), TargetTracker()
+    for o in obs:
+        a.add(o)
+    assert a.add(twin).status == "equivocation"
+    for o in [twin, *reversed(obs)]:
+        b.add(o)
+    t = obs[-1].time_us
+    assert a.estimate(t).mean.tobytes() == b.estimate(t).mean.tobytes()
+    assert a.equivocated_ids == b.equivocated_ids == (obs[5].id,)
+    assert obs[5].id not in a.estimate(t).accepted_ids
