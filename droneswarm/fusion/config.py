@@ -41,7 +41,7 @@ class FusionConfig:
     # (trust_equivocation_base_rate per id). Sources are quarantined one at a time, the
     # most significant first, each decision re-tested without the sources already out.
     trust_alpha: float = 1e-4
-    trust_rejection_base_rate: float = 0.01
+    trust_rejection_base_rate: float = 0.05
     trust_min_gated: int = 5
     trust_min_keys: int = 5
     trust_minority_base_rate: float = 0.05

@@ -381,22 +381,25 @@ class Ledger:
                 ks.used = []
         q: frozenset[int] = frozenset()
         j = 0
+        changed = False
         while True:
             if j < len(self._chain) and self._chain[j] == q:
                 self._totals[j] += self._level_totals(q, dirty)
             else:
+                changed = True
                 self._chain = self._chain[:j] + [q]
                 self._totals = self._totals[:j] + [self._level_totals(q, self._key_list)]
             found = trustlib.tests(self._totals[j], self._equivocated[:n_src],
                                    self._n_ids[:n_src], self.config)
             nxt = trustlib.next_quarantine(found, q, self._src.rank, self.config)
             if nxt is None:
+                changed |= len(self._chain) > j + 1
                 self._chain, self._totals = self._chain[: j + 1], self._totals[: j + 1]
                 self._tests = found
                 break
             q = q | {nxt}
             j += 1
-        for ks in self._key_list:
+        for ks in self._key_list if changed else dirty:
             subs = [c & ks.srcs for c in self._chain]
             ks.used = subs
             if len(ks.evals) > len(subs):
