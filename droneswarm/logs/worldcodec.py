@@ -66,7 +66,10 @@ def observation_from_json(d: dict[str, Any]) -> Observation:
 def _landmark(lm: LandmarkEstimate) -> dict[str, Any]:
     return {"tag_id": int(lm.tag_id), "position_m": a2j(lm.position_m), "cov_m2": a2j(lm.cov_m2),
             "n_accepted": int(lm.n_accepted), "n_rejected": int(lm.n_rejected),
-            "rule": lm.rule, "conflict": bool(lm.conflict)}
+            "rule": lm.rule, "conflict": bool(lm.conflict),
+            "conflict_sources": [int(v) for v in lm.conflict_sources],
+            "n_equivocated": int(lm.n_equivocated),
+            "quarantined_sources": [int(v) for v in lm.quarantined_sources]}
 
 
 def _landmark_from(x: dict[str, Any]) -> LandmarkEstimate:
@@ -74,13 +77,17 @@ def _landmark_from(x: dict[str, Any]) -> LandmarkEstimate:
         tag_id=int(x["tag_id"]), position_m=j2a(x["position_m"]), cov_m2=j2a(x["cov_m2"]),
         n_accepted=int(x["n_accepted"]), n_rejected=int(x["n_rejected"]), rule=x["rule"],
         conflict=bool(x.get("conflict", False)),
+        conflict_sources=tuple(int(v) for v in x.get("conflict_sources", ())),
+        n_equivocated=int(x.get("n_equivocated", 0)),
+        quarantined_sources=tuple(int(v) for v in x.get("quarantined_sources", ())),
     )
 
 
 def _target(t: TargetEstimate) -> dict[str, Any]:
     return {"target_id": int(t.target_id), "time_us": int(t.time_us),
             "position_m": a2j(t.position_m), "velocity_mps": a2j(t.velocity_mps),
-            "cov": a2j(t.cov), "n_accepted": int(t.n_accepted)}
+            "cov": a2j(t.cov), "n_accepted": int(t.n_accepted),
+            "n_rejected": int(t.n_rejected), "n_equivocated": int(t.n_equivocated)}
 
 
 def _target_from(x: dict[str, Any]) -> TargetEstimate:
@@ -88,6 +95,7 @@ def _target_from(x: dict[str, Any]) -> TargetEstimate:
         target_id=int(x["target_id"]), time_us=int(x["time_us"]),
         position_m=j2a(x["position_m"]), velocity_mps=j2a(x["velocity_mps"]),
         cov=j2a(x["cov"]), n_accepted=int(x["n_accepted"]),
+        n_rejected=int(x.get("n_rejected", 0)), n_equivocated=int(x.get("n_equivocated", 0)),
     )
 
 
@@ -97,7 +105,10 @@ def _drone(d: DroneEstimate) -> dict[str, Any]:
             "frame_known": bool(d.frame_known), "battery_pct": f2j(d.battery_pct),
             "mode": d.mode, "armed": bool(d.armed), "link_ok": bool(d.link_ok),
             "faulty": bool(d.faulty), "fault_evidence": d.fault_evidence,
-            "security": {r: int(n) for r, n in d.security}}
+            "security": {r: int(n) for r, n in d.security},
+            "trust_log10_p": [f2j(v) for v in d.trust_log10_p],
+            "equivocated": int(d.equivocated), "minority_keys": int(d.minority_keys),
+            "trust_evidence": d.trust_evidence}
 
 
 def _drone_from(x: dict[str, Any]) -> DroneEstimate:
@@ -108,4 +119,7 @@ def _drone_from(x: dict[str, Any]) -> DroneEstimate:
         mode=str(x["mode"]), armed=bool(x["armed"]), link_ok=bool(x["link_ok"]),
         faulty=bool(x.get("faulty", False)), fault_evidence=str(x.get("fault_evidence", "")),
         security=tuple(sorted((str(r), int(n)) for r, n in x.get("security", {}).items())),
+        trust_log10_p=tuple(j2f(v) for v in x.get("trust_log10_p", (0.0, 0.0, 0.0, 0.0))),  # type: ignore[arg-type]
+        equivocated=int(x.get("equivocated", 0)), minority_keys=int(x.get("minority_keys", 0)),
+        trust_evidence=str(x.get("trust_evidence", "")),
     )

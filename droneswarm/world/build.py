@@ -193,23 +193,23 @@ def _fuse_tags(
     fusion_config: FusionConfig,
     cfg: WorldBuildConfig,
 ) -> tuple[Ledger, dict[int, int]]:
+    """Every tag observation of the drones with a frame, one columnar batch per drone."""
     ledger = Ledger(fusion_config)
     invalid: dict[int, int] = {}
     for sysid in sorted(frames):
         frame = frames[sysid]
         n_same = _counts(inputs[sysid].observations, "tag")
-        for obs in inputs[sysid].observations:
-            if obs.kind != "tag":
-                continue
-            mean, cov = _world_obs(obs, frame, n_same[obs.object_id], cfg)
-            try:
-                c = Contribution.from_mean_cov(sysid, obs.seq, obs.time_us, ("tag", obs.object_id),
-                                               mean, cov)
-            except FusionError:
-                invalid[sysid] = invalid.get(sysid, 0) + 1
-                continue
-            if ledger.add(c).status == "invalid":
-                invalid[sysid] = invalid.get(sysid, 0) + 1
+        tags = [obs for obs in inputs[sysid].observations if obs.kind == "tag"]
+        if not tags:
+            continue
+        world = [_world_obs(obs, frame, n_same[obs.object_id], cfg) for obs in tags]
+        res = ledger.add_arrays(
+            sysid, np.array([o.seq for o in tags], dtype=np.int64),
+            np.array([o.time_us for o in tags], dtype=np.int64),
+            [("tag", o.object_id) for o in tags], np.array([m for m, _c in world]),
+            np.array([c for _m, c in world]))
+        if res.invalid:
+            invalid[sysid] = invalid.get(sysid, 0) + res.invalid
     return ledger, invalid
 
 
@@ -246,7 +246,8 @@ def _targets(
         except FusionError:
             continue
         out[tid] = TargetEstimate(tid, latest[tid], est.position_m, est.velocity_mps, est.cov,
-                                  est.n_accepted)
+                                  est.n_accepted, est.n_rejected,
+                                  len(trackers[tid].equivocated_ids))
     return out
 
 
@@ -290,8 +291,11 @@ def build_world(
         tag_id = int(key[1])
         excluded = b.n_rejected + b.n_quarantined  # neither is counted in the estimate
         rejected_total += excluded
+        other = b.conflict.clusters[1].sources if b.conflict is not None else ()
         landmarks[tag_id] = LandmarkEstimate(
-            tag_id, b.mean, b.cov, b.n_accepted, excluded, str(b.rule), b.conflict is not None
+            tag_id, b.mean, b.cov, b.n_accepted, excluded, str(b.rule), b.conflict is not None,
+            tuple(int(s) for s in other if isinstance(s, int)), b.n_equivocated,
+            tuple(int(s) for s in b.quarantined_sources if isinstance(s, int)),
         )
     drones: dict[int, DroneEstimate] = {}
     accepted: dict[int, int] = {}
@@ -315,6 +319,9 @@ def build_world(
             link_ok=st.link_ok, faulty=sysid in faulty,
             fault_evidence=tr.evidence if tr and sysid in faulty else "",
             security=st.security,
+            trust_log10_p=tr.log10_p if tr else (0.0, 0.0, 0.0, 0.0),
+            equivocated=tr.equivocated if tr else 0, minority_keys=tr.minority_keys if tr else 0,
+            trust_evidence=tr.evidence if tr else "",
         )
     world = WorldModel(
         version=version, time_us=t_max, origin=origin, landmarks=landmarks, targets=targets,

@@ -34,6 +34,9 @@ class LandmarkEstimate:
     n_rejected: int
     rule: str  # which fusion rule produced it: "information-sum" or "covariance-intersection"
     conflict: bool = False  # two consistent clusters disagree: see fusion's report
+    conflict_sources: tuple[int, ...] = ()  # the drones of the cluster not shown, if any
+    n_equivocated: int = 0  # ids sent with two contents: every version excluded
+    quarantined_sources: tuple[int, ...] = ()  # drones whose observations were excluded
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position_m", _frozen(self.position_m))
@@ -55,6 +58,8 @@ class TargetEstimate:
     velocity_mps: np.ndarray
     cov: np.ndarray
     n_accepted: int
+    n_rejected: int = 0  # gated out (before the track started, or against its prediction)
+    n_equivocated: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position_m", _frozen(self.position_m))
@@ -87,6 +92,13 @@ class DroneEstimate:
     # truncation, by reason, as (reason, count) pairs sorted by reason; see
     # droneswarm.mavlink.security
     security: tuple[tuple[str, int], ...] = ()
+    # Fusion's trust numbers (droneswarm.fusion.TrustReport): log10 p-values of the
+    # rejection, consistency, minority and equivocation tests; its equivocated ids; the
+    # landmarks where it was the minority of a conflict.
+    trust_log10_p: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    equivocated: int = 0
+    minority_keys: int = 0
+    trust_evidence: str = ""
 
     @property
     def security_refused(self) -> int:

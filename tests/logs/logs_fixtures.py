@@ -53,17 +53,21 @@ def flight_frames(n_drones: int, rate_hz: float, seconds: float, seed: int = 1,
 def sample_world(version: int = 1, time_us: int = T0_US) -> WorldModel:
     lm = {t: LandmarkEstimate(t, np.array([10.0 * t, -3.3 * t, 0.1 / 3]),
                               np.diag([0.01 * t, 0.02, 0.04]) + 1e-3, 5 + t, t % 2,
-                              "information-sum", conflict=(t == 3))
+                              "information-sum", conflict=(t == 3),
+                              conflict_sources=(4, 5) if t == 3 else (), n_equivocated=t - 1,
+                              quarantined_sources=(2,) if t == 2 else ())
           for t in (1, 2, 3)}
     tg = {7: TargetEstimate(7, time_us, np.array([1.5, 2.5, 0.0]), np.array([0.3, -0.1, 0.0]),
-                            np.eye(6) * 0.7, 12)}
+                            np.eye(6) * 0.7, 12, n_rejected=3, n_equivocated=1)}
     w2l = np.eye(4)
     w2l[:3, 3] = [5.0, -2.0, 0.0]
     dr = {1: DroneEstimate(1, time_us, np.array([1.0, 2.0, -30.0]), 0.25, w2l, True, 87.5,
                            "AUTO", True, True),
           2: DroneEstimate(2, time_us, np.array([-1.0, 2.0, -31.0]), -1.0, np.eye(4), False,
                            float("nan"), "GUIDED", True, False, faulty=True,
-                           fault_evidence="chi2 4/5 rejected")}
+                           fault_evidence="chi2 4/5 rejected",
+                           trust_log10_p=(-12.5, -3.25, 0.0, float("-inf")), equivocated=2,
+                           minority_keys=1, trust_evidence="4 of 5 tested rejected")}
     return WorldModel(version, time_us, ORIGIN, lm, tg, dr, rejected_observations=4,
                       notes=("test",))
 
