@@ -1,5 +1,7 @@
-"""Fusion benchmark: ledger throughput with gating vs the textbook numpy loop, belief query
-latency, and the consistency (NEES) of fused estimates over seeded Monte-Carlo runs.
+"""Fusion benchmark: ledger throughput with gating against two ungated baselines (the
+textbook Python loop and a vectorised numpy sum), the cost of a query after one new
+contribution as a key grows, the cost of touching one key as the ledger grows, and the
+consistency (NEES) of fused estimates over seeded Monte-Carlo runs.
 
 Run: .venv/bin/python bench/fusion.py [--quick]
 """
@@ -54,6 +56,22 @@ def baseline(data: dict[str, np.ndarray | list[object]], n_landmarks: int) -> fl
     return time.perf_counter() - t0
 
 
+def baseline_numpy(data: dict[str, np.ndarray | list[object]], n_landmarks: int) -> float:
+    """Ungated and vectorised: batched inverses, per-landmark sums by bincount, solves."""
+    means, covs, lm = data["means"], data["covs"], data["lm"]
+    assert isinstance(means, np.ndarray) and isinstance(covs, np.ndarray)
+    assert isinstance(lm, np.ndarray)
+    t0 = time.perf_counter()
+    y_mat = np.linalg.inv(covs)
+    y_vec = np.einsum("nij,nj->ni", y_mat, means)
+    ysum = np.stack([np.bincount(lm, weights=y_mat[:, i, j], minlength=n_landmarks)
+                     for i in range(3) for j in range(3)], axis=1).reshape(-1, 3, 3)
+    yv = np.stack([np.bincount(lm, weights=y_vec[:, i], minlength=n_landmarks)
+                   for i in range(3)], axis=1)
+    _est = np.linalg.solve(ysum, yv[:, :, None])
+    return time.perf_counter() - t0
+
+
 def ledger_arrays(data: dict[str, np.ndarray | list[object]], batch: int) -> tuple[float, Ledger]:
     ledger = Ledger()
     n = len(data["seq"])
@@ -83,40 +101,81 @@ def best_of(fn: Callable[[], float], reps: int) -> float:
 
 def throughput(n: int, reps: int) -> None:
     print(f"throughput: {n} contributions (3-D, 1/8 from a liar source +5 m), added in batches,"
-          f" then every belief gated and fused; contributions/s, best of {reps}, same run")
-    print(f"{'landmarks':>10} {'baseline':>10} {'arrays/1k':>10} {'x':>5} {'arrays/10k':>11} "
-          f"{'x':>5} {'objects/1k':>11} {'x':>5}  quarantined")
+          f" then every belief gated and fused; contributions/s, best of {reps}, same run; "
+          f"x = ledger / baseline")
+    print(f"{'landmarks':>10} {'textbook':>10} {'numpy sum':>10} {'arrays/1k':>10} {'x loop':>6} "
+          f"{'x numpy':>7} {'arrays/10k':>11} {'x loop':>6} {'x numpy':>7} {'objects/1k':>11} "
+          f"{'x loop':>6}  quarantined")
     for n_lm in (1, 10, 1000):
         data = make_stream(n, n_lm, seed=n_lm)
         tb = best_of(lambda d=data, k=n_lm: baseline(d, k), reps)  # type: ignore[misc]
+        tn = best_of(lambda d=data, k=n_lm: baseline_numpy(d, k), reps)  # type: ignore[misc]
         ta = min(ledger_arrays(data, 1000)[0] for _ in range(reps))
         tc = min(ledger_arrays(data, 10_000)[0] for _ in range(reps))
         to = best_of(lambda d=data: ledger_objects(d, 1000), reps)  # type: ignore[misc]
         q = ledger_arrays(data, 10_000)[1].quarantined_sources()
-        print(f"{n_lm:>10} {n / tb:>10,.0f} {n / ta:>10,.0f} {tb / ta:>5.1f} {n / tc:>11,.0f} "
-              f"{tb / tc:>5.1f} {n / to:>11,.0f} {tb / to:>5.1f}  {q}")
+        print(f"{n_lm:>10} {n / tb:>10,.0f} {n / tn:>10,.0f} {n / ta:>10,.0f} {tb / ta:>6.2f} "
+              f"{tn / ta:>7.3f} {n / tc:>11,.0f} {tb / tc:>6.2f} {tn / tc:>7.3f} "
+              f"{n / to:>11,.0f} {tb / to:>6.2f}  {q}")
 
 
-def query_latency(n: int) -> None:
-    data = make_stream(n, 1, seed=99)
-    _t, ledger = ledger_arrays(data, 1000)
-    key = ("tag", 0)
+def one_key_ledger(n: int, outliers: float, seed: int) -> Ledger:
+    """One landmark with n contributions from 8 sources; a share `outliers` of them 30 m
+    off (spread over the sources)."""
+    rng = np.random.default_rng(seed)
+    var = rng.uniform(0.05, 1.0, (n, 3))
+    covs = np.zeros((n, 3, 3))
+    covs[:, [0, 1, 2], [0, 1, 2]] = var
+    means = rng.normal(size=(n, 3)) * np.sqrt(var)
+    out = rng.random(n) < outliers
+    means[out] += rng.normal(size=(int(out.sum()), 3)) * 30.0
+    ledger = Ledger()
+    ledger.add_arrays(np.arange(n) % N_SOURCES + 1, np.arange(n) // N_SOURCES, 0, ("tag", 0),
+                      means, covs)
+    ledger.belief(("tag", 0))
+    return ledger
+
+
+def timed_queries(ledger: Ledger, key: object, reps: int, seq0: int) -> tuple[float, float]:
+    """(median, min) seconds of belief(key) right after one new contribution to it."""
     times = []
-    for _ in range(200):
+    for q in range(reps):
+        ledger.add(Contribution.from_mean_std(1, seq0 + q, 0, key, [0.0, 0.0, 0.0], 1.0))
         t0 = time.perf_counter()
         ledger.belief(key)
         times.append(time.perf_counter() - t0)
-    cached = float(np.median(times))
-    times = []
-    for q in range(30):
-        ledger.add(Contribution.from_mean_std(1, 1_000_000 + q, 0, key, [0.0, 0.0, 0.0], 1.0))
+    return float(np.median(times)), float(np.min(times))
+
+
+def query_after_one_add(sizes: tuple[int, ...], reps: int) -> None:
+    print("\nquery after one new contribution to a landmark of n contributions (8 sources): "
+          "re-gate + fuse + trust, ms (median / best); cached query us")
+    print(f"{'n':>8} {'0% outliers':>16} {'5% outliers':>16} {'cached':>8}  steps")
+    for n in sizes:
+        cells = []
+        for frac in (0.0, 0.05):
+            ledger = one_key_ledger(n, frac, seed=n)
+            med, best = timed_queries(ledger, ("tag", 0), reps, 10**9)
+            cells.append(f"{med * 1e3:.2f} / {best * 1e3:.2f}")
         t0 = time.perf_counter()
-        b = ledger.belief(key)
-        times.append(time.perf_counter() - t0)
-    fresh = float(np.median(times))
-    print(f"belief query, landmark with {b.n_accepted + b.n_rejected + b.n_quarantined} "
-          f"contributions: cached {cached * 1e6:.1f} us, after one new contribution "
-          f"(re-gate + fuse) {fresh * 1e3:.2f} ms (median)")
+        for _ in range(100):
+            ledger.belief(("tag", 0))
+        cached = (time.perf_counter() - t0) / 100
+        print(f"{n:>8} {cells[0]:>16} {cells[1]:>16} {cached * 1e6:>8.1f}")
+
+
+def touch_one_key(sizes: tuple[int, ...], per_key: int, reps: int) -> None:
+    print(f"\ntouch one key: a ledger of n contributions over n/{per_key} landmarks (8 "
+          f"sources, 1/8 from a liar +5 m), one new contribution to one landmark, then its "
+          f"belief; ms (median / best)")
+    first = None
+    for n in sizes:
+        data = make_stream(n, n // per_key, seed=7)
+        _t, ledger = ledger_arrays(data, 100_000)
+        med, best = timed_queries(ledger, ("tag", 3), reps, 10**9)
+        first = first or med
+        print(f"{n:>9,} rows: {med * 1e3:.2f} / {best * 1e3:.2f}  ({med / first:.2f}x the "
+              f"smallest)  quarantined {ledger.quarantined_sources()}")
 
 
 def nees(runs: int) -> None:
@@ -147,7 +206,8 @@ def main() -> None:
     args = ap.parse_args()
     n, reps = (20_000, 1) if args.quick else (100_000, 5)
     throughput(n, reps)
-    query_latency(10_000)
+    query_after_one_add((1000, 10_000) if args.quick else (1000, 10_000, 100_000), 30)
+    touch_one_key((10_000, 100_000) if args.quick else (10_000, 100_000, 1_000_000), 100, 30)
     nees(200)
 
 

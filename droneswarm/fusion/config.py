@@ -46,6 +46,10 @@ class FusionConfig:
     trust_min_keys: int = 5
     trust_minority_base_rate: float = 0.05
     trust_equivocation_base_rate: float = 0.01
+    # The consistency test divides the summed distances by this before comparing them
+    # with chi-squared: covariances are never exact, and over thousands of degrees of
+    # freedom a 10% mis-modelling alone would look significant.
+    trust_consistency_scale: float = 1.5
     # Two clusters are a conflict (not one cluster plus outliers) when the second holds at
     # least conflict_min_fraction as many contributions as the first, and at least
     # conflict_min_sources distinct sources (or as many sources as the first).
@@ -79,6 +83,7 @@ class FusionConfig:
             ("trust_min_keys", self.trust_min_keys >= 1),
             ("trust_minority_base_rate", 0.0 < self.trust_minority_base_rate < 1.0),
             ("trust_equivocation_base_rate", 0.0 < self.trust_equivocation_base_rate < 1.0),
+            ("trust_consistency_scale", self.trust_consistency_scale >= 1.0),
             ("conflict_min_fraction", 0.0 < self.conflict_min_fraction <= 1.0),
             ("conflict_min_sources", self.conflict_min_sources >= 1),
             ("max_future_us", self.max_future_us >= 0),

@@ -104,10 +104,7 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
     blk = np.cumsum(new_blk) - 1
     blk_first = np.flatnonzero(new_blk)
     blk_seg, blk_src = seg[blk_first], src[blk_first]
-    rec = store.rec[idx]
-    t = rec.T
-    rows = Rows(seg, nseg, blk, blk_seg, t[:k], t[k: k + d], t[k + d: 2 * k + d],
-                t[2 * k + d:])
+    rows = Rows(seg, nseg, blk, blk_seg, idx, store.rec, k, d)
     corr = store.corr[idx]
     excl_b = np.array([int(c) in keys[s][2] for s, c in zip(blk_seg.tolist(), blk_src.tolist(),
                                                               strict=True)], dtype=bool)

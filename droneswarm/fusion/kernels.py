@@ -1,10 +1,13 @@
-"""Compiled (numba) validation for the 3-D case (landmark positions), the ingest hot path.
+"""Compiled (numba) loops for the 3-D case (landmark positions), the ledger's hot path:
+validation (canon3) and the source-level gate (gate3, block_test3).
 
-The numpy code in contribution.py and symops.py is the reference: canon3 performs the
-same floating-point operations in the same order (closed-form 3x3 inverse), so its
-results are bit-identical to it, and tests hold it to that. What it saves is the
-interpreter and the temporaries of a dozen full-width numpy passes per batch. Compiled on
-first use and cached next to the module (cache=True).
+The numpy code in contribution.py, robust.py and symops.py is the reference: these
+kernels perform the same floating-point operations in the same order (closed-form 3x3
+inverse, LDL^T quadratic form, sequential sums in canonical order, medians as the mean of
+the two middle values), so their results are bit-identical to it, and tests hold them to
+that. What they save is the interpreter and the temporaries: the gate runs key by key with
+each key's rows in cache, instead of dozens of full-width numpy passes per step. Compiled
+on first use and cached next to the module (cache=True).
 
 error_model="numpy": a division by zero gives inf or nan as in numpy, never an exception
 (such values are masked by the same `ok` flags as in the reference).
@@ -44,6 +47,274 @@ def _matvec3(p0: float, p1: float, p2: float, p3: float, p4: float, p5: float,
     return (0.0 + p0 * v0 + p1 * v1 + p2 * v2,
             0.0 + p1 * v0 + p3 * v1 + p4 * v2,
             0.0 + p2 * v0 + p4 * v1 + p5 * v2)
+
+
+@njit(**_JIT)
+def _quad_inv3(a00: float, a01: float, a02: float, a11: float, a12: float, a22: float,
+               v0: float, v1: float, v2: float) -> tuple[float, bool]:
+    """symops._quad_inv3 for one matrix: (v^T A^-1 v or 0.0, ok)."""
+    l10 = a01 / a00
+    l20 = a02 / a00
+    d1 = a11 - l10 * a01
+    e12 = a12 - l20 * a01
+    l21 = e12 / d1
+    d2 = a22 - l20 * a02 - l21 * e12
+    z1 = v1 - l10 * v0
+    z2 = v2 - l20 * v0 - l21 * z1
+    ok = (a00 > 0) and (d1 > 1e-10 * a11) and (d2 > 1e-10 * a22)
+    if not ok:
+        return 0.0, False
+    return v0 * v0 / a00 + z1 * z1 / d1 + z2 * z2 / d2, True
+
+
+@njit(**_JIT)
+def _median(buf: np.ndarray, n: int) -> float:
+    """robust.grouped_median of n values: the mean of the two middle ones."""
+    v = np.sort(buf[:n])
+    return v[(n - 1) // 2] * 0.5 + v[n // 2] * 0.5
+
+
+@njit(**_JIT)
+def _verdict(idx: np.ndarray, rec: np.ndarray, s: int, r0: np.ndarray, r1: np.ndarray,
+             b0: np.ndarray, b1: np.ndarray, ba: int, bb: int, active: np.ndarray,
+             thr: float, sy: np.ndarray, sv: np.ndarray, cnt: np.ndarray, bsy: np.ndarray,
+             bsv: np.ndarray, bcnt: np.ndarray, op: np.ndarray, ox: np.ndarray,
+             ook: np.ndarray, d2: np.ndarray, tested: np.ndarray, passed: np.ndarray,
+             ) -> None:
+    """robust.verdict for segment s (blocks ba..bb)."""
+    for b in range(ba, bb):
+        t = np.zeros(9)
+        n = 0
+        for r in range(b0[b], b1[b]):
+            if active[r]:
+                i = idx[r]
+                for c in range(9):
+                    t[c] += rec[i, c]
+                n += 1
+        for c in range(6):
+            bsy[c, b] = t[c]
+        for c in range(3):
+            bsv[c, b] = t[6 + c]
+        bcnt[b] = n
+    t = np.zeros(9)
+    n = 0
+    for r in range(r0[s], r1[s]):
+        if active[r]:
+            i = idx[r]
+            for c in range(9):
+                t[c] += rec[i, c]
+            n += 1
+    for c in range(6):
+        sy[c, s] = t[c]
+    for c in range(3):
+        sv[c, s] = t[6 + c]
+    cnt[s] = n
+    for b in range(ba, bb):
+        q0, q1, q2, q3, q4, q5, ok = _inv3(
+            sy[0, s] - bsy[0, b], sy[1, s] - bsy[1, b], sy[2, s] - bsy[2, b],
+            sy[3, s] - bsy[3, b], sy[4, s] - bsy[4, b], sy[5, s] - bsy[5, b])
+        x0, x1, x2 = _matvec3(q0, q1, q2, q3, q4, q5, sv[0, s] - bsv[0, b],
+                              sv[1, s] - bsv[1, b], sv[2, s] - bsv[2, b])
+        op[0, b], op[1, b], op[2, b], op[3, b], op[4, b], op[5, b] = q0, q1, q2, q3, q4, q5
+        ox[0, b], ox[1, b], ox[2, b] = x0, x1, x2
+        ook[b] = ok and (cnt[s] - bcnt[b]) >= 1
+        for r in range(b0[b], b1[b]):
+            i = idx[r]
+            if ook[b]:
+                q, okq = _quad_inv3(rec[i, 9] + q0, rec[i, 10] + q1, rec[i, 11] + q2,
+                                    rec[i, 12] + q3, rec[i, 13] + q4, rec[i, 14] + q5,
+                                    rec[i, 15] - x0, rec[i, 16] - x1, rec[i, 17] - x2)
+            else:
+                w = 1.0 if active[r] else 0.0
+                p0, p1, p2, p3, p4, p5, ok_r = _inv3(
+                    bsy[0, b] - rec[i, 0] * w, bsy[1, b] - rec[i, 1] * w,
+                    bsy[2, b] - rec[i, 2] * w, bsy[3, b] - rec[i, 3] * w,
+                    bsy[4, b] - rec[i, 4] * w, bsy[5, b] - rec[i, 5] * w)
+                y0, y1, y2 = _matvec3(p0, p1, p2, p3, p4, p5, bsv[0, b] - rec[i, 6] * w,
+                                      bsv[1, b] - rec[i, 7] * w, bsv[2, b] - rec[i, 8] * w)
+                q, okq = _quad_inv3(rec[i, 9] + p0, rec[i, 10] + p1, rec[i, 11] + p2,
+                                    rec[i, 12] + p3, rec[i, 13] + p4, rec[i, 14] + p5,
+                                    rec[i, 15] - y0, rec[i, 16] - y1, rec[i, 17] - y2)
+                okq = okq and ok_r and (bcnt[b] - (1 if active[r] else 0)) >= 1
+                if not okq:
+                    q = 0.0
+            d2[r] = q
+            tested[r] = okq
+            passed[r] = (not okq) or q <= thr
+
+
+@njit(**_JIT)
+def _block_test(idx: np.ndarray, rec: np.ndarray, b0: np.ndarray, b1: np.ndarray, ba: int,
+                bb: int, cand: np.ndarray, op: np.ndarray, ox: np.ndarray, ook: np.ndarray,
+                d2b: np.ndarray, tb: np.ndarray, nb: np.ndarray) -> None:
+    """robust.block_test_reference for blocks ba..bb."""
+    for b in range(ba, bb):
+        t = np.zeros(9)
+        n = 0
+        for r in range(b0[b], b1[b]):
+            if cand[r]:
+                i = idx[r]
+                for c in range(9):
+                    t[c] += rec[i, c]
+                n += 1
+        p0, p1, p2, p3, p4, p5, ok_c = _inv3(t[0], t[1], t[2], t[3], t[4], t[5])
+        x0, x1, x2 = _matvec3(p0, p1, p2, p3, p4, p5, t[6], t[7], t[8])
+        q, ok = _quad_inv3(p0 + op[0, b], p1 + op[1, b], p2 + op[2, b], p3 + op[3, b],
+                           p4 + op[4, b], p5 + op[5, b], x0 - ox[0, b], x1 - ox[1, b],
+                           x2 - ox[2, b])
+        tested = ok and ok_c and n >= 1 and ook[b]
+        d2b[b] = q if tested else 0.0
+        tb[b] = tested
+        nb[b] = n
+
+
+@njit(**_JIT)
+def block_test3(idx: np.ndarray, rec: np.ndarray, b0: np.ndarray, b1: np.ndarray,
+                cand: np.ndarray, op: np.ndarray, ox: np.ndarray, ook: np.ndarray,
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """robust.block_test for d = 3: d2 (B,), tested (B,), count (B,)."""
+    nbk = b0.shape[0]
+    d2b = np.zeros(nbk)
+    tb = np.zeros(nbk, dtype=np.bool_)
+    nb = np.zeros(nbk, dtype=np.int64)
+    _block_test(idx, rec, b0, b1, 0, nbk, cand, op, ox, ook, d2b, tb, nb)
+    return d2b, tb, nb
+
+
+@njit(**_JIT)
+def _start(idx: np.ndarray, rec: np.ndarray, s: int, r0: np.ndarray, r1: np.ndarray,
+           b0: np.ndarray, b1: np.ndarray, ba: int, bb: int, eligible: np.ndarray,
+           thr: float, active: np.ndarray) -> None:
+    """robust.robust_start for segment s."""
+    buf = np.empty(max(1, r1[s] - r0[s]))
+    nbl = bb - ba
+    bc = np.zeros((3, nbl))
+    has = np.zeros(nbl, dtype=np.bool_)
+    any_b = False
+    for b in range(ba, bb):
+        for c in range(3):
+            n = 0
+            for r in range(b0[b], b1[b]):
+                if eligible[r]:
+                    buf[n] = rec[idx[r], 15 + c]
+                    n += 1
+            if n > 0:
+                bc[c, b - ba] = _median(buf, n)
+                has[b - ba] = True
+                any_b = True
+    if not any_b:
+        return
+    sc = np.zeros(3)
+    for c in range(3):
+        n = 0
+        for j in range(nbl):
+            if has[j]:
+                buf[n] = bc[c, j]
+                n += 1
+        sc[c] = _median(buf, n)
+    got = False
+    for r in range(r0[s], r1[s]):
+        if eligible[r]:
+            i = idx[r]
+            q, ok = _quad_inv3(rec[i, 9], rec[i, 10], rec[i, 11], rec[i, 12], rec[i, 13],
+                               rec[i, 14], rec[i, 15] - sc[0], rec[i, 16] - sc[1],
+                               rec[i, 17] - sc[2])
+            if ok and q <= thr:
+                active[r] = True
+                got = True
+    if got:
+        return
+    best = -1
+    best_d = np.inf
+    for j in range(nbl):
+        if has[j]:
+            e0, e1, e2 = bc[0, j] - sc[0], bc[1, j] - sc[1], bc[2, j] - sc[2]
+            dist = (e0 * e0 + e1 * e1) + e2 * e2
+            if best < 0 or dist < best_d:
+                best, best_d = j, dist
+    b = ba + best
+    for r in range(b0[b], b1[b]):
+        if eligible[r]:
+            active[r] = True
+
+
+@njit(**_JIT)
+def gate3(idx: np.ndarray, rec: np.ndarray, r0: np.ndarray, r1: np.ndarray, b0: np.ndarray,
+          b1: np.ndarray, s0: np.ndarray, s1: np.ndarray, eligible: np.ndarray, thr: float,
+          thr_b: float, max_steps: int) -> tuple:  # type: ignore[type-arg]
+    """robust.gate_reference for d = 3, one segment at a time (segments are independent).
+
+    idx (m,): the rows' positions in rec (N, 18) (packed Y, y, packed P, x); segment s is
+    rows r0[s]..r1[s] and blocks s0[s]..s1[s]; block b is rows b0[b]..b1[b]. Returns
+    active (m,), sums Y (6, S), y (3, S), count (S,), the final verdict (d2, tested,
+    passed (m,), others P (6, B), x (3, B), ok (B,)), the steps taken and converged."""
+    m = idx.shape[0]
+    nseg = r0.shape[0]
+    nbk = b0.shape[0]
+    active = np.zeros(m, dtype=np.bool_)
+    new = np.zeros(m, dtype=np.bool_)
+    sy = np.zeros((6, nseg))
+    sv = np.zeros((3, nseg))
+    cnt = np.zeros(nseg, dtype=np.int64)
+    bsy = np.zeros((6, nbk))
+    bsv = np.zeros((3, nbk))
+    bcnt = np.zeros(nbk, dtype=np.int64)
+    op = np.zeros((6, nbk))
+    ox = np.zeros((3, nbk))
+    ook = np.zeros(nbk, dtype=np.bool_)
+    d2 = np.zeros(m)
+    tested = np.zeros(m, dtype=np.bool_)
+    passed = np.ones(m, dtype=np.bool_)
+    d2b = np.zeros(nbk)
+    tb = np.zeros(nbk, dtype=np.bool_)
+    nb = np.zeros(nbk, dtype=np.int64)
+    cand = np.zeros(m, dtype=np.bool_)
+    steps = 1 if nseg == 0 else 0
+    converged = True
+    for s in range(nseg):
+        ba, bb = s0[s], s1[s]
+        _start(idx, rec, s, r0, r1, b0, b1, ba, bb, eligible, thr, active)
+        _verdict(idx, rec, s, r0, r1, b0, b1, ba, bb, active, thr, sy, sv, cnt, bsy, bsv,
+                 bcnt, op, ox, ook, d2, tested, passed)
+        k = 0
+        done = False
+        while k < max_steps:
+            k += 1
+            for r in range(r0[s], r1[s]):
+                cand[r] = eligible[r] and passed[r]
+            _block_test(idx, rec, b0, b1, ba, bb, cand, op, ox, ook, d2b, tb, nb)
+            had = False
+            has = False
+            for b in range(ba, bb):
+                out = tb[b] and d2b[b] > thr_b
+                for r in range(b0[b], b1[b]):
+                    new[r] = cand[r] and not out
+                    had = had or active[r]
+                    has = has or new[r]
+            if had and not has:
+                best = -1
+                for b in range(ba, bb):
+                    act_b = False
+                    for r in range(b0[b], b1[b]):
+                        act_b = act_b or active[r]
+                    if act_b and (best < 0 or d2b[b] < d2b[best]):
+                        best = b
+                for r in range(b0[best], b1[best]):
+                    new[r] = new[r] or active[r]
+            same = True
+            for r in range(r0[s], r1[s]):
+                if new[r] != active[r]:
+                    same = False
+            if same:
+                done = True
+                break
+            for r in range(r0[s], r1[s]):
+                active[r] = new[r]
+            _verdict(idx, rec, s, r0, r1, b0, b1, ba, bb, active, thr, sy, sv, cnt, bsy,
+                     bsv, bcnt, op, ox, ook, d2, tested, passed)
+        steps = max(steps, k)
+        converged = converged and done
+    return active, sy, sv, cnt, d2, tested, passed, op, ox, ook, steps, converged
 
 
 # canon3 outcome codes (the first failing check, in the order of contribution._canonicalize)
@@ -121,4 +392,9 @@ def warm() -> None:
     """Compile every kernel now (about 5 s the first time, then loaded from the cache
     next to this module): `make` runs it at install so no flight pays it mid-air."""
     ok = np.ones(4, dtype=np.bool_)
-    canon3(np.ones((4, 3)), np.tile(np.eye(3), (4, 1, 1)), ok, 1e-9, 1e12)
+    rec, _code = canon3(np.ones((4, 3)), np.tile(np.eye(3), (4, 1, 1)), ok, 1e-9, 1e12)
+    i64 = np.arange(4, dtype=np.int64)
+    one = np.zeros(1, dtype=np.int64)
+    four = np.full(1, 4, dtype=np.int64)
+    out = gate3(i64, rec, one, four, one, four, one, one + 1, ok, 14.0, 25.0, 8)
+    block_test3(i64, rec, one, four, ok, out[7], out[8], out[9])

@@ -32,19 +32,19 @@ from droneswarm.fusion.gating import chi2_bound
 Sums = tuple[np.ndarray, np.ndarray, np.ndarray]  # Y (k, G), y (d, G), count (G,)
 
 
-@dataclass
 class Rows:
     """Segmented rows. seg (m,) and blk (m,) non-decreasing; blk_seg (B,) each block's
-    segment; yp (k, m) packed Y, yv (d, m) y, pp (k, m) packed P = inv(Y), xv (d, m) mean."""
+    segment; idx (m,): each row's position in the store's record array rec (N, 2k + 2d)
+    (packed Y, y, packed P = inv(Y), mean x). The compiled gate reads rec in place; the
+    numpy code takes yp (k, m), yv (d, m), pp (k, m), xv (d, m) copies on first use."""
 
-    seg: np.ndarray
-    nseg: int
-    blk: np.ndarray
-    blk_seg: np.ndarray
-    yp: np.ndarray
-    yv: np.ndarray
-    pp: np.ndarray
-    xv: np.ndarray
+    __slots__ = ("seg", "nseg", "blk", "blk_seg", "idx", "rec", "k", "d", "_taken")
+
+    def __init__(self, seg: np.ndarray, nseg: int, blk: np.ndarray, blk_seg: np.ndarray,
+                 idx: np.ndarray, rec: np.ndarray, k: int, d: int) -> None:
+        self.seg, self.nseg, self.blk, self.blk_seg = seg, nseg, blk, blk_seg
+        self.idx, self.rec, self.k, self.d = idx, rec, k, d
+        self._taken: tuple[np.ndarray, ...] | None = None
 
     @property
     def m(self) -> int:
@@ -54,10 +54,41 @@ class Rows:
     def nblk(self) -> int:
         return int(self.blk_seg.shape[0])
 
+    def _arrays(self) -> tuple[np.ndarray, ...]:
+        if self._taken is None:
+            k, d = self.k, self.d
+            t = self.rec[self.idx].T
+            self._taken = (t[:k], t[k: k + d], t[k + d: 2 * k + d], t[2 * k + d:])
+        return self._taken
+
+    @property
+    def yp(self) -> np.ndarray:
+        return self._arrays()[0]
+
+    @property
+    def yv(self) -> np.ndarray:
+        return self._arrays()[1]
+
+    @property
+    def pp(self) -> np.ndarray:
+        return self._arrays()[2]
+
+    @property
+    def xv(self) -> np.ndarray:
+        return self._arrays()[3]
+
     def take(self, sel: np.ndarray) -> Rows:
         """Rows sel (sorted positions), keeping segment and block numbers."""
-        return Rows(self.seg[sel], self.nseg, self.blk[sel], self.blk_seg, self.yp[:, sel],
-                    self.yv[:, sel], self.pp[:, sel], self.xv[:, sel])
+        return Rows(self.seg[sel], self.nseg, self.blk[sel], self.blk_seg, self.idx[sel],
+                    self.rec, self.k, self.d)
+
+    def bounds(self) -> tuple[np.ndarray, ...]:
+        """Row ranges of each segment and block, block ranges of each segment."""
+        s = np.arange(self.nseg)
+        b = np.arange(self.nblk)
+        return (np.searchsorted(self.seg, s), np.searchsorted(self.seg, s, side="right"),
+                np.searchsorted(self.blk, b), np.searchsorted(self.blk, b, side="right"),
+                np.searchsorted(self.blk_seg, s), np.searchsorted(self.blk_seg, s, side="right"))
 
 
 def group_sums(rows: Rows, mask: np.ndarray, groups: np.ndarray, n: int) -> Sums:
@@ -147,7 +178,19 @@ def verdict(rows: Rows, active: np.ndarray, thr: float) -> Verdict:
 def block_test(rows: Rows, cand: np.ndarray, v: Verdict,
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each block's candidate rows fused, against the others' fusion: d2 (B,), tested (B,),
-    count (B,) of candidate rows."""
+    count (B,) of candidate rows. d = 3 runs the compiled kernel (kernels.block_test3)."""
+    if rows.k == 6 and rows.m:
+        from droneswarm.fusion.kernels import block_test3
+
+        _r0, _r1, b0, b1, _s0, _s1 = rows.bounds()
+        return block_test3(rows.idx, rows.rec, b0, b1, np.ascontiguousarray(cand),
+                           v.others_p, v.others_x, v.others_ok)
+    return block_test_reference(rows, cand, v)
+
+
+def block_test_reference(rows: Rows, cand: np.ndarray, v: Verdict,
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """block_test in numpy."""
     sums = group_sums(rows, cand, rows.blk, rows.nblk)
     p_c, x_c, ok_c = fused(sums)
     q, ok = symops.quad_inv(p_c + v.others_p, x_c - v.others_x)
@@ -203,7 +246,23 @@ class GateResult:
 def gate(rows: Rows, eligible: np.ndarray, dim: int, confidence: float, max_steps: int,
          block_confidence: float) -> GateResult:
     """The accepted subset per segment (see the module doc). Rows are tested at
-    `confidence`, blocks at `block_confidence`."""
+    `confidence`, blocks at `block_confidence`. d = 3 runs the compiled kernel
+    (kernels.gate3, bit-identical to gate_reference)."""
+    if rows.k != 6 or rows.m == 0:
+        return gate_reference(rows, eligible, dim, confidence, max_steps, block_confidence)
+    from droneswarm.fusion.kernels import gate3
+
+    r0, r1, b0, b1, s0, s1 = rows.bounds()
+    (active, sy, sv, cnt, d2, tested, passed, op, ox, ook, steps, conv) = gate3(
+        rows.idx, rows.rec, r0, r1, b0, b1, s0, s1, np.ascontiguousarray(eligible),
+        chi2_bound(confidence, dim), chi2_bound(block_confidence, dim), max_steps)
+    return GateResult(active, (sy, sv, cnt), Verdict(d2, tested, passed, op, ox, ook),
+                      int(steps), bool(conv))
+
+
+def gate_reference(rows: Rows, eligible: np.ndarray, dim: int, confidence: float,
+                   max_steps: int, block_confidence: float) -> GateResult:
+    """gate in numpy, any dimension."""
     thr = chi2_bound(confidence, dim)
     thr_b = chi2_bound(block_confidence, dim)
     active = robust_start(rows, eligible, thr)
@@ -212,7 +271,7 @@ def gate(rows: Rows, eligible: np.ndarray, dim: int, confidence: float, max_step
     while steps < max_steps:
         steps += 1
         cand = eligible & v.passed
-        d2b, tested_b, _cnt = block_test(rows, cand, v)
+        d2b, tested_b, _cnt = block_test_reference(rows, cand, v)
         new = cand & ~(tested_b & (d2b > thr_b))[rows.blk]
         new = _keep_nonempty(rows, active, new, d2b)
         if np.array_equal(new, active):

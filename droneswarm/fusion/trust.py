@@ -5,7 +5,8 @@ not depend on the order of the keys). Four one-sided tests, each a p-value:
  - rejections: r of n tested rows rejected, against Binomial(n, trust_rejection_base_rate)
    (the gate's false-alarm rate plus model error), n >= trust_min_gated;
  - consistency: the sum of the chi-squared distances of its blocks from the other
-   sources' fusion, against chi-squared with the summed degrees of freedom, on at least
+   sources' fusion, divided by trust_consistency_scale (room for covariances that are a
+   little off), against chi-squared with the summed degrees of freedom, on at least
    trust_min_keys keys (finds a small bias claimed precisely);
  - minority: keys where it is the minority cluster of a conflict, against
    Binomial(keys, trust_minority_base_rate), at least trust_min_keys keys;
@@ -103,7 +104,8 @@ def tests(tot: np.ndarray, equivocated: np.ndarray, ids: np.ndarray, cfg: Fusion
     lp_c = np.zeros(n)
     use = (keys >= cfg.trust_min_keys) & (dof > 0)
     if use.any():
-        lp_c[use] = np.minimum(chi2.logsf(d2[use], dof[use]) / math.log(10), 0.0)
+        lp_c[use] = np.minimum(chi2.logsf(d2[use] / cfg.trust_consistency_scale, dof[use])
+                               / math.log(10), 0.0)
     mino, present = tot[:, E_MINORITY], tot[:, E_PRESENT]
     lp_m = _log10_binom_sf(mino, present, cfg.trust_minority_base_rate,
                            present >= cfg.trust_min_keys)

@@ -1,10 +1,11 @@
-"""The compiled 3-D kernel agrees bit for bit with the numpy reference it replaces.
+"""The compiled 3-D kernels agree bit for bit with the numpy reference they replace.
 
-The ledger validates and converts landmarks (d = 3) with kernels.canon3 and every other
-dimension with the numpy code; beliefs are compared with == across replicas, so a kernel
-that rounded differently from its reference would be a silent fork. These tests hold it
-to its reference on random inputs that reach every invalid input class, and the id index
-to a dict on dense and sparse ids.
+The ledger validates landmarks (d = 3) with kernels.canon3 and gates them with
+kernels.gate3 / block_test3, every other dimension with the numpy code; beliefs are
+compared with == across replicas, so a kernel that rounded differently from its reference
+would be a silent fork. These tests hold each kernel to its reference on random inputs
+built to reach every branch (liars, clusters, dominating rows, single-source keys, empty
+keys, step caps, every invalid input class), and the id index to a dict.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import pytest
 from droneswarm.fusion import Contribution, FusionConfig, Ledger, symops
 from droneswarm.fusion.contribution import OVERFLOW_REASON, _canonicalize, canonicalize_arrays
 from droneswarm.fusion.ids import IdIndex
+from droneswarm.fusion.robust import Rows, block_test, block_test_reference, gate, gate_reference
 
 
 def test_canon_kernel_matches_numpy_checks_bits_and_messages() -> None:
@@ -101,3 +103,79 @@ def test_id_index_dense_and_sparse_ids_agree_with_a_dict() -> None:
     assert locs.tolist() == [model[i] for i in sorted(model)]
     with pytest.raises(KeyError):
         index.set((9 << 40) | 1, 0)
+
+
+def _segmented_rows(rng: np.random.Generator) -> tuple[Rows, np.ndarray]:
+    """Random keys of random sizes and sources, with liars, clusters and rows that hold
+    nearly all the information of their key; rows scattered in a larger record array."""
+    nseg = int(rng.integers(1, 8))
+    seg_l: list[int] = []
+    src_l: list[int] = []
+    for s in range(nseg):
+        n = int(rng.integers(0, 30))
+        seg_l += [s] * n
+        src_l += np.sort(rng.integers(0, 5, n)).tolist()
+    seg, src = np.array(seg_l, dtype=np.int64), np.array(src_l, dtype=np.int64)
+    m = seg.size
+    new = np.r_[True, (seg[1:] != seg[:-1]) | (src[1:] != src[:-1])] if m else np.ones(0, bool)
+    blk = np.cumsum(new) - 1
+    truth = rng.uniform(-5, 5, (nseg, 3))
+    a = rng.normal(size=(m, 3, 3)) * rng.uniform(0.05, 1, (m, 1, 1))
+    cov = a @ a.transpose(0, 2, 1) + np.eye(3) * rng.uniform(1e-3, 0.5, (m, 1, 1))
+    cov[rng.random(m) < 0.03] *= 1e-7
+    x = truth[seg] + rng.normal(size=(m, 3)) * 0.5
+    liar = rng.random(m) < rng.uniform(0, 0.6)
+    x[liar] += rng.normal(size=(int(liar.sum()), 3)) * rng.uniform(0, 20)
+    yp, _ok = symops.inv(symops.pack(cov))
+    yv = symops.matvec(yp, x.T)
+    pp, _ok = symops.inv(yp)
+    rec = np.zeros((m + 5, 18))
+    at = rng.permutation(m + 5)[:m].astype(np.int64)
+    rec[at] = np.concatenate([yp, yv, pp, symops.matvec(pp, yv)]).T
+    return Rows(seg, nseg, blk, seg[np.flatnonzero(new)], at, rec, 6, 3), rng.random(m) < 0.9
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_gate_kernel_is_bit_identical_to_numpy_reference(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    cases = 0
+    for _trial in range(50):
+        rows, eligible = _segmented_rows(rng)
+        if rows.m == 0:
+            continue
+        steps = int(rng.integers(1, 9))
+        got = gate(rows, eligible, 3, 0.9999, steps, 0.99999)
+        want = gate_reference(rows, eligible, 3, 0.9999, steps, 0.99999)
+        assert np.array_equal(got.active, want.active)
+        assert (got.steps, got.converged) == (want.steps, want.converged)
+        for g, w in zip(got.sums, want.sums, strict=True):
+            assert g.dtype == w.dtype and g.tobytes() == w.tobytes()
+        for name in ("d2", "tested", "passed", "others_p", "others_x", "others_ok"):
+            g, w = getattr(got.verdict, name), getattr(want.verdict, name)
+            assert g.dtype == w.dtype and g.tobytes() == w.tobytes(), name
+        cand = eligible & got.verdict.passed
+        for g, w in zip(block_test(rows, cand, got.verdict),
+                        block_test_reference(rows, cand, want.verdict), strict=True):
+            assert g.tobytes() == w.astype(g.dtype).tobytes()
+        cases += 1
+    assert cases > 35
+
+
+def test_gate_kernel_rejects_the_liar_and_keeps_the_rest() -> None:
+    """Not only equal to the reference: the answer is the right one."""
+    rng = np.random.default_rng(3)
+    m = 40
+    cov = np.tile(np.diag([0.2, 0.3, 0.1]), (m, 1, 1))
+    x = rng.normal(size=(m, 3)) * np.sqrt([0.2, 0.3, 0.1])
+    src = np.sort(rng.integers(0, 5, m))
+    x[src == 4, 0] += 10.0
+    yp, _ok = symops.inv(symops.pack(cov))
+    yv = symops.matvec(yp, x.T)
+    pp, _ok = symops.inv(yp)
+    rec = np.ascontiguousarray(np.concatenate([yp, yv, pp, symops.matvec(pp, yv)]).T)
+    new = np.r_[True, src[1:] != src[:-1]]
+    rows = Rows(np.zeros(m, dtype=np.int64), 1, np.cumsum(new) - 1, np.zeros(int(new.sum()),
+                dtype=np.int64), np.arange(m), rec, 6, 3)
+    res = gate(rows, np.ones(m, dtype=bool), 3, 0.9999, 8, 0.99999)
+    assert not res.active[src == 4].any() and res.active[src < 4].sum() >= (src < 4).sum() - 1
+    assert res.converged and res.steps <= 3
