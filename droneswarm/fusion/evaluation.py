@@ -59,20 +59,19 @@ class KeyEval:
     time_us: int
     n_equivocated: int
     note: str = ""
-    _belief: Belief | None = field(default=None, repr=False)
+    generation: int = -1  # the ledger's refresh generation `cached` was built in
+    cached: Belief | None = field(default=None, repr=False)
 
     def belief(self, store: Store, names: Sequence[Source], q_names: tuple[Source, ...],
                q_evidence: tuple[str, ...], equivocated: tuple[tuple[Source, int], ...],
                ) -> Belief | None:
         if self.estimate is None:
             return None
-        if self._belief is None:
-            mean, cov, y_mat, y_vec = self.estimate
-            counts = np.bincount(self.status, minlength=5)[:4].tolist()
-            ids = IdSource(store.src, store.seq, self.idx, self.status, names)
-            self._belief = Belief(self.key, mean, cov, y_mat, y_vec, self.rule, self.conflict,
-                                  q_names, self.time_us, counts, ids, q_evidence, equivocated)
-        return self._belief
+        mean, cov, y_mat, y_vec = self.estimate
+        counts = np.bincount(self.status, minlength=5)[:4].tolist()
+        ids = IdSource(store.src, store.seq, self.idx, self.status, names)
+        return Belief(self.key, mean, cov, y_mat, y_vec, self.rule, self.conflict, q_names,
+                      self.time_us, counts, ids, q_evidence, equivocated)
 
 
 ClusterFn = Callable[[np.ndarray, np.ndarray, np.ndarray], Cluster]
@@ -151,33 +150,42 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
     ev[:, E_PRESENT] = np.bincount(blk, weights=counted, minlength=nb) > 0
     # Fusion.
     p_all, x_all, ok_all = fused(sums)
-    t_us = store.time_us[idx]
-    out: list[KeyEval] = []
+    covs = symops.unpack(p_all)
+    y_mats = symops.unpack(sums[0])
+    finite = (np.isfinite(p_all).all(axis=0) & np.isfinite(x_all).all(axis=0)
+              & np.isfinite(sums[0]).all(axis=0) & np.isfinite(sums[1]).all(axis=0))
+    t_acc = np.where(status == ACCEPTED, store.time_us[idx], np.iinfo(np.int64).min)
     starts = np.cumsum(sizes) - sizes
+    t_max_all = np.full(nseg, np.iinfo(np.int64).min, dtype=np.int64)
+    nonempty = sizes > 0
+    if m:
+        t_max_all[nonempty] = np.maximum.reduceat(t_acc, starts[nonempty])
+    pending = np.bincount(seg, weights=status == PENDING, minlength=nseg) > 0
+    all_q = np.bincount(seg, weights=status == QUARANTINED, minlength=nseg) == sizes
     b_starts = np.searchsorted(blk_seg, np.arange(nseg))
     b_ends = np.searchsorted(blk_seg, np.arange(nseg), side="right")
+    out: list[KeyEval] = []
     for s, (key, _rows, excl, n_eq) in enumerate(keys):
         a, b = int(starts[s]), int(starts[s] + sizes[s])
         st = status[a:b].copy()
-        acc = st == ACCEPTED
-        t_max = int(t_us[a:b][acc].max()) if acc.any() else 0
+        t_max = int(t_max_all[s]) if t_max_all[s] > np.iinfo(np.int64).min else 0
         est: tuple[np.ndarray, ...] | None = None
         note = ""
         rule: Rule = "information-sum"
         if ok_all[s]:
-            est = (x_all[:, s].copy(), symops.unpack(p_all[:, s: s + 1])[0],
-                   symops.unpack(sums[0][:, s: s + 1])[0], sums[1][:, s].copy())
-        if (st == PENDING).any():
+            est = (x_all[:, s].copy(), covs[s], y_mats[s], sums[1][:, s].copy())
+        if pending[s]:
             est, rule, t_max = _fold_ci(store, idx[a:b], st, est, t_max, thr, config)
-        if est is not None and not all(np.isfinite(x).all() for x in est):
+            if est is not None and not all(np.isfinite(x).all() for x in est):
+                est, note = None, "the fused estimate is not finite (it overflows)"
+        elif est is not None and not finite[s]:
             est, note = None, "the fused estimate is not finite (it overflows)"
         if est is None and not note:
-            note = ("every contribution is quarantined" if (st == QUARANTINED).all()
+            note = ("every contribution is quarantined" if all_q[s]
                     else "no contribution passed the gate")
         bsl = slice(int(b_starts[s]), int(b_ends[s]))
         out.append(KeyEval(key, excl, idx[a:b], st, est, rule,  # type: ignore[arg-type]
-                           conflicts.get(s), blk_src[bsl].copy(), ev[bsl].copy(), t_max,
-                           n_eq, note))
+                           conflicts.get(s), blk_src[bsl], ev[bsl], t_max, n_eq, note))
     return out
 
 

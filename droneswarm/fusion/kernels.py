@@ -69,9 +69,18 @@ def _quad_inv3(a00: float, a01: float, a02: float, a11: float, a12: float, a22: 
 
 @njit(**_JIT)
 def _median(buf: np.ndarray, n: int) -> float:
-    """robust.grouped_median of n values: the mean of the two middle ones."""
-    v = np.sort(buf[:n])
-    return v[(n - 1) // 2] * 0.5 + v[n // 2] * 0.5
+    """robust.grouped_median of n values: the mean of the two middle ones (selected, not
+    sorted: the same two values)."""
+    hi = n // 2
+    v = np.partition(buf[:n], hi)
+    top = v[hi]
+    low = top
+    if (n - 1) // 2 < hi:
+        low = v[0]
+        for j in range(1, hi):
+            if v[j] > low:
+                low = v[j]
+    return low * 0.5 + top * 0.5
 
 
 @njit(**_JIT)

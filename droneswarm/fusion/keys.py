@@ -35,7 +35,7 @@ class KeyRows:
         self._version = -1
 
     def add(self, rows: np.ndarray, codes: list[int]) -> None:
-        self._pending.append(np.asarray(rows, dtype=np.int64))
+        self._pending.append(rows)
         if not self.srcs.issuperset(codes):
             self.srcs = self.srcs | frozenset(codes)
 

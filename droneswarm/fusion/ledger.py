@@ -25,6 +25,7 @@ Refresh, in order:
 from __future__ import annotations
 
 from collections.abc import Hashable, Iterable, Sequence
+from itertools import repeat
 from typing import Any
 
 import numpy as np
@@ -69,6 +70,7 @@ class Ledger:
         self._src = SourceCoding()
         self._stores: dict[int, Store] = {}
         self._keys: dict[Hashable, KeyRows] = {}
+        self._codes_of_keys: dict[Hashable, int] = {}
         self._key_list: list[KeyRows] = []
         self._key_digest = np.zeros(16, dtype=np.uint64)
         self._sorted_keys: list[Hashable] | None = None
@@ -83,6 +85,7 @@ class Ledger:
         self._totals: list[np.ndarray] = []
         self._tests: list[trustlib.SourceTests] = []
         self._beliefs_cache: dict[Hashable, Belief] | None = None
+        self._generation = 0
         self._n_duplicates = 0
         self._n_equivocations = 0
         self._invalid_by_field: dict[str, int] = {}
@@ -92,17 +95,20 @@ class Ledger:
     def add(self, c: Contribution, now_us: int | None = None) -> AddResult:
         """Add one contribution. now_us (same clock as time_us) enables the future check."""
         cid = (c.source, c.seq) if isinstance(c, Contribution) else (None, None)
-        status, err = self._ingest(check_objects([c], check_now(now_us), self.config,
-                                                 self._dim_of, self._records))[0]
-        return AddResult(status, cid, err)
+        codes, errors = self._ingest(check_objects([c], check_now(now_us), self.config,
+                                                   self._dim_of, self._records))
+        return AddResult(_STATUS[int(codes[0])], cid, errors.get(0))
 
     def add_many(self, cs: Iterable[Contribution], now_us: int | None = None) -> AddManyResult:
         """Add a batch (validated and converted together: much faster than add per item)."""
         items = list(cs)
-        out = self._ingest(check_objects(items, check_now(now_us), self.config, self._dim_of,
-                                         self._records))
-        return _summarise(out, [(c.source, c.seq) if isinstance(c, Contribution) else
-                                (None, None) for c in items])
+        codes, errors = self._ingest(check_objects(items, check_now(now_us), self.config,
+                                                   self._dim_of, self._records))
+
+        def id_of(i: int) -> tuple[object, int]:
+            return (items[i].source, int(items[i].seq))  # type: ignore[attr-defined]
+
+        return _summarise(codes, errors, id_of)
 
     def add_arrays(
         self, sources: Sequence[Source] | Source | np.ndarray, seqs: Any, times_us: Any,
@@ -117,14 +123,14 @@ class Ledger:
         """
         checked = check_columns(sources, seqs, times_us, keys, means, covs,
                                 check_now(now_us), self.config, self._dim_of)
-        out = self._ingest(checked)
-        ids: list[tuple[object, object]] = [(None, None)] * checked.n
-        for b in checked.batches:
-            if any(s == "equivocation" for s, _e in (out[i] for i in b.pos.tolist())):
+        codes, errors = self._ingest(checked)
+        where: dict[int, tuple[object, int]] = {}
+        if (codes == EQV).any():
+            for b in checked.batches:
                 for j, i in enumerate(b.pos.tolist()):
-                    ids[i] = (b.sources[j] if isinstance(b.sources, list)
-                              else int(b.sources[j]), int(b.seq[j]))
-        return _summarise(out, ids)
+                    where[i] = (b.sources[j] if isinstance(b.sources, list)
+                                else int(b.sources[j]), int(b.seq[j]))
+        return _summarise(codes, errors, where.__getitem__)
 
     def _dim_of(self, key: Hashable) -> int | None:
         ks = self._keys.get(key)
@@ -145,23 +151,25 @@ class Ledger:
         self._invalid_by_source[src] = self._invalid_by_source.get(src, 0) + 1
 
     def _ingest(self, checked: Checked,
-                ) -> list[tuple[AddStatus, InvalidContributionError | None]]:
-        """Store the checked batches; (status, error) per input item."""
-        out: list[tuple[AddStatus, InvalidContributionError | None]] = [
-            ("accepted", None)] * checked.n
+                ) -> tuple[np.ndarray, dict[int, InvalidContributionError]]:
+        """Store the checked batches: a status code per input item (ACC, DUP, EQV, INV)
+        and the error of each invalid one, by position."""
+        codes = np.zeros(checked.n, dtype=np.int8)
+        errors: dict[int, InvalidContributionError] = {}
         for i, e in checked.errors:
             self._count_invalid(e)
-            out[i] = ("invalid", e)
+            codes[i] = INV
+            errors[i] = e
         for b in checked.batches:
-            for i, st in zip(b.pos.tolist(), self._insert(b), strict=True):
-                out[i] = (st, None)
-        return out
+            codes[b.pos] = self._insert(b)
+        return codes, errors
 
     def _key_code(self, key: Hashable, d: int) -> int:
         ks = self._keys.get(key)
         if ks is None:
             ks = KeyRows(key, len(self._key_list), d)
             self._keys[key] = ks
+            self._codes_of_keys[key] = ks.code
             self._key_list.append(ks)
             if ks.code >= self._key_digest.size:
                 grown = np.zeros(2 * self._key_digest.size, dtype=np.uint64)
@@ -171,19 +179,21 @@ class Ledger:
             self._sorted_keys = None
         return ks.code
 
-    def _insert(self, b: Batch) -> list[AddStatus]:
-        """Store one checked batch, dedup by id, detect equivocations. Status per row."""
+    def _insert(self, b: Batch) -> np.ndarray:
+        """Store one checked batch, dedup by id, detect equivocations. Status code per row."""
         m = int(b.seq.shape[0])
         codes = (self._src.int_codes(b.sources) if isinstance(b.sources, np.ndarray)
                  else self._src.codes(b.sources))
         self._grow_sources()
-        get = self._keys.get
-        kcodes = np.fromiter((ks.code if (ks := get(k)) is not None else self._key_code(k, b.d)
-                              for k in b.keys), dtype=np.int64, count=m)
+        kcodes = np.fromiter(map(self._codes_of_keys.get, b.keys, repeat(-1)), dtype=np.int64,
+                             count=m)
+        if (kcodes < 0).any():
+            for j in np.flatnonzero(kcodes < 0).tolist():
+                kcodes[j] = self._key_code(b.keys[j], b.d)
         store = self._store(b.d)
         digest = store.digests(b.rec, b.t_us, b.corr, self._key_digest[kcodes])
         comp = (codes << SHIFT) | b.seq
-        status: list[AddStatus] = ["accepted"] * m
+        status = np.zeros(m, dtype=np.int8)
         loc = self._where.lookup(comp)
         if m == 1:
             fresh = loc < 0
@@ -200,8 +210,7 @@ class Ledger:
             first[o[new_pair]] = True
             fresh = first & (loc < 0) & ~multi
             dup_in_batch = ~first & ~multi & (loc < 0)
-            for j in np.flatnonzero(dup_in_batch).tolist():
-                status[j] = "duplicate"
+            status[dup_in_batch] = DUP
             self._n_duplicates += int(dup_in_batch.sum())
             slow = np.flatnonzero((loc >= 0) | multi)
         if fresh.any():
@@ -217,7 +226,7 @@ class Ledger:
 
     def _slow(self, b: Batch, store: Store, slow: np.ndarray, comp: np.ndarray,
               codes: np.ndarray, kcodes: np.ndarray, digest: np.ndarray, loc: np.ndarray,
-              status: list[AddStatus]) -> None:
+              status: np.ndarray) -> None:
         """Ids already held, or sent with several contents in the batch: duplicates and
         equivocations, one id at a time."""
         by_id: dict[int, list[int]] = {}
@@ -234,7 +243,7 @@ class Ledger:
             for j in js:
                 g = int(digest[j])
                 if g in known or g in fresh_j:
-                    status[j] = "duplicate"
+                    status[j] = DUP
                     self._n_duplicates += 1
                 else:
                     fresh_j[g] = j
@@ -245,7 +254,7 @@ class Ledger:
                 self._append_one(b, store, j, codes, kcodes, digest, comp, True)
                 continue
             for j in fresh_j.values():
-                status[j] = "equivocation"
+                status[j] = EQV
             self._n_equivocations += len(fresh_j)
             was = cid in self._versions or len(versions) > 1
             olds = [(g, v) for v in versions for g in [v[2]]]
@@ -301,12 +310,18 @@ class Ledger:
             o = np.argsort(kcodes, kind="stable")
             kc = kcodes[o]
             cuts = np.flatnonzero(kc[1:] != kc[:-1]) + 1
-            for a, z in zip(np.r_[0, cuts].tolist(), np.r_[cuts, kc.size].tolist(),
-                            strict=True):
-                ks = self._key_list[int(kc[a])]
-                part = o[a:z]
-                ks.add(rows[part], np.unique(codes[part]).tolist())
-                self._dirty.add(ks.code)
+            starts = np.r_[0, cuts]
+            pairs = np.unique(kcodes * len(self._src) + codes)  # (key, source) pairs
+            pk, ps = np.divmod(pairs, len(self._src))
+            pcut = np.flatnonzero(pk[1:] != pk[:-1]) + 1
+            srcs_of = dict(zip(pk[np.r_[0, pcut]].tolist(),
+                               np.split(ps, pcut), strict=True))
+            keys = self._key_list
+            for a, z, k in zip(starts.tolist(), np.r_[cuts, kc.size].tolist(),
+                               kc[starts].tolist(), strict=True):
+                ks = keys[k]
+                ks.add(rows[o[a:z]], srcs_of[k].tolist())
+            self._dirty.update(kc[starts].tolist())
         self._beliefs_cache = None
 
     def _grow_sources(self) -> None:
@@ -409,6 +424,7 @@ class Ledger:
         self._dirty.clear()
         self._clearance_changed = False
         self._beliefs_cache = None
+        self._generation += 1  # trust evidence may have changed: beliefs are rebuilt
 
     @property
     def _quarantined(self) -> frozenset[int]:
@@ -423,15 +439,22 @@ class Ledger:
 
     def _belief_of(self, ks: KeyRows) -> Belief | None:
         ev = self._final(ks)
+        if ev.generation == self._generation:
+            return ev.cached
         names = self._src.names
         qs = sorted(ev.excluded, key=lambda c: int(self._src.rank[c]))
         q_names = tuple(names[c] for c in qs)
         q_ev = tuple(trustlib.evidence_text(self._tests[c], True, self.config) for c in qs)
         store = self._stores[ks.d]
-        eq = tuple(sorted(((names[int(store.src[r])], int(store.seq[r]))
-                           for r in ks.equivocated_rows(store).tolist()),
-                          key=lambda t: (source_sort_key(t[0]), t[1])))
-        return ev.belief(store, names, q_names, q_ev, tuple(dict.fromkeys(eq)))
+        eq: tuple[tuple[Source, int], ...] = ()
+        if ev.n_equivocated:
+            eq = tuple(dict.fromkeys(sorted(
+                ((names[int(store.src[r])], int(store.seq[r]))
+                 for r in ks.equivocated_rows(store).tolist()),
+                key=lambda t: (source_sort_key(t[0]), t[1]))))
+        ev.cached = ev.belief(store, names, q_names, q_ev, eq)
+        ev.generation = self._generation
+        return ev.cached
 
     # ----------------------------------------------------------------- queries
     def keys(self) -> list[Hashable]:
@@ -563,19 +586,14 @@ def _pad(t: np.ndarray, n: int) -> np.ndarray:
     return np.vstack([t, np.zeros((n - t.shape[0], t.shape[1]), dtype=t.dtype)])
 
 
-def _summarise(out: list[tuple[AddStatus, InvalidContributionError | None]],
-               ids: list[tuple[object, object]]) -> AddManyResult:
-    acc = dup = eq = 0
-    errors: list[InvalidContributionError] = []
-    eq_ids: list[tuple[object, int]] = []
-    for (status, err), cid in zip(out, ids, strict=True):
-        if status == "accepted":
-            acc += 1
-        elif status == "duplicate":
-            dup += 1
-        elif status == "equivocation":
-            eq += 1
-            eq_ids.append((cid[0], int(cid[1])))  # type: ignore[call-overload]
-        elif err is not None:
-            errors.append(err)
-    return AddManyResult(acc, dup, len(errors), tuple(errors), eq, tuple(eq_ids))
+ACC, DUP, EQV, INV = 0, 1, 2, 3
+_STATUS: tuple[AddStatus, ...] = ("accepted", "duplicate", "equivocation", "invalid")
+
+
+def _summarise(codes: np.ndarray, errors: dict[int, InvalidContributionError],
+               id_of: Any) -> AddManyResult:
+    n = np.bincount(codes, minlength=4)
+    eq = np.flatnonzero(codes == EQV).tolist()
+    return AddManyResult(int(n[ACC]), int(n[DUP]), int(n[INV]),
+                         tuple(errors[i] for i in sorted(errors)), int(n[EQV]),
+                         tuple(id_of(i) for i in eq))

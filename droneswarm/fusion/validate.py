@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -129,6 +130,14 @@ def check_objects(cs: Sequence[object], now_us: int | None, config: FusionConfig
     return out
 
 
+def _plain_tag_keys(keys: list[Hashable]) -> bool:
+    """All keys are (str, int) tuples (the common case), checked at C speed."""
+    if set(map(type, keys)) != {tuple} or set(map(len, keys)) != {2}:  # type: ignore[arg-type]
+        return not keys
+    return (set(map(type, map(itemgetter(0), keys))) == {str}  # type: ignore[arg-type]
+            and set(map(type, map(itemgetter(1), keys))) == {int})  # type: ignore[arg-type]
+
+
 def _int_column(values: Any, n: int, name: str, lo: int, hi: int,
                 ) -> tuple[np.ndarray, list[tuple[int, str]]]:
     """An (n,) int64 column (a scalar is repeated) and the (row, reason) it refuses."""
@@ -208,29 +217,21 @@ def check_columns(sources: Any, seqs: Any, times_us: Any, keys: Any, means: Any,
     if len(key_list) != n:
         raise InvalidContributionError("keys", f"needs {n} entries, got {len(key_list)}")
     canon_keys: list[Hashable] = key_list
-    if not all(type(k) is tuple and len(k) == 2 and type(k[0]) is str and type(k[1]) is int
-               for k in key_list):
+    if not _plain_tag_keys(key_list):
         canon_keys = []
         for i, k in enumerate(key_list):
             got, why = canonical_key(k)
             if got is None:
                 reasons.setdefault(i, ("key", why))
             canon_keys.append(got)
-    # one dimension per key
-    seen: dict[Hashable, int] = {}
-    for i, k in enumerate(canon_keys):
-        if i in reasons or k in seen:
-            continue
-        have = dim_of(k)
-        seen[k] = d if have is None else have
-        if have is not None and have != d:
-            reasons.setdefault(i, ("mean", f"has dimension {d} but key {k!r} has dimension "
-                                           f"{have}"))
-    if seen and any(v != d for v in seen.values()):
+    # one dimension per key (canonical keys are equal only when they are the same key)
+    dims = {k: dim_of(k) for k in dict.fromkeys(canon_keys) if k is not None}
+    clash = {k: v for k, v in dims.items() if v is not None and v != d}
+    if clash:
         for i, k in enumerate(canon_keys):
-            if i not in reasons and seen.get(k, d) != d:
-                reasons[i] = ("mean", f"has dimension {d} but key {k!r} has dimension "
-                                      f"{seen[k]}")
+            if k in clash:
+                reasons.setdefault(i, ("mean", f"has dimension {d} but key {k!r} has "
+                                               f"dimension {clash[k]}"))
 
     def source_of(i: int) -> object:
         return int(src_arr[i]) if src_arr is not None else src_list[i]
