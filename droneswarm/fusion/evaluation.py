@@ -105,8 +105,7 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
     blk_seg, blk_src = seg[blk_first], src[blk_first]
     rows = Rows(seg, nseg, blk, blk_seg, idx, store.rec, k, d)
     corr = store.corr[idx]
-    excl_b = np.array([int(c) in keys[s][2] for s, c in zip(blk_seg.tolist(), blk_src.tolist(),
-                                                              strict=True)], dtype=bool)
+    excl_b = _excluded_blocks(keys, blk_seg, blk_src)
     excluded = excl_b[blk] if m else np.zeros(0, dtype=bool)
     testable = ~corr
     eligible = testable & ~excluded
@@ -186,6 +185,22 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
         bsl = slice(int(b_starts[s]), int(b_ends[s]))
         out.append(KeyEval(key, excl, idx[a:b], st, est, rule,  # type: ignore[arg-type]
                            conflicts.get(s), blk_src[bsl], ev[bsl], t_max, n_eq, note))
+    return out
+
+
+def _excluded_blocks(keys: Sequence[tuple[Hashable, np.ndarray, frozenset[int], int]],
+                     blk_seg: np.ndarray, blk_src: np.ndarray) -> np.ndarray:
+    """(B,) whether each block's source is excluded on its key."""
+    union: frozenset[int] = frozenset().union(*(x[2] for x in keys))
+    if not union:
+        return np.zeros(blk_seg.shape[0], dtype=bool)
+    out = np.isin(blk_src, np.fromiter(union, dtype=np.int64))
+    # One quarantine set for the whole batch (the usual case): a source excluded
+    # somewhere is excluded everywhere it appears. Otherwise, key by key.
+    mixed = np.array([bool(union - x[2]) for x in keys])
+    if mixed.any():
+        for b in np.flatnonzero(out & mixed[blk_seg]).tolist():
+            out[b] = int(blk_src[b]) in keys[int(blk_seg[b])][2]
     return out
 
 

@@ -86,6 +86,8 @@ class Ledger:
         self._tests: list[trustlib.SourceTests] = []
         self._beliefs_cache: dict[Hashable, Belief] | None = None
         self._generation = 0
+        self._evidence: dict[int, str] = {}
+        self._evidence_gen = -1
         self._n_duplicates = 0
         self._n_equivocations = 0
         self._invalid_by_field: dict[str, int] = {}
@@ -444,7 +446,7 @@ class Ledger:
         names = self._src.names
         qs = sorted(ev.excluded, key=lambda c: int(self._src.rank[c]))
         q_names = tuple(names[c] for c in qs)
-        q_ev = tuple(trustlib.evidence_text(self._tests[c], True, self.config) for c in qs)
+        q_ev = tuple(self._evidence_of(c) for c in qs)
         store = self._stores[ks.d]
         eq: tuple[tuple[Source, int], ...] = ()
         if ev.n_equivocated:
@@ -455,6 +457,16 @@ class Ledger:
         ev.cached = ev.belief(store, names, q_names, q_ev, eq)
         ev.generation = self._generation
         return ev.cached
+
+    def _evidence_of(self, code: int) -> str:
+        """The quarantine evidence of a source, once per refresh."""
+        if self._evidence_gen != self._generation:
+            self._evidence, self._evidence_gen = {}, self._generation
+        text = self._evidence.get(code)
+        if text is None:
+            text = self._evidence[code] = trustlib.evidence_text(self._tests[code], True,
+                                                                 self.config)
+        return text
 
     # ----------------------------------------------------------------- queries
     def keys(self) -> list[Hashable]:

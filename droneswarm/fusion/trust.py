@@ -22,9 +22,11 @@ time, so a burst early in a flight is outweighed by the good data that follows.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import bdtrc, chdtrc
 from scipy.stats import binom, chi2
 
 from droneswarm.fusion.config import FusionConfig
@@ -83,12 +85,25 @@ def totals(n_src: int) -> np.ndarray:
     return np.zeros((n_src, len(EVIDENCE)), dtype=np.int64)
 
 
+def _log10(sf: np.ndarray, exact: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """log10 of survival probabilities; where they underflow, exact() gives the log."""
+    out = np.zeros(sf.shape)
+    small = sf < 1e-300
+    with np.errstate(divide="ignore"):
+        out[~small] = np.log10(sf[~small])
+    if small.any():
+        out[small] = exact(small) / math.log(10)
+    return np.minimum(out, 0.0)
+
+
 def _log10_binom_sf(r: np.ndarray, n: np.ndarray, p: float, ok: np.ndarray) -> np.ndarray:
-    """log10 P(X >= r), X ~ Binomial(n, p); 0 where not ok or r == 0."""
+    """log10 P(X >= r), X ~ Binomial(n, p); 0 where not ok or r == 0. The ufunc (fast)
+    first; scipy.stats' logsf only where that underflows."""
     out = np.zeros(r.shape)
-    use = ok & (r > 0)
-    if use.any():
-        out[use] = binom.logsf(r[use] - 1, n[use], p) / math.log(10)
+    use = np.flatnonzero(ok & (r > 0))
+    if use.size:
+        k, m = r[use] - 1, n[use]
+        out[use] = _log10(bdtrc(k, m, p), lambda s: binom.logsf(k[s], m[s], p))
     return out
 
 
@@ -104,8 +119,8 @@ def tests(tot: np.ndarray, equivocated: np.ndarray, ids: np.ndarray, cfg: Fusion
     lp_c = np.zeros(n)
     use = (keys >= cfg.trust_min_keys) & (dof > 0)
     if use.any():
-        lp_c[use] = np.minimum(chi2.logsf(d2[use] / cfg.trust_consistency_scale, dof[use])
-                               / math.log(10), 0.0)
+        x, f = d2[use] / cfg.trust_consistency_scale, dof[use].astype(float)
+        lp_c[use] = _log10(chdtrc(f, x), lambda s: chi2.logsf(x[s], f[s]))
     mino, present = tot[:, E_MINORITY], tot[:, E_PRESENT]
     lp_m = _log10_binom_sf(mino, present, cfg.trust_minority_base_rate,
                            present >= cfg.trust_min_keys)
