@@ -22,7 +22,15 @@ from droneswarm.fusion.config import FusionConfig
 from droneswarm.fusion.contribution import Source
 from droneswarm.fusion.gating import chi2_bound
 from droneswarm.fusion.results import Belief, Cluster, ConflictReport, IdSource, Rule
-from droneswarm.fusion.robust import Rows, block_test, fused, gate, group_sums, verdict
+from droneswarm.fusion.robust import (
+    Rows,
+    Verdict,
+    block_test_reference,
+    fused,
+    gate,
+    group_sums,
+    verdict,
+)
 from droneswarm.fusion.store import (
     ACCEPTED,
     CONFLICTING,
@@ -120,33 +128,28 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
         active = swapped
         sums = group_sums(rows, active, seg, nseg)
         v = verdict(rows, active, thr)
-    status = np.where(active, ACCEPTED, REJECTED).astype(np.int8)
     conflict_seg = np.zeros(nseg, dtype=bool)
     conflict_seg[list(conflicts)] = True
-    status[minor & conflict_seg[seg] & eligible] = CONFLICTING
-    status[excluded] = QUARANTINED
-    status[corr] = PENDING
     # Evidence, on the rows counted after each source's clearance.
     counted = testable & (store.seq[idx] > cleared[src])
     minor_c = minor & conflict_seg[seg]
-    cand = counted & (active | (excluded & (v.d2 <= thr_e))) & ~minor_c
-    d2b, tested_b, _cnt = block_test(rows, cand, v)
-    blk_fail = tested_b & (d2b > chi2_bound(config.gate_block_confidence, d))
-    tested_e = counted & v.tested & ~minor_c
-    rejected_e = tested_e & ((v.d2 > thr_e) | blk_fail[blk] | (~excluded & ~active))
-    accepted_e = counted & ~minor_c & ~rejected_e
+    thr_b = chi2_bound(config.gate_block_confidence, d)
+    if k == 6 and m:
+        from droneswarm.fusion.kernels import finish3
+
+        _r0, _r1, b0, b1, _s0, _s1 = rows.bounds()
+        status, cnts, d2b, tested_b = finish3(
+            idx, store.rec, b0, b1, active, excluded, corr, minor_c, counted, v.d2, v.tested,
+            v.others_p, v.others_x, v.others_ok, thr_e, thr_b)
+    else:
+        status, cnts, d2b, tested_b = finish_reference(rows, active, excluded, corr, minor_c,
+                                                       counted, v, thr_e, thr_b)
     nb = rows.nblk
     ev = np.zeros((nb, len(EVIDENCE)), dtype=np.int64)
-    ev[:, E_TESTED] = np.bincount(blk, weights=tested_e, minlength=nb)
-    ev[:, E_REJECTED] = np.bincount(blk, weights=rejected_e, minlength=nb)
-    ev[:, E_ACCEPTED] = np.bincount(blk, weights=accepted_e, minlength=nb)
-    ev[:, E_CONFLICTING] = np.bincount(blk, weights=minor_c & counted, minlength=nb)
+    ev[:, [E_TESTED, E_REJECTED, E_ACCEPTED, E_CONFLICTING, E_MINORITY, E_PRESENT]] = cnts
     ev[:, E_D2Q] = np.where(tested_b, np.round(np.minimum(d2b, D2_CAP) * D2_SCALE), 0)
     ev[:, E_DOF] = np.where(tested_b, d, 0)
     ev[:, E_BLOCKS] = tested_b
-    act_b = np.bincount(blk, weights=active, minlength=nb) > 0
-    ev[:, E_MINORITY] = (ev[:, E_CONFLICTING] > 0) & ~act_b
-    ev[:, E_PRESENT] = np.bincount(blk, weights=counted, minlength=nb) > 0
     # Fusion.
     p_all, x_all, ok_all = fused(sums)
     covs = symops.unpack(p_all)
@@ -186,6 +189,34 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
         out.append(KeyEval(key, excl, idx[a:b], st, est, rule,  # type: ignore[arg-type]
                            conflicts.get(s), blk_src[bsl], ev[bsl], t_max, n_eq, note))
     return out
+
+
+def finish_reference(rows: Rows, active: np.ndarray, excluded: np.ndarray, corr: np.ndarray,
+                     minor_c: np.ndarray, counted: np.ndarray, v: Verdict, thr_e: float,
+                     thr_b: float) -> tuple[np.ndarray, ...]:
+    """Row statuses (m,) and per block the counts (B, 6: tested, rejected, accepted,
+    conflicting, minority, present) and the evidence block test (d2 (B,), tested (B,)).
+    Numpy, any dimension; kernels.finish3 is the compiled d = 3 twin."""
+    blk, nb = rows.blk, rows.nblk
+    status = np.where(active, ACCEPTED, REJECTED).astype(np.int8)
+    status[minor_c & ~excluded & ~corr] = CONFLICTING
+    status[excluded] = QUARANTINED
+    status[corr] = PENDING
+    cand = counted & (active | (excluded & (v.d2 <= thr_e))) & ~minor_c
+    d2b, tested_b, _cnt = block_test_reference(rows, cand, v)
+    blk_fail = tested_b & (d2b > thr_b)
+    tested_e = counted & v.tested & ~minor_c
+    rejected_e = tested_e & ((v.d2 > thr_e) | blk_fail[blk] | (~excluded & ~active))
+    accepted_e = counted & ~minor_c & ~rejected_e
+    cnts = np.zeros((nb, 6), dtype=np.int64)
+    cnts[:, 0] = np.bincount(blk, weights=tested_e, minlength=nb)
+    cnts[:, 1] = np.bincount(blk, weights=rejected_e, minlength=nb)
+    cnts[:, 2] = np.bincount(blk, weights=accepted_e, minlength=nb)
+    cnts[:, 3] = np.bincount(blk, weights=minor_c & counted, minlength=nb)
+    act_b = np.bincount(blk, weights=active, minlength=nb) > 0
+    cnts[:, 4] = (cnts[:, 3] > 0) & ~act_b
+    cnts[:, 5] = np.bincount(blk, weights=counted, minlength=nb) > 0
+    return status, cnts, d2b, tested_b
 
 
 def _excluded_blocks(keys: Sequence[tuple[Hashable, np.ndarray, frozenset[int], int]],

@@ -191,6 +191,50 @@ def block_test3(idx: np.ndarray, rec: np.ndarray, b0: np.ndarray, b1: np.ndarray
 
 
 @njit(**_JIT)
+def finish3(idx: np.ndarray, rec: np.ndarray, b0: np.ndarray, b1: np.ndarray,
+            active: np.ndarray, excluded: np.ndarray, corr: np.ndarray, minor_c: np.ndarray,
+            counted: np.ndarray, d2: np.ndarray, tested: np.ndarray, op: np.ndarray,
+            ox: np.ndarray, ook: np.ndarray, thr_e: float, thr_b: float,
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """evaluation.finish_reference for d = 3 in one pass per block: statuses (m,), counts
+    (B, 6), evidence block test d2 (B,), tested (B,)."""
+    m = idx.shape[0]
+    nbk = b0.shape[0]
+    status = np.empty(m, dtype=np.int8)
+    cnts = np.zeros((nbk, 6), dtype=np.int64)
+    cand = np.zeros(m, dtype=np.bool_)
+    for r in range(m):
+        st = 0 if active[r] else 1
+        if minor_c[r] and not excluded[r] and not corr[r]:
+            st = 2
+        if excluded[r]:
+            st = 3
+        if corr[r]:
+            st = 4
+        status[r] = st
+        cand[r] = counted[r] and (active[r] or (excluded[r] and d2[r] <= thr_e)) and not minor_c[r]
+    d2b = np.zeros(nbk)
+    tb = np.zeros(nbk, dtype=np.bool_)
+    nb = np.zeros(nbk, dtype=np.int64)
+    _block_test(idx, rec, b0, b1, 0, nbk, cand, op, ox, ook, d2b, tb, nb)
+    for b in range(nbk):
+        fail = tb[b] and d2b[b] > thr_b
+        act_b = False
+        for r in range(b0[b], b1[b]):
+            t_e = counted[r] and tested[r] and not minor_c[r]
+            rej = t_e and (d2[r] > thr_e or fail or (not excluded[r] and not active[r]))
+            cnts[b, 0] += t_e
+            cnts[b, 1] += rej
+            cnts[b, 2] += counted[r] and not minor_c[r] and not rej
+            cnts[b, 3] += minor_c[r] and counted[r]
+            act_b = act_b or active[r]
+            if counted[r]:
+                cnts[b, 5] = 1
+        cnts[b, 4] = 1 if (cnts[b, 3] > 0 and not act_b) else 0
+    return status, cnts, d2b, tb
+
+
+@njit(**_JIT)
 def _start(idx: np.ndarray, rec: np.ndarray, s: int, r0: np.ndarray, r1: np.ndarray,
            b0: np.ndarray, b1: np.ndarray, ba: int, bb: int, eligible: np.ndarray,
            thr: float, active: np.ndarray) -> None:
@@ -407,3 +451,5 @@ def warm() -> None:
     four = np.full(1, 4, dtype=np.int64)
     out = gate3(i64, rec, one, four, one, four, one, one + 1, ok, 14.0, 25.0, 8)
     block_test3(i64, rec, one, four, ok, out[7], out[8], out[9])
+    finish3(i64, rec, one, four, ok, ~ok, ~ok, ~ok, ok, out[4], out[5], out[7], out[8],
+            out[9], 14.0, 25.0)

@@ -179,3 +179,32 @@ def test_gate_kernel_rejects_the_liar_and_keeps_the_rest() -> None:
     res = gate(rows, np.ones(m, dtype=bool), 3, 0.9999, 8, 0.99999)
     assert not res.active[src == 4].any() and res.active[src < 4].sum() >= (src < 4).sum() - 1
     assert res.converged and res.steps <= 3
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_finish_kernel_is_bit_identical_to_numpy_reference(seed: int) -> None:
+    """Statuses, evidence counts and the evidence block test of kernels.finish3 equal
+    evaluation.finish_reference, with quarantined, correlated and minority rows."""
+    from droneswarm.fusion.evaluation import finish_reference
+    from droneswarm.fusion.kernels import finish3
+
+    rng = np.random.default_rng(100 + seed)
+    for _trial in range(40):
+        rows, eligible = _segmented_rows(rng)
+        if rows.m == 0:
+            continue
+        m = rows.m
+        excluded = (rng.random(rows.nblk) < 0.2)[rows.blk]
+        corr = rng.random(m) < 0.05
+        res = gate(rows, eligible & ~excluded & ~corr, 3, 0.9999, 8, 0.99999)
+        minor_c = ~res.active & (rng.random(m) < 0.3)
+        counted = rng.random(m) < 0.9
+        _r0, _r1, b0, b1, _s0, _s1 = rows.bounds()
+        v = res.verdict
+        got = finish3(rows.idx, rows.rec, b0, b1, res.active, excluded, corr, minor_c,
+                      counted, v.d2, v.tested, v.others_p, v.others_x, v.others_ok, 13.9,
+                      25.9)
+        want = finish_reference(rows, res.active, excluded, corr, minor_c, counted, v, 13.9,
+                                25.9)
+        for g, w in zip(got, want, strict=True):
+            assert g.dtype == w.dtype and g.tobytes() == w.tobytes()
