@@ -284,9 +284,11 @@ def _conflicts(rows: Rows, rest: np.ndarray, active: np.ndarray, sums: tuple[np.
         return minor, {}, None
     nseg, nb = rows.nseg, rows.nblk
     n1 = sums[2]
+    n_rest = np.bincount(rows.seg, weights=rest, minlength=nseg)
+    if not (n_rest >= cfg.conflict_min_fraction * n1).any():
+        return minor, {}, None
     s1 = np.bincount(rows.blk_seg, weights=np.bincount(rows.blk, weights=active,
                                                        minlength=nb) > 0, minlength=nseg)
-    n_rest = np.bincount(rows.seg, weights=rest, minlength=nseg)
     s_rest = np.bincount(rows.blk_seg, weights=np.bincount(rows.blk, weights=rest,
                                                            minlength=nb) > 0, minlength=nseg)
     need = (n_rest > 0) & (n_rest >= cfg.conflict_min_fraction * n1) & (
