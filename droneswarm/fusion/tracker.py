@@ -171,11 +171,12 @@ class TargetTracker:
         y2 = (y2 + y2.T) / 2.0
         return y2, y2 @ (f @ x)
 
-    def _consistent_start(self, i: int) -> bool:
+    def _consistent_start(self, i: int, need_two: bool) -> bool:
         """Whether observation i can start the track: the observations within the window
         after it that a constant-velocity line through them fits (residuals inside the
         chi-squared bound, with white-acceleration slack) include i and number at least
-        tracker_init_count, from two sources when more than one observes the target."""
+        tracker_init_count, from two sources when need_two (more than one source observes
+        the target)."""
         cfg = self.config
         obs = self._obs
         a = obs[i]
@@ -206,7 +207,6 @@ class TargetTracker:
         if not keep[0] or int(keep.sum()) < cfg.tracker_init_count:
             return False
         sources = {group[k].id[0] for k in np.flatnonzero(keep).tolist()}
-        need_two = len({o.id[0] for o in obs}) > 1
         return len(sources) >= 2 or not need_two
 
     def _start(self, ob: _Obs) -> _State:
@@ -228,10 +228,11 @@ class TargetTracker:
         accepted = [False] * len(obs)
         track: _State | None = None
         i, streak, streak_start = 0, 0, 0
+        need_two = len({o.id[0] for o in obs}) > 1
         while i < len(obs):
             ob = obs[i]
             if track is None:
-                if self._consistent_start(i):
+                if self._consistent_start(i, need_two):
                     track = self._start(ob)
                     accepted[i], streak = True, 0
                 states[i] = track
