@@ -1,10 +1,11 @@
 """Ledger: the exactly-once set of contributions, and the beliefs that are functions of it.
 
-A facade over: validate.py (one atomic validation for every entry point), coding.py
-(source and key identities), store.py (columnar rows with content digests), ids.py
-(which ids are held), evaluation.py + robust.py (the source-level gate, conflicts,
-evidence), trust.py (whole-history tests, quarantine) and replication.py (summaries,
-exchange, merge).
+A facade over: validate.py (one atomic validation for every entry point), holdings.py
+(what is held and how a batch gets in: coding.py for source and key identities,
+store.py for columnar rows with content digests, ids.py for which ids are held,
+keys.py for each key's rows), evaluation.py + robust.py (the source-level gate,
+conflicts, evidence), trust.py (whole-history tests, quarantine) and replication.py
+(summaries, exchange, merge).
 
 Every contribution is identified by (source, seq). An id seen again with the same content
 is a duplicate (counted, dropped); with other content it is an equivocation: every
@@ -25,18 +26,17 @@ Refresh, in order:
 from __future__ import annotations
 
 from collections.abc import Hashable, Iterable, Sequence
-from itertools import repeat
 from typing import Any
 
 import numpy as np
 
 from droneswarm.fusion import trust as trustlib
-from droneswarm.fusion.coding import SourceCoding, key_digest, key_sort_key, source_sort_key
+from droneswarm.fusion.coding import key_sort_key, source_sort_key
 from droneswarm.fusion.config import FusionConfig
 from droneswarm.fusion.contribution import Contribution, ContributionId, Source
 from droneswarm.fusion.errors import FusionError, InvalidContributionError
 from droneswarm.fusion.evaluation import EVIDENCE, KeyEval, evaluate
-from droneswarm.fusion.ids import IdIndex
+from droneswarm.fusion.holdings import ACC, DUP, EQV, INV, LOW, SHIFT, Holdings
 from droneswarm.fusion.keys import KeyRows
 from droneswarm.fusion.replication import held_rows, missing_from, summarize
 from droneswarm.fusion.results import (
@@ -47,12 +47,8 @@ from droneswarm.fusion.results import (
     LedgerStats,
     TrustReport,
 )
-from droneswarm.fusion.store import Store
 from droneswarm.fusion.summary import LedgerSummary
-from droneswarm.fusion.validate import Batch, Checked, check_columns, check_now, check_objects
-
-SHIFT = 40  # composite id = source code << 40 | seq; a location = dim << 40 | row
-LOW = (1 << SHIFT) - 1
+from droneswarm.fusion.validate import Checked, check_columns, check_now, check_objects
 
 
 class NoEstimateError(FusionError, KeyError):
@@ -67,19 +63,8 @@ class Ledger:
 
     def __init__(self, config: FusionConfig | None = None) -> None:
         self.config = config if config is not None else FusionConfig()
-        self._src = SourceCoding()
-        self._stores: dict[int, Store] = {}
-        self._keys: dict[Hashable, KeyRows] = {}
-        self._codes_of_keys: dict[Hashable, int] = {}
-        self._key_list: list[KeyRows] = []
-        self._key_digest = np.zeros(16, dtype=np.uint64)
-        self._sorted_keys: list[Hashable] | None = None
-        self._where = IdIndex()
-        self._versions: dict[int, list[tuple[int, int, int]]] = {}  # cid -> (d, row, digest)
-        self._equivocated = np.zeros(0, dtype=np.int64)  # per source code
-        self._n_ids = np.zeros(0, dtype=np.int64)  # distinct ids held, per source code
+        self._h = Holdings()
         self._cleared: dict[Source, int] = {}
-        self._dirty: set[int] = set()
         self._clearance_changed = False
         self._chain: list[frozenset[int]] = []
         self._totals: list[np.ndarray] = []
@@ -88,8 +73,6 @@ class Ledger:
         self._generation = 0
         self._evidence: dict[int, str] = {}
         self._evidence_gen = -1
-        self._n_duplicates = 0
-        self._n_equivocations = 0
         self._invalid_by_field: dict[str, int] = {}
         self._invalid_by_source: dict[Source, int] = {}
 
@@ -98,14 +81,14 @@ class Ledger:
         """Add one contribution. now_us (same clock as time_us) enables the future check."""
         cid = (c.source, c.seq) if isinstance(c, Contribution) else (None, None)
         codes, errors = self._ingest(check_objects([c], check_now(now_us), self.config,
-                                                   self._dim_of, self._records))
+                                                   self._h.dim_of, self._h.records))
         return AddResult(_STATUS[int(codes[0])], cid, errors.get(0))
 
     def add_many(self, cs: Iterable[Contribution], now_us: int | None = None) -> AddManyResult:
         """Add a batch (validated and converted together: much faster than add per item)."""
         items = list(cs)
         codes, errors = self._ingest(check_objects(items, check_now(now_us), self.config,
-                                                   self._dim_of, self._records))
+                                                   self._h.dim_of, self._h.records))
 
         def id_of(i: int) -> tuple[object, int]:
             return (items[i].source, int(items[i].seq))  # type: ignore[attr-defined]
@@ -124,7 +107,7 @@ class Ledger:
         bad rows are refused one by one, the others stored.
         """
         checked = check_columns(sources, seqs, times_us, keys, means, covs,
-                                check_now(now_us), self.config, self._dim_of)
+                                check_now(now_us), self.config, self._h.dim_of)
         codes, errors = self._ingest(checked)
         where: dict[int, tuple[object, int]] = {}
         if (codes == EQV).any():
@@ -133,19 +116,6 @@ class Ledger:
                     where[i] = (b.sources[j] if isinstance(b.sources, list)
                                 else int(b.sources[j]), int(b.seq[j]))
         return _summarise(codes, errors, where.__getitem__)
-
-    def _dim_of(self, key: Hashable) -> int | None:
-        ks = self._keys.get(key)
-        return ks.d if ks is not None else None
-
-    def _records(self, d: int, yp: np.ndarray, yv: np.ndarray) -> np.ndarray:
-        return self._store(d).records(yp, yv)
-
-    def _store(self, d: int) -> Store:
-        st = self._stores.get(d)
-        if st is None:
-            st = self._stores[d] = Store(d)
-        return st
 
     def _count_invalid(self, e: InvalidContributionError) -> None:
         self._invalid_by_field[e.field] = self._invalid_by_field.get(e.field, 0) + 1
@@ -163,181 +133,14 @@ class Ledger:
             codes[i] = INV
             errors[i] = e
         for b in checked.batches:
-            codes[b.pos] = self._insert(b)
+            codes[b.pos] = self._h.insert(b)
         return codes, errors
-
-    def _key_code(self, key: Hashable, d: int) -> int:
-        ks = self._keys.get(key)
-        if ks is None:
-            ks = KeyRows(key, len(self._key_list), d)
-            self._keys[key] = ks
-            self._codes_of_keys[key] = ks.code
-            self._key_list.append(ks)
-            if ks.code >= self._key_digest.size:
-                grown = np.zeros(2 * self._key_digest.size, dtype=np.uint64)
-                grown[: self._key_digest.size] = self._key_digest
-                self._key_digest = grown
-            self._key_digest[ks.code] = key_digest(key)
-            self._sorted_keys = None
-        return ks.code
-
-    def _insert(self, b: Batch) -> np.ndarray:
-        """Store one checked batch, dedup by id, detect equivocations. Status code per row."""
-        m = int(b.seq.shape[0])
-        codes = (self._src.int_codes(b.sources) if isinstance(b.sources, np.ndarray)
-                 else self._src.codes(b.sources))
-        self._grow_sources()
-        kcodes = np.fromiter(map(self._codes_of_keys.get, b.keys, repeat(-1)), dtype=np.int64,
-                             count=m)
-        if (kcodes < 0).any():
-            for j in np.flatnonzero(kcodes < 0).tolist():
-                kcodes[j] = self._key_code(b.keys[j], b.d)
-        store = self._store(b.d)
-        digest = store.digests(b.rec, b.t_us, b.corr, self._key_digest[kcodes])
-        comp = (codes << SHIFT) | b.seq
-        status = np.zeros(m, dtype=np.int8)
-        loc = self._where.lookup(comp)
-        if m == 1:
-            fresh = loc < 0
-            slow = np.zeros(0, dtype=np.int64) if fresh[0] else np.zeros(1, dtype=np.int64)
-        else:
-            o = np.lexsort((digest, comp))
-            c_s, g_s = comp[o], digest[o]
-            new_comp = np.r_[True, c_s[1:] != c_s[:-1]]
-            new_pair = new_comp | np.r_[True, g_s[1:] != g_s[:-1]]
-            n_pairs = np.add.reduceat(new_pair.astype(np.int64), np.flatnonzero(new_comp))
-            multi = np.zeros(m, dtype=bool)
-            multi[o] = np.repeat(n_pairs > 1, np.diff(np.r_[np.flatnonzero(new_comp), m]))
-            first = np.zeros(m, dtype=bool)
-            first[o[new_pair]] = True
-            fresh = first & (loc < 0) & ~multi
-            dup_in_batch = ~first & ~multi & (loc < 0)
-            status[dup_in_batch] = DUP
-            self._n_duplicates += int(dup_in_batch.sum())
-            slow = np.flatnonzero((loc >= 0) | multi)
-        if fresh.any():
-            sel: Any = slice(None) if fresh.all() else np.flatnonzero(fresh)
-            rows = store.append(codes[sel], b.seq[sel], b.t_us[sel], kcodes[sel], b.corr[sel],
-                                b.rec[sel], b.derived, digest[sel])
-            self._where.add(comp[sel], (b.d << SHIFT) | rows)
-            self._n_ids += np.bincount(codes[sel], minlength=self._n_ids.size)
-            self._file_rows(kcodes[sel], codes[sel], rows, b.d)
-        if slow.size:
-            self._slow(b, store, slow, comp, codes, kcodes, digest, loc, status)
-        return status
-
-    def _slow(self, b: Batch, store: Store, slow: np.ndarray, comp: np.ndarray,
-              codes: np.ndarray, kcodes: np.ndarray, digest: np.ndarray, loc: np.ndarray,
-              status: np.ndarray) -> None:
-        """Ids already held, or sent with several contents in the batch: duplicates and
-        equivocations, one id at a time."""
-        by_id: dict[int, list[int]] = {}
-        for j in slow.tolist():
-            by_id.setdefault(int(comp[j]), []).append(j)
-        for cid, js in by_id.items():
-            versions = list(self._versions.get(cid, ()))
-            where = int(self._where.lookup(np.array([cid], dtype=np.int64))[0])
-            if where >= 0 and not versions:
-                d0, r0 = where >> SHIFT, where & LOW
-                versions = [(d0, r0, int(self._stores[d0].digest[r0]))]
-            known = {g for _d, _r, g in versions}
-            fresh_j: dict[int, int] = {}
-            for j in js:
-                g = int(digest[j])
-                if g in known or g in fresh_j:
-                    status[j] = DUP
-                    self._n_duplicates += 1
-                else:
-                    fresh_j[g] = j
-            if not fresh_j:
-                continue
-            if not versions and len(fresh_j) == 1:  # a new id after all
-                j = next(iter(fresh_j.values()))
-                self._append_one(b, store, j, codes, kcodes, digest, comp, True)
-                continue
-            for j in fresh_j.values():
-                status[j] = EQV
-            self._n_equivocations += len(fresh_j)
-            was = cid in self._versions or len(versions) > 1
-            olds = [(g, v) for v in versions for g in [v[2]]]
-            alls = sorted([(g, -1) for g, _v in olds] + [(g, j) for g, j in fresh_j.items()])
-            by_g = dict(olds)
-            kept: list[tuple[int, int, int]] = []
-            for rank_i, (g, j) in enumerate(alls):
-                if j < 0:
-                    d0, r0, _g = by_g[g]
-                    st0 = self._stores[d0]
-                    st0.live[r0] = False
-                    self._dirty.add(int(st0.keyc[r0]))
-                    if rank_i < 2:
-                        kept.append((d0, r0, g))
-                    else:
-                        st0.held[r0] = False
-                elif rank_i < 2:
-                    r = self._append_one(b, store, j, codes, kcodes, digest, comp, False)
-                    kept.append((b.d, r, g))
-            self._versions[cid] = kept
-            if not was:
-                self._equivocated[cid >> SHIFT] += 1
-            first = kept[0]
-            loc_new = (first[0] << SHIFT) | first[1]
-            if where < 0:
-                self._where.add(np.array([cid], dtype=np.int64),
-                                np.array([loc_new], dtype=np.int64))
-                self._n_ids[cid >> SHIFT] += 1
-            elif where != loc_new:
-                self._where.set(cid, loc_new)
-            self._beliefs_cache = None
-
-    def _append_one(self, b: Batch, store: Store, j: int, codes: np.ndarray,
-                    kcodes: np.ndarray, digest: np.ndarray, comp: np.ndarray, live: bool,
-                    ) -> int:
-        sl = slice(j, j + 1)
-        row = store.append(codes[sl], b.seq[sl], b.t_us[sl], kcodes[sl], b.corr[sl],
-                           b.rec[sl], b.derived, digest[sl], live)
-        if live:
-            self._where.add(comp[sl], (b.d << SHIFT) | row)
-            self._n_ids[codes[j]] += 1
-        self._file_rows(kcodes[sl], codes[sl], row, b.d)
-        return int(row[0])
-
-    def _file_rows(self, kcodes: np.ndarray, codes: np.ndarray, rows: np.ndarray,
-                   d: int) -> None:
-        """Hand new rows to their keys and mark the keys dirty."""
-        if kcodes.size == 1 or (kcodes[0] == kcodes).all():
-            ks = self._key_list[int(kcodes[0])]
-            ks.add(rows, np.unique(codes).tolist())
-            self._dirty.add(ks.code)
-        else:
-            o = np.argsort(kcodes, kind="stable")
-            kc = kcodes[o]
-            cuts = np.flatnonzero(kc[1:] != kc[:-1]) + 1
-            starts = np.r_[0, cuts]
-            pairs = np.unique(kcodes * len(self._src) + codes)  # (key, source) pairs
-            pk, ps = np.divmod(pairs, len(self._src))
-            pcut = np.flatnonzero(pk[1:] != pk[:-1]) + 1
-            srcs_of = dict(zip(pk[np.r_[0, pcut]].tolist(),
-                               np.split(ps, pcut), strict=True))
-            keys = self._key_list
-            for a, z, k in zip(starts.tolist(), np.r_[cuts, kc.size].tolist(),
-                               kc[starts].tolist(), strict=True):
-                ks = keys[k]
-                ks.add(rows[o[a:z]], srcs_of[k].tolist())
-            self._dirty.update(kc[starts].tolist())
-        self._beliefs_cache = None
-
-    def _grow_sources(self) -> None:
-        n = len(self._src)
-        if self._equivocated.size < n:
-            self._equivocated = np.r_[self._equivocated,
-                                      np.zeros(n - self._equivocated.size, dtype=np.int64)]
-            self._n_ids = np.r_[self._n_ids, np.zeros(n - self._n_ids.size, dtype=np.int64)]
 
     # ----------------------------------------------------------------- evaluation
     def _cleared_codes(self) -> np.ndarray:
-        cleared = np.full(len(self._src), -1, dtype=np.int64)
+        cleared = np.full(len(self._h.src), -1, dtype=np.int64)
         for s, v in self._cleared.items():
-            c = self._src.code_of.get(s)
+            c = self._h.src.code_of.get(s)
             if c is not None:
                 cleared[c] = v
         return cleared
@@ -351,23 +154,23 @@ class Ledger:
         if not todo:
             return
         cleared = self._cleared_codes()
-        rank, version = self._src.rank, self._src.rank_version
+        rank, version = self._h.src.rank, self._h.src.rank_version
         for d, items in todo.items():
-            store = self._stores[d]
+            store = self._h.stores[d]
             store.derive()
             specs = []
             for ks, sub in items:
                 live, n_eq = ks.live_rows(store, rank, version)
                 specs.append((ks.key, live, sub, n_eq))
             for (ks, sub), ev in zip(items, evaluate(store, specs, cleared, rank,
-                                                     self._src.names, self.config),
+                                                     self._h.src.names, self.config),
                                      strict=True):
                 ks.evals[sub] = ev
 
     def _level_totals(self, q: frozenset[int], keys: Sequence[KeyRows]) -> np.ndarray:
         wanted = [(ks, q & ks.srcs) for ks in keys]
         self._ensure(wanted)
-        tot = trustlib.totals(len(self._src))
+        tot = trustlib.totals(len(self._h.src))
         evs = [ks.evals[sub] for ks, sub in wanted]
         if evs:
             codes = np.concatenate([e.codes for e in evs])
@@ -377,18 +180,18 @@ class Ledger:
         return tot
 
     def _refresh(self) -> None:
-        if not self._dirty and not self._clearance_changed:
+        if not self._h.dirty and not self._clearance_changed:
             return
-        n_src = len(self._src)
+        n_src = len(self._h.src)
         self._totals = [_pad(t, n_src) for t in self._totals]
         if self._clearance_changed:
-            for ks in self._key_list:
+            for ks in self._h.key_list:
                 ks.evals.clear()
                 ks.used = []
             self._chain, self._totals = [], []
-            dirty = list(self._key_list)
+            dirty = list(self._h.key_list)
         else:
-            dirty = [self._key_list[c] for c in sorted(self._dirty)]
+            dirty = [self._h.key_list[c] for c in sorted(self._h.dirty)]
             for ks in dirty:
                 for j, sub in enumerate(ks.used):
                     if j < len(self._totals) and sub in ks.evals:
@@ -405,10 +208,10 @@ class Ledger:
             else:
                 changed = True
                 self._chain = self._chain[:j] + [q]
-                self._totals = self._totals[:j] + [self._level_totals(q, self._key_list)]
-            found = trustlib.tests(self._totals[j], self._equivocated[:n_src],
-                                   self._n_ids[:n_src], self.config)
-            nxt = trustlib.next_quarantine(found, q, self._src.rank, self.config)
+                self._totals = self._totals[:j] + [self._level_totals(q, self._h.key_list)]
+            found = trustlib.tests(self._totals[j], self._h.equivocated[:n_src],
+                                   self._h.n_ids[:n_src], self.config)
+            nxt = trustlib.next_quarantine(found, q, self._h.src.rank, self.config)
             if nxt is None:
                 changed |= len(self._chain) > j + 1
                 self._chain, self._totals = self._chain[: j + 1], self._totals[: j + 1]
@@ -416,14 +219,14 @@ class Ledger:
                 break
             q = q | {nxt}
             j += 1
-        for ks in self._key_list if changed else dirty:
+        for ks in self._h.key_list if changed else dirty:
             subs = [c & ks.srcs for c in self._chain]
             ks.used = subs
             if len(ks.evals) > len(subs):
                 keep = set(subs)
                 for sub in [s for s in ks.evals if s not in keep]:
                     del ks.evals[sub]
-        self._dirty.clear()
+        self._h.dirty.clear()
         self._clearance_changed = False
         self._beliefs_cache = None
         self._generation += 1  # trust evidence may have changed: beliefs are rebuilt
@@ -443,11 +246,11 @@ class Ledger:
         ev = self._final(ks)
         if ev.generation == self._generation:
             return ev.cached
-        names = self._src.names
-        qs = sorted(ev.excluded, key=lambda c: int(self._src.rank[c]))
+        names = self._h.src.names
+        qs = sorted(ev.excluded, key=lambda c: int(self._h.src.rank[c]))
         q_names = tuple(names[c] for c in qs)
         q_ev = tuple(self._evidence_of(c) for c in qs)
-        store = self._stores[ks.d]
+        store = self._h.stores[ks.d]
         eq: tuple[tuple[Source, int], ...] = ()
         if ev.n_equivocated:
             eq = tuple(dict.fromkeys(sorted(
@@ -471,14 +274,14 @@ class Ledger:
     # ----------------------------------------------------------------- queries
     def keys(self) -> list[Hashable]:
         """Every key with at least one stored contribution, in canonical order."""
-        if self._sorted_keys is None:
-            self._sorted_keys = sorted(self._keys, key=key_sort_key)
-        return list(self._sorted_keys)
+        if self._h.sorted_keys is None:
+            self._h.sorted_keys = sorted(self._h.keys, key=key_sort_key)
+        return list(self._h.sorted_keys)
 
     def belief(self, key: Hashable) -> Belief:
         """The belief of one key. Raises NoEstimateError if there is none."""
         self._refresh()
-        ks = self._keys.get(key)
+        ks = self._h.keys.get(key)
         if ks is None:
             raise NoEstimateError(f"no contribution for key {key!r}")
         belief = self._belief_of(ks)
@@ -494,7 +297,7 @@ class Ledger:
         if self._beliefs_cache is None:
             out = {}
             for key in self.keys():
-                b = self._belief_of(self._keys[key])
+                b = self._belief_of(self._h.keys[key])
                 if b is not None:
                     out[key] = b
             self._beliefs_cache = out
@@ -506,7 +309,7 @@ class Ledger:
         self._refresh()
         out: dict[Source, TrustReport] = {}
         q = self._quarantined
-        for c, name in sorted(enumerate(self._src.names), key=lambda t: source_sort_key(t[1])):
+        for c, name in sorted(enumerate(self._h.src.names), key=lambda t: source_sort_key(t[1])):
             t = self._tests[c]
             faulty = c in q
             out[name] = TrustReport(
@@ -523,15 +326,15 @@ class Ledger:
 
     def quarantined_sources(self) -> list[Source]:
         self._refresh()
-        return sorted((self._src.names[c] for c in self._quarantined), key=source_sort_key)
+        return sorted((self._h.src.names[c] for c in self._quarantined), key=source_sort_key)
 
     def clear_quarantine(self, source: Source) -> None:
         """Forgive a source: evidence up to its highest seq held so far no longer counts."""
-        code = self._src.code_of.get(source)
+        code = self._h.src.code_of.get(source)
         if code is None:
             raise FusionError(f"unknown source {source!r}")
         top = -1
-        for st in self._stores.values():
+        for st in self._h.stores.values():
             m = st.held[: st.n] & (st.src[: st.n] == code)
             if m.any():
                 top = max(top, int(st.seq[: st.n][m].max()))
@@ -546,13 +349,13 @@ class Ledger:
     # ----------------------------------------------------------------- replication
     def summary(self) -> LedgerSummary:
         """Per source: the seqs held and their content digests; plus the clearances."""
-        return summarize(held_rows(self._stores), self._src.names, self._cleared)
+        return summarize(held_rows(self._h.stores), self._h.src.names, self._cleared)
 
     def missing_from(self, summary: LedgerSummary) -> list[Contribution]:
         """Every version this ledger holds that `summary` says the other lacks (an id it
         does not hold, or another content of one it holds)."""
-        return missing_from(held_rows(self._stores), self._stores, self._src.names,
-                            [ks.key for ks in self._key_list], summary)
+        return missing_from(held_rows(self._h.stores), self._h.stores, self._h.src.names,
+                            [ks.key for ks in self._h.key_list], summary)
 
     def update_from(self, other: Ledger) -> AddManyResult:
         """In place: add what `other` holds and this ledger lacks, and its clearances."""
@@ -578,18 +381,18 @@ class Ledger:
     @property
     def stats(self) -> LedgerStats:
         gaps = {s: v.n_missing for s, v in self.summary().sources.items()}
-        return LedgerStats(len(self._where), self._n_duplicates, self._n_equivocations,
+        return LedgerStats(len(self._h.where), self._h.n_duplicates, self._h.n_equivocations,
                            sum(self._invalid_by_field.values()), dict(self._invalid_by_field),
                            dict(self._invalid_by_source), gaps)
 
     def equivocated_ids(self) -> list[ContributionId]:
         """Every id held with two contents (all versions excluded), in canonical order."""
-        names = self._src.names
-        out = [(names[cid >> SHIFT], cid & LOW) for cid in self._versions]
+        names = self._h.src.names
+        out = [(names[cid >> SHIFT], cid & LOW) for cid in self._h.versions]
         return sorted(out, key=lambda t: (source_sort_key(t[0]), t[1]))
 
     def __len__(self) -> int:
-        return len(self._where)
+        return len(self._h.where)
 
 
 def _pad(t: np.ndarray, n: int) -> np.ndarray:
@@ -598,7 +401,6 @@ def _pad(t: np.ndarray, n: int) -> np.ndarray:
     return np.vstack([t, np.zeros((n - t.shape[0], t.shape[1]), dtype=t.dtype)])
 
 
-ACC, DUP, EQV, INV = 0, 1, 2, 3
 _STATUS: tuple[AddStatus, ...] = ("accepted", "duplicate", "equivocation", "invalid")
 
 

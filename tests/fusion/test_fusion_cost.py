@@ -22,10 +22,10 @@ def one_key_rows(n: int, outliers: float, seed: int) -> tuple[robust.Rows, np.nd
     covs = np.zeros((n, 3, 3))
     covs[:, [0, 1, 2], [0, 1, 2]] = var
     led.add_arrays(np.arange(n) % 8 + 1, np.arange(n) // 8, 0, "k", means, covs)
-    store = led._stores[3]  # noqa: SLF001 - the rows as the ledger holds them
+    store = led._h.stores[3]  # noqa: SLF001 - the rows as the ledger holds them
     store.derive()
-    ks = led._keys["k"]  # noqa: SLF001
-    idx = ks.rows(store, led._src.rank, led._src.rank_version)  # noqa: SLF001
+    ks = led._h.keys["k"]  # noqa: SLF001
+    idx = ks.rows(store, led._h.src.rank, led._h.src.rank_version)  # noqa: SLF001
     src = store.src[idx]
     new = np.r_[True, src[1:] != src[:-1]]
     rows = robust.Rows(np.zeros(n, dtype=np.int64), 1, np.cumsum(new) - 1,
