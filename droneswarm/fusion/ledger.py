@@ -14,13 +14,8 @@ on the same evidence whatever they exchange) and the source is charged. Beliefs 
 computed lazily: only keys touched since the last query are evaluated again, and each
 key's evaluation is cached per set of quarantined sources that touch it.
 
-Refresh, in order:
- 1. evaluate every touched key with nobody quarantined (level 0) and update the per-source
-    totals of that level (integers: exact in any order);
- 2. if some source's whole-history test is significant, quarantine the most significant
-    one and repeat at the next level without it (keys it does not touch reuse their
-    evaluation); the chain of levels is a function of the set, and so is its end;
- 3. each key's belief is its evaluation at the last level.
+A refresh (levels.py) evaluates the touched keys at every trust level and settles who is
+quarantined; each key's belief is its evaluation at the last level.
 """
 
 from __future__ import annotations
@@ -35,9 +30,10 @@ from droneswarm.fusion.coding import key_sort_key, source_sort_key
 from droneswarm.fusion.config import FusionConfig
 from droneswarm.fusion.contribution import Contribution, ContributionId, Source
 from droneswarm.fusion.errors import FusionError, InvalidContributionError
-from droneswarm.fusion.evaluation import EVIDENCE, KeyEval, evaluate
+from droneswarm.fusion.evaluation import KeyEval
 from droneswarm.fusion.holdings import ACC, DUP, EQV, INV, LOW, SHIFT, Holdings
 from droneswarm.fusion.keys import KeyRows
+from droneswarm.fusion.levels import Levels
 from droneswarm.fusion.replication import held_rows, missing_from, summarize
 from droneswarm.fusion.results import (
     AddManyResult,
@@ -66,9 +62,7 @@ class Ledger:
         self._h = Holdings()
         self._cleared: dict[Source, int] = {}
         self._clearance_changed = False
-        self._chain: list[frozenset[int]] = []
-        self._totals: list[np.ndarray] = []
-        self._tests: list[trustlib.SourceTests] = []
+        self._levels = Levels(self._h, self.config)
         self._beliefs_cache: dict[Hashable, Belief] | None = None
         self._generation = 0
         self._evidence: dict[int, str] = {}
@@ -137,110 +131,24 @@ class Ledger:
         return codes, errors
 
     # ----------------------------------------------------------------- evaluation
-    def _cleared_codes(self) -> np.ndarray:
-        cleared = np.full(len(self._h.src), -1, dtype=np.int64)
-        for s, v in self._cleared.items():
-            c = self._h.src.code_of.get(s)
-            if c is not None:
-                cleared[c] = v
-        return cleared
-
-    def _ensure(self, wanted: list[tuple[KeyRows, frozenset[int]]]) -> None:
-        """Evaluate (key, excluded) pairs not cached yet, in one batch per dimension."""
-        todo: dict[int, list[tuple[KeyRows, frozenset[int]]]] = {}
-        for ks, sub in wanted:
-            if sub not in ks.evals:
-                todo.setdefault(ks.d, []).append((ks, sub))
-        if not todo:
-            return
-        cleared = self._cleared_codes()
-        rank, version = self._h.src.rank, self._h.src.rank_version
-        for d, items in todo.items():
-            store = self._h.stores[d]
-            store.derive()
-            specs = []
-            for ks, sub in items:
-                live, n_eq = ks.live_rows(store, rank, version)
-                specs.append((ks.key, live, sub, n_eq))
-            for (ks, sub), ev in zip(items, evaluate(store, specs, cleared, rank,
-                                                     self._h.src.names, self.config),
-                                     strict=True):
-                ks.evals[sub] = ev
-
-    def _level_totals(self, q: frozenset[int], keys: Sequence[KeyRows]) -> np.ndarray:
-        wanted = [(ks, q & ks.srcs) for ks in keys]
-        self._ensure(wanted)
-        tot = trustlib.totals(len(self._h.src))
-        evs = [ks.evals[sub] for ks, sub in wanted]
-        if evs:
-            codes = np.concatenate([e.codes for e in evs])
-            ev = np.concatenate([e.evidence for e in evs]) if codes.size else np.zeros(
-                (0, len(EVIDENCE)), dtype=np.int64)
-            np.add.at(tot, codes, ev)
-        return tot
-
     def _refresh(self) -> None:
         if not self._h.dirty and not self._clearance_changed:
             return
-        n_src = len(self._h.src)
-        self._totals = [_pad(t, n_src) for t in self._totals]
-        if self._clearance_changed:
-            for ks in self._h.key_list:
-                ks.evals.clear()
-                ks.used = []
-            self._chain, self._totals = [], []
-            dirty = list(self._h.key_list)
-        else:
-            dirty = [self._h.key_list[c] for c in sorted(self._h.dirty)]
-            for ks in dirty:
-                for j, sub in enumerate(ks.used):
-                    if j < len(self._totals) and sub in ks.evals:
-                        e = ks.evals[sub]
-                        np.subtract.at(self._totals[j], e.codes, e.evidence)
-                ks.evals.clear()
-                ks.used = []
-        q: frozenset[int] = frozenset()
-        j = 0
-        changed = False
-        while True:
-            if j < len(self._chain) and self._chain[j] == q:
-                self._totals[j] += self._level_totals(q, dirty)
-            else:
-                changed = True
-                self._chain = self._chain[:j] + [q]
-                self._totals = self._totals[:j] + [self._level_totals(q, self._h.key_list)]
-            found = trustlib.tests(self._totals[j], self._h.equivocated[:n_src],
-                                   self._h.n_ids[:n_src], self.config)
-            nxt = trustlib.next_quarantine(found, q, self._h.src.rank, self.config)
-            if nxt is None:
-                changed |= len(self._chain) > j + 1
-                self._chain, self._totals = self._chain[: j + 1], self._totals[: j + 1]
-                self._tests = found
-                break
-            q = q | {nxt}
-            j += 1
-        for ks in self._h.key_list if changed else dirty:
-            subs = [c & ks.srcs for c in self._chain]
-            ks.used = subs
-            if len(ks.evals) > len(subs):
-                keep = set(subs)
-                for sub in [s for s in ks.evals if s not in keep]:
-                    del ks.evals[sub]
-        self._h.dirty.clear()
+        self._levels.refresh(self._cleared, self._clearance_changed)
         self._clearance_changed = False
         self._beliefs_cache = None
         self._generation += 1  # trust evidence may have changed: beliefs are rebuilt
 
     @property
     def _quarantined(self) -> frozenset[int]:
-        return self._chain[-1] if self._chain else frozenset()
+        return self._levels.quarantined
+
+    @property
+    def _tests(self) -> list[trustlib.SourceTests]:
+        return self._levels.tests
 
     def _final(self, ks: KeyRows) -> KeyEval:
-        if not ks.used or ks.used[-1] not in ks.evals:  # a key only other levels touched
-            sub = self._quarantined & ks.srcs
-            self._ensure([(ks, sub)])
-            return ks.evals[sub]
-        return ks.evals[ks.used[-1]]
+        return self._levels.final(ks, self._cleared)
 
     def _belief_of(self, ks: KeyRows) -> Belief | None:
         ev = self._final(ks)
@@ -393,12 +301,6 @@ class Ledger:
 
     def __len__(self) -> int:
         return len(self._h.where)
-
-
-def _pad(t: np.ndarray, n: int) -> np.ndarray:
-    if t.shape[0] >= n:
-        return t
-    return np.vstack([t, np.zeros((n - t.shape[0], t.shape[1]), dtype=t.dtype)])
 
 
 _STATUS: tuple[AddStatus, ...] = ("accepted", "duplicate", "equivocation", "invalid")

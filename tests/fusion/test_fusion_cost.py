@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from droneswarm.fusion import Contribution, FusionConfig, Ledger, evaluation, ledger, robust
+from droneswarm.fusion import Contribution, FusionConfig, Ledger, evaluation, levels, robust
 
 
 def one_key_rows(n: int, outliers: float, seed: int) -> tuple[robust.Rows, np.ndarray]:
@@ -63,7 +63,7 @@ def test_a_query_after_one_add_evaluates_only_that_key(monkeypatch: pytest.Monke
         seen.append(sum(len(s[1]) for s in specs))
         return real(store, specs, *args)
 
-    monkeypatch.setattr(ledger, "evaluate", spy)
+    monkeypatch.setattr(levels, "evaluate", spy)
     led.add(Contribution.from_mean_std(1, 10**6, 0, ("tag", 3), [0.0, 0.0, 0.0], 1.0))
     led.belief(("tag", 3))
     # One evaluation per trust level, each of that key's rows only (not 20,001).
