@@ -1,11 +1,13 @@
-"""Compiled (numba) loops for the 3-D case (landmark positions), the ledger's hot path.
+"""Compiled (numba) loops for the 3-D case (landmark positions), the ledger's hot path:
+validation (canon3) and the source-level gate (gate3, block_test3).
 
-The numpy code in gating.py and symops.py is the reference: these kernels perform the same
-floating-point operations in the same order (closed-form 3x3 inverse, LDL^T quadratic
-form, sequential sums in canonical order), so their results are bit-identical to it, and
-tests hold them to that. What they save is the interpreter and the temporaries: the gate
-runs key by key with each key's rows in cache, instead of a dozen full-width numpy passes
-per round. Compiled on first use and cached next to the module (cache=True).
+The numpy code in contribution.py, robust.py and symops.py is the reference: these
+kernels perform the same floating-point operations in the same order (closed-form 3x3
+inverse, LDL^T quadratic form, sequential sums in canonical order, medians as the mean of
+the two middle values), so their results are bit-identical to it, and tests hold them to
+that. What they save is the interpreter and the temporaries: the gate runs key by key with
+each key's rows in cache, instead of dozens of full-width numpy passes per step. Compiled
+on first use and cached next to the module (cache=True).
 
 error_model="numpy": a division by zero gives inf or nan as in numpy, never an exception
 (such values are masked by the same `ok` flags as in the reference).
@@ -39,6 +41,15 @@ def _inv3(a00: float, a01: float, a02: float, a11: float, a12: float, a22: float
 
 
 @njit(**_JIT)
+def _matvec3(p0: float, p1: float, p2: float, p3: float, p4: float, p5: float,
+             v0: float, v1: float, v2: float) -> tuple[float, float, float]:
+    """symops.matvec for one packed matrix (Python's sum starts from 0)."""
+    return (0.0 + p0 * v0 + p1 * v1 + p2 * v2,
+            0.0 + p1 * v0 + p3 * v1 + p4 * v2,
+            0.0 + p2 * v0 + p4 * v1 + p5 * v2)
+
+
+@njit(**_JIT)
 def _quad_inv3(a00: float, a01: float, a02: float, a11: float, a12: float, a22: float,
                v0: float, v1: float, v2: float) -> tuple[float, bool]:
     """symops._quad_inv3 for one matrix: (v^T A^-1 v or 0.0, ok)."""
@@ -57,161 +68,306 @@ def _quad_inv3(a00: float, a01: float, a02: float, a11: float, a12: float, a22: 
 
 
 @njit(**_JIT)
-def _matvec3(p0: float, p1: float, p2: float, p3: float, p4: float, p5: float,
-             v0: float, v1: float, v2: float) -> tuple[float, float, float]:
-    """symops.matvec for one packed matrix (Python's sum starts from 0)."""
-    return (0.0 + p0 * v0 + p1 * v1 + p2 * v2,
-            0.0 + p1 * v0 + p3 * v1 + p4 * v2,
-            0.0 + p2 * v0 + p4 * v1 + p5 * v2)
+def _median(buf: np.ndarray, n: int) -> float:
+    """robust.grouped_median of n values: the mean of the two middle ones (selected, not
+    sorted: the same two values)."""
+    hi = n // 2
+    v = np.partition(buf[:n], hi)
+    top = v[hi]
+    low = top
+    if (n - 1) // 2 < hi:
+        low = v[0]
+        for j in range(1, hi):
+            if v[j] > low:
+                low = v[j]
+    return low * 0.5 + top * 0.5
 
 
 @njit(**_JIT)
-def _segment_sum(idx: np.ndarray, a: int, b: int, active: np.ndarray, rec: np.ndarray,
-                 sy: np.ndarray, sv: np.ndarray, cnt: np.ndarray,
-                 s: int) -> None:
-    """Sequential sums of the active rows a..b (positions into idx) into column s."""
-    t0 = t1 = t2 = t3 = t4 = t5 = 0.0
-    u0 = u1 = u2 = 0.0
+def _verdict(idx: np.ndarray, rec: np.ndarray, s: int, r0: np.ndarray, r1: np.ndarray,
+             b0: np.ndarray, b1: np.ndarray, ba: int, bb: int, active: np.ndarray,
+             thr: float, sy: np.ndarray, sv: np.ndarray, cnt: np.ndarray, bsy: np.ndarray,
+             bsv: np.ndarray, bcnt: np.ndarray, op: np.ndarray, ox: np.ndarray,
+             ook: np.ndarray, d2: np.ndarray, tested: np.ndarray, passed: np.ndarray,
+             ) -> None:
+    """robust.verdict for segment s (blocks ba..bb)."""
+    for b in range(ba, bb):
+        t = np.zeros(9)
+        n = 0
+        for r in range(b0[b], b1[b]):
+            if active[r]:
+                i = idx[r]
+                for c in range(9):
+                    t[c] += rec[i, c]
+                n += 1
+        for c in range(6):
+            bsy[c, b] = t[c]
+        for c in range(3):
+            bsv[c, b] = t[6 + c]
+        bcnt[b] = n
+    t = np.zeros(9)
     n = 0
-    for r in range(a, b):
+    for r in range(r0[s], r1[s]):
         if active[r]:
             i = idx[r]
-            t0 += rec[i, 0]
-            t1 += rec[i, 1]
-            t2 += rec[i, 2]
-            t3 += rec[i, 3]
-            t4 += rec[i, 4]
-            t5 += rec[i, 5]
-            u0 += rec[i, 6]
-            u1 += rec[i, 7]
-            u2 += rec[i, 8]
+            for c in range(9):
+                t[c] += rec[i, c]
             n += 1
-    sy[0, s], sy[1, s], sy[2, s], sy[3, s], sy[4, s], sy[5, s] = t0, t1, t2, t3, t4, t5
-    sv[0, s], sv[1, s], sv[2, s] = u0, u1, u2
+    for c in range(6):
+        sy[c, s] = t[c]
+    for c in range(3):
+        sv[c, s] = t[6 + c]
     cnt[s] = n
-
-
-@njit(**_JIT)
-def _distances(idx: np.ndarray, a: int, b: int, active: np.ndarray, rec: np.ndarray,
-               sy: np.ndarray, sv: np.ndarray, cnt: np.ndarray, s: int, dd: np.ndarray,
-               eligible: np.ndarray, readmitted: np.ndarray, thr: float, max_rounds: int,
-               ) -> tuple[int, int, bool, bool]:
-    """gating.distances for the rows a..b of segment s, into dd[a:b], and what the gate
-    step needs from them: (active rows over thr, the last of the largest among active
-    rows if it is over thr else -1, any rejected row to re-admit, any re-admission
-    refused by max_rounds)."""
-    q0, q1, q2, q3, q4, q5, ok_t = _inv3(sy[0, s], sy[1, s], sy[2, s], sy[3, s], sy[4, s],
-                                          sy[5, s])
-    x0, x1, x2 = _matvec3(q0, q1, q2, q3, q4, q5, sv[0, s], sv[1, s], sv[2, s])
-    n = cnt[s]
-    n_exceed = 0
-    worst = -1
-    segmax = -np.inf
-    any_back = False
-    capped = False
-    for r in range(a, b):
-        i = idx[r]
-        act = active[r]
-        usable = ok_t and (n - (1 if act else 0)) >= 1
-        d2 = 0.0
-        if usable:
-            sign = -1.0 if act else 1.0
-            d2, ok = _quad_inv3(rec[i, 9] + sign * q0, rec[i, 10] + sign * q1,
-                                rec[i, 11] + sign * q2, rec[i, 12] + sign * q3,
-                                rec[i, 13] + sign * q4, rec[i, 14] + sign * q5,
-                                rec[i, 15] - x0, rec[i, 16] - x1, rec[i, 17] - x2)
-            if not ok and act:
-                # P_i - P_T lost its precision: the direct form with the others' information.
-                o0, o1, o2, o3, o4, o5, ok_o = _inv3(
-                    sy[0, s] - rec[i, 0], sy[1, s] - rec[i, 1], sy[2, s] - rec[i, 2],
-                    sy[3, s] - rec[i, 3], sy[4, s] - rec[i, 4], sy[5, s] - rec[i, 5])
-                w0, w1, w2 = _matvec3(o0, o1, o2, o3, o4, o5, sv[0, s] - rec[i, 6],
-                                      sv[1, s] - rec[i, 7], sv[2, s] - rec[i, 8])
-                d2s, ok_s = _quad_inv3(rec[i, 9] + o0, rec[i, 10] + o1, rec[i, 11] + o2,
-                                       rec[i, 12] + o3, rec[i, 13] + o4, rec[i, 14] + o5,
-                                       rec[i, 15] - w0, rec[i, 16] - w1, rec[i, 17] - w2)
-                ok = ok_o and ok_s
-                d2 = d2s if ok else 0.0
-            if not ok:
-                d2 = 0.0
-        dd[r] = d2
-        if act:
-            if d2 >= segmax:  # the last of equal maxima (the larger id)
-                segmax = d2
-                worst = r if d2 > thr else -1
-            if d2 > thr:
-                n_exceed += 1
-        elif eligible[r] and d2 <= thr and n > 0:
-            if readmitted[r] >= max_rounds:
-                capped = True
+    for b in range(ba, bb):
+        q0, q1, q2, q3, q4, q5, ok = _inv3(
+            sy[0, s] - bsy[0, b], sy[1, s] - bsy[1, b], sy[2, s] - bsy[2, b],
+            sy[3, s] - bsy[3, b], sy[4, s] - bsy[4, b], sy[5, s] - bsy[5, b])
+        x0, x1, x2 = _matvec3(q0, q1, q2, q3, q4, q5, sv[0, s] - bsv[0, b],
+                              sv[1, s] - bsv[1, b], sv[2, s] - bsv[2, b])
+        op[0, b], op[1, b], op[2, b], op[3, b], op[4, b], op[5, b] = q0, q1, q2, q3, q4, q5
+        ox[0, b], ox[1, b], ox[2, b] = x0, x1, x2
+        ook[b] = ok and (cnt[s] - bcnt[b]) >= 1
+        for r in range(b0[b], b1[b]):
+            i = idx[r]
+            if ook[b]:
+                q, okq = _quad_inv3(rec[i, 9] + q0, rec[i, 10] + q1, rec[i, 11] + q2,
+                                    rec[i, 12] + q3, rec[i, 13] + q4, rec[i, 14] + q5,
+                                    rec[i, 15] - x0, rec[i, 16] - x1, rec[i, 17] - x2)
             else:
-                any_back = True
-    return n_exceed, worst, any_back, capped
+                w = 1.0 if active[r] else 0.0
+                p0, p1, p2, p3, p4, p5, ok_r = _inv3(
+                    bsy[0, b] - rec[i, 0] * w, bsy[1, b] - rec[i, 1] * w,
+                    bsy[2, b] - rec[i, 2] * w, bsy[3, b] - rec[i, 3] * w,
+                    bsy[4, b] - rec[i, 4] * w, bsy[5, b] - rec[i, 5] * w)
+                y0, y1, y2 = _matvec3(p0, p1, p2, p3, p4, p5, bsv[0, b] - rec[i, 6] * w,
+                                      bsv[1, b] - rec[i, 7] * w, bsv[2, b] - rec[i, 8] * w)
+                q, okq = _quad_inv3(rec[i, 9] + p0, rec[i, 10] + p1, rec[i, 11] + p2,
+                                    rec[i, 12] + p3, rec[i, 13] + p4, rec[i, 14] + p5,
+                                    rec[i, 15] - y0, rec[i, 16] - y1, rec[i, 17] - y2)
+                okq = okq and ok_r and (bcnt[b] - (1 if active[r] else 0)) >= 1
+                if not okq:
+                    q = 0.0
+            d2[r] = q
+            tested[r] = okq
+            passed[r] = (not okq) or q <= thr
 
 
 @njit(**_JIT)
-def gate3(idx: np.ndarray, starts: np.ndarray, ends: np.ndarray, rec: np.ndarray,
-          eligible: np.ndarray,
-          active: np.ndarray, skip: np.ndarray, thr: float, batch_min: int,
-          max_rounds: int, prior_sy: np.ndarray, prior_sv: np.ndarray,
-          prior_cnt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """gating.gate for d = 3, one segment at a time.
+def _block_test(idx: np.ndarray, rec: np.ndarray, b0: np.ndarray, b1: np.ndarray, ba: int,
+                bb: int, cand: np.ndarray, op: np.ndarray, ox: np.ndarray, ook: np.ndarray,
+                d2b: np.ndarray, tb: np.ndarray, nb: np.ndarray) -> None:
+    """robust.block_test_reference for blocks ba..bb."""
+    for b in range(ba, bb):
+        t = np.zeros(9)
+        n = 0
+        for r in range(b0[b], b1[b]):
+            if cand[r]:
+                i = idx[r]
+                for c in range(9):
+                    t[c] += rec[i, c]
+                n += 1
+        p0, p1, p2, p3, p4, p5, ok_c = _inv3(t[0], t[1], t[2], t[3], t[4], t[5])
+        x0, x1, x2 = _matvec3(p0, p1, p2, p3, p4, p5, t[6], t[7], t[8])
+        q, ok = _quad_inv3(p0 + op[0, b], p1 + op[1, b], p2 + op[2, b], p3 + op[3, b],
+                           p4 + op[4, b], p5 + op[5, b], x0 - ox[0, b], x1 - ox[1, b],
+                           x2 - ox[2, b])
+        tested = ok and ok_c and n >= 1 and ook[b]
+        d2b[b] = q if tested else 0.0
+        tb[b] = tested
+        nb[b] = n
 
-    idx (m,): positions of the rows (canonical order) in rec (N, 18), whose columns are
-    packed Y (6), y (3), packed P (6), x (3); segment s is rows starts[s]..ends[s]. eligible (m,);
-    active (m,): the start set, updated in place; skip (S,): converged segments, whose
-    sums are taken from prior_sy (6, S), prior_sv (3, S), prior_cnt (S,) when those have
-    S columns (the caller vouches they are the sums of the start set). Returns
-    sums Y (6, S), y (3, S), count (S,) of the active rows, and converged (S,).
-    """
-    nseg = starts.shape[0]
+
+@njit(**_JIT)
+def block_test3(idx: np.ndarray, rec: np.ndarray, b0: np.ndarray, b1: np.ndarray,
+                cand: np.ndarray, op: np.ndarray, ox: np.ndarray, ook: np.ndarray,
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """robust.block_test for d = 3: d2 (B,), tested (B,), count (B,)."""
+    nbk = b0.shape[0]
+    d2b = np.zeros(nbk)
+    tb = np.zeros(nbk, dtype=np.bool_)
+    nb = np.zeros(nbk, dtype=np.int64)
+    _block_test(idx, rec, b0, b1, 0, nbk, cand, op, ox, ook, d2b, tb, nb)
+    return d2b, tb, nb
+
+
+@njit(**_JIT)
+def finish3(idx: np.ndarray, rec: np.ndarray, b0: np.ndarray, b1: np.ndarray,
+            active: np.ndarray, excluded: np.ndarray, corr: np.ndarray, minor_c: np.ndarray,
+            counted: np.ndarray, d2: np.ndarray, tested: np.ndarray, op: np.ndarray,
+            ox: np.ndarray, ook: np.ndarray, thr_e: float, thr_b: float,
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """evaluation.finish_reference for d = 3 in one pass per block: statuses (m,), counts
+    (B, 6), evidence block test d2 (B,), tested (B,)."""
     m = idx.shape[0]
+    nbk = b0.shape[0]
+    status = np.empty(m, dtype=np.int8)
+    cnts = np.zeros((nbk, 6), dtype=np.int64)
+    cand = np.zeros(m, dtype=np.bool_)
+    for r in range(m):
+        st = 0 if active[r] else 1
+        if minor_c[r] and not excluded[r] and not corr[r]:
+            st = 2
+        if excluded[r]:
+            st = 3
+        if corr[r]:
+            st = 4
+        status[r] = st
+        cand[r] = counted[r] and (active[r] or (excluded[r] and d2[r] <= thr_e)) and not minor_c[r]
+    d2b = np.zeros(nbk)
+    tb = np.zeros(nbk, dtype=np.bool_)
+    nb = np.zeros(nbk, dtype=np.int64)
+    _block_test(idx, rec, b0, b1, 0, nbk, cand, op, ox, ook, d2b, tb, nb)
+    for b in range(nbk):
+        fail = tb[b] and d2b[b] > thr_b
+        act_b = False
+        for r in range(b0[b], b1[b]):
+            t_e = counted[r] and tested[r] and not minor_c[r]
+            rej = t_e and (d2[r] > thr_e or fail or (not excluded[r] and not active[r]))
+            cnts[b, 0] += t_e
+            cnts[b, 1] += rej
+            cnts[b, 2] += counted[r] and not minor_c[r] and not rej
+            cnts[b, 3] += minor_c[r] and counted[r]
+            act_b = act_b or active[r]
+            if counted[r]:
+                cnts[b, 5] = 1
+        cnts[b, 4] = 1 if (cnts[b, 3] > 0 and not act_b) else 0
+    return status, cnts, d2b, tb
+
+
+@njit(**_JIT)
+def _start(idx: np.ndarray, rec: np.ndarray, s: int, r0: np.ndarray, r1: np.ndarray,
+           b0: np.ndarray, b1: np.ndarray, ba: int, bb: int, eligible: np.ndarray,
+           thr: float, active: np.ndarray) -> None:
+    """robust.robust_start for segment s."""
+    buf = np.empty(max(1, r1[s] - r0[s]))
+    nbl = bb - ba
+    bc = np.zeros((3, nbl))
+    has = np.zeros(nbl, dtype=np.bool_)
+    any_b = False
+    for b in range(ba, bb):
+        for c in range(3):
+            n = 0
+            for r in range(b0[b], b1[b]):
+                if eligible[r]:
+                    buf[n] = rec[idx[r], 15 + c]
+                    n += 1
+            if n > 0:
+                bc[c, b - ba] = _median(buf, n)
+                has[b - ba] = True
+                any_b = True
+    if not any_b:
+        return
+    sc = np.zeros(3)
+    for c in range(3):
+        n = 0
+        for j in range(nbl):
+            if has[j]:
+                buf[n] = bc[c, j]
+                n += 1
+        sc[c] = _median(buf, n)
+    got = False
+    for r in range(r0[s], r1[s]):
+        if eligible[r]:
+            i = idx[r]
+            q, ok = _quad_inv3(rec[i, 9], rec[i, 10], rec[i, 11], rec[i, 12], rec[i, 13],
+                               rec[i, 14], rec[i, 15] - sc[0], rec[i, 16] - sc[1],
+                               rec[i, 17] - sc[2])
+            if ok and q <= thr:
+                active[r] = True
+                got = True
+    if got:
+        return
+    best = -1
+    best_d = np.inf
+    for j in range(nbl):
+        if has[j]:
+            e0, e1, e2 = bc[0, j] - sc[0], bc[1, j] - sc[1], bc[2, j] - sc[2]
+            dist = (e0 * e0 + e1 * e1) + e2 * e2
+            if best < 0 or dist < best_d:
+                best, best_d = j, dist
+    b = ba + best
+    for r in range(b0[b], b1[b]):
+        if eligible[r]:
+            active[r] = True
+
+
+@njit(**_JIT)
+def gate3(idx: np.ndarray, rec: np.ndarray, r0: np.ndarray, r1: np.ndarray, b0: np.ndarray,
+          b1: np.ndarray, s0: np.ndarray, s1: np.ndarray, eligible: np.ndarray, thr: float,
+          thr_b: float, max_steps: int) -> tuple:  # type: ignore[type-arg]
+    """robust.gate_reference for d = 3, one segment at a time (segments are independent).
+
+    idx (m,): the rows' positions in rec (N, 18) (packed Y, y, packed P, x); segment s is
+    rows r0[s]..r1[s] and blocks s0[s]..s1[s]; block b is rows b0[b]..b1[b]. Returns
+    active (m,), sums Y (6, S), y (3, S), count (S,), the final verdict (d2, tested,
+    passed (m,), others P (6, B), x (3, B), ok (B,)), the steps taken and converged."""
+    m = idx.shape[0]
+    nseg = r0.shape[0]
+    nbk = b0.shape[0]
+    active = np.zeros(m, dtype=np.bool_)
+    new = np.zeros(m, dtype=np.bool_)
     sy = np.zeros((6, nseg))
     sv = np.zeros((3, nseg))
     cnt = np.zeros(nseg, dtype=np.int64)
-    converged = np.ones(nseg, dtype=np.bool_)
-    dd = np.zeros(m)
-    readmitted = np.zeros(m, dtype=np.int64)
+    bsy = np.zeros((6, nbk))
+    bsv = np.zeros((3, nbk))
+    bcnt = np.zeros(nbk, dtype=np.int64)
+    op = np.zeros((6, nbk))
+    ox = np.zeros((3, nbk))
+    ook = np.zeros(nbk, dtype=np.bool_)
+    d2 = np.zeros(m)
+    tested = np.zeros(m, dtype=np.bool_)
+    passed = np.ones(m, dtype=np.bool_)
+    d2b = np.zeros(nbk)
+    tb = np.zeros(nbk, dtype=np.bool_)
+    nb = np.zeros(nbk, dtype=np.int64)
+    cand = np.zeros(m, dtype=np.bool_)
+    steps = 1 if nseg == 0 else 0
+    converged = True
     for s in range(nseg):
-        a, b = starts[s], ends[s]
-        if b <= a:
-            continue
-        if skip[s] and prior_cnt.shape[0] == nseg:
-            for c in range(6):
-                sy[c, s] = prior_sy[c, s]
-            for c in range(3):
-                sv[c, s] = prior_sv[c, s]
-            cnt[s] = prior_cnt[s]
-            continue
-        _segment_sum(idx, a, b, active, rec, sy, sv, cnt, s)
-        if skip[s]:
-            continue
-        while True:
-            n_exceed, worst, any_back, capped = _distances(
-                idx, a, b, active, rec, sy, sv, cnt, s, dd, eligible, readmitted, thr,
-                max_rounds)
-            if capped:
-                converged[s] = False
-            if n_exceed == 0 and not any_back:
+        ba, bb = s0[s], s1[s]
+        _start(idx, rec, s, r0, r1, b0, b1, ba, bb, eligible, thr, active)
+        _verdict(idx, rec, s, r0, r1, b0, b1, ba, bb, active, thr, sy, sv, cnt, bsy, bsv,
+                 bcnt, op, ox, ook, d2, tested, passed)
+        k = 0
+        done = False
+        while k < max_steps:
+            k += 1
+            for r in range(r0[s], r1[s]):
+                cand[r] = eligible[r] and passed[r]
+            _block_test(idx, rec, b0, b1, ba, bb, cand, op, ox, ook, d2b, tb, nb)
+            had = False
+            has = False
+            for b in range(ba, bb):
+                out = tb[b] and d2b[b] > thr_b
+                for r in range(b0[b], b1[b]):
+                    new[r] = cand[r] and not out
+                    had = had or active[r]
+                    has = has or new[r]
+            if had and not has:
+                best = -1
+                for b in range(ba, bb):
+                    act_b = False
+                    for r in range(b0[b], b1[b]):
+                        act_b = act_b or active[r]
+                    if act_b and (best < 0 or d2b[b] < d2b[best]):
+                        best = b
+                for r in range(b0[best], b1[best]):
+                    new[r] = new[r] or active[r]
+            same = True
+            for r in range(r0[s], r1[s]):
+                if new[r] != active[r]:
+                    same = False
+            if same:
+                done = True
                 break
-            n_act = cnt[s]
-            batch = n_exceed <= (n_act - 1) / 2 and n_act >= batch_min
-            settle = n_exceed == 0 or batch
-            changed = False
-            for r in range(a, b):
-                if active[r]:
-                    if (dd[r] > thr and batch) or r == worst:
-                        active[r] = False
-                        changed = True
-                elif (settle and eligible[r] and dd[r] <= thr and n_act > 0
-                      and readmitted[r] < max_rounds):
-                    active[r] = True
-                    readmitted[r] += 1
-                    changed = True
-            if not changed:
-                break
-            _segment_sum(idx, a, b, active, rec, sy, sv, cnt, s)
-    return sy, sv, cnt, converged
+            for r in range(r0[s], r1[s]):
+                active[r] = new[r]
+            _verdict(idx, rec, s, r0, r1, b0, b1, ba, bb, active, thr, sy, sv, cnt, bsy,
+                     bsv, bcnt, op, ox, ook, d2, tested, passed)
+        steps = max(steps, k)
+        converged = converged and done
+    return active, sy, sv, cnt, d2, tested, passed, op, ox, ook, steps, converged
 
 
 # canon3 outcome codes (the first failing check, in the order of contribution._canonicalize)
@@ -285,178 +441,15 @@ def canon3(vec: np.ndarray, mat: np.ndarray, is_cov: np.ndarray, symmetry_rtol: 
     return rec, code
 
 
-@njit(**_JIT)
-def distinct_sources(seg: np.ndarray, src: np.ndarray, mask: np.ndarray,
-                     nseg: int) -> np.ndarray:
-    """gating.distinct_sources: (S,) distinct sources among masked rows per segment, for
-    rows sorted by (seg, src)."""
-    out = np.zeros(nseg, dtype=np.int64)
-    last_seg = -1
-    last_src = -1
-    for r in range(seg.shape[0]):
-        if mask[r]:
-            s, c = seg[r], src[r]
-            if s != last_seg or c != last_src:
-                out[s] += 1
-                last_seg, last_src = s, c
-    return out
-
-
-@njit(**_JIT)
-def segment_stats(seg: np.ndarray, status: np.ndarray, idx: np.ndarray, time_us: np.ndarray,
-                  nseg: int, accepted: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per segment: counts (S, 5) of each status code, and the latest time_us of an
-    accepted row (int64 min where none). time_us is the store's (N,), rows at idx."""
-    counts = np.zeros((nseg, 5), dtype=np.int64)
-    t_max = np.full(nseg, np.iinfo(np.int64).min, dtype=np.int64)
-    for r in range(seg.shape[0]):
-        s = seg[r]
-        counts[s, status[r]] += 1
-        if status[r] == accepted:
-            t = time_us[idx[r]]
-            if t > t_max[s]:
-                t_max[s] = t
-    return counts, t_max
-
-
-@njit(**_JIT)
-def rejection_scan(src: np.ndarray, seq: np.ndarray, live: np.ndarray, status0: np.ndarray,
-                   cleared: np.ndarray, n_src: int, accepted: int, rejected: int,
-                   min_count: int, rate: float) -> tuple[np.ndarray, ...]:
-    """trust.quarantine's prefix test in store order, for sources whose seqs arrived in
-    increasing order (then store order is seq order).
-
-    Counts, per source, the gated (accepted or rejected) rows with seq > cleared[source],
-    and finds the first prefix with >= min_count rejections at a share >= rate. Returns
-    per source: in_order (bool), crossed (bool), the prefix length k and rejections at
-    the crossing, the seq there, total gated and total rejected.
-    """
-    in_order = np.ones(n_src, dtype=np.bool_)
-    crossed = np.zeros(n_src, dtype=np.bool_)
-    last = np.full(n_src, -1, dtype=np.int64)
-    t = np.zeros(n_src, dtype=np.int64)
-    rej = np.zeros(n_src, dtype=np.int64)
-    at_t = np.zeros(n_src, dtype=np.int64)
-    at_r = np.zeros(n_src, dtype=np.int64)
-    at_seq = np.zeros(n_src, dtype=np.int64)
-    for r in range(src.shape[0]):
-        st = status0[r]
-        if not live[r] or (st != accepted and st != rejected):
-            continue
-        c = src[r]
-        q = seq[r]
-        if q <= cleared[c]:
-            continue
-        if q < last[c]:
-            in_order[c] = False
-        last[c] = q
-        t[c] += 1
-        if st == rejected:
-            rej[c] += 1
-        if not crossed[c] and rej[c] >= min_count and rej[c] >= rate * t[c]:
-            crossed[c] = True
-            at_t[c], at_r[c], at_seq[c] = t[c], rej[c], q
-    return in_order, crossed, at_t, at_r, at_seq, t, rej
-
-
-@njit(**_JIT)
-def canonical_rows(live: np.ndarray, keyc: np.ndarray, src: np.ndarray, seq: np.ndarray,
-                   rank: np.ndarray, want: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The live rows of the wanted keys, ordered by (key code, source rank), by arrival.
-
-    live, keyc, src, seq: the store's (n,) columns; rank (n_src,): each source code's
-    canonical rank; want (n_keys,) bool. Two stable counting sorts (by rank, then key)
-    leave each (key, source) run in arrival order, which is seq order when the source
-    sent in order. Returns idx (m,), seg (m,), per segment its key code, start and end
-    (S,), and the (start, end) positions (R, 2) of the runs that are not in seq order:
-    the caller sorts those (see canonical_order).
-    """
-    n = live.shape[0]
-    n_ranks = rank.shape[0]
-    n_keys = want.shape[0]
-    by_rank = np.zeros(n_ranks + 1, dtype=np.int64)
-    m = 0
-    for i in range(n):
-        if live[i] and want[keyc[i]]:
-            m += 1
-            by_rank[rank[src[i]] + 1] += 1
-    for r in range(n_ranks):
-        by_rank[r + 1] += by_rank[r]
-    tmp = np.empty(m, dtype=np.int64)
-    for i in range(n):
-        if live[i] and want[keyc[i]]:
-            r = rank[src[i]]
-            tmp[by_rank[r]] = i
-            by_rank[r] += 1
-    by_key = np.zeros(n_keys + 1, dtype=np.int64)
-    for j in range(m):
-        by_key[keyc[tmp[j]] + 1] += 1
-    for k in range(n_keys):
-        by_key[k + 1] += by_key[k]
-    idx = np.empty(m, dtype=np.int64)
-    for j in range(m):
-        i = tmp[j]
-        k = keyc[i]
-        idx[by_key[k]] = i
-        by_key[k] += 1
-    seg = np.empty(m, dtype=np.int64)
-    seg_codes = np.empty(m, dtype=np.int64)
-    starts = np.empty(m, dtype=np.int64)
-    ends = np.empty(m, dtype=np.int64)
-    runs = np.empty((m, 2), dtype=np.int64)
-    n_runs = 0
-    s = -1
-    run_start = 0
-    run_unsorted = False
-    for j in range(m):
-        i = idx[j]
-        k = keyc[i]
-        new_key = j == 0 or keyc[idx[j - 1]] != k
-        if new_key or src[idx[j - 1]] != src[i]:  # a new (key, source) run
-            if run_unsorted:
-                runs[n_runs, 0], runs[n_runs, 1] = run_start, j
-                n_runs += 1
-            run_start, run_unsorted = j, False
-        elif seq[i] < seq[idx[j - 1]]:
-            run_unsorted = True
-        if new_key:
-            s += 1
-            seg_codes[s] = k
-            starts[s] = j
-            if s > 0:
-                ends[s - 1] = j
-        seg[j] = s
-    if run_unsorted:
-        runs[n_runs, 0], runs[n_runs, 1] = run_start, m
-        n_runs += 1
-    if s >= 0:
-        ends[s] = m
-    return idx, seg, seg_codes[: s + 1], starts[: s + 1], ends[: s + 1], runs[:n_runs]
-
-
-def canonical_order(live: np.ndarray, keyc: np.ndarray, src: np.ndarray, seq: np.ndarray,
-                    rank: np.ndarray, want: np.ndarray) -> tuple[np.ndarray, ...]:
-    """canonical_rows with its unsorted runs sorted by seq: (key, source rank, seq) order,
-    the same total order as numpy.lexsort ((key, rank, seq) is unique among live rows).
-    Returns idx (m,), seg (m,), and per segment its key code, start and end (S,)."""
-    idx, seg, seg_codes, starts, ends, runs = canonical_rows(live, keyc, src, seq, rank, want)
-    for a, b in runs.tolist():
-        run = idx[a:b]
-        idx[a:b] = run[np.argsort(seq[run], kind="stable")]
-    return idx, seg, seg_codes, starts, ends
-
-
 def warm() -> None:
     """Compile every kernel now (about 5 s the first time, then loaded from the cache
     next to this module): `make` runs it at install so no flight pays it mid-air."""
-    i64 = np.zeros(4, dtype=np.int64)
     ok = np.ones(4, dtype=np.bool_)
-    canon3(np.ones((4, 3)), np.tile(np.eye(3), (4, 1, 1)), ok, 1e-9, 1e12)
-    gate3(np.arange(4), np.zeros(1, dtype=np.int64), np.full(1, 4, dtype=np.int64),
-          np.ones((4, 18)), ok, ok.copy(), np.zeros(1, dtype=np.bool_), 14.0, 8, 4,
-          np.zeros((6, 0)), np.zeros((3, 0)), np.zeros(0, dtype=np.int64))
-    canonical_order(ok, i64, i64, i64, np.zeros(1, dtype=np.int64), np.ones(1, dtype=np.bool_))
-    segment_stats(i64, np.zeros(4, dtype=np.int8), i64, i64, 1, 0)
-    distinct_sources(i64, i64, ok, 1)
-    rejection_scan(i64, i64, ok, np.zeros(4, dtype=np.int8), np.full(1, -1, dtype=np.int64),
-                   1, 0, 1, 5, 0.3)
+    rec, _code = canon3(np.ones((4, 3)), np.tile(np.eye(3), (4, 1, 1)), ok, 1e-9, 1e12)
+    i64 = np.arange(4, dtype=np.int64)
+    one = np.zeros(1, dtype=np.int64)
+    four = np.full(1, 4, dtype=np.int64)
+    out = gate3(i64, rec, one, four, one, four, one, one + 1, ok, 14.0, 25.0, 8)
+    block_test3(i64, rec, one, four, ok, out[7], out[8], out[9])
+    finish3(i64, rec, one, four, ok, ~ok, ~ok, ~ok, ok, out[4], out[5], out[7], out[8],
+            out[9], 14.0, 25.0)
