@@ -57,7 +57,7 @@ def test_missing_key_file(tmp_path) -> None:  # type: ignore[no-untyped-def]
 @pytest.mark.parametrize(
     ("content", "match"),
     [(b"", "got 0 bytes"), (b"ab" * 16, "got 32 bytes"), (b"zz" * 32, "not 64 hex"),
-     (os.urandom(32), "got 32 bytes"), (b"a" * 65, "got 65 bytes")],
+     (bytes(range(128, 160)), "got 32 bytes"), (b"a" * 65, "got 65 bytes")],
     ids=["empty", "short-hex", "not-hex", "raw-bytes", "long"],
 )  # fmt: skip
 def test_malformed_key_file(tmp_path, content: bytes, match: str) -> None:  # type: ignore[no-untyped-def]
