@@ -1,11 +1,14 @@
 """End to end at speed-up 1: telemetry-to-world-model latency and supervisor CPU per drone.
 
-For each fleet size N (default 4, 16, 64) the bundled sitl fleet `grid_fleet(N)` (the
-default field and fault mix: GPS, liar and GPS-denied drones, 10 % packet loss) runs in
-real time in its OWN process (`python -m sitl --drones N --speedup 1 --base-port 0`),
-and a SwarmSupervisor with the default settings (world builds in a worker process every
-`supervisor.world_interval_s` = 1 s, no recorder) connects to every drone over UDP
-loopback. The drones arm, take off to 20 m and are sent (DO_REPOSITION) to random points
+For each fleet size N (default 4, 16, 64) and each mode, the bundled sitl fleet
+`grid_fleet(N)` (the default field and fault mix: GPS, liar and GPS-denied drones, 10 %
+packet loss) runs in real time in its OWN process (`python -m sitl --drones N --speedup 1
+--base-port 0`), and a SwarmSupervisor (no recorder) connects to every drone over UDP
+loopback. Modes: `stream` (the defaults: streaming versions cut every
+`supervisor.world_interval_s` = 0.2 s, a background batch merge every 2 s) and `batch`
+(`supervisor.streaming=false`, `world_interval_s=1`: every version a full batch build,
+the world path of e562b3c, measured in the same run as the baseline). The drones arm,
+take off to 20 m and are sent (DO_REPOSITION) to random points
 over the field every few seconds, so poses and tag observations flow. After a warm-up
 the run is measured for a fixed wall duration.
 
@@ -25,13 +28,19 @@ Latencies (wall clock, time.time_ns, all in this process):
           growth from the first to the last third of the run is shown. (It also grows if
           the sitl fleet itself falls behind real time: see its CPU column.)
 CPU: time.process_time of this process (event loop: transport, adapters, ingest, the
-world loop's hand-off) plus the world-build worker process(es) (/proc/PID/stat), over the
-measured window, as % of one core and as CPU ms per drone per wall second; the sitl
+world-build and merge threads), over the measured window, as % of one core and as CPU
+ms per drone per wall second; the sitl
 fleet's process is shown separately and is not part of the supervisor's figure. Also
 shown: event-loop lag (a 0.5 s sleep's oversleep), the wall and CPU time of the input
 snapshot (`sup.inputs()`) each build takes on the event loop, build wall times, and the
 load average (the machine may be shared: wall-clock figures then include waiting for a
 core, CPU figures do not).
+
+Build cost per version: the CPU time (thread time) of each version's build in the world
+thread, median over the versions of the first and of the second half of the window
+("min 1" / "min 2" with --duration-s 120); merges: the background batch merges' count and
+median CPU s (streaming). Memory per drone: this process's RSS growth from before the
+supervisor started to the end of the window, / N.
 
 "Keeps up": over the measured window the ingest queues do not grow (median depth in the
 last third <= first third + N), neither the ingest latency nor the backlog trends up
@@ -63,6 +72,8 @@ from typing import Any
 
 import numpy as np
 
+import droneswarm.swarm.supervisor as supervisor_mod
+import droneswarm.world.stream as stream_mod
 from droneswarm.geo import GeoOrigin
 from droneswarm.mavlink.adapter import DroneAdapter
 from droneswarm.mavlink.events import Event, Observation, PoseEvent
@@ -171,6 +182,8 @@ class Probe:
     inputs_ms: list[float] = field(default_factory=list)  # snapshot taken in the event loop
     inputs_cpu_ms: list[float] = field(default_factory=list)  # the same, thread CPU time
     worlds: int = 0
+    version_cpu: list[tuple[float, float]] = field(default_factory=list)  # (t_s, cpu ms)
+    merge_cpu_s: list[float] = field(default_factory=list)
     observations: int = 0  # tag / target observations folded in the window
     unpublished: int = 0  # window poses no world model had included at the end
 
@@ -211,6 +224,43 @@ class Probe:
         for _, s, off in self.offsets:
             best[s] = min(best.get(s, off), off)
         return [(t, (off - best[s]) / 1e3) for t, s, off in self.offsets]
+
+
+def rss_mb() -> float:
+    """Resident set size of this process, MB (Linux /proc)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return math.nan
+
+
+def patch_build_timers(probe_of: list[Probe]) -> None:
+    """Time every version's build and every background merge in the thread that runs it
+    (module functions, looked up at call time by the supervisor and the stream)."""
+    step, batch, epoch = supervisor_mod._stream_step, supervisor_mod._build, stream_mod._run_epoch
+
+    def timed(fn: Any, merge: bool) -> Any:
+        def run(*a: Any) -> Any:
+            c0 = time.thread_time()
+            try:
+                return fn(*a)
+            finally:
+                p = probe_of[0] if probe_of else None
+                if p is not None and p.window_start_us:
+                    cpu = time.thread_time() - c0
+                    t_s = (wall_time_us() - p.window_start_us) / 1e6
+                    if merge:
+                        p.merge_cpu_s.append(cpu)
+                    elif wall_time_us() < p.window_end_us:
+                        p.version_cpu.append((t_s, 1e3 * cpu))
+        return run
+
+    setattr(supervisor_mod, "_stream_step", timed(step, False))  # noqa: B010 (bench only)
+    setattr(supervisor_mod, "_build", timed(batch, False))  # noqa: B010
+    setattr(stream_mod, "_run_epoch", timed(epoch, True))  # noqa: B010
+
+
+PROBE: list[Probe] = []  # the probe of the run in progress (for the build timers)
 
 
 def attach_probe(sup: SwarmSupervisor, probe: Probe) -> None:
@@ -337,6 +387,11 @@ class Row:
     inputs_ms: tuple[float, float]  # median, max of the event-loop snapshot per build
     inputs_cpu_ms: float  # median CPU time of that snapshot
     load: float  # 1-minute load average at the end of the window
+    mode: str
+    version_cpu_ms: tuple[float, float]  # median CPU per version, first / second half
+    merges: int
+    merge_median_s: float
+    mb_per_drone: float
     ingest_why: str  # "-" when ingest keeps up, else the failed criteria
     world_why: str
     setup_s: float
@@ -363,11 +418,16 @@ def _thirds(samples: list[tuple[float, float]], dur_s: float) -> tuple[float, fl
     return (med(first) if first else math.nan, med(last) if last else math.nan)
 
 
-async def run_size(n: int, args: argparse.Namespace) -> Row:
+MODES = {"stream": [], "batch": ["supervisor.streaming=false", "supervisor.world_interval_s=1"]}
+
+
+async def run_size(n: int, args: argparse.Namespace, mode: str = "stream") -> Row:
     scenario = grid_fleet(n)
     origin = scenario.origin.geo()
-    settings = SwarmSettings()
+    settings = SwarmSettings().override(MODES[mode])
     probe = Probe(n)
+    PROBE[:] = [probe]
+    rss0 = rss_mb()
     fails = [0]
     t_setup = time.perf_counter()
     async with FleetProcess(n, args.seed) as fleet:
@@ -396,6 +456,7 @@ async def run_size(n: int, args: argparse.Namespace) -> Row:
                 wall = time.perf_counter() - wall0
                 cpu = time.process_time() - cpu0
                 wcpu = sum(proc_cpu_s(p) for p in pids) - wcpu0
+                mb = (rss_mb() - rss0) / n
                 fcpu = fleet.cpu_s() - fcpu0
                 t_down = time.perf_counter()
                 with contextlib.suppress(TimeoutError):  # publishes the window's last poses
@@ -412,13 +473,17 @@ async def run_size(n: int, args: argparse.Namespace) -> Row:
                         await t
             dropped = sum(a.state.events_dropped for a in sup.adapters.values())
     teardown_s = time.perf_counter() - t_down
+    PROBE.clear()
     return summarize(probe, n, wall, cpu, wcpu, fcpu, dropped, fails[0], args.duration_s,
-                     setup_s, teardown_s)
+                     setup_s, teardown_s, mode, mb)
 
 
 def summarize(probe: Probe, n: int, wall: float, cpu: float, wcpu: float, fcpu: float,
               dropped: int, cmd_fails: int, dur_s: float, setup_s: float,
-              teardown_s: float) -> Row:
+              teardown_s: float, mode: str = "stream", mb: float = math.nan) -> Row:
+    half = dur_s / 2
+    v1 = [c for t, c in probe.version_cpu if t < half]
+    v2 = [c for t, c in probe.version_cpu if t >= half]
     ing = [v for _, v in probe.ingest]
     wld = [v for _, v in probe.world]
     b0, b1 = _thirds(probe.backlog_ms(), dur_s)
@@ -453,6 +518,8 @@ def summarize(probe: Probe, n: int, wall: float, cpu: float, wcpu: float, fcpu: 
         build_median_s=statistics.median(probe.build_s) if probe.build_s else math.nan,
         loop_lag_p99_ms=_pct(probe.loop_lag_ms, 99), dropped=dropped, cmd_fails=cmd_fails,
         poses=len(ing), unpublished=probe.unpublished, observations=probe.observations,
+        mode=mode, version_cpu_ms=(_pct(v1, 50), _pct(v2, 50)), merges=len(probe.merge_cpu_s),
+        merge_median_s=_pct(probe.merge_cpu_s, 50), mb_per_drone=mb,
         ingest_why=",".join(why) or "-",
         world_why=",".join(wwhy) or "-", setup_s=setup_s, teardown_s=teardown_s,
         inputs_ms=(_pct(probe.inputs_ms, 50), max(probe.inputs_ms, default=math.nan)),
@@ -465,14 +532,20 @@ def _verdict(why: str) -> str:
 
 
 def print_table(rows: list[Row]) -> None:
-    print(f"{'drones':>6} | {'median ms':>9} | {'p99 ms':>7} | {'sup CPU %':>9} | "
-          f"{'CPU ms/drone/s':>14} | {'keeps up: ingest':<16} | world")
+    print("| drones | mode | median ms | p99 ms | sup CPU % | CPU ms/drone/s | "
+          "build ms/version 1st/2nd half | ratio | merges (median CPU s) | MB/drone | "
+          "keeps up: ingest | world |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"{r.n:>6} | {r.world_ms[0]:>9.0f} | {r.world_ms[1]:>7.0f} | "
-              f"{r.sup_cpu_pct:>9.1f} | {r.cpu_ms_per_drone_s:>14.2f} | "
-              f"{_verdict(r.ingest_why):<16} | {_verdict(r.world_why)}")
+        v1, v2 = r.version_cpu_ms
+        print(f"| {r.n} | {r.mode} | {r.world_ms[0]:.0f} | {r.world_ms[1]:.0f} | "
+              f"{r.sup_cpu_pct:.1f} | {r.cpu_ms_per_drone_s:.2f} | {v1:.1f} / {v2:.1f} | "
+              f"{v2 / v1 if v1 > 0 else math.nan:.2f} | "
+              f"{r.merges} ({r.merge_median_s:.2f}) | {r.mb_per_drone:.2f} | "
+              f"{_verdict(r.ingest_why)} | {_verdict(r.world_why)} |")
     print("latency: LOCAL_POSITION_NED receipt -> first published WorldModel holding it;")
-    print("sup CPU: event loop + world-build worker; keeps up: see the module docstring")
+    print("sup CPU: event loop + world and merge threads; build: CPU per version in the "
+          "world thread; keeps up: see the module docstring")
     print()
     print(f"{'drones':>6} {'ingest med/p99 ms':>18} {'backlog +ms':>11} {'world 1st/3rd ms':>17} "
           f"{'queue 1st/3rd':>13} {'q max':>6} {'loop %':>6} {'fleet %':>7} "
@@ -504,33 +577,47 @@ async def main() -> None:
     ap.add_argument("--final-build-s", type=float, default=30.0,
                     help="wait this long for the build after the window, then give up")
     ap.add_argument("--quick", action="store_true", help="4 and 16 drones, 10 s each")
+    ap.add_argument("--modes", default="stream,batch",
+                    help="comma-separated: stream (the defaults), batch (the baseline)")
     args = ap.parse_args()
     if args.sizes is None:
         args.sizes = "4,16" if args.quick else "4,16,64"
     if args.duration_s is None:
         args.duration_s = 10.0 if args.quick else 40.0
     sizes = [int(s) for s in args.sizes.split(",")]
-    print(f"e2e at speed-up 1: grid_fleet(N) in its own process, supervisor defaults "
-          f"(worker=thread), {args.duration_s:g} s measured after "
+    modes = [m for m in args.modes.split(",") if m]
+    for m in modes:
+        if m not in MODES:
+            ap.error(f"unknown mode {m!r}; known: {sorted(MODES)}")
+    patch_build_timers(PROBE)
+    print(f"e2e at speed-up 1: grid_fleet(N) in its own process, modes {modes}, "
+          f"{args.duration_s:g} s measured after "
           f"{args.warmup_s:g} s warm-up; {os.cpu_count()} CPUs", flush=True)
     rows: list[Row] = []
-    for n in sizes:
-        rows.append(await run_size(n, args))
+    for n, mode in [(n, m) for n in sizes for m in modes]:
+        rows.append(await run_size(n, args, mode))
         r = rows[-1]
-        print(f"  {n} drones: world latency {r.world_ms[0]:.0f}/{r.world_ms[1]:.0f} ms, "
+        print(f"  {n} drones, {mode}: world latency {r.world_ms[0]:.0f}/{r.world_ms[1]:.0f} ms, "
               f"ingest {r.ingest_ms[0]:.2f}/{r.ingest_ms[1]:.2f} ms, supervisor "
               f"{r.sup_cpu_pct:.1f} % of a core; ingest keeps up: {_verdict(r.ingest_why)}, "
               f"world: {_verdict(r.world_why)} (setup {r.setup_s:.0f} s, teardown "
               f"{r.teardown_s:.0f} s)", flush=True)
     print()
     print_table(rows)
+    for mode in modes:
+        summary_of(mode, [r for r in rows if r.mode == mode])
+
+
+def summary_of(mode: str, rows: list[Row]) -> None:
+    if not rows:
+        return
     good = [r.n for r in rows if r.ingest_keeps_up]
     good_world = [r.n for r in rows if r.world_keeps_up and r.ingest_keeps_up]
     big = max(rows, key=lambda r: r.n)
     est_total = int(1000.0 / big.cpu_ms_per_drone_s)
     est_ingest = int(100.0 * big.n / big.ingest_cpu_pct) if big.ingest_cpu_pct > 0 else 0
     print()
-    print(f"largest fleet measured whose ingest keeps up: {max(good) if good else 'none'}; "
+    print(f"{mode}: largest fleet measured whose ingest keeps up: {max(good) if good else 'none'}; "
           f"whose world models keep up too: {max(good_world) if good_world else 'none'}")
     print(f"linear CPU estimate at one core from the {big.n}-drone row: {est_total} drones "
           f"(event loop alone, builds on another core: {est_ingest}); CPU is not the only "

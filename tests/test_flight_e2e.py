@@ -52,6 +52,10 @@ async def test_tiny_flight_then_replay_bit_identical(tmp_path: Path) -> None:
     # replay with the recorded settings: the same final world model, bit for bit
     same = await replay(ReplayRequest(log=r.log_path, logs_root=tmp_path / "replays"))
     assert same.reproduced is True, same.difference
+    # ... and every world version the flight published, at its recorded cut
+    assert same.versions_recorded > 10 and same.versions_checked == same.versions_recorded
+    assert same.versions_differ == () and same.version_problems == ()
+    assert "every world version reproduced bit for bit" in str(same)
     assert same.out_log.exists() and same.out_log != r.log_path
     for tag_id, lm in w.landmarks.items():
         assert np.array_equal(same.build.world.landmarks[tag_id].position_m, lm.position_m)

@@ -1,7 +1,8 @@
 """A slow world build never stalls telemetry ingest (issue 5, SwarmSupervisor).
 
 The supervisor runs on a feed:// link (no sockets) with the world builds in a worker
-thread. `droneswarm.swarm.supervisor._build` is replaced by one that, on its first call,
+thread, streaming (`_stream_step`) and batch (`_build`). That function is replaced by one
+that, on its first call,
 signals that it started and then blocks in the worker until the test releases it (a
 stand-in for a merge that takes seconds). While that build is stuck, the test feeds a
 stream of MAVLink frames (LOCAL_POSITION_NED, ATTITUDE, tag detections) and checks that
@@ -72,13 +73,13 @@ class _Vehicle:
 class _StuckBuild:
     """A `_build` whose first call blocks in the worker thread until released."""
 
-    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+    def __init__(self, loop: asyncio.AbstractEventLoop, name: str) -> None:
         self.loop = loop
         self.started: asyncio.Future[None] = loop.create_future()
         self.release = threading.Event()
         self.finished = threading.Event()
         self.calls = 0
-        self._real = supervisor_mod._build
+        self._real = getattr(supervisor_mod, name)
 
     def __call__(self, *args: Any) -> WorldBuild:
         self.calls += 1
@@ -107,18 +108,21 @@ async def _next_world(sup: SwarmSupervisor, newer_than: int) -> WorldModel:
     raise AssertionError("world() ended")
 
 
-def _settings() -> SwarmSettings:
-    return SwarmSettings().override(["supervisor.world_interval_s=0.01"])
+def _settings(streaming: bool) -> SwarmSettings:
+    return SwarmSettings().override(["supervisor.world_interval_s=0.01",
+                                     f"supervisor.streaming={str(streaming).lower()}"])
 
 
+@pytest.mark.parametrize("streaming", [True, False])
 async def test_ingest_keeps_up_while_a_world_build_is_stuck(
-    monkeypatch: pytest.MonkeyPatch,
+    monkeypatch: pytest.MonkeyPatch, streaming: bool
 ) -> None:
-    stuck = _StuckBuild(asyncio.get_running_loop())
-    monkeypatch.setattr(supervisor_mod, "_build", stuck)
+    name = "_stream_step" if streaming else "_build"
+    stuck = _StuckBuild(asyncio.get_running_loop(), name)
+    monkeypatch.setattr(supervisor_mod, name, stuck)
     vehicle = _Vehicle(SYSID)
     origin = GeoOrigin(47.397742, 8.545594, 488.0)
-    async with SwarmSupervisor.from_settings([URL], _settings(), origin=origin,
+    async with SwarmSupervisor.from_settings([URL], _settings(streaming), origin=origin,
                                              expected_sysids=[SYSID]) as sup:
         link = sup.links[URL]
         t_us = T0_US
@@ -162,7 +166,9 @@ async def test_ingest_keeps_up_while_a_world_build_is_stuck(
         stuck.release.set()
         first = await _next_world(sup, 0)
         assert first.drones[SYSID].time_us == 0
-        # ... and a later build includes everything fed while it was stuck
+        # ... and a later build includes everything fed while it was stuck (streaming cuts
+        # hold what was received before their line: one more frame moves the feed's clock)
+        feed([vehicle.heartbeat()])
         world = first
         while world.drones[SYSID].time_us < last_us:
             world = await _next_world(sup, world.version)

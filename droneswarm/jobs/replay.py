@@ -2,8 +2,11 @@
 
 The recorded raw MAVLink frames are fed, in their recorded order and with their
 recorded receive times, into `feed://` links, through the same adapters and supervisor
-as a live run. With the recorded settings the final world model must come out
-bit-identical to the one the live run wrote (`ReplayResult.reproduced`); with other
+as a live run. Every world version the live run published is rebuilt from the same cut
+(each drone's recorded event count, droneswarm.world.versions) with the same merge
+decisions, and compared with the recorded one by digest (`ReplayResult.versions_checked`,
+`versions_differ`). With the recorded settings every version and the final world model
+must come out bit-identical to the ones the live run wrote (`ReplayResult.reproduced`); with other
 settings (`--set fusion.gate_confidence=0.99`) it is a what-if. Either way the replay
 writes a new log (under ./logs unless `out` is given) and never overwrites anything.
 Recorded settings this version does not know (a log from another droneswarm version, an
@@ -26,6 +29,7 @@ from droneswarm.logs.replay import recorded_links
 from droneswarm.settings import SwarmSettings, settings_from
 from droneswarm.swarm.supervisor import TOPIC_REPLAY_CUT, TOPIC_WORLD_FINAL, SwarmSupervisor
 from droneswarm.world.build import WorldBuild
+from droneswarm.world.versions import TOPIC_WORLD_VERSION, ReplayPlan, VersionRecord
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,10 @@ class ReplayResult:
     reproduced: bool | None  # final world bit-identical to the recorded one (None: none recorded)
     difference: str = ""
     ignored_settings: tuple[str, ...] = field(default=())
+    versions_recorded: int = 0  # world versions the log holds a cut for
+    versions_checked: int = 0  # of those, rebuilt and compared by digest
+    versions_differ: tuple[int, ...] = ()  # versions whose digest differs
+    version_problems: tuple[str, ...] = ()  # cuts the replay could not reproduce
 
     def __str__(self) -> str:
         w = self.build.world
@@ -58,6 +66,18 @@ class ReplayResult:
                          + ", ".join(self.ignored_settings))
         lines += [f"world v{w.version}: {len(w.landmarks)} landmarks, {len(w.targets)} targets, "
                  f"faulty drones {w.faulty_drones or 'none'}"]
+        if self.versions_recorded:
+            if self.what_if:
+                lines.append(f"{self.versions_checked} of {self.versions_recorded} recorded "
+                             f"versions rebuilt at their recorded cuts (what-if: not compared)")
+            elif not self.versions_differ and not self.version_problems:
+                lines.append(f"every world version reproduced bit for bit: "
+                             f"{self.versions_checked} of {self.versions_recorded}")
+            else:
+                lines.append(f"world versions DIFFER: {len(self.versions_differ)} of "
+                             f"{self.versions_checked} compared differ (first: "
+                             f"{self.versions_differ[:5]})"
+                             + "".join(f"; {p}" for p in self.version_problems[:3]))
         if self.what_if:
             lines.append("what-if run (settings differ from the recording)")
         elif self.reproduced is None:
@@ -89,6 +109,15 @@ def _recorded_cut(path: Path) -> dict[str, int] | None:
     if not msgs:
         return None
     return {str(k): int(v) for k, v in json.loads(msgs[-1].data)["rx_frames"].items()}
+
+
+def _recorded_versions(path: Path) -> list[VersionRecord]:
+    """The cuts of every world version the live run published (none: an older log)."""
+    if path.suffix.lower() != ".mcap":
+        return []
+    with FlightLog(path) as log:
+        return [VersionRecord.from_json(json.loads(m.data))
+                for m in log.messages([TOPIC_WORLD_VERSION])]
 
 
 def _recorded(path: Path) -> tuple[dict[str, Any], GeoOrigin | None]:
@@ -139,24 +168,39 @@ async def replay(req: ReplayRequest) -> ReplayResult:
     out = _out_path(req)
     start_us = None if req.start_s is None else int(req.start_s * 1e6)
     end_us = None if req.end_s is None else int(req.end_s * 1e6)
+    whole = req.start_s is None and req.end_s is None
+    # the final batch build is not a streaming version: it is compared on its own below
+    recorded_versions = [v for v in _recorded_versions(req.log) if v.kind != "final"]
+    plan = ReplayPlan(recorded_versions) if whole and recorded_versions else None
     with FlightRecorder(out, config=settings.as_dict(), name="replay") as recorder:
         async with SwarmSupervisor.from_settings(urls, settings, origin=origin,
-                                                 recorder=recorder) as sup:
+                                                 recorder=recorder, replay_plan=plan) as sup:
             links = {name: sup.links[url] for name, url in zip(names, urls, strict=True)}
             stats = await replay_frames(req.log, links, rate=req.rate, start_us=start_us,
                                         end_us=end_us, max_frames_per_link=_recorded_cut(req.log))
             await sup.drain()
+            problems = await sup.replayed_versions()
             build = await sup.final_build()
+            rebuilt = {v.version: v.digest for v in sup.versions}
+    checked = [v for v in (plan.records if plan else []) if v.version in rebuilt]
+    differ = tuple(v.version for v in checked if v.digest != rebuilt[v.version])
     reproduced: bool | None = None
     difference = ""
-    if not what_if and req.start_s is None and req.end_s is None:
+    if not what_if and whole:
         old = _final_world_bytes(req.log) if req.log.suffix.lower() == ".mcap" else None
         if old is not None:
             new = _final_world_bytes(out)
             reproduced = old == new
             if not reproduced:
                 difference = _first_difference(old, new)
-    return ReplayResult(out, build, stats, what_if, reproduced, difference, tuple(ignored))
+        if differ or problems:
+            reproduced = False
+            difference = difference or (f"world versions {list(differ[:5])} differ"
+                                        if differ else problems[0])
+    return ReplayResult(out, build, stats, what_if, reproduced, difference, tuple(ignored),
+                        versions_recorded=len(recorded_versions), versions_checked=len(checked),
+                        versions_differ=() if what_if else differ,
+                        version_problems=tuple(problems))
 
 
 def _first_difference(a: bytes, b: bytes | None) -> str:

@@ -2,19 +2,29 @@
 
 An async context manager that opens one link per URL, finds the vehicles on each link
 (one adapter per sysid), folds every adapter event into that drone's DroneRecord, and
-publishes immutable WorldModel snapshots built by `droneswarm.world.build.build_world` in a
-worker thread, one build at a time: a slow merge never stalls telemetry ingest, it only
-delays the next snapshot. Every stage is recorded when a FlightRecorder is
-given: raw frames (the link tap), poses, GPS fixes, detections, world models, events.
+publishes immutable WorldModel snapshots built in a worker thread, one build at a time: a
+slow build never stalls telemetry ingest, it only delays the next snapshot. Every stage
+is recorded when a FlightRecorder is given: raw frames (the link tap), poses, GPS fixes,
+detections, world models and how each was cut (TOPIC_WORLD_VERSION), events.
 
-The same supervisor runs live and on replay: for replay, pass `feed://` URLs and feed
-the recorded bytes; `final_build()` is then a pure function of those bytes.
+Versions (`supervisor.streaming`, the default): cut every `world_interval_s` of receipt
+time (droneswarm.world.versions.CutGrid) and built incrementally by a WorldStream (new
+contributions only; a full robust batch merge every `merge_interval_s` in its own thread,
+adopted by the first version after it finishes). With streaming off, every version is
+`build_world` of everything so far (the batch path, kept to measure against).
+
+The same supervisor runs live and on replay: for replay, pass `feed://` URLs, feed the
+recorded bytes, and give the recorded versions as `replay_plan`: every version is then
+rebuilt from the same cut with the same decisions, and `final_build()` (always
+`build_world` of the whole set) is a pure function of those bytes.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
+import json
 import logging
 from collections.abc import AsyncIterator, Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -40,6 +50,14 @@ from droneswarm.mavlink.transport import MavlinkLink, open_link
 from droneswarm.world import WorldModel
 from droneswarm.world.build import BuildSettings, WorldBuild, build_world
 from droneswarm.world.records import DroneInputs, DroneRecord
+from droneswarm.world.stream import WorldStream
+from droneswarm.world.versions import (
+    TOPIC_WORLD_VERSION,
+    CutGrid,
+    ReplayPlan,
+    VersionRecord,
+    VersionRecordError,
+)
 
 log = logging.getLogger(__name__)
 
@@ -55,13 +73,16 @@ class SupervisorError(DroneswarmError):
 class SupervisorConfig:
     """The supervisor's own section: cadence of world builds, queues, timeouts."""
 
-    world_interval_s: float = 1.0  # a new world model at most this often
+    world_interval_s: float = 0.2  # versions cut every this much receipt time
+    streaming: bool = True  # incremental versions (False: a batch build per version)
+    merge_interval_s: float = 2.0  # a background batch merge at most this often (streaming)
+    cut_wait_s: float = 1.0  # at a cut, wait at most this long for queued events before it
     discover_timeout_s: float = 15.0  # wait for every expected drone's first HEARTBEAT
     event_queue_size: int = 500_000  # per drone; overflow is counted, never silent
     pose_log_interval_us: int = 200_000  # decoded pose channels at 5 Hz
 
     def __post_init__(self) -> None:
-        for name in ("world_interval_s", "discover_timeout_s"):
+        for name in ("world_interval_s", "discover_timeout_s", "merge_interval_s", "cut_wait_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"supervisor.{name} must be > 0, got {getattr(self, name)}")
         if self.event_queue_size < 1:
@@ -73,6 +94,12 @@ def _build(inputs: dict[int, DroneInputs], origin: GeoOrigin, build: BuildSettin
            version: int) -> WorldBuild:
     return build_world(inputs, origin=origin, fusion_config=build.fusion,
                        mapping_config=build.mapping, config=build.world, version=version)
+
+
+def _stream_step(stream: WorldStream, inputs: dict[int, DroneInputs], origin: GeoOrigin,
+                 version: int, adopt: bool, start_merge: bool) -> WorldBuild:
+    stream.origin = origin
+    return stream.step(inputs, version=version, adopt=adopt, start_merge=start_merge)
 
 
 class SwarmSupervisor:
@@ -95,6 +122,7 @@ class SwarmSupervisor:
         recorder: FlightRecorder | None = None,
         signing_key: bytes | None = None,
         expected_sysids: Sequence[int] | None = None,
+        replay_plan: ReplayPlan | None = None,
     ) -> None:
         if isinstance(urls, str) or not all(isinstance(u, str) for u in urls):
             raise SupervisorError(f"urls must be a list of URL strings, got {urls!r}")
@@ -137,6 +165,17 @@ class SwarmSupervisor:
         self._ingest_tasks: dict[int, asyncio.Task[None]] = {}
         self._rx_frames: dict[str, int] = {}
         self._notifying: set[asyncio.Task[None]] = set()
+        interval_us = max(1, int(round(self.config.world_interval_s * 1e6)))
+        self._grid = CutGrid(interval_us)
+        self._last_cut = -1  # the latest cut index built (or passed by an on-demand build)
+        self._last_merge_us: int | None = None
+        self._plan = replay_plan
+        self._plan_ready = asyncio.Event()
+        self._plan_problems: list[str] = []
+        self._stream: WorldStream | None = (
+            WorldStream(GeoOrigin(0.0, 0.0, 0.0), self.build_settings)
+            if self.config.streaming else None)
+        self.versions: list[VersionRecord] = []  # how each published version was cut
 
     @classmethod
     def from_settings(cls, urls: Sequence[str], settings: Any, **kw: Any) -> SwarmSupervisor:
@@ -156,7 +195,8 @@ class SwarmSupervisor:
                 self.links[url] = link
                 self._watch(link)  # before any await: no frame may pass unwatched
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="world")
-            self._spawn(self._world_loop(), "world builds")
+            self._spawn(self._plan_loop() if self._plan is not None else self._world_loop(),
+                        "world builds")
         except BaseException:
             await self.aclose()
             raise
@@ -174,6 +214,8 @@ class SwarmSupervisor:
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
+        if self._stream is not None:
+            self._stream.close()
 
     def _tap(self, frame: RawFrame) -> None:
         """Count received frames per link (the replay cut), then record them."""
@@ -223,6 +265,8 @@ class SwarmSupervisor:
         self._subs[sysid] = sub
         self._spawn(self._ingest(sysid, record, sub), f"ingest {sysid}")
         self._ingest_tasks[sysid] = self._tasks[-1]
+        if self._plan is not None:
+            self._plan_step(record)  # versions recorded at 0 events of this drone
         self._log_event(link.now_us(), "info", f"drone {sysid} connected on {link.url}")
         self._new_drone.set()
 
@@ -255,11 +299,17 @@ class SwarmSupervisor:
             self.origin = GeoOrigin(ev.lat_deg, ev.lon_deg, ev.alt_m)
             for r in self.records.values():
                 r.origin = self.origin
+        plan = self._plan
+        if plan is None:
+            self._grid.before_event(record, getattr(ev, "rx_time_us", None))
         try:
             record.on_event(ev)
         except DroneswarmError as exc:  # a bad sample from one drone is counted, not fatal
             self._log_event(self._now_us(), "warning", f"drone {sysid}: {exc}")
             return
+        finally:
+            if plan is not None:
+                self._plan_step(record)
         self._dirty = True
         rec = self.recorder
         if rec is None:
@@ -301,6 +351,17 @@ class SwarmSupervisor:
 
     async def build_now(self) -> WorldBuild:
         """Build and publish a world model from everything received so far."""
+        if self._plan is not None:
+            raise SupervisorError("build_now() on a replay: the recorded versions are rebuilt "
+                                  "by the replay itself")
+        if self._stream is None:
+            return await self._batch_version()
+        inputs = self.inputs()
+        now = self._now_us()
+        self._last_cut = max(self._last_cut, self._grid.index_of(now) - 1)
+        return await self._stream_version(inputs, now, "now")
+
+    async def _batch_version(self, kind: str = "batch") -> WorldBuild:
         async with self._build_lock:
             inputs = self.inputs()
             origin = self.origin or GeoOrigin(0.0, 0.0, 0.0)
@@ -311,8 +372,128 @@ class SwarmSupervisor:
             build = await loop.run_in_executor(
                 self._executor, _build, inputs, origin, self.build_settings, version
             )
+            self._record_version(VersionRecord(
+                version, self._now_us(), kind, _counts(inputs), False, None, ""), build)
             self._publish(build)
             return build
+
+    async def _stream_version(self, inputs: dict[int, DroneInputs], cut_us: int, kind: str,
+                              decided: VersionRecord | None = None) -> WorldBuild:
+        """One streaming version of `inputs` (each drone's copy at the cut). Live, the
+        merge decisions are taken here from the merge thread's state; on replay they are
+        the recorded ones (`decided`)."""
+        stream = self._stream
+        assert stream is not None
+        async with self._build_lock:
+            self._version += 1
+            version = self._version
+            self._dirty = False
+            if decided is not None:
+                if decided.version != version:
+                    raise SupervisorError(f"replay rebuilds version {version}, the record "
+                                          f"says {decided.version}")
+                start, adopt = decided.start_merge, decided.adopt
+            else:
+                adopt = stream.merge_version if stream.merge_done else None
+                idle = adopt is not None or not stream.merge_pending
+                due = (self._last_merge_us is None or cut_us - self._last_merge_us
+                       >= self.config.merge_interval_s * 1e6)
+                start = idle and due and bool(inputs)
+            if adopt is not None and adopt != stream.merge_version:
+                raise SupervisorError(f"version {version} adopts the merge of version "
+                                      f"{adopt}, the pending one is {stream.merge_version}")
+            if start:
+                self._last_merge_us = cut_us
+            origin = self.origin or GeoOrigin(0.0, 0.0, 0.0)
+            loop = asyncio.get_running_loop()
+            build = await loop.run_in_executor(
+                self._executor, _stream_step, stream, inputs, origin, version,
+                adopt is not None, start)
+            self._record_version(VersionRecord(version, cut_us, kind, _counts(inputs), start,
+                                               adopt, ""), build)
+            self._publish(build)
+            return build
+
+    def _record_version(self, rec: VersionRecord, build: WorldBuild) -> None:
+        if self.recorder is not None:
+            rec = VersionRecord(rec.version, rec.cut_us, rec.kind, rec.events, rec.start_merge,
+                                rec.adopt, world_digest(build.world))
+            self.recorder.write_json(TOPIC_WORLD_VERSION, rec.cut_us, rec.to_json(),
+                                     "droneswarm.Json")
+        self.versions.append(rec)
+
+    async def _cut_inputs(self, k: int) -> dict[int, DroneInputs]:
+        """Every drone's copy at cut k: the grid's copy, or its record once the events
+        it had queued before the cut line are folded (waited for up to cut_wait_s)."""
+        out: dict[int, DroneInputs] = {}
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.config.cut_wait_s
+        for s in sorted(self.records):
+            while True:
+                snap = self._grid.at(s, k)
+                if snap is not None:
+                    out[s] = snap
+                    break
+                sub = self._subs.get(s)
+                if sub is None or not len(sub) or loop.time() > deadline:
+                    out[s] = self.records[s].inputs()
+                    break
+                await asyncio.sleep(0)  # its ingest task folds what is queued
+        return out
+
+    # ---- replay of recorded versions -------------------------------------------------------
+    def _plan_step(self, record: DroneRecord) -> None:
+        assert self._plan is not None
+        try:
+            if self._plan.after_event(record):
+                self._plan_ready.set()
+        except VersionRecordError as exc:
+            self._plan_problems.append(str(exc))
+            self._plan_ready.set()
+
+    async def _plan_loop(self) -> None:
+        """Rebuild the recorded versions in order, each once its cut is complete."""
+        plan = self._plan
+        assert plan is not None
+        for rec in plan.records:
+            while len(plan.snaps[rec.version]) < len(rec.events) and not self._plan_problems:
+                self._plan_ready.clear()
+                await self._plan_ready.wait()
+            if self._plan_problems:
+                return
+            inputs = plan.snaps.pop(rec.version)
+            if self._stream is not None and rec.kind != "batch":
+                await self._stream_version(inputs, rec.cut_us, rec.kind, rec)
+            else:
+                await self._replay_batch(inputs, rec)
+        self._plan_ready.set()
+
+    async def _replay_batch(self, inputs: dict[int, DroneInputs], rec: VersionRecord) -> None:
+        async with self._build_lock:
+            self._version += 1
+            loop = asyncio.get_running_loop()
+            build = await loop.run_in_executor(
+                self._executor, _build, inputs, self.origin or GeoOrigin(0.0, 0.0, 0.0),
+                self.build_settings, self._version)
+            self._record_version(VersionRecord(self._version, rec.cut_us, rec.kind,
+                                               _counts(inputs), False, None, ""), build)
+            self._publish(build)
+
+    async def replayed_versions(self, timeout_s: float = 600.0) -> list[str]:
+        """After the input ends (and drain()): wait until every recorded version is rebuilt;
+        the problems (counts never reached, a replay that went past one) or []."""
+        plan = self._plan
+        if plan is None:
+            return []
+        self._plan_problems.extend(plan.finish(self.records))
+        self._plan_ready.set()
+        async with asyncio.timeout(timeout_s):
+            while (len(self.versions) < len(plan.records)  # noqa: ASYNC110
+                   and not self._plan_problems):
+                await asyncio.sleep(0.01)  # the plan loop publishes; no event says "all"
+            async with self._build_lock:
+                pass
+        return list(self._plan_problems)
 
     async def final_build(self) -> WorldBuild:
         """Stop listening to the drones and build the world model of everything received.
@@ -332,7 +513,7 @@ class SwarmSupervisor:
                 await task
         for record in self.records.values():
             record.local_map.flush()  # the open keyframe's tag observations join the map
-        build = await self.build_now()
+        build = await self._batch_version("final")  # the pure function of the whole set
         if self.recorder is not None:
             t = build.world.time_us
             self.recorder.write_json(TOPIC_REPLAY_CUT, t, {"rx_frames": cut}, "droneswarm.Json")
@@ -364,12 +545,21 @@ class SwarmSupervisor:
         interval = self.config.world_interval_s
         while True:
             await asyncio.sleep(interval)
-            if self._dirty and self.records:
-                try:
-                    await self.build_now()
-                except Exception as exc:  # one failed build must not end the builds
-                    log.exception("world build failed")
-                    self._log_event(self._now_us(), "error", f"world build failed: {exc!r}")
+            if not (self._dirty and self.records):
+                continue
+            try:
+                if self._stream is None:
+                    await self._batch_version()
+                    continue
+                k = self._grid.index_of(self._now_us()) - 1  # the latest line passed
+                if k <= self._last_cut:
+                    continue
+                self._last_cut = k
+                inputs = await self._cut_inputs(k)
+                await self._stream_version(inputs, k * self._grid.interval_us, "cut")
+            except Exception as exc:  # one failed build must not end the builds
+                log.exception("world build failed")
+                self._log_event(self._now_us(), "error", f"world build failed: {exc!r}")
 
     @property
     def latest(self) -> WorldBuild | None:
@@ -399,6 +589,16 @@ class SwarmSupervisor:
                                        return_exceptions=True)
         return dict(zip(sysids, results, strict=True))
 
+
+
+def _counts(inputs: dict[int, DroneInputs]) -> tuple[tuple[int, int], ...]:
+    return tuple((s, inputs[s].n_events) for s in sorted(inputs))
+
+
+def world_digest(world: WorldModel) -> str:
+    """sha256 of the world model's exact JSON (what a replay compares, version by version)."""
+    doc = _world_json(world)
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
 def _world_json(world: WorldModel) -> dict[str, Any]:

@@ -213,53 +213,84 @@ def _fuse_tags(
     return ledger, invalid
 
 
+@dataclass
+class TargetState:
+    """Per-target trackers and the latest observation time, fed one observation at a time
+    (a TargetTracker is a function of the set it holds; appending in time order is cheap)."""
+
+    trackers: dict[int, TargetTracker] = field(default_factory=dict)
+    latest_us: dict[int, int] = field(default_factory=dict)
+
+    def add(self, sysid: int, obs: Observation, frame: DroneFrame,
+            fusion_config: FusionConfig, cfg: WorldBuildConfig) -> None:
+        # a moving target is seen at different places: its frame errors are not the
+        # same landmark's, so each observation carries the frame covariance once
+        mean, cov = _world_obs(obs, frame, 1, cfg)
+        tr = self.trackers.get(obs.object_id)
+        if tr is None:
+            tr = self.trackers[obs.object_id] = TargetTracker(fusion_config)
+        try:
+            tr.add(Contribution.from_mean_cov(sysid, obs.seq, obs.time_us,
+                                              ("target", obs.object_id), mean, cov))
+        except FusionError:
+            return
+        self.latest_us[obs.object_id] = max(self.latest_us.get(obs.object_id, 0), obs.time_us)
+
+    def estimates(self) -> dict[int, TargetEstimate]:
+        out: dict[int, TargetEstimate] = {}
+        for tid in sorted(self.trackers):
+            if tid not in self.latest_us:
+                continue
+            t = self.latest_us[tid]
+            try:
+                est = self.trackers[tid].estimate(t)
+            except FusionError:
+                continue
+            out[tid] = TargetEstimate(tid, t, est.position_m, est.velocity_mps, est.cov,
+                                      est.n_accepted)
+        return out
+
+
 def _targets(
     inputs: Mapping[int, DroneInputs],
     frames: Mapping[int, DroneFrame],
     fusion_config: FusionConfig,
     cfg: WorldBuildConfig,
     faulty: frozenset[int],
-) -> dict[int, TargetEstimate]:
-    trackers: dict[int, TargetTracker] = {}
-    latest: dict[int, int] = {}
+) -> TargetState:
+    state = TargetState()
     for sysid in sorted(frames):
         if sysid in faulty:
             continue
-        frame = frames[sysid]
         for obs in inputs[sysid].observations:
-            if obs.kind != "target":
-                continue
-            # a moving target is seen at different places: its frame errors are not the
-            # same landmark's, so each observation carries the frame covariance once
-            mean, cov = _world_obs(obs, frame, 1, cfg)
-            tr = trackers.setdefault(obs.object_id, TargetTracker(fusion_config))
-            try:
-                tr.add(Contribution.from_mean_cov(sysid, obs.seq, obs.time_us,
-                                                  ("target", obs.object_id), mean, cov))
-            except FusionError:
-                continue
-            latest[obs.object_id] = max(latest.get(obs.object_id, 0), obs.time_us)
-    out: dict[int, TargetEstimate] = {}
-    for tid in sorted(trackers):
-        try:
-            est = trackers[tid].estimate(latest[tid])
-        except FusionError:
-            continue
-        out[tid] = TargetEstimate(tid, latest[tid], est.position_m, est.velocity_mps, est.cov,
-                                  est.n_accepted)
-    return out
+            if obs.kind == "target":
+                state.add(sysid, obs, frames[sysid], fusion_config, cfg)
+    return state
 
 
-def build_world(
+@dataclass
+class BatchState:
+    """Everything a batch build computes from the whole set: frames, the fused ledger, the
+    target trackers, and the robust decisions (which drones are out of the map)."""
+
+    merge: MergeResult | None
+    frames: dict[int, DroneFrame]
+    ledger: Ledger
+    invalid: dict[int, int]
+    faulty: frozenset[int]
+    exclude: frozenset[int]
+    targets: TargetState
+    notes: tuple[str, ...]
+
+
+def batch_state(
     inputs: Mapping[int, DroneInputs],
     *,
-    origin: GeoOrigin,
     fusion_config: FusionConfig,
     mapping_config: MappingConfig,
     config: WorldBuildConfig,
-    version: int,
-) -> WorldBuild:
-    """The world model for `inputs` (see the module docstring for the steps)."""
+) -> BatchState:
+    """Steps 1-5 of the module docstring over the whole set of inputs."""
     notes: list[str] = []
     # 1. frames from GPS
     gps = {
@@ -282,6 +313,25 @@ def build_world(
         notes.append(why)
     # 5. targets
     targets = _targets(inputs, frames, fusion_config, config, faulty)
+    return BatchState(merge, frames, ledger, invalid, faulty, exclude, targets, tuple(notes))
+
+
+def assemble(
+    inputs: Mapping[int, DroneInputs],
+    *,
+    origin: GeoOrigin,
+    version: int,
+    frames: Mapping[int, DroneFrame],
+    ledger: Ledger,
+    targets: Mapping[int, TargetEstimate],
+    merge: MergeResult | None,
+    exclude: frozenset[int],
+    invalid: Mapping[int, int],
+    notes: tuple[str, ...],
+) -> WorldBuild:
+    """The WorldModel (and its evidence) of fused beliefs, frames and targets."""
+    trust = ledger.trust()
+    faulty = frozenset(s for s, t in trust.items() if t.faulty and isinstance(s, int))
     landmarks: dict[int, LandmarkEstimate] = {}
     rejected_total = 0
     for key, b in sorted(ledger.beliefs().items(), key=lambda kv: repr(kv[0])):
@@ -317,10 +367,29 @@ def build_world(
         )
     world = WorldModel(
         version=version, time_us=t_max, origin=origin, landmarks=landmarks, targets=targets,
-        drones=drones, rejected_observations=rejected_total, notes=tuple(notes),
+        drones=drones, rejected_observations=rejected_total, notes=notes,
     )
     return WorldBuild(
-        world=world, world_from_local={s: f.at(inputs[s].last_time_us) for s, f in frames.items()},
-        frames=frames, merge=merge, excluded_from_map=tuple(sorted(exclude)),
-        accepted=accepted, rejected=rejected, invalid=invalid, notes=tuple(notes),
+        world=world,
+        world_from_local={s: f.at(inputs[s].last_time_us) for s, f in frames.items()
+                          if s in inputs},
+        frames=dict(frames), merge=merge, excluded_from_map=tuple(sorted(exclude)),
+        accepted=accepted, rejected=rejected, invalid=dict(invalid), notes=notes,
     )
+
+
+def build_world(
+    inputs: Mapping[int, DroneInputs],
+    *,
+    origin: GeoOrigin,
+    fusion_config: FusionConfig,
+    mapping_config: MappingConfig,
+    config: WorldBuildConfig,
+    version: int,
+) -> WorldBuild:
+    """The world model for `inputs` (see the module docstring for the steps)."""
+    st = batch_state(inputs, fusion_config=fusion_config, mapping_config=mapping_config,
+                     config=config)
+    return assemble(inputs, origin=origin, version=version, frames=st.frames, ledger=st.ledger,
+                    targets=st.targets.estimates(), merge=st.merge, exclude=st.exclude,
+                    invalid=st.invalid, notes=st.notes)

@@ -4,7 +4,9 @@ One record per vehicle, fed with the adapter's typed events (synchronously, from
 drone's ingest task). It accumulates what the world model is a function of: the local
 map (keyframes, odometry, tag observations), every Observation, and GPS/odometry pairs
 that fix the drone's frame when it has GPS. `inputs()` hands an immutable copy to the
-world builder, which may run in a worker thread while ingest goes on.
+world builder, which may run in a worker thread while ingest goes on. Taking it is O(1)
+per drone (the lists are only ever appended to, so a view is a list and a length), which
+is what lets the supervisor cut a version for every drone every few hundred ms.
 """
 
 from __future__ import annotations
@@ -42,12 +44,29 @@ class DroneInputs:
 
     sysid: int
     local_map: LocalMapView
-    observations: tuple[Observation, ...]
-    gps_offsets_m: np.ndarray  # (K, 3) world NED minus local NED of paired samples
+    observations_list: list[Observation]  # append-only; the first n_observations count
+    n_observations: int
+    gps_list: list[np.ndarray]  # append-only; the first n_gps count
+    n_gps: int
     last_position_local_m: np.ndarray  # (3,)
     last_yaw_rad: float
     last_time_us: int
     status: DroneStatus
+    n_events: int = 0  # events the record had folded when this copy was taken
+
+    @cached_property
+    def observations(self) -> tuple[Observation, ...]:
+        """Every observation of this copy, in arrival (= seq) order."""
+        return tuple(self.observations_list[: self.n_observations])
+
+    def observations_since(self, start: int) -> list[Observation]:
+        """Observations [start, n_observations) of this copy (the new ones of a version)."""
+        return self.observations_list[start : self.n_observations]
+
+    @cached_property
+    def gps_offsets_m(self) -> np.ndarray:
+        """(K, 3) world NED minus local NED of the paired GPS / odometry samples."""
+        return np.array(self.gps_list[: self.n_gps], dtype=float).reshape(-1, 3)
 
     @cached_property
     def submap(self) -> Submap:
@@ -85,12 +104,14 @@ class DroneRecord:
     last_pose: PoseEvent | None = None
     status: DroneStatus = field(default_factory=DroneStatus)
     link_events: list[LinkEvent] = field(default_factory=list)
+    n_events: int = 0  # events folded (the supervisor counts them, bad ones included)
 
     def __post_init__(self) -> None:
         self.local_map = LocalMap(self.sysid, self.mapping_config)
 
     def on_event(self, ev: Event) -> None:
         """Fold one adapter event into the record."""
+        self.n_events += 1
         if isinstance(ev, PoseEvent):
             self.last_pose = ev
             self.local_map.add_odometry(ev.time_us, ev.position_ned_m, ev.yaw_rad)
@@ -128,18 +149,18 @@ class DroneRecord:
 
     def inputs(self) -> DroneInputs:
         pose = self.last_pose
-        offsets = np.array(self.gps_offsets_m, dtype=float).reshape(-1, 3)
         return DroneInputs(
             sysid=self.sysid,
             local_map=self.local_map.view(),
-            observations=tuple(self.observations),  # O(n) pointer copy, no data copied
-            gps_offsets_m=offsets,
+            observations_list=self.observations, n_observations=len(self.observations),
+            gps_list=self.gps_offsets_m, n_gps=len(self.gps_offsets_m),
             last_position_local_m=(
                 np.array(pose.position_ned_m, dtype=float) if pose else np.zeros(3)
             ),
             last_yaw_rad=pose.yaw_rad if pose else 0.0,
             last_time_us=pose.time_us if pose else 0,
             status=self.status,
+            n_events=self.n_events,
         )
 
     def trajectory_local(self) -> tuple[np.ndarray, np.ndarray]:

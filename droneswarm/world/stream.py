@@ -1,0 +1,230 @@
+"""WorldStream: world versions whose cost follows what changed, not the flight so far.
+
+A version is built in two parts:
+
+- foreground (`step`, every version): the contributions that are new since the previous
+  version (each drone's observations past the count it had, drones in sysid order,
+  observations in seq order) are moved into the world frame with the frames of the
+  current *epoch* and added to one persistent Ledger and persistent TargetTrackers; the
+  world model is read out of them. Its cost is the new observations plus one pass over
+  the drones and the touched keys;
+- background (`start_merge`, every few seconds of receipt time): the full robust batch
+  build (`batch_state`: GPS frames, the robust pose-graph merge with its consistency
+  tests and quarantine exclusion, a ledger and trackers rebuilt from the whole set with
+  those frames) runs in its own thread on the version's immutable inputs. It becomes the
+  new epoch when a later version adopts it (`adopt`): the foreground takes its frames,
+  ledger and trackers and catches up with the observations received since its cut.
+
+Re-framed contributions. A contribution's world-frame value depends on its drone's frame,
+which a merge moves. Frames therefore change only at an epoch: between epochs every
+contribution is framed with the epoch's frames (a merged drone's keyframes newer than the
+merge are placed by odometry from its last merged pose: `DroneFrame.at` holds the last
+correction), and at an epoch the ledger holding the old values is not patched but
+replaced by the batch job's, which re-framed every contribution with the new frames. A
+ledger never holds one observation framed two ways. Drones without a frame at the epoch
+(no GPS yet, not merged yet) contribute nothing until an epoch frames them; their
+observations are then all fused at once.
+
+The shared-frame weight (a drone's n observations of one tag each carry n times the
+frame covariance, `build._world_obs`) needs n: the batch job uses the count at its cut,
+the foreground the count so far (so between epochs a drone's tag is at most
+1 + ln((n + m) / n) frames' worth after m new observations; the next epoch restores 1).
+
+Determinism. A version is a function of its inputs and of the two decisions it was built
+with (start a merge, adopt the merge started at version u), given the versions before
+it. The supervisor records the decisions and each drone's event count per version, so a
+replay rebuilds every version bit for bit (`droneswarm.swarm.cuts`). The final world
+model is still `build_world` of the whole set.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+from droneswarm.errors import DroneswarmError
+from droneswarm.fusion import Contribution, FusionError, Ledger
+from droneswarm.geo import GeoOrigin
+from droneswarm.mapping import MergeResult
+from droneswarm.mavlink.events import Observation
+from droneswarm.world.build import (
+    BatchState,
+    BuildSettings,
+    DroneFrame,
+    TargetState,
+    WorldBuild,
+    _world_obs,
+    assemble,
+    batch_state,
+)
+from droneswarm.world.records import DroneInputs
+
+
+class WorldStreamError(DroneswarmError):
+    """A world version could not be built from the inputs it was given."""
+
+
+@dataclass
+class Epoch:
+    """A finished batch job: its state and, per framed drone, how much of its input it
+    consumed (observations, and tag observations per tag for the shared-frame weight)."""
+
+    started_version: int
+    state: BatchState
+    consumed: dict[int, int]
+    n_same: dict[tuple[int, int], int]
+
+
+def _run_epoch(inputs: Mapping[int, DroneInputs], build: BuildSettings, version: int) -> Epoch:
+    st = batch_state(inputs, fusion_config=build.fusion, mapping_config=build.mapping,
+                     config=build.world)
+    consumed: dict[int, int] = {}
+    n_same: dict[tuple[int, int], int] = {}
+    for s in sorted(st.frames):
+        obs = inputs[s].observations
+        consumed[s] = len(obs)
+        for o in obs:
+            if o.kind == "tag":
+                n_same[(s, o.object_id)] = n_same.get((s, o.object_id), 0) + 1
+    return Epoch(version, st, consumed, n_same)
+
+
+@dataclass
+class StreamStats:
+    """What the last step did (for benchmarks and the live table)."""
+
+    new_tags: int = 0
+    new_targets: int = 0
+    epochs_adopted: int = 0
+    merges_started: int = 0
+    catch_up: int = 0  # observations fused right after the last adoption
+
+
+@dataclass
+class WorldStream:
+    """See the module docstring. Owns one merge thread: use as a context manager or
+    call close()."""
+
+    origin: GeoOrigin
+    build: BuildSettings = field(default_factory=BuildSettings)
+    frames: dict[int, DroneFrame] = field(default_factory=dict)
+    ledger: Ledger = field(init=False)
+    targets: TargetState = field(default_factory=TargetState)
+    merge: MergeResult | None = None
+    exclude: frozenset[int] = frozenset()
+    invalid: dict[int, int] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+    consumed: dict[int, int] = field(default_factory=dict)
+    n_same: dict[tuple[int, int], int] = field(default_factory=dict)
+    stats: StreamStats = field(default_factory=StreamStats)
+    _job: Future[Epoch] | None = None
+    _job_version: int | None = None
+    _executor: ThreadPoolExecutor | None = None
+
+    def __post_init__(self) -> None:
+        self.ledger = Ledger(self.build.fusion)
+
+    def __enter__(self) -> WorldStream:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None
+
+    # ---- the background merge ---------------------------------------------------------
+    @property
+    def merge_pending(self) -> bool:
+        """A merge was started and not adopted yet."""
+        return self._job is not None
+
+    @property
+    def merge_done(self) -> bool:
+        """The pending merge has finished (adopting it would not wait)."""
+        return self._job is not None and self._job.done()
+
+    @property
+    def merge_version(self) -> int | None:
+        """The version the pending merge was started at."""
+        return self._job_version
+
+    def _start(self, inputs: Mapping[int, DroneInputs], version: int) -> None:
+        if self._job is not None:
+            raise WorldStreamError(f"version {version}: a merge (started at version "
+                                   f"{self._job_version}) is still pending")
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="merge")
+        self._job = self._executor.submit(_run_epoch, dict(inputs), self.build, version)
+        self._job_version = version
+        self.stats.merges_started += 1
+
+    def _adopt(self, version: int) -> None:
+        job = self._job
+        if job is None:
+            raise WorldStreamError(f"version {version}: no merge to adopt")
+        self._job, self._job_version = None, None
+        ep = job.result()  # waits when the merge is not done (replay of a live decision)
+        st = ep.state
+        self.frames, self.ledger, self.targets = dict(st.frames), st.ledger, st.targets
+        self.merge, self.exclude, self.notes = st.merge, st.exclude, st.notes
+        self.invalid = dict(st.invalid)
+        self.consumed, self.n_same = dict(ep.consumed), dict(ep.n_same)
+        self.stats.epochs_adopted += 1
+
+    # ---- one version ------------------------------------------------------------------
+    def step(self, inputs: Mapping[int, DroneInputs], *, version: int, adopt: bool = False,
+             start_merge: bool = False) -> WorldBuild:
+        """The world model of `inputs` (each drone's copy at or after the previous
+        version's): adopt the pending merge first if asked, fuse what is new, start a
+        merge on these inputs if asked. Raises WorldStreamError on inputs that go back."""
+        for s, inp in inputs.items():
+            if inp.n_observations < self.consumed.get(s, 0):
+                raise WorldStreamError(
+                    f"version {version}: drone {s} has {inp.n_observations} observations, "
+                    f"fewer than the {self.consumed[s]} already fused")
+        if adopt:
+            self._adopt(version)
+        self._fuse_new(inputs, catch_up=adopt)
+        if start_merge:
+            self._start(inputs, version)
+        return assemble(inputs, origin=self.origin, version=version, frames=self.frames,
+                        ledger=self.ledger, targets=self.targets.estimates(), merge=self.merge,
+                        exclude=self.exclude, invalid=self.invalid, notes=self.notes)
+
+    def _fuse_new(self, inputs: Mapping[int, DroneInputs], *, catch_up: bool) -> None:
+        cfg, fusion = self.build.world, self.build.fusion
+        faulty = frozenset(s for s in self.ledger.quarantined_sources() if isinstance(s, int))
+        tags = targets = 0
+        for s in sorted(inputs):
+            frame = self.frames.get(s)
+            if frame is None:
+                continue
+            inp = inputs[s]
+            for obs in inp.observations_since(self.consumed.get(s, 0)):
+                if obs.kind == "tag":
+                    tags += 1
+                    k = (s, obs.object_id)
+                    n = self.n_same[k] = self.n_same.get(k, 0) + 1
+                    self._add_tag(s, obs, frame, n)
+                elif obs.kind == "target" and s not in faulty:
+                    targets += 1
+                    self.targets.add(s, obs, frame, fusion, cfg)
+            self.consumed[s] = inp.n_observations
+        self.stats.new_tags, self.stats.new_targets = tags, targets
+        if catch_up:
+            self.stats.catch_up = tags + targets
+
+    def _add_tag(self, s: int, obs: Observation, frame: DroneFrame, n_same: int) -> None:
+        mean, cov = _world_obs(obs, frame, n_same, self.build.world)
+        try:
+            c = Contribution.from_mean_cov(s, obs.seq, obs.time_us, ("tag", obs.object_id),
+                                           mean, cov)
+        except FusionError:
+            self.invalid[s] = self.invalid.get(s, 0) + 1
+            return
+        if self.ledger.add(c).status == "invalid":
+            self.invalid[s] = self.invalid.get(s, 0) + 1

@@ -1,0 +1,199 @@
+"""Streaming world versions: incremental, re-framed at epochs, and every one replayable.
+
+The synthetic swarm of tests/world_synth.py (a GPS drone, two GPS-denied drones with
+rotated frames, six tags, a moving target) is fed to DroneRecords in one arrival order
+and cut into versions at drawn points with drawn merge decisions ("live"); then fed in
+another arrival order and rebuilt from the VersionRecords alone ("replay"). Every
+version's digest must match. Also: the stream converges to build_world of the whole set
+at an epoch; a ledger never holds one observation twice (re-framing replaces, it does
+not add); bad input is refused by name.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from droneswarm.mapping import MappingConfig
+from droneswarm.mavlink.events import Event
+from droneswarm.swarm.supervisor import world_digest
+from droneswarm.world.build import BuildSettings, build_world
+from droneswarm.world.records import DroneInputs, DroneRecord
+from droneswarm.world.stream import WorldStream, WorldStreamError
+from droneswarm.world.versions import (
+    CutGrid,
+    ReplayPlan,
+    VersionRecord,
+    VersionRecordError,
+)
+from tests.world_synth import ORIGIN, fleet_events
+
+N_TICKS = 160  # 16 s of flight per drone
+EVENTS = fleet_events(N_TICKS)
+SETTINGS = BuildSettings()
+
+
+def _records() -> dict[int, DroneRecord]:
+    return {s: DroneRecord(s, MappingConfig(), ORIGIN) for s in sorted(EVENTS)}
+
+
+def _interleave(order: list[int]) -> list[tuple[int, Event]]:
+    """The drones' streams merged in the drawn order (each drone's own order kept)."""
+    pos = dict.fromkeys(EVENTS, 0)
+    out: list[tuple[int, Event]] = []
+    for s in order:
+        if pos[s] < len(EVENTS[s]):
+            out.append((s, EVENTS[s][pos[s]]))
+            pos[s] += 1
+    for s in sorted(EVENTS):  # the rest, drone by drone
+        out += [(s, e) for e in EVENTS[s][pos[s]:]]
+    return out
+
+
+def _inputs(records: dict[int, DroneRecord]) -> dict[int, DroneInputs]:
+    return {s: r.inputs() for s, r in sorted(records.items())}
+
+
+orders = st.lists(st.sampled_from(sorted(EVENTS)), min_size=0, max_size=900)
+
+
+@settings(max_examples=8, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(live_order=orders, replay_order=orders,
+       cuts=st.lists(st.integers(1, 60), min_size=3, max_size=9),
+       decisions=st.lists(st.tuples(st.booleans(), st.booleans()), min_size=9, max_size=9))
+def test_every_version_replays_bit_for_bit_whatever_the_arrival_order(
+    live_order: list[int], replay_order: list[int], cuts: list[int],
+    decisions: list[tuple[bool, bool]],
+) -> None:
+    # live: cut after every `cuts[i]` more events, merge decisions drawn (kept valid)
+    stream_events = _interleave(live_order)
+    records = _records()
+    recs: list[VersionRecord] = []
+    pos = 0
+    with WorldStream(ORIGIN, SETTINGS) as live:
+        for v, step in enumerate(cuts, start=1):
+            for s, ev in stream_events[pos:pos + step * 10]:
+                records[s].on_event(ev)
+            pos += step * 10
+            want_adopt, want_start = decisions[v - 1]
+            adopt = live.merge_version if (want_adopt and live.merge_pending) else None
+            start = want_start and (adopt is not None or not live.merge_pending)
+            inputs = _inputs(records)
+            w = live.step(inputs, version=v, adopt=adopt is not None, start_merge=start).world
+            recs.append(VersionRecord(v, 0, "cut", tuple((s, i.n_events)
+                                      for s, i in inputs.items()), start, adopt,
+                                      world_digest(w)))
+    # replay: another arrival order, cut by the recorded counts only
+    plan = ReplayPlan(recs)
+    records = _records()
+    for r in records.values():
+        plan.after_event(r)
+    for s, ev in _interleave(replay_order):
+        records[s].on_event(ev)
+        plan.after_event(records[s])
+    assert plan.finish(records) == []
+    with WorldStream(ORIGIN, SETTINGS) as again:
+        for rec in plan.records:
+            inputs = plan.snaps[rec.version]
+            w = again.step(inputs, version=rec.version, adopt=rec.adopt is not None,
+                           start_merge=rec.start_merge).world
+            assert world_digest(w) == rec.digest, f"version {rec.version} differs"
+
+
+def test_an_epoch_converges_to_the_batch_build_and_holds_each_observation_once() -> None:
+    records = _records()
+    for s, ev in _interleave([]):
+        records[s].on_event(ev)
+    inputs = _inputs(records)
+    with WorldStream(ORIGIN, SETTINGS) as stream:
+        stream.step(inputs, version=1, start_merge=True)  # nothing framed yet
+        w1 = stream.step(inputs, version=2, adopt=True).world
+        batch = build_world(inputs, origin=ORIGIN, fusion_config=SETTINGS.fusion,
+                            mapping_config=SETTINGS.mapping, config=SETTINGS.world,
+                            version=2).world
+        assert sorted(w1.landmarks) == sorted(batch.landmarks) and len(batch.landmarks) >= 5
+        for j, lm in batch.landmarks.items():
+            assert np.array_equal(w1.landmarks[j].position_m, lm.position_m)
+            assert np.array_equal(w1.landmarks[j].cov_m2, lm.cov_m2)
+        assert world_digest(w1) == world_digest(batch)
+        assert all(d.frame_known for d in w1.drones.values())
+        n_tags = sum(1 for i in inputs.values() for o in i.observations if o.kind == "tag")
+        assert stream.ledger.stats.stored == n_tags
+        # a second epoch re-frames every contribution: still each observation once
+        stream.step(inputs, version=3, start_merge=True)
+        stream.step(inputs, version=4, adopt=True)
+        assert stream.ledger.stats.stored == n_tags
+
+
+def test_between_epochs_only_new_contributions_are_fused() -> None:
+    records = _records()
+    events = _interleave([1, 2, 3] * 2000)  # round robin: every drone half way at `half`
+    half = len(events) // 2
+    for s, ev in events[:half]:
+        records[s].on_event(ev)
+    with WorldStream(ORIGIN, SETTINGS) as stream:
+        stream.step(_inputs(records), version=1, start_merge=True)
+        stream.step(_inputs(records), version=2, adopt=True)
+        before = stream.ledger.stats.stored
+        for s, ev in events[half:half + 60]:
+            records[s].on_event(ev)
+        inputs = _inputs(records)
+        stream.step(inputs, version=3)
+        framed = set(stream.frames)
+        new = sum(1 for s in framed for o in inputs[s].observations if o.kind == "tag")
+        assert stream.stats.new_tags == new - before > 0
+        assert stream.ledger.stats.stored == new
+        # the same inputs again: nothing new, nothing fused
+        stream.step(inputs, version=4)
+        assert stream.stats.new_tags == 0 and stream.ledger.stats.stored == new
+
+
+def test_bad_input_is_refused_by_name() -> None:
+    records = _records()
+    for s, ev in _interleave([]):
+        records[s].on_event(ev)
+    full = _inputs(records)
+    with WorldStream(ORIGIN, SETTINGS) as stream:
+        with pytest.raises(WorldStreamError, match="no merge to adopt"):
+            stream.step(full, version=1, adopt=True)
+        stream.step(full, version=2, start_merge=True)
+        with pytest.raises(WorldStreamError, match="still pending"):
+            stream.step(full, version=3, start_merge=True)
+        stream.step(full, version=4, adopt=True)
+        fresh = _records()
+        for s, ev in _interleave([])[:30]:
+            fresh[s].on_event(ev)
+        with pytest.raises(WorldStreamError, match="fewer than the"):
+            stream.step(_inputs(fresh), version=5)
+    with pytest.raises(VersionRecordError, match="malformed"):
+        VersionRecord.from_json({"version": 1})
+    plan = ReplayPlan([VersionRecord(1, 0, "cut", ((1, 10**6),), False, None, "")])
+    assert "recorded at 1000000 events" in plan.finish(_records())[0]
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(gaps_us=st.lists(st.integers(0, 450_000), min_size=1, max_size=40),
+       k=st.integers(1, 60))
+def test_cut_grid_copies_hold_exactly_the_events_received_before_the_line(
+    gaps_us: list[int], k: int
+) -> None:
+    interval_us = 200_000
+    grid = CutGrid(interval_us)
+    rec = DroneRecord(1, MappingConfig(), ORIGIN)
+    rx = np.cumsum(gaps_us) + 1_000_000
+    line_us = k * interval_us
+    template = EVENTS[2][0]  # a PoseEvent of a GPS-denied drone
+    for t in rx:
+        grid.before_event(rec, int(t))
+        ev = type(template)(1, int(t), int(t), template.position_ned_m,  # type: ignore[call-arg]
+                            np.zeros(3), 0.0)
+        rec.on_event(ev)
+    snap = grid.at(1, k)
+    before = int(np.sum(rx < line_us))
+    if before == len(rx):
+        assert snap is None  # every event is in cut k: the record itself applies
+    else:
+        assert snap is not None and snap.n_events == before

@@ -1,0 +1,82 @@
+"""A small synthetic swarm for world-build tests: per-drone adapter event streams.
+
+Three drones fly sinusoids over a 50 m field with six tags on the ground and one target
+driving east: drone 1 has GPS (GlobalPositionEvent beside every pose), drones 2 and 3 are
+GPS-denied with local frames rotated by 20 and -35 degrees. Every drone sees the tags
+within 15 m (Gaussian noise, seeded) and drone 1 sees the target. Receipt times
+(rx_time_us) are 10 Hz from T0 with a per-drone phase, so streams interleave.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from droneswarm.geo import GeoOrigin
+from droneswarm.mavlink.events import Event, GlobalPositionEvent, Observation, PoseEvent
+
+ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
+TAGS_M = np.array([[10.0, 10.0, 0.0], [25.0, 12.0, 0.0], [40.0, 8.0, 0.0],
+                   [12.0, 18.0, 0.0], [27.0, 20.0, 0.0], [38.0, 17.0, 0.0]])
+T0_US = 5_000_000
+PERIOD_US = 100_000
+
+
+def _rot(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class SynthDrone:
+    sysid: int
+    home_m: np.ndarray  # (3,) world NED
+    yaw0_rad: float  # local frame's rotation (0 for GPS drones)
+    gps: bool
+
+
+DRONES = (SynthDrone(1, np.array([0.0, 10.0, 0.0]), 0.0, True),
+          SynthDrone(2, np.array([0.0, 14.0, 0.0]), math.radians(20), False),
+          SynthDrone(3, np.array([0.0, 18.0, 0.0]), math.radians(-35), False))
+
+
+def target_m(t_s: float) -> np.ndarray:
+    return np.array([5.0 + 1.5 * t_s, 15.0, 0.0])
+
+
+def drone_events(d: SynthDrone, n_ticks: int, seed: int) -> list[Event]:
+    """One drone's events in its adapter's order (poses at 10 Hz, tags every 3rd tick)."""
+    rng = np.random.default_rng(seed * 100 + d.sysid)
+    R = _rot(d.yaw0_rad)  # world_from_local rotation
+    out: list[Event] = []
+    seq = 0
+    for k in range(n_ticks):
+        t_us = k * PERIOD_US
+        rx_us = T0_US + t_us + 7_000 * d.sysid
+        t_s = t_us / 1e6
+        world = d.home_m + np.array([2.5 * t_s, 6.0 * math.sin(0.3 * t_s), -20.0])
+        local = R.T @ (world - d.home_m) + rng.normal(0, 0.01, 3)
+        yaw = 0.3 * math.sin(0.1 * t_s)
+        out.append(PoseEvent(d.sysid, t_us, rx_us, local, np.zeros(3), yaw - d.yaw0_rad))
+        if d.gps:
+            lat, lon, alt = ORIGIN.to_geodetic(world + rng.normal(0, 0.05, 3))
+            out.append(GlobalPositionEvent(d.sysid, t_us, rx_us, lat, lon, alt, 20.0,
+                                           np.zeros(3), 0.0))
+        if k % 3:
+            continue
+        seen = [(j, p) for j, p in enumerate(TAGS_M) if np.linalg.norm((p - world)[:2]) < 15]
+        if d.sysid == 1 and np.linalg.norm((target_m(t_s) - world)[:2]) < 20:
+            seen.append((-1, target_m(t_s)))
+        for j, p in seen:
+            pos_local = R.T @ (p - d.home_m) + rng.normal(0, 0.05, 3)
+            kind = "target" if j < 0 else "tag"
+            out.append(Observation(d.sysid, seq, t_us, kind, 0 if j < 0 else j, pos_local,
+                                   np.eye(3) * 0.05**2, local, yaw))
+            seq += 1
+    return out
+
+
+def fleet_events(n_ticks: int, seed: int = 0) -> dict[int, list[Event]]:
+    return {d.sysid: drone_events(d, n_ticks, seed) for d in DRONES}
