@@ -197,3 +197,17 @@ def test_cut_grid_copies_hold_exactly_the_events_received_before_the_line(
         assert snap is None  # every event is in cut k: the record itself applies
     else:
         assert snap is not None and snap.n_events == before
+
+
+def test_a_merge_in_its_own_process_gives_the_same_versions_bit_for_bit() -> None:
+    records = _records()
+    for s, ev in _interleave([1, 2, 3] * 2000):
+        records[s].on_event(ev)
+    inputs = _inputs(records)
+    digests = []
+    for in_process in (False, True):
+        with WorldStream(ORIGIN, SETTINGS, merge_process=in_process) as stream:
+            stream.step(inputs, version=1, start_merge=True)
+            digests.append(world_digest(stream.step(inputs, version=2, adopt=True).world))
+            assert stream.frames and stream.merge is not None
+    assert digests[0] == digests[1]

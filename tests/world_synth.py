@@ -1,10 +1,11 @@
 """A small synthetic swarm for world-build tests: per-drone adapter event streams.
 
-Three drones fly sinusoids over a 50 m field with six tags on the ground and one target
-driving east: drone 1 has GPS (GlobalPositionEvent beside every pose), drones 2 and 3 are
-GPS-denied with local frames rotated by 20 and -35 degrees. Every drone sees the tags
-within 15 m (Gaussian noise, seeded) and drone 1 sees the target. Receipt times
-(rx_time_us) are 10 Hz from T0 with a per-drone phase, so streams interleave.
+Three drones fly back and forth (40 m, 50 s period) over a field with six tags on the
+ground and one target driving east: drone 1 has GPS (GlobalPositionEvent beside every
+pose), drones 2 and 3 are GPS-denied with local frames rotated by 20 and -35 degrees.
+Every drone sees the tags within 15 m (Gaussian noise, seeded) and drone 1 sees the
+target. Receipt times (rx_time_us) are 10 Hz from T0 with a per-drone phase, so streams
+interleave. `drones(n)` repeats the pattern for bigger fleets (benchmarks).
 """
 
 from __future__ import annotations
@@ -56,7 +57,8 @@ def drone_events(d: SynthDrone, n_ticks: int, seed: int) -> list[Event]:
         t_us = k * PERIOD_US
         rx_us = T0_US + t_us + 7_000 * d.sysid
         t_s = t_us / 1e6
-        world = d.home_m + np.array([2.5 * t_s, 6.0 * math.sin(0.3 * t_s), -20.0])
+        world = d.home_m + np.array([20.0 - 20.0 * math.cos(0.125 * t_s),
+                                      6.0 * math.sin(0.3 * t_s), -20.0])
         local = R.T @ (world - d.home_m) + rng.normal(0, 0.01, 3)
         yaw = 0.3 * math.sin(0.1 * t_s)
         out.append(PoseEvent(d.sysid, t_us, rx_us, local, np.zeros(3), yaw - d.yaw0_rad))
@@ -78,5 +80,17 @@ def drone_events(d: SynthDrone, n_ticks: int, seed: int) -> list[Event]:
     return out
 
 
-def fleet_events(n_ticks: int, seed: int = 0) -> dict[int, list[Event]]:
-    return {d.sysid: drone_events(d, n_ticks, seed) for d in DRONES}
+def drones(n: int) -> tuple[SynthDrone, ...]:
+    """DRONES for n <= 3; beyond, more of the same pattern, homes staggered north."""
+    if n <= len(DRONES):
+        return DRONES[:n]
+    out = list(DRONES)
+    for i in range(len(DRONES) + 1, n + 1):
+        base = DRONES[(i - 1) % 3]
+        out.append(SynthDrone(i, base.home_m + np.array([-2.0 * ((i - 1) // 3), 0.0, 0.0]),
+                              base.yaw0_rad, base.gps))
+    return tuple(out)
+
+
+def fleet_events(n_ticks: int, seed: int = 0, n_drones: int = 3) -> dict[int, list[Event]]:
+    return {d.sysid: drone_events(d, n_ticks, seed) for d in drones(n_drones)}

@@ -77,6 +77,7 @@ class SupervisorConfig:
     streaming: bool = True  # incremental versions (False: a batch build per version)
     merge_interval_s: float = 2.0  # a background batch merge at most this often (streaming)
     cut_wait_s: float = 1.0  # at a cut, wait at most this long for queued events before it
+    merge_process: bool = True  # GTSAM solves of the background merge in their own process
     discover_timeout_s: float = 15.0  # wait for every expected drone's first HEARTBEAT
     event_queue_size: int = 500_000  # per drone; overflow is counted, never silent
     pose_log_interval_us: int = 200_000  # decoded pose channels at 5 Hz
@@ -173,7 +174,8 @@ class SwarmSupervisor:
         self._plan_ready = asyncio.Event()
         self._plan_problems: list[str] = []
         self._stream: WorldStream | None = (
-            WorldStream(GeoOrigin(0.0, 0.0, 0.0), self.build_settings)
+            WorldStream(GeoOrigin(0.0, 0.0, 0.0), self.build_settings,
+                        merge_process=self.config.merge_process)
             if self.config.streaming else None)
         self.versions: list[VersionRecord] = []  # how each published version was cut
 

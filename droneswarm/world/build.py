@@ -14,14 +14,14 @@ flight (see supervisor.py), so everything in and out is picklable.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from droneswarm.fusion import Contribution, FusionConfig, FusionError, Ledger, TargetTracker
 from droneswarm.geo import GeoOrigin
-from droneswarm.mapping import MapMerger, MappingConfig, MappingError, MergeResult
+from droneswarm.mapping import MapMerger, MappingConfig, MappingError, MergeResult, Submap
 from droneswarm.mavlink.events import Observation
 from droneswarm.world.model import DroneEstimate, LandmarkEstimate, TargetEstimate, WorldModel
 from droneswarm.world.records import DroneInputs
@@ -124,29 +124,51 @@ def _merged_frame(sysid: int, inp: DroneInputs, merge: MergeResult,
     return DroneFrame(T, cov, np.asarray(kt, dtype=np.int64), corr)
 
 
+FramePriorArgs = tuple[int, np.ndarray, float, float]  # sysid, world_from_local, sigma m, rad
+MergeRunner = Callable[..., tuple[MergeResult | None, str]]
+
+
+def merge_submaps(submaps: tuple[Submap, ...], priors: tuple[FramePriorArgs, ...],
+                  mapping_config: MappingConfig) -> tuple[MergeResult | None, str]:
+    """The robust batch merge of `submaps` (sysid order) with GPS frame priors: a pure
+    function of picklable arguments, so it can run in another process (GTSAM holds the
+    GIL while it solves)."""
+    merger = MapMerger(mapping_config)
+    for sysid, T, sigma_m, sigma_rad in priors:
+        merger.set_frame_prior(sysid, T, sigma_m, sigma_rad)
+    for sub in submaps:
+        merger.add_submap(sub)
+    try:
+        return merger.optimize(incremental=False), ""
+    except MappingError as exc:
+        return None, f"map merge failed: {exc}"
+
+
+def _direct(fn: Callable[..., tuple[MergeResult | None, str]], *args: object
+            ) -> tuple[MergeResult | None, str]:
+    return fn(*args)
+
+
 def _merge(
     inputs: Mapping[int, DroneInputs],
     gps: Mapping[int, tuple[np.ndarray, float]],
     mapping_config: MappingConfig,
     cfg: WorldBuildConfig,
     exclude: frozenset[int],
+    run: MergeRunner = _direct,
 ) -> tuple[MergeResult | None, str]:
-    merger = MapMerger(mapping_config)
-    added = 0
+    priors: list[FramePriorArgs] = []
+    submaps: list[Submap] = []
     for sysid in sorted(inputs):
         if sysid in exclude or not inputs[sysid].mapped:
             continue
         if sysid in gps:
             T, sigma = gps[sysid]
-            merger.set_frame_prior(sysid, T, sigma, cfg.gps_frame_sigma_rad)
-        merger.add_submap(inputs[sysid].submap)
-        added += 1
-    if added == 0:
+            priors.append((sysid, T, sigma, cfg.gps_frame_sigma_rad))
+        submaps.append(inputs[sysid].submap)
+    if not submaps:
         return None, "no submaps to merge"
-    try:
-        return merger.optimize(incremental=False), ""
-    except MappingError as exc:
-        return None, f"map merge failed: {exc}"
+    return run(merge_submaps, tuple(submaps), tuple(priors), mapping_config)
 
 
 def _frames(
@@ -289,8 +311,10 @@ def batch_state(
     fusion_config: FusionConfig,
     mapping_config: MappingConfig,
     config: WorldBuildConfig,
+    run_merge: MergeRunner = _direct,
 ) -> BatchState:
-    """Steps 1-5 of the module docstring over the whole set of inputs."""
+    """Steps 1-5 of the module docstring over the whole set of inputs; `run_merge(fn,
+    *args)` calls the merge (directly, or in another process)."""
     notes: list[str] = []
     # 1. frames from GPS
     gps = {
@@ -301,7 +325,7 @@ def batch_state(
     # 2-4. merge, fuse; once more without the quarantined drones' landmark evidence
     exclude: frozenset[int] = frozenset()
     for _ in range(2):
-        merge, why = _merge(inputs, gps, mapping_config, config, exclude)
+        merge, why = _merge(inputs, gps, mapping_config, config, exclude, run_merge)
         frames = _frames(inputs, gps, merge, config)
         ledger, invalid = _fuse_tags(inputs, frames, fusion_config, config)
         trust = ledger.trust()

@@ -39,21 +39,24 @@ model is still `build_world` of the whole set.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from concurrent.futures import Future, ThreadPoolExecutor
+import multiprocessing
+from collections.abc import Callable, Mapping
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 from droneswarm.errors import DroneswarmError
 from droneswarm.fusion import Contribution, FusionError, Ledger
 from droneswarm.geo import GeoOrigin
-from droneswarm.mapping import MergeResult
 from droneswarm.mavlink.events import Observation
 from droneswarm.world.build import (
     BatchState,
     BuildSettings,
     DroneFrame,
+    MergeResult,
+    MergeRunner,
     TargetState,
     WorldBuild,
+    _direct,
     _world_obs,
     assemble,
     batch_state,
@@ -76,9 +79,10 @@ class Epoch:
     n_same: dict[tuple[int, int], int]
 
 
-def _run_epoch(inputs: Mapping[int, DroneInputs], build: BuildSettings, version: int) -> Epoch:
+def _run_epoch(inputs: Mapping[int, DroneInputs], build: BuildSettings, version: int,
+               run_merge: MergeRunner = _direct) -> Epoch:
     st = batch_state(inputs, fusion_config=build.fusion, mapping_config=build.mapping,
-                     config=build.world)
+                     config=build.world, run_merge=run_merge)
     consumed: dict[int, int] = {}
     n_same: dict[tuple[int, int], int] = {}
     for s in sorted(st.frames):
@@ -88,6 +92,13 @@ def _run_epoch(inputs: Mapping[int, DroneInputs], build: BuildSettings, version:
             if o.kind == "tag":
                 n_same[(s, o.object_id)] = n_same.get((s, o.object_id), 0) + 1
     return Epoch(version, st, consumed, n_same)
+
+
+def _in(pool: ProcessPoolExecutor) -> MergeRunner:
+    def run(fn: Callable[..., tuple[MergeResult | None, str]], *args: object
+            ) -> tuple[MergeResult | None, str]:
+        return pool.submit(fn, *args).result()
+    return run
 
 
 @dataclass
@@ -103,11 +114,13 @@ class StreamStats:
 
 @dataclass
 class WorldStream:
-    """See the module docstring. Owns one merge thread: use as a context manager or
-    call close()."""
+    """See the module docstring. Owns one merge thread (and, with merge_process, one
+    process that runs the GTSAM solves: they hold the GIL, which would stall the event
+    loop for the length of a solve): use as a context manager or call close()."""
 
     origin: GeoOrigin
     build: BuildSettings = field(default_factory=BuildSettings)
+    merge_process: bool = False
     frames: dict[int, DroneFrame] = field(default_factory=dict)
     ledger: Ledger = field(init=False)
     targets: TargetState = field(default_factory=TargetState)
@@ -121,6 +134,7 @@ class WorldStream:
     _job: Future[Epoch] | None = None
     _job_version: int | None = None
     _executor: ThreadPoolExecutor | None = None
+    _process: ProcessPoolExecutor | None = None
 
     def __post_init__(self) -> None:
         self.ledger = Ledger(self.build.fusion)
@@ -135,6 +149,9 @@ class WorldStream:
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
+        if self._process is not None:
+            self._process.shutdown(wait=True, cancel_futures=True)
+            self._process = None
 
     # ---- the background merge ---------------------------------------------------------
     @property
@@ -158,7 +175,13 @@ class WorldStream:
                                    f"{self._job_version}) is still pending")
         if self._executor is None:
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="merge")
-        self._job = self._executor.submit(_run_epoch, dict(inputs), self.build, version)
+        run: MergeRunner = _direct
+        if self.merge_process:
+            if self._process is None:
+                self._process = ProcessPoolExecutor(
+                    max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+            run = _in(self._process)
+        self._job = self._executor.submit(_run_epoch, dict(inputs), self.build, version, run)
         self._job_version = version
         self.stats.merges_started += 1
 
