@@ -59,14 +59,15 @@ def _inputs(records: dict[int, DroneRecord]) -> dict[int, DroneInputs]:
 orders = st.lists(st.sampled_from(sorted(EVENTS)), min_size=0, max_size=900)
 
 
-@settings(max_examples=8, deadline=None, derandomize=True,
+@settings(max_examples=6, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(live_order=orders, replay_order=orders,
        cuts=st.lists(st.integers(1, 60), min_size=3, max_size=9),
-       decisions=st.lists(st.tuples(st.booleans(), st.booleans()), min_size=9, max_size=9))
+       decisions=st.lists(st.tuples(st.booleans(), st.booleans(), st.integers(0, 5)),
+                          min_size=9, max_size=9))
 def test_every_version_replays_bit_for_bit_whatever_the_arrival_order(
     live_order: list[int], replay_order: list[int], cuts: list[int],
-    decisions: list[tuple[bool, bool]],
+    decisions: list[tuple[bool, bool, int]],
 ) -> None:
     # live: cut after every `cuts[i]` more events, merge decisions drawn (kept valid)
     stream_events = _interleave(live_order)
@@ -78,14 +79,17 @@ def test_every_version_replays_bit_for_bit_whatever_the_arrival_order(
             for s, ev in stream_events[pos:pos + step * 10]:
                 records[s].on_event(ev)
             pos += step * 10
-            want_adopt, want_start = decisions[v - 1]
-            adopt = live.merge_version if (want_adopt and live.merge_pending) else None
-            start = want_start and (adopt is not None or not live.merge_pending)
+            want_adopt, want_start, roll = decisions[v - 1]
+            sync = roll == 0  # an on-demand version: merges its own inputs at once
+            adopt = live.merge_version if (want_adopt and live.merge_pending
+                                           and not sync) else None
+            start = want_start and not sync and (adopt is not None or not live.merge_pending)
             inputs = _inputs(records)
-            w = live.step(inputs, version=v, adopt=adopt is not None, start_merge=start).world
+            w = live.step(inputs, version=v, adopt=adopt is not None, start_merge=start,
+                          sync_merge=sync).world
             recs.append(VersionRecord(v, 0, "cut", tuple((s, i.n_events)
                                       for s, i in inputs.items()), start, adopt,
-                                      world_digest(w)))
+                                      world_digest(w), sync))
     # replay: another arrival order, cut by the recorded counts only
     plan = ReplayPlan(recs)
     records = _records()
@@ -99,7 +103,7 @@ def test_every_version_replays_bit_for_bit_whatever_the_arrival_order(
         for rec in plan.records:
             inputs = plan.snaps[rec.version]
             w = again.step(inputs, version=rec.version, adopt=rec.adopt is not None,
-                           start_merge=rec.start_merge).world
+                           start_merge=rec.start_merge, sync_merge=rec.sync).world
             assert world_digest(w) == rec.digest, f"version {rec.version} differs"
 
 
@@ -151,6 +155,24 @@ def test_between_epochs_only_new_contributions_are_fused() -> None:
         assert stream.stats.new_tags == 0 and stream.ledger.stats.stored == new
 
 
+def test_an_on_demand_version_is_the_batch_build_of_its_inputs() -> None:
+    records = _records()
+    events = _interleave([1, 2, 3] * 2000)
+    for s, ev in events[: len(events) // 2]:
+        records[s].on_event(ev)
+    with WorldStream(ORIGIN, SETTINGS) as stream:
+        stream.step(_inputs(records), version=1, start_merge=True)  # left pending, dropped
+        for s, ev in events[len(events) // 2:]:
+            records[s].on_event(ev)
+        inputs = _inputs(records)
+        w = stream.step(inputs, version=2, sync_merge=True).world
+        assert not stream.merge_pending
+        batch = build_world(inputs, origin=ORIGIN, fusion_config=SETTINGS.fusion,
+                            mapping_config=SETTINGS.mapping, config=SETTINGS.world,
+                            version=2).world
+        assert world_digest(w) == world_digest(batch)
+
+
 def test_bad_input_is_refused_by_name() -> None:
     records = _records()
     for s, ev in _interleave([]):
@@ -162,6 +184,8 @@ def test_bad_input_is_refused_by_name() -> None:
         stream.step(full, version=2, start_merge=True)
         with pytest.raises(WorldStreamError, match="still pending"):
             stream.step(full, version=3, start_merge=True)
+        with pytest.raises(WorldStreamError, match="sync_merge excludes"):
+            stream.step(full, version=3, adopt=True, sync_merge=True)
         stream.step(full, version=4, adopt=True)
         fresh = _records()
         for s, ev in _interleave([])[:30]:

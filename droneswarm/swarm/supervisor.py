@@ -98,9 +98,11 @@ def _build(inputs: dict[int, DroneInputs], origin: GeoOrigin, build: BuildSettin
 
 
 def _stream_step(stream: WorldStream, inputs: dict[int, DroneInputs], origin: GeoOrigin,
-                 version: int, adopt: bool, start_merge: bool) -> WorldBuild:
+                 version: int, adopt: bool, start_merge: bool, sync: bool = False
+                 ) -> WorldBuild:
     stream.origin = origin
-    return stream.step(inputs, version=version, adopt=adopt, start_merge=start_merge)
+    return stream.step(inputs, version=version, adopt=adopt, start_merge=start_merge,
+                       sync_merge=sync)
 
 
 class SwarmSupervisor:
@@ -352,7 +354,9 @@ class SwarmSupervisor:
         return max((link.now_us() for link in self.links.values()), default=0)
 
     async def build_now(self) -> WorldBuild:
-        """Build and publish a world model from everything received so far."""
+        """Build and publish a world model from everything received so far, merged now
+        (streaming: a version that merges its own inputs, as a batch build; the periodic
+        versions in between stay cheap). What planners act on."""
         if self._plan is not None:
             raise SupervisorError("build_now() on a replay: the recorded versions are rebuilt "
                                   "by the replay itself")
@@ -361,7 +365,7 @@ class SwarmSupervisor:
         inputs = self.inputs()
         now = self._now_us()
         self._last_cut = max(self._last_cut, self._grid.index_of(now) - 1)
-        return await self._stream_version(inputs, now, "now")
+        return await self._stream_version(inputs, now, "now", sync=True)
 
     async def _batch_version(self, kind: str = "batch") -> WorldBuild:
         async with self._build_lock:
@@ -380,7 +384,8 @@ class SwarmSupervisor:
             return build
 
     async def _stream_version(self, inputs: dict[int, DroneInputs], cut_us: int, kind: str,
-                              decided: VersionRecord | None = None) -> WorldBuild:
+                              decided: VersionRecord | None = None, sync: bool = False
+                              ) -> WorldBuild:
         """One streaming version of `inputs` (each drone's copy at the cut). Live, the
         merge decisions are taken here from the merge thread's state; on replay they are
         the recorded ones (`decided`)."""
@@ -394,7 +399,9 @@ class SwarmSupervisor:
                 if decided.version != version:
                     raise SupervisorError(f"replay rebuilds version {version}, the record "
                                           f"says {decided.version}")
-                start, adopt = decided.start_merge, decided.adopt
+                start, adopt, sync = decided.start_merge, decided.adopt, decided.sync
+            elif sync:
+                start, adopt = False, None
             else:
                 adopt = stream.merge_version if stream.merge_done else None
                 idle = adopt is not None or not stream.merge_pending
@@ -404,22 +411,22 @@ class SwarmSupervisor:
             if adopt is not None and adopt != stream.merge_version:
                 raise SupervisorError(f"version {version} adopts the merge of version "
                                       f"{adopt}, the pending one is {stream.merge_version}")
-            if start:
+            if start or sync:
                 self._last_merge_us = cut_us
             origin = self.origin or GeoOrigin(0.0, 0.0, 0.0)
             loop = asyncio.get_running_loop()
             build = await loop.run_in_executor(
                 self._executor, _stream_step, stream, inputs, origin, version,
-                adopt is not None, start)
+                adopt is not None, start, sync)
             self._record_version(VersionRecord(version, cut_us, kind, _counts(inputs), start,
-                                               adopt, ""), build)
+                                               adopt, "", sync), build)
             self._publish(build)
             return build
 
     def _record_version(self, rec: VersionRecord, build: WorldBuild) -> None:
         if self.recorder is not None:
             rec = VersionRecord(rec.version, rec.cut_us, rec.kind, rec.events, rec.start_merge,
-                                rec.adopt, world_digest(build.world))
+                                rec.adopt, world_digest(build.world), rec.sync)
             self.recorder.write_json(TOPIC_WORLD_VERSION, rec.cut_us, rec.to_json(),
                                      "droneswarm.Json")
         self.versions.append(rec)

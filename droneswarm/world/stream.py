@@ -175,15 +175,18 @@ class WorldStream:
                                    f"{self._job_version}) is still pending")
         if self._executor is None:
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="merge")
-        run: MergeRunner = _direct
-        if self.merge_process:
-            if self._process is None:
-                self._process = ProcessPoolExecutor(
-                    max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-            run = _in(self._process)
-        self._job = self._executor.submit(_run_epoch, dict(inputs), self.build, version, run)
+        self._job = self._executor.submit(_run_epoch, dict(inputs), self.build, version,
+                                          self._runner())
         self._job_version = version
         self.stats.merges_started += 1
+
+    def _runner(self) -> MergeRunner:
+        if not self.merge_process:
+            return _direct
+        if self._process is None:
+            self._process = ProcessPoolExecutor(
+                max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+        return _in(self._process)
 
     def _adopt(self, version: int) -> None:
         job = self._job
@@ -200,15 +203,27 @@ class WorldStream:
 
     # ---- one version ------------------------------------------------------------------
     def step(self, inputs: Mapping[int, DroneInputs], *, version: int, adopt: bool = False,
-             start_merge: bool = False) -> WorldBuild:
+             start_merge: bool = False, sync_merge: bool = False) -> WorldBuild:
         """The world model of `inputs` (each drone's copy at or after the previous
         version's): adopt the pending merge first if asked, fuse what is new, start a
-        merge on these inputs if asked. Raises WorldStreamError on inputs that go back."""
+        merge on these inputs if asked. sync_merge: instead, drop any pending merge
+        (never adopted) and merge these inputs now, as a batch build would (what an
+        on-demand version that a planner acts on does). Raises WorldStreamError on
+        inputs that go back."""
         for s, inp in inputs.items():
             if inp.n_observations < self.consumed.get(s, 0):
                 raise WorldStreamError(
                     f"version {version}: drone {s} has {inp.n_observations} observations, "
                     f"fewer than the {self.consumed[s]} already fused")
+        if sync_merge:
+            if adopt or start_merge:
+                raise WorldStreamError(f"version {version}: sync_merge excludes adopt and "
+                                       f"start_merge")
+            self._job, self._job_version = None, None  # its result is never used
+            done: Future[Epoch] = Future()
+            done.set_result(_run_epoch(dict(inputs), self.build, version, self._runner()))
+            self._job, self._job_version = done, version
+            adopt = True
         if adopt:
             self._adopt(version)
         self._fuse_new(inputs, catch_up=adopt)

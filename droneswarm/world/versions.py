@@ -8,9 +8,10 @@ a cut does not depend on when the world loop wakes up. An on-demand version
 
 Whatever the cut, what a version was built from is recorded as one `VersionRecord`:
 each drone's count of folded events, and the WorldStream decisions (start a merge, adopt
-the merge of version u). Adapters turn the same frames into the same events, so a
-replay that stops each drone's record at the recorded counts and takes the recorded
-decisions rebuilds every version bit for bit; the recorded digest says whether it did.
+the merge of version u, or merge this version's inputs at once: `sync`). Adapters turn
+the same frames into the same events, so a replay that stops each drone's record at the
+recorded counts and takes the recorded decisions rebuilds every version bit for bit; the
+recorded digest says whether it did.
 """
 
 from __future__ import annotations
@@ -42,11 +43,12 @@ class VersionRecord:
     start_merge: bool
     adopt: int | None
     digest: str  # sha256 of the world model's exact JSON ("" when not computed)
+    sync: bool = False  # merged its own inputs and adopted that at once (on-demand builds)
 
     def to_json(self) -> dict[str, Any]:
         return {"version": self.version, "cut_us": self.cut_us, "kind": self.kind,
                 "events": [list(e) for e in self.events], "start_merge": self.start_merge,
-                "adopt": self.adopt, "digest": self.digest}
+                "adopt": self.adopt, "digest": self.digest, "sync": self.sync}
 
     @classmethod
     def from_json(cls, doc: Mapping[str, Any]) -> VersionRecord:
@@ -54,7 +56,8 @@ class VersionRecord:
             return cls(int(doc["version"]), int(doc["cut_us"]), str(doc["kind"]),
                        tuple((int(s), int(n)) for s, n in doc["events"]),
                        bool(doc["start_merge"]),
-                       None if doc["adopt"] is None else int(doc["adopt"]), str(doc["digest"]))
+                       None if doc["adopt"] is None else int(doc["adopt"]), str(doc["digest"]),
+                       bool(doc.get("sync", False)))
         except (KeyError, TypeError, ValueError) as exc:
             raise VersionRecordError(f"a recorded world version is malformed ({exc!r}): "
                                      f"{dict(doc)!r:.200}") from None
