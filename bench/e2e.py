@@ -316,6 +316,14 @@ async def sample(sup: SwarmSupervisor, probe: Probe) -> None:
             probe.loop_lag_ms.append(1e3 * lag_s)
 
 
+async def next_version(sup: SwarmSupervisor) -> None:
+    """Wait for the first world version published after this call (its cut is later)."""
+    seen = sup.latest.world.version if sup.latest is not None else 0
+    async for world in sup.world():
+        if world.version > seen + 1:  # the one in progress may hold an earlier cut
+            return
+
+
 # ---- flying -----------------------------------------------------------------------------
 async def take_off(sup: SwarmSupervisor) -> int:
     """Arm and take off every drone; returns how many failed."""
@@ -460,7 +468,10 @@ async def run_size(n: int, args: argparse.Namespace, mode: str = "stream") -> Ro
                 fcpu = fleet.cpu_s() - fcpu0
                 t_down = time.perf_counter()
                 with contextlib.suppress(TimeoutError):  # publishes the window's last poses
-                    await asyncio.wait_for(sup.build_now(), args.final_build_s)
+                    if mode == "stream":  # the next periodic version (build_now merges)
+                        await asyncio.wait_for(next_version(sup), args.final_build_s)
+                    else:
+                        await asyncio.wait_for(sup.build_now(), args.final_build_s)
                 probe.censor(wall_time_us())
                 for pid in worker_pids(sup):  # a build still running: do not wait for it
                     with contextlib.suppress(OSError):

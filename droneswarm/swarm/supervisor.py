@@ -215,11 +215,11 @@ class SwarmSupervisor:
             unwatch()
         self._unwatch.clear()
         await self._stack.aclose()
+        if self._stream is not None:  # first: a build waiting on a merge then ends
+            self._stream.close()
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
-        if self._stream is not None:
-            self._stream.close()
 
     def _tap(self, frame: RawFrame) -> None:
         """Count received frames per link (the replay cut), then record them."""

@@ -146,12 +146,18 @@ class WorldStream:
         self.close()
 
     def close(self) -> None:
+        """Stop the merge process (a solve in progress is abandoned), then the thread."""
+        if self._process is not None:  # a solve in progress is not waited for: stop it
+            procs = list(getattr(self._process, "_processes", {}).values())
+            self._process.shutdown(wait=False, cancel_futures=True)
+            for proc in procs:
+                proc.terminate()
+            for proc in procs:
+                proc.join(timeout=10.0)
+            self._process = None
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
-        if self._process is not None:
-            self._process.shutdown(wait=True, cancel_futures=True)
-            self._process = None
 
     # ---- the background merge ---------------------------------------------------------
     @property
