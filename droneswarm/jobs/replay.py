@@ -16,6 +16,7 @@ imported .tlog) are reported in `ReplayResult.ignored_settings` and otherwise ig
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -57,10 +58,18 @@ class ReplayResult:
     versions_checked: int = 0  # of those, rebuilt and compared by digest
     versions_differ: tuple[int, ...] = ()  # versions whose digest differs
     version_problems: tuple[str, ...] = ()  # cuts the replay could not reproduce
+    wall_s: float = 0.0  # the whole replay: feeding, every version, the final build
+
+    @property
+    def speedup(self) -> float:
+        """Recorded seconds replayed per wall second of the whole replay."""
+        return self.stats.recorded_s / self.wall_s if self.wall_s > 0 else 0.0
 
     def __str__(self) -> str:
         w = self.build.world
-        lines = [str(self.stats), f"new log: {self.out_log}"]
+        lines = [str(self.stats),
+                 f"whole replay (every version and the final build): {self.wall_s:.2f} s, "
+                 f"{self.speedup:.1f}x real time", f"new log: {self.out_log}"]
         if self.ignored_settings:
             lines.append("recorded settings this version does not know, ignored: "
                          + ", ".join(self.ignored_settings))
@@ -172,6 +181,7 @@ async def replay(req: ReplayRequest) -> ReplayResult:
     # the final batch build is not a streaming version: it is compared on its own below
     recorded_versions = [v for v in _recorded_versions(req.log) if v.kind != "final"]
     plan = ReplayPlan(recorded_versions) if whole and recorded_versions else None
+    t0 = time.perf_counter()
     with FlightRecorder(out, config=settings.as_dict(), name="replay") as recorder:
         async with SwarmSupervisor.from_settings(urls, settings, origin=origin,
                                                  recorder=recorder, replay_plan=plan) as sup:
@@ -182,6 +192,7 @@ async def replay(req: ReplayRequest) -> ReplayResult:
             problems = await sup.replayed_versions()
             build = await sup.final_build()
             rebuilt = {v.version: v.digest for v in sup.versions}
+    wall_s = time.perf_counter() - t0
     checked = [v for v in (plan.records if plan else []) if v.version in rebuilt]
     differ = tuple(v.version for v in checked if v.digest != rebuilt[v.version])
     reproduced: bool | None = None
@@ -200,7 +211,7 @@ async def replay(req: ReplayRequest) -> ReplayResult:
     return ReplayResult(out, build, stats, what_if, reproduced, difference, tuple(ignored),
                         versions_recorded=len(recorded_versions), versions_checked=len(checked),
                         versions_differ=() if what_if else differ,
-                        version_problems=tuple(problems))
+                        version_problems=tuple(problems), wall_s=wall_s)
 
 
 def _first_difference(a: bytes, b: bytes | None) -> str:
