@@ -304,7 +304,7 @@ class SwarmSupervisor:
             for r in self.records.values():
                 r.origin = self.origin
         plan = self._plan
-        if plan is None:
+        if plan is None and self._stream is not None:
             self._grid.before_event(record, getattr(ev, "rx_time_us", None))
         try:
             record.on_event(ev)
