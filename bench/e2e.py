@@ -542,6 +542,15 @@ def _verdict(why: str) -> str:
     return "yes" if why == "-" else f"NO ({why})"
 
 
+def print_row(r: Row) -> None:
+    """The row of the main table, printed as soon as its run ends."""
+    v1, v2 = r.version_cpu_ms
+    print(f"  row: | {r.n} | {r.mode} | {r.world_ms[0]:.0f} | {r.world_ms[1]:.0f} | "
+          f"{r.sup_cpu_pct:.1f} | {r.cpu_ms_per_drone_s:.2f} | {v1:.1f} / {v2:.1f} | "
+          f"{r.merges} ({r.merge_median_s:.2f}) | {r.mb_per_drone:.2f} | {r.load:.1f} |",
+          flush=True)
+
+
 def print_table(rows: list[Row]) -> None:
     print("| drones | mode | median ms | p99 ms | sup CPU % | CPU ms/drone/s | "
           "build ms/version 1st/2nd half | ratio | merges (median CPU s) | MB/drone | "
@@ -596,6 +605,8 @@ async def main() -> None:
     if args.duration_s is None:
         args.duration_s = 10.0 if args.quick else 40.0
     sizes = [int(s) for s in args.sizes.split(",")]
+    if any(not 1 <= n <= 250 for n in sizes):
+        ap.error(f"--sizes: the bundled fleet has 1..250 vehicles (MAVLink sysids), got {sizes}")
     modes = [m for m in args.modes.split(",") if m]
     for m in modes:
         if m not in MODES:
@@ -613,6 +624,7 @@ async def main() -> None:
               f"{r.sup_cpu_pct:.1f} % of a core; ingest keeps up: {_verdict(r.ingest_why)}, "
               f"world: {_verdict(r.world_why)} (setup {r.setup_s:.0f} s, teardown "
               f"{r.teardown_s:.0f} s)", flush=True)
+        print_row(r)
     print()
     print_table(rows)
     for mode in modes:

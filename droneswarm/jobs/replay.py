@@ -188,7 +188,7 @@ async def replay(req: ReplayRequest) -> ReplayResult:
             links = {name: sup.links[url] for name, url in zip(names, urls, strict=True)}
             stats = await replay_frames(req.log, links, rate=req.rate, start_us=start_us,
                                         end_us=end_us, max_frames_per_link=_recorded_cut(req.log))
-            await sup.drain()
+            await sup.drain(timeout_s=600.0)  # versions are rebuilt meanwhile: be patient
             problems = await sup.replayed_versions()
             build = await sup.final_build()
             rebuilt = {v.version: v.digest for v in sup.versions}
