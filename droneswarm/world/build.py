@@ -14,14 +14,14 @@ flight (see supervisor.py), so everything in and out is picklable.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from droneswarm.fusion import Contribution, FusionConfig, FusionError, Ledger, TargetTracker
 from droneswarm.geo import GeoOrigin
-from droneswarm.mapping import MapMerger, MappingConfig, MappingError, MergeResult
+from droneswarm.mapping import MapMerger, MappingConfig, MappingError, MergeResult, Submap
 from droneswarm.mavlink.events import Observation
 from droneswarm.world.model import DroneEstimate, LandmarkEstimate, TargetEstimate, WorldModel
 from droneswarm.world.records import DroneInputs
@@ -124,29 +124,51 @@ def _merged_frame(sysid: int, inp: DroneInputs, merge: MergeResult,
     return DroneFrame(T, cov, np.asarray(kt, dtype=np.int64), corr)
 
 
+FramePriorArgs = tuple[int, np.ndarray, float, float]  # sysid, world_from_local, sigma m, rad
+MergeRunner = Callable[..., tuple[MergeResult | None, str]]
+
+
+def merge_submaps(submaps: tuple[Submap, ...], priors: tuple[FramePriorArgs, ...],
+                  mapping_config: MappingConfig) -> tuple[MergeResult | None, str]:
+    """The robust batch merge of `submaps` (sysid order) with GPS frame priors: a pure
+    function of picklable arguments, so it can run in another process (GTSAM holds the
+    GIL while it solves)."""
+    merger = MapMerger(mapping_config)
+    for sysid, T, sigma_m, sigma_rad in priors:
+        merger.set_frame_prior(sysid, T, sigma_m, sigma_rad)
+    for sub in submaps:
+        merger.add_submap(sub)
+    try:
+        return merger.optimize(incremental=False), ""
+    except MappingError as exc:
+        return None, f"map merge failed: {exc}"
+
+
+def _direct(fn: Callable[..., tuple[MergeResult | None, str]], *args: object
+            ) -> tuple[MergeResult | None, str]:
+    return fn(*args)
+
+
 def _merge(
     inputs: Mapping[int, DroneInputs],
     gps: Mapping[int, tuple[np.ndarray, float]],
     mapping_config: MappingConfig,
     cfg: WorldBuildConfig,
     exclude: frozenset[int],
+    run: MergeRunner = _direct,
 ) -> tuple[MergeResult | None, str]:
-    merger = MapMerger(mapping_config)
-    added = 0
+    priors: list[FramePriorArgs] = []
+    submaps: list[Submap] = []
     for sysid in sorted(inputs):
         if sysid in exclude or not inputs[sysid].mapped:
             continue
         if sysid in gps:
             T, sigma = gps[sysid]
-            merger.set_frame_prior(sysid, T, sigma, cfg.gps_frame_sigma_rad)
-        merger.add_submap(inputs[sysid].submap)
-        added += 1
-    if added == 0:
+            priors.append((sysid, T, sigma, cfg.gps_frame_sigma_rad))
+        submaps.append(inputs[sysid].submap)
+    if not submaps:
         return None, "no submaps to merge"
-    try:
-        return merger.optimize(incremental=False), ""
-    except MappingError as exc:
-        return None, f"map merge failed: {exc}"
+    return run(merge_submaps, tuple(submaps), tuple(priors), mapping_config)
 
 
 def _frames(
@@ -213,54 +235,87 @@ def _fuse_tags(
     return ledger, invalid
 
 
+@dataclass
+class TargetState:
+    """Per-target trackers and the latest observation time, fed one observation at a time
+    (a TargetTracker is a function of the set it holds; appending in time order is cheap)."""
+
+    trackers: dict[int, TargetTracker] = field(default_factory=dict)
+    latest_us: dict[int, int] = field(default_factory=dict)
+
+    def add(self, sysid: int, obs: Observation, frame: DroneFrame,
+            fusion_config: FusionConfig, cfg: WorldBuildConfig) -> None:
+        # a moving target is seen at different places: its frame errors are not the
+        # same landmark's, so each observation carries the frame covariance once
+        mean, cov = _world_obs(obs, frame, 1, cfg)
+        tr = self.trackers.get(obs.object_id)
+        if tr is None:
+            tr = self.trackers[obs.object_id] = TargetTracker(fusion_config)
+        try:
+            tr.add(Contribution.from_mean_cov(sysid, obs.seq, obs.time_us,
+                                              ("target", obs.object_id), mean, cov))
+        except FusionError:
+            return
+        self.latest_us[obs.object_id] = max(self.latest_us.get(obs.object_id, 0), obs.time_us)
+
+    def estimates(self) -> dict[int, TargetEstimate]:
+        out: dict[int, TargetEstimate] = {}
+        for tid in sorted(self.trackers):
+            if tid not in self.latest_us:
+                continue
+            t = self.latest_us[tid]
+            try:
+                est = self.trackers[tid].estimate(t)
+            except FusionError:
+                continue
+            out[tid] = TargetEstimate(tid, t, est.position_m, est.velocity_mps, est.cov,
+                                      est.n_accepted, est.n_rejected,
+                                      len(self.trackers[tid].equivocated_ids))
+        return out
+
+
 def _targets(
     inputs: Mapping[int, DroneInputs],
     frames: Mapping[int, DroneFrame],
     fusion_config: FusionConfig,
     cfg: WorldBuildConfig,
     faulty: frozenset[int],
-) -> dict[int, TargetEstimate]:
-    trackers: dict[int, TargetTracker] = {}
-    latest: dict[int, int] = {}
+) -> TargetState:
+    state = TargetState()
     for sysid in sorted(frames):
         if sysid in faulty:
             continue
-        frame = frames[sysid]
         for obs in inputs[sysid].observations:
-            if obs.kind != "target":
-                continue
-            # a moving target is seen at different places: its frame errors are not the
-            # same landmark's, so each observation carries the frame covariance once
-            mean, cov = _world_obs(obs, frame, 1, cfg)
-            tr = trackers.setdefault(obs.object_id, TargetTracker(fusion_config))
-            try:
-                tr.add(Contribution.from_mean_cov(sysid, obs.seq, obs.time_us,
-                                                  ("target", obs.object_id), mean, cov))
-            except FusionError:
-                continue
-            latest[obs.object_id] = max(latest.get(obs.object_id, 0), obs.time_us)
-    out: dict[int, TargetEstimate] = {}
-    for tid in sorted(trackers):
-        try:
-            est = trackers[tid].estimate(latest[tid])
-        except FusionError:
-            continue
-        out[tid] = TargetEstimate(tid, latest[tid], est.position_m, est.velocity_mps, est.cov,
-                                  est.n_accepted, est.n_rejected,
-                                  len(trackers[tid].equivocated_ids))
-    return out
+            if obs.kind == "target":
+                state.add(sysid, obs, frames[sysid], fusion_config, cfg)
+    return state
 
 
-def build_world(
+@dataclass
+class BatchState:
+    """Everything a batch build computes from the whole set: frames, the fused ledger, the
+    target trackers, and the robust decisions (which drones are out of the map)."""
+
+    merge: MergeResult | None
+    frames: dict[int, DroneFrame]
+    ledger: Ledger
+    invalid: dict[int, int]
+    faulty: frozenset[int]
+    exclude: frozenset[int]
+    targets: TargetState
+    notes: tuple[str, ...]
+
+
+def batch_state(
     inputs: Mapping[int, DroneInputs],
     *,
-    origin: GeoOrigin,
     fusion_config: FusionConfig,
     mapping_config: MappingConfig,
     config: WorldBuildConfig,
-    version: int,
-) -> WorldBuild:
-    """The world model for `inputs` (see the module docstring for the steps)."""
+    run_merge: MergeRunner = _direct,
+) -> BatchState:
+    """Steps 1-5 of the module docstring over the whole set of inputs; `run_merge(fn,
+    *args)` calls the merge (directly, or in another process)."""
     notes: list[str] = []
     # 1. frames from GPS
     gps = {
@@ -271,7 +326,7 @@ def build_world(
     # 2-4. merge, fuse; once more without the quarantined drones' landmark evidence
     exclude: frozenset[int] = frozenset()
     for _ in range(2):
-        merge, why = _merge(inputs, gps, mapping_config, config, exclude)
+        merge, why = _merge(inputs, gps, mapping_config, config, exclude, run_merge)
         frames = _frames(inputs, gps, merge, config)
         ledger, invalid = _fuse_tags(inputs, frames, fusion_config, config)
         trust = ledger.trust()
@@ -283,6 +338,25 @@ def build_world(
         notes.append(why)
     # 5. targets
     targets = _targets(inputs, frames, fusion_config, config, faulty)
+    return BatchState(merge, frames, ledger, invalid, faulty, exclude, targets, tuple(notes))
+
+
+def assemble(
+    inputs: Mapping[int, DroneInputs],
+    *,
+    origin: GeoOrigin,
+    version: int,
+    frames: Mapping[int, DroneFrame],
+    ledger: Ledger,
+    targets: Mapping[int, TargetEstimate],
+    merge: MergeResult | None,
+    exclude: frozenset[int],
+    invalid: Mapping[int, int],
+    notes: tuple[str, ...],
+) -> WorldBuild:
+    """The WorldModel (and its evidence) of fused beliefs, frames and targets."""
+    trust = ledger.trust()
+    faulty = frozenset(s for s, t in trust.items() if t.faulty and isinstance(s, int))
     landmarks: dict[int, LandmarkEstimate] = {}
     rejected_total = 0
     for key, b in sorted(ledger.beliefs().items(), key=lambda kv: repr(kv[0])):
@@ -325,10 +399,29 @@ def build_world(
         )
     world = WorldModel(
         version=version, time_us=t_max, origin=origin, landmarks=landmarks, targets=targets,
-        drones=drones, rejected_observations=rejected_total, notes=tuple(notes),
+        drones=drones, rejected_observations=rejected_total, notes=notes,
     )
     return WorldBuild(
-        world=world, world_from_local={s: f.at(inputs[s].last_time_us) for s, f in frames.items()},
-        frames=frames, merge=merge, excluded_from_map=tuple(sorted(exclude)),
-        accepted=accepted, rejected=rejected, invalid=invalid, notes=tuple(notes),
+        world=world,
+        world_from_local={s: f.at(inputs[s].last_time_us) for s, f in frames.items()
+                          if s in inputs},
+        frames=dict(frames), merge=merge, excluded_from_map=tuple(sorted(exclude)),
+        accepted=accepted, rejected=rejected, invalid=dict(invalid), notes=notes,
     )
+
+
+def build_world(
+    inputs: Mapping[int, DroneInputs],
+    *,
+    origin: GeoOrigin,
+    fusion_config: FusionConfig,
+    mapping_config: MappingConfig,
+    config: WorldBuildConfig,
+    version: int,
+) -> WorldBuild:
+    """The world model for `inputs` (see the module docstring for the steps)."""
+    st = batch_state(inputs, fusion_config=fusion_config, mapping_config=mapping_config,
+                     config=config)
+    return assemble(inputs, origin=origin, version=version, frames=st.frames, ledger=st.ledger,
+                    targets=st.targets.estimates(), merge=st.merge, exclude=st.exclude,
+                    invalid=st.invalid, notes=st.notes)
