@@ -323,17 +323,23 @@ def batch_state(
         if (g := gps_frame(inputs[s].gps_offsets_m, config.gps_min_samples,
                            config.gps_frame_min_sigma_m)) is not None
     }
-    # 2-4. merge, fuse; once more without the quarantined drones' landmark evidence
+    # 2-4. merge, fuse; then take the landmark evidence of the most significantly faulty
+    # drone out of the map and do it again, one drone at a time. One at a time because a
+    # liar's tags in the merge bend the GPS-denied drones' frames, and against those frames
+    # an honest drone looks faulty too: excluding every drone quarantined in the first pass
+    # can take the honest GPS drone (the frames' only anchor) out with the liar.
     exclude: frozenset[int] = frozenset()
-    for _ in range(2):
+    for _ in range(len(inputs) + 1):
         merge, why = _merge(inputs, gps, mapping_config, config, exclude, run_merge)
         frames = _frames(inputs, gps, merge, config)
         ledger, invalid = _fuse_tags(inputs, frames, fusion_config, config)
         trust = ledger.trust()
         faulty = frozenset(s for s, t in trust.items() if t.faulty and isinstance(s, int))
-        if not config.exclude_faulty_from_map or faulty <= exclude:
+        new = faulty - exclude
+        if not config.exclude_faulty_from_map or not new:
             break
-        exclude = faulty
+        worst = min(new, key=lambda s: (min(trust[s].log10_p), s))  # most significant first
+        exclude = exclude | {worst}
     if why:
         notes.append(why)
     # 5. targets
