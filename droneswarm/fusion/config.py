@@ -67,8 +67,8 @@ class FusionConfig:
     # The track starts only from tracker_init_count mutually consistent observations
     # from at least two sources (within tracker_init_window_us), and starts again from the
     # next such group after tracker_reinit_after consecutive rejections.
-    tracker_init_count: int = 3
-    tracker_init_window_us: int = 2_000_000
+    tracker_init_count: int = 2
+    tracker_init_window_us: int = 10_000_000
     tracker_reinit_after: int = 8
 
     def __post_init__(self) -> None:
