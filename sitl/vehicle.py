@@ -279,7 +279,7 @@ class SimVehicle:
     def yaw_local_rad(self) -> float:
         return self.odom.yaw_local_rad(self.mc.yaw_rad)
 
-    def q_local_body(self) -> list[float]:
+    def q_local_body(self) -> tuple[float, float, float, float]:
         """(w,x,y,z) body FRD -> the vehicle's local NED frame (what it believes)."""
         return euler_to_quat_wxyz(self.mc.roll_rad, self.mc.pitch_rad, self.yaw_local_rad())
 

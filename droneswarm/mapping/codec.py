@@ -21,13 +21,9 @@ import zlib
 import numpy as np
 
 from droneswarm.mapping.errors import MappingError
-from droneswarm.mapping.geometry import (
-    matrix_from_quat_wxyz,
-    planar_pose,
-    quat_wxyz_from_matrix,
-    yaw_of,
-)
+from droneswarm.mapping.geometry import planar_pose
 from droneswarm.mapping.submap import Submap, dof_of
+from droneswarm.rotations import matrix_to_quat_wxyz, matrix_yaw_rad, quat_wxyz_to_matrix
 
 MAGIC = b"DSSM"
 FORMAT = 1
@@ -46,8 +42,8 @@ def _dtypes(dim: int) -> tuple[np.dtype, np.dtype, np.dtype]:
 
 def _pack_poses(t: np.ndarray, dim: int) -> np.ndarray:
     if dim == 2:
-        return np.array([[p[0, 3], p[1, 3], yaw_of(p)] for p in t]).reshape(-1, 3)
-    return np.array([[*p[:3, 3], *quat_wxyz_from_matrix(p[:3, :3])] for p in t]).reshape(-1, 7)
+        return np.array([[p[0, 3], p[1, 3], matrix_yaw_rad(p)] for p in t]).reshape(-1, 3)
+    return np.array([[*p[:3, 3], *matrix_to_quat_wxyz(p[:3, :3])] for p in t]).reshape(-1, 7)
 
 
 def _unpack_poses(v: np.ndarray, dim: int) -> np.ndarray:
@@ -60,7 +56,7 @@ def _unpack_poses(v: np.ndarray, dim: int) -> np.ndarray:
             if not np.all(np.isfinite(row)) or np.linalg.norm(row[3:]) == 0:
                 out[i][:] = np.nan
                 continue
-            out[i][:3, :3] = matrix_from_quat_wxyz(row[3:])
+            out[i][:3, :3] = quat_wxyz_to_matrix(row[3:])
             out[i][:3, 3] = row[:3]
     return out
 

@@ -1,9 +1,11 @@
 """Rigid-transform helpers: 4x4 homogeneous poses, gtsam conversion, closed-form alignment.
 
+Rotations themselves (quaternions, yaw, angles) are droneswarm.rotations'.
 Poses are (4, 4) homogeneous matrices everywhere in droneswarm.mapping; planar (2D)
 data are the same matrices with z = 0 and rotation about z only. `umeyama` is the
-closed-form least-squares rigid alignment (Umeyama 1991 / Horn 1987, no scale); its
-`yaw_only` variant solves the 4-DOF case of gravity-aligned frames and of planar data.
+closed-form least-squares rigid alignment (Umeyama 1991 / Horn 1987, no scale), the one
+copy in droneswarm (`umeyama_rt` gives R (3, 3), t (3,) for (N, 3) -> (N, 3) point sets);
+its `yaw_only` variant solves the 4-DOF case of gravity-aligned frames and planar data.
 """
 
 from __future__ import annotations
@@ -13,12 +15,13 @@ import math
 import gtsam
 import numpy as np
 
+from droneswarm.rotations import matrix_yaw_rad, rot_z
+
 
 def yaw_pose(position_m: np.ndarray, yaw_rad: float) -> np.ndarray:
     """(4, 4) pose with rotation about z by yaw_rad and translation position_m (3,)."""
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     t = np.eye(4)
-    t[:2, :2] = [[c, -s], [s, c]]
+    t[:3, :3] = rot_z(yaw_rad)
     t[:3, 3] = position_m
     return t
 
@@ -26,11 +29,6 @@ def yaw_pose(position_m: np.ndarray, yaw_rad: float) -> np.ndarray:
 def planar_pose(x_m: float, y_m: float, theta_rad: float) -> np.ndarray:
     """(4, 4) pose of a Pose2 (x, y, theta)."""
     return yaw_pose(np.array([x_m, y_m, 0.0]), theta_rad)
-
-
-def yaw_of(t: np.ndarray) -> float:
-    """Yaw (rotation about z) of a (4, 4) pose, radians."""
-    return math.atan2(float(t[1, 0]), float(t[0, 0]))
 
 
 def inverse(t: np.ndarray) -> np.ndarray:
@@ -43,21 +41,15 @@ def inverse(t: np.ndarray) -> np.ndarray:
     return out
 
 
-def rotation_angle(r: np.ndarray) -> np.ndarray:
-    """Angle (rad) of rotation matrices (..., 3, 3)."""
-    c = (np.trace(r, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.arccos(np.clip(c, -1.0, 1.0))
-
-
 def to_gtsam(t: np.ndarray, dim: int) -> gtsam.Pose2 | gtsam.Pose3:
     """(4, 4) pose -> gtsam.Pose2 (dim 2) or gtsam.Pose3 (dim 3)."""
     if dim == 2:
-        return gtsam.Pose2(float(t[0, 3]), float(t[1, 3]), yaw_of(t))
+        return gtsam.Pose2(float(t[0, 3]), float(t[1, 3]), matrix_yaw_rad(t))
     return gtsam.Pose3(gtsam.Rot3(t[:3, :3]), t[:3, 3].astype(float))
 
 
 def to_pose2(t: np.ndarray) -> gtsam.Pose2:
-    return gtsam.Pose2(float(t[0, 3]), float(t[1, 3]), yaw_of(t))
+    return gtsam.Pose2(float(t[0, 3]), float(t[1, 3]), matrix_yaw_rad(t))
 
 
 def to_pose3(t: np.ndarray) -> gtsam.Pose3:
@@ -71,31 +63,14 @@ def from_gtsam(p: gtsam.Pose2 | gtsam.Pose3) -> np.ndarray:
     return np.asarray(p.matrix(), dtype=float)
 
 
-def quat_wxyz_from_matrix(r: np.ndarray) -> np.ndarray:
-    """Unit quaternion (4,) [w, x, y, z], w >= 0, of a rotation matrix (3, 3)."""
-    q = gtsam.Rot3(r).toQuaternion()
-    v = np.array([q.w(), q.x(), q.y(), q.z()], dtype=np.float64)  # type: ignore[attr-defined]
-    return v if v[0] >= 0 else np.negative(v)
-
-
-def matrix_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) of a quaternion (4,) [w, x, y, z] (normalised here)."""
-    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def umeyama(src_m: np.ndarray, dst_m: np.ndarray, yaw_only: bool = False,
-            weights: np.ndarray | None = None) -> np.ndarray:
-    """Closed-form rigid alignment: the (4, 4) T minimising sum w |dst - T src|^2.
+def umeyama_rt(src_m: np.ndarray, dst_m: np.ndarray, yaw_only: bool = False,
+               weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form rigid fit: R (3, 3), t (3,) minimising sum w |R src + t - dst|^2.
 
     src_m, dst_m: (n, 3) corresponding points; weights (n,) or None. yaw_only restricts the
     rotation to the z axis (gravity-aligned frames, planar data); it needs n >= 2 distinct
     points in xy, the full case n >= 3 non-collinear (degenerate input gives the best of the
-    minimum-norm solutions, callers check support).
+    minimum-norm solutions, callers check support). No scale (Umeyama 1991 with c = 1).
     """
     src = np.asarray(src_m, dtype=float).reshape(-1, 3)
     dst = np.asarray(dst_m, dtype=float).reshape(-1, 3)
@@ -103,21 +78,27 @@ def umeyama(src_m: np.ndarray, dst_m: np.ndarray, yaw_only: bool = False,
     w = w / w.sum()
     mu_s, mu_d = w @ src, w @ dst
     a, b = src - mu_s, dst - mu_d
-    t = np.eye(4)
     if yaw_only:
         dot = float(np.sum(w * (a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])))
         cross = float(np.sum(w * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])))
-        t[:3, :3] = yaw_pose(np.zeros(3), math.atan2(cross, dot))[:3, :3]
+        r = rot_z(math.atan2(cross, dot))
     else:
         cov = (b * w[:, None]).T @ a
         u, _, vt = np.linalg.svd(cov)
         d = np.eye(3)
         d[2, 2] = np.sign(np.linalg.det(u @ vt)) or 1.0
-        t[:3, :3] = u @ d @ vt
-    t[:3, 3] = mu_d - t[:3, :3] @ mu_s
+        r = u @ d @ vt
+    return r, mu_d - r @ mu_s
+
+
+def umeyama(src_m: np.ndarray, dst_m: np.ndarray, yaw_only: bool = False,
+            weights: np.ndarray | None = None) -> np.ndarray:
+    """The fit of umeyama_rt as one (4, 4) transform T (dst ~ T src)."""
+    t = np.eye(4)
+    t[:3, :3], t[:3, 3] = umeyama_rt(src_m, dst_m, yaw_only, weights)
     return t
 
 
 def project_yaw(t: np.ndarray) -> np.ndarray:
     """The yaw-and-shift part of a (4, 4) transform (drops roll and pitch)."""
-    return yaw_pose(t[:3, 3], yaw_of(t))
+    return yaw_pose(t[:3, 3], matrix_yaw_rad(t))

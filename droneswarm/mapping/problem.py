@@ -25,9 +25,10 @@ from droneswarm.mapping import factors as F
 from droneswarm.mapping.alignment import Correspondences, PairAlignment, fit_pair, spanning_frames
 from droneswarm.mapping.config import MappingConfig
 from droneswarm.mapping.errors import MappingError
-from droneswarm.mapping.geometry import from_gtsam, inverse, rotation_angle, to_gtsam
+from droneswarm.mapping.geometry import from_gtsam, inverse, to_gtsam
 from droneswarm.mapping.store import DroneData
 from droneswarm.mapping.submap import EdgeKind, dof_of
+from droneswarm.rotations import rotation_angle
 
 Cid = tuple[str, int, int]  # ("closure", drone, edge index) | ("tag", drone, tag id)
 

@@ -38,6 +38,9 @@ import numpy as np
 
 from droneswarm.errors import ConfigError
 from droneswarm.mavlink.events import DetectionEvent, Observation
+from droneswarm.rotations import euler_to_quat_wxyz as _euler_to_quat
+from droneswarm.rotations import quat_yaw_rad as quat_yaw_rad
+from droneswarm.rotations import wrap_pi as _wrap
 
 TARGET_OBS_FRAME_LOCAL_NED = 0
 TARGET_OBS_FRAME_BODY_FRD = 1
@@ -101,23 +104,6 @@ def euler_to_quat_wxyz(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.
     return np.array(_euler_to_quat(roll_rad, pitch_rad, yaw_rad))
 
 
-def _euler_to_quat(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, ...]:
-    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
-    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
-    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
-
-
-def quat_yaw_rad(q_wxyz: np.ndarray) -> float:
-    w, x, y, z = q_wxyz
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
 def local_from_body(
     position_m: np.ndarray,
     pos_std_m: np.ndarray,
@@ -173,10 +159,6 @@ def _local_from_body(
     c22 = r20 * r20 * a + r21 * r21 * b + r22 * r22 * c + var
     pos = (d[0] + rx, d[1] + ry, d[2] + rz)
     return pos, ((c00, c01, c02), (c01, c11, c12), (c02, c12, c22))
-
-
-def _wrap(angle_rad: float) -> float:
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _finite(values: Any) -> bool:

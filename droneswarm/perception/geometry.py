@@ -18,11 +18,11 @@ for a stabilised camera) and the three terms are assumed independent.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
+from droneswarm import rotations
 from droneswarm.perception._checks import finite_float, float_array, rotation_matrix
 from droneswarm.perception.errors import PerceptionError
 
@@ -40,54 +40,25 @@ def _unit_quat(name: str, q: Any) -> np.ndarray:
 
 
 def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
-    """(4,) unit quaternion (w, x, y, z) -> (3,3) rotation matrix."""
-    w, x, y, z = _unit_quat("q", q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    """(4,) unit quaternion (w, x, y, z) -> (3,3) rotation matrix (checked, then
+    droneswarm.rotations)."""
+    return rotations.quat_wxyz_to_matrix(_unit_quat("q", q))
 
 
 def matrix_to_quat_wxyz(rotation: np.ndarray) -> np.ndarray:
-    """(3,3) rotation matrix -> (4,) unit quaternion (w, x, y, z) with w >= 0.
-
-    Shepperd's method: pivots on the largest of w, x, y, z, so it is accurate for every
-    rotation, including 180 degrees.
-    """
-    r = rotation_matrix("rotation", rotation)
-    trace = r[0, 0] + r[1, 1] + r[2, 2]
-    candidates = (trace, r[0, 0], r[1, 1], r[2, 2])
-    k = int(np.argmax(candidates))
-    if k == 0:
-        s = 2.0 * math.sqrt(max(1.0 + trace, 0.0))
-        q = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
-    elif k == 1:
-        s = 2.0 * math.sqrt(max(1.0 + r[0, 0] - r[1, 1] - r[2, 2], 0.0))
-        q = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
-    elif k == 2:
-        s = 2.0 * math.sqrt(max(1.0 + r[1, 1] - r[0, 0] - r[2, 2], 0.0))
-        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s]
-    else:
-        s = 2.0 * math.sqrt(max(1.0 + r[2, 2] - r[0, 0] - r[1, 1], 0.0))
-        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
-    quat = np.asarray(q)
-    quat /= np.linalg.norm(quat)
-    return -quat if quat[0] < 0.0 else quat
+    """(3,3) rotation matrix -> (4,) unit quaternion (w, x, y, z) with w >= 0 (checked,
+    then droneswarm.rotations' Shepperd method, accurate for every rotation)."""
+    return rotations.matrix_to_quat_wxyz(rotation_matrix("rotation", rotation))
 
 
 def yaw_matrix(yaw_rad: float) -> np.ndarray:
     """(3,3) rotation about z by `yaw_rad` (NED: north towards east)."""
-    yaw = finite_float("yaw_rad", yaw_rad)
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return rotations.rot_z(finite_float("yaw_rad", yaw_rad))
 
 
 def wrap_angle_rad(angle_rad: float) -> float:
     """`angle_rad` wrapped into [-pi, pi)."""
-    return (float(angle_rad) + math.pi) % (2.0 * math.pi) - math.pi
+    return rotations.wrap_pi(angle_rad)
 
 
 def yaw_jacobian(rotation_local_from_body: np.ndarray, position_body_m: np.ndarray) -> np.ndarray:

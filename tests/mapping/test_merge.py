@@ -9,7 +9,8 @@ import pytest
 from synthetic import World, make_world
 
 from droneswarm.mapping import MapMerger, MappingConfig, MappingError, MergeResult
-from droneswarm.mapping.geometry import inverse, umeyama, yaw_of
+from droneswarm.mapping.geometry import inverse, umeyama
+from droneswarm.rotations import matrix_yaw_rad
 
 CFG = MappingConfig()
 ISAM_TOL_M = 0.02  # pinned: ISAM2 agrees with batch LM within 2 cm on poses and tags
@@ -44,7 +45,7 @@ def test_merge_aligns_every_drone_and_maps_the_tags(world) -> None:
         true_last = inverse(ref) @ world.true_pose_at(d, t_last)
         est_last = r.keyframe_poses_world[d][-1]
         assert np.linalg.norm(est_last[:3, 3] - true_last[:3, 3]) < 1.5
-        assert abs(yaw_of(inverse(true_last) @ est_last)) < 0.2
+        assert abs(matrix_yaw_rad(inverse(true_last) @ est_last)) < 0.2
     assert tag_rmse_m(world, r) < 0.6
     assert len(r.landmarks_world) >= 10
     assert sum(r.rejected_closures_per_drone.values()) == 0
