@@ -1,9 +1,19 @@
-"""g2o pose-graph files (VERTEX_SE2 / EDGE_SE2, VERTEX_SE3:QUAT / EDGE_SE3:QUAT).
+"""Pose-graph files: g2o (VERTEX_SE2 / EDGE_SE2, VERTEX_SE3:QUAT / EDGE_SE3:QUAT) and TORO
+(VERTEX2 / EDGE2, VERTEX3 / EDGE3).
 
 gtsam.readG2o reads the same files but stops at the first surprise without saying where;
-this reader checks every line and names the bad one (file:line), so a caller can skip it
-(`strict=False` collects the errors) and keep the rest of the graph. The information
-matrices are converted to covariances in GTSAM's tangent order (Pose3 rotation first).
+this reader checks every line and names the bad one (file:line). What it does with the
+surprises real files hold (all counted in the result, nothing dropped silently):
+- a malformed line raises MappingError (strict) or is skipped and listed in `.errors`;
+- an edge whose information matrix is not positive definite is refused (that edge only,
+  listed in `.refused` with its line) and the rest kept, strict or not;
+- an edge j -> i with j > i is stored as i -> j (measurement inverted, covariance moved by
+  the adjoint), counted in `.reversed`; repeated edges are kept (independent measurements)
+  and counted in `.duplicates`;
+- vertices the file does not give (no VERTEX lines at all, or an edge to an unknown id)
+  are composed from the edges (droneswarm.mapping.initialization.compose), counted in
+  `.composed`; `.components` says how many pieces the edges leave.
+Information matrices become covariances in GTSAM's tangent order (Pose3 rotation first).
 """
 
 from __future__ import annotations
@@ -14,19 +24,35 @@ from pathlib import Path
 import numpy as np
 
 from droneswarm.mapping.errors import MappingError
-from droneswarm.mapping.geometry import matrix_from_quat_wxyz, planar_pose
+from droneswarm.mapping.geometry import planar_pose, to_gtsam
+from droneswarm.mapping.initialization import compose
+from droneswarm.rotations import euler_to_matrix, quat_wxyz_to_matrix
 
 _G2O_TO_GTSAM_SE3 = [3, 4, 5, 0, 1, 2]  # g2o info order (x y z rx ry rz) -> GTSAM (r, t)
+_TORO2_INFO = [(0, 0), (0, 1), (1, 1), (2, 2), (0, 2), (1, 2)]  # I11 I12 I22 I33 I13 I23
 
 
 @dataclass
 class PoseGraphData:
-    """A pose graph: initial poses by id (4, 4) and edges (i, j, rel (4, 4), cov)."""
+    """A pose graph: poses by id (4, 4) and edges (i, j, rel (4, 4), cov), i < j."""
 
     dim: int
     poses: dict[int, np.ndarray] = field(default_factory=dict)
     edges: list[tuple[int, int, np.ndarray, np.ndarray]] = field(default_factory=list)
-    errors: list[str] = field(default_factory=list)  # rejected lines when not strict
+    errors: list[str] = field(default_factory=list)  # malformed lines skipped (not strict)
+    refused: list[str] = field(default_factory=list)  # edges refused (information not PD)
+    edge_lines: list[int] = field(default_factory=list)  # file line of each kept edge
+    reversed: int = 0
+    duplicates: int = 0
+    composed: int = 0  # vertices composed from the edges (not in the file)
+    components: int = 1
+
+    def summary(self) -> str:
+        """One line: what was read and what was repaired or refused."""
+        return (f"{self.dim}D, {len(self.poses)} vertices ({self.composed} composed), "
+                f"{len(self.edges)} edges ({self.reversed} reversed, {self.duplicates} "
+                f"duplicate, {len(self.refused)} refused: information not positive definite), "
+                f"{len(self.errors)} malformed lines skipped, {self.components} component(s)")
 
 
 def _upper_to_full(vals: np.ndarray, n: int) -> np.ndarray:
@@ -37,42 +63,83 @@ def _upper_to_full(vals: np.ndarray, n: int) -> np.ndarray:
     return m
 
 
-def _parse_line(tokens: list[str], dim_hint: int | None) -> tuple[str, int, tuple]:
+def _quat_pose(xyz: np.ndarray, qxyzw: np.ndarray) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3] = quat_wxyz_to_matrix(np.r_[qxyzw[3], qxyzw[:3]])
+    t[:3, 3] = xyz
+    return t
+
+
+def _rpy_pose(xyz: np.ndarray, rpy: np.ndarray) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3] = euler_to_matrix(float(rpy[0]), float(rpy[1]), float(rpy[2]))
+    t[:3, 3] = xyz
+    return t
+
+
+_COUNTS = {"VERTEX_SE2": 4, "EDGE_SE2": 11, "VERTEX2": 4, "EDGE2": 11,
+           "VERTEX_SE3:QUAT": 8, "EDGE_SE3:QUAT": 30, "VERTEX3": 7, "EDGE3": 29}
+
+
+def _parse_line(tokens: list[str]) -> tuple[str, int, tuple]:
     tag = tokens[0]
+    if tag not in _COUNTS:
+        raise ValueError(f"unknown record {tag!r}")
     nums = np.array([float(x) for x in tokens[1:]])
+    if len(nums) != _COUNTS[tag]:
+        raise ValueError(f"{tag} needs {_COUNTS[tag]} numbers, got {len(nums)}")
     if not np.all(np.isfinite(nums)):
         raise ValueError("non-finite number")
-    if tag == "VERTEX_SE2":
-        if len(nums) != 4:
-            raise ValueError(f"VERTEX_SE2 needs 4 numbers, got {len(nums)}")
+    if tag in ("VERTEX_SE2", "VERTEX2"):
         return tag, 2, (int(nums[0]), planar_pose(*nums[1:4]))
     if tag == "EDGE_SE2":
-        if len(nums) != 11:
-            raise ValueError(f"EDGE_SE2 needs 11 numbers, got {len(nums)}")
-        info = _upper_to_full(nums[5:11], 3)
+        return tag, 2, (int(nums[0]), int(nums[1]), planar_pose(*nums[2:5]),
+                        _upper_to_full(nums[5:11], 3))
+    if tag == "EDGE2":
+        info = np.zeros((3, 3))
+        for v, (a, b) in zip(nums[5:11], _TORO2_INFO, strict=True):
+            info[a, b] = info[b, a] = v
         return tag, 2, (int(nums[0]), int(nums[1]), planar_pose(*nums[2:5]), info)
     if tag == "VERTEX_SE3:QUAT":
-        if len(nums) != 8:
-            raise ValueError(f"VERTEX_SE3:QUAT needs 8 numbers, got {len(nums)}")
-        t = np.eye(4)
-        t[:3, :3] = matrix_from_quat_wxyz(np.r_[nums[7], nums[4:7]])
-        t[:3, 3] = nums[1:4]
-        return tag, 3, (int(nums[0]), t)
+        return tag, 3, (int(nums[0]), _quat_pose(nums[1:4], nums[4:8]))
+    if tag == "VERTEX3":
+        return tag, 3, (int(nums[0]), _rpy_pose(nums[1:4], nums[4:7]))
     if tag == "EDGE_SE3:QUAT":
-        if len(nums) != 30:
-            raise ValueError(f"EDGE_SE3:QUAT needs 30 numbers, got {len(nums)}")
-        t = np.eye(4)
-        t[:3, :3] = matrix_from_quat_wxyz(np.r_[nums[8], nums[5:8]])
-        t[:3, 3] = nums[2:5]
         info = _upper_to_full(nums[9:30], 6)[np.ix_(_G2O_TO_GTSAM_SE3, _G2O_TO_GTSAM_SE3)]
-        return tag, 3, (int(nums[0]), int(nums[1]), t, info)
-    raise ValueError(f"unknown record {tag!r}")
+        return tag, 3, (int(nums[0]), int(nums[1]), _quat_pose(nums[2:5], nums[5:9]), info)
+    info = _upper_to_full(nums[8:29], 6)[np.ix_(_G2O_TO_GTSAM_SE3, _G2O_TO_GTSAM_SE3)]
+    return tag, 3, (int(nums[0]), int(nums[1]), _rpy_pose(nums[2:5], nums[5:8]), info)
+
+
+def covariance_of(info: np.ndarray) -> np.ndarray:
+    """Covariance of an information matrix; ValueError unless it is positive definite."""
+    sym = 0.5 * (info + info.T)
+    try:
+        np.linalg.cholesky(sym)
+        cov = np.linalg.inv(sym)
+        np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        ev = float(np.linalg.eigvalsh(sym).min())
+        raise ValueError(f"information matrix is not positive definite (eigenvalue "
+                         f"{ev:.3g})") from None
+    return 0.5 * (cov + cov.T)
+
+
+def reverse_edge(rel: np.ndarray, cov: np.ndarray, dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """The same constraint seen from the other end: rel^-1 and Ad(rel) cov Ad(rel)^T.
+
+    GTSAM's between error of j -> i is -Ad(rel) times the error of i -> j.
+    """
+    ad = np.asarray(to_gtsam(rel, dim).AdjointMap())
+    inv = np.linalg.inv(rel)
+    c = ad @ cov @ ad.T
+    return inv, 0.5 * (c + c.T)
 
 
 def read_g2o(path: str | Path, strict: bool = True) -> PoseGraphData:
-    """Read a 2D or 3D g2o file; MappingError names a malformed line (file:line).
+    """Read a 2D or 3D g2o or TORO file (see the module docstring for what is repaired).
 
-    strict=False skips bad lines (listed in `.errors`) and edges whose vertices are missing.
+    MappingError names a malformed line (file:line) when strict, or an unreadable file.
     """
     path = Path(path)
     try:
@@ -81,44 +148,74 @@ def read_g2o(path: str | Path, strict: bool = True) -> PoseGraphData:
         raise MappingError(f"{path}: cannot read ({e})") from None
     data: PoseGraphData | None = None
     errors: list[str] = []
-    pending: list[tuple[int, tuple[int, int, np.ndarray, np.ndarray]]] = []
+    refused: list[str] = []
+    edges: list[tuple[int, tuple[int, int, np.ndarray, np.ndarray]]] = []
     for lineno, line in enumerate(lines, 1):
         tokens = line.split()
         if not tokens or tokens[0].startswith("#") or tokens[0] == "FIX":
             continue
+        where = f"{path.name}:{lineno}"
         try:
-            tag, dim, rec = _parse_line(tokens, None if data is None else data.dim)
+            tag, dim, rec = _parse_line(tokens)
             if data is None:
                 data = PoseGraphData(dim=dim)
             elif dim != data.dim:
                 raise ValueError(f"{tag} in a {data.dim}D file")
-            if isinstance(rec[1], np.ndarray) and len(rec) == 2:
+            if len(rec) == 2:
                 vid, pose = int(rec[0]), rec[1]
                 if vid in data.poses:
                     raise ValueError(f"vertex {vid} defined twice")
                 data.poses[vid] = pose
-            else:
-                i, j, rel, info = int(rec[0]), int(rec[1]), rec[2], rec[3]
-                try:
-                    cov = np.linalg.inv(info)
-                    np.linalg.cholesky(cov)
-                except np.linalg.LinAlgError:
-                    raise ValueError("information matrix is not positive definite") from None
-                pending.append((lineno, (i, j, rel, 0.5 * (cov + cov.T))))
+                continue
+            i, j, rel, info = int(rec[0]), int(rec[1]), rec[2], rec[3]
+            if i == j:
+                raise ValueError(f"edge from vertex {i} to itself")
         except ValueError as e:
-            msg = f"{path.name}:{lineno}: malformed line ({e}): {line.strip()[:80]!r}"
+            msg = f"{where}: malformed line ({e}): {line.strip()[:80]!r}"
             if strict:
                 raise MappingError(msg) from None
             errors.append(msg)
+            continue
+        try:
+            cov = covariance_of(info)
+        except ValueError as e:
+            refused.append(f"{where}: edge {i} -> {j} refused: {e}")
+            continue
+        edges.append((lineno, (i, j, rel, cov)))
     if data is None:
         raise MappingError(f"{path}: no vertices or edges")
-    for lineno, (i, j, rel, cov) in pending:
-        if i not in data.poses or j not in data.poses or i == j:
-            msg = f"{path.name}:{lineno}: edge {i} -> {j} refers to a missing vertex"
-            if strict:
-                raise MappingError(msg)
-            errors.append(msg)
-            continue
+    data.errors, data.refused = errors, refused
+    seen: set[tuple[int, int]] = set()
+    for lineno, (i, j, rel, cov) in edges:
+        if i > j:
+            rel, cov = reverse_edge(rel, cov, data.dim)
+            i, j = j, i
+            data.reversed += 1
+        if (i, j) in seen:
+            data.duplicates += 1
+        seen.add((i, j))
         data.edges.append((i, j, rel, cov))
-    data.errors = errors
+        data.edge_lines.append(lineno)
+    _complete_vertices(data)
     return data
+
+
+def _complete_vertices(data: PoseGraphData) -> None:
+    """Compose the vertices the edges use but the file does not give."""
+    used = sorted({v for i, j, _, _ in data.edges for v in (i, j)} | set(data.poses))
+    composed, data.components = compose(used, data.edges)
+    missing = [v for v in used if v not in data.poses]
+    data.composed = len(missing)
+    if not missing:
+        return
+    if not data.poses:
+        data.poses = {v: composed[v] for v in used}
+        return
+    # vertices missing among given ones: place each via the composed tree, relative to the
+    # given vertex of lowest id in the same component (all given vertices agree otherwise)
+    anchor = min(data.poses)
+    shift = data.poses[anchor] @ np.linalg.inv(composed[anchor])
+    for v in missing:
+        data.poses[v] = shift @ composed[v]
+    data.poses = dict(sorted(data.poses.items()))
+
