@@ -1,13 +1,19 @@
 """Multi-robot pose-graph benchmark: split public g2o graphs among K robots, add outliers.
 
-Protocol (issue 6, as in the multi-robot SLAM literature):
-1. read the dataset (M3500, intel: 2D; sphere2500, parking-garage: 3D) from
-   ../shared/data/posegraph (or $DRONESWARM_SHARED_DATA/posegraph), in place;
-2. reference = the outlier-free centralized optimum (LM over every edge of the file);
-3. split the vertices into K consecutive trajectories, one per robot; each robot's part
-   lives in its own frame (a random rigid transform per robot) and starts from its own
-   odometry; edges inside a robot are odometry / intra-robot closures (known inliers),
-   edges between robots are the inter-robot closures;
+Protocol (issues 6 and 13, as in the multi-robot SLAM literature):
+1. read the graph: a name in ../shared/data/posegraph (or $DRONESWARM_SHARED_DATA/posegraph)
+   or any g2o / TORO file given with --graph (repeatable), in place; what the reader
+   repaired or refused is printed;
+2. reference = the outlier-free centralized optimum: LM over every edge of the file from
+   each of the composed-odometry, chordal and (2D) LAGO starts, the lowest cost wins (all
+   costs printed);
+3. split the vertices (in id order) into K consecutive trajectories, one per robot; each
+   robot's part lives in its own frame (a random rigid transform per robot) and starts
+   from its own odometry (across a gap in the odometry, from the file's vertices); edges
+   inside a robot are odometry / intra-robot closures (known inliers), the odometry edge
+   from one robot's last pose to the next one's first is an inter-robot odometry edge
+   (known, as odometry is), every other edge between robots is an inter-robot closure
+   (for the baseline, which has no inter-robot odometry, these edges are closures too);
 4. add outliers: random closures between random pose pairs of different robots with random
    relative poses (translation uniform in +-10 m per axis, rotation uniform), a fraction p
    of all inter-robot closures, fixed seeds;
@@ -15,20 +21,24 @@ Protocol (issue 6, as in the multi-robot SLAM literature):
    consensus + Umeyama) and is scored by ATE RMSE against the reference (after a rigid
    alignment), precision / recall of outlier rejection (outlier = positive class) and
    wall time (alignment included).
-Methods: ours (droneswarm.mapping.MapMerger, batch), lm (plain LM, no robustness),
-gnc (GTSAM GncLMOptimizer with TLS, odometry + intra closures as known inliers),
-dcs (DCS kernel on inter-robot closures).
+Methods: ours (droneswarm.mapping.MapMerger, batch), base (the MapMerger of another
+checkout, --baseline-root DIR, run by bench/merge_worker.py in a subprocess on the same
+splits), lm (plain LM, no robustness), gnc (GTSAM GncLMOptimizer with TLS, odometry +
+intra closures as known inliers), dcs (DCS kernel on inter-robot closures).
 
     python bench/posegraph.py --datasets intel --K 3 --p 0.5 --seeds 2   # about a minute
+    python bench/posegraph.py --graph my.g2o --methods ours base --baseline-root /tmp/old
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import pickle
+import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import gtsam
@@ -37,16 +47,19 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from droneswarm.mapping import MapMerger, MappingConfig, Submap, read_g2o  # noqa: E402
+from droneswarm.mapping import MapMerger, MappingConfig, MappingError, Submap, read_g2o  # noqa: E402,E501
 from droneswarm.mapping import factors as F  # noqa: E402
 from droneswarm.mapping.g2o import PoseGraphData  # noqa: E402
 from droneswarm.mapping.geometry import from_gtsam, to_gtsam, umeyama, yaw_pose  # noqa: E402
+from droneswarm.mapping.initialization import initial_poses  # noqa: E402
 from droneswarm.mapping.problem import MergeProblem  # noqa: E402
 from droneswarm.mapping.solver import solve_lm  # noqa: E402
 from droneswarm.mapping.submap import EdgeKind  # noqa: E402
 
-DATASETS = ("M3500", "intel", "sphere2500", "parking-garage")
-METHODS = ("ours", "lm", "gnc", "dcs")
+DATASETS = ("M3500", "intel", "CSAIL", "torus3D", "parking-garage",  # tuned on these
+            "FR079", "kitti_00", "manhattan", "ais2klinik", "cubicle", "sphere2500")  # checked
+TUNED = DATASETS[:5]
+METHODS = ("ours", "base", "lm", "gnc", "dcs")
 
 
 def data_dir() -> Path:
@@ -71,21 +84,36 @@ def bench_config(dim: int) -> MappingConfig:
 
 
 # -- reference and split --
-def reference(data: PoseGraphData) -> np.ndarray:
-    """(N, 4, 4) outlier-free centralized LM optimum, anchored at pose 0."""
+def reference(data: PoseGraphData) -> tuple[np.ndarray, dict[str, float], str]:
+    """(N, 4, 4) outlier-free centralized optimum (poses in id order), the cost reached
+    from each start, and the winning start (lowest final cost)."""
+    ids = sorted(data.poses)
     graph = gtsam.NonlinearFactorGraph()
-    values = gtsam.Values()
-    graph.add(F.prior(0, data.poses[0], 1e-6, 1e-6, data.dim))
+    graph.add(F.prior(ids[0], data.poses[ids[0]], 1e-6, 1e-6, data.dim))
     for i, j, rel, cov in data.edges:
         graph.add(F.between(i, j, rel, F.gaussian(cov), data.dim))
-    for i, t in data.poses.items():
-        values.insert(i, to_gtsam(t, data.dim))
-    cfg = MappingConfig(lm_max_iterations=200)
-    out = solve_lm(graph, values, cfg)
-    if out.values is None:
-        raise RuntimeError(f"reference solve failed: {out.message}")
-    get = out.values.atPose2 if data.dim == 2 else out.values.atPose3
-    return np.array([from_gtsam(get(i)) for i in range(len(data.poses))])
+    cfg = MappingConfig(lm_max_iterations=500)
+    starts = ["odometry", "chordal"] + (["lago"] if data.dim == 2 else [])
+    costs: dict[str, float] = {}
+    best: tuple[float, str, gtsam.Values] | None = None
+    for name in starts:
+        try:
+            guess = initial_poses(name, ids, data.edges, data.dim)
+        except MappingError:
+            costs[name] = float("nan")
+            continue
+        shift = data.poses[ids[0]] @ np.linalg.inv(guess[ids[0]])
+        values = gtsam.Values()
+        for i in ids:
+            values.insert(i, to_gtsam(shift @ guess[i], data.dim))
+        out = solve_lm(graph, values, cfg)
+        costs[name] = out.error if out.values is not None else float("nan")
+        if out.values is not None and (best is None or out.error < best[0]):
+            best = (out.error, name, out.values)
+    if best is None:
+        raise RuntimeError("reference solve failed from every start")
+    get = best[2].atPose2 if data.dim == 2 else best[2].atPose3
+    return np.array([from_gtsam(get(i)) for i in ids]), costs, best[1]
 
 
 def random_transform(rng: np.random.Generator, dim: int, shift_m: float) -> np.ndarray:
@@ -111,12 +139,19 @@ class Split:
     n_inter: int
 
 
-def split(data: PoseGraphData, k: int, p: float, seed: int) -> Split:
+def split(data: PoseGraphData, k: int, p: float, seed: int,
+          inter_odometry: bool = True) -> Split:
+    """K robots over the vertices in id order (see the module docstring, step 3-4)."""
     rng = np.random.default_rng([seed, k, int(round(p * 100))])
-    n = len(data.poses)
+    ids = sorted(data.poses)
+    index = {v: n for n, v in enumerate(ids)}
+    n = len(ids)
     bounds = [round(i * n / k) for i in range(k + 1)]
     robot = np.searchsorted(bounds, np.arange(n), side="right") - 1
-    odom = {(i, j): (rel, cov) for i, j, rel, cov in data.edges if j == i + 1}
+    odom = {}
+    for i, j, rel, _ in data.edges:
+        if index[j] == index[i] + 1:
+            odom.setdefault((index[i], index[j]), rel)
     extent = float(np.ptp(np.array([t[:3, 3] for t in data.poses.values()]), axis=0).max())
     per: dict[int, dict[str, list]] = {r: {k_: [] for k_ in ("kind", "frm", "td", "to", "rel",
                                                               "cov")} for r in range(k)}
@@ -134,11 +169,14 @@ def split(data: PoseGraphData, k: int, p: float, seed: int) -> Split:
         e["cov"].append(cov)
         return len(e["kind"]) - 1
 
-    for i, j, rel, cov in data.edges:
+    for vi, vj, rel, cov in data.edges:
+        i, j = index[vi], index[vj]
         ri, rj = int(robot[i]), int(robot[j])
-        kind = EdgeKind.ODOMETRY if (j == i + 1 and ri == rj) else EdgeKind.CLOSURE
+        sequential = j == i + 1
+        kind = (EdgeKind.ODOMETRY if sequential and (ri == rj or inter_odometry)
+                else EdgeKind.CLOSURE)
         add(ri, kind, i - bounds[ri], rj, j - bounds[rj], rel, cov)
-        if ri != rj:
+        if ri != rj and not sequential:  # the same outliers whatever inter_odometry is
             n_inter += 1
             inter_covs.append(cov)
     outliers = set()
@@ -155,9 +193,12 @@ def split(data: PoseGraphData, k: int, p: float, seed: int) -> Split:
     submaps = []
     for r in range(k):
         frame = random_transform(rng, data.dim, extent)
-        poses = [frame @ data.poses[bounds[r]]]
+        poses = [frame @ data.poses[ids[bounds[r]]]]
         for i in range(bounds[r], bounds[r + 1] - 1):
-            poses.append(poses[-1] @ odom[(i, i + 1)][0])
+            rel = odom.get((i, i + 1))
+            if rel is None:  # a gap in the odometry: the file's vertices bridge it
+                rel = np.linalg.inv(data.poses[ids[i]]) @ data.poses[ids[i + 1]]
+            poses.append(poses[-1] @ rel)
         e = per[r]
         submaps.append(Submap(
             drone_id=r, version=1, dim=data.dim,
@@ -216,6 +257,44 @@ def run_ours(sp: Split, dim: int) -> tuple[np.ndarray, set, bool]:
     return est, rejected, res.converged
 
 
+class BaselineWorker:
+    """bench/merge_worker.py over another checkout (--baseline-root), one process per run."""
+
+    def __init__(self, root: Path) -> None:
+        if not (root / "droneswarm" / "mapping").is_dir():
+            raise SystemExit(f"--baseline-root {root}: no droneswarm/mapping there")
+        self.proc = subprocess.Popen(
+            [sys.executable, str(ROOT / "bench" / "merge_worker.py"), str(root)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=str(root))
+
+    def merge(self, submaps: list[Submap], config: dict) -> tuple[list | None, set, bool,
+                                                                  float]:
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        fs = [{f.name: getattr(s, f.name) for f in fields(s)} for s in submaps]
+        pickle.dump((fs, config), self.proc.stdin)
+        self.proc.stdin.flush()
+        out: tuple[list | None, set, bool, float] = pickle.load(self.proc.stdout)
+        return out
+
+    def close(self) -> None:
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
+        self.proc.wait(timeout=60)
+
+
+BASELINE: BaselineWorker | None = None
+
+
+def run_base(sp: Split, dim: int) -> tuple[np.ndarray, set, bool, float]:
+    if BASELINE is None:
+        raise SystemExit("method base needs --baseline-root DIR")
+    poses, rejected, ok, dt = BASELINE.merge(
+        sp.submaps, {"gravity_aligned": False, "compute_marginals": False})
+    if poses is None:
+        return np.full((sp.bounds[-1], 4, 4), np.nan), set(), False, dt
+    return np.concatenate(poses), rejected, ok, dt
+
+
 def run_baseline(method: str, sp: Split, dim: int) -> tuple[np.ndarray, set, bool]:
     cfg = bench_config(dim)
     m = MapMerger(cfg)
@@ -253,11 +332,14 @@ def run_baseline(method: str, sp: Split, dim: int) -> tuple[np.ndarray, set, boo
 
 def run(method: str, sp: Split, ref: np.ndarray, dim: int) -> Run:
     t0 = time.perf_counter()
+    dt_worker = 0.0
     if method == "ours":
         est, rejected, ok = run_ours(sp, dim)
+    elif method == "base":
+        est, rejected, ok, dt_worker = run_base(sp, dim)
     else:
         est, rejected, ok = run_baseline(method, sp, dim)
-    dt = time.perf_counter() - t0
+    dt = dt_worker if method == "base" else time.perf_counter() - t0
     prec, rec = pr(rejected, sp.outliers)
     return Run(ate_m(est, ref, dim), prec, rec, dt, ok)
 
@@ -317,14 +399,25 @@ def world_table(seeds: list[int]) -> None:
                   f"{rej:>20s} {dt:7.2f}", flush=True)
 
 
+def graphs(args: argparse.Namespace) -> list[tuple[str, Path]]:
+    out = [(name, data_dir() / f"{name}.g2o") for name in args.datasets]
+    out += [(Path(g).stem, Path(g)) for g in args.graph]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--datasets", nargs="+", default=list(DATASETS), choices=DATASETS)
+    ap.add_argument("--datasets", nargs="*", default=None, choices=DATASETS,
+                    help=f"names in {data_dir()} (default: all of them unless --graph)")
+    ap.add_argument("--graph", action="append", default=[], metavar="FILE",
+                    help="any g2o / TORO file (repeatable)")
     ap.add_argument("--K", nargs="+", type=int, default=[3, 5])
     ap.add_argument("--p", nargs="+", type=float, default=[0.0, 0.3, 0.5, 0.7, 0.9])
     ap.add_argument("--seeds", type=int, default=10, help="seeds 0 .. N-1 per cell")
     ap.add_argument("--seed-list", nargs="+", type=int, default=None)
     ap.add_argument("--methods", nargs="+", default=["ours", "lm", "dcs"], choices=METHODS)
+    ap.add_argument("--baseline-root", type=Path, default=None,
+                    help="a checkout whose droneswarm/ is the 'base' method")
     ap.add_argument("--gnc-max-seeds", type=int, default=None,
                     help="run gnc on only the first N seeds of each cell (it is slow)")
     ap.add_argument("--verbose", action="store_true", help="one line per run")
@@ -333,19 +426,42 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--world", action="store_true",
                     help="the synthetic 4-drone world table instead of the g2o datasets")
     args = ap.parse_args(argv)
-    global VARIANT
+    if args.datasets is None:
+        args.datasets = [] if args.graph else list(DATASETS)
+    global VARIANT, BASELINE
     VARIANT = args.variant
     seeds = args.seed_list if args.seed_list is not None else list(range(args.seeds))
     print(f"# {' '.join(sys.argv)}")
     if args.world:
         world_table(seeds)
         return 0
+    if "base" in args.methods:
+        if args.baseline_root is None:
+            ap.error("method base needs --baseline-root DIR")
+        BASELINE = BaselineWorker(args.baseline_root)
+    try:
+        table(args, seeds)
+    finally:
+        if BASELINE is not None:
+            BASELINE.close()
+    return 0
+
+
+def table(args: argparse.Namespace, seeds: list[int]) -> None:
     print(f"{'dataset':15s} {'K':>2s} {'p':>4s} {'method':6s} {'n':>3s} "
           f"{'ATE med':>8s} {'ATE max':>8s} {'<=.05':>6s} {'prec med':>8s} {'prec min':>8s} "
           f"{'rec med':>7s} {'rec min':>7s} {'t med s':>7s} {'t max s':>7s}")
-    for name in args.datasets:
-        data = read_g2o(data_dir() / f"{name}.g2o")
-        ref = reference(data)
+    for name, path in graphs(args):
+        data = read_g2o(path, strict=False)
+        print(f"# {name}: {data.summary()}", flush=True)
+        for msg in (data.errors + data.refused)[:3]:
+            print(f"#   {msg}")
+        t0 = time.perf_counter()
+        ref, costs, start = reference(data)
+        cost_s = ", ".join(f"{k} {v:.6g}" for k, v in costs.items())
+        print(f"# {name}: reference from the {start} start (cost from each start: {cost_s}; "
+              f"{time.perf_counter() - t0:.1f} s){'' if name in TUNED else '  [not tuned on]'}",
+              flush=True)
         for k in args.K:
             for p in args.p:
                 splits = {s: split(data, k, p, s) for s in seeds}
@@ -355,7 +471,8 @@ def main(argv: list[str] | None = None) -> int:
                         use = seeds[: args.gnc_max_seeds]
                     runs = []
                     for s in use:
-                        r = run(method, splits[s], ref, data.dim)
+                        sp = splits[s] if method != "base" else split(data, k, p, s, False)
+                        r = run(method, sp, ref, data.dim)
                         runs.append(r)
                         if args.verbose:
                             print(f"  {name} K={k} p={p} {method} seed={s}: ATE {r.ate_m:.4f} "
@@ -371,7 +488,6 @@ def main(argv: list[str] | None = None) -> int:
                           f"{np.median(a):8.4f} {a.max():8.4f} {np.mean(a <= 0.05):6.2f} "
                           f"{np.median(pc):8.4f} {pc.min():8.4f} {np.median(rc):7.4f} "
                           f"{rc.min():7.4f} {np.median(ts):7.2f} {ts.max():7.2f}", flush=True)
-    return 0
 
 
 if __name__ == "__main__":

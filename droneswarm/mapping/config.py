@@ -31,18 +31,21 @@ class MappingConfig:
     gravity_aligned: bool = True  # local frames differ by yaw + shift only (4 DOF)
     anchor_sigma_m: float = 1e-4  # prior on the reference drone's first keyframe
     anchor_sigma_rad: float = 1e-5
-    # -- PCM-style pairwise consistency and consensus alignment --
-    pcm_gate_m: float = 1.0  # metric gate between two constraints at zero separation
-    pcm_gate_rad: float = 0.1
-    pcm_drift_per_m: float = 0.05  # the gate grows with the constraints' separation
-    pcm_drift_rad_per_m: float = 0.005
-    min_alignment_support: int = 4  # consistent constraints needed to align two frames
-    quarantine_fraction: float = 0.5  # a drone passing fewer of its constraints is cut off
+    # -- PCM-style pairwise consistency and alignment (gates from covariances + drift) --
+    pcm_k_sigma: float = 4.0  # gates are this many sigma of the data's own variances
+    pcm_gate_m: float = 0.05  # floors of those gates (exact data still has rounding)
+    pcm_gate_rad: float = 0.005
+    min_alignment_support: int = 1  # constraints in a hypothesis (one closure fixes a frame)
+    alignment_hypotheses: int = 3  # consensus sets tried per drone pair
+    quarantine_fraction: float = 0.5  # a drone passing fewer of its tag groups is cut off
+    quarantine_min_passed: int = 4  # ... unless at least this many pass
     # -- robust back end --
     robust_kernel: str = "none"  # "none" or "dcs" on inter-robot factors (see README)
     dcs_phi: float = 10.0
     chi2_quantile: float = 0.9999  # verification gate per inter-robot constraint
-    verify_rounds: int = 5  # per phase (grow, then prune)
+    verify_rounds: int = 5  # rounds of the prune phase
+    grow_rounds: int = 20  # at most, of the grow phase (it ends when nothing changes)
+    retest_with_drift: bool = True  # rejected closures re-tested with the estimate's drift
     leave_one_out: bool = False  # accepted closures must be predicted by the others
     adaptive_gate: bool = True  # gates follow the residual scale of the consensus set
     adaptive_gate_factor: float = 10.0
@@ -51,6 +54,7 @@ class MappingConfig:
     refine_local: bool = True  # optimize each drone's own graph before aligning frames
     # -- optimizers --
     lm_max_iterations: int = 100
+    lm_continuations: int = 3  # more LM runs from the best estimate when it hits the cap
     lm_relative_error_tol: float = 1e-7
     isam_relinearize_threshold: float = 0.01
     isam_extra_updates: int = 3
@@ -60,14 +64,13 @@ class MappingConfig:
         positive = (
             "keyframe_distance_m", "keyframe_angle_rad", "keyframe_interval_us",
             "odom_min_sigma_m", "odom_min_sigma_rad", "tilt_sigma_rad", "anchor_sigma_m",
-            "anchor_sigma_rad", "pcm_gate_m", "pcm_gate_rad", "dcs_phi",
+            "anchor_sigma_rad", "pcm_gate_m", "pcm_gate_rad", "pcm_k_sigma", "dcs_phi",
             "lm_max_iterations", "lm_relative_error_tol", "isam_relinearize_threshold",
         )
         for name in positive:
             if not float(getattr(self, name)) > 0.0:
                 raise ConfigError(f"MappingConfig.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("odom_sigma_m_per_m", "odom_sigma_rad_per_m", "pcm_drift_per_m",
-                     "pcm_drift_rad_per_m"):
+        for name in ("odom_sigma_m_per_m", "odom_sigma_rad_per_m"):
             if not float(getattr(self, name)) >= 0.0:
                 raise ConfigError(f"MappingConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.robust_kernel not in ROBUST_KERNELS:
@@ -78,5 +81,7 @@ class MappingConfig:
         if not 0.5 < self.chi2_quantile < 1.0:
             raise ConfigError(f"MappingConfig.chi2_quantile must be in (0.5, 1), "
                               f"got {self.chi2_quantile}")
-        if self.min_alignment_support < 1 or self.verify_rounds < 1:
-            raise ConfigError("MappingConfig.min_alignment_support and verify_rounds must be >= 1")
+        for name in ("min_alignment_support", "verify_rounds", "alignment_hypotheses",
+                     "quarantine_min_passed", "lm_continuations", "grow_rounds"):
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"MappingConfig.{name} must be >= 1, got {getattr(self, name)}")

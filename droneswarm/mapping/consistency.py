@@ -1,18 +1,27 @@
 """PCM-style pairwise consistency of inter-robot constraints and a maximum consistent set.
 
 Two constraints between the same pair of frames (r, s) are pairwise consistent when they
-agree on the transform r_from_s up to what the local maps' drift allows: the gate is
-`pcm_gate_m + pcm_drift_per_m * separation` (and likewise in rotation), where separation
-is how far apart the two constraints are. Each constraint is a correspondence
-(p in s's frame -> q in r's frame), oriented when it is a relative-pose closure (it then
-carries its own full hypothesis H = r_from_s), unoriented for a shared tag (rigid motions
-preserve distances, and heights when the frames are gravity-aligned).
+agree on the transform r_from_s up to what their covariances and the local maps' drift
+allow. Every gate is k sigma (`pcm_k_sigma`) of a variance built from the data, never an
+absolute distance:
+- each constraint's own variance (trace of its translation / rotation covariance block);
+- drift between the two constraints along each local map: rho_t * d (m^2) and rho_r * d
+  (rad^2) for a separation d in metres, rho being the drone's odometry variance per metre
+  travelled (droneswarm.mapping.drift), and the lateral effect of a rotation error,
+  var_rot * d^2 (with a third of the drift's, as for a random walk);
+- `pcm_gate_m` / `pcm_gate_rad` only as small floors (numerical noise of exact data).
+Each constraint is a correspondence (p in s's frame -> q in r's frame), oriented when it
+is a relative-pose closure (it then carries its own full hypothesis H = r_from_s),
+unoriented for a shared tag (rigid motions preserve distances, and heights when the
+frames are gravity-aligned).
 
 The maximum clique of the consistency graph (Mangelson et al., PCM, ICRA 2018) is
 approximated greedily in degree order from a few seeds, deterministically.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -21,20 +30,56 @@ from droneswarm.mapping.config import MappingConfig
 _CHUNK = 256
 
 
+@dataclass(frozen=True)
+class PairNoise:
+    """Per-constraint variances (n,) and the two frames' drift rates for one pair.
+
+    var_t_m2, var_r_rad2: each constraint's translation / rotation variance (trace);
+    rho_*_r, rho_*_s: drift variance per metre of frame r (q side) and s (p side).
+    """
+
+    var_t_m2: np.ndarray
+    var_r_rad2: np.ndarray
+    rho_t_r: float = 0.0
+    rho_t_s: float = 0.0
+    rho_r_r: float = 0.0
+    rho_r_s: float = 0.0
+
+    def take(self, idx: np.ndarray) -> PairNoise:
+        return PairNoise(self.var_t_m2[idx], self.var_r_rad2[idx], self.rho_t_r, self.rho_t_s,
+                         self.rho_r_r, self.rho_r_s)
+
+
 def _dist(a: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("...k,...k->...", a, a))
 
 
+def gate_variances(noise: PairNoise, rows: np.ndarray, cols: np.ndarray | slice,
+                   lp: np.ndarray, lq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Translation and rotation variances (len(rows), n) of the difference of two
+    constraints separated by lp (s side) and lq (r side) metres."""
+    var_r = (noise.var_r_rad2[rows, None] + noise.var_r_rad2[None, cols]
+             + noise.rho_r_r * lq + noise.rho_r_s * lp)
+    sep = np.maximum(lp, lq)
+    var_t = (noise.var_t_m2[rows, None] + noise.var_t_m2[None, cols]
+             + noise.rho_t_r * lq + noise.rho_t_s * lp
+             + (noise.var_r_rad2[rows, None] + noise.var_r_rad2[None, cols]) * sep**2
+             + (noise.rho_r_r * lq + noise.rho_r_s * lp) * sep**2 / 3.0)
+    return var_t, var_r
+
+
 def consistency_rows(rows: np.ndarray, p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray,
-                     oriented: np.ndarray, config: MappingConfig) -> np.ndarray:
+                     oriented: np.ndarray, noise: PairNoise,
+                     config: MappingConfig) -> np.ndarray:
     """(len(rows), n) bool: is row i (an index into the n constraints) consistent with j."""
     r = h[:, :3, :3]
     t = h[:, :3, 3]
     dp = p_m[rows, None, :] - p_m[None, :, :]  # (c, n, 3)
     dq = q_m[rows, None, :] - q_m[None, :, :]
     lp, lq = _dist(dp), _dist(dq)
-    sep = np.maximum(lp, lq)
-    gate = config.pcm_gate_m + config.pcm_drift_per_m * sep
+    var_t, var_r = gate_variances(noise, rows, slice(None), lp, lq)
+    k = config.pcm_k_sigma
+    gate = np.maximum(k * np.sqrt(var_t), config.pcm_gate_m)
     ok = np.abs(lp - lq) < gate
     if config.gravity_aligned:
         ok &= np.abs(dp[..., 2] - dq[..., 2]) < gate
@@ -49,26 +94,27 @@ def consistency_rows(rows: np.ndarray, p_m: np.ndarray, q_m: np.ndarray, h: np.n
     if np.any(both):  # angle of R_i^T R_j from its trace = <R_i, R_j> (Frobenius)
         tr = r[rows].reshape(-1, 9) @ r.reshape(-1, 9).T
         ang = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
-        gate_rad = config.pcm_gate_rad + config.pcm_drift_rad_per_m * sep
+        gate_rad = np.maximum(k * np.sqrt(var_r), config.pcm_gate_rad)
         ok &= ~both | (ang < gate_rad)
     return ok
 
 
 def consistency_matrix(p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray, oriented: np.ndarray,
-                       config: MappingConfig) -> np.ndarray:
+                       noise: PairNoise, config: MappingConfig) -> np.ndarray:
     """(n, n) bool pairwise consistency. p_m, q_m (n, 3); h (n, 4, 4); oriented (n,) bool."""
     n = len(p_m)
     adj = np.zeros((n, n), dtype=bool)
     for i0 in range(0, n, _CHUNK):
         rows = np.arange(i0, min(n, i0 + _CHUNK))
-        adj[rows] = consistency_rows(rows, p_m, q_m, h, oriented, config)
+        adj[rows] = consistency_rows(rows, p_m, q_m, h, oriented, noise, config)
     adj &= adj.T
     np.fill_diagonal(adj, True)
     return adj
 
 
 def prefilter(p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray, oriented: np.ndarray,
-              config: MappingConfig, max_n: int = 600, n_hypotheses: int = 256) -> np.ndarray:
+              noise: PairNoise, config: MappingConfig, max_n: int = 600,
+              n_hypotheses: int = 256) -> np.ndarray:
     """At most max_n indices worth a full PCM, when there are more than max_n constraints.
 
     Each of n_hypotheses oriented constraints (a fixed-seed sample, so replicas agree) is a
@@ -83,7 +129,8 @@ def prefilter(p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray, oriented: np.ndar
     blocks: list[np.ndarray] = []
     tried = 0
     while tried < len(cand):  # RANSAC stopping rule: P(no inlier hypothesis) < 1e-4
-        blocks.append(consistency_rows(cand[tried:tried + 32], p_m, q_m, h, oriented, config))
+        blocks.append(consistency_rows(cand[tried:tried + 32], p_m, q_m, h, oriented, noise,
+                                       config))
         tried += len(blocks[-1])
         w = max(int(b.sum(axis=1).max()) for b in blocks) / n
         if 0 < w < 1 and tried >= np.log(1e-4) / np.log(1.0 - w):

@@ -7,7 +7,8 @@ starts here work on an edge list (i, j, rel (4, 4), cov) over integer vertex ids
   breadth first (what GTSAM's readG2o users do when a file has no vertices);
 - `chordal`: GTSAM's InitializePose3 (chordal rotations, then one Gauss-Newton step on the
   full poses); a 2D graph is lifted to planar Pose3 and projected back;
-- `lago`: GTSAM's LAGO (2D only).
+- `lago`: GTSAM's LAGO (2D only; it takes only the variances of each edge, its start is
+  refined by the full covariances afterwards).
 Each returns (n, 4, 4)-shaped dict id -> pose; vertices in a component not linked to the
 lowest id start at the origin of their own component (the caller reports it).
 """
@@ -54,11 +55,15 @@ def compose(ids: Sequence[int], edges: Sequence[Edge]) -> tuple[dict[int, np.nda
 
 
 def graph_of(edges: Sequence[Edge], dim: int, anchor: int,
-             anchor_pose: np.ndarray | None = None) -> gtsam.NonlinearFactorGraph:
-    """GTSAM graph of the edges (Gaussian) plus a tight prior on `anchor`."""
+             anchor_pose: np.ndarray | None = None,
+             diagonal: bool = False) -> gtsam.NonlinearFactorGraph:
+    """GTSAM graph of the edges (Gaussian; diagonal: only the variances, as LAGO needs)
+    plus a tight prior on `anchor`."""
     g = gtsam.NonlinearFactorGraph()
     for i, j, rel, cov in edges:
-        model = gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov, dtype=float))
+        c = np.asarray(cov, dtype=float)
+        model = (gtsam.noiseModel.Diagonal.Sigmas(np.sqrt(np.diag(c))) if diagonal
+                 else gtsam.noiseModel.Gaussian.Covariance(c))
         if dim == 2:
             g.add(gtsam.BetweenFactorPose2(i, j, to_pose2(rel), model))
         else:
@@ -90,7 +95,7 @@ def chordal(ids: Sequence[int], edges: Sequence[Edge], dim: int) -> dict[int, np
     e3 = _lift(edges) if dim == 2 else list(edges)
     try:
         v = gtsam.InitializePose3.initialize(graph_of(e3, 3, anchor))
-    except RuntimeError as e:
+    except (RuntimeError, ValueError, IndexError) as e:
         raise MappingError(f"chordal initialisation failed: {str(e).strip()[:120]}") from None
     out = {}
     for i in ids:
@@ -106,8 +111,8 @@ def lago(ids: Sequence[int], edges: Sequence[Edge]) -> dict[int, np.ndarray]:
     """LAGO start (2D only); raises MappingError on failure."""
     anchor = min(ids)
     try:
-        v = gtsam.lago.initialize(graph_of(edges, 2, anchor))
-    except RuntimeError as e:
+        v = gtsam.lago.initialize(graph_of(edges, 2, anchor, diagonal=True))
+    except (RuntimeError, ValueError, IndexError) as e:  # IndexError: a disconnected graph
         raise MappingError(f"LAGO initialisation failed: {str(e).strip()[:120]}") from None
     return {int(i): from_gtsam(v.atPose2(i)) if v.exists(i) else np.eye(4) for i in ids}
 

@@ -19,7 +19,11 @@ on the public graphs with up to 90% random inter-robot outliers, PCM + grow/prun
 the outlier-free optimum in seconds where GncLMOptimizer(TLS) takes minutes and DCS leaves
 decimetres of error. robust_kernel="dcs" additionally down-weights provisional factors in
 the batch rounds; leave_one_out=True adds a deleted-residual test (slower, off by default).
-A failed or non-converging solve returns the last good estimate with converged = False.
+A solve that hits LM's cap continues from its best estimate and tries a chordal start
+(droneswarm.mapping.solver); the result then holds the best estimate with converged =
+False and why. Only a solve with no estimate at all (GTSAM raised) returns the last good
+estimate. Parts of the graph that nothing anchors (a drone whose aligning constraints were
+all rejected, a trajectory with a gap) get a weak prior at their guess, reported.
 """
 
 from __future__ import annotations
@@ -32,6 +36,8 @@ import gtsam
 import numpy as np
 
 from droneswarm.mapping import factors as F
+from droneswarm.mapping.alignment import WORLD
+from droneswarm.mapping.components import connected_to, float_anchors
 from droneswarm.mapping.config import MappingConfig
 from droneswarm.mapping.errors import MappingError
 from droneswarm.mapping.geometry import from_gtsam, inverse, project_yaw
@@ -131,17 +137,26 @@ class MapMerger:
         chi: dict[Cid, float] = {}
         rounds = 0
         settled = False
-        banned: set[Cid] = set()  # failed the leave-one-out test: stays out
+        banned: set[Cid] = set()  # failed the leave-one-out test, or broke others: stays out
+        tentative: set[Cid] = set()  # admitted by the drift re-test, on probation
         pruning = False  # phase 1 grows with the nominal gate, phase 2 prunes (adaptive)
-        budget = self.config.verify_rounds
-        for rounds in range(1, 2 * self.config.verify_rounds + 1):  # noqa: B007
+        budget = self.config.grow_rounds
+        for rounds in range(1, self.config.grow_rounds + self.config.verify_rounds + 1):  # noqa: B007
             outcome = self._solve(p, accepted, estimate, kernel, session)
             if outcome.values is None:
                 return self._failed(outcome, t0)
             estimate = outcome.values  # an iteration cap mid-way still improved it: go on
             if self.config.leave_one_out and kernel == "none":
                 banned |= self._loo_rejects(p, accepted, estimate, session, rounds == 1)
-            new, chi = p.verify(estimate, adaptive=pruning)
+            new, chi = p.verify(estimate, adaptive=pruning,
+                                accepted=None if pruning else accepted)
+            if tentative:  # did last round's re-tested closures break accepted ones?
+                if (accepted - tentative) - new:
+                    banned |= tentative
+                    new -= tentative
+                tentative = set()
+            if not pruning:
+                tentative = p.retested - banned
             grown = new - banned == accepted or rounds >= budget
             if grown and not pruning and self.config.adaptive_gate:
                 pruning = True
@@ -156,17 +171,16 @@ class MapMerger:
             if settled:
                 break
             accepted = new
-        if kernel != "none" or not settled:  # the answer is the optimum of `accepted`
+        detached = self._detach_unlinked(p, accepted)
+        if kernel != "none" or not settled or detached:  # the optimum of `accepted`
             outcome = self._solve(p, accepted, estimate, "none", session)
-            if outcome.values is None or not outcome.converged:
+            if outcome.values is None:
                 return self._failed(outcome, t0)
             estimate = outcome.values
             _, chi = p.verify(estimate)
         assert outcome is not None and estimate is not None
-        if not outcome.converged:
-            return self._failed(outcome, t0)
         result = self._read_out(p, estimate, accepted, chi, session)
-        result.converged = True
+        result.converged = outcome.converged
         result.incremental = session is not None
         result.iterations = outcome.iterations
         result.final_error = outcome.error
@@ -178,15 +192,38 @@ class MapMerger:
     def _solve(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values | None,
                kernel: str, session: IsamSession | None) -> SolveOutcome:
         wanted = p.factors(accepted, kernel)
-        self._last_wanted = wanted
         initial = p.initial_values(accepted, estimate)
+        wanted += float_anchors(wanted, initial, p)
+        self._last_wanted = wanted
         if session is not None:
             return session.update(wanted, initial)
         graph = gtsam.NonlinearFactorGraph()
         for _, f in wanted:
             graph.add(f)
         self._graph = graph
-        return solve_lm(graph, initial, self.config)
+        return solve_lm(graph, initial, self.config, p.dim)
+
+    def _detach_unlinked(self, p: MergeProblem, accepted: set[Cid]) -> bool:
+        """Aligned drones that no accepted constraint joins to the root lose their frame
+        (they were placed by constraints the verification rejected). True if any did."""
+        links = [(cl.drone, cl.other) for cl in p.links]
+        links += [(cl.drone, cl.other) for cl in p.closures if cl.cid in accepted]
+        by_tag: dict[int, list[int]] = {}
+        for cid in accepted:
+            if cid[0] == "tag":
+                by_tag.setdefault(cid[2], []).append(cid[1])
+        for ds in by_tag.values():
+            links += [(ds[0], e) for e in ds[1:]]
+        links += [(WORLD, d) for d in p.priors]
+        reach = connected_to(p.root, links)
+        changed = False
+        for d in p.ids:
+            if p.known[d] and d not in reach and d not in p.priors:
+                p.known[d] = False
+                p.frame_reasons[d] = ("the constraints that aligned it were rejected by "
+                                      "verification; no accepted one links it")
+                changed = True
+        return changed
 
     def _loo_rejects(self, p: MergeProblem, accepted: set[Cid], values: gtsam.Values,
                      session: IsamSession | None, calibrate: bool) -> set[Cid]:
@@ -214,7 +251,7 @@ class MapMerger:
         if self._last_good is None:
             return MergeResult(converged=False, wall_time_s=time.perf_counter() - t0,
                                message=f"{outcome.message}; no earlier estimate to keep")
-        kept = copy.copy(self._last_good)
+        kept = copy.copy(self._last_good)  # no estimate at all now: the last good one
         kept.converged = False
         kept.message = f"{outcome.message}; kept the last good estimate"
         kept.wall_time_s = time.perf_counter() - t0
@@ -234,6 +271,8 @@ class MapMerger:
             w = poses[-1] @ inverse(dd.kf_poses[-1])
             r.world_from_local[d] = project_yaw(w) if self.config.gravity_aligned else w
             r.frame_known[d] = bool(p.known[d])
+            if d in p.frame_reasons:
+                r.frame_reasons[d] = p.frame_reasons[d]
         for t in sorted(p.tag_drones):
             if not any(p.known[d] for d in p.tag_drones[t]):
                 continue  # seen only from frames that are not aligned: no world position

@@ -22,10 +22,20 @@ import numpy as np
 from scipy.stats import chi2 as chi2_dist
 
 from droneswarm.mapping import factors as F
-from droneswarm.mapping.alignment import Correspondences, PairAlignment, fit_pair, spanning_frames
+from droneswarm.mapping.alignment import (
+    WORLD,
+    Correspondences,
+    Link,
+    PairAlignment,
+    agreeing_rows,
+    fit_pair,
+    grow_frames,
+)
 from droneswarm.mapping.config import MappingConfig
+from droneswarm.mapping.consistency import PairNoise, consistency_matrix
+from droneswarm.mapping.drift import Drift, closure_scale2, cov_traces, drift_of
 from droneswarm.mapping.errors import MappingError
-from droneswarm.mapping.geometry import from_gtsam, inverse, to_gtsam
+from droneswarm.mapping.geometry import from_gtsam, inverse, project_yaw, to_gtsam
 from droneswarm.mapping.store import DroneData
 from droneswarm.mapping.submap import EdgeKind, dof_of
 from droneswarm.rotations import rotation_angle
@@ -94,7 +104,14 @@ class MergeProblem:
         self.local = {d: local[d] for d in self.ids}
         self.priors = {d: p for d, p in priors.items() if d in self.data}
         self.closures: list[InterClosure] = []
+        self.links: list[InterClosure] = []  # inter-robot odometry: trusted like odometry
         self.pending: list[InterClosure] = []
+        scales = {d: closure_scale2(self.data[d], self.local[d]) for d in self.ids}
+        known_scales = [v for v in scales.values() if v is not None]
+        pooled = float(np.median(known_scales)) if known_scales else 1.0
+        self.drift: dict[int, Drift] = {
+            d: drift_of(self.data[d], pooled if (v := scales[d]) is None else v)
+            for d in self.ids}
         self._collect_closures()
         self.tag_drones: dict[int, list[int]] = {}
         for d in self.ids:
@@ -106,13 +123,17 @@ class MergeProblem:
         self.tag_groups.sort(key=lambda c: (c[1], c[2]))
         self._between_cache: dict[Cid, F.Factor] = {}
         self._closure_arrays: tuple[np.ndarray, np.ndarray] | None = None
+        self._path_cache: dict[int, np.ndarray] = {}
         self.frames: dict[int, np.ndarray] = {}
         self.known: dict[int, bool] = {}
-        self.tree: list[PairAlignment] = []
+        self.tree: list[PairAlignment | Link] = []
+        self.root = WORLD
+        self.frame_reasons: dict[int, str] = {}
         self.initial_accepted: set[Cid] = set()
         self.gate_pose, self.gate_tag = self.gate(self.dof), self.gate(3)
         self.gate_loo = self.gate(self.dof)
         self.quarantined: set[int] = set()
+        self.retested: set[Cid] = set()  # admitted by the drift re-test in the last verify
         self.loo: dict[Cid, float] = {}
 
     # -- step 2 --
@@ -125,6 +146,9 @@ class MergeProblem:
                 other = self.data.get(c.other)
                 if other is None or c.to_kf >= other.n_kf:
                     self.pending.append(c)
+                elif dd.e_kind[e] == EdgeKind.ODOMETRY:
+                    self.links.append(InterClosure(("link", d, int(e)), d, int(e), c.other,
+                                                   c.to_kf))
                 else:
                     self.closures.append(c)
 
@@ -141,63 +165,79 @@ class MergeProblem:
         return np.asarray(pts.mean(axis=0))
 
     # -- step 3 --
+    def _noise(self, r: int, s: int, c: Correspondences) -> PairNoise:
+        dr, ds = self.drift[r], self.drift[s]
+        k2 = max(dr.scale2, ds.scale2)
+        return PairNoise(k2 * np.array(c.var_t), k2 * np.array(c.var_r), dr.rho_t_m2_per_m,
+                         ds.rho_t_m2_per_m, dr.rho_r_rad2_per_m, ds.rho_r_rad2_per_m)
+
+    def _hypothesis(self, cl: InterClosure) -> tuple[int, int, np.ndarray, np.ndarray,
+                                                     np.ndarray]:
+        """(r, s, r_from_s, p in s, q in r) of an inter-robot edge, r < s."""
+        a = self.local[cl.drone][self.data[cl.drone].e_from[cl.edge]]
+        b = self.local[cl.other][cl.to_kf]
+        z = self.data[cl.drone].e_rel[cl.edge]
+        r, s = min(cl.drone, cl.other), max(cl.drone, cl.other)
+        if cl.drone == r:  # a in r, b in s: r_from_s = a z b^-1
+            return r, s, a @ z @ inverse(b), b[:3, 3], (a @ z)[:3, 3]
+        return r, s, b @ inverse(a @ z), (a @ z)[:3, 3], b[:3, 3]  # a in s, b in r
+
     def align(self) -> None:
         pairs: dict[tuple[int, int], Correspondences] = {}
         for c in self.closures:
-            a = self.local[c.drone][self.data[c.drone].e_from[c.edge]]
-            b = self.local[c.other][c.to_kf]
-            z = self.data[c.drone].e_rel[c.edge]
-            r, s = min(c.drone, c.other), max(c.drone, c.other)
-            corr = pairs.setdefault((r, s), Correspondences(r, s))
-            if c.drone == r:  # a in r, b in s: r_from_s = a z b^-1
-                h = a @ z @ inverse(b)
-                corr.add(b[:3, 3], (a @ z)[:3, 3], h, (c.cid,))
-            else:  # a in s, b in r: r_from_s = b (a z)^-1
-                h = b @ inverse(a @ z)
-                corr.add((a @ z)[:3, 3], b[:3, 3], h, (c.cid,))
+            r, s, h, p, q = self._hypothesis(c)
+            vt, vr = cov_traces(self.data[c.drone].e_cov[c.edge], self.dim)
+            pairs.setdefault((r, s), Correspondences(r, s)).add(p, q, h, (c.cid,), float(vt[0]),
+                                                                 float(vr[0]))
         for t in sorted(self.shared_tags):
             ds = self.tag_drones[t]
             for i, r in enumerate(ds):
                 for s in ds[i + 1:]:
                     corr = pairs.setdefault((r, s), Correspondences(r, s))
+                    var = self.tag_var_m2(r, t) + self.tag_var_m2(s, t)
                     corr.add(self.tag_local_m(s, t), self.tag_local_m(r, t), None,
-                             (("tag", r, t), ("tag", s, t)))
+                             (("tag", r, t), ("tag", s, t)), var, 0.0)
         yaw_only = self.config.gravity_aligned or self.dim == 2
-        fits = []
+        noise = {key: self._noise(key[0], key[1], c) for key, c in pairs.items()}
+        fits: dict[tuple[int, int], list[PairAlignment]] = {}
         for key in sorted(pairs):
-            pa = fit_pair(pairs[key], self.config, yaw_only)
-            if pa is not None:
-                fits.append(pa)
+            fl = fit_pair(pairs[key], noise[key], self.config, yaw_only)
+            if fl:
+                fits[key] = fl
+        links = []
+        for ln in self.links:
+            r, s, h, _, _ = self._hypothesis(ln)
+            links.append(Link(r, s, project_yaw(h) if yaw_only else h))
         priors = {d: p.world_from_local for d, p in self.priors.items()}
-        self.frames, self.known, self.tree = spanning_frames(self.ids, fits, priors)
+        g = grow_frames(self.ids, pairs, noise, fits, links, priors, self.config)
+        self.frames, self.known, self.tree = g.frames, g.known, g.tree
+        self.root, self.frame_reasons = g.root, g.reasons
         accepted: set[Cid] = set()
-        tree = {(pa.r, pa.s) for pa in self.tree}
-        for pa in fits:
-            if (pa.r, pa.s) not in tree and not self._agrees_with_tree(pairs[(pa.r, pa.s)], pa):
+        for key, fl in sorted(fits.items()):
+            r, s = key
+            if not (self.known[r] and self.known[s]):
                 continue
-            for i in pa.inliers:
-                accepted.update(pairs[(pa.r, pa.s)].ids[int(i)])
+            t = inverse(self.frames[r]) @ self.frames[s]
+            p, q, _, _ = pairs[key].arrays()
+            for f in fl:  # a consensus set the frames agree with seeds the accepted set
+                ok = agreeing_rows(pairs[key], noise[key], t, p[f.inliers].mean(axis=0),
+                                   q[f.inliers].mean(axis=0), self.config)
+                if np.mean(ok[f.inliers]) >= 0.5:
+                    for i in f.inliers[ok[f.inliers]]:
+                        accepted.update(pairs[key].ids[int(i)])
         self.initial_accepted = accepted
 
-    def _agrees_with_tree(self, corr: Correspondences, pa: PairAlignment) -> bool:
-        """Does a pair's own consensus agree with the frames the tree composed for it?"""
-        if not (self.known[pa.r] and self.known[pa.s]):
-            return False
-        t = inverse(self.frames[pa.r]) @ self.frames[pa.s]
-        p = np.array(corr.p_m)[pa.inliers]
-        q = np.array(corr.q_m)[pa.inliers]
-        res = np.linalg.norm(p @ t[:3, :3].T + t[:3, 3] - q, axis=1)
-        spread = float(np.sqrt(np.mean(np.sum((p - p.mean(axis=0)) ** 2, axis=1))))
-        c = self.config
-        return bool(np.median(res) < c.pcm_gate_m + c.pcm_drift_per_m * spread)
+    def tag_var_m2(self, d: int, tag: int) -> float:
+        """Trace of the mean observation covariance of tag in drone d's map (m^2)."""
+        dd = self.data[d]
+        return float(np.trace(dd.o_cov[dd.o_tag == tag].mean(axis=0)))
 
     # -- step 4 --
     def anchored(self) -> list[int]:
         """Drones that get a prior on their first keyframe (GPS, reference, or unaligned)."""
         if self.priors:
             return [d for d in self.ids if d in self.priors or not self.known[d]]
-        root = self.ids[0] if self.ids else None
-        return [d for d in self.ids if d == root or not self.known[d]]
+        return [d for d in self.ids if d == self.root or not self.known[d]]
 
     def factors(self, accepted: set[Cid], kernel: str = "none") -> list[tuple[tuple, F.Factor]]:
         """(factor id, factor) in canonical order for the accepted provisional constraints."""
@@ -235,6 +275,11 @@ class MergeProblem:
                     model = F.robust(model, kernel, c.dcs_phi)
                 out.append((("obs", d, o), F.landmark(F.pose_key(d, dd.o_kf[o]), F.tag_key(t),
                                                       dd.o_pos[o], model)))
+        for cl in self.links:
+            dd = self.data[cl.drone]
+            out.append((cl.cid, F.between(F.pose_key(cl.drone, dd.e_from[cl.edge]),
+                                          F.pose_key(cl.other, cl.to_kf), dd.e_rel[cl.edge],
+                                          F.gaussian(dd.e_cov[cl.edge]), self.dim)))
         for cl in self.closures:
             if cl.cid not in accepted:
                 continue
@@ -344,12 +389,13 @@ class MergeProblem:
             else:
                 self.gate_tag = gate
 
-    def _approx_closure_chi2(self, values: gtsam.Values) -> np.ndarray:
-        """(n,) chi2 of every closure with the residual (rotvec, translation) of
-        z^-1 a^-1 b: equal to GTSAM's Logmap to first order, vectorised."""
+    def _closure_residuals(self, values: gtsam.Values) -> tuple[np.ndarray, np.ndarray]:
+        """(n, dof) residual (rotvec, translation; Pose2: x, y, theta) of z^-1 a^-1 b for
+        every closure (equal to GTSAM's Logmap to first order, vectorised) and the
+        closures' information matrices (n, dof, dof)."""
         n = len(self.closures)
         if n == 0:
-            return np.zeros(0)
+            return np.zeros((0, self.dof)), np.zeros((0, self.dof, self.dof))
         if self._closure_arrays is None:
             info = np.array([np.linalg.inv(self.data[c.drone].e_cov[c.edge])
                              for c in self.closures])
@@ -371,21 +417,168 @@ class MergeProblem:
             xi = np.column_stack([dlt[:, 0, 3], dlt[:, 1, 3], rotvec[:, 2]])
         else:
             xi = np.column_stack([rotvec, dlt[:, :3, 3]])
+        return xi, info
+
+    def _approx_closure_chi2(self, values: gtsam.Values) -> np.ndarray:
+        xi, info = self._closure_residuals(values)
         return np.asarray(np.einsum("na,nab,nb->n", xi, info, xi))
 
-    def verify(self, values: gtsam.Values, adaptive: bool = True
-               ) -> tuple[set[Cid], dict[Cid, float]]:
+    def _path_m(self, d: int) -> np.ndarray:
+        """(n_kf,) distance travelled along drone d's local map up to each keyframe."""
+        cached = self._path_cache.get(d)
+        if cached is None:
+            t = self.local[d][:, :3, 3]
+            cached = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(t, axis=0), axis=1))]
+            self._path_cache[d] = cached
+        return cached
+
+    def innovation_chi2(self, values: gtsam.Values, accepted: set[Cid]) -> np.ndarray:
+        """(n,) chi2 of each closure against the estimate, with the estimate's own
+        uncertainty between the closure's two keyframes added to the closure's covariance.
+
+        That uncertainty is the drift (droneswarm.mapping.drift) over the path from each
+        keyframe to the nearest keyframe of its drone held by another accepted inter-robot
+        constraint (or the drone's anchor): a closure far from every accepted one is
+        tested against a loose prediction, one next to accepted ones against a tight one.
+        A closure never counts as its own support. The drift is the stated odometry
+        covariances' (the residual scale of a drone's loops says nothing of how far its
+        chain wanders between them). Only drones whose maps are chain-like
+        (few own loop closures, Drift.chain_like) drift so; a map closed on itself
+        everywhere is held by its loops, and chain drift would let random closures in.
+        """
+        n = len(self.closures)
+        if n == 0:
+            return np.zeros(0)
+        xi, info = self._closure_residuals(values)
+        marks: dict[int, dict[int, int]] = {d: {} for d in self.ids}
+
+        def mark(d: int, k: int, by: int) -> None:
+            marks[d][k] = marks[d].get(k, 0) + by
+
+        for d in self.anchored():
+            mark(d, 0, 1 << 20)
+        for cl in self.links:
+            mark(cl.drone, int(self.data[cl.drone].e_from[cl.edge]), 1 << 20)
+            mark(cl.other, cl.to_kf, 1 << 20)
+        own = []
+        for cl in self.closures:
+            a = int(self.data[cl.drone].e_from[cl.edge])
+            own.append((cl.drone, a, cl.other, cl.to_kf))
+            if cl.cid in accepted:
+                mark(cl.drone, a, 1)
+                mark(cl.other, cl.to_kf, 1)
+        for cid in accepted:
+            if cid[0] == "tag":
+                dd = self.data[cid[1]]
+                for k in dd.o_kf[dd.o_tag == cid[2]]:
+                    mark(cid[1], int(k), 1)
+        keys = {d: np.array(sorted(k for k, v in m.items() if v > 0), dtype=np.int64)
+                for d, m in marks.items()}
+        lengths = np.zeros((n, 2))
+        for i, (cl, (da, ka, db, kb)) in enumerate(zip(self.closures, own, strict=True)):
+            self_w = 1 if cl.cid in accepted else 0
+            lengths[i, 0] = self._gap_m(da, ka, marks[da], keys[da], self_w)
+            lengths[i, 1] = self._gap_m(db, kb, marks[db], keys[db], self_w)
+        var_t = np.zeros(n)
+        var_r = np.zeros(n)
+        for i, (da, _, db, _) in enumerate(own):
+            for d, length in ((da, lengths[i, 0]), (db, lengths[i, 1])):
+                rho = self.drift[d]
+                if not rho.chain_like:
+                    continue  # loops everywhere: its map does not drift like a chain
+                rt, rr = rho.stated_rho_t_m2_per_m, rho.stated_rho_r_rad2_per_m
+                var_t[i] += rt * length + rr * length**3 / 3
+                var_r[i] += rr * length
+        cov = np.linalg.inv(info)
+        nt = 2 if self.dim == 2 else 3
+        t_idx = [0, 1] if self.dim == 2 else [3, 4, 5]
+        r_idx = [2] if self.dim == 2 else [0, 1, 2]
+        for j in t_idx:
+            cov[:, j, j] += var_t / nt
+        for j in r_idx:
+            cov[:, j, j] += var_r / len(r_idx)
+        sol = np.linalg.solve(cov, xi[:, :, None])[:, :, 0]
+        return np.asarray(np.einsum("na,na->n", xi, sol))
+
+    def _confirmed(self, values: gtsam.Values, pair: tuple[int, int],
+                   idx: list[int]) -> set[Cid]:
+        """The closures (indices into self.closures) consistent with at least one other."""
+        if len(idx) < 2:
+            return set()
+        r, s = pair
+        ps, qs, hs, vt, vr = [], [], [], [], []
+        for i in idx:
+            cl = self.closures[i]
+            a = from_gtsam(_pose(values, F.pose_key(cl.drone, self.data[cl.drone].e_from[
+                cl.edge]), self.dim))
+            b = from_gtsam(_pose(values, F.pose_key(cl.other, cl.to_kf), self.dim))
+            z = self.data[cl.drone].e_rel[cl.edge]
+            if cl.drone == r:
+                hs.append(a @ z @ inverse(b))
+                ps.append(b[:3, 3])
+                qs.append((a @ z)[:3, 3])
+            else:
+                hs.append(b @ inverse(a @ z))
+                ps.append((a @ z)[:3, 3])
+                qs.append(b[:3, 3])
+            t, rr = cov_traces(self.data[cl.drone].e_cov[cl.edge], self.dim)
+            vt.append(float(t[0]))
+            vr.append(float(rr[0]))
+        c = Correspondences(r, s)
+        for p_, q_, h_, a_, b_ in zip(ps, qs, hs, vt, vr, strict=True):
+            c.add(p_, q_, h_, (), a_, b_)
+        noise = self._noise(r, s, c)
+        p_m, q_m, h_m, o_m = c.arrays()
+        adj = consistency_matrix(p_m, q_m, h_m, o_m, noise, self.config)
+        deg = adj.sum(axis=1) - 1
+        return {self.closures[i].cid for i, dgr in zip(idx, deg, strict=True) if dgr >= 1}
+
+    def _gap_m(self, d: int, k: int, marks: dict[int, int], keys: np.ndarray,
+               self_w: int) -> float:
+        """Path distance from keyframe k of d to the nearest marked keyframe (own mark of
+        weight self_w at k discounted); the whole path when nothing else is marked."""
+        path = self._path_m(d)
+        if marks.get(k, 0) - self_w > 0:
+            return 0.0
+        pos = int(np.searchsorted(keys, k))
+        best = float(path[-1]) if len(path) else 0.0
+        for j in (pos - 1, pos, pos + 1):
+            if 0 <= j < len(keys) and keys[j] != k:
+                best = min(best, abs(float(path[keys[j]]) - float(path[k])))
+        return best
+
+    def verify(self, values: gtsam.Values, adaptive: bool = True,
+               accepted: set[Cid] | None = None) -> tuple[set[Cid], dict[Cid, float]]:
         """The provisional constraints whose chi2 passes the gate, both ends aligned.
 
-        adaptive=False uses the nominal chi2 gates (the growing phase).
+        adaptive=False uses the nominal chi2 gates (the growing phase); there, with the
+        accepted set given, a closure not in it that fails its plain chi2 is re-tested
+        against the estimate's uncertainty between its keyframes (innovation_chi2).
         """
         chi = self.chi2(values)
         ok: set[Cid] = set()
         g_pose, g_tag = ((self.gate_pose, self.gate_tag) if adaptive
                          else (self.gate(self.dof), self.gate(3)))
-        for cl in self.closures:
-            if self.known[cl.drone] and self.known[cl.other] and chi[cl.cid] < g_pose:
+        innov = (self.innovation_chi2(values, accepted)
+                 if accepted is not None and not adaptive and self.config.retest_with_drift
+                 else None)
+        passers: dict[tuple[int, int], list[int]] = {}
+        for i, cl in enumerate(self.closures):
+            if not (self.known[cl.drone] and self.known[cl.other]):
+                continue
+            if chi[cl.cid] < g_pose:
                 ok.add(cl.cid)
+            elif (innov is not None and accepted is not None and cl.cid not in accepted
+                  and innov[i] < g_pose):
+                pair = (min(cl.drone, cl.other), max(cl.drone, cl.other))
+                passers.setdefault(pair, []).append(i)
+        # a closure the drift re-test lets in must be confirmed by another one: two that
+        # ask for the same correction of the estimate (PCM on the world-frame hypotheses)
+        # are a revisit the map has not closed yet; a lone random closure is not admitted
+        self.retested = set()
+        for pair, idx in sorted(passers.items()):
+            self.retested |= self._confirmed(values, pair, idx)
+        ok |= self.retested
         for cid in self.tag_groups:
             _, d, t = cid
             aligned = [e for e in self.tag_drones[t] if self.known[e]]
@@ -397,23 +590,23 @@ class MergeProblem:
     def _quarantine(self, ok: set[Cid]) -> None:
         """A drone most of whose inter-robot constraints fail is not trusted to align.
 
-        Most = fewer than quarantine_fraction of them pass, and fewer than
-        min_alignment_support (so a drone with many good closures among many outliers stays).
+        Counted on shared tags only (a drone that mislabels tags): most = fewer than
+        quarantine_fraction of its tag groups pass, and fewer than quarantine_min_passed.
+        Closures are judged one by one (random outlier closures hit every drone alike, and
+        a weakly linked honest drone must not lose its few good ones with them).
         Its frame goes back to unknown (anchored on its own), its constraints are all
-        rejected; the reference drone and GPS-anchored drones are never quarantined.
+        rejected; the root drone and GPS-anchored drones are never quarantined.
         """
         own: dict[int, list[Cid]] = {}
-        for cid in self.provisional:
+        for cid in self.tag_groups:
             own.setdefault(cid[1], []).append(cid)
-        for cl in self.closures:
-            own.setdefault(cl.other, []).append(cl.cid)
-        fixed = set(self.priors) | ({self.ids[0]} if not self.priors else set())
+        fixed = set(self.priors) | {self.root}
         for d, cids in sorted(own.items()):
             if d in fixed or not self.known.get(d, False):
                 continue
             passed = sum(1 for c in cids if c in ok)
             if (passed < self.config.quarantine_fraction * len(cids)
-                    and passed < self.config.min_alignment_support):
+                    and passed < self.config.quarantine_min_passed):
                 self.known[d] = False
                 self.quarantined.add(d)
                 ok.difference_update(cids)

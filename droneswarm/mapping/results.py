@@ -37,10 +37,13 @@ class MergeResult:
     world_from_local[d] (4, 4) maps drone d's local odometry frame into the world, taken at
     its latest keyframe (where the drone is now). landmark_cov[t] (3, 3) m^2;
     latest_pose_cov[d] (6, 6) (Pose2: (3, 3)) for the latest keyframe of each drone.
+    frame_reasons[d]: why drone d's frame is not known (or was ambiguous), when it is so.
+    converged = False with poses: LM hit its cap (message says what was tried).
     """
 
     world_from_local: dict[int, np.ndarray] = field(default_factory=dict)
     frame_known: dict[int, bool] = field(default_factory=dict)
+    frame_reasons: dict[int, str] = field(default_factory=dict)  # why not known / in doubt
     keyframe_poses_world: dict[int, np.ndarray] = field(default_factory=dict)
     keyframe_times_us: dict[int, np.ndarray] = field(default_factory=dict)
     landmarks_world: dict[int, np.ndarray] = field(default_factory=dict)

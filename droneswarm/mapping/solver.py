@@ -1,8 +1,10 @@
 """Optimizer runs that say whether they converged: batch LM and an ISAM2 session.
 
-`solve_lm` returns the estimate with converged = False (and why) when LM hits its
-iteration cap, ends with a non-finite error, or GTSAM raises (an indeterminate system);
-the caller then keeps its last good estimate. `IsamSession` keeps one gtsam.ISAM2 and
+`solve_lm` continues LM from its best estimate when it hits its iteration cap, then tries
+a chordal / LAGO start, and returns the lowest-error estimate with converged = False and
+the why when none converged; it returns no estimate only when GTSAM raises (an
+indeterminate system) or the error is not finite, and the caller then keeps its last good
+estimate. `IsamSession` keeps one gtsam.ISAM2 and
 updates it with the difference between the factors it holds and the factors wanted,
 by canonical factor id, so a submap delta is an incremental update, not a re-solve.
 """
@@ -26,24 +28,77 @@ class SolveOutcome:
     error: float
 
 
-def solve_lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
-             config: MappingConfig) -> SolveOutcome:
+def _lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, config: MappingConfig
+        ) -> tuple[gtsam.Values, int, bool]:
+    """LM from initial; continued from its own result up to lm_continuations more times
+    while it hits the iteration cap. Returns (values, iterations, converged)."""
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(config.lm_max_iterations)
     params.setRelativeErrorTol(config.lm_relative_error_tol)
-    try:
-        opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
+    values, total = initial, 0
+    for _ in range(1 + config.lm_continuations):
+        opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
         values = opt.optimize()
+        its = int(opt.iterations())
+        total += its
+        if its < config.lm_max_iterations:
+            return values, total, True
+    return values, total, False
+
+
+def chordal_start(graph: gtsam.NonlinearFactorGraph, dim: int) -> gtsam.Values | None:
+    """A chordal (3D, GTSAM InitializePose3) or LAGO (2D) start of the graph's poses, or
+    None when GTSAM cannot build one (e.g. no pose factors, or landmarks it ignores)."""
+    try:
+        return (gtsam.lago.initialize(graph) if dim == 2
+                else gtsam.InitializePose3.initialize(graph))
+    except (RuntimeError, IndexError, ValueError):  # LAGO: diagonal noise only
+        return None
+
+
+def solve_lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
+             config: MappingConfig, dim: int | None = None) -> SolveOutcome:
+    """LM that does not give up at its cap: it continues from its best estimate, and when
+    that still does not converge (and dim is given), also tries a chordal / LAGO start and
+    keeps whichever ends lower. converged = False then, with the estimate and the why."""
+    try:
+        values, its, converged = _lm(graph, initial, config)
     except RuntimeError as e:
         return SolveOutcome(None, False, f"LM failed: {str(e).strip()[:200]}", 0, math.nan)
     err = float(graph.error(values))
-    its = int(opt.iterations())
     if not math.isfinite(err):
         return SolveOutcome(None, False, "LM ended with a non-finite error", its, err)
-    if its >= config.lm_max_iterations:
-        return SolveOutcome(values, False, f"LM did not converge in {its} iterations "
-                            f"(error {err:.6g})", its, err)
-    return SolveOutcome(values, True, f"LM converged in {its} iterations", its, err)
+    if converged:
+        return SolveOutcome(values, True, f"LM converged in {its} iterations", its, err)
+    msg = f"LM did not converge in {its} iterations (error {err:.6g})"
+    start = chordal_start(graph, dim) if dim is not None else None
+    if start is not None:
+        try:
+            v2, its2, conv2 = _lm(graph, _merged(initial, start), config)
+            err2 = float(graph.error(v2))
+        except RuntimeError:
+            err2, conv2 = math.inf, False
+        if math.isfinite(err2) and err2 < err:
+            values, err = v2, err2
+            its += its2
+            if conv2:
+                return SolveOutcome(values, True, f"{msg}; converged from a chordal start "
+                                    f"(error {err:.6g})", its, err)
+            msg += f"; a chordal start reached error {err:.6g}"
+        else:
+            msg += "; a chordal start did no better"
+    return SolveOutcome(values, False, f"{msg}; returned the best estimate", its, err)
+
+
+def _merged(base: gtsam.Values, poses: gtsam.Values) -> gtsam.Values:
+    """base with the keys poses holds replaced by poses' values."""
+    out = gtsam.Values()
+    for key in base.keys():
+        if poses.exists(key):
+            copy_key(out, poses, int(key))
+        else:
+            copy_key(out, base, int(key))
+    return out
 
 
 class IsamSession:

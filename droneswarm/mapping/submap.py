@@ -23,7 +23,12 @@ from droneswarm.mapping.errors import MappingError
 
 
 class EdgeKind(IntEnum):
-    """What an edge is: odometry between consecutive own keyframes, or a loop closure."""
+    """What an edge is: odometry, or a loop closure (to own or other drones' keyframes).
+
+    Odometry joins consecutive own keyframes, or a keyframe to another drone's (an
+    inter-robot odometry edge: one trajectory handed over between drones); the merge
+    trusts odometry like a drone's own, and verifies every closure.
+    """
 
     ODOMETRY = 0
     CLOSURE = 1
@@ -182,9 +187,9 @@ class Submap:
             if td == self.drone_id and not b < end:
                 raise MappingError(f"{item}: to keyframe {b} does not exist "
                                    f"(drone {self.drone_id} has keyframes 0..{end - 1})")
-            if kind == EdgeKind.ODOMETRY and (td != self.drone_id or b != a + 1):
-                raise MappingError(f"{item}: odometry must join keyframe k to k + 1 of the "
-                                   f"same drone, got {a} -> ({td}, {b})")
+            if kind == EdgeKind.ODOMETRY and td == self.drone_id and b != a + 1:
+                raise MappingError(f"{item}: odometry within a drone must join keyframe k to "
+                                   f"k + 1, got {a} -> ({td}, {b})")
             if td == self.drone_id and a == b:
                 raise MappingError(f"{item}: an edge from keyframe {a} to itself")
             check_pose(self.edge_rel[j], self.dim, item)

@@ -180,7 +180,27 @@ def test_closure_to_a_keyframe_not_received_is_pending(world) -> None:
         lm.add_loop_closure(99, 8, 1, np.eye(4), np.eye(6))
 
 
-def test_non_converging_optimizer_keeps_the_last_good_estimate(world) -> None:
+def test_lm_at_its_cap_returns_its_best_estimate_and_says_so() -> None:
+    w = make_world(seed=2, duration_s=30.0)
+    full = MapMerger(CFG)
+    capped = MapMerger(dataclasses.replace(CFG, lm_max_iterations=1, lm_continuations=1))
+    for lm in w.maps.values():
+        full.add_submap(lm.submap())
+        capped.add_submap(lm.submap())
+    good = full.optimize(incremental=False)
+    bad = capped.optimize(incremental=False)
+    assert good.converged and not bad.converged
+    assert "did not converge" in bad.message and "best estimate" in bad.message
+    assert set(bad.keyframe_poses_world) == set(good.keyframe_poses_world)  # not empty
+    for d, poses in bad.keyframe_poses_world.items():
+        assert np.all(np.isfinite(poses)) and poses.shape == good.keyframe_poses_world[d].shape
+    assert np.isfinite(bad.final_error) and bad.final_error >= good.final_error
+
+
+def test_a_solve_with_no_estimate_keeps_the_last_good_one(world, monkeypatch) -> None:
+    from droneswarm.mapping import merger as merger_mod
+    from droneswarm.mapping.solver import SolveOutcome
+
     w = make_world(seed=2, duration_s=30.0)
     m = MapMerger(CFG)
     halves = {d: lm.version // 2 for d, lm in w.maps.items()}
@@ -188,12 +208,12 @@ def test_non_converging_optimizer_keeps_the_last_good_estimate(world) -> None:
         m.add_submap(_first_half(lm, halves[d]))
     good = m.optimize(incremental=False)
     assert good.converged
-    m.config = dataclasses.replace(CFG, lm_max_iterations=1)
+    monkeypatch.setattr(merger_mod, "solve_lm", lambda *a, **k: SolveOutcome(
+        None, False, "LM failed: indeterminant system", 0, float("nan")))
     for d, lm in w.maps.items():
         m.add_submap(lm.delta_since(halves[d]))
     bad = m.optimize(incremental=False)
-    assert not bad.converged and "did not converge" in bad.message
-    assert "kept the last good estimate" in bad.message
+    assert not bad.converged and "kept the last good estimate" in bad.message
     for d in good.keyframe_poses_world:
         assert np.array_equal(bad.keyframe_poses_world[d], good.keyframe_poses_world[d])
 

@@ -40,7 +40,7 @@ def intel_slice() -> PoseGraphData:
 @pytest.mark.parametrize("k, p", [(3, 0.0), (3, 0.7), (5, 0.5)])
 def test_outliers_rejected_and_optimum_recovered(intel_slice, k, p) -> None:
     bench = _bench()
-    ref = bench.reference(intel_slice)
+    ref = bench.reference(intel_slice)[0]
     sp = bench.split(intel_slice, k, p, seed=3)
     m = MapMerger(bench.bench_config(2))
     for s in sp.submaps:
@@ -58,7 +58,7 @@ def test_outliers_rejected_and_optimum_recovered(intel_slice, k, p) -> None:
 
 def test_plain_lm_is_ruined_by_the_same_outliers(intel_slice) -> None:
     bench = _bench()
-    ref = bench.reference(intel_slice)
+    ref = bench.reference(intel_slice)[0]
     sp = bench.split(intel_slice, 3, 0.5, seed=3)
     est, rejected, _ = bench.run_baseline("lm", sp, 2)
     assert bench.ate_m(est, ref, 2) > 0.5 and not rejected

@@ -1,0 +1,43 @@
+"""Runs another checkout's MapMerger for bench/posegraph.py (the baseline, in the same run).
+
+    python bench/merge_worker.py CODE_ROOT   # CODE_ROOT holds that version's droneswarm/
+
+Reads pickled requests from stdin, one after another: (list of Submap field dicts, the
+MappingConfig keyword arguments); writes a pickled reply for each: keyframe poses per
+drone (or None when the merge returned none), the rejected closure ids, converged, and
+the merge's wall time. Both sides speak plain numpy, so the two versions never meet.
+"""
+
+from __future__ import annotations
+
+import pickle
+import sys
+import time
+
+
+def main() -> int:
+    sys.path.insert(0, sys.argv[1])
+    from droneswarm.mapping import MapMerger, MappingConfig, Submap
+
+    stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
+    while True:
+        try:
+            fields, config = pickle.load(stdin)
+        except EOFError:
+            return 0
+        t0 = time.perf_counter()
+        m = MapMerger(MappingConfig(**config))
+        for f in fields:
+            m.add_submap(Submap(**f))
+        res = m.optimize(incremental=False)
+        dt = time.perf_counter() - t0
+        poses = (None if len(res.keyframe_poses_world) < len(fields)
+                 else [res.keyframe_poses_world[f["drone_id"]] for f in fields])
+        rejected = {("closure", c.drone_id, c.item) for c in res.constraints
+                    if c.kind == "closure" and c.status == "rejected"}
+        pickle.dump((poses, rejected, bool(res.converged), dt), stdout)
+        stdout.flush()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
