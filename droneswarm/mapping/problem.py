@@ -527,7 +527,8 @@ class MergeProblem:
         c = Correspondences(r, s)
         for p_, q_, h_, a_, b_ in zip(ps, qs, hs, vt, vr, strict=True):
             c.add(p_, q_, h_, (), a_, b_)
-        noise = self._noise(r, s, c)
+        full = self._noise(r, s, c)  # no drift between the two: the same revisit
+        noise = PairNoise(full.var_t_m2, full.var_r_rad2)
         p_m, q_m, h_m, o_m = c.arrays()
         adj = consistency_matrix(p_m, q_m, h_m, o_m, noise, self.config)
         deg = adj.sum(axis=1) - 1
@@ -573,8 +574,9 @@ class MergeProblem:
                 pair = (min(cl.drone, cl.other), max(cl.drone, cl.other))
                 passers.setdefault(pair, []).append(i)
         # a closure the drift re-test lets in must be confirmed by another one: two that
-        # ask for the same correction of the estimate (PCM on the world-frame hypotheses)
-        # are a revisit the map has not closed yet; a lone random closure is not admitted
+        # ask for the same correction of the estimate (PCM on the world-frame hypotheses,
+        # with no drift allowed between them) are a revisit the map has not closed yet; a
+        # lone random closure is not admitted
         self.retested = set()
         for pair, idx in sorted(passers.items()):
             self.retested |= self._confirmed(values, pair, idx)
