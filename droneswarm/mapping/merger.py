@@ -2,16 +2,21 @@
 
 add_submap applies full submaps and deltas exactly once (droneswarm.mapping.store).
 optimize():
-1. builds a MergeProblem (local refinement, inter-robot constraints, PCM consensus and
-   closed-form alignment of every drone's frame);
-2. solves the known inliers (odometry, own closures, priors) plus the consensus set,
-   batch LM or incremental ISAM2;
+1. builds a MergeProblem (local refinement, inter-robot constraints and odometry links,
+   consensus hypotheses per drone pair and frames grown from the best-supported ones,
+   droneswarm.mapping.alignment; gates from the data's covariances and drift);
+2. solves the known inliers (odometry, inter-robot odometry, own closures, priors) plus
+   the consensus set, batch LM or incremental ISAM2;
 3. grows: re-tests every provisional constraint against that estimate with the nominal
-   chi2 gate and re-solves until the accepted set stops changing; then prunes: the gates
-   shrink to the residual scale the consensus set shows (datasets and sensors often state
-   covariances far looser than their noise) and the set is re-tested and re-solved until
-   it settles again. A drone most of whose constraints fail is quarantined. The answer is
-   the plain least-squares optimum over the accepted constraints;
+   chi2 gate, and a rejected closure also against the estimate's drift between its
+   keyframes when another closure at the same revisit confirms it; re-solves until the
+   accepted set stops changing (a re-tested closure whose solve breaks accepted ones is
+   taken back out for good); then prunes: the gates shrink to the residual scale the
+   consensus set shows (datasets and sensors often state covariances far looser than
+   their noise) and the set is re-tested and re-solved until it settles again. A drone
+   most of whose shared tags fail is quarantined; a drone no accepted constraint joins to
+   the root loses its frame (frame_reasons says why). The answer is the plain
+   least-squares optimum over the accepted constraints;
 4. reads out poses, frames, landmarks and marginal covariances (gtsam.Marginals / ISAM2).
 
 Why this and not GNC-TLS or DCS alone (measured by bench/posegraph.py, see the README):
