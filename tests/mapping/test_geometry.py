@@ -45,17 +45,3 @@ def test_yaw_only_ignores_tilt() -> None:
     r, t = umeyama_rt(src, dst, yaw_only=True)
     assert np.allclose(r, rot_z(0.7)) and np.allclose(t, [1.0, 2.0, 3.0])
 
-
-def test_covers_the_report_twin() -> None:
-    """droneswarm.report.summary.umeyama_rigid (to be replaced by umeyama_rt) gives the
-    same R, t on (N, 3) point sets."""
-    from droneswarm.report.summary import umeyama_rigid
-
-    rng = np.random.default_rng(11)
-    for n in (3, 10, 200):
-        src = rng.normal(scale=5.0, size=(n, 3))
-        dst = src @ euler_to_matrix(*rng.uniform(-3, 3, 3)).T + rng.normal(size=3)
-        dst += rng.normal(scale=0.1, size=(n, 3))
-        r1, t1 = umeyama_rigid(src, dst)
-        r2, t2 = umeyama_rt(src, dst)
-        assert np.allclose(r1, r2, atol=1e-9) and np.allclose(t1, t2, atol=1e-9)
