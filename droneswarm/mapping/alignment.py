@@ -210,7 +210,8 @@ def grow_frames(drones: list[int], corr: dict[tuple[int, int], Correspondences],
                 anchor_new = ap if new == b else aq
                 score = (0, _support(new, w, anchor_new, frames, corr, noise, config))
             per_drone.setdefault(new, []).append((score[1] if not score[0] else -1, w))
-            rank = (-score[0], -score[1], new, n)
+            own = hyp.support if isinstance(hyp, PairAlignment) else 0
+            rank = (-score[0], -score[1], -own, new, n)  # ties: the larger consensus set
             if best is None or rank < best[0]:
                 best = (rank, new, w, hyp)
         if best is None:
@@ -220,7 +221,7 @@ def grow_frames(drones: list[int], corr: dict[tuple[int, int], Correspondences],
         tree.append(hyp)
         if not isinstance(hyp, Link):
             top = [s for s, _ in per_drone[new] if s == -best[0][1]]
-            if len(top) > 1 and _distinct(per_drone[new], -best[0][1]):
+            if len(top) > 1 and _distinct(per_drone[new], -best[0][1], w):
                 reasons[new] = (f"aligned by one of {len(top)} hypotheses with equal support "
                                 f"({-best[0][1]} constraints): ambiguous")
     known = {d: d in frames for d in drones}
@@ -231,11 +232,11 @@ def grow_frames(drones: list[int], corr: dict[tuple[int, int], Correspondences],
     return Frames(out, known, reasons, root, tree)
 
 
-def _distinct(hyps: list[tuple[int, np.ndarray]], score: int) -> bool:
-    """Do the top-scoring hypotheses place the drone differently (> 1 m or 0.1 rad)?"""
+def _distinct(hyps: list[tuple[int, np.ndarray]], score: int, w0: np.ndarray) -> bool:
+    """Does another top-scoring hypothesis place the drone differently from the chosen w0
+    (> 1 m or 0.1 rad)?"""
     top = [w for s, w in hyps if s == score]
-    w0 = top[0]
-    for w in top[1:]:
+    for w in top:
         d = inverse(w0) @ w
         if np.linalg.norm(d[:3, 3]) > 1.0 or float(rotation_angle(d[:3, :3])) > 0.1:
             return True

@@ -228,9 +228,11 @@ class MergeProblem:
         self.initial_accepted = accepted
 
     def tag_var_m2(self, d: int, tag: int) -> float:
-        """Trace of the mean observation covariance of tag in drone d's map (m^2)."""
+        """Variance (trace, m^2) of the mean of drone d's observations of tag: the mean
+        observation covariance over their number (tag_local_m is that mean)."""
         dd = self.data[d]
-        return float(np.trace(dd.o_cov[dd.o_tag == tag].mean(axis=0)))
+        sel = dd.o_tag == tag
+        return float(np.trace(dd.o_cov[sel].mean(axis=0))) / max(int(np.sum(sel)), 1)
 
     # -- step 4 --
     def anchored(self) -> list[int]:
