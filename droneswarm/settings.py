@@ -24,6 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from droneswarm.errors import ConfigError
 from droneswarm.fusion import FusionConfig
+from droneswarm.jsonfile import read_json_object
 from droneswarm.mapping import MappingConfig
 from droneswarm.mavlink.adapter import AdapterConfig
 from droneswarm.missions import RevisitConfig, SurveyConfig
@@ -133,18 +134,7 @@ class SwarmSettings(BaseModel):
     @classmethod
     def load(cls, path: Path) -> SwarmSettings:
         """Read a JSON configuration file (unknown keys refused, by name)."""
-        try:
-            text = Path(path).read_text()
-        except FileNotFoundError:
-            raise ConfigError(f"config file {path} does not exist") from None
-        except OSError as exc:
-            raise ConfigError(f"config file {path}: {exc.strerror}") from None
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ConfigError(f"config file {path}: not valid JSON ({exc})") from None
-        if not isinstance(data, dict):
-            raise ConfigError(f"config file {path}: expected a JSON object at the top")
+        data = read_json_object(Path(path), "config")
         try:
             return cls.from_dict(data)
         except ConfigError as exc:

@@ -24,6 +24,7 @@ from pydantic import ConfigDict, TypeAdapter, ValidationError
 
 from droneswarm.errors import ConfigError
 from droneswarm.geo import GeoOrigin
+from droneswarm.jsonfile import read_json_object
 
 Vec3 = tuple[float, float, float]
 Vec2 = tuple[float, float]
@@ -186,21 +187,7 @@ def scenario_path(name: str) -> Path:
 
 def read_scenario_file(path: Path) -> dict[str, Any]:
     """A scenario file's JSON object, or a ScenarioError naming the file and the problem."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError(f"scenario file {path} does not exist") from None
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read scenario: {exc.strerror}") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ScenarioError(
-            f"{path}: not valid JSON (line {exc.lineno} col {exc.colno}): {exc.msg}"
-        ) from None
-    if not isinstance(data, dict):
-        raise ScenarioError(f"{path}: expected a JSON object, got {type(data).__name__}")
-    return data
+    return read_json_object(path, "scenario", ScenarioError)
 
 
 def load_scenario(source: str | Path | dict[str, Any]) -> Scenario:
