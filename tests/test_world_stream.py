@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from world_synth import ORIGIN, fleet_events
 
 from droneswarm.mapping import MappingConfig
 from droneswarm.mavlink.events import Event
@@ -28,7 +29,6 @@ from droneswarm.world.versions import (
     VersionRecord,
     VersionRecordError,
 )
-from tests.world_synth import ORIGIN, fleet_events
 
 N_TICKS = 160  # 16 s of flight per drone
 EVENTS = fleet_events(N_TICKS)
