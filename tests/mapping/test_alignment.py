@@ -4,31 +4,21 @@ reported when a drone cannot be aligned: on small synthetic 2D graphs (seeded)."
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from bench_module import load_bench
 
 from droneswarm.mapping import MapMerger, MappingConfig, Submap
 from droneswarm.mapping.g2o import PoseGraphData
 from droneswarm.mapping.geometry import planar_pose
 from droneswarm.mapping.submap import EdgeKind
 
-ROOT = Path(__file__).resolve().parents[2]
 CFG = MappingConfig(gravity_aligned=False, compute_marginals=False)
 ODOM_SIGMA = np.array([0.02, 0.02, 0.002])  # m, m, rad per step
 LOOP_SIGMA = np.array([0.05, 0.05, 0.005])
 
 
-def _bench():
-    spec = importlib.util.spec_from_file_location("bench_posegraph", ROOT / "bench/posegraph.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["bench_posegraph"] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def laps(seed: int, n: int = 240, lap: int = 60, radius_m: float = 10.0) -> PoseGraphData:
@@ -62,7 +52,7 @@ def merge(submaps: list[Submap], config: MappingConfig = CFG):
 
 @pytest.fixture(scope="module")
 def bench():
-    return _bench()
+    return load_bench()
 
 
 @pytest.fixture(scope="module")

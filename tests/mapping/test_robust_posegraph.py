@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from bench_module import load_bench
 
 from droneswarm.mapping import MapMerger, read_g2o
 from droneswarm.mapping.g2o import PoseGraphData
@@ -16,13 +15,6 @@ from droneswarm.mapping.g2o import PoseGraphData
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _bench():
-    spec = importlib.util.spec_from_file_location("bench_posegraph", ROOT / "bench/posegraph.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["bench_posegraph"] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +31,7 @@ def intel_slice() -> PoseGraphData:
 
 @pytest.mark.parametrize("k, p", [(3, 0.0), (3, 0.7), (5, 0.5)])
 def test_outliers_rejected_and_optimum_recovered(intel_slice, k, p) -> None:
-    bench = _bench()
+    bench = load_bench()
     ref = bench.reference(intel_slice)[0]
     sp = bench.split(intel_slice, k, p, seed=3)
     m = MapMerger(bench.bench_config(2))
@@ -57,7 +49,7 @@ def test_outliers_rejected_and_optimum_recovered(intel_slice, k, p) -> None:
 
 
 def test_plain_lm_is_ruined_by_the_same_outliers(intel_slice) -> None:
-    bench = _bench()
+    bench = load_bench()
     ref = bench.reference(intel_slice)[0]
     sp = bench.split(intel_slice, 3, 0.5, seed=3)
     est, rejected, _ = bench.run_baseline("lm", sp, 2)
