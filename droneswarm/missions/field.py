@@ -12,7 +12,6 @@ Anything else is a FieldError naming the file and the part that is wrong.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from droneswarm.geo import GeoOrigin
+from droneswarm.jsonfile import read_json_object
 from droneswarm.missions.errors import MissionFormatError
 from droneswarm.missions.geometry import polygon_area
 
@@ -131,12 +131,7 @@ def _from_plan(doc: dict[str, Any], name: str) -> Field:
 def load_field(path: str | Path) -> Field:
     """The field polygon of a GeoJSON or QGroundControl .plan file (see the module doc)."""
     p = Path(path)
-    try:
-        doc = json.loads(p.read_text())
-    except OSError as e:
-        raise FieldError(f"{p}: cannot read: {e}") from e
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise FieldError(f"{p}: not JSON ({e})") from e
+    doc = read_json_object(p, "field", FieldError)
     if isinstance(doc, dict) and doc.get("fileType") == "Plan":
         field = _from_plan(doc, str(p))
     else:

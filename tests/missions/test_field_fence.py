@@ -88,11 +88,11 @@ def test_bad_field_files_are_named(tmp_path, doc, match) -> None:
 
 
 def test_unreadable_field_file(tmp_path) -> None:
-    with pytest.raises(FieldError, match="cannot read"):
+    with pytest.raises(FieldError, match="absent.geojson does not exist"):
         load_field(tmp_path / "absent.geojson")
     p = tmp_path / "x.geojson"
     p.write_text("{not json")
-    with pytest.raises(FieldError, match="not JSON"):
+    with pytest.raises(FieldError, match=r"not valid JSON \(line 1 col 2\)"):
         load_field(p)
 
 

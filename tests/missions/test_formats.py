@@ -160,7 +160,7 @@ def test_geojson_has_a_path_per_drone_and_a_point_per_item(tmp_path) -> None:
 @pytest.mark.parametrize(
     ("text", "match"),
     [
-        ('{\n  "fileType": "Plan",\n  oops\n}', r"m\.plan: line 3 column 3: not JSON"),
+        ('{\n  "fileType": "Plan",\n  oops\n}', r"m\.plan: not valid JSON \(line 3 col 3\)"),
         ('{"fileType": "Mission", "version": 1}', "fileType"),
         ('{"fileType": "Plan", "version": 2}', "version: must be 1"),
         ('{"fileType": "Plan", "version": 1, "mission": {"version": 1}}', "mission.version"),
@@ -215,8 +215,16 @@ def test_bad_wpl_files_name_the_file_and_line(tmp_path, text, match) -> None:
 
 
 def test_missing_file_is_a_format_error(tmp_path) -> None:
-    with pytest.raises(MissionFormatError, match="cannot read"):
+    with pytest.raises(MissionFormatError, match="absent.plan does not exist"):
         read_plan(tmp_path / "absent.plan")
+    bad = tmp_path / "latin1.plan"
+    bad.write_bytes(b'{"fileType": "Pl\xe4n"}')
+    with pytest.raises(MissionFormatError, match="latin1.plan: not UTF-8 text"):
+        read_plan(bad)
+    arr = tmp_path / "array.plan"
+    arr.write_text("[1, 2]")
+    with pytest.raises(MissionFormatError, match="expected a JSON object"):
+        read_plan(arr)
 
 
 def test_export_writes_every_drones_files(tmp_path) -> None:

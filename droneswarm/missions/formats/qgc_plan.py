@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from droneswarm.geo import GeoOrigin
+from droneswarm.jsonfile import read_json_object
 from droneswarm.mavlink import mission_items as mi
 from droneswarm.mavlink.mission_items import MissionItemInt
 from droneswarm.missions.errors import MissionFormatError
@@ -155,14 +156,7 @@ def write_plan(
 def read_plan(path: str | Path) -> QgcPlan:
     """Read a .plan file into MISSION_ITEM_INT rows; MissionFormatError naming the field."""
     p = Path(path)
-    try:
-        doc = json.loads(p.read_text())
-    except OSError as e:
-        raise MissionFormatError(f"{p}: cannot read: {e}") from e
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        where = f"line {e.lineno} column {e.colno}" if isinstance(e, json.JSONDecodeError) else ""
-        raise MissionFormatError(f"{p}: {where}: not JSON ({e})") from e
-    return parse_plan(doc, str(p))
+    return parse_plan(read_json_object(p, "plan", MissionFormatError), str(p))
 
 
 def parse_plan(doc: Any, name: str = "<plan>") -> QgcPlan:
