@@ -7,11 +7,12 @@ expects. Ellipsoids are drawn at 2 sigma along the covariance's principal axes.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
+
+from droneswarm.rotations import euler_to_quat_wxyz, matrix_to_quat_wxyz
 
 Json = dict[str, Any]
 
@@ -30,33 +31,19 @@ def vec3(v: Sequence[float] | np.ndarray) -> Json:
     return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
 
 
+def _quat(q_wxyz: Sequence[float] | np.ndarray) -> Json:
+    w, x, y, z = (float(v) for v in q_wxyz)
+    return {"x": x, "y": y, "z": z, "w": w}
+
+
 def yaw_quat(yaw_rad: float) -> Json:
     """Rotation about the frame's z axis (down, in NED) by yaw_rad."""
-    h = 0.5 * float(yaw_rad)
-    return {"x": 0.0, "y": 0.0, "z": math.sin(h), "w": math.cos(h)}
+    return _quat(euler_to_quat_wxyz(0.0, 0.0, float(yaw_rad)))
 
 
 def matrix_quat(r: np.ndarray) -> Json:
-    """Unit quaternion of a (3, 3) rotation matrix (Shepperd's method)."""
-    m = np.asarray(r, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        w, x = 0.25 * s, (m[2, 1] - m[1, 2]) / s
-        y, z = (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        w, x = (m[2, 1] - m[1, 2]) / s, 0.25 * s
-        y, z = (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        w, x = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s
-        y, z = 0.25 * s, (m[1, 2] + m[2, 1]) / s
-    else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        w, x = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s
-        y, z = (m[1, 2] + m[2, 1]) / s, 0.25 * s
-    return {"x": float(x), "y": float(y), "z": float(z), "w": float(w)}
+    """Unit quaternion of a (3, 3) rotation matrix (droneswarm.rotations, Shepperd's method)."""
+    return _quat(matrix_to_quat_wxyz(r))
 
 
 def location_fix(
