@@ -85,19 +85,62 @@ class KeyEval:
 ClusterFn = Callable[[np.ndarray, np.ndarray, np.ndarray], Cluster]
 
 
+Centres = dict[int, tuple[float, float, float]]
+CENTRE_MIN_ROWS = 64  # blocks at least this long keep their robust-start centre
+
+
 def evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset[int], int]],
              cleared: np.ndarray, rank: np.ndarray, names: Sequence[Source],
-             config: FusionConfig) -> list[KeyEval]:
+             config: FusionConfig, centres: Sequence[Centres | None] | None = None,
+             ) -> list[KeyEval]:
     """Evaluate keys [(key, live rows in canonical order, excluded codes, n equivocated)]
     of one store together (vectorised over all their rows). Sums that overflow give
-    non-finite numbers, masked by the ok flags and refused as estimates (see the note)."""
+    non-finite numbers, masked by the ok flags and refused as estimates (see the note).
+
+    centres (one per key, optional): per source code, the robust-start centre of that
+    source's block on the key (the median of its testable rows' means), which only
+    changes when the block's rows do; blocks found there are not taken the median of
+    again, and long blocks computed here are put there (the caller drops a source's
+    entry when its rows on the key change)."""
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        return _evaluate(store, keys, cleared, rank, names, config)
+        return _evaluate(store, keys, cleared, rank, names, config, centres)
+
+
+def _known_centres(centres: Sequence[Centres | None] | None, blk_seg: np.ndarray,
+                   blk_src: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The centres already known, as gate3 takes them: (3, B) values, (B,) known."""
+    if centres is None or not any(centres):
+        return None
+    nb = blk_seg.shape[0]
+    vals, known = np.zeros((3, nb)), np.zeros(nb, dtype=bool)
+    segs = [s for s, c in enumerate(centres) if c]
+    for b in np.flatnonzero(np.isin(blk_seg, segs)).tolist():
+        got = centres[int(blk_seg[b])].get(int(blk_src[b]))  # type: ignore[union-attr]
+        if got is not None:
+            vals[:, b] = got
+            known[b] = True
+    return vals, known
+
+
+def _keep_centres(centres: Sequence[Centres | None] | None, found: tuple[np.ndarray, ...],
+                  known: np.ndarray | None, blk_len: np.ndarray, blk_seg: np.ndarray,
+                  blk_src: np.ndarray) -> None:
+    if centres is None:
+        return
+    vals, has = found
+    new = has & (blk_len >= CENTRE_MIN_ROWS)
+    if known is not None:
+        new &= ~known
+    for b in np.flatnonzero(new).tolist():
+        cache = centres[int(blk_seg[b])]
+        if cache is not None:
+            cache[int(blk_src[b])] = (float(vals[0, b]), float(vals[1, b]), float(vals[2, b]))
 
 
 def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset[int], int]],
               cleared: np.ndarray, rank: np.ndarray, names: Sequence[Source],
-              config: FusionConfig) -> list[KeyEval]:
+              config: FusionConfig, centres: Sequence[Centres | None] | None,
+              ) -> list[KeyEval]:
     d, k = store.d, store.k
     sizes = np.array([len(x[1]) for x in keys], dtype=np.int64)
     idx = np.concatenate([x[1] for x in keys]) if keys else np.zeros(0, dtype=np.int64)
@@ -119,8 +162,12 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
     eligible = testable & ~excluded
     thr = chi2_bound(config.fuse_confidence, d)
     thr_e = chi2_bound(config.gate_confidence, d)  # evidence: a rejection
+    known = _known_centres(centres, blk_seg, blk_src) if k == 6 else None
     res = gate(rows, eligible, d, config.fuse_confidence, config.gate_max_steps,
-               config.gate_block_confidence)
+               config.gate_block_confidence, known)
+    if res.centres is not None:
+        _keep_centres(centres, res.centres, None if known is None else known[1],
+                      np.diff(np.r_[blk_first, m]), blk_seg, blk_src)
     active, sums, v = res.active, res.sums, res.verdict
     minor, conflicts, swapped = _conflicts(rows, testable & ~active, active, sums, excluded,
                                            config, d, store, idx, names, rank)
@@ -139,7 +186,7 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
 
         _r0, _r1, b0, b1, _s0, _s1 = rows.bounds()
         status, cnts, d2b, tested_b = finish3(
-            idx, store.rec, b0, b1, active, excluded, corr, minor_c, counted, v.d2, v.tested,
+            rows.cols, b0, b1, active, excluded, corr, minor_c, counted, v.d2, v.tested,
             v.others_p, v.others_x, v.others_ok, thr_e, thr_b)
     else:
         status, cnts, d2b, tested_b = finish_reference(rows, active, excluded, corr, minor_c,

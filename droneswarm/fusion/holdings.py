@@ -162,6 +162,7 @@ class Holdings:
                     st0 = self.stores[d0]
                     st0.live[r0] = False
                     self.dirty.add(int(st0.keyc[r0]))
+                    self.key_list[int(st0.keyc[r0])].changed(int(st0.src[r0]))
                     if rank_i < 2:
                         kept.append((d0, r0, g))
                     else:

@@ -1,13 +1,17 @@
 """Compiled (numba) loops for the 3-D case (landmark positions), the ledger's hot path:
-validation (canon3) and the source-level gate (gate3, block_test3).
+validation (canon3) and the source-level gate (gate3, block_test3, finish3).
 
 The numpy code in contribution.py, robust.py and symops.py is the reference: these
 kernels perform the same floating-point operations in the same order (closed-form 3x3
 inverse, LDL^T quadratic form, sequential sums in canonical order, medians as the mean of
 the two middle values), so their results are bit-identical to it, and tests hold them to
 that. What they save is the interpreter and the temporaries: the gate runs key by key with
-each key's rows in cache, instead of dozens of full-width numpy passes per step. Compiled
-on first use and cached next to the module (cache=True).
+each key's rows in cache, instead of dozens of full-width numpy passes per step. The gate
+reads the rows gathered component-major (gather3: cols (18, m), in canonical order), and
+the per-row tests are branch-free (_quad3), so their loops compile to vector instructions
+(several rows per instruction; IEEE operations round the same in vector and scalar form,
+and numba does not contract a*b+c into fused multiply-adds). Compiled on first use and
+cached next to the module (cache=True).
 
 error_model="numpy": a division by zero gives inf or nan as in numpy, never an exception
 (such values are masked by the same `ok` flags as in the reference).
@@ -68,56 +72,127 @@ def _quad_inv3(a00: float, a01: float, a02: float, a11: float, a12: float, a22: 
 
 
 @njit(**_JIT)
+def _select(v: np.ndarray, n: int, k: int) -> float:
+    """The k-th smallest of v[:n], reordering v[:n] in place so that v[:k] <= v[k] <=
+    v[k + 1:n] (quickselect, median-of-three pivots; a range that does not shrink fast
+    enough is sorted instead, so an adversarial order costs O(n log n), not O(n^2))."""
+    lo, hi = 0, n - 1
+    budget = 16
+    m = n
+    while m > 1:
+        m >>= 1
+        budget += 2
+    while hi > lo:
+        budget -= 1
+        if budget < 0:
+            v[lo: hi + 1] = np.sort(v[lo: hi + 1])
+            break
+        mid = (lo + hi) >> 1
+        a, b, c = v[lo], v[mid], v[hi]
+        if a > b:
+            a, b = b, a
+        if b > c:
+            b = c
+        pivot = a if a > b else b
+        i, j = lo, hi
+        while i <= j:
+            while v[i] < pivot:
+                i += 1
+            while v[j] > pivot:
+                j -= 1
+            if i <= j:
+                v[i], v[j] = v[j], v[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return v[k]
+
+
+@njit(**_JIT)
 def _median(buf: np.ndarray, n: int) -> float:
-    """robust.grouped_median of n values: the mean of the two middle ones (selected, not
-    sorted: the same two values)."""
+    """robust.grouped_median of buf[:n] (reordered in place): the mean of the two middle
+    values (selected, not sorted: the same two values)."""
     hi = n // 2
-    v = np.partition(buf[:n], hi)
-    top = v[hi]
+    top = _select(buf, n, hi)
     low = top
     if (n - 1) // 2 < hi:
-        low = v[0]
+        low = buf[0]
         for j in range(1, hi):
-            if v[j] > low:
-                low = v[j]
+            if buf[j] > low:
+                low = buf[j]
     return low * 0.5 + top * 0.5
 
 
 @njit(**_JIT)
-def _verdict(idx: np.ndarray, rec: np.ndarray, s: int, r0: np.ndarray, r1: np.ndarray,
+def _quad3(a00: float, a01: float, a02: float, a11: float, a12: float, a22: float,
+           v0: float, v1: float, v2: float) -> tuple[float, bool]:
+    """_quad_inv3 without branches (every operation is done, the result then selected):
+    the same bits, and a loop over rows of it compiles to vector instructions."""
+    l10 = a01 / a00
+    l20 = a02 / a00
+    d1 = a11 - l10 * a01
+    e12 = a12 - l20 * a01
+    l21 = e12 / d1
+    d2 = a22 - l20 * a02 - l21 * e12
+    z1 = v1 - l10 * v0
+    z2 = v2 - l20 * v0 - l21 * z1
+    ok = (a00 > 0) & (d1 > 1e-10 * a11) & (d2 > 1e-10 * a22)
+    q = v0 * v0 / a00 + z1 * z1 / d1 + z2 * z2 / d2
+    return (q if ok else 0.0), ok
+
+
+@njit(**_JIT)
+def gather3(idx: np.ndarray, rec: np.ndarray) -> np.ndarray:
+    """cols (18, m): the records rec[idx] (N, 18) component-major, so the kernels below
+    read each component of consecutive rows from consecutive memory."""
+    m = idx.shape[0]
+    cols = np.empty((18, m))
+    for r in range(m):
+        i = idx[r]
+        for c in range(18):
+            cols[c, r] = rec[i, c]
+    return cols
+
+
+@njit(**_JIT)
+def _masked_sum(cols: np.ndarray, a: int, b: int, mask: np.ndarray, t: np.ndarray) -> int:
+    """t (9,) = sequential sums of (Y, y) over the masked rows a..b; returns their count."""
+    for c in range(9):
+        t[c] = 0.0
+    n = 0
+    for r in range(a, b):
+        if mask[r]:
+            for c in range(9):
+                t[c] += cols[c, r]
+            n += 1
+    return n
+
+
+@njit(**_JIT)
+def _verdict(cols: np.ndarray, s: int, r0: np.ndarray, r1: np.ndarray,
              b0: np.ndarray, b1: np.ndarray, ba: int, bb: int, active: np.ndarray,
              thr: float, sy: np.ndarray, sv: np.ndarray, cnt: np.ndarray, bsy: np.ndarray,
              bsv: np.ndarray, bcnt: np.ndarray, op: np.ndarray, ox: np.ndarray,
              ook: np.ndarray, d2: np.ndarray, tested: np.ndarray, passed: np.ndarray,
              ) -> None:
     """robust.verdict for segment s (blocks ba..bb)."""
+    t = np.zeros(9)
     for b in range(ba, bb):
-        t = np.zeros(9)
-        n = 0
-        for r in range(b0[b], b1[b]):
-            if active[r]:
-                i = idx[r]
-                for c in range(9):
-                    t[c] += rec[i, c]
-                n += 1
+        bcnt[b] = _masked_sum(cols, b0[b], b1[b], active, t)
         for c in range(6):
             bsy[c, b] = t[c]
         for c in range(3):
             bsv[c, b] = t[6 + c]
-        bcnt[b] = n
-    t = np.zeros(9)
-    n = 0
-    for r in range(r0[s], r1[s]):
-        if active[r]:
-            i = idx[r]
-            for c in range(9):
-                t[c] += rec[i, c]
-            n += 1
+    cnt[s] = _masked_sum(cols, r0[s], r1[s], active, t)
     for c in range(6):
         sy[c, s] = t[c]
     for c in range(3):
         sv[c, s] = t[6 + c]
-    cnt[s] = n
     for b in range(ba, bb):
         q0, q1, q2, q3, q4, q5, ok = _inv3(
             sy[0, s] - bsy[0, b], sy[1, s] - bsy[1, b], sy[2, s] - bsy[2, b],
@@ -127,45 +202,42 @@ def _verdict(idx: np.ndarray, rec: np.ndarray, s: int, r0: np.ndarray, r1: np.nd
         op[0, b], op[1, b], op[2, b], op[3, b], op[4, b], op[5, b] = q0, q1, q2, q3, q4, q5
         ox[0, b], ox[1, b], ox[2, b] = x0, x1, x2
         ook[b] = ok and (cnt[s] - bcnt[b]) >= 1
+        if ook[b]:
+            for r in range(b0[b], b1[b]):
+                q, okq = _quad3(cols[9, r] + q0, cols[10, r] + q1, cols[11, r] + q2,
+                                cols[12, r] + q3, cols[13, r] + q4, cols[14, r] + q5,
+                                cols[15, r] - x0, cols[16, r] - x1, cols[17, r] - x2)
+                d2[r] = q
+                tested[r] = okq
+                passed[r] = (not okq) | (q <= thr)
+            continue
         for r in range(b0[b], b1[b]):
-            i = idx[r]
-            if ook[b]:
-                q, okq = _quad_inv3(rec[i, 9] + q0, rec[i, 10] + q1, rec[i, 11] + q2,
-                                    rec[i, 12] + q3, rec[i, 13] + q4, rec[i, 14] + q5,
-                                    rec[i, 15] - x0, rec[i, 16] - x1, rec[i, 17] - x2)
-            else:
-                w = 1.0 if active[r] else 0.0
-                p0, p1, p2, p3, p4, p5, ok_r = _inv3(
-                    bsy[0, b] - rec[i, 0] * w, bsy[1, b] - rec[i, 1] * w,
-                    bsy[2, b] - rec[i, 2] * w, bsy[3, b] - rec[i, 3] * w,
-                    bsy[4, b] - rec[i, 4] * w, bsy[5, b] - rec[i, 5] * w)
-                y0, y1, y2 = _matvec3(p0, p1, p2, p3, p4, p5, bsv[0, b] - rec[i, 6] * w,
-                                      bsv[1, b] - rec[i, 7] * w, bsv[2, b] - rec[i, 8] * w)
-                q, okq = _quad_inv3(rec[i, 9] + p0, rec[i, 10] + p1, rec[i, 11] + p2,
-                                    rec[i, 12] + p3, rec[i, 13] + p4, rec[i, 14] + p5,
-                                    rec[i, 15] - y0, rec[i, 16] - y1, rec[i, 17] - y2)
-                okq = okq and ok_r and (bcnt[b] - (1 if active[r] else 0)) >= 1
-                if not okq:
-                    q = 0.0
+            w = 1.0 if active[r] else 0.0
+            p0, p1, p2, p3, p4, p5, ok_r = _inv3(
+                bsy[0, b] - cols[0, r] * w, bsy[1, b] - cols[1, r] * w,
+                bsy[2, b] - cols[2, r] * w, bsy[3, b] - cols[3, r] * w,
+                bsy[4, b] - cols[4, r] * w, bsy[5, b] - cols[5, r] * w)
+            y0, y1, y2 = _matvec3(p0, p1, p2, p3, p4, p5, bsv[0, b] - cols[6, r] * w,
+                                  bsv[1, b] - cols[7, r] * w, bsv[2, b] - cols[8, r] * w)
+            q, okq = _quad_inv3(cols[9, r] + p0, cols[10, r] + p1, cols[11, r] + p2,
+                                cols[12, r] + p3, cols[13, r] + p4, cols[14, r] + p5,
+                                cols[15, r] - y0, cols[16, r] - y1, cols[17, r] - y2)
+            okq = okq and ok_r and (bcnt[b] - (1 if active[r] else 0)) >= 1
+            if not okq:
+                q = 0.0
             d2[r] = q
             tested[r] = okq
             passed[r] = (not okq) or q <= thr
 
 
 @njit(**_JIT)
-def _block_test(idx: np.ndarray, rec: np.ndarray, b0: np.ndarray, b1: np.ndarray, ba: int,
+def _block_test(cols: np.ndarray, b0: np.ndarray, b1: np.ndarray, ba: int,
                 bb: int, cand: np.ndarray, op: np.ndarray, ox: np.ndarray, ook: np.ndarray,
                 d2b: np.ndarray, tb: np.ndarray, nb: np.ndarray) -> None:
     """robust.block_test_reference for blocks ba..bb."""
+    t = np.zeros(9)
     for b in range(ba, bb):
-        t = np.zeros(9)
-        n = 0
-        for r in range(b0[b], b1[b]):
-            if cand[r]:
-                i = idx[r]
-                for c in range(9):
-                    t[c] += rec[i, c]
-                n += 1
+        n = _masked_sum(cols, b0[b], b1[b], cand, t)
         p0, p1, p2, p3, p4, p5, ok_c = _inv3(t[0], t[1], t[2], t[3], t[4], t[5])
         x0, x1, x2 = _matvec3(p0, p1, p2, p3, p4, p5, t[6], t[7], t[8])
         q, ok = _quad_inv3(p0 + op[0, b], p1 + op[1, b], p2 + op[2, b], p3 + op[3, b],
@@ -178,7 +250,7 @@ def _block_test(idx: np.ndarray, rec: np.ndarray, b0: np.ndarray, b1: np.ndarray
 
 
 @njit(**_JIT)
-def block_test3(idx: np.ndarray, rec: np.ndarray, b0: np.ndarray, b1: np.ndarray,
+def block_test3(cols: np.ndarray, b0: np.ndarray, b1: np.ndarray,
                 cand: np.ndarray, op: np.ndarray, ox: np.ndarray, ook: np.ndarray,
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """robust.block_test for d = 3: d2 (B,), tested (B,), count (B,)."""
@@ -186,19 +258,19 @@ def block_test3(idx: np.ndarray, rec: np.ndarray, b0: np.ndarray, b1: np.ndarray
     d2b = np.zeros(nbk)
     tb = np.zeros(nbk, dtype=np.bool_)
     nb = np.zeros(nbk, dtype=np.int64)
-    _block_test(idx, rec, b0, b1, 0, nbk, cand, op, ox, ook, d2b, tb, nb)
+    _block_test(cols, b0, b1, 0, nbk, cand, op, ox, ook, d2b, tb, nb)
     return d2b, tb, nb
 
 
 @njit(**_JIT)
-def finish3(idx: np.ndarray, rec: np.ndarray, b0: np.ndarray, b1: np.ndarray,
+def finish3(cols: np.ndarray, b0: np.ndarray, b1: np.ndarray,
             active: np.ndarray, excluded: np.ndarray, corr: np.ndarray, minor_c: np.ndarray,
             counted: np.ndarray, d2: np.ndarray, tested: np.ndarray, op: np.ndarray,
             ox: np.ndarray, ook: np.ndarray, thr_e: float, thr_b: float,
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """evaluation.finish_reference for d = 3 in one pass per block: statuses (m,), counts
     (B, 6), evidence block test d2 (B,), tested (B,)."""
-    m = idx.shape[0]
+    m = cols.shape[1]
     nbk = b0.shape[0]
     status = np.empty(m, dtype=np.int8)
     cnts = np.zeros((nbk, 6), dtype=np.int64)
@@ -216,7 +288,7 @@ def finish3(idx: np.ndarray, rec: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     d2b = np.zeros(nbk)
     tb = np.zeros(nbk, dtype=np.bool_)
     nb = np.zeros(nbk, dtype=np.int64)
-    _block_test(idx, rec, b0, b1, 0, nbk, cand, op, ox, ook, d2b, tb, nb)
+    _block_test(cols, b0, b1, 0, nbk, cand, op, ox, ook, d2b, tb, nb)
     for b in range(nbk):
         fail = tb[b] and d2b[b] > thr_b
         act_b = False
@@ -235,26 +307,40 @@ def finish3(idx: np.ndarray, rec: np.ndarray, b0: np.ndarray, b1: np.ndarray,
 
 
 @njit(**_JIT)
-def _start(idx: np.ndarray, rec: np.ndarray, s: int, r0: np.ndarray, r1: np.ndarray,
+def _start(cols: np.ndarray, s: int, r0: np.ndarray, r1: np.ndarray,
            b0: np.ndarray, b1: np.ndarray, ba: int, bb: int, eligible: np.ndarray,
-           thr: float, active: np.ndarray) -> None:
-    """robust.robust_start for segment s."""
+           thr: float, active: np.ndarray, bmed: np.ndarray, bmed_ok: np.ndarray,
+           bcent: np.ndarray, bhas: np.ndarray) -> None:
+    """robust.robust_start for segment s. A block's centre (the component-wise median of
+    its eligible rows' means) is taken from bmed (3, B) where bmed_ok says it is known;
+    every block's centre and whether it has one go out in bcent (3, B), bhas (B,)."""
     buf = np.empty(max(1, r1[s] - r0[s]))
     nbl = bb - ba
     bc = np.zeros((3, nbl))
     has = np.zeros(nbl, dtype=np.bool_)
     any_b = False
     for b in range(ba, bb):
+        n_el = 0
+        for r in range(b0[b], b1[b]):
+            n_el += eligible[r]
+        if n_el == 0:
+            continue
+        has[b - ba] = True
+        any_b = True
         for c in range(3):
+            if bmed_ok[b]:
+                bc[c, b - ba] = bmed[c, b]
+                continue
             n = 0
             for r in range(b0[b], b1[b]):
                 if eligible[r]:
-                    buf[n] = rec[idx[r], 15 + c]
+                    buf[n] = cols[15 + c, r]
                     n += 1
-            if n > 0:
-                bc[c, b - ba] = _median(buf, n)
-                has[b - ba] = True
-                any_b = True
+            bc[c, b - ba] = _median(buf, n)
+    for j in range(nbl):
+        bhas[ba + j] = has[j]
+        for c in range(3):
+            bcent[c, ba + j] = bc[c, j]
     if not any_b:
         return
     sc = np.zeros(3)
@@ -265,16 +351,14 @@ def _start(idx: np.ndarray, rec: np.ndarray, s: int, r0: np.ndarray, r1: np.ndar
                 buf[n] = bc[c, j]
                 n += 1
         sc[c] = _median(buf, n)
+    c0, c1, c2 = sc[0], sc[1], sc[2]
     got = False
     for r in range(r0[s], r1[s]):
-        if eligible[r]:
-            i = idx[r]
-            q, ok = _quad_inv3(rec[i, 9], rec[i, 10], rec[i, 11], rec[i, 12], rec[i, 13],
-                               rec[i, 14], rec[i, 15] - sc[0], rec[i, 16] - sc[1],
-                               rec[i, 17] - sc[2])
-            if ok and q <= thr:
-                active[r] = True
-                got = True
+        q, ok = _quad3(cols[9, r], cols[10, r], cols[11, r], cols[12, r], cols[13, r],
+                       cols[14, r], cols[15, r] - c0, cols[16, r] - c1, cols[17, r] - c2)
+        a = eligible[r] & ok & (q <= thr)
+        active[r] = a
+        got = got | a
     if got:
         return
     best = -1
@@ -292,16 +376,19 @@ def _start(idx: np.ndarray, rec: np.ndarray, s: int, r0: np.ndarray, r1: np.ndar
 
 
 @njit(**_JIT)
-def gate3(idx: np.ndarray, rec: np.ndarray, r0: np.ndarray, r1: np.ndarray, b0: np.ndarray,
+def gate3(cols: np.ndarray, r0: np.ndarray, r1: np.ndarray, b0: np.ndarray,
           b1: np.ndarray, s0: np.ndarray, s1: np.ndarray, eligible: np.ndarray, thr: float,
-          thr_b: float, max_steps: int) -> tuple:  # type: ignore[type-arg]
+          thr_b: float, max_steps: int, bmed: np.ndarray, bmed_ok: np.ndarray,
+          ) -> tuple:  # type: ignore[type-arg]
     """robust.gate_reference for d = 3, one segment at a time (segments are independent).
 
-    idx (m,): the rows' positions in rec (N, 18) (packed Y, y, packed P, x); segment s is
-    rows r0[s]..r1[s] and blocks s0[s]..s1[s]; block b is rows b0[b]..b1[b]. Returns
-    active (m,), sums Y (6, S), y (3, S), count (S,), the final verdict (d2, tested,
-    passed (m,), others P (6, B), x (3, B), ok (B,)), the steps taken and converged."""
-    m = idx.shape[0]
+    cols (18, m): the rows' records component-major (packed Y, y, packed P, x; see
+    gather3); segment s is rows r0[s]..r1[s] and blocks s0[s]..s1[s]; block b is rows
+    b0[b]..b1[b]; bmed (3, B), bmed_ok (B,): block centres already known (see _start).
+    Returns active (m,), sums Y (6, S), y (3, S), count (S,), the final verdict (d2,
+    tested, passed (m,), others P (6, B), x (3, B), ok (B,)), the steps taken, converged,
+    and the block centres (3, B) with whether each block has one (B,)."""
+    m = cols.shape[1]
     nseg = r0.shape[0]
     nbk = b0.shape[0]
     active = np.zeros(m, dtype=np.bool_)
@@ -322,28 +409,31 @@ def gate3(idx: np.ndarray, rec: np.ndarray, r0: np.ndarray, r1: np.ndarray, b0: 
     tb = np.zeros(nbk, dtype=np.bool_)
     nb = np.zeros(nbk, dtype=np.int64)
     cand = np.zeros(m, dtype=np.bool_)
+    bcent = np.zeros((3, nbk))
+    bhas = np.zeros(nbk, dtype=np.bool_)
     steps = 1 if nseg == 0 else 0
     converged = True
     for s in range(nseg):
         ba, bb = s0[s], s1[s]
-        _start(idx, rec, s, r0, r1, b0, b1, ba, bb, eligible, thr, active)
-        _verdict(idx, rec, s, r0, r1, b0, b1, ba, bb, active, thr, sy, sv, cnt, bsy, bsv,
+        _start(cols, s, r0, r1, b0, b1, ba, bb, eligible, thr, active, bmed, bmed_ok, bcent,
+               bhas)
+        _verdict(cols, s, r0, r1, b0, b1, ba, bb, active, thr, sy, sv, cnt, bsy, bsv,
                  bcnt, op, ox, ook, d2, tested, passed)
         k = 0
         done = False
         while k < max_steps:
             k += 1
             for r in range(r0[s], r1[s]):
-                cand[r] = eligible[r] and passed[r]
-            _block_test(idx, rec, b0, b1, ba, bb, cand, op, ox, ook, d2b, tb, nb)
+                cand[r] = eligible[r] & passed[r]
+            _block_test(cols, b0, b1, ba, bb, cand, op, ox, ook, d2b, tb, nb)
             had = False
             has = False
             for b in range(ba, bb):
                 out = tb[b] and d2b[b] > thr_b
                 for r in range(b0[b], b1[b]):
-                    new[r] = cand[r] and not out
-                    had = had or active[r]
-                    has = has or new[r]
+                    new[r] = cand[r] & (not out)
+                    had = had | active[r]
+                    has = has | new[r]
             if had and not has:
                 best = -1
                 for b in range(ba, bb):
@@ -363,11 +453,12 @@ def gate3(idx: np.ndarray, rec: np.ndarray, r0: np.ndarray, r1: np.ndarray, b0: 
                 break
             for r in range(r0[s], r1[s]):
                 active[r] = new[r]
-            _verdict(idx, rec, s, r0, r1, b0, b1, ba, bb, active, thr, sy, sv, cnt, bsy,
+            _verdict(cols, s, r0, r1, b0, b1, ba, bb, active, thr, sy, sv, cnt, bsy,
                      bsv, bcnt, op, ox, ook, d2, tested, passed)
         steps = max(steps, k)
         converged = converged and done
-    return active, sy, sv, cnt, d2, tested, passed, op, ox, ook, steps, converged
+    return (active, sy, sv, cnt, d2, tested, passed, op, ox, ook, steps, converged, bcent,
+            bhas)
 
 
 # canon3 outcome codes (the first failing check, in the order of contribution._canonicalize)
@@ -446,10 +537,11 @@ def warm() -> None:
     next to this module): `make` runs it at install so no flight pays it mid-air."""
     ok = np.ones(4, dtype=np.bool_)
     rec, _code = canon3(np.ones((4, 3)), np.tile(np.eye(3), (4, 1, 1)), ok, 1e-9, 1e12)
-    i64 = np.arange(4, dtype=np.int64)
+    cols = gather3(np.arange(4, dtype=np.int64), rec)
     one = np.zeros(1, dtype=np.int64)
     four = np.full(1, 4, dtype=np.int64)
-    out = gate3(i64, rec, one, four, one, four, one, one + 1, ok, 14.0, 25.0, 8)
-    block_test3(i64, rec, one, four, ok, out[7], out[8], out[9])
-    finish3(i64, rec, one, four, ok, ~ok, ~ok, ~ok, ok, out[4], out[5], out[7], out[8],
+    out = gate3(cols, one, four, one, four, one, one + 1, ok, 14.0, 25.0, 8,
+                np.zeros((3, 1)), np.zeros(1, dtype=np.bool_))
+    block_test3(cols, one, four, ok, out[7], out[8], out[9])
+    finish3(cols, one, four, ok, ~ok, ~ok, ~ok, ok, out[4], out[5], out[7], out[8],
             out[9], 14.0, 25.0)

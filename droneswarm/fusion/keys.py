@@ -3,7 +3,9 @@
 A key holds the store rows filed under it, sorted by (source rank, seq) and merged with
 new rows as they come (a searchsorted insert, O(rows of this key)), so evaluating one key
 never scans the store. When a new source changes the ranks, the order is rebuilt on the
-next use. It also caches the key's evaluations, one per set of excluded sources.
+next use. It also caches the key's evaluations, one per set of excluded sources, and the
+robust-start centre of each long source block (evaluation.evaluate), dropped when that
+source's rows on the key change.
 """
 
 from __future__ import annotations
@@ -21,14 +23,15 @@ SHIFT = 40
 class KeyRows:
     """Rows of one key (dimension d) and its cached evaluations."""
 
-    __slots__ = ("key", "code", "d", "srcs", "evals", "used", "_idx", "_comp", "_pending",
-                 "_version")
+    __slots__ = ("key", "code", "d", "srcs", "evals", "used", "centres", "_idx", "_comp",
+                 "_pending", "_version")
 
     def __init__(self, key: Hashable, code: int, d: int) -> None:
         self.key, self.code, self.d = key, code, d
         self.srcs: frozenset[int] = frozenset()
         self.evals: dict[frozenset[int], KeyEval] = {}
         self.used: list[frozenset[int]] = []  # the excluded set used at each trust level
+        self.centres: dict[int, tuple[float, float, float]] = {}  # source code -> centre
         self._idx = np.zeros(0, dtype=np.int64)
         self._comp = np.zeros(0, dtype=np.int64)
         self._pending: list[np.ndarray] = []
@@ -36,6 +39,9 @@ class KeyRows:
 
     def add(self, rows: np.ndarray, codes: list[int]) -> None:
         self._pending.append(rows)
+        if self.centres:
+            for c in codes:
+                self.centres.pop(c, None)
         if not self.srcs.issuperset(codes):
             self.srcs = self.srcs | frozenset(codes)
 
@@ -65,6 +71,10 @@ class KeyRows:
         if live.all():
             return idx, 0
         return idx[live], int((store.held[idx] & ~live).sum())
+
+    def changed(self, code: int) -> None:
+        """A row of source `code` on this key left the fusion (an equivocation)."""
+        self.centres.pop(code, None)
 
     def equivocated_rows(self, store: Store) -> np.ndarray:
         idx = self._idx if not self._pending else np.concatenate([self._idx, *self._pending])

@@ -61,7 +61,8 @@ class Levels:
                 live, n_eq = ks.live_rows(store, rank, version)
                 specs.append((ks.key, live, sub, n_eq))
             for (ks, sub), ev in zip(items, evaluate(store, specs, codes, rank,
-                                                     self.h.src.names, self.config),
+                                                     self.h.src.names, self.config,
+                                                     [ks.centres for ks, _sub in items]),
                                      strict=True):
                 ks.evals[sub] = ev
 

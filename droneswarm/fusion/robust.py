@@ -35,16 +35,30 @@ Sums = tuple[np.ndarray, np.ndarray, np.ndarray]  # Y (k, G), y (d, G), count (G
 class Rows:
     """Segmented rows. seg (m,) and blk (m,) non-decreasing; blk_seg (B,) each block's
     segment; idx (m,): each row's position in the store's record array rec (N, 2k + 2d)
-    (packed Y, y, packed P = inv(Y), mean x). The compiled gate reads rec in place; the
-    numpy code takes yp (k, m), yv (d, m), pp (k, m), xv (d, m) copies on first use."""
+    (packed Y, y, packed P = inv(Y), mean x). `cols` (2k + 2d, m) is those records
+    gathered component-major on first use (the compiled gate reads it; the numpy code
+    reads its views yp (k, m), yv (d, m), pp (k, m), xv (d, m))."""
 
-    __slots__ = ("seg", "nseg", "blk", "blk_seg", "idx", "rec", "k", "d", "_taken")
+    __slots__ = ("seg", "nseg", "blk", "blk_seg", "idx", "rec", "k", "d", "_cols", "_taken")
 
     def __init__(self, seg: np.ndarray, nseg: int, blk: np.ndarray, blk_seg: np.ndarray,
-                 idx: np.ndarray, rec: np.ndarray, k: int, d: int) -> None:
+                 idx: np.ndarray, rec: np.ndarray, k: int, d: int,
+                 cols: np.ndarray | None = None) -> None:
         self.seg, self.nseg, self.blk, self.blk_seg = seg, nseg, blk, blk_seg
         self.idx, self.rec, self.k, self.d = idx, rec, k, d
+        self._cols = cols
         self._taken: tuple[np.ndarray, ...] | None = None
+
+    @property
+    def cols(self) -> np.ndarray:
+        if self._cols is None:
+            if self.k == 6:
+                from droneswarm.fusion.kernels import gather3
+
+                self._cols = gather3(self.idx, self.rec)
+            else:
+                self._cols = np.ascontiguousarray(self.rec[self.idx].T)
+        return self._cols
 
     @property
     def m(self) -> int:
@@ -57,7 +71,7 @@ class Rows:
     def _arrays(self) -> tuple[np.ndarray, ...]:
         if self._taken is None:
             k, d = self.k, self.d
-            t = self.rec[self.idx].T
+            t = self.cols
             self._taken = (t[:k], t[k: k + d], t[k + d: 2 * k + d], t[2 * k + d:])
         return self._taken
 
@@ -79,8 +93,9 @@ class Rows:
 
     def take(self, sel: np.ndarray) -> Rows:
         """Rows sel (sorted positions), keeping segment and block numbers."""
+        cols = None if self._cols is None else self._cols[:, sel]
         return Rows(self.seg[sel], self.nseg, self.blk[sel], self.blk_seg, self.idx[sel],
-                    self.rec, self.k, self.d)
+                    self.rec, self.k, self.d, cols)
 
     def bounds(self) -> tuple[np.ndarray, ...]:
         """Row ranges of each segment and block, block ranges of each segment."""
@@ -183,7 +198,7 @@ def block_test(rows: Rows, cand: np.ndarray, v: Verdict,
         from droneswarm.fusion.kernels import block_test3
 
         _r0, _r1, b0, b1, _s0, _s1 = rows.bounds()
-        return block_test3(rows.idx, rows.rec, b0, b1, np.ascontiguousarray(cand),
+        return block_test3(rows.cols, b0, b1, np.ascontiguousarray(cand),
                            v.others_p, v.others_x, v.others_ok)
     return block_test_reference(rows, cand, v)
 
@@ -234,30 +249,38 @@ def robust_start(rows: Rows, eligible: np.ndarray, thr: float) -> np.ndarray:
 @dataclass
 class GateResult:
     """active (m,): the accepted rows; sums of them per segment; the final verdict;
-    steps taken; converged (False where gate_max_steps cut the search)."""
+    steps taken; converged (False where gate_max_steps cut the search); the compiled
+    gate also gives each block's robust-start centre (3, B) and whether it has one (B,)."""
 
     active: np.ndarray
     sums: Sums
     verdict: Verdict
     steps: int
     converged: bool
+    centres: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def gate(rows: Rows, eligible: np.ndarray, dim: int, confidence: float, max_steps: int,
-         block_confidence: float) -> GateResult:
+         block_confidence: float, centres: tuple[np.ndarray, np.ndarray] | None = None,
+         ) -> GateResult:
     """The accepted subset per segment (see the module doc). Rows are tested at
     `confidence`, blocks at `block_confidence`. d = 3 runs the compiled kernel
-    (kernels.gate3, bit-identical to gate_reference)."""
+    (kernels.gate3, bit-identical to gate_reference); `centres` ((3, B) values, (B,)
+    known) are block centres the caller kept from an earlier gate of the same rows of
+    those blocks (the median is not taken again)."""
     if rows.k != 6 or rows.m == 0:
         return gate_reference(rows, eligible, dim, confidence, max_steps, block_confidence)
     from droneswarm.fusion.kernels import gate3
 
     r0, r1, b0, b1, s0, s1 = rows.bounds()
-    (active, sy, sv, cnt, d2, tested, passed, op, ox, ook, steps, conv) = gate3(
-        rows.idx, rows.rec, r0, r1, b0, b1, s0, s1, np.ascontiguousarray(eligible),
-        chi2_bound(confidence, dim), chi2_bound(block_confidence, dim), max_steps)
+    if centres is None:
+        centres = (np.zeros((3, rows.nblk)), np.zeros(rows.nblk, dtype=bool))
+    (active, sy, sv, cnt, d2, tested, passed, op, ox, ook, steps, conv, bc, bhas) = gate3(
+        rows.cols, r0, r1, b0, b1, s0, s1, np.ascontiguousarray(eligible),
+        chi2_bound(confidence, dim), chi2_bound(block_confidence, dim), max_steps,
+        centres[0], centres[1])
     return GateResult(active, (sy, sv, cnt), Verdict(d2, tested, passed, op, ox, ook),
-                      int(steps), bool(conv))
+                      int(steps), bool(conv), (bc, bhas))
 
 
 def gate_reference(rows: Rows, eligible: np.ndarray, dim: int, confidence: float,

@@ -201,7 +201,7 @@ def test_finish_kernel_is_bit_identical_to_numpy_reference(seed: int) -> None:
         counted = rng.random(m) < 0.9
         _r0, _r1, b0, b1, _s0, _s1 = rows.bounds()
         v = res.verdict
-        got = finish3(rows.idx, rows.rec, b0, b1, res.active, excluded, corr, minor_c,
+        got = finish3(rows.cols, b0, b1, res.active, excluded, corr, minor_c,
                       counted, v.d2, v.tested, v.others_p, v.others_x, v.others_ok, 13.9,
                       25.9)
         want = finish_reference(rows, res.active, excluded, corr, minor_c, counted, v, 13.9,
