@@ -26,7 +26,7 @@ from droneswarm.fusion.robust import (
     Rows,
     Verdict,
     block_test_reference,
-    fused,
+    fused_fast,
     gate,
     group_sums,
     verdict,
@@ -92,7 +92,7 @@ CENTRE_MIN_ROWS = 64  # blocks at least this long keep their robust-start centre
 def evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset[int], int]],
              cleared: np.ndarray, rank: np.ndarray, names: Sequence[Source],
              config: FusionConfig, centres: Sequence[Centres | None] | None = None,
-             ) -> list[KeyEval]:
+             cols: np.ndarray | None = None) -> list[KeyEval]:
     """Evaluate keys [(key, live rows in canonical order, excluded codes, n equivocated)]
     of one store together (vectorised over all their rows). Sums that overflow give
     non-finite numbers, masked by the ok flags and refused as estimates (see the note).
@@ -101,9 +101,10 @@ def evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset[
     source's block on the key (the median of its testable rows' means), which only
     changes when the block's rows do; blocks found there are not taken the median of
     again, and long blocks computed here are put there (the caller drops a source's
-    entry when its rows on the key change)."""
+    entry when its rows on the key change). cols: for one key, its rows' records
+    gathered component-major (robust.Rows.cols), if the caller keeps them."""
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        return _evaluate(store, keys, cleared, rank, names, config, centres)
+        return _evaluate(store, keys, cleared, rank, names, config, centres, cols)
 
 
 def _known_centres(centres: Sequence[Centres | None] | None, blk_seg: np.ndarray,
@@ -140,26 +141,27 @@ def _keep_centres(centres: Sequence[Centres | None] | None, found: tuple[np.ndar
 def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset[int], int]],
               cleared: np.ndarray, rank: np.ndarray, names: Sequence[Source],
               config: FusionConfig, centres: Sequence[Centres | None] | None,
-              ) -> list[KeyEval]:
+              cols: np.ndarray | None) -> list[KeyEval]:
+    from droneswarm.fusion.kernels import layout, seg_summary
+
     d, k = store.d, store.k
     sizes = np.array([len(x[1]) for x in keys], dtype=np.int64)
-    idx = np.concatenate([x[1] for x in keys]) if keys else np.zeros(0, dtype=np.int64)
+    idx = (np.concatenate([x[1] for x in keys]) if len(keys) > 1 else
+           keys[0][1].astype(np.int64, copy=False) if keys else np.zeros(0, dtype=np.int64))
     nseg = len(keys)
-    seg = np.repeat(np.arange(nseg), sizes)
-    src = store.src[idx]
     m = idx.size
-    new_blk = np.ones(m, dtype=bool)
-    if m > 1:
-        new_blk[1:] = (seg[1:] != seg[:-1]) | (src[1:] != src[:-1])
-    blk = np.cumsum(new_blk) - 1
-    blk_first = np.flatnonzero(new_blk)
+    src, corr, counted, seg, blk, blk_first, *bounds = layout(
+        idx, sizes, store.src, store.corr, store.seq, cleared)
     blk_seg, blk_src = seg[blk_first], src[blk_first]
-    rows = Rows(seg, nseg, blk, blk_seg, idx, store.rec, k, d)
-    corr = store.corr[idx]
+    rows = Rows(seg, nseg, blk, blk_seg, idx, store.rec, k, d, cols, tuple(bounds))
     excl_b = _excluded_blocks(keys, blk_seg, blk_src)
-    excluded = excl_b[blk] if m else np.zeros(0, dtype=bool)
+    if excl_b.any():
+        excluded = excl_b[blk]
+        eligible = ~corr & ~excluded
+    else:
+        excluded = np.zeros(m, dtype=bool)
+        eligible = ~corr
     testable = ~corr
-    eligible = testable & ~excluded
     thr = chi2_bound(config.fuse_confidence, d)
     thr_e = chi2_bound(config.gate_confidence, d)  # evidence: a rejection
     known = _known_centres(centres, blk_seg, blk_src) if k == 6 else None
@@ -175,11 +177,13 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
         active = swapped
         sums = group_sums(rows, active, seg, nseg)
         v = verdict(rows, active, thr)
-    conflict_seg = np.zeros(nseg, dtype=bool)
-    conflict_seg[list(conflicts)] = True
     # Evidence, on the rows counted after each source's clearance.
-    counted = testable & (store.seq[idx] > cleared[src])
-    minor_c = minor & conflict_seg[seg]
+    if conflicts:
+        conflict_seg = np.zeros(nseg, dtype=bool)
+        conflict_seg[list(conflicts)] = True
+        minor_c = minor & conflict_seg[seg]
+    else:
+        minor_c = np.zeros(m, dtype=bool)
     thr_b = chi2_bound(config.gate_block_confidence, d)
     if k == 6 and m:
         from droneswarm.fusion.kernels import finish3
@@ -198,21 +202,15 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
     ev[:, E_DOF] = np.where(tested_b, d, 0)
     ev[:, E_BLOCKS] = tested_b
     # Fusion.
-    p_all, x_all, ok_all = fused(sums)
+    p_all, x_all, ok_all = fused_fast(sums)
     covs = symops.unpack(p_all)
     y_mats = symops.unpack(sums[0])
     finite = (np.isfinite(p_all).all(axis=0) & np.isfinite(x_all).all(axis=0)
               & np.isfinite(sums[0]).all(axis=0) & np.isfinite(sums[1]).all(axis=0))
-    t_acc = np.where(status == ACCEPTED, store.time_us[idx], np.iinfo(np.int64).min)
-    starts = np.cumsum(sizes) - sizes
-    t_max_all = np.full(nseg, np.iinfo(np.int64).min, dtype=np.int64)
-    nonempty = sizes > 0
-    if m:
-        t_max_all[nonempty] = np.maximum.reduceat(t_acc, starts[nonempty])
-    pending = np.bincount(seg, weights=status == PENDING, minlength=nseg) > 0
-    all_q = np.bincount(seg, weights=status == QUARANTINED, minlength=nseg) == sizes
-    b_starts = np.searchsorted(blk_seg, np.arange(nseg))
-    b_ends = np.searchsorted(blk_seg, np.arange(nseg), side="right")
+    r0, r1, _b0, _b1, b_starts, b_ends = bounds
+    starts = r0
+    t_max_all, pending, all_q = seg_summary(status, idx, store.time_us, r0, r1, ACCEPTED,
+                                            PENDING, QUARANTINED)
     out: list[KeyEval] = []
     for s, (key, _rows, excl, n_eq) in enumerate(keys):
         a, b = int(starts[s]), int(starts[s] + sizes[s])
@@ -351,8 +349,8 @@ def _conflicts(rows: Rows, rest: np.ndarray, active: np.ndarray, sums: tuple[np.
     n2 = res2.sums[2]
     s2 = np.bincount(rows.blk_seg, weights=np.bincount(rows.blk, weights=second,
                                                        minlength=nb) > 0, minlength=nseg)
-    p1, x1, ok1 = fused(sums)  # type: ignore[arg-type]
-    p2, x2, ok2 = fused(res2.sums)
+    p1, x1, ok1 = fused_fast(sums)  # type: ignore[arg-type]
+    p2, x2, ok2 = fused_fast(res2.sums)
     dist, ok_s = symops.quad_inv(p1 + p2, x1 - x2)
     bound = chi2_bound(cfg.gate_confidence, d)
     apart = ok1 & ok2 & ok_s & (dist > bound)

@@ -160,6 +160,124 @@ def gather3(idx: np.ndarray, rec: np.ndarray) -> np.ndarray:
 
 
 @njit(**_JIT)
+def fuse3(sy: np.ndarray, sv: np.ndarray, cnt: np.ndarray,
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """robust.fused for d = 3: covariance (6, G), mean (3, G), ok (G,) of sums Y (6, G),
+    y (3, G), count (G,)."""
+    g = cnt.shape[0]
+    p = np.zeros((6, g))
+    x = np.zeros((3, g))
+    ok = np.zeros(g, dtype=np.bool_)
+    for j in range(g):
+        p0, p1, p2, p3, p4, p5, okj = _inv3(sy[0, j], sy[1, j], sy[2, j], sy[3, j],
+                                            sy[4, j], sy[5, j])
+        x[0, j], x[1, j], x[2, j] = _matvec3(p0, p1, p2, p3, p4, p5, sv[0, j], sv[1, j],
+                                             sv[2, j])
+        p[0, j], p[1, j], p[2, j], p[3, j], p[4, j], p[5, j] = p0, p1, p2, p3, p4, p5
+        ok[j] = okj and cnt[j] >= 1
+    return p, x, ok
+
+
+@njit(**_JIT)
+def derive3(rec: np.ndarray, a: int, b: int) -> None:
+    """store.Store.derive for d = 3, in place: rows a..b of rec (N, 18) get P = inv(Y)
+    and x = P y from their (Y, y)."""
+    for r in range(a, b):
+        p0, p1, p2, p3, p4, p5, _ok = _inv3(rec[r, 0], rec[r, 1], rec[r, 2], rec[r, 3],
+                                            rec[r, 4], rec[r, 5])
+        x0, x1, x2 = _matvec3(p0, p1, p2, p3, p4, p5, rec[r, 6], rec[r, 7], rec[r, 8])
+        rec[r, 9], rec[r, 10], rec[r, 11], rec[r, 12], rec[r, 13], rec[r, 14] = (
+            p0, p1, p2, p3, p4, p5)
+        rec[r, 15], rec[r, 16], rec[r, 17] = x0, x1, x2
+
+
+@njit(**_JIT)
+def insert_cols(buf: np.ndarray, m: int, at: np.ndarray, new: np.ndarray) -> None:
+    """In place: buf (18, cap) holds m columns; put new (18, k) columns so that column j
+    lands before the old column at[j] (at (k,) non-decreasing, as np.insert; cap >= m + k).
+    One backward pass moves each old column once."""
+    k = at.shape[0]
+    dst = m + k - 1
+    src = m - 1
+    for j in range(k - 1, -1, -1):
+        while src >= at[j]:
+            for c in range(18):
+                buf[c, dst] = buf[c, src]
+            src -= 1
+            dst -= 1
+        for c in range(18):
+            buf[c, dst] = new[c, j]
+        dst -= 1
+
+
+@njit(**_JIT)
+def layout(idx: np.ndarray, sizes: np.ndarray, src_all: np.ndarray, corr_all: np.ndarray,
+           seq_all: np.ndarray, cleared: np.ndarray) -> tuple:  # type: ignore[type-arg]
+    """The segments and blocks of rows idx (m,) (segment s: the next sizes[s] of them; a
+    block: consecutive rows of one source in one segment), in one pass, any dimension.
+
+    Returns src (m,), corr (m,), counted (m,) (testable and past the source's
+    clearance: seq > cleared[source]), seg (m,), blk (m,), blk_first (B,), and the
+    bounds of robust.Rows: r0, r1 (S,), b0, b1 (B,), s0, s1 (S,)."""
+    m = idx.shape[0]
+    nseg = sizes.shape[0]
+    seg = np.empty(m, dtype=np.int64)
+    src = np.empty(m, dtype=np.int64)
+    blk = np.empty(m, dtype=np.int64)
+    corr = np.empty(m, dtype=np.bool_)
+    counted = np.empty(m, dtype=np.bool_)
+    first = np.empty(m, dtype=np.int64)
+    r0 = np.empty(nseg, dtype=np.int64)
+    r1 = np.empty(nseg, dtype=np.int64)
+    s0 = np.empty(nseg, dtype=np.int64)
+    s1 = np.empty(nseg, dtype=np.int64)
+    r = 0
+    nb = 0
+    for s in range(nseg):
+        r0[s] = r
+        s0[s] = nb
+        for j in range(sizes[s]):
+            i = idx[r]
+            c = src_all[i]
+            if j == 0 or c != src[r - 1]:
+                first[nb] = r
+                nb += 1
+            seg[r], src[r], blk[r] = s, c, nb - 1
+            corr[r] = corr_all[i]
+            counted[r] = (not corr_all[i]) and seq_all[i] > cleared[c]
+            r += 1
+        r1[s] = r
+        s1[s] = nb
+    b0 = first[:nb].copy()
+    b1 = np.empty(nb, dtype=np.int64)
+    for b in range(nb):
+        b1[b] = first[b + 1] if b + 1 < nb else m
+    return src, corr, counted, seg, blk, b0, r0, r1, b0, b1, s0, s1
+
+
+@njit(**_JIT)
+def seg_summary(status: np.ndarray, idx: np.ndarray, time_all: np.ndarray,
+                r0: np.ndarray, r1: np.ndarray, accepted: int, pending: int,
+                quarantined: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per segment: the latest time of an accepted row (the int64 minimum if none),
+    whether a row is pending, whether every row is quarantined (S,)."""
+    nseg = r0.shape[0]
+    t_max = np.full(nseg, np.iinfo(np.int64).min, dtype=np.int64)
+    pend = np.zeros(nseg, dtype=np.bool_)
+    all_q = np.ones(nseg, dtype=np.bool_)
+    for s in range(nseg):
+        for r in range(r0[s], r1[s]):
+            st = status[r]
+            if st == accepted:
+                t = time_all[idx[r]]
+                if t > t_max[s]:
+                    t_max[s] = t
+            pend[s] = pend[s] or st == pending
+            all_q[s] = all_q[s] and st == quarantined
+    return t_max, pend, all_q
+
+
+@njit(**_JIT)
 def _masked_sum(cols: np.ndarray, a: int, b: int, mask: np.ndarray, t: np.ndarray) -> int:
     """t (9,) = sequential sums of (Y, y) over the masked rows a..b; returns their count."""
     for c in range(9):
@@ -538,8 +656,16 @@ def warm() -> None:
     ok = np.ones(4, dtype=np.bool_)
     rec, _code = canon3(np.ones((4, 3)), np.tile(np.eye(3), (4, 1, 1)), ok, 1e-9, 1e12)
     cols = gather3(np.arange(4, dtype=np.int64), rec)
+    derive3(rec.copy(), 0, 4)
+    fuse3(cols[:6], cols[6:9], np.ones(4, dtype=np.int64))
+    buf = np.zeros((18, 8))
+    buf[:, :4] = cols
+    insert_cols(buf, 4, np.array([0, 2], dtype=np.int64), cols[:, :2].copy())
     one = np.zeros(1, dtype=np.int64)
     four = np.full(1, 4, dtype=np.int64)
+    z = np.zeros(4, dtype=np.int64)
+    lay = layout(np.arange(4, dtype=np.int64), four, z, ~ok, z, z - 1)
+    seg_summary(np.zeros(4, dtype=np.int8), z, z, lay[6], lay[7], 0, 4, 3)
     out = gate3(cols, one, four, one, four, one, one + 1, ok, 14.0, 25.0, 8,
                 np.zeros((3, 1)), np.zeros(1, dtype=np.bool_))
     block_test3(cols, one, four, ok, out[7], out[8], out[9])

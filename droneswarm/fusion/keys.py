@@ -5,7 +5,9 @@ new rows as they come (a searchsorted insert, O(rows of this key)), so evaluatin
 never scans the store. When a new source changes the ranks, the order is rebuilt on the
 next use. It also caches the key's evaluations, one per set of excluded sources, and the
 robust-start centre of each long source block (evaluation.evaluate), dropped when that
-source's rows on the key change.
+source's rows on the key change. A long key of 3-D rows also keeps its records gathered
+component-major in canonical order (the gate's input, see kernels.gather3), updated by the
+same inserts, so a query after one new contribution does not gather every row again.
 """
 
 from __future__ import annotations
@@ -18,13 +20,23 @@ from droneswarm.fusion.evaluation import KeyEval
 from droneswarm.fusion.store import Store
 
 SHIFT = 40
+COLS_MIN_ROWS = 512  # keys at least this long keep their gathered records
+
+
+def _insert(a: np.ndarray, at: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """np.insert along the last axis; one concatenation when every value goes to one place
+    (the usual case: new rows of one source, appended after its others)."""
+    if at.size and at[0] == at[-1]:
+        p = int(at[0])
+        return np.concatenate((a[..., :p], values, a[..., p:]), axis=-1)
+    return np.insert(a, at, values, axis=a.ndim - 1)
 
 
 class KeyRows:
     """Rows of one key (dimension d) and its cached evaluations."""
 
     __slots__ = ("key", "code", "d", "srcs", "evals", "used", "centres", "_idx", "_comp",
-                 "_pending", "_version")
+                 "_pending", "_version", "_cols", "_ncols")
 
     def __init__(self, key: Hashable, code: int, d: int) -> None:
         self.key, self.code, self.d = key, code, d
@@ -36,6 +48,8 @@ class KeyRows:
         self._comp = np.zeros(0, dtype=np.int64)
         self._pending: list[np.ndarray] = []
         self._version = -1
+        self._cols: np.ndarray | None = None  # (18, capacity): [:, :_ncols] aligned with _idx
+        self._ncols = 0
 
     def add(self, rows: np.ndarray, codes: list[int]) -> None:
         self._pending.append(rows)
@@ -53,16 +67,52 @@ class KeyRows:
             o = np.lexsort((store.digest[allr], comp))
             self._idx, self._comp = allr[o], comp[o]
             self._pending, self._version = [], version
+            self._cols = None
         elif self._pending:
             new = np.concatenate(self._pending)
             comp = (rank[store.src[new]] << SHIFT) | store.seq[new]
             o = np.lexsort((store.digest[new], comp))
             new, comp = new[o], comp[o]
             at = np.searchsorted(self._comp, comp, side="right")
-            self._idx = np.insert(self._idx, at, new)
-            self._comp = np.insert(self._comp, at, comp)
+            self._idx = _insert(self._idx, at, new)
+            self._comp = _insert(self._comp, at, comp)
+            if self._cols is not None:
+                self._insert_cols(store, at, new)
             self._pending = []
         return self._idx
+
+    def live_cols(self, store: Store, live: np.ndarray) -> np.ndarray | None:
+        """The records of `live` (what live_rows just returned) gathered component-major
+        (18, m), for a long key of 3-D rows whose rows are all live (else None). Call
+        after Store.derive."""
+        if (self.d != 3 or live is not self._idx or self._idx.size < COLS_MIN_ROWS
+                or self._pending):
+            return None
+        from droneswarm.fusion.kernels import gather3
+
+        if self._cols is None:
+            if int(self._idx.max()) >= store.derived:
+                return None
+            m = self._idx.size
+            self._cols = np.empty((18, m + max(64, m // 8)))
+            self._cols[:, :m] = gather3(self._idx, store.rec)
+            self._ncols = m
+        return self._cols[:, : self._ncols]
+
+    def _insert_cols(self, store: Store, at: np.ndarray, new: np.ndarray) -> None:
+        """Keep the gathered records aligned with _idx after inserting rows `new` at `at`."""
+        from droneswarm.fusion.kernels import gather3, insert_cols
+
+        if self._cols is None or int(new.max()) >= store.derived:
+            self._cols = None
+            return
+        m, k = self._ncols, new.size
+        if m + k > self._cols.shape[1]:
+            grown = np.empty((18, 2 * (m + k)))
+            grown[:, :m] = self._cols[:, :m]
+            self._cols = grown
+        insert_cols(self._cols, m, at, gather3(new, store.rec))
+        self._ncols = m + k
 
     def live_rows(self, store: Store, rank: np.ndarray, version: int) -> tuple[np.ndarray, int]:
         """(live rows in canonical order, how many held rows are equivocated)."""

@@ -60,9 +60,11 @@ class Levels:
             for ks, sub in items:
                 live, n_eq = ks.live_rows(store, rank, version)
                 specs.append((ks.key, live, sub, n_eq))
+            cols = items[0][0].live_cols(store, specs[0][1]) if len(items) == 1 else None
             for (ks, sub), ev in zip(items, evaluate(store, specs, codes, rank,
                                                      self.h.src.names, self.config,
-                                                     [ks.centres for ks, _sub in items]),
+                                                     [ks.centres for ks, _sub in items],
+                                                     cols),
                                      strict=True):
                 ks.evals[sub] = ev
 

@@ -39,15 +39,18 @@ class Rows:
     gathered component-major on first use (the compiled gate reads it; the numpy code
     reads its views yp (k, m), yv (d, m), pp (k, m), xv (d, m))."""
 
-    __slots__ = ("seg", "nseg", "blk", "blk_seg", "idx", "rec", "k", "d", "_cols", "_taken")
+    __slots__ = ("seg", "nseg", "blk", "blk_seg", "idx", "rec", "k", "d", "_cols", "_taken",
+                 "_bounds")
 
     def __init__(self, seg: np.ndarray, nseg: int, blk: np.ndarray, blk_seg: np.ndarray,
                  idx: np.ndarray, rec: np.ndarray, k: int, d: int,
-                 cols: np.ndarray | None = None) -> None:
+                 cols: np.ndarray | None = None,
+                 bounds: tuple[np.ndarray, ...] | None = None) -> None:
         self.seg, self.nseg, self.blk, self.blk_seg = seg, nseg, blk, blk_seg
         self.idx, self.rec, self.k, self.d = idx, rec, k, d
         self._cols = cols
         self._taken: tuple[np.ndarray, ...] | None = None
+        self._bounds = bounds
 
     @property
     def cols(self) -> np.ndarray:
@@ -99,11 +102,15 @@ class Rows:
 
     def bounds(self) -> tuple[np.ndarray, ...]:
         """Row ranges of each segment and block, block ranges of each segment."""
+        if self._bounds is not None:
+            return self._bounds
         s = np.arange(self.nseg)
         b = np.arange(self.nblk)
-        return (np.searchsorted(self.seg, s), np.searchsorted(self.seg, s, side="right"),
-                np.searchsorted(self.blk, b), np.searchsorted(self.blk, b, side="right"),
-                np.searchsorted(self.blk_seg, s), np.searchsorted(self.blk_seg, s, side="right"))
+        self._bounds = (
+            np.searchsorted(self.seg, s), np.searchsorted(self.seg, s, side="right"),
+            np.searchsorted(self.blk, b), np.searchsorted(self.blk, b, side="right"),
+            np.searchsorted(self.blk_seg, s), np.searchsorted(self.blk_seg, s, side="right"))
+        return self._bounds
 
 
 def group_sums(rows: Rows, mask: np.ndarray, groups: np.ndarray, n: int) -> Sums:
@@ -122,6 +129,16 @@ def fused(sums: Sums) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Covariance (k, G), mean (d, G) and ok (G,) (positive definite, count >= 1)."""
     p, ok = symops.inv(sums[0])
     return p, symops.matvec(p, sums[1]), ok & (sums[2] >= 1)
+
+
+def fused_fast(sums: Sums) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """fused, compiled for d = 3 (kernels.fuse3, the same bits)."""
+    if sums[0].shape[0] == 6:
+        from droneswarm.fusion.kernels import fuse3
+
+        return fuse3(np.ascontiguousarray(sums[0]), np.ascontiguousarray(sums[1]),
+                     np.ascontiguousarray(sums[2], dtype=np.int64))
+    return fused(sums)
 
 
 def grouped_median(values: np.ndarray, groups: np.ndarray, n: int,

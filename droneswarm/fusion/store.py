@@ -107,6 +107,12 @@ class Store:
 
     def derive(self) -> None:
         """Covariance and mean of the rows appended since the last call (one batch)."""
+        if self.d == 3 and self.n > self.derived:
+            from droneswarm.fusion.kernels import derive3
+
+            derive3(self.rec, self.derived, self.n)
+            self.derived = self.n
+            return
         for a in range(self.derived, self.n, CHUNK):
             sl = slice(a, min(a + CHUNK, self.n))
             pp, _ok = symops.inv(self.yp[:, sl])

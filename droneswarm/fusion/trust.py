@@ -67,8 +67,9 @@ class SourceTests:
 
     @property
     def worst(self) -> tuple[float, str]:
-        i = int(np.argmin(self.log10_p))
-        return self.log10_p[i], TESTS[i]
+        lp = self.log10_p
+        i = min(range(len(lp)), key=lp.__getitem__)  # the first smallest, as np.argmin
+        return lp[i], TESTS[i]
 
     def describe(self, cfg: FusionConfig) -> str:
         lp = self.log10_p
