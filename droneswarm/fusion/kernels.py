@@ -192,22 +192,28 @@ def derive3(rec: np.ndarray, a: int, b: int) -> None:
 
 
 @njit(**_JIT)
-def insert_cols(buf: np.ndarray, m: int, at: np.ndarray, new: np.ndarray) -> None:
-    """In place: buf (18, cap) holds m columns; put new (18, k) columns so that column j
-    lands before the old column at[j] (at (k,) non-decreasing, as np.insert; cap >= m + k).
-    One backward pass moves each old column once."""
+def insert_cols(cols: np.ndarray, at: np.ndarray, new: np.ndarray) -> np.ndarray:
+    """np.insert(cols, at, new, axis=1) for cols (18, m), new (18, k), at (k,)
+    non-decreasing: a new (18, m + k) array, each component copied in runs."""
+    m = cols.shape[1]
     k = at.shape[0]
-    dst = m + k - 1
-    src = m - 1
-    for j in range(k - 1, -1, -1):
-        while src >= at[j]:
-            for c in range(18):
-                buf[c, dst] = buf[c, src]
-            src -= 1
-            dst -= 1
-        for c in range(18):
-            buf[c, dst] = new[c, j]
-        dst -= 1
+    out = np.empty((18, m + k))
+    for c in range(18):
+        src = 0
+        dst = 0
+        for j in range(k):
+            p = at[j]
+            while src < p:
+                out[c, dst] = cols[c, src]
+                src += 1
+                dst += 1
+            out[c, dst] = new[c, j]
+            dst += 1
+        while src < m:
+            out[c, dst] = cols[c, src]
+            src += 1
+            dst += 1
+    return out
 
 
 @njit(**_JIT)
@@ -658,9 +664,7 @@ def warm() -> None:
     cols = gather3(np.arange(4, dtype=np.int64), rec)
     derive3(rec.copy(), 0, 4)
     fuse3(cols[:6], cols[6:9], np.ones(4, dtype=np.int64))
-    buf = np.zeros((18, 8))
-    buf[:, :4] = cols
-    insert_cols(buf, 4, np.array([0, 2], dtype=np.int64), cols[:, :2].copy())
+    insert_cols(cols, np.array([0, 2], dtype=np.int64), cols[:, :2].copy())
     one = np.zeros(1, dtype=np.int64)
     four = np.full(1, 4, dtype=np.int64)
     z = np.zeros(4, dtype=np.int64)

@@ -36,7 +36,7 @@ class KeyRows:
     """Rows of one key (dimension d) and its cached evaluations."""
 
     __slots__ = ("key", "code", "d", "srcs", "evals", "used", "centres", "_idx", "_comp",
-                 "_pending", "_version", "_cols", "_ncols")
+                 "_pending", "_version", "_cols")
 
     def __init__(self, key: Hashable, code: int, d: int) -> None:
         self.key, self.code, self.d = key, code, d
@@ -48,8 +48,7 @@ class KeyRows:
         self._comp = np.zeros(0, dtype=np.int64)
         self._pending: list[np.ndarray] = []
         self._version = -1
-        self._cols: np.ndarray | None = None  # (18, capacity): [:, :_ncols] aligned with _idx
-        self._ncols = 0
+        self._cols: np.ndarray | None = None  # (18, len(_idx)), aligned with _idx
 
     def add(self, rows: np.ndarray, codes: list[int]) -> None:
         self._pending.append(rows)
@@ -93,11 +92,8 @@ class KeyRows:
         if self._cols is None:
             if int(self._idx.max()) >= store.derived:
                 return None
-            m = self._idx.size
-            self._cols = np.empty((18, m + max(64, m // 8)))
-            self._cols[:, :m] = gather3(self._idx, store.rec)
-            self._ncols = m
-        return self._cols[:, : self._ncols]
+            self._cols = gather3(self._idx, store.rec)
+        return self._cols
 
     def _insert_cols(self, store: Store, at: np.ndarray, new: np.ndarray) -> None:
         """Keep the gathered records aligned with _idx after inserting rows `new` at `at`."""
@@ -106,13 +102,7 @@ class KeyRows:
         if self._cols is None or int(new.max()) >= store.derived:
             self._cols = None
             return
-        m, k = self._ncols, new.size
-        if m + k > self._cols.shape[1]:
-            grown = np.empty((18, 2 * (m + k)))
-            grown[:, :m] = self._cols[:, :m]
-            self._cols = grown
-        insert_cols(self._cols, m, at, gather3(new, store.rec))
-        self._ncols = m + k
+        self._cols = insert_cols(self._cols, at, gather3(new, store.rec))
 
     def live_rows(self, store: Store, rank: np.ndarray, version: int) -> tuple[np.ndarray, int]:
         """(live rows in canonical order, how many held rows are equivocated)."""
