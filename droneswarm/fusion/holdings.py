@@ -27,6 +27,12 @@ LOW = (1 << SHIFT) - 1
 ACC, DUP, EQV, INV = 0, 1, 2, 3  # a row's outcome
 
 
+def _distinct(comp: np.ndarray) -> bool:
+    """No value twice in comp (m,)."""
+    c = np.sort(comp)
+    return bool((c[1:] != c[:-1]).all())
+
+
 class Holdings:
     """Stores, keys, ids and versions of one ledger."""
 
@@ -82,9 +88,11 @@ class Holdings:
         self._grow_sources()
         kcodes = np.fromiter(map(self.codes_of_keys.get, b.keys, repeat(-1)), dtype=np.int64,
                              count=m)
-        if (kcodes < 0).any():
-            for j in np.flatnonzero(kcodes < 0).tolist():
-                kcodes[j] = self.key_code(b.keys[j], b.d)
+        if (kcodes < 0).any():  # new keys, coded in order of first appearance
+            for key in dict.fromkeys(b.keys[j] for j in np.flatnonzero(kcodes < 0).tolist()):
+                self.key_code(key, b.d)
+            kcodes = np.fromiter(map(self.codes_of_keys.__getitem__, b.keys), dtype=np.int64,
+                                 count=m)
         store = self.store(b.d)
         digest = store.digests(b.rec, b.t_us, b.corr, self.key_digest[kcodes])
         comp = (codes << SHIFT) | b.seq
@@ -93,6 +101,9 @@ class Holdings:
         if m == 1:
             fresh = loc < 0
             slow = np.zeros(0, dtype=np.int64) if fresh[0] else np.zeros(1, dtype=np.int64)
+        elif _distinct(comp):  # the usual batch: no id twice, so nothing to pair up
+            fresh = loc < 0
+            slow = np.flatnonzero(~fresh)
         else:
             o = np.lexsort((digest, comp))
             c_s, g_s = comp[o], digest[o]
@@ -204,18 +215,18 @@ class Holdings:
         else:
             o = np.argsort(kcodes, kind="stable")
             kc = kcodes[o]
+            ro = rows[o]
             cuts = np.flatnonzero(kc[1:] != kc[:-1]) + 1
             starts = np.r_[0, cuts]
             pairs = np.unique(kcodes * len(self.src) + codes)  # (key, source) pairs
             pk, ps = np.divmod(pairs, len(self.src))
             pcut = np.flatnonzero(pk[1:] != pk[:-1]) + 1
-            srcs_of = dict(zip(pk[np.r_[0, pcut]].tolist(),
-                               np.split(ps, pcut), strict=True))
+            ps_l = ps.tolist()
+            p_at = np.r_[0, pcut, ps.size].tolist()
             keys = self.key_list
-            for a, z, k in zip(starts.tolist(), np.r_[cuts, kc.size].tolist(),
-                               kc[starts].tolist(), strict=True):
-                ks = keys[k]
-                ks.add(rows[o[a:z]], srcs_of[k].tolist())
+            for j, (a, z, k) in enumerate(zip(starts.tolist(), np.r_[cuts, kc.size].tolist(),
+                                              kc[starts].tolist(), strict=True)):
+                keys[k].add(ro[a:z], ps_l[p_at[j]: p_at[j + 1]])
             self.dirty.update(kc[starts].tolist())
 
     def _grow_sources(self) -> None:

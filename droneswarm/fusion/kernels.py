@@ -192,6 +192,31 @@ def derive3(rec: np.ndarray, a: int, b: int) -> None:
 
 
 @njit(**_JIT)
+def digests(words: np.ndarray, nw: int, time_us: np.ndarray, corr: np.ndarray,
+            key_digest: np.ndarray) -> np.ndarray:
+    """store.Store.digests, compiled (uint64 arithmetic wraps as in numpy): words (m, >=
+    nw) uint64, the first nw of each row mixed, then the time, the flag and the key's
+    digest (FNV-1a), then a splitmix64 finaliser. (m,) uint64."""
+    m = words.shape[0]
+    out = np.empty(m, dtype=np.uint64)
+    prime = np.uint64(0x100000001B3)
+    for r in range(m):
+        h = np.uint64(0xCBF29CE484222325)
+        for c in range(nw):
+            h = (h ^ words[r, c]) * prime
+        h = (h ^ np.uint64(time_us[r])) * prime
+        h = (h ^ np.uint64(corr[r])) * prime
+        h = (h ^ key_digest[r]) * prime
+        h ^= h >> np.uint64(30)
+        h *= np.uint64(0xBF58476D1CE4E5B9)
+        h ^= h >> np.uint64(27)
+        h *= np.uint64(0x94D049BB133111EB)
+        h ^= h >> np.uint64(31)
+        out[r] = h
+    return out
+
+
+@njit(**_JIT)
 def insert_cols(cols: np.ndarray, at: np.ndarray, new: np.ndarray) -> np.ndarray:
     """np.insert(cols, at, new, axis=1) for cols (18, m), new (18, k), at (k,)
     non-decreasing: a new (18, m + k) array, each component copied in runs."""
@@ -670,6 +695,7 @@ def warm() -> None:
     z = np.zeros(4, dtype=np.int64)
     lay = layout(np.arange(4, dtype=np.int64), four, z, ~ok, z, z - 1)
     seg_summary(np.zeros(4, dtype=np.int8), z, z, lay[6], lay[7], 0, 4, 3)
+    digests(rec.view(np.uint64), 9, z, ~ok, z.view(np.uint64))
     out = gate3(cols, one, four, one, four, one, one + 1, ok, 14.0, 25.0, 8,
                 np.zeros((3, 1)), np.zeros(1, dtype=np.bool_))
     block_test3(cols, one, four, ok, out[7], out[8], out[9])

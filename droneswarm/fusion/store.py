@@ -125,6 +125,18 @@ class Store:
         """(m,) uint64 content digests of rows rec (m, width): the stored (Y, y) bits, the
         time, the correlated flag and the key's digest, mixed (FNV-1a over 64-bit words,
         then a splitmix64 finaliser). Equal on every replica for equal content."""
+        if rec.flags.c_contiguous and rec.dtype == np.float64:
+            from droneswarm.fusion import kernels
+
+            return kernels.digests(rec.view(np.uint64), self.k + self.d,
+                                   np.ascontiguousarray(time_us, dtype=np.int64),
+                                   np.ascontiguousarray(corr, dtype=bool),
+                                   np.ascontiguousarray(key_digest, dtype=np.uint64))
+        return self.digests_reference(rec, time_us, corr, key_digest)
+
+    def digests_reference(self, rec: np.ndarray, time_us: np.ndarray, corr: np.ndarray,
+                          key_digest: np.ndarray) -> np.ndarray:
+        """digests in numpy (kernels.digests is the compiled twin)."""
         words = np.ascontiguousarray(rec[:, : self.k + self.d]).view(np.uint64)
         h = np.full(words.shape[0], 0xCBF29CE484222325, dtype=np.uint64)
         prime = np.uint64(0x100000001B3)
