@@ -49,6 +49,7 @@ class Holdings:
         self.equivocated = np.zeros(0, dtype=np.int64)  # per source code
         self.n_ids = np.zeros(0, dtype=np.int64)  # distinct ids held, per source code
         self.dirty: set[int] = set()  # key codes touched since the last evaluation
+        self._unfiled: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # see flush
         self.n_duplicates = 0
         self.n_equivocations = 0
 
@@ -207,27 +208,39 @@ class Holdings:
 
     def _file_rows(self, kcodes: np.ndarray, codes: np.ndarray, rows: np.ndarray,
                    d: int) -> None:
-        """Hand new rows to their keys and mark the keys dirty."""
+        """Hand new rows to their keys and mark the keys dirty; rows of a batch over many
+        keys wait for `flush` (one grouping for all the batches added before a query)."""
         if kcodes.size == 1 or (kcodes[0] == kcodes).all():
             ks = self.key_list[int(kcodes[0])]
             ks.add(rows, np.unique(codes).tolist())
             self.dirty.add(ks.code)
         else:
-            o = np.argsort(kcodes, kind="stable")
-            kc = kcodes[o]
-            ro = rows[o]
-            cuts = np.flatnonzero(kc[1:] != kc[:-1]) + 1
-            starts = np.r_[0, cuts]
-            pairs = np.unique(kcodes * len(self.src) + codes)  # (key, source) pairs
-            pk, ps = np.divmod(pairs, len(self.src))
-            pcut = np.flatnonzero(pk[1:] != pk[:-1]) + 1
-            ps_l = ps.tolist()
-            p_at = np.r_[0, pcut, ps.size].tolist()
-            keys = self.key_list
-            for j, (a, z, k) in enumerate(zip(starts.tolist(), np.r_[cuts, kc.size].tolist(),
-                                              kc[starts].tolist(), strict=True)):
-                keys[k].add(ro[a:z], ps_l[p_at[j]: p_at[j + 1]])
-            self.dirty.update(kc[starts].tolist())
+            self._unfiled.append((kcodes, codes, rows))
+
+    def flush(self) -> None:
+        """File the rows `_file_rows` left waiting under their keys (call before reading
+        any key's rows, sources or dirty flag)."""
+        if not self._unfiled:
+            return
+        parts, self._unfiled = self._unfiled, []
+        kcodes = np.concatenate([p[0] for p in parts])
+        codes = np.concatenate([p[1] for p in parts])
+        rows = np.concatenate([p[2] for p in parts])
+        o = np.argsort(kcodes, kind="stable")
+        kc = kcodes[o]
+        ro = rows[o]
+        cuts = np.flatnonzero(kc[1:] != kc[:-1]) + 1
+        starts = np.r_[0, cuts]
+        pairs = np.unique(kcodes * len(self.src) + codes)  # (key, source) pairs
+        pk, ps = np.divmod(pairs, len(self.src))
+        pcut = np.flatnonzero(pk[1:] != pk[:-1]) + 1
+        ps_l = ps.tolist()
+        p_at = np.r_[0, pcut, ps.size].tolist()
+        keys = self.key_list
+        for j, (a, z, k) in enumerate(zip(starts.tolist(), np.r_[cuts, kc.size].tolist(),
+                                          kc[starts].tolist(), strict=True)):
+            keys[k].add(ro[a:z], ps_l[p_at[j]: p_at[j + 1]])
+        self.dirty.update(kc[starts].tolist())
 
     def _grow_sources(self) -> None:
         n = len(self.src)

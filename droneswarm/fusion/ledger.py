@@ -132,6 +132,7 @@ class Ledger:
 
     # ----------------------------------------------------------------- evaluation
     def _refresh(self) -> None:
+        self._h.flush()
         if not self._h.dirty and not self._clearance_changed:
             return
         self._levels.refresh(self._cleared, self._clearance_changed)
