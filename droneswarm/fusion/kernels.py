@@ -217,12 +217,11 @@ def digests(words: np.ndarray, nw: int, time_us: np.ndarray, corr: np.ndarray,
 
 
 @njit(**_JIT)
-def insert_cols(cols: np.ndarray, at: np.ndarray, new: np.ndarray) -> np.ndarray:
-    """np.insert(cols, at, new, axis=1) for cols (18, m), new (18, k), at (k,)
-    non-decreasing: a new (18, m + k) array, each component copied in runs."""
+def insert_cols(cols: np.ndarray, at: np.ndarray, new: np.ndarray, out: np.ndarray) -> None:
+    """out (18, m + k) = np.insert(cols, at, new, axis=1) for cols (18, m), new (18, k),
+    at (k,) non-decreasing; each component copied in runs."""
     m = cols.shape[1]
     k = at.shape[0]
-    out = np.empty((18, m + k))
     for c in range(18):
         src = 0
         dst = 0
@@ -238,7 +237,6 @@ def insert_cols(cols: np.ndarray, at: np.ndarray, new: np.ndarray) -> np.ndarray
             out[c, dst] = cols[c, src]
             src += 1
             dst += 1
-    return out
 
 
 @njit(**_JIT)
@@ -689,7 +687,7 @@ def warm() -> None:
     cols = gather3(np.arange(4, dtype=np.int64), rec)
     derive3(rec.copy(), 0, 4)
     fuse3(cols[:6], cols[6:9], np.ones(4, dtype=np.int64))
-    insert_cols(cols, np.array([0, 2], dtype=np.int64), cols[:, :2].copy())
+    insert_cols(cols, np.array([0, 2], dtype=np.int64), cols[:, :2].copy(), np.zeros((18, 6)))
     one = np.zeros(1, dtype=np.int64)
     four = np.full(1, 4, dtype=np.int64)
     z = np.zeros(4, dtype=np.int64)

@@ -32,11 +32,16 @@ def _insert(a: np.ndarray, at: np.ndarray, values: np.ndarray) -> np.ndarray:
     return np.insert(a, at, values, axis=a.ndim - 1)
 
 
+def _view(buf: np.ndarray, m: int) -> np.ndarray:
+    """The first 18 m values of a 1-D buffer as a C-contiguous (18, m) array."""
+    return buf[: 18 * m].reshape(18, m)
+
+
 class KeyRows:
     """Rows of one key (dimension d) and its cached evaluations."""
 
     __slots__ = ("key", "code", "d", "srcs", "evals", "used", "centres", "_idx", "_comp",
-                 "_pending", "_version", "_cols")
+                 "_pending", "_version", "_cols", "_spare")
 
     def __init__(self, key: Hashable, code: int, d: int) -> None:
         self.key, self.code, self.d = key, code, d
@@ -49,6 +54,7 @@ class KeyRows:
         self._pending: list[np.ndarray] = []
         self._version = -1
         self._cols: np.ndarray | None = None  # (18, len(_idx)), aligned with _idx
+        self._spare = np.zeros(0)  # the other buffer an insert writes into (no allocation)
 
     def add(self, rows: np.ndarray, codes: list[int]) -> None:
         self._pending.append(rows)
@@ -92,7 +98,9 @@ class KeyRows:
         if self._cols is None:
             if int(self._idx.max()) >= store.derived:
                 return None
-            self._cols = gather3(self._idx, store.rec)
+            m = self._idx.size
+            self._cols = _view(np.empty(18 * (m + m // 4 + 64)), m)
+            self._cols[...] = gather3(self._idx, store.rec)
         return self._cols
 
     def _insert_cols(self, store: Store, at: np.ndarray, new: np.ndarray) -> None:
@@ -102,7 +110,14 @@ class KeyRows:
         if self._cols is None or int(new.max()) >= store.derived:
             self._cols = None
             return
-        self._cols = insert_cols(self._cols, at, gather3(new, store.rec))
+        m = self._cols.shape[1] + new.size
+        if self._spare.size < 18 * m:
+            self._spare = np.empty(18 * (m + m // 4 + 64))
+        out = _view(self._spare, m)
+        insert_cols(self._cols, at, gather3(new, store.rec), out)
+        base = self._cols.base
+        self._spare = base if isinstance(base, np.ndarray) else np.zeros(0)
+        self._cols = out
 
     def live_rows(self, store: Store, rank: np.ndarray, version: int) -> tuple[np.ndarray, int]:
         """(live rows in canonical order, how many held rows are equivocated)."""
