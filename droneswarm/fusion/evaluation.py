@@ -6,7 +6,9 @@ accumulating (and can clear). The output per key (KeyEval) holds the row statuse
 fused sums, the conflict report and one evidence row per source block (see EVIDENCE):
 everything trust.py needs, and a function of (the key's rows, the excluded set, the
 clearances) only, so it can be cached per (key, excluded set) and reused by the ledger
-whenever only other keys changed.
+whenever only other keys changed. The robust-start centre of each long source block (its
+median) depends on that block's rows only, so the caller keeps it across evaluations
+(`centres`) and a query after one new contribution takes one block's median, not all.
 """
 
 from __future__ import annotations

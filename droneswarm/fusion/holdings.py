@@ -5,7 +5,9 @@ equivocated ids and the per-source counts the trust tests need. `insert` dedupli
 (source, seq), files new rows under their keys (marking them dirty) and turns a second
 content for an id into an equivocation: every version leaves the fusion, the two
 smallest digests stay held (so replicas converge on the same versions), the source is
-charged. Nothing here evaluates; the ledger does that from the dirty keys.
+charged. Rows of a batch over many keys are grouped under their keys lazily (`flush`,
+before the next query), once for all the batches since the last query. Nothing here
+evaluates; the ledger does that from the dirty keys.
 """
 
 from __future__ import annotations

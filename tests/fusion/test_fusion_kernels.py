@@ -208,3 +208,114 @@ def test_finish_kernel_is_bit_identical_to_numpy_reference(seed: int) -> None:
                                 25.9)
         for g, w in zip(got, want, strict=True):
             assert g.dtype == w.dtype and g.tobytes() == w.tobytes()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_gate_given_kept_centres_equals_gate_that_takes_every_median(seed: int) -> None:
+    """Block centres handed back (evaluation keeps those of long blocks) change nothing,
+    and the centres the kernel reports are the medians of the eligible rows' means."""
+    rng = np.random.default_rng(200 + seed)
+    for _trial in range(40):
+        rows, eligible = _segmented_rows(rng)
+        if rows.m == 0:
+            continue
+        full = gate(rows, eligible, 3, 0.9999, 8, 0.99999)
+        assert full.centres is not None
+        vals, has = full.centres
+        for b in np.flatnonzero(has).tolist():
+            sel = np.flatnonzero(eligible & (rows.blk == b))
+            v = np.sort(rows.xv[:, sel], axis=1)
+            n = sel.size
+            want = v[:, (n - 1) // 2] * 0.5 + v[:, n // 2] * 0.5
+            assert vals[:, b].tobytes() == want.tobytes()
+        known = has & (rng.random(rows.nblk) < 0.6)
+        part = gate(rows, eligible, 3, 0.9999, 8, 0.99999, (vals * known, known))
+        assert part.active.tobytes() == full.active.tobytes()
+        for g, w in zip(part.sums, full.sums, strict=True):
+            assert g.tobytes() == w.tobytes()
+        assert part.verdict.d2.tobytes() == full.verdict.d2.tobytes()
+
+
+def test_median_selection_matches_sorting_on_hard_orders() -> None:
+    from numba import njit
+
+    from droneswarm.fusion import kernels
+
+    @njit(cache=False)
+    def med(v: np.ndarray) -> float:
+        b = v.copy()
+        return kernels._median(b, b.shape[0])
+
+    rng = np.random.default_rng(8)
+    n_sorted = 0
+    for trial in range(2000):
+        n = int(rng.integers(1, 400))
+        kind = trial % 5
+        v = (rng.normal(size=n) if kind == 0 else
+             rng.integers(0, 3, n).astype(float) if kind == 1 else  # many ties
+             np.sort(rng.normal(size=n)) if kind == 2 else
+             np.sort(rng.normal(size=n))[::-1].copy() if kind == 3 else
+             np.tile([1.0, -1.0], n)[:n] * np.arange(n))  # alternating, growing
+        s = np.sort(v)
+        n_sorted += kind == 2
+        assert med(v) == s[(n - 1) // 2] * 0.5 + s[n // 2] * 0.5, (trial, kind, n)
+    assert n_sorted == 400
+
+
+def test_small_kernels_equal_their_numpy_twins() -> None:
+    """digests, fuse3, derive3, layout and insert_cols against the numpy they replace."""
+    from droneswarm.fusion import kernels
+    from droneswarm.fusion.robust import fused
+    from droneswarm.fusion.store import Store
+
+    rng = np.random.default_rng(12)
+    for d in (2, 3, 4):
+        st = Store(d)
+        rec = rng.normal(size=(500, st.width)) * 1e3
+        t = rng.integers(-(2**62), 2**62, 500)
+        corr = rng.random(500) < 0.3
+        kd = rng.integers(0, 2**62, 500).astype(np.uint64) * np.uint64(3)
+        assert st.digests(rec, t, corr, kd).tobytes() == st.digests_reference(
+            rec, t, corr, kd).tobytes()
+    a = rng.normal(size=(400, 3, 3))
+    y = symops.pack(a @ a.transpose(0, 2, 1) + 0.1 * np.eye(3))
+    y[:, :5] = [[1.0], [2.0], [0.0], [1.0], [0.0], [1.0]]  # not positive definite
+    yv = rng.normal(size=(3, 400))
+    cnt = rng.integers(0, 3, 400)
+    for g, w in zip(kernels.fuse3(y, yv, cnt), fused((y, yv, cnt)), strict=True):
+        assert g.dtype == w.dtype and g.tobytes() == w.tobytes()
+    rec = np.zeros((400, 18))
+    rec[:, :6], rec[:, 6:9] = y.T, yv.T
+    kernels.derive3(rec, 0, 400)
+    pp, _ok = symops.inv(y)
+    assert rec[:, 9:15].T.tobytes() == np.ascontiguousarray(pp).tobytes()
+    assert rec[:, 15:].T.tobytes() == np.ascontiguousarray(symops.matvec(pp, yv)).tobytes()
+    for _trial in range(30):
+        rows, _el = _segmented_rows(rng)
+        sizes = np.bincount(rows.seg, minlength=rows.nseg)
+        src_all = rng.integers(0, 5, rows.rec.shape[0])
+        src_all[rows.idx] = np.r_[0, np.cumsum(np.diff(rows.blk) != 0)][: rows.m] % 5 if (
+            rows.m) else src_all[rows.idx]
+        corr_all = rng.random(rows.rec.shape[0]) < 0.2
+        seq_all = rng.integers(0, 10, rows.rec.shape[0])
+        cleared = rng.integers(-1, 10, 5)
+        out = kernels.layout(rows.idx, sizes, src_all, corr_all, seq_all, cleared)
+        src, corr, counted, seg = out[0], out[1], out[2], out[3]
+        assert src.tolist() == src_all[rows.idx].tolist()
+        assert corr.tolist() == corr_all[rows.idx].tolist()
+        assert counted.tolist() == (~corr & (seq_all[rows.idx] > cleared[src])).tolist()
+        assert seg.tolist() == rows.seg.tolist()
+        s, b = np.arange(rows.nseg), np.arange(int(out[4].max()) + 1 if rows.m else 0)
+        blk = out[4]
+        want = (np.searchsorted(seg, s), np.searchsorted(seg, s, side="right"),
+                np.searchsorted(blk, b), np.searchsorted(blk, b, side="right"),
+                np.searchsorted(seg[out[5]], s), np.searchsorted(seg[out[5]], s, side="right"))
+        for g, w in zip(out[6:], want, strict=True):
+            assert g.tolist() == w.tolist()
+        m = int(rng.integers(0, 40))
+        cols = rng.normal(size=(18, m))
+        at = np.sort(rng.integers(0, m + 1, int(rng.integers(1, 5))))
+        new = rng.normal(size=(18, at.size))
+        got = np.empty((18, m + at.size))
+        kernels.insert_cols(cols, at, new, got)
+        assert got.tobytes() == np.insert(cols, at, new, axis=1).tobytes()
