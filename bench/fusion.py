@@ -9,6 +9,7 @@ Run: .venv/bin/python bench/fusion.py [--quick]
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from collections.abc import Callable
 
@@ -150,7 +151,7 @@ def timed_queries(ledger: Ledger, key: object, reps: int, seq0: int) -> tuple[fl
 def query_after_one_add(sizes: tuple[int, ...], reps: int) -> None:
     print("\nquery after one new contribution to a landmark of n contributions (8 sources): "
           "re-gate + fuse + trust, ms (median / best); cached query us")
-    print(f"{'n':>8} {'0% outliers':>16} {'5% outliers':>16} {'cached':>8}  steps")
+    print(f"{'n':>8} {'0% outliers':>16} {'5% outliers':>16} {'cached':>8}")
     for n in sizes:
         cells = []
         for frac in (0.0, 0.05):
@@ -205,6 +206,9 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="smaller sizes, one repetition")
     args = ap.parse_args()
     n, reps = (20_000, 1) if args.quick else (100_000, 5)
+    load = os.getloadavg()
+    print(f"machine: {os.cpu_count()} cores, load average {load[0]:.1f} / {load[1]:.1f} / "
+          f"{load[2]:.1f} (1 / 5 / 15 min) at start; timings are wall clock\n")
     throughput(n, reps)
     query_after_one_add((1000, 10_000) if args.quick else (1000, 10_000, 100_000), 30)
     touch_one_key((10_000, 100_000) if args.quick else (10_000, 100_000, 1_000_000), 100, 30)
