@@ -5,7 +5,9 @@ equivocated ids and the per-source counts the trust tests need. `insert` dedupli
 (source, seq), files new rows under their keys (marking them dirty) and turns a second
 content for an id into an equivocation: every version leaves the fusion, the two
 smallest digests stay held (so replicas converge on the same versions), the source is
-charged. Nothing here evaluates; the ledger does that from the dirty keys.
+charged. Rows of a batch over many keys are grouped under their keys lazily (`flush`,
+before the next query), once for all the batches since the last query. Nothing here
+evaluates; the ledger does that from the dirty keys.
 """
 
 from __future__ import annotations
@@ -27,6 +29,12 @@ LOW = (1 << SHIFT) - 1
 ACC, DUP, EQV, INV = 0, 1, 2, 3  # a row's outcome
 
 
+def _distinct(comp: np.ndarray) -> bool:
+    """No value twice in comp (m,)."""
+    c = np.sort(comp)
+    return bool((c[1:] != c[:-1]).all())
+
+
 class Holdings:
     """Stores, keys, ids and versions of one ledger."""
 
@@ -43,6 +51,7 @@ class Holdings:
         self.equivocated = np.zeros(0, dtype=np.int64)  # per source code
         self.n_ids = np.zeros(0, dtype=np.int64)  # distinct ids held, per source code
         self.dirty: set[int] = set()  # key codes touched since the last evaluation
+        self._unfiled: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # see flush
         self.n_duplicates = 0
         self.n_equivocations = 0
 
@@ -82,9 +91,11 @@ class Holdings:
         self._grow_sources()
         kcodes = np.fromiter(map(self.codes_of_keys.get, b.keys, repeat(-1)), dtype=np.int64,
                              count=m)
-        if (kcodes < 0).any():
-            for j in np.flatnonzero(kcodes < 0).tolist():
-                kcodes[j] = self.key_code(b.keys[j], b.d)
+        if (kcodes < 0).any():  # new keys, coded in order of first appearance
+            for key in dict.fromkeys(b.keys[j] for j in np.flatnonzero(kcodes < 0).tolist()):
+                self.key_code(key, b.d)
+            kcodes = np.fromiter(map(self.codes_of_keys.__getitem__, b.keys), dtype=np.int64,
+                                 count=m)
         store = self.store(b.d)
         digest = store.digests(b.rec, b.t_us, b.corr, self.key_digest[kcodes])
         comp = (codes << SHIFT) | b.seq
@@ -93,6 +104,9 @@ class Holdings:
         if m == 1:
             fresh = loc < 0
             slow = np.zeros(0, dtype=np.int64) if fresh[0] else np.zeros(1, dtype=np.int64)
+        elif _distinct(comp):  # the usual batch: no id twice, so nothing to pair up
+            fresh = loc < 0
+            slow = np.flatnonzero(~fresh)
         else:
             o = np.lexsort((digest, comp))
             c_s, g_s = comp[o], digest[o]
@@ -162,6 +176,7 @@ class Holdings:
                     st0 = self.stores[d0]
                     st0.live[r0] = False
                     self.dirty.add(int(st0.keyc[r0]))
+                    self.key_list[int(st0.keyc[r0])].changed(int(st0.src[r0]))
                     if rank_i < 2:
                         kept.append((d0, r0, g))
                     else:
@@ -195,27 +210,39 @@ class Holdings:
 
     def _file_rows(self, kcodes: np.ndarray, codes: np.ndarray, rows: np.ndarray,
                    d: int) -> None:
-        """Hand new rows to their keys and mark the keys dirty."""
+        """Hand new rows to their keys and mark the keys dirty; rows of a batch over many
+        keys wait for `flush` (one grouping for all the batches added before a query)."""
         if kcodes.size == 1 or (kcodes[0] == kcodes).all():
             ks = self.key_list[int(kcodes[0])]
             ks.add(rows, np.unique(codes).tolist())
             self.dirty.add(ks.code)
         else:
-            o = np.argsort(kcodes, kind="stable")
-            kc = kcodes[o]
-            cuts = np.flatnonzero(kc[1:] != kc[:-1]) + 1
-            starts = np.r_[0, cuts]
-            pairs = np.unique(kcodes * len(self.src) + codes)  # (key, source) pairs
-            pk, ps = np.divmod(pairs, len(self.src))
-            pcut = np.flatnonzero(pk[1:] != pk[:-1]) + 1
-            srcs_of = dict(zip(pk[np.r_[0, pcut]].tolist(),
-                               np.split(ps, pcut), strict=True))
-            keys = self.key_list
-            for a, z, k in zip(starts.tolist(), np.r_[cuts, kc.size].tolist(),
-                               kc[starts].tolist(), strict=True):
-                ks = keys[k]
-                ks.add(rows[o[a:z]], srcs_of[k].tolist())
-            self.dirty.update(kc[starts].tolist())
+            self._unfiled.append((kcodes, codes, rows))
+
+    def flush(self) -> None:
+        """File the rows `_file_rows` left waiting under their keys (call before reading
+        any key's rows, sources or dirty flag)."""
+        if not self._unfiled:
+            return
+        parts, self._unfiled = self._unfiled, []
+        kcodes = np.concatenate([p[0] for p in parts])
+        codes = np.concatenate([p[1] for p in parts])
+        rows = np.concatenate([p[2] for p in parts])
+        o = np.argsort(kcodes, kind="stable")
+        kc = kcodes[o]
+        ro = rows[o]
+        cuts = np.flatnonzero(kc[1:] != kc[:-1]) + 1
+        starts = np.r_[0, cuts]
+        pairs = np.unique(kcodes * len(self.src) + codes)  # (key, source) pairs
+        pk, ps = np.divmod(pairs, len(self.src))
+        pcut = np.flatnonzero(pk[1:] != pk[:-1]) + 1
+        ps_l = ps.tolist()
+        p_at = np.r_[0, pcut, ps.size].tolist()
+        keys = self.key_list
+        for j, (a, z, k) in enumerate(zip(starts.tolist(), np.r_[cuts, kc.size].tolist(),
+                                          kc[starts].tolist(), strict=True)):
+            keys[k].add(ro[a:z], ps_l[p_at[j]: p_at[j + 1]])
+        self.dirty.update(kc[starts].tolist())
 
     def _grow_sources(self) -> None:
         n = len(self.src)
