@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from world_synth import ORIGIN, fleet_events
 
 from droneswarm.mapping import MappingConfig
 from droneswarm.mavlink.events import Event
 from droneswarm.swarm.supervisor import world_digest
+from droneswarm.world import WorldModel
 from droneswarm.world.build import BuildSettings, build_world
 from droneswarm.world.records import DroneInputs, DroneRecord
 from droneswarm.world.stream import WorldStream, WorldStreamError
@@ -235,3 +236,75 @@ def test_a_merge_in_its_own_process_gives_the_same_versions_bit_for_bit() -> Non
             digests.append(world_digest(stream.step(inputs, version=2, adopt=True).world))
             assert stream.frames and stream.merge is not None
     assert digests[0] == digests[1]
+
+
+def _without_version(w: WorldModel) -> str:
+    """The world model's digest with its version number left out."""
+    from dataclasses import replace
+
+    return world_digest(replace(w, version=0))
+
+
+@settings(max_examples=8, deadline=None, derandomize=True, phases=[Phase.generate],
+          suppress_health_check=[HealthCheck.too_slow])
+@given(splits=st.lists(st.integers(1, 400), min_size=0, max_size=8))
+def test_how_new_contributions_are_grouped_into_versions_changes_no_bit(
+    splits: list[int],
+) -> None:
+    # an epoch at the half, then the rest of the flight in one version or in the drawn
+    # steps: the new contributions go to the ledger in one batch per version, and the
+    # beliefs (and trust) must be those of the set, whatever the grouping
+    events = _interleave([1, 2, 3] * 2000)
+    half = len(events) // 2
+    worlds = []
+    for groups in ([], splits):
+        records = _records()
+        for s, ev in events[:half]:
+            records[s].on_event(ev)
+        with WorldStream(ORIGIN, SETTINGS) as stream:
+            stream.step(_inputs(records), version=1, sync_merge=True)
+            pos, v = half, 2
+            for n in groups:
+                for s, ev in events[pos:pos + n]:
+                    records[s].on_event(ev)
+                pos += n
+                stream.step(_inputs(records), version=v)
+                v += 1
+            for s, ev in events[pos:]:
+                records[s].on_event(ev)
+            w = stream.step(_inputs(records), version=v).world
+            assert stream.stats.epochs_adopted == 1
+            worlds.append(w)
+    assert len(worlds[0].landmarks) >= 3
+    assert _without_version(worlds[0]) == _without_version(worlds[1])
+
+
+def test_a_refused_contribution_is_counted_for_its_drone_and_the_rest_are_fused() -> None:
+    from dataclasses import replace
+
+    records = _records()
+    events = _interleave([1, 2, 3] * 2000)
+    half = len(events) * 4 // 5  # late enough for the merge to frame two drones
+    for s, ev in events[:half]:
+        records[s].on_event(ev)
+    with WorldStream(ORIGIN, SETTINGS) as stream:
+        stream.step(_inputs(records), version=1, sync_merge=True)
+        stored = stream.ledger.stats.stored
+        invalid_before = dict(stream.invalid)
+        assert len(stream.frames) >= 2
+        bad_drone = max(stream.frames)
+        for s, ev in events[half:half + 300]:
+            records[s].on_event(ev)
+        # a value the local map would refuse, put straight into the record: the world
+        # layer's own check (the ledger's validation) must refuse it by itself
+        obs = records[bad_drone].observations
+        i = next(i for i in range(stream.consumed.get(bad_drone, 0), len(obs))
+                 if obs[i].kind == "tag")
+        obs[i] = replace(obs[i], position_local_m=np.array([np.nan, 0.0, 0.0]))
+        inputs = _inputs(records)
+        stream.step(inputs, version=2)
+        assert stream.invalid.get(bad_drone, 0) == invalid_before.get(bad_drone, 0) + 1
+        assert all(stream.invalid.get(d, 0) == invalid_before.get(d, 0)
+                   for d in records if d != bad_drone)
+        new = stream.stats.new_tags
+        assert new >= 2 and stream.ledger.stats.stored == stored + new - 1

@@ -111,44 +111,46 @@ class ReplayResult:
         return "\n".join(lines)
 
 
-def _final_world_bytes(path: Path) -> bytes | None:
-    """The recorded final world model, without its publication counter (`version` counts
-    the snapshots published during the run, which a faster replay publishes fewer of)."""
+@dataclass(frozen=True)
+class _Recorded:
+    """What a replay checks against, read from the log in one pass: the final world
+    model (its exact JSON, and decoded), the frames per link it was built from, and the
+    cut and decisions of every world version."""
+
+    final_json: bytes | None = None
+    final_world: WorldModel | None = None
+    cut: dict[str, int] | None = None
+    versions: tuple[VersionRecord, ...] = ()
+
+
+def _read_recorded(path: Path) -> _Recorded:
+    if path.suffix.lower() != ".mcap":
+        return _Recorded()
+    final = cut = None
+    versions: list[VersionRecord] = []
     with FlightLog(path) as log:
-        msgs = list(log.messages([TOPIC_WORLD_FINAL]))
-    if not msgs:
-        return None
-    doc = json.loads(msgs[-1].data)
+        for m in log.messages([TOPIC_WORLD_FINAL, TOPIC_REPLAY_CUT, TOPIC_WORLD_VERSION]):
+            if m.topic == TOPIC_WORLD_VERSION:
+                versions.append(VersionRecord.from_json(json.loads(m.data)))
+            elif m.topic == TOPIC_REPLAY_CUT:
+                cut = m
+            else:
+                final = m
+    return _Recorded(
+        None if final is None else _world_bytes(final.data),
+        None if final is None else world_from_json(final.decoded),
+        None if cut is None else {str(k): int(v) for k, v in
+                                  json.loads(cut.data)["rx_frames"].items()},
+        tuple(versions))
+
+
+def _world_bytes(data: bytes) -> bytes:
+    """A final world model's exact JSON without its publication counter (`version`
+    counts the snapshots published during the run, which a faster replay publishes
+    fewer of)."""
+    doc = json.loads(data)
     doc.pop("version", None)
     return json.dumps(doc, sort_keys=True).encode()
-
-
-def _final_world(path: Path) -> WorldModel | None:
-    if path.suffix.lower() != ".mcap":
-        return None
-    with FlightLog(path) as log:
-        msgs = list(log.messages([TOPIC_WORLD_FINAL]))
-    return world_from_json(msgs[-1].decoded) if msgs else None
-
-
-def _recorded_cut(path: Path) -> dict[str, int] | None:
-    """Frames per link the live run's final world model was built from."""
-    if path.suffix.lower() != ".mcap":
-        return None
-    with FlightLog(path) as log:
-        msgs = list(log.messages([TOPIC_REPLAY_CUT]))
-    if not msgs:
-        return None
-    return {str(k): int(v) for k, v in json.loads(msgs[-1].data)["rx_frames"].items()}
-
-
-def _recorded_versions(path: Path) -> list[VersionRecord]:
-    """The cuts of every world version the live run published (none: an older log)."""
-    if path.suffix.lower() != ".mcap":
-        return []
-    with FlightLog(path) as log:
-        return [VersionRecord.from_json(json.loads(m.data))
-                for m in log.messages([TOPIC_WORLD_VERSION])]
 
 
 def _recorded(path: Path) -> tuple[dict[str, Any], GeoOrigin | None]:
@@ -184,6 +186,7 @@ async def replay(req: ReplayRequest) -> ReplayResult:
     if not req.log.exists():
         raise LogError(req.log, "no such file")
     recorded_cfg, origin = _recorded(req.log)
+    rec = await asyncio.to_thread(_read_recorded, req.log)
     try:
         recorded, ignored = (SwarmSettings.from_dict_lenient(recorded_cfg) if recorded_cfg
                              else (SwarmSettings(), []))
@@ -201,7 +204,7 @@ async def replay(req: ReplayRequest) -> ReplayResult:
     out = _out_path(req)
     whole = req.start_s is None and req.end_s is None
     # the final batch build is not a streaming version: it is compared on its own below
-    recorded_versions = [v for v in _recorded_versions(req.log) if v.kind != "final"]
+    recorded_versions = [v for v in rec.versions if v.kind != "final"]
     plan = ReplayPlan(recorded_versions) if whole and recorded_versions else None
     t0 = time.perf_counter()
     with FlightRecorder(out, config=settings.as_dict(), name="replay") as recorder:
@@ -211,7 +214,7 @@ async def replay(req: ReplayRequest) -> ReplayResult:
             links = {name: sup.links[url] for name, url in zip(names, urls, strict=True)}
             stats = await replay_frames(req.log, links, rate=req.rate, start_s=req.start_s,
                                         end_s=req.end_s,
-                                        max_frames_per_link=_recorded_cut(req.log))
+                                        max_frames_per_link=rec.cut)
             await sup.drain(timeout_s=600.0)  # versions are rebuilt meanwhile: be patient
             problems = await sup.replayed_versions()
             build = await sup.final_build()
@@ -222,9 +225,9 @@ async def replay(req: ReplayRequest) -> ReplayResult:
     reproduced: bool | None = None
     difference = ""
     if not what_if and whole:
-        old = _final_world_bytes(req.log) if req.log.suffix.lower() == ".mcap" else None
-        if old is not None:
-            new = _final_world_bytes(out)
+        old = rec.final_json
+        if old is not None:  # what final_build() wrote to the new log, as it reads back
+            new = _world_bytes(sup.final_world_json) if sup.final_world_json else None
             reproduced = old == new
             if not reproduced:
                 difference = _first_difference(old, new)
@@ -234,7 +237,7 @@ async def replay(req: ReplayRequest) -> ReplayResult:
                                         if differ else problems[0])
     diff = None
     if what_if:
-        old_world = _final_world(req.log)
+        old_world = rec.final_world
         if old_world is not None:
             diff = whatif_diff(old_world, build.world, recorded.as_dict(), settings.as_dict())
     return ReplayResult(out, build, stats, what_if, reproduced, difference, tuple(ignored),

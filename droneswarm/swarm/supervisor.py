@@ -37,6 +37,7 @@ from droneswarm.aio import cancel_all
 from droneswarm.errors import ConfigError, DroneswarmError
 from droneswarm.geo import GeoOrigin
 from droneswarm.logs import FlightRecorder
+from droneswarm.logs.exactjson import dumps as exact_dumps
 from droneswarm.mavlink.adapter import AdapterConfig, DroneAdapter
 from droneswarm.mavlink.events import (
     Event,
@@ -65,6 +66,7 @@ log = logging.getLogger(__name__)
 TOPIC_WORLD_FINAL = "/swarm/world_final"  # the world model of everything a run received
 TOPIC_REPLAY_CUT = "/swarm/replay_cut"  # frames per link that world model is built from
 TOPIC_SECURITY = "/swarm/security"  # every SecurityEvent of every link, as JSON
+_LINE_MARGIN_S = 0.002  # the world loop wakes this long after a grid line has passed
 
 
 class SupervisorError(DroneswarmError):
@@ -181,6 +183,7 @@ class SwarmSupervisor:
                         merge_process=self.config.merge_process)
             if self.config.streaming else None)
         self.versions: list[VersionRecord] = []  # how each published version was cut
+        self.final_world_json: bytes | None = None  # final_build()'s world, exact JSON
 
     @classmethod
     def from_settings(cls, urls: Sequence[str], settings: Any, **kw: Any) -> SwarmSupervisor:
@@ -539,12 +542,14 @@ class SwarmSupervisor:
         for record in self.records.values():
             record.local_map.flush()  # the open keyframe's tag observations join the map
         build = await self._batch_version("final")  # the pure function of the whole set
+        doc = _world_json(build.world)
+        self.final_world_json = exact_dumps(doc)  # the bytes TOPIC_WORLD_FINAL carries
         if self.recorder is not None:  # on the log's clock; the world's own time as publish_time
             t, vt = self._now_us(), build.world.time_us
             self.recorder.write_json(TOPIC_REPLAY_CUT, t, {"rx_frames": cut}, "droneswarm.Json",
                                      publish_time_us=vt)
-            self.recorder.write_json(TOPIC_WORLD_FINAL, t, _world_json(build.world),
-                                     "droneswarm.WorldModel", publish_time_us=vt)
+            self.recorder.write_json(TOPIC_WORLD_FINAL, t, doc, "droneswarm.WorldModel",
+                                     publish_time_us=vt)
         return build
 
     def _publish(self, build: WorldBuild) -> None:
@@ -567,10 +572,21 @@ class SwarmSupervisor:
         async with self._world_changed:
             self._world_changed.notify_all()
 
-    async def _world_loop(self) -> None:
+    def _until_next_line_s(self) -> float:
+        """Seconds until just past the next grid line of receipt time (streaming), so a
+        version is cut as soon as its line passes instead of up to one interval later;
+        at most one interval (a clock that does not move, as a feed link's between
+        frames, then still wakes the loop every interval)."""
         interval = self.config.world_interval_s
+        if self._stream is None:
+            return interval
+        iv = self._grid.interval_us
+        now = self._now_us()
+        return min(interval, ((now // iv + 1) * iv - now) / 1e6 + _LINE_MARGIN_S)
+
+    async def _world_loop(self) -> None:
         while True:
-            await asyncio.sleep(interval)
+            await asyncio.sleep(self._until_next_line_s())
             if not (self._dirty and self.records):
                 continue
             try:

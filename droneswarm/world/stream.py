@@ -44,8 +44,10 @@ from collections.abc import Callable, Mapping
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from droneswarm.errors import DroneswarmError
-from droneswarm.fusion import Contribution, FusionError, Ledger
+from droneswarm.fusion import Ledger
 from droneswarm.geo import GeoOrigin
 from droneswarm.mavlink.events import Observation
 from droneswarm.world.build import (
@@ -242,7 +244,8 @@ class WorldStream:
     def _fuse_new(self, inputs: Mapping[int, DroneInputs], *, catch_up: bool) -> None:
         cfg, fusion = self.build.world, self.build.fusion
         faulty = frozenset(s for s in self.ledger.quarantined_sources() if isinstance(s, int))
-        tags = targets = 0
+        new_tags: list[tuple[int, Observation, int]] = []
+        targets = 0
         for s in sorted(inputs):
             frame = self.frames.get(s)
             if frame is None:
@@ -250,25 +253,33 @@ class WorldStream:
             inp = inputs[s]
             for obs in inp.observations_since(self.consumed.get(s, 0)):
                 if obs.kind == "tag":
-                    tags += 1
                     k = (s, obs.object_id)
                     n = self.n_same[k] = self.n_same.get(k, 0) + 1
-                    self._add_tag(s, obs, frame, n)
+                    new_tags.append((s, obs, n))
                 elif obs.kind == "target" and s not in faulty:
                     targets += 1
                     self.targets.add(s, obs, frame, fusion, cfg)
             self.consumed[s] = inp.n_observations
-        self.stats.new_tags, self.stats.new_targets = tags, targets
+        self._add_tags(new_tags)
+        self.stats.new_tags, self.stats.new_targets = len(new_tags), targets
         if catch_up:
-            self.stats.catch_up = tags + targets
+            self.stats.catch_up = len(new_tags) + targets
 
-    def _add_tag(self, s: int, obs: Observation, frame: DroneFrame, n_same: int) -> None:
-        mean, cov = _world_obs(obs, frame, n_same, self.build.world)
-        try:
-            c = Contribution.from_mean_cov(s, obs.seq, obs.time_us, ("tag", obs.object_id),
-                                           mean, cov)
-        except FusionError:
-            self.invalid[s] = self.invalid.get(s, 0) + 1
+    def _add_tags(self, new: list[tuple[int, Observation, int]]) -> None:
+        """The version's new tag observations (sysid, observation, shared-frame count),
+        framed and added as one columnar batch: one ledger insert per version, not one
+        per observation (an insert looks up the held ids of its sources, which grow with
+        the flight). The ledger's beliefs are functions of its set, so batching changes
+        no bit of them. Refused rows are counted per drone."""
+        if not new:
             return
-        if self.ledger.add(c).status == "invalid":
-            self.invalid[s] = self.invalid.get(s, 0) + 1
+        world = [_world_obs(obs, self.frames[s], n, self.build.world) for s, obs, n in new]
+        res = self.ledger.add_arrays(
+            np.array([s for s, _o, _n in new], dtype=np.int64),
+            np.array([o.seq for _s, o, _n in new], dtype=np.int64),
+            np.array([o.time_us for _s, o, _n in new], dtype=np.int64),
+            [("tag", o.object_id) for _s, o, _n in new], np.array([m for m, _c in world]),
+            np.array([c for _m, c in world]))
+        for err in res.errors:
+            src = int(err.source) if isinstance(err.source, int | np.integer) else -1
+            self.invalid[src] = self.invalid.get(src, 0) + 1
