@@ -1,16 +1,27 @@
-"""Intercept the moving targets: fly each to where its assigned target will be.
+"""Intercept the moving targets: chase each with a drone, re-aimed on every world version.
 
     python missions/intercept.py                    # the bundled sitl fleet, default scenario
     python missions/intercept.py --scenario sitl/scenarios/tiny.json --speedup 20
 
 When the world model tracks no target yet, the drones fly the survey to look for one,
-and are re-tasked the moment a track is good enough (velocity sigma under
---track-sigma-mps). plan_intercept pairs drones with targets (linear_sum_assignment on
-the time to intercept) and sends each to its target's predicted position, to loiter
-there and return home; drones not chasing anything finish their survey. Plans are
-validated, uploaded (verified by download) and flown. With the sitl fleet it prints how
-far the true target was when each drone arrived.
-Exit code 0 on success, 2 with a message on a droneswarm error.
+and are re-tasked the moment a track is good enough (seen in the last --track-max-age-s,
+velocity sigma under --track-sigma-mps). plan_intercept pairs drones with targets
+(linear_sum_assignment on the time to intercept); drones not chasing anything finish
+their survey. Each chaser (taking off first if it is on the ground) is then flown in
+guided mode: on every new world model droneswarm.missions.pursuit aims it where the target
+will be and sends a DO_REPOSITION when the aim moved (each point checked against the
+run's rules first), until it arrives, follows the target for --hold-s and returns home.
+
+Arrival is the mission's own decision: the first instant its estimate (the drone's
+latest position, the world model's track predicted to now) puts the drone within
+--arrive-m of the target on a track at most --fresh-s old, within --chase-budget-s of
+vehicle time. With the sitl fleet the script then scores it against ground truth: the
+true horizontal distance between drone and target at that instant (and the median and
+largest distance while it followed the target for --hold-s).
+
+Exit code 0 when every chaser arrived (and, with ground truth, was within
+--intercept-radius-m of its true target when it said so); 2 with a message naming the
+drone and the reason otherwise, or on any droneswarm error.
 """
 
 from __future__ import annotations
@@ -20,15 +31,39 @@ import asyncio
 import contextlib
 import dataclasses
 from collections.abc import AsyncGenerator
+from dataclasses import dataclass
 from typing import Any, cast
 
 import _common
 import numpy as np
 
-from droneswarm.missions import InterceptConfig, plan_intercept, plan_survey
-from droneswarm.swarm.swarm import Swarm
+from droneswarm.errors import DroneswarmError
+from droneswarm.missions import (
+    InterceptConfig,
+    MissionValidationError,
+    plan_intercept,
+    plan_survey,
+)
+from droneswarm.missions.pursuit import Pursuit, PursuitConfig
+from droneswarm.swarm.swarm import DroneOutcome, Swarm
 from droneswarm.world import WorldModel
 from droneswarm.world.build import WorldBuild
+
+LANDED_ON_GROUND = 1  # MAV_LANDED_STATE_ON_GROUND
+
+
+@dataclass(frozen=True)
+class Chase:
+    """How one drone's chase went, in vehicle time (us)."""
+
+    sysid: int
+    target_id: int
+    start_us: int
+    arrived_us: int | None  # when the mission declared arrival; None: it did not
+    estimate_m: float  # estimated distance then (else the closest estimate)
+    commands: int  # DO_REPOSITIONs the vehicle accepted
+    refused: int  # ... it refused or did not answer
+    outcome: DroneOutcome  # back on the ground?
 
 
 def tracked(world: WorldModel, now_us: int, args: argparse.Namespace) -> bool:
@@ -43,25 +78,22 @@ async def intercept(args: argparse.Namespace) -> None:
     async with _common.connect(args) as swarm:
         build = await swarm.sup.build_now()
         flights: dict[int, asyncio.Task[_common.DroneResult]] = {}
-        lead_us = 0
         try:
             async with _common.phase_timeout("intercept", args.timeout):
                 if not tracked(build.world, vehicle_time_us(swarm), args):
                     print("intercept: no target tracked yet: surveying to find one")
                     survey = plan_survey(swarm.polygon_m, swarm.homes_m, swarm.origin,
                                          swarm.settings.survey)
-                    t0_us = vehicle_time_us(swarm)
                     totals = await _common.upload(swarm, "survey", survey.plans, build)
-                    lead_us = vehicle_time_us(swarm) - t0_us  # what an upload takes
                     flights = {s: asyncio.create_task(swarm.fly_one(s, "survey"))
-                               for s, n in totals.items()}
+                               for s in totals}
                     build = await wait_for_track(args, swarm, flights)
-                results = await chase(args, swarm, build, flights, lead_us)
+                chases = await chase(args, swarm, build, flights)
         finally:  # on error: stop following the drones (their missions carry on)
             for t in flights.values():
                 t.cancel()
             await asyncio.gather(*flights.values(), return_exceptions=True)
-        _common.print_results("intercept", results)
+        judge(swarm, chases, args)
 
 
 async def wait_for_track(args: argparse.Namespace, swarm: Swarm,
@@ -80,55 +112,152 @@ async def wait_for_track(args: argparse.Namespace, swarm: Swarm,
     if not build.world.targets:
         raise _common.ScriptError("survey done and no target seen: nothing to intercept")
     print(f"intercept: warning: survey done without a fresh track "
-          f"({_newest(build.world, vehicle_time_us(swarm))}; world builds lag the vehicles, "
-          "by many sim seconds at a high --speedup): chasing the last known one")
+          f"({_newest(build.world, vehicle_time_us(swarm))}): chasing the last known one")
     return build
 
 
 async def chase(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
-                flights: dict[int, asyncio.Task[_common.DroneResult]], lead_us: int,
-                ) -> dict[int, _common.DroneResult]:
-    """Plan and fly the intercept with the airborne drones (else all, from the ground);
-    the others finish their survey. Returns the chasers' results.
-
-    Targets are predicted from now (vehicle time) plus lead_us, the time the upload will
-    take, not from the world model's time: that may be a build interval old. But never
-    further than --track-max-age-s past the newest sighting: constant velocity is only
-    a short-term guess (a target on a loop turns)."""
-    newest_us = max(t.time_us for t in build.world.targets.values())
-    plan_us = min(vehicle_time_us(swarm) + lead_us,
-                  newest_us + int(args.track_max_age_s * 1e6))
-    world = dataclasses.replace(build.world, time_us=plan_us)
+                flights: dict[int, asyncio.Task[_common.DroneResult]]) -> dict[int, Chase]:
+    """Pair drones with targets (the airborne ones, else all from the ground), pursue each
+    target with its drone while the others finish their survey; the chases, by sysid."""
+    world = dataclasses.replace(build.world, time_us=vehicle_time_us(swarm))
     usable = {s: d for s, d in world.drones.items()
               if not d.faulty and d.link_ok and d.frame_known}
     airborne = {s: d for s, d in usable.items() if s in flights and not flights[s].done()}
     cfg = InterceptConfig(takeoff=not airborne, alt_m=swarm.settings.survey.alt_m,
                           speed_mps=args.intercept_speed)
     plan = plan_intercept(world, cfg, drones=airborne or usable, homes_m=swarm.homes_m)
+    pcfg = PursuitConfig(speed_mps=args.intercept_speed, lead_s=args.lead_s,
+                         max_predict_s=args.max_predict_s, arrive_m=args.arrive_m,
+                         fresh_s=args.fresh_s)
+    jobs = {}
     for s, tid in sorted(plan.assignment.items()):
-        aim = plan.aim_m[s]
-        print(f"intercept: drone {s} -> target {tid} at ({aim[0]:.1f}, {aim[1]:.1f}) m "
-              f"in {plan.time_s[s]:.1f} s")
-        if swarm.fleet is not None:
-            tg = world.targets[tid]
-            true_m = swarm.fleet.truth.target_position_m(tid, tg.time_us)
-            age_s = (vehicle_time_us(swarm) - tg.time_us) / 1e6
-            off_m = np.linalg.norm(tg.position_m[:2] - true_m[:2])
-            print(f"intercept:   target {tid} last seen {age_s:.1f} s ago, {off_m:.2f} m off "
-                  f"the truth then; predicted {(world.time_us - tg.time_us) / 1e6:.1f} s on")
+        tg = world.targets[tid]
+        print(f"intercept: drone {s} -> target {tid}, {plan.time_s[s]:.1f} s away; track "
+              f"{(world.time_us - tg.time_us) / 1e6:.1f} s old"
+              + (f", {_off_truth(swarm, tid, tg):.2f} m off the truth then"
+                 if swarm.fleet is not None else ""))
         if s in flights:  # re-tasked: stop following its survey
             flights[s].cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await flights.pop(s)
-    start_us = swarm.fleet.sim_time_us if swarm.fleet is not None else 0
-    totals = await _common.upload(swarm, "intercept", plan.plans, build)
-    chasing = {s: swarm.fly_one(s, "intercept") for s in totals}
-    done = await _common.gather_all("intercept", "flight", {**chasing, **flights})
+        fly_z_m = swarm.homes_m[s][2] - cfg.alt_m
+        jobs[s] = pursue(args, swarm, Pursuit(s, tid, fly_z_m, pcfg), airborne=s in airborne)
+    done = await _common.gather_all("intercept", "flight", {**jobs, **flights})
     _common.print_results("survey", {s: r for s, r in done.items() if s in flights})
-    for s, tid in sorted(plan.assignment.items()):
+    return {s: r for s, r in done.items() if s in jobs}
+
+
+async def pursue(args: argparse.Namespace, swarm: Swarm, pursuit: Pursuit,
+                 airborne: bool) -> Chase:
+    """Take off if needed, re-aim on every world model until arrived and followed for
+    --hold-s (or --chase-budget-s is spent), then return home and land."""
+    s = pursuit.sysid
+    a = swarm.sup.adapters[s]
+    if not airborne:
+        await a.arm()
+        await a.takeoff(swarm.settings.survey.alt_m)
+        await a.wait_for(lambda st: st.armed and st.landed_state != LANDED_ON_GROUND,
+                         timeout_s=swarm.settings.fly.takeoff_grace_s)
+    start_us = vehicle_time_us(swarm)
+    arrived_us: int | None = None
+    best_m, refused = float("inf"), 0
+    worlds = cast(AsyncGenerator[WorldModel, None], swarm.sup.world())
+    async with contextlib.aclosing(worlds):
+        async for world in worlds:
+            now_us = a.state.time_boot_us
+            build = swarm.sup.latest
+            if build is None:
+                continue
+            step = pursuit.step(world, now_us, drone_world_m(swarm, build, s))
+            if step is not None:
+                if arrived_us is None:
+                    best_m = min(best_m, step.aim.distance_m)
+                if step.send:
+                    try:
+                        await swarm.reposition(s, step.aim.aim_m, build, args.intercept_speed)
+                        pursuit.mark_sent(step, now_us)
+                    except MissionValidationError:  # outside the rules: stop the run
+                        raise
+                    except DroneswarmError as exc:  # refused or unanswered: say, retry
+                        refused += 1
+                        print(f"intercept: drone {s}: re-aim not accepted ({exc})")
+                if step.arrived and arrived_us is None:
+                    arrived_us, best_m = now_us, step.aim.distance_m
+                    print(f"intercept: drone {s} over target {pursuit.target_id} by its "
+                          f"estimate ({best_m:.2f} m) after {(now_us - start_us) / 1e6:.1f} s")
+            if arrived_us is not None and now_us - arrived_us >= args.hold_s * 1e6:
+                break
+            if arrived_us is None and now_us - start_us >= args.chase_budget_s * 1e6:
+                break
+    outcome = await go_home(swarm, s)
+    return Chase(s, pursuit.target_id, start_us, arrived_us, best_m, pursuit.n_sent, refused,
+                 outcome)
+
+
+async def go_home(swarm: Swarm, sysid: int) -> DroneOutcome:
+    """Return to launch and wait until the drone is down (fly.mission_timeout_s)."""
+    a = swarm.sup.adapters[sysid]
+    try:
+        await a.return_to_launch()
+        await a.wait_for(lambda st: not st.armed and st.landed_state == LANDED_ON_GROUND,
+                         timeout_s=swarm.settings.fly.mission_timeout_s)
+    except (DroneswarmError, TimeoutError) as exc:
+        return DroneOutcome(sysid, False, -1, 0, f"return home: {type(exc).__name__}: {exc}")
+    return DroneOutcome(sysid, True, 0, 1)
+
+
+def drone_world_m(swarm: Swarm, build: WorldBuild, sysid: int) -> np.ndarray:
+    """(3,) the drone's latest reported position, in the world frame of build."""
+    t = swarm.frames(build)[sysid]
+    local = np.asarray(swarm.sup.adapters[sysid].state.position_ned_m, dtype=float)
+    return np.asarray(t[:3, :3] @ local + t[:3, 3])
+
+
+def judge(swarm: Swarm, chases: dict[int, Chase], args: argparse.Namespace) -> None:
+    """Print each chase (scored against ground truth with the sitl fleet); ScriptError
+    naming every drone that did not intercept its target, and why."""
+    failed = []
+    for s, c in sorted(chases.items()):
+        home = "back on the ground" if c.outcome.completed else f"NOT home: {c.outcome.reason}"
+        print(f"intercept: drone {s}: {c.commands} re-aims accepted, {c.refused} not; {home}")
+        if c.arrived_us is None:
+            failed.append(f"drone {s} did not reach target {c.target_id} within "
+                          f"{args.chase_budget_s:g} s (closest estimate {c.estimate_m:.1f} m)")
+            continue
         if swarm.fleet is not None:
-            print(f"intercept: drone {s} {_arrival(swarm.fleet, s, tid, plan.aim_m[s], start_us)}")
-    return {s: r for s, r in done.items() if s in chasing}
+            at_m, median_m, worst_m = score(swarm.fleet, s, c.target_id, c.arrived_us,
+                                            args.hold_s)
+            print(f"intercept: drone {s} arrived {at_m:.2f} m from target {c.target_id} "
+                  f"(true, horizontal, when it said so); following it for {args.hold_s:g} s: "
+                  f"median {median_m:.2f} m, max {worst_m:.2f} m")
+            if at_m > args.intercept_radius_m:
+                failed.append(f"drone {s} said it was over target {c.target_id}, but the truth "
+                              f"was {at_m:.2f} m away (more than {args.intercept_radius_m:g} m)")
+        if not c.outcome.completed:
+            failed.append(f"drone {s}: {c.outcome.reason}")
+    if failed:
+        raise _common.ScriptError("intercept failed: " + "; ".join(failed))
+
+
+def score(sim: Any, sysid: int, target_id: int, arrived_us: int, hold_s: float,
+          ) -> tuple[float, float, float]:
+    """From ground truth: the horizontal distance drone-target at the trajectory sample
+    nearest arrived_us, and the median and largest over the hold_s after it (m)."""
+    t_us, pos_m = sim.truth.trajectory(sysid)
+    if not len(t_us):
+        raise _common.ScriptError(f"no ground-truth trajectory for drone {sysid}")
+    target_m = np.array([sim.truth.target_position_m(target_id, int(t)) for t in t_us])
+    dist = np.linalg.norm(pos_m[:, :2] - target_m[:, :2], axis=1)
+    k = int(np.argmin(np.abs(t_us - arrived_us)))
+    window = dist[(t_us >= arrived_us) & (t_us <= arrived_us + hold_s * 1e6)]
+    window = window if window.size else dist[k:k + 1]
+    return float(dist[k]), float(np.median(window)), float(window.max())
+
+
+def _off_truth(swarm: Swarm, tid: int, tg: Any) -> float:
+    true_m = swarm.fleet.truth.target_position_m(tid, tg.time_us)
+    return float(np.linalg.norm(tg.position_m[:2] - true_m[:2]))
 
 
 def _newest(world: WorldModel, now_us: int) -> str:
@@ -143,29 +272,29 @@ def vehicle_time_us(swarm: Swarm) -> int:
     return max(a.state.time_boot_us for a in swarm.sup.adapters.values())
 
 
-def _arrival(sim: Any, sysid: int, target_id: int, aim_m: np.ndarray, since_us: int,
-             radius_m: float = 2.0) -> str:
-    """From ground truth: how far the target was (horizontally) when the drone first came
-    within radius_m of its aim point after since_us."""
-    t_us, pos_m = sim.truth.trajectory(sysid)
-    near = np.flatnonzero((t_us >= since_us)
-                          & (np.linalg.norm(pos_m[:, :2] - aim_m[:2], axis=1) <= radius_m))
-    if not near.size:
-        return f"never came within {radius_m:g} m of its aim point"
-    k = int(near[0])
-    target_m = sim.truth.target_position_m(target_id, int(t_us[k]))
-    miss_m = float(np.linalg.norm(pos_m[k, :2] - target_m[:2]))
-    return f"arrived {miss_m:.2f} m from target {target_id} (true, horizontal)"
-
-
 async def main(argv: list[str] | None = None) -> int:
     parser = _common.script_parser(__doc__)
+    p = PursuitConfig
     parser.add_argument("--intercept-speed", type=float,
                         default=InterceptConfig.speed_mps, help="m/s towards the target")
     parser.add_argument("--track-sigma-mps", type=float, default=1.0,
                         help="chase once a target's velocity is known this well (1-sigma)")
     parser.add_argument("--track-max-age-s", type=float, default=10.0,
                         help="chase only a target seen this recently (vehicle time)")
+    parser.add_argument("--lead-s", type=float, default=p.lead_s,
+                        help="aim this far ahead of a close target (the chaser's lag)")
+    parser.add_argument("--max-predict-s", type=float, default=p.max_predict_s,
+                        help="never predict a target further past its newest sighting")
+    parser.add_argument("--arrive-m", type=float, default=p.arrive_m,
+                        help="arrived when the estimate puts the drone this close")
+    parser.add_argument("--fresh-s", type=float, default=p.fresh_s,
+                        help="... on a track seen at most this long ago")
+    parser.add_argument("--hold-s", type=float, default=InterceptConfig.hold_s,
+                        help="follow the target this long after arriving (vehicle time)")
+    parser.add_argument("--chase-budget-s", type=float, default=120.0,
+                        help="vehicle seconds a chaser may take to arrive")
+    parser.add_argument("--intercept-radius-m", type=float, default=3.0,
+                        help="sitl only: fail when the true distance at arrival is larger")
     return await _common.run_script("intercept", intercept, parser.parse_args(argv))
 
 

@@ -426,6 +426,12 @@ class DroneAdapter:
     async def hold(self) -> CommandAck:
         return await self._commands.hold()
 
+    async def reposition(
+        self, lat_deg: float, lon_deg: float, rel_alt_m: float, speed_mps: float = -1.0
+    ) -> CommandAck:
+        """Guided go-to (MAV_CMD_DO_REPOSITION, altitude above home; see commands.py)."""
+        return await self._commands.reposition(lat_deg, lon_deg, rel_alt_m, speed_mps)
+
     async def upload_mission(self, items: Sequence[MissionItemInt]) -> UploadResult:
         return await self._missions.upload(items)
 

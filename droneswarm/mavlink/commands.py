@@ -1,6 +1,7 @@
 """COMMAND_LONG with COMMAND_ACK: retries, timeouts, and errors that carry MAV_RESULT.
 
-`CommandClient.command(cmd_id, *params, timeout_s=1.0, retries=3)` sends COMMAND_LONG,
+`CommandClient.command(cmd_id, *params, timeout_s=1.0, retries=3)` sends COMMAND_LONG
+(`command_int` COMMAND_INT, for commands that carry a position in a stated frame),
 waits timeout_s for the COMMAND_ACK of that command, resends up to `retries` times with
 the confirmation field counting up (so the vehicle can tell a resend from a new
 command), and treats MAV_RESULT_IN_PROGRESS as "still working": the wait restarts
@@ -18,7 +19,9 @@ from __future__ import annotations
 
 import asyncio
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from droneswarm.mavlink import modes
 from droneswarm.mavlink.endpoint import Endpoint
@@ -29,11 +32,14 @@ MSG_ID_COMMAND_ACK = 77
 
 from droneswarm.mavlink.enums import (  # noqa: E402
     MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_REPOSITION,
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_MISSION_START,
     MAV_CMD_NAV_LAND,
     MAV_CMD_NAV_RETURN_TO_LAUNCH,
     MAV_CMD_NAV_TAKEOFF,
+    MAV_DO_REPOSITION_FLAGS_CHANGE_MODE,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
 )
 
 
@@ -61,20 +67,50 @@ class CommandClient:
         """Send COMMAND_LONG cmd_id with up to 7 params; see the module docstring."""
         if len(params) > 7:
             raise MavlinkError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
-        if timeout_s <= 0 or retries < 0:
-            raise MavlinkError(f"timeout_s must be > 0 and retries >= 0 ({timeout_s}, {retries})")
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         ep = self._ep
-        d = ep.dialect
+
+        def message(attempt: int) -> Any:
+            return ep.dialect.MAVLink_command_long_message(
+                ep.sysid, ep.target_component, cmd_id, min(attempt, 255), *p
+            )
+
+        return await self._send_until_ack(cmd_id, message, timeout_s, retries)
+
+    async def command_int(
+        self, cmd_id: int, frame: int, x: int, y: int, z: float, *params: float,
+        timeout_s: float = 1.0, retries: int = 3,
+    ) -> CommandAck:
+        """Send COMMAND_INT cmd_id: a position (x, y: degE7 in global frames; z: metres in
+        `frame`) and up to 4 params; ACK, retries and errors as for `command` (COMMAND_INT
+        has no confirmation field: a resend is the same message)."""
+        if len(params) > 4:
+            raise MavlinkError(f"COMMAND_INT takes at most 4 params, got {len(params)}")
+        if not all(-(2**31) <= v < 2**31 for v in (x, y)) or not math.isfinite(z):
+            raise MavlinkError(f"COMMAND_INT position out of range: x={x}, y={y}, z={z}")
+        p = [float(v) for v in params] + [0.0] * (4 - len(params))
+        ep = self._ep
+
+        def message(_attempt: int) -> Any:
+            return ep.dialect.MAVLink_command_int_message(
+                ep.sysid, ep.target_component, frame, cmd_id, 0, 0, *p, int(x), int(y), float(z)
+            )
+
+        return await self._send_until_ack(cmd_id, message, timeout_s, retries)
+
+    async def _send_until_ack(
+        self, cmd_id: int, message: Callable[[int], Any], timeout_s: float, retries: int
+    ) -> CommandAck:
+        """Send message(attempt) until cmd_id's COMMAND_ACK, as the module docstring says."""
+        if timeout_s <= 0 or retries < 0:
+            raise MavlinkError(f"timeout_s must be > 0 and retries >= 0 ({timeout_s}, {retries})")
+        ep = self._ep
         loop = asyncio.get_running_loop()
         lock = self._locks.setdefault(cmd_id, asyncio.Lock())
         progress: int | None = None
         async with lock, ep.expect(MSG_ID_COMMAND_ACK) as inbox:
             for attempt in range(retries + 1):
-                msg = d.MAVLink_command_long_message(
-                    ep.sysid, ep.target_component, cmd_id, min(attempt, 255), *p
-                )
-                await ep.send(msg)
+                await ep.send(message(attempt))
                 self.sent += 1
                 deadline = loop.time() + timeout_s
                 while (remaining := deadline - loop.time()) > 0:
@@ -160,6 +196,27 @@ class CommandClient:
     async def start_mission(self) -> CommandAck:
         """MAV_CMD_MISSION_START from the first item (the vehicle should be armed)."""
         return await self.command(MAV_CMD_MISSION_START, 0, 0)
+
+    async def reposition(
+        self, lat_deg: float, lon_deg: float, rel_alt_m: float, speed_mps: float = -1.0
+    ) -> CommandAck:
+        """Fly to a point and hold there (guided): MAV_CMD_DO_REPOSITION as COMMAND_INT in
+        MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (altitude above home), with the change-mode flag
+        (ArduCopter refuses it outside GUIDED without the flag; PX4 and sitl switch
+        anyway). speed_mps: ground speed, -1 for the vehicle's default."""
+        if not (math.isfinite(lat_deg) and -90.0 <= lat_deg <= 90.0
+                and math.isfinite(lon_deg) and -180.0 <= lon_deg <= 180.0):
+            raise MavlinkError(f"reposition needs a valid lat/lon, got ({lat_deg}, {lon_deg})")
+        if not math.isfinite(rel_alt_m) or not (speed_mps == -1.0 or speed_mps > 0.0):
+            raise MavlinkError(
+                f"reposition needs a finite altitude and speed > 0 or -1, got alt "
+                f"{rel_alt_m} m, speed {speed_mps} m/s"
+            )
+        return await self.command_int(
+            MAV_CMD_DO_REPOSITION, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            round(lat_deg * 1e7), round(lon_deg * 1e7), rel_alt_m,
+            speed_mps, MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0.0, math.nan,
+        )
 
     async def hold(self) -> CommandAck:
         """Stop and hold position: the profile's hold mode (PX4 AUTO_LOITER, ArduCopter

@@ -43,11 +43,13 @@ from droneswarm.errors import DroneswarmError
 from droneswarm.geo import GeoOrigin
 from droneswarm.logs import FlightRecorder
 from droneswarm.mavlink.adapter import DroneAdapter
+from droneswarm.mavlink.commands import CommandAck
 from droneswarm.mavlink.readiness import Readiness, ReadinessError, wait_ready
 from droneswarm.mavlink.signing import SigningConfig
 from droneswarm.mavlink.state import AdapterState
 from droneswarm.missions import (
     DroneFrame,
+    MissionItem,
     MissionPlan,
     SafetyRules,
     UploadablePlans,
@@ -454,6 +456,23 @@ class Swarm:
             return UploadOutcome(res.count)
 
         return await _each(cleared.sysids, one)
+
+    async def reposition(self, sysid: int, aim_m: np.ndarray, build: WorldBuild,
+                         speed_mps: float = -1.0) -> CommandAck:
+        """Guided go-to: fly drone `sysid` (airborne) to aim_m, (3,) world NED, and hold
+        there. The point is checked against the run's rules as a one-waypoint plan from the
+        drone's position (MissionValidationError: nothing is sent) and converted to the
+        drone's own frame as an upload would be."""
+        world = build.world
+        start = world.drones[sysid].position_m if sysid in world.drones else None
+        plan = MissionPlan(sysid=sysid, items=(MissionItem.waypoint(aim_m),),
+                           origin=world.origin, home_m=self.homes_m[sysid], start_m=start)
+        cleared = check_plans({sysid: plan}, self.rules(), world.drones)
+        adapter = self.sup.adapters[sysid]
+        frame = (None if sysid in self.gps_drones
+                 else drone_frame(adapter, self.frames(build)[sysid]))
+        row = cleared.upload_rows(sysid, frame)[0]
+        return await adapter.reposition(row.x / 1e7, row.y / 1e7, row.z, speed_mps)
 
     async def fly_one(self, sysid: int, phase: str) -> DroneOutcome:
         """Arm, start the uploaded mission, and follow the drone until it is back on the

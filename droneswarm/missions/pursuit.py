@@ -1,0 +1,139 @@
+"""Pursuit: re-aim a drone at a moving target on every new world version.
+
+A one-shot intercept (plan_intercept) flies to where the target was predicted to be when
+the plan was made; a target that turns in the meantime is missed by metres. Pursuit
+instead looks at each new world model and aims again:
+
+- aim time: now + max(time to intercept, lead_s). Far away, the drone flies to where the
+  target will be when it gets there (the fixed point of intercept.time_to_intercept);
+  close by, it is pulled lead_s ahead of the target, the lag of a position controller
+  chasing a moving set point plus the command's latency, so it keeps up instead of
+  trailing behind.
+- horizon: never predicted more than max_predict_s past the newest sighting. Constant
+  velocity is a short-term guess (a target on a loop turns its corners); with the chaser
+  overhead the track is refreshed by its own camera and the horizon stays short.
+- re-aim: a new command only when the aim moved resend_m or resend_s went by, so the link
+  carries a few commands a second, not one per world version.
+- arrival: the drone's own estimate (the world model, not ground truth) within arrive_m
+  of the target's predicted position now, on a track at most fresh_s old.
+
+Everything here is a pure function of the world models it is shown: deterministic and
+testable without a vehicle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from droneswarm.missions.errors import PlanningError
+from droneswarm.world import TargetEstimate, WorldModel
+
+
+@dataclass(frozen=True)
+class PursuitConfig:
+    speed_mps: float = 8.0  # towards the target
+    lead_s: float = 1.5  # aim this far ahead of the target when close (controller lag)
+    max_predict_s: float = 4.0  # never predict further past the newest sighting
+    resend_m: float = 0.5  # re-aim when the aim point moved this far (horizontal)
+    resend_s: float = 2.0  # or this long after the last command (vehicle time)
+    arrive_m: float = 1.5  # arrived: estimated horizontal distance within this
+    fresh_s: float = 3.0  # ... on a track seen at most this long ago
+    iterations: int = 5  # fixed-point iterations of the time to intercept
+
+    def __post_init__(self) -> None:
+        checks = {"speed_mps": self.speed_mps > 0, "lead_s": self.lead_s >= 0,
+                  "max_predict_s": self.max_predict_s >= 0, "resend_m": self.resend_m > 0,
+                  "resend_s": self.resend_s > 0, "arrive_m": self.arrive_m > 0,
+                  "fresh_s": self.fresh_s > 0, "iterations": self.iterations >= 1}
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise PlanningError(f"PursuitConfig: invalid {', '.join(bad)} (see its comments)")
+
+
+@dataclass(frozen=True)
+class Aim:
+    """Where to send the chaser now. aim_m, target_now_m: (3,) world NED (aim_m at the
+    flying altitude); predict_s: how far past the newest sighting aim_m is predicted."""
+
+    aim_m: np.ndarray
+    target_now_m: np.ndarray
+    time_to_go_s: float
+    predict_s: float
+    track_age_s: float
+    distance_m: float  # horizontal, the drone's estimate to target_now_m
+
+
+def predict_capped_m(target: TargetEstimate, time_us: int, max_predict_s: float) -> np.ndarray:
+    """(3,) the constant-velocity prediction at time_us, held at max_predict_s past the
+    newest sighting (and never before it)."""
+    t_us = min(time_us, target.time_us + int(round(max_predict_s * 1e6)))
+    return target.predict_m(max(t_us, target.time_us))
+
+
+def aim_at(target: TargetEstimate, drone_m: np.ndarray, now_us: int, fly_z_m: float,
+           config: PursuitConfig) -> Aim:
+    """The aim for a drone at drone_m (3,) chasing target at vehicle time now_us."""
+    cfg = config
+    p = np.asarray(drone_m, dtype=float)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise PlanningError(f"drone position must be a finite (3,), got {p.shape}")
+    t_go = 0.0
+    for _ in range(cfg.iterations + 1):
+        q = predict_capped_m(target, now_us + int(round(t_go * 1e6)), cfg.max_predict_s)
+        t_go = float(np.linalg.norm(q[:2] - p[:2])) / cfg.speed_mps
+    ahead_s = max(t_go, cfg.lead_s)
+    aim_us = now_us + int(round(ahead_s * 1e6))
+    q = predict_capped_m(target, aim_us, cfg.max_predict_s)
+    now_m = predict_capped_m(target, now_us, cfg.max_predict_s)
+    predict_s = max(0.0, min(aim_us - target.time_us, cfg.max_predict_s * 1e6) / 1e6)
+    return Aim(np.array([q[0], q[1], fly_z_m]), now_m, t_go, predict_s,
+               (now_us - target.time_us) / 1e6, float(np.linalg.norm(now_m[:2] - p[:2])))
+
+
+@dataclass(frozen=True)
+class PursuitStep:
+    """What to do after one world model: send `aim` when `send`; `arrived` once the
+    estimate says the drone is over the target (see the module docstring)."""
+
+    aim: Aim
+    send: bool
+    arrived: bool
+
+
+class Pursuit:
+    """One drone chasing one target; step() per world model, in vehicle time."""
+
+    def __init__(self, sysid: int, target_id: int, fly_z_m: float,
+                 config: PursuitConfig | None = None) -> None:
+        self.sysid = sysid
+        self.target_id = target_id
+        self.fly_z_m = fly_z_m
+        self.config = config or PursuitConfig()
+        self.sent: Aim | None = None
+        self.sent_us: int | None = None
+        self.n_sent = 0
+
+    def step(self, world: WorldModel, now_us: int, drone_m: np.ndarray | None = None
+             ) -> PursuitStep | None:
+        """The next step from this world model; drone_m (3,): the drone's world position
+        now when fresher than the model's. None when there is no estimate of the drone or
+        of the target (nothing to act on: keep the last command)."""
+        target = world.targets.get(self.target_id)
+        drone = world.drones.get(self.sysid)
+        if target is None or (drone is None and drone_m is None):
+            return None
+        cfg = self.config
+        at_m = drone_m if drone_m is not None else drone.position_m  # type: ignore[union-attr]
+        aim = aim_at(target, at_m, now_us, self.fly_z_m, cfg)
+        send = (self.sent is None or self.sent_us is None
+                or float(np.linalg.norm(aim.aim_m[:2] - self.sent.aim_m[:2])) >= cfg.resend_m
+                or now_us - self.sent_us >= cfg.resend_s * 1e6)
+        arrived = aim.distance_m <= cfg.arrive_m and aim.track_age_s <= cfg.fresh_s
+        return PursuitStep(aim, send, arrived)
+
+    def mark_sent(self, step: PursuitStep, now_us: int) -> None:
+        """Record that step.aim was commanded (accepted by the vehicle) at now_us."""
+        self.sent, self.sent_us = step.aim, now_us
+        self.n_sent += 1
