@@ -120,7 +120,9 @@ async def chase(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
                 flights: dict[int, asyncio.Task[_common.DroneResult]]) -> dict[int, Chase]:
     """Pair drones with targets (the airborne ones, else all from the ground), pursue each
     target with its drone while the others finish their survey; the chases, by sysid."""
-    world = dataclasses.replace(build.world, time_us=vehicle_time_us(swarm))
+    newest_us = max(t.time_us for t in build.world.targets.values())
+    plan_us = min(vehicle_time_us(swarm), newest_us + int(args.max_predict_s * 1e6))
+    world = dataclasses.replace(build.world, time_us=plan_us)  # predicted no further
     usable = {s: d for s, d in world.drones.items()
               if not d.faulty and d.link_ok and d.frame_known}
     airborne = {s: d for s, d in usable.items() if s in flights and not flights[s].done()}
@@ -134,7 +136,7 @@ async def chase(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
     for s, tid in sorted(plan.assignment.items()):
         tg = world.targets[tid]
         print(f"intercept: drone {s} -> target {tid}, {plan.time_s[s]:.1f} s away; track "
-              f"{(world.time_us - tg.time_us) / 1e6:.1f} s old"
+              f"{(vehicle_time_us(swarm) - tg.time_us) / 1e6:.1f} s old"
               + (f", {_off_truth(swarm, tid, tg):.2f} m off the truth then"
                  if swarm.fleet is not None else ""))
         if s in flights:  # re-tasked: stop following its survey
@@ -154,7 +156,8 @@ async def pursue(args: argparse.Namespace, swarm: Swarm, pursuit: Pursuit,
     --hold-s (or --chase-budget-s is spent), then return home and land."""
     s = pursuit.sysid
     a = swarm.sup.adapters[s]
-    if not airborne:
+    if not airborne:  # hold first: a vehicle that finished a mission disarms when armed
+        await a.hold()
         await a.arm()
         await a.takeoff(swarm.settings.survey.alt_m)
         await a.wait_for(lambda st: st.armed and st.landed_state != LANDED_ON_GROUND,

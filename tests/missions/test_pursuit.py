@@ -1,0 +1,196 @@
+"""Pursuit: the aim (intercept point far away, lead_s ahead close by, never predicted past
+max_predict_s), when it is re-sent, when arrival is declared; and, in closed loop against
+the default scenario's target (a square loop it turns at each corner), that re-aiming
+arrives over the true target where a one-shot aim misses it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from droneswarm.geo import GeoOrigin
+from droneswarm.missions import PlanningError
+from droneswarm.missions.pursuit import Pursuit, PursuitConfig, aim_at, predict_capped_m
+from droneswarm.world import DroneEstimate, TargetEstimate, WorldModel
+from sitl.scenario import load_scenario, scenario_path
+from sitl.world import TargetMotion
+
+ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
+FLY_Z = -20.0
+
+
+def _target(pos, vel, time_us: int, tid: int = 1) -> TargetEstimate:
+    return TargetEstimate(target_id=tid, time_us=time_us, position_m=np.asarray(pos, float),
+                          velocity_mps=np.asarray(vel, float), cov=np.eye(6), n_accepted=5)
+
+
+def _world(target: TargetEstimate | None, drone_m, now_us: int, sysid: int = 3) -> WorldModel:
+    drone = DroneEstimate(sysid=sysid, time_us=now_us, position_m=np.asarray(drone_m, float),
+                          yaw_rad=0.0, world_from_local=np.eye(4), frame_known=True,
+                          battery_pct=80.0, mode="GUIDED", armed=True, link_ok=True)
+    return WorldModel(version=1, time_us=now_us, origin=ORIGIN,
+                      targets={} if target is None else {target.target_id: target},
+                      drones={sysid: drone})
+
+
+def test_far_away_the_aim_is_where_the_target_will_be_on_arrival() -> None:
+    cfg = PursuitConfig(speed_mps=8.0, max_predict_s=60.0)
+    tg = _target([50.0, 0.0, 0.0], [0.0, 1.5, 0.0], time_us=10_000_000)
+    aim = aim_at(tg, np.array([0.0, 0.0, FLY_Z]), 10_000_000, FLY_Z, cfg)
+    assert aim.time_to_go_s > cfg.lead_s
+    flown_s = float(np.linalg.norm(aim.aim_m[:2])) / cfg.speed_mps
+    there = tg.predict_m(10_000_000 + int(flown_s * 1e6))
+    assert np.linalg.norm(there[:2] - aim.aim_m[:2]) < 0.05  # fixed point reached
+    assert aim.aim_m[2] == FLY_Z and aim.distance_m == pytest.approx(50.0)
+
+
+def test_close_by_the_aim_leads_the_target_by_lead_s() -> None:
+    cfg = PursuitConfig(lead_s=1.5)
+    tg = _target([10.0, 10.0, 0.0], [1.5, 0.0, 0.0], time_us=5_000_000)
+    aim = aim_at(tg, np.array([10.0, 10.0, FLY_Z]), 5_000_000, FLY_Z, cfg)
+    np.testing.assert_allclose(aim.aim_m[:2], [10.0 + 1.5 * 1.5, 10.0], atol=1e-9)
+    assert aim.predict_s == pytest.approx(1.5)
+
+
+def test_a_stale_track_is_never_predicted_past_max_predict_s() -> None:
+    cfg = PursuitConfig(max_predict_s=4.0)
+    tg = _target([0.0, 0.0, 0.0], [2.0, 0.0, 0.0], time_us=0)
+    aim = aim_at(tg, np.array([100.0, 0.0, FLY_Z]), 30_000_000, FLY_Z, cfg)  # 30 s old
+    np.testing.assert_allclose(aim.aim_m[:2], [8.0, 0.0])
+    np.testing.assert_allclose(aim.target_now_m[:2], [8.0, 0.0])
+    assert aim.predict_s == 4.0 and aim.track_age_s == 30.0
+
+
+@settings(derandomize=True, max_examples=200, deadline=None)
+@given(pos=st.tuples(*[st.floats(-200, 200)] * 2), vel=st.tuples(*[st.floats(-3, 3)] * 2),
+       drone=st.tuples(*[st.floats(-200, 200)] * 2), age_s=st.floats(-2, 60),
+       horizon_s=st.floats(0, 10), lead_s=st.floats(0, 5))
+def test_aim_properties(pos, vel, drone, age_s, horizon_s, lead_s) -> None:  # type: ignore[no-untyped-def]
+    """The aim is at the flying altitude, on the track's line, never more than
+    max_predict_s past the sighting; the distance is the horizontal one to target_now."""
+    cfg = PursuitConfig(lead_s=lead_s, max_predict_s=horizon_s)
+    now_us = 100_000_000
+    tg = _target([*pos, 0.0], [*vel, 0.0], time_us=now_us - int(age_s * 1e6))
+    p = np.array([*drone, FLY_Z])
+    aim = aim_at(tg, p, now_us, FLY_Z, cfg)
+    assert aim.aim_m[2] == FLY_Z
+    assert 0.0 <= aim.predict_s <= horizon_s + 1e-9
+    off = aim.aim_m[:2] - np.asarray(pos)
+    np.testing.assert_allclose(off, np.asarray(vel) * aim.predict_s, atol=1e-6)
+    assert aim.distance_m == pytest.approx(float(np.linalg.norm(aim.target_now_m[:2] - p[:2])))
+    assert np.all(np.isfinite(predict_capped_m(tg, now_us, horizon_s)))
+
+
+def test_resend_only_when_the_aim_moved_or_time_went_by() -> None:
+    cfg = PursuitConfig(resend_m=0.5, resend_s=2.0, lead_s=0.0)
+    pur = Pursuit(3, 1, FLY_Z, cfg)
+    tg = _target([20.0, 20.0, 0.0], [0.0, 0.0, 0.0], time_us=1_000_000)
+    first = pur.step(_world(tg, [0.0, 0.0, FLY_Z], 1_000_000), 1_000_000)
+    assert first is not None and first.send
+    pur.mark_sent(first, 1_000_000)
+    same = pur.step(_world(tg, [1.0, 1.0, FLY_Z], 1_500_000), 1_500_000)
+    assert same is not None and not same.send  # the aim did not move
+    moved = _target([20.4, 20.4, 0.0], [0.0, 0.0, 0.0], time_us=1_500_000)  # 0.57 m
+    step = pur.step(_world(moved, [1.0, 1.0, FLY_Z], 1_600_000), 1_600_000)
+    assert step is not None and step.send
+    late = pur.step(_world(tg, [1.0, 1.0, FLY_Z], 3_000_000), 3_000_000)  # 2 s after
+    assert late is not None and late.send
+    assert pur.n_sent == 1
+
+
+def test_arrival_needs_a_fresh_track_and_the_estimate_within_arrive_m() -> None:
+    cfg = PursuitConfig(arrive_m=1.5, fresh_s=3.0)
+    pur = Pursuit(3, 1, FLY_Z, cfg)
+    now = 20_000_000
+    here = _target([10.0, 10.0, 0.0], [0.0, 0.0, 0.0], time_us=now - 1_000_000)
+    near = pur.step(_world(here, [11.0, 10.5, FLY_Z], now), now)
+    assert near is not None and near.arrived
+    far = pur.step(_world(here, [12.0, 10.0, FLY_Z], now), now)
+    assert far is not None and not far.arrived
+    stale = _target([10.0, 10.0, 0.0], [0.0, 0.0, 0.0], time_us=now - 3_500_000)
+    old = pur.step(_world(stale, [10.0, 10.0, FLY_Z], now), now)
+    assert old is not None and not old.arrived  # right over it, but the track is old
+    fresher = pur.step(_world(here, [40.0, 40.0, FLY_Z], now), now, np.array([10.2, 10, FLY_Z]))
+    assert fresher is not None and fresher.arrived  # the given position wins
+
+
+def test_nothing_to_act_on_without_the_target_or_the_drone() -> None:
+    pur = Pursuit(3, 1, FLY_Z)
+    assert pur.step(_world(None, [0.0, 0.0, FLY_Z], 0), 0) is None
+    other = _target([1.0, 1.0, 0.0], [0.0, 0.0, 0.0], 0, tid=2)
+    assert pur.step(_world(other, [0.0, 0.0, FLY_Z], 0), 0) is None
+    assert Pursuit(9, 1, FLY_Z).step(_world(other, [0, 0, FLY_Z], 0), 0) is None
+
+
+@pytest.mark.parametrize("bad", [{"speed_mps": 0.0}, {"lead_s": -1.0}, {"arrive_m": 0.0},
+                                 {"iterations": 0}, {"resend_s": float("nan")}])
+def test_bad_config_is_refused_by_name(bad) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(PlanningError, match=next(iter(bad))):
+        PursuitConfig(**bad)
+
+
+def test_a_drone_position_that_is_not_finite_is_refused() -> None:
+    tg = _target([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], 0)
+    with pytest.raises(PlanningError, match="finite"):
+        aim_at(tg, np.array([np.nan, 0.0, 0.0]), 0, FLY_Z, PursuitConfig())
+
+
+# ---- closed loop against the sitl target's motion ----------------------------------------
+KP_1PS = 1.0  # the sitl position controller: speed per metre of error near the goal
+DT_S = 0.1
+
+
+def _chase(start_m: np.ndarray, t0_s: float, reaim: bool, seed: int,
+           latency_s: float = 1.0, budget_s: float = 90.0) -> tuple[float | None, float]:
+    """Fly a point-mass drone (sitl's speed law: min(v_max, KP * distance)) after the default
+    scenario's target, tracked from sightings every 0.5 s (0.3 m noise, velocity from the
+    last 1 s of sightings) that reach the planner latency_s late. Returns (true horizontal
+    distance when arrival was declared, or None; closest true distance)."""
+    rng = np.random.default_rng(seed)
+    motion = TargetMotion(load_scenario(scenario_path("default")).targets[0])
+    cfg = PursuitConfig()
+    pur = Pursuit(3, 1, FLY_Z, cfg)
+    drone = start_m.astype(float).copy()
+    goal: np.ndarray | None = None
+    sightings: list[tuple[float, np.ndarray]] = []
+    closest = float("inf")
+    for k in range(1, int(budget_s / DT_S)):
+        t = t0_s + k * DT_S
+        tick = k % 5 == 0  # every 0.5 s: a sighting, and a world version
+        if tick:
+            sightings.append((t, motion.position_m(t) + rng.normal(0.0, 0.3, 3)))
+        seen = [(ts, p) for ts, p in sightings if ts <= t - latency_s + 1e-9]
+        if len(seen) >= 3 and tick:
+            ts, p = seen[-1]
+            ts0, p0 = next((s, q) for s, q in seen if s >= ts - 1.0 - 1e-9)
+            vel = (p - p0) / (ts - ts0) if ts > ts0 else np.zeros(3)
+            world = _world(_target(p, vel, int(round(ts * 1e6))), drone, int(round(t * 1e6)))
+            step = pur.step(world, int(round(t * 1e6)))
+            assert step is not None
+            if step.send and (reaim or goal is None):
+                goal = step.aim.aim_m
+                pur.mark_sent(step, int(round(t * 1e6)))
+            if reaim and step.arrived:
+                return float(np.linalg.norm(drone[:2] - motion.position_m(t)[:2])), closest
+        if goal is not None:
+            err = goal - drone
+            d = float(np.linalg.norm(err))
+            if d > 1e-9:
+                drone += err / d * min(cfg.speed_mps, KP_1PS * d) * DT_S
+            if not reaim and d < 0.5:  # one shot: arrival is reaching the aim point
+                return float(np.linalg.norm(drone[:2] - motion.position_m(t)[:2])), closest
+        closest = min(closest, float(np.linalg.norm(drone[:2] - motion.position_m(t)[:2])))
+    return None, closest
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_reaiming_arrives_over_the_turning_target_where_one_shot_misses(seed: int) -> None:
+    rng = np.random.default_rng(1000 + seed)
+    start = np.array([*rng.uniform(-10.0, 110.0, 2), FLY_Z])
+    t0_s = float(rng.uniform(0.0, 100.0))
+    miss, _ = _chase(start, t0_s, reaim=True, seed=seed)
+    assert miss is not None and miss < 3.0, (start, t0_s, miss)
+    one_shot, _ = _chase(start, t0_s, reaim=False, seed=seed)
+    assert one_shot is not None and one_shot > miss
