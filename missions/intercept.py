@@ -8,9 +8,10 @@ and are re-tasked the moment a track is good enough (seen in the last --track-ma
 velocity sigma under --track-sigma-mps). plan_intercept pairs drones with targets
 (linear_sum_assignment on the time to intercept); drones not chasing anything finish
 their survey. Each chaser (taking off first if it is on the ground) is then flown in
-guided mode: on every new world model droneswarm.missions.pursuit aims it where the target
-will be and sends a DO_REPOSITION when the aim moved (each point checked against the
-run's rules first), until it arrives, follows the target for --hold-s and returns home.
+guided mode: every --reaim-period-s of vehicle time droneswarm.missions.pursuit looks at the
+latest world model, aims it where the target will be and sends a DO_REPOSITION when the
+aim moved (each point checked against the run's rules first), until it arrives, follows
+the target for --hold-s and returns home.
 
 Arrival is the mission's own decision: the first instant its estimate (the drone's
 latest position, the world model's track predicted to now) puts the drone within
@@ -44,7 +45,7 @@ from droneswarm.missions import (
     plan_intercept,
     plan_survey,
 )
-from droneswarm.missions.pursuit import Pursuit, PursuitConfig
+from droneswarm.missions.pursuit import Pursuit, PursuitConfig, inside_fence_m
 from droneswarm.swarm.swarm import DroneOutcome, Swarm
 from droneswarm.world import WorldModel
 from droneswarm.world.build import WorldBuild
@@ -64,6 +65,7 @@ class Chase:
     commands: int  # DO_REPOSITIONs the vehicle accepted
     refused: int  # ... it refused or did not answer
     outcome: DroneOutcome  # back on the ground?
+    stopped: str = ""  # why the chase was given up early, if it was
 
 
 def tracked(world: WorldModel, now_us: int, args: argparse.Namespace) -> bool:
@@ -152,8 +154,10 @@ async def chase(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
 
 async def pursue(args: argparse.Namespace, swarm: Swarm, pursuit: Pursuit,
                  airborne: bool) -> Chase:
-    """Take off if needed, re-aim on every world model until arrived and followed for
-    --hold-s (or --chase-budget-s is spent), then return home and land."""
+    """Take off if needed, then every --reaim-period-s of vehicle time look at the latest
+    world model and re-aim, until arrived and followed for --hold-s (or --chase-budget-s
+    is spent); then return home and land. The loop runs on the vehicle's clock, not on
+    new world versions: with the other drones landed those may come seconds apart."""
     s = pursuit.sysid
     a = swarm.sup.adapters[s]
     if not airborne:  # hold first: a vehicle that finished a mission disarms when armed
@@ -162,40 +166,48 @@ async def pursue(args: argparse.Namespace, swarm: Swarm, pursuit: Pursuit,
         await a.takeoff(swarm.settings.survey.alt_m)
         await a.wait_for(lambda st: st.armed and st.landed_state != LANDED_ON_GROUND,
                          timeout_s=swarm.settings.fly.takeoff_grace_s)
-    start_us = vehicle_time_us(swarm)
+    start_us = now_us = a.state.time_boot_us
     arrived_us: int | None = None
-    best_m, refused = float("inf"), 0
-    worlds = cast(AsyncGenerator[WorldModel, None], swarm.sup.world())
-    async with contextlib.aclosing(worlds):
-        async for world in worlds:
-            now_us = a.state.time_boot_us
-            build = swarm.sup.latest
-            if build is None:
-                continue
-            step = pursuit.step(world, now_us, drone_world_m(swarm, build, s))
-            if step is not None:
-                if arrived_us is None:
-                    best_m = min(best_m, step.aim.distance_m)
-                if step.send:
-                    try:
-                        await swarm.reposition(s, step.aim.aim_m, build, args.intercept_speed)
-                        pursuit.mark_sent(step, now_us)
-                    except MissionValidationError:  # outside the rules: stop the run
-                        raise
-                    except DroneswarmError as exc:  # refused or unanswered: say, retry
-                        refused += 1
-                        print(f"intercept: drone {s}: re-aim not accepted ({exc})")
-                if step.arrived and arrived_us is None:
-                    arrived_us, best_m = now_us, step.aim.distance_m
-                    print(f"intercept: drone {s} over target {pursuit.target_id} by its "
-                          f"estimate ({best_m:.2f} m) after {(now_us - start_us) / 1e6:.1f} s")
-            if arrived_us is not None and now_us - arrived_us >= args.hold_s * 1e6:
-                break
-            if arrived_us is None and now_us - start_us >= args.chase_budget_s * 1e6:
-                break
+    best_m, refused, stopped = float("inf"), 0, ""
+    tick_us = int(args.reaim_period_s * 1e6)
+    while True:  # one step per --reaim-period-s of the chaser's own clock
+        st = await a.wait_for(lambda st, t=now_us: st.time_boot_us >= t + tick_us,
+                              timeout_s=swarm.settings.fly.link_lost_replan_s)
+        now_us = st.time_boot_us
+        build = swarm.sup.latest
+        if build is None:
+            continue
+        me = build.world.drones.get(s)
+        if me is not None and me.faulty:  # its own sightings no longer count: give up
+            stopped = f"drone {s} was quarantined during the chase ({me.fault_evidence})"
+            break
+        step = pursuit.step(build.world, now_us, drone_world_m(swarm, build, s))
+        if step is not None:
+            if arrived_us is None:
+                best_m = min(best_m, step.aim.distance_m)
+            if step.send:
+                try:
+                    fence = swarm.rules().geofence_ned_m
+                    aim_m = (step.aim.aim_m if fence is None
+                             else inside_fence_m(step.aim.aim_m, fence))
+                    await swarm.reposition(s, aim_m, build, args.intercept_speed)
+                    pursuit.mark_sent(step, now_us)
+                except MissionValidationError:  # outside the rules: stop the run
+                    raise
+                except DroneswarmError as exc:  # refused or unanswered: say, retry
+                    refused += 1
+                    print(f"intercept: drone {s}: re-aim not accepted ({exc})")
+            if step.arrived and arrived_us is None:
+                arrived_us, best_m = now_us, step.aim.distance_m
+                print(f"intercept: drone {s} over target {pursuit.target_id} by its "
+                      f"estimate ({best_m:.2f} m) after {(now_us - start_us) / 1e6:.1f} s")
+        if arrived_us is not None and now_us - arrived_us >= args.hold_s * 1e6:
+            break
+        if arrived_us is None and now_us - start_us >= args.chase_budget_s * 1e6:
+            break
     outcome = await go_home(swarm, s)
     return Chase(s, pursuit.target_id, start_us, arrived_us, best_m, pursuit.n_sent, refused,
-                 outcome)
+                 outcome, stopped)
 
 
 async def go_home(swarm: Swarm, sysid: int) -> DroneOutcome:
@@ -225,7 +237,8 @@ def judge(swarm: Swarm, chases: dict[int, Chase], args: argparse.Namespace) -> N
         home = "back on the ground" if c.outcome.completed else f"NOT home: {c.outcome.reason}"
         print(f"intercept: drone {s}: {c.commands} re-aims accepted, {c.refused} not; {home}")
         if c.arrived_us is None:
-            failed.append(f"drone {s} did not reach target {c.target_id} within "
+            failed.append(f"{c.stopped}, before it reached target {c.target_id}" if c.stopped
+                          else f"drone {s} did not reach target {c.target_id} within "
                           f"{args.chase_budget_s:g} s (closest estimate {c.estimate_m:.1f} m)")
             continue
         if swarm.fleet is not None:
@@ -292,6 +305,8 @@ async def main(argv: list[str] | None = None) -> int:
                         help="arrived when the estimate puts the drone this close")
     parser.add_argument("--fresh-s", type=float, default=p.fresh_s,
                         help="... on a track seen at most this long ago")
+    parser.add_argument("--reaim-period-s", type=float, default=0.2,
+                        help="look at the latest world model this often (vehicle time)")
     parser.add_argument("--hold-s", type=float, default=InterceptConfig.hold_s,
                         help="follow the target this long after arriving (vehicle time)")
     parser.add_argument("--chase-budget-s", type=float, default=120.0,

@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import re
+import sys
 import time
 from pathlib import Path
 from types import ModuleType
@@ -32,6 +33,7 @@ def script(monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
                                                       MISSIONS / f"{name}.py")
         assert spec is not None and spec.loader is not None
         module = importlib.util.module_from_spec(spec)
+        monkeypatch.setitem(sys.modules, spec.name, module)  # dataclasses look it up
         spec.loader.exec_module(module)
         return module
 
@@ -87,15 +89,28 @@ async def test_revisit_surveys_first_then_passes_over_the_planned_tags(script, c
 @pytest.mark.timeout(120)
 async def test_intercept_arrives_near_the_true_target(script, capsys) -> None:  # type: ignore[no-untyped-def]
     rc, out, err = await _run(script, capsys, "intercept", "--speedup", "10")
-    assert rc == 0, err
-    chasers = re.findall(r"^intercept: drone (\d+) -> target 1 ", out, re.M)
+    assert rc == 0, out + err
+    chasers = re.findall(r"^intercept: drone (\d+) -> target 1, ", out, re.M)
     assert len(chasers) == 1, out  # one target, one drone assigned
-    miss = re.findall(rf"^intercept: drone {chasers[0]} arrived ([\d.]+) m from target 1",
-                      out, re.M)
-    assert miss and float(miss[0]) < 8.0, out
     chaser = int(chasers[0])
-    assert sorted(_completed(out, "intercept")) == [chaser], out
+    assert re.search(rf"^intercept: drone {chaser} over target 1 by its estimate", out, re.M), out
+    miss = re.findall(rf"^intercept: drone {chaser} arrived ([\d.]+) m from target 1 \(true",
+                      out, re.M)
+    assert miss and float(miss[0]) <= 3.0, out
+    sent = re.findall(rf"^intercept: drone {chaser}: (\d+) re-aims accepted, 0 not; back on "
+                      "the ground$", out, re.M)
+    assert sent and int(sent[0]) >= 2, out  # re-aimed on the way, and came home
     assert sorted(_completed(out, "survey")) == [3 - chaser], out  # the other one finished
+
+
+@pytest.mark.timeout(120)
+async def test_intercept_that_does_not_arrive_exits_2_saying_why(script, capsys) -> None:  # type: ignore[no-untyped-def]
+    rc, out, err = await _run(script, capsys, "intercept", "--speedup", "10",
+                              "--arrive-m", "0.001", "--chase-budget-s", "3")
+    assert rc == 2, out + err
+    assert re.search(r"intercept: error: intercept failed: drone \d+ did not reach target 1 "
+                     r"within 3 s \(closest estimate [\d.]+ m\)", err), err
+    assert "back on the ground" in out  # sent home all the same
 
 
 @pytest.mark.timeout(120)

@@ -92,6 +92,32 @@ def aim_at(target: TargetEstimate, drone_m: np.ndarray, now_us: int, fly_z_m: fl
                (now_us - target.time_us) / 1e6, float(np.linalg.norm(now_m[:2] - p[:2])))
 
 
+def inside_fence_m(point_m: np.ndarray, fence_ned_m: np.ndarray, margin_m: float = 1.0,
+                   ) -> np.ndarray:
+    """(3,) point_m when it is inside the convex polygon fence_ned_m (N, 2) with its
+    vertices pulled margin_m towards the centroid; else the nearest point of that inner
+    polygon, at the same altitude: a target that leaves the fence is followed to its
+    edge, not past it."""
+    poly = np.asarray(fence_ned_m, dtype=float)
+    if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3:
+        raise PlanningError(f"fence must be (N >= 3, 2), got {poly.shape}")
+    c = poly.mean(axis=0)
+    inner = np.array([c + (v - c) * max(0.0, 1.0 - margin_m / max(float(np.linalg.norm(v - c)),
+                                                                   1e-9))
+                      for v in poly])
+    p = np.asarray(point_m, dtype=float)
+    a, b = inner, np.roll(inner, -1, axis=0)
+    edge = b - a
+    cross = edge[:, 0] * (p[1] - a[:, 1]) - edge[:, 1] * (p[0] - a[:, 0])
+    if np.all(cross >= 0) or np.all(cross <= 0):
+        return p.copy()
+    t = np.clip(np.einsum("ij,ij->i", p[:2] - a, edge) / np.einsum("ij,ij->i", edge, edge),
+                0.0, 1.0)
+    near = a + t[:, None] * edge
+    k = int(np.argmin(np.linalg.norm(near - p[:2], axis=1)))
+    return np.array([near[k, 0], near[k, 1], p[2]])
+
+
 @dataclass(frozen=True)
 class PursuitStep:
     """What to do after one world model: send `aim` when `send`; `arrived` once the

@@ -11,8 +11,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from droneswarm.geo import GeoOrigin
-from droneswarm.missions import PlanningError
-from droneswarm.missions.pursuit import Pursuit, PursuitConfig, aim_at, predict_capped_m
+from droneswarm.missions import MissionItem, MissionPlan, PlanningError, SafetyRules, check_plans
+from droneswarm.missions.pursuit import (
+    Pursuit,
+    PursuitConfig,
+    aim_at,
+    inside_fence_m,
+    predict_capped_m,
+)
 from droneswarm.world import DroneEstimate, TargetEstimate, WorldModel
 from sitl.scenario import load_scenario, scenario_path
 from sitl.world import TargetMotion
@@ -194,3 +200,32 @@ def test_reaiming_arrives_over_the_turning_target_where_one_shot_misses(seed: in
     assert miss is not None and miss < 3.0, (start, t0_s, miss)
     one_shot, _ = _chase(start, t0_s, reaim=False, seed=seed)
     assert one_shot is not None and one_shot > miss
+
+
+FENCE = np.array([[-30.0, -30.0], [60.0, -30.0], [60.0, 60.0], [-30.0, 60.0]])
+
+
+def _inside(p: np.ndarray, poly: np.ndarray) -> bool:
+    a, b = poly, np.roll(poly, -1, axis=0)
+    cross = (b - a)[:, 0] * (p[1] - a[:, 1]) - (b - a)[:, 1] * (p[0] - a[:, 0])
+    return bool(np.all(cross >= -1e-9) or np.all(cross <= 1e-9))
+
+
+def test_an_aim_inside_the_fence_is_kept_and_one_outside_is_brought_to_its_edge() -> None:
+    inside = np.array([10.0, 20.0, FLY_Z])
+    np.testing.assert_array_equal(inside_fence_m(inside, FENCE), inside)
+    out = inside_fence_m(np.array([80.0, 20.0, FLY_Z]), FENCE, margin_m=1.0)
+    assert out[1] == pytest.approx(20.0) and out[2] == FLY_Z
+    assert 59.0 <= out[0] <= 60.0 - 0.5  # on the edge pulled in (vertices by 1 m, edges 0.71)
+    with pytest.raises(PlanningError, match="fence"):
+        inside_fence_m(inside, FENCE[:2])
+
+
+@settings(derandomize=True, max_examples=200, deadline=None)
+@given(n=st.floats(-300, 300), e=st.floats(-300, 300))
+def test_the_fenced_aim_passes_the_geofence_rule(n: float, e: float) -> None:
+    aim = inside_fence_m(np.array([n, e, FLY_Z]), FENCE, margin_m=1.0)
+    assert _inside(aim, FENCE) and aim[2] == FLY_Z
+    plan = MissionPlan(sysid=1, items=(MissionItem.waypoint(aim),), origin=ORIGIN,
+                       home_m=np.array([0.0, 0.0, 0.0]), start_m=np.array([0.0, 0.0, FLY_Z]))
+    check_plans({1: plan}, SafetyRules(geofence_ned_m=FENCE))  # raises if outside
