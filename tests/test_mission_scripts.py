@@ -87,8 +87,14 @@ async def test_revisit_surveys_first_then_passes_over_the_planned_tags(script, c
 
 
 @pytest.mark.timeout(120)
-async def test_intercept_arrives_near_the_true_target(script, capsys) -> None:  # type: ignore[no-untyped-def]
-    rc, out, err = await _run(script, capsys, "intercept", "--speedup", "10")
+async def test_intercept_arrives_near_the_true_target(script, capsys, tmp_path: Path  # type: ignore[no-untyped-def]
+                                                      ) -> None:
+    slow = json.loads(scenario_path("tiny").read_text())  # tiny's target leaves the fence
+    slow["targets"][0]["velocity_ned_mps"] = [0.15, 0.15, 0.0]  # after ~100 s: this one stays
+    path = tmp_path / "slow_target.json"
+    path.write_text(json.dumps(slow))
+    rc, out, err = await _run(script, capsys, "intercept", "--speedup", "10",
+                              "--scenario", str(path))
     assert rc == 0, out + err
     chasers = re.findall(r"^intercept: drone (\d+) -> target 1, ", out, re.M)
     assert len(chasers) == 1, out  # one target, one drone assigned
