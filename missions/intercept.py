@@ -11,7 +11,10 @@ their survey. Each chaser (taking off first if it is on the ground) is then flow
 guided mode: every --reaim-period-s of vehicle time droneswarm.missions.pursuit looks at the
 latest world model, aims it where the target will be and sends a DO_REPOSITION when the
 aim moved (each point checked against the run's rules first), until it arrives, follows
-the target for --hold-s and returns home.
+the target for --hold-s and returns home. A chaser that finds no target where a stale
+track put it flies a search spiral around that point until it sees it again. A chaser
+quarantined by the fusion before it arrives (its own sightings no longer count) gives up
+and hands its target to a landed drone that is not.
 
 Arrival is the mission's own decision: the first instant its estimate (the drone's
 latest position, the world model's track predicted to now) puts the drone within
@@ -90,12 +93,12 @@ async def intercept(args: argparse.Namespace) -> None:
                     flights = {s: asyncio.create_task(swarm.fly_one(s, "survey"))
                                for s in totals}
                     build = await wait_for_track(args, swarm, flights)
-                chases = await chase(args, swarm, build, flights)
+                chains = await chase(args, swarm, build, flights)
         finally:  # on error: stop following the drones (their missions carry on)
             for t in flights.values():
                 t.cancel()
             await asyncio.gather(*flights.values(), return_exceptions=True)
-        judge(swarm, chases, args)
+        judge(swarm, chains, args)
 
 
 async def wait_for_track(args: argparse.Namespace, swarm: Swarm,
@@ -119,7 +122,8 @@ async def wait_for_track(args: argparse.Namespace, swarm: Swarm,
 
 
 async def chase(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
-                flights: dict[int, asyncio.Task[_common.DroneResult]]) -> dict[int, Chase]:
+                flights: dict[int, asyncio.Task[_common.DroneResult]],
+                ) -> dict[int, list[Chase]]:
     """Pair drones with targets (the airborne ones, else all from the ground), pursue each
     target with its drone while the others finish their survey; the chases, by sysid."""
     newest_us = max(t.time_us for t in build.world.targets.values())
@@ -145,11 +149,39 @@ async def chase(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
             flights[s].cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await flights.pop(s)
-        fly_z_m = swarm.homes_m[s][2] - cfg.alt_m
-        jobs[s] = pursue(args, swarm, Pursuit(s, tid, fly_z_m, pcfg), airborne=s in airborne)
+        jobs[s] = chase_target(args, swarm, s, tid, pcfg, s in airborne, flights,
+                               busy=set(plan.assignment))
     done = await _common.gather_all("intercept", "flight", {**jobs, **flights})
     _common.print_results("survey", {s: r for s, r in done.items() if s in flights})
     return {s: r for s, r in done.items() if s in jobs}
+
+
+async def chase_target(args: argparse.Namespace, swarm: Swarm, sysid: int, target_id: int,
+                       pcfg: PursuitConfig, airborne: bool,
+                       flights: dict[int, asyncio.Task[_common.DroneResult]],
+                       busy: set[int]) -> list[Chase]:
+    """Pursue target_id with sysid; when the chaser is quarantined before it arrives,
+    hand the target to a landed drone that is not (taking off), and so on. The chases,
+    in order."""
+    alt_m = swarm.settings.survey.alt_m
+    chases = [await pursue(args, swarm, Pursuit(sysid, target_id,
+                                                 swarm.homes_m[sysid][2] - alt_m, pcfg),
+                           airborne)]
+    while chases[-1].stopped and chases[-1].arrived_us is None:
+        build = swarm.sup.latest or await swarm.sup.build_now()
+        free = sorted(d for d, e in build.world.drones.items()
+                      if d not in busy and not e.faulty and e.link_ok and e.frame_known
+                      and (d not in flights or flights[d].done()))
+        if not free:
+            break
+        nxt = free[0]
+        busy.add(nxt)
+        print(f"intercept: drone {nxt} takes target {target_id} over from drone "
+              f"{chases[-1].sysid}")
+        chases.append(await pursue(args, swarm, Pursuit(nxt, target_id,
+                                                         swarm.homes_m[nxt][2] - alt_m, pcfg),
+                                   airborne=False))
+    return chases
 
 
 async def pursue(args: argparse.Namespace, swarm: Swarm, pursuit: Pursuit,
@@ -168,7 +200,7 @@ async def pursue(args: argparse.Namespace, swarm: Swarm, pursuit: Pursuit,
                          timeout_s=swarm.settings.fly.takeoff_grace_s)
     start_us = now_us = a.state.time_boot_us
     arrived_us: int | None = None
-    best_m, refused, stopped = float("inf"), 0, ""
+    best_m, refused, stopped, searching = float("inf"), 0, "", False
     tick_us = int(args.reaim_period_s * 1e6)
     while True:  # one step per --reaim-period-s of the chaser's own clock
         st = await a.wait_for(lambda st, t=now_us: st.time_boot_us >= t + tick_us,
@@ -179,12 +211,17 @@ async def pursue(args: argparse.Namespace, swarm: Swarm, pursuit: Pursuit,
             continue
         me = build.world.drones.get(s)
         if me is not None and me.faulty:  # its own sightings no longer count: give up
-            stopped = f"drone {s} was quarantined during the chase ({me.fault_evidence})"
+            why = me.fault_evidence.split(";")[0]
+            stopped = f"drone {s} was quarantined during the chase ({why})"
             break
         step = pursuit.step(build.world, now_us, drone_world_m(swarm, build, s))
         if step is not None:
             if arrived_us is None:
                 best_m = min(best_m, step.aim.distance_m)
+            if step.searching and not searching:
+                print(f"intercept: drone {s}: target {pursuit.target_id} not where its "
+                      f"{step.aim.track_age_s:.0f} s old track puts it: searching around")
+            searching = step.searching
             if step.send:
                 try:
                     fence = swarm.rules().geofence_ned_m
@@ -229,31 +266,39 @@ def drone_world_m(swarm: Swarm, build: WorldBuild, sysid: int) -> np.ndarray:
     return np.asarray(t[:3, :3] @ local + t[:3, 3])
 
 
-def judge(swarm: Swarm, chases: dict[int, Chase], args: argparse.Namespace) -> None:
+def judge(swarm: Swarm, chains: dict[int, list[Chase]], args: argparse.Namespace) -> None:
     """Print each chase (scored against ground truth with the sitl fleet); ScriptError
-    naming every drone that did not intercept its target, and why."""
+    naming every target that was not intercepted, and why (a chaser that handed its
+    target over is reported, and counts only if no successor intercepted it)."""
     failed = []
-    for s, c in sorted(chases.items()):
-        home = "back on the ground" if c.outcome.completed else f"NOT home: {c.outcome.reason}"
-        print(f"intercept: drone {s}: {c.commands} re-aims accepted, {c.refused} not; {home}")
-        if c.arrived_us is None:
-            failed.append(f"{c.stopped}, before it reached target {c.target_id}" if c.stopped
-                          else f"drone {s} did not reach target {c.target_id} within "
-                          f"{args.chase_budget_s:g} s (closest estimate {c.estimate_m:.1f} m)")
-            continue
-        if swarm.fleet is not None:
-            at_m, median_m, worst_m = score(swarm.fleet, s, c.target_id, c.arrived_us,
-                                            args.hold_s)
-            print(f"intercept: drone {s} arrived {at_m:.2f} m from target {c.target_id} "
-                  f"(true, horizontal, when it said so); following it for {args.hold_s:g} s: "
-                  f"median {median_m:.2f} m, max {worst_m:.2f} m")
-            if at_m > args.intercept_radius_m:
-                failed.append(f"drone {s} said it was over target {c.target_id}, but the truth "
-                              f"was {at_m:.2f} m away (more than {args.intercept_radius_m:g} m)")
-        if not c.outcome.completed:
-            failed.append(f"drone {s}: {c.outcome.reason}")
+    for chain in (chains[s] for s in sorted(chains)):
+        reasons = [_judge_one(swarm, c, args) for c in chain]
+        if reasons[-1]:  # the target's fate is its last chaser's
+            failed.extend(r for r in reasons if r)
     if failed:
         raise _common.ScriptError("intercept failed: " + "; ".join(failed))
+
+
+def _judge_one(swarm: Swarm, c: Chase, args: argparse.Namespace) -> str:
+    """Print one chase; why it did not intercept ("" when it did)."""
+    s = c.sysid
+    home = "back on the ground" if c.outcome.completed else f"NOT home: {c.outcome.reason}"
+    print(f"intercept: drone {s}: {c.commands} re-aims accepted, {c.refused} not; {home}")
+    if c.arrived_us is None:
+        return (f"{c.stopped}, before it reached target {c.target_id}" if c.stopped
+                else f"drone {s} did not reach target {c.target_id} within "
+                f"{args.chase_budget_s:g} s (closest estimate {c.estimate_m:.1f} m)")
+    if swarm.fleet is not None:
+        at_m, median_m, worst_m = score(swarm.fleet, s, c.target_id, c.arrived_us, args.hold_s)
+        print(f"intercept: drone {s} arrived {at_m:.2f} m from target {c.target_id} "
+              f"(true, horizontal, when it said so); following it for {args.hold_s:g} s: "
+              f"median {median_m:.2f} m, max {worst_m:.2f} m")
+        if at_m > args.intercept_radius_m:
+            return (f"drone {s} said it was over target {c.target_id}, but the truth was "
+                    f"{at_m:.2f} m away (more than {args.intercept_radius_m:g} m)")
+    if not c.outcome.completed:
+        return f"drone {s}: {c.outcome.reason}"
+    return ""
 
 
 def score(sim: Any, sysid: int, target_id: int, arrived_us: int, hold_s: float,

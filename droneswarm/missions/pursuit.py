@@ -16,6 +16,10 @@ instead looks at each new world model and aims again:
   carries a few commands a second, not one per world version.
 - arrival: the drone's own estimate (the world model, not ground truth) within arrive_m
   of the target's predicted position now, on a track at most fresh_s old.
+- search: a drone that reached where a stale track (older than fresh_s) puts the target
+  has nothing left to aim at; it flies an Archimedean spiral out of that point (rings
+  search_spacing_m apart, about a camera footprint, out to search_radius_m and again)
+  until a new sighting makes the track fresh, then pursues again.
 
 Everything here is a pure function of the world models it is shown: deterministic and
 testable without a vehicle.
@@ -23,7 +27,7 @@ testable without a vehicle.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -41,12 +45,16 @@ class PursuitConfig:
     arrive_m: float = 1.5  # arrived: estimated horizontal distance within this
     fresh_s: float = 3.0  # ... on a track seen at most this long ago
     iterations: int = 5  # fixed-point iterations of the time to intercept
+    search_spacing_m: float = 15.0  # between the rings of the search spiral
+    search_radius_m: float = 40.0  # the spiral starts again from its centre past this
 
     def __post_init__(self) -> None:
         checks = {"speed_mps": self.speed_mps > 0, "lead_s": self.lead_s >= 0,
                   "max_predict_s": self.max_predict_s >= 0, "resend_m": self.resend_m > 0,
                   "resend_s": self.resend_s > 0, "arrive_m": self.arrive_m > 0,
-                  "fresh_s": self.fresh_s > 0, "iterations": self.iterations >= 1}
+                  "fresh_s": self.fresh_s > 0, "iterations": self.iterations >= 1,
+                  "search_spacing_m": self.search_spacing_m > 0,
+                  "search_radius_m": self.search_radius_m > 0}
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise PlanningError(f"PursuitConfig: invalid {', '.join(bad)} (see its comments)")
@@ -118,14 +126,29 @@ def inside_fence_m(point_m: np.ndarray, fence_ned_m: np.ndarray, margin_m: float
     return np.array([near[k, 0], near[k, 1], p[2]])
 
 
+def spiral_m(center_m: np.ndarray, along_m: float, spacing_m: float, max_radius_m: float,
+             ) -> np.ndarray:
+    """(2,) the point along_m (arc length) out of center_m (2+,) on the Archimedean spiral
+    r = spacing_m * theta / (2 pi), starting again from the centre past max_radius_m."""
+    b = spacing_m / (2.0 * np.pi)
+    full_m = max_radius_m ** 2 / (2.0 * b)  # arc length out to max_radius_m (large theta)
+    s = float(np.fmod(max(along_m, 0.0), full_m))
+    theta = np.sqrt(2.0 * s / b)
+    r = min(b * theta, max_radius_m)
+    c = np.asarray(center_m, dtype=float)[:2]
+    return np.asarray(c + r * np.array([np.cos(theta), np.sin(theta)]))
+
+
 @dataclass(frozen=True)
 class PursuitStep:
     """What to do after one world model: send `aim` when `send`; `arrived` once the
-    estimate says the drone is over the target (see the module docstring)."""
+    estimate says the drone is over the target; `searching` while it flies the search
+    spiral (see the module docstring)."""
 
     aim: Aim
     send: bool
     arrived: bool
+    searching: bool = False
 
 
 class Pursuit:
@@ -140,6 +163,8 @@ class Pursuit:
         self.sent: Aim | None = None
         self.sent_us: int | None = None
         self.n_sent = 0
+        self.search_from_us: int | None = None  # vehicle time the search started
+        self.search_center_m: np.ndarray | None = None
 
     def step(self, world: WorldModel, now_us: int, drone_m: np.ndarray | None = None
              ) -> PursuitStep | None:
@@ -153,11 +178,22 @@ class Pursuit:
         cfg = self.config
         at_m = drone_m if drone_m is not None else drone.position_m  # type: ignore[union-attr]
         aim = aim_at(target, at_m, now_us, self.fly_z_m, cfg)
+        stale = aim.track_age_s > cfg.fresh_s
+        if not stale:
+            self.search_from_us = self.search_center_m = None
+        elif self.search_from_us is None and aim.distance_m <= cfg.arrive_m:
+            self.search_from_us, self.search_center_m = now_us, aim.target_now_m.copy()
+        since_us, center_m = self.search_from_us, self.search_center_m
+        searching = since_us is not None and center_m is not None
+        if since_us is not None and center_m is not None:
+            along_m = cfg.speed_mps * ((now_us - since_us) / 1e6 + cfg.lead_s)
+            xy = spiral_m(center_m, along_m, cfg.search_spacing_m, cfg.search_radius_m)
+            aim = replace(aim, aim_m=np.array([xy[0], xy[1], self.fly_z_m]))
         send = (self.sent is None or self.sent_us is None
                 or float(np.linalg.norm(aim.aim_m[:2] - self.sent.aim_m[:2])) >= cfg.resend_m
                 or now_us - self.sent_us >= cfg.resend_s * 1e6)
         arrived = aim.distance_m <= cfg.arrive_m and aim.track_age_s <= cfg.fresh_s
-        return PursuitStep(aim, send, arrived)
+        return PursuitStep(aim, send, arrived, searching)
 
     def mark_sent(self, step: PursuitStep, now_us: int) -> None:
         """Record that step.aim was commanded (accepted by the vehicle) at now_us."""

@@ -18,6 +18,7 @@ from droneswarm.missions.pursuit import (
     aim_at,
     inside_fence_m,
     predict_capped_m,
+    spiral_m,
 )
 from droneswarm.world import DroneEstimate, TargetEstimate, WorldModel
 from sitl.scenario import load_scenario, scenario_path
@@ -229,3 +230,70 @@ def test_the_fenced_aim_passes_the_geofence_rule(n: float, e: float) -> None:
     plan = MissionPlan(sysid=1, items=(MissionItem.waypoint(aim),), origin=ORIGIN,
                        home_m=np.array([0.0, 0.0, 0.0]), start_m=np.array([0.0, 0.0, FLY_Z]))
     check_plans({1: plan}, SafetyRules(geofence_ned_m=FENCE))  # raises if outside
+
+
+def test_the_search_spiral_grows_ring_by_ring_and_starts_again() -> None:
+    c = np.array([10.0, -5.0])
+    np.testing.assert_allclose(spiral_m(c, 0.0, 15.0, 40.0), c)
+    pts = np.array([spiral_m(c, s, 15.0, 40.0) for s in np.arange(0.0, 500.0, 0.5)])
+    r = np.linalg.norm(pts - c, axis=1)
+    assert r.max() <= 40.0 + 1e-9
+    steps = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    restarts = np.flatnonzero(steps > 5.0)
+    assert len(restarts) == 1  # out to 40 m once, then back to the centre
+    cont = steps[steps <= 5.0]  # continuous, at about the arc length asked for (the
+    assert np.all(cont <= 1.6) and np.median(cont) == pytest.approx(0.5, rel=0.02)  # centre: more)
+    assert np.all(np.diff(r[: restarts[0] + 1]) >= -1e-9)  # growing until the restart
+
+
+def test_a_stale_track_at_its_point_turns_into_a_search_and_a_fresh_one_back() -> None:
+    cfg = PursuitConfig(fresh_s=3.0, arrive_m=1.5)
+    pur = Pursuit(3, 1, FLY_Z, cfg)
+    now = 60_000_000
+    stale = _target([30.0, 30.0, 0.0], [0.0, 0.0, 0.0], time_us=now - 20_000_000)
+    far = pur.step(_world(stale, [0.0, 0.0, FLY_Z], now), now)
+    assert far is not None and not far.searching  # not there yet: fly to it first
+    there = pur.step(_world(stale, [30.0, 30.5, FLY_Z], now), now)
+    assert there is not None and there.searching and not there.arrived
+    later = pur.step(_world(stale, [30.0, 30.5, FLY_Z], now + 5_000_000), now + 5_000_000)
+    assert later is not None and later.searching
+    assert np.linalg.norm(later.aim.aim_m[:2] - [30.0, 30.0]) > 5.0  # out along the spiral
+    seen = _target([50.0, 30.0, 0.0], [1.0, 0.0, 0.0], time_us=now + 5_500_000)
+    back = pur.step(_world(seen, [45.0, 30.0, FLY_Z], now + 6_000_000), now + 6_000_000)
+    assert back is not None and not back.searching and back.aim.aim_m[0] > 50.0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_search_finds_a_target_the_stale_track_lost(seed: int) -> None:
+    """The last sighting is 60-120 s old; the drone sees the target only within 10 m (its
+    camera footprint) and must find it on its loop from where the old track points."""
+    rng = np.random.default_rng(2000 + seed)
+    motion = TargetMotion(load_scenario(scenario_path("default")).targets[0])
+    cfg = PursuitConfig()
+    pur = Pursuit(3, 1, FLY_Z, cfg)
+    t0 = float(rng.uniform(150.0, 250.0))
+    seen_s = t0 - float(rng.uniform(60.0, 120.0))
+    last = (seen_s, motion.position_m(seen_s), motion.velocity_mps(seen_s))
+    drone = np.array([-5.0, 50.0, FLY_Z])
+    goal: np.ndarray | None = None
+    for k in range(int(180.0 / DT_S)):
+        t = t0 + k * DT_S
+        if np.linalg.norm(drone[:2] - motion.position_m(t)[:2]) < 10.0 and k % 5 == 0:
+            last = (t, motion.position_m(t) + rng.normal(0.0, 0.3, 3), motion.velocity_mps(t))
+        if k % 2 == 0:
+            ts, p, v = last
+            world = _world(_target(p, v, int(round(ts * 1e6))), drone, int(round(t * 1e6)))
+            step = pur.step(world, int(round(t * 1e6)))
+            assert step is not None
+            if step.arrived:
+                assert np.linalg.norm(drone[:2] - motion.position_m(t)[:2]) < 3.0
+                return
+            if step.send:
+                goal = step.aim.aim_m
+                pur.mark_sent(step, int(round(t * 1e6)))
+        if goal is not None:
+            err = goal - drone
+            d = float(np.linalg.norm(err))
+            if d > 1e-9:
+                drone += err / d * min(cfg.speed_mps, KP_1PS * d) * DT_S
+    raise AssertionError(f"not found in 180 s (seed {seed})")
