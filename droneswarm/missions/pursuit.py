@@ -16,10 +16,10 @@ instead looks at each new world model and aims again:
   carries a few commands a second, not one per world version.
 - arrival: the drone's own estimate (the world model, not ground truth) within arrive_m
   of the target's predicted position now, on a track at most fresh_s old.
-- search: a drone that reached where a stale track (older than fresh_s) puts the target
-  has nothing left to aim at; it flies an Archimedean spiral out of that point (rings
-  search_spacing_m apart, about a camera footprint, out to search_radius_m and again)
-  until a new sighting makes the track fresh, then pursues again.
+- search: a drone that reached (within search_start_m) where a stale track (older than
+  fresh_s) puts the target has nothing left to aim at; it flies an Archimedean spiral
+  out of that point (rings search_spacing_m apart, about a camera footprint, out to
+  search_radius_m and again) until a new sighting makes the track fresh, then pursues.
 
 Everything here is a pure function of the world models it is shown: deterministic and
 testable without a vehicle.
@@ -45,6 +45,7 @@ class PursuitConfig:
     arrive_m: float = 1.5  # arrived: estimated horizontal distance within this
     fresh_s: float = 3.0  # ... on a track seen at most this long ago
     iterations: int = 5  # fixed-point iterations of the time to intercept
+    search_start_m: float = 5.0  # search once this close to where a stale track points
     search_spacing_m: float = 15.0  # between the rings of the search spiral
     search_radius_m: float = 40.0  # the spiral starts again from its centre past this
 
@@ -53,6 +54,7 @@ class PursuitConfig:
                   "max_predict_s": self.max_predict_s >= 0, "resend_m": self.resend_m > 0,
                   "resend_s": self.resend_s > 0, "arrive_m": self.arrive_m > 0,
                   "fresh_s": self.fresh_s > 0, "iterations": self.iterations >= 1,
+                  "search_start_m": self.search_start_m > 0,
                   "search_spacing_m": self.search_spacing_m > 0,
                   "search_radius_m": self.search_radius_m > 0}
         bad = [k for k, ok in checks.items() if not ok]
@@ -181,7 +183,7 @@ class Pursuit:
         stale = aim.track_age_s > cfg.fresh_s
         if not stale:
             self.search_from_us = self.search_center_m = None
-        elif self.search_from_us is None and aim.distance_m <= cfg.arrive_m:
+        elif self.search_from_us is None and aim.distance_m <= cfg.search_start_m:
             self.search_from_us, self.search_center_m = now_us, aim.target_now_m.copy()
         since_us, center_m = self.search_from_us, self.search_center_m
         searching = since_us is not None and center_m is not None

@@ -253,7 +253,9 @@ def test_a_stale_track_at_its_point_turns_into_a_search_and_a_fresh_one_back() -
     stale = _target([30.0, 30.0, 0.0], [0.0, 0.0, 0.0], time_us=now - 20_000_000)
     far = pur.step(_world(stale, [0.0, 0.0, FLY_Z], now), now)
     assert far is not None and not far.searching  # not there yet: fly to it first
-    there = pur.step(_world(stale, [30.0, 30.5, FLY_Z], now), now)
+    near = pur.step(_world(stale, [30.0, 35.5, FLY_Z], now), now)
+    assert near is not None and not near.searching  # 5.5 m: not yet (search_start_m 5)
+    there = pur.step(_world(stale, [30.0, 34.0, FLY_Z], now), now)  # 4 m off its point
     assert there is not None and there.searching and not there.arrived
     later = pur.step(_world(stale, [30.0, 30.5, FLY_Z], now + 5_000_000), now + 5_000_000)
     assert later is not None and later.searching
