@@ -186,9 +186,10 @@ async def chase_target(args: argparse.Namespace, swarm: Swarm, sysid: int, targe
 
 async def pursue(args: argparse.Namespace, swarm: Swarm, pursuit: Pursuit,
                  airborne: bool) -> Chase:
-    """Take off if needed, then every --reaim-period-s of vehicle time look at the latest
-    world model and re-aim, until arrived and followed for --hold-s (or --chase-budget-s
-    is spent); then return home and land. The loop runs on the vehicle's clock, not on
+    """Take off if needed, then every --reaim-period-s of vehicle time (the fleet's newest
+    clock, checked on each of the chaser's events) look at the latest world model and
+    re-aim, until arrived and followed for --hold-s (or --chase-budget-s is spent); then
+    return home and land. The loop runs on the vehicle's clock, not on
     new world versions: with the other drones landed those may come seconds apart."""
     s = pursuit.sysid
     a = swarm.sup.adapters[s]
@@ -198,14 +199,16 @@ async def pursue(args: argparse.Namespace, swarm: Swarm, pursuit: Pursuit,
         await a.takeoff(swarm.settings.survey.alt_m)
         await a.wait_for(lambda st: st.armed and st.landed_state != LANDED_ON_GROUND,
                          timeout_s=swarm.settings.fly.takeoff_grace_s)
-    start_us = now_us = a.state.time_boot_us
+    # the fleet's clock: a landed drone's own time_boot_us can be long stale (its timed
+    # messages pause on the ground) until its first timed message after take-off
+    start_us = now_us = vehicle_time_us(swarm)
     arrived_us: int | None = None
     best_m, refused, stopped, searching = float("inf"), 0, "", False
     tick_us = int(args.reaim_period_s * 1e6)
     while True:  # one step per --reaim-period-s of the chaser's own clock
-        st = await a.wait_for(lambda st, t=now_us: st.time_boot_us >= t + tick_us,
-                              timeout_s=swarm.settings.fly.link_lost_replan_s)
-        now_us = st.time_boot_us
+        await a.wait_for(lambda _st, t=now_us: vehicle_time_us(swarm) >= t + tick_us,
+                         timeout_s=swarm.settings.fly.link_lost_replan_s)
+        now_us = vehicle_time_us(swarm)
         build = swarm.sup.latest
         if build is None:
             continue
