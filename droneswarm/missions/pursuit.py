@@ -1,0 +1,203 @@
+"""Pursuit: re-aim a drone at a moving target on every new world version.
+
+A one-shot intercept (plan_intercept) flies to where the target was predicted to be when
+the plan was made; a target that turns in the meantime is missed by metres. Pursuit
+instead looks at each new world model and aims again:
+
+- aim time: now + max(time to intercept, lead_s). Far away, the drone flies to where the
+  target will be when it gets there (the fixed point of intercept.time_to_intercept);
+  close by, it is pulled lead_s ahead of the target, the lag of a position controller
+  chasing a moving set point plus the command's latency, so it keeps up instead of
+  trailing behind.
+- horizon: never predicted more than max_predict_s past the newest sighting. Constant
+  velocity is a short-term guess (a target on a loop turns its corners); with the chaser
+  overhead the track is refreshed by its own camera and the horizon stays short.
+- re-aim: a new command only when the aim moved resend_m or resend_s went by, so the link
+  carries a few commands a second, not one per world version.
+- arrival: the drone's own estimate (the world model, not ground truth) within arrive_m
+  of the target's predicted position now, on a track at most fresh_s old.
+- search: a drone that reached (within search_start_m) where a stale track (older than
+  fresh_s) puts the target has nothing left to aim at; it flies an Archimedean spiral
+  out of that point (rings search_spacing_m apart, about a camera footprint, out to
+  search_radius_m and again) until a new sighting makes the track fresh, then pursues.
+
+Everything here is a pure function of the world models it is shown: deterministic and
+testable without a vehicle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from droneswarm.missions.errors import PlanningError
+from droneswarm.world import TargetEstimate, WorldModel
+
+
+@dataclass(frozen=True)
+class PursuitConfig:
+    speed_mps: float = 8.0  # towards the target
+    lead_s: float = 1.5  # aim this far ahead of the target when close (controller lag)
+    max_predict_s: float = 4.0  # never predict further past the newest sighting
+    resend_m: float = 0.5  # re-aim when the aim point moved this far (horizontal)
+    resend_s: float = 2.0  # or this long after the last command (vehicle time)
+    arrive_m: float = 1.5  # arrived: estimated horizontal distance within this
+    fresh_s: float = 3.0  # ... on a track seen at most this long ago
+    iterations: int = 5  # fixed-point iterations of the time to intercept
+    search_start_m: float = 5.0  # search once this close to where a stale track points
+    search_spacing_m: float = 15.0  # between the rings of the search spiral
+    search_radius_m: float = 40.0  # the spiral starts again from its centre past this
+
+    def __post_init__(self) -> None:
+        checks = {"speed_mps": self.speed_mps > 0, "lead_s": self.lead_s >= 0,
+                  "max_predict_s": self.max_predict_s >= 0, "resend_m": self.resend_m > 0,
+                  "resend_s": self.resend_s > 0, "arrive_m": self.arrive_m > 0,
+                  "fresh_s": self.fresh_s > 0, "iterations": self.iterations >= 1,
+                  "search_start_m": self.search_start_m > 0,
+                  "search_spacing_m": self.search_spacing_m > 0,
+                  "search_radius_m": self.search_radius_m > 0}
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise PlanningError(f"PursuitConfig: invalid {', '.join(bad)} (see its comments)")
+
+
+@dataclass(frozen=True)
+class Aim:
+    """Where to send the chaser now. aim_m, target_now_m: (3,) world NED (aim_m at the
+    flying altitude); predict_s: how far past the newest sighting aim_m is predicted."""
+
+    aim_m: np.ndarray
+    target_now_m: np.ndarray
+    time_to_go_s: float
+    predict_s: float
+    track_age_s: float
+    distance_m: float  # horizontal, the drone's estimate to target_now_m
+
+
+def predict_capped_m(target: TargetEstimate, time_us: int, max_predict_s: float) -> np.ndarray:
+    """(3,) the constant-velocity prediction at time_us, held at max_predict_s past the
+    newest sighting (and never before it)."""
+    t_us = min(time_us, target.time_us + int(round(max_predict_s * 1e6)))
+    return target.predict_m(max(t_us, target.time_us))
+
+
+def aim_at(target: TargetEstimate, drone_m: np.ndarray, now_us: int, fly_z_m: float,
+           config: PursuitConfig) -> Aim:
+    """The aim for a drone at drone_m (3,) chasing target at vehicle time now_us."""
+    cfg = config
+    p = np.asarray(drone_m, dtype=float)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise PlanningError(f"drone position must be a finite (3,), got {p.shape}")
+    t_go = 0.0
+    for _ in range(cfg.iterations + 1):
+        q = predict_capped_m(target, now_us + int(round(t_go * 1e6)), cfg.max_predict_s)
+        t_go = float(np.linalg.norm(q[:2] - p[:2])) / cfg.speed_mps
+    ahead_s = max(t_go, cfg.lead_s)
+    aim_us = now_us + int(round(ahead_s * 1e6))
+    q = predict_capped_m(target, aim_us, cfg.max_predict_s)
+    now_m = predict_capped_m(target, now_us, cfg.max_predict_s)
+    predict_s = max(0.0, min(aim_us - target.time_us, cfg.max_predict_s * 1e6) / 1e6)
+    return Aim(np.array([q[0], q[1], fly_z_m]), now_m, t_go, predict_s,
+               (now_us - target.time_us) / 1e6, float(np.linalg.norm(now_m[:2] - p[:2])))
+
+
+def inside_fence_m(point_m: np.ndarray, fence_ned_m: np.ndarray, margin_m: float = 1.0,
+                   ) -> np.ndarray:
+    """(3,) point_m when it is inside the convex polygon fence_ned_m (N, 2) with its
+    vertices pulled margin_m towards the centroid; else the nearest point of that inner
+    polygon, at the same altitude: a target that leaves the fence is followed to its
+    edge, not past it."""
+    poly = np.asarray(fence_ned_m, dtype=float)
+    if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3:
+        raise PlanningError(f"fence must be (N >= 3, 2), got {poly.shape}")
+    c = poly.mean(axis=0)
+    inner = np.array([c + (v - c) * max(0.0, 1.0 - margin_m / max(float(np.linalg.norm(v - c)),
+                                                                   1e-9))
+                      for v in poly])
+    p = np.asarray(point_m, dtype=float)
+    a, b = inner, np.roll(inner, -1, axis=0)
+    edge = b - a
+    cross = edge[:, 0] * (p[1] - a[:, 1]) - edge[:, 1] * (p[0] - a[:, 0])
+    if np.all(cross >= 0) or np.all(cross <= 0):
+        return p.copy()
+    t = np.clip(np.einsum("ij,ij->i", p[:2] - a, edge) / np.einsum("ij,ij->i", edge, edge),
+                0.0, 1.0)
+    near = a + t[:, None] * edge
+    k = int(np.argmin(np.linalg.norm(near - p[:2], axis=1)))
+    return np.array([near[k, 0], near[k, 1], p[2]])
+
+
+def spiral_m(center_m: np.ndarray, along_m: float, spacing_m: float, max_radius_m: float,
+             ) -> np.ndarray:
+    """(2,) the point along_m (arc length) out of center_m (2+,) on the Archimedean spiral
+    r = spacing_m * theta / (2 pi), starting again from the centre past max_radius_m."""
+    b = spacing_m / (2.0 * np.pi)
+    full_m = max_radius_m ** 2 / (2.0 * b)  # arc length out to max_radius_m (large theta)
+    s = float(np.fmod(max(along_m, 0.0), full_m))
+    theta = np.sqrt(2.0 * s / b)
+    r = min(b * theta, max_radius_m)
+    c = np.asarray(center_m, dtype=float)[:2]
+    return np.asarray(c + r * np.array([np.cos(theta), np.sin(theta)]))
+
+
+@dataclass(frozen=True)
+class PursuitStep:
+    """What to do after one world model: send `aim` when `send`; `arrived` once the
+    estimate says the drone is over the target; `searching` while it flies the search
+    spiral (see the module docstring)."""
+
+    aim: Aim
+    send: bool
+    arrived: bool
+    searching: bool = False
+
+
+class Pursuit:
+    """One drone chasing one target; step() per world model, in vehicle time."""
+
+    def __init__(self, sysid: int, target_id: int, fly_z_m: float,
+                 config: PursuitConfig | None = None) -> None:
+        self.sysid = sysid
+        self.target_id = target_id
+        self.fly_z_m = fly_z_m
+        self.config = config or PursuitConfig()
+        self.sent: Aim | None = None
+        self.sent_us: int | None = None
+        self.n_sent = 0
+        self.search_from_us: int | None = None  # vehicle time the search started
+        self.search_center_m: np.ndarray | None = None
+
+    def step(self, world: WorldModel, now_us: int, drone_m: np.ndarray | None = None
+             ) -> PursuitStep | None:
+        """The next step from this world model; drone_m (3,): the drone's world position
+        now when fresher than the model's. None when there is no estimate of the drone or
+        of the target (nothing to act on: keep the last command)."""
+        target = world.targets.get(self.target_id)
+        drone = world.drones.get(self.sysid)
+        if target is None or (drone is None and drone_m is None):
+            return None
+        cfg = self.config
+        at_m = drone_m if drone_m is not None else drone.position_m  # type: ignore[union-attr]
+        aim = aim_at(target, at_m, now_us, self.fly_z_m, cfg)
+        stale = aim.track_age_s > cfg.fresh_s
+        if not stale:
+            self.search_from_us = self.search_center_m = None
+        elif self.search_from_us is None and aim.distance_m <= cfg.search_start_m:
+            self.search_from_us, self.search_center_m = now_us, aim.target_now_m.copy()
+        since_us, center_m = self.search_from_us, self.search_center_m
+        searching = since_us is not None and center_m is not None
+        if since_us is not None and center_m is not None:
+            along_m = cfg.speed_mps * ((now_us - since_us) / 1e6 + cfg.lead_s)
+            xy = spiral_m(center_m, along_m, cfg.search_spacing_m, cfg.search_radius_m)
+            aim = replace(aim, aim_m=np.array([xy[0], xy[1], self.fly_z_m]))
+        send = (self.sent is None or self.sent_us is None
+                or float(np.linalg.norm(aim.aim_m[:2] - self.sent.aim_m[:2])) >= cfg.resend_m
+                or now_us - self.sent_us >= cfg.resend_s * 1e6)
+        arrived = aim.distance_m <= cfg.arrive_m and aim.track_age_s <= cfg.fresh_s
+        return PursuitStep(aim, send, arrived, searching)
+
+    def mark_sent(self, step: PursuitStep, now_us: int) -> None:
+        """Record that step.aim was commanded (accepted by the vehicle) at now_us."""
+        self.sent, self.sent_us = step.aim, now_us
+        self.n_sent += 1
