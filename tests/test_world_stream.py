@@ -308,3 +308,38 @@ def test_a_refused_contribution_is_counted_for_its_drone_and_the_rest_are_fused(
                    for d in records if d != bad_drone)
         new = stream.stats.new_tags
         assert new >= 2 and stream.ledger.stats.stored == stored + new - 1
+
+
+def test_a_drone_quarantined_between_epochs_leaves_the_track_at_once(monkeypatch) -> None:
+    """Trackers follow the ledger's quarantined set at every version, not only at the
+    next epoch: when drone 1 (the only one that sees the target here) is quarantined
+    between epochs its earlier sightings leave the track, and when it is cleared they
+    come back, giving what the batch rule (`build._targets`) gives for that set."""
+    from droneswarm.world.build import _targets
+
+    records = _records()
+    events = _interleave([1, 2, 3] * 2000)
+    third = len(events) // 3
+    for s, ev in events[:third]:
+        records[s].on_event(ev)
+    with WorldStream(ORIGIN, SETTINGS) as stream:
+        stream.step(_inputs(records), version=1, sync_merge=True)
+        assert 1 in stream.frames and 0 in stream.targets.estimates()
+        quarantined: list[int] = [1]
+        monkeypatch.setattr(stream.ledger, "quarantined_sources", lambda: list(quarantined))
+        for s, ev in events[third:2 * third]:
+            records[s].on_event(ev)
+        stream.step(_inputs(records), version=2)
+        assert stream.stats.targets_rebuilt == 1 and stream.stats.new_targets == 0
+        assert stream.targets.estimates() == {}  # no sighting of drone 1 is left
+        quarantined.clear()
+        for s, ev in events[2 * third:]:
+            records[s].on_event(ev)
+        inputs = _inputs(records)
+        stream.step(inputs, version=3)
+        assert stream.stats.targets_rebuilt == 2
+        batch = _targets(inputs, stream.frames, SETTINGS.fusion, SETTINGS.world, frozenset())
+        got, want = stream.targets.estimates(), batch.estimates()
+        assert list(got) == list(want) == [0]
+        assert got[0].n_accepted == want[0].n_accepted > 0
+        np.testing.assert_array_equal(got[0].position_m, want[0].position_m)

@@ -59,6 +59,7 @@ from droneswarm.world.build import (
     TargetState,
     WorldBuild,
     _direct,
+    _targets,
     _world_obs,
     assemble,
     batch_state,
@@ -112,6 +113,7 @@ class StreamStats:
     epochs_adopted: int = 0
     merges_started: int = 0
     catch_up: int = 0  # observations fused right after the last adoption
+    targets_rebuilt: int = 0  # trackers rebuilt because the quarantined set changed
 
 
 @dataclass
@@ -126,6 +128,7 @@ class WorldStream:
     frames: dict[int, DroneFrame] = field(default_factory=dict)
     ledger: Ledger = field(init=False)
     targets: TargetState = field(default_factory=TargetState)
+    targets_without: frozenset[int] = frozenset()  # the drones the trackers leave out
     merge: MergeResult | None = None
     exclude: frozenset[int] = frozenset()
     invalid: dict[int, int] = field(default_factory=dict)
@@ -204,6 +207,7 @@ class WorldStream:
         ep = job.result()  # waits when the merge is not done (replay of a live decision)
         st = ep.state
         self.frames, self.ledger, self.targets = dict(st.frames), st.ledger, st.targets
+        self.targets_without = st.faulty
         self.merge, self.exclude, self.notes = st.merge, st.exclude, st.notes
         self.invalid = dict(st.invalid)
         self.consumed, self.n_same = dict(ep.consumed), dict(ep.n_same)
@@ -242,10 +246,15 @@ class WorldStream:
                         exclude=self.exclude, invalid=self.invalid, notes=self.notes)
 
     def _fuse_new(self, inputs: Mapping[int, DroneInputs], *, catch_up: bool) -> None:
+        """Fuse what is new: the tags first (they decide who is quarantined), then the
+        target sightings of drones not quarantined now. When the quarantined set has
+        changed since the trackers were built, the trackers are rebuilt from every framed,
+        trusted drone's sightings, as the batch build does (`build._targets`): a drone
+        quarantined between epochs takes its earlier sightings out of the track at once,
+        not at the next adoption, and a cleared one brings them back."""
         cfg, fusion = self.build.world, self.build.fusion
-        faulty = frozenset(s for s in self.ledger.quarantined_sources() if isinstance(s, int))
         new_tags: list[tuple[int, Observation, int]] = []
-        targets = 0
+        new_targets: list[tuple[int, Observation]] = []
         for s in sorted(inputs):
             frame = self.frames.get(s)
             if frame is None:
@@ -256,11 +265,22 @@ class WorldStream:
                     k = (s, obs.object_id)
                     n = self.n_same[k] = self.n_same.get(k, 0) + 1
                     new_tags.append((s, obs, n))
-                elif obs.kind == "target" and s not in faulty:
-                    targets += 1
-                    self.targets.add(s, obs, frame, fusion, cfg)
+                elif obs.kind == "target":
+                    new_targets.append((s, obs))
             self.consumed[s] = inp.n_observations
         self._add_tags(new_tags)
+        faulty = frozenset(s for s in self.ledger.quarantined_sources() if isinstance(s, int))
+        if faulty != self.targets_without:
+            self.targets = _targets(inputs, self.frames, fusion, cfg, faulty)
+            self.targets_without = faulty
+            self.stats.targets_rebuilt += 1
+            targets = sum(1 for s, _o in new_targets if s not in faulty)
+        else:
+            targets = 0
+            for s, obs in new_targets:
+                if s not in faulty:
+                    targets += 1
+                    self.targets.add(s, obs, self.frames[s], fusion, cfg)
         self.stats.new_tags, self.stats.new_targets = len(new_tags), targets
         if catch_up:
             self.stats.catch_up = len(new_tags) + targets
