@@ -79,8 +79,9 @@ class MapMerger:
         return self._store.apply(sub)
 
     def set_frame_prior(self, drone_id: int, world_from_local: np.ndarray, sigma_m: float,
-                        sigma_rad: float) -> None:
-        """A drone whose frame GPS gives: world_from_local (4, 4), sigmas > 0."""
+                        sigma_rad: float, every_keyframe: bool = False) -> None:
+        """A drone whose frame GPS gives: world_from_local (4, 4), sigmas > 0; with
+        every_keyframe, on each of its keyframes (its odometry is GPS-aided: no drift)."""
         t = np.asarray(world_from_local, dtype=float)
         if t.shape != (4, 4) or not np.all(np.isfinite(t)):
             raise MappingError(f"frame prior of drone {drone_id}: need a finite (4, 4) matrix")
@@ -89,7 +90,8 @@ class MapMerger:
         r = t[:3, :3]
         if not np.allclose(r.T @ r, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
             raise MappingError(f"frame prior of drone {drone_id}: rotation is not orthonormal")
-        self._priors[int(drone_id)] = FramePrior(t, float(sigma_m), float(sigma_rad))
+        self._priors[int(drone_id)] = FramePrior(t, float(sigma_m), float(sigma_rad),
+                                                 bool(every_keyframe))
 
     @property
     def versions(self) -> dict[int, int]:
@@ -302,6 +304,8 @@ class MapMerger:
                 r.landmark_cov[t] = np.asarray(cov(F.tag_key(t)))
             for d in p.ids:
                 r.latest_pose_cov[d] = np.asarray(cov(F.pose_key(d, p.data[d].n_kf - 1)))
+                r.observed_pose_cov[d] = {int(k): np.asarray(cov(F.pose_key(d, int(k))))
+                                          for k in np.unique(p.data[d].o_kf)}
         except RuntimeError as e:
             r.message += f" (marginals unavailable: {str(e).strip()[:120]})"
 

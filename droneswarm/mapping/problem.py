@@ -45,11 +45,13 @@ Cid = tuple[str, int, int]  # ("closure", drone, edge index) | ("tag", drone, ta
 
 @dataclass(frozen=True)
 class FramePrior:
-    """GPS-given world_from_local (4, 4) of a drone and its sigmas."""
+    """GPS-given world_from_local (4, 4) of a drone and its sigmas. every_keyframe: the
+    prior holds each keyframe (GPS-aided odometry does not drift), not only the first."""
 
     world_from_local: np.ndarray
     sigma_m: float
     sigma_rad: float
+    every_keyframe: bool = False
 
 
 @dataclass(frozen=True)
@@ -254,12 +256,18 @@ class MergeProblem:
                 if p is not None:
                     out.append((("gps", d), F.prior(k0, p.world_from_local @ self.local[d][0],
                                                     p.sigma_m, p.sigma_rad, self.dim)))
+                    for k in range(1, dd.n_kf) if p.every_keyframe else ():
+                        out.append((("gps", d, k), F.prior(
+                            F.pose_key(d, k), p.world_from_local @ self.local[d][k],
+                            p.sigma_m, p.sigma_rad, self.dim)))
                 else:
                     out.append((("anchor", d), F.prior(k0, self.frames[d] @ self.local[d][0],
                                                        c.anchor_sigma_m, c.anchor_sigma_rad,
                                                        self.dim)))
-            if c.gravity_aligned and self.dim == 3:
+            if c.gravity_aligned and self.dim == 3:  # observed at every keyframe
                 out.append((("gravity", d), F.gravity(k0, c.tilt_sigma_rad)))
+                out += [(("gravity", d, k), F.gravity(F.pose_key(d, k), c.tilt_sigma_rad))
+                        for k in range(1, dd.n_kf)]
             for e in np.flatnonzero(dd.intra_mask()):
                 known = dd.e_kind[e] == EdgeKind.ODOMETRY or c.trust_intra_closures
                 if not known and ("closure", d, int(e)) not in accepted:

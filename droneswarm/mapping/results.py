@@ -36,7 +36,9 @@ class MergeResult:
 
     world_from_local[d] (4, 4) maps drone d's local odometry frame into the world, taken at
     its latest keyframe (where the drone is now). landmark_cov[t] (3, 3) m^2;
-    latest_pose_cov[d] (6, 6) (Pose2: (3, 3)) for the latest keyframe of each drone.
+    latest_pose_cov[d] (6, 6) (Pose2: (3, 3)) for the latest keyframe of each drone;
+    observed_pose_cov[d][k] the same for each keyframe k of drone d that holds a tag
+    observation (what the world model weighs that drone's observations with).
     frame_reasons[d]: why drone d's frame is not known (or was ambiguous), when it is so.
     converged = False with poses: LM hit its cap (message says what was tried).
     """
@@ -49,6 +51,7 @@ class MergeResult:
     landmarks_world: dict[int, np.ndarray] = field(default_factory=dict)
     landmark_cov: dict[int, np.ndarray] = field(default_factory=dict)
     latest_pose_cov: dict[int, np.ndarray] = field(default_factory=dict)
+    observed_pose_cov: dict[int, dict[int, np.ndarray]] = field(default_factory=dict)
     constraints: list[ConstraintReport] = field(default_factory=list)
     rejected_closures_per_drone: dict[int, int] = field(default_factory=dict)
     converged: bool = True

@@ -35,6 +35,7 @@ class WorldBuildConfig:
     gps_frame_min_sigma_m: float = 0.03  # floor on a GPS frame's translation sigma
     gps_frame_sigma_rad: float = 0.02  # rotation sigma (GPS local frames are north-aligned)
     frame_sigma_m: float = 0.1  # floor on a merged (GPS-denied) frame's sigma
+    gps_every_keyframe: bool = True  # GPS-aided odometry does not drift: pin every keyframe
     obs_std_floor_m: float = 0.02  # no observation is trusted beyond this
     exclude_faulty_from_map: bool = True  # drop quarantined drones' tags from the merge
 
@@ -70,25 +71,40 @@ class DroneFrame:
     Either one rigid transform (GPS drones: `world_from_local`), or per-keyframe
     corrections from the merge (`kf_times_us` (N,), `corrections` (N, 4, 4) world_from_local
     at each keyframe) that undo odometry drift. `frame_cov_m2` (3, 3): uncertainty of the
-    frame itself, shared by all of the drone's observations.
+    frame itself (at the latest keyframe), shared by all of the drone's observations;
+    `kf_cov_m2` (N, 3, 3), when given: the same at each keyframe (the merge's marginal
+    there: a drone's frame is far better known where it saw shared tags than where it
+    landed after drifting).
     """
 
     world_from_local: np.ndarray
     frame_cov_m2: np.ndarray
     kf_times_us: np.ndarray | None = None
     corrections: np.ndarray | None = None
+    kf_cov_m2: np.ndarray | None = None
+
+    def _index(self, time_us: int) -> int | None:
+        """The keyframe nearest time_us (the earlier on a tie, as LocalMap attaches)."""
+        if self.kf_times_us is None or self.corrections is None or not len(self.kf_times_us):
+            return None
+        i = int(np.searchsorted(self.kf_times_us, time_us))
+        if i <= 0:
+            return 0
+        if i >= len(self.kf_times_us):
+            return len(self.kf_times_us) - 1
+        before = time_us - self.kf_times_us[i - 1] <= self.kf_times_us[i] - time_us
+        return i - 1 if before else i
 
     def at(self, time_us: int) -> np.ndarray:
         """world_from_local (4, 4) for an observation made at time_us."""
-        if self.kf_times_us is None or self.corrections is None or not len(self.kf_times_us):
-            return self.world_from_local
-        i = int(np.searchsorted(self.kf_times_us, time_us))
-        if i <= 0:
-            return self.corrections[0]
-        if i >= len(self.kf_times_us):
-            return self.corrections[-1]
-        before = time_us - self.kf_times_us[i - 1] <= self.kf_times_us[i] - time_us
-        return self.corrections[i - 1] if before else self.corrections[i]
+        i = self._index(time_us)
+        return self.world_from_local if i is None or self.corrections is None \
+            else self.corrections[i]
+
+    def cov_at(self, time_us: int) -> np.ndarray:
+        """(3, 3) m^2: the frame's uncertainty for an observation made at time_us."""
+        i = self._index(time_us)
+        return self.frame_cov_m2 if i is None or self.kf_cov_m2 is None else self.kf_cov_m2[i]
 
 
 def gps_frame(
@@ -107,24 +123,43 @@ def gps_frame(
     return T, sigma
 
 
+def _position_cov(pose_cov: np.ndarray | None, rot: np.ndarray,
+                  floor_m2: np.ndarray) -> np.ndarray | None:
+    """(3, 3) world-frame position covariance of a Pose3 marginal (6, 6) whose translation
+    block is in the pose's body frame (rotation rot (3, 3) into the world), plus floor_m2;
+    None when the marginal is missing or not a Pose3's."""
+    if pose_cov is None:
+        return None
+    c = np.asarray(pose_cov, dtype=float)
+    if c.shape != (6, 6):
+        return None
+    return floor_m2 + rot @ c[3:, 3:] @ rot.T
+
+
 def _merged_frame(sysid: int, inp: DroneInputs, merge: MergeResult,
                   cfg: WorldBuildConfig) -> DroneFrame:
     T = np.asarray(merge.world_from_local[sysid], dtype=float)
-    cov = np.eye(3) * cfg.frame_sigma_m**2
-    pc = merge.latest_pose_cov.get(sysid)
-    if pc is not None and np.asarray(pc).shape == (6, 6):
-        R = T[:3, :3]
-        cov = cov + R @ np.asarray(pc)[3:, 3:] @ R.T
+    floor = np.eye(3) * cfg.frame_sigma_m**2
     kw = merge.keyframe_poses_world.get(sysid)
     kt = merge.keyframe_times_us.get(sysid)
     local = inp.submap.kf_poses
+    last_rot = np.asarray(kw)[-1, :3, :3] if kw is not None and len(kw) else T[:3, :3]
+    latest = _position_cov(merge.latest_pose_cov.get(sysid), last_rot, floor)
+    cov = floor if latest is None else latest
     if kw is None or kt is None or len(kw) != len(local) or not len(kw):
         return DroneFrame(T, cov)
-    corr = np.asarray(kw) @ np.linalg.inv(local)
-    return DroneFrame(T, cov, np.asarray(kt, dtype=np.int64), corr)
+    kw = np.asarray(kw)
+    corr = kw @ np.linalg.inv(local)
+    kf_cov = np.repeat(cov[None], len(kw), axis=0)
+    for k, pc in merge.observed_pose_cov.get(sysid, {}).items():
+        c = _position_cov(pc, kw[k, :3, :3], floor) if 0 <= k < len(kw) else None
+        if c is not None:
+            kf_cov[k] = c
+    return DroneFrame(T, cov, np.asarray(kt, dtype=np.int64), corr, kf_cov)
 
 
-FramePriorArgs = tuple[int, np.ndarray, float, float]  # sysid, world_from_local, sigma m, rad
+# sysid, world_from_local, sigma m, sigma rad, on every keyframe (not only the first)
+FramePriorArgs = tuple[int, np.ndarray, float, float, bool]
 MergeRunner = Callable[..., tuple[MergeResult | None, str]]
 
 
@@ -134,8 +169,8 @@ def merge_submaps(submaps: tuple[Submap, ...], priors: tuple[FramePriorArgs, ...
     function of picklable arguments, so it can run in another process (GTSAM holds the
     GIL while it solves)."""
     merger = MapMerger(mapping_config)
-    for sysid, T, sigma_m, sigma_rad in priors:
-        merger.set_frame_prior(sysid, T, sigma_m, sigma_rad)
+    for sysid, T, sigma_m, sigma_rad, every_keyframe in priors:
+        merger.set_frame_prior(sysid, T, sigma_m, sigma_rad, every_keyframe)
     for sub in submaps:
         merger.add_submap(sub)
     try:
@@ -164,7 +199,7 @@ def _merge(
             continue
         if sysid in gps:
             T, sigma = gps[sysid]
-            priors.append((sysid, T, sigma, cfg.gps_frame_sigma_rad))
+            priors.append((sysid, T, sigma, cfg.gps_frame_sigma_rad, cfg.gps_every_keyframe))
         submaps.append(inputs[sysid].submap)
     if not submaps:
         return None, "no submaps to merge"
@@ -197,7 +232,8 @@ def _world_obs(
     T = frame.at(obs.time_us)
     R = T[:3, :3]
     mean = R @ obs.position_local_m + T[:3, 3]
-    cov = R @ obs.cov_m2 @ R.T + n_same * frame.frame_cov_m2 + cfg.obs_std_floor_m**2 * np.eye(3)
+    cov = (R @ obs.cov_m2 @ R.T + n_same * frame.cov_at(obs.time_us)
+           + cfg.obs_std_floor_m**2 * np.eye(3))
     return mean, cov
 
 
