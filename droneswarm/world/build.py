@@ -150,12 +150,25 @@ def _merged_frame(sysid: int, inp: DroneInputs, merge: MergeResult,
         return DroneFrame(T, cov)
     kw = np.asarray(kw)
     corr = kw @ np.linalg.inv(local)
-    kf_cov = np.repeat(cov[None], len(kw), axis=0)
-    for k, pc in merge.observed_pose_cov.get(sysid, {}).items():
-        c = _position_cov(pc, kw[k, :3, :3], floor) if 0 <= k < len(kw) else None
-        if c is not None:
-            kf_cov[k] = c
-    return DroneFrame(T, cov, np.asarray(kt, dtype=np.int64), corr, kf_cov)
+    return DroneFrame(T, cov, np.asarray(kt, dtype=np.int64), corr,
+                      _keyframe_covs(merge.observed_pose_cov.get(sysid, {}), kw, cov, floor))
+
+
+def _keyframe_covs(observed: Mapping[int, np.ndarray], kf_world: np.ndarray,
+                   latest_m2: np.ndarray, floor_m2: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) frame covariance per keyframe: the merge's marginal at the keyframes that
+    hold tag observations, and at their neighbours (an observation is attached to the
+    keyframe open when it arrived, but framed by the one nearest in time, which may be
+    the next); the latest keyframe's elsewhere. kf_world (N, 4, 4)."""
+    n = len(kf_world)
+    own = {k: c for k, pc in sorted(observed.items()) if 0 <= k < n
+           and (c := _position_cov(pc, kf_world[k, :3, :3], floor_m2)) is not None}
+    out = np.repeat(latest_m2[None], n, axis=0)
+    for k in range(n):
+        src = next((j for j in (k, k - 1, k + 1) if j in own), None)
+        if src is not None:
+            out[k] = own[src]
+    return out
 
 
 # sysid, world_from_local, sigma m, sigma rad, on every keyframe (not only the first)
