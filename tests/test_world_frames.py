@@ -5,10 +5,13 @@
 - on the synthetic swarm of tests/world_synth.py, the GPS drone's keyframes stay on its
   GPS frame in the merge (every keyframe pinned), every GPS-denied observation is
   weighed with the merge's marginal at its own keyframe (not the drone's latest one), and
-  the GPS-denied drones' tags land where the GPS drone's do.
+  the GPS-denied drones' tags land where the GPS drone's do;
+- a drone the merge cannot align says why, in its DroneEstimate and in the notes.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -17,6 +20,7 @@ from hypothesis import strategies as st
 from world_synth import ORIGIN, TAGS_M, fleet_events
 
 from droneswarm.mapping import MappingConfig
+from droneswarm.mavlink.events import Observation
 from droneswarm.world.build import BuildSettings, DroneFrame, WorldBuild, build_world
 from droneswarm.world.records import DroneInputs, DroneRecord
 
@@ -106,3 +110,25 @@ def test_gps_denied_drones_tags_land_with_the_gps_drones(swarm) -> None:
     err_m = [float(np.linalg.norm(lms[t].position_m - TAGS_M[t])) for t in sorted(lms)]
     # 5 cm observations, 1 cm odometry noise, no drift: every tag within a few cm
     assert max(err_m) < 0.05, err_m
+
+
+def test_a_drone_the_merge_cannot_align_is_reported_with_why() -> None:
+    events = fleet_events(N_TICKS)
+    # drone 3 reads every tag under another id: nothing it saw is shared, nothing aligns it
+    events[3] = [dataclasses.replace(e, object_id=e.object_id + 100)
+                 if isinstance(e, Observation) and e.kind == "tag" else e for e in events[3]]
+    records = {s: DroneRecord(s, MappingConfig(), ORIGIN) for s in sorted(events)}
+    for s, evs in sorted(events.items()):
+        for ev in evs:
+            records[s].on_event(ev)
+    inputs = {s: r.inputs() for s, r in sorted(records.items())}
+    build = build_world(inputs, origin=ORIGIN, fusion_config=SETTINGS.fusion,
+                        mapping_config=SETTINGS.mapping, config=SETTINGS.world, version=1)
+    drones = build.world.drones
+    why = "no consistent constraint links it to an aligned drone"
+    assert not drones[3].frame_known and drones[3].frame_reason == why
+    assert drones[2].frame_known and drones[2].frame_reason == ""
+    assert drones[1].frame_reason == ""  # a GPS frame
+    note = f"drone 3 frame not aligned, its tags are not in the map: {why}"
+    assert note in build.notes and note in build.world.notes
+    assert not any(t >= 100 for t in build.world.landmarks)

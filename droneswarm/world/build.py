@@ -340,6 +340,26 @@ def _targets(
     return state
 
 
+def _frame_reason(sysid: int, gps: Mapping[int, object], merge: MergeResult | None) -> str:
+    """Why the merge could not align (or doubted) a GPS-denied drone's frame, or ""."""
+    if sysid in gps or merge is None:
+        return ""
+    return merge.frame_reasons.get(sysid, "")
+
+
+def _frame_notes(inputs: Mapping[int, DroneInputs], gps: Mapping[int, object],
+                 frames: Mapping[int, DroneFrame], merge: MergeResult | None) -> list[str]:
+    """One note per GPS-denied drone the merge left unaligned (its tags are not in the
+    map) or aligned with a doubt, saying why."""
+    out = []
+    for s in sorted(inputs):
+        why = _frame_reason(s, gps, merge)
+        if why:
+            state = "in doubt" if s in frames else "not aligned, its tags are not in the map"
+            out.append(f"drone {s} frame {state}: {why}")
+    return out
+
+
 @dataclass
 class BatchState:
     """Everything a batch build computes from the whole set: frames, the fused ledger, the
@@ -391,6 +411,7 @@ def batch_state(
         exclude = exclude | {worst}
     if why:
         notes.append(why)
+    notes += _frame_notes(inputs, gps, frames, merge)
     # 5. targets
     targets = _targets(inputs, frames, fusion_config, config, faulty)
     return BatchState(merge, frames, ledger, invalid, faulty, exclude, targets, tuple(notes))
@@ -451,6 +472,8 @@ def assemble(
             trust_log10_p=tr.log10_p if tr else (0.0, 0.0, 0.0, 0.0),
             equivocated=tr.equivocated if tr else 0, minority_keys=tr.minority_keys if tr else 0,
             trust_evidence=tr.evidence if tr else "",
+            frame_reason="" if fr is not None and fr.kf_times_us is None
+            else _frame_reason(sysid, {}, merge),
         )
     world = WorldModel(
         version=version, time_us=t_max, origin=origin, landmarks=landmarks, targets=targets,

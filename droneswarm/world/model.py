@@ -99,6 +99,9 @@ class DroneEstimate:
     equivocated: int = 0
     minority_keys: int = 0
     trust_evidence: str = ""
+    # why the map merge could not align this drone's frame (or found it ambiguous), from
+    # droneswarm.mapping.MergeResult.frame_reasons; "" for GPS frames and clean merges
+    frame_reason: str = ""
 
     @property
     def security_refused(self) -> int:
