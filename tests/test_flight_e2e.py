@@ -38,7 +38,8 @@ async def _fly(tmp_path: Path, scenario: str, sim: int, extra: list[str] | None 
 
 
 @pytest.mark.timeout(180)
-async def test_tiny_flight_then_replay_bit_identical(tmp_path: Path) -> None:
+async def test_tiny_flight_then_replay_bit_identical(tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as qgc:  # a listening ground station
         qgc.bind(("127.0.0.1", 0))
         qgc.setblocking(False)
@@ -80,6 +81,24 @@ async def test_tiny_flight_then_replay_bit_identical(tmp_path: Path) -> None:
     assert other.what_if and other.reproduced is None
     assert other.out_log not in (r.log_path, same.out_log)
     assert r.log_path.read_bytes() == before
+    # a version that cannot be rebuilt (say, the merge process died) ends the replay at
+    # once with a reason naming it, not after the 600 s wait for the rest
+    from droneswarm.world.stream import WorldStream, WorldStreamError
+
+    step = WorldStream.step
+
+    def broken(self: WorldStream, inputs: object, *, version: int, **kw: bool) -> object:
+        if version == 4:
+            raise WorldStreamError("the merge process died")
+        return step(self, inputs, version=version, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(WorldStream, "step", broken)
+    bad = await replay(ReplayRequest(log=r.log_path, logs_root=tmp_path / "replays"))
+    assert bad.reproduced is False
+    assert bad.version_problems == (
+        "version 4: could not be rebuilt: WorldStreamError: the merge process died",)
+    assert "version 4: could not be rebuilt" in str(bad)
+    assert bad.wall_s < 60
 
 
 async def test_unknown_config_key_is_refused_before_flying(tmp_path: Path) -> None:

@@ -489,10 +489,15 @@ class SwarmSupervisor:
             if self._plan_problems:
                 return
             inputs = plan.snaps.pop(rec.version)
-            if self._stream is not None and rec.kind != "batch":
-                await self._stream_version(inputs, rec.cut_us, rec.kind, rec)
-            else:
-                await self._replay_batch(inputs, rec)
+            try:
+                if self._stream is not None and rec.kind != "batch":
+                    await self._stream_version(inputs, rec.cut_us, rec.kind, rec)
+                else:
+                    await self._replay_batch(inputs, rec)
+            except Exception as exc:  # a broken merge or build ends the replay, reported
+                self._plan_problems.append(
+                    f"version {rec.version}: could not be rebuilt: {type(exc).__name__}: {exc}")
+                break
         self._plan_ready.set()
 
     async def _replay_batch(self, inputs: dict[int, DroneInputs], rec: VersionRecord) -> None:
