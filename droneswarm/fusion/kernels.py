@@ -54,24 +54,6 @@ def _matvec3(p0: float, p1: float, p2: float, p3: float, p4: float, p5: float,
 
 
 @njit(**_JIT)
-def _quad_inv3(a00: float, a01: float, a02: float, a11: float, a12: float, a22: float,
-               v0: float, v1: float, v2: float) -> tuple[float, bool]:
-    """symops._quad_inv3 for one matrix: (v^T A^-1 v or 0.0, ok)."""
-    l10 = a01 / a00
-    l20 = a02 / a00
-    d1 = a11 - l10 * a01
-    e12 = a12 - l20 * a01
-    l21 = e12 / d1
-    d2 = a22 - l20 * a02 - l21 * e12
-    z1 = v1 - l10 * v0
-    z2 = v2 - l20 * v0 - l21 * z1
-    ok = (a00 > 0) and (d1 > 1e-10 * a11) and (d2 > 1e-10 * a22)
-    if not ok:
-        return 0.0, False
-    return v0 * v0 / a00 + z1 * z1 / d1 + z2 * z2 / d2, True
-
-
-@njit(**_JIT)
 def _select(v: np.ndarray, n: int, k: int) -> float:
     """The k-th smallest of v[:n], reordering v[:n] in place so that v[:k] <= v[k] <=
     v[k + 1:n] (quickselect, median-of-three pivots; a range that does not shrink fast
@@ -131,8 +113,9 @@ def _median(buf: np.ndarray, n: int) -> float:
 @njit(**_JIT)
 def _quad3(a00: float, a01: float, a02: float, a11: float, a12: float, a22: float,
            v0: float, v1: float, v2: float) -> tuple[float, bool]:
-    """_quad_inv3 without branches (every operation is done, the result then selected):
-    the same bits, and a loop over rows of it compiles to vector instructions."""
+    """symops._quad_inv3 for one matrix, (v^T A^-1 v or 0.0, ok), without branches (every
+    operation is done, the result then selected): the same bits, and a loop over rows of
+    it compiles to vector instructions."""
     l10 = a01 / a00
     l20 = a02 / a00
     d1 = a11 - l10 * a01
@@ -366,7 +349,7 @@ def _verdict(cols: np.ndarray, s: int, r0: np.ndarray, r1: np.ndarray,
                 bsy[4, b] - cols[4, r] * w, bsy[5, b] - cols[5, r] * w)
             y0, y1, y2 = _matvec3(p0, p1, p2, p3, p4, p5, bsv[0, b] - cols[6, r] * w,
                                   bsv[1, b] - cols[7, r] * w, bsv[2, b] - cols[8, r] * w)
-            q, okq = _quad_inv3(cols[9, r] + p0, cols[10, r] + p1, cols[11, r] + p2,
+            q, okq = _quad3(cols[9, r] + p0, cols[10, r] + p1, cols[11, r] + p2,
                                 cols[12, r] + p3, cols[13, r] + p4, cols[14, r] + p5,
                                 cols[15, r] - y0, cols[16, r] - y1, cols[17, r] - y2)
             okq = okq and ok_r and (bcnt[b] - (1 if active[r] else 0)) >= 1
@@ -387,7 +370,7 @@ def _block_test(cols: np.ndarray, b0: np.ndarray, b1: np.ndarray, ba: int,
         n = _masked_sum(cols, b0[b], b1[b], cand, t)
         p0, p1, p2, p3, p4, p5, ok_c = _inv3(t[0], t[1], t[2], t[3], t[4], t[5])
         x0, x1, x2 = _matvec3(p0, p1, p2, p3, p4, p5, t[6], t[7], t[8])
-        q, ok = _quad_inv3(p0 + op[0, b], p1 + op[1, b], p2 + op[2, b], p3 + op[3, b],
+        q, ok = _quad3(p0 + op[0, b], p1 + op[1, b], p2 + op[2, b], p3 + op[3, b],
                            p4 + op[4, b], p5 + op[5, b], x0 - ox[0, b], x1 - ox[1, b],
                            x2 - ox[2, b])
         tested = ok and ok_c and n >= 1 and ook[b]
