@@ -5,7 +5,8 @@
 Reads pickled requests from stdin, one after another: (list of Submap field dicts, the
 MappingConfig keyword arguments); writes a pickled reply for each: keyframe poses per
 drone (or None when the merge returned none), the rejected closure ids, converged, and
-the merge's wall time. Both sides speak plain numpy, so the two versions never meet.
+the merge's wall time and CPU time (process_time: all threads). Both sides speak plain
+numpy, so the two versions never meet.
 """
 
 from __future__ import annotations
@@ -25,17 +26,17 @@ def main() -> int:
             fields, config = pickle.load(stdin)
         except EOFError:
             return 0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         m = MapMerger(MappingConfig(**config))
         for f in fields:
             m.add_submap(Submap(**f))
         res = m.optimize(incremental=False)
-        dt = time.perf_counter() - t0
+        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
         poses = (None if len(res.keyframe_poses_world) < len(fields)
                  else [res.keyframe_poses_world[f["drone_id"]] for f in fields])
         rejected = {("closure", c.drone_id, c.item) for c in res.constraints
                     if c.kind == "closure" and c.status == "rejected"}
-        pickle.dump((poses, rejected, bool(res.converged), dt), stdout)
+        pickle.dump((poses, rejected, bool(res.converged), dt, cpu), stdout)
         stdout.flush()
 
 

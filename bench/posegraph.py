@@ -13,14 +13,15 @@ Protocol (issues 6 and 13, as in the multi-robot SLAM literature):
    inside a robot are odometry / intra-robot closures (known inliers), the odometry edge
    from one robot's last pose to the next one's first is an inter-robot odometry edge
    (known, as odometry is), every other edge between robots is an inter-robot closure
-   (for the baseline, which has no inter-robot odometry, these edges are closures too);
+   (for a baseline older than inter-robot odometry, --baseline-no-links, those edges are
+   closures too);
 4. add outliers: random closures between random pose pairs of different robots with random
    relative poses (translation uniform in +-10 m per axis, rotation uniform), a fraction p
    of all inter-robot closures, fixed seeds;
 5. every method starts from the same robust frame alignment (droneswarm.mapping's PCM
    consensus + Umeyama) and is scored by ATE RMSE against the reference (after a rigid
-   alignment), precision / recall of outlier rejection (outlier = positive class) and
-   wall time (alignment included).
+   alignment), precision / recall of outlier rejection (outlier = positive class), wall
+   time and CPU time (process_time, all threads; alignment included).
 Methods: ours (droneswarm.mapping.MapMerger, batch), base (the MapMerger of another
 checkout, --baseline-root DIR, run by bench/merge_worker.py in a subprocess on the same
 splits), lm (plain LM, no robustness), gnc (GTSAM GncLMOptimizer with TLS, odometry +
@@ -232,7 +233,8 @@ class Run:
     ate_m: float
     precision: float
     recall: float
-    time_s: float
+    time_s: float  # wall
+    cpu_s: float  # process_time of the merge (all threads; the machine's load inflates wall)
     ok: bool
 
 
@@ -268,12 +270,13 @@ class BaselineWorker:
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=str(root))
 
     def merge(self, submaps: list[Submap], config: dict) -> tuple[list | None, set, bool,
-                                                                  float]:
+                                                                  float, float]:
+        """(poses per drone or None, rejected closure ids, converged, wall s, CPU s)."""
         assert self.proc.stdin is not None and self.proc.stdout is not None
         fs = [{f.name: getattr(s, f.name) for f in fields(s)} for s in submaps]
         pickle.dump((fs, config), self.proc.stdin)
         self.proc.stdin.flush()
-        out: tuple[list | None, set, bool, float] = pickle.load(self.proc.stdout)
+        out: tuple[list | None, set, bool, float, float] = pickle.load(self.proc.stdout)
         return out
 
     def close(self) -> None:
@@ -285,14 +288,14 @@ class BaselineWorker:
 BASELINE: BaselineWorker | None = None
 
 
-def run_base(sp: Split, dim: int) -> tuple[np.ndarray, set, bool, float]:
+def run_base(sp: Split, dim: int) -> tuple[np.ndarray, set, bool, float, float]:
     if BASELINE is None:
         raise SystemExit("method base needs --baseline-root DIR")
-    poses, rejected, ok, dt = BASELINE.merge(
+    poses, rejected, ok, dt, cpu = BASELINE.merge(
         sp.submaps, {"gravity_aligned": False, "compute_marginals": False})
     if poses is None:
-        return np.full((sp.bounds[-1], 4, 4), np.nan), set(), False, dt
-    return np.concatenate(poses), rejected, ok, dt
+        return np.full((sp.bounds[-1], 4, 4), np.nan), set(), False, dt, cpu
+    return np.concatenate(poses), rejected, ok, dt, cpu
 
 
 def run_baseline(method: str, sp: Split, dim: int) -> tuple[np.ndarray, set, bool]:
@@ -331,17 +334,17 @@ def run_baseline(method: str, sp: Split, dim: int) -> tuple[np.ndarray, set, boo
 
 
 def run(method: str, sp: Split, ref: np.ndarray, dim: int) -> Run:
-    t0 = time.perf_counter()
-    dt_worker = 0.0
+    t0, c0 = time.perf_counter(), time.process_time()
     if method == "ours":
         est, rejected, ok = run_ours(sp, dim)
     elif method == "base":
-        est, rejected, ok, dt_worker = run_base(sp, dim)
+        est, rejected, ok, dt, cpu = run_base(sp, dim)
     else:
         est, rejected, ok = run_baseline(method, sp, dim)
-    dt = dt_worker if method == "base" else time.perf_counter() - t0
+    if method != "base":
+        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     prec, rec = pr(rejected, sp.outliers)
-    return Run(ate_m(est, ref, dim), prec, rec, dt, ok)
+    return Run(ate_m(est, ref, dim), prec, rec, dt, cpu, ok)
 
 
 def world_table(seeds: list[int]) -> None:
@@ -418,6 +421,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", nargs="+", default=["ours", "lm", "dcs"], choices=METHODS)
     ap.add_argument("--baseline-root", type=Path, default=None,
                     help="a checkout whose droneswarm/ is the 'base' method")
+    ap.add_argument("--baseline-no-links", action="store_true",
+                    help="the baseline predates inter-robot odometry edges: give it the "
+                         "robot-boundary odometry edges as closures")
     ap.add_argument("--gnc-max-seeds", type=int, default=None,
                     help="run gnc on only the first N seeds of each cell (it is slow)")
     ap.add_argument("--verbose", action="store_true", help="one line per run")
@@ -450,7 +456,8 @@ def main(argv: list[str] | None = None) -> int:
 def table(args: argparse.Namespace, seeds: list[int]) -> None:
     print(f"{'dataset':15s} {'K':>2s} {'p':>4s} {'method':6s} {'n':>3s} "
           f"{'ATE med':>8s} {'ATE max':>8s} {'<=.05':>6s} {'prec med':>8s} {'prec min':>8s} "
-          f"{'rec med':>7s} {'rec min':>7s} {'t med s':>7s} {'t max s':>7s}")
+          f"{'rec med':>7s} {'rec min':>7s} {'t med s':>7s} {'t max s':>7s} {'cpu med':>7s} "
+          f"{'cpu max':>7s}")
     for name, path in graphs(args):
         data = read_g2o(path, strict=False)
         print(f"# {name}: {data.summary()}", flush=True)
@@ -471,12 +478,14 @@ def table(args: argparse.Namespace, seeds: list[int]) -> None:
                         use = seeds[: args.gnc_max_seeds]
                     runs = []
                     for s in use:
-                        sp = splits[s] if method != "base" else split(data, k, p, s, False)
+                        sp = (splits[s] if method != "base" or not args.baseline_no_links
+                              else split(data, k, p, s, False))
                         r = run(method, sp, ref, data.dim)
                         runs.append(r)
                         if args.verbose:
                             print(f"  {name} K={k} p={p} {method} seed={s}: ATE {r.ate_m:.4f} "
-                                  f"P {r.precision:.4f} R {r.recall:.4f} {r.time_s:.2f}s"
+                                  f"P {r.precision:.4f} R {r.recall:.4f} {r.time_s:.2f}s "
+                                  f"cpu {r.cpu_s:.2f}s"
                                   f"{'' if r.ok else ' (not converged)'}", flush=True)
                     if not runs:
                         continue
@@ -484,10 +493,12 @@ def table(args: argparse.Namespace, seeds: list[int]) -> None:
                     pc = np.array([r.precision for r in runs])
                     rc = np.array([r.recall for r in runs])
                     ts = np.array([r.time_s for r in runs])
+                    cs = np.array([r.cpu_s for r in runs])
                     print(f"{name:15s} {k:2d} {p:4.1f} {method:6s} {len(runs):3d} "
                           f"{np.median(a):8.4f} {a.max():8.4f} {np.mean(a <= 0.05):6.2f} "
                           f"{np.median(pc):8.4f} {pc.min():8.4f} {np.median(rc):7.4f} "
-                          f"{rc.min():7.4f} {np.median(ts):7.2f} {ts.max():7.2f}", flush=True)
+                          f"{rc.min():7.4f} {np.median(ts):7.2f} {ts.max():7.2f} "
+                          f"{np.median(cs):7.2f} {cs.max():7.2f}", flush=True)
 
 
 if __name__ == "__main__":

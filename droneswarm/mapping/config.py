@@ -46,6 +46,8 @@ class MappingConfig:
     verify_rounds: int = 5  # rounds of the prune phase
     grow_rounds: int = 20  # at most, of the grow phase (it ends when nothing changes)
     retest_with_drift: bool = True  # rejected closures re-tested with the estimate's drift
+    probe_rounds: int = 3  # ... and against a solve with the likeliest under DCS (0: off)
+    probe_min: int = 20  # candidates per probe at least (at most: the accepted closures)
     leave_one_out: bool = False  # accepted closures must be predicted by the others
     adaptive_gate: bool = True  # gates follow the residual scale of the consensus set
     adaptive_gate_factor: float = 10.0
@@ -56,6 +58,8 @@ class MappingConfig:
     lm_max_iterations: int = 100
     lm_continuations: int = 3  # more LM runs from the best estimate when it hits the cap
     lm_relative_error_tol: float = 1e-7
+    lm_round_iterations: int = 5  # per verification round (and probe); the settled set is
+    # solved out in full
     isam_relinearize_threshold: float = 0.01
     isam_extra_updates: int = 3
     compute_marginals: bool = True
@@ -82,6 +86,7 @@ class MappingConfig:
             raise ConfigError(f"MappingConfig.chi2_quantile must be in (0.5, 1), "
                               f"got {self.chi2_quantile}")
         for name in ("min_alignment_support", "verify_rounds", "alignment_hypotheses",
-                     "quarantine_min_passed", "lm_continuations", "grow_rounds"):
+                     "quarantine_min_passed", "lm_continuations", "grow_rounds",
+                     "lm_round_iterations"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"MappingConfig.{name} must be >= 1, got {getattr(self, name)}")

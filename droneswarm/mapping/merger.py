@@ -11,12 +11,17 @@ optimize():
    chi2 gate, and a rejected closure also against the estimate's drift between its
    keyframes when another closure at the same revisit confirms it; re-solves until the
    accepted set stops changing (a re-tested closure whose solve breaks accepted ones is
-   taken back out for good); then prunes: the gates shrink to the residual scale the
+   taken back out for good); when it settles, the rejected closures the estimate's drift
+   explains best are probed once more against a solve that holds them under DCS (a
+   region only they hold together is bent in an estimate without them), and the grow
+   goes on from what passes; then prunes: the gates shrink to the residual scale the
    consensus set shows (datasets and sensors often state covariances far looser than
    their noise) and the set is re-tested and re-solved until it settles again. A drone
    most of whose shared tags fail is quarantined; a drone no accepted constraint joins to
    the root loses its frame (frame_reasons says why). The answer is the plain
-   least-squares optimum over the accepted constraints;
+   least-squares optimum over the accepted constraints. A verification round's solve
+   stops after lm_round_iterations (a set that is still changing needs no converged
+   estimate); a set settles only on a solve that ran to convergence;
 4. reads out poses, frames, landmarks and marginal covariances (gtsam.Marginals / ISAM2).
 
 Why this and not GNC-TLS or DCS alone (measured by bench/posegraph.py, see the README):
@@ -49,7 +54,7 @@ from droneswarm.mapping.geometry import from_gtsam, inverse, project_yaw
 from droneswarm.mapping.leave_one_out import loo_chi2
 from droneswarm.mapping.problem import Cid, FramePrior, MergeProblem, refine_local
 from droneswarm.mapping.results import ConstraintReport, MergeResult
-from droneswarm.mapping.solver import IsamSession, SolveOutcome, solve_lm
+from droneswarm.mapping.solver import IsamSession, SolveOutcome, solve_lm, solve_lm_round
 from droneswarm.mapping.store import DroneStore
 from droneswarm.mapping.submap import Submap
 
@@ -146,11 +151,17 @@ class MapMerger:
         tentative: set[Cid] = set()  # admitted by the drift re-test, on probation
         pruning = False  # phase 1 grows with the nominal gate, phase 2 prunes (adaptive)
         budget = self.config.grow_rounds
+        full = False  # this round's solve runs to convergence (else lm_round_iterations)
+        round_cap = min(self.config.lm_round_iterations, self.config.lm_max_iterations)
+        probes = 0 if incremental else self.config.probe_rounds  # batch merges only
         for rounds in range(1, self.config.grow_rounds + self.config.verify_rounds + 1):  # noqa: B007
-            outcome = self._solve(p, accepted, estimate, kernel, session)
+            outcome = self._solve(p, accepted, estimate, kernel, session,
+                                  None if full else round_cap)
             if outcome.values is None:
                 return self._failed(outcome, t0)
             estimate = outcome.values  # an iteration cap mid-way still improved it: go on
+            cut = not full and not outcome.converged  # decide nothing final on it
+            full = False
             if self.config.leave_one_out and kernel == "none":
                 banned |= self._loo_rejects(p, accepted, estimate, session, rounds == 1)
             new, chi = p.verify(estimate, adaptive=pruning,
@@ -163,7 +174,15 @@ class MapMerger:
             if not pruning:
                 tentative = p.retested - banned
             grown = new - banned == accepted or rounds >= budget
-            if grown and not pruning and self.config.adaptive_gate:
+            if grown and cut:  # settle only on a solved-out estimate: once more, in full
+                full = True
+            elif grown and not pruning and probes > 0:
+                admitted = self._probe(p, accepted, estimate, session)
+                probes = probes - 1 if admitted else 0  # again while it admits some
+                if admitted:
+                    tentative = admitted
+                    new = accepted | admitted
+            elif grown and not pruning and self.config.adaptive_gate:
                 pruning = True
                 budget = rounds + self.config.verify_rounds
                 p.calibrate(chi, p.initial_accepted)
@@ -172,12 +191,13 @@ class MapMerger:
                 accepted = new - banned
                 break
             new -= banned
-            settled = new == accepted
+            settled = new == accepted and not full
             if settled:
                 break
             accepted = new
         detached = self._detach_unlinked(p, accepted)
-        if kernel != "none" or not settled or detached:  # the optimum of `accepted`
+        if (kernel != "none" or not settled or detached
+                or (outcome is not None and not outcome.converged)):
             outcome = self._solve(p, accepted, estimate, "none", session)
             if outcome.values is None:
                 return self._failed(outcome, t0)
@@ -195,7 +215,10 @@ class MapMerger:
         return result
 
     def _solve(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values | None,
-               kernel: str, session: IsamSession | None) -> SolveOutcome:
+               kernel: str, session: IsamSession | None,
+               max_iterations: int | None = None) -> SolveOutcome:
+        """Solve the accepted set: in full (solve_lm), or at most max_iterations of LM
+        (a verification round's estimate; ISAM2 sessions ignore it)."""
         wanted = p.factors(accepted, kernel)
         initial = p.initial_values(accepted, estimate)
         wanted += float_anchors(wanted, initial, p)
@@ -206,7 +229,49 @@ class MapMerger:
         for _, f in wanted:
             graph.add(f)
         self._graph = graph
+        if max_iterations is not None:
+            return solve_lm_round(graph, initial, self.config, max_iterations)
         return solve_lm(graph, initial, self.config, p.dim)
+
+    def _probe(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
+               session: IsamSession | None) -> set[Cid]:
+        """Rejected closures (both frames aligned) that pass the nominal chi2 gate against
+        a solve of the accepted set plus the likeliest of them under the DCS kernel.
+
+        Each was tested against an estimate without it, where a region that only the
+        rejected closures hold together is bent: on maps with precise, anisotropic
+        closures (one direction known to a millimetre) every true closure of that region
+        then fails, and none comes back. Solved together, the true ones pull the region
+        into shape while DCS scales each closure's pull down by how far it is from the
+        estimate, so random closures barely move it (Agarwal et al., ICRA 2013); each
+        candidate is then judged by its plain chi2 at that estimate, and the accepted set
+        grows again from there (they are on probation like drift re-tested ones).
+        At most as many candidates as closures are accepted (at least probe_min), those
+        the estimate's drift explains best (innovation_chi2): with 90% random closures,
+        all of them would cost minutes of fill-in and outnumber the true ones.
+        """
+        if session is not None:
+            return set()
+        innov = p.innovation_chi2(estimate, accepted)
+        ranked = sorted((float(innov[i]), cl.cid) for i, cl in enumerate(p.closures)
+                        if cl.cid not in accepted and p.known[cl.drone] and p.known[cl.other])
+        n_max = max(sum(1 for c in accepted if c[0] == "closure"), self.config.probe_min)
+        cands = frozenset(cid for _, cid in ranked[:n_max])
+        if not cands:
+            return set()
+        wanted = p.factors(accepted, "none", cands)
+        initial = p.initial_values(accepted | cands, estimate)
+        wanted += float_anchors(wanted, initial, p)
+        graph = gtsam.NonlinearFactorGraph()
+        for _, f in wanted:
+            graph.add(f)
+        out = solve_lm_round(graph, initial, self.config, min(
+            self.config.lm_round_iterations, self.config.lm_max_iterations))
+        if out.values is None:
+            return set()
+        chi = p.chi2(out.values)
+        gate = p.gate(p.dof)
+        return {c for c in cands if chi[c] < gate}
 
     def _detach_unlinked(self, p: MergeProblem, accepted: set[Cid]) -> bool:
         """Aligned drones that no accepted constraint joins to the root lose their frame

@@ -122,6 +122,7 @@ class MergeProblem:
                                       for d in self.tag_drones[t]]
         self.tag_groups.sort(key=lambda c: (c[1], c[2]))
         self._between_cache: dict[Cid, F.Factor] = {}
+        self._factor_memo: dict[tuple[int, int, str], F.Factor] = {}
         self._closure_arrays: tuple[np.ndarray, np.ndarray] | None = None
         self._path_cache: dict[int, np.ndarray] = {}
         self.frames: dict[int, np.ndarray] = {}
@@ -241,8 +242,10 @@ class MergeProblem:
             return [d for d in self.ids if d in self.priors or not self.known[d]]
         return [d for d in self.ids if d == self.root or not self.known[d]]
 
-    def factors(self, accepted: set[Cid], kernel: str = "none") -> list[tuple[tuple, F.Factor]]:
-        """(factor id, factor) in canonical order for the accepted provisional constraints."""
+    def factors(self, accepted: set[Cid], kernel: str = "none",
+                probed: frozenset[Cid] = frozenset()) -> list[tuple[tuple, F.Factor]]:
+        """(factor id, factor) in canonical order for the accepted provisional constraints,
+        plus the closures in probed under the DCS kernel (the merger's probe solve)."""
         c = self.config
         out: list[tuple[tuple, F.Factor]] = []
         anchored = set(self.anchored())
@@ -264,9 +267,8 @@ class MergeProblem:
                 known = dd.e_kind[e] == EdgeKind.ODOMETRY or c.trust_intra_closures
                 if not known and ("closure", d, int(e)) not in accepted:
                     continue
-                out.append((("edge", d, int(e)), F.between(
-                    F.pose_key(d, dd.e_from[e]), F.pose_key(d, dd.e_to[e]), dd.e_rel[e],
-                    F.gaussian(dd.e_cov[e]), self.dim)))
+                out.append((("edge", d, int(e)), self._edge_factor(d, int(e), d,
+                                                                    int(dd.e_to[e]))))
             for o in range(len(dd.o_kf)):
                 t = int(dd.o_tag[o])
                 shared = t in self.shared_tags
@@ -278,19 +280,27 @@ class MergeProblem:
                 out.append((("obs", d, o), F.landmark(F.pose_key(d, dd.o_kf[o]), F.tag_key(t),
                                                       dd.o_pos[o], model)))
         for cl in self.links:
-            dd = self.data[cl.drone]
-            out.append((cl.cid, F.between(F.pose_key(cl.drone, dd.e_from[cl.edge]),
-                                          F.pose_key(cl.other, cl.to_kf), dd.e_rel[cl.edge],
-                                          F.gaussian(dd.e_cov[cl.edge]), self.dim)))
+            out.append((cl.cid, self._edge_factor(cl.drone, cl.edge, cl.other, cl.to_kf)))
         for cl in self.closures:
-            if cl.cid not in accepted:
+            if cl.cid not in accepted and cl.cid not in probed:
                 continue
-            dd = self.data[cl.drone]
-            model = F.robust(F.gaussian(dd.e_cov[cl.edge]), kernel, c.dcs_phi)
-            out.append((cl.cid, F.between(F.pose_key(cl.drone, dd.e_from[cl.edge]),
-                                          F.pose_key(cl.other, cl.to_kf), dd.e_rel[cl.edge],
-                                          model, self.dim)))
+            out.append((cl.cid, self._edge_factor(cl.drone, cl.edge, cl.other, cl.to_kf,
+                                                  "dcs" if cl.cid in probed else kernel)))
         return out
+
+    def _edge_factor(self, d: int, e: int, other: int, to_kf: int,
+                     kernel: str = "none") -> F.Factor:
+        """The between factor of drone d's edge e (to keyframe to_kf of other), built once
+        per kernel: the verification rounds rebuild the graph many times."""
+        key = (d, e, kernel)
+        f = self._factor_memo.get(key)
+        if f is None:
+            dd = self.data[d]
+            f = F.between(F.pose_key(d, dd.e_from[e]), F.pose_key(other, to_kf), dd.e_rel[e],
+                          F.robust(F.gaussian(dd.e_cov[e]), kernel, self.config.dcs_phi),
+                          self.dim)
+            self._factor_memo[key] = f
+        return f
 
     def initial_values(self, accepted: set[Cid], estimate: gtsam.Values | None = None
                        ) -> gtsam.Values:

@@ -28,22 +28,42 @@ class SolveOutcome:
     error: float
 
 
-def _lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, config: MappingConfig
+def _lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, config: MappingConfig,
+        max_iterations: int | None = None, continuations: int | None = None
         ) -> tuple[gtsam.Values, int, bool]:
     """LM from initial; continued from its own result up to lm_continuations more times
-    while it hits the iteration cap. Returns (values, iterations, converged)."""
+    while it hits the iteration cap (lm_max_iterations unless max_iterations is given).
+    Returns (values, iterations, converged)."""
+    cap = config.lm_max_iterations if max_iterations is None else max_iterations
+    more = config.lm_continuations if continuations is None else continuations
     params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(config.lm_max_iterations)
+    params.setMaxIterations(cap)
     params.setRelativeErrorTol(config.lm_relative_error_tol)
     values, total = initial, 0
-    for _ in range(1 + config.lm_continuations):
+    for _ in range(1 + more):
         opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
         values = opt.optimize()
         its = int(opt.iterations())
         total += its
-        if its < config.lm_max_iterations:
+        if its < cap:
             return values, total, True
     return values, total, False
+
+
+def solve_lm_round(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
+                   config: MappingConfig, max_iterations: int) -> SolveOutcome:
+    """At most max_iterations of LM, no continuation or fallback: the estimate of one
+    verification round, which only has to be good enough to test constraints against
+    (the merger solves the settled set out with solve_lm). converged = False when cut."""
+    try:
+        values, its, converged = _lm(graph, initial, config, max_iterations, 0)
+    except RuntimeError as e:
+        return SolveOutcome(None, False, f"LM failed: {str(e).strip()[:200]}", 0, math.nan)
+    err = float(graph.error(values))
+    if not math.isfinite(err):
+        return SolveOutcome(None, False, "LM ended with a non-finite error", its, err)
+    return SolveOutcome(values, converged, f"LM {'converged' if converged else 'stopped'} "
+                        f"after {its} iterations", its, err)
 
 
 def chordal_start(graph: gtsam.NonlinearFactorGraph, dim: int) -> gtsam.Values | None:

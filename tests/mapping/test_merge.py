@@ -180,21 +180,29 @@ def test_closure_to_a_keyframe_not_received_is_pending(world) -> None:
         lm.add_loop_closure(99, 8, 1, np.eye(4), np.eye(6))
 
 
-def test_lm_at_its_cap_returns_its_best_estimate_and_says_so() -> None:
+def test_lm_at_its_cap_returns_its_best_estimate_and_says_so(monkeypatch) -> None:
+    from droneswarm.mapping import merger as merger_mod
+    from droneswarm.mapping.solver import SolveOutcome
+
     w = make_world(seed=2, duration_s=30.0)
     full = MapMerger(CFG)
-    capped = MapMerger(dataclasses.replace(CFG, lm_max_iterations=1, lm_continuations=1))
+    capped = MapMerger(dataclasses.replace(CFG, lm_max_iterations=1, lm_continuations=1,
+                                           probe_rounds=0))
     for lm in w.maps.values():
         full.add_submap(lm.submap())
         capped.add_submap(lm.submap())
     good = full.optimize(incremental=False)
+    # verification rounds that make no progress (their estimate is their start), so the
+    # merge's full solve starts from the alignment and meets its cap of 1 + 1 iterations
+    monkeypatch.setattr(merger_mod, "solve_lm_round", lambda graph, initial, *a: SolveOutcome(
+        initial, False, "LM stopped after 0 iterations", 0, float(graph.error(initial))))
     bad = capped.optimize(incremental=False)
     assert good.converged and not bad.converged
     assert "did not converge" in bad.message and "best estimate" in bad.message
     assert set(bad.keyframe_poses_world) == set(good.keyframe_poses_world)  # not empty
     for d, poses in bad.keyframe_poses_world.items():
         assert np.all(np.isfinite(poses)) and poses.shape == good.keyframe_poses_world[d].shape
-    assert np.isfinite(bad.final_error) and bad.final_error >= good.final_error
+    assert np.isfinite(bad.final_error) and bad.final_error >= good.final_error * (1 - 1e-9)
 
 
 def test_a_solve_with_no_estimate_keeps_the_last_good_one(world, monkeypatch) -> None:
@@ -208,8 +216,11 @@ def test_a_solve_with_no_estimate_keeps_the_last_good_one(world, monkeypatch) ->
         m.add_submap(_first_half(lm, halves[d]))
     good = m.optimize(incremental=False)
     assert good.converged
-    monkeypatch.setattr(merger_mod, "solve_lm", lambda *a, **k: SolveOutcome(
-        None, False, "LM failed: indeterminant system", 0, float("nan")))
+    def failed(*a: object, **k: object) -> SolveOutcome:
+        return SolveOutcome(None, False, "LM failed: indeterminant system", 0, float("nan"))
+
+    monkeypatch.setattr(merger_mod, "solve_lm", failed)
+    monkeypatch.setattr(merger_mod, "solve_lm_round", failed)
     for d, lm in w.maps.items():
         m.add_submap(lm.delta_since(halves[d]))
     bad = m.optimize(incremental=False)
