@@ -174,14 +174,17 @@ class MapMerger:
             if not pruning:
                 tentative = p.retested - banned
             grown = new - banned == accepted or rounds >= budget
+            admitted: set[Cid] = set()
+            if grown and not cut and not pruning and probes > 0:
+                if self.config.adaptive_gate:  # the probe's gate: the data's residual scale
+                    p.calibrate(chi, p.initial_accepted)
+                admitted = self._probe(p, accepted, estimate, session) - banned
+                probes = probes - 1 if admitted else 0  # again while it admits some
             if grown and cut:  # settle only on a solved-out estimate: once more, in full
                 full = True
-            elif grown and not pruning and probes > 0:
-                admitted = self._probe(p, accepted, estimate, session)
-                probes = probes - 1 if admitted else 0  # again while it admits some
-                if admitted:
-                    tentative = admitted
-                    new = accepted | admitted
+            elif admitted:
+                tentative = admitted
+                new = accepted | admitted
             elif grown and not pruning and self.config.adaptive_gate:
                 pruning = True
                 budget = rounds + self.config.verify_rounds
@@ -235,8 +238,9 @@ class MapMerger:
 
     def _probe(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
                session: IsamSession | None) -> set[Cid]:
-        """Rejected closures (both frames aligned) that pass the nominal chi2 gate against
-        a solve of the accepted set plus the likeliest of them under the DCS kernel.
+        """Rejected closures (both frames aligned) that pass the chi2 gate (calibrated to
+        the data's residual scale when adaptive_gate) against a solve of the accepted set
+        plus the likeliest of them under the DCS kernel.
 
         Each was tested against an estimate without it, where a region that only the
         rejected closures hold together is bent: on maps with precise, anisotropic
@@ -270,7 +274,7 @@ class MapMerger:
         if out.values is None:
             return set()
         chi = p.chi2(out.values)
-        gate = p.gate(p.dof)
+        gate = min(p.gate(p.dof), p.gate_pose)
         return {c for c in cands if chi[c] < gate}
 
     def _detach_unlinked(self, p: MergeProblem, accepted: set[Cid]) -> bool:
