@@ -11,8 +11,9 @@ optimize():
    chi2 gate, and a rejected closure also against the estimate's drift between its
    keyframes when another closure at the same revisit confirms it; re-solves until the
    accepted set stops changing (a re-tested closure whose solve breaks accepted ones is
-   taken back out for good); when it settles, the rejected closures the estimate's drift
-   explains best are probed once more against a solve that holds them under DCS (a
+   taken back out for good); when it settles (and probe_rounds > 0, off by default), the
+   rejected closures the estimate's drift explains best are probed against a solve that
+   holds them under DCS (a
    region only they hold together is bent in an estimate without them), and the grow
    goes on from what passes; then prunes: the gates shrink to the residual scale the
    consensus set shows (datasets and sensors often state covariances far looser than

@@ -35,8 +35,11 @@ def manhattan_slice() -> PoseGraphData:
                          edges=[e for e in d.edges if e[0] < N_POSES and e[1] < N_POSES])
 
 
+PROBE = {"probe_rounds": 3}  # off by default (see MappingConfig.probe_rounds)
+
+
 def _merge(bench, sp, **overrides: object) -> MergeResult:
-    m = MapMerger(dataclasses.replace(bench.bench_config(2), **overrides))
+    m = MapMerger(dataclasses.replace(bench.bench_config(2), **{**PROBE, **overrides}))
     for s in sp.submaps:
         m.add_submap(s)
     return m.optimize(incremental=False)
@@ -66,7 +69,7 @@ def test_the_probe_and_the_rounds_are_a_function_of_the_input(manhattan_slice) -
     bench = load_bench()
     sp = bench.split(manhattan_slice, 3, 0.7, seed=5)
     a = _merge(bench, sp)
-    m = MapMerger(bench.bench_config(2))
+    m = MapMerger(dataclasses.replace(bench.bench_config(2), **PROBE))
     for s in reversed(sp.submaps):  # another arrival order
         m.add_submap(s)
     b = m.optimize(incremental=False)
@@ -81,7 +84,7 @@ def test_rounds_cut_short_still_settle_on_a_converged_solve(manhattan_slice, ref
                                                             cap) -> None:
     bench = load_bench()
     sp = bench.split(manhattan_slice, 3, 0.5, seed=3)
-    m = MapMerger(dataclasses.replace(bench.bench_config(2), lm_round_iterations=cap))
+    m = MapMerger(dataclasses.replace(bench.bench_config(2), lm_round_iterations=cap, **PROBE))
     for s in sp.submaps:
         m.add_submap(s)
     r = m.optimize(incremental=False)
