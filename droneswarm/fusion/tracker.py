@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import bisect
 from dataclasses import dataclass
+from itertools import compress
+from operator import not_
 
 import numpy as np
 
@@ -90,8 +92,19 @@ class TargetTracker:
         self._obs: list[_Obs] = []
         self._orders: list[tuple[int, tuple[int, int, str], int]] = []  # _obs[i].order
         self._by_id: dict[ContributionId, _Obs] = {}
-        self._states: list[_State] = []  # filtered state after each of _obs (empty: stale)
+        # The filter walk so far: the state after each of _obs[:_done] (None: no track),
+        # whether it was accepted, the loop's state after the last step, and the indices
+        # of the start tests the walk made whose window may still take new observations.
+        self._states: list[_State | None] = []
         self._accepted: list[bool] = []
+        self._done = 0
+        self._tail: tuple[_State | None, int, int] | None = None
+        self._starts: list[int] = []
+        self._stale = False  # a change before the processed tail: filter everything again
+        self._need_two = False
+        self._source_counts: dict[int | str, int] = {}
+        self.late_observations = 0  # observations that came before the processed tail
+        self.refilters = 0  # full re-filters (late observations, removals, a new source)
         self._equivocated: dict[ContributionId, set[bytes]] = {}
         self.duplicates = 0
         self.invalid = 0
@@ -136,7 +149,10 @@ class TargetTracker:
         self._obs.insert(pos, obs)
         self._orders.insert(pos, obs.order)
         self._by_id[cid] = obs
-        self._states = []
+        self._source_counts[c.source] = self._source_counts.get(c.source, 0) + 1
+        if pos < self._done:
+            self.late_observations += 1
+            self._stale = True
         return AddResult("accepted", cid)
 
     @property
@@ -148,7 +164,12 @@ class TargetTracker:
         del self._obs[pos]
         del self._orders[pos]
         del self._by_id[obs.id]
-        self._states = []
+        n = self._source_counts[obs.id[0]] - 1
+        if n:
+            self._source_counts[obs.id[0]] = n
+        else:
+            del self._source_counts[obs.id[0]]
+        self._stale = True
 
     # ------------------------------------------------------------------ filtering
     def _q(self, dt_s: float) -> np.ndarray:
@@ -193,6 +214,8 @@ class TargetTracker:
              for o, q in zip(group, slack.tolist(), strict=True)]
         keep = np.ones(len(group), dtype=bool)
         for _round in range(2):  # fit, drop what does not fit, fit again
+            if int(keep.sum()) < cfg.tracker_init_count:
+                return False  # (nothing fits: the fit would have no position to solve)
             n_mat = np.zeros((6, 6))
             n_mat[3:, 3:] = np.eye(3) / cfg.tracker_initial_velocity_std_mps ** 2
             rhs = np.zeros(6)
@@ -219,19 +242,57 @@ class TargetTracker:
         return _State(ob.time_us, y_mat, y_vec, True)
 
     def _run(self) -> None:
-        """Filter the whole set in canonical order (cached until the next change)."""
-        if len(self._states) == len(self._obs):
+        """Bring the filter up to date with the set: extend it from where it stopped when
+        every new observation comes after the processed tail in canonical order, else
+        filter the whole set again (counted in `refilters`). Both give the same bits: the
+        loop is one deterministic walk, and it resumes at the first of its steps that
+        reads a new observation (the step at the old tail, or an earlier pending start
+        test whose window reaches the new observations)."""
+        obs = self._obs
+        if self._done == len(obs) and not self._stale:
             return
+        need_two = len(self._source_counts) > 1
+        full = self._stale or need_two != self._need_two or self._done == 0
+        if full:
+            if self._done > 0:
+                self.refilters += 1
+            self._states, self._accepted, self._starts = [], [], []
+            self._done, self._tail = 0, None
+            i = 0
+        else:
+            t_new = obs[self._done].time_us
+            window = self.config.tracker_init_window_us
+            starts = self._starts
+            k = 0
+            while k < len(starts) and obs[starts[k]].time_us + window < t_new:
+                k += 1
+            if k < len(starts):  # a start test that the new observations could change
+                i = starts[k]
+                del self._states[i:], self._accepted[i:], starts[k:]
+                self._tail = None
+            else:
+                i = self._done
+            del starts[:k]  # older start tests can no longer be changed by appends
+        self._need_two = need_two
+        self._stale = False
+        self._walk(i, need_two)
+
+    def _walk(self, i: int, need_two: bool) -> None:
+        """The filter loop from step i on (states and accepted hold the steps before)."""
         bound = chi2_bound(self.config.gate_confidence, _H_DIM)
         obs = self._obs
-        states: list[_State | None] = [None] * len(obs)
-        accepted = [False] * len(obs)
-        track: _State | None = None
-        i, streak, streak_start = 0, 0, 0
-        need_two = len({o.id[0] for o in obs}) > 1
+        states, accepted = self._states, self._accepted
+        grow = len(obs) - len(states)
+        states.extend([None] * grow)
+        accepted.extend([False] * grow)
+        if self._tail is not None:
+            track, streak, streak_start = self._tail
+        else:
+            track, streak, streak_start = None, 0, 0
         while i < len(obs):
             ob = obs[i]
             if track is None:
+                self._starts.append(i)
                 if self._consistent_start(i, need_two):
                     track = self._start(ob)
                     accepted[i], streak = True, 0
@@ -266,10 +327,8 @@ class TargetTracker:
                 track, streak, i = None, 0, streak_start
                 continue
             i += 1
-        self._states = [s if s is not None else _State(o.time_us, np.zeros((0, 0)),
-                                                         np.zeros(0), False)
-                        for s, o in zip(states, obs, strict=True)]
-        self._accepted = accepted
+        self._tail = (track, streak, streak_start)
+        self._done = len(obs)
 
     def estimate(self, time_us: int) -> TrackEstimate:
         """The track at time_us from every observation up to time_us, predicted forward."""
@@ -278,18 +337,20 @@ class TargetTracker:
         if pos == 0:
             raise FusionError(f"no observation at or before time_us={time_us}")
         back = pos - 1
-        while back >= 0 and self._states[back].y_mat.size == 0:
+        states = self._states
+        while back >= 0 and states[back] is None:
             back -= 1
         if back < 0:
             raise FusionError(f"no track at time_us={time_us}: no observation before it "
                               f"started one (see tracker_init_count)")
-        st = self._states[back]
+        st = states[back]
+        assert st is not None
         y_mat, y_vec = self._predict(st.y_mat, st.y_vec, (time_us - st.time_us) * 1e-6)
         cov = np.linalg.inv(y_mat)
         cov = (cov + cov.T) / 2.0
         mean = cov @ y_vec
-        acc = tuple(o.id for o, a in zip(self._obs[:pos], self._accepted[:pos], strict=True)
-                    if a)
-        rej = tuple(o.id for o, a in zip(self._obs[:pos], self._accepted[:pos], strict=True)
-                    if not a)
+        ids = [o.id for o in self._obs[:pos]]
+        flags = self._accepted[:pos]
+        acc = tuple(compress(ids, flags))
+        rej = tuple(compress(ids, map(not_, flags)))
         return TrackEstimate(int(time_us), mean, cov, len(acc), len(rej), acc, rej)
