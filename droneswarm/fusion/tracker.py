@@ -91,6 +91,7 @@ class TargetTracker:
         self.config = config if config is not None else FusionConfig()
         self._obs: list[_Obs] = []
         self._orders: list[tuple[int, tuple[int, int, str], int]] = []  # _obs[i].order
+        self._ids: list[ContributionId] = []  # _obs[i].id
         self._by_id: dict[ContributionId, _Obs] = {}
         # The filter walk so far: the state after each of _obs[:_done] (None: no track),
         # whether it was accepted, the loop's state after the last step, and the indices
@@ -148,6 +149,7 @@ class TargetTracker:
         pos = bisect.bisect_left(self._orders, obs.order)
         self._obs.insert(pos, obs)
         self._orders.insert(pos, obs.order)
+        self._ids.insert(pos, cid)
         self._by_id[cid] = obs
         self._source_counts[c.source] = self._source_counts.get(c.source, 0) + 1
         if pos < self._done:
@@ -163,6 +165,7 @@ class TargetTracker:
         pos = self._obs.index(obs)
         del self._obs[pos]
         del self._orders[pos]
+        del self._ids[pos]
         del self._by_id[obs.id]
         n = self._source_counts[obs.id[0]] - 1
         if n:
@@ -349,8 +352,8 @@ class TargetTracker:
         cov = np.linalg.inv(y_mat)
         cov = (cov + cov.T) / 2.0
         mean = cov @ y_vec
-        ids = [o.id for o in self._obs[:pos]]
-        flags = self._accepted[:pos]
+        ids = self._ids[:pos] if pos < len(self._ids) else self._ids
+        flags = self._accepted[:pos] if pos < len(self._accepted) else self._accepted
         acc = tuple(compress(ids, flags))
         rej = tuple(compress(ids, map(not_, flags)))
         return TrackEstimate(int(time_us), mean, cov, len(acc), len(rej), acc, rej)
