@@ -4,17 +4,22 @@ State (6,): position (3,) and velocity (3,) in world NED metres (m, m/s). Observ
 are position contributions (d = 3) identified by (source, seq). They are filtered in
 canonical order (time_us, source, seq), each gated by a chi-squared test of its
 innovation against the prediction, so the track is a function of the set of observations
-(the filter runs again over the set after a change, which gives the same bits whatever
-the arrival order). Process noise: white acceleration of std tracker_accel_std_mps2.
+whatever the arrival order. The filter keeps its walk up to the newest observation it
+has processed and extends it when observations arrive after that tail (the common case:
+cost per observation flat over the flight); one older than the tail makes it filter the
+whole set again (counted in late_observations and refilters). Both give the same bits.
+Process noise: white acceleration of std tracker_accel_std_mps2.
 
 Robust start: the track starts at the first observation that has, within
 tracker_init_window_us after it, tracker_init_count - 1 others consistent with it (their
 difference within the chi-squared bound, allowing tracker_initial_velocity_std_mps of
-motion), from at least two sources when more than one source observes the target. A lone
-outlier therefore never seeds the track. After tracker_reinit_after consecutive
-rejections the track starts again, the same way, from the first rejected observation of
-the streak: a track that lost the target finds it again. The same id with two contents is
-an equivocation: both versions are excluded.
+motion), from at least two sources when more than one source observes the target within
+that window. A lone outlier therefore never seeds the track, and one source cannot start
+it against another that sees the target at the same time, while a target that drones see
+one at a time (passes minutes apart, as in the default scenario) still gets a track.
+After tracker_reinit_after consecutive rejections the track starts again, the same way,
+from the first rejected observation of the streak: a track that lost the target finds it
+again. The same id with two contents is an equivocation: both versions are excluded.
 """
 
 from __future__ import annotations
@@ -102,10 +107,8 @@ class TargetTracker:
         self._tail: tuple[_State | None, int, int] | None = None
         self._starts: list[int] = []
         self._stale = False  # a change before the processed tail: filter everything again
-        self._need_two = False
-        self._source_counts: dict[int | str, int] = {}
         self.late_observations = 0  # observations that came before the processed tail
-        self.refilters = 0  # full re-filters (late observations, removals, a new source)
+        self.refilters = 0  # full re-filters (late observations, removals)
         self._equivocated: dict[ContributionId, set[bytes]] = {}
         self.duplicates = 0
         self.invalid = 0
@@ -151,7 +154,6 @@ class TargetTracker:
         self._orders.insert(pos, obs.order)
         self._ids.insert(pos, cid)
         self._by_id[cid] = obs
-        self._source_counts[c.source] = self._source_counts.get(c.source, 0) + 1
         if pos < self._done:
             self.late_observations += 1
             self._stale = True
@@ -167,11 +169,6 @@ class TargetTracker:
         del self._orders[pos]
         del self._ids[pos]
         del self._by_id[obs.id]
-        n = self._source_counts[obs.id[0]] - 1
-        if n:
-            self._source_counts[obs.id[0]] = n
-        else:
-            del self._source_counts[obs.id[0]]
         self._stale = True
 
     # ------------------------------------------------------------------ filtering
@@ -195,12 +192,12 @@ class TargetTracker:
         y2 = (y2 + y2.T) / 2.0
         return y2, y2 @ (f @ x)
 
-    def _consistent_start(self, i: int, need_two: bool) -> bool:
+    def _consistent_start(self, i: int) -> bool:
         """Whether observation i can start the track: the observations within the window
         after it that a constant-velocity line through them fits (residuals inside the
         chi-squared bound, with white-acceleration slack) include i and number at least
-        tracker_init_count, from two sources when need_two (more than one source observes
-        the target)."""
+        tracker_init_count, from two sources when more than one source observes the
+        target within the window."""
         cfg = self.config
         obs = self._obs
         a = obs[i]
@@ -233,7 +230,7 @@ class TargetTracker:
         if not keep[0] or int(keep.sum()) < cfg.tracker_init_count:
             return False
         sources = {group[k].id[0] for k in np.flatnonzero(keep).tolist()}
-        return len(sources) >= 2 or not need_two
+        return len(sources) >= 2 or len({o.id[0] for o in group}) == 1
 
     def _start(self, ob: _Obs) -> _State:
         v0 = self.config.tracker_initial_velocity_std_mps
@@ -254,8 +251,7 @@ class TargetTracker:
         obs = self._obs
         if self._done == len(obs) and not self._stale:
             return
-        need_two = len(self._source_counts) > 1
-        full = self._stale or need_two != self._need_two or self._done == 0
+        full = self._stale or self._done == 0
         if full:
             if self._done > 0:
                 self.refilters += 1
@@ -276,11 +272,10 @@ class TargetTracker:
             else:
                 i = self._done
             del starts[:k]  # older start tests can no longer be changed by appends
-        self._need_two = need_two
         self._stale = False
-        self._walk(i, need_two)
+        self._walk(i)
 
-    def _walk(self, i: int, need_two: bool) -> None:
+    def _walk(self, i: int) -> None:
         """The filter loop from step i on (states and accepted hold the steps before)."""
         bound = chi2_bound(self.config.gate_confidence, _H_DIM)
         obs = self._obs
@@ -296,7 +291,7 @@ class TargetTracker:
             ob = obs[i]
             if track is None:
                 self._starts.append(i)
-                if self._consistent_start(i, need_two):
+                if self._consistent_start(i):
                     track = self._start(ob)
                     accepted[i], streak = True, 0
                 states[i] = track

@@ -157,3 +157,67 @@ def test_an_equivocated_observation_is_excluded_in_any_order() -> None:
     assert a.estimate(t).mean.tobytes() == b.estimate(t).mean.tobytes()
     assert a.equivocated_ids == b.equivocated_ids == (obs[5].id,)
     assert obs[5].id not in a.estimate(t).accepted_ids
+
+
+def a_pass(source: int, t0_us: int, n: int, seed: int, offset_m: float = 0.0,
+           seq0: int = 0) -> list[Contribution]:
+    """One drone's pass over the target (p0 + v0 t): n sightings 0.2 s apart from t0_us."""
+    rng = np.random.default_rng(seed)
+    p0, v0 = np.array([70.0, 30.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    out = []
+    for k in range(n):
+        t_us = t0_us + 200_000 * k
+        z = p0 + v0 * t_us * 1e-6 + rng.multivariate_normal(np.zeros(3), R) + [offset_m, 0, 0]
+        out.append(Contribution.from_mean_cov(source, seq0 + k, t_us, "target", z, R))
+    return out
+
+
+def test_a_target_seen_by_one_drone_at_a_time_still_gets_a_track() -> None:
+    """The default scenario's sparse case (sim seed 1): drone 4 sees the target in two
+    passes in the first 18 s, drone 1 once at 195 s and in a pass at 206 s; never two
+    drones within the start window, so the old rule (two sources whenever two observe
+    the target at all) never started a track."""
+    obs = (a_pass(4, 3_500_000, 20, 1) + a_pass(4, 15_300_000, 13, 2, seq0=20)
+           + a_pass(1, 195_000_000, 1, 3) + a_pass(1, 206_500_000, 6, 4, seq0=1))
+    trk = TargetTracker()
+    for o in obs:
+        assert trk.add(o).ok
+    t = obs[-1].time_us
+    est = trk.estimate(t)
+    assert est.n_rejected <= 2 and est.n_accepted >= len(obs) - 2
+    truth = np.array([70.0, 30.0, 0.0]) + np.array([0.0, 1.0, 0.0]) * t * 1e-6
+    assert np.linalg.norm(est.position_m - truth) < 1.5
+    assert trk.estimate(obs[1].time_us).accepted_ids[0] == obs[0].id  # the first pass
+
+
+def test_one_outlier_cannot_start_a_track_even_when_seen_alone() -> None:
+    """A 50 m outlier first, then one drone's pass (the only source in its window): the
+    outlier is never accepted and the track is the pass's. Alone, an outlier, or two
+    sightings of one drone 50 m apart, start nothing."""
+    good = a_pass(4, 1_000_000, 15, 5)
+    outlier = Contribution.from_mean_cov(7, 0, 900_000, "target",
+                                         good[0].mean + [50.0, 0, 0], R)
+    trk = TargetTracker()
+    for o in [outlier, *good]:
+        trk.add(o)
+    est = trk.estimate(good[-1].time_us)
+    assert outlier.id in est.rejected_ids and outlier.id not in est.accepted_ids
+    assert est.n_accepted == len(good)
+    alone = TargetTracker()
+    alone.add(outlier)
+    alone.add(Contribution.from_mean_cov(7, 1, 1_100_000, "target",
+                                         outlier.mean + [0.0, 50.0, 0], R))
+    alone.add(Contribution.from_mean_cov(8, 0, 30_000_000, "target", good[0].mean, R))
+    for t in (900_000, 1_100_000, 30_000_000):
+        with pytest.raises(FusionError, match="no track"):
+            alone.estimate(t)
+
+
+def test_one_drone_cannot_start_a_track_against_another_seeing_it_at_once() -> None:
+    """Two drones in the same window disagree by 20 m: neither starts the track alone."""
+    a, b = a_pass(1, 1_000_000, 10, 6), a_pass(2, 1_100_000, 10, 7, offset_m=20.0)
+    trk = TargetTracker()
+    for o in a + b:
+        trk.add(o)
+    with pytest.raises(FusionError, match="no track"):
+        trk.estimate(b[-1].time_us)

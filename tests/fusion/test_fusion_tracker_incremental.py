@@ -73,7 +73,7 @@ def test_incremental_equals_a_full_refilter_for_any_arrival_order(
     for i in range(n):
         batch.add(obs[i])
     assert snapshot(live, times) == snapshot(batch, times)
-    assert live.refilters <= live.late_observations + 1  # +1: the second source seen
+    assert live.refilters <= live.late_observations
 
 
 def test_time_ordered_arrival_never_refilters_from_scratch() -> None:
