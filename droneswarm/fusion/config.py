@@ -65,8 +65,9 @@ class FusionConfig:
     tracker_accel_std_mps2: float = 1.0
     tracker_initial_velocity_std_mps: float = 10.0
     # The track starts only from tracker_init_count mutually consistent observations
-    # from at least two sources (within tracker_init_window_us), and starts again from the
-    # next such group after tracker_reinit_after consecutive rejections.
+    # within tracker_init_window_us, from at least two sources when two sources observe
+    # the target in that window, and starts again from the next such group after
+    # tracker_reinit_after consecutive rejections.
     tracker_init_count: int = 2
     tracker_init_window_us: int = 10_000_000
     tracker_reinit_after: int = 8
