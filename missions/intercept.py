@@ -6,15 +6,20 @@
 When the world model tracks no target yet, the drones fly the survey to look for one,
 and are re-tasked the moment a track is good enough (seen in the last --track-max-age-s,
 velocity sigma under --track-sigma-mps). plan_intercept pairs drones with targets
-(linear_sum_assignment on the time to intercept); drones not chasing anything finish
-their survey. Each chaser (taking off first if it is on the ground) is then flown in
+(linear_sum_assignment on the time to intercept) among the drones whose trust the fusion
+has established (droneswarm.missions.chaser: enough contributions accepted against the
+other sources, no trust test even close to significant; a drone with a confidently wrong
+camera sees targets too, and is quarantined only later); drones not chasing anything
+finish their survey. Each chaser (taking off first if it is on the ground) is then flown in
 guided mode: every --reaim-period-s of vehicle time droneswarm.missions.pursuit looks at the
 latest world model, aims it where the target will be and sends a DO_REPOSITION when the
 aim moved (each point checked against the run's rules first), until it arrives, follows
 the target for --hold-s and returns home. A chaser that finds no target where a stale
-track put it flies a search spiral around that point until it sees it again. A chaser
-quarantined by the fusion before it arrives (its own sightings no longer count) gives up
-and hands its target to a landed drone that is not.
+track put it climbs to the camera's search altitude and flies a search spiral around that
+point until it sees it again (droneswarm.missions.pursuit.search_geometry: the altitude
+and ring spacing from the camera's field of view and range). A chaser quarantined by the
+fusion before it arrives (its own sightings no longer count) gives up and hands its target
+to a landed drone, established ones first.
 
 Arrival is the mission's own decision: the first instant its estimate (the drone's
 latest position, the world model's track predicted to now) puts the drone within
@@ -48,7 +53,14 @@ from droneswarm.missions import (
     plan_intercept,
     plan_survey,
 )
-from droneswarm.missions.pursuit import Pursuit, PursuitConfig, inside_fence_m
+from droneswarm.missions.chaser import ChaserChoice, ChaserTrustConfig, choose_chasers
+from droneswarm.missions.pursuit import (
+    Pursuit,
+    PursuitConfig,
+    SearchGeometry,
+    inside_fence_m,
+    search_geometry,
+)
 from droneswarm.swarm.swarm import DroneOutcome, Swarm
 from droneswarm.world import WorldModel
 from droneswarm.world.build import WorldBuild
@@ -131,13 +143,17 @@ async def chase(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
     world = dataclasses.replace(build.world, time_us=plan_us)  # predicted no further
     usable = {s: d for s, d in world.drones.items()
               if not d.faulty and d.link_ok and d.frame_known}
+    choice = trusted(args, build, usable)
+    usable = {s: usable[s] for s in choice.allowed}
     airborne = {s: d for s, d in usable.items() if s in flights and not flights[s].done()}
     cfg = InterceptConfig(takeoff=not airborne, alt_m=swarm.settings.survey.alt_m,
                           speed_mps=args.intercept_speed)
     plan = plan_intercept(world, cfg, drones=airborne or usable, homes_m=swarm.homes_m)
+    geo = search_pattern(args, swarm)
     pcfg = PursuitConfig(speed_mps=args.intercept_speed, lead_s=args.lead_s,
                          max_predict_s=args.max_predict_s, arrive_m=args.arrive_m,
-                         fresh_s=args.fresh_s)
+                         fresh_s=args.fresh_s, search_spacing_m=geo.spacing_m,
+                         search_radius_m=args.search_radius_m)
     jobs = {}
     for s, tid in sorted(plan.assignment.items()):
         tg = world.targets[tid]
@@ -149,38 +165,76 @@ async def chase(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
             flights[s].cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await flights.pop(s)
-        jobs[s] = chase_target(args, swarm, s, tid, pcfg, s in airborne, flights,
+        jobs[s] = chase_target(args, swarm, s, tid, pcfg, geo, s in airborne, flights,
                                busy=set(plan.assignment))
     done = await _common.gather_all("intercept", "flight", {**jobs, **flights})
     _common.print_results("survey", {s: r for s, r in done.items() if s in flights})
     return {s: r for s, r in done.items() if s in jobs}
 
 
+def trusted(args: argparse.Namespace, build: WorldBuild, candidates: dict[int, Any],
+            ) -> ChaserChoice:
+    """The candidates allowed to chase (droneswarm.missions.chaser), saying which were
+    left out and why."""
+    choice = choose_chasers(build.world.drones, candidates, build.accepted, build.rejected,
+                            ChaserTrustConfig(min_accepted=args.chaser_min_accepted))
+    for s, st in sorted(choice.standings.items()):
+        if s not in choice.allowed:
+            print(f"intercept: drone {s} may not chase: {st.reason}")
+    if not choice.established and choice.allowed:
+        print(f"intercept: warning: no drone's trust is established yet: chasing with the "
+              f"best standing ({', '.join(map(str, choice.allowed))})")
+    return choice
+
+
+def search_pattern(args: argparse.Namespace, swarm: Swarm) -> SearchGeometry:
+    """The search altitude and ring spacing from the camera (sitl: the scenario's first
+    vehicle's camera; else --camera-*), printed."""
+    hfov, (w_px, h_px), rng_m = args.camera_hfov_deg, args.camera_size_px, args.camera_range_m
+    if swarm.fleet is not None and hfov is None:
+        cam = swarm.fleet.scenario.vehicles[0].camera
+        hfov, w_px, h_px, rng_m = cam.hfov_deg, cam.width_px, cam.height_px, cam.range_m
+    lo_m, hi_m = swarm.settings.survey.alt_m, swarm.rules().max_alt_m
+    if args.search_alt_m is not None:
+        lo_m = hi_m = args.search_alt_m
+    geo = search_geometry(70.0 if hfov is None else hfov, w_px, h_px, rng_m,
+                          speed_mps=args.intercept_speed,
+                          target_speed_mps=args.target_max_speed_mps,
+                          max_alt_m=hi_m, min_alt_m=lo_m)
+    print(f"intercept: search pattern: {geo.alt_m:.1f} m up, footprint "
+          f"{2 * geo.half_width_m:.0f} x {2 * geo.half_height_m:.0f} m, rings "
+          f"{geo.spacing_m:.1f} m apart out to {args.search_radius_m:g} m (they outgrow a "
+          f"{args.target_max_speed_mps:g} m/s target out to {geo.outrun_radius_m:.0f} m)")
+    return geo
+
+
 async def chase_target(args: argparse.Namespace, swarm: Swarm, sysid: int, target_id: int,
-                       pcfg: PursuitConfig, airborne: bool,
+                       pcfg: PursuitConfig, geo: SearchGeometry, airborne: bool,
                        flights: dict[int, asyncio.Task[_common.DroneResult]],
                        busy: set[int]) -> list[Chase]:
     """Pursue target_id with sysid; when the chaser is quarantined before it arrives,
     hand the target to a landed drone that is not (taking off), and so on. The chases,
     in order."""
     alt_m = swarm.settings.survey.alt_m
-    chases = [await pursue(args, swarm, Pursuit(sysid, target_id,
-                                                 swarm.homes_m[sysid][2] - alt_m, pcfg),
-                           airborne)]
+
+    def pursuit(s: int) -> Pursuit:
+        home_z_m = swarm.homes_m[s][2]
+        return Pursuit(s, target_id, home_z_m - alt_m, pcfg, search_z_m=home_z_m - geo.alt_m)
+
+    chases = [await pursue(args, swarm, pursuit(sysid), airborne)]
     while chases[-1].stopped and chases[-1].arrived_us is None:
         build = swarm.sup.latest or await swarm.sup.build_now()
-        free = sorted(d for d, e in build.world.drones.items()
-                      if d not in busy and not e.faulty and e.link_ok and e.frame_known
-                      and (d not in flights or flights[d].done()))
-        if not free:
+        free = {d: e for d, e in build.world.drones.items()
+                if d not in busy and not e.faulty and e.link_ok and e.frame_known
+                and (d not in flights or flights[d].done())}
+        allowed = trusted(args, build, free).allowed
+        if not allowed:
             break
-        nxt = free[0]
+        nxt = allowed[0]
         busy.add(nxt)
         print(f"intercept: drone {nxt} takes target {target_id} over from drone "
               f"{chases[-1].sysid}")
-        chases.append(await pursue(args, swarm, Pursuit(nxt, target_id,
-                                                         swarm.homes_m[nxt][2] - alt_m, pcfg),
-                                   airborne=False))
+        chases.append(await pursue(args, swarm, pursuit(nxt), airborne=False))
     return chases
 
 
@@ -336,6 +390,14 @@ def vehicle_time_us(swarm: Swarm) -> int:
     return max(a.state.time_boot_us for a in swarm.sup.adapters.values())
 
 
+def _size_px(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from None
+    return w, h
+
+
 async def main(argv: list[str] | None = None) -> int:
     parser = _common.script_parser(__doc__)
     p = PursuitConfig
@@ -359,6 +421,21 @@ async def main(argv: list[str] | None = None) -> int:
                         help="follow the target this long after arriving (vehicle time)")
     parser.add_argument("--chase-budget-s", type=float, default=120.0,
                         help="vehicle seconds a chaser may take to arrive")
+    parser.add_argument("--chaser-min-accepted", type=int,
+                        default=ChaserTrustConfig.min_accepted,
+                        help="a chaser needs this many contributions accepted by the fusion")
+    parser.add_argument("--search-radius-m", type=float, default=60.0,
+                        help="the search spiral turns back towards its centre past this")
+    parser.add_argument("--search-alt-m", type=float, default=None,
+                        help="search at this altitude (default: from the camera)")
+    parser.add_argument("--target-max-speed-mps", type=float, default=2.0,
+                        help="the fastest target the search pattern is sized for")
+    parser.add_argument("--camera-hfov-deg", type=float, default=None,
+                        help="the chasers' camera (default: sitl's, else 70)")
+    parser.add_argument("--camera-size-px", type=_size_px, default=(640, 480),
+                        help="... image WIDTHxHEIGHT in pixels")
+    parser.add_argument("--camera-range-m", type=float, default=60.0,
+                        help="... farthest it detects a target")
     parser.add_argument("--intercept-radius-m", type=float, default=3.0,
                         help="sitl only: fail when the true distance at arrival is larger")
     return await _common.run_script("intercept", intercept, parser.parse_args(argv))

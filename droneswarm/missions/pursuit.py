@@ -17,9 +17,15 @@ instead looks at each new world model and aims again:
 - arrival: the drone's own estimate (the world model, not ground truth) within arrive_m
   of the target's predicted position now, on a track at most fresh_s old.
 - search: a drone that reached (within search_start_m) where a stale track (older than
-  fresh_s) puts the target has nothing left to aim at; it flies an Archimedean spiral
-  out of that point (rings search_spacing_m apart, about a camera footprint, out to
-  search_radius_m and again) until a new sighting makes the track fresh, then pursues.
+  fresh_s) puts the target has nothing left to aim at; it climbs to its search altitude
+  and flies an Archimedean spiral out of that point (rings search_spacing_m apart), out
+  to search_radius_m and back in, and again, until a new sighting makes the track fresh;
+  then it pursues from that altitude (the wider footprint keeps the target in view).
+  search_geometry() derives the altitude and spacing from the camera: the highest
+  altitude at which the whole image is within the camera's range, and rings a fraction
+  of the footprint's short side apart (the drone's yaw is not known to the pattern). At
+  the sitl camera (70 deg x 640 x 480 px, 60 m range) that is 42.7 m and 35.8 m, where
+  the chase altitude of 20 m saw a footprint of 28 x 21 m.
 
 Everything here is a pure function of the world models it is shown: deterministic and
 testable without a vehicle.
@@ -47,7 +53,7 @@ class PursuitConfig:
     iterations: int = 5  # fixed-point iterations of the time to intercept
     search_start_m: float = 5.0  # search once this close to where a stale track points
     search_spacing_m: float = 15.0  # between the rings of the search spiral
-    search_radius_m: float = 40.0  # the spiral starts again from its centre past this
+    search_radius_m: float = 40.0  # the spiral turns back towards its centre past this
 
     def __post_init__(self) -> None:
         checks = {"speed_mps": self.speed_mps > 0, "lead_s": self.lead_s >= 0,
@@ -128,13 +134,56 @@ def inside_fence_m(point_m: np.ndarray, fence_ned_m: np.ndarray, margin_m: float
     return np.array([near[k, 0], near[k, 1], p[2]])
 
 
+@dataclass(frozen=True)
+class SearchGeometry:
+    """A search pattern sized to a downward camera (see search_geometry)."""
+
+    alt_m: float  # above home
+    spacing_m: float  # between the rings of the spiral
+    half_width_m: float  # half the footprint on the ground at alt_m, across the image
+    half_height_m: float  # ... along it (the short side for a landscape image)
+    outrun_radius_m: float  # out to here the rings grow faster than the target can flee
+
+
+def search_geometry(hfov_deg: float, width_px: int, height_px: int, range_m: float, *,
+                    speed_mps: float, target_speed_mps: float, max_alt_m: float = 120.0,
+                    min_alt_m: float = 0.0, overlap: float = 0.8) -> SearchGeometry:
+    """The search altitude and ring spacing for a downward pinhole camera (square pixels,
+    hfov_deg across width_px) that sees objects up to range_m away.
+
+    Altitude: the highest at which the image corners are within range_m (higher, the
+    corners of the image see nothing), 5% below for the tilt of a flying drone, clipped
+    to [min_alt_m, max_alt_m]. Spacing: overlap times the short side of the footprint.
+    outrun_radius_m: a spiral of that spacing flown at speed_mps grows its radius at
+    spacing * speed / (2 pi r); up to this radius that is faster than target_speed_mps."""
+    ok = (0.0 < hfov_deg < 170.0 and width_px > 0 and height_px > 0 and range_m > 0
+          and speed_mps > 0 and target_speed_mps >= 0 and 0.0 < overlap <= 1.0
+          and 0.0 <= min_alt_m <= max_alt_m and max_alt_m > 0.0)
+    if not ok:
+        raise PlanningError(f"search_geometry: invalid camera or speeds (hfov {hfov_deg} deg, "
+                            f"{width_px} x {height_px} px, range {range_m} m, speed "
+                            f"{speed_mps} m/s, target {target_speed_mps} m/s, overlap "
+                            f"{overlap}, altitude {min_alt_m}..{max_alt_m} m)")
+    tan_w = float(np.tan(np.radians(hfov_deg) / 2.0))
+    tan_h = tan_w * height_px / width_px
+    alt_m = 0.95 * range_m / float(np.sqrt(1.0 + tan_w ** 2 + tan_h ** 2))
+    alt_m = min(max(alt_m, min_alt_m), max_alt_m)
+    half_w, half_h = alt_m * tan_w, alt_m * tan_h
+    spacing_m = overlap * 2.0 * min(half_w, half_h)
+    outrun_m = (spacing_m * speed_mps / (2.0 * np.pi * target_speed_mps)
+                if target_speed_mps > 0 else float("inf"))
+    return SearchGeometry(alt_m, spacing_m, half_w, half_h, float(outrun_m))
+
+
 def spiral_m(center_m: np.ndarray, along_m: float, spacing_m: float, max_radius_m: float,
              ) -> np.ndarray:
     """(2,) the point along_m (arc length) out of center_m (2+,) on the Archimedean spiral
-    r = spacing_m * theta / (2 pi), starting again from the centre past max_radius_m."""
+    r = spacing_m * theta / (2 pi), out to max_radius_m, then back along it to the centre,
+    and again (never a jump: the drone follows the pattern it is sent)."""
     b = spacing_m / (2.0 * np.pi)
     full_m = max_radius_m ** 2 / (2.0 * b)  # arc length out to max_radius_m (large theta)
-    s = float(np.fmod(max(along_m, 0.0), full_m))
+    s = float(np.fmod(max(along_m, 0.0), 2.0 * full_m))
+    s = s if s <= full_m else 2.0 * full_m - s
     theta = np.sqrt(2.0 * s / b)
     r = min(b * theta, max_radius_m)
     c = np.asarray(center_m, dtype=float)[:2]
@@ -157,10 +206,15 @@ class Pursuit:
     """One drone chasing one target; step() per world model, in vehicle time."""
 
     def __init__(self, sysid: int, target_id: int, fly_z_m: float,
-                 config: PursuitConfig | None = None) -> None:
+                 config: PursuitConfig | None = None, search_z_m: float | None = None,
+                 ) -> None:
+        """fly_z_m: world NED z to chase at; search_z_m: ... to search at (and chase at
+        once it had to search); None: fly_z_m throughout."""
         self.sysid = sysid
         self.target_id = target_id
         self.fly_z_m = fly_z_m
+        self.search_z_m = fly_z_m if search_z_m is None else search_z_m
+        self.searched = False  # it had to search: it stays at search_z_m
         self.config = config or PursuitConfig()
         self.sent: Aim | None = None
         self.sent_us: int | None = None
@@ -179,7 +233,8 @@ class Pursuit:
             return None
         cfg = self.config
         at_m = drone_m if drone_m is not None else drone.position_m  # type: ignore[union-attr]
-        aim = aim_at(target, at_m, now_us, self.fly_z_m, cfg)
+        aim = aim_at(target, at_m, now_us, self.search_z_m if self.searched else self.fly_z_m,
+                     cfg)
         stale = aim.track_age_s > cfg.fresh_s
         if not stale:
             self.search_from_us = self.search_center_m = None
@@ -188,9 +243,10 @@ class Pursuit:
         since_us, center_m = self.search_from_us, self.search_center_m
         searching = since_us is not None and center_m is not None
         if since_us is not None and center_m is not None:
+            self.searched = True
             along_m = cfg.speed_mps * ((now_us - since_us) / 1e6 + cfg.lead_s)
             xy = spiral_m(center_m, along_m, cfg.search_spacing_m, cfg.search_radius_m)
-            aim = replace(aim, aim_m=np.array([xy[0], xy[1], self.fly_z_m]))
+            aim = replace(aim, aim_m=np.array([xy[0], xy[1], self.search_z_m]))
         send = (self.sent is None or self.sent_us is None
                 or float(np.linalg.norm(aim.aim_m[:2] - self.sent.aim_m[:2])) >= cfg.resend_m
                 or now_us - self.sent_us >= cfg.resend_s * 1e6)

@@ -18,6 +18,7 @@ from droneswarm.missions.pursuit import (
     aim_at,
     inside_fence_m,
     predict_capped_m,
+    search_geometry,
     spiral_m,
 )
 from droneswarm.world import DroneEstimate, TargetEstimate, WorldModel
@@ -232,18 +233,57 @@ def test_the_fenced_aim_passes_the_geofence_rule(n: float, e: float) -> None:
     check_plans({1: plan}, SafetyRules(geofence_ned_m=FENCE))  # raises if outside
 
 
-def test_the_search_spiral_grows_ring_by_ring_and_starts_again() -> None:
+def test_the_search_spiral_grows_ring_by_ring_then_winds_back_in_without_a_jump() -> None:
     c = np.array([10.0, -5.0])
     np.testing.assert_allclose(spiral_m(c, 0.0, 15.0, 40.0), c)
-    pts = np.array([spiral_m(c, s, 15.0, 40.0) for s in np.arange(0.0, 500.0, 0.5)])
+    pts = np.array([spiral_m(c, s, 15.0, 40.0) for s in np.arange(0.0, 800.0, 0.5)])
     r = np.linalg.norm(pts - c, axis=1)
     assert r.max() <= 40.0 + 1e-9
     steps = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    restarts = np.flatnonzero(steps > 5.0)
-    assert len(restarts) == 1  # out to 40 m once, then back to the centre
-    cont = steps[steps <= 5.0]  # continuous, at about the arc length asked for (the
-    assert np.all(cont <= 1.6) and np.median(cont) == pytest.approx(0.5, rel=0.02)  # centre: more)
-    assert np.all(np.diff(r[: restarts[0] + 1]) >= -1e-9)  # growing until the restart
+    assert np.all(steps <= 1.6) and np.median(steps) == pytest.approx(0.5, rel=0.02)  # no jump
+    out_end = int(np.argmax(r))  # out to 40 m, then back along the same spiral
+    assert r[out_end] == pytest.approx(40.0, abs=0.1)
+    assert np.all(np.diff(r[: out_end + 1]) >= -1e-9)
+    turn = 2 * out_end  # as long back in as out
+    assert r[turn] < 1.0 and np.all(np.diff(r[out_end: turn + 1]) <= 1e-9)  # shrinking
+    np.testing.assert_allclose(pts[out_end + 10], pts[out_end - 10], atol=1.0)  # retraced
+
+
+SITL_CAMERA = (70.0, 640, 480, 60.0)  # hfov_deg, width_px, height_px, range_m
+
+
+def test_the_search_geometry_of_the_sitl_camera() -> None:
+    geo = search_geometry(*SITL_CAMERA, speed_mps=8.0, target_speed_mps=1.5)
+    tan_w = np.tan(np.radians(35.0))
+    tan_h = tan_w * 480 / 640
+    corner_m = geo.alt_m * np.sqrt(1 + tan_w ** 2 + tan_h ** 2)
+    assert corner_m == pytest.approx(0.95 * 60.0)  # the image corners are within range
+    assert geo.alt_m == pytest.approx(42.9, abs=0.1)
+    assert geo.half_height_m == pytest.approx(geo.alt_m * tan_h)
+    assert geo.spacing_m == pytest.approx(0.8 * 2 * geo.half_height_m)  # the short side
+    assert geo.outrun_radius_m == pytest.approx(geo.spacing_m * 8.0 / (2 * np.pi * 1.5))
+    at_chase = search_geometry(*SITL_CAMERA, speed_mps=8.0, target_speed_mps=1.5,
+                               max_alt_m=20.0)
+    assert at_chase.alt_m == 20.0 and at_chase.half_height_m == pytest.approx(10.5, abs=0.01)
+    assert geo.spacing_m > 2 * at_chase.spacing_m  # climbing more than doubles the rings
+    with pytest.raises(PlanningError, match="search_geometry"):
+        search_geometry(0.0, 640, 480, 60.0, speed_mps=8.0, target_speed_mps=1.5)
+
+
+@settings(derandomize=True, max_examples=200, deadline=None)
+@given(hfov=st.floats(10.0, 160.0), w=st.integers(16, 4000), h=st.integers(16, 4000),
+       rng_m=st.floats(1.0, 500.0), lo=st.floats(0.5, 200.0), span=st.floats(0.0, 200.0))
+def test_search_geometry_properties(hfov: float, w: int, h: int, rng_m: float, lo: float,
+                                    span: float) -> None:
+    geo = search_geometry(hfov, w, h, rng_m, speed_mps=8.0, target_speed_mps=1.0,
+                          min_alt_m=lo, max_alt_m=lo + span)
+    assert lo - 1e-9 <= geo.alt_m <= lo + span + 1e-9
+    short = 2 * min(geo.half_width_m, geo.half_height_m)
+    assert 0 < geo.spacing_m <= short + 1e-9  # no gap between the rings' footprints
+    corner_m = np.sqrt(geo.alt_m ** 2 + geo.half_width_m ** 2 + geo.half_height_m ** 2)
+    if geo.alt_m < lo + 1e-9 or geo.alt_m > lo + span - 1e-9:
+        return  # clipped: the limits, not the range, decide
+    assert corner_m <= rng_m + 1e-6
 
 
 def test_a_stale_track_at_its_point_turns_into_a_search_and_a_fresh_one_back() -> None:
@@ -265,22 +305,28 @@ def test_a_stale_track_at_its_point_turns_into_a_search_and_a_fresh_one_back() -
     assert back is not None and not back.searching and back.aim.aim_m[0] > 50.0
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_the_search_finds_a_target_the_stale_track_lost(seed: int) -> None:
-    """The last sighting is 60-120 s old; the drone sees the target only within 10 m (its
-    camera footprint) and must find it on its loop from where the old track points."""
+def _search(seed: int, climb: bool) -> float | None:
+    """The last sighting is 60-700 s old; the drone sees the target only inside its camera's
+    footprint at its altitude (the short side of the sitl camera's image, as a disc: the
+    yaw is not modelled) and must find it on its loop from where the old track points,
+    within the intercept's 120 s budget. The time it arrived (s), or None."""
     rng = np.random.default_rng(2000 + seed)
     motion = TargetMotion(load_scenario(scenario_path("default")).targets[0])
-    cfg = PursuitConfig()
-    pur = Pursuit(3, 1, FLY_Z, cfg)
-    t0 = float(rng.uniform(150.0, 250.0))
-    seen_s = t0 - float(rng.uniform(60.0, 120.0))
+    geo = search_geometry(*SITL_CAMERA, speed_mps=8.0, target_speed_mps=2.0,
+                          max_alt_m=120.0 if climb else -FLY_Z, min_alt_m=-FLY_Z)
+    cfg = PursuitConfig(search_spacing_m=geo.spacing_m if climb else 15.0,
+                        search_radius_m=60.0 if climb else 40.0)
+    pur = Pursuit(3, 1, FLY_Z, cfg, search_z_m=-geo.alt_m)
+    tan_h = np.tan(np.radians(35.0)) * 480 / 640
+    t0 = float(rng.uniform(700.0, 800.0))
+    seen_s = t0 - float(rng.uniform(60.0, 700.0))
     last = (seen_s, motion.position_m(seen_s), motion.velocity_mps(seen_s))
-    drone = np.array([-5.0, 50.0, FLY_Z])
+    drone = np.array([*rng.uniform(0.0, 100.0, 2), FLY_Z])
     goal: np.ndarray | None = None
-    for k in range(int(180.0 / DT_S)):
+    for k in range(int(120.0 / DT_S)):
         t = t0 + k * DT_S
-        if np.linalg.norm(drone[:2] - motion.position_m(t)[:2]) < 10.0 and k % 5 == 0:
+        footprint_m = -drone[2] * tan_h
+        if np.linalg.norm(drone[:2] - motion.position_m(t)[:2]) < footprint_m and k % 5 == 0:
             last = (t, motion.position_m(t) + rng.normal(0.0, 0.3, 3), motion.velocity_mps(t))
         if k % 2 == 0:
             ts, p, v = last
@@ -289,7 +335,7 @@ def test_the_search_finds_a_target_the_stale_track_lost(seed: int) -> None:
             assert step is not None
             if step.arrived:
                 assert np.linalg.norm(drone[:2] - motion.position_m(t)[:2]) < 3.0
-                return
+                return k * DT_S
             if step.send:
                 goal = step.aim.aim_m
                 pur.mark_sent(step, int(round(t * 1e6)))
@@ -298,4 +344,19 @@ def test_the_search_finds_a_target_the_stale_track_lost(seed: int) -> None:
             d = float(np.linalg.norm(err))
             if d > 1e-9:
                 drone += err / d * min(cfg.speed_mps, KP_1PS * d) * DT_S
-    raise AssertionError(f"not found in 180 s (seed {seed})")
+    return None
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_search_finds_a_target_the_stale_track_lost(seed: int) -> None:
+    took_s = _search(seed, climb=True)
+    assert took_s is not None, f"not found in 120 s (seed {seed})"
+
+
+def test_climbing_to_the_search_altitude_finds_sooner_and_more_often_than_at_20_m() -> None:
+    high = [_search(s, climb=True) for s in range(16)]
+    low = [_search(s, climb=False) for s in range(16)]  # the old pattern: 20 m, rings 15 m
+    assert all(t is not None for t in high) and None in low, (high, low)
+    high_s = np.median([t for t in high if t is not None])
+    low_s = np.median([120.0 if t is None else t for t in low])
+    assert high_s < 0.75 * low_s, (high, low)
