@@ -5,7 +5,9 @@ first to see a target (and the nearest), and is quarantined only once it has sha
 tags with the others for its bias to show. Its own sightings feed the target's track, so a
 chase planned on them is metres off, and it is dropped mid-chase. The rule, per drone:
 
-- established: not quarantined; at least min_accepted of its contributions accepted by the
+- established: not quarantined; at least min_shared_tags of its tags also seen by the
+  other sources, so its consistency test has run on them (a liar that shares few tags
+  has not been tested yet); at least min_accepted of its contributions accepted by the
   fusion's gate against the other sources (its tags agree with others'); at most
   max_rejected_frac of its gated contributions rejected; every trust test's p-value
   (rejections, consistency, minority, equivocation) at least 10**min_log10_p, i.e. no
@@ -14,8 +16,8 @@ chase planned on them is metres off, and it is dropped mid-chase. The rule, per 
 - otherwise: the reason, named (the first rule it breaks).
 
 choose_chasers() keeps the established ones of the candidates; when none is, it falls
-back to the candidates that are not quarantined, ranked by their standing (the largest
-smallest p-value first), and says so.
+back to the candidates that are not quarantined and share the most tags with the others
+(the best tested), ranked by their standing (the largest smallest p-value first).
 """
 
 from __future__ import annotations
@@ -29,15 +31,17 @@ from droneswarm.world import DroneEstimate
 
 @dataclass(frozen=True)
 class ChaserTrustConfig:
+    min_shared_tags: int = 5  # tags its consistency test ran on (FusionConfig.trust_min_keys)
     min_accepted: int = 10  # contributions accepted against the other sources
     max_rejected_frac: float = 0.1  # of its gated (accepted + rejected) contributions
     min_log10_p: float = -2.0  # every trust test's p-value at least 1e-2
 
     def __post_init__(self) -> None:
-        if self.min_accepted < 0 or not 0.0 <= self.max_rejected_frac <= 1.0 \
-                or self.min_log10_p > 0.0:
-            raise PlanningError(f"ChaserTrustConfig: invalid {self} (min_accepted >= 0, "
-                                f"0 <= max_rejected_frac <= 1, min_log10_p <= 0)")
+        if (self.min_accepted < 0 or self.min_shared_tags < 0 or self.min_log10_p > 0.0
+                or not 0.0 <= self.max_rejected_frac <= 1.0):
+            raise PlanningError(f"ChaserTrustConfig: invalid {self} (min_accepted, "
+                                f"min_shared_tags >= 0, 0 <= max_rejected_frac <= 1, "
+                                f"min_log10_p <= 0)")
 
 
 @dataclass(frozen=True)
@@ -50,6 +54,7 @@ class ChaserStanding:
     accepted: int
     rejected: int
     worst_log10_p: float  # the smallest of its four trust tests' log10 p-values
+    shared_tags: int = 0  # tags its consistency test ran on
 
 
 def standing(drone: DroneEstimate, accepted: int, rejected: int,
@@ -58,8 +63,11 @@ def standing(drone: DroneEstimate, accepted: int, rejected: int,
     cfg = config or ChaserTrustConfig()
     worst = min(drone.trust_log10_p)
     gated = accepted + rejected
+    shared = drone.consistency_dof // 3
     if drone.faulty:
         why = "quarantined"
+    elif shared < cfg.min_shared_tags:
+        why = f"only {shared} tags shared with the others (< {cfg.min_shared_tags})"
     elif accepted < cfg.min_accepted:
         why = f"only {accepted} contributions accepted (< {cfg.min_accepted})"
     elif rejected > cfg.max_rejected_frac * gated:
@@ -72,7 +80,7 @@ def standing(drone: DroneEstimate, accepted: int, rejected: int,
         why = f"{drone.equivocated} ids equivocated"
     else:
         why = ""
-    return ChaserStanding(drone.sysid, not why, why, accepted, rejected, worst)
+    return ChaserStanding(drone.sysid, not why, why, accepted, rejected, worst, shared)
 
 
 @dataclass(frozen=True)
@@ -94,6 +102,8 @@ def choose_chasers(drones: Mapping[int, DroneEstimate], candidates: Iterable[int
     ok = tuple(s for s, x in st.items() if x.established)
     if ok:
         return ChaserChoice(ok, True, st)
-    rest = sorted((s for s, x in st.items() if not drones[s].faulty),
+    alive = [s for s in st if not drones[s].faulty]
+    most = max((st[s].shared_tags for s in alive), default=0)
+    rest = sorted((s for s in alive if st[s].shared_tags == most),
                   key=lambda s: (-st[s].worst_log10_p, -st[s].accepted, s))
     return ChaserChoice(tuple(rest), False, st)

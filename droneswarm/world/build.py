@@ -472,6 +472,7 @@ def assemble(
             trust_log10_p=tr.log10_p if tr else (0.0, 0.0, 0.0, 0.0),
             equivocated=tr.equivocated if tr else 0, minority_keys=tr.minority_keys if tr else 0,
             trust_evidence=tr.evidence if tr else "",
+            consistency_dof=tr.consistency_dof if tr else 0,
             frame_reason="" if fr is not None and fr.kf_times_us is None
             else _frame_reason(sysid, {}, merge),
         )

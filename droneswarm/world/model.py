@@ -99,6 +99,8 @@ class DroneEstimate:
     equivocated: int = 0
     minority_keys: int = 0
     trust_evidence: str = ""
+    # degrees of freedom its consistency test ran on (3 per tag it shares with the others)
+    consistency_dof: int = 0
     # why the map merge could not align this drone's frame (or found it ambiguous), from
     # droneswarm.mapping.MergeResult.frame_reasons; "" for GPS frames and clean merges
     frame_reason: str = ""

@@ -14,12 +14,13 @@ from droneswarm.world import DroneEstimate
 
 
 def _drone(sysid: int, *, faulty: bool = False, log10_p: tuple[float, ...] = (0.0,) * 4,
-           minority: int = 0, equivocated: int = 0) -> DroneEstimate:
+           minority: int = 0, equivocated: int = 0, shared: int = 8) -> DroneEstimate:
     return DroneEstimate(sysid=sysid, time_us=0, position_m=np.zeros(3), yaw_rad=0.0,
                          world_from_local=np.eye(4), frame_known=True, battery_pct=90.0,
                          mode="AUTO", armed=True, link_ok=True, faulty=faulty,
                          trust_log10_p=tuple(log10_p),  # type: ignore[arg-type]
-                         minority_keys=minority, equivocated=equivocated)
+                         minority_keys=minority, equivocated=equivocated,
+                         consistency_dof=3 * shared)
 
 
 def test_an_honest_drone_with_enough_accepted_contributions_is_established() -> None:
@@ -30,6 +31,7 @@ def test_an_honest_drone_with_enough_accepted_contributions_is_established() -> 
 @pytest.mark.parametrize("drone, accepted, rejected, why", [
     (_drone(2, faulty=True), 40, 0, "quarantined"),
     (_drone(2), 9, 0, "only 9 contributions accepted"),
+    (_drone(2, shared=4), 40, 0, "only 4 tags shared with the others"),
     (_drone(2), 40, 6, "6 of 46 contributions rejected"),
     (_drone(2, log10_p=(0.0, -2.5, 0.0, 0.0)), 40, 0, "trust test at log10 p=-2.5"),
     (_drone(2, minority=1), 40, 0, "minority of a conflict on 1 keys"),
@@ -59,8 +61,17 @@ def test_with_none_established_the_fallback_ranks_by_standing_and_skips_quaranti
     assert 9 not in choice.standings
 
 
+def test_a_liar_sharing_few_tags_yet_is_left_out_even_by_the_fallback() -> None:
+    # untested (its consistency test has not run): all p-values 0, many accepted
+    drones = {1: _drone(1, shared=3), 2: _drone(2, shared=1), 4: _drone(4, shared=3)}
+    choice = choose_chasers(drones, [1, 2, 4], {1: 4, 2: 40, 4: 4}, {})
+    assert not choice.established and choice.allowed == (1, 4)
+    assert "only 1 tags shared" in choice.standings[2].reason
+
+
 def test_bad_config_is_refused() -> None:
-    for bad in ({"min_accepted": -1}, {"max_rejected_frac": 1.5}, {"min_log10_p": 0.5}):
+    for bad in ({"min_accepted": -1}, {"min_shared_tags": -1}, {"max_rejected_frac": 1.5},
+                {"min_log10_p": 0.5}):
         with pytest.raises(PlanningError, match="ChaserTrustConfig"):
             ChaserTrustConfig(**bad)  # type: ignore[arg-type]
 
@@ -70,7 +81,8 @@ def test_bad_config_is_refused() -> None:
                           st.integers(0, 20), st.integers(0, 3)), min_size=1, max_size=6))
 def test_a_quarantined_drone_is_never_allowed_and_every_allowed_one_meets_the_rule(
         rows: list[tuple[bool, float, int, int, int]]) -> None:
-    drones = {i + 1: _drone(i + 1, faulty=f, log10_p=(0.0, lp, 0.0, 0.0), minority=m)
+    drones = {i + 1: _drone(i + 1, faulty=f, log10_p=(0.0, lp, 0.0, 0.0), minority=m,
+                            shared=3 + m)
               for i, (f, lp, _a, _r, m) in enumerate(rows)}
     acc = {i + 1: a for i, (_f, _lp, a, _r, _m) in enumerate(rows)}
     rej = {i + 1: r for i, (_f, _lp, _a, r, _m) in enumerate(rows)}
@@ -80,9 +92,13 @@ def test_a_quarantined_drone_is_never_allowed_and_every_allowed_one_meets_the_ru
     established = [s for s in drones if not drones[s].faulty and acc[s] >= cfg.min_accepted
                    and rej[s] <= cfg.max_rejected_frac * (acc[s] + rej[s])
                    and min(drones[s].trust_log10_p) >= cfg.min_log10_p
-                   and drones[s].minority_keys == 0]
+                   and drones[s].minority_keys == 0
+                   and drones[s].consistency_dof // 3 >= cfg.min_shared_tags]
     if established:
         assert choice.established and sorted(choice.allowed) == sorted(established)
     else:
         assert not choice.established
-        assert sorted(choice.allowed) == sorted(s for s in drones if not drones[s].faulty)
+        alive = [s for s in drones if not drones[s].faulty]
+        most = max((drones[s].consistency_dof for s in alive), default=0)
+        assert sorted(choice.allowed) == sorted(s for s in alive
+                                                if drones[s].consistency_dof == most)
