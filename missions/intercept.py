@@ -213,8 +213,9 @@ async def chase_target(args: argparse.Namespace, swarm: Swarm, sysid: int, targe
                        flights: dict[int, asyncio.Task[_common.DroneResult]],
                        busy: set[int]) -> list[Chase]:
     """Pursue target_id with sysid; when the chaser is quarantined before it arrives,
-    hand the target to a landed drone that is not (taking off), and so on. The chases,
-    in order."""
+    hand the target to a landed drone that is not (taking off; established ones first, and
+    waiting for a surveying drone to land when none is free), and so on. The chases, in
+    order."""
     alt_m = swarm.settings.survey.alt_m
 
     def pursuit(s: int) -> Pursuit:
@@ -228,6 +229,10 @@ async def chase_target(args: argparse.Namespace, swarm: Swarm, sysid: int, targe
                 if d not in busy and not e.faulty and e.link_ok and e.frame_known
                 and (d not in flights or flights[d].done())}
         allowed = trusted(args, build, free).allowed
+        flying = [t for d, t in flights.items() if d not in busy and not t.done()]
+        if not allowed and flying:  # none free yet: wait for a survey drone to land
+            await asyncio.wait(flying, return_when=asyncio.FIRST_COMPLETED)
+            continue
         if not allowed:
             break
         nxt = allowed[0]
