@@ -174,3 +174,33 @@ async def test_ingest_keeps_up_while_a_world_build_is_stuck(
             world = await _next_world(sup, world.version)
         assert world.drones[SYSID].time_us == last_us
         assert stuck.calls >= 2
+
+
+def test_a_version_shows_the_origin_only_once_its_inputs_hold_the_event_it_came_from(
+) -> None:
+    """The world origin comes from the first GLOBAL_POSITION_INT the supervisor folds. A
+    version cut before that event but built after it arrived must not show it (a replay
+    builds that version before the event arrives: an ArduCopter flight's version 1
+    differed on replay by its origin alone)."""
+    from world_synth import ORIGIN, fleet_events
+
+    from droneswarm.mavlink.events import GlobalPositionEvent
+    from droneswarm.world.records import DroneRecord
+
+    sup = SwarmSupervisor(["udpin://127.0.0.1:0"])
+    events = fleet_events(3, n_drones=2)
+    records = {s: DroneRecord(s, sup.build_settings.mapping, None) for s in events}
+    sup.records.update(records)
+    first_gps = next(i for i, e in enumerate(events[1]) if isinstance(e, GlobalPositionEvent))
+    for ev in events[1][:first_gps]:
+        sup._on_event(1, records[1], ev)
+    before = {s: r.inputs() for s, r in records.items()}  # the cut: no GPS event yet
+    assert sup._origin_of(before) == GeoOrigin(0.0, 0.0, 0.0)
+    for ev in events[1][first_gps:]:
+        sup._on_event(1, records[1], ev)
+    assert sup.origin is not None and sup.origin != GeoOrigin(0.0, 0.0, 0.0)
+    assert sup._origin_of(before) == GeoOrigin(0.0, 0.0, 0.0)  # built late: still none
+    after = {s: r.inputs() for s, r in records.items()}
+    assert sup._origin_of(after) == sup.origin
+    given = SwarmSupervisor(["udpin://127.0.0.1:0"], origin=ORIGIN)  # a given origin holds
+    assert given._origin_of(before) == ORIGIN

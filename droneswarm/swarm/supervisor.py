@@ -150,6 +150,10 @@ class SwarmSupervisor:
         self.build_settings = build or BuildSettings()
         self.adapter_config = adapter or AdapterConfig()
         self.origin = origin
+        # (sysid, its event count once folded) of the event the origin came from; None when
+        # the caller gave the origin. A version uses the origin only if its inputs hold that
+        # event, so the origin a version shows is a function of its inputs, live and on replay
+        self._origin_at: tuple[int, int] | None = None
         self.recorder = recorder
         self.signing_key = signing_key
         self.expected_sysids = sorted(expected_sysids) if expected_sysids else None
@@ -318,6 +322,7 @@ class SwarmSupervisor:
     def _on_event(self, sysid: int, record: DroneRecord, ev: Event) -> None:
         if self.origin is None and isinstance(ev, GlobalPositionEvent):
             self.origin = GeoOrigin(ev.lat_deg, ev.lon_deg, ev.alt_m)
+            self._origin_at = (sysid, record.n_events + 1)
             for r in self.records.values():
                 r.origin = self.origin
         plan = self._plan
@@ -368,6 +373,20 @@ class SwarmSupervisor:
         """An immutable copy of every drone's contributions (cheap; taken in the loop)."""
         return {s: self.records[s].inputs() for s in sorted(self.records)}
 
+    def _origin_of(self, inputs: dict[int, DroneInputs]) -> GeoOrigin:
+        """The world origin a version of `inputs` is built with: the given or first GPS
+        origin once the event it came from is among the inputs, else (0, 0, 0). Without
+        this a version cut before that event, but built after it arrived, showed the
+        origin live and not on replay (or the other way round)."""
+        if self.origin is None:
+            return GeoOrigin(0.0, 0.0, 0.0)
+        if self._origin_at is None:
+            return self.origin
+        sysid, n_events = self._origin_at
+        inp = inputs.get(sysid)
+        return self.origin if inp is not None and inp.n_events >= n_events else GeoOrigin(
+            0.0, 0.0, 0.0)
+
     def _now_us(self) -> int:
         return max((link.now_us() for link in self.links.values()), default=0)
 
@@ -388,7 +407,7 @@ class SwarmSupervisor:
     async def _batch_version(self, kind: str = "batch") -> WorldBuild:
         async with self._build_lock:
             inputs = self.inputs()
-            origin = self.origin or GeoOrigin(0.0, 0.0, 0.0)
+            origin = self._origin_of(inputs)
             self._version += 1
             version = self._version
             self._dirty = False
@@ -431,7 +450,7 @@ class SwarmSupervisor:
                                       f"{adopt}, the pending one is {stream.merge_version}")
             if start or sync:
                 self._last_merge_us = cut_us
-            origin = self.origin or GeoOrigin(0.0, 0.0, 0.0)
+            origin = self._origin_of(inputs)
             loop = asyncio.get_running_loop()
             build = await loop.run_in_executor(
                 self._executor, _stream_step, stream, inputs, origin, version,
@@ -505,7 +524,7 @@ class SwarmSupervisor:
             self._version += 1
             loop = asyncio.get_running_loop()
             build = await loop.run_in_executor(
-                self._executor, _build, inputs, self.origin or GeoOrigin(0.0, 0.0, 0.0),
+                self._executor, _build, inputs, self._origin_of(inputs),
                 self.build_settings, self._version)
             self._record_version(VersionRecord(self._version, rec.cut_us, rec.kind,
                                                _counts(inputs), False, None, ""), build)
