@@ -32,7 +32,8 @@ class Levels:
         self.config = config
         self.chain: list[frozenset[int]] = []  # the quarantined set of each level
         self.totals: list[np.ndarray] = []  # per level (n_src, len(EVIDENCE))
-        self.tests: list[trustlib.SourceTests] = []  # at the last level
+        self.tests: list[trustlib.SourceTests] = []  # at the last level (a quarantined
+        # source's: at the level that quarantined it)
 
     def _cleared_codes(self, cleared_by_source: Mapping[Source, int]) -> np.ndarray:
         cleared = np.full(len(self.h.src), -1, dtype=np.int64)
@@ -104,6 +105,7 @@ class Levels:
         q: frozenset[int] = frozenset()
         j = 0
         changed = False
+        decided: dict[int, trustlib.SourceTests] = {}  # a quarantined source's tests where it was
         while True:
             if j < len(self.chain) and self.chain[j] == q:
                 self.totals[j] += self._level_totals(q, dirty, cleared)
@@ -117,8 +119,11 @@ class Levels:
             if nxt is None:
                 changed |= len(self.chain) > j + 1
                 self.chain, self.totals = self.chain[: j + 1], self.totals[: j + 1]
-                self.tests = found
+                # a quarantined source is reported with the tests that quarantined it: at
+                # the last level, without it, its own numbers no longer show why
+                self.tests = [decided.get(c, t) for c, t in enumerate(found)]
                 break
+            decided[nxt] = found[nxt]
             q = q | {nxt}
             j += 1
         for ks in self.h.key_list if changed else dirty:

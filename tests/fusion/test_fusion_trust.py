@@ -124,3 +124,30 @@ def test_trust_is_a_function_of_the_whole_set_not_of_arrival() -> None:
             b.trust()
     assert a.trust() == b.trust() and a.beliefs() == b.beliefs()
     assert a.quarantined_sources() == [3]
+
+
+def test_every_quarantine_carries_the_numbers_that_decided_it() -> None:
+    """A quarantined source is reported with the tests of the level that quarantined it:
+    its worst p is below trust_alpha and its evidence text quotes that p (reported at the
+    last level, without it, its numbers could read p = 1 beside 'quarantined')."""
+    import math
+
+    limit = math.log10(FusionConfig().trust_alpha)
+    n_flagged = 0
+    for seed in range(6):
+        truth, drones = fleet(seed, 2 + 8 * (seed % 2))
+        rng = np.random.default_rng(seed + 50)
+        for liar, bias_m in ((5, 2.0), (4, 1.0)):  # two colluders of different bias
+            lm, seq, _m, _c = drones[liar]
+            drones[liar] = (lm, seq, truth[lm] + [bias_m, 0.0, 0.0]
+                            + rng.normal(size=(lm.size, 3)) * 0.1,
+                            np.tile(np.eye(3) * 0.01, (lm.size, 1, 1)))
+        for d, t in ledger_of(drones).trust().items():
+            if not t.faulty:
+                continue
+            n_flagged += 1
+            worst = min(t.log10_p)
+            assert worst < limit, (seed, d, t.evidence)
+            assert t.evidence.startswith("quarantined: the ")
+            assert f"log10 p={worst:.1f} <" in t.evidence
+    assert n_flagged >= 6
