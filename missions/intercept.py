@@ -47,6 +47,7 @@ import _common
 import numpy as np
 
 from droneswarm.errors import DroneswarmError
+from droneswarm.mavlink.enums import MAV_LANDED_STATE_ON_GROUND as LANDED_ON_GROUND
 from droneswarm.missions import (
     InterceptConfig,
     MissionValidationError,
@@ -64,8 +65,6 @@ from droneswarm.missions.pursuit import (
 from droneswarm.swarm.swarm import DroneOutcome, Swarm
 from droneswarm.world import WorldModel
 from droneswarm.world.build import WorldBuild
-
-LANDED_ON_GROUND = 1  # MAV_LANDED_STATE_ON_GROUND
 
 
 @dataclass(frozen=True)

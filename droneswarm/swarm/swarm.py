@@ -44,6 +44,7 @@ from droneswarm.geo import GeoOrigin
 from droneswarm.logs import FlightRecorder
 from droneswarm.mavlink.adapter import DroneAdapter
 from droneswarm.mavlink.commands import CommandAck
+from droneswarm.mavlink.enums import MAV_LANDED_STATE_ON_GROUND as LANDED_ON_GROUND
 from droneswarm.mavlink.readiness import Readiness, ReadinessError, wait_ready
 from droneswarm.mavlink.signing import SigningConfig
 from droneswarm.mavlink.state import AdapterState
@@ -62,8 +63,6 @@ from droneswarm.settings import SwarmSettings
 from droneswarm.swarm.signing import FleetSigning, fleet_signing, with_key_file
 from droneswarm.swarm.supervisor import SwarmSupervisor
 from droneswarm.world.build import WorldBuild
-
-LANDED_ON_GROUND = 1  # MAV_LANDED_STATE_ON_GROUND
 
 
 class SwarmError(DroneswarmError):
