@@ -50,13 +50,18 @@ def contains(p: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return np.asarray(np.count_nonzero(hits, axis=1) % 2 == 1)
 
 
-def distance_to_boundary(p: np.ndarray, pt: np.ndarray) -> float:
-    """Distance in metres from the (2,) point to the polygon's nearest edge."""
+def nearest_boundary_point(p: np.ndarray, pt: np.ndarray) -> np.ndarray:
+    """(2,) the point of the polygon's edges nearest to the (2,) point."""
     a, b = p, np.roll(p, -1, axis=0)
     ab = b - a
     t = np.clip(np.einsum("ij,ij->i", pt - a, ab) / np.einsum("ij,ij->i", ab, ab), 0.0, 1.0)
     closest = a + t[:, None] * ab
-    return float(np.min(np.linalg.norm(closest - pt, axis=1)))
+    return np.asarray(closest[int(np.argmin(np.linalg.norm(closest - pt, axis=1)))])
+
+
+def distance_to_boundary(p: np.ndarray, pt: np.ndarray) -> float:
+    """Distance in metres from the (2,) point to the polygon's nearest edge."""
+    return float(np.linalg.norm(nearest_boundary_point(p, pt) - pt))
 
 
 def segment_crosses_polygon(p: np.ndarray, s0: np.ndarray, s1: np.ndarray) -> bool:

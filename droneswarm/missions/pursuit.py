@@ -38,6 +38,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from droneswarm.missions.errors import PlanningError
+from droneswarm.missions.geometry import nearest_boundary_point
 from droneswarm.world import TargetEstimate, WorldModel
 
 
@@ -122,16 +123,13 @@ def inside_fence_m(point_m: np.ndarray, fence_ned_m: np.ndarray, margin_m: float
                                                                    1e-9))
                       for v in poly])
     p = np.asarray(point_m, dtype=float)
-    a, b = inner, np.roll(inner, -1, axis=0)
-    edge = b - a
+    a = inner
+    edge = np.roll(inner, -1, axis=0) - a
     cross = edge[:, 0] * (p[1] - a[:, 1]) - edge[:, 1] * (p[0] - a[:, 0])
     if np.all(cross >= 0) or np.all(cross <= 0):
         return p.copy()
-    t = np.clip(np.einsum("ij,ij->i", p[:2] - a, edge) / np.einsum("ij,ij->i", edge, edge),
-                0.0, 1.0)
-    near = a + t[:, None] * edge
-    k = int(np.argmin(np.linalg.norm(near - p[:2], axis=1)))
-    return np.array([near[k, 0], near[k, 1], p[2]])
+    near = nearest_boundary_point(inner, p[:2])
+    return np.array([near[0], near[1], p[2]])
 
 
 @dataclass(frozen=True)
