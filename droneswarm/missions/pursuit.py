@@ -24,7 +24,7 @@ instead looks at each new world model and aims again:
   search_geometry() derives the altitude and spacing from the camera: the highest
   altitude at which the whole image is within the camera's range, and rings a fraction
   of the footprint's short side apart (the drone's yaw is not known to the pattern). At
-  the sitl camera (70 deg x 640 x 480 px, 60 m range) that is 42.7 m and 35.8 m, where
+  the sitl camera (70 deg x 640 x 480 px, 60 m range) that is 42.9 m and 36.0 m, where
   the chase altitude of 20 m saw a footprint of 28 x 21 m.
 
 Everything here is a pure function of the world models it is shown: deterministic and
