@@ -5,7 +5,6 @@ with its anisotropic information: many closures know one direction to a millimet
 from __future__ import annotations
 
 import dataclasses
-import os
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +14,6 @@ from bench_module import load_bench
 from droneswarm.mapping import MapMerger, MergeResult, read_g2o
 from droneswarm.mapping.g2o import PoseGraphData
 
-ROOT = Path(__file__).resolve().parents[2]
 N_POSES = 800
 
 
@@ -25,9 +23,8 @@ def ref(manhattan_slice) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def manhattan_slice() -> PoseGraphData:
-    env = os.environ.get("DRONESWARM_SHARED_DATA")
-    path = (Path(env) if env else ROOT.parent / "shared" / "data") / "posegraph" / "manhattan.g2o"
+def manhattan_slice(shared_data: Path) -> PoseGraphData:
+    path = shared_data / "posegraph" / "manhattan.g2o"
     if not path.is_file():
         pytest.skip(f"{path} is missing (set DRONESWARM_SHARED_DATA)")
     d = read_g2o(path, strict=False)

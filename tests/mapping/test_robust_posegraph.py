@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -12,15 +11,10 @@ from bench_module import load_bench
 from droneswarm.mapping import MapMerger, read_g2o
 from droneswarm.mapping.g2o import PoseGraphData
 
-ROOT = Path(__file__).resolve().parents[2]
-
-
-
 
 @pytest.fixture(scope="module")
-def intel_slice() -> PoseGraphData:
-    env = os.environ.get("DRONESWARM_SHARED_DATA")
-    path = (Path(env) if env else ROOT.parent / "shared" / "data") / "posegraph" / "intel.g2o"
+def intel_slice(shared_data: Path) -> PoseGraphData:
+    path = shared_data / "posegraph" / "intel.g2o"
     if not path.is_file():
         pytest.skip(f"{path} is missing (set DRONESWARM_SHARED_DATA)")
     d = read_g2o(path)
