@@ -473,8 +473,9 @@ def assemble(
             equivocated=tr.equivocated if tr else 0, minority_keys=tr.minority_keys if tr else 0,
             trust_evidence=tr.evidence if tr else "",
             consistency_dof=tr.consistency_dof if tr else 0,
-            frame_reason="" if fr is not None and fr.kf_times_us is None
-            else _frame_reason(sysid, {}, merge),
+            # a GPS frame (one transform, no keyframe corrections) has no merge reason
+            frame_reason="" if merge is None or (fr is not None and fr.kf_times_us is None)
+            else merge.frame_reasons.get(sysid, ""),
         )
     world = WorldModel(
         version=version, time_us=t_max, origin=origin, landmarks=landmarks, targets=targets,
