@@ -323,6 +323,11 @@ class TargetState:
         return out
 
 
+def quarantined_drones(ledger: Ledger) -> frozenset[int]:
+    """The drones (integer sources) the ledger quarantines."""
+    return frozenset(s for s in ledger.quarantined_sources() if isinstance(s, int))
+
+
 def _targets(
     inputs: Mapping[int, DroneInputs],
     frames: Mapping[int, DroneFrame],
@@ -403,7 +408,7 @@ def batch_state(
         frames = _frames(inputs, gps, merge, config)
         ledger, invalid = _fuse_tags(inputs, frames, fusion_config, config)
         trust = ledger.trust()
-        faulty = frozenset(s for s, t in trust.items() if t.faulty and isinstance(s, int))
+        faulty = quarantined_drones(ledger)
         new = faulty - exclude
         if not config.exclude_faulty_from_map or not new:
             break
@@ -432,7 +437,7 @@ def assemble(
 ) -> WorldBuild:
     """The WorldModel (and its evidence) of fused beliefs, frames and targets."""
     trust = ledger.trust()
-    faulty = frozenset(s for s, t in trust.items() if t.faulty and isinstance(s, int))
+    faulty = quarantined_drones(ledger)
     landmarks: dict[int, LandmarkEstimate] = {}
     rejected_total = 0
     for key, b in sorted(ledger.beliefs().items(), key=lambda kv: repr(kv[0])):

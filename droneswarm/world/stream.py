@@ -63,6 +63,7 @@ from droneswarm.world.build import (
     _world_obs,
     assemble,
     batch_state,
+    quarantined_drones,
 )
 from droneswarm.world.records import DroneInputs
 
@@ -269,7 +270,7 @@ class WorldStream:
                     new_targets.append((s, obs))
             self.consumed[s] = inp.n_observations
         self._add_tags(new_tags)
-        faulty = frozenset(s for s in self.ledger.quarantined_sources() if isinstance(s, int))
+        faulty = quarantined_drones(self.ledger)
         if faulty != self.targets_without:
             self.targets = _targets(inputs, self.frames, fusion, cfg, faulty)
             self.targets_without = faulty
