@@ -378,14 +378,9 @@ class SwarmSupervisor:
         origin once the event it came from is among the inputs, else (0, 0, 0). Without
         this a version cut before that event, but built after it arrived, showed the
         origin live and not on replay (or the other way round)."""
-        if self.origin is None:
-            return GeoOrigin(0.0, 0.0, 0.0)
-        if self._origin_at is None:
-            return self.origin
-        sysid, n_events = self._origin_at
-        inp = inputs.get(sysid)
-        return self.origin if inp is not None and inp.n_events >= n_events else GeoOrigin(
-            0.0, 0.0, 0.0)
+        at = self._origin_at
+        held = at is None or (at[0] in inputs and inputs[at[0]].n_events >= at[1])
+        return self.origin if self.origin is not None and held else GeoOrigin(0.0, 0.0, 0.0)
 
     def _now_us(self) -> int:
         return max((link.now_us() for link in self.links.values()), default=0)
