@@ -204,3 +204,30 @@ def test_a_version_shows_the_origin_only_once_its_inputs_hold_the_event_it_came_
     assert sup._origin_of(after) == sup.origin
     given = SwarmSupervisor(["udpin://127.0.0.1:0"], origin=ORIGIN)  # a given origin holds
     assert given._origin_of(before) == ORIGIN
+
+
+def test_a_replay_takes_the_origin_the_live_run_recorded_whichever_gps_event_comes_first(
+) -> None:
+    """Which drone's first GPS event the supervisor folds first can differ between a run
+    and its replay (two ArduCopters' replays differed by their 10 m spacing): a replay
+    given the recorded (origin, sysid, event count) keeps it, and a version shows it only
+    once its inputs hold that event."""
+    from world_synth import ORIGIN, fleet_events
+
+    from droneswarm.mavlink.events import GlobalPositionEvent
+    from droneswarm.world.records import DroneRecord
+
+    events = fleet_events(3, n_drones=1)
+    first = next(i for i, e in enumerate(events[1]) if isinstance(e, GlobalPositionEvent))
+    sup = SwarmSupervisor(["udpin://127.0.0.1:0"], origin_event=(ORIGIN, 1, first + 1))
+    records = {1: DroneRecord(1, sup.build_settings.mapping, sup.origin),
+               2: DroneRecord(2, sup.build_settings.mapping, sup.origin)}
+    sup.records.update(records)
+    other = GlobalPositionEvent(2, 0, 0, ORIGIN.lat_deg + 1e-4, ORIGIN.lon_deg, 0.0, 20.0,
+                                np.zeros(3), 0.0)
+    sup._on_event(2, records[2], other)  # another drone's fix folded first on replay
+    assert sup.origin == ORIGIN
+    assert sup._origin_of({s: r.inputs() for s, r in records.items()}) == GeoOrigin(0, 0, 0)
+    for ev in events[1][: first + 1]:
+        sup._on_event(1, records[1], ev)
+    assert sup._origin_of({s: r.inputs() for s, r in records.items()}) == ORIGIN

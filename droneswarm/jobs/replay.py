@@ -33,7 +33,12 @@ from droneswarm.logs.whatif import WhatIfDiff, whatif_diff
 from droneswarm.logs.worldcodec import world_from_json
 from droneswarm.mavlink.keys import load_key_file
 from droneswarm.settings import SwarmSettings, settings_from
-from droneswarm.swarm.supervisor import TOPIC_REPLAY_CUT, TOPIC_WORLD_FINAL, SwarmSupervisor
+from droneswarm.swarm.supervisor import (
+    TOPIC_ORIGIN,
+    TOPIC_REPLAY_CUT,
+    TOPIC_WORLD_FINAL,
+    SwarmSupervisor,
+)
 from droneswarm.world import WorldModel
 from droneswarm.world.build import WorldBuild
 from droneswarm.world.versions import TOPIC_WORLD_VERSION, ReplayPlan, VersionRecord
@@ -121,6 +126,7 @@ class _Recorded:
     final_world: WorldModel | None = None
     cut: dict[str, int] | None = None
     versions: tuple[VersionRecord, ...] = ()
+    origin_event: tuple[GeoOrigin, int, int] | None = None  # the origin and its GPS event
 
 
 def _read_recorded(path: Path) -> _Recorded:
@@ -128,10 +134,16 @@ def _read_recorded(path: Path) -> _Recorded:
         return _Recorded()
     final = cut = None
     versions: list[VersionRecord] = []
+    origin_event: tuple[GeoOrigin, int, int] | None = None
     with FlightLog(path) as log:
-        for m in log.messages([TOPIC_WORLD_FINAL, TOPIC_REPLAY_CUT, TOPIC_WORLD_VERSION]):
+        for m in log.messages([TOPIC_WORLD_FINAL, TOPIC_REPLAY_CUT, TOPIC_WORLD_VERSION,
+                               TOPIC_ORIGIN]):
             if m.topic == TOPIC_WORLD_VERSION:
                 versions.append(VersionRecord.from_json(json.loads(m.data)))
+            elif m.topic == TOPIC_ORIGIN:
+                o = json.loads(m.data)
+                origin_event = (GeoOrigin(float(o["lat_deg"]), float(o["lon_deg"]),
+                                          float(o["alt_m"])), int(o["sysid"]), int(o["n_events"]))
             elif m.topic == TOPIC_REPLAY_CUT:
                 cut = m
             else:
@@ -141,7 +153,7 @@ def _read_recorded(path: Path) -> _Recorded:
         None if final is None else world_from_json(final.decoded),
         None if cut is None else {str(k): int(v) for k, v in
                                   json.loads(cut.data)["rx_frames"].items()},
-        tuple(versions))
+        tuple(versions), origin_event)
 
 
 def _world_bytes(data: bytes) -> bytes:
@@ -210,7 +222,8 @@ async def replay(req: ReplayRequest) -> ReplayResult:
     with FlightRecorder(out, config=settings.as_dict(), name="replay") as recorder:
         async with SwarmSupervisor.from_settings(urls, settings, origin=origin,
                                                  recorder=recorder, signing_key=key,
-                                                 replay_plan=plan) as sup:
+                                                 replay_plan=plan,
+                                                 origin_event=rec.origin_event) as sup:
             links = {name: sup.links[url] for name, url in zip(names, urls, strict=True)}
             stats = await replay_frames(req.log, links, rate=req.rate, start_s=req.start_s,
                                         end_s=req.end_s,

@@ -66,6 +66,7 @@ log = logging.getLogger(__name__)
 TOPIC_WORLD_FINAL = "/swarm/world_final"  # the world model of everything a run received
 TOPIC_REPLAY_CUT = "/swarm/replay_cut"  # frames per link that world model is built from
 TOPIC_SECURITY = "/swarm/security"  # every SecurityEvent of every link, as JSON
+TOPIC_ORIGIN = "/swarm/origin"  # the world origin taken from a GPS event, and which event
 _LINE_MARGIN_S = 0.002  # the world loop wakes this long after a grid line has passed
 
 
@@ -130,6 +131,7 @@ class SwarmSupervisor:
         signing_key: bytes | SigningConfig | None = None,
         expected_sysids: Sequence[int] | None = None,
         replay_plan: ReplayPlan | None = None,
+        origin_event: tuple[GeoOrigin, int, int] | None = None,
     ) -> None:
         if isinstance(urls, str) or not all(isinstance(u, str) for u in urls):
             raise SupervisorError(f"urls must be a list of URL strings, got {urls!r}")
@@ -154,6 +156,8 @@ class SwarmSupervisor:
         # the caller gave the origin. A version uses the origin only if its inputs hold that
         # event, so the origin a version shows is a function of its inputs, live and on replay
         self._origin_at: tuple[int, int] | None = None
+        if origin_event is not None and origin is None:  # a replay: the live run's choice
+            self.origin, self._origin_at = origin_event[0], (origin_event[1], origin_event[2])
         self.recorder = recorder
         self.signing_key = signing_key
         self.expected_sysids = sorted(expected_sysids) if expected_sysids else None
@@ -323,6 +327,11 @@ class SwarmSupervisor:
         if self.origin is None and isinstance(ev, GlobalPositionEvent):
             self.origin = GeoOrigin(ev.lat_deg, ev.lon_deg, ev.alt_m)
             self._origin_at = (sysid, record.n_events + 1)
+            if self.recorder is not None:  # replay takes it from here: which drone's GPS
+                # event comes first can differ between a run and its replay
+                self.recorder.write_json(TOPIC_ORIGIN, self._now_us(), {
+                    "lat_deg": ev.lat_deg, "lon_deg": ev.lon_deg, "alt_m": ev.alt_m,
+                    "sysid": sysid, "n_events": record.n_events + 1}, "droneswarm.Json")
             for r in self.records.values():
                 r.origin = self.origin
         plan = self._plan
