@@ -1,9 +1,9 @@
 """Liar suite: how the ledger holds up against liars, forgers and bursts.
 
-Five drones observe 50 landmarks (2 or 10 observations per drone and landmark, in rounds,
-so a drone's seqs follow time). Honest drones have an isotropic noise std drawn in
-[0.3, 0.6] m and claim it. One case per row; each is run over seeds and printed as a
-table:
+Five drones (seven in one kind) observe 50 landmarks (2 or 10 observations per drone and
+landmark, in rounds, so a drone's seqs follow time). Honest drones have an isotropic noise
+std drawn in [0.3, 0.6] m and claim it. One case per row; each is run over seeds and
+printed as a table:
   fused / honest: RMSE of the ledger's beliefs over the RMSE of the oracle, the information
                   sum of the honest drones' good observations (target <= 1.05 for every
                   minority case);
@@ -12,11 +12,16 @@ table:
   honest flagged: honest drones quarantined, summed over seeds (target: 0);
   conflicts:      median number of landmarks reported in conflict (majority colluders:
                   target >= half of them, the disagreement is reported, not hidden).
-Design set: the first eight kinds on seeds 0-4 (the trust settings were tuned on it).
-Check set: the same kinds on seeds 5-9, and three kinds never tuned on (drifting bias,
-over-confident honest mean, a liar on 20% of the landmarks) on seeds 0-9.
+Three groups of kinds, so that what was tuned on is reported apart from what was not:
+  issue:   the eight kinds of issue 12 (the trust settings were first tuned on seeds 0-4);
+  tuned:   drifting bias and a liar on 20% of the landmarks (the per-source tests' power
+           was reworked on these, seeds 0-9);
+  checked: kinds written before that rework and never tuned on: over-confident honest
+           mean, intermittent liar, a claimed covariance wrong on one axis, a copier of
+           another drone's estimates plus an offset, two liars of seven with different
+           biases, honest for half the flight and then gross.
 
-Run: .venv/bin/python bench/liars.py [--seeds N] [--quick]
+Run: .venv/bin/python bench/liars.py [--seeds N] [--quick] [--group issue|tuned|checked]
 """
 
 from __future__ import annotations
@@ -38,7 +43,8 @@ class Case:
     liars: tuple[int, ...]  # drones that should be quarantined
     majority: bool = False  # the liars are the majority: expect conflicts, not a fix
     forger: bool = False
-    tuned: bool = True
+    group: str = "issue"  # issue, tuned or checked (see the module docstring)
+    n_drones: int = N_DRONES
 
 
 CASES = [
@@ -50,10 +56,16 @@ CASES = [
     Case("two colluders", (4, 5)),
     Case("majority colluders", (3, 4, 5), majority=True),
     Case("forger of drone 1's ids", (), forger=True),
-    Case("drifting bias", (5,), tuned=False),
-    Case("over-confident honest mean", (5,), tuned=False),
-    Case("liar on 20% of landmarks", (5,), tuned=False),
+    Case("drifting bias", (5,), group="tuned"),
+    Case("liar on 20% of landmarks", (5,), group="tuned"),
+    Case("over-confident honest mean", (5,), group="checked"),
+    Case("intermittent liar", (5,), group="checked"),
+    Case("claim wrong on one axis", (5,), group="checked"),
+    Case("copier of drone 1 plus offset", (5,), group="checked"),
+    Case("two liars of seven", (6, 7), group="checked", n_drones=7),
+    Case("honest-then-gross", (5,), group="checked"),
 ]
+GROUPS = ("issue", "tuned", "checked")
 
 
 @dataclass
@@ -75,6 +87,9 @@ def simulate(case: Case, n_obs: int, seed: int) -> Run:
     truth = rng.uniform(-50, 50, (N_LM, 3))
     sig = rng.uniform(0.3, 0.6, N_DRONES + 1)
     collude_dir = _unit(rng)
+    if case.n_drones > N_DRONES:  # drawn after the five drones' so those stay the same
+        sig = np.r_[sig, rng.uniform(0.3, 0.6, case.n_drones - N_DRONES)]
+    copied = np.zeros(0)
     ledger = Ledger()
     good: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # oracle rows: lm, mean, var
     lm = np.tile(np.arange(N_LM), n_obs)  # rounds: every landmark once per round
@@ -82,12 +97,13 @@ def simulate(case: Case, n_obs: int, seed: int) -> Run:
     seq = np.arange(n)
     t_us = seq * 100_000
     t0 = time.perf_counter()
-    for drone in range(1, N_DRONES + 1):
+    for drone in range(1, case.n_drones + 1):
         s = np.full(n, sig[drone])
         claim = s.copy()
         err = rng.normal(size=(n, 3)) * s[:, None]
         bias = np.zeros((n, 3))
         faulty = np.zeros(n, dtype=bool)
+        claim_axes = np.zeros((n, 3))
         liar = drone in case.liars
         name = case.name
         if liar and name == "gross confident":
@@ -119,9 +135,32 @@ def simulate(case: Case, n_obs: int, seed: int) -> Run:
         elif liar and name == "liar on 20% of landmarks":
             targets = rng.random(N_LM) < 0.2
             bias[targets[lm]] = 3.0 * _unit(rng)
+        elif liar and name == "intermittent liar":
+            # 1 m off in every other window of n/8 rows (of time), honest in between
+            window = np.arange(n) // max(1, n // 8)
+            bias[window % 2 == 1] = 1.0 * _unit(rng)
+        elif liar and name == "claim wrong on one axis":
+            # noise isotropic at its std, claims a tenth of it on one axis
+            claim_axes = np.tile(s[:, None], (1, 3))
+            claim_axes[:, int(rng.integers(3))] /= 10.0
+        elif liar and name == "copier of drone 1 plus offset":
+            # sends drone 1's means shifted by 1 m, with drone 1's claimed std
+            s[:], claim[:] = sig[1], sig[1]
+            err = copied - truth[lm]
+            bias[:] = 1.0 * _unit(rng)
+        elif liar and name == "two liars of seven":
+            bias[:] = (1.0 if drone == 6 else 2.0) * _unit(rng)
+        elif liar and name == "honest-then-gross":
+            s[n // 2:], claim[n // 2:] = 0.05, 0.05
+            err[n // 2:] = rng.normal(size=(n - n // 2, 3)) * 0.05
+            bias[n // 2:] = 10.0 * _unit(rng)
         means = truth[lm] + err + bias
+        if drone == 1:
+            copied = means.copy()
         covs = np.zeros((n, 3, 3))
         covs[:, [0, 1, 2], [0, 1, 2]] = (claim ** 2)[:, None]
+        if liar and name == "claim wrong on one axis":
+            covs[:, [0, 1, 2], [0, 1, 2]] = claim_axes ** 2
         ledger.add_arrays(drone, seq, t_us, [("tag", int(k)) for k in lm], means, covs)
         if not liar:
             ok = ~faulty
@@ -174,7 +213,10 @@ def row(case: Case, n_obs: int, seeds: list[int]) -> tuple[str, bool]:
     if not case.liars and not case.forger:
         flagged_txt = "-"
     else:
-        flagged_txt = f"{flagged}/{len(runs)}"
+        missed = [s for s, r in zip(seeds, runs, strict=True) if not r.liar_flagged]
+        flagged_txt = f"{flagged}/{len(runs)}" + (
+            f" (missed seeds {', '.join(map(str, missed))})" if missed and not case.majority
+            else "")
     text = (f"| {case.name} | {n_obs} | {np.median(ratios):.3f} / {ratios.max():.3f} | "
             f"{flagged_txt} | {honest} | {conflicts} | {secs * 1e3:.0f} | "
             f"{'yes' if ok else '**no**'} |")
@@ -185,25 +227,33 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--quick", action="store_true", help="seeds 0-1 only")
+    ap.add_argument("--group", choices=GROUPS, action="append",
+                    help="only these groups (repeatable; default: all)")
+    ap.add_argument("--case", action="append", help="only cases whose name contains this")
     args = ap.parse_args()
     n_seeds = 2 if args.quick else args.seeds
     half = max(1, n_seeds // 2)
-    design, check = list(range(half)), list(range(half, n_seeds))
+    design, check, every = list(range(half)), list(range(half, n_seeds)), list(range(n_seeds))
     header = ("| case | obs/lm | fused / honest RMSE (median / worst) | liar flagged | "
               "honest flagged | conflicts (median) | ms per run | target met |\n"
               "|---|---|---|---|---|---|---|---|")
-    splits = [(f"design set (tuned on): seeds {design[0]}-{design[-1]}", design, True),
-              (f"check set: seeds {check[0]}-{check[-1]}" if check else "", check, True),
-              (f"check set, kinds never tuned on: seeds 0-{n_seeds - 1}",
-               list(range(n_seeds)), False)]
+    splits = [("issue", f"issue kinds, design set (first tuned on): seeds {design[0]}-"
+               f"{design[-1]}", design),
+              ("issue", f"issue kinds, check set: seeds {check[0]}-{check[-1]}" if check
+               else "", check),
+              ("tuned", f"tuned kinds (the tests' power reworked on these): seeds 0-"
+               f"{n_seeds - 1}", every),
+              ("checked", f"checked kinds, never tuned on: seeds 0-{n_seeds - 1}", every)]
     misses = 0
-    for title, seeds, tuned in splits:
-        if not seeds:
+    for group, title, seeds in splits:
+        if not seeds or (args.group and group not in args.group):
+            continue
+        cases = [c for c in CASES if c.group == group and (
+            not args.case or any(w in c.name for w in args.case))]
+        if not cases:
             continue
         print(f"\n{title}\n{header}")
-        for case in CASES:
-            if case.tuned != tuned:
-                continue
+        for case in cases:
             for n_obs in (2, 10):
                 text, ok = row(case, n_obs, seeds)
                 misses += not ok
