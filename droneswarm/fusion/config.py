@@ -46,10 +46,13 @@ class FusionConfig:
     trust_min_keys: int = 5
     trust_minority_base_rate: float = 0.05
     trust_equivocation_base_rate: float = 0.01
-    # The consistency test divides the summed distances by this before comparing them
-    # with chi-squared: covariances are never exact, and over thousands of degrees of
-    # freedom a 10% mis-modelling alone would look significant.
-    trust_consistency_scale: float = 1.5
+    # The consistency test divides a source's summed distances by the pooled distance per
+    # dof of the other sources (covariances are never exact, and over thousands of
+    # degrees of freedom a 10% mis-modelling shared by the fleet would look significant),
+    # and by at least this: 1.0 is the exact chi-squared test where the fleet's
+    # covariances are right (a fixed 1.5 hid drifting and intermittent liars at 2
+    # observations per landmark, see bench/liars.py).
+    trust_consistency_scale: float = 1.0
     # Two clusters are a conflict (not one cluster plus outliers) when the second holds at
     # least conflict_min_fraction as many contributions as the first, and at least
     # conflict_min_sources distinct sources (or as many sources as the first).

@@ -5,9 +5,15 @@ not depend on the order of the keys). Four one-sided tests, each a p-value:
  - rejections: r of n tested rows rejected, against Binomial(n, trust_rejection_base_rate)
    (the gate's false-alarm rate plus model error), n >= trust_min_gated;
  - consistency: the sum of the chi-squared distances of its blocks from the other
-   sources' fusion, divided by trust_consistency_scale (room for covariances that are a
-   little off), against chi-squared with the summed degrees of freedom, on at least
-   trust_min_keys keys (finds a small bias claimed precisely);
+   sources' fusion, divided by an allowance for covariances that are off, against
+   chi-squared with the summed degrees of freedom, on at least trust_min_keys keys (finds
+   a small bias claimed precisely). The allowance is measured, not assumed: the pooled
+   ratio (sum of distances / sum of dof) of the OTHER sources still in at this level,
+   never below trust_consistency_scale. Where every drone's covariances are off by the
+   same factor (one detector, one noise model) the fleet shows it and the test allows
+   it; where they are right, the test keeps the power of the exact chi-squared test (a
+   fixed 1.5 allowance cost a drifting or intermittent liar with 2 observations per
+   landmark its detection: 150 dof cannot tell 2x from 1.5x at 1e-4);
  - minority: keys where it is the minority cluster of a conflict, against
    Binomial(keys, trust_minority_base_rate), at least trust_min_keys keys;
  - equivocation: ids it sent with two contents, against Binomial(ids,
@@ -15,7 +21,9 @@ not depend on the order of the keys). Four one-sided tests, each a p-value:
 A source is flagged when its smallest p-value is below trust_alpha. The ledger quarantines
 one source at a time, the most significant first, and re-runs the tests without it (the
 liar's pull on the others' fusion goes with it), so honest sources are not blamed for the
-distortion a liar caused. Nothing is sticky: the tests run on the whole history every
+distortion a liar caused; a source quarantined before the liar whose evidence was only its
+disagreement with that liar is released once its own tests, re-run without the liar, are
+no longer significant (levels.py). Nothing is sticky: the tests run on the whole history every
 time, so a burst early in a flight is outweighed by the good data that follows.
 """
 
@@ -58,6 +66,7 @@ class SourceTests:
     conflicting: int
     consistency_d2: float
     consistency_dof: int
+    consistency_scale: float  # the allowance the distances were divided by
     keys_tested: int
     minority_keys: int
     keys_present: int
@@ -77,7 +86,8 @@ class SourceTests:
                 f"chi-squared gate (expected {cfg.trust_rejection_base_rate:.1%}, "
                 f"log10 p={lp[0]:.1f}); consistency with the other sources: chi2 "
                 f"{self.consistency_d2:.1f} over {self.consistency_dof} dof on "
-                f"{self.keys_tested} keys (log10 p={lp[1]:.1f}); minority of a conflict "
+                f"{self.keys_tested} keys, allowance {self.consistency_scale:.2f} "
+                f"(log10 p={lp[1]:.1f}); minority of a conflict "
                 f"on {self.minority_keys} of {self.keys_present} keys (log10 p={lp[2]:.1f}); "
                 f"{self.equivocated} of {self.ids} ids equivocated (log10 p={lp[3]:.1f})")
 
@@ -108,9 +118,24 @@ def _log10_binom_sf(r: np.ndarray, n: np.ndarray, p: float, ok: np.ndarray) -> n
     return out
 
 
+def allowance(d2: np.ndarray, dof: np.ndarray, out: frozenset[int], floor: float,
+              ) -> np.ndarray:
+    """(n_src,) the consistency allowance of each source: the pooled distance per dof of
+    the other sources not in `out`, at least `floor`."""
+    inn = np.ones(d2.shape[0], dtype=bool)
+    if out:
+        inn[list(out)] = False
+    d2_in, dof_in = np.where(inn, d2, 0.0), np.where(inn, dof, 0)
+    d2_o, dof_o = d2_in.sum() - d2_in, dof_in.sum() - dof_in
+    with np.errstate(invalid="ignore", divide="ignore"):
+        pooled = np.where(dof_o > 0, d2_o / np.maximum(dof_o, 1), 0.0)
+    return np.maximum(pooled, floor)
+
+
 def tests(tot: np.ndarray, equivocated: np.ndarray, ids: np.ndarray, cfg: FusionConfig,
-          ) -> list[SourceTests]:
-    """Per source code: the four tests on totals (n_src, len(EVIDENCE))."""
+          out: frozenset[int] = frozenset()) -> list[SourceTests]:
+    """Per source code: the four tests on totals (n_src, len(EVIDENCE)); `out`: the
+    sources quarantined at this level (left out of the consistency allowance)."""
     n = tot.shape[0]
     tested, rej = tot[:, E_TESTED], tot[:, E_REJECTED]
     lp_r = _log10_binom_sf(rej, tested, cfg.trust_rejection_base_rate,
@@ -118,9 +143,10 @@ def tests(tot: np.ndarray, equivocated: np.ndarray, ids: np.ndarray, cfg: Fusion
     d2 = tot[:, E_D2Q] / D2_SCALE
     dof, keys = tot[:, E_DOF], tot[:, E_BLOCKS]
     lp_c = np.zeros(n)
+    scale = allowance(d2, dof, out, cfg.trust_consistency_scale)
     use = (keys >= cfg.trust_min_keys) & (dof > 0)
     if use.any():
-        x, f = d2[use] / cfg.trust_consistency_scale, dof[use].astype(float)
+        x, f = d2[use] / scale[use], dof[use].astype(float)
         lp_c[use] = _log10(chdtrc(f, x), lambda s: chi2.logsf(x[s], f[s]))
     mino, present = tot[:, E_MINORITY], tot[:, E_PRESENT]
     lp_m = _log10_binom_sf(mino, present, cfg.trust_minority_base_rate,
@@ -128,7 +154,8 @@ def tests(tot: np.ndarray, equivocated: np.ndarray, ids: np.ndarray, cfg: Fusion
     lp_e = _log10_binom_sf(equivocated, np.maximum(ids, equivocated),
                            cfg.trust_equivocation_base_rate, ids > 0)
     return [SourceTests(int(tested[c]), int(rej[c]), int(tot[c, E_ACCEPTED]),
-                        int(tot[c, E_CONFLICTING]), float(d2[c]), int(dof[c]), int(keys[c]),
+                        int(tot[c, E_CONFLICTING]), float(d2[c]), int(dof[c]), float(scale[c]),
+                        int(keys[c]),
                         int(mino[c]), int(present[c]), int(equivocated[c]), int(ids[c]),
                         (float(lp_r[c]), float(lp_c[c]), float(lp_m[c]), float(lp_e[c])))
             for c in range(n)]
@@ -149,6 +176,24 @@ def next_quarantine(found: list[SourceTests], out: frozenset[int], rank: np.ndar
         if lp < limit and (best is None or (lp, int(rank[c])) < (best[0], int(rank[best[1]]))):
             best = (lp, c)
     return None if best is None else best[1]
+
+
+def next_step(found: list[SourceTests], out: frozenset[int], rank: np.ndarray,
+              cfg: FusionConfig) -> int | None:
+    """The next change of the quarantined set `out`: the most significant flagged source
+    still in (next_quarantine), else the quarantined source whose tests at this level
+    (its rows tested against the sources still in) are the least significant, if none of
+    them is significant any more (lowest rank on ties); None: the set is settled."""
+    add = next_quarantine(found, out, rank, cfg)
+    if add is not None:
+        return add
+    limit = math.log10(cfg.trust_alpha)
+    best: tuple[float, int, int] | None = None
+    for c in sorted(out):
+        lp, _name = found[c].worst
+        if lp >= limit and (best is None or (-lp, int(rank[c])) < (best[0], best[1])):
+            best = (-lp, int(rank[c]), c)
+    return None if best is None else best[2]
 
 
 def evidence_text(t: SourceTests, faulty: bool, cfg: FusionConfig) -> str:
