@@ -4,8 +4,14 @@ Level 0 evaluates every key with nobody quarantined; the per-source totals of a 
 integer sums of its keys' evidence (exact in any order). When a source's whole-history
 test is significant there, the most significant one is quarantined and the next level
 evaluates again without it; keys it does not touch reuse their evaluation (cached per key
-and excluded set). The chain, and so its end (who is quarantined), is a function of the
-set. A refresh only evaluates the keys touched since the last one, at every level, and
+and excluded set). When no source still in is significant, a quarantined source whose
+own tests, re-run at that level (its rows tested against the fusion of the sources still
+in), are no longer significant is released and the next level evaluates with it back in:
+an honest drone that was out only because it disagreed with a liar quarantined after it
+is re-tested without that liar and comes back (the chain is not a ratchet). A release
+into a set the chain already left is not made (the chain ends at the larger set), so the
+chain ends. The chain, and so its end (who is quarantined), is a function of the set.
+A refresh only evaluates the keys touched since the last one, at every level, and
 updates each level's totals by difference; the rest of the ledger is not visited unless
 the chain itself changes.
 """
@@ -22,6 +28,8 @@ from droneswarm.fusion.contribution import Source
 from droneswarm.fusion.evaluation import EVIDENCE, KeyEval, evaluate
 from droneswarm.fusion.holdings import Holdings
 from droneswarm.fusion.keys import KeyRows
+
+MAX_LEVELS = 4  # per source: a bound on the chain's length (adds and releases)
 
 
 class Levels:
@@ -106,6 +114,7 @@ class Levels:
         j = 0
         changed = False
         decided: dict[int, trustlib.SourceTests] = {}  # a quarantined source's tests where it was
+        visited = {q}
         while True:
             if j < len(self.chain) and self.chain[j] == q:
                 self.totals[j] += self._level_totals(q, dirty, cleared)
@@ -114,17 +123,22 @@ class Levels:
                 self.chain = self.chain[:j] + [q]
                 self.totals = self.totals[:j] + [self._level_totals(q, self.h.key_list, cleared)]
             found = trustlib.tests(self.totals[j], self.h.equivocated[:n_src],
-                                   self.h.n_ids[:n_src], self.config)
-            nxt = trustlib.next_quarantine(found, q, self.h.src.rank, self.config)
-            if nxt is None:
+                                   self.h.n_ids[:n_src], self.config, q)
+            step = trustlib.next_step(found, q, self.h.src.rank, self.config)
+            nxt = None if step is None else q ^ {step}
+            if nxt is not None and nxt in visited and nxt < q:
+                nxt = None  # a release back into a set already left: stay (the larger)
+            if nxt is None or j + 1 >= MAX_LEVELS * max(1, n_src):
                 changed |= len(self.chain) > j + 1
                 self.chain, self.totals = self.chain[: j + 1], self.totals[: j + 1]
                 # a quarantined source is reported with the tests that quarantined it: at
                 # the last level, without it, its own numbers no longer show why
-                self.tests = [decided.get(c, t) for c, t in enumerate(found)]
+                self.tests = [decided.get(c, t) if c in q else t for c, t in enumerate(found)]
                 break
-            decided[nxt] = found[nxt]
-            q = q | {nxt}
+            if step is not None and step not in q:
+                decided[step] = found[step]
+            visited.add(nxt)
+            q = nxt
             j += 1
         for ks in self.h.key_list if changed else dirty:
             subs = [c & ks.srcs for c in self.chain]
