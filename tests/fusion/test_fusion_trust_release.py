@@ -88,7 +88,14 @@ def _split(rows: Rows, order: list[int], cuts: list[int]) -> list[Rows]:
             for src, seq, lm, means, covs in rows for i in range(seq.size)]
     flat = [flat[i] for i in order]
     edges = [0, *sorted(set(c % (len(flat) + 1) for c in cuts)), len(flat)]
-    return [flat[a:b] for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+    return [_by_source(flat[a:b]) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+
+
+def _by_source(rows: Rows) -> Rows:
+    """One add_arrays per source (in the batch's order of first appearance)."""
+    srcs = list(dict.fromkeys(r[0] for r in rows))
+    return [(src, *(np.concatenate([r[j] for r in rows if r[0] == src]) for j in (1, 2, 3, 4)))
+            for src in srcs]
 
 
 def _decision(led: Ledger) -> tuple[list[object], dict[object, tuple[float, ...]]]:
@@ -118,10 +125,18 @@ def test_the_trust_decision_is_a_function_of_the_set(seed: int, cuts: list[int])
     same numbers as the whole set at once."""
     order = np.random.default_rng(seed).permutation(_N).tolist()
     led = Ledger()
-    for batch in _split(_ALL, order, cuts):
+    batches = _split(_ALL, order, cuts)
+    for batch in batches:
         _add(led, batch)
         led.trust()
     assert _decision(led) == _reference()
+    # Replicas holding alternate batches, each settled on its part, then merged.
+    parts = (Ledger(), Ledger())
+    for i, batch in enumerate(batches):
+        _add(parts[i % 2], batch)
+        parts[i % 2].trust()
+    assert _decision(parts[0].merge(parts[1])) == _reference()
+    assert _decision(parts[1].merge(parts[0])) == _reference()
 
 
 def test_the_allowance_is_the_fleets_own_mis_modelling() -> None:
