@@ -23,8 +23,8 @@ one source at a time, the most significant first, and re-runs the tests without 
 liar's pull on the others' fusion goes with it), so honest sources are not blamed for the
 distortion a liar caused; a source quarantined before the liar whose evidence was only its
 disagreement with that liar is released once its own tests, re-run without the liar, are
-no longer significant (levels.py). Nothing is sticky: the tests run on the whole history every
-time, so a burst early in a flight is outweighed by the good data that follows.
+no longer significant (levels.py). Nothing is sticky: the tests run on the whole history
+every time, so a burst early in a flight is outweighed by the good data that follows.
 """
 
 from __future__ import annotations
@@ -181,9 +181,9 @@ def next_quarantine(found: list[SourceTests], out: frozenset[int], rank: np.ndar
 def next_step(found: list[SourceTests], out: frozenset[int], rank: np.ndarray,
               cfg: FusionConfig) -> int | None:
     """The next change of the quarantined set `out`: the most significant flagged source
-    still in (next_quarantine), else the quarantined source whose tests at this level
-    (its rows tested against the sources still in) are the least significant, if none of
-    them is significant any more (lowest rank on ties); None: the set is settled."""
+    still in (next_quarantine); else, of the quarantined sources whose tests at this level
+    (their rows tested against the sources still in) are no longer significant, the least
+    significant one, to release (lowest rank on ties); None: the set is settled."""
     add = next_quarantine(found, out, rank, cfg)
     if add is not None:
         return add
