@@ -5,10 +5,12 @@ test's allowance is the fleet's own, not a fixed factor."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from droneswarm.fusion import Ledger
+from droneswarm.fusion import FusionConfig, Ledger
+from droneswarm.fusion import trust as trustlib
 
 Rows = list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]  # src, seq, lm, means, covs
 HONEST, LIAR = 2, 9
@@ -162,3 +164,30 @@ def test_the_allowance_is_the_fleets_own_mis_modelling() -> None:
     ev = drift.trust()[5].evidence
     allowed = float(ev.split("allowance ")[1].split(" ")[0])
     assert 1.0 <= allowed < 1.3, ev  # the honest drones' own pooled ratio
+
+
+def _tests(lp: float) -> trustlib.SourceTests:
+    return trustlib.SourceTests(10, 0, 10, 0, 0.0, 0, 1.0, 0, 0, 0, 0, 0, (lp, 0.0, 0.0, 0.0))
+
+
+def test_next_step_adds_before_it_releases_and_releases_the_clearest() -> None:
+    cfg = FusionConfig()
+    rank = np.arange(5)
+    found = [_tests(lp) for lp in (-0.5, -9.0, -2.0, -6.0, -1.0)]
+    # 3 is in and significant: it goes out first, whatever is releasable
+    assert trustlib.next_step(found, frozenset({0, 1, 2}), rank, cfg) == 3
+    # nobody in is significant: of the quarantined, 1 is still significant, 0 and 2 are
+    # not; 0 (log10 p -0.5) is the clearest
+    assert trustlib.next_step(found, frozenset({0, 1, 2, 3}), rank, cfg) == 0
+    assert trustlib.next_step(found, frozenset({1, 3}), rank, cfg) is None
+    # ties: the lowest rank
+    same = [_tests(-1.0) for _ in range(3)]
+    assert trustlib.next_step(same, frozenset({1, 2}), np.array([0, 2, 1]), cfg) == 2
+
+
+def test_the_allowance_leaves_out_the_source_itself_and_the_quarantined() -> None:
+    d2 = np.array([300.0, 150.0, 150.0, 3000.0])
+    dof = np.array([150, 150, 150, 150])
+    a = trustlib.allowance(d2, dof, frozenset({3}), 1.0)
+    assert a[0] == 1.0 and a[1] == pytest.approx(450 / 300) and a[3] == pytest.approx(600 / 450)
+    assert trustlib.allowance(d2 / 10, dof, frozenset(), 1.0).tolist() == [1.0] * 4  # floor
