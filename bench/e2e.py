@@ -59,6 +59,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import cProfile
 import math
 import os
 import signal
@@ -174,6 +175,9 @@ class Probe:
     n: int
     window_start_us: int = 0
     window_end_us: int = 2**62
+    half_s: float = math.inf  # the window's first half ends here (s after its start)
+    profiles: tuple[cProfile.Profile, cProfile.Profile] = field(
+        default_factory=lambda: (cProfile.Profile(), cProfile.Profile()))
     pending: dict[int, deque[tuple[int, int]]] = field(default_factory=dict)
     ingest: list[tuple[float, float]] = field(default_factory=list)  # (t_s, latency_ms)
     world: list[tuple[float, float]] = field(default_factory=list)
@@ -236,18 +240,27 @@ def rss_mb() -> float:
     return math.nan
 
 
-def patch_build_timers(probe_of: list[Probe]) -> None:
+def patch_build_timers(probe_of: list[Probe], profile_dir: Path | None = None) -> None:
     """Time every version's build and every background merge in the thread that runs it
-    (module functions, looked up at call time by the supervisor and the stream)."""
+    (module functions, looked up at call time by the supervisor and the stream); with
+    profile_dir, also cProfile the versions of each half of the window (written there as
+    `steps-N-half{1,2}.prof` at the end of the run of N drones)."""
     step, batch, epoch = supervisor_mod._stream_step, supervisor_mod._build, stream_mod._run_epoch
 
     def timed(fn: Any, merge: bool) -> Any:
         def run(*a: Any) -> Any:
+            p = probe_of[0] if probe_of else None
+            prof = None
+            if profile_dir is not None and not merge and p is not None and p.window_start_us:
+                t_s = (wall_time_us() - p.window_start_us) / 1e6
+                prof = p.profiles[0 if t_s < p.half_s else 1]
+                prof.enable()
             c0 = time.thread_time()
             try:
                 return fn(*a)
             finally:
-                p = probe_of[0] if probe_of else None
+                if prof is not None:
+                    prof.disable()
                 if p is not None and p.window_start_us:
                     cpu = time.thread_time() - c0
                     t_s = (wall_time_us() - p.window_start_us) / 1e6
@@ -436,6 +449,7 @@ async def run_size(n: int, args: argparse.Namespace, mode: str = "stream") -> Ro
     origin = scenario.origin.geo()
     settings = SwarmSettings().override(MODES[mode])
     probe = Probe(n)
+    probe.half_s = args.duration_s / 2
     PROBE[:] = [probe]
     rss0 = rss_mb()
     fails = [0]
@@ -487,6 +501,9 @@ async def run_size(n: int, args: argparse.Namespace, mode: str = "stream") -> Ro
             dropped = sum(a.state.events_dropped for a in sup.adapters.values())
     teardown_s = time.perf_counter() - t_down
     PROBE.clear()
+    if args.profile_dir is not None:
+        for i, prof in enumerate(probe.profiles):
+            prof.dump_stats(str(args.profile_dir / f"steps-{n}-half{i + 1}.prof"))
     return summarize(probe, n, wall, cpu, wcpu, fcpu, dropped, fails[0], args.duration_s,
                      setup_s, teardown_s, mode, mb)
 
@@ -601,6 +618,8 @@ async def main() -> None:
     ap.add_argument("--quick", action="store_true", help="4 and 16 drones, 10 s each")
     ap.add_argument("--modes", default="stream,batch",
                     help="comma-separated: stream (the defaults), batch (the baseline)")
+    ap.add_argument("--profile-dir", type=Path, default=None,
+                    help="cProfile the versions of each half of the window, written here")
     args = ap.parse_args()
     if args.sizes is None:
         args.sizes = "4,16" if args.quick else "4,16,64"
@@ -613,7 +632,9 @@ async def main() -> None:
     for m in modes:
         if m not in MODES:
             ap.error(f"unknown mode {m!r}; known: {sorted(MODES)}")
-    patch_build_timers(PROBE)
+    if args.profile_dir is not None:
+        args.profile_dir.mkdir(parents=True, exist_ok=True)
+    patch_build_timers(PROBE, args.profile_dir)
     print(f"e2e at speed-up 1: grid_fleet(N) in its own process, modes {modes}, "
           f"{args.duration_s:g} s measured after "
           f"{args.warmup_s:g} s warm-up; {os.cpu_count()} CPUs", flush=True)

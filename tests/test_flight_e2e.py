@@ -74,6 +74,27 @@ async def test_tiny_flight_then_replay_bit_identical(tmp_path: Path,
     assert same.out_log.exists() and same.out_log != r.log_path
     for tag_id, lm in w.landmarks.items():
         assert np.array_equal(same.build.world.landmarks[tag_id].position_m, lm.position_m)
+    assert same.merges_reused == 0 and same.merges_solved >= 2  # every merge solved again
+    # --fast: the recorded merges whose inputs match are reused, the rest rebuilt as above
+    fast = await replay(ReplayRequest(log=r.log_path, logs_root=tmp_path / "replays",
+                                      reuse_merges=True))
+    assert fast.reproduced is True, fast.difference
+    assert fast.versions_checked == same.versions_checked and fast.versions_differ == ()
+    assert fast.merges_reused >= 2 and fast.merges_solved <= 1  # one may end unlogged
+    assert "reused from the log" in str(fast)
+    # a recorded merge that lies (same key, another answer) shows in the versions rebuilt
+    # from it: reported, not reproduced
+    import droneswarm.jobs.replay as replay_job
+
+    def forged(doc: dict, path: object = "") -> tuple:  # type: ignore[type-arg]
+        return (str(doc["key"]), (None, "map merge failed: forged"))
+
+    with monkeypatch.context() as m:
+        m.setattr(replay_job, "merge_from_json", forged)
+        lied = await replay(ReplayRequest(log=r.log_path, logs_root=tmp_path / "replays",
+                                          reuse_merges=True))
+    assert lied.reproduced is False and lied.versions_differ
+    assert "DIFFER" in str(lied)
     # a what-if: other settings, a new log, the old one untouched
     before = r.log_path.read_bytes()
     other = await replay(ReplayRequest(log=r.log_path, logs_root=tmp_path / "replays",

@@ -18,12 +18,12 @@ from hypothesis import strategies as st
 from world_synth import ORIGIN, fleet_events
 
 from droneswarm.mapping import MappingConfig
-from droneswarm.mavlink.events import Event
+from droneswarm.mavlink.events import Event, Observation
 from droneswarm.swarm.supervisor import world_digest
 from droneswarm.world import WorldModel
 from droneswarm.world.build import BuildSettings, build_world
 from droneswarm.world.records import DroneInputs, DroneRecord
-from droneswarm.world.stream import WorldStream, WorldStreamError
+from droneswarm.world.stream import TagBatches, WorldStream, WorldStreamError
 from droneswarm.world.versions import (
     CutGrid,
     ReplayPlan,
@@ -139,7 +139,7 @@ def test_between_epochs_only_new_contributions_are_fused() -> None:
     half = len(events) // 2
     for s, ev in events[:half]:
         records[s].on_event(ev)
-    with WorldStream(ORIGIN, SETTINGS) as stream:
+    with WorldStream(ORIGIN, SETTINGS, tag_batch_fraction=0.0) as stream:
         stream.step(_inputs(records), version=1, start_merge=True)
         stream.step(_inputs(records), version=2, adopt=True)
         before = stream.ledger.stats.stored
@@ -261,7 +261,7 @@ def test_how_new_contributions_are_grouped_into_versions_changes_no_bit(
         records = _records()
         for s, ev in events[:half]:
             records[s].on_event(ev)
-        with WorldStream(ORIGIN, SETTINGS) as stream:
+        with WorldStream(ORIGIN, SETTINGS, tag_batch_fraction=0.0) as stream:
             stream.step(_inputs(records), version=1, sync_merge=True)
             pos, v = half, 2
             for n in groups:
@@ -287,7 +287,7 @@ def test_a_refused_contribution_is_counted_for_its_drone_and_the_rest_are_fused(
     half = len(events) * 4 // 5  # late enough for the merge to frame two drones
     for s, ev in events[:half]:
         records[s].on_event(ev)
-    with WorldStream(ORIGIN, SETTINGS) as stream:
+    with WorldStream(ORIGIN, SETTINGS, tag_batch_fraction=0.0) as stream:
         stream.step(_inputs(records), version=1, sync_merge=True)
         stored = stream.ledger.stats.stored
         invalid_before = dict(stream.invalid)
@@ -343,3 +343,81 @@ def test_a_drone_quarantined_between_epochs_leaves_the_track_at_once(monkeypatch
         assert list(got) == list(want) == [0]
         assert got[0].n_accepted == want[0].n_accepted > 0
         np.testing.assert_array_equal(got[0].position_m, want[0].position_m)
+
+
+def _tag_rows(ids: list[int], seq0: int = 0) -> list[tuple[int, Observation, int]]:
+    return [(1, Observation(1, seq0 + i, 0, "tag", t, np.zeros(3), np.eye(3), np.zeros(3),
+                            0.0), 1) for i, t in enumerate(ids)]
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(fraction=st.sampled_from([0.0, 0.05, 0.1, 0.5]),
+       versions=st.lists(st.lists(st.integers(0, 3), max_size=12), max_size=40),
+       held0=st.integers(0, 50))
+def test_tag_batches_release_every_row_once_in_order_at_the_fraction(
+    fraction: float, versions: list[list[int]], held0: int,
+) -> None:
+    b = TagBatches(fraction)
+    b.reset({(1, 0): held0, (2, 0): held0})  # key 0 starts with 2 * held0 rows
+    given_rows: list[tuple[int, Observation, int]] = []
+    released: list[tuple[int, Observation, int]] = []
+    for ids in versions:
+        rows = _tag_rows(ids, len(given_rows))
+        held = dict(b.held)
+        pending = {t: len(v) for t, v in b.pending.items()}
+        out = b.take(rows)
+        given_rows += rows
+        released += out
+        for t in {o.object_id for _s, o, _n in rows} | set(pending):
+            waiting = pending.get(t, 0) + sum(1 for _s, o, _n in rows if o.object_id == t)
+            due = held.get(t, 0) == 0 or waiting >= fraction * held.get(t, 0)
+            got = [r for r in out if r[1].object_id == t]
+            assert len(got) == (waiting if due else 0)  # all of a key's rows, or none
+    pend = [r for v in b.pending.values() for r in v]
+    assert b.n_pending == len(pend)
+    assert sorted(map(id, released + pend)) == sorted(map(id, given_rows))  # each once
+    for t in range(4):  # per key, arrival order kept
+        seqs = [o.seq for _s, o, _n in released + pend if o.object_id == t]
+        assert seqs == sorted(seqs)
+
+
+def test_tag_batches_give_a_key_to_the_ledger_about_log_many_times() -> None:
+    # one new row per version for 10_000 versions after an epoch of 100 rows: the key is
+    # re-gated once per 10 % of growth (about ln(101) / ln(1.1) = 48 times), not 10_000
+    b = TagBatches(0.1)
+    b.reset({(1, 7): 100})
+    flushes = sum(1 for _ in range(10_000) if b.take(_tag_rows([7])))
+    assert 40 <= flushes <= 60
+    assert b.held[7] + b.n_pending == 10_100
+
+
+def test_deferred_tags_wait_between_epochs_and_an_epoch_takes_them() -> None:
+    records = _records()
+    events = _interleave([1, 2, 3] * 2000)
+    half = len(events) // 2
+    for s, ev in events[:half]:
+        records[s].on_event(ev)
+    with WorldStream(ORIGIN, SETTINGS, tag_batch_fraction=0.5) as stream:
+        stream.step(_inputs(records), version=1, sync_merge=True)
+        stored = stream.ledger.stats.stored
+        assert stored > 20
+        for s, ev in events[half:half + 60]:
+            records[s].on_event(ev)
+        inputs = _inputs(records)
+        stream.step(inputs, version=2)
+        new = stream.stats.new_tags
+        assert new > 0  # fewer than half of any key's rows: they all wait, counted
+        assert stream.ledger.stats.stored == stored and stream.stats.tags_pending == new
+        # an epoch holds them (the batch build of these inputs), and nothing pends
+        w = stream.step(inputs, version=3, sync_merge=True).world
+        assert stream.stats.tags_pending == 0 and stream.ledger.stats.stored == stored + new
+        batch = build_world(inputs, origin=ORIGIN, fusion_config=SETTINGS.fusion,
+                            mapping_config=SETTINGS.mapping, config=SETTINGS.world,
+                            version=3).world
+        assert world_digest(w) == world_digest(batch)
+
+
+def test_a_tag_batch_fraction_out_of_range_is_refused() -> None:
+    for bad in (-0.1, 1.0, float("nan")):
+        with pytest.raises(WorldStreamError, match="tag_batch_fraction"):
+            WorldStream(ORIGIN, SETTINGS, tag_batch_fraction=bad)

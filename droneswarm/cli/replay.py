@@ -26,7 +26,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("log", type=Path, help="the flight to replay: FILE.mcap or FILE.tlog")
     speed = p.add_mutually_exclusive_group()
     speed.add_argument("--fast", action="store_true",
-                       help="as fast as possible (the default when --rate is not given)")
+                       help="as fast as possible, and take each pose-graph merge the log "
+                            "recorded (/swarm/merge) instead of solving it again when its "
+                            "inputs match bit for bit; everything after the merges is "
+                            "rebuilt and compared as always (without --fast and --rate: as "
+                            "fast as possible, every merge solved again)")
     speed.add_argument("--rate", type=float, metavar="R",
                        help="replay at R times the recorded speed")
     p.add_argument("--start", type=float, metavar="S", help="start S seconds into the log")
@@ -47,7 +51,8 @@ def main(args: argparse.Namespace) -> int:
 
     req = ReplayRequest(log=args.log, overrides=tuple(args.overrides), config_file=args.config,
                         rate=args.rate, start_s=args.start, end_s=args.end, out=args.out,
-                        logs_root=args.logs, signing_key=args.signing_key)
+                        logs_root=args.logs, signing_key=args.signing_key,
+                        reuse_merges=args.fast)
 
     async def go(_register: Callable[[Callable[[], None]], None]) -> int:
         result = await replay(req)

@@ -28,6 +28,7 @@ from droneswarm.errors import ConfigError
 from droneswarm.geo import GeoOrigin
 from droneswarm.logs import FlightLog, FlightRecorder, LogError, ReplayStats, replay_frames
 from droneswarm.logs.compare import first_difference
+from droneswarm.logs.mergecodec import TOPIC_MERGE, merge_from_json
 from droneswarm.logs.replay import check_range, recorded_links
 from droneswarm.logs.whatif import WhatIfDiff, whatif_diff
 from droneswarm.logs.worldcodec import world_from_json
@@ -41,6 +42,7 @@ from droneswarm.swarm.supervisor import (
 )
 from droneswarm.world import WorldModel
 from droneswarm.world.build import WorldBuild
+from droneswarm.world.mergelog import Solved
 from droneswarm.world.versions import TOPIC_WORLD_VERSION, ReplayPlan, VersionRecord
 
 log = logging.getLogger(__name__)
@@ -57,6 +59,7 @@ class ReplayRequest:
     out: Path | None = None
     logs_root: Path = Path("logs")
     signing_key: Path | None = None  # None: the recorded signing.key_file, if it is there
+    reuse_merges: bool = False  # take recorded merge solves whose inputs match (--fast)
 
 
 @dataclass(frozen=True)
@@ -74,6 +77,8 @@ class ReplayResult:
     versions_differ: tuple[int, ...] = ()  # versions whose digest differs
     version_problems: tuple[str, ...] = ()  # cuts the replay could not reproduce
     wall_s: float = 0.0  # the whole replay: feeding, every version, the final build
+    merges_reused: int = 0  # merges answered from the log (their inputs matched bit for bit)
+    merges_solved: int = 0  # merges solved again (not asked to reuse, or no recorded match)
 
     @property
     def speedup(self) -> float:
@@ -84,7 +89,9 @@ class ReplayResult:
         w = self.build.world
         lines = [str(self.stats),
                  f"whole replay (every version and the final build): {self.wall_s:.2f} s, "
-                 f"{self.speedup:.1f}x real time", f"new log: {self.out_log}"]
+                 f"{self.speedup:.1f}x real time",
+                 f"merges: {self.merges_reused} reused from the log (inputs matched bit for "
+                 f"bit), {self.merges_solved} solved", f"new log: {self.out_log}"]
         if self.ignored_settings:
             lines.append("recorded settings this version does not know, ignored: "
                          + ", ".join(self.ignored_settings))
@@ -127,18 +134,23 @@ class _Recorded:
     cut: dict[str, int] | None = None
     versions: tuple[VersionRecord, ...] = ()
     origin_event: tuple[GeoOrigin, int, int] | None = None  # the origin and its GPS event
+    merges: dict[str, Solved] = field(default_factory=dict)  # key -> a merge it solved
 
 
-def _read_recorded(path: Path) -> _Recorded:
+def _read_recorded(path: Path, merges: bool = False) -> _Recorded:
     if path.suffix.lower() != ".mcap":
         return _Recorded()
     final = cut = None
     versions: list[VersionRecord] = []
     origin_event: tuple[GeoOrigin, int, int] | None = None
+    solved: dict[str, Solved] = {}
+    topics = [TOPIC_WORLD_FINAL, TOPIC_REPLAY_CUT, TOPIC_WORLD_VERSION, TOPIC_ORIGIN]
     with FlightLog(path) as log:
-        for m in log.messages([TOPIC_WORLD_FINAL, TOPIC_REPLAY_CUT, TOPIC_WORLD_VERSION,
-                               TOPIC_ORIGIN]):
-            if m.topic == TOPIC_WORLD_VERSION:
+        for m in log.messages(topics + ([TOPIC_MERGE] if merges else [])):
+            if m.topic == TOPIC_MERGE:
+                key, got = merge_from_json(json.loads(m.data), path)
+                solved[key] = got
+            elif m.topic == TOPIC_WORLD_VERSION:
                 versions.append(VersionRecord.from_json(json.loads(m.data)))
             elif m.topic == TOPIC_ORIGIN:
                 o = json.loads(m.data)
@@ -153,7 +165,7 @@ def _read_recorded(path: Path) -> _Recorded:
         None if final is None else world_from_json(final.decoded),
         None if cut is None else {str(k): int(v) for k, v in
                                   json.loads(cut.data)["rx_frames"].items()},
-        tuple(versions), origin_event)
+        tuple(versions), origin_event, solved)
 
 
 def _world_bytes(data: bytes) -> bytes:
@@ -198,7 +210,7 @@ async def replay(req: ReplayRequest) -> ReplayResult:
     if not req.log.exists():
         raise LogError(req.log, "no such file")
     recorded_cfg, origin = _recorded(req.log)
-    rec = await asyncio.to_thread(_read_recorded, req.log)
+    rec = await asyncio.to_thread(_read_recorded, req.log, req.reuse_merges)
     try:
         recorded, ignored = (SwarmSettings.from_dict_lenient(recorded_cfg) if recorded_cfg
                              else (SwarmSettings(), []))
@@ -223,7 +235,8 @@ async def replay(req: ReplayRequest) -> ReplayResult:
         async with SwarmSupervisor.from_settings(urls, settings, origin=origin,
                                                  recorder=recorder, signing_key=key,
                                                  replay_plan=plan,
-                                                 origin_event=rec.origin_event) as sup:
+                                                 origin_event=rec.origin_event,
+                                                 recorded_merges=rec.merges) as sup:
             links = {name: sup.links[url] for name, url in zip(names, urls, strict=True)}
             stats = await replay_frames(req.log, links, rate=req.rate, start_s=req.start_s,
                                         end_s=req.end_s,
@@ -257,7 +270,8 @@ async def replay(req: ReplayRequest) -> ReplayResult:
                         diff, versions_recorded=len(recorded_versions),
                         versions_checked=len(checked),
                         versions_differ=() if what_if else differ,
-                        version_problems=tuple(problems), wall_s=wall_s)
+                        version_problems=tuple(problems), wall_s=wall_s,
+                        merges_reused=sup.merge_log.reused, merges_solved=sup.merge_log.solved)
 
 
 async def _replay_key(req: ReplayRequest, settings: SwarmSettings) -> bytes | None:

@@ -17,6 +17,7 @@ Layout of a droneswarm MCAP log (format version 1):
 | `/swarm/posegraph` | json / foxglove.SceneUpdate | pose-graph nodes and edges as lines |
 | `/events` | json / foxglove.Log | link lost, outlier rejected, quarantine, upload, security |
 | `/swarm/security` | json / droneswarm.Json | each SecurityEvent: sysid, reason, count, link |
+| `/swarm/merge` | json / droneswarm.MergeResult | each pose-graph merge: input key, result |
 
 One clock: every message's log_time is receipt time, Unix ns (the link's time: the wall
 clock live, the recorded time on replay); a vehicle's or simulator's own time, where a
@@ -90,6 +91,7 @@ _TARGET = {
     "properties": {
         "target_id": {"type": "integer"}, "time_us": _TIME, "position_m": _VEC3,
         "velocity_mps": _VEC3, "cov": _MAT, "n_accepted": {"type": "integer"},
+        "late_observations": {"type": "integer"}, "refilters": {"type": "integer"},
     },
     "required": ["target_id", "time_us", "position_m", "velocity_mps", "cov", "n_accepted"],
 }
@@ -151,6 +153,16 @@ DRONESWARM_SCHEMAS: dict[str, dict[str, Any]] = {
             "items": {"type": "array", "items": {"type": "object"}},
         },
         "required": ["sysid", "time_us", "items"],
+    },
+    "droneswarm.MergeResult": {
+        "title": "droneswarm.MergeResult",
+        "description": "One pose-graph merge: the sha256 of its inputs, why it failed, and "
+                       "its result with arrays as dtype, shape and base64 little-endian "
+                       "bytes (droneswarm.logs.mergecodec).",
+        "type": "object",
+        "properties": {"key": {"type": "string"}, "why": {"type": "string"},
+                       "result": {"type": ["object", "null"]}},
+        "required": ["key", "why", "result"],
     },
     "droneswarm.Json": {
         "title": "droneswarm.Json",

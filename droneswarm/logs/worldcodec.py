@@ -87,7 +87,8 @@ def _target(t: TargetEstimate) -> dict[str, Any]:
     return {"target_id": int(t.target_id), "time_us": int(t.time_us),
             "position_m": a2j(t.position_m), "velocity_mps": a2j(t.velocity_mps),
             "cov": a2j(t.cov), "n_accepted": int(t.n_accepted),
-            "n_rejected": int(t.n_rejected), "n_equivocated": int(t.n_equivocated)}
+            "n_rejected": int(t.n_rejected), "n_equivocated": int(t.n_equivocated),
+            "late_observations": int(t.late_observations), "refilters": int(t.refilters)}
 
 
 def _target_from(x: dict[str, Any]) -> TargetEstimate:
@@ -96,6 +97,8 @@ def _target_from(x: dict[str, Any]) -> TargetEstimate:
         position_m=j2a(x["position_m"]), velocity_mps=j2a(x["velocity_mps"]),
         cov=j2a(x["cov"]), n_accepted=int(x["n_accepted"]),
         n_rejected=int(x.get("n_rejected", 0)), n_equivocated=int(x.get("n_equivocated", 0)),
+        late_observations=int(x.get("late_observations", 0)),  # absent in older logs
+        refilters=int(x.get("refilters", 0)),
     )
 
 

@@ -26,7 +26,7 @@ import contextlib
 import hashlib
 import json
 import logging
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import AsyncIterator, Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -38,6 +38,7 @@ from droneswarm.errors import ConfigError, DroneswarmError
 from droneswarm.geo import GeoOrigin
 from droneswarm.logs import FlightRecorder
 from droneswarm.logs.exactjson import dumps as exact_dumps
+from droneswarm.logs.mergecodec import SCHEMA_MERGE, TOPIC_MERGE, merge_to_json
 from droneswarm.mavlink.adapter import AdapterConfig, DroneAdapter
 from droneswarm.mavlink.events import (
     Event,
@@ -50,7 +51,8 @@ from droneswarm.mavlink.events import (
 from droneswarm.mavlink.signing import SigningConfig
 from droneswarm.mavlink.transport import MavlinkLink, open_link
 from droneswarm.world import WorldModel
-from droneswarm.world.build import BuildSettings, WorldBuild, build_world
+from droneswarm.world.build import BuildSettings, MergeRunner, WorldBuild, _direct, build_world
+from droneswarm.world.mergelog import MergeLog, Solved
 from droneswarm.world.records import DroneInputs, DroneRecord
 from droneswarm.world.stream import WorldStream
 from droneswarm.world.versions import (
@@ -83,6 +85,9 @@ class SupervisorConfig:
     merge_interval_s: float = 2.0  # a background batch merge at most this often (streaming)
     cut_wait_s: float = 1.0  # at a cut, wait at most this long for queued events before it
     merge_process: bool = True  # GTSAM solves of the background merge in their own process
+    # a tag key's new observations wait for the ledger until they are this fraction of its
+    # rows (droneswarm.world.stream.TagBatches; 0: every one at the next version)
+    tag_batch_fraction: float = 0.1
     discover_timeout_s: float = 15.0  # wait for every expected drone's first HEARTBEAT
     event_queue_size: int = 500_000  # per drone; overflow is counted, never silent
     pose_log_interval_us: int = 200_000  # decoded pose channels at 5 Hz
@@ -91,15 +96,19 @@ class SupervisorConfig:
         for name in ("world_interval_s", "discover_timeout_s", "merge_interval_s", "cut_wait_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"supervisor.{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.tag_batch_fraction < 1.0:
+            raise ConfigError(f"supervisor.tag_batch_fraction must be in [0, 1), got "
+                              f"{self.tag_batch_fraction}")
         if self.event_queue_size < 1:
             raise ConfigError(f"supervisor.event_queue_size must be >= 1, got "
                               f"{self.event_queue_size}")
 
 
 def _build(inputs: dict[int, DroneInputs], origin: GeoOrigin, build: BuildSettings,
-           version: int) -> WorldBuild:
+           version: int, run_merge: MergeRunner = _direct) -> WorldBuild:
     return build_world(inputs, origin=origin, fusion_config=build.fusion,
-                       mapping_config=build.mapping, config=build.world, version=version)
+                       mapping_config=build.mapping, config=build.world, version=version,
+                       run_merge=run_merge)
 
 
 def _stream_step(stream: WorldStream, inputs: dict[int, DroneInputs], origin: GeoOrigin,
@@ -132,6 +141,7 @@ class SwarmSupervisor:
         expected_sysids: Sequence[int] | None = None,
         replay_plan: ReplayPlan | None = None,
         origin_event: tuple[GeoOrigin, int, int] | None = None,
+        recorded_merges: Mapping[str, Solved] | None = None,
     ) -> None:
         if isinstance(urls, str) or not all(isinstance(u, str) for u in urls):
             raise SupervisorError(f"urls must be a list of URL strings, got {urls!r}")
@@ -186,9 +196,13 @@ class SwarmSupervisor:
         self._plan = replay_plan
         self._plan_ready = asyncio.Event()
         self._plan_problems: list[str] = []
+        # every merge solved, for the log; on a replay given the recorded ones, reused
+        self.merge_log = MergeLog(recorded_merges)
         self._stream: WorldStream | None = (
             WorldStream(GeoOrigin(0.0, 0.0, 0.0), self.build_settings,
-                        merge_process=self.config.merge_process)
+                        merge_process=self.config.merge_process,
+                        tag_batch_fraction=self.config.tag_batch_fraction,
+                        merge_log=self.merge_log)
             if self.config.streaming else None)
         self.versions: list[VersionRecord] = []  # how each published version was cut
         self.final_world_json: bytes | None = None  # final_build()'s world, exact JSON
@@ -417,8 +431,8 @@ class SwarmSupervisor:
             self._dirty = False
             loop = asyncio.get_running_loop()
             build = await loop.run_in_executor(
-                self._executor, _build, inputs, origin, self.build_settings, version
-            )
+                self._executor, _build, inputs, origin, self.build_settings, version,
+                self.merge_log.wrap(_direct))
             self._record_version(VersionRecord(
                 version, self._now_us(), kind, _counts(inputs), False, None, ""), build)
             self._publish(build)
@@ -465,7 +479,11 @@ class SwarmSupervisor:
             return build
 
     def _record_version(self, rec: VersionRecord, build: WorldBuild) -> None:
+        merges = self.merge_log.drain()  # finished since the last version (any thread)
         if self.recorder is not None:
+            for m in merges:
+                self.recorder.write_json(TOPIC_MERGE, rec.cut_us, merge_to_json(m),
+                                         SCHEMA_MERGE)
             rec = VersionRecord(rec.version, rec.cut_us, rec.kind, rec.events, rec.start_merge,
                                 rec.adopt, world_digest(build.world), rec.sync)
             self.recorder.write_json(TOPIC_WORLD_VERSION, rec.cut_us, rec.to_json(),
@@ -529,7 +547,7 @@ class SwarmSupervisor:
             loop = asyncio.get_running_loop()
             build = await loop.run_in_executor(
                 self._executor, _build, inputs, self._origin_of(inputs),
-                self.build_settings, self._version)
+                self.build_settings, self._version, self.merge_log.wrap(_direct))
             self._record_version(VersionRecord(self._version, rec.cut_us, rec.kind,
                                                _counts(inputs), False, None, ""), build)
             self._publish(build)

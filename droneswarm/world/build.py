@@ -317,9 +317,10 @@ class TargetState:
                 est = self.trackers[tid].estimate(t)
             except FusionError:
                 continue
+            tr = self.trackers[tid]
             out[tid] = TargetEstimate(tid, t, est.position_m, est.velocity_mps, est.cov,
-                                      est.n_accepted, est.n_rejected,
-                                      len(self.trackers[tid].equivocated_ids))
+                                      est.n_accepted, est.n_rejected, len(tr.equivocated_ids),
+                                      tr.late_observations, tr.refilters)
         return out
 
 
@@ -503,10 +504,12 @@ def build_world(
     mapping_config: MappingConfig,
     config: WorldBuildConfig,
     version: int,
+    run_merge: MergeRunner = _direct,
 ) -> WorldBuild:
-    """The world model for `inputs` (see the module docstring for the steps)."""
+    """The world model for `inputs` (see the module docstring for the steps); run_merge
+    as for batch_state."""
     st = batch_state(inputs, fusion_config=fusion_config, mapping_config=mapping_config,
-                     config=config)
+                     config=config, run_merge=run_merge)
     return assemble(inputs, origin=origin, version=version, frames=st.frames, ledger=st.ledger,
                     targets=st.targets.estimates(), merge=st.merge, exclude=st.exclude,
                     invalid=st.invalid, notes=st.notes)

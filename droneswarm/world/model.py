@@ -60,6 +60,11 @@ class TargetEstimate:
     n_accepted: int
     n_rejected: int = 0  # gated out (before the track started, or against its prediction)
     n_equivocated: int = 0
+    # the tracker's work, not its belief (which is a function of the set): sightings that
+    # came older than its processed tail, and the whole-set re-filters they (or removals)
+    # cost; they depend on how the sightings arrived (fusion.TargetTracker)
+    late_observations: int = 0
+    refilters: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position_m", _frozen(self.position_m))

@@ -40,6 +40,7 @@ model is still `build_world` of the whole set.
 from __future__ import annotations
 
 import multiprocessing
+import threading
 from collections.abc import Callable, Mapping
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -65,6 +66,7 @@ from droneswarm.world.build import (
     batch_state,
     quarantined_drones,
 )
+from droneswarm.world.mergelog import MergeLog
 from droneswarm.world.records import DroneInputs
 
 
@@ -98,11 +100,53 @@ def _run_epoch(inputs: Mapping[int, DroneInputs], build: BuildSettings, version:
     return Epoch(version, st, consumed, n_same)
 
 
-def _in(pool: ProcessPoolExecutor) -> MergeRunner:
-    def run(fn: Callable[..., tuple[MergeResult | None, str]], *args: object
-            ) -> tuple[MergeResult | None, str]:
-        return pool.submit(fn, *args).result()
-    return run
+class TagBatches:
+    """Which of a version's new tag observations go into the ledger now.
+
+    The ledger re-gates a key it is given new rows for from all of that key's rows, so
+    adding every new observation at every version costs the rows of every seen key, per
+    version: it grows with the flight. Instead a key's new observations wait until they
+    are at least `fraction` of the rows the ledger holds for it (a key new to the ledger,
+    or fraction 0, takes them at once). A key then costs its rows once per `fraction` of
+    growth, so a version costs about (keys x new rows per key) / fraction: flat over the
+    flight. What waits is at most that fraction of a landmark's evidence, and only until
+    the next epoch: an adopted batch merge holds every observation to its cut, and the
+    ones after it are read again (`reset`). Deterministic: a function of the observations
+    in arrival order and the epochs, so a replay with the same cuts and decisions defers
+    the same rows.
+    """
+
+    def __init__(self, fraction: float) -> None:
+        self.fraction = fraction
+        self.held: dict[int, int] = {}  # tag id -> rows the ledger holds (framed drones)
+        self.pending: dict[int, list[tuple[int, Observation, int]]] = {}
+
+    @property
+    def n_pending(self) -> int:
+        return sum(len(v) for v in self.pending.values())
+
+    def reset(self, n_same: Mapping[tuple[int, int], int]) -> None:
+        """A new epoch: its ledger holds n_same[(sysid, tag)] rows; nothing pends."""
+        self.held = {}
+        for (_s, tag), n in sorted(n_same.items()):
+            self.held[tag] = self.held.get(tag, 0) + n
+        self.pending = {}
+
+    def take(self, new: list[tuple[int, Observation, int]]
+             ) -> list[tuple[int, Observation, int]]:
+        """Queue `new` (sysid, observation, shared-frame count; arrival order) and return
+        the rows of the keys that are due, in (tag id, arrival) order."""
+        for row in new:
+            self.pending.setdefault(row[1].object_id, []).append(row)
+        out: list[tuple[int, Observation, int]] = []
+        for tag in sorted(self.pending):
+            rows = self.pending[tag]
+            held = self.held.get(tag, 0)
+            if held == 0 or len(rows) >= self.fraction * held:
+                out += rows
+                self.held[tag] = held + len(rows)
+                del self.pending[tag]
+        return out
 
 
 @dataclass
@@ -115,6 +159,8 @@ class StreamStats:
     merges_started: int = 0
     catch_up: int = 0  # observations fused right after the last adoption
     targets_rebuilt: int = 0  # trackers rebuilt because the quarantined set changed
+    tags_pending: int = 0  # tag observations framed, not in the ledger yet (see TagBatches)
+    keys_flushed: int = 0  # tag keys whose pending observations went in at this step
 
 
 @dataclass
@@ -136,14 +182,23 @@ class WorldStream:
     notes: tuple[str, ...] = ()
     consumed: dict[int, int] = field(default_factory=dict)
     n_same: dict[tuple[int, int], int] = field(default_factory=dict)
+    tag_batch_fraction: float = 0.1  # see TagBatches (0: every tag at the next version)
+    batches: TagBatches = field(init=False)
     stats: StreamStats = field(default_factory=StreamStats)
     _job: Future[Epoch] | None = None
     _job_version: int | None = None
+    merge_log: MergeLog | None = None  # records (and on replay reuses) every merge
     _executor: ThreadPoolExecutor | None = None
     _process: ProcessPoolExecutor | None = None
+    _process_lock: threading.Lock = field(default_factory=threading.Lock)
+    _closed: bool = False
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.tag_batch_fraction < 1.0:
+            raise WorldStreamError(f"tag_batch_fraction must be in [0, 1), got "
+                                   f"{self.tag_batch_fraction}")
         self.ledger = Ledger(self.build.fusion)
+        self.batches = TagBatches(self.tag_batch_fraction)
 
     def __enter__(self) -> WorldStream:
         return self
@@ -153,14 +208,15 @@ class WorldStream:
 
     def close(self) -> None:
         """Stop the merge process (a solve in progress is abandoned), then the thread."""
-        if self._process is not None:  # a solve in progress is not waited for: stop it
-            procs = list(getattr(self._process, "_processes", {}).values())
-            self._process.shutdown(wait=False, cancel_futures=True)
+        with self._process_lock:
+            pool, self._process, self._closed = self._process, None, True
+        if pool is not None:  # a solve in progress is not waited for: stop it
+            procs = list(getattr(pool, "_processes", {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
             for proc in procs:
                 proc.terminate()
             for proc in procs:
                 proc.join(timeout=10.0)
-            self._process = None
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
@@ -193,12 +249,21 @@ class WorldStream:
         self.stats.merges_started += 1
 
     def _runner(self) -> MergeRunner:
-        if not self.merge_process:
-            return _direct
-        if self._process is None:
-            self._process = ProcessPoolExecutor(
-                max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-        return _in(self._process)
+        run = self._in_process if self.merge_process else _direct
+        return run if self.merge_log is None else self.merge_log.wrap(run)
+
+    def _in_process(self, fn: Callable[..., tuple[MergeResult | None, str]], *args: object
+                    ) -> tuple[MergeResult | None, str]:
+        """Solve in the merge process, started at the first solve (a replay that reuses
+        every merge never starts it)."""
+        with self._process_lock:
+            if self._closed:
+                raise WorldStreamError("the world stream is closed: no merge process")
+            if self._process is None:
+                self._process = ProcessPoolExecutor(
+                    max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+            pool = self._process
+        return pool.submit(fn, *args).result()
 
     def _adopt(self, version: int) -> None:
         job = self._job
@@ -212,6 +277,7 @@ class WorldStream:
         self.merge, self.exclude, self.notes = st.merge, st.exclude, st.notes
         self.invalid = dict(st.invalid)
         self.consumed, self.n_same = dict(ep.consumed), dict(ep.n_same)
+        self.batches.reset(ep.n_same)  # the pending rows are in the epoch or re-read now
         self.stats.epochs_adopted += 1
 
     # ---- one version ------------------------------------------------------------------
@@ -269,7 +335,9 @@ class WorldStream:
                 elif obs.kind == "target":
                     new_targets.append((s, obs))
             self.consumed[s] = inp.n_observations
-        self._add_tags(new_tags)
+        ready = self.batches.take(new_tags)
+        self._add_tags(ready)
+        self.stats.tags_pending = self.batches.n_pending
         faulty = quarantined_drones(self.ledger)
         if faulty != self.targets_without:
             self.targets = _targets(inputs, self.frames, fusion, cfg, faulty)
@@ -283,6 +351,7 @@ class WorldStream:
                     targets += 1
                     self.targets.add(s, obs, self.frames[s], fusion, cfg)
         self.stats.new_tags, self.stats.new_targets = len(new_tags), targets
+        self.stats.keys_flushed = len({o.object_id for _s, o, _n in ready})
         if catch_up:
             self.stats.catch_up = len(new_tags) + targets
 
