@@ -4,15 +4,19 @@ A synthetic swarm (tests/world_synth.py: GPS and GPS-denied drones, six tags, on
 10 Hz odometry, seeded) is fed to DroneRecords and a WorldStream is stepped every
 `--version-s` of flight, as the supervisor does: a background batch merge (GTSAM solves
 in their own process) started at most every `--merge-s` and adopted by the first version
-after it finished (`--wait-merge`: the version at the next merge point waits for it, so
-the run is deterministic whatever the load, but merges are then more frequent than a live
-run of a big fleet gets them). The figure is the CPU time of this
-thread per version (`WorldStream.step`: the new contributions, the version's read-out);
-the merges run in their own thread and are not in it. Printed per fleet size: the median
-and p90 over the versions of the first and of the second half of the flight, and their
-ratio (the target: minute 2 within 1.2x of minute 1).
+after it finished. `--wait-merge`: the version at the next merge point waits for it, so
+the run is deterministic whatever the load; `--sync-at-s T`: an on-demand version, merged
+at once, at T, and the --wait-merge merges every --merge-s after it (a big fleet's live
+run gets few merges in two minutes: 3 at 64 drones in bench/e2e.py).
 
-    nice -n 10 .venv/bin/python bench/stream_build.py --drones 16,64 --duration-s 120
+The figure is the CPU time of this thread per version (`WorldStream.step`: the new
+contributions, the version's read-out); the merges run in their own thread and process
+and are not in it. Printed per fleet size: the median, p90 and mean over the versions of
+the first and of the second half of the flight, and the ratio of the medians (the
+target: minute 2 within 1.2x of minute 1).
+
+    nice -n 10 .venv/bin/python bench/stream_build.py --drones 16,64 --duration-s 120 \
+        --wait-merge --sync-at-s 10 --merge-s 50
     ... --profile 64   # cProfile of the steps of each half, for that fleet size
 """
 
@@ -48,13 +52,14 @@ class Run:
 
 
 def run(n: int, duration_s: float, seed: int, version_s: float, merge_s: float,
-        profile: bool, wait_merge: bool) -> Run:
+        profile: bool, wait_merge: bool, sync_at_s: float) -> Run:
     ticks = int(duration_s * 1e6 / PERIOD_US)
     events = fleet_events(ticks, seed, n)
     records = {s: DroneRecord(s, MappingConfig(), ORIGIN) for s in events}
     pos = dict.fromkeys(events, 0)
     vt = max(1, int(version_s * 1e6 / PERIOD_US))
     mt = max(vt, int(merge_s * 1e6 / PERIOD_US))
+    st = int(sync_at_s * 1e6 / PERIOD_US) // vt * vt  # the on-demand version's tick
     cpu: tuple[list[float], list[float]] = ([], [])
     profs = (cProfile.Profile(), cProfile.Profile()) if profile else None
     version = 0
@@ -67,22 +72,27 @@ def run(n: int, duration_s: float, seed: int, version_s: float, merge_s: float,
                     pos[s] += 1
             inputs = {s: r.inputs() for s, r in sorted(records.items())}
             version += 1
-            if wait_merge:
-                due = t % mt == 0
+            sync = t == st
+            if sync:  # an on-demand version: merged at once, the first epoch
+                adopt = start = False
+                last_merge = t
+            elif wait_merge:
+                due = t > st and (t - st) % mt == 0
                 adopt = stream.merge_pending and due  # waits for it: deterministic
                 start = due
             else:  # as the supervisor decides
                 adopt = stream.merge_done
                 due = last_merge is None or t - last_merge >= mt
                 start = due and (adopt or not stream.merge_pending)
-            if start:
+            if start and not sync:
                 last_merge = t
             half = 0 if 2 * t < ticks else 1
             p = profs[half] if profs is not None else None
             c0 = time.thread_time()
             if p is not None:
                 p.enable()
-            stream.step(inputs, version=version, adopt=adopt, start_merge=start)
+            stream.step(inputs, version=version, adopt=adopt, start_merge=start,
+                        sync_merge=sync)
             if p is not None:
                 p.disable()
             cpu[half].append(1e3 * (time.thread_time() - c0))
@@ -103,6 +113,8 @@ def main() -> None:
     ap.add_argument("--merge-s", type=float, default=2.0)
     ap.add_argument("--profile", type=int, default=0, help="profile this fleet size")
     ap.add_argument("--wait-merge", action="store_true", help="deterministic merge cadence")
+    ap.add_argument("--sync-at-s", type=float, default=-1.0,
+                    help="an on-demand version (merged at once) at this flight time")
     ap.add_argument("--label", default="", help="a name for this code in the table")
     args = ap.parse_args()
     print("| code | drones | seed | versions | CPU ms / version median, 1st / 2nd half (ratio)"
@@ -111,7 +123,7 @@ def main() -> None:
     for n in (int(x) for x in args.drones.split(",")):
         for seed in (int(x) for x in args.seeds.split(",")):
             r = run(n, args.duration_s, seed, args.version_s, args.merge_s,
-                    args.profile == n, args.wait_merge)
+                    args.profile == n, args.wait_merge, args.sync_at_s)
             a, b = r.cpu_ms
             m1, m2 = statistics.median(a), statistics.median(b)
             print(f"| {args.label} | {n} | {seed} | {r.versions} | {m1:.2f} / {m2:.2f} "

@@ -9,6 +9,11 @@ decisions, and compared with the recorded one by digest (`ReplayResult.versions_
 must come out bit-identical to the ones the live run wrote (`ReplayResult.reproduced`); with other
 settings (`--set fusion.gate_confidence=0.99`) it is a what-if. Either way the replay
 writes a new log (under ./logs unless `out` is given) and never overwrites anything.
+`reuse_merges` (`--fast`): each pose-graph merge whose inputs hash to one the log
+recorded (`/swarm/merge`, droneswarm.world.mergelog) takes the recorded result instead of
+solving again; everything downstream of the merges is rebuilt and compared as always, so
+a recorded merge that does not fit still shows as differing versions. Logs without the
+channel replay with every merge solved.
 Recorded settings this version does not know (a log from another droneswarm version, an
 imported .tlog) are reported in `ReplayResult.ignored_settings` and otherwise ignored.
 """

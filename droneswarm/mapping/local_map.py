@@ -15,6 +15,7 @@ Every change bumps `version`; `delta_since(v)` returns exactly the items added a
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -58,6 +59,8 @@ class LocalMap:
         self._kf_t: list[int] = []
         self._kf_pose: list[np.ndarray] = []
         self._kf_cov: list[np.ndarray | None] = []
+        self._kf_inv: np.ndarray | None = None  # inverse of the latest keyframe pose (ingest
+        # speed: every odometry sample is compared against it)
         self._e_kind: list[int] = []
         self._e_from: list[int] = []
         self._e_to_drone: list[int] = []
@@ -122,13 +125,14 @@ class LocalMap:
         self._kf_t.append(int(time_us))
         self._kf_pose.append(pose)
         self._kf_cov.append(cov)
+        self._kf_inv = inverse(pose)
         self._commit()
         return True
 
     def _is_keyframe(self, time_us: int, pose: np.ndarray) -> bool:
         c = self.config
-        last = self._kf_pose[-1]
-        rel = inverse(last) @ pose
+        assert self._kf_inv is not None
+        rel = self._kf_inv @ pose
         turned = abs(math.atan2(rel[1, 0], rel[0, 0]))
         return bool(np.linalg.norm(rel[:3, 3]) >= c.keyframe_distance_m
                     or turned >= c.keyframe_angle_rad
@@ -137,7 +141,8 @@ class LocalMap:
     def _add_odometry_edge(self, pose: np.ndarray, cov: np.ndarray | None) -> None:
         c = self.config
         prev = self._kf_pose[-1]
-        rel = inverse(prev) @ pose
+        assert self._kf_inv is not None
+        rel = self._kf_inv @ pose
         dist_m = float(np.linalg.norm(rel[:3, 3]))
         sig_m = max(c.odom_min_sigma_m, c.odom_sigma_m_per_m * dist_m)
         sig_rad = max(c.odom_min_sigma_rad, c.odom_sigma_rad_per_m * dist_m)
@@ -177,8 +182,7 @@ class LocalMap:
             raise MappingError(f"{item}: tag_id out of range")
         p = _vec3(position_local_m, f"{item} position_local_m")
         cov = check_covariance(cov_m2, 3, item)
-        times = np.asarray(self._kf_t)
-        k = int(np.argmin(np.abs(times - int(time_us))))
+        k = self._nearest_keyframe(int(time_us))
         kf = self._kf_pose[k]
         r = kf[:3, :3]
         pos_kf, cov_kf = r.T @ (p - kf[:3, 3]), r.T @ cov @ r
@@ -189,6 +193,17 @@ class LocalMap:
         self._append_obs(k, int(tag_id), pos_kf, cov_kf)
         self._commit()
         return k
+
+    def _nearest_keyframe(self, time_us: int) -> int:
+        """The keyframe nearest in time, the first of equals on a tie (what an argmin over
+        |times - time_us| picks), by bisection: O(log n) per observation, not O(n)."""
+        times = self._kf_t
+        i = bisect.bisect_left(times, time_us)
+        if i == len(times):
+            i -= 1
+        if i > 0 and time_us - times[i - 1] <= times[i] - time_us:
+            i -= 1
+        return bisect.bisect_left(times, times[i])  # the first keyframe at that time
 
     def _append_obs(self, k: int, tag: int, pos_kf: np.ndarray, cov_kf: np.ndarray) -> None:
         self._o_kf.append(k)

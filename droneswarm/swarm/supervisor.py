@@ -5,7 +5,8 @@ An async context manager that opens one link per URL, finds the vehicles on each
 publishes immutable WorldModel snapshots built in a worker thread, one build at a time: a
 slow build never stalls telemetry ingest, it only delays the next snapshot. Every stage
 is recorded when a FlightRecorder is given: raw frames (the link tap), poses, GPS fixes,
-detections, world models and how each was cut (TOPIC_WORLD_VERSION), events.
+detections, world models and how each was cut (TOPIC_WORLD_VERSION), every pose-graph
+merge solved with the key of its inputs (TOPIC_MERGE: a replay may reuse it), events.
 
 Versions (`supervisor.streaming`, the default): cut every `world_interval_s` of receipt
 time (droneswarm.world.versions.CutGrid) and built incrementally by a WorldStream (new

@@ -6,8 +6,10 @@ A version is built in two parts:
   version (each drone's observations past the count it had, drones in sysid order,
   observations in seq order) are moved into the world frame with the frames of the
   current *epoch* and added to one persistent Ledger and persistent TargetTrackers; the
-  world model is read out of them. Its cost is the new observations plus one pass over
-  the drones and the touched keys;
+  world model is read out of them. A tag key's new observations go to the ledger once
+  they are `tag_batch_fraction` (10 %) of its rows (`TagBatches`: the ledger re-gates a
+  key from all its rows, so feeding every key every version grew with the flight). Its
+  cost is the new observations plus one pass over the drones and the keys given rows;
 - background (`start_merge`, every few seconds of receipt time): the full robust batch
   build (`batch_state`: GPS frames, the robust pose-graph merge with its consistency
   tests and quarantine exclusion, a ledger and trackers rebuilt from the whole set with
@@ -29,6 +31,9 @@ The shared-frame weight (a drone's n observations of one tag each carry n times 
 frame covariance, `build._world_obs`) needs n: the batch job uses the count at its cut,
 the foreground the count so far (so between epochs a drone's tag is at most
 1 + ln((n + m) / n) frames' worth after m new observations; the next epoch restores 1).
+
+Merges go through `merge_log` (droneswarm.world.mergelog) when one is given: every solve
+is recorded by the key of its inputs, and a replay given the recorded ones reuses them.
 
 Determinism. A version is a function of its inputs and of the two decisions it was built
 with (start a merge, adopt the merge started at version u), given the versions before
