@@ -11,6 +11,8 @@ not add); bad input is refused by name.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, Phase, given, settings
@@ -421,3 +423,39 @@ def test_a_tag_batch_fraction_out_of_range_is_refused() -> None:
     for bad in (-0.1, 1.0, float("nan")):
         with pytest.raises(WorldStreamError, match="tag_batch_fraction"):
             WorldStream(ORIGIN, SETTINGS, tag_batch_fraction=bad)
+
+
+def test_a_late_sighting_is_counted_in_the_world_model_and_changes_no_bit_of_the_track(
+) -> None:
+    """A target sighting that arrives after newer ones were filtered costs a re-filter of
+    the track: the world model reports it (late_observations, refilters, also through the
+    logged JSON), and the track is still the one of the set (the batch build's)."""
+    from droneswarm.logs.worldcodec import world_from_json, world_to_json
+
+    records = _records()
+    events = _interleave([1, 2, 3] * 2000)
+    half = len(events) // 2
+    late = next(i for i, (s, ev) in enumerate(events[:half])
+                if s == 1 and isinstance(ev, Observation) and ev.kind == "target"
+                and i > half // 2)
+    for i, (s, ev) in enumerate(events[:half]):
+        if i != late:
+            records[s].on_event(ev)
+    with WorldStream(ORIGIN, SETTINGS) as stream:
+        w1 = stream.step(_inputs(records), version=1, sync_merge=True).world
+        assert w1.targets[0].late_observations == 0 and w1.targets[0].refilters == 0
+        s, ev = events[late]
+        records[s].on_event(ev)  # older than the sightings the track has filtered
+        inputs = _inputs(records)
+        w2 = stream.step(inputs, version=2).world
+        t2 = w2.targets[0]
+        assert t2.late_observations == 1 and t2.refilters == 1
+        assert t2.n_accepted + t2.n_rejected == w1.targets[0].n_accepted + \
+            w1.targets[0].n_rejected + 1
+        back = world_from_json(json.loads(json.dumps(world_to_json(w2)))).targets[0]
+        assert (back.late_observations, back.refilters) == (1, 1)
+        batch = build_world(inputs, origin=ORIGIN, fusion_config=SETTINGS.fusion,
+                            mapping_config=SETTINGS.mapping, config=SETTINGS.world,
+                            version=2).world.targets[0]
+        np.testing.assert_array_equal(t2.position_m, batch.position_m)
+        np.testing.assert_array_equal(t2.cov, batch.cov)
