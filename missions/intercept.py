@@ -47,6 +47,7 @@ import _common
 import numpy as np
 
 from droneswarm.errors import DroneswarmError
+from droneswarm.mavlink.commands import CommandAck
 from droneswarm.mavlink.enums import MAV_LANDED_STATE_ON_GROUND as LANDED_ON_GROUND
 from droneswarm.missions import (
     InterceptConfig,
@@ -55,6 +56,7 @@ from droneswarm.missions import (
     plan_survey,
 )
 from droneswarm.missions.chaser import ChaserChoice, ChaserTrustConfig, choose_chasers
+from droneswarm.missions.own_frame import FrameRule, own_frames, rank_chasers
 from droneswarm.missions.pursuit import (
     Pursuit,
     PursuitConfig,
@@ -80,6 +82,9 @@ class Chase:
     refused: int  # ... it refused or did not answer
     outcome: DroneOutcome  # back on the ground?
     stopped: str = ""  # why the chase was given up early, if it was
+    frame_sigma_m: float = 0.0  # its own frame's sigma at arrival (else at the closest)
+    frame_blocked: int = 0  # steps within --arrive-m refused as arrival by its frame sigma
+    replaced: int = 0  # commands given up unanswered for a newer aim
 
 
 def tracked(world: WorldModel, now_us: int, args: argparse.Namespace) -> bool:
@@ -143,7 +148,11 @@ async def chase(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
     usable = {s: d for s, d in world.drones.items()
               if not d.faulty and d.link_ok and d.frame_known}
     choice = trusted(args, build, usable)
-    usable = {s: usable[s] for s in choice.allowed}
+    usable = {s: usable[s] for s in precise_first(args, build, choice.allowed)}
+    if not usable:
+        raise _common.ScriptError("no drone may chase: none is trusted with a frame known "
+                                  "well enough to arrive within "
+                                  f"{args.intercept_radius_m:g} m")
     airborne = {s: d for s, d in usable.items() if s in flights and not flights[s].done()}
     cfg = InterceptConfig(takeoff=not airborne, alt_m=swarm.settings.survey.alt_m,
                           speed_mps=args.intercept_speed)
@@ -152,7 +161,8 @@ async def chase(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
     pcfg = PursuitConfig(speed_mps=args.intercept_speed, lead_s=args.lead_s,
                          max_predict_s=args.max_predict_s, arrive_m=args.arrive_m,
                          fresh_s=args.fresh_s, search_spacing_m=geo.spacing_m,
-                         search_radius_m=args.search_radius_m)
+                         search_radius_m=args.search_radius_m, hold_lead_s=args.hold_lead_s,
+                         frame=frame_rule(args))
     jobs = {}
     for s, tid in sorted(plan.assignment.items()):
         tg = world.targets[tid]
@@ -184,6 +194,25 @@ def trusted(args: argparse.Namespace, build: WorldBuild, candidates: dict[int, A
         print(f"intercept: warning: no drone's trust is established yet: chasing with the "
               f"best standing ({', '.join(map(str, choice.allowed))})")
     return choice
+
+
+def frame_rule(args: argparse.Namespace) -> FrameRule:
+    return FrameRule(radius_m=args.intercept_radius_m, k_sigma=args.frame_k_sigma,
+                     frame_share=args.frame_share)
+
+
+def precise_first(args: argparse.Namespace, build: WorldBuild, allowed: tuple[int, ...],
+                  ) -> tuple[int, ...]:
+    """The allowed chasers whose own frame is precise (droneswarm.missions.own_frame),
+    else the able ones by frame sigma, saying which were left out and why."""
+    rank = rank_chasers(allowed, {s: f.sigma_m for s, f in own_frames(build).items()},
+                        frame_rule(args))
+    for s, why in sorted(rank.left_out.items()):
+        print(f"intercept: drone {s} may not chase: {why}")
+    if rank.chasers and not rank.precise:
+        print(f"intercept: warning: no chaser's frame is precise: chasing with the best "
+              f"known ({', '.join(f'{s}: sigma {rank.sigma_m[s]:.2f} m' for s in rank.chasers)})")
+    return rank.chasers
 
 
 def search_pattern(args: argparse.Namespace, swarm: Swarm) -> SearchGeometry:
@@ -227,7 +256,7 @@ async def chase_target(args: argparse.Namespace, swarm: Swarm, sysid: int, targe
         free = {d: e for d, e in build.world.drones.items()
                 if d not in busy and not e.faulty and e.link_ok and e.frame_known
                 and (d not in flights or flights[d].done())}
-        allowed = trusted(args, build, free).allowed
+        allowed = precise_first(args, build, trusted(args, build, free).allowed)
         flying = [t for d, t in flights.items() if d not in busy and not t.done()]
         if not allowed and flying:  # none free yet: wait for a survey drone to land
             await asyncio.wait(flying, return_when=asyncio.FIRST_COMPLETED)
@@ -261,63 +290,124 @@ async def pursue(args: argparse.Namespace, swarm: Swarm, pursuit: Pursuit,
     # messages pause on the ground) until its first timed message after take-off
     start_us = now_us = vehicle_time_us(swarm)
     arrived_us: int | None = None
-    best_m, refused, stopped, searching = float("inf"), 0, "", False
+    best_m, stopped, searching, sigma_m, blocked = float("inf"), "", False, 0.0, 0
     tick_us = int(args.reaim_period_s * 1e6)
-    while True:  # one step per --reaim-period-s of the chaser's own clock
-        await a.wait_for(lambda _st, t=now_us: vehicle_time_us(swarm) >= t + tick_us,
-                         timeout_s=swarm.settings.fly.link_lost_replan_s)
-        now_us = vehicle_time_us(swarm)
-        build = swarm.sup.latest
-        if build is None:
-            continue
-        me = build.world.drones.get(s)
-        if me is not None and me.faulty:  # its own sightings no longer count: give up
-            why = me.fault_evidence.split(";")[0]
-            stopped = f"drone {s} was quarantined during the chase ({why})"
-            break
-        step = pursuit.step(build.world, now_us, drone_world_m(swarm, build, s))
-        if step is not None:
-            if arrived_us is None:
-                best_m = min(best_m, step.aim.distance_m)
-            if step.searching and not searching:
-                print(f"intercept: drone {s}: target {pursuit.target_id} not where its "
-                      f"{step.aim.track_age_s:.0f} s old track puts it: searching around")
-            searching = step.searching
-            if step.send:
-                try:
-                    fence = swarm.rules().geofence_ned_m
-                    aim_m = (step.aim.aim_m if fence is None
-                             else inside_fence_m(step.aim.aim_m, fence))
-                    await swarm.reposition(s, aim_m, build, args.intercept_speed)
+    sender = LatestAim(swarm, s, args.intercept_speed, int(args.ack_wait_s * 1e6))
+    try:
+        while True:  # one step per --reaim-period-s of the chaser's own clock
+            await a.wait_for(lambda _st, t=now_us: vehicle_time_us(swarm) >= t + tick_us,
+                             timeout_s=swarm.settings.fly.link_lost_replan_s)
+            now_us = vehicle_time_us(swarm)
+            sender.collect()
+            build = swarm.sup.latest
+            if build is None:
+                continue
+            me = build.world.drones.get(s)
+            if me is not None and me.faulty:  # its own sightings no longer count: give up
+                why = me.fault_evidence.split(";")[0]
+                stopped = f"drone {s} was quarantined during the chase ({why})"
+                break
+            own = own_frames(build).get(s)
+            sig = float("inf") if own is None else own.sigma_m
+            step = pursuit.step(build.world, now_us, drone_world_m(swarm, build, s), sig)
+            if step is not None:
+                if arrived_us is None and step.aim.distance_m < best_m:
+                    best_m, sigma_m = step.aim.distance_m, sig
+                blocked += step.frame_blocked
+                if step.searching and not searching:
+                    print(f"intercept: drone {s}: target {pursuit.target_id} not where its "
+                          f"{step.aim.track_age_s:.0f} s old track puts it: searching around")
+                searching = step.searching
+                if step.send and sender.send(step.aim.aim_m, build, now_us):
                     pursuit.mark_sent(step, now_us)
-                except MissionValidationError:  # outside the rules: stop the run
-                    raise
-                except DroneswarmError as exc:  # refused or unanswered: say, retry
-                    refused += 1
-                    print(f"intercept: drone {s}: re-aim not accepted ({exc})")
-            if step.arrived and arrived_us is None:
-                arrived_us, best_m = now_us, step.aim.distance_m
-                print(f"intercept: drone {s} over target {pursuit.target_id} by its "
-                      f"estimate ({best_m:.2f} m) after {(now_us - start_us) / 1e6:.1f} s")
-        if arrived_us is not None and now_us - arrived_us >= args.hold_s * 1e6:
-            break
-        if arrived_us is None and now_us - start_us >= args.chase_budget_s * 1e6:
-            break
+                if step.arrived and arrived_us is None:
+                    arrived_us, best_m, sigma_m = now_us, step.aim.distance_m, sig
+                    print(f"intercept: drone {s} over target {pursuit.target_id} by its "
+                          f"estimate ({best_m:.2f} m, its frame sigma {sig:.2f} m) after "
+                          f"{(now_us - start_us) / 1e6:.1f} s")
+            if arrived_us is not None and now_us - arrived_us >= args.hold_s * 1e6:
+                break
+            if arrived_us is None and now_us - start_us >= args.chase_budget_s * 1e6:
+                break
+    finally:
+        await sender.aclose()
     outcome = await go_home(swarm, s)
-    return Chase(s, pursuit.target_id, start_us, arrived_us, best_m, pursuit.n_sent, refused,
-                 outcome, stopped)
+    return Chase(s, pursuit.target_id, start_us, arrived_us, best_m, sender.accepted,
+                 sender.refused, outcome, stopped, sigma_m, blocked, sender.replaced)
+
+
+class LatestAim:
+    """A chaser's DO_REPOSITIONs, sent without holding up its re-aim loop.
+
+    One command in flight at a time. A new aim waits while the one in flight is younger
+    than ack_wait_us of vehicle time (its ACK is due), and replaces it once older: a lost
+    COMMAND_ACK is retried for seconds of wall time (tens of vehicle seconds at a sim
+    speed-up), during which the target would have moved on. Counts what the vehicle
+    accepted, refused (said, and the loop carries on) and what was replaced unanswered;
+    an aim outside the run's rules (MissionValidationError) is raised from collect().
+    """
+
+    def __init__(self, swarm: Swarm, sysid: int, speed_mps: float, ack_wait_us: int) -> None:
+        self.swarm, self.sysid, self.speed_mps = swarm, sysid, speed_mps
+        self.ack_wait_us = ack_wait_us
+        self.task: asyncio.Task[CommandAck] | None = None
+        self.sent_us = 0
+        self.accepted = self.refused = self.replaced = 0
+
+    def collect(self) -> None:
+        """Count the command in flight if it has finished."""
+        t = self.task
+        if t is None or not t.done():
+            return
+        self.task = None
+        if t.cancelled():
+            return
+        exc = t.exception()
+        if exc is None:
+            self.accepted += 1
+        elif isinstance(exc, MissionValidationError):  # outside the rules: stop the run
+            raise exc
+        elif isinstance(exc, DroneswarmError):  # refused or unanswered: say, carry on
+            self.refused += 1
+            print(f"intercept: drone {self.sysid}: re-aim not accepted ({exc})")
+        else:
+            raise exc
+
+    def send(self, aim_m: np.ndarray, build: WorldBuild, now_us: int) -> bool:
+        """Send aim_m (3,) world NED (kept inside the fence); False: the command in flight
+        is still due its answer, try again next step."""
+        self.collect()
+        if self.task is not None:
+            if now_us - self.sent_us < self.ack_wait_us:
+                return False
+            self.task.cancel()
+            self.replaced += 1
+        fence = self.swarm.rules().geofence_ned_m
+        point_m = aim_m if fence is None else inside_fence_m(aim_m, fence)
+        self.task = asyncio.create_task(
+            self.swarm.reposition(self.sysid, point_m, build, self.speed_mps))
+        self.sent_us = now_us
+        return True
+
+    async def aclose(self) -> None:
+        """Give up the command in flight (the chaser is sent home next) and count it."""
+        if self.task is not None and not self.task.done():
+            self.task.cancel()
+            self.replaced += 1
+        if self.task is not None:
+            with contextlib.suppress(asyncio.CancelledError, DroneswarmError):
+                await self.task
+            self.task = None
 
 
 async def go_home(swarm: Swarm, sysid: int) -> DroneOutcome:
-    """Return to launch and wait until the drone is down (fly.mission_timeout_s)."""
-    a = swarm.sup.adapters[sysid]
+    """Return to launch and follow the drone until it is down (Swarm.until_landed)."""
     try:
-        await a.return_to_launch()
-        await a.wait_for(lambda st: not st.armed and st.landed_state == LANDED_ON_GROUND,
-                         timeout_s=swarm.settings.fly.mission_timeout_s)
-    except (DroneswarmError, TimeoutError) as exc:
+        await swarm.sup.adapters[sysid].return_to_launch()
+    except DroneswarmError as exc:
         return DroneOutcome(sysid, False, -1, 0, f"return home: {type(exc).__name__}: {exc}")
-    return DroneOutcome(sysid, True, 0, 1)
+    why = await swarm.until_landed(sysid)
+    return DroneOutcome(sysid, not why, 0, 1, f"return home: {why}" if why else "")
 
 
 def drone_world_m(swarm: Swarm, build: WorldBuild, sysid: int) -> np.ndarray:
@@ -344,11 +434,14 @@ def _judge_one(swarm: Swarm, c: Chase, args: argparse.Namespace) -> str:
     """Print one chase; why it did not intercept ("" when it did)."""
     s = c.sysid
     home = "back on the ground" if c.outcome.completed else f"NOT home: {c.outcome.reason}"
-    print(f"intercept: drone {s}: {c.commands} re-aims accepted, {c.refused} not; {home}")
+    print(f"intercept: drone {s}: {c.commands} re-aims accepted, {c.refused} not; {home}"
+          + (f" ({c.replaced} replaced unanswered by a newer aim)" if c.replaced else ""))
     if c.arrived_us is None:
+        framed = (f"; {c.frame_blocked} steps within {args.arrive_m:g} m refused as arrival: "
+                  f"its frame sigma {c.frame_sigma_m:.2f} m" if c.frame_blocked else "")
         return (f"{c.stopped}, before it reached target {c.target_id}" if c.stopped
                 else f"drone {s} did not reach target {c.target_id} within "
-                f"{args.chase_budget_s:g} s (closest estimate {c.estimate_m:.1f} m)")
+                f"{args.chase_budget_s:g} s (closest estimate {c.estimate_m:.1f} m{framed})")
     if swarm.fleet is not None:
         at_m, median_m, worst_m = score(swarm.fleet, s, c.target_id, c.arrived_us, args.hold_s)
         print(f"intercept: drone {s} arrived {at_m:.2f} m from target {c.target_id} "
@@ -440,8 +533,20 @@ async def main(argv: list[str] | None = None) -> int:
                         help="... image WIDTHxHEIGHT in pixels")
     parser.add_argument("--camera-range-m", type=float, default=60.0,
                         help="... farthest it detects a target")
-    parser.add_argument("--intercept-radius-m", type=float, default=3.0,
-                        help="sitl only: fail when the true distance at arrival is larger")
+    parser.add_argument("--intercept-radius-m", type=float, default=FrameRule.radius_m,
+                        help="arrival within this of the truth: the estimate plus the "
+                             "chaser's frame error must fit in it (sitl: fail when the "
+                             "true distance at arrival is larger)")
+    parser.add_argument("--frame-k-sigma", type=float, default=FrameRule.k_sigma,
+                        help="sigmas of the chaser's own frame counted in arrival")
+    parser.add_argument("--frame-share", type=float, default=FrameRule.frame_share,
+                        help="chasers whose k-sigma frame error is within this share of "
+                             "the radius are preferred (GPS drones)")
+    parser.add_argument("--hold-lead-s", type=float, default=p.hold_lead_s,
+                        help="after arrival, lead the target by its velocity times this")
+    parser.add_argument("--ack-wait-s", type=float, default=0.5,
+                        help="a newer aim replaces a command unanswered this long "
+                             "(vehicle time)")
     return await _common.run_script("intercept", intercept, parser.parse_args(argv))
 
 

@@ -10,6 +10,7 @@ scipy.optimize.linear_sum_assignment (rectangular: spare drones or targets stay 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -48,6 +49,15 @@ class InterceptResult:
     cost_s: np.ndarray  # (D, T) intercept times, rows sysids ascending, cols target ids ascending
 
 
+def predict_capped_m(target: TargetEstimate, time_us: int,
+                     max_predict_s: float = math.inf) -> np.ndarray:
+    """(3,) the constant-velocity prediction at time_us, held at max_predict_s past the
+    newest sighting (and never before it)."""
+    t_us = time_us if math.isinf(max_predict_s) else min(
+        time_us, target.time_us + int(round(max_predict_s * 1e6)))
+    return target.predict_m(max(t_us, target.time_us))
+
+
 def time_to_intercept(
     start_m: np.ndarray,
     target: TargetEstimate,
@@ -55,12 +65,16 @@ def time_to_intercept(
     speed_mps: float,
     fly_z_m: float,
     iterations: int,
+    max_predict_s: float = math.inf,
 ) -> tuple[float, np.ndarray]:
-    """(seconds, (3,) aim point) for a drone at start_m chasing target from now_us."""
+    """(seconds, (3,) aim point at fly_z_m) for a drone at start_m (3,) chasing target from
+    now_us: the fixed point of t = |aim(now + t) - start| / speed, the target predicted
+    at most max_predict_s past its newest sighting (the planner's one-shot aim and
+    pursuit's re-aim both)."""
     t_s = 0.0
     aim = np.zeros(3)
     for _ in range(iterations + 1):
-        p = target.predict_m(now_us + int(round(t_s * 1e6)))
+        p = predict_capped_m(target, now_us + int(round(t_s * 1e6)), max_predict_s)
         aim = np.array([p[0], p[1], fly_z_m])
         t_s = float(np.linalg.norm(aim - start_m)) / speed_mps
     return t_s, aim

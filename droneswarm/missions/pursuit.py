@@ -5,7 +5,7 @@ the plan was made; a target that turns in the meantime is missed by metres. Purs
 instead looks at each new world model and aims again:
 
 - aim time: now + max(time to intercept, lead_s). Far away, the drone flies to where the
-  target will be when it gets there (the fixed point of intercept.time_to_intercept);
+  target will be when it gets there (intercept.time_to_intercept, the planner's own);
   close by, it is pulled lead_s ahead of the target, the lag of a position controller
   chasing a moving set point plus the command's latency, so it keeps up instead of
   trailing behind.
@@ -15,7 +15,15 @@ instead looks at each new world model and aims again:
 - re-aim: a new command only when the aim moved resend_m or resend_s went by, so the link
   carries a few commands a second, not one per world version.
 - arrival: the drone's own estimate (the world model, not ground truth) within arrive_m
-  of the target's predicted position now, on a track at most fresh_s old.
+  of the target's predicted position now, on a track at most fresh_s old, and that
+  distance plus k_sigma times the chaser's own frame sigma within the frame rule's radius
+  (droneswarm.missions.own_frame: a GPS-denied chaser whose merged frame alone could put
+  it more than 3 m off does not say it arrived).
+- hold: once arrived, the drone follows the target: it is aimed at the target's position
+  now led by its velocity times hold_lead_s (the position controller's lag, 1 s for a
+  controller that flies 1 m/s per metre of error), re-aimed when that moved hold_resend_m,
+  and never sent searching (a track a few seconds old over the target is the world
+  model's latency, not a lost target).
 - search: a drone that reached (within search_start_m) where a stale track (older than
   fresh_s) puts the target has nothing left to aim at; it climbs to its search altitude
   and flies an Archimedean spiral out of that point (rings search_spacing_m apart), out
@@ -33,12 +41,14 @@ testable without a vehicle.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from droneswarm.missions.errors import PlanningError
 from droneswarm.missions.geometry import nearest_boundary_point
+from droneswarm.missions.intercept import predict_capped_m, time_to_intercept
+from droneswarm.missions.own_frame import FrameRule
 from droneswarm.world import TargetEstimate, WorldModel
 
 
@@ -55,6 +65,9 @@ class PursuitConfig:
     search_start_m: float = 5.0  # search once this close to where a stale track points
     search_spacing_m: float = 15.0  # between the rings of the search spiral
     search_radius_m: float = 40.0  # the spiral turns back towards its centre past this
+    hold_lead_s: float = 1.0  # after arrival: lead the target by its velocity times this
+    hold_resend_m: float = 0.25  # ... and re-aim when the aim moved this far
+    frame: FrameRule = field(default_factory=FrameRule)  # the chaser's frame in arrival
 
     def __post_init__(self) -> None:
         checks = {"speed_mps": self.speed_mps > 0, "lead_s": self.lead_s >= 0,
@@ -63,7 +76,8 @@ class PursuitConfig:
                   "fresh_s": self.fresh_s > 0, "iterations": self.iterations >= 1,
                   "search_start_m": self.search_start_m > 0,
                   "search_spacing_m": self.search_spacing_m > 0,
-                  "search_radius_m": self.search_radius_m > 0}
+                  "search_radius_m": self.search_radius_m > 0,
+                  "hold_lead_s": self.hold_lead_s >= 0, "hold_resend_m": self.hold_resend_m > 0}
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise PlanningError(f"PursuitConfig: invalid {', '.join(bad)} (see its comments)")
@@ -82,13 +96,6 @@ class Aim:
     distance_m: float  # horizontal, the drone's estimate to target_now_m
 
 
-def predict_capped_m(target: TargetEstimate, time_us: int, max_predict_s: float) -> np.ndarray:
-    """(3,) the constant-velocity prediction at time_us, held at max_predict_s past the
-    newest sighting (and never before it)."""
-    t_us = min(time_us, target.time_us + int(round(max_predict_s * 1e6)))
-    return target.predict_m(max(t_us, target.time_us))
-
-
 def aim_at(target: TargetEstimate, drone_m: np.ndarray, now_us: int, fly_z_m: float,
            config: PursuitConfig) -> Aim:
     """The aim for a drone at drone_m (3,) chasing target at vehicle time now_us."""
@@ -96,10 +103,8 @@ def aim_at(target: TargetEstimate, drone_m: np.ndarray, now_us: int, fly_z_m: fl
     p = np.asarray(drone_m, dtype=float)
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         raise PlanningError(f"drone position must be a finite (3,), got {p.shape}")
-    t_go = 0.0
-    for _ in range(cfg.iterations + 1):
-        q = predict_capped_m(target, now_us + int(round(t_go * 1e6)), cfg.max_predict_s)
-        t_go = float(np.linalg.norm(q[:2] - p[:2])) / cfg.speed_mps
+    t_go, _ = time_to_intercept(p, target, now_us, cfg.speed_mps, fly_z_m, cfg.iterations,
+                                cfg.max_predict_s)
     ahead_s = max(t_go, cfg.lead_s)
     aim_us = now_us + int(round(ahead_s * 1e6))
     q = predict_capped_m(target, aim_us, cfg.max_predict_s)
@@ -191,13 +196,16 @@ def spiral_m(center_m: np.ndarray, along_m: float, spacing_m: float, max_radius_
 @dataclass(frozen=True)
 class PursuitStep:
     """What to do after one world model: send `aim` when `send`; `arrived` once the
-    estimate says the drone is over the target; `searching` while it flies the search
-    spiral (see the module docstring)."""
+    estimate says the drone is over the target (counting its frame's sigma); `searching`
+    while it flies the search spiral; `holding` after arrival (see the module docstring).
+    `frame_blocked`: within arrive_m by the estimate, but its frame sigma forbids arrival."""
 
     aim: Aim
     send: bool
     arrived: bool
     searching: bool = False
+    holding: bool = False
+    frame_blocked: bool = False
 
 
 class Pursuit:
@@ -219,18 +227,26 @@ class Pursuit:
         self.n_sent = 0
         self.search_from_us: int | None = None  # vehicle time the search started
         self.search_center_m: np.ndarray | None = None
+        self.arrived_us: int | None = None  # vehicle time of the first arrived step
 
-    def step(self, world: WorldModel, now_us: int, drone_m: np.ndarray | None = None
-             ) -> PursuitStep | None:
+    def step(self, world: WorldModel, now_us: int, drone_m: np.ndarray | None = None,
+             frame_sigma_m: float = 0.0) -> PursuitStep | None:
         """The next step from this world model; drone_m (3,): the drone's world position
-        now when fresher than the model's. None when there is no estimate of the drone or
-        of the target (nothing to act on: keep the last command)."""
+        now when fresher than the model's; frame_sigma_m: its own frame's horizontal
+        1-sigma (own_frame.frame_sigma_m; 0 for a frame known exactly, inf for none: it
+        never arrives). None when there is
+        no estimate of the drone or of the target (nothing to act on: keep the last
+        command)."""
+        if not frame_sigma_m >= 0:  # inf (no frame estimate) never arrives; nan is refused
+            raise PlanningError(f"frame_sigma_m must be >= 0, got {frame_sigma_m}")
         target = world.targets.get(self.target_id)
         drone = world.drones.get(self.sysid)
         if target is None or (drone is None and drone_m is None):
             return None
         cfg = self.config
         at_m = drone_m if drone_m is not None else drone.position_m  # type: ignore[union-attr]
+        if self.arrived_us is not None:
+            return self._hold(target, at_m, now_us)
         aim = aim_at(target, at_m, now_us, self.search_z_m if self.searched else self.fly_z_m,
                      cfg)
         stale = aim.track_age_s > cfg.fresh_s
@@ -245,13 +261,29 @@ class Pursuit:
             along_m = cfg.speed_mps * ((now_us - since_us) / 1e6 + cfg.lead_s)
             xy = spiral_m(center_m, along_m, cfg.search_spacing_m, cfg.search_radius_m)
             aim = replace(aim, aim_m=np.array([xy[0], xy[1], self.search_z_m]))
-        send = (self.sent is None or self.sent_us is None
-                or float(np.linalg.norm(aim.aim_m[:2] - self.sent.aim_m[:2])) >= cfg.resend_m
-                or now_us - self.sent_us >= cfg.resend_s * 1e6)
-        arrived = aim.distance_m <= cfg.arrive_m and aim.track_age_s <= cfg.fresh_s
-        return PursuitStep(aim, send, arrived, searching)
+        close = aim.distance_m <= cfg.arrive_m and aim.track_age_s <= cfg.fresh_s
+        arrived = close and cfg.frame.arrival_ok(aim.distance_m, frame_sigma_m)
+        if arrived:
+            self.arrived_us = now_us
+        return PursuitStep(aim, self._send(aim, now_us, cfg.resend_m), arrived, searching,
+                           frame_blocked=close and not arrived)
+
+    def _hold(self, target: TargetEstimate, at_m: np.ndarray, now_us: int) -> PursuitStep:
+        """After arrival: the target now (capped prediction) led by its velocity."""
+        cfg = self.config
+        z_m = self.search_z_m if self.searched else self.fly_z_m
+        aim = aim_at(target, at_m, now_us, z_m, replace(cfg, lead_s=0.0))
+        led = aim.target_now_m[:2] + np.asarray(target.velocity_mps, float)[:2] * cfg.hold_lead_s
+        aim = replace(aim, aim_m=np.array([led[0], led[1], z_m]))
+        return PursuitStep(aim, self._send(aim, now_us, cfg.hold_resend_m), True,
+                           holding=True)
+
+    def _send(self, aim: Aim, now_us: int, resend_m: float) -> bool:
+        return (self.sent is None or self.sent_us is None
+                or float(np.linalg.norm(aim.aim_m[:2] - self.sent.aim_m[:2])) >= resend_m
+                or now_us - self.sent_us >= self.config.resend_s * 1e6)
 
     def mark_sent(self, step: PursuitStep, now_us: int) -> None:
-        """Record that step.aim was commanded (accepted by the vehicle) at now_us."""
+        """Record that step.aim was commanded at now_us."""
         self.sent, self.sent_us = step.aim, now_us
         self.n_sent += 1

@@ -489,10 +489,6 @@ class Swarm:
             note(st)
             return bool(st.armed and st.landed_state != LANDED_ON_GROUND)
 
-        def down_or_lost(st: AdapterState) -> bool:
-            note(st)
-            return (not st.armed and st.landed_state == LANDED_ON_GROUND) or not st.link_up
-
         def out(done: bool, why: str = "") -> DroneOutcome:
             return DroneOutcome(sysid, done, last, a.state.mission_total, why)
 
@@ -507,17 +503,33 @@ class Swarm:
             st = a.state
             return out(False, f"did not take off within {cfg.takeoff_grace_s:g} s (mode "
                               f"{st.mode}, mission item {st.mission_seq}/{st.mission_total})")
+        why = await self.until_landed(sysid, note)
+        return out(not why, why)
+
+    async def until_landed(self, sysid: int,
+                           on_state: Callable[[AdapterState], None] | None = None) -> str:
+        """Follow an airborne drone until it is back on the ground with its link up: ""
+        then, else why not (still flying after fly.mission_timeout_s, or its link lost
+        for fly.link_lost_replan_s). on_state(state) sees every state on the way."""
+        cfg = self.settings.fly
+        a = self.sup.adapters[sysid]
+
+        def down_or_lost(st: AdapterState) -> bool:
+            if on_state is not None:
+                on_state(st)
+            return (not st.armed and st.landed_state == LANDED_ON_GROUND) or not st.link_up
+
         while True:
             try:
                 st = await a.wait_for(down_or_lost, timeout_s=cfg.mission_timeout_s)
             except TimeoutError:
-                return out(False, f"still flying after {cfg.mission_timeout_s:g} s")
+                return f"still flying after {cfg.mission_timeout_s:g} s"
             if st.link_up:
-                return out(True)
+                return ""
             try:  # the link dropped: give it link_lost_replan_s to come back
                 await a.wait_for(lambda st: st.link_up, timeout_s=cfg.link_lost_replan_s)
             except TimeoutError:
-                return out(False, "lost its link")
+                return "lost its link"
 
     async def fly(self, sysids: Sequence[int], phase: str,
                   on_tick: Callable[[float], None] | None = None) -> dict[int, DroneOutcome]:

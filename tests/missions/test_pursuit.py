@@ -110,17 +110,17 @@ def test_resend_only_when_the_aim_moved_or_time_went_by() -> None:
 
 def test_arrival_needs_a_fresh_track_and_the_estimate_within_arrive_m() -> None:
     cfg = PursuitConfig(arrive_m=1.5, fresh_s=3.0)
-    pur = Pursuit(3, 1, FLY_Z, cfg)
     now = 20_000_000
     here = _target([10.0, 10.0, 0.0], [0.0, 0.0, 0.0], time_us=now - 1_000_000)
-    near = pur.step(_world(here, [11.0, 10.5, FLY_Z], now), now)
-    assert near is not None and near.arrived
-    far = pur.step(_world(here, [12.0, 10.0, FLY_Z], now), now)
+    near = Pursuit(3, 1, FLY_Z, cfg).step(_world(here, [11.0, 10.5, FLY_Z], now), now)
+    assert near is not None and near.arrived and not near.holding
+    far = Pursuit(3, 1, FLY_Z, cfg).step(_world(here, [12.0, 10.0, FLY_Z], now), now)
     assert far is not None and not far.arrived
     stale = _target([10.0, 10.0, 0.0], [0.0, 0.0, 0.0], time_us=now - 3_500_000)
-    old = pur.step(_world(stale, [10.0, 10.0, FLY_Z], now), now)
+    old = Pursuit(3, 1, FLY_Z, cfg).step(_world(stale, [10.0, 10.0, FLY_Z], now), now)
     assert old is not None and not old.arrived  # right over it, but the track is old
-    fresher = pur.step(_world(here, [40.0, 40.0, FLY_Z], now), now, np.array([10.2, 10, FLY_Z]))
+    fresher = Pursuit(3, 1, FLY_Z, cfg).step(_world(here, [40.0, 40.0, FLY_Z], now), now,
+                                             np.array([10.2, 10, FLY_Z]))
     assert fresher is not None and fresher.arrived  # the given position wins
 
 
@@ -360,3 +360,33 @@ def test_climbing_to_the_search_altitude_finds_sooner_and_more_often_than_at_20_
     high_s = np.median([t for t in high if t is not None])
     low_s = np.median([120.0 if t is None else t for t in low])
     assert high_s < 0.75 * low_s, (high, low)
+
+
+def test_after_arrival_it_follows_the_target_led_by_its_velocity_and_never_searches() -> None:
+    cfg = PursuitConfig(hold_lead_s=1.0, hold_resend_m=0.25, fresh_s=3.0)
+    pur = Pursuit(3, 1, FLY_Z, cfg, search_z_m=-40.0)
+    now = 10_000_000
+    tg = _target([10.0, 10.0, 0.0], [1.5, 0.0, 0.0], time_us=now - 500_000)
+    first = pur.step(_world(tg, [10.5, 10.0, FLY_Z], now), now)
+    assert first is not None and first.arrived and not first.holding
+    pur.mark_sent(first, now)
+    later = now + 5_000_000  # the track is 5.5 s old: a chase would search now
+    step = pur.step(_world(tg, [15.0, 10.0, FLY_Z], later), later)
+    assert step is not None and step.holding and step.arrived and not step.searching
+    now_m = predict_capped_m(tg, later, cfg.max_predict_s)
+    np.testing.assert_allclose(step.aim.aim_m, [now_m[0] + 1.5, now_m[1], FLY_Z])
+    pur.mark_sent(step, later)
+    near = pur.step(_world(tg, [15.0, 10.0, FLY_Z], later + 100_000), later + 100_000)
+    assert near is not None and not near.send  # the aim moved < hold_resend_m
+
+
+def test_the_re_aim_and_the_planner_share_one_time_to_intercept() -> None:
+    from droneswarm.missions.intercept import time_to_intercept
+    cfg = PursuitConfig(speed_mps=6.0, max_predict_s=3.0)
+    tg = _target([40.0, -20.0, 0.0], [1.0, 2.0, 0.0], time_us=1_000_000)
+    p = np.array([0.0, 0.0, FLY_Z])
+    aim = aim_at(tg, p, 2_000_000, FLY_Z, cfg)
+    t_s, _ = time_to_intercept(p, tg, 2_000_000, 6.0, FLY_Z, cfg.iterations, 3.0)
+    assert aim.time_to_go_s == t_s
+    uncapped, _ = time_to_intercept(p, tg, 2_000_000, 6.0, FLY_Z, cfg.iterations)
+    assert uncapped > t_s  # the target flees: predicting past 3 s puts it further
