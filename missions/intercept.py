@@ -9,12 +9,20 @@ velocity sigma under --track-sigma-mps). plan_intercept pairs drones with target
 (linear_sum_assignment on the time to intercept) among the drones whose trust the fusion
 has established (droneswarm.missions.chaser: enough contributions accepted against the
 other sources, no trust test even close to significant; a drone with a confidently wrong
-camera sees targets too, and is quarantined only later); drones not chasing anything
+camera sees targets too, and is quarantined only later) and, of those, the ones whose own
+position in the world is known well against the arrival radius
+(droneswarm.missions.own_frame: 3 sigma of the frame within a quarter of
+--intercept-radius-m, i.e. GPS drones; else the GPS-denied ones by the sigma of their
+merged frame, never one whose 3 sigma reaches the radius); drones not chasing anything
 finish their survey. Each chaser (taking off first if it is on the ground) is then flown in
 guided mode: every --reaim-period-s of vehicle time droneswarm.missions.pursuit looks at the
 latest world model, aims it where the target will be and sends a DO_REPOSITION when the
-aim moved (each point checked against the run's rules first), until it arrives, follows
-the target for --hold-s and returns home. A chaser that finds no target where a stale
+aim moved (each point checked against the run's rules first, and converted to the
+chaser's own frame with the build's latest frame of it), until it arrives, follows the
+target for --hold-s (aimed at it led by its velocity times --hold-lead-s, re-aimed every
+0.25 m) and returns home. A command does not hold up the loop: a newer aim replaces one
+whose ACK is --ack-wait-s overdue (a lost ACK is retried for seconds of wall time, tens of
+vehicle seconds at a sim speed-up). A chaser that finds no target where a stale
 track put it climbs to the camera's search altitude and flies a search spiral around that
 point until it sees it again (droneswarm.missions.pursuit.search_geometry: the altitude
 and ring spacing from the camera's field of view and range). A chaser quarantined by the
@@ -23,10 +31,12 @@ to a landed drone, established ones first.
 
 Arrival is the mission's own decision: the first instant its estimate (the drone's
 latest position, the world model's track predicted to now) puts the drone within
---arrive-m of the target on a track at most --fresh-s old, within --chase-budget-s of
-vehicle time. With the sitl fleet the script then scores it against ground truth: the
-true horizontal distance between drone and target at that instant (and the median and
-largest distance while it followed the target for --hold-s).
+--arrive-m of the target on a track at most --fresh-s old, and that distance plus
+--frame-k-sigma times the chaser's frame sigma within --intercept-radius-m (a merged
+frame that alone could put it more than 3 m off never says it arrived), within
+--chase-budget-s of vehicle time. With the sitl fleet the script then scores it against
+ground truth: the true horizontal distance between drone and target at that instant (and
+the median and largest distance while it followed the target for --hold-s).
 
 Exit code 0 when every chaser arrived (and, with ground truth, was within
 --intercept-radius-m of its true target when it said so); 2 with a message naming the
