@@ -7,14 +7,17 @@ printed (ground-truth lines included) and its exit code.
 
 from __future__ import annotations
 
+import asyncio
 import importlib.util
 import json
 import re
 import sys
 import time
+import types
 from pathlib import Path
 from types import ModuleType
 
+import numpy as np
 import pytest
 
 from sitl.fleet import SimFleet
@@ -117,6 +120,74 @@ async def test_intercept_that_does_not_arrive_exits_2_saying_why(script, capsys)
     assert re.search(r"intercept: error: intercept failed: drone \d+ did not reach target 1 "
                      r"within 3 s \(closest estimate [\d.]+ m\)", err), err
     assert "back on the ground" in out  # sent home all the same
+
+
+@pytest.mark.timeout(120)
+async def test_intercept_with_no_frame_good_enough_for_the_radius_exits_2_saying_why(  # type: ignore[no-untyped-def]
+        script, capsys) -> None:
+    """A 5 cm radius: even a GPS frame's 3 sigma (9 cm) could put the chaser outside it,
+    so no drone is sent, and the script says why instead of claiming an intercept."""
+    rc, out, err = await _run(script, capsys, "intercept", "--speedup", "10",
+                              "--intercept-radius-m", "0.05")
+    assert rc == 2, out + err
+    assert re.search(r"^intercept: drone \d+ may not chase: frame sigma [\d.]+ m: 3 sigma "
+                     r">= 0.05 m", out, re.M), out + err
+    assert "no drone may chase: none is trusted with a frame known well enough" in err, err
+
+
+class _FakeSwarm:
+    """reposition() answers when the test says: accept, refuse, or never (a lost ACK)."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[np.ndarray, asyncio.Future[object]]] = []
+
+    def rules(self):  # type: ignore[no-untyped-def]
+        return types.SimpleNamespace(geofence_ned_m=None)
+
+    async def reposition(self, sysid: int, aim_m: np.ndarray, build: object,
+                         speed_mps: float) -> object:
+        fut: asyncio.Future[object] = asyncio.get_running_loop().create_future()
+        self.calls.append((aim_m, fut))
+        return await fut
+
+
+async def _settle() -> None:
+    for _ in range(3):
+        await asyncio.sleep(0)  # let the command task run to its await / finish
+
+
+async def test_a_re_aim_waits_for_a_due_ack_and_replaces_an_overdue_one(script) -> None:  # type: ignore[no-untyped-def]
+    from droneswarm.missions import MissionValidationError
+    from droneswarm.missions.errors import PlanningError
+    mod = script("intercept")
+    fake = _FakeSwarm()
+    aims = mod.LatestAim(fake, 3, 8.0, ack_wait_us=500_000)
+    assert aims.send(np.array([1.0, 0.0, -20.0]), None, 1_000_000)
+    await _settle()
+    assert not aims.send(np.array([2.0, 0.0, -20.0]), None, 1_200_000)  # its ACK is due
+    assert len(fake.calls) == 1
+    assert aims.send(np.array([3.0, 0.0, -20.0]), None, 1_600_000)  # overdue: replaced
+    await _settle()
+    assert fake.calls[0][1].cancelled() and aims.replaced == 1 and len(fake.calls) == 2
+    fake.calls[1][1].set_result("ack")
+    await _settle()
+    aims.collect()
+    assert aims.accepted == 1 and aims.task is None
+    assert aims.send(np.array([4.0, 0.0, -20.0]), None, 1_700_000)
+    await _settle()
+    fake.calls[2][1].set_exception(PlanningError("denied"))  # a droneswarm error: counted
+    await _settle()
+    aims.collect()
+    assert aims.refused == 1 and aims.accepted == 1
+    assert aims.send(np.array([5.0, 0.0, -20.0]), None, 1_800_000)
+    await _settle()
+    fake.calls[3][1].set_exception(MissionValidationError("outside the fence"))
+    await _settle()
+    with pytest.raises(MissionValidationError):  # outside the rules: the run stops
+        aims.collect()
+    assert aims.send(np.array([6.0, 0.0, -20.0]), None, 1_900_000)
+    await aims.aclose()  # the one in flight is given up and counted
+    assert aims.replaced == 2 and fake.calls[4][1].cancelled()
 
 
 @pytest.mark.timeout(120)
