@@ -107,8 +107,8 @@ async def test_intercept_arrives_near_the_true_target(script, capsys, tmp_path: 
                       out, re.M)
     assert miss and float(miss[0]) <= 3.0, out
     sent = re.findall(rf"^intercept: drone {chaser}: (\d+) re-aims accepted, 0 not; back on "
-                      "the ground$", out, re.M)
-    assert sent and int(sent[0]) >= 2, out  # re-aimed on the way, and came home
+                      r"the ground( \(\d+ replaced unanswered by a newer aim\))?$", out, re.M)
+    assert sent and int(sent[0][0]) >= 2, out  # re-aimed on the way, and came home
     assert sorted(_completed(out, "survey")) == [3 - chaser], out  # the other one finished
 
 
@@ -186,6 +186,7 @@ async def test_a_re_aim_waits_for_a_due_ack_and_replaces_an_overdue_one(script) 
     with pytest.raises(MissionValidationError):  # outside the rules: the run stops
         aims.collect()
     assert aims.send(np.array([6.0, 0.0, -20.0]), None, 1_900_000)
+    await _settle()
     await aims.aclose()  # the one in flight is given up and counted
     assert aims.replaced == 2 and fake.calls[4][1].cancelled()
 
