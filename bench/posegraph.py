@@ -78,10 +78,31 @@ VARIANTS = {  # verification policies compared by --variant (see the README)
 VARIANT = "default"
 
 
+OVERRIDES: dict[str, object] = {}  # --config KEY=VALUE
+
+
 def bench_config(dim: int) -> MappingConfig:
     """The merge configuration the benchmark uses (datasets are not gravity-aligned)."""
-    extra = VARIANTS.get(VARIANT, {})
+    extra = {**VARIANTS.get(VARIANT, {}), **OVERRIDES}
     return MappingConfig(gravity_aligned=False, compute_marginals=False, **extra)
+
+
+def parse_override(text: str) -> tuple[str, object]:
+    """KEY=VALUE of a MappingConfig field, VALUE typed as the field's default."""
+    key, sep, value = text.partition("=")
+    defaults = MappingConfig()
+    if not sep or not hasattr(defaults, key):
+        raise argparse.ArgumentTypeError(f"--config {text!r}: need KEY=VALUE, KEY a "
+                                         "MappingConfig field")
+    kind = type(getattr(defaults, key))
+    if kind is bool:
+        if value.lower() not in ("true", "false", "1", "0"):
+            raise argparse.ArgumentTypeError(f"--config {text!r}: {key} is true or false")
+        return key, value.lower() in ("true", "1")
+    try:
+        return key, kind(value)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"--config {text!r}: {e}") from e
 
 
 # -- reference and split --
@@ -429,6 +450,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--verbose", action="store_true", help="one line per run")
     ap.add_argument("--variant", default="default", choices=["default", *VARIANTS],
                     help="verification policy of 'ours' (default: MappingConfig's)")
+    ap.add_argument("--config", action="append", default=[], type=parse_override,
+                    metavar="KEY=VALUE", help="a MappingConfig field for 'ours' (repeatable)")
     ap.add_argument("--world", action="store_true",
                     help="the synthetic 4-drone world table instead of the g2o datasets")
     args = ap.parse_args(argv)
@@ -436,6 +459,7 @@ def main(argv: list[str] | None = None) -> int:
         args.datasets = [] if args.graph else list(DATASETS)
     global VARIANT, BASELINE
     VARIANT = args.variant
+    OVERRIDES.update(dict(args.config))
     seeds = args.seed_list if args.seed_list is not None else list(range(args.seeds))
     print(f"# {' '.join(sys.argv)}")
     if args.world:

@@ -46,10 +46,16 @@ class MappingConfig:
     verify_rounds: int = 5  # rounds of the prune phase
     grow_rounds: int = 20  # at most, of the grow phase (it ends when nothing changes)
     retest_with_drift: bool = True  # rejected closures re-tested with the estimate's drift
-    # ... and against a solve with the likeliest under DCS, up to this many times. Off by
-    # default: it recovers manhattan (1.3 m -> 0.016 m) but admits near-consistent random
-    # closures on intel K=3 p=0.7 (0.17-0.50 m where off gives 0-0.24 m) (bench/posegraph.py)
-    probe_rounds: int = 0
+    # ... and against a solve with the likeliest under DCS, up to this many times (0: off);
+    # it recovers manhattan (1.3 m -> 0.017 m) and FR079 K=5 (0.20 m -> 0) (bench/posegraph.py)
+    probe_rounds: int = 3
+    # a closure passing the probe must also agree (PCM, at the estimate without it) with
+    # another that passes (the drone pair's drift between them allowed) or, with
+    # probe_support, with an accepted closure of the same drone pair (no drift allowed): a
+    # lone random closure the DCS solve bent the map towards is not admitted (intel K=3
+    # p=0.7: 0.17-0.50 m without this check)
+    probe_confirm: bool = True
+    probe_support: bool = True
     probe_min: int = 20  # candidates per probe at least (at most: the accepted closures)
     leave_one_out: bool = False  # accepted closures must be predicted by the others
     adaptive_gate: bool = True  # gates follow the residual scale of the consensus set

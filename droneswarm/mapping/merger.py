@@ -11,11 +11,11 @@ optimize():
    chi2 gate, and a rejected closure also against the estimate's drift between its
    keyframes when another closure at the same revisit confirms it; re-solves until the
    accepted set stops changing (a re-tested closure whose solve breaks accepted ones is
-   taken back out for good); when it settles (and probe_rounds > 0, off by default), the
-   rejected closures the estimate's drift explains best are probed against a solve that
-   holds them under DCS (a
-   region only they hold together is bent in an estimate without them), and the grow
-   goes on from what passes; then prunes: the gates shrink to the residual scale the
+   taken back out for good); when it settles (and probe_rounds > 0), the rejected
+   closures the estimate's drift explains best are probed against a solve that holds
+   them under DCS (a region only they hold together is bent in an estimate without them),
+   and the grow goes on from those that pass and agree with another closure (PCM); then
+   prunes: the gates shrink to the residual scale the
    consensus set shows (datasets and sensors often state covariances far looser than
    their noise) and the set is re-tested and re-solved until it settles again. A drone
    most of whose shared tags fail is quarantined; a drone no accepted constraint joins to
@@ -256,6 +256,13 @@ class MapMerger:
         At most as many candidates as closures are accepted (at least probe_min), those
         the estimate's drift explains best (innovation_chi2): with 90% random closures,
         all of them would cost minutes of fill-in and outnumber the true ones.
+        With probe_confirm, a candidate that passes must also be pairwise consistent (PCM
+        at the estimate without the candidates, MergeProblem._confirmed) with another
+        that passes, the drone pair's drift between them allowed, or (probe_support) with
+        an accepted closure of the pair, no drift allowed: the true closures of a bent
+        region ask for the same correction of it, a random closure that the DCS solve
+        bent the map towards asks for its own (on intel such closures fit within 0.06 of
+        chi2 at the probe's solve and cost 0.17-0.50 m of ATE).
         """
         if session is not None:
             return set()
@@ -278,7 +285,24 @@ class MapMerger:
             return set()
         chi = p.chi2(out.values)
         gate = min(p.gate(p.dof), p.gate_pose)
-        return {c for c in cands if chi[c] < gate}
+        passed = [i for i, cl in enumerate(p.closures) if cl.cid in cands and chi[cl.cid] < gate]
+        if not self.config.probe_confirm:
+            return {p.closures[i].cid for i in passed}
+        by_pair: dict[tuple[int, int], list[int]] = {}
+        for i in passed:
+            cl = p.closures[i]
+            by_pair.setdefault((min(cl.drone, cl.other), max(cl.drone, cl.other)), []).append(i)
+        held: dict[tuple[int, int], list[int]] = {}
+        if self.config.probe_support:
+            for i, cl in enumerate(p.closures):
+                if cl.cid in accepted:
+                    held.setdefault((min(cl.drone, cl.other), max(cl.drone, cl.other)),
+                                    []).append(i)
+        admitted: set[Cid] = set()
+        for pair, idx in sorted(by_pair.items()):
+            admitted |= p._confirmed(estimate, pair, idx, drift=True)
+            admitted |= p._confirmed(estimate, pair, idx, support=tuple(held.get(pair, ())))
+        return admitted
 
     def _detach_unlinked(self, p: MergeProblem, accepted: set[Cid]) -> bool:
         """Aligned drones that no accepted constraint joins to the root lose their frame

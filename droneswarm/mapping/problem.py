@@ -521,13 +521,17 @@ class MergeProblem:
         return np.asarray(np.einsum("na,na->n", xi, sol))
 
     def _confirmed(self, values: gtsam.Values, pair: tuple[int, int],
-                   idx: list[int]) -> set[Cid]:
-        """The closures (indices into self.closures) consistent with at least one other."""
-        if len(idx) < 2:
+                   idx: list[int], drift: bool = False,
+                   support: tuple[int, ...] = ()) -> set[Cid]:
+        """The closures of idx (indices into self.closures) consistent with at least one
+        other of idx or of support (with drift: the pair's drift between them allowed,
+        else none)."""
+        rows = list(idx) + [i for i in support if i not in set(idx)]
+        if len(idx) < 1 or len(rows) < 2:
             return set()
         r, s = pair
         ps, qs, hs, vt, vr = [], [], [], [], []
-        for i in idx:
+        for i in rows:
             cl = self.closures[i]
             a = from_gtsam(_pose(values, F.pose_key(cl.drone, self.data[cl.drone].e_from[
                 cl.edge]), self.dim))
@@ -548,10 +552,10 @@ class MergeProblem:
         for p_, q_, h_, a_, b_ in zip(ps, qs, hs, vt, vr, strict=True):
             c.add(p_, q_, h_, (), a_, b_)
         full = self._noise(r, s, c)  # no drift between the two: the same revisit
-        noise = PairNoise(full.var_t_m2, full.var_r_rad2)
+        noise = full if drift else PairNoise(full.var_t_m2, full.var_r_rad2)
         p_m, q_m, h_m, o_m = c.arrays()
         adj = consistency_matrix(p_m, q_m, h_m, o_m, noise, self.config)
-        deg = adj.sum(axis=1) - 1
+        deg = adj[: len(idx)].sum(axis=1) - 1
         return {self.closures[i].cid for i, dgr in zip(idx, deg, strict=True) if dgr >= 1}
 
     def _gap_m(self, d: int, k: int, marks: dict[int, int], keys: np.ndarray,

@@ -32,7 +32,7 @@ def manhattan_slice(shared_data: Path) -> PoseGraphData:
                          edges=[e for e in d.edges if e[0] < N_POSES and e[1] < N_POSES])
 
 
-PROBE = {"probe_rounds": 3}  # off by default (see MappingConfig.probe_rounds)
+PROBE = {"probe_rounds": 3}  # the default (see MappingConfig.probe_rounds)
 
 
 def _merge(bench, sp, **overrides: object) -> MergeResult:
@@ -91,3 +91,53 @@ def test_rounds_cut_short_still_settle_on_a_converged_solve(manhattan_slice, ref
     gate = m._last_problem.gate_pose  # the accepted set passes its gate at the answer
     accepted = [c for c in r.constraints if c.kind == "closure" and c.status == "accepted"]
     assert accepted and max(c.chi2 for c in accepted) < gate
+
+
+def _graph(shared_data: Path, name: str, n_poses: int | None = None) -> PoseGraphData:
+    """The public graph name, or its first n_poses poses and the edges among them."""
+    path = shared_data / "posegraph" / f"{name}.g2o"
+    if not path.is_file():
+        pytest.skip(f"{path} is missing (set DRONESWARM_SHARED_DATA)")
+    d = read_g2o(path, strict=False)
+    if n_poses is None:
+        return d
+    return PoseGraphData(dim=d.dim, poses={i: d.poses[i] for i in range(n_poses)},
+                         edges=[e for e in d.edges if e[0] < n_poses and e[1] < n_poses])
+
+
+def _decided(r: MergeResult, sp) -> tuple[set, set]:
+    """(outliers accepted, true closures rejected)."""
+    closures = [c for c in r.constraints if c.kind == "closure"]
+    accepted = {("closure", c.drone_id, c.item) for c in closures if c.status == "accepted"}
+    rejected = {("closure", c.drone_id, c.item) for c in closures if c.status == "rejected"}
+    return accepted & sp.outliers, rejected - sp.outliers
+
+
+@pytest.mark.parametrize("seed", [1])
+def test_a_lone_random_closure_the_probe_bends_the_map_to_is_not_admitted(
+        shared_data: Path, seed: int) -> None:
+    """intel's first 900 poses, K=3 p=0.7: a random closure fits the DCS probe's solve,
+    which it bent towards itself; no other closure asks for the same correction (on all
+    of intel, seeds 0-4, such closures cost 0.17-0.50 m of ATE)."""
+    bench = load_bench()
+    sp = bench.split(_graph(shared_data, "intel", 900), 3, 0.7, seed=seed)
+    unconfirmed = _merge(bench, sp, probe_confirm=False)  # the failure: it gets in
+    assert _decided(unconfirmed, sp)[0], "the probe admitted no outlier without the check"
+    r = _merge(bench, sp)
+    assert r.converged, r.message
+    outliers_in, true_out = _decided(r, sp)
+    assert not outliers_in and not true_out, (outliers_in, true_out)
+
+
+def test_a_weakly_linked_drone_gets_its_true_closures_back(shared_data: Path) -> None:
+    """FR079 K=5 p=0: drone 4 is held by two accepted closures to drone 2 and odometry;
+    its closures to drones 0 and 3 fail one by one against an estimate without them
+    (0.20 m of ATE) and pass together in the probe."""
+    bench = load_bench()
+    sp = bench.split(_graph(shared_data, "FR079"), 5, 0.0, seed=0)
+    without = _merge(bench, sp, probe_rounds=0)
+    lost = _decided(without, sp)[1]
+    assert {c[1] for c in lost} & {0, 3}, lost  # the failure: drone 4's closures are out
+    r = _merge(bench, sp)
+    assert r.converged, r.message
+    assert _decided(r, sp) == (set(), set())
