@@ -70,6 +70,7 @@ class KeyEval:
     n_equivocated: int
     note: str = ""
     generation: int = -1  # the ledger's refresh generation `cached` was built in
+    counts: list[int] | None = None  # rows accepted, rejected, conflicting, quarantined
     cached: Belief | None = field(default=None, repr=False)
 
     def belief(self, store: Store, names: Sequence[Source], q_names: tuple[Source, ...],
@@ -78,7 +79,8 @@ class KeyEval:
         if self.estimate is None:
             return None
         mean, cov, y_mat, y_vec = self.estimate
-        counts = np.bincount(self.status, minlength=5)[:4].tolist()
+        counts = (self.counts if self.counts is not None
+                  else np.bincount(self.status, minlength=5)[:4].tolist())
         ids = IdSource(store.src, store.seq, self.idx, self.status, names)
         return Belief(self.key, mean, cov, y_mat, y_vec, self.rule, self.conflict, q_names,
                       self.time_us, counts, ids, q_evidence, equivocated)
@@ -116,9 +118,14 @@ def _known_centres(centres: Sequence[Centres | None] | None, blk_seg: np.ndarray
         return None
     nb = blk_seg.shape[0]
     vals, known = np.zeros((3, nb)), np.zeros(nb, dtype=bool)
-    segs = [s for s, c in enumerate(centres) if c]
-    for b in np.flatnonzero(np.isin(blk_seg, segs)).tolist():
-        got = centres[int(blk_seg[b])].get(int(blk_src[b]))  # type: ignore[union-attr]
+    if len(centres) == 1:  # one key: every block is its
+        blocks: list[int] = list(range(nb))
+    else:
+        segs = [s for s, c in enumerate(centres) if c]
+        blocks = np.flatnonzero(np.isin(blk_seg, segs)).tolist()
+    seg_of, src_of = blk_seg.tolist(), blk_src.tolist()
+    for b in blocks:
+        got = centres[seg_of[b]].get(src_of[b])  # type: ignore[union-attr]
         if got is not None:
             vals[:, b] = got
             known[b] = True
@@ -173,8 +180,15 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
         _keep_centres(centres, res.centres, None if known is None else known[1],
                       np.diff(np.r_[blk_first, m]), blk_seg, blk_src)
     active, sums, v = res.active, res.sums, res.verdict
-    minor, conflicts, swapped = _conflicts(rows, testable & ~active, active, sums, excluded,
-                                           config, d, store, idx, names, rank)
+    # The rows left out, per key (active rows are testable); too few for a second
+    # cluster anywhere (the usual case) means no conflict search (_conflicts' own test).
+    n_test = sizes if not corr.any() else np.bincount(seg, weights=testable, minlength=nseg)
+    n_rest = n_test - sums[2]
+    if ((n_rest > 0) & (n_rest >= config.conflict_min_fraction * sums[2])).any():
+        minor, conflicts, swapped = _conflicts(rows, testable & ~active, active, sums,
+                                               excluded, config, d, store, idx, names, rank)
+    else:
+        minor, conflicts, swapped = np.zeros(m, dtype=bool), {}, None
     if swapped is not None:
         active = swapped
         sums = group_sums(rows, active, seg, nseg)
@@ -187,16 +201,24 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
     else:
         minor_c = np.zeros(m, dtype=bool)
     thr_b = chi2_bound(config.gate_block_confidence, d)
+    r0, r1, _b0, _b1, b_starts, b_ends = bounds
+    per: np.ndarray | None = None
     if k == 6 and m:
         from droneswarm.fusion.kernels import finish3
 
-        _r0, _r1, b0, b1, _s0, _s1 = rows.bounds()
-        status, cnts, d2b, tested_b = finish3(
-            rows.cols, b0, b1, active, excluded, corr, minor_c, counted, v.d2, v.tested,
-            v.others_p, v.others_x, v.others_ok, thr_e, thr_b)
+        bs = res.block_sums if swapped is None else None
+        if bs is None:
+            bs = (np.zeros((6, 0)), np.zeros((3, 0)), np.zeros(0, dtype=np.int64))
+        b0, b1 = bounds[2], bounds[3]
+        status, cnts, d2b, tested_b, t_max_all, pending, all_q, per = finish3(
+            rows.cols, b0, b1, b_starts, b_ends, active, excluded, corr, minor_c, counted,
+            v.d2, v.tested, v.others_p, v.others_x, v.others_ok, thr_e, thr_b, bs[0], bs[1],
+            bs[2], swapped is None and res.block_sums is not None, idx, store.time_us)
     else:
         status, cnts, d2b, tested_b = finish_reference(rows, active, excluded, corr, minor_c,
                                                        counted, v, thr_e, thr_b)
+        t_max_all, pending, all_q = seg_summary(status, idx, store.time_us, r0, r1, ACCEPTED,
+                                                PENDING, QUARANTINED)
     nb = rows.nblk
     ev = np.zeros((nb, len(EVIDENCE)), dtype=np.int64)
     ev[:, [E_TESTED, E_REJECTED, E_ACCEPTED, E_CONFLICTING, E_MINORITY, E_PRESENT]] = cnts
@@ -209,14 +231,12 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
     y_mats = symops.unpack(sums[0])
     finite = (np.isfinite(p_all).all(axis=0) & np.isfinite(x_all).all(axis=0)
               & np.isfinite(sums[0]).all(axis=0) & np.isfinite(sums[1]).all(axis=0))
-    r0, r1, _b0, _b1, b_starts, b_ends = bounds
     starts = r0
-    t_max_all, pending, all_q = seg_summary(status, idx, store.time_us, r0, r1, ACCEPTED,
-                                            PENDING, QUARANTINED)
     out: list[KeyEval] = []
     for s, (key, _rows, excl, n_eq) in enumerate(keys):
         a, b = int(starts[s]), int(starts[s] + sizes[s])
-        st = status[a:b].copy()
+        st = status[a:b].copy() if nseg > 1 else status
+        counts = per[s, :4].tolist() if per is not None and not pending[s] else None
         t_max = int(t_max_all[s]) if t_max_all[s] > np.iinfo(np.int64).min else 0
         est: tuple[np.ndarray, ...] | None = None
         note = ""
@@ -234,7 +254,8 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
                     else "no contribution passed the gate")
         bsl = slice(int(b_starts[s]), int(b_ends[s]))
         out.append(KeyEval(key, excl, idx[a:b], st, est, rule,  # type: ignore[arg-type]
-                           conflicts.get(s), blk_src[bsl], ev[bsl], t_max, n_eq, note))
+                           conflicts.get(s), blk_src[bsl], ev[bsl], t_max, n_eq, note,
+                           counts=counts))
     return out
 
 

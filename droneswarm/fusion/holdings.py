@@ -206,6 +206,8 @@ class Holdings:
             self.where.add(comp[sl], (b.d << SHIFT) | row)
             self.n_ids[codes[j]] += 1
         self._file_rows(kcodes[sl], codes[sl], row, b.d)
+        if not live:
+            self.key_list[int(kcodes[j])].changed(int(codes[j]))
         return int(row[0])
 
     def _file_rows(self, kcodes: np.ndarray, codes: np.ndarray, rows: np.ndarray,

@@ -202,7 +202,7 @@ def digests(words: np.ndarray, nw: int, time_us: np.ndarray, corr: np.ndarray,
 @njit(**_JIT)
 def insert_cols(cols: np.ndarray, at: np.ndarray, new: np.ndarray, out: np.ndarray) -> None:
     """out (18, m + k) = np.insert(cols, at, new, axis=1) for cols (18, m), new (18, k),
-    at (k,) non-decreasing; each component copied in runs."""
+    at (k,) non-decreasing; each component copied in runs (slice copies: memcpy speed)."""
     m = cols.shape[1]
     k = at.shape[0]
     for c in range(18):
@@ -210,16 +210,13 @@ def insert_cols(cols: np.ndarray, at: np.ndarray, new: np.ndarray, out: np.ndarr
         dst = 0
         for j in range(k):
             p = at[j]
-            while src < p:
-                out[c, dst] = cols[c, src]
-                src += 1
-                dst += 1
+            n = p - src
+            out[c, dst: dst + n] = cols[c, src: p]
+            src = p
+            dst += n
             out[c, dst] = new[c, j]
             dst += 1
-        while src < m:
-            out[c, dst] = cols[c, src]
-            src += 1
-            dst += 1
+        out[c, dst: dst + m - src] = cols[c, src: m]
 
 
 @njit(**_JIT)
@@ -304,25 +301,84 @@ def _masked_sum(cols: np.ndarray, a: int, b: int, mask: np.ndarray, t: np.ndarra
 
 
 @njit(**_JIT)
-def _verdict(cols: np.ndarray, s: int, r0: np.ndarray, r1: np.ndarray,
-             b0: np.ndarray, b1: np.ndarray, ba: int, bb: int, active: np.ndarray,
-             thr: float, sy: np.ndarray, sv: np.ndarray, cnt: np.ndarray, bsy: np.ndarray,
-             bsv: np.ndarray, bcnt: np.ndarray, op: np.ndarray, ox: np.ndarray,
-             ook: np.ndarray, d2: np.ndarray, tested: np.ndarray, passed: np.ndarray,
-             ) -> None:
-    """robust.verdict for segment s (blocks ba..bb)."""
-    t = np.zeros(9)
+def _active_sums(cols: np.ndarray, s: int, b0: np.ndarray, b1: np.ndarray, ba: int,
+                 bb: int, active: np.ndarray, sy: np.ndarray, sv: np.ndarray, cnt: np.ndarray,
+                 bsy: np.ndarray, bsv: np.ndarray, bcnt: np.ndarray) -> None:
+    """Sequential sums of (Y, y) over the active rows of segment s (blocks ba..bb), per
+    block and for the segment, in one pass: each sum adds its rows in row order, so it
+    has the bits of _masked_sum over the block or the segment."""
+    g0 = g1 = g2 = g3 = g4 = g5 = g6 = g7 = g8 = 0.0
+    gn = 0
     for b in range(ba, bb):
-        bcnt[b] = _masked_sum(cols, b0[b], b1[b], active, t)
-        for c in range(6):
-            bsy[c, b] = t[c]
-        for c in range(3):
-            bsv[c, b] = t[6 + c]
-    cnt[s] = _masked_sum(cols, r0[s], r1[s], active, t)
-    for c in range(6):
-        sy[c, s] = t[c]
-    for c in range(3):
-        sv[c, s] = t[6 + c]
+        a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = 0.0
+        an = 0
+        for r in range(b0[b], b1[b]):
+            if active[r]:
+                v0, v1, v2 = cols[0, r], cols[1, r], cols[2, r]
+                v3, v4, v5 = cols[3, r], cols[4, r], cols[5, r]
+                v6, v7, v8 = cols[6, r], cols[7, r], cols[8, r]
+                a0 += v0
+                a1 += v1
+                a2 += v2
+                a3 += v3
+                a4 += v4
+                a5 += v5
+                a6 += v6
+                a7 += v7
+                a8 += v8
+                g0 += v0
+                g1 += v1
+                g2 += v2
+                g3 += v3
+                g4 += v4
+                g5 += v5
+                g6 += v6
+                g7 += v7
+                g8 += v8
+                an += 1
+        bsy[0, b], bsy[1, b], bsy[2, b], bsy[3, b], bsy[4, b], bsy[5, b] = a0, a1, a2, a3, a4, a5
+        bsv[0, b], bsv[1, b], bsv[2, b] = a6, a7, a8
+        bcnt[b] = an
+        gn += an
+    sy[0, s], sy[1, s], sy[2, s], sy[3, s], sy[4, s], sy[5, s] = g0, g1, g2, g3, g4, g5
+    sv[0, s], sv[1, s], sv[2, s] = g6, g7, g8
+    cnt[s] = gn
+
+
+@njit(**_JIT)
+def _cand_test(cols: np.ndarray, b: int, b0: np.ndarray, b1: np.ndarray, cand: np.ndarray,
+               reuse: bool, bsy: np.ndarray, bsv: np.ndarray, bcnt: np.ndarray,
+               op: np.ndarray, ox: np.ndarray, ook: np.ndarray, t: np.ndarray,
+               ) -> tuple[float, bool, int]:
+    """_block_test for block b: its candidate rows fused, against the others' fusion
+    (d2, tested, count). reuse: the candidates are the block's active rows, whose sums
+    bsy, bsv, bcnt already hold (the same rows in the same order: the same bits)."""
+    if reuse:
+        n = bcnt[b]
+        t0, t1, t2, t3, t4, t5 = bsy[0, b], bsy[1, b], bsy[2, b], bsy[3, b], bsy[4, b], bsy[5, b]
+        t6, t7, t8 = bsv[0, b], bsv[1, b], bsv[2, b]
+    else:
+        n = _masked_sum(cols, b0[b], b1[b], cand, t)
+        t0, t1, t2, t3, t4, t5, t6, t7, t8 = t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7], t[8]
+    p0, p1, p2, p3, p4, p5, ok_c = _inv3(t0, t1, t2, t3, t4, t5)
+    x0, x1, x2 = _matvec3(p0, p1, p2, p3, p4, p5, t6, t7, t8)
+    q, ok = _quad3(p0 + op[0, b], p1 + op[1, b], p2 + op[2, b], p3 + op[3, b],
+                   p4 + op[4, b], p5 + op[5, b], x0 - ox[0, b], x1 - ox[1, b],
+                   x2 - ox[2, b])
+    tested = ok and ok_c and n >= 1 and ook[b]
+    return (q if tested else 0.0), tested, n
+
+
+@njit(**_JIT)
+def _verdict(cols: np.ndarray, s: int, b0: np.ndarray, b1: np.ndarray, ba: int, bb: int,
+             active: np.ndarray, eligible: np.ndarray, thr: float, sy: np.ndarray,
+             sv: np.ndarray, cnt: np.ndarray, bsy: np.ndarray, bsv: np.ndarray,
+             bcnt: np.ndarray, op: np.ndarray, ox: np.ndarray, ook: np.ndarray,
+             d2: np.ndarray, tested: np.ndarray, passed: np.ndarray, cand: np.ndarray,
+             d2b: np.ndarray, tb: np.ndarray, nb: np.ndarray, t: np.ndarray) -> None:
+    """robust.verdict for segment s (blocks ba..bb) given the active sums (_active_sums),
+    with the next step's block test folded in: cand = eligible & passed, and each block's
+    candidates tested against the others (d2b, tb, nb: robust.block_test_reference)."""
     for b in range(ba, bb):
         q0, q1, q2, q3, q4, q5, ok = _inv3(
             sy[0, s] - bsy[0, b], sy[1, s] - bsy[1, b], sy[2, s] - bsy[2, b],
@@ -332,6 +388,7 @@ def _verdict(cols: np.ndarray, s: int, r0: np.ndarray, r1: np.ndarray,
         op[0, b], op[1, b], op[2, b], op[3, b], op[4, b], op[5, b] = q0, q1, q2, q3, q4, q5
         ox[0, b], ox[1, b], ox[2, b] = x0, x1, x2
         ook[b] = ok and (cnt[s] - bcnt[b]) >= 1
+        diff = False
         if ook[b]:
             for r in range(b0[b], b1[b]):
                 q, okq = _quad3(cols[9, r] + q0, cols[10, r] + q1, cols[11, r] + q2,
@@ -339,25 +396,35 @@ def _verdict(cols: np.ndarray, s: int, r0: np.ndarray, r1: np.ndarray,
                                 cols[15, r] - x0, cols[16, r] - x1, cols[17, r] - x2)
                 d2[r] = q
                 tested[r] = okq
-                passed[r] = (not okq) | (q <= thr)
-            continue
-        for r in range(b0[b], b1[b]):
-            w = 1.0 if active[r] else 0.0
-            p0, p1, p2, p3, p4, p5, ok_r = _inv3(
-                bsy[0, b] - cols[0, r] * w, bsy[1, b] - cols[1, r] * w,
-                bsy[2, b] - cols[2, r] * w, bsy[3, b] - cols[3, r] * w,
-                bsy[4, b] - cols[4, r] * w, bsy[5, b] - cols[5, r] * w)
-            y0, y1, y2 = _matvec3(p0, p1, p2, p3, p4, p5, bsv[0, b] - cols[6, r] * w,
-                                  bsv[1, b] - cols[7, r] * w, bsv[2, b] - cols[8, r] * w)
-            q, okq = _quad3(cols[9, r] + p0, cols[10, r] + p1, cols[11, r] + p2,
+                p = (not okq) | (q <= thr)
+                passed[r] = p
+                c = eligible[r] & p
+                cand[r] = c
+                diff = diff | (c != active[r])
+        else:
+            for r in range(b0[b], b1[b]):
+                w = 1.0 if active[r] else 0.0
+                p0, p1, p2, p3, p4, p5, ok_r = _inv3(
+                    bsy[0, b] - cols[0, r] * w, bsy[1, b] - cols[1, r] * w,
+                    bsy[2, b] - cols[2, r] * w, bsy[3, b] - cols[3, r] * w,
+                    bsy[4, b] - cols[4, r] * w, bsy[5, b] - cols[5, r] * w)
+                y0, y1, y2 = _matvec3(p0, p1, p2, p3, p4, p5, bsv[0, b] - cols[6, r] * w,
+                                      bsv[1, b] - cols[7, r] * w, bsv[2, b] - cols[8, r] * w)
+                q, okq = _quad3(cols[9, r] + p0, cols[10, r] + p1, cols[11, r] + p2,
                                 cols[12, r] + p3, cols[13, r] + p4, cols[14, r] + p5,
                                 cols[15, r] - y0, cols[16, r] - y1, cols[17, r] - y2)
-            okq = okq and ok_r and (bcnt[b] - (1 if active[r] else 0)) >= 1
-            if not okq:
-                q = 0.0
-            d2[r] = q
-            tested[r] = okq
-            passed[r] = (not okq) or q <= thr
+                okq = okq and ok_r and (bcnt[b] - (1 if active[r] else 0)) >= 1
+                if not okq:
+                    q = 0.0
+                d2[r] = q
+                tested[r] = okq
+                p = (not okq) or q <= thr
+                passed[r] = p
+                c = eligible[r] & p
+                cand[r] = c
+                diff = diff | (c != active[r])
+        d2b[b], tb[b], nb[b] = _cand_test(cols, b, b0, b1, cand, not diff, bsy, bsv, bcnt,
+                                          op, ox, ook, t)
 
 
 @njit(**_JIT)
@@ -393,47 +460,79 @@ def block_test3(cols: np.ndarray, b0: np.ndarray, b1: np.ndarray,
 
 
 @njit(**_JIT)
-def finish3(cols: np.ndarray, b0: np.ndarray, b1: np.ndarray,
-            active: np.ndarray, excluded: np.ndarray, corr: np.ndarray, minor_c: np.ndarray,
-            counted: np.ndarray, d2: np.ndarray, tested: np.ndarray, op: np.ndarray,
-            ox: np.ndarray, ook: np.ndarray, thr_e: float, thr_b: float,
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """evaluation.finish_reference for d = 3 in one pass per block: statuses (m,), counts
-    (B, 6), evidence block test d2 (B,), tested (B,)."""
+def finish3(cols: np.ndarray, b0: np.ndarray, b1: np.ndarray, s0: np.ndarray,
+            s1: np.ndarray, active: np.ndarray, excluded: np.ndarray, corr: np.ndarray,
+            minor_c: np.ndarray, counted: np.ndarray, d2: np.ndarray, tested: np.ndarray,
+            op: np.ndarray, ox: np.ndarray, ook: np.ndarray, thr_e: float, thr_b: float,
+            bsy: np.ndarray, bsv: np.ndarray, bcnt: np.ndarray, sums_of_active: bool,
+            idx: np.ndarray, time_all: np.ndarray) -> tuple:  # type: ignore[type-arg]
+    """evaluation.finish_reference and seg_summary for d = 3, one pass per block:
+    statuses (m,), counts (B, 6), evidence block test d2 (B,), tested (B,); per segment
+    the latest accepted time (the int64 minimum if none), a pending row, every row
+    quarantined (S,), and the rows of each status (S, 5). bsy (6, B), bsv (3, B), bcnt
+    (B,): the blocks' sums over `active` if sums_of_active (gate3 returns them), reused
+    where a block's evidence candidates are its active rows."""
     m = cols.shape[1]
     nbk = b0.shape[0]
+    nseg = s0.shape[0]
     status = np.empty(m, dtype=np.int8)
     cnts = np.zeros((nbk, 6), dtype=np.int64)
     cand = np.zeros(m, dtype=np.bool_)
-    for r in range(m):
-        st = 0 if active[r] else 1
-        if minor_c[r] and not excluded[r] and not corr[r]:
-            st = 2
-        if excluded[r]:
-            st = 3
-        if corr[r]:
-            st = 4
-        status[r] = st
-        cand[r] = counted[r] and (active[r] or (excluded[r] and d2[r] <= thr_e)) and not minor_c[r]
     d2b = np.zeros(nbk)
     tb = np.zeros(nbk, dtype=np.bool_)
-    nb = np.zeros(nbk, dtype=np.int64)
-    _block_test(cols, b0, b1, 0, nbk, cand, op, ox, ook, d2b, tb, nb)
-    for b in range(nbk):
-        fail = tb[b] and d2b[b] > thr_b
-        act_b = False
-        for r in range(b0[b], b1[b]):
-            t_e = counted[r] and tested[r] and not minor_c[r]
-            rej = t_e and (d2[r] > thr_e or fail or (not excluded[r] and not active[r]))
-            cnts[b, 0] += t_e
-            cnts[b, 1] += rej
-            cnts[b, 2] += counted[r] and not minor_c[r] and not rej
-            cnts[b, 3] += minor_c[r] and counted[r]
-            act_b = act_b or active[r]
-            if counted[r]:
-                cnts[b, 5] = 1
-        cnts[b, 4] = 1 if (cnts[b, 3] > 0 and not act_b) else 0
-    return status, cnts, d2b, tb
+    t = np.zeros(9)
+    t_max = np.full(nseg, np.iinfo(np.int64).min, dtype=np.int64)
+    pend = np.zeros(nseg, dtype=np.bool_)
+    all_q = np.ones(nseg, dtype=np.bool_)
+    per = np.zeros((nseg, 5), dtype=np.int64)
+    for s in range(nseg):
+        for b in range(s0[s], s1[s]):
+            n_te = 0
+            n_rej = 0
+            n_cm = 0
+            n_mc = 0
+            act_b = False
+            any_c = False
+            diff = False
+            for r in range(b0[b], b1[b]):
+                a, ex, co, mi, cn = active[r], excluded[r], corr[r], minor_c[r], counted[r]
+                st = 0 if a else 1
+                if mi and not ex and not co:
+                    st = 2
+                if ex:
+                    st = 3
+                if co:
+                    st = 4
+                status[r] = st
+                per[s, st] += 1
+                if st == 0:
+                    tm = time_all[idx[r]]
+                    if tm > t_max[s]:
+                        t_max[s] = tm
+                elif st == 4:
+                    pend[s] = True
+                if st != 3:
+                    all_q[s] = False
+                c = cn and (a or (ex and d2[r] <= thr_e)) and not mi
+                cand[r] = c
+                diff = diff or c != a
+                t_e = cn and tested[r] and not mi
+                n_te += t_e
+                n_rej += t_e and (d2[r] > thr_e or (not ex and not a))
+                n_cm += cn and not mi
+                n_mc += mi and cn
+                act_b = act_b or a
+                any_c = any_c or cn
+            d2b[b], tb[b], _n = _cand_test(cols, b, b0, b1, cand, sums_of_active and not diff,
+                                           bsy, bsv, bcnt, op, ox, ook, t)
+            rej = n_te if (tb[b] and d2b[b] > thr_b) else n_rej
+            cnts[b, 0] = n_te
+            cnts[b, 1] = rej
+            cnts[b, 2] = n_cm - rej
+            cnts[b, 3] = n_mc
+            cnts[b, 4] = 1 if (n_mc > 0 and not act_b) else 0
+            cnts[b, 5] = 1 if any_c else 0
+    return status, cnts, d2b, tb, t_max, pend, all_q, per
 
 
 @njit(**_JIT)
@@ -517,7 +616,12 @@ def gate3(cols: np.ndarray, r0: np.ndarray, r1: np.ndarray, b0: np.ndarray,
     b0[b]..b1[b]; bmed (3, B), bmed_ok (B,): block centres already known (see _start).
     Returns active (m,), sums Y (6, S), y (3, S), count (S,), the final verdict (d2,
     tested, passed (m,), others P (6, B), x (3, B), ok (B,)), the steps taken, converged,
-    and the block centres (3, B) with whether each block has one (B,)."""
+    the block centres (3, B) with whether each block has one (B,), and the blocks' sums
+    over the final active rows Y (6, B), y (3, B), count (B,).
+
+    Per step: one pass summing the active rows (blocks and segment together), one pass
+    testing each row against the others with the block test of the candidates folded in
+    (a block whose candidates are its active rows reuses their sums), one pass of flags."""
     m = cols.shape[1]
     nseg = r0.shape[0]
     nbk = b0.shape[0]
@@ -541,54 +645,52 @@ def gate3(cols: np.ndarray, r0: np.ndarray, r1: np.ndarray, b0: np.ndarray,
     cand = np.zeros(m, dtype=np.bool_)
     bcent = np.zeros((3, nbk))
     bhas = np.zeros(nbk, dtype=np.bool_)
+    t = np.zeros(9)
     steps = 1 if nseg == 0 else 0
     converged = True
     for s in range(nseg):
         ba, bb = s0[s], s1[s]
         _start(cols, s, r0, r1, b0, b1, ba, bb, eligible, thr, active, bmed, bmed_ok, bcent,
                bhas)
-        _verdict(cols, s, r0, r1, b0, b1, ba, bb, active, thr, sy, sv, cnt, bsy, bsv,
-                 bcnt, op, ox, ook, d2, tested, passed)
+        _active_sums(cols, s, b0, b1, ba, bb, active, sy, sv, cnt, bsy, bsv, bcnt)
+        _verdict(cols, s, b0, b1, ba, bb, active, eligible, thr, sy, sv, cnt, bsy, bsv,
+                 bcnt, op, ox, ook, d2, tested, passed, cand, d2b, tb, nb, t)
         k = 0
         done = False
         while k < max_steps:
             k += 1
-            for r in range(r0[s], r1[s]):
-                cand[r] = eligible[r] & passed[r]
-            _block_test(cols, b0, b1, ba, bb, cand, op, ox, ook, d2b, tb, nb)
-            had = False
             has = False
+            same = True
             for b in range(ba, bb):
                 out = tb[b] and d2b[b] > thr_b
                 for r in range(b0[b], b1[b]):
-                    new[r] = cand[r] & (not out)
-                    had = had | active[r]
-                    has = has | new[r]
-            if had and not has:
+                    nr = cand[r] and not out
+                    new[r] = nr
+                    has = has or nr
+                    same = same and nr == active[r]
+            if cnt[s] > 0 and not has:  # keep the most consistent active block
                 best = -1
                 for b in range(ba, bb):
-                    act_b = False
-                    for r in range(b0[b], b1[b]):
-                        act_b = act_b or active[r]
-                    if act_b and (best < 0 or d2b[b] < d2b[best]):
+                    if bcnt[b] > 0 and (best < 0 or d2b[b] < d2b[best]):
                         best = b
                 for r in range(b0[best], b1[best]):
                     new[r] = new[r] or active[r]
-            same = True
-            for r in range(r0[s], r1[s]):
-                if new[r] != active[r]:
-                    same = False
+                same = True
+                for r in range(r0[s], r1[s]):
+                    if new[r] != active[r]:
+                        same = False
             if same:
                 done = True
                 break
             for r in range(r0[s], r1[s]):
                 active[r] = new[r]
-            _verdict(cols, s, r0, r1, b0, b1, ba, bb, active, thr, sy, sv, cnt, bsy,
-                     bsv, bcnt, op, ox, ook, d2, tested, passed)
+            _active_sums(cols, s, b0, b1, ba, bb, active, sy, sv, cnt, bsy, bsv, bcnt)
+            _verdict(cols, s, b0, b1, ba, bb, active, eligible, thr, sy, sv, cnt, bsy,
+                     bsv, bcnt, op, ox, ook, d2, tested, passed, cand, d2b, tb, nb, t)
         steps = max(steps, k)
         converged = converged and done
     return (active, sy, sv, cnt, d2, tested, passed, op, ox, ook, steps, converged, bcent,
-            bhas)
+            bhas, bsy, bsv, bcnt)
 
 
 # canon3 outcome codes (the first failing check, in the order of contribution._canonicalize)
@@ -680,5 +782,5 @@ def warm() -> None:
     out = gate3(cols, one, four, one, four, one, one + 1, ok, 14.0, 25.0, 8,
                 np.zeros((3, 1)), np.zeros(1, dtype=np.bool_))
     block_test3(cols, one, four, ok, out[7], out[8], out[9])
-    finish3(cols, one, four, ok, ~ok, ~ok, ~ok, ok, out[4], out[5], out[7], out[8],
-            out[9], 14.0, 25.0)
+    finish3(cols, one, four, one, one + 1, ok, ~ok, ~ok, ~ok, ok, out[4], out[5], out[7],
+            out[8], out[9], 14.0, 25.0, out[14], out[15], out[16], True, z, z)

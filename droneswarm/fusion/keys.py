@@ -40,8 +40,8 @@ def _view(buf: np.ndarray, m: int) -> np.ndarray:
 class KeyRows:
     """Rows of one key (dimension d) and its cached evaluations."""
 
-    __slots__ = ("key", "code", "d", "srcs", "evals", "used", "centres", "_idx", "_comp",
-                 "_pending", "_version", "_cols", "_spare")
+    __slots__ = ("key", "code", "d", "srcs", "evals", "used", "centres", "all_live", "_idx",
+                 "_comp", "_pending", "_version", "_cols", "_spare")
 
     def __init__(self, key: Hashable, code: int, d: int) -> None:
         self.key, self.code, self.d = key, code, d
@@ -49,6 +49,7 @@ class KeyRows:
         self.evals: dict[frozenset[int], KeyEval] = {}
         self.used: list[frozenset[int]] = []  # the excluded set used at each trust level
         self.centres: dict[int, tuple[float, float, float]] = {}  # source code -> centre
+        self.all_live = True  # no row of the key was ever held out of the fusion
         self._idx = np.zeros(0, dtype=np.int64)
         self._comp = np.zeros(0, dtype=np.int64)
         self._pending: list[np.ndarray] = []
@@ -122,14 +123,18 @@ class KeyRows:
     def live_rows(self, store: Store, rank: np.ndarray, version: int) -> tuple[np.ndarray, int]:
         """(live rows in canonical order, how many held rows are equivocated)."""
         idx = self.rows(store, rank, version)
+        if self.all_live:
+            return idx, 0
         live = store.live[idx]
         if live.all():
             return idx, 0
         return idx[live], int((store.held[idx] & ~live).sum())
 
     def changed(self, code: int) -> None:
-        """A row of source `code` on this key left the fusion (an equivocation)."""
+        """A row of source `code` on this key left the fusion (an equivocation), or came
+        in held out of it."""
         self.centres.pop(code, None)
+        self.all_live = False
 
     def equivocated_rows(self, store: Store) -> np.ndarray:
         idx = self._idx if not self._pending else np.concatenate([self._idx, *self._pending])

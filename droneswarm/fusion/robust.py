@@ -267,7 +267,8 @@ def robust_start(rows: Rows, eligible: np.ndarray, thr: float) -> np.ndarray:
 class GateResult:
     """active (m,): the accepted rows; sums of them per segment; the final verdict;
     steps taken; converged (False where gate_max_steps cut the search); the compiled
-    gate also gives each block's robust-start centre (3, B) and whether it has one (B,)."""
+    gate also gives each block's robust-start centre (3, B) and whether it has one (B,),
+    and the blocks' sums over `active` (Y (6, B), y (3, B), count (B,))."""
 
     active: np.ndarray
     sums: Sums
@@ -275,6 +276,7 @@ class GateResult:
     steps: int
     converged: bool
     centres: tuple[np.ndarray, np.ndarray] | None = None
+    block_sums: Sums | None = None
 
 
 def gate(rows: Rows, eligible: np.ndarray, dim: int, confidence: float, max_steps: int,
@@ -292,12 +294,13 @@ def gate(rows: Rows, eligible: np.ndarray, dim: int, confidence: float, max_step
     r0, r1, b0, b1, s0, s1 = rows.bounds()
     if centres is None:
         centres = (np.zeros((3, rows.nblk)), np.zeros(rows.nblk, dtype=bool))
-    (active, sy, sv, cnt, d2, tested, passed, op, ox, ook, steps, conv, bc, bhas) = gate3(
+    (active, sy, sv, cnt, d2, tested, passed, op, ox, ook, steps, conv, bc, bhas, bsy, bsv,
+     bcnt) = gate3(
         rows.cols, r0, r1, b0, b1, s0, s1, np.ascontiguousarray(eligible),
         chi2_bound(confidence, dim), chi2_bound(block_confidence, dim), max_steps,
         centres[0], centres[1])
     return GateResult(active, (sy, sv, cnt), Verdict(d2, tested, passed, op, ox, ook),
-                      int(steps), bool(conv), (bc, bhas))
+                      int(steps), bool(conv), (bc, bhas), (bsy, bsv, bcnt))
 
 
 def gate_reference(rows: Rows, eligible: np.ndarray, dim: int, confidence: float,

@@ -186,7 +186,7 @@ def test_finish_kernel_is_bit_identical_to_numpy_reference(seed: int) -> None:
     """Statuses, evidence counts and the evidence block test of kernels.finish3 equal
     evaluation.finish_reference, with quarantined, correlated and minority rows."""
     from droneswarm.fusion.evaluation import finish_reference
-    from droneswarm.fusion.kernels import finish3
+    from droneswarm.fusion.kernels import finish3, seg_summary
 
     rng = np.random.default_rng(100 + seed)
     for _trial in range(40):
@@ -199,15 +199,27 @@ def test_finish_kernel_is_bit_identical_to_numpy_reference(seed: int) -> None:
         res = gate(rows, eligible & ~excluded & ~corr, 3, 0.9999, 8, 0.99999)
         minor_c = ~res.active & (rng.random(m) < 0.3)
         counted = rng.random(m) < 0.9
-        _r0, _r1, b0, b1, _s0, _s1 = rows.bounds()
+        r0, r1, b0, b1, s0, s1 = rows.bounds()
         v = res.verdict
-        got = finish3(rows.cols, b0, b1, res.active, excluded, corr, minor_c,
-                      counted, v.d2, v.tested, v.others_p, v.others_x, v.others_ok, 13.9,
-                      25.9)
         want = finish_reference(rows, res.active, excluded, corr, minor_c, counted, v, 13.9,
                                 25.9)
-        for g, w in zip(got, want, strict=True):
-            assert g.dtype == w.dtype and g.tobytes() == w.tobytes()
+        time_all = rng.integers(0, 10**6, rows.rec.shape[0])
+        bs = res.block_sums
+        assert bs is not None
+        none = (np.zeros((6, 0)), np.zeros((3, 0)), np.zeros(0, dtype=np.int64))
+        # with the gate's block sums reused where they apply, and with every sum taken
+        for sums, reuse in ((bs, True), (none, False)):
+            got = finish3(rows.cols, b0, b1, s0, s1, res.active, excluded, corr, minor_c,
+                          counted, v.d2, v.tested, v.others_p, v.others_x, v.others_ok, 13.9,
+                          25.9, sums[0], sums[1], sums[2], reuse, rows.idx, time_all)
+            for g, w in zip(got[:4], want, strict=True):
+                assert g.dtype == w.dtype and g.tobytes() == w.tobytes()
+            summary = seg_summary(want[0], rows.idx, time_all, r0, r1, 0, 4, 3)
+            for g, w in zip(got[4:7], summary, strict=True):
+                assert g.dtype == w.dtype and g.tobytes() == w.tobytes()
+            for sg in range(rows.nseg):
+                in_s = want[0][r0[sg]: r1[sg]]
+                assert got[7][sg].tolist() == np.bincount(in_s, minlength=5).tolist()
 
 
 @pytest.mark.parametrize("seed", range(3))
