@@ -178,11 +178,12 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
                config.gate_block_confidence, known)
     if res.centres is not None:
         _keep_centres(centres, res.centres, None if known is None else known[1],
-                      np.diff(np.r_[blk_first, m]), blk_seg, blk_src)
+                      bounds[3] - bounds[2], blk_seg, blk_src)
     active, sums, v = res.active, res.sums, res.verdict
     # The rows left out, per key (active rows are testable); too few for a second
     # cluster anywhere (the usual case) means no conflict search (_conflicts' own test).
-    n_test = sizes if not corr.any() else np.bincount(seg, weights=testable, minlength=nseg)
+    has_corr = bool(corr.any())
+    n_test = sizes if not has_corr else np.bincount(seg, weights=testable, minlength=nseg)
     n_rest = n_test - sums[2]
     if ((n_rest > 0) & (n_rest >= config.conflict_min_fraction * sums[2])).any():
         minor, conflicts, swapped = _conflicts(rows, testable & ~active, active, sums,
@@ -213,7 +214,8 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
         status, cnts, d2b, tested_b, t_max_all, pending, all_q, per = finish3(
             rows.cols, b0, b1, b_starts, b_ends, active, excluded, corr, minor_c, counted,
             v.d2, v.tested, v.others_p, v.others_x, v.others_ok, thr_e, thr_b, bs[0], bs[1],
-            bs[2], swapped is None and res.block_sums is not None, idx, store.time_us)
+            bs[2], swapped is None and res.block_sums is not None, idx, store.time_us,
+            not has_corr and not excl_b.any() and not conflicts and bool(counted.all()))
     else:
         status, cnts, d2b, tested_b = finish_reference(rows, active, excluded, corr, minor_c,
                                                        counted, v, thr_e, thr_b)
@@ -221,16 +223,24 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
                                                 PENDING, QUARANTINED)
     nb = rows.nblk
     ev = np.zeros((nb, len(EVIDENCE)), dtype=np.int64)
-    ev[:, [E_TESTED, E_REJECTED, E_ACCEPTED, E_CONFLICTING, E_MINORITY, E_PRESENT]] = cnts
+    ev[:, E_TESTED: E_CONFLICTING + 1] = cnts[:, :4]  # EVIDENCE's order, see finish_reference
+    ev[:, E_MINORITY: E_PRESENT + 1] = cnts[:, 4:]
     ev[:, E_D2Q] = np.where(tested_b, np.round(np.minimum(d2b, D2_CAP) * D2_SCALE), 0)
     ev[:, E_DOF] = np.where(tested_b, d, 0)
     ev[:, E_BLOCKS] = tested_b
     # Fusion.
-    p_all, x_all, ok_all = fused_fast(sums)
-    covs = symops.unpack(p_all)
-    y_mats = symops.unpack(sums[0])
-    finite = (np.isfinite(p_all).all(axis=0) & np.isfinite(x_all).all(axis=0)
-              & np.isfinite(sums[0]).all(axis=0) & np.isfinite(sums[1]).all(axis=0))
+    if k == 6:
+        from droneswarm.fusion.kernels import estimates3
+
+        p_all, x_all, ok_all, finite, covs, y_mats = estimates3(
+            np.ascontiguousarray(sums[0]), np.ascontiguousarray(sums[1]),
+            np.ascontiguousarray(sums[2], dtype=np.int64))
+    else:
+        p_all, x_all, ok_all = fused_fast(sums)
+        covs = symops.unpack(p_all)
+        y_mats = symops.unpack(sums[0])
+        finite = (np.isfinite(p_all).all(axis=0) & np.isfinite(x_all).all(axis=0)
+                  & np.isfinite(sums[0]).all(axis=0) & np.isfinite(sums[1]).all(axis=0))
     starts = r0
     out: list[KeyEval] = []
     for s, (key, _rows, excl, n_eq) in enumerate(keys):

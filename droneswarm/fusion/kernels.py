@@ -162,6 +162,29 @@ def fuse3(sy: np.ndarray, sv: np.ndarray, cnt: np.ndarray,
 
 
 @njit(**_JIT)
+def estimates3(sy: np.ndarray, sv: np.ndarray, cnt: np.ndarray) -> tuple:  # type: ignore[type-arg]
+    """What evaluation takes from each key's sums Y (6, G), y (3, G), count (G,): fuse3's
+    covariance (6, G), mean (3, G) and ok (G,), then finite (G,) (every number of P, x,
+    Y, y finite) and the unpacked covariances and information matrices (G, 3, 3)."""
+    p, x, ok = fuse3(sy, sv, cnt)
+    g = cnt.shape[0]
+    finite = np.ones(g, dtype=np.bool_)
+    covs = np.empty((g, 3, 3))
+    ymats = np.empty((g, 3, 3))
+    for j in range(g):
+        f = True
+        for c in range(6):
+            f = f and np.isfinite(p[c, j]) and np.isfinite(sy[c, j])
+        for c in range(3):
+            f = f and np.isfinite(x[c, j]) and np.isfinite(sv[c, j])
+        finite[j] = f
+        for a, (i0, i1) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+            covs[j, i0, i1] = covs[j, i1, i0] = p[a, j]
+            ymats[j, i0, i1] = ymats[j, i1, i0] = sy[a, j]
+    return p, x, ok, finite, covs, ymats
+
+
+@njit(**_JIT)
 def derive3(rec: np.ndarray, a: int, b: int) -> None:
     """store.Store.derive for d = 3, in place: rows a..b of rec (N, 18) get P = inv(Y)
     and x = P y from their (Y, y)."""
@@ -465,13 +488,15 @@ def finish3(cols: np.ndarray, b0: np.ndarray, b1: np.ndarray, s0: np.ndarray,
             minor_c: np.ndarray, counted: np.ndarray, d2: np.ndarray, tested: np.ndarray,
             op: np.ndarray, ox: np.ndarray, ook: np.ndarray, thr_e: float, thr_b: float,
             bsy: np.ndarray, bsv: np.ndarray, bcnt: np.ndarray, sums_of_active: bool,
-            idx: np.ndarray, time_all: np.ndarray) -> tuple:  # type: ignore[type-arg]
+            idx: np.ndarray, time_all: np.ndarray, plain: bool = False,
+            ) -> tuple:  # type: ignore[type-arg]
     """evaluation.finish_reference and seg_summary for d = 3, one pass per block:
     statuses (m,), counts (B, 6), evidence block test d2 (B,), tested (B,); per segment
     the latest accepted time (the int64 minimum if none), a pending row, every row
     quarantined (S,), and the rows of each status (S, 5). bsy (6, B), bsv (3, B), bcnt
     (B,): the blocks' sums over `active` if sums_of_active (gate3 returns them), reused
-    where a block's evidence candidates are its active rows."""
+    where a block's evidence candidates are its active rows. plain: no row is excluded,
+    correlated or minority and every row is counted (the usual key): a shorter loop."""
     m = cols.shape[1]
     nbk = b0.shape[0]
     nseg = s0.shape[0]
@@ -494,7 +519,28 @@ def finish3(cols: np.ndarray, b0: np.ndarray, b1: np.ndarray, s0: np.ndarray,
             act_b = False
             any_c = False
             diff = False
-            for r in range(b0[b], b1[b]):
+            if plain:  # status accepted or rejected, candidates = active rows
+                n_acc = 0
+                for r in range(b0[b], b1[b]):
+                    a = active[r]
+                    status[r] = 0 if a else 1
+                    cand[r] = a
+                    if a:
+                        n_acc += 1
+                        tm = time_all[idx[r]]
+                        if tm > t_max[s]:
+                            t_max[s] = tm
+                    t_e = tested[r]
+                    n_te += t_e
+                    n_rej += t_e and (d2[r] > thr_e or not a)
+                n_cm = b1[b] - b0[b]
+                per[s, 0] += n_acc
+                per[s, 1] += n_cm - n_acc
+                act_b = n_acc > 0
+                any_c = n_cm > 0
+                if any_c:
+                    all_q[s] = False
+            for r in range(b0[b], b1[b] if not plain else b0[b]):
                 a, ex, co, mi, cn = active[r], excluded[r], corr[r], minor_c[r], counted[r]
                 st = 0 if a else 1
                 if mi and not ex and not co:
@@ -772,6 +818,7 @@ def warm() -> None:
     cols = gather3(np.arange(4, dtype=np.int64), rec)
     derive3(rec.copy(), 0, 4)
     fuse3(cols[:6], cols[6:9], np.ones(4, dtype=np.int64))
+    estimates3(cols[:6], cols[6:9], np.ones(4, dtype=np.int64))
     insert_cols(cols, np.array([0, 2], dtype=np.int64), cols[:, :2].copy(), np.zeros((18, 6)))
     one = np.zeros(1, dtype=np.int64)
     four = np.full(1, 4, dtype=np.int64)

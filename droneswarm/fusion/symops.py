@@ -33,6 +33,7 @@ def packed_size(d: int) -> int:
     return d * (d + 1) // 2
 
 
+@cache
 def dim_of_packed(k: int) -> int:
     d = int(round((np.sqrt(8 * k + 1) - 1) / 2))
     return d

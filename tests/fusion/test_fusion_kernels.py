@@ -194,11 +194,14 @@ def test_finish_kernel_is_bit_identical_to_numpy_reference(seed: int) -> None:
         if rows.m == 0:
             continue
         m = rows.m
-        excluded = (rng.random(rows.nblk) < 0.2)[rows.blk]
-        corr = rng.random(m) < 0.05
+        plain = _trial % 4 == 0  # nothing excluded, correlated or minority; all counted
+        mixed = not plain
+        excluded = (rng.random(rows.nblk) < 0.2)[rows.blk] & mixed
+        corr = (rng.random(m) < 0.05) & mixed
         res = gate(rows, eligible & ~excluded & ~corr, 3, 0.9999, 8, 0.99999)
-        minor_c = ~res.active & (rng.random(m) < 0.3)
-        counted = rng.random(m) < 0.9
+        minor_c = ~res.active & (rng.random(m) < 0.3) & mixed
+        counted = (rng.random(m) < 0.9) | plain
+        assert excluded.dtype == corr.dtype == minor_c.dtype == counted.dtype == bool
         r0, r1, b0, b1, s0, s1 = rows.bounds()
         v = res.verdict
         want = finish_reference(rows, res.active, excluded, corr, minor_c, counted, v, 13.9,
@@ -208,10 +211,10 @@ def test_finish_kernel_is_bit_identical_to_numpy_reference(seed: int) -> None:
         assert bs is not None
         none = (np.zeros((6, 0)), np.zeros((3, 0)), np.zeros(0, dtype=np.int64))
         # with the gate's block sums reused where they apply, and with every sum taken
-        for sums, reuse in ((bs, True), (none, False)):
+        for sums, reuse, short in ((bs, True, plain), (none, False, plain), (bs, True, False)):
             got = finish3(rows.cols, b0, b1, s0, s1, res.active, excluded, corr, minor_c,
                           counted, v.d2, v.tested, v.others_p, v.others_x, v.others_ok, 13.9,
-                          25.9, sums[0], sums[1], sums[2], reuse, rows.idx, time_all)
+                          25.9, sums[0], sums[1], sums[2], reuse, rows.idx, time_all, short)
             for g, w in zip(got[:4], want, strict=True):
                 assert g.dtype == w.dtype and g.tobytes() == w.tobytes()
             summary = seg_summary(want[0], rows.idx, time_all, r0, r1, 0, 4, 3)
@@ -275,7 +278,8 @@ def test_median_selection_matches_sorting_on_hard_orders() -> None:
 
 
 def test_small_kernels_equal_their_numpy_twins() -> None:
-    """digests, fuse3, derive3, layout and insert_cols against the numpy they replace."""
+    """digests, fuse3, estimates3, derive3, layout and insert_cols against the numpy they
+    replace."""
     from droneswarm.fusion import kernels
     from droneswarm.fusion.robust import fused
     from droneswarm.fusion.store import Store
@@ -295,6 +299,18 @@ def test_small_kernels_equal_their_numpy_twins() -> None:
     yv = rng.normal(size=(3, 400))
     cnt = rng.integers(0, 3, 400)
     for g, w in zip(kernels.fuse3(y, yv, cnt), fused((y, yv, cnt)), strict=True):
+        assert g.dtype == w.dtype and g.tobytes() == w.tobytes()
+    y_big, yv_big = y.copy(), yv.copy()
+    y_big[:, 7:9] = np.where(np.abs(y_big[:, 7:9]) > 1.0, np.inf, 1e308)  # overflowed sums
+    yv_big[1, 9] = np.inf
+    with np.errstate(over="ignore", invalid="ignore"):
+        p_w, x_w, ok_w = fused((y_big, yv_big, cnt))
+        fin_w = (np.isfinite(p_w).all(axis=0) & np.isfinite(x_w).all(axis=0)
+                 & np.isfinite(y_big).all(axis=0) & np.isfinite(yv_big).all(axis=0))
+    est = kernels.estimates3(y_big, yv_big, cnt)
+    assert not fin_w[7:10].any() and fin_w[10:].all()
+    for g, w in zip(est, (p_w, x_w, ok_w, fin_w, symops.unpack(p_w), symops.unpack(y_big)),
+                    strict=True):
         assert g.dtype == w.dtype and g.tobytes() == w.tobytes()
     rec = np.zeros((400, 18))
     rec[:, :6], rec[:, 6:9] = y.T, yv.T
