@@ -411,19 +411,14 @@ def _verdict(cols: np.ndarray, s: int, b0: np.ndarray, b1: np.ndarray, ba: int, 
         op[0, b], op[1, b], op[2, b], op[3, b], op[4, b], op[5, b] = q0, q1, q2, q3, q4, q5
         ox[0, b], ox[1, b], ox[2, b] = x0, x1, x2
         ook[b] = ok and (cnt[s] - bcnt[b]) >= 1
-        diff = False
-        if ook[b]:
+        if ook[b]:  # the float loop alone (it compiles to vector instructions), flags after
             for r in range(b0[b], b1[b]):
                 q, okq = _quad3(cols[9, r] + q0, cols[10, r] + q1, cols[11, r] + q2,
                                 cols[12, r] + q3, cols[13, r] + q4, cols[14, r] + q5,
                                 cols[15, r] - x0, cols[16, r] - x1, cols[17, r] - x2)
                 d2[r] = q
                 tested[r] = okq
-                p = (not okq) | (q <= thr)
-                passed[r] = p
-                c = eligible[r] & p
-                cand[r] = c
-                diff = diff | (c != active[r])
+                passed[r] = (not okq) | (q <= thr)
         else:
             for r in range(b0[b], b1[b]):
                 w = 1.0 if active[r] else 0.0
@@ -441,11 +436,13 @@ def _verdict(cols: np.ndarray, s: int, b0: np.ndarray, b1: np.ndarray, ba: int, 
                     q = 0.0
                 d2[r] = q
                 tested[r] = okq
-                p = (not okq) or q <= thr
-                passed[r] = p
-                c = eligible[r] & p
-                cand[r] = c
-                diff = diff | (c != active[r])
+                passed[r] = (not okq) or q <= thr
+        n_diff = 0
+        for r in range(b0[b], b1[b]):
+            c = eligible[r] & passed[r]
+            cand[r] = c
+            n_diff += c != active[r]
+        diff = n_diff > 0
         d2b[b], tb[b], nb[b] = _cand_test(cols, b, b0, b1, cand, not diff, bsy, bsv, bcnt,
                                           op, ox, ook, t)
 
