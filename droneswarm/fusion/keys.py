@@ -8,6 +8,9 @@ robust-start centre of each long source block (evaluation.evaluate), dropped whe
 source's rows on the key change. A long key of 3-D rows also keeps its records gathered
 component-major in canonical order (the gate's input, see kernels.gather3), updated by the
 same inserts, so a query after one new contribution does not gather every row again.
+A long source block also keeps its rows' means sorted per component (a function of the
+block's rows), so new rows of that source are inserted there and the block's centre is
+read from the middle instead of taking a median of every row again.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from collections.abc import Hashable
 
 import numpy as np
 
+from droneswarm.fusion import evaluation
 from droneswarm.fusion.evaluation import KeyEval
 from droneswarm.fusion.store import Store
 
@@ -41,7 +45,7 @@ class KeyRows:
     """Rows of one key (dimension d) and its cached evaluations."""
 
     __slots__ = ("key", "code", "d", "srcs", "evals", "used", "centres", "all_live", "_idx",
-                 "_comp", "_pending", "_version", "_cols", "_spare")
+                 "_comp", "_pending", "_version", "_cols", "_spare", "_sorted")
 
     def __init__(self, key: Hashable, code: int, d: int) -> None:
         self.key, self.code, self.d = key, code, d
@@ -56,6 +60,8 @@ class KeyRows:
         self._version = -1
         self._cols: np.ndarray | None = None  # (18, len(_idx)), aligned with _idx
         self._spare = np.zeros(0)  # the other buffer an insert writes into (no allocation)
+        self._sorted: dict[int, np.ndarray] = {}  # source code -> (3, n) its rows' means,
+        # each component sorted (a long block of 3-D rows, none correlated or held out)
 
     def add(self, rows: np.ndarray, codes: list[int]) -> None:
         self._pending.append(rows)
@@ -68,12 +74,14 @@ class KeyRows:
     def rows(self, store: Store, rank: np.ndarray, version: int) -> np.ndarray:
         """Every row of the key (live or not) in canonical (source rank, seq) order."""
         if self._version != version:
-            allr = np.concatenate([self._idx, *self._pending])
+            new = np.concatenate(self._pending) if self._pending else np.zeros(0, np.int64)
+            allr = np.concatenate([self._idx, new])
             comp = (rank[store.src[allr]] << SHIFT) | store.seq[allr]
             o = np.lexsort((store.digest[allr], comp))
             self._idx, self._comp = allr[o], comp[o]
             self._pending, self._version = [], version
             self._cols = None
+            self._track_centres(store, new, rank)
         elif self._pending:
             new = np.concatenate(self._pending)
             comp = (rank[store.src[new]] << SHIFT) | store.seq[new]
@@ -85,7 +93,40 @@ class KeyRows:
             if self._cols is not None:
                 self._insert_cols(store, at, new)
             self._pending = []
+            self._track_centres(store, new, rank)
         return self._idx
+
+    def _track_centres(self, store: Store, new: np.ndarray, rank: np.ndarray) -> None:
+        """After new rows came in: each long block they belong to gets its sorted means
+        (built once, then the new means inserted) and its robust-start centre from them,
+        the median as the gate takes it (the mean of the two middle values)."""
+        if self.d != 3 or new.size == 0:
+            return
+        if not self.all_live or int(new.max()) >= store.derived:
+            self._sorted.clear()  # rows held out, or means not derived yet: the gate's way
+            return
+        codes = store.src[new]
+        for c in np.unique(codes).tolist():
+            srt = self._sorted.get(c)
+            if srt is None:
+                r = int(rank[c]) << SHIFT
+                a, b = np.searchsorted(self._comp, [r, r + (1 << SHIFT)])
+                mine = self._idx[a:b]
+                if mine.size < evaluation.CENTRE_MIN_ROWS or store.corr[mine].any():
+                    continue
+                srt = np.sort(store.rec[mine, 15:18].T, axis=1)
+            else:
+                mine = new[codes == c]
+                if store.corr[mine].any():
+                    self._sorted.pop(c)
+                    continue
+                vals = np.sort(store.rec[mine, 15:18].T, axis=1)  # ordered among themselves
+                srt = np.stack([np.insert(srt[j], np.searchsorted(srt[j], vals[j]), vals[j])
+                                for j in range(3)])
+            self._sorted[c] = srt
+            n = srt.shape[1]
+            mid = srt[:, (n - 1) // 2] * 0.5 + srt[:, n // 2] * 0.5
+            self.centres[c] = (float(mid[0]), float(mid[1]), float(mid[2]))
 
     def live_cols(self, store: Store, live: np.ndarray) -> np.ndarray | None:
         """The records of `live` (what live_rows just returned) gathered component-major
@@ -134,6 +175,7 @@ class KeyRows:
         """A row of source `code` on this key left the fusion (an equivocation), or came
         in held out of it."""
         self.centres.pop(code, None)
+        self._sorted.pop(code, None)
         self.all_live = False
 
     def equivocated_rows(self, store: Store) -> np.ndarray:

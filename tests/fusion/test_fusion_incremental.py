@@ -1,11 +1,13 @@
 """Incremental state never changes a result: a ledger built by many small adds and queried
 between them equals a ledger built from the same set in one batch, bit for bit.
 
-The ledger keeps two things across queries: the robust-start centre of each long source
-block on a key (evaluation.CENTRE_MIN_ROWS), dropped when that source's rows on the key
-change, and a long key's records gathered for the gate (keys.COLS_MIN_ROWS), updated by
-inserts. The hypothesis test lowers both thresholds so small sets reach them; the last
-test uses the shipped thresholds on a key of thousands of rows. Equivocations, a liar
+The ledger keeps these across queries: the robust-start centre of each long source block
+on a key (evaluation.CENTRE_MIN_ROWS), dropped when that source's rows on the key change or
+re-read from the block's sorted means (kept per long block, new means inserted), a long
+key's records gathered for the gate (keys.COLS_MIN_ROWS), updated by inserts, and whether
+a key ever held a row out of the fusion (its live filter skipped until then). The
+hypothesis test lowers both thresholds so small sets reach them; the last test uses the
+shipped thresholds on a key of thousands of rows. Equivocations, a liar
 (quarantined part way), correlated rows and outliers all go through the cached paths.
 """
 
