@@ -3,7 +3,11 @@ textbook Python loop and a vectorised numpy sum), the cost of a query after one 
 contribution as a key grows, the cost of touching one key as the ledger grows, and the
 consistency (NEES) of fused estimates over seeded Monte-Carlo runs.
 
-Run: .venv/bin/python bench/fusion.py [--quick]
+Query and touch timings are wall clock (median and best) and this thread's CPU time
+(median), which a loaded machine inflates less. Only the public API is used, so the same
+script measures another checkout: PYTHONPATH=../other .venv/bin/python bench/fusion.py.
+
+Run: .venv/bin/python bench/fusion.py [--quick] [--only query,touch,throughput,nees]
 """
 
 from __future__ import annotations
@@ -137,46 +141,52 @@ def one_key_ledger(n: int, outliers: float, seed: int) -> Ledger:
     return ledger
 
 
-def timed_queries(ledger: Ledger, key: object, reps: int, seq0: int) -> tuple[float, float]:
-    """(median, min) seconds of belief(key) right after one new contribution to it."""
-    times = []
+def timed_queries(ledger: Ledger, key: object, reps: int, seq0: int,
+                  ) -> tuple[float, float, float]:
+    """(median, min, median thread CPU) seconds of belief(key) right after one new
+    contribution to it."""
+    times, cpu = [], []
     for q in range(reps):
         ledger.add(Contribution.from_mean_std(1, seq0 + q, 0, key, [0.0, 0.0, 0.0], 1.0))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         ledger.belief(key)
         times.append(time.perf_counter() - t0)
-    return float(np.median(times)), float(np.min(times))
+        cpu.append(time.thread_time() - c0)
+    return float(np.median(times)), float(np.min(times)), float(np.median(cpu))
 
 
 def query_after_one_add(sizes: tuple[int, ...], reps: int) -> None:
     print("\nquery after one new contribution to a landmark of n contributions (8 sources): "
-          "re-gate + fuse + trust, ms (median / best); cached query us")
-    print(f"{'n':>8} {'0% outliers':>16} {'5% outliers':>16} {'cached':>8}")
+          "re-gate + fuse + trust, ms (wall median / best / thread CPU median); cached query us")
+    print(f"{'n':>8} {'0% outliers':>22} {'5% outliers':>22} {'cached':>8}")
     for n in sizes:
         cells = []
         for frac in (0.0, 0.05):
             ledger = one_key_ledger(n, frac, seed=n)
-            med, best = timed_queries(ledger, ("tag", 0), reps, 10**9)
-            cells.append(f"{med * 1e3:.2f} / {best * 1e3:.2f}")
+            timed_queries(ledger, ("tag", 0), 3, 10**9 - 10)  # caches into use
+            med, best, cpu = timed_queries(ledger, ("tag", 0), reps, 10**9)
+            cells.append(f"{med * 1e3:.2f} / {best * 1e3:.2f} / {cpu * 1e3:.2f}")
         t0 = time.perf_counter()
         for _ in range(100):
             ledger.belief(("tag", 0))
         cached = (time.perf_counter() - t0) / 100
-        print(f"{n:>8} {cells[0]:>16} {cells[1]:>16} {cached * 1e6:>8.1f}")
+        print(f"{n:>8} {cells[0]:>22} {cells[1]:>22} {cached * 1e6:>8.1f}")
 
 
 def touch_one_key(sizes: tuple[int, ...], per_key: int, reps: int) -> None:
     print(f"\ntouch one key: a ledger of n contributions over n/{per_key} landmarks (8 "
           f"sources, 1/8 from a liar +5 m), one new contribution to one landmark, then its "
-          f"belief; ms (median / best)")
+          f"belief; ms (wall median / best / thread CPU median)")
     first = None
     for n in sizes:
         data = make_stream(n, n // per_key, seed=7)
         _t, ledger = ledger_arrays(data, 100_000)
-        med, best = timed_queries(ledger, ("tag", 3), reps, 10**9)
-        first = first or med
-        print(f"{n:>9,} rows: {med * 1e3:.2f} / {best * 1e3:.2f}  ({med / first:.2f}x the "
-              f"smallest)  quarantined {ledger.quarantined_sources()}")
+        timed_queries(ledger, ("tag", 3), 3, 10**9 - 10)
+        med, best, cpu = timed_queries(ledger, ("tag", 3), reps, 10**9)
+        first = first or (best, cpu)
+        print(f"{n:>9,} rows: {med * 1e3:.2f} / {best * 1e3:.2f} / {cpu * 1e3:.2f}  "
+              f"({best / first[0]:.2f}x best, {cpu / first[1]:.2f}x CPU the smallest)  "
+              f"quarantined {ledger.quarantined_sources()}")
 
 
 def nees(runs: int) -> None:
@@ -204,15 +214,23 @@ def nees(runs: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="smaller sizes, one repetition")
+    ap.add_argument("--only", default="throughput,query,touch,nees",
+                    help="comma-separated sections to run")
     args = ap.parse_args()
+    only = set(args.only.split(","))
     n, reps = (20_000, 1) if args.quick else (100_000, 5)
     load = os.getloadavg()
     print(f"machine: {os.cpu_count()} cores, load average {load[0]:.1f} / {load[1]:.1f} / "
-          f"{load[2]:.1f} (1 / 5 / 15 min) at start; timings are wall clock\n")
-    throughput(n, reps)
-    query_after_one_add((1000, 10_000) if args.quick else (1000, 10_000, 100_000), 30)
-    touch_one_key((10_000, 100_000) if args.quick else (10_000, 100_000, 1_000_000), 100, 30)
-    nees(200)
+          f"{load[2]:.1f} (1 / 5 / 15 min) at start; timings are wall clock unless marked CPU\n")
+    if "throughput" in only:
+        throughput(n, reps)
+    if "query" in only:
+        query_after_one_add((1000, 10_000) if args.quick else (1000, 10_000, 100_000), 30)
+    if "touch" in only:
+        touch_one_key((10_000, 100_000) if args.quick else (10_000, 100_000, 1_000_000), 100,
+                      30)
+    if "nees" in only:
+        nees(200)
 
 
 if __name__ == "__main__":
