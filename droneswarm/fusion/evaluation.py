@@ -49,6 +49,7 @@ E_TESTED, E_REJECTED, E_ACCEPTED, E_CONFLICTING, E_D2Q, E_DOF, E_BLOCKS, E_MINOR
     E_PRESENT = range(len(EVIDENCE))
 D2_SCALE = 1 << 20  # block distances are summed as integers of 2^-20 (exact, any order)
 D2_CAP = 1e9  # one key adds at most this much
+INT64_MIN = int(np.iinfo(np.int64).min)  # seg_summary's "no accepted row"
 
 
 @dataclass
@@ -163,8 +164,10 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
         idx, sizes, store.src, store.corr, store.seq, cleared)
     blk_seg, blk_src = seg[blk_first], src[blk_first]
     rows = Rows(seg, nseg, blk, blk_seg, idx, store.rec, k, d, cols, tuple(bounds))
-    excl_b = _excluded_blocks(keys, blk_seg, blk_src)
-    if excl_b.any():
+    any_excluded = any(x[2] for x in keys)
+    excl_b = (_excluded_blocks(keys, blk_seg, blk_src) if any_excluded
+              else np.zeros(blk_seg.shape[0], dtype=bool))
+    if any_excluded and excl_b.any():
         excluded = excl_b[blk]
         eligible = ~corr & ~excluded
     else:
@@ -176,7 +179,7 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
     known = _known_centres(centres, blk_seg, blk_src) if k == 6 else None
     res = gate(rows, eligible, d, config.fuse_confidence, config.gate_max_steps,
                config.gate_block_confidence, known)
-    if res.centres is not None:
+    if res.centres is not None and not (known is not None and known[1].all()):
         _keep_centres(centres, res.centres, None if known is None else known[1],
                       bounds[3] - bounds[2], blk_seg, blk_src)
     active, sums, v = res.active, res.sums, res.verdict
@@ -215,7 +218,8 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
             rows.cols, b0, b1, b_starts, b_ends, active, excluded, corr, minor_c, counted,
             v.d2, v.tested, v.others_p, v.others_x, v.others_ok, thr_e, thr_b, bs[0], bs[1],
             bs[2], swapped is None and res.block_sums is not None, idx, store.time_us,
-            not has_corr and not excl_b.any() and not conflicts and bool(counted.all()))
+            not has_corr and not (any_excluded and excl_b.any()) and not conflicts
+            and bool(counted.all()))
     else:
         status, cnts, d2b, tested_b = finish_reference(rows, active, excluded, corr, minor_c,
                                                        counted, v, thr_e, thr_b)
@@ -225,7 +229,7 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
     ev = np.zeros((nb, len(EVIDENCE)), dtype=np.int64)
     ev[:, E_TESTED: E_CONFLICTING + 1] = cnts[:, :4]  # EVIDENCE's order, see finish_reference
     ev[:, E_MINORITY: E_PRESENT + 1] = cnts[:, 4:]
-    ev[:, E_D2Q] = np.where(tested_b, np.round(np.minimum(d2b, D2_CAP) * D2_SCALE), 0)
+    ev[:, E_D2Q] = np.where(tested_b, np.rint(np.minimum(d2b, D2_CAP) * D2_SCALE), 0)
     ev[:, E_DOF] = np.where(tested_b, d, 0)
     ev[:, E_BLOCKS] = tested_b
     # Fusion.
@@ -247,7 +251,7 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
         a, b = int(starts[s]), int(starts[s] + sizes[s])
         st = status[a:b].copy() if nseg > 1 else status
         counts = per[s, :4].tolist() if per is not None and not pending[s] else None
-        t_max = int(t_max_all[s]) if t_max_all[s] > np.iinfo(np.int64).min else 0
+        t_max = int(t_max_all[s]) if t_max_all[s] > INT64_MIN else 0
         est: tuple[np.ndarray, ...] | None = None
         note = ""
         rule: Rule = "information-sum"

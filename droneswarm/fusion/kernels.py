@@ -243,6 +243,34 @@ def insert_cols(cols: np.ndarray, at: np.ndarray, new: np.ndarray, out: np.ndarr
 
 
 @njit(**_JIT)
+def sorted_insert3(buf: np.ndarray, n: int, vals: np.ndarray,
+                   ) -> tuple[float, float, float]:
+    """Insert vals (3, k) into buf (3, >= n + k), whose first n values of each component
+    are sorted, keeping them sorted; returns the median of each component as the gate's
+    _median takes it (the mean of the two middle values) over the n + k values."""
+    k = vals.shape[1]
+    for j in range(3):
+        m = n
+        for i in range(k):
+            v = vals[j, i]
+            lo, hi = 0, m
+            while lo < hi:
+                mid = (lo + hi) >> 1
+                if buf[j, mid] <= v:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            for q in range(m, lo, -1):
+                buf[j, q] = buf[j, q - 1]
+            buf[j, lo] = v
+            m += 1
+    t = n + k
+    a, b = (t - 1) // 2, t // 2
+    return (buf[0, a] * 0.5 + buf[0, b] * 0.5, buf[1, a] * 0.5 + buf[1, b] * 0.5,
+            buf[2, a] * 0.5 + buf[2, b] * 0.5)
+
+
+@njit(**_JIT)
 def layout(idx: np.ndarray, sizes: np.ndarray, src_all: np.ndarray, corr_all: np.ndarray,
            seq_all: np.ndarray, cleared: np.ndarray) -> tuple:  # type: ignore[type-arg]
     """The segments and blocks of rows idx (m,) (segment s: the next sizes[s] of them; a
@@ -817,6 +845,7 @@ def warm() -> None:
     fuse3(cols[:6], cols[6:9], np.ones(4, dtype=np.int64))
     estimates3(cols[:6], cols[6:9], np.ones(4, dtype=np.int64))
     insert_cols(cols, np.array([0, 2], dtype=np.int64), cols[:, :2].copy(), np.zeros((18, 6)))
+    sorted_insert3(np.zeros((3, 8)), 0, np.ascontiguousarray(cols[15:18]))
     one = np.zeros(1, dtype=np.int64)
     four = np.full(1, 4, dtype=np.int64)
     z = np.zeros(4, dtype=np.int64)

@@ -60,8 +60,9 @@ class KeyRows:
         self._version = -1
         self._cols: np.ndarray | None = None  # (18, len(_idx)), aligned with _idx
         self._spare = np.zeros(0)  # the other buffer an insert writes into (no allocation)
-        self._sorted: dict[int, np.ndarray] = {}  # source code -> (3, n) its rows' means,
-        # each component sorted (a long block of 3-D rows, none correlated or held out)
+        self._sorted: dict[int, tuple[np.ndarray, int]] = {}  # source code -> (buffer
+        # (3, capacity), n): its rows' means, the first n of each component sorted (a long
+        # block of 3-D rows, none correlated or held out)
 
     def add(self, rows: np.ndarray, codes: list[int]) -> None:
         self._pending.append(rows)
@@ -105,28 +106,35 @@ class KeyRows:
         if not self.all_live or int(new.max()) >= store.derived:
             self._sorted.clear()  # rows held out, or means not derived yet: the gate's way
             return
+        from droneswarm.fusion.kernels import sorted_insert3
+
         codes = store.src[new]
-        for c in np.unique(codes).tolist():
-            srt = self._sorted.get(c)
-            if srt is None:
+        for c in ([int(codes[0])] if new.size == 1 else np.unique(codes).tolist()):
+            kept = self._sorted.get(c)
+            if kept is None:
                 r = int(rank[c]) << SHIFT
                 a, b = np.searchsorted(self._comp, [r, r + (1 << SHIFT)])
                 mine = self._idx[a:b]
                 if mine.size < evaluation.CENTRE_MIN_ROWS or store.corr[mine].any():
                     continue
-                srt = np.sort(store.rec[mine, 15:18].T, axis=1)
+                buf, n = np.zeros((3, mine.size + mine.size // 4 + 16)), 0
             else:
-                mine = new[codes == c]
+                buf, n = kept
+                mine = new if new.size == 1 else new[codes == c]
                 if store.corr[mine].any():
-                    self._sorted.pop(c)
+                    del self._sorted[c]
                     continue
-                vals = np.sort(store.rec[mine, 15:18].T, axis=1)  # ordered among themselves
-                srt = np.stack([np.insert(srt[j], np.searchsorted(srt[j], vals[j]), vals[j])
-                                for j in range(3)])
-            self._sorted[c] = srt
-            n = srt.shape[1]
-            mid = srt[:, (n - 1) // 2] * 0.5 + srt[:, n // 2] * 0.5
-            self.centres[c] = (float(mid[0]), float(mid[1]), float(mid[2]))
+            vals = np.ascontiguousarray(store.rec[mine, 15:18].T)
+            if n + mine.size > buf.shape[1]:
+                grown = np.zeros((3, 2 * (n + mine.size)))
+                grown[:, :n] = buf[:, :n]
+                buf = grown
+            if mine.size > 32:  # many at once (or the first time): sort, not insert
+                buf[:, : n + mine.size] = np.sort(np.concatenate((buf[:, :n], vals), axis=1),
+                                                  axis=1)
+                n, vals = n + mine.size, vals[:, :0]
+            self.centres[c] = sorted_insert3(buf, n, vals)
+            self._sorted[c] = (buf, n + vals.shape[1])
 
     def live_cols(self, store: Store, live: np.ndarray) -> np.ndarray | None:
         """The records of `live` (what live_rows just returned) gathered component-major
