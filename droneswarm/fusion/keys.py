@@ -8,7 +8,7 @@ robust-start centre of each long source block (evaluation.evaluate), dropped whe
 source's rows on the key change. A long key of 3-D rows also keeps its records gathered
 component-major in canonical order (the gate's input, see kernels.gather3), updated by the
 same inserts, so a query after one new contribution does not gather every row again.
-A long source block also keeps its rows' means sorted per component (a function of the
+A long source block of a long key also keeps its rows' means sorted per component (a function of the
 block's rows), so new rows of that source are inserted there and the block's centre is
 read from the middle instead of taking a median of every row again.
 """
@@ -108,14 +108,24 @@ class KeyRows:
             return
         from droneswarm.fusion.kernels import sorted_insert3
 
+        least = evaluation.CENTRE_MIN_ROWS
+        if self._idx.size < max(least, COLS_MIN_ROWS):  # a short key: medians are cheap
+            return
         codes = store.src[new]
-        for c in ([int(codes[0])] if new.size == 1 else np.unique(codes).tolist()):
+        todo = [int(codes[0])] if new.size == 1 else np.unique(codes).tolist()
+        if not self._sorted:  # which blocks are long, all at once
+            r = rank[np.array(todo, dtype=np.int64)] << SHIFT
+            a_all = np.searchsorted(self._comp, r)
+            b_all = np.searchsorted(self._comp, r + (1 << SHIFT))
+            todo = [c for c, n_c in zip(todo, (b_all - a_all).tolist(), strict=True)
+                    if n_c >= least]
+        for c in todo:
             kept = self._sorted.get(c)
             if kept is None:
-                r = int(rank[c]) << SHIFT
-                a, b = np.searchsorted(self._comp, [r, r + (1 << SHIFT)])
+                r0 = int(rank[c]) << SHIFT
+                a, b = np.searchsorted(self._comp, [r0, r0 + (1 << SHIFT)])
                 mine = self._idx[a:b]
-                if mine.size < evaluation.CENTRE_MIN_ROWS or store.corr[mine].any():
+                if mine.size < least or store.corr[mine].any():
                     continue
                 buf, n = np.zeros((3, mine.size + mine.size // 4 + 16)), 0
             else:
