@@ -8,6 +8,9 @@ robust-start centre of each long source block (evaluation.evaluate), dropped whe
 source's rows on the key change. A long key of 3-D rows also keeps its records gathered
 component-major in canonical order (the gate's input, see kernels.gather3), updated by the
 same inserts, so a query after one new contribution does not gather every row again.
+A long source block of a long key also keeps its rows' means sorted per component (a function of the
+block's rows), so new rows of that source are inserted there and the block's centre is
+read from the middle instead of taking a median of every row again.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from collections.abc import Hashable
 
 import numpy as np
 
+from droneswarm.fusion import evaluation
 from droneswarm.fusion.evaluation import KeyEval
 from droneswarm.fusion.store import Store
 
@@ -40,8 +44,8 @@ def _view(buf: np.ndarray, m: int) -> np.ndarray:
 class KeyRows:
     """Rows of one key (dimension d) and its cached evaluations."""
 
-    __slots__ = ("key", "code", "d", "srcs", "evals", "used", "centres", "_idx", "_comp",
-                 "_pending", "_version", "_cols", "_spare")
+    __slots__ = ("key", "code", "d", "srcs", "evals", "used", "centres", "all_live", "_idx",
+                 "_comp", "_pending", "_version", "_cols", "_spare", "_sorted")
 
     def __init__(self, key: Hashable, code: int, d: int) -> None:
         self.key, self.code, self.d = key, code, d
@@ -49,12 +53,16 @@ class KeyRows:
         self.evals: dict[frozenset[int], KeyEval] = {}
         self.used: list[frozenset[int]] = []  # the excluded set used at each trust level
         self.centres: dict[int, tuple[float, float, float]] = {}  # source code -> centre
+        self.all_live = True  # no row of the key was ever held out of the fusion
         self._idx = np.zeros(0, dtype=np.int64)
         self._comp = np.zeros(0, dtype=np.int64)
         self._pending: list[np.ndarray] = []
         self._version = -1
         self._cols: np.ndarray | None = None  # (18, len(_idx)), aligned with _idx
         self._spare = np.zeros(0)  # the other buffer an insert writes into (no allocation)
+        self._sorted: dict[int, tuple[np.ndarray, int]] = {}  # source code -> (buffer
+        # (3, capacity), n): its rows' means, the first n of each component sorted (a long
+        # block of 3-D rows, none correlated or held out)
 
     def add(self, rows: np.ndarray, codes: list[int]) -> None:
         self._pending.append(rows)
@@ -67,12 +75,14 @@ class KeyRows:
     def rows(self, store: Store, rank: np.ndarray, version: int) -> np.ndarray:
         """Every row of the key (live or not) in canonical (source rank, seq) order."""
         if self._version != version:
-            allr = np.concatenate([self._idx, *self._pending])
+            new = np.concatenate(self._pending) if self._pending else np.zeros(0, np.int64)
+            allr = np.concatenate([self._idx, new])
             comp = (rank[store.src[allr]] << SHIFT) | store.seq[allr]
             o = np.lexsort((store.digest[allr], comp))
             self._idx, self._comp = allr[o], comp[o]
             self._pending, self._version = [], version
             self._cols = None
+            self._track_centres(store, new, rank)
         elif self._pending:
             new = np.concatenate(self._pending)
             comp = (rank[store.src[new]] << SHIFT) | store.seq[new]
@@ -84,7 +94,57 @@ class KeyRows:
             if self._cols is not None:
                 self._insert_cols(store, at, new)
             self._pending = []
+            self._track_centres(store, new, rank)
         return self._idx
+
+    def _track_centres(self, store: Store, new: np.ndarray, rank: np.ndarray) -> None:
+        """After new rows came in: each long block they belong to gets its sorted means
+        (built once, then the new means inserted) and its robust-start centre from them,
+        the median as the gate takes it (the mean of the two middle values)."""
+        if self.d != 3 or new.size == 0:
+            return
+        if not self.all_live or int(new.max()) >= store.derived:
+            self._sorted.clear()  # rows held out, or means not derived yet: the gate's way
+            return
+        from droneswarm.fusion.kernels import sorted_insert3
+
+        least = evaluation.CENTRE_MIN_ROWS
+        if self._idx.size < max(least, COLS_MIN_ROWS):  # a short key: medians are cheap
+            return
+        codes = store.src[new]
+        todo = [int(codes[0])] if new.size == 1 else np.unique(codes).tolist()
+        if not self._sorted:  # which blocks are long, all at once
+            r = rank[np.array(todo, dtype=np.int64)] << SHIFT
+            a_all = np.searchsorted(self._comp, r)
+            b_all = np.searchsorted(self._comp, r + (1 << SHIFT))
+            todo = [c for c, n_c in zip(todo, (b_all - a_all).tolist(), strict=True)
+                    if n_c >= least]
+        for c in todo:
+            kept = self._sorted.get(c)
+            if kept is None:
+                r0 = int(rank[c]) << SHIFT
+                a, b = np.searchsorted(self._comp, [r0, r0 + (1 << SHIFT)])
+                mine = self._idx[a:b]
+                if mine.size < least or store.corr[mine].any():
+                    continue
+                buf, n = np.zeros((3, mine.size + mine.size // 4 + 16)), 0
+            else:
+                buf, n = kept
+                mine = new if new.size == 1 else new[codes == c]
+                if store.corr[mine].any():
+                    del self._sorted[c]
+                    continue
+            vals = np.ascontiguousarray(store.rec[mine, 15:18].T)
+            if n + mine.size > buf.shape[1]:
+                grown = np.zeros((3, 2 * (n + mine.size)))
+                grown[:, :n] = buf[:, :n]
+                buf = grown
+            if mine.size > 32:  # many at once (or the first time): sort, not insert
+                buf[:, : n + mine.size] = np.sort(np.concatenate((buf[:, :n], vals), axis=1),
+                                                  axis=1)
+                n, vals = n + mine.size, vals[:, :0]
+            self.centres[c] = sorted_insert3(buf, n, vals)
+            self._sorted[c] = (buf, n + vals.shape[1])
 
     def live_cols(self, store: Store, live: np.ndarray) -> np.ndarray | None:
         """The records of `live` (what live_rows just returned) gathered component-major
@@ -122,14 +182,19 @@ class KeyRows:
     def live_rows(self, store: Store, rank: np.ndarray, version: int) -> tuple[np.ndarray, int]:
         """(live rows in canonical order, how many held rows are equivocated)."""
         idx = self.rows(store, rank, version)
+        if self.all_live:
+            return idx, 0
         live = store.live[idx]
         if live.all():
             return idx, 0
         return idx[live], int((store.held[idx] & ~live).sum())
 
     def changed(self, code: int) -> None:
-        """A row of source `code` on this key left the fusion (an equivocation)."""
+        """A row of source `code` on this key left the fusion (an equivocation), or came
+        in held out of it."""
         self.centres.pop(code, None)
+        self._sorted.pop(code, None)
+        self.all_live = False
 
     def equivocated_rows(self, store: Store) -> np.ndarray:
         idx = self._idx if not self._pending else np.concatenate([self._idx, *self._pending])
