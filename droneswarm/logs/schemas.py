@@ -101,7 +101,7 @@ _DRONE = {
         "frame_known": {"type": "boolean"}, "battery_pct": {"type": ["number", "string"]},
         "mode": {"type": "string"}, "armed": {"type": "boolean"},
         "link_ok": {"type": "boolean"}, "faulty": {"type": "boolean"},
-        "fault_evidence": {"type": "string"},
+        "fault_evidence": {"type": "string"}, "frame_reason": {"type": "string"},
         "security": {"type": "object", "additionalProperties": {"type": "integer"}},
     },
     "required": ["sysid", "time_us", "position_m", "yaw_rad", "world_from_local",

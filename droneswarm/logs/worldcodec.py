@@ -108,7 +108,7 @@ def _drone(d: DroneEstimate) -> dict[str, Any]:
             "security": {r: int(n) for r, n in d.security},
             "trust_log10_p": [f2j(v) for v in d.trust_log10_p],
             "equivocated": int(d.equivocated), "minority_keys": int(d.minority_keys),
-            "trust_evidence": d.trust_evidence}
+            "trust_evidence": d.trust_evidence, "frame_reason": d.frame_reason}
 
 
 def _drone_from(x: dict[str, Any]) -> DroneEstimate:
@@ -122,4 +122,5 @@ def _drone_from(x: dict[str, Any]) -> DroneEstimate:
         trust_log10_p=tuple(j2f(v) for v in x.get("trust_log10_p", (0.0, 0.0, 0.0, 0.0))),  # type: ignore[arg-type]
         equivocated=int(x.get("equivocated", 0)), minority_keys=int(x.get("minority_keys", 0)),
         trust_evidence=str(x.get("trust_evidence", "")),
+        frame_reason=str(x.get("frame_reason", "")),  # absent from logs before it was carried
     )

@@ -81,3 +81,25 @@ def test_world_round_trip_is_exact() -> None:
     assert w2.drones[1].world_from_local.tobytes() == w.drones[1].world_from_local.tobytes()
     assert w2.targets[7].cov.tobytes() == w.targets[7].cov.tobytes()
     assert w2.faulty_drones == [2] and w2.notes == ("test",)
+
+
+def test_frame_reason_survives_the_codec_and_old_logs_read_empty() -> None:
+    import json
+    from dataclasses import replace
+
+    w = sample_world(5)
+    why = "drone 2: 1 tag shared with the aligned drones (need 2 mutually consistent)"
+    drones = dict(w.drones)
+    drones[2] = replace(drones[2], frame_reason=why)
+    w = replace(w, drones=drones)
+    doc = json.loads(dumps(world_to_json(w)))
+    back = world_from_json(doc)
+    assert back.drones[2].frame_reason == why
+    assert back.drones[1].frame_reason == ""
+    assert world_to_json(back) == world_to_json(w)
+    # a world model logged before frame_reason was carried: read, the reason empty
+    for d in doc["drones"]:
+        del d["frame_reason"]
+    old = world_from_json(doc)
+    assert [d.frame_reason for d in old.drones.values()] == ["", ""]
+    assert old.drones[2].trust_evidence == w.drones[2].trust_evidence
