@@ -241,7 +241,10 @@ def _world_obs(
 ) -> tuple[np.ndarray, np.ndarray]:
     """An observation in the world frame. Its drone's n_same observations of the same object
     share one frame error, so each carries n_same x the frame covariance: together they
-    are then worth at most one frame's information (a conservative, set-determined rule)."""
+    are then worth at most one frame's information (a conservative, set-determined rule).
+    The world stream frames new observations between epochs this way, one at a time; the
+    batch build frames each drone's looks at a tag together (`_tag_batch`), which keeps
+    the drone's own weights among them."""
     T = frame.at(obs.time_us)
     R = T[:3, :3]
     mean = R @ obs.position_local_m + T[:3, 3]
@@ -250,12 +253,62 @@ def _world_obs(
     return mean, cov
 
 
-def _counts(observations: tuple[Observation, ...], kind: str) -> dict[int, int]:
-    out: dict[int, int] = {}
-    for o in observations:
-        if o.kind == kind:
-            out[o.object_id] = out.get(o.object_id, 0) + 1
-    return out
+def _group_covs(covs_m2: np.ndarray, frame_m2: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) world covariances for one drone's n looks at one tag, from their own
+    (n, 3, 3) `covs_m2` (camera and floor) and the (n, 3, 3) frame covariances `frame_m2`
+    at each look.
+
+    The looks share one frame error (covariance G, their mean frame covariance) on top of
+    independent errors C_i. The best estimate from them is the C-weighted mean, with
+    covariance S + G, S = (sum C_i^-1)^-1. Each look therefore carries alpha C_i, alpha =
+    1 + the largest eigenvalue of S^-1 G: the fused weights within the drone stay the
+    C-weights of its own map, and together the looks are worth at most (S + G)^-1 in
+    every direction (alpha S >= S + G). Adding the frame covariance to each look instead
+    (n G each) flattens the weights, so a drone's own map beat the fused one on its tags.
+    """
+    info = np.linalg.inv(covs_m2)
+    s_m2 = np.linalg.inv(info.sum(axis=0))
+    g_m2 = frame_m2.mean(axis=0)
+    # largest generalised eigenvalue of (G, S): of L^-1 G L^-T with S = L L^T
+    low = np.linalg.cholesky(0.5 * (s_m2 + s_m2.T))
+    w = np.linalg.solve(low, np.linalg.solve(low, g_m2).T)
+    alpha = 1.0 + max(0.0, float(np.linalg.eigvalsh(0.5 * (w + w.T))[-1]))
+    return alpha * covs_m2
+
+
+def _tag_batch(tags: list[Observation], frame: DroneFrame, cfg: WorldBuildConfig
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) world means and (n, 3, 3) covariances of one drone's n tag looks (seq
+    order), with the shared frame error of each tag's looks taken once (`_group_covs`).
+    A look with a non-finite value or a covariance that is not positive definite is left
+    out of its tag's group and handed on as it is, for the ledger to refuse and count."""
+    n = len(tags)
+    means, own, fcov = np.empty((n, 3)), np.empty((n, 3, 3)), np.empty((n, 3, 3))
+    floor = cfg.obs_std_floor_m**2 * np.eye(3)
+    for i, obs in enumerate(tags):
+        T = frame.at(obs.time_us)
+        R = T[:3, :3]
+        means[i] = R @ obs.position_local_m + T[:3, 3]
+        own[i] = R @ obs.cov_m2 @ R.T + floor
+        fcov[i] = frame.cov_at(obs.time_us)
+    covs = own + fcov  # what the ledger is handed for a look it will refuse
+    groups: dict[int, list[int]] = {}
+    for i, obs in enumerate(tags):
+        if _usable(means[i], own[i]):
+            groups.setdefault(obs.object_id, []).append(i)
+    for tag in sorted(groups):
+        idx = np.array(groups[tag])
+        covs[idx] = _group_covs(own[idx], fcov[idx])
+    return means, covs
+
+
+def _usable(mean: np.ndarray, cov: np.ndarray) -> bool:
+    """A finite mean and a finite, symmetric positive definite (3, 3) covariance."""
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
+        return False
+    if not np.allclose(cov, cov.T, rtol=1e-9, atol=1e-15):
+        return False
+    return bool(np.linalg.eigvalsh(cov)[0] > 0.0)
 
 
 def _fuse_tags(
@@ -269,16 +322,14 @@ def _fuse_tags(
     invalid: dict[int, int] = {}
     for sysid in sorted(frames):
         frame = frames[sysid]
-        n_same = _counts(inputs[sysid].observations, "tag")
         tags = [obs for obs in inputs[sysid].observations if obs.kind == "tag"]
         if not tags:
             continue
-        world = [_world_obs(obs, frame, n_same[obs.object_id], cfg) for obs in tags]
+        means, covs = _tag_batch(tags, frame, cfg)
         res = ledger.add_arrays(
             sysid, np.array([o.seq for o in tags], dtype=np.int64),
             np.array([o.time_us for o in tags], dtype=np.int64),
-            [("tag", o.object_id) for o in tags], np.array([m for m, _c in world]),
-            np.array([c for _m, c in world]))
+            [("tag", o.object_id) for o in tags], means, covs)
         if res.invalid:
             invalid[sysid] = invalid.get(sysid, 0) + res.invalid
     return ledger, invalid
