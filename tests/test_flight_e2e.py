@@ -174,3 +174,34 @@ async def test_lost_drone_region_is_replanned_to_the_rest(tmp_path: Path) -> Non
     assert not r.build.world.drones[2].link_ok
     assert len(r.build.world.landmarks) >= 2
     assert (r.run_dir / "missions" / "replan-2" / "drone_1.plan").exists()
+
+
+@pytest.mark.timeout(180)
+async def test_two_lost_drones_both_regions_are_replanned(tmp_path: Path) -> None:
+    """Two drones out as the survey starts: each one's strip goes to the one left (the
+    second used to be looked up in the first re-plan: 'drone 3 had no survey region')."""
+    from droneswarm.cli.display import QuietDisplay
+    from droneswarm.jobs.fly import FlightJob
+
+    settings = SwarmSettings().override(FAST + [
+        "adapter.heartbeat_timeout_s=1.0", "fly.link_lost_replan_s=2.0", "fly.revisit=false"])
+    three = json.loads(scenario_path("tiny").read_text())
+    three["vehicles"].append({"sysid": 3, "start_ned_m": [0.0, 10.0, 0.0]})
+    (tmp_path / "three.json").write_text(json.dumps(three))
+    req = FlyRequest(FleetSpec(sim=3, scenario=tmp_path / "three.json"), settings=settings,
+                     logs_root=tmp_path / "logs", name="lost2")
+    job = FlightJob(req, QuietDisplay())
+
+    def cut_drones(j: FlightJob, phase: str) -> None:
+        if phase == "survey":
+            j.swarm.fleet.vehicle(2).kill_link()
+            j.swarm.fleet.vehicle(3).kill_link()
+
+    job.on_phase_started = cut_drones
+    r = await job.run()
+    names = [p.name for p in r.phases]
+    assert names[:3] == ["survey", "survey re-plan for drone 2",
+                         "survey re-plan for drone 3"], names
+    assert r.phases[1].drones == (1,) and r.phases[2].drones == (1,)
+    for s in (2, 3):
+        assert (r.run_dir / "missions" / f"replan-{s}" / "drone_1.plan").exists()

@@ -36,13 +36,13 @@ from droneswarm.jobs.progress import NullProgress, Progress
 from droneswarm.logs import FlightRecorder, new_run_dir, point_latest
 from droneswarm.logs.live import LiveServer
 from droneswarm.missions import (
+    LostRegions,
     MissionCommand,
     MissionPlan,
     MissionValidationError,
     PlanningError,
     plan_revisit,
     plan_survey,
-    replan_lost_region,
 )
 from droneswarm.missions.formats import export_plans
 from droneswarm.report.jsondoc import write_summary_files
@@ -280,15 +280,25 @@ class FlightJob:
         assert sw.polygon_m is not None
         survey = plan_survey(sw.polygon_m, sw.homes_m, sw.origin, settings.survey)
         await self._phase("survey", survey.plans, build)
-        for lost in sorted(self.lost):  # the others fly what the dropped drone did not
-            rest = {s: h for s, h in sw.homes_m.items() if s not in self.lost}
-            if not rest:
-                break
-            survey = replan_lost_region(survey, lost, rest, sw.origin, settings.survey)
-            self._log(f"drone {lost} dropped out: its region goes to drones {sorted(rest)}",
-                      "warning")
-            await self._phase(f"survey re-plan for drone {lost}", survey.plans, build,
-                              f"replan-{lost}")
+        # the others fly what a dropped drone was given: its strip, and any share of a
+        # re-plan it took over and then dropped as well
+        owed = LostRegions(survey)
+        while todo := owed.take(frozenset(self.lost)):
+            for k, (lost, region) in enumerate(todo):
+                rest = {s: h for s, h in sw.homes_m.items() if s not in self.lost}
+                if not rest:
+                    left = sorted({s for s, _r in todo[k:]})
+                    self._log(f"drones {left} dropped out and no drone is left to fly "
+                              "their regions", "warning")
+                    break
+                replan = plan_survey(region, rest, sw.origin, settings.survey)
+                owed.assign(replan)
+                n = sum(1 for s, _r in todo[:k] if s == lost)
+                folder = f"replan-{lost}" if n == 0 else f"replan-{lost}-{n + 1}"
+                self._log(f"drone {lost} dropped out: its region goes to drones "
+                          f"{sorted(rest)}", "warning")
+                await self._phase(f"survey re-plan for drone {lost}", replan.plans, build,
+                                  folder)
         build = await self._unless_stopped(sw.sup.build_now())
         self._log(f"survey done: {len(build.world.landmarks)} landmarks, faulty drones "
                   f"{build.world.faulty_drones or 'none'}")

@@ -30,6 +30,7 @@ from droneswarm.missions.revisit import (
 from droneswarm.missions.rtl import plan_rtl
 from droneswarm.missions.survey import (
     CameraConfig,
+    LostRegions,
     SurveyConfig,
     SurveyResult,
     plan_survey,
@@ -65,6 +66,7 @@ __all__ = [
     "SafetyRules",
     "SurveyConfig",
     "SurveyResult",
+    "LostRegions",
     "UploadablePlans",
     "ValidationReport",
     "Violation",

@@ -215,6 +215,39 @@ def _best_route(
     return best
 
 
+class LostRegions:
+    """Which survey regions must be flown again, because the drone flying them dropped out.
+
+    Every drone owes the regions it was given (its survey strip, then any share of a lost
+    drone's region it took over). When it drops out, all it owed is handed back, once, in
+    sysid order, for the drones still flying to re-plan; a drone lost while flying a
+    re-plan hands back that share too. Nothing a lost drone was given is forgotten.
+    """
+
+    def __init__(self, survey: SurveyResult) -> None:
+        self._owed: dict[int, list[np.ndarray]] = {}
+        self._handed_back: set[int] = set()
+        self.assign(survey)
+
+    def assign(self, survey: SurveyResult) -> None:
+        """Each drone of `survey` now also owes its region there."""
+        for s, region in sorted(survey.regions_m.items()):
+            self._owed.setdefault(s, []).append(region)
+
+    def owed(self, sysid: int) -> list[np.ndarray]:
+        """The regions drone sysid was given, in the order it was given them."""
+        return list(self._owed.get(sysid, ()))
+
+    def take(self, lost: set[int] | frozenset[int]) -> list[tuple[int, np.ndarray]]:
+        """(lost sysid, region) for every region owed by a lost drone not handed back
+        yet, in sysid order, then in the order given; each drone is handed back once."""
+        out: list[tuple[int, np.ndarray]] = []
+        for s in sorted(set(lost) - self._handed_back):
+            self._handed_back.add(s)
+            out += [(s, region) for region in self._owed.get(s, ())]
+        return out
+
+
 def replan_lost_region(
     result: SurveyResult,
     lost_sysid: int,

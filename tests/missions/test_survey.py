@@ -11,6 +11,7 @@ import pytest
 
 from droneswarm.geo import GeoOrigin
 from droneswarm.missions import (
+    LostRegions,
     MissionCommand,
     PlanningError,
     SafetyRules,
@@ -158,3 +159,38 @@ def test_lost_drone_region_is_shared_by_the_rest_from_where_they_are() -> None:
         replan_lost_region(first, 7, {7: HOMES[7]}, ORIGIN, cfg)
     with pytest.raises(PlanningError, match="drone 9 had no survey region"):
         replan_lost_region(first, 9, HOMES, ORIGIN, cfg)
+
+
+def test_two_drones_lost_in_the_survey_both_regions_are_handed_back() -> None:
+    """The fly job used to re-plan the second lost drone from the first re-plan, whose
+    regions are the first lost drone's shares: 'drone 7 had no survey region'."""
+    cfg = SurveyConfig(alt_m=25.0)
+    first = plan_survey(POLYGON, HOMES, ORIGIN, cfg)
+    owed = LostRegions(first)
+    todo = owed.take({7, 3})
+    assert [s for s, _r in todo] == [3, 7]
+    for (s, region) in todo:
+        assert np.array_equal(region, first.regions_m[s])
+    rest = {s: h for s, h in HOMES.items() if s not in (3, 7)}
+    areas = 0.0
+    for _s, region in todo:
+        again = plan_survey(region, rest, ORIGIN, cfg)
+        owed.assign(again)
+        areas += sum(abs(polygon_area(r)) for r in again.regions_m.values())
+    assert areas == pytest.approx(abs(polygon_area(first.regions_m[3]))
+                                  + abs(polygon_area(first.regions_m[7])))
+    assert owed.take({7, 3}) == []  # handed back once
+
+
+def test_a_drone_lost_in_a_re_plan_hands_back_its_share_too() -> None:
+    cfg = SurveyConfig(alt_m=25.0)
+    first = plan_survey(POLYGON, HOMES, ORIGIN, cfg)
+    owed = LostRegions(first)
+    (lost, region), = owed.take({7})
+    again = plan_survey(region, {1: HOMES[1], 2: HOMES[2], 3: HOMES[3]}, ORIGIN, cfg)
+    owed.assign(again)
+    todo = owed.take({7, 2})  # drone 2 drops out while flying its share of 7's region
+    assert [s for s, _r in todo] == [2, 2]
+    assert np.array_equal(todo[0][1], first.regions_m[2])
+    assert np.array_equal(todo[1][1], again.regions_m[2])
+    assert owed.owed(9) == []
