@@ -55,6 +55,7 @@ def score(r: FlightResult) -> dict[str, object]:
         "fused_vs_own": {s.sysid: (100 * s.solo_rms_m, 100 * s.fused_rms_m)
                          for s in r.summary.solo},
         "beats_every_drone": r.summary.fused_beats_every_drone,
+        "never_worse": r.summary.fused_never_worse,
         "target_m": dict(r.summary.target_errors_m),
         "raw_over_shared": r.summary.bytes_raw / max(1, r.summary.bytes_shared),
         "landmarks": len(w.landmarks),
@@ -86,7 +87,8 @@ async def main(argv: list[str]) -> int:
                   f"{row['denied_tag_median_cm']:.1f} cm ({row['denied_over_gps']:.1f}x) | "
                   f"merged frames cm {frame} | "
                   f"own/fused cm {own} | "
-                  f"beats all: {row['beats_every_drone']} | target {tgt} m | "
+                  f"beats all: {row['beats_every_drone']} | never worse: "
+                  f"{row['never_worse']} | target {tgt} m | "
                   f"raw/shared {row['raw_over_shared']:.1f}x | {row['wall_s']:.0f} s", flush=True)
 
     def rng(key: str) -> str:
@@ -95,13 +97,14 @@ async def main(argv: list[str]) -> int:
 
     flagged = sum(1 for r in rows if r["faulty"] == [2])
     beats = sum(1 for r in rows if r["beats_every_drone"])
+    never_worse = sum(1 for r in rows if r["never_worse"])
     within = sum(float(r["denied_over_gps"]) <= 3.0 for r in rows)  # type: ignore[arg-type]
     print(f"\n{len(rows)} seeds: liar (drone 2) flagged alone in {flagged}; "
           f"GPS drones' tags {rng('gps_tag_median_cm')} cm, GPS-denied drones' tags "
           f"{rng('denied_tag_median_cm')} cm (median per run), their ratio "
           f"{rng('denied_over_gps')} (<= 3 in {within}); merged frames' error (worst drone) "
           f"{rng('frame_err_max_cm')} cm; fused beats every honest drone's own map in "
-          f"{beats}; wall {rng('wall_s')} s")
+          f"{beats}, never worse than any in {never_worse}; wall {rng('wall_s')} s")
     return 0 if flagged == len(rows) else 1
 
 

@@ -24,7 +24,8 @@ metres, times in seconds; drone and tag ids are ints in lists and strings as obj
       "solo_vs_fused": [{"sysid", "n_tags", "solo_rms_m", "fused_rms_m",
                          "tags": [{"tag_id", "own_error_m", "fused_error_m"}]}],
       "fused_beats_every_drone": bool|null,
-      "verdict": {"beats": bool|null, "text": [str],
+      "fused_never_worse": bool|null,         # ties pass (a tag only that drone saw)
+      "verdict": {"beats": bool|null, "never_worse": bool|null, "text": [str],
                   "shortfalls": [{"sysid", "n_tags", "solo_rms_m", "fused_rms_m",
                                   "margin_m", "margin_pct", "worse_tags": [tag_id],
                                   "reasons": [str]}]},
@@ -120,7 +121,9 @@ def summary_json(s: FlightSummary, run: RunInfo | None = None) -> dict[str, obje
                       "fused_error_m": _num(t.fused_error_m)} for t in r.tags],
         } for r in s.solo],
         "fused_beats_every_drone": v.beats,
-        "verdict": {"beats": v.beats, "text": v.lines(), "shortfalls": [{
+        "fused_never_worse": v.never_worse,
+        "verdict": {"beats": v.beats, "never_worse": v.never_worse, "text": v.lines(),
+                    "shortfalls": [{
             "sysid": f.sysid, "n_tags": f.n_tags, "solo_rms_m": _num(f.solo_rms_m),
             "fused_rms_m": _num(f.fused_rms_m), "margin_m": _num(f.margin_m),
             "margin_pct": _num(f.margin_pct), "worse_tags": list(f.worse_tags),

@@ -94,6 +94,14 @@ class FlightSummary:
         return all(r.fused_rms_m < r.solo_rms_m for r in self.solo)
 
     @property
+    def fused_never_worse(self) -> bool | None:
+        """Fused map at most as far off (RMS vs truth) as each honest drone's own, on its own
+        tags, to 1 um (issue 13's target: a drone whose tags only it saw ties)."""
+        if not self.solo:
+            return None
+        return all(r.fused_rms_m <= r.solo_rms_m + 1e-6 for r in self.solo)
+
+    @property
     def quarantined(self) -> tuple[int, ...]:
         return tuple(d.sysid for d in self.drones if d.faulty)
 

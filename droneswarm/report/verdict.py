@@ -55,10 +55,13 @@ class Shortfall:
 class Verdict:
     beats: bool | None  # None: no ground truth or no honest drone with tags
     shortfalls: tuple[Shortfall, ...] = ()
+    never_worse: bool | None = None  # at most as far off as each drone's own (ties pass)
 
     @property
     def headline(self) -> str:
         word = {None: "n/a (no ground truth)", True: "yes", False: "no"}[self.beats]
+        if self.beats is False and self.never_worse is not None:
+            word += f" (never worse: {'yes' if self.never_worse else 'no'})"
         return f"fused map beats every honest drone's own: {word}"
 
     def lines(self) -> list[str]:
@@ -142,4 +145,4 @@ def verdict(s: FlightSummary) -> Verdict:
         worse = [t.tag_id for t in row.tags if t.fused_error_m > t.own_error_m]
         shortfalls.append(Shortfall(row.sysid, row.n_tags, row.solo_rms_m, row.fused_rms_m,
                                     tuple(worse), _reasons(s, row, worse)))
-    return Verdict(beats, tuple(shortfalls))
+    return Verdict(beats, tuple(shortfalls), s.fused_never_worse)

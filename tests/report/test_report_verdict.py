@@ -73,3 +73,23 @@ def test_a_drone_that_saw_its_tags_alone_is_a_tie() -> None:
 def test_no_truth_gives_no_verdict() -> None:
     v = verdict(rd.summary(has_truth=False))
     assert v.beats is None and "n/a" in v.headline
+
+
+def test_a_tie_is_not_beaten_but_never_worse() -> None:
+    """Issue 13's target is "never worse": a drone whose tags only it saw ties exactly."""
+    lms = (LandmarkRow(0, 0.04, 0.05, 20, 0, 0.04, 1, (1,)),
+           LandmarkRow(1, 0.05, 0.05, 20, 0, 0.05, 1, (1, 3)))
+    drones = (DroneRow(1, 0.03, 0.2, 40, 0, False, "", True, "gps"),
+              DroneRow(3, 0.3, 0.5, 20, 0, False, "", True, "merged"))
+    solo = (SoloRow(1, 1, 0.040, 0.040, (SoloTag(0, 0.040, 0.040),)),
+            SoloRow(3, 1, 0.090, 0.050, (SoloTag(1, 0.090, 0.050),)))
+    s = FlightSummary(lms, drones, solo=solo)
+    v = verdict(s)
+    assert v.beats is False and v.never_worse is True
+    assert v.headline == "fused map beats every honest drone's own: no (never worse: yes)"
+    [f] = v.shortfalls
+    assert f.sysid == 1 and f.worse_tags == ()
+    worse = FlightSummary(lms, drones, solo=(SoloRow(1, 1, 0.040, 0.041,
+                                                     (SoloTag(0, 0.040, 0.041),)),))
+    assert verdict(worse).never_worse is False
+    assert "(never worse: no)" in verdict(worse).headline
