@@ -77,7 +77,6 @@ class _State:
     time_us: int
     y_mat: np.ndarray  # (6, 6)
     y_vec: np.ndarray  # (6,)
-    accepted: bool
 
 
 def _src_key(s: int | str) -> tuple[int, int, str]:
@@ -239,7 +238,7 @@ class TargetTracker:
         y_mat[3:, 3:] = np.eye(3) / v0 ** 2
         y_vec = np.zeros(6)
         y_vec[:3] = ob.y_vec
-        return _State(ob.time_us, y_mat, y_vec, True)
+        return _State(ob.time_us, y_mat, y_vec)
 
     def _run(self) -> None:
         """Bring the filter up to date with the set: extend it from where it stopped when
@@ -309,7 +308,7 @@ class TargetTracker:
                 y_vec = y_vec.copy()
                 y_mat[:3, :3] += ob.y_mat
                 y_vec[:3] += ob.y_vec
-                track = _State(ob.time_us, y_mat, y_vec, True)
+                track = _State(ob.time_us, y_mat, y_vec)
                 accepted[i], streak = True, 0
                 states[i] = track
                 i += 1

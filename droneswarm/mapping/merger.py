@@ -181,7 +181,7 @@ class MapMerger:
             if grown and not cut and not pruning and probes > 0:
                 if self.config.adaptive_gate:  # the probe's gate: the data's residual scale
                     p.calibrate(chi, p.initial_accepted)
-                admitted = self._probe(p, accepted, estimate, session) - banned
+                admitted = self._probe(p, accepted, estimate, round_cap) - banned
                 probes = probes - 1 if admitted else 0  # again while it admits some
             if grown and cut:  # settle only on a solved-out estimate: once more, in full
                 full = True
@@ -225,22 +225,17 @@ class MapMerger:
                max_iterations: int | None = None) -> SolveOutcome:
         """Solve the accepted set: in full (solve_lm), or at most max_iterations of LM
         (a verification round's estimate; ISAM2 sessions ignore it)."""
-        wanted = p.factors(accepted, kernel)
-        initial = p.initial_values(accepted, estimate)
-        wanted += float_anchors(wanted, initial, p)
+        wanted, initial = _factors_and_values(p, accepted, estimate, kernel)
         self._last_wanted = wanted
         if session is not None:
             return session.update(wanted, initial)
-        graph = gtsam.NonlinearFactorGraph()
-        for _, f in wanted:
-            graph.add(f)
-        self._graph = graph
+        self._graph = graph = _graph_of(wanted)
         if max_iterations is not None:
             return solve_lm_round(graph, initial, self.config, max_iterations)
         return solve_lm(graph, initial, self.config, p.dim)
 
     def _probe(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
-               session: IsamSession | None) -> set[Cid]:
+               round_cap: int) -> set[Cid]:
         """Rejected closures (both frames aligned) that pass the chi2 gate (calibrated to
         the data's residual scale when adaptive_gate) against a solve of the accepted set
         plus the likeliest of them under the DCS kernel.
@@ -264,8 +259,6 @@ class MapMerger:
         bent the map towards asks for its own (on intel such closures fit within 0.06 of
         chi2 at the probe's solve and cost 0.17-0.50 m of ATE).
         """
-        if session is not None:
-            return set()
         innov = p.innovation_chi2(estimate, accepted)
         ranked = sorted((float(innov[i]), cl.cid) for i, cl in enumerate(p.closures)
                         if cl.cid not in accepted and p.known[cl.drone] and p.known[cl.other])
@@ -273,18 +266,12 @@ class MapMerger:
         cands = frozenset(cid for _, cid in ranked[:n_max])
         if not cands:
             return set()
-        wanted = p.factors(accepted, "none", cands)
-        initial = p.initial_values(accepted | cands, estimate)
-        wanted += float_anchors(wanted, initial, p)
-        graph = gtsam.NonlinearFactorGraph()
-        for _, f in wanted:
-            graph.add(f)
-        out = solve_lm_round(graph, initial, self.config, min(
-            self.config.lm_round_iterations, self.config.lm_max_iterations))
+        wanted, initial = _factors_and_values(p, accepted, estimate, "none", cands)
+        out = solve_lm_round(_graph_of(wanted), initial, self.config, round_cap)
         if out.values is None:
             return set()
         chi = p.chi2(out.values)
-        gate = min(p.gate(p.dof), p.gate_pose)
+        gate = p.gate_pose  # the nominal gate, or the calibrated one when lower
         passed = [i for i, cl in enumerate(p.closures) if cl.cid in cands and chi[cl.cid] < gate]
         if not self.config.probe_confirm:
             return {p.closures[i].cid for i in passed}
@@ -433,3 +420,20 @@ class MapMerger:
             out.append(ConstraintReport("landmark", d, t, -1, "accepted" if ok else "rejected",
                                         reason, float(chi.get(cid, float("nan")))))
         return out
+
+
+def _factors_and_values(p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values | None,
+                        kernel: str, probed: frozenset[Cid] = frozenset()
+                        ) -> tuple[list[tuple[Cid, F.Factor]], gtsam.Values]:
+    """The factors of the accepted set (and of probed closures, under DCS) with the
+    anchors of floating components, and initial values for every key they use."""
+    wanted = p.factors(accepted, kernel, probed)
+    initial = p.initial_values(accepted | probed, estimate)
+    return wanted + float_anchors(wanted, initial, p), initial
+
+
+def _graph_of(wanted: list[tuple[Cid, F.Factor]]) -> gtsam.NonlinearFactorGraph:
+    graph = gtsam.NonlinearFactorGraph()
+    for _, f in wanted:
+        graph.add(f)
+    return graph

@@ -123,7 +123,6 @@ class MergeProblem:
         self.tag_groups: list[Cid] = [("tag", d, t) for t in sorted(self.shared_tags)
                                       for d in self.tag_drones[t]]
         self.tag_groups.sort(key=lambda c: (c[1], c[2]))
-        self._between_cache: dict[Cid, F.Factor] = {}
         self._factor_memo: dict[tuple[int, int, str], F.Factor] = {}
         self._closure_arrays: tuple[np.ndarray, np.ndarray] | None = None
         self._path_cache: dict[int, np.ndarray] = {}
@@ -275,8 +274,7 @@ class MergeProblem:
                 known = dd.e_kind[e] == EdgeKind.ODOMETRY or c.trust_intra_closures
                 if not known and ("closure", d, int(e)) not in accepted:
                     continue
-                out.append((("edge", d, int(e)), self._edge_factor(d, int(e), d,
-                                                                    int(dd.e_to[e]))))
+                out.append((("edge", d, int(e)), self._edge_factor(d, int(e))))
             for o in range(len(dd.o_kf)):
                 t = int(dd.o_tag[o])
                 shared = t in self.shared_tags
@@ -288,23 +286,24 @@ class MergeProblem:
                 out.append((("obs", d, o), F.landmark(F.pose_key(d, dd.o_kf[o]), F.tag_key(t),
                                                       dd.o_pos[o], model)))
         for cl in self.links:
-            out.append((cl.cid, self._edge_factor(cl.drone, cl.edge, cl.other, cl.to_kf)))
+            out.append((cl.cid, self._edge_factor(cl.drone, cl.edge)))
         for cl in self.closures:
             if cl.cid not in accepted and cl.cid not in probed:
                 continue
-            out.append((cl.cid, self._edge_factor(cl.drone, cl.edge, cl.other, cl.to_kf,
+            out.append((cl.cid, self._edge_factor(cl.drone, cl.edge,
                                                   "dcs" if cl.cid in probed else kernel)))
         return out
 
-    def _edge_factor(self, d: int, e: int, other: int, to_kf: int,
-                     kernel: str = "none") -> F.Factor:
-        """The between factor of drone d's edge e (to keyframe to_kf of other), built once
-        per kernel: the verification rounds rebuild the graph many times."""
+    def _edge_factor(self, d: int, e: int, kernel: str = "none") -> F.Factor:
+        """The between factor of drone d's edge e (to the keyframe and drone the edge
+        names), built once per kernel: the verification rounds rebuild the graph many
+        times, and chi2 tests closures with the plain ("none") one."""
         key = (d, e, kernel)
         f = self._factor_memo.get(key)
         if f is None:
             dd = self.data[d]
-            f = F.between(F.pose_key(d, dd.e_from[e]), F.pose_key(other, to_kf), dd.e_rel[e],
+            f = F.between(F.pose_key(d, dd.e_from[e]),
+                          F.pose_key(int(dd.e_to_drone[e]), int(dd.e_to[e])), dd.e_rel[e],
                           F.robust(F.gaussian(dd.e_cov[e]), kernel, self.config.dcs_phi),
                           self.dim)
             self._factor_memo[key] = f
@@ -352,14 +351,7 @@ class MergeProblem:
             if approx[i] > far:  # clearly out: the exact value changes no decision
                 out[cl.cid] = float(approx[i])
                 continue
-            f = self._between_cache.get(cl.cid)
-            if f is None:
-                dd = self.data[cl.drone]
-                f = F.between(F.pose_key(cl.drone, dd.e_from[cl.edge]),
-                              F.pose_key(cl.other, cl.to_kf), dd.e_rel[cl.edge],
-                              F.gaussian(dd.e_cov[cl.edge]), self.dim)
-                self._between_cache[cl.cid] = f
-            out[cl.cid] = 2.0 * f.error(values)
+            out[cl.cid] = 2.0 * self._edge_factor(cl.drone, cl.edge).error(values)
         world: dict[Cid, np.ndarray] = {}
         for cid in self.tag_groups:
             _, d, t = cid
@@ -526,7 +518,8 @@ class MergeProblem:
         """The closures of idx (indices into self.closures) consistent with at least one
         other of idx or of support (with drift: the pair's drift between them allowed,
         else none)."""
-        rows = list(idx) + [i for i in support if i not in set(idx)]
+        mine = set(idx)
+        rows = list(idx) + [i for i in support if i not in mine]
         if len(idx) < 1 or len(rows) < 2:
             return set()
         r, s = pair

@@ -24,12 +24,7 @@ def ref(manhattan_slice) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def manhattan_slice(shared_data: Path) -> PoseGraphData:
-    path = shared_data / "posegraph" / "manhattan.g2o"
-    if not path.is_file():
-        pytest.skip(f"{path} is missing (set DRONESWARM_SHARED_DATA)")
-    d = read_g2o(path, strict=False)
-    return PoseGraphData(dim=2, poses={i: d.poses[i] for i in range(N_POSES)},
-                         edges=[e for e in d.edges if e[0] < N_POSES and e[1] < N_POSES])
+    return _graph(shared_data, "manhattan", N_POSES)
 
 
 PROBE = {"probe_rounds": 3}  # the default (see MappingConfig.probe_rounds)
