@@ -164,10 +164,9 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
         idx, sizes, store.src, store.corr, store.seq, cleared)
     blk_seg, blk_src = seg[blk_first], src[blk_first]
     rows = Rows(seg, nseg, blk, blk_seg, idx, store.rec, k, d, cols, tuple(bounds))
-    any_excluded = any(x[2] for x in keys)
-    excl_b = (_excluded_blocks(keys, blk_seg, blk_src) if any_excluded
-              else np.zeros(blk_seg.shape[0], dtype=bool))
-    if any_excluded and excl_b.any():
+    excl_b = _excluded_blocks(keys, blk_seg, blk_src)  # all False when nothing is excluded
+    any_excluded = bool(excl_b.any())
+    if any_excluded:
         excluded = excl_b[blk]
         eligible = ~corr & ~excluded
     else:
@@ -218,7 +217,7 @@ def _evaluate(store: Store, keys: Sequence[tuple[Hashable, np.ndarray, frozenset
             rows.cols, b0, b1, b_starts, b_ends, active, excluded, corr, minor_c, counted,
             v.d2, v.tested, v.others_p, v.others_x, v.others_ok, thr_e, thr_b, bs[0], bs[1],
             bs[2], swapped is None and res.block_sums is not None, idx, store.time_us,
-            not has_corr and not (any_excluded and excl_b.any()) and not conflicts
+            not has_corr and not any_excluded and not conflicts
             and bool(counted.all()))
     else:
         status, cnts, d2b, tested_b = finish_reference(rows, active, excluded, corr, minor_c,

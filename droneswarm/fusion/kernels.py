@@ -401,7 +401,7 @@ def _cand_test(cols: np.ndarray, b: int, b0: np.ndarray, b1: np.ndarray, cand: n
                reuse: bool, bsy: np.ndarray, bsv: np.ndarray, bcnt: np.ndarray,
                op: np.ndarray, ox: np.ndarray, ook: np.ndarray, t: np.ndarray,
                ) -> tuple[float, bool, int]:
-    """_block_test for block b: its candidate rows fused, against the others' fusion
+    """The block test for block b: its candidate rows fused, against the others' fusion
     (d2, tested, count). reuse: the candidates are the block's active rows, whose sums
     bsy, bsv, bcnt already hold (the same rows in the same order: the same bits)."""
     if reuse:
@@ -476,34 +476,20 @@ def _verdict(cols: np.ndarray, s: int, b0: np.ndarray, b1: np.ndarray, ba: int, 
 
 
 @njit(**_JIT)
-def _block_test(cols: np.ndarray, b0: np.ndarray, b1: np.ndarray, ba: int,
-                bb: int, cand: np.ndarray, op: np.ndarray, ox: np.ndarray, ook: np.ndarray,
-                d2b: np.ndarray, tb: np.ndarray, nb: np.ndarray) -> None:
-    """robust.block_test_reference for blocks ba..bb."""
-    t = np.zeros(9)
-    for b in range(ba, bb):
-        n = _masked_sum(cols, b0[b], b1[b], cand, t)
-        p0, p1, p2, p3, p4, p5, ok_c = _inv3(t[0], t[1], t[2], t[3], t[4], t[5])
-        x0, x1, x2 = _matvec3(p0, p1, p2, p3, p4, p5, t[6], t[7], t[8])
-        q, ok = _quad3(p0 + op[0, b], p1 + op[1, b], p2 + op[2, b], p3 + op[3, b],
-                           p4 + op[4, b], p5 + op[5, b], x0 - ox[0, b], x1 - ox[1, b],
-                           x2 - ox[2, b])
-        tested = ok and ok_c and n >= 1 and ook[b]
-        d2b[b] = q if tested else 0.0
-        tb[b] = tested
-        nb[b] = n
-
-
-@njit(**_JIT)
 def block_test3(cols: np.ndarray, b0: np.ndarray, b1: np.ndarray,
                 cand: np.ndarray, op: np.ndarray, ox: np.ndarray, ook: np.ndarray,
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """robust.block_test for d = 3: d2 (B,), tested (B,), count (B,)."""
+    """robust.block_test for d = 3: d2 (B,), tested (B,), count (B,) (_cand_test of every
+    block on its candidates, no sums reused)."""
     nbk = b0.shape[0]
     d2b = np.zeros(nbk)
     tb = np.zeros(nbk, dtype=np.bool_)
     nb = np.zeros(nbk, dtype=np.int64)
-    _block_test(cols, b0, b1, 0, nbk, cand, op, ox, ook, d2b, tb, nb)
+    t = np.zeros(9)
+    no_sy, no_sv, no_cnt = np.zeros((6, 0)), np.zeros((3, 0)), np.zeros(0, dtype=np.int64)
+    for b in range(nbk):
+        d2b[b], tb[b], nb[b] = _cand_test(cols, b, b0, b1, cand, False, no_sy, no_sv, no_cnt,
+                                          op, ox, ook, t)
     return d2b, tb, nb
 
 
