@@ -23,6 +23,7 @@ from droneswarm.fusion import Contribution, FusionConfig, FusionError, Ledger, T
 from droneswarm.geo import GeoOrigin
 from droneswarm.mapping import MapMerger, MappingConfig, MappingError, MergeResult, Submap
 from droneswarm.mavlink.events import Observation
+from droneswarm.world.mergelog import MergeRunner, Solved
 from droneswarm.world.model import DroneEstimate, LandmarkEstimate, TargetEstimate, WorldModel
 from droneswarm.world.records import DroneInputs
 
@@ -173,11 +174,10 @@ def _keyframe_covs(observed: Mapping[int, np.ndarray], kf_world: np.ndarray,
 
 # sysid, world_from_local, sigma m, sigma rad, on every keyframe (not only the first)
 FramePriorArgs = tuple[int, np.ndarray, float, float, bool]
-MergeRunner = Callable[..., tuple[MergeResult | None, str]]
 
 
 def merge_submaps(submaps: tuple[Submap, ...], priors: tuple[FramePriorArgs, ...],
-                  mapping_config: MappingConfig) -> tuple[MergeResult | None, str]:
+                  mapping_config: MappingConfig) -> Solved:
     """The robust batch merge of `submaps` (sysid order) with GPS frame priors: a pure
     function of picklable arguments, so it can run in another process (GTSAM holds the
     GIL while it solves)."""
@@ -192,8 +192,8 @@ def merge_submaps(submaps: tuple[Submap, ...], priors: tuple[FramePriorArgs, ...
         return None, f"map merge failed: {exc}"
 
 
-def _direct(fn: Callable[..., tuple[MergeResult | None, str]], *args: object
-            ) -> tuple[MergeResult | None, str]:
+def _direct(fn: Callable[..., Solved], *args: object
+            ) -> Solved:
     return fn(*args)
 
 
@@ -204,7 +204,7 @@ def _merge(
     cfg: WorldBuildConfig,
     exclude: frozenset[int],
     run: MergeRunner = _direct,
-) -> tuple[MergeResult | None, str]:
+) -> Solved:
     priors: list[FramePriorArgs] = []
     submaps: list[Submap] = []
     for sysid in sorted(inputs):

@@ -26,8 +26,8 @@ import numpy as np
 
 from droneswarm.mapping import MappingConfig, MergeResult, Submap
 
-MergeRunner = Callable[..., tuple[MergeResult | None, str]]
 Solved = tuple[MergeResult | None, str]  # a merge's result, or None and why it failed
+MergeRunner = Callable[..., Solved]  # runs fn(*args) -> Solved: here, in a process, ...
 
 _SUBMAP_ARRAYS = ("kf_times_us", "kf_poses", "edge_kind", "edge_from", "edge_to_drone",
                   "edge_to", "edge_rel", "edge_cov", "obs_kf", "obs_tag", "obs_pos_m",
@@ -78,10 +78,6 @@ class MergeLog:
         self._new: list[MergeRecord] = []
         self.reused = 0  # merges answered from the recording
         self.solved = 0  # merges solved here (no recording, or a key it does not hold)
-
-    @property
-    def reusing(self) -> bool:
-        return bool(self._recorded)
 
     def wrap(self, run: MergeRunner) -> MergeRunner:
         """A runner that records (and, given a recording, reuses) what `run` solves."""

@@ -71,7 +71,7 @@ from droneswarm.world.build import (
     batch_state,
     quarantined_drones,
 )
-from droneswarm.world.mergelog import MergeLog
+from droneswarm.world.mergelog import MergeLog, Solved
 from droneswarm.world.records import DroneInputs
 
 
@@ -165,7 +165,6 @@ class StreamStats:
     catch_up: int = 0  # observations fused right after the last adoption
     targets_rebuilt: int = 0  # trackers rebuilt because the quarantined set changed
     tags_pending: int = 0  # tag observations framed, not in the ledger yet (see TagBatches)
-    keys_flushed: int = 0  # tag keys whose pending observations went in at this step
 
 
 @dataclass
@@ -257,8 +256,8 @@ class WorldStream:
         run = self._in_process if self.merge_process else _direct
         return run if self.merge_log is None else self.merge_log.wrap(run)
 
-    def _in_process(self, fn: Callable[..., tuple[MergeResult | None, str]], *args: object
-                    ) -> tuple[MergeResult | None, str]:
+    def _in_process(self, fn: Callable[..., Solved], *args: object
+                    ) -> Solved:
         """Solve in the merge process, started at the first solve (a replay that reuses
         every merge never starts it)."""
         with self._process_lock:
@@ -344,19 +343,16 @@ class WorldStream:
         self._add_tags(ready)
         self.stats.tags_pending = self.batches.n_pending
         faulty = quarantined_drones(self.ledger)
+        kept = [(s, obs) for s, obs in new_targets if s not in faulty]
         if faulty != self.targets_without:
             self.targets = _targets(inputs, self.frames, fusion, cfg, faulty)
             self.targets_without = faulty
             self.stats.targets_rebuilt += 1
-            targets = sum(1 for s, _o in new_targets if s not in faulty)
         else:
-            targets = 0
-            for s, obs in new_targets:
-                if s not in faulty:
-                    targets += 1
-                    self.targets.add(s, obs, self.frames[s], fusion, cfg)
+            for s, obs in kept:
+                self.targets.add(s, obs, self.frames[s], fusion, cfg)
+        targets = len(kept)
         self.stats.new_tags, self.stats.new_targets = len(new_tags), targets
-        self.stats.keys_flushed = len({o.object_id for _s, o, _n in ready})
         if catch_up:
             self.stats.catch_up = len(new_tags) + targets
 
