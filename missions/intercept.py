@@ -157,8 +157,7 @@ async def chase(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
     world = dataclasses.replace(build.world, time_us=plan_us)  # predicted no further
     usable = {s: d for s, d in world.drones.items()
               if not d.faulty and d.link_ok and d.frame_known}
-    choice = trusted(args, build, usable)
-    usable = {s: usable[s] for s in precise_first(args, build, choice.allowed)}
+    usable = {s: usable[s] for s in chasers(args, build, usable)}
     if not usable:
         raise _common.ScriptError("no drone may chase: none is trusted with a frame known "
                                   "well enough to arrive within "
@@ -204,6 +203,13 @@ def trusted(args: argparse.Namespace, build: WorldBuild, candidates: dict[int, A
         print(f"intercept: warning: no drone's trust is established yet: chasing with the "
               f"best standing ({', '.join(map(str, choice.allowed))})")
     return choice
+
+
+def chasers(args: argparse.Namespace, build: WorldBuild, candidates: dict[int, Any],
+            ) -> tuple[int, ...]:
+    """The candidates that may chase, best first: trusted (trusted), then by their own
+    frame (precise_first)."""
+    return precise_first(args, build, trusted(args, build, candidates).allowed)
 
 
 def frame_rule(args: argparse.Namespace) -> FrameRule:
@@ -266,7 +272,7 @@ async def chase_target(args: argparse.Namespace, swarm: Swarm, sysid: int, targe
         free = {d: e for d, e in build.world.drones.items()
                 if d not in busy and not e.faulty and e.link_ok and e.frame_known
                 and (d not in flights or flights[d].done())}
-        allowed = precise_first(args, build, trusted(args, build, free).allowed)
+        allowed = chasers(args, build, free)
         flying = [t for d, t in flights.items() if d not in busy and not t.done()]
         if not allowed and flying:  # none free yet: wait for a survey drone to land
             await asyncio.wait(flying, return_when=asyncio.FIRST_COMPLETED)
@@ -299,7 +305,6 @@ async def pursue(args: argparse.Namespace, swarm: Swarm, pursuit: Pursuit,
     # the fleet's clock: a landed drone's own time_boot_us can be long stale (its timed
     # messages pause on the ground) until its first timed message after take-off
     start_us = now_us = vehicle_time_us(swarm)
-    arrived_us: int | None = None
     best_m, stopped, searching, sigma_m, blocked = float("inf"), "", False, 0.0, 0
     tick_us = int(args.reaim_period_s * 1e6)
     sender = LatestAim(swarm, s, args.intercept_speed, int(args.ack_wait_s * 1e6))
@@ -321,7 +326,7 @@ async def pursue(args: argparse.Namespace, swarm: Swarm, pursuit: Pursuit,
             sig = float("inf") if own is None else own.sigma_m
             step = pursuit.step(build.world, now_us, drone_world_m(swarm, build, s), sig)
             if step is not None:
-                if arrived_us is None and step.aim.distance_m < best_m:
+                if pursuit.arrived_us is None and step.aim.distance_m < best_m:
                     best_m, sigma_m = step.aim.distance_m, sig
                 blocked += step.frame_blocked
                 if step.searching and not searching:
@@ -330,11 +335,12 @@ async def pursue(args: argparse.Namespace, swarm: Swarm, pursuit: Pursuit,
                 searching = step.searching
                 if step.send and sender.send(step.aim.aim_m, build, now_us):
                     pursuit.mark_sent(step, now_us)
-                if step.arrived and arrived_us is None:
-                    arrived_us, best_m, sigma_m = now_us, step.aim.distance_m, sig
+                if step.arrived and not step.holding:  # the first arrived step
+                    best_m, sigma_m = step.aim.distance_m, sig
                     print(f"intercept: drone {s} over target {pursuit.target_id} by its "
                           f"estimate ({best_m:.2f} m, its frame sigma {sig:.2f} m) after "
                           f"{(now_us - start_us) / 1e6:.1f} s")
+            arrived_us = pursuit.arrived_us
             if arrived_us is not None and now_us - arrived_us >= args.hold_s * 1e6:
                 break
             if arrived_us is None and now_us - start_us >= args.chase_budget_s * 1e6:
@@ -342,7 +348,7 @@ async def pursue(args: argparse.Namespace, swarm: Swarm, pursuit: Pursuit,
     finally:
         await sender.aclose()
     outcome = await go_home(swarm, s)
-    return Chase(s, pursuit.target_id, start_us, arrived_us, best_m, sender.accepted,
+    return Chase(s, pursuit.target_id, start_us, pursuit.arrived_us, best_m, sender.accepted,
                  sender.refused, outcome, stopped, sigma_m, blocked, sender.replaced)
 
 
@@ -375,12 +381,10 @@ class LatestAim:
         exc = t.exception()
         if exc is None:
             self.accepted += 1
-        elif isinstance(exc, MissionValidationError):  # outside the rules: stop the run
-            raise exc
-        elif isinstance(exc, DroneswarmError):  # refused or unanswered: say, carry on
-            self.refused += 1
+        elif isinstance(exc, DroneswarmError) and not isinstance(exc, MissionValidationError):
+            self.refused += 1  # refused or unanswered: say, carry on
             print(f"intercept: drone {self.sysid}: re-aim not accepted ({exc})")
-        else:
+        else:  # outside the rules (MissionValidationError) or a bug: stop the run
             raise exc
 
     def send(self, aim_m: np.ndarray, build: WorldBuild, now_us: int) -> bool:

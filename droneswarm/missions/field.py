@@ -70,7 +70,7 @@ def _ring(points: Any, order: str, where: str) -> np.ndarray:
     return arr
 
 
-def _from_geojson(doc: Any, name: str) -> Field:
+def _from_geojson(doc: dict[str, Any], name: str) -> Field:
     def polygon_of(geom: Any, where: str) -> np.ndarray:
         if not isinstance(geom, dict) or geom.get("type") not in ("Polygon", "MultiPolygon"):
             got = geom.get("type") if isinstance(geom, dict) else type(geom).__name__
@@ -85,7 +85,7 @@ def _from_geojson(doc: Any, name: str) -> Field:
             raise FieldError(f"{name}: {where}.coordinates: missing")
         return _ring(coords[0], "lonlat", f"{name}: {where}.coordinates[0]")
 
-    kind = doc.get("type") if isinstance(doc, dict) else None
+    kind = doc.get("type")
     if kind == "FeatureCollection":
         feats = doc.get("features")
         if not isinstance(feats, list):
@@ -132,8 +132,6 @@ def load_field(path: str | Path) -> Field:
     """The field polygon of a GeoJSON or QGroundControl .plan file (see the module doc)."""
     p = Path(path)
     doc = read_json_object(p, "field", FieldError)
-    if isinstance(doc, dict) and doc.get("fileType") == "Plan":
-        field = _from_plan(doc, str(p))
-    else:
-        field = _from_geojson(doc, str(p))
-    return field
+    if doc.get("fileType") == "Plan":
+        return _from_plan(doc, str(p))
+    return _from_geojson(doc, str(p))

@@ -222,6 +222,7 @@ class Pursuit:
         self.search_z_m = fly_z_m if search_z_m is None else search_z_m
         self.searched = False  # it had to search: it stays at search_z_m
         self.config = config or PursuitConfig()
+        self._hold_config = replace(self.config, lead_s=0.0)  # the hold aims at the target
         self.sent: Aim | None = None
         self.sent_us: int | None = None
         self.n_sent = 0
@@ -247,8 +248,7 @@ class Pursuit:
         at_m = drone_m if drone_m is not None else drone.position_m  # type: ignore[union-attr]
         if self.arrived_us is not None:
             return self._hold(target, at_m, now_us)
-        aim = aim_at(target, at_m, now_us, self.search_z_m if self.searched else self.fly_z_m,
-                     cfg)
+        aim = aim_at(target, at_m, now_us, self._z_m, cfg)
         stale = aim.track_age_s > cfg.fresh_s
         if not stale:
             self.search_from_us = self.search_center_m = None
@@ -270,13 +270,17 @@ class Pursuit:
 
     def _hold(self, target: TargetEstimate, at_m: np.ndarray, now_us: int) -> PursuitStep:
         """After arrival: the target now (capped prediction) led by its velocity."""
-        cfg = self.config
-        z_m = self.search_z_m if self.searched else self.fly_z_m
-        aim = aim_at(target, at_m, now_us, z_m, replace(cfg, lead_s=0.0))
+        cfg, z_m = self.config, self._z_m
+        aim = aim_at(target, at_m, now_us, z_m, self._hold_config)
         led = aim.target_now_m[:2] + np.asarray(target.velocity_mps, float)[:2] * cfg.hold_lead_s
         aim = replace(aim, aim_m=np.array([led[0], led[1], z_m]))
         return PursuitStep(aim, self._send(aim, now_us, cfg.hold_resend_m), True,
                            holding=True)
+
+    @property
+    def _z_m(self) -> float:
+        """World NED z to fly at now: the search altitude once it had to search."""
+        return self.search_z_m if self.searched else self.fly_z_m
 
     def _send(self, aim: Aim, now_us: int, resend_m: float) -> bool:
         return (self.sent is None or self.sent_us is None
