@@ -153,12 +153,12 @@ def _read_recorded(path: Path, merges: bool = False) -> _Recorded:
     with FlightLog(path) as log:
         for m in log.messages(topics + ([TOPIC_MERGE] if merges else [])):
             if m.topic == TOPIC_MERGE:
-                key, got = merge_from_json(json.loads(m.data), path)
+                key, got = merge_from_json(m.decoded, path)
                 solved[key] = got
             elif m.topic == TOPIC_WORLD_VERSION:
-                versions.append(VersionRecord.from_json(json.loads(m.data)))
+                versions.append(VersionRecord.from_json(m.decoded))
             elif m.topic == TOPIC_ORIGIN:
-                o = json.loads(m.data)
+                o = m.decoded
                 origin_event = (GeoOrigin(float(o["lat_deg"]), float(o["lon_deg"]),
                                           float(o["alt_m"])), int(o["sysid"]), int(o["n_events"]))
             elif m.topic == TOPIC_REPLAY_CUT:
@@ -166,20 +166,19 @@ def _read_recorded(path: Path, merges: bool = False) -> _Recorded:
             else:
                 final = m
     return _Recorded(
-        None if final is None else _world_bytes(final.data),
+        None if final is None else _world_bytes(final.decoded),
         None if final is None else world_from_json(final.decoded),
         None if cut is None else {str(k): int(v) for k, v in
-                                  json.loads(cut.data)["rx_frames"].items()},
+                                  cut.decoded["rx_frames"].items()},
         tuple(versions), origin_event, solved)
 
 
-def _world_bytes(data: bytes) -> bytes:
-    """A final world model's exact JSON without its publication counter (`version`
-    counts the snapshots published during the run, which a faster replay publishes
-    fewer of)."""
-    doc = json.loads(data)
-    doc.pop("version", None)
-    return json.dumps(doc, sort_keys=True).encode()
+def _world_bytes(doc: dict[str, Any]) -> bytes:
+    """A final world model's exact JSON (decoded) without its publication counter
+    (`version` counts the snapshots published during the run, which a faster replay
+    publishes fewer of)."""
+    return json.dumps({k: v for k, v in doc.items() if k != "version"},
+                      sort_keys=True).encode()
 
 
 def _recorded(path: Path) -> tuple[dict[str, Any], GeoOrigin | None]:
@@ -258,7 +257,8 @@ async def replay(req: ReplayRequest) -> ReplayResult:
     if not what_if and whole:
         old = rec.final_json
         if old is not None:  # what final_build() wrote to the new log, as it reads back
-            new = _world_bytes(sup.final_world_json) if sup.final_world_json else None
+            new = (_world_bytes(json.loads(sup.final_world_json)) if sup.final_world_json
+                   else None)
             reproduced = old == new
             if not reproduced:
                 difference = _first_difference(old, new)
