@@ -104,6 +104,7 @@ _DRONE = {
         "mode": {"type": "string"}, "armed": {"type": "boolean"},
         "link_ok": {"type": "boolean"}, "faulty": {"type": "boolean"},
         "fault_evidence": {"type": "string"}, "frame_reason": {"type": "string"},
+        "consistency_dof": {"type": "integer"},
         "security": {"type": "object", "additionalProperties": {"type": "integer"}},
     },
     "required": ["sysid", "time_us", "position_m", "yaw_rad", "world_from_local",

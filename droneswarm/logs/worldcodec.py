@@ -111,7 +111,8 @@ def _drone(d: DroneEstimate) -> dict[str, Any]:
             "security": {r: int(n) for r, n in d.security},
             "trust_log10_p": [f2j(v) for v in d.trust_log10_p],
             "equivocated": int(d.equivocated), "minority_keys": int(d.minority_keys),
-            "trust_evidence": d.trust_evidence, "frame_reason": d.frame_reason}
+            "trust_evidence": d.trust_evidence, "frame_reason": d.frame_reason,
+            "consistency_dof": int(d.consistency_dof)}
 
 
 def _drone_from(x: dict[str, Any]) -> DroneEstimate:
@@ -126,4 +127,5 @@ def _drone_from(x: dict[str, Any]) -> DroneEstimate:
         equivocated=int(x.get("equivocated", 0)), minority_keys=int(x.get("minority_keys", 0)),
         trust_evidence=str(x.get("trust_evidence", "")),
         frame_reason=str(x.get("frame_reason", "")),  # absent from logs before it was carried
+        consistency_dof=int(x.get("consistency_dof", 0)),  # the same
     )

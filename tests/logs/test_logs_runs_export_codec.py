@@ -103,3 +103,33 @@ def test_frame_reason_survives_the_codec_and_old_logs_read_empty() -> None:
     old = world_from_json(doc)
     assert [d.frame_reason for d in old.drones.values()] == ["", ""]
     assert old.drones[2].trust_evidence == w.drones[2].trust_evidence
+
+
+def test_every_drone_field_survives_the_codec() -> None:
+    """Each DroneEstimate field set to a value unlike its default comes back equal: a field
+    the codec forgets (consistency_dof was, and a replayed world then refused every chaser,
+    droneswarm.missions.chaser) fails here, not in a replay."""
+    import json
+    from dataclasses import fields, replace
+
+    from droneswarm.world.model import DroneEstimate
+
+    w = sample_world(5)
+    d = w.drones[2]
+    odd: dict[str, object] = {
+        "faulty": True, "fault_evidence": "x", "security": (("bad signature", 3),),
+        "trust_log10_p": (-1.0, -2.0, -3.0, -4.0), "equivocated": 5, "minority_keys": 6,
+        "trust_evidence": "y", "consistency_dof": 27, "frame_reason": "z",
+        "battery_pct": 41.0, "mode": "AUTO", "armed": True, "link_ok": False,
+        "frame_known": False, "yaw_rad": 0.25, "time_us": d.time_us + 1, "sysid": 2,
+        "position_m": np.array([1.0, 2.0, 3.0]), "world_from_local": np.eye(4) * 2.0,
+    }
+    names = {f.name for f in fields(DroneEstimate)}
+    assert names == set(odd), f"add the new DroneEstimate fields here: {names ^ set(odd)}"
+    d = replace(d, **odd)  # type: ignore[arg-type]
+    w = replace(w, drones={**w.drones, 2: d})
+    back = world_from_json(json.loads(dumps(world_to_json(w)))).drones[2]
+    for name in sorted(names):
+        a, b = getattr(d, name), getattr(back, name)
+        same = np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b
+        assert same, (name, a, b)
