@@ -57,6 +57,10 @@ class MappingConfig:
     probe_confirm: bool = True
     probe_support: bool = True
     probe_min: int = 20  # candidates per probe at least (at most: the accepted closures)
+    # ... and at most this many per pose of the graph: each candidate is a long-range edge
+    # in the probe's solve, and hundreds of random ones make its factorisation dense
+    # (parking-garage K=3 p=0.5: 3,138 candidates, one 5-iteration solve 32 s of 34)
+    probe_max_per_pose: float = 0.1
     leave_one_out: bool = False  # accepted closures must be predicted by the others
     adaptive_gate: bool = True  # gates follow the residual scale of the consensus set
     adaptive_gate_factor: float = 10.0
@@ -79,6 +83,7 @@ class MappingConfig:
             "odom_min_sigma_m", "odom_min_sigma_rad", "tilt_sigma_rad", "anchor_sigma_m",
             "anchor_sigma_rad", "pcm_gate_m", "pcm_gate_rad", "pcm_k_sigma", "dcs_phi",
             "lm_max_iterations", "lm_relative_error_tol", "isam_relinearize_threshold",
+            "probe_max_per_pose",
         )
         for name in positive:
             if not float(getattr(self, name)) > 0.0:

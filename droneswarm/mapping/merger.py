@@ -248,9 +248,10 @@ class MapMerger:
         estimate, so random closures barely move it (Agarwal et al., ICRA 2013); each
         candidate is then judged by its plain chi2 at that estimate, and the accepted set
         grows again from there (they are on probation like drift re-tested ones).
-        At most as many candidates as closures are accepted (at least probe_min), those
-        the estimate's drift explains best (innovation_chi2): with 90% random closures,
-        all of them would cost minutes of fill-in and outnumber the true ones.
+        At most as many candidates as closures are accepted and probe_max_per_pose per
+        pose (at least probe_min), those the estimate's drift explains best
+        (innovation_chi2): with 90% random closures, all of them would cost minutes of
+        fill-in and outnumber the true ones.
         With probe_confirm, a candidate that passes must also be pairwise consistent (PCM
         at the estimate without the candidates, MergeProblem._confirmed) with another
         that passes, the drone pair's drift between them allowed, or (probe_support) with
@@ -262,7 +263,9 @@ class MapMerger:
         innov = p.innovation_chi2(estimate, accepted)
         ranked = sorted((float(innov[i]), cl.cid) for i, cl in enumerate(p.closures)
                         if cl.cid not in accepted and p.known[cl.drone] and p.known[cl.other])
-        n_max = max(sum(1 for c in accepted if c[0] == "closure"), self.config.probe_min)
+        n_poses = sum(p.data[d].n_kf for d in p.ids)
+        n_max = max(min(sum(1 for c in accepted if c[0] == "closure"),
+                        int(self.config.probe_max_per_pose * n_poses)), self.config.probe_min)
         cands = frozenset(cid for _, cid in ranked[:n_max])
         if not cands:
             return set()

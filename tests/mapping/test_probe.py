@@ -136,3 +136,33 @@ def test_a_weakly_linked_drone_gets_its_true_closures_back(shared_data: Path) ->
     r = _merge(bench, sp)
     assert r.converged, r.message
     assert _decided(r, sp) == (set(), set())
+
+
+def test_the_probe_holds_at_most_probe_max_per_pose_candidates_per_pose(
+        manhattan_slice, monkeypatch: pytest.MonkeyPatch) -> None:
+    """With many random closures the rejected ones can outnumber the poses; probing as
+    many as there are accepted closures made one 5-iteration solve take 32 of 34 s on
+    parking-garage (fill-in: 3,138 candidates on 1,661 poses). The probe takes at most
+    probe_max_per_pose per pose (and at least probe_min)."""
+    import droneswarm.mapping.merger as merger
+
+    bench = load_bench()
+    sp = bench.split(manhattan_slice, 3, 0.9, seed=3)
+    sizes: list[int] = []
+    real = merger._factors_and_values
+
+    def spy(p, accepted, estimate, kernel, probed=frozenset()):  # type: ignore[no-untyped-def]
+        if probed:
+            sizes.append(len(probed))
+        return real(p, accepted, estimate, kernel, probed)
+
+    monkeypatch.setattr(merger, "_factors_and_values", spy)
+    r = _merge(bench, sp, probe_max_per_pose=10.0)  # no pose cap: the accepted count binds
+    assert r.converged, r.message
+    free = list(sizes)
+    assert free and max(free) > 30, free
+    for cap, want in ((0.03, 24), (0.02, 20)):  # 3% of 800 poses; 2% is below probe_min
+        sizes.clear()
+        r = _merge(bench, sp, probe_max_per_pose=cap)
+        assert r.converged, r.message
+        assert sizes and max(sizes) == want, (cap, sizes, free)
