@@ -27,7 +27,8 @@ track put it climbs to the camera's search altitude and flies a search spiral ar
 point until it sees it again (droneswarm.missions.pursuit.search_geometry: the altitude
 and ring spacing from the camera's field of view and range). A chaser quarantined by the
 fusion before it arrives (its own sightings no longer count) gives up and hands its target
-to a landed drone, established ones first.
+to a landed drone, established ones first. Before any drone's trust is established, only
+the best tested one may chase (the fallback of droneswarm.missions.chaser ranks them).
 
 Arrival is the mission's own decision: the first instant its estimate (the drone's
 latest position, the world model's track predicted to now) puts the drone within
@@ -208,8 +209,18 @@ def trusted(args: argparse.Namespace, build: WorldBuild, candidates: dict[int, A
 def chasers(args: argparse.Namespace, build: WorldBuild, candidates: dict[int, Any],
             ) -> tuple[int, ...]:
     """The candidates that may chase, best first: trusted (trusted), then by their own
-    frame (precise_first)."""
-    return precise_first(args, build, trusted(args, build, candidates).allowed)
+    frame (precise_first). Before any drone's trust is established only the first of
+    them may: left a choice, the planner takes the nearest, and in 10 of 20 default-scenario
+    runs that was drone 2, the confidently wrong camera, whose own sightings make the track
+    it then chases (the one miss of the 20, 3.64 m); in 7 of the 10 drone 1 ranked above
+    it."""
+    choice = trusted(args, build, candidates)
+    ranked = precise_first(args, build, choice.allowed)
+    if not choice.established and len(ranked) > 1:
+        print(f"intercept: only the best tested may chase before any trust is established: "
+              f"drone {ranked[0]} (not {', '.join(map(str, ranked[1:]))})")
+        return ranked[:1]
+    return ranked
 
 
 def frame_rule(args: argparse.Namespace) -> FrameRule:

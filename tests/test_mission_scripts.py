@@ -225,3 +225,43 @@ async def test_plan_breaking_a_rule_exits_2_before_upload(script, capsys) -> Non
     assert rc == 2
     assert "mission rule violation" in err and "altitude" in err, err
     assert "got to item" not in out
+
+
+def test_before_any_trust_is_established_only_the_best_tested_may_chase(script, capsys) -> None:  # type: ignore[no-untyped-def]
+    """Left a choice among untested drones the planner takes the nearest, and in 10 of 20
+    default-scenario runs that was the confidently wrong camera, chasing its own sightings.
+    Only the first of the fallback's ranking may chase; once any drone is established,
+    every established one may."""
+    import argparse
+
+    from droneswarm.geo import GeoOrigin
+    from droneswarm.missions.chaser import ChaserTrustConfig
+    from droneswarm.missions.own_frame import FrameRule
+    from droneswarm.world import DroneEstimate, WorldModel
+    from droneswarm.world.build import DroneFrame, WorldBuild
+
+    m = script("intercept")
+
+    def drone(sysid: int, shared: int, log10_p: float) -> DroneEstimate:
+        return DroneEstimate(sysid=sysid, time_us=0, position_m=np.zeros(3), yaw_rad=0.0,
+                             world_from_local=np.eye(4), frame_known=True, battery_pct=90.0,
+                             mode="AUTO", armed=True, link_ok=True,
+                             trust_log10_p=(log10_p, 0.0, 0.0, 0.0), consistency_dof=3 * shared)
+
+    def build(shared: int) -> WorldBuild:
+        drones = {1: drone(1, shared, -0.1), 2: drone(2, shared, -1.0), 3: drone(3, shared, -0.5)}
+        world = WorldModel(version=1, time_us=0, origin=GeoOrigin(47.0, 8.0), drones=drones)
+        frames = {s: DroneFrame(np.eye(4), np.eye(3) * 0.03**2) for s in drones}  # GPS-like
+        return WorldBuild(world=world, world_from_local={}, merge=None, frames=frames,
+                          accepted={s: 40 for s in drones}, rejected={s: 0 for s in drones})
+
+    args = argparse.Namespace(chaser_min_accepted=ChaserTrustConfig.min_accepted,
+                              intercept_radius_m=FrameRule.radius_m,
+                              frame_k_sigma=FrameRule.k_sigma, frame_share=FrameRule.frame_share)
+    untested = build(shared=3)  # below min_shared_tags: nobody's consistency test ran
+    cands = dict(untested.world.drones)
+    assert m.chasers(args, untested, cands) == (1,)  # the best standing only
+    assert "only the best tested may chase" in capsys.readouterr().out
+    assert m.chasers(args, untested, {s: cands[s] for s in (2, 3)}) == (3,)
+    tested = build(shared=8)  # every one established (p-values above the 1e-2 bar)
+    assert m.chasers(args, tested, dict(tested.world.drones)) == (1, 2, 3)
