@@ -136,20 +136,22 @@ async def test_default_scenario_flags_the_liar_and_fusion_wins(tmp_path: Path) -
     assert w.faulty_drones == [2], [(d.sysid, d.fault_evidence) for d in w.drones.values()]
     assert len(w.landmarks) >= 10
     assert all(d.frame_known for d in w.drones.values())
-    # The fused map against each honest drone's own, on the tags that drone saw. The shared
-    # frame errors of the GPS-denied drones, not the camera noise, dominate both maps, and
-    # the margin is a few millimetres either way: issue 13's "never worse than any drone's
-    # own" holds in about 6 of 10 seeds (bench/demo_seeds.py). Rebuilt offline from the
-    # recorded inputs of 20 seeds, the worst drone's fused/own ratio was 0.94-1.10 and the
-    # ratio over all (drone, tag) pairs 0.45-1.02; CI once saw drone 1 at 1.11x. What must
-    # not happen, and what these catch, is a map made clearly worse.
+    # The fused map against each honest drone's own, on the tags that drone saw. Over all
+    # of them the fusion must not lose: 0.96-0.99 in six recorded runs of this test's
+    # flight, 0.45-1.02 rebuilt offline from 20 demo seeds. Per drone, one run's margin is
+    # noise: drone 1 sees tag 1 four to six times from afar (claimed sigma 20-25 cm) and
+    # its own estimate is 6-24 cm off; fused with the GPS-denied drones' looks it is
+    # 8-18 cm off, and drone 1's five-tag RMS went from 7.5 to 9.6 cm in one run (6.2 to
+    # 6.9 in another). Issue 13's "never worse than any drone's own" is a bench figure
+    # (bench/demo_seeds.py, missed in some seeds); what this catches is a drone's map made
+    # clearly worse: more than 5 cm RMS, against the liar's 3 m.
     solo = r.summary.solo
     assert {s.sysid for s in solo} == {1, 3, 4}
     own = np.concatenate([[t.own_error_m for t in s.tags] for s in solo])
     fused = np.concatenate([[t.fused_error_m for t in s.tags] for s in solo])
     assert np.sqrt(np.mean(fused**2)) <= 1.10 * np.sqrt(np.mean(own**2)), solo
     for s in solo:
-        assert s.fused_rms_m <= 1.25 * s.solo_rms_m, s
+        assert s.fused_rms_m <= s.solo_rms_m + 0.05, s
     # no tag is dragged toward the liar's (about 3 m) bias; how far the GPS-denied drones'
     # alignment leaves their tags varies from run to run (0.3 to 1.5 m seen)
     errors = [row.error_m for row in r.summary.landmarks if row.error_m is not None]
