@@ -245,12 +245,17 @@ def _world_obs(
     The world stream frames new observations between epochs this way, one at a time; the
     batch build frames each drone's looks at a tag together (`_tag_batch`), which keeps
     the drone's own weights among them."""
+    mean, camera_m2 = _framed(obs, frame)
+    cov = camera_m2 + n_same * frame.cov_at(obs.time_us) + cfg.obs_std_floor_m**2 * np.eye(3)
+    return mean, cov
+
+
+def _framed(obs: Observation, frame: DroneFrame) -> tuple[np.ndarray, np.ndarray]:
+    """(3,) world mean and (3, 3) camera covariance of one look, rotated into the world
+    by the frame at its time (no floor, no frame error)."""
     T = frame.at(obs.time_us)
     R = T[:3, :3]
-    mean = R @ obs.position_local_m + T[:3, 3]
-    cov = (R @ obs.cov_m2 @ R.T + n_same * frame.cov_at(obs.time_us)
-           + cfg.obs_std_floor_m**2 * np.eye(3))
-    return mean, cov
+    return R @ obs.position_local_m + T[:3, 3], R @ obs.cov_m2 @ R.T
 
 
 def _group_covs(covs_m2: np.ndarray, frame_m2: np.ndarray) -> np.ndarray:
@@ -286,10 +291,8 @@ def _tag_batch(tags: list[Observation], frame: DroneFrame, cfg: WorldBuildConfig
     means, own, fcov = np.empty((n, 3)), np.empty((n, 3, 3)), np.empty((n, 3, 3))
     floor = cfg.obs_std_floor_m**2 * np.eye(3)
     for i, obs in enumerate(tags):
-        T = frame.at(obs.time_us)
-        R = T[:3, :3]
-        means[i] = R @ obs.position_local_m + T[:3, 3]
-        own[i] = R @ obs.cov_m2 @ R.T + floor
+        means[i], camera_m2 = _framed(obs, frame)
+        own[i] = camera_m2 + floor
         fcov[i] = frame.cov_at(obs.time_us)
     covs = own + fcov  # what the ledger is handed for a look it will refuse
     groups: dict[int, list[int]] = {}
@@ -365,10 +368,10 @@ class TargetState:
                 continue
             t = self.latest_us[tid]
             try:
-                est = self.trackers[tid].estimate(t)
+                tr = self.trackers[tid]
+                est = tr.estimate(t)
             except FusionError:
                 continue
-            tr = self.trackers[tid]
             out[tid] = TargetEstimate(tid, t, est.position_m, est.velocity_mps, est.cov,
                                       est.n_accepted, est.n_rejected, len(tr.equivocated_ids),
                                       tr.late_observations, tr.refilters)
