@@ -67,7 +67,7 @@ from droneswarm.missions import (
     plan_survey,
 )
 from droneswarm.missions.chaser import ChaserChoice, ChaserTrustConfig, choose_chasers
-from droneswarm.missions.own_frame import FrameRule, own_frames, rank_chasers
+from droneswarm.missions.own_frame import FrameRule, own_frame, own_frames, rank_chasers
 from droneswarm.missions.pursuit import (
     Pursuit,
     PursuitConfig,
@@ -333,7 +333,7 @@ async def pursue(args: argparse.Namespace, swarm: Swarm, pursuit: Pursuit,
                 why = me.fault_evidence.split(";")[0]
                 stopped = f"drone {s} was quarantined during the chase ({why})"
                 break
-            own = own_frames(build).get(s)
+            own = own_frame(build, s)  # this chaser's only: every re-aim tick
             sig = float("inf") if own is None else own.sigma_m
             step = pursuit.step(build.world, now_us, drone_world_m(swarm, build, s), sig)
             if step is not None:

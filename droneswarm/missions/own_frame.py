@@ -93,17 +93,19 @@ class OwnFrame:
         return np.asarray(r.T @ (np.asarray(world_m, dtype=float) - p))
 
 
+def own_frame(build: WorldBuild, sysid: int) -> OwnFrame | None:
+    """Drone sysid's world_from_local at its latest report (the transform its position and
+    every reposition use) and that frame's sigma there; None without a known frame."""
+    d, fr = build.world.drones.get(sysid), build.frames.get(sysid)
+    if d is None or fr is None or not d.frame_known:
+        return None
+    t = build.world_from_local.get(sysid, fr.at(d.time_us))
+    return OwnFrame(np.asarray(t), frame_sigma_m(fr.cov_at(d.time_us)))
+
+
 def own_frames(build: WorldBuild) -> dict[int, OwnFrame]:
-    """Each drone of build.world with a frame: its world_from_local at its latest report
-    (the transform its position and every reposition use) and that frame's sigma there."""
-    out: dict[int, OwnFrame] = {}
-    for s, d in sorted(build.world.drones.items()):
-        fr = build.frames.get(s)
-        if fr is None or not d.frame_known:
-            continue
-        t = build.world_from_local.get(s, fr.at(d.time_us))
-        out[s] = OwnFrame(np.asarray(t), frame_sigma_m(fr.cov_at(d.time_us)))
-    return out
+    """own_frame of each drone of build.world that has one."""
+    return {s: f for s in sorted(build.world.drones) if (f := own_frame(build, s)) is not None}
 
 
 @dataclass(frozen=True)
