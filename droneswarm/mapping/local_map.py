@@ -48,6 +48,18 @@ def _vec3(x: object, name: str) -> np.ndarray:
     return v
 
 
+def _xyz(position_local_m: object, drone_id: int) -> tuple[float, float, float]:
+    """A finite (3,) position as floats; the common case (a float array, as the adapters
+    emit) without building a new array, anything else through _vec3's checks."""
+    if (isinstance(position_local_m, np.ndarray) and position_local_m.shape == (3,)
+            and position_local_m.dtype == np.float64):
+        x, y, z = position_local_m.tolist()
+        if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+            return x, y, z
+    v = _vec3(position_local_m, f"drone {drone_id} odometry position_local_m")
+    return float(v[0]), float(v[1]), float(v[2])
+
+
 class LocalMap:
     """Keyframe graph of one drone in its own local NED frame (see module docstring)."""
 
@@ -59,8 +71,8 @@ class LocalMap:
         self._kf_t: list[int] = []
         self._kf_pose: list[np.ndarray] = []
         self._kf_cov: list[np.ndarray | None] = []
-        self._kf_inv: np.ndarray | None = None  # inverse of the latest keyframe pose (ingest
-        # speed: every odometry sample is compared against it)
+        self._kf_inv: np.ndarray | None = None  # inverse of the latest keyframe pose
+        self._kf_last = (0.0, 0.0, 0.0, 1.0, 0.0)  # its x, y, z, cos and sin of yaw
         self._e_kind: list[int] = []
         self._e_from: list[int] = []
         self._e_to_drone: list[int] = []
@@ -109,16 +121,17 @@ class LocalMap:
         if self._last_time_us is not None and time_us < self._last_time_us:
             raise MappingError(f"drone {self.drone_id} odometry at {time_us} us goes back in "
                                f"time (last {self._last_time_us} us)")
-        p = _vec3(position_local_m, f"drone {self.drone_id} odometry position_local_m")
+        x, y, z = _xyz(position_local_m, self.drone_id)
         if not math.isfinite(yaw_rad):
             raise MappingError(f"drone {self.drone_id} odometry yaw_rad is not finite")
         cov = None if cov_m2 is None else check_covariance(
             cov_m2, 3, f"drone {self.drone_id} odometry at {time_us} us")
         self._last_time_us = int(time_us)
         self._raw_nbytes += ODOMETRY_RAW_NBYTES
-        pose = yaw_pose(p, yaw_rad)
-        if self._kf_t and not self._is_keyframe(int(time_us), pose):
+        c_yaw, s_yaw = math.cos(yaw_rad), math.sin(yaw_rad)
+        if self._kf_t and not self._is_keyframe(int(time_us), x, y, z, c_yaw, s_yaw):
             return False
+        pose = yaw_pose(np.array((x, y, z)), yaw_rad)
         if self._kf_t:
             self._flush_pending()
             self._add_odometry_edge(pose, cov)
@@ -126,17 +139,22 @@ class LocalMap:
         self._kf_pose.append(pose)
         self._kf_cov.append(cov)
         self._kf_inv = inverse(pose)
+        self._kf_last = (x, y, z, c_yaw, s_yaw)
         self._commit()
         return True
 
-    def _is_keyframe(self, time_us: int, pose: np.ndarray) -> bool:
+    def _is_keyframe(self, time_us: int, x: float, y: float, z: float, c_yaw: float,
+                     s_yaw: float) -> bool:
+        """Moved, turned or waited enough since the last keyframe: scalar math, since
+        every odometry sample of every drone passes here on the event loop (a yaw-only
+        keyframe pose: the distance is |p - p_kf|, the turn atan2 of the relative yaw's
+        sine and cosine)."""
         c = self.config
-        assert self._kf_inv is not None
-        rel = self._kf_inv @ pose
-        turned = abs(math.atan2(rel[1, 0], rel[0, 0]))
-        return bool(np.linalg.norm(rel[:3, 3]) >= c.keyframe_distance_m
-                    or turned >= c.keyframe_angle_rad
-                    or time_us - self._kf_t[-1] >= c.keyframe_interval_us)
+        kx, ky, kz, kc, ks = self._kf_last
+        turned = abs(math.atan2(kc * s_yaw - ks * c_yaw, kc * c_yaw + ks * s_yaw))
+        return (math.hypot(x - kx, y - ky, z - kz) >= c.keyframe_distance_m
+                or turned >= c.keyframe_angle_rad
+                or time_us - self._kf_t[-1] >= c.keyframe_interval_us)
 
     def _add_odometry_edge(self, pose: np.ndarray, cov: np.ndarray | None) -> None:
         c = self.config

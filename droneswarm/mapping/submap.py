@@ -46,7 +46,9 @@ def check_covariance(cov: np.ndarray, n: int, item: str) -> np.ndarray:
         raise MappingError(f"{item}: covariance must be ({n}, {n}), got {c.shape}")
     if not np.all(np.isfinite(c)):
         raise MappingError(f"{item}: covariance is not finite")
-    if not np.allclose(c, c.T, rtol=1e-5, atol=1e-12 * max(1.0, float(np.abs(c).max()))):
+    mag = np.abs(c)  # np.allclose(c, c.T, rtol=1e-5, atol=1e-12 max(1, |c|max)), inline:
+    # every tag observation passes here on the event loop, and allclose costs 10x this
+    if not np.all(np.abs(c - c.T) <= 1e-12 * max(1.0, float(mag.max())) + 1e-5 * mag.T):
         raise MappingError(f"{item}: covariance is not symmetric")
     try:
         np.linalg.cholesky(0.5 * (c + c.T))
