@@ -45,7 +45,9 @@ model is still `build_world` of the whole set.
 from __future__ import annotations
 
 import multiprocessing
+import os
 import threading
+import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -88,6 +90,26 @@ class Epoch:
     state: BatchState
     consumed: dict[int, int]
     n_same: dict[tuple[int, int], int]
+
+
+PARENT_POLL_S = 0.5  # how often the merge process checks that its parent still lives
+
+
+def exit_with_parent(parent_pid: int, poll_s: float = PARENT_POLL_S) -> None:
+    """Merge-process initializer: exit when the supervisor's process is gone.
+
+    A supervisor killed outright (SIGKILL, a crash; SIGTERM where nothing handles it)
+    never runs close(), and a spawned pool worker would wait on its pipe forever (an
+    orphan found after a killed bench run). A daemon thread polls the parent pid (a dead
+    parent's children are re-parented) and ends the process, a solve in progress
+    included: its result has nobody to go to.
+    """
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def _run_epoch(inputs: Mapping[int, DroneInputs], build: BuildSettings, version: int,
@@ -265,7 +287,8 @@ class WorldStream:
                 raise WorldStreamError("the world stream is closed: no merge process")
             if self._process is None:
                 self._process = ProcessPoolExecutor(
-                    max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                    max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                    initializer=exit_with_parent, initargs=(os.getpid(),))
             pool = self._process
         return pool.submit(fn, *args).result()
 
