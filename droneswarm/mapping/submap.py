@@ -57,6 +57,47 @@ def check_covariance(cov: np.ndarray, n: int, item: str) -> np.ndarray:
     return 0.5 * (c + c.T)
 
 
+def covariances_ok(c: np.ndarray) -> bool:
+    """check_covariance's tests on every matrix of c (n, d, d) at once: True when all pass
+    (False says only that one may fail: check_covariance names it)."""
+    if len(c) == 0:
+        return True
+    if not np.all(np.isfinite(c)):
+        return False
+    mag = np.abs(c)
+    atol = 1e-12 * np.maximum(1.0, mag.max(axis=(1, 2)))[:, None, None]
+    ct = np.swapaxes(c, 1, 2)
+    if not np.all(np.abs(c - ct) <= atol + 1e-5 * np.swapaxes(mag, 1, 2)):
+        return False
+    try:
+        np.linalg.cholesky(0.5 * (c + ct))
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def poses_ok(t: np.ndarray, dim: int) -> bool:
+    """check_pose's tests on every pose of t (n, 4, 4) at once (np.allclose written out:
+    |a - b| <= atol + rtol |b|): True when all pass."""
+    if len(t) == 0:
+        return True
+    if not np.all(np.isfinite(t)):
+        return False
+    r = t[:, :3, :3]
+    eye = np.eye(3)
+    if not np.all(np.abs(np.swapaxes(r, 1, 2) @ r - eye) <= 1e-6 + 1e-5 * eye):
+        return False
+    if np.any(np.linalg.det(r) < 0):
+        return False
+    last = np.array([0.0, 0.0, 0.0, 1.0])
+    if not np.all(np.abs(t[:, 3] - last) <= 1e-8 + 1e-5 * last):
+        return False
+    if dim == 2 and (np.any(np.abs(t[:, 2, 3]) > 1e-9)
+                     or not np.all(np.abs(r[:, 2] - eye[2]) <= 1e-9 + 1e-5 * eye[2])):
+        return False
+    return True
+
+
 def check_pose(t: np.ndarray, dim: int, item: str) -> None:
     """Raise unless t is a finite (4, 4) rigid transform (planar when dim == 2)."""
     if t.shape != (4, 4):
@@ -165,6 +206,41 @@ class Submap:
             raise MappingError(f"{nm}: {n} keyframe times but {self.kf_poses.shape[0]} poses")
         if n > 1 and np.any(np.diff(self.kf_times_us) < 0):
             raise MappingError(f"{nm}: keyframe times must not decrease")
+        if self._items_ok():
+            return
+        self._validate_items()
+
+    def _items_ok(self) -> bool:
+        """Every keyframe, edge and observation passes the checks of _validate_items, in
+        whole-array form: a merge validates every drone's submap, whose items grow with
+        the flight, and the per-item loop (kept to name the first bad item) cost a merge
+        of the demo 80 ms per submap. False sends validation down the loop."""
+        m, k, end = len(self.edge_kind), len(self.obs_kf), self.kf_end
+        if any(len(a) != m for a in (self.edge_from, self.edge_to_drone, self.edge_to,
+                                     self.edge_rel, self.edge_cov)):
+            return False
+        if any(len(a) != k for a in (self.obs_tag, self.obs_pos_m, self.obs_cov_m2)):
+            return False
+        if k and self.dim == 2:
+            return False
+        kind, a, td, b = self.edge_kind, self.edge_from, self.edge_to_drone, self.edge_to
+        own = td == self.drone_id
+        odo = kind == EdgeKind.ODOMETRY
+        if m and not (np.all(odo | (kind == EdgeKind.CLOSURE)) and np.all((a >= 0) & (a < end))
+                      and np.all((b >= 0) & (td >= 0)) and np.all(~own | (b < end))
+                      and np.all(~(odo & own) | (b == a + 1)) and np.all(~own | (a != b))):
+            return False
+        if k and not (np.all((self.obs_kf >= 0) & (self.obs_kf < end))
+                      and np.all((self.obs_tag >= 0) & (self.obs_tag <= 0xFFFFFFFF))
+                      and np.all(np.isfinite(self.obs_pos_m))):
+            return False
+        return (poses_ok(self.kf_poses, self.dim) and poses_ok(self.edge_rel, self.dim)
+                and covariances_ok(self.edge_cov) and covariances_ok(self.obs_cov_m2))
+
+    def _validate_items(self) -> None:
+        """The per-item checks, in order: raise MappingError naming the first bad one."""
+        nm = self.name
+        n = self.n_keyframes
         for i in range(n):
             check_pose(self.kf_poses[i], self.dim, f"{nm} keyframe {self.kf_start + i}")
         m = len(self.edge_kind)
