@@ -172,3 +172,71 @@ def test_a_second_drone_adds_its_frame_worth_not_its_look_count() -> None:
     frame_info = np.trace(np.eye(3) / 0.20**2)
     share = np.trace(denied_info) / np.trace(total)
     assert share <= frame_info / (frame_info + np.trace(gps_info)) * (1 + 1e-9)
+
+
+def _tag_batch_one_by_one(tags: list[Observation], frame: DroneFrame
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """_tag_batch as written before it was vectorised: one look at a time."""
+    from droneswarm.world.build import _framed
+
+    n = len(tags)
+    means, own, fcov = np.empty((n, 3)), np.empty((n, 3, 3)), np.empty((n, 3, 3))
+    for i, obs in enumerate(tags):
+        means[i], camera_m2 = _framed(obs, frame)
+        own[i] = camera_m2 + CFG.obs_std_floor_m**2 * np.eye(3)
+        fcov[i] = frame.cov_at(obs.time_us)
+    covs = own + fcov
+    groups: dict[int, list[int]] = {}
+    for i, obs in enumerate(tags):
+        c = own[i]
+        if (np.all(np.isfinite(means[i])) and np.all(np.isfinite(c))
+                and np.allclose(c, c.T, rtol=1e-9, atol=1e-15)
+                and np.linalg.eigvalsh(c)[0] > 0.0):
+            groups.setdefault(obs.object_id, []).append(i)
+    for tag in sorted(groups):
+        idx = np.array(groups[tag])
+        covs[idx] = _group_covs(own[idx], fcov[idx])
+    return means, covs
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 80), n_kf=st.integers(0, 12),
+       n_bad=st.integers(0, 3))
+def test_the_batched_framing_gives_the_one_by_one_bits(seed: int, n: int, n_kf: int,
+                                                       n_bad: int) -> None:
+    # a merged frame (per-keyframe corrections, looks between, before, after and at the
+    # keyframe times, ties included) or a rigid one (n_kf 0); some looks broken
+    rng = np.random.default_rng(seed)
+    looks = [replace(o, object_id=int(rng.integers(0, 4)),
+                     time_us=int(rng.integers(0, 40)) * 500)
+             for o in _looks(rng, n)]
+    for _ in range(n_bad):
+        i = int(rng.integers(0, n))
+        bad = rng.choice(["nan_pos", "nan_cov", "asym", "neg"])
+        c = np.array(looks[i].cov_m2)
+        if bad == "nan_pos":
+            looks[i] = replace(looks[i], position_local_m=np.array([np.nan, 0.0, 0.0]))
+        elif bad == "nan_cov":
+            looks[i] = replace(looks[i], cov_m2=np.full((3, 3), np.nan))
+        elif bad == "asym":
+            c[0, 1] += 0.01
+            looks[i] = replace(looks[i], cov_m2=c)
+        else:
+            looks[i] = replace(looks[i], cov_m2=-c)
+    if n_kf:
+        from scipy.spatial.transform import Rotation
+
+        times = np.sort(rng.integers(0, 40, n_kf)) * 500
+        corr = np.repeat(np.eye(4)[None], n_kf, axis=0)
+        corr[:, :3, :3] = Rotation.random(n_kf, random_state=seed).as_matrix()
+        corr[:, :3, 3] = rng.normal(0, 50, (n_kf, 3))
+        kf_cov = np.array([_spd(rng, 0.1) for _ in range(n_kf)])
+        frame = DroneFrame(np.eye(4), np.eye(3) * 0.3**2, times.astype(np.int64), corr, kf_cov)
+    else:
+        t = np.eye(4)
+        t[:3, 3] = rng.normal(0, 50, 3)
+        frame = DroneFrame(t, _spd(rng, 0.1))
+    want_means, want_covs = _tag_batch_one_by_one(looks, frame)
+    means, covs = _tag_batch(looks, frame, CFG)
+    assert means.tobytes() == want_means.tobytes()
+    assert covs.tobytes() == want_covs.tobytes()

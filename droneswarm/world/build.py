@@ -96,6 +96,32 @@ class DroneFrame:
         before = time_us - self.kf_times_us[i - 1] <= self.kf_times_us[i] - time_us
         return i - 1 if before else i
 
+    def _indices(self, times_us: np.ndarray) -> np.ndarray | None:
+        """_index of every time in times_us (n,) at once: (n,) keyframe indices."""
+        if self.kf_times_us is None or self.corrections is None or not len(self.kf_times_us):
+            return None
+        kf = self.kf_times_us
+        i = np.searchsorted(kf, times_us)
+        inner = (i > 0) & (i < len(kf))
+        j = np.clip(i, 1, len(kf) - 1)
+        before = inner & (times_us - kf[j - 1] <= kf[j] - times_us)
+        return np.where(i <= 0, 0, np.where(i >= len(kf), len(kf) - 1,
+                                             np.where(before, i - 1, i)))
+
+    def at_many(self, times_us: np.ndarray) -> np.ndarray:
+        """(n, 4, 4): `at` of every time in times_us (n,)."""
+        i = self._indices(times_us)
+        if i is None or self.corrections is None:
+            return np.broadcast_to(self.world_from_local, (len(times_us), 4, 4))
+        return self.corrections[i]
+
+    def cov_at_many(self, times_us: np.ndarray) -> np.ndarray:
+        """(n, 3, 3): `cov_at` of every time in times_us (n,)."""
+        i = self._indices(times_us)
+        if i is None or self.kf_cov_m2 is None:
+            return np.broadcast_to(self.frame_cov_m2, (len(times_us), 3, 3))
+        return self.kf_cov_m2[i]
+
     def at(self, time_us: int) -> np.ndarray:
         """world_from_local (4, 4) for an observation made at time_us."""
         i = self._index(time_us)
@@ -287,31 +313,34 @@ def _tag_batch(tags: list[Observation], frame: DroneFrame, cfg: WorldBuildConfig
     order), with the shared frame error of each tag's looks taken once (`_group_covs`).
     A look with a non-finite value or a covariance that is not positive definite is left
     out of its tag's group and handed on as it is, for the ledger to refuse and count."""
-    n = len(tags)
-    means, own, fcov = np.empty((n, 3)), np.empty((n, 3, 3)), np.empty((n, 3, 3))
-    floor = cfg.obs_std_floor_m**2 * np.eye(3)
-    for i, obs in enumerate(tags):
-        means[i], camera_m2 = _framed(obs, frame)
-        own[i] = camera_m2 + floor
-        fcov[i] = frame.cov_at(obs.time_us)
+    times = np.array([o.time_us for o in tags], dtype=np.int64)
+    pos = np.array([o.position_local_m for o in tags], dtype=float).reshape(-1, 3)
+    cam = np.array([o.cov_m2 for o in tags], dtype=float).reshape(-1, 3, 3)
+    T = frame.at_many(times)
+    R = T[:, :3, :3]
+    # batched matmul: the same bits as _framed's one look at a time (a test holds them)
+    means = (R @ pos[:, :, None])[:, :, 0] + T[:, :3, 3]
+    own = R @ cam @ np.swapaxes(R, 1, 2) + cfg.obs_std_floor_m**2 * np.eye(3)
+    fcov = frame.cov_at_many(times)
     covs = own + fcov  # what the ledger is handed for a look it will refuse
-    groups: dict[int, list[int]] = {}
-    for i, obs in enumerate(tags):
-        if _usable(means[i], own[i]):
-            groups.setdefault(obs.object_id, []).append(i)
-    for tag in sorted(groups):
-        idx = np.array(groups[tag])
+    ids = np.array([o.object_id for o in tags], dtype=np.int64)
+    usable = _usable_many(means, own)
+    for tag in np.unique(ids[usable]).tolist():
+        idx = np.flatnonzero(usable & (ids == tag))
         covs[idx] = _group_covs(own[idx], fcov[idx])
     return means, covs
 
 
-def _usable(mean: np.ndarray, cov: np.ndarray) -> bool:
-    """A finite mean and a finite, symmetric positive definite (3, 3) covariance."""
-    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
-        return False
-    if not np.allclose(cov, cov.T, rtol=1e-9, atol=1e-15):
-        return False
-    return bool(np.linalg.eigvalsh(cov)[0] > 0.0)
+def _usable_many(means: np.ndarray, covs: np.ndarray) -> np.ndarray:
+    """(n,) bool: a finite mean (n, 3) and a finite, symmetric positive definite covariance
+    (n, 3, 3) (symmetric as np.allclose(c, c.T, rtol=1e-9, atol=1e-15) says)."""
+    ok = np.isfinite(means).all(axis=1) & np.isfinite(covs).all(axis=(1, 2))
+    ct = np.swapaxes(covs, 1, 2)
+    with np.errstate(invalid="ignore"):
+        ok &= (np.abs(covs - ct) <= 1e-15 + 1e-9 * np.abs(ct)).all(axis=(1, 2))
+    if ok.any():
+        ok[ok] = np.linalg.eigvalsh(covs[ok])[:, 0] > 0.0
+    return ok
 
 
 def _fuse_tags(
