@@ -1,5 +1,5 @@
 """Pose-graph files: g2o (VERTEX_SE2 / EDGE_SE2, VERTEX_SE3:QUAT / EDGE_SE3:QUAT) and TORO
-(VERTEX2 / EDGE2, VERTEX3 / EDGE3).
+(VERTEX2 / EDGE2, VERTEX3 / EDGE3, EQUIV).
 
 gtsam.readG2o reads the same files but stops at the first surprise without saying where;
 this reader checks every line and names the bad one (file:line). What it does with the
@@ -14,6 +14,22 @@ surprises real files hold (all counted in the result, nothing dropped silently):
   are composed from the edges (droneswarm.mapping.initialization.compose), counted in
   `.composed`; `.components` says how many pieces the edges leave.
 Information matrices become covariances in GTSAM's tangent order (Pose3 rotation first).
+What a file can hold but a pose graph cannot, refused for the whole file (strict or not,
+since dropping it would leave a different graph), naming the file, line and record:
+- landmark records (BR, LANDMARK2, VERTEX_XY, EDGE_SE2_XY, VERTEX_TRACKXYZ,
+  EDGE_SE3_TRACKXYZ, PARAMS_SE3OFFSET, ...);
+- EDGE2 lines that are not TORO's 11 numbers (GTSAM's multi-hypothesis city10000 layout,
+  `i 1 j 0 n` then n poses, has 8 or 11 numbers and no information matrix);
+- EDGE2 information whose order cannot be told apart: files in the wild put g2o's order
+  (I11 I12 I13 I22 I23 I33) under TORO's tag (I11 I12 I22 I33 I13 I23). The order is
+  chosen per file, as the one under which more EDGE2 matrices are positive definite
+  (`.edge2_order`); a file where both orders give positive definite matrices on every
+  line is refused.
+EDGE3 lines without an information matrix (TORO 3D files such as sphere_smallnoise) are
+refused unless `unit_information=True`, which assumes the identity as TORO does and counts
+them in `.unit_information`. TORO's EQUIV hints (two vertices are the same place) are
+counted in `.equivalences` and not applied: the edge between the two carries the
+measurement; hints with no such edge are counted in `.equivalences_without_edge`.
 """
 
 from __future__ import annotations
@@ -46,13 +62,24 @@ class PoseGraphData:
     duplicates: int = 0
     composed: int = 0  # vertices composed from the edges (not in the file)
     components: int = 1
+    edge2_order: str = ""  # "toro" or "g2o": the information order of the EDGE2 lines
+    unit_information: int = 0  # edges without information, identity assumed
+    equivalences: int = 0  # TORO EQUIV hints (not applied)
+    equivalences_without_edge: int = 0
 
     def summary(self) -> str:
         """One line: what was read and what was repaired or refused."""
         return (f"{self.dim}D, {len(self.poses)} vertices ({self.composed} composed), "
                 f"{len(self.edges)} edges ({self.reversed} reversed, {self.duplicates} "
                 f"duplicate, {len(self.refused)} refused: information not positive definite), "
-                f"{len(self.errors)} malformed lines skipped, {self.components} component(s)")
+                f"{len(self.errors)} malformed lines skipped, {self.components} component(s)"
+                + (f", EDGE2 information in {self.edge2_order} order" if self.edge2_order
+                   else "")
+                + (f", {self.unit_information} edges without information (identity "
+                   "assumed)" if self.unit_information else "")
+                + (f", {self.equivalences} EQUIV hints not applied "
+                   f"({self.equivalences_without_edge} without an edge)"
+                   if self.equivalences else ""))
 
 
 def _upper_to_full(vals: np.ndarray, n: int) -> np.ndarray:
@@ -79,13 +106,50 @@ def _rpy_pose(xyz: np.ndarray, rpy: np.ndarray) -> np.ndarray:
 
 _COUNTS = {"VERTEX_SE2": 4, "EDGE_SE2": 11, "VERTEX2": 4, "EDGE2": 11,
            "VERTEX_SE3:QUAT": 8, "EDGE_SE3:QUAT": 30, "VERTEX3": 7, "EDGE3": 29}
+_EDGE3_BARE = 8  # EDGE3 i j x y z roll pitch yaw, no information (TORO 3D)
+
+_NOT_POSE_GRAPH = {  # records of landmark files: refused for the whole file
+    "BR": "a bearing-range landmark measurement",
+    "LANDMARK": "a landmark measurement", "LANDMARK2": "a 2D landmark measurement",
+    "VERTEX_XY": "a 2D landmark vertex", "EDGE_SE2_XY": "a 2D landmark measurement",
+    "EDGE_BEARING_SE2_XY": "a 2D bearing landmark measurement",
+    "VERTEX_TRACKXYZ": "a 3D landmark vertex",
+    "EDGE_SE3_TRACKXYZ": "a 3D landmark measurement",
+    "EDGE_SE3_XYZ": "a 3D landmark measurement",
+    "PARAMS_SE3OFFSET": "a sensor offset of landmark measurements",
+}
 
 
-def _parse_line(tokens: list[str]) -> tuple[str, int, tuple]:
+def _edge2_info(vals: np.ndarray, order: str) -> np.ndarray:
+    """(3, 3) information of EDGE2's six numbers in TORO's or g2o's order."""
+    if order == "g2o":
+        return _upper_to_full(vals, 3)
+    info = np.zeros((3, 3))
+    for v, (a, b) in zip(vals, _TORO2_INFO, strict=True):
+        info[a, b] = info[b, a] = v
+    return info
+
+
+def _is_pd(m: np.ndarray) -> bool:
+    try:
+        np.linalg.cholesky(0.5 * (m + m.T))
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def _parse_line(tokens: list[str], edge2_order: str = "toro",
+                unit_information: bool = False) -> tuple[str, int, tuple]:
     tag = tokens[0]
     if tag not in _COUNTS:
         raise ValueError(f"unknown record {tag!r}")
     nums = np.array([float(x) for x in tokens[1:]])
+    if tag == "EDGE3" and len(nums) == _EDGE3_BARE:
+        if not unit_information:
+            raise ValueError("EDGE3 without an information matrix (8 numbers); "
+                             "read_g2o(..., unit_information=True) assumes the identity, "
+                             "as TORO does")
+        nums = np.r_[nums, np.eye(6)[np.triu_indices(6)]]
     if len(nums) != _COUNTS[tag]:
         raise ValueError(f"{tag} needs {_COUNTS[tag]} numbers, got {len(nums)}")
     if not np.all(np.isfinite(nums)):
@@ -96,10 +160,8 @@ def _parse_line(tokens: list[str]) -> tuple[str, int, tuple]:
         return tag, 2, (int(nums[0]), int(nums[1]), planar_pose(*nums[2:5]),
                         _upper_to_full(nums[5:11], 3))
     if tag == "EDGE2":
-        info = np.zeros((3, 3))
-        for v, (a, b) in zip(nums[5:11], _TORO2_INFO, strict=True):
-            info[a, b] = info[b, a] = v
-        return tag, 2, (int(nums[0]), int(nums[1]), planar_pose(*nums[2:5]), info)
+        return tag, 2, (int(nums[0]), int(nums[1]), planar_pose(*nums[2:5]),
+                        _edge2_info(nums[5:11], edge2_order))
     if tag == "VERTEX_SE3:QUAT":
         return tag, 3, (int(nums[0]), _quat_pose(nums[1:4], nums[4:8]))
     if tag == "VERTEX3":
@@ -136,27 +198,93 @@ def reverse_edge(rel: np.ndarray, cov: np.ndarray, dim: int) -> tuple[np.ndarray
     return inv, 0.5 * (c + c.T)
 
 
-def read_g2o(path: str | Path, strict: bool = True) -> PoseGraphData:
+def _check_pose_graph(path: Path, rows: list[tuple[int, list[str]]]) -> None:
+    """MappingError at the first record of a landmark file."""
+    for lineno, tokens in rows:
+        what = _NOT_POSE_GRAPH.get(tokens[0])
+        if what is not None:
+            raise MappingError(
+                f"{path.name}:{lineno}: {tokens[0]} is {what}: not a pose-graph record "
+                "(droneswarm.mapping reads pose graphs only; the whole file is refused, as "
+                "reading it without its landmarks would give a different graph)")
+
+
+def _edge2_order(path: Path, rows: list[tuple[int, list[str]]]) -> str:
+    """"toro" or "g2o": the information order of the file's EDGE2 lines.
+
+    MappingError if the lines are not 11 numbers (another layout under the same tag) or
+    if both orders give positive definite matrices on every line.
+    """
+    edge2 = [(n, t) for n, t in rows if t[0] == "EDGE2"]
+    if not edge2:
+        return ""
+    sizes: dict[int, list[int]] = {}
+    for n, t in edge2:
+        sizes.setdefault(len(t) - 1, []).append(n)
+    common = max(sizes, key=lambda k: len(sizes[k]))
+    if common != _COUNTS["EDGE2"]:
+        lines = sizes[common]
+        raise MappingError(
+            f"{path.name}:{lines[0]}: EDGE2 with {common} numbers on {len(lines)} of "
+            f"{len(edge2)} EDGE2 lines, where TORO's EDGE2 has 11 (i j x y yaw and six "
+            "information entries): an EDGE2 layout droneswarm cannot read (GTSAM's "
+            "multi-hypothesis city10000 files write `i 1 j 0 n` then n poses)")
+    pd = {"toro": 0, "g2o": 0}
+    n_read, same = 0, 0
+    for _, t in edge2:
+        try:
+            vals = np.array([float(x) for x in t[6:12]])
+        except ValueError:
+            continue
+        if len(vals) != 6 or not np.all(np.isfinite(vals)):
+            continue
+        n_read += 1
+        for order in pd:
+            pd[order] += _is_pd(_edge2_info(vals, order))
+        same += bool(np.allclose(_edge2_info(vals, "toro"), _edge2_info(vals, "g2o")))
+    if pd["g2o"] > pd["toro"]:
+        return "g2o"
+    if pd["toro"] == pd["g2o"] == n_read > same:
+        raise MappingError(
+            f"{path.name}:{edge2[0][0]}: cannot tell the EDGE2 information order: TORO's "
+            "(I11 I12 I22 I33 I13 I23) and g2o's (I11 I12 I13 I22 I23 I33) both give "
+            f"positive definite matrices on all {n_read} EDGE2 lines (write EDGE_SE2, "
+            "g2o's order, to say which)")
+    return "toro"
+
+
+def read_g2o(path: str | Path, strict: bool = True,
+             unit_information: bool = False) -> PoseGraphData:
     """Read a 2D or 3D g2o or TORO file (see the module docstring for what is repaired).
 
-    MappingError names a malformed line (file:line) when strict, or an unreadable file.
+    MappingError names a malformed line (file:line) when strict, a record or layout that is
+    not a pose graph (strict or not), or an unreadable file. unit_information: EDGE3 lines
+    without an information matrix get the identity (counted) instead of being malformed.
     """
     path = Path(path)
     try:
         lines = path.read_text().splitlines()
     except OSError as e:
         raise MappingError(f"{path}: cannot read ({e})") from None
+    rows = [(n, t) for n, t in ((n, line.split()) for n, line in enumerate(lines, 1))
+            if t and not t[0].startswith("#") and t[0] != "FIX"]
+    _check_pose_graph(path, rows)
+    order = _edge2_order(path, rows)
     data: PoseGraphData | None = None
     errors: list[str] = []
     refused: list[str] = []
     edges: list[tuple[int, tuple[int, int, np.ndarray, np.ndarray]]] = []
-    for lineno, line in enumerate(lines, 1):
-        tokens = line.split()
-        if not tokens or tokens[0].startswith("#") or tokens[0] == "FIX":
-            continue
+    equiv: list[tuple[int, int]] = []
+    n_unit = 0
+    for lineno, tokens in rows:
         where = f"{path.name}:{lineno}"
         try:
-            tag, dim, rec = _parse_line(tokens)
+            if tokens[0] == "EQUIV":
+                if len(tokens) != 3:
+                    raise ValueError(f"EQUIV needs 2 vertex ids, got {len(tokens) - 1}")
+                equiv.append((int(tokens[1]), int(tokens[2])))
+                continue
+            tag, dim, rec = _parse_line(tokens, order or "toro", unit_information)
             if data is None:
                 data = PoseGraphData(dim=dim)
             elif dim != data.dim:
@@ -171,11 +299,12 @@ def read_g2o(path: str | Path, strict: bool = True) -> PoseGraphData:
             if i == j:
                 raise ValueError(f"edge from vertex {i} to itself")
         except ValueError as e:
-            msg = f"{where}: malformed line ({e}): {line.strip()[:80]!r}"
+            msg = f"{where}: malformed line ({e}): {' '.join(tokens)[:80]!r}"
             if strict:
                 raise MappingError(msg) from None
             errors.append(msg)
             continue
+        n_unit += tag == "EDGE3" and len(tokens) - 1 == _EDGE3_BARE
         try:
             cov = covariance_of(info)
         except ValueError as e:
@@ -185,6 +314,7 @@ def read_g2o(path: str | Path, strict: bool = True) -> PoseGraphData:
     if data is None:
         raise MappingError(f"{path}: no vertices or edges")
     data.errors, data.refused = errors, refused
+    data.edge2_order, data.unit_information = order, n_unit
     seen: set[tuple[int, int]] = set()
     for lineno, (i, j, rel, cov) in edges:
         if i > j:
@@ -196,6 +326,8 @@ def read_g2o(path: str | Path, strict: bool = True) -> PoseGraphData:
         seen.add((i, j))
         data.edges.append((i, j, rel, cov))
         data.edge_lines.append(lineno)
+    data.equivalences = len(equiv)
+    data.equivalences_without_edge = sum((min(a, b), max(a, b)) not in seen for a, b in equiv)
     _complete_vertices(data)
     return data
 

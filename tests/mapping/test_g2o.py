@@ -174,3 +174,120 @@ def test_hard_public_graphs_read(shared_data: Path, name: str, dim: int, n: int,
     d = read_g2o(shared_data / "posegraph" / f"{name}.g2o")
     assert (d.dim, len(d.poses), d.composed, len(d.refused)) == (dim, n, composed, refused)
     assert d.components == 1 and all(i < j for i, j, _, _ in d.edges)
+
+
+# -- layouts that are not TORO's or g2o's pose graph (issue 13: GTSAM's Data folder) --
+def test_edge2_in_g2o_order_is_read_as_g2o(tmp_path: Path) -> None:
+    """EDGE2 with g2o's I11 I12 I13 I22 I23 I33 (w20000.txt, w100_30.g2o): TORO's slots
+    would make every matrix indefinite; the file's order is detected, not refused."""
+    text = ("EDGE2 0 1 1.0 0.1 0.05 3.16228 0 0 3.16228 0 5\n"
+            "EDGE2 1 2 1.0 0.0 0.1 3.16228 0 0 3.16228 0 5\n"
+            "EDGE2 0 2 2.0 0.1 0.15 10 1 2 20 3 30\n")
+    d = read_g2o(_write(tmp_path, text, "w.txt"))
+    g2o = read_g2o(_write(tmp_path, text.replace("EDGE2", "EDGE_SE2"), "w.g2o"))
+    assert d.edge2_order == "g2o" and not d.refused and len(d.edges) == 3
+    for (_, _, _, a), (_, _, _, b) in zip(d.edges, g2o.edges, strict=True):
+        assert np.allclose(a, b)
+    assert np.allclose(np.diag(d.edges[0][3]), 1 / np.array([3.16228, 3.16228, 5]))
+    assert "EDGE2 information in g2o order" in d.summary()
+
+
+def test_edge2_toro_order_kept_for_toro_files(tmp_path: Path) -> None:
+    text = "EDGE2 1 0 -1.0 0.04 -0.01 1 0 1 1 0 0\nEDGE2 2 1 -1.0 0.02 0.0 4 0 9 16 0 0\n"
+    d = read_g2o(_write(tmp_path, text, "t.graph"))
+    assert d.edge2_order == "toro" and not d.refused
+    # edge 2 -> 1 stored as 1 -> 2: its covariance moved by the adjoint, variances kept
+    # on the rotation (TORO's fourth number, 16, is I33)
+    assert d.edges[1][3][2, 2] == pytest.approx(1 / 16)
+
+
+def test_edge2_order_that_cannot_be_told_apart_is_refused(tmp_path: Path) -> None:
+    # both orders positive definite on every line, and different
+    text = "EDGE2 0 1 1 0 0 10 0 5 10 0 5\nEDGE2 1 2 1 0 0 10 0 5 10 0 5\n"
+    for strict in (True, False):
+        with pytest.raises(MappingError, match=r"amb.txt:1: cannot tell the EDGE2 "
+                                               r"information order.*all 2 EDGE2 lines"):
+            read_g2o(_write(tmp_path, text, "amb.txt"), strict=strict)
+
+
+def test_multi_hypothesis_edge2_layout_is_refused(tmp_path: Path) -> None:
+    """GTSAM's T1_city10000 layout (`i 1 j 0 n` then n poses) under the EDGE2 tag: the
+    two-hypothesis lines have TORO's 11 numbers and would read as garbage edges."""
+    text = ("EDGE2 0 1 1 0 1 0.974351 -0.014717 0.024917\n"
+            "EDGE2 1 1 2 0 1 0.999423 0.016409 -0.005213\n"
+            "EDGE2 2 1 3 0 1 1.01276 0.008179 0.004312\n"
+            "EDGE2 3 1 0 0 2 1.00185 0.0008 0.002993 1.523285 -1.472026 0.795015\n")
+    for strict in (True, False):
+        with pytest.raises(MappingError, match=r"T1.txt:1: EDGE2 with 8 numbers on 3 of 4 "
+                                               r"EDGE2 lines.*multi-hypothesis"):
+            read_g2o(_write(tmp_path, text, "T1.txt"), strict=strict)
+
+
+@pytest.mark.parametrize("line, what", [
+    ("BR 0 144 0.185 9.13 0.0349 0.1", "bearing-range landmark"),
+    ("LANDMARK2 4 5 11.5 -3.2 1.58 0 1.58", "2D landmark measurement"),
+    ("VERTEX_TRACKXYZ 0 4 1 2", "3D landmark vertex"),
+    ("EDGE_SE3_TRACKXYZ 7 9 0 2 1 3 72 -13 -41 93 -20 38", "3D landmark measurement"),
+    ("PARAMS_SE3OFFSET 0 0 0 0 0 0 0 1", "sensor offset"),
+])
+def test_landmark_records_refuse_the_file(tmp_path: Path, line: str, what: str) -> None:
+    """Skipping the landmarks would leave a different graph: refused even when not strict."""
+    path = _write(tmp_path, SE2 + line + "\n" + "EDGE_SE2 1 2 1 0 0 50 0 0 50 0 100\n")
+    for strict in (True, False):
+        with pytest.raises(MappingError, match=f"g.g2o:7: {line.split()[0]} is .*{what}"):
+            read_g2o(path, strict=strict)
+
+
+def test_toro_3d_edge_without_information(tmp_path: Path) -> None:
+    """sphere_smallnoise.graph: EDGE3 with no information; identity only when asked."""
+    text = ("VERTEX3 0 0 0 0 0 0 0\nVERTEX3 1 1 2 3 0.1 -0.2 0.3\n"
+            "EDGE3 0 1 1 2 3 0.1 -0.2 0.3\n")
+    path = _write(tmp_path, text, "s.graph")
+    with pytest.raises(MappingError, match=r"s.graph:3: malformed line \(EDGE3 without an "
+                                           r"information matrix.*unit_information=True"):
+        read_g2o(path)
+    d = read_g2o(path, unit_information=True)
+    assert d.unit_information == 1 and len(d.edges) == 1
+    assert np.allclose(d.edges[0][3], np.eye(6))
+    assert "1 edges without information (identity assumed)" in d.summary()
+    eye = " ".join(f"{v:g}" for v in np.eye(6)[np.triu_indices(6)])
+    full = read_g2o(_write(tmp_path, f"{text[:-1]} {eye}\n", "f.graph"))  # EDGE3 is last
+    assert np.allclose(full.edges[0][2], d.edges[0][2]) and full.unit_information == 0
+
+
+def test_toro_equiv_hints_counted_not_applied(tmp_path: Path) -> None:
+    text = ("VERTEX2 0 0 0 0\nVERTEX2 1 1 0 0\nVERTEX2 2 2 0 0\n"
+            "EDGE2 1 0 -1 0 0 1 0 1 1 0 0\nEDGE2 2 1 -1 0 0 1 0 1 1 0 0\n"
+            "EDGE2 2 0 -2 0.1 0 1 0 1 1 0 0\nEQUIV 2 0\nEQUIV 2 1\nEQUIV 0 1\n")
+    d = read_g2o(_write(tmp_path, text, "e.graph"))
+    assert d.equivalences == 3 and d.equivalences_without_edge == 0 and len(d.edges) == 3
+    d = read_g2o(_write(tmp_path, text + "EQUIV 5 0\n", "e.graph"))
+    assert d.equivalences_without_edge == 1 and "(1 without an edge)" in d.summary()
+    with pytest.raises(MappingError, match="e.graph:10: malformed line.*EQUIV needs 2"):
+        read_g2o(_write(tmp_path, text + "EQUIV 5\n", "e.graph"))
+
+
+GTSAM_DATA = Path(gtsam.__file__).resolve().parent / "Data"
+
+
+@pytest.mark.parametrize("name, outcome", [
+    ("w100.graph", "2D 100 300 toro"), ("w100_30.g2o", "2D 30 59 g2o"),
+    ("pose3example-grid.txt", "3D 27 44 "), ("noisyToyGraph.txt", "2D 4 5 "),
+    ("example.graph", "BR is a bearing-range"),
+    ("victoriaPark_reduced_1k.g2o", "LANDMARK2 is a 2D landmark"),
+    ("known_landmark_localization_3.g2o", "VERTEX_TRACKXYZ is a 3D landmark"),
+    ("edge_se3_trackxyz_example.g2o", "EDGE_SE3_TRACKXYZ is a 3D landmark"),
+    ("T1_city10000_04.txt", "EDGE2 with 8 numbers on 20487 of 20687"),
+    ("sphere_smallnoise.graph", "EDGE3 without an information matrix"),
+])
+def test_gtsam_data_files_read_or_refused(name: str, outcome: str) -> None:
+    """The pose graphs shipped with gtsam: read right or refused naming file and line."""
+    path = GTSAM_DATA / name
+    assert path.is_file(), f"gtsam's Data folder lacks {name}"
+    try:
+        d = read_g2o(path)
+    except MappingError as e:
+        assert outcome in str(e) and str(e).startswith(name + ":")
+        return
+    assert f"{d.dim}D {len(d.poses)} {len(d.edges)} {d.edge2_order}" == outcome
+    assert not d.refused and not d.errors and d.components == 1
