@@ -1,9 +1,12 @@
 """Multi-robot pose-graph benchmark: split public g2o graphs among K robots, add outliers.
 
 Protocol (issues 6 and 13, as in the multi-robot SLAM literature):
-1. read the graph: a name in ../shared/data/posegraph (or $DRONESWARM_SHARED_DATA/posegraph)
-   or any g2o / TORO file given with --graph (repeatable), in place; what the reader
-   repaired or refused is printed;
+1. read the graph: a name in ../shared/data/posegraph (or $DRONESWARM_SHARED_DATA/posegraph),
+   any g2o / TORO file given with --graph, or a file of the installed gtsam's Data folder
+   given by name with --gtsam-data (both repeatable), in place; what the reader repaired
+   or refused is printed (a file it refuses is reported and skipped; TORO 3D edges without
+   information get the identity, counted); a cell with more robots than vertices is
+   reported and skipped;
 2. reference = the outlier-free centralized optimum: LM over every edge of the file from
    each of the composed-odometry, chordal and (2D) LAGO starts, the lowest cost wins (all
    costs printed);
@@ -29,6 +32,8 @@ intra closures as known inliers), dcs (DCS kernel on inter-robot closures).
 
     python bench/posegraph.py --datasets intel --K 3 --p 0.5 --seeds 2   # about a minute
     python bench/posegraph.py --graph my.g2o --methods ours base --baseline-root /tmp/old
+    python bench/posegraph.py --gtsam-data w100.graph --gtsam-data pose3example-grid.txt \
+        --methods ours   # held out: graphs nobody tuned on
 """
 
 from __future__ import annotations
@@ -423,9 +428,26 @@ def world_table(seeds: list[int]) -> None:
                   f"{rej:>20s} {dt:7.2f}", flush=True)
 
 
+def gtsam_data_dir() -> Path:
+    """The Data folder shipped with the installed gtsam wheel."""
+    return Path(gtsam.__file__).resolve().parent / "Data"
+
+
+def gtsam_data(name: str) -> Path:
+    """NAME in the installed gtsam's Data folder; argparse error naming what is there."""
+    path = gtsam_data_dir() / name
+    if not path.is_file():
+        known = sorted(p.name for p in gtsam_data_dir().glob("*")
+                       if p.suffix in (".g2o", ".graph", ".txt"))
+        raise argparse.ArgumentTypeError(f"--gtsam-data {name!r}: not in {gtsam_data_dir()} "
+                                         f"(pose-graph-like files there: {', '.join(known)})")
+    return path
+
+
 def graphs(args: argparse.Namespace) -> list[tuple[str, Path]]:
     out = [(name, data_dir() / f"{name}.g2o") for name in args.datasets]
     out += [(Path(g).stem, Path(g)) for g in args.graph]
+    out += [(g.stem, g) for g in args.gtsam_data]
     return out
 
 
@@ -435,6 +457,9 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"names in {data_dir()} (default: all of them unless --graph)")
     ap.add_argument("--graph", action="append", default=[], metavar="FILE",
                     help="any g2o / TORO file (repeatable)")
+    ap.add_argument("--gtsam-data", action="append", default=[], type=gtsam_data,
+                    metavar="NAME", help="a file of the installed gtsam's Data folder, by "
+                    "name, e.g. w10000.graph (repeatable)")
     ap.add_argument("--K", nargs="+", type=int, default=[3, 5])
     ap.add_argument("--p", nargs="+", type=float, default=[0.0, 0.3, 0.5, 0.7, 0.9])
     ap.add_argument("--seeds", type=int, default=10, help="seeds 0 .. N-1 per cell")
@@ -456,7 +481,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="the synthetic 4-drone world table instead of the g2o datasets")
     args = ap.parse_args(argv)
     if args.datasets is None:
-        args.datasets = [] if args.graph else list(DATASETS)
+        args.datasets = [] if args.graph or args.gtsam_data else list(DATASETS)
     global VARIANT, BASELINE
     VARIANT = args.variant
     OVERRIDES.update(dict(args.config))
@@ -483,7 +508,11 @@ def table(args: argparse.Namespace, seeds: list[int]) -> None:
           f"{'rec med':>7s} {'rec min':>7s} {'t med s':>7s} {'t max s':>7s} {'cpu med':>7s} "
           f"{'cpu max':>7s}")
     for name, path in graphs(args):
-        data = read_g2o(path, strict=False)
+        try:
+            data = read_g2o(path, strict=False, unit_information=True)
+        except MappingError as e:
+            print(f"# {name}: refused by the reader: {e}", flush=True)
+            continue
         print(f"# {name}: {data.summary()}", flush=True)
         for msg in (data.errors + data.refused)[:3]:
             print(f"#   {msg}")
@@ -494,6 +523,10 @@ def table(args: argparse.Namespace, seeds: list[int]) -> None:
               f"{time.perf_counter() - t0:.1f} s){'' if name in TUNED else '  [not tuned on]'}",
               flush=True)
         for k in args.K:
+            if k > len(data.poses):
+                print(f"# {name}: K={k} skipped: {len(data.poses)} vertices for {k} robots",
+                      flush=True)
+                continue
             for p in args.p:
                 splits = {s: split(data, k, p, s) for s in seeds}
                 for method in args.methods:
