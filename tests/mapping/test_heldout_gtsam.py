@@ -1,0 +1,41 @@
+"""The benchmark protocol on a held-out graph (issue 13): pose3example-grid from gtsam's
+Data folder, which nobody tuned the merge on, split among robots with seeded outliers."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+from bench_module import load_bench
+
+from droneswarm.mapping import MapMerger, read_g2o
+
+
+@pytest.mark.parametrize("k, p, seed", [(3, 0.5, 0), (5, 0.7, 1)])
+def test_heldout_grid_merged_to_the_outlier_free_optimum(k: int, p: float, seed: int) -> None:
+    bench = load_bench()
+    data = read_g2o(bench.gtsam_data("pose3example-grid.txt"))
+    assert data.dim == 3 and len(data.poses) == 27
+    ref = bench.reference(data)[0]
+    sp = bench.split(data, k, p, seed)
+    assert sp.outliers  # the seeded outliers are there to be rejected
+    m = MapMerger(bench.bench_config(3))
+    for s in sp.submaps:
+        m.add_submap(s)
+    r = m.optimize(incremental=False)
+    assert r.converged, r.message
+    est = np.concatenate([r.keyframe_poses_world[i] for i in range(k)])
+    assert bench.ate_m(est, ref, 3) <= 0.05
+    rejected = {("closure", c.drone_id, c.item) for c in r.rejected()}
+    precision, recall = bench.pr(rejected, sp.outliers)
+    assert precision >= 0.99 and recall >= 0.999, (precision, recall)
+    lm, _, _ = bench.run_baseline("lm", sp, 3)  # the same outliers do matter
+    assert bench.ate_m(lm, ref, 3) > 0.5
+
+
+def test_gtsam_data_names_resolve_or_say_what_is_there() -> None:
+    bench = load_bench()
+    assert bench.gtsam_data("w100.graph").is_file()
+    with pytest.raises(argparse.ArgumentTypeError, match=r"'nope.g2o': not in .*w100\.graph"):
+        bench.gtsam_data("nope.g2o")
