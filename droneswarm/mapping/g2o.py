@@ -210,7 +210,7 @@ def _check_pose_graph(path: Path, rows: list[tuple[int, list[str]]]) -> None:
 
 
 def _edge2_order(path: Path, rows: list[tuple[int, list[str]]]) -> str:
-    """"toro" or "g2o": the information order of the file's EDGE2 lines.
+    """The information order of the file's EDGE2 lines: "toro", "g2o" ("" if none).
 
     MappingError if the lines are not 11 numbers (another layout under the same tag) or
     if both orders give positive definite matrices on every line.
