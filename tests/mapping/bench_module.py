@@ -6,6 +6,7 @@ import importlib.util
 import sys
 from pathlib import Path
 from types import ModuleType
+from typing import Any, NamedTuple
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -20,3 +21,30 @@ def load_bench() -> ModuleType:
     sys.modules["bench_posegraph"] = mod
     spec.loader.exec_module(mod)
     return mod
+
+
+
+class Scored(NamedTuple):
+    ate_m: float
+    precision: float
+    recall: float
+    result: Any  # the MergeResult
+    rejected: set[tuple[str, int, int]]
+
+
+def merge_and_score(bench: ModuleType, sp: Any, ref: Any, k: int, dim: int) -> Scored:
+    """ATE m against ref and precision / recall of rejection of the batch MapMerger on a
+    bench split `sp` of k robots (and the result and rejected set they came from)."""
+    import numpy as np
+
+    from droneswarm.mapping import MapMerger
+
+    m = MapMerger(bench.bench_config(dim))
+    for s in sp.submaps:
+        m.add_submap(s)
+    r = m.optimize(incremental=False)
+    assert r.converged, r.message
+    est = np.concatenate([r.keyframe_poses_world[i] for i in range(k)])
+    rejected = {("closure", c.drone_id, c.item) for c in r.rejected()}
+    precision, recall = bench.pr(rejected, sp.outliers)
+    return Scored(float(bench.ate_m(est, ref, dim)), precision, recall, r, rejected)

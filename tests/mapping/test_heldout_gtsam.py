@@ -5,11 +5,10 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
 import pytest
-from bench_module import load_bench
+from bench_module import load_bench, merge_and_score
 
-from droneswarm.mapping import MapMerger, read_g2o
+from droneswarm.mapping import read_g2o
 
 
 @pytest.mark.parametrize("k, p, seed", [(3, 0.5, 0), (5, 0.7, 1)])
@@ -20,15 +19,8 @@ def test_heldout_grid_merged_to_the_outlier_free_optimum(k: int, p: float, seed:
     ref = bench.reference(data)[0]
     sp = bench.split(data, k, p, seed)
     assert sp.outliers  # the seeded outliers are there to be rejected
-    m = MapMerger(bench.bench_config(3))
-    for s in sp.submaps:
-        m.add_submap(s)
-    r = m.optimize(incremental=False)
-    assert r.converged, r.message
-    est = np.concatenate([r.keyframe_poses_world[i] for i in range(k)])
-    assert bench.ate_m(est, ref, 3) <= 0.05
-    rejected = {("closure", c.drone_id, c.item) for c in r.rejected()}
-    precision, recall = bench.pr(rejected, sp.outliers)
+    ate_m, precision, recall, _, _ = merge_and_score(bench, sp, ref, k, 3)
+    assert ate_m <= 0.05
     assert precision >= 0.99 and recall >= 0.999, (precision, recall)
     lm, _, _ = bench.run_baseline("lm", sp, 3)  # the same outliers do matter
     assert bench.ate_m(lm, ref, 3) > 0.5

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
-from bench_module import load_bench
+from bench_module import load_bench, merge_and_score
 
-from droneswarm.mapping import MapMerger, read_g2o
+from droneswarm.mapping import read_g2o
 from droneswarm.mapping.g2o import PoseGraphData
 
 
@@ -28,15 +27,8 @@ def test_outliers_rejected_and_optimum_recovered(intel_slice, k, p) -> None:
     bench = load_bench()
     ref = bench.reference(intel_slice)[0]
     sp = bench.split(intel_slice, k, p, seed=3)
-    m = MapMerger(bench.bench_config(2))
-    for s in sp.submaps:
-        m.add_submap(s)
-    r = m.optimize(incremental=False)
-    assert r.converged, r.message
-    est = np.concatenate([r.keyframe_poses_world[i] for i in range(k)])
-    assert bench.ate_m(est, ref, 2) < 0.05
-    rejected = {("closure", c.drone_id, c.item) for c in r.rejected()}
-    precision, recall = bench.pr(rejected, sp.outliers)
+    ate_m, precision, recall, r, rejected = merge_and_score(bench, sp, ref, k, 2)
+    assert ate_m < 0.05
     assert precision >= 0.99 and recall >= 0.999, (precision, recall)
     per_drone = sum(r.rejected_closures_per_drone.values())
     assert per_drone == len(rejected)
