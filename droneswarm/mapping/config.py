@@ -65,6 +65,11 @@ class MappingConfig:
     adaptive_gate: bool = True  # gates follow the residual scale of the consensus set
     adaptive_gate_factor: float = 10.0
     adaptive_gate_min: int = 30
+    # the grow phase gates at the residual scale the consensus set shows (opt-in): keeps
+    # outliers out of graphs whose covariances overstate the noise (gtsam's w100: ATE
+    # 0.98-3.04 m -> 0 median at K=3), but costs intel K=5 a true closure (precision 1 -> 0
+    # at p 0), so it is off by default
+    grow_gate_calibrated: bool = False
     trust_intra_closures: bool = True  # a drone's own loop closures are known inliers
     refine_local: bool = True  # optimize each drone's own graph before aligning frames
     # -- optimizers --

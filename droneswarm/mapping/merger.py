@@ -169,6 +169,11 @@ class MapMerger:
                 banned |= self._loo_rejects(p, accepted, estimate, session, rounds == 1)
             new, chi = p.verify(estimate, adaptive=pruning,
                                 accepted=None if pruning else accepted)
+            if (rounds == 1 and self.config.grow_gate_calibrated and self.config.adaptive_gate
+                    and not pruning):  # grow at the scale the consensus set shows
+                p.calibrate(chi, p.initial_accepted)
+                p.grow_gates = (p.gate_pose, p.gate_tag)
+                new, chi = p.verify(estimate, adaptive=False, accepted=accepted)
             if tentative:  # did last round's re-tested closures break accepted ones?
                 if (accepted - tentative) - new:
                     banned |= tentative

@@ -134,6 +134,7 @@ class MergeProblem:
         self.initial_accepted: set[Cid] = set()
         self.gate_pose, self.gate_tag = self.gate(self.dof), self.gate(3)
         self.gate_loo = self.gate(self.dof)
+        self.grow_gates: tuple[float, float] | None = None  # the grow phase's, when set
         self.quarantined: set[int] = set()
         self.retested: set[Cid] = set()  # admitted by the drift re-test in the last verify
         self.loo: dict[Cid, float] = {}
@@ -576,7 +577,7 @@ class MergeProblem:
         chi = self.chi2(values)
         ok: set[Cid] = set()
         g_pose, g_tag = ((self.gate_pose, self.gate_tag) if adaptive
-                         else (self.gate(self.dof), self.gate(3)))
+                         else self.grow_gates or (self.gate(self.dof), self.gate(3)))
         innov = (self.innovation_chi2(values, accepted)
                  if accepted is not None and not adaptive and self.config.retest_with_drift
                  else None)

@@ -31,3 +31,22 @@ def test_gtsam_data_names_resolve_or_say_what_is_there() -> None:
     assert bench.gtsam_data("w100.graph").is_file()
     with pytest.raises(argparse.ArgumentTypeError, match=r"'nope.g2o': not in .*w100\.graph"):
         bench.gtsam_data("nope.g2o")
+
+
+def test_growing_at_the_consensus_scale_keeps_w100s_outliers_out() -> None:
+    # w100 states 1 m / 1 rad per step where its residuals say 20-30x less: grown at the
+    # nominal gate the merge takes outliers in and bends to fit them (the held-out miss);
+    # `grow_gate_calibrated` grows at the scale the consensus set shows (opt-in: not yet
+    # checked on every shared graph)
+    bench = load_bench()
+    data = read_g2o(bench.gtsam_data("w100.graph"))
+    ref = bench.reference(data)[0]
+    sp = bench.split(data, 3, 0.3, 0)
+    nominal = merge_and_score(bench, sp, ref, 3, 2)
+    assert nominal.ate_m > 0.5 and nominal.recall < 0.95
+    bench.OVERRIDES["grow_gate_calibrated"] = True
+    try:
+        grown = merge_and_score(bench, sp, ref, 3, 2)
+    finally:
+        del bench.OVERRIDES["grow_gate_calibrated"]
+    assert grown.ate_m <= 0.05 and grown.precision >= 0.99 and grown.recall >= 0.999
