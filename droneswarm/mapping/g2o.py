@@ -82,9 +82,12 @@ class PoseGraphData:
                    if self.equivalences else ""))
 
 
+_TRIU = {n: np.triu_indices(n) for n in (3, 6)}
+
+
 def _upper_to_full(vals: np.ndarray, n: int) -> np.ndarray:
     m = np.zeros((n, n))
-    iu = np.triu_indices(n)
+    iu = _TRIU[n] if n in _TRIU else np.triu_indices(n)
     m[iu] = vals
     m[(iu[1], iu[0])] = vals
     return m
@@ -130,12 +133,22 @@ def _edge2_info(vals: np.ndarray, order: str) -> np.ndarray:
     return info
 
 
-def _is_pd(m: np.ndarray) -> bool:
-    try:
-        np.linalg.cholesky(0.5 * (m + m.T))
-    except np.linalg.LinAlgError:
-        return False
-    return True
+def _edge2_infos(vals: np.ndarray, order: str) -> np.ndarray:
+    """(n, 3, 3) informations of n EDGE2 lines' six numbers (n, 6), as _edge2_info."""
+    pairs = _TORO2_INFO if order == "toro" else [
+        (int(i), int(j)) for i, j in zip(*_TRIU[3], strict=True)]
+    m = np.zeros((len(vals), 3, 3))
+    for k, (i, j) in enumerate(pairs):
+        m[:, i, j] = m[:, j, i] = vals[:, k]
+    return m
+
+
+def _pd3(m: np.ndarray) -> np.ndarray:
+    """(n,) bool: each symmetric (n, 3, 3) matrix positive definite (its leading minors
+    positive, Sylvester: what a Cholesky factorisation of it needs)."""
+    d1 = m[:, 0, 0]
+    d2 = d1 * m[:, 1, 1] - m[:, 0, 1] ** 2
+    return (d1 > 0) & (d2 > 0) & (np.linalg.det(m) > 0)
 
 
 def _parse_line(tokens: list[str], edge2_order: str = "toro",
@@ -229,19 +242,21 @@ def _edge2_order(path: Path, rows: list[tuple[int, list[str]]]) -> str:
             f"{len(edge2)} EDGE2 lines, where TORO's EDGE2 has 11 (i j x y yaw and six "
             "information entries): an EDGE2 layout droneswarm cannot read (GTSAM's "
             "multi-hypothesis city10000 files write `i 1 j 0 n` then n poses)")
-    pd = {"toro": 0, "g2o": 0}
-    n_read, same = 0, 0
+    rows6 = []
     for _, t in edge2:
         try:
-            vals = np.array([float(x) for x in t[6:12]])
+            vals = [float(x) for x in t[6:12]]
         except ValueError:
             continue
-        if len(vals) != 6 or not np.all(np.isfinite(vals)):
-            continue
-        n_read += 1
-        for order in pd:
-            pd[order] += _is_pd(_edge2_info(vals, order))
-        same += bool(np.allclose(_edge2_info(vals, "toro"), _edge2_info(vals, "g2o")))
+        if len(vals) == 6:
+            rows6.append(vals)
+    vals6 = np.array(rows6, dtype=float).reshape(-1, 6)
+    vals6 = vals6[np.isfinite(vals6).all(axis=1)]
+    n_read = len(vals6)
+    mats = {order: _edge2_infos(vals6, order) for order in ("toro", "g2o")}
+    pd = {order: int(np.count_nonzero(_pd3(m))) for order, m in mats.items()}
+    a, b = mats["toro"], mats["g2o"]
+    same = int(np.count_nonzero((np.abs(a - b) <= 1e-8 + 1e-5 * np.abs(b)).all(axis=(1, 2))))
     if pd["g2o"] > pd["toro"]:
         return "g2o"
     if pd["toro"] == pd["g2o"] == n_read > same:

@@ -291,3 +291,25 @@ def test_gtsam_data_files_read_or_refused(name: str, outcome: str) -> None:
         return
     assert f"{d.dim}D {len(d.poses)} {len(d.edges)} {d.edge2_order}" == outcome
     assert not d.refused and not d.errors and d.components == 1
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(vals=st.lists(st.floats(-10, 10), min_size=6, max_size=6),
+       order=st.sampled_from(["toro", "g2o"]))
+def test_the_batched_edge2_order_test_is_the_per_line_cholesky(vals: list[float],
+                                                                order: str) -> None:
+    # _edge2_order counts positive definite lines in whole arrays (Sylvester's minors);
+    # it must agree with a Cholesky factorisation of each line's matrix
+    from droneswarm.mapping.g2o import _edge2_info, _edge2_infos, _pd3
+
+    one = _edge2_info(np.array(vals), order)
+    many = _edge2_infos(np.array([vals]), order)
+    assert many[0].tobytes() == one.tobytes()
+    try:
+        np.linalg.cholesky(one)
+        pd = True
+    except np.linalg.LinAlgError:
+        pd = False
+    eig = np.linalg.eigvalsh(one)
+    if abs(eig).min() > 1e-9 * max(1.0, abs(eig).max()):  # not at the boundary
+        assert bool(_pd3(many)[0]) == pd
