@@ -87,7 +87,7 @@ _TRIU = {n: np.triu_indices(n) for n in (3, 6)}
 
 def _upper_to_full(vals: np.ndarray, n: int) -> np.ndarray:
     m = np.zeros((n, n))
-    iu = _TRIU[n] if n in _TRIU else np.triu_indices(n)
+    iu = _TRIU[n]
     m[iu] = vals
     m[(iu[1], iu[0])] = vals
     return m
@@ -125,16 +125,11 @@ _NOT_POSE_GRAPH = {  # records of landmark files: refused for the whole file
 
 def _edge2_info(vals: np.ndarray, order: str) -> np.ndarray:
     """(3, 3) information of EDGE2's six numbers in TORO's or g2o's order."""
-    if order == "g2o":
-        return _upper_to_full(vals, 3)
-    info = np.zeros((3, 3))
-    for v, (a, b) in zip(vals, _TORO2_INFO, strict=True):
-        info[a, b] = info[b, a] = v
-    return info
+    return _edge2_infos(np.asarray(vals, dtype=float)[None], order)[0]
 
 
 def _edge2_infos(vals: np.ndarray, order: str) -> np.ndarray:
-    """(n, 3, 3) informations of n EDGE2 lines' six numbers (n, 6), as _edge2_info."""
+    """(n, 3, 3) informations of n EDGE2 lines' six numbers (n, 6)."""
     pairs = _TORO2_INFO if order == "toro" else [
         (int(i), int(j)) for i, j in zip(*_TRIU[3], strict=True)]
     m = np.zeros((len(vals), 3, 3))
@@ -162,7 +157,7 @@ def _parse_line(tokens: list[str], edge2_order: str = "toro",
             raise ValueError("EDGE3 without an information matrix (8 numbers); "
                              "read_g2o(..., unit_information=True) assumes the identity, "
                              "as TORO does")
-        nums = np.r_[nums, np.eye(6)[np.triu_indices(6)]]
+        nums = np.r_[nums, np.eye(6)[_TRIU[6]]]
     if len(nums) != _COUNTS[tag]:
         raise ValueError(f"{tag} needs {_COUNTS[tag]} numbers, got {len(nums)}")
     if not np.all(np.isfinite(nums)):
