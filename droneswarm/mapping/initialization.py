@@ -78,21 +78,58 @@ def graph_of(edges: Sequence[Edge], dim: int, anchor: int,
     return g
 
 
+# out-of-plane variance (roll, pitch, z) of a lifted 2D edge, relative to the edge's
+# smallest in-plane variance: stiff enough to keep the lift planar, loose enough that the
+# linear system stays well conditioned. An absolute 1e-6 made GTSAM's chordal step
+# indeterminate on city10000 (unit information, 10,000 poses) and on any graph whose
+# edges are more precise than 1 mm (tests/mapping/test_initialization.py).
+PLANAR_VARIANCE_RATIO = 1e-2
+
+
 def _lift(edges: Sequence[Edge]) -> list[Edge]:
-    """2D edges as planar 3D edges: cov (3, 3) [x y th] -> (6, 6) [rx ry rz x y z]."""
+    """2D edges as planar 3D edges: cov (3, 3) [x y th] -> (6, 6) [rx ry rz x y z].
+
+    The lift is scale-free: scaling every covariance by s scales every lifted one by s.
+    """
     out = []
+    idx = [3, 4, 2]
     for i, j, rel, cov in edges:
-        c6 = np.diag([1e-6, 1e-6, 0.0, 0.0, 0.0, 1e-6])
-        idx = [3, 4, 2]
-        c6[np.ix_(idx, idx)] = cov
+        c = np.asarray(cov, dtype=float)
+        v = PLANAR_VARIANCE_RATIO * float(np.min(np.diag(c)))
+        c6 = np.diag([v, v, 0.0, 0.0, 0.0, v])
+        c6[np.ix_(idx, idx)] = c
         out.append((i, j, rel, c6))
     return out
+
+
+def normalised(edges: Sequence[Edge]) -> list[Edge]:
+    """The edges with every covariance divided by one scale (the median of the edges'
+    smallest variances), so that it is about 1.
+
+    A start does not depend on a common scale of the covariances, but GTSAM's linear
+    solves do: its chordal step found graphs with edges more precise than about 1e-4
+    (in metres or radians) indeterminate. Raises MappingError for a covariance with a
+    diagonal that is not finite and positive.
+    """
+    if not edges:
+        return []
+    diags = [np.diag(np.asarray(c, dtype=float)) for _, _, _, c in edges]
+    smallest = np.array([float(np.min(d)) for d in diags])
+    finite = np.array([bool(np.isfinite(d).all()) for d in diags])
+    bad = np.flatnonzero(~(finite & (smallest > 0)))
+    if bad.size:
+        i, j, _, _ = edges[int(bad[0])]
+        raise MappingError(f"edge {i} -> {j}: covariance diagonal not finite and positive "
+                           f"({bad.size} such edges)")
+    scale = float(np.median(smallest))
+    return [(i, j, rel, np.asarray(c, dtype=float) / scale) for i, j, rel, c in edges]
 
 
 def chordal(ids: Sequence[int], edges: Sequence[Edge], dim: int) -> dict[int, np.ndarray]:
     """Chordal-relaxation start (GTSAM InitializePose3); raises MappingError on failure."""
     anchor = min(ids)
-    e3 = _lift(edges) if dim == 2 else list(edges)
+    edges = normalised(edges)
+    e3 = _lift(edges) if dim == 2 else edges
     try:
         v = gtsam.InitializePose3.initialize(graph_of(e3, 3, anchor))
     except (RuntimeError, ValueError, IndexError) as e:
@@ -111,7 +148,7 @@ def lago(ids: Sequence[int], edges: Sequence[Edge]) -> dict[int, np.ndarray]:
     """LAGO start (2D only); raises MappingError on failure."""
     anchor = min(ids)
     try:
-        v = gtsam.lago.initialize(graph_of(edges, 2, anchor, diagonal=True))
+        v = gtsam.lago.initialize(graph_of(normalised(edges), 2, anchor, diagonal=True))
     except (RuntimeError, ValueError, IndexError) as e:  # IndexError: a disconnected graph
         raise MappingError(f"LAGO initialisation failed: {str(e).strip()[:120]}") from None
     return {int(i): from_gtsam(v.atPose2(i)) if v.exists(i) else np.eye(4) for i in ids}
