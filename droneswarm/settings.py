@@ -28,6 +28,7 @@ from droneswarm.jsonfile import read_json_object
 from droneswarm.mapping import MappingConfig
 from droneswarm.mavlink.adapter import AdapterConfig
 from droneswarm.missions import RevisitConfig, SurveyConfig
+from droneswarm.swarm.actions import ON_EXIT_CHOICES
 from droneswarm.swarm.signing import SigningSettings
 from droneswarm.swarm.supervisor import SupervisorConfig
 from droneswarm.world.build import BuildSettings, WorldBuildConfig
@@ -75,8 +76,6 @@ class FlySettings:
             raise ConfigError(f"fly.separation must be 'paths' or 'timed', got "
                               f"{self.separation!r}")
 
-
-ON_EXIT_CHOICES = ("hold", "rtl", "land", "none")
 
 
 class SwarmSettings(BaseModel):

@@ -1,5 +1,10 @@
 """What every `droneswarm` command shares: --config/--set, help that shows defaults, and
-running a coroutine so that SIGINT and SIGTERM end it cleanly."""
+running a coroutine so that SIGINT and SIGTERM end it cleanly.
+
+The CLI modules import the stack (settings, jobs, GTSAM, scipy, matplotlib) inside their
+handlers, not at the top: building the parser stays cheap, so `--help` and a usage error
+cost a fraction of a second instead of seconds (tests/cli/test_cli_imports.py).
+"""
 
 from __future__ import annotations
 
@@ -8,9 +13,10 @@ import asyncio
 import signal
 from collections.abc import Callable, Coroutine
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from droneswarm.settings import SwarmSettings, settings_from
+if TYPE_CHECKING:
+    from droneswarm.settings import SwarmSettings
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
@@ -35,6 +41,8 @@ def add_config_args(p: argparse.ArgumentParser) -> None:
 
 
 def settings_of(args: argparse.Namespace) -> SwarmSettings:
+    from droneswarm.settings import settings_from
+
     return settings_from(getattr(args, "config", None), getattr(args, "overrides", []) or [])
 
 

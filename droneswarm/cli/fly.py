@@ -6,12 +6,13 @@ import argparse
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from droneswarm.cli.common import HelpFormatter, add_config_args, run, settings_of
-from droneswarm.cli.display import make_display, print_result
-from droneswarm.jobs.fly import FlightJob, FlyRequest
-from droneswarm.settings import ON_EXIT_CHOICES
-from droneswarm.swarm.swarm import FleetSpec
+from droneswarm.swarm.actions import ON_EXIT_CHOICES
+
+if TYPE_CHECKING:
+    from droneswarm.jobs.fly import FlyRequest
 
 DESCRIPTION = """\
 Fly a survey with the whole swarm, fuse what it sees, merge the drones' maps, re-plan a
@@ -75,6 +76,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def request_of(args: argparse.Namespace) -> FlyRequest:
+    from droneswarm.jobs.fly import FlyRequest
+    from droneswarm.swarm.swarm import FleetSpec
+
     settings = settings_of(args)
     sim: dict[str, object] = {}
     for flag, key in (("speedup", "speedup"), ("seed", "seed"), ("base_port", "base_port")):
@@ -105,6 +109,9 @@ def _json(v: object) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
+    from droneswarm.cli.display import make_display, print_result
+    from droneswarm.jobs.fly import FlightJob
+
     req = request_of(args)
     t0 = time.monotonic()
 

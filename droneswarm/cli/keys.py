@@ -6,7 +6,6 @@ import argparse
 from pathlib import Path
 
 from droneswarm.cli.common import HelpFormatter
-from droneswarm.mavlink.keys import new_key_file
 
 DESCRIPTION = """\
 Make a signing key file: 32 random bytes, readable by you only (mode 0600). Prints the
@@ -29,6 +28,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def main(args: argparse.Namespace) -> int:
+    from droneswarm.mavlink.keys import new_key_file
+
     kf = new_key_file(args.file, overwrite=args.force)
     print(f"key file:        {kf.path} (mode 0600; keep it secret)")
     print(f"key (hex):       {kf.key_hex}")

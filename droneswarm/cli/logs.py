@@ -8,8 +8,6 @@ from pathlib import Path
 from typing import Any
 
 from droneswarm.cli.common import HelpFormatter
-from droneswarm.logs import FlightLog, export_landmarks_csv, export_tum, import_tlog, recover
-from droneswarm.logs.info import log_info
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -39,6 +37,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def run_logs_command(args: Any) -> int:
+    from droneswarm.logs import FlightLog, export_landmarks_csv, export_tum, import_tlog, recover
+    from droneswarm.logs.info import log_info
+
     cmd = args.logs_command
     if cmd == "import":
         out = args.out or Path(args.tlog).with_suffix(".mcap")
