@@ -70,6 +70,15 @@ class MappingConfig:
     # 0.98-3.04 m -> 0 median at K=3), but costs intel K=5 a true closure (precision 1 -> 0
     # at p 0), so it is off by default
     grow_gate_calibrated: bool = False
+    # the closure gates (PCM's fallback scale, the grow gate, the prune gate's baseline)
+    # follow the residual scale of the drones' own graphs (droneswarm.mapping.own_scale):
+    # an upper bound of their variance factor at `own_scale_confidence`, at least
+    # `own_scale_floor`, only with `own_scale_min_dof` redundant dof; the grow gate allows
+    # adaptive_gate_factor times that scale, as the prune phase does
+    own_scale_gates: bool = False
+    own_scale_min_dof: int = 6
+    own_scale_confidence: float = 0.99
+    own_scale_floor: float = 1e-4
     trust_intra_closures: bool = True  # a drone's own loop closures are known inliers
     refine_local: bool = True  # optimize each drone's own graph before aligning frames
     # -- optimizers --
@@ -88,7 +97,7 @@ class MappingConfig:
             "odom_min_sigma_m", "odom_min_sigma_rad", "tilt_sigma_rad", "anchor_sigma_m",
             "anchor_sigma_rad", "pcm_gate_m", "pcm_gate_rad", "pcm_k_sigma", "dcs_phi",
             "lm_max_iterations", "lm_relative_error_tol", "isam_relinearize_threshold",
-            "probe_max_per_pose",
+            "probe_max_per_pose", "own_scale_floor",
         )
         for name in positive:
             if not float(getattr(self, name)) > 0.0:
@@ -101,11 +110,17 @@ class MappingConfig:
                 f"MappingConfig.robust_kernel must be one of {ROBUST_KERNELS}, "
                 f"got {self.robust_kernel!r}"
             )
+        if not 0.5 < self.own_scale_confidence < 1.0:
+            raise ConfigError(f"MappingConfig.own_scale_confidence must be in (0.5, 1), "
+                              f"got {self.own_scale_confidence}")
+        if not self.own_scale_floor <= 1.0:
+            raise ConfigError(f"MappingConfig.own_scale_floor must be <= 1, "
+                              f"got {self.own_scale_floor}")
         if not 0.5 < self.chi2_quantile < 1.0:
             raise ConfigError(f"MappingConfig.chi2_quantile must be in (0.5, 1), "
                               f"got {self.chi2_quantile}")
         for name in ("min_alignment_support", "verify_rounds", "alignment_hypotheses",
                      "quarantine_min_passed", "lm_continuations", "grow_rounds",
-                     "lm_round_iterations"):
+                     "lm_round_iterations", "own_scale_min_dof"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"MappingConfig.{name} must be >= 1, got {getattr(self, name)}")

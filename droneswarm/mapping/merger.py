@@ -4,7 +4,9 @@ add_submap applies full submaps and deltas exactly once (droneswarm.mapping.stor
 optimize():
 1. builds a MergeProblem (local refinement, inter-robot constraints and odometry links,
    consensus hypotheses per drone pair and frames grown from the best-supported ones,
-   droneswarm.mapping.alignment; gates from the data's covariances and drift);
+   droneswarm.mapping.alignment; gates from the data's covariances and drift, tightened
+   with own_scale_gates by the residual scale of the drones' own graphs,
+   droneswarm.mapping.own_scale);
 2. solves the known inliers (odometry, inter-robot odometry, own closures, priors) plus
    the consensus set, batch LM or incremental ISAM2;
 3. grows: re-tests every provisional constraint against that estimate with the nominal
@@ -221,6 +223,8 @@ class MapMerger:
         result.iterations = outcome.iterations
         result.final_error = outcome.error
         result.message = f"{outcome.message}; {rounds} verification round(s)"
+        if self.config.own_scale_gates:
+            result.message += f"; {p.own.reason}"
         result.wall_time_s = time.perf_counter() - t0
         self._last_good = result
         return result

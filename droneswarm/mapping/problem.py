@@ -4,7 +4,10 @@ Steps (the merger runs them in this order):
 1. local refinement: each drone's own graph (odometry + its own loop closures) is solved
    alone, so alignment works on the best local shape (cached per drone version);
 2. inter-robot constraints: closures to other drones' keyframes, and shared tags (a tag
-   seen by two or more drones; a tag only one drone saw is a plain local landmark);
+   seen by two or more drones; a tag only one drone saw is a plain local landmark); with
+   own_scale_gates, the residual scale of the drones' own graphs at their refined solves
+   (droneswarm.mapping.own_scale), which no inter-robot outlier reaches, tightens the
+   closure gates (PCM where no drone measures its own scale, grow, prune, probe);
 3. robust initial alignment (droneswarm.mapping.alignment) -> world_from_local guesses and
    the initially accepted constraints (the consensus sets on the alignment tree);
 4. `factors(accepted)` lists the factors in canonical order (drone id, item index), so the
@@ -36,6 +39,7 @@ from droneswarm.mapping.consistency import PairNoise, consistency_matrix
 from droneswarm.mapping.drift import Drift, closure_scale2, cov_traces, drift_of
 from droneswarm.mapping.errors import MappingError
 from droneswarm.mapping.geometry import from_gtsam, inverse, project_yaw, to_gtsam
+from droneswarm.mapping.own_scale import OwnScale, own_scale
 from droneswarm.mapping.store import DroneData
 from droneswarm.mapping.submap import EdgeKind, dof_of
 from droneswarm.rotations import rotation_angle
@@ -108,9 +112,14 @@ class MergeProblem:
         self.closures: list[InterClosure] = []
         self.links: list[InterClosure] = []  # inter-robot odometry: trusted like odometry
         self.pending: list[InterClosure] = []
+        self.own = (own_scale(self.data, self.local, config.own_scale_min_dof,
+                              config.own_scale_confidence, config.own_scale_floor)
+                    if config.own_scale_gates else OwnScale(0.0, 0, float("nan"),
+                                                            float("nan"), 1.0, False, ()))
         scales = {d: closure_scale2(self.data[d], self.local[d]) for d in self.ids}
         known_scales = [v for v in scales.values() if v is not None]
-        pooled = float(np.median(known_scales)) if known_scales else 1.0
+        # a drone too few own closures measure takes the others' scale, else the fleet's
+        pooled = float(np.median(known_scales)) if known_scales else self.own.factor
         self.drift: dict[int, Drift] = {
             d: drift_of(self.data[d], pooled if (v := scales[d]) is None else v)
             for d in self.ids}
@@ -132,9 +141,10 @@ class MergeProblem:
         self.root = WORLD
         self.frame_reasons: dict[int, str] = {}
         self.initial_accepted: set[Cid] = set()
-        self.gate_pose, self.gate_tag = self.gate(self.dof), self.gate(3)
+        self.gate_pose, self.gate_tag = self.closure_gate(), self.gate(3)
         self.gate_loo = self.gate(self.dof)
-        self.grow_gates: tuple[float, float] | None = None  # the grow phase's, when set
+        self.grow_gates: tuple[float, float] | None = (  # the grow phase's, when set
+            (self.gate_pose, self.gate_tag) if self.gate_pose < self.gate(self.dof) else None)
         self.quarantined: set[int] = set()
         self.retested: set[Cid] = set()  # admitted by the drift re-test in the last verify
         self.loo: dict[Cid, float] = {}
@@ -338,6 +348,15 @@ class MergeProblem:
     def gate(self, dof: int) -> float:
         return float(chi2_dist.ppf(self.config.chi2_quantile, dof))
 
+    def closure_gate(self) -> float:
+        """The chi2 gate of an inter-robot closure before any consensus: the nominal one,
+        tightened by the scale of the drones' own graphs (own_scale_gates; self.own) with
+        adaptive_gate_factor's allowance, never loosened."""
+        nominal = self.gate(self.dof)
+        if not self.own.applied:
+            return nominal
+        return min(nominal, self.config.adaptive_gate_factor * self.own.factor * nominal)
+
     def chi2(self, values: gtsam.Values) -> dict[Cid, float]:
         """Normalised squared residual of every provisional constraint at `values`.
 
@@ -384,11 +403,13 @@ class MergeProblem:
         constraint can pass the nominal chi2 gate. With at least `adaptive_gate_min`
         trusted constraints of a kind, the covariances of that kind are rescaled by the
         robust factor s2 = median(chi2) / median of chi2(dof), and the gate becomes
-        min(nominal, adaptive_gate_factor * s2 * nominal): the median ignores the few
-        trusted ones an outlier may still distort.
+        min(closure_gate, adaptive_gate_factor * s2 * nominal): the median ignores the few
+        trusted ones an outlier may still distort. closure_gate is the nominal gate, or the
+        one the drones' own graphs tighten it to (own_scale_gates): a consensus the
+        outliers got into cannot loosen it again.
         """
         c = self.config
-        self.gate_pose, self.gate_tag = self.gate(self.dof), self.gate(3)
+        self.gate_pose, self.gate_tag = self.closure_gate(), self.gate(3)
         if not c.adaptive_gate:
             return
         for kind, dof in (("closure", self.dof), ("tag", 3)):
@@ -396,7 +417,8 @@ class MergeProblem:
             if len(vals) < c.adaptive_gate_min:
                 continue
             s2 = float(np.median(vals)) / float(chi2_dist.ppf(0.5, dof))
-            gate = min(self.gate(dof), c.adaptive_gate_factor * s2 * self.gate(dof))
+            base = self.gate_pose if kind == "closure" else self.gate_tag
+            gate = min(base, c.adaptive_gate_factor * s2 * self.gate(dof))
             if kind == "closure":
                 self.gate_pose = gate
             else:

@@ -1,0 +1,107 @@
+"""The residual scale of the stated covariances, learnt from the drones' own graphs only.
+
+Public pose graphs (and some sensors) state covariances far looser than their noise: the
+w100 family of gtsam's data states 1 m / 1 rad per step where the residuals show 20-30x
+less. Every covariance-scaled gate is then wide, and random inter-robot closures pass it.
+The scale has to come from evidence no inter-robot outlier can reach, before the first
+consensus: each drone's own graph (odometry + its own loop closures, trusted), solved alone
+(refine_local). At that solve the sum of the own edges' chi2 is the classical a-posteriori
+variance factor times its redundancy r = dof x (edges - keyframes + components), the
+number of independent cycles the own closures close (odometry alone fits itself exactly
+and says nothing). Pooled over the drones:
+
+    s2_hat   = sum chi2 / sum r
+    s2_upper = sum chi2 / chi2.ppf(1 - confidence, sum r)   (a one-sided upper bound)
+
+The factor applied is clip(s2_upper, floor, 1): it only ever tightens, it is loose when the
+evidence is thin (a few dof give an upper bound far above s2_hat), and below min_dof
+redundant dof it is not applied at all (factor 1, the stated covariances kept).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.stats import chi2 as chi2_dist
+
+from droneswarm.mapping.geometry import inverse
+from droneswarm.mapping.store import DroneData
+from droneswarm.mapping.submap import dof_of
+
+
+@dataclass(frozen=True)
+class OwnScale:
+    """The pooled residual scale of the drones' own graphs and the factor it gives.
+
+    chi2: sum of own-edge chi2 at the refined local maps; dof: their redundancy;
+    s2_hat, s2_upper: the variance factor and its upper bound (nan without evidence);
+    factor: what the stated covariances are multiplied by in the gates, in [floor, 1]
+    (1 when not applied); applied: False with fewer than min_dof redundant dof.
+    """
+
+    chi2: float
+    dof: int
+    s2_hat: float
+    s2_upper: float
+    factor: float
+    applied: bool
+    drones: tuple[int, ...]  # the drones whose own graphs gave evidence
+
+    @property
+    def reason(self) -> str:
+        if self.applied:
+            return (f"own graphs of drones {list(self.drones)}: variance factor "
+                    f"{self.s2_hat:.3g} ({self.dof} dof), upper bound {self.s2_upper:.3g}, "
+                    f"gates scaled by {self.factor:.3g}")
+        return f"stated covariances kept: {self.dof} redundant dof in the drones' own graphs"
+
+
+def own_edge_chi2(d: DroneData, local: np.ndarray) -> tuple[np.ndarray, int]:
+    """(m,) chi2 of drone d's own edges (odometry and own closures) at its local poses
+    local (n_kf, 4, 4), and the redundancy (dof) of its own graph.
+
+    The residual is z^-1 a^-1 b as (rotvec, translation) in 3D and (x, y, theta) in 2D,
+    GTSAM's Logmap to first order."""
+    sel = np.flatnonzero(d.intra_mask())
+    dof = dof_of(d.dim)
+    if len(sel) == 0 or d.n_kf == 0:
+        return np.zeros(0), 0
+    frm, to = d.e_from[sel].astype(np.int64), d.e_to[sel].astype(np.int64)
+    graph = coo_matrix((np.ones(len(sel)), (frm, to)), shape=(d.n_kf, d.n_kf))
+    n_comp = int(connected_components(graph, directed=False)[0])
+    redundancy = dof * max(len(sel) - (d.n_kf - n_comp), 0)
+    dlt = inverse(d.e_rel[sel]) @ inverse(local[frm]) @ local[to]
+    r = dlt[:, :3, :3]
+    ang = np.arccos(np.clip((np.trace(r, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
+    axis = np.stack([r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0],
+                     r[:, 1, 0] - r[:, 0, 1]], axis=1)
+    rotvec = axis * np.where(ang > 1e-9, ang / np.maximum(2.0 * np.sin(ang), 1e-12),
+                             0.5)[:, None]
+    xi = (np.column_stack([dlt[:, 0, 3], dlt[:, 1, 3], rotvec[:, 2]]) if d.dim == 2
+          else np.column_stack([rotvec, dlt[:, :3, 3]]))
+    chi = np.einsum("na,na->n", xi, np.linalg.solve(d.e_cov[sel], xi[:, :, None])[:, :, 0])
+    return np.asarray(chi), redundancy
+
+
+def own_scale(drones: Mapping[int, DroneData], local: Mapping[int, np.ndarray],
+              min_dof: int, confidence: float, floor: float) -> OwnScale:
+    """The pooled OwnScale of drones (id -> data) at their refined local poses
+    (id -> (n_kf, 4, 4)); see the module docstring."""
+    total, red, used = 0.0, 0, []
+    for i in sorted(drones):
+        chi, r = own_edge_chi2(drones[i], local[i])
+        if r > 0:
+            total += float(np.sum(chi))
+            red += r
+            used.append(i)
+    if red == 0:
+        return OwnScale(0.0, 0, float("nan"), float("nan"), 1.0, False, ())
+    s2_hat = total / red
+    s2_upper = total / float(chi2_dist.ppf(1.0 - confidence, red))
+    applied = red >= min_dof and np.isfinite(s2_upper)
+    factor = float(np.clip(s2_upper, floor, 1.0)) if applied else 1.0
+    return OwnScale(total, red, s2_hat, s2_upper, factor, bool(applied), tuple(used))
