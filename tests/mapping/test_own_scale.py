@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from loose_graph import loose_grid_graph
 
 from droneswarm.errors import ConfigError, DroneswarmError
-from droneswarm.mapping import MapMerger, MappingConfig
+from droneswarm.mapping import MapMerger, MappingConfig, read_g2o
 from droneswarm.mapping.g2o import PoseGraphData
 from droneswarm.mapping.own_scale import own_edge_chi2, own_scale
 from droneswarm.mapping.problem import MergeProblem
@@ -208,3 +208,18 @@ def test_bad_own_scale_config_is_refused_by_name(field: str, value: float) -> No
     with pytest.raises(ConfigError, match=field) as info:
         MappingConfig(**{field: value})
     assert isinstance(info.value, DroneswarmError)
+
+
+def test_w100_grows_at_its_own_scale() -> None:
+    # gtsam's w100 (tuned on) states unit information where its own closures show a
+    # variance factor of about 0.002: at the stated scale the grow phase takes outliers in
+    bench = load_bench()
+    data = read_g2o(bench.gtsam_data("w100.graph"))
+    ref = bench.reference(data)[0]
+    sp = bench.split(data, 3, 0.3, 0)
+    stated = _merge(bench, sp, ref, 3, own_scale_gates=False)
+    assert stated.ate_m > 0.5 and stated.recall < 0.95
+    learnt = _merge(bench, sp, ref, 3, own_scale_gates=True)
+    assert learnt.ate_m <= 0.05 and learnt.precision >= 0.99 and learnt.recall >= 0.999
+    own = _problem(bench, sp, own_scale_gates=True).own
+    assert own.applied and own.dof >= 100 and 1e-3 < own.s2_hat < 4e-3, own
