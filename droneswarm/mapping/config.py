@@ -74,7 +74,11 @@ class MappingConfig:
     # follow the residual scale of the drones' own graphs (droneswarm.mapping.own_scale):
     # an upper bound of their variance factor at `own_scale_confidence`, at least
     # `own_scale_floor`, only with `own_scale_min_dof` redundant dof; the grow gate allows
-    # adaptive_gate_factor times that scale, as the prune phase does
+    # adaptive_gate_factor times that scale, as the prune phase does. Opt-in: it keeps
+    # outliers out of gtsam's w100 (ATE max 2.4-6.0 m -> 0-0.62 m at K=3, 0.19-0.56 m at
+    # K=5) and changes no digit on 12 of the 13 other graphs measured, but on
+    # parking-garage (states covariances ~17,000x looser; the factor sits at its floor) it
+    # costs CPU (p 0.7: 9.0 -> 10.7 s) and a little precision / ATE at p 0 (README)
     own_scale_gates: bool = False
     own_scale_min_dof: int = 6
     own_scale_confidence: float = 0.99
