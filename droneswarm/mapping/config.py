@@ -74,12 +74,14 @@ class MappingConfig:
     # follow the residual scale of the drones' own graphs (droneswarm.mapping.own_scale):
     # an upper bound of their variance factor at `own_scale_confidence`, at least
     # `own_scale_floor`, only with `own_scale_min_dof` redundant dof; the grow gate allows
-    # adaptive_gate_factor times that scale, as the prune phase does. Opt-in: it keeps
-    # outliers out of gtsam's w100 (ATE max 2.4-6.0 m -> 0-0.62 m at K=3, 0.19-0.56 m at
-    # K=5) and changes no digit on 12 of the 13 other graphs measured, but on
-    # parking-garage (states covariances ~17,000x looser; the factor sits at its floor) it
-    # costs CPU (p 0.7: 9.0 -> 10.7 s) and a little precision / ATE at p 0 (README)
-    own_scale_gates: bool = False
+    # adaptive_gate_factor times that scale, as the prune phase does. It only tightens, and
+    # only where the drones' own loops show covariances stated looser than their noise:
+    # gtsam's w100 ATE max 2.4-6.0 m -> 0-0.62 m, city10000 K=3 p 0.3 34 -> 3.8 m;
+    # parking-garage (~17,000x looser, the factor at its floor) K=3 p 0.7 0.098 -> 0.010 m
+    # for 15% more CPU; 11 other graphs keep every digit (README). Turn it off when the
+    # inter-robot closures come from a noisier sensor than the drones' own loops.
+    # Flights are unchanged: a drone's own graph there has no closures (no redundancy).
+    own_scale_gates: bool = True
     own_scale_min_dof: int = 6
     own_scale_confidence: float = 0.99
     own_scale_floor: float = 1e-4

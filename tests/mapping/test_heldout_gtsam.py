@@ -37,16 +37,19 @@ def test_growing_at_the_consensus_scale_keeps_w100s_outliers_out() -> None:
     # w100 states 1 m / 1 rad per step where its residuals say 20-30x less: grown at the
     # nominal gate the merge takes outliers in and bends to fit them (the held-out miss);
     # `grow_gate_calibrated` grows at the scale the consensus set shows (opt-in: not yet
-    # checked on every shared graph)
+    # checked on every shared graph). Both without the own-scale gates (on by default),
+    # which keep these outliers out on their own (tests/mapping/test_own_scale.py)
     bench = load_bench()
     data = read_g2o(bench.gtsam_data("w100.graph"))
     ref = bench.reference(data)[0]
     sp = bench.split(data, 3, 0.3, 0)
-    nominal = merge_and_score(bench, sp, ref, 3, 2)
-    assert nominal.ate_m > 0.5 and nominal.recall < 0.95
-    bench.OVERRIDES["grow_gate_calibrated"] = True
+    bench.OVERRIDES["own_scale_gates"] = False
     try:
+        nominal = merge_and_score(bench, sp, ref, 3, 2)
+        bench.OVERRIDES["grow_gate_calibrated"] = True
         grown = merge_and_score(bench, sp, ref, 3, 2)
     finally:
-        del bench.OVERRIDES["grow_gate_calibrated"]
+        bench.OVERRIDES.pop("grow_gate_calibrated", None)
+        del bench.OVERRIDES["own_scale_gates"]
+    assert nominal.ate_m > 0.5 and nominal.recall < 0.95
     assert grown.ate_m <= 0.05 and grown.precision >= 0.99 and grown.recall >= 0.999
