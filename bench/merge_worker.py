@@ -3,10 +3,12 @@
     python bench/merge_worker.py CODE_ROOT   # CODE_ROOT holds that version's droneswarm/
 
 Reads pickled requests from stdin, one after another: (list of Submap field dicts, the
-MappingConfig keyword arguments); writes a pickled reply for each: keyframe poses per
-drone (or None when the merge returned none), the rejected closure ids, converged, and
-the merge's wall time and CPU time (process_time: all threads). Both sides speak plain
-numpy, so the two versions never meet.
+MappingConfig keyword arguments[, GPS frame priors: (sysid, world_from_local (4, 4),
+sigma_m, sigma_rad, every_keyframe) tuples, as `build.merge_submaps` takes them]);
+writes a pickled reply for each: keyframe poses per drone (or None when the merge
+returned none), the rejected closure ids, converged, and the merge's wall time and CPU
+time (process_time: all threads). Both sides speak plain numpy, so the two versions
+never meet.
 """
 
 from __future__ import annotations
@@ -23,11 +25,15 @@ def main() -> int:
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     while True:
         try:
-            fields, config = pickle.load(stdin)
+            request = pickle.load(stdin)
         except EOFError:
             return 0
+        fields, config = request[0], request[1]
+        priors = request[2] if len(request) > 2 else ()
         t0, c0 = time.perf_counter(), time.process_time()
         m = MapMerger(MappingConfig(**config))
+        for sysid, T, sigma_m, sigma_rad, every in priors:
+            m.set_frame_prior(sysid, T, sigma_m, sigma_rad, every)
         for f in fields:
             m.add_submap(Submap(**f))
         res = m.optimize(incremental=False)

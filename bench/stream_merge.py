@@ -15,11 +15,24 @@ of bringing the merged map up to date are timed (CPU s of this thread):
           are not in this figure: they are the batch column, every 2 s.
 
     .venv/bin/python bench/stream_merge.py --drones 4,16 --duration-s 60
+
+With --merge-at-s T1,T2 it measures instead what one background merge costs at those
+flight times (the robust batch merge `build.merge_submaps` with the GPS frame priors, as
+the world stream's epoch runs it), each in bench/merge_worker.py over this checkout and,
+with --baseline-root DIR, over another checkout, interleaved in the same run: CPU s of
+the merge process (process_time), and the largest difference between the two results'
+keyframe poses.
+
+    .venv/bin/python bench/stream_merge.py --drones 16,64 --merge-at-s 60,120 \
+        --baseline-root /tmp/base
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import pickle
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -27,8 +40,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import numpy as np  # noqa: E402
+
 from droneswarm.mapping import MapMerger, MappingConfig  # noqa: E402
-from droneswarm.world.build import BuildSettings  # noqa: E402
+from droneswarm.world.build import BuildSettings, _merge, gps_frame  # noqa: E402
 from droneswarm.world.records import DroneRecord  # noqa: E402
 from droneswarm.world.stream import WorldStream  # noqa: E402
 from tests.world_synth import ORIGIN, PERIOD_US, fleet_events  # noqa: E402
@@ -89,12 +104,95 @@ def run(n: int, duration_s: float, every_s: float, version_s: float = 0.2,
     return rows
 
 
+ROOT = Path(__file__).resolve().parent.parent
+
+
+class Worker:
+    """bench/merge_worker.py over a checkout: one merge per request, its CPU measured there."""
+
+    def __init__(self, root: Path) -> None:
+        if not (root / "droneswarm" / "mapping").is_dir():
+            raise SystemExit(f"{root}: no droneswarm/mapping there")
+        self.proc = subprocess.Popen(
+            [sys.executable, str(ROOT / "bench" / "merge_worker.py"), str(root)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=str(root))
+
+    def merge(self, args: tuple) -> tuple[list | None, float]:  # type: ignore[type-arg]
+        """(keyframe poses per submap or None, CPU s) of merge_submaps(*args)."""
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        submaps, priors, config = args
+        fs = [{f.name: getattr(s, f.name) for f in dataclasses.fields(s)} for s in submaps]
+        pickle.dump((fs, dataclasses.asdict(config), list(priors)), self.proc.stdin)
+        self.proc.stdin.flush()
+        poses, _rejected, _ok, _dt, cpu = pickle.load(self.proc.stdout)
+        return poses, cpu
+
+    def close(self) -> None:
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
+        self.proc.wait(timeout=600)
+
+
+def merge_args(n: int, t_s: float, seed: int = 0) -> tuple:  # type: ignore[type-arg]
+    """The arguments of the epoch merge of the synthetic swarm's first t_s of flight."""
+    ticks = int(t_s * 1e6 / PERIOD_US)
+    events = fleet_events(ticks, seed, n)
+    build = BuildSettings()
+    records = {s: DroneRecord(s, build.mapping, ORIGIN) for s in events}
+    for s, evs in events.items():
+        for ev in evs:
+            records[s].on_event(ev)
+    inputs = {s: r.inputs() for s, r in sorted(records.items())}
+    cfg = build.world
+    gps = {s: g for s in sorted(inputs)
+           if (g := gps_frame(inputs[s].gps_offsets_m, cfg.gps_min_samples,
+                              cfg.gps_frame_min_sigma_m)) is not None}
+    got: list[tuple] = []  # type: ignore[type-arg]
+    _merge(inputs, gps, build.mapping, cfg, frozenset(),
+           lambda _fn, *a: got.append(a) or (None, ""))  # type: ignore[func-returns-value]
+    return got[0]
+
+
+def merge_cpu(sizes: list[int], times_s: list[float], baseline: Path | None,
+              runs: int) -> None:
+    print("| drones | flight s | run | merge CPU s, this code | merge CPU s, baseline | "
+          "max pose difference m |")
+    print("|---|---|---|---|---|---|")
+    here = Worker(ROOT)
+    base = Worker(baseline) if baseline is not None else None
+    try:
+        for n in sizes:
+            for t_s in times_s:
+                args = merge_args(n, t_s)
+                for r in range(runs):
+                    poses, cpu = here.merge(args)
+                    b_cpu, diff = float("nan"), float("nan")
+                    if base is not None:
+                        b_poses, b_cpu = base.merge(args)
+                        if poses is not None and b_poses is not None:
+                            diff = max(float(np.max(np.abs(a[:, :3, 3] - b[:, :3, 3])))
+                                       for a, b in zip(poses, b_poses, strict=True))
+                    print(f"| {n} | {t_s:.0f} | {r} | {cpu:.2f} | {b_cpu:.2f} | "
+                          f"{diff:.2g} |", flush=True)
+    finally:
+        here.close()
+        if base is not None:
+            base.close()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--drones", default="4,16")
     ap.add_argument("--duration-s", type=float, default=60.0)
     ap.add_argument("--every-s", type=float, default=10.0)
+    ap.add_argument("--merge-at-s", default="", help="measure one merge at these times")
+    ap.add_argument("--baseline-root", type=Path, default=None)
+    ap.add_argument("--runs", type=int, default=1)
     args = ap.parse_args()
+    if args.merge_at_s:
+        merge_cpu([int(x) for x in args.drones.split(",")],
+                  [float(x) for x in args.merge_at_s.split(",")], args.baseline_root, args.runs)
+        return
     print("| drones | flight s | batch merge CPU s | isam2 merge CPU s | stream step CPU ms |")
     print("|---|---|---|---|---|")
     for n in (int(x) for x in args.drones.split(",")):

@@ -63,20 +63,20 @@ def gravity(k: int, sigma_rad: float) -> Factor:
     return gtsam.AttitudeFactorPose3(k, down, model, down)
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _landmark_error(measured_m: np.ndarray) -> Callable[..., np.ndarray]:
+def _landmark_error(measured_m: np.ndarray, kx: int, kl: int) -> Callable[..., np.ndarray]:
+    """h(X, L) - measured, h = X^-1 L and its Jacobians [skew(h), -I], R^T computed by
+    gtsam.Pose3.transformTo in C++ (one call per linearization instead of a dozen numpy
+    ones: the callbacks were most of an LM iteration)."""
     def error(this: gtsam.CustomFactor, values: gtsam.Values,
               jacobians: list[np.ndarray] | None) -> np.ndarray:
-        pose = values.atPose3(this.keys()[0])
-        point = values.atPoint3(this.keys()[1])
-        rot = pose.rotation().matrix()
-        h = rot.T @ (np.asarray(point) - pose.translation())
-        if jacobians is not None:
-            jacobians[0] = np.hstack([_skew(h), -np.eye(3)])
-            jacobians[1] = rot.T
+        pose = values.atPose3(kx)
+        if jacobians is None:
+            return pose.transformTo(values.atPoint3(kl)) - measured_m
+        h_pose = np.zeros((3, 6), order="F")
+        h_point = np.zeros((3, 3), order="F")
+        h = pose.transformTo(values.atPoint3(kl), h_pose, h_point)
+        jacobians[0] = h_pose
+        jacobians[1] = h_point
         return h - measured_m
 
     return error
@@ -84,4 +84,5 @@ def _landmark_error(measured_m: np.ndarray) -> Callable[..., np.ndarray]:
 
 def landmark(kx: int, kl: int, measured_m: np.ndarray, model: gtsam.noiseModel.Base) -> Factor:
     """Tag kl seen from keyframe kx at measured_m (3,) in the keyframe's body frame."""
-    return gtsam.CustomFactor(model, [kx, kl], _landmark_error(np.asarray(measured_m, float)))
+    return gtsam.CustomFactor(model, [kx, kl],
+                              _landmark_error(np.asarray(measured_m, float), kx, kl))

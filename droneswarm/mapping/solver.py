@@ -1,5 +1,8 @@
 """Optimizer runs that say whether they converged: batch LM and an ISAM2 session.
 
+The batch LM is GTSAM's algorithm stepped from Python (`levenberg_marquardt`: with the
+landmark CustomFactors, gtsam's own optimizer costs factors x variables per iteration).
+
 `solve_lm` continues LM from its best estimate when it hits its iteration cap, then tries
 a chordal / LAGO start, and returns the lowest-error estimate with converged = False and
 the why when none converged; it returns no estimate only when GTSAM raises (an
@@ -12,9 +15,11 @@ by canonical factor id, so a submap delta is an incremental update, not a re-sol
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 
 import gtsam
+import numpy as np
 
 from droneswarm.mapping.config import MappingConfig
 
@@ -33,21 +38,104 @@ def _lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, config: Mappin
         ) -> tuple[gtsam.Values, int, bool]:
     """LM from initial; continued from its own result up to lm_continuations more times
     while it hits the iteration cap (lm_max_iterations unless max_iterations is given).
-    Returns (values, iterations, converged)."""
+    Returns (values, iterations, converged). The iterations are `levenberg_marquardt`'s."""
     cap = config.lm_max_iterations if max_iterations is None else max_iterations
     more = config.lm_continuations if continuations is None else continuations
-    params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(cap)
-    params.setRelativeErrorTol(config.lm_relative_error_tol)
     values, total = initial, 0
     for _ in range(1 + more):
-        opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
-        values = opt.optimize()
-        its = int(opt.iterations())
+        values, its = levenberg_marquardt(graph, values, cap, config.lm_relative_error_tol)
         total += its
         if its < cap:
             return values, total, True
     return values, total, False
+
+
+def _damped(linear: gtsam.GaussianFactorGraph, dims: list[tuple[int, int]],
+            lam: float) -> gtsam.GaussianFactorGraph:
+    """linear plus sqrt(lam) I delta = 0 on every variable (key, dimension), in key order."""
+    damped = linear.clone()
+    models = {d: gtsam.noiseModel.Isotropic.Sigma(d, 1.0 / math.sqrt(lam))
+              for d in sorted({d for _, d in dims})}
+    eye = {d: np.eye(d) for d in models}
+    zero = {d: np.zeros(d) for d in models}
+    for key, d in dims:
+        damped.push_back(gtsam.JacobianFactor(key, eye[d], zero[d], models[d]))
+    return damped
+
+
+def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
+                        max_iterations: int, relative_error_tol: float
+                        ) -> tuple[gtsam.Values, int]:
+    """GTSAM's Levenberg-Marquardt (its default parameters: lambda from 1e-5, factor 10,
+    up to 1e5; COLAMD ordering of `graph`; multifrontal Cholesky; model fidelity 1e-3;
+    absolute error tol 1e-5), driven from Python. Returns (values, iterations).
+
+    Why not gtsam.LevenbergMarquardtOptimizer: the landmark factors are CustomFactors,
+    and a CustomFactor called on a Values that C++ owns (the optimizer's state) gets a
+    copy of the whole Values, every factor, every linearization and error: a merge cost
+    n_observations x n_variables, quadratic in the flight (16 drones at 60 s: a 4,565
+    factor LM iteration 1.2 s CPU, of which the linear algebra is 0.03 s). Here every Values
+    the factors see is one Python holds, so they get it by reference. The steps are
+    GTSAM's (LevenbergMarquardtOptimizer::tryLambda, NonlinearOptimizer's loop and
+    convergence test), with the same C++ linearize, elimination, retract and error.
+    Raises RuntimeError as GTSAM does (e.g. a factor that cannot be linearized).
+    """
+    lam, factor, upper = 1e-5, 10.0, 1e5
+    min_fidelity, abs_tol = 1e-3, 1e-5
+    ordering = gtsam.Ordering.ColamdNonlinearFactorGraph(graph)
+    values = initial
+    error = float(graph.error(values))
+    its = 0
+    if error <= 0.0 or its >= max_iterations:
+        return values, its
+    while True:
+        current = error
+        linear = graph.linearize(values)
+        dims = sorted((int(k), int(d)) for k, d in values.dims().items())
+        while True:  # tryLambda until it returns true
+            success, stop = False, False
+            new_values, new_error, fidelity = values, math.inf, 0.0
+            try:
+                delta = _damped(linear, dims, lam).optimize(ordering)
+                solved = True
+            except RuntimeError:
+                solved = False
+            if solved:
+                old_lin = float(linear.error(gtsam.VectorValues.Zero(delta)))
+                new_lin = float(linear.error(delta))
+                lin_change = old_lin - new_lin
+                if lin_change >= 0:
+                    new_values = values.retract(delta)
+                    new_error = float(graph.error(new_values))
+                    cost_change = error - new_error
+                    if lin_change > sys.float_info.epsilon * old_lin:
+                        fidelity = cost_change / lin_change
+                        success = fidelity > min_fidelity
+                    if abs(cost_change) < relative_error_tol * error:
+                        stop = True
+            if success:
+                values, error = new_values, new_error
+                lam = max(0.0, lam / factor)
+                its += 1
+                break
+            if stop:
+                break
+            lam *= factor
+            if lam >= upper:
+                break
+        if not (its < max_iterations and not _converged(relative_error_tol, abs_tol,
+                                                         current, error)
+                and math.isfinite(current)):
+            return values, its
+
+
+def _converged(relative_tol: float, absolute_tol: float, current: float,
+               new: float) -> bool:
+    """NonlinearOptimizer's checkConvergence (error tol 0)."""
+    if new <= 0.0:
+        return True
+    decrease = current - new
+    return (relative_tol > 0 and decrease / current <= relative_tol) or decrease <= absolute_tol
 
 
 def solve_lm_round(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
