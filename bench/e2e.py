@@ -28,7 +28,8 @@ Latencies (wall clock, time.time_ns, all in this process):
           growth from the first to the last third of the run is shown. (It also grows if
           the sitl fleet itself falls behind real time: see its CPU column.)
 CPU: time.process_time of this process (event loop: transport, adapters, ingest, the
-world-build and merge threads), over the measured window, as % of one core and as CPU
+world-build and merge threads) plus the merge process's, over the measured window (the
+merge process's share is printed at the end of each run's row), as % of one core and as CPU
 ms per drone per wall second; the sitl
 fleet's process is shown separately and is not part of the supervisor's figure. Also
 shown: event-loop lag (a 0.5 s sleep's oversleep), the wall and CPU time of the input
@@ -397,6 +398,7 @@ class Row:
     queue_max: int
     sup_cpu_pct: float  # ingest + builds, % of one core
     ingest_cpu_pct: float  # this process only
+    merge_proc_cpu_pct: float  # the merge process (GTSAM solves), % of one core
     fleet_cpu_pct: float
     cpu_ms_per_drone_s: float
     builds: int
@@ -542,7 +544,8 @@ def summarize(probe: Probe, n: int, wall: float, cpu: float, wcpu: float, fcpu: 
         ingest_ms=(_pct(ing, 50), _pct(ing, 99)), world_ms=(_pct(wld, 50), _pct(wld, 99)),
         backlog_growth_ms=b1 - b0, ingest_growth_ms=i1 - i0, world_first_last_ms=(w0, w1),
         queue_first_last=(q0, q1), queue_max=max((d for _, d in probe.queue), default=0),
-        sup_cpu_pct=sup_pct, ingest_cpu_pct=100.0 * cpu / wall, fleet_cpu_pct=100.0 * fcpu / wall,
+        sup_cpu_pct=sup_pct, ingest_cpu_pct=100.0 * cpu / wall,
+        merge_proc_cpu_pct=100.0 * wcpu / wall, fleet_cpu_pct=100.0 * fcpu / wall,
         cpu_ms_per_drone_s=1e3 * (cpu + wcpu) / wall / n,
         builds=len(probe.build_s),
         build_median_s=statistics.median(probe.build_s) if probe.build_s else math.nan,
@@ -566,8 +569,8 @@ def print_row(r: Row) -> None:
     v1, v2 = r.version_cpu_ms
     print(f"  row: | {r.n} | {r.mode} | {r.world_ms[0]:.0f} | {r.world_ms[1]:.0f} | "
           f"{r.sup_cpu_pct:.1f} | {r.cpu_ms_per_drone_s:.2f} | {v1:.1f} / {v2:.1f} | "
-          f"{r.merges} ({r.merge_median_s:.2f}) | {r.mb_per_drone:.2f} | {r.load:.1f} |",
-          flush=True)
+          f"{r.merges} ({r.merge_median_s:.2f}) | {r.mb_per_drone:.2f} | {r.load:.1f} | "
+          f"merge process {r.merge_proc_cpu_pct:.1f} % |", flush=True)
 
 
 def print_table(rows: list[Row]) -> None:

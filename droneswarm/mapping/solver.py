@@ -38,16 +38,36 @@ def _lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, config: Mappin
         ) -> tuple[gtsam.Values, int, bool]:
     """LM from initial; continued from its own result up to lm_continuations more times
     while it hits the iteration cap (lm_max_iterations unless max_iterations is given).
-    Returns (values, iterations, converged). The iterations are `levenberg_marquardt`'s."""
+    Returns (values, iterations, converged). A graph with CustomFactors (tag observations)
+    is stepped by `levenberg_marquardt`; one without (pose graphs) by gtsam's optimizer,
+    which builds its damped systems in C++ and is the faster there."""
     cap = config.lm_max_iterations if max_iterations is None else max_iterations
     more = config.lm_continuations if continuations is None else continuations
+    run = levenberg_marquardt if has_custom_factors(graph) else gtsam_levenberg_marquardt
     values, total = initial, 0
     for _ in range(1 + more):
-        values, its = levenberg_marquardt(graph, values, cap, config.lm_relative_error_tol)
+        values, its = run(graph, values, cap, config.lm_relative_error_tol)
         total += its
         if its < cap:
             return values, total, True
     return values, total, False
+
+
+def has_custom_factors(graph: gtsam.NonlinearFactorGraph) -> bool:
+    """Whether any factor of graph is a Python CustomFactor."""
+    return any(isinstance(graph.at(i), gtsam.CustomFactor) for i in range(graph.size()))
+
+
+def gtsam_levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
+                              max_iterations: int, relative_error_tol: float
+                              ) -> tuple[gtsam.Values, int]:
+    """gtsam.LevenbergMarquardtOptimizer with its default parameters: (values, iterations)."""
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(max_iterations)
+    params.setRelativeErrorTol(relative_error_tol)
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
+    values = opt.optimize()
+    return values, int(opt.iterations())
 
 
 def _damped(linear: gtsam.GaussianFactorGraph, dims: list[tuple[int, int]],

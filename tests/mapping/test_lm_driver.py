@@ -52,13 +52,7 @@ def _graph(seed: int, n_poses: int, n_tags: int, start_noise: float, anchored: b
     return g, v
 
 
-def _gtsam_lm(g: gtsam.NonlinearFactorGraph, v: gtsam.Values, cap: int, tol: float
-              ) -> tuple[gtsam.Values, int]:
-    params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(cap)
-    params.setRelativeErrorTol(tol)
-    opt = gtsam.LevenbergMarquardtOptimizer(g, v, params)
-    return opt.optimize(), int(opt.iterations())
+_gtsam_lm = solver.gtsam_levenberg_marquardt
 
 
 def _max_diff(a: gtsam.Values, b: gtsam.Values) -> float:
@@ -113,6 +107,33 @@ def test_free_gauge_is_damped_like_gtsam() -> None:
     got, its = levenberg_marquardt(g, v, 20, 1e-7)
     assert its == ref_its
     assert float(g.error(got)) == pytest.approx(float(g.error(ref)), rel=1e-9)
+
+
+def test_custom_factors_choose_the_python_stepped_lm(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Tag graphs go through levenberg_marquardt; pure pose graphs keep gtsam's."""
+    g, v = _graph(6, 4, 1, 0.1)
+    assert solver.has_custom_factors(g)
+    poses_only = gtsam.NonlinearFactorGraph()
+    pv = gtsam.Values()
+    for i in range(g.size()):
+        if not isinstance(g.at(i), gtsam.CustomFactor):
+            poses_only.add(g.at(i))
+    for k in range(4):
+        pv.insert(F.pose_key(1, k), v.atPose3(F.pose_key(1, k)))
+    assert not solver.has_custom_factors(poses_only)
+    used: list[str] = []
+    real = solver.levenberg_marquardt
+
+    def spy(*a: object) -> tuple[gtsam.Values, int]:
+        used.append("python")
+        return real(*a)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(solver, "levenberg_marquardt", spy)
+    cfg = MappingConfig()
+    solver._lm(g, v, cfg, 5, 0)
+    assert used == ["python"]
+    solver._lm(poses_only, pv, cfg, 5, 0)
+    assert used == ["python"]
 
 
 def test_a_converged_start_takes_no_step() -> None:
@@ -205,8 +226,7 @@ def test_merge_decides_as_with_gtsams_optimizer(monkeypatch: pytest.MonkeyPatch)
            lambda _fn, *a: got.append(a) or (None, ""))  # type: ignore[func-returns-value]
     ours, why = merge_submaps(*got[0])
     assert ours is not None, why
-    monkeypatch.setattr(solver, "levenberg_marquardt",
-                        lambda g, v, cap, tol: _gtsam_lm(g, v, cap, tol))
+    monkeypatch.setattr(solver, "levenberg_marquardt", solver.gtsam_levenberg_marquardt)
     ref, why = merge_submaps(*got[0])
     assert ref is not None, why
     assert [(c.kind, c.drone_id, c.item, c.status) for c in ours.constraints] == \
