@@ -154,26 +154,25 @@ def merge_args(n: int, t_s: float, seed: int = 0) -> tuple:  # type: ignore[type
 
 
 def merge_cpu(sizes: list[int], times_s: list[float], baseline: Path | None,
-              runs: int) -> None:
-    print("| drones | flight s | run | merge CPU s, this code | merge CPU s, baseline | "
+              runs: int, seeds: list[int]) -> None:
+    print("| drones | flight s | seed | run | merge CPU s, this code | merge CPU s, baseline | "
           "max pose difference m |")
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     here = Worker(ROOT)
     base = Worker(baseline) if baseline is not None else None
     try:
-        for n in sizes:
-            for t_s in times_s:
-                args = merge_args(n, t_s)
-                for r in range(runs):
-                    poses, cpu = here.merge(args)
-                    b_cpu, diff = float("nan"), float("nan")
-                    if base is not None:
-                        b_poses, b_cpu = base.merge(args)
-                        if poses is not None and b_poses is not None:
-                            diff = max(float(np.max(np.abs(a[:, :3, 3] - b[:, :3, 3])))
-                                       for a, b in zip(poses, b_poses, strict=True))
-                    print(f"| {n} | {t_s:.0f} | {r} | {cpu:.2f} | {b_cpu:.2f} | "
-                          f"{diff:.2g} |", flush=True)
+        for n, t_s, seed in ((n, t, sd) for n in sizes for t in times_s for sd in seeds):
+            args = merge_args(n, t_s, seed)
+            for r in range(runs):
+                poses, cpu = here.merge(args)
+                b_cpu, diff = float("nan"), float("nan")
+                if base is not None:
+                    b_poses, b_cpu = base.merge(args)
+                    if poses is not None and b_poses is not None:
+                        diff = max(float(np.max(np.abs(a[:, :3, 3] - b[:, :3, 3])))
+                                   for a, b in zip(poses, b_poses, strict=True))
+                print(f"| {n} | {t_s:.0f} | {seed} | {r} | {cpu:.2f} | {b_cpu:.2f} | "
+                      f"{diff:.2g} |", flush=True)
     finally:
         here.close()
         if base is not None:
@@ -188,10 +187,12 @@ def main() -> None:
     ap.add_argument("--merge-at-s", default="", help="measure one merge at these times")
     ap.add_argument("--baseline-root", type=Path, default=None)
     ap.add_argument("--runs", type=int, default=1)
+    ap.add_argument("--seeds", default="0", help="synthetic swarm seeds (--merge-at-s)")
     args = ap.parse_args()
     if args.merge_at_s:
         merge_cpu([int(x) for x in args.drones.split(",")],
-                  [float(x) for x in args.merge_at_s.split(",")], args.baseline_root, args.runs)
+                  [float(x) for x in args.merge_at_s.split(",")], args.baseline_root, args.runs,
+                  [int(x) for x in args.seeds.split(",")])
         return
     print("| drones | flight s | batch merge CPU s | isam2 merge CPU s | stream step CPU ms |")
     print("|---|---|---|---|---|")
