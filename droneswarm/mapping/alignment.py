@@ -196,19 +196,32 @@ def grow_frames(drones: list[int], corr: dict[tuple[int, int], Correspondences],
         for f in fits[key]:
             cands.append((f.r, f.s, f.r_from_s, p[f.inliers].mean(axis=0),
                           q[f.inliers].mean(axis=0), f))
+    # a candidate's placement w of its new drone is fixed once its other end is aligned,
+    # and its support is a sum over the aligned drones: each round adds only the terms of
+    # the drones aligned since the candidate was last scored (the same integer sums as
+    # re-scoring against every aligned drone, at a cost linear in the rounds)
+    placed: dict[int, tuple[int, np.ndarray, int, int]] = {}  # n -> new, w, support, seen
     while True:
         best: tuple | None = None
         per_drone: dict[int, list[tuple[int, np.ndarray]]] = {}
+        aligned = list(frames.items())
         for n, (a, b, t, ap, aq, hyp) in enumerate(cands):
             if (a in frames) == (b in frames):
                 continue
-            new, w = (b, frames[a] @ t) if a in frames else (a, frames[b] @ inverse(t))
+            if n in placed:
+                new, w, support, seen = placed[n]
+            else:
+                new, w = (b, frames[a] @ t) if a in frames else (a, frames[b] @ inverse(t))
+                support, seen = 0, 0
             if isinstance(hyp, Link):
                 score = (1, 0)
             else:
                 # the anchor of the hypothesis on the new drone's side
                 anchor_new = ap if new == b else aq
-                score = (0, _support(new, w, anchor_new, frames, corr, noise, config))
+                support += _support(new, w, anchor_new, dict(aligned[seen:]), corr, noise,
+                                    config)
+                score = (0, support)
+            placed[n] = (new, w, support, len(aligned))
             per_drone.setdefault(new, []).append((score[1] if not score[0] else -1, w))
             own = hyp.support if isinstance(hyp, PairAlignment) else 0
             rank = (-score[0], -score[1], -own, new, n)  # ties: the larger consensus set
