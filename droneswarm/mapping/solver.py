@@ -215,6 +215,8 @@ def solve_lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
             msg += f"; a chordal start reached error {err:.6g}"
         else:
             msg += "; a chordal start did no better"
+    elif dim is not None:
+        msg += "; GTSAM could not build a chordal start"
     return SolveOutcome(values, False, f"{msg}; returned the best estimate", its, err)
 
 

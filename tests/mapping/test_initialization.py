@@ -9,14 +9,17 @@ chordal step "indeterminate" and the start was lost.
 
 from __future__ import annotations
 
+import gtsam
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from droneswarm.mapping.config import MappingConfig
 from droneswarm.mapping.errors import MappingError
-from droneswarm.mapping.geometry import inverse
+from droneswarm.mapping.geometry import inverse, to_pose3
 from droneswarm.mapping.initialization import chordal, compose, initial_poses, lago, normalised
+from droneswarm.mapping.solver import solve_lm
 
 
 def _se2(x: float, y: float, th: float) -> np.ndarray:
@@ -155,3 +158,32 @@ def test_normalised_keeps_relative_precisions() -> None:
     # median of the smallest variances (1, 2, 3) is 2: every covariance halves
     for (_, _, _, c0), (_, _, _, c1) in zip(edges, out, strict=True):
         np.testing.assert_array_equal(c1, c0 / 2.0)
+
+
+def _chain_graph(sigma: float) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    """The helix as a GTSAM graph with isotropic edge sigma, and a start off by a twist."""
+    g = gtsam.NonlinearFactorGraph()
+    noise = gtsam.noiseModel.Isotropic.Sigma(6, sigma)
+    for i, j, rel, _ in HELIX[1]:
+        g.add(gtsam.BetweenFactorPose3(i, j, to_pose3(rel), noise))
+    g.add(gtsam.PriorFactorPose3(0, gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+    init = gtsam.Values()
+    for k, t in enumerate(HELIX[0]):
+        bent = t.copy()
+        bent[:3, 3] += [0.3 * np.sin(k / 7.0), 0.2 * k / N3, 0.0]
+        init.insert(k, to_pose3(bent))
+    return g, init
+
+
+@pytest.mark.parametrize(("sigma", "says"), [
+    (1e-1, "chordal start"),  # one could be built: what it reached is reported
+    (1e-5, "GTSAM could not build a chordal start"),  # edges this precise: none could
+])
+def test_lm_at_its_cap_says_what_the_chordal_start_did(sigma: float, says: str) -> None:
+    g, init = _chain_graph(sigma)
+    cfg = MappingConfig(lm_max_iterations=1, lm_continuations=1)
+    out = solve_lm(g, init, cfg, dim=3)
+    assert not out.converged and out.values is not None
+    assert says in out.message and "best estimate" in out.message
+    if sigma > 1e-3:
+        assert "could not build" not in out.message
