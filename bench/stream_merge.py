@@ -43,10 +43,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import numpy as np  # noqa: E402
 
 from droneswarm.mapping import MapMerger, MappingConfig  # noqa: E402
-from droneswarm.world.build import BuildSettings, _merge, gps_frame  # noqa: E402
+from droneswarm.world.build import BuildSettings  # noqa: E402
 from droneswarm.world.records import DroneRecord  # noqa: E402
 from droneswarm.world.stream import WorldStream  # noqa: E402
-from tests.world_synth import ORIGIN, PERIOD_US, fleet_events  # noqa: E402
+from tests.world_synth import ORIGIN, PERIOD_US, epoch_merge_args, fleet_events  # noqa: E402
 
 
 def cpu(fn: Callable[[], object]) -> float:
@@ -135,22 +135,7 @@ class Worker:
 
 def merge_args(n: int, t_s: float, seed: int = 0) -> tuple:  # type: ignore[type-arg]
     """The arguments of the epoch merge of the synthetic swarm's first t_s of flight."""
-    ticks = int(t_s * 1e6 / PERIOD_US)
-    events = fleet_events(ticks, seed, n)
-    build = BuildSettings()
-    records = {s: DroneRecord(s, build.mapping, ORIGIN) for s in events}
-    for s, evs in events.items():
-        for ev in evs:
-            records[s].on_event(ev)
-    inputs = {s: r.inputs() for s, r in sorted(records.items())}
-    cfg = build.world
-    gps = {s: g for s in sorted(inputs)
-           if (g := gps_frame(inputs[s].gps_offsets_m, cfg.gps_min_samples,
-                              cfg.gps_frame_min_sigma_m)) is not None}
-    got: list[tuple] = []  # type: ignore[type-arg]
-    _merge(inputs, gps, build.mapping, cfg, frozenset(),
-           lambda _fn, *a: got.append(a) or (None, ""))  # type: ignore[func-returns-value]
-    return got[0]
+    return epoch_merge_args(n, int(t_s * 1e6 / PERIOD_US), seed)
 
 
 def merge_cpu(sizes: list[int], times_s: list[float], baseline: Path | None,

@@ -15,31 +15,18 @@ import dataclasses
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 
-from world_synth import ORIGIN, fleet_events
+from world_synth import epoch_merge_args
 
 from droneswarm.logs.mergecodec import merge_to_json
-from droneswarm.mapping import MappingConfig
-from droneswarm.world.build import BuildSettings, _merge, gps_frame, merge_submaps
+from droneswarm.world.build import merge_submaps
 from droneswarm.world.mergelog import MergeRecord, Solved
-from droneswarm.world.records import DroneRecord
 
 
 def _args() -> tuple:  # type: ignore[type-arg]
-    build = BuildSettings()
-    records = {s: DroneRecord(s, MappingConfig(), ORIGIN) for s in range(1, 5)}
-    for s, evs in fleet_events(150, 1, 4).items():
-        for ev in evs:
-            records[s].on_event(ev)
-    inputs = {s: r.inputs() for s, r in sorted(records.items())}
-    cfg = build.world
-    gps = {s: g for s in inputs if (g := gps_frame(inputs[s].gps_offsets_m,
-                                                   cfg.gps_min_samples,
-                                                   cfg.gps_frame_min_sigma_m)) is not None}
-    assert gps and len(gps) < len(inputs)  # GPS priors and GPS-denied drones both
-    got: list[tuple] = []  # type: ignore[type-arg]
-    _merge(inputs, gps, build.mapping, cfg, frozenset(),
-           lambda _fn, *a: got.append(a) or (None, ""))  # type: ignore[func-returns-value]
-    return got[0]
+    args = epoch_merge_args(4, 150, 1)
+    priors = args[1]
+    assert priors and len(priors) < len(args[0])  # GPS priors and GPS-denied drones both
+    return args
 
 
 def _doc(solved: Solved) -> dict:  # type: ignore[type-arg]

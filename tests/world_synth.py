@@ -94,3 +94,28 @@ def drones(n: int) -> tuple[SynthDrone, ...]:
 
 def fleet_events(n_ticks: int, seed: int = 0, n_drones: int = 3) -> dict[int, list[Event]]:
     return {d.sysid: drone_events(d, n_ticks, seed) for d in drones(n_drones)}
+
+
+def epoch_merge_args(n_drones: int, ticks: int, seed: int = 0) -> tuple:  # type: ignore[type-arg]
+    """The arguments `build.merge_submaps` gets for the epoch merge of the synthetic swarm
+    after `ticks` ticks of flight (submaps, GPS frame priors, mapping config), captured
+    from the world build itself (used by the merge tests and bench/stream_merge.py)."""
+    from droneswarm.mapping import MappingConfig
+    from droneswarm.world.build import BuildSettings, _merge, gps_frame
+    from droneswarm.world.records import DroneRecord
+
+    build = BuildSettings()
+    records = {s: DroneRecord(s, MappingConfig(), ORIGIN) for s in range(1, n_drones + 1)}
+    for s, evs in fleet_events(ticks, seed, n_drones).items():
+        for ev in evs:
+            records[s].on_event(ev)
+    inputs = {s: r.inputs() for s, r in sorted(records.items())}
+    cfg = build.world
+    gps = {s: g for s in sorted(inputs) if (g := gps_frame(inputs[s].gps_offsets_m,
+                                                           cfg.gps_min_samples,
+                                                           cfg.gps_frame_min_sigma_m))
+           is not None}
+    got: list[tuple] = []  # type: ignore[type-arg]
+    _merge(inputs, gps, build.mapping, cfg, frozenset(),
+           lambda _fn, *a: got.append(a) or (None, ""))  # type: ignore[func-returns-value]
+    return got[0]

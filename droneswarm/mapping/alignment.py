@@ -161,13 +161,16 @@ class Frames:
     tree: list[PairAlignment | Link]
 
 
-def grow_frames(drones: list[int], corr: dict[tuple[int, int], Correspondences],
-                noise: dict[tuple[int, int], PairNoise],
-                fits: dict[tuple[int, int], list[PairAlignment]], links: list[Link],
-                priors: dict[int, np.ndarray], config: MappingConfig) -> Frames:
-    """Prim-style growth (see the module docstring). Deterministic: ties by drone ids."""
-    if not drones:
-        return Frames({}, {}, {}, WORLD, [])
+Candidate = tuple[int, int, np.ndarray, np.ndarray, np.ndarray, PairAlignment | Link]
+
+
+def growth_start(drones: list[int], corr: dict[tuple[int, int], Correspondences],
+                 fits: dict[tuple[int, int], list[PairAlignment]], links: list[Link],
+                 priors: dict[int, np.ndarray]
+                 ) -> tuple[dict[int, np.ndarray], int, list[Candidate]]:
+    """grow_frames' start: the root's frame (the world when there are GPS priors, else
+    the drone with the most evidence), the root, and every candidate (r, s, r_from_s,
+    anchor on s's side (3,), anchor on r's side (3,), hypothesis) in a fixed order."""
     frames: dict[int, np.ndarray] = {}
     if priors:
         root = WORLD
@@ -183,9 +186,7 @@ def grow_frames(drones: list[int], corr: dict[tuple[int, int], Correspondences],
             evidence[ln.s] += 1e6
         root = min(drones, key=lambda d: (-evidence[d], d))
         frames[root] = np.eye(4)
-    reasons: dict[int, str] = {}
-    tree: list[PairAlignment | Link] = []
-    cands: list[tuple[int, int, np.ndarray, np.ndarray, np.ndarray, PairAlignment | Link]] = []
+    cands: list[Candidate] = []
     for d, t in sorted(priors.items()):
         cands.append((WORLD, d, np.asarray(t, dtype=float), np.zeros(3), np.zeros(3),
                       Link(WORLD, d, np.asarray(t, dtype=float))))
@@ -196,6 +197,19 @@ def grow_frames(drones: list[int], corr: dict[tuple[int, int], Correspondences],
         for f in fits[key]:
             cands.append((f.r, f.s, f.r_from_s, p[f.inliers].mean(axis=0),
                           q[f.inliers].mean(axis=0), f))
+    return frames, root, cands
+
+
+def grow_frames(drones: list[int], corr: dict[tuple[int, int], Correspondences],
+                noise: dict[tuple[int, int], PairNoise],
+                fits: dict[tuple[int, int], list[PairAlignment]], links: list[Link],
+                priors: dict[int, np.ndarray], config: MappingConfig) -> Frames:
+    """Prim-style growth (see the module docstring). Deterministic: ties by drone ids."""
+    if not drones:
+        return Frames({}, {}, {}, WORLD, [])
+    frames, root, cands = growth_start(drones, corr, fits, links, priors)
+    reasons: dict[int, str] = {}
+    tree: list[PairAlignment | Link] = []
     # a candidate's placement w of its new drone is fixed once its other end is aligned,
     # and its support is a sum over the aligned drones: each round adds only the terms of
     # the drones aligned since the candidate was last scored (the same integer sums as

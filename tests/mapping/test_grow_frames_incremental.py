@@ -23,37 +23,13 @@ from droneswarm.mapping.geometry import inverse
 
 
 def grow_frames_by_definition(drones, corr, noise, fits, links, priors, config) -> A.Frames:
-    """The former loop: each round re-scores every candidate against all aligned drones."""
+    """The former loop: each round re-scores every candidate against all aligned drones
+    (the start, root and candidates, is grow_frames' own `growth_start`)."""
     if not drones:
         return A.Frames({}, {}, {}, A.WORLD, [])
-    frames: dict[int, np.ndarray] = {}
-    if priors:
-        root = A.WORLD
-        frames[A.WORLD] = np.eye(4)
-    else:
-        evidence = {d: 0.0 for d in drones}
-        for (r, s), fl in fits.items():
-            for f in fl[:1]:
-                evidence[r] += f.support
-                evidence[s] += f.support
-        for ln in links:
-            evidence[ln.r] += 1e6
-            evidence[ln.s] += 1e6
-        root = min(drones, key=lambda d: (-evidence[d], d))
-        frames[root] = np.eye(4)
+    frames, root, cands = A.growth_start(drones, corr, fits, links, priors)
     reasons: dict[int, str] = {}
     tree: list[Any] = []
-    cands: list[tuple] = []
-    for d, t in sorted(priors.items()):
-        cands.append((A.WORLD, d, np.asarray(t, dtype=float), np.zeros(3), np.zeros(3),
-                      A.Link(A.WORLD, d, np.asarray(t, dtype=float))))
-    for ln in links:
-        cands.append((ln.r, ln.s, ln.r_from_s, np.zeros(3), np.zeros(3), ln))
-    for key in sorted(fits):
-        p, q, _, _ = corr[key].arrays()
-        for f in fits[key]:
-            cands.append((f.r, f.s, f.r_from_s, p[f.inliers].mean(axis=0),
-                          q[f.inliers].mean(axis=0), f))
     while True:
         best: tuple | None = None
         per_drone: dict[int, list[tuple[int, np.ndarray]]] = {}

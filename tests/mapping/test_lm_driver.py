@@ -206,28 +206,15 @@ def test_landmark_jacobians_match_the_analytic_ones() -> None:
 
 def test_merge_decides_as_with_gtsams_optimizer(monkeypatch: pytest.MonkeyPatch) -> None:
     """The whole robust merge of the synthetic swarm: same decisions, same poses."""
-    from world_synth import ORIGIN, fleet_events
+    from world_synth import epoch_merge_args
 
-    from droneswarm.world.build import BuildSettings, _merge, gps_frame, merge_submaps
-    from droneswarm.world.records import DroneRecord
+    from droneswarm.world.build import merge_submaps
 
-    build = BuildSettings()
-    records = {s: DroneRecord(s, MappingConfig(), ORIGIN) for s in range(1, 7)}
-    for s, evs in fleet_events(300, 0, 6).items():
-        for ev in evs:
-            records[s].on_event(ev)
-    inputs = {s: r.inputs() for s, r in sorted(records.items())}
-    cfg = build.world
-    gps = {s: g for s in inputs if (g := gps_frame(inputs[s].gps_offsets_m,
-                                                   cfg.gps_min_samples,
-                                                   cfg.gps_frame_min_sigma_m)) is not None}
-    got: list[tuple] = []  # type: ignore[type-arg]
-    _merge(inputs, gps, build.mapping, cfg, frozenset(),
-           lambda _fn, *a: got.append(a) or (None, ""))  # type: ignore[func-returns-value]
-    ours, why = merge_submaps(*got[0])
+    args = epoch_merge_args(6, 300, 0)
+    ours, why = merge_submaps(*args)
     assert ours is not None, why
     monkeypatch.setattr(solver, "levenberg_marquardt", solver.gtsam_levenberg_marquardt)
-    ref, why = merge_submaps(*got[0])
+    ref, why = merge_submaps(*args)
     assert ref is not None, why
     assert [(c.kind, c.drone_id, c.item, c.status) for c in ours.constraints] == \
         [(c.kind, c.drone_id, c.item, c.status) for c in ref.constraints]
