@@ -8,14 +8,51 @@ sigma_m, sigma_rad, every_keyframe) tuples, as `build.merge_submaps` takes them]
 writes a pickled reply for each: keyframe poses per drone (or None when the merge
 returned none), the rejected closure ids, converged, and the merge's wall time and CPU
 time (process_time: all threads). Both sides speak plain numpy, so the two versions
-never meet.
+never meet. `MergeWorker` is the client (bench/posegraph.py's baseline, bench/stream_merge.py).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import pickle
+import subprocess
 import sys
 import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve()
+
+Reply = tuple[list | None, set, bool, float, float]  # type: ignore[type-arg]
+
+
+class MergeWorker:
+    """This script over the checkout `root`, in its own process: one merge per request."""
+
+    def __init__(self, root: Path) -> None:
+        if not (root / "droneswarm" / "mapping").is_dir():
+            raise SystemExit(f"--baseline-root {root}: no droneswarm/mapping there")
+        self.proc = subprocess.Popen([sys.executable, str(HERE), str(root)],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     cwd=str(root))
+
+    def merge(self, submaps: Sequence[Any], config: dict[str, Any],
+              priors: Sequence[tuple] = ()) -> Reply:  # type: ignore[type-arg]
+        """(poses per drone or None, rejected closure ids, converged, wall s, CPU s) of
+        the merge of submaps (Submap objects) with config (MappingConfig keyword arguments)
+        and GPS frame priors."""
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        fs = [{f.name: getattr(s, f.name) for f in dataclasses.fields(s)} for s in submaps]
+        pickle.dump((fs, config, list(priors)), self.proc.stdin)
+        self.proc.stdin.flush()
+        out: Reply = pickle.load(self.proc.stdout)
+        return out
+
+    def close(self) -> None:
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
+        self.proc.wait(timeout=600)
 
 
 def main() -> int:

@@ -40,11 +40,9 @@ from __future__ import annotations
 
 import argparse
 import os
-import pickle
-import subprocess
 import sys
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
 import gtsam
@@ -53,6 +51,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from bench.merge_worker import MergeWorker  # noqa: E402
 from droneswarm.mapping import MapMerger, MappingConfig, MappingError, Submap, read_g2o  # noqa: E402,E501
 from droneswarm.mapping import factors as F  # noqa: E402
 from droneswarm.mapping.g2o import PoseGraphData  # noqa: E402
@@ -285,33 +284,7 @@ def run_ours(sp: Split, dim: int) -> tuple[np.ndarray, set, bool]:
     return est, rejected, res.converged
 
 
-class BaselineWorker:
-    """bench/merge_worker.py over another checkout (--baseline-root), one process per run."""
-
-    def __init__(self, root: Path) -> None:
-        if not (root / "droneswarm" / "mapping").is_dir():
-            raise SystemExit(f"--baseline-root {root}: no droneswarm/mapping there")
-        self.proc = subprocess.Popen(
-            [sys.executable, str(ROOT / "bench" / "merge_worker.py"), str(root)],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=str(root))
-
-    def merge(self, submaps: list[Submap], config: dict) -> tuple[list | None, set, bool,
-                                                                  float, float]:
-        """(poses per drone or None, rejected closure ids, converged, wall s, CPU s)."""
-        assert self.proc.stdin is not None and self.proc.stdout is not None
-        fs = [{f.name: getattr(s, f.name) for f in fields(s)} for s in submaps]
-        pickle.dump((fs, config), self.proc.stdin)
-        self.proc.stdin.flush()
-        out: tuple[list | None, set, bool, float, float] = pickle.load(self.proc.stdout)
-        return out
-
-    def close(self) -> None:
-        if self.proc.stdin is not None:
-            self.proc.stdin.close()
-        self.proc.wait(timeout=60)
-
-
-BASELINE: BaselineWorker | None = None
+BASELINE: MergeWorker | None = None
 
 
 def run_base(sp: Split, dim: int) -> tuple[np.ndarray, set, bool, float, float]:
@@ -493,7 +466,7 @@ def main(argv: list[str] | None = None) -> int:
     if "base" in args.methods:
         if args.baseline_root is None:
             ap.error("method base needs --baseline-root DIR")
-        BASELINE = BaselineWorker(args.baseline_root)
+        BASELINE = MergeWorker(args.baseline_root)
     try:
         table(args, seeds)
     finally:

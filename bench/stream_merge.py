@@ -31,17 +31,17 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import pickle
-import subprocess
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
+from bench.merge_worker import MergeWorker  # noqa: E402
 from droneswarm.mapping import MapMerger, MappingConfig  # noqa: E402
 from droneswarm.world.build import BuildSettings  # noqa: E402
 from droneswarm.world.records import DroneRecord  # noqa: E402
@@ -104,38 +104,16 @@ def run(n: int, duration_s: float, every_s: float, version_s: float = 0.2,
     return rows
 
 
-ROOT = Path(__file__).resolve().parent.parent
-
-
-class Worker:
-    """bench/merge_worker.py over a checkout: one merge per request, its CPU measured there."""
-
-    def __init__(self, root: Path) -> None:
-        if not (root / "droneswarm" / "mapping").is_dir():
-            raise SystemExit(f"{root}: no droneswarm/mapping there")
-        self.proc = subprocess.Popen(
-            [sys.executable, str(ROOT / "bench" / "merge_worker.py"), str(root)],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=str(root))
-
-    def merge(self, args: tuple) -> tuple[list | None, float]:  # type: ignore[type-arg]
-        """(keyframe poses per submap or None, CPU s) of merge_submaps(*args)."""
-        assert self.proc.stdin is not None and self.proc.stdout is not None
-        submaps, priors, config = args
-        fs = [{f.name: getattr(s, f.name) for f in dataclasses.fields(s)} for s in submaps]
-        pickle.dump((fs, dataclasses.asdict(config), list(priors)), self.proc.stdin)
-        self.proc.stdin.flush()
-        poses, _rejected, _ok, _dt, cpu = pickle.load(self.proc.stdout)
-        return poses, cpu
-
-    def close(self) -> None:
-        if self.proc.stdin is not None:
-            self.proc.stdin.close()
-        self.proc.wait(timeout=600)
-
-
 def merge_args(n: int, t_s: float, seed: int = 0) -> tuple:  # type: ignore[type-arg]
     """The arguments of the epoch merge of the synthetic swarm's first t_s of flight."""
     return epoch_merge_args(n, int(t_s * 1e6 / PERIOD_US), seed)
+
+
+def _merge_cpu(worker: MergeWorker, args: tuple) -> tuple[list | None, float]:  # type: ignore[type-arg]
+    """(keyframe poses per submap or None, CPU s) of merge_submaps(*args) in worker."""
+    submaps, priors, config = args
+    poses, _rejected, _ok, _dt, cpu = worker.merge(submaps, dataclasses.asdict(config), priors)
+    return poses, cpu
 
 
 def merge_cpu(sizes: list[int], times_s: list[float], baseline: Path | None,
@@ -143,16 +121,16 @@ def merge_cpu(sizes: list[int], times_s: list[float], baseline: Path | None,
     print("| drones | flight s | seed | run | merge CPU s, this code | merge CPU s, baseline | "
           "max pose difference m |")
     print("|---|---|---|---|---|---|---|")
-    here = Worker(ROOT)
-    base = Worker(baseline) if baseline is not None else None
+    here = MergeWorker(ROOT)
+    base = MergeWorker(baseline) if baseline is not None else None
     try:
         for n, t_s, seed in ((n, t, sd) for n in sizes for t in times_s for sd in seeds):
             args = merge_args(n, t_s, seed)
             for r in range(runs):
-                poses, cpu = here.merge(args)
+                poses, cpu = _merge_cpu(here, args)
                 b_cpu, diff = float("nan"), float("nan")
                 if base is not None:
-                    b_poses, b_cpu = base.merge(args)
+                    b_poses, b_cpu = _merge_cpu(base, args)
                     if poses is not None and b_poses is not None:
                         diff = max(float(np.max(np.abs(a[:, :3, 3] - b[:, :3, 3])))
                                    for a, b in zip(poses, b_poses, strict=True))
