@@ -16,8 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2 as chi2_dist
 
+from droneswarm.mapping.geometry import inverse
 from droneswarm.mapping.store import DroneData
-from droneswarm.mapping.submap import EdgeKind
+from droneswarm.mapping.submap import EdgeKind, dof_of
 
 MIN_CLOSURES = 10  # intra closures needed to measure a drone's residual scale
 CHAIN_LOOPS_PER_KF = 0.15  # below: the map drifts like its odometry chain (kitti, CSAIL)
@@ -78,8 +79,15 @@ def closure_scale2(d: DroneData, local: np.ndarray) -> float | None:
     sel = np.flatnonzero((d.e_kind == EdgeKind.CLOSURE) & d.intra_mask())
     if len(sel) < MIN_CLOSURES:
         return None
-    a, b = local[d.e_from[sel]], local[d.e_to[sel]]
-    dlt = np.linalg.inv(d.e_rel[sel]) @ np.linalg.inv(a) @ b
+    chi = edge_chi2(d, local, sel)
+    return float(np.clip(np.median(chi) / chi2_dist.ppf(0.5, dof_of(d.dim)), 1e-4, 1.0))
+
+
+def edge_chi2(d: DroneData, local: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    """(m,) chi2 of drone d's edges `sel` (indices into its edges) at its local poses
+    local (n, 4, 4). The residual is z^-1 a^-1 b as (rotvec, translation) in 3D and
+    (x, y, theta) in 2D, GTSAM's Logmap to first order."""
+    dlt = inverse(d.e_rel[sel]) @ inverse(local[d.e_from[sel]]) @ local[d.e_to[sel]]
     r = dlt[:, :3, :3]
     ang = np.arccos(np.clip((np.trace(r, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
     axis = np.stack([r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0],
@@ -87,6 +95,5 @@ def closure_scale2(d: DroneData, local: np.ndarray) -> float | None:
     rotvec = axis * np.where(ang > 1e-9, ang / np.maximum(2.0 * np.sin(ang), 1e-12), 0.5)[:, None]
     xi = (np.column_stack([dlt[:, 0, 3], dlt[:, 1, 3], rotvec[:, 2]]) if d.dim == 2
           else np.column_stack([rotvec, dlt[:, :3, 3]]))
-    chi = np.einsum("na,na->n", xi, np.linalg.solve(d.e_cov[sel], xi[:, :, None])[:, :, 0])
-    dof = xi.shape[1]
-    return float(np.clip(np.median(chi) / chi2_dist.ppf(0.5, dof), 1e-4, 1.0))
+    return np.asarray(np.einsum("na,na->n", xi,
+                                np.linalg.solve(d.e_cov[sel], xi[:, :, None])[:, :, 0]))

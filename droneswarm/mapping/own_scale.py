@@ -28,7 +28,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.stats import chi2 as chi2_dist
 
-from droneswarm.mapping.geometry import inverse
+from droneswarm.mapping.drift import edge_chi2
 from droneswarm.mapping.store import DroneData
 from droneswarm.mapping.submap import dof_of
 
@@ -60,12 +60,13 @@ class OwnScale:
         return f"stated covariances kept: {self.dof} redundant dof in the drones' own graphs"
 
 
+NOT_MEASURED = OwnScale(0.0, 0, float("nan"), float("nan"), 1.0, False, ())  # factor 1
+
+
 def own_edge_chi2(d: DroneData, local: np.ndarray) -> tuple[np.ndarray, int]:
     """(m,) chi2 of drone d's own edges (odometry and own closures) at its local poses
-    local (n_kf, 4, 4), and the redundancy (dof) of its own graph.
-
-    The residual is z^-1 a^-1 b as (rotvec, translation) in 3D and (x, y, theta) in 2D,
-    GTSAM's Logmap to first order."""
+    local (n_kf, 4, 4) (drift.edge_chi2, the residual closure_scale2 measures), and the
+    redundancy (dof) of its own graph."""
     sel = np.flatnonzero(d.intra_mask())
     dof = dof_of(d.dim)
     if len(sel) == 0 or d.n_kf == 0:
@@ -74,17 +75,7 @@ def own_edge_chi2(d: DroneData, local: np.ndarray) -> tuple[np.ndarray, int]:
     graph = coo_matrix((np.ones(len(sel)), (frm, to)), shape=(d.n_kf, d.n_kf))
     n_comp = int(connected_components(graph, directed=False)[0])
     redundancy = dof * max(len(sel) - (d.n_kf - n_comp), 0)
-    dlt = inverse(d.e_rel[sel]) @ inverse(local[frm]) @ local[to]
-    r = dlt[:, :3, :3]
-    ang = np.arccos(np.clip((np.trace(r, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
-    axis = np.stack([r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0],
-                     r[:, 1, 0] - r[:, 0, 1]], axis=1)
-    rotvec = axis * np.where(ang > 1e-9, ang / np.maximum(2.0 * np.sin(ang), 1e-12),
-                             0.5)[:, None]
-    xi = (np.column_stack([dlt[:, 0, 3], dlt[:, 1, 3], rotvec[:, 2]]) if d.dim == 2
-          else np.column_stack([rotvec, dlt[:, :3, 3]]))
-    chi = np.einsum("na,na->n", xi, np.linalg.solve(d.e_cov[sel], xi[:, :, None])[:, :, 0])
-    return np.asarray(chi), redundancy
+    return edge_chi2(d, local, sel), redundancy
 
 
 def own_scale(drones: Mapping[int, DroneData], local: Mapping[int, np.ndarray],
@@ -99,7 +90,7 @@ def own_scale(drones: Mapping[int, DroneData], local: Mapping[int, np.ndarray],
             red += r
             used.append(i)
     if red == 0:
-        return OwnScale(0.0, 0, float("nan"), float("nan"), 1.0, False, ())
+        return NOT_MEASURED
     s2_hat = total / red
     s2_upper = total / float(chi2_dist.ppf(1.0 - confidence, red))
     applied = red >= min_dof and np.isfinite(s2_upper)

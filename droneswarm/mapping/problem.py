@@ -39,7 +39,7 @@ from droneswarm.mapping.consistency import PairNoise, consistency_matrix
 from droneswarm.mapping.drift import Drift, closure_scale2, cov_traces, drift_of
 from droneswarm.mapping.errors import MappingError
 from droneswarm.mapping.geometry import from_gtsam, inverse, project_yaw, to_gtsam
-from droneswarm.mapping.own_scale import OwnScale, own_scale
+from droneswarm.mapping.own_scale import NOT_MEASURED, own_scale
 from droneswarm.mapping.store import DroneData
 from droneswarm.mapping.submap import EdgeKind, dof_of
 from droneswarm.rotations import rotation_angle
@@ -114,8 +114,7 @@ class MergeProblem:
         self.pending: list[InterClosure] = []
         self.own = (own_scale(self.data, self.local, config.own_scale_min_dof,
                               config.own_scale_confidence, config.own_scale_floor)
-                    if config.own_scale_gates else OwnScale(0.0, 0, float("nan"),
-                                                            float("nan"), 1.0, False, ()))
+                    if config.own_scale_gates else NOT_MEASURED)
         scales = {d: closure_scale2(self.data[d], self.local[d]) for d in self.ids}
         known_scales = [v for v in scales.values() if v is not None]
         # a drone too few own closures measure takes the others' scale, else the fleet's
