@@ -20,6 +20,7 @@ one whose best hypotheses tie is aligned and its reason says it was ambiguous.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -232,8 +233,7 @@ def grow_frames(drones: list[int], corr: dict[tuple[int, int], Correspondences],
             else:
                 # the anchor of the hypothesis on the new drone's side
                 anchor_new = ap if new == b else aq
-                support += _support(new, w, anchor_new, dict(aligned[seen:]), corr, noise,
-                                    config)
+                support += _support(new, w, anchor_new, aligned[seen:], corr, noise, config)
                 score = (0, support)
             placed[n] = (new, w, support, len(aligned))
             per_drone.setdefault(new, []).append((score[1] if not score[0] else -1, w))
@@ -270,13 +270,15 @@ def _distinct(hyps: list[tuple[int, np.ndarray]], score: int, w0: np.ndarray) ->
     return False
 
 
-def _support(new: int, w: np.ndarray, anchor_new: np.ndarray, frames: dict[int, np.ndarray],
+def _support(new: int, w: np.ndarray, anchor_new: np.ndarray,
+             aligned: Iterable[tuple[int, np.ndarray]],
              corr: dict[tuple[int, int], Correspondences], noise: dict[tuple[int, int],
                                                                          PairNoise],
              config: MappingConfig) -> int:
-    """How many constraints between `new` (placed at w) and every aligned drone agree."""
+    """How many constraints between `new` (placed at w) and the aligned drones (drone,
+    world_from_local) agree."""
     total = 0
-    for f, wf in frames.items():
+    for f, wf in aligned:
         if f == WORLD:
             continue
         key = (min(new, f), max(new, f))

@@ -41,7 +41,7 @@ def grow_frames_by_definition(drones, corr, noise, fits, links, priors, config) 
                 score = (1, 0)
             else:
                 anchor_new = ap if new == b else aq
-                score = (0, A._support(new, w, anchor_new, frames, corr, noise, config))
+                score = (0, A._support(new, w, anchor_new, frames.items(), corr, noise, config))
             per_drone.setdefault(new, []).append((score[1] if not score[0] else -1, w))
             own = hyp.support if isinstance(hyp, A.PairAlignment) else 0
             rank = (-score[0], -score[1], -own, new, n)
@@ -123,9 +123,8 @@ def test_the_oracle_can_tell_a_different_decision(monkeypatch: pytest.MonkeyPatc
              for args in _captured(monkeypatch, seed, n, pri, wrong)]
     real_support = A._support
 
-    def stale(new, w, anchor_new, frames, corr, noise, config) -> int:
-        return real_support(new, w, anchor_new, dict(list(frames.items())[:2]), corr, noise,
-                            config)
+    def stale(new, w, anchor_new, aligned, corr, noise, config) -> int:
+        return real_support(new, w, anchor_new, list(aligned)[:2], corr, noise, config)
 
     wants = [grow_frames_by_definition(*args) for args in cases]
     monkeypatch.setattr(A, "_support", stale)
