@@ -106,12 +106,12 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values
     values = initial
     error = float(graph.error(values))
     its = 0
-    if error <= 0.0 or its >= max_iterations:
+    if error <= 0.0 or max_iterations <= 0:
         return values, its
+    dims = sorted((int(k), int(d)) for k, d in values.dims().items())  # retract keeps them
     while True:
         current = error
         linear = graph.linearize(values)
-        dims = sorted((int(k), int(d)) for k, d in values.dims().items())
         while True:  # tryLambda until it returns true
             success, stop = False, False
             new_values, new_error, fidelity = values, math.inf, 0.0
