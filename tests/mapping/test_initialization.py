@@ -105,28 +105,18 @@ def test_the_starts_are_good_starts() -> None:
     assert np.all(REF_CHORDAL_2D[:, 2] == 0.0)
 
 
+@pytest.mark.parametrize(("method", "graph", "dim", "ref"), [
+    ("chordal", LOOP, 2, REF_CHORDAL_2D), ("lago", LOOP, 2, REF_LAGO),
+    ("chordal", HELIX, 3, REF_CHORDAL_3D),
+])
 @settings(max_examples=12, deadline=None, derandomize=True)
 @given(log10_scale=st.floats(min_value=-12.0, max_value=8.0))
-def test_chordal_2d_is_scale_free(log10_scale: float) -> None:
-    s = 10.0 ** log10_scale
-    got = _positions(chordal(list(range(N2)), _scaled(LOOP[1], s), 2), N2)
-    np.testing.assert_allclose(got, REF_CHORDAL_2D, atol=1e-6)
-
-
-@settings(max_examples=8, deadline=None, derandomize=True)
-@given(log10_scale=st.floats(min_value=-12.0, max_value=8.0))
-def test_lago_is_scale_free(log10_scale: float) -> None:
-    s = 10.0 ** log10_scale
-    got = _positions(lago(list(range(N2)), _scaled(LOOP[1], s)), N2)
-    np.testing.assert_allclose(got, REF_LAGO, atol=1e-6)
-
-
-@settings(max_examples=8, deadline=None, derandomize=True)
-@given(log10_scale=st.floats(min_value=-12.0, max_value=8.0))
-def test_chordal_3d_is_scale_free(log10_scale: float) -> None:
-    s = 10.0 ** log10_scale
-    got = _positions(chordal(list(range(N3)), _scaled(HELIX[1], s), 3), N3)
-    np.testing.assert_allclose(got, REF_CHORDAL_3D, atol=1e-6)
+def test_the_starts_are_scale_free(method: str, graph: tuple, dim: int, ref: np.ndarray,
+                                   log10_scale: float) -> None:
+    n = len(graph[0])
+    got = _positions(initial_poses(method, list(range(n)), _scaled(graph[1], 10.0 ** log10_scale),
+                                   dim), n)
+    np.testing.assert_allclose(got, ref, atol=1e-6)
 
 
 @pytest.mark.parametrize("s", [1e-12, 1e-8, 1e-6])
