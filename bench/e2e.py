@@ -76,6 +76,7 @@ import numpy as np
 
 import droneswarm.swarm.supervisor as supervisor_mod
 import droneswarm.world.stream as stream_mod
+from droneswarm.errors import ConfigError
 from droneswarm.geo import GeoOrigin
 from droneswarm.mavlink.adapter import DroneAdapter
 from droneswarm.mavlink.events import Event, Observation, PoseEvent
@@ -449,7 +450,7 @@ MODES = {"stream": [], "batch": ["supervisor.streaming=false", "supervisor.world
 async def run_size(n: int, args: argparse.Namespace, mode: str = "stream") -> Row:
     scenario = grid_fleet(n)
     origin = scenario.origin.geo()
-    settings = SwarmSettings().override(MODES[mode])
+    settings = SwarmSettings().override([*MODES[mode], *args.config])
     probe = Probe(n)
     probe.half_s = args.duration_s / 2
     PROBE[:] = [probe]
@@ -621,6 +622,8 @@ async def main() -> None:
     ap.add_argument("--quick", action="store_true", help="4 and 16 drones, 10 s each")
     ap.add_argument("--modes", default="stream,batch",
                     help="comma-separated: stream (the defaults), batch (the baseline)")
+    ap.add_argument("--config", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="a setting for every run (repeatable), e.g. supervisor.merge_duty=1")
     ap.add_argument("--profile-dir", type=Path, default=None,
                     help="cProfile the versions of each half of the window, written here")
     args = ap.parse_args()
@@ -635,6 +638,10 @@ async def main() -> None:
     for m in modes:
         if m not in MODES:
             ap.error(f"unknown mode {m!r}; known: {sorted(MODES)}")
+    try:
+        SwarmSettings().override(args.config)
+    except ConfigError as e:
+        ap.error(f"--config: {e}")
     if args.profile_dir is not None:
         args.profile_dir.mkdir(parents=True, exist_ok=True)
     patch_build_timers(PROBE, args.profile_dir)

@@ -11,7 +11,8 @@ merge solved with the key of its inputs (TOPIC_MERGE: a replay may reuse it), ev
 Versions (`supervisor.streaming`, the default): cut every `world_interval_s` of receipt
 time (droneswarm.world.versions.CutGrid) and built incrementally by a WorldStream (new
 contributions only; a full robust batch merge every `merge_interval_s` in its own thread,
-adopted by the first version after it finishes). With streaming off, every version is
+adopted by the first version after it finishes, and running at most `merge_duty` of the
+time: droneswarm.swarm.merge_budget). With streaming off, every version is
 `build_world` of everything so far (the batch path, kept to measure against).
 
 The same supervisor runs live and on replay: for replay, pass `feed://` URLs, feed the
@@ -51,6 +52,7 @@ from droneswarm.mavlink.events import (
 )
 from droneswarm.mavlink.signing import SigningConfig
 from droneswarm.mavlink.transport import MavlinkLink, open_link
+from droneswarm.swarm.merge_budget import MergeBudget
 from droneswarm.world import WorldModel
 from droneswarm.world.build import BuildSettings, MergeRunner, WorldBuild, _direct, build_world
 from droneswarm.world.mergelog import MergeLog, Solved
@@ -84,6 +86,9 @@ class SupervisorConfig:
     world_interval_s: float = 0.2  # versions cut every this much receipt time
     streaming: bool = True  # incremental versions (False: a batch build per version)
     merge_interval_s: float = 2.0  # a background batch merge at most this often (streaming)
+    # the share of wall time background merges may run (droneswarm.swarm.merge_budget:
+    # the next starts no sooner than the last one's span / merge_duty; 1: back to back)
+    merge_duty: float = 0.3
     cut_wait_s: float = 1.0  # at a cut, wait at most this long for queued events before it
     merge_process: bool = True  # GTSAM solves of the background merge in their own process
     # a tag key's new observations wait for the ledger until they are this fraction of its
@@ -100,6 +105,8 @@ class SupervisorConfig:
         if not 0.0 <= self.tag_batch_fraction < 1.0:
             raise ConfigError(f"supervisor.tag_batch_fraction must be in [0, 1), got "
                               f"{self.tag_batch_fraction}")
+        if not 0.0 < self.merge_duty <= 1.0:
+            raise ConfigError(f"supervisor.merge_duty must be in (0, 1], got {self.merge_duty}")
         if self.event_queue_size < 1:
             raise ConfigError(f"supervisor.event_queue_size must be >= 1, got "
                               f"{self.event_queue_size}")
@@ -193,7 +200,9 @@ class SwarmSupervisor:
         interval_us = max(1, int(round(self.config.world_interval_s * 1e6)))
         self._grid = CutGrid(interval_us)
         self._last_cut = -1  # the latest cut index built (or passed by an on-demand build)
-        self._last_merge_us: int | None = None
+        self._last_merge_us: int | None = None  # the cut the last merge started at
+        self._merge_span_us: int | None = None  # the last adopted merge: start to adoption
+        self._budget = MergeBudget(self.config.merge_interval_s, self.config.merge_duty)
         self._plan = replay_plan
         self._plan_ready = asyncio.Event()
         self._plan_problems: list[str] = []
@@ -460,9 +469,10 @@ class SwarmSupervisor:
                 start, adopt = False, None
             else:
                 adopt = stream.merge_version if stream.merge_done else None
+                if adopt is not None and self._last_merge_us is not None:
+                    self._merge_span_us = max(0, cut_us - self._last_merge_us)
                 idle = adopt is not None or not stream.merge_pending
-                due = (self._last_merge_us is None or cut_us - self._last_merge_us
-                       >= self.config.merge_interval_s * 1e6)
+                due = self._budget.due(cut_us, self._last_merge_us, self._merge_span_us)
                 start = idle and due and bool(inputs)
             if adopt is not None and adopt != stream.merge_version:
                 raise SupervisorError(f"version {version} adopts the merge of version "
