@@ -86,6 +86,7 @@ from droneswarm.swarm.supervisor import SwarmSupervisor
 from droneswarm.world import WorldModel
 from droneswarm.world.build import WorldBuild
 from droneswarm.world.records import DroneRecord
+from droneswarm.world.versions import VersionRecord
 from sitl.generate import grid_fleet
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -417,6 +418,7 @@ class Row:
     version_cpu_ms: tuple[float, float]  # median CPU per version, first / second half
     merges: int
     merge_median_s: float
+    merge_spans_s: list[float]  # adopted in the window: start cut -> adopting cut, s
     mb_per_drone: float
     ingest_why: str  # "-" when ingest keeps up, else the failed criteria
     world_why: str
@@ -480,6 +482,8 @@ async def run_size(n: int, args: argparse.Namespace, mode: str = "stream") -> Ro
                 probe.window_start_us = wall_time_us()
                 await asyncio.sleep(args.duration_s)
                 probe.window_end_us = wall_time_us()
+                spans = merge_spans_s(sup.versions, probe.window_start_us,
+                                      probe.window_end_us)
                 wall = time.perf_counter() - wall0
                 cpu = time.process_time() - cpu0
                 wcpu = sum(proc_cpu_s(p) for p in pids) - wcpu0
@@ -508,12 +512,13 @@ async def run_size(n: int, args: argparse.Namespace, mode: str = "stream") -> Ro
         for i, prof in enumerate(probe.profiles):
             prof.dump_stats(str(args.profile_dir / f"steps-{n}-half{i + 1}.prof"))
     return summarize(probe, n, wall, cpu, wcpu, fcpu, dropped, fails[0], args.duration_s,
-                     setup_s, teardown_s, mode, mb)
+                     setup_s, teardown_s, mode, mb, spans)
 
 
 def summarize(probe: Probe, n: int, wall: float, cpu: float, wcpu: float, fcpu: float,
               dropped: int, cmd_fails: int, dur_s: float, setup_s: float,
-              teardown_s: float, mode: str = "stream", mb: float = math.nan) -> Row:
+              teardown_s: float, mode: str = "stream", mb: float = math.nan,
+              spans: list[float] | None = None) -> Row:
     half = dur_s / 2
     v1 = [c for t, c in probe.version_cpu if t < half]
     v2 = [c for t, c in probe.version_cpu if t >= half]
@@ -553,12 +558,20 @@ def summarize(probe: Probe, n: int, wall: float, cpu: float, wcpu: float, fcpu: 
         loop_lag_p99_ms=_pct(probe.loop_lag_ms, 99), dropped=dropped, cmd_fails=cmd_fails,
         poses=len(ing), unpublished=probe.unpublished, observations=probe.observations,
         mode=mode, version_cpu_ms=(_pct(v1, 50), _pct(v2, 50)), merges=len(probe.merge_cpu_s),
-        merge_median_s=_pct(probe.merge_cpu_s, 50), mb_per_drone=mb,
+        merge_median_s=_pct(probe.merge_cpu_s, 50), merge_spans_s=spans or [], mb_per_drone=mb,
         ingest_why=",".join(why) or "-",
         world_why=",".join(wwhy) or "-", setup_s=setup_s, teardown_s=teardown_s,
         inputs_ms=(_pct(probe.inputs_ms, 50), max(probe.inputs_ms, default=math.nan)),
         inputs_cpu_ms=_pct(probe.inputs_cpu_ms, 50), load=os.getloadavg()[0],
     )  # fmt: skip
+
+
+def merge_spans_s(versions: list[VersionRecord], t0_us: int, t1_us: int) -> list[float]:
+    """The background merges adopted in [t0_us, t1_us): each one's start cut to the cut of
+    the version that adopted it, in s (what supervisor.merge_duty stretches)."""
+    started = {v.version: v.cut_us for v in versions if v.start_merge}
+    return [(v.cut_us - started[v.adopt]) / 1e6 for v in versions
+            if v.adopt is not None and v.adopt in started and t0_us <= v.cut_us < t1_us]
 
 
 def _verdict(why: str) -> str:
@@ -571,7 +584,8 @@ def print_row(r: Row) -> None:
     print(f"  row: | {r.n} | {r.mode} | {r.world_ms[0]:.0f} | {r.world_ms[1]:.0f} | "
           f"{r.sup_cpu_pct:.1f} | {r.cpu_ms_per_drone_s:.2f} | {v1:.1f} / {v2:.1f} | "
           f"{r.merges} ({r.merge_median_s:.2f}) | {r.mb_per_drone:.2f} | {r.load:.1f} | "
-          f"merge process {r.merge_proc_cpu_pct:.1f} % |", flush=True)
+          f"merge process {r.merge_proc_cpu_pct:.1f} % | merge spans s "
+          f"{', '.join(f'{x:.1f}' for x in r.merge_spans_s) or '-'} |", flush=True)
 
 
 def print_table(rows: list[Row]) -> None:
