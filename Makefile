@@ -18,6 +18,8 @@ $(STAMP): pyproject.toml | $(PY)
 	@echo "droneswarm: installing droneswarm and its dependencies into $(VENV) (first run: a few minutes)"
 	$(PY) -m pip install --upgrade pip --progress-bar on
 	$(PY) -m pip install -e . --progress-bar on
+	@echo "droneswarm: compiling droneswarm's bytecode (an editable install has none; each command then starts about 1 s sooner)"
+	$(PY) -m compileall -q droneswarm sitl missions
 	@echo "droneswarm: compiling the fusion kernels (numba, once, about 10 s)"
 	$(PY) -c "from droneswarm.fusion.kernels import warm; warm()"
 	touch $(STAMP)
