@@ -49,6 +49,7 @@ class Run:
     versions: int
     merges: int
     adopted: int
+    adopt_ms: list[float]  # CPU ms of each version that adopted a merge (its catch-up)
 
 
 def run(n: int, duration_s: float, seed: int, version_s: float, merge_s: float,
@@ -61,6 +62,7 @@ def run(n: int, duration_s: float, seed: int, version_s: float, merge_s: float,
     mt = max(vt, int(merge_s * 1e6 / PERIOD_US))
     st = int(sync_at_s * 1e6 / PERIOD_US) // vt * vt  # the on-demand version's tick
     cpu: tuple[list[float], list[float]] = ([], [])
+    adopt_ms: list[float] = []
     profs = (cProfile.Profile(), cProfile.Profile()) if profile else None
     version = 0
     last_merge: int | None = None
@@ -96,8 +98,10 @@ def run(n: int, duration_s: float, seed: int, version_s: float, merge_s: float,
             if p is not None:
                 p.disable()
             cpu[half].append(1e3 * (time.thread_time() - c0))
+            if adopt:
+                adopt_ms.append(cpu[half][-1])
         merges, adopted = stream.stats.merges_started, stream.stats.epochs_adopted
-    return Run(cpu, profs, version, merges, adopted)
+    return Run(cpu, profs, version, merges, adopted, adopt_ms)
 
 
 def p90(xs: list[float]) -> float:
@@ -118,8 +122,9 @@ def main() -> None:
     ap.add_argument("--label", default="", help="a name for this code in the table")
     args = ap.parse_args()
     print("| code | drones | seed | versions | CPU ms / version median, 1st / 2nd half (ratio)"
-          " | p90 1st / 2nd half | mean 1st / 2nd half | epochs adopted |")
-    print("|---|---|---|---|---|---|---|---|")
+          " | p90 1st / 2nd half | mean 1st / 2nd half | epochs adopted | adopting versions"
+          " ms | max ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for n in (int(x) for x in args.drones.split(",")):
         for seed in (int(x) for x in args.seeds.split(",")):
             r = run(n, args.duration_s, seed, args.version_s, args.merge_s,
@@ -128,7 +133,8 @@ def main() -> None:
             m1, m2 = statistics.median(a), statistics.median(b)
             print(f"| {args.label} | {n} | {seed} | {r.versions} | {m1:.2f} / {m2:.2f} "
                   f"({m2 / m1:.2f}) | {p90(a):.2f} / {p90(b):.2f} | "
-                  f"{statistics.mean(a):.2f} / {statistics.mean(b):.2f} | {r.adopted} |",
+                  f"{statistics.mean(a):.2f} / {statistics.mean(b):.2f} | {r.adopted} | "
+                  f"{', '.join(f'{x:.0f}' for x in r.adopt_ms) or '-'} | {max(a + b):.0f} |",
                   flush=True)
             if r.profiles is not None:
                 for i, prof in enumerate(r.profiles):
