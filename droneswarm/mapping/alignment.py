@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from droneswarm.mapping.agreement import StackedPairs, agreeing
 from droneswarm.mapping.config import MappingConfig
 from droneswarm.mapping.consistency import PairNoise, consistency_matrix, max_clique, prefilter
 from droneswarm.mapping.geometry import inverse, project_yaw, umeyama
@@ -163,6 +164,9 @@ class Frames:
 
 
 Candidate = tuple[int, int, np.ndarray, np.ndarray, np.ndarray, PairAlignment | Link]
+# one candidate's support still to count: (new drone, its placement w (4, 4), its anchor
+# on the new drone's side (3,), the aligned (drone, world_from_local) to count against)
+SupportTerm = tuple[int, np.ndarray, np.ndarray, list[tuple[int, np.ndarray]]]
 
 
 def growth_start(drones: list[int], corr: dict[tuple[int, int], Correspondences],
@@ -216,24 +220,32 @@ def grow_frames(drones: list[int], corr: dict[tuple[int, int], Correspondences],
     # the drones aligned since the candidate was last scored (the same integer sums as
     # re-scoring against every aligned drone, at a cost linear in the rounds)
     placed: dict[int, tuple[int, np.ndarray, int, int]] = {}  # n -> new, w, support, seen
+    stacked = _stacked(corr, noise)
     while True:
         best: tuple | None = None
         per_drone: dict[int, list[tuple[int, np.ndarray]]] = {}
         aligned = list(frames.items())
+        active: list[int] = []
+        terms: list[SupportTerm] = []  # the new support terms of this round, all at once
         for n, (a, b, t, ap, aq, hyp) in enumerate(cands):
             if (a in frames) == (b in frames):
                 continue
-            if n in placed:
-                new, w, support, seen = placed[n]
-            else:
+            if n not in placed:
                 new, w = (b, frames[a] @ t) if a in frames else (a, frames[b] @ inverse(t))
-                support, seen = 0, 0
+                placed[n] = (new, w, 0, 0)
+            active.append(n)
+            new, w, _, seen = placed[n]
+            if not isinstance(hyp, Link):
+                # the anchor of the hypothesis on the new drone's side
+                terms.append((new, w, ap if new == b else aq, aligned[seen:]))
+        added = iter(_supports(terms, stacked, config))
+        for n in active:
+            hyp = cands[n][5]
+            new, w, support, _ = placed[n]
             if isinstance(hyp, Link):
                 score = (1, 0)
             else:
-                # the anchor of the hypothesis on the new drone's side
-                anchor_new = ap if new == b else aq
-                support += _support(new, w, anchor_new, aligned[seen:], corr, noise, config)
+                support += next(added)
                 score = (0, support)
             placed[n] = (new, w, support, len(aligned))
             per_drone.setdefault(new, []).append((score[1] if not score[0] else -1, w))
@@ -276,7 +288,8 @@ def _support(new: int, w: np.ndarray, anchor_new: np.ndarray,
                                                                          PairNoise],
              config: MappingConfig) -> int:
     """How many constraints between `new` (placed at w) and the aligned drones (drone,
-    world_from_local) agree."""
+    world_from_local) agree: one agreeing_rows call per aligned drone (the definition
+    the batched _supports, which grow_frames uses, is tested against)."""
     total = 0
     for f, wf in aligned:
         if f == WORLD:
@@ -296,3 +309,57 @@ def _support(new: int, w: np.ndarray, anchor_new: np.ndarray,
             ap, aq = anchor_new, (t @ np.r_[anchor_new, 1.0])[:3]
         total += int(np.sum(agreeing_rows(c, noise[key], t, ap, aq, config)))
     return total
+
+
+def _stacked(corr: dict[tuple[int, int], Correspondences],
+             noise: dict[tuple[int, int], PairNoise]) -> tuple[StackedPairs, dict[tuple[int, int],
+                                                                                  int]]:
+    """Every pair's rows stacked once for _supports, and each pair's index in the stack."""
+    keys = sorted(corr)
+    return (StackedPairs.of([(*corr[k].arrays(), noise[k]) for k in keys]),
+            {k: i for i, k in enumerate(keys)})
+
+
+def _supports(terms: list[SupportTerm],
+              stacked: tuple[StackedPairs, dict[tuple[int, int], int]],
+              config: MappingConfig) -> list[int]:
+    """_support of every term (with the pairs `_stacked`), the same integers, counted in
+    one batched pass (droneswarm.mapping.agreement) instead of one agreeing_rows call per
+    term and aligned drone."""
+    stack, index = stacked
+    entry_term: list[int] = []
+    entry_pair: list[int] = []
+    new_is_r: list[bool] = []
+    w_new: list[np.ndarray] = []
+    w_other: list[np.ndarray] = []
+    anchors: list[np.ndarray] = []
+    for i, (new, w, anchor_new, aligned) in enumerate(terms):
+        for f, wf in aligned:
+            if f == WORLD:
+                continue
+            key = (min(new, f), max(new, f))
+            if key in index:
+                entry_term.append(i)
+                entry_pair.append(index[key])
+                new_is_r.append(key[0] == new)
+                w_new.append(w)
+                w_other.append(wf)
+                anchors.append(anchor_new)
+    totals = [0] * len(terms)
+    if not entry_term:
+        return totals
+    is_r = np.array(new_is_r)
+    w, wf = np.array(w_new), np.array(w_other)
+    wr = np.where(is_r[:, None, None], w, wf)
+    ws = np.where(is_r[:, None, None], wf, w)
+    t = inverse(wr) @ ws
+    # anchor in the other frame: the new drone's anchor mapped through the hypothesis
+    anchor_new = np.array(anchors)
+    a1 = np.concatenate([anchor_new, np.ones((len(anchors), 1))], axis=1)[:, :, None]
+    other = np.where(is_r[:, None], (inverse(t) @ a1)[:, :3, 0], (t @ a1)[:, :3, 0])
+    ap = np.where(is_r[:, None], other, anchor_new)
+    aq = np.where(is_r[:, None], anchor_new, other)
+    counts = agreeing(stack, np.array(entry_pair), t, ap, aq, config).counts()
+    for i, c in zip(entry_term, counts.tolist(), strict=True):
+        totals[i] += c
+    return totals
