@@ -122,8 +122,8 @@ def agreeing(stack: StackedPairs, pair: np.ndarray, r_from_s: np.ndarray,
     k = config.pcm_k_sigma
     gate_t = np.maximum(k * np.sqrt(var_t), config.pcm_gate_m)
     pred = np.empty((m, 3))
-    runs = np.flatnonzero(np.r_[True, sp[1:] != sp[:-1]]) if n_entries else np.zeros(0, int)
-    for a, b in zip(runs.tolist(), [*runs[1:].tolist(), n_entries], strict=True):
+    runs = np.flatnonzero(np.r_[True, sp[1:] != sp[:-1]]).tolist() if n_entries else []
+    for a, b in zip(runs, [*runs[1:], n_entries][:len(runs)], strict=True):
         lo, hi = int(first[a]), int(first[b - 1] + ne[b - 1])
         p = stack.pairs[int(sp[a])][0]
         rot = t[a:b, :3, :3]
