@@ -203,11 +203,14 @@ class MergeProblem:
                                                                  float(vr[0]))
         for t in sorted(self.shared_tags):
             ds = self.tag_drones[t]
+            # once per (drone, tag), not once per pair: each scans the drone's observations
+            local_m = {d: self.tag_local_m(d, t) for d in ds}
+            var_m2 = {d: self.tag_var_m2(d, t) for d in ds}
             for i, r in enumerate(ds):
                 for s in ds[i + 1:]:
                     corr = pairs.setdefault((r, s), Correspondences(r, s))
-                    var = self.tag_var_m2(r, t) + self.tag_var_m2(s, t)
-                    corr.add(self.tag_local_m(s, t), self.tag_local_m(r, t), None,
+                    var = var_m2[r] + var_m2[s]
+                    corr.add(local_m[s], local_m[r], None,
                              (("tag", r, t), ("tag", s, t)), var, 0.0)
         yaw_only = self.config.gravity_aligned or self.dim == 2
         noise = {key: self._noise(key[0], key[1], c) for key, c in pairs.items()}
