@@ -20,8 +20,8 @@ With --merge-at-s T1,T2 it measures instead what one background merge costs at t
 flight times (the robust batch merge `build.merge_submaps` with the GPS frame priors, as
 the world stream's epoch runs it), each in bench/merge_worker.py over this checkout and,
 with --baseline-root DIR, over another checkout, interleaved in the same run: CPU s of
-the merge process (process_time), and the largest difference between the two results'
-keyframe poses.
+the merge process (process_time), the largest difference between the two results'
+keyframe positions, and whether the keyframe poses (4, 4) are bit-identical.
 
     .venv/bin/python bench/stream_merge.py --drones 16,64 --merge-at-s 60,120 \
         --baseline-root /tmp/base
@@ -119,8 +119,8 @@ def _merge_cpu(worker: MergeWorker, args: tuple) -> tuple[list | None, float]:  
 def merge_cpu(sizes: list[int], times_s: list[float], baseline: Path | None,
               runs: int, seeds: list[int]) -> None:
     print("| drones | flight s | seed | run | merge CPU s, this code | merge CPU s, baseline | "
-          "max pose difference m |")
-    print("|---|---|---|---|---|---|---|")
+          "max pose difference m | poses bit-identical |")
+    print("|---|---|---|---|---|---|---|---|")
     here = MergeWorker(ROOT)
     base = MergeWorker(baseline) if baseline is not None else None
     try:
@@ -128,14 +128,20 @@ def merge_cpu(sizes: list[int], times_s: list[float], baseline: Path | None,
             args = merge_args(n, t_s, seed)
             for r in range(runs):
                 poses, cpu = _merge_cpu(here, args)
-                b_cpu, diff = float("nan"), float("nan")
+                b_cpu, diff, same = float("nan"), float("nan"), "-"
                 if base is not None:
                     b_poses, b_cpu = _merge_cpu(base, args)
                     if poses is not None and b_poses is not None:
                         diff = max(float(np.max(np.abs(a[:, :3, 3] - b[:, :3, 3])))
                                    for a, b in zip(poses, b_poses, strict=True))
+                        same = "yes" if all(np.array_equal(a, b) for a, b in
+                                            zip(poses, b_poses, strict=True)) else "no"
+                    elif poses is None and b_poses is None:
+                        same = "yes (no poses)"
+                    else:
+                        same = "no (one has no poses)"
                 print(f"| {n} | {t_s:.0f} | {seed} | {r} | {cpu:.2f} | {b_cpu:.2f} | "
-                      f"{diff:.2g} |", flush=True)
+                      f"{diff:.2g} | {same} |", flush=True)
     finally:
         here.close()
         if base is not None:
