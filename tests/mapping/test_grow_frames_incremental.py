@@ -3,8 +3,10 @@ definition: every round, every candidate's support re-counted against every alig
 
 The incremental form adds, per round, only the terms of the drones aligned since the
 candidate was last scored (its placement is fixed once its other end is aligned). At 64
-drones the re-counting was 97% of a background merge. The oracle below is the former
-loop, kept as the definition; the inputs are captured from real merges of seeded
+drones the re-counting was 97% of a background merge. grow_frames counts those terms of
+a round in one batched pass (alignment._supports, droneswarm.mapping.agreement); the
+oracle below is the former loop, kept as the definition, and counts with `_support`, one
+agreeing_rows call per aligned drone. The inputs are captured from real merges of seeded
 synthetic swarms (with and without GPS frame priors, with a drone that mislabels tags).
 """
 
@@ -132,6 +134,28 @@ def test_the_oracle_can_tell_a_different_decision(monkeypatch: pytest.MonkeyPatc
     for args, want in zip(cases, wants, strict=True):
         try:
             _same(grow_frames_by_definition(*args), want)
+        except AssertionError:
+            differs += 1
+    assert differs >= 1
+
+
+def test_the_comparison_sees_a_wrong_batched_count(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The batched counts are what the comparison checks: with _supports missing the terms
+    of the last aligned drone of each term (a batching that drops an entry), grow_frames
+    decides differently from the definition on some of these merges."""
+    cases = [args for seed, n, pri, wrong in [(2, 8, 0, 3), (1, 6, 0, None), (4, 8, 1, 5)]
+             for args in _captured(monkeypatch, seed, n, pri, wrong)]
+    wants = [grow_frames_by_definition(*args) for args in cases]
+    real = A._supports
+
+    def dropping(terms, stacked, config) -> list[int]:
+        return real([(n, w, a, al[:-1]) for n, w, a, al in terms], stacked, config)
+
+    monkeypatch.setattr(A, "_supports", dropping)
+    differs = 0
+    for args, want in zip(cases, wants, strict=True):
+        try:
+            _same(A.grow_frames(*args), want)
         except AssertionError:
             differs += 1
     assert differs >= 1
