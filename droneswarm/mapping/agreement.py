@@ -27,6 +27,7 @@ import numpy as np
 
 from droneswarm.mapping.config import MappingConfig
 from droneswarm.mapping.consistency import PairNoise
+from droneswarm.mapping.errors import MappingError
 from droneswarm.rotations import rotation_angle
 
 PairRows = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, PairNoise]
@@ -102,6 +103,13 @@ def agreeing(stack: StackedPairs, pair: np.ndarray, r_from_s: np.ndarray,
     anchor_p[e] (s side) / anchor_q[e] (r side) (E, 3): agreeing_rows on that pair."""
     pair = np.asarray(pair, dtype=np.int64)
     n_entries = len(pair)
+    if (pair.shape != (n_entries,) or r_from_s.shape != (n_entries, 4, 4)
+            or anchor_p.shape != (n_entries, 3) or anchor_q.shape != (n_entries, 3)):
+        raise MappingError(f"agreeing: pair {pair.shape}, r_from_s {r_from_s.shape}, anchors "
+                           f"{anchor_p.shape} / {anchor_q.shape}; want (E,), (E, 4, 4), (E, 3)")
+    if n_entries and not (0 <= pair.min() and pair.max() < len(stack.n)):
+        raise MappingError(f"agreeing: pair indices {pair.min()}..{pair.max()} outside the "
+                           f"{len(stack.n)} stacked pairs")
     order = np.argsort(pair, kind="stable")  # entries of one pair side by side
     sp, t = pair[order], r_from_s[order]
     ne = stack.n[sp]

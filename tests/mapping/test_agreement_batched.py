@@ -9,6 +9,7 @@ aligned drone `_support` the same way, on random placements of random drones.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -17,6 +18,7 @@ from droneswarm.mapping import MappingConfig
 from droneswarm.mapping import alignment as A
 from droneswarm.mapping.agreement import StackedPairs, agreeing
 from droneswarm.mapping.consistency import PairNoise
+from droneswarm.mapping.errors import MappingError
 
 
 def transform(rng: np.random.Generator, scale_m: float = 50.0) -> np.ndarray:
@@ -232,3 +234,19 @@ def test_supports_count_something() -> None:
     got = A._supports(terms, A._stacked(corr, noise), MappingConfig())
     assert got == [A._support(*x, corr, noise, MappingConfig()) for x in terms]
     assert all(x >= 30 for x in got)
+
+
+def test_bad_shapes_and_pairs_are_named() -> None:
+    rng = np.random.default_rng(5)
+    truth = transform(rng)
+    c, nz = pair(rng, 3, truth, 0.0, 0.0, False)
+    stack = StackedPairs.of([(*c.arrays(), nz)])
+    cfg = MappingConfig()
+    with pytest.raises(MappingError, match="r_from_s"):
+        agreeing(stack, np.zeros(2, int), np.zeros((2, 3, 3)), np.zeros((2, 3)),
+                 np.zeros((2, 3)), cfg)
+    with pytest.raises(MappingError, match="outside the 1 stacked pairs"):
+        agreeing(stack, np.array([1]), truth[None], np.zeros((1, 3)), np.zeros((1, 3)), cfg)
+    # and the stack still answers a good call
+    assert agreeing(stack, np.array([0]), truth[None], np.zeros((1, 3)), np.zeros((1, 3)),
+                    cfg).counts().tolist() == [3]
