@@ -62,6 +62,12 @@ class MappingConfig:
     # (parking-garage K=3 p=0.5: 3,138 candidates, one 5-iteration solve 32 s of 34)
     probe_max_per_pose: float = 0.1
     leave_one_out: bool = False  # accepted closures must be predicted by the others
+    # once the accepted set settles (batch merges), the accepted closure the others predict
+    # worst (deleted-residual chi2) is dropped while it fails the closure gate, up to this
+    # many times (0: off): a closure that alone closes its cycle bends the estimate until
+    # its own chi2 passes (gtsam's pose2example, noisyToyGraph; README)
+    snoop_rounds: int = 10
+    snoop_min_chi2: float = 0.1  # ... examining closures above this fraction of the gate
     adaptive_gate: bool = True  # gates follow the residual scale of the consensus set
     adaptive_gate_factor: float = 10.0
     adaptive_gate_min: int = 30
@@ -122,6 +128,11 @@ class MappingConfig:
         if not self.own_scale_floor <= 1.0:
             raise ConfigError(f"MappingConfig.own_scale_floor must be <= 1, "
                               f"got {self.own_scale_floor}")
+        if not 0.0 <= self.snoop_min_chi2 < 1.0:
+            raise ConfigError(f"MappingConfig.snoop_min_chi2 must be in [0, 1), "
+                              f"got {self.snoop_min_chi2}")
+        if int(self.snoop_rounds) < 0:
+            raise ConfigError(f"MappingConfig.snoop_rounds must be >= 0, got {self.snoop_rounds}")
         if not 0.5 < self.chi2_quantile < 1.0:
             raise ConfigError(f"MappingConfig.chi2_quantile must be in (0.5, 1), "
                               f"got {self.chi2_quantile}")

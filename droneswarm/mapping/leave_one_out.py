@@ -6,6 +6,9 @@ helped to make. The deleted residual asks instead how well the *other* factors p
 it. For a whitened linearised factor (A, b) with joint marginal covariance S of its keys at
 the full solution, the leave-one-out chi2 is b^T (I - A S A^T)^-1 b (the standardized
 deleted residual of linear least squares), exact at the linearisation point.
+innovation_chi2 is the same question asked at a solve without the factor, where the
+linearisation is the others' (b^T (I + A S A^T)^-1 b): first-order exact for a factor
+whose error is far from linear at the solve that holds it.
 """
 
 from __future__ import annotations
@@ -32,3 +35,14 @@ def loo_chi2(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         if not out[cid] >= 0:
             out[cid] = float("inf")
     return out
+
+
+def innovation_chi2(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                    factor: gtsam.NonlinearFactor) -> float:
+    """chi2 of a factor not in graph against values, graph's solve, with the joint
+    marginal covariance S of its keys there: b^T (I + A S A^T)^-1 b (whitened A, b).
+    Raises RuntimeError when graph has no marginals (singular)."""
+    lin = factor.linearize(values)
+    a, b = lin.jacobian()
+    s = gtsam.Marginals(graph, values).jointMarginalCovariance(list(factor.keys())).fullMatrix()
+    return float(b @ np.linalg.solve(np.eye(len(b)) + a @ s @ a.T, b))

@@ -54,7 +54,7 @@ from droneswarm.mapping.components import connected_to, float_anchors
 from droneswarm.mapping.config import MappingConfig
 from droneswarm.mapping.errors import MappingError
 from droneswarm.mapping.geometry import from_gtsam, inverse, project_yaw
-from droneswarm.mapping.leave_one_out import loo_chi2
+from droneswarm.mapping.leave_one_out import innovation_chi2, loo_chi2
 from droneswarm.mapping.problem import Cid, FramePrior, MergeProblem, refine_local
 from droneswarm.mapping.results import ConstraintReport, MergeResult
 from droneswarm.mapping.solver import IsamSession, SolveOutcome, solve_lm, solve_lm_round
@@ -208,6 +208,13 @@ class MapMerger:
             if settled:
                 break
             accepted = new
+        snooped = (self._snoop(p, accepted, estimate, banned)
+                   if session is None and self.config.snoop_rounds > 0 and settled
+                   and estimate is not None else None)
+        if snooped is not None and (snooped_values := snooped[1].values) is not None:
+            accepted, outcome = snooped
+            estimate = snooped_values
+            _, chi = p.verify(snooped_values)
         detached = self._detach_unlinked(p, accepted)
         if (kernel != "none" or not settled or detached
                 or (outcome is not None and not outcome.converged)):
@@ -302,6 +309,76 @@ class MapMerger:
             admitted |= p._confirmed(estimate, pair, idx, drift=True)
             admitted |= p._confirmed(estimate, pair, idx, support=tuple(held.get(pair, ())))
         return admitted
+
+    def _snoop(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
+               banned: set[Cid]) -> tuple[set[Cid], SolveOutcome] | None:
+        """Data snooping on the settled set: drop the accepted closure the others predict
+        worst while it fails the gate (MergeProblem.snoop_gate), one per round, re-testing
+        the rest at each
+        estimate without it; (accepted, outcome) or None if nothing was dropped (or a
+        solve failed).
+
+        The verification tests a closure's chi2 at an estimate that holds it. A closure
+        that alone closes its cycle (sparse graphs, robots linked by odometry only) bends
+        that estimate until its own residual looks small: a random closure passes at chi2
+        13 where the outlier-free optimum puts it at 456 (gtsam's pose2example, K=3). The
+        deleted residual asks how well the others predict it: the linearised one (one
+        factorisation, droneswarm.mapping.leave_one_out.loo_chi2) ranks the accepted
+        closures, and the worst is judged by its innovation chi2 at a solve without it
+        (innovation_chi2), as a rotation error of a radian is far from linear. Only
+        closures whose chi2 is above snoop_min_chi2 times the gate are examined (one below
+        fails the deleted test only at a leverage above 1 - snoop_min_chi2; on graphs
+        whose covariances overstate the noise that is none, and no marginals). Dropping
+        only the worst each time keeps an outlier's pull on its neighbours from condemning
+        them with it (Baarda's iterative data snooping). Dropped closures stay out
+        (reported with that chi2).
+        """
+        out: set[Cid] = set()
+        current = set(accepted)
+        gate = p.snoop_gate(sum(1 for c in current if c[0] == "closure"))
+        solved = self._solve(p, current, estimate, "none", None)
+        if solved.values is None:
+            return None
+        state = (solved, self._graph, self._last_wanted)
+        for _ in range(self.config.snoop_rounds):
+            solved, graph, wanted = state
+            assert solved.values is not None
+            at = p.chi2(solved.values)
+            low = self.config.snoop_min_chi2 * gate
+            fs = {cid: f for cid, f in wanted if cid[0] == "closure" and at[cid] > low}
+            if not fs:
+                break
+            try:
+                loo = loo_chi2(graph, solved.values, fs)
+            except RuntimeError:  # no marginals (singular): nothing to judge by
+                break
+            worst = max(sorted(fs), key=lambda c: loo[c])
+            without = self._solve(p, current - {worst}, solved.values, "none", None)
+            if without.values is None:
+                break
+            try:
+                innov = innovation_chi2(self._graph, without.values, fs[worst])
+            except RuntimeError:
+                break
+            if innov <= gate:
+                break
+            current.discard(worst)
+            out.add(worst)
+            p.loo[worst] = innov
+            state = (without, self._graph, self._last_wanted)
+            again, _ = p.verify(without.values, adaptive=True)
+            again -= banned | out
+            if again != current:  # the estimate without it lets others back in (or out)
+                current = again
+                solved = self._solve(p, current, without.values, "none", None)
+                if solved.values is None:
+                    return None
+                state = (solved, self._graph, self._last_wanted)
+        solved, self._graph, self._last_wanted = state
+        if not out:
+            return None
+        p.gate_loo = min(p.gate_loo, gate)
+        return current, solved
 
     def _detach_unlinked(self, p: MergeProblem, accepted: set[Cid]) -> bool:
         """Aligned drones that no accepted constraint joins to the root lose their frame

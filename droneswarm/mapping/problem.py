@@ -356,6 +356,16 @@ class MergeProblem:
             return nominal
         return min(nominal, self.config.adaptive_gate_factor * self.own.factor * nominal)
 
+    def snoop_gate(self, n_tested: int) -> float:
+        """The gate of the largest of n_tested deleted-residual chi2 (the merger's data
+        snooping): closure_gate at the quantile that keeps the chance that any of n true
+        closures fails it at 1 - chi2_quantile (Bonferroni). Not the prune phase's gate:
+        that one is learnt from chi2 at estimates that hold the closures, smaller than
+        the deleted residuals of the same closures (FR079 K=5: a true closure at 4.1
+        against the calibrated 3.3)."""
+        q = 1.0 - (1.0 - self.config.chi2_quantile) / max(n_tested, 1)
+        return self.closure_gate() * float(chi2_dist.ppf(q, self.dof)) / self.gate(self.dof)
+
     def chi2(self, values: gtsam.Values) -> dict[Cid, float]:
         """Normalised squared residual of every provisional constraint at `values`.
 

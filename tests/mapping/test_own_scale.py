@@ -49,12 +49,13 @@ def _merge(bench: Any, sp: Any, ref: np.ndarray, k: int, **overrides: object) ->
 @pytest.mark.parametrize("p, seed", [(0.7, 0), (0.5, 1)])
 def test_own_scale_keeps_outliers_out_of_a_loosely_stated_graph(p: float, seed: int) -> None:
     # covariances stated 400x (sigma 20x) too loose: the nominal gates let random
-    # inter-robot closures in and the map bends to them
+    # inter-robot closures in and the map bends to them (without the data snooping of the
+    # settled set, which takes some of them back out: tests/mapping/test_snoop.py)
     bench = load_bench()
     data = loose_grid_graph(seed)
     ref = bench.reference(data)[0]
     sp = bench.split(data, 3, p, seed)
-    stated = _merge(bench, sp, ref, 3, own_scale_gates=False)
+    stated = _merge(bench, sp, ref, 3, own_scale_gates=False, snoop_rounds=0)
     assert stated.ate_m > 0.1 and stated.recall < 0.995, (stated.ate_m, stated.recall)
     learnt = _merge(bench, sp, ref, 3, own_scale_gates=True)
     assert learnt.ate_m <= 0.05

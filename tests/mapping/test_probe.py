@@ -116,7 +116,8 @@ def test_a_lone_random_closure_the_probe_bends_the_map_to_is_not_admitted(
     of intel, seeds 0-4, such closures cost 0.17-0.50 m of ATE)."""
     bench = load_bench()
     sp = bench.split(_graph(shared_data, "intel", 900), 3, 0.7, seed=seed)
-    unconfirmed = _merge(bench, sp, probe_confirm=False)  # the failure: it gets in
+    # the failure: it gets in (and stays, without the data snooping of the settled set)
+    unconfirmed = _merge(bench, sp, probe_confirm=False, snoop_rounds=0)
     assert _decided(unconfirmed, sp)[0], "the probe admitted no outlier without the check"
     r = _merge(bench, sp)
     assert r.converged, r.message
