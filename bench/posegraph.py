@@ -24,7 +24,13 @@ Protocol (issues 6 and 13, as in the multi-robot SLAM literature):
 5. every method starts from the same robust frame alignment (droneswarm.mapping's PCM
    consensus + Umeyama) and is scored by ATE RMSE against the reference (after a rigid
    alignment), precision / recall of outlier rejection (outlier = positive class), wall
-   time and CPU time (process_time, all threads; alignment included).
+   time and CPU time (process_time, all threads; alignment included);
+6. every wrong decision is judged against the reference (bench/reference_check.py): a
+   rejected true closure that the file's other edges reject too (deleted-residual chi2 at
+   the reference over the merge's gate), an accepted injected one within the stated noise
+   (innovation chi2 under the gate); a seed whose every wrong decision is of these kinds
+   is counted in the 'amb' column and named on a '# ... ambiguous' line with the robots'
+   pose counts: its reference does not decide it, the cell is kept, not hidden.
 Methods: ours (droneswarm.mapping.MapMerger, batch), base (the MapMerger of another
 checkout, --baseline-root DIR, run by bench/merge_worker.py in a subprocess on the same
 splits), lm (plain LM, no robustness), gnc (GTSAM GncLMOptimizer with TLS, odometry +
@@ -52,6 +58,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from bench.merge_worker import MergeWorker  # noqa: E402
+from bench.reference_check import ReferenceModel, Verdict  # noqa: E402
 from droneswarm.mapping import MapMerger, MappingConfig, MappingError, Submap, read_g2o  # noqa: E402,E501
 from droneswarm.mapping import factors as F  # noqa: E402
 from droneswarm.mapping.g2o import PoseGraphData  # noqa: E402
@@ -261,6 +268,7 @@ class Run:
     time_s: float  # wall
     cpu_s: float  # process_time of the merge (all threads; the machine's load inflates wall)
     ok: bool
+    verdict: Verdict | None = None  # its wrong decisions judged against the reference
 
 
 def _stack(values: gtsam.Values, sp: Split, dim: int) -> np.ndarray:
@@ -332,7 +340,8 @@ def run_baseline(method: str, sp: Split, dim: int) -> tuple[np.ndarray, set, boo
     return _stack(values, sp, dim), rejected, ok
 
 
-def run(method: str, sp: Split, ref: np.ndarray, dim: int) -> Run:
+def run(method: str, sp: Split, ref: np.ndarray, dim: int,
+        model: ReferenceModel | None = None) -> Run:
     t0, c0 = time.perf_counter(), time.process_time()
     if method == "ours":
         est, rejected, ok = run_ours(sp, dim)
@@ -343,7 +352,9 @@ def run(method: str, sp: Split, ref: np.ndarray, dim: int) -> Run:
     if method != "base":
         dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     prec, rec = pr(rejected, sp.outliers)
-    return Run(ate_m(est, ref, dim), prec, rec, dt, cpu, ok)
+    verdict = (model.judge(sp.submaps, sp.bounds, sp.outliers, rejected)
+               if model is not None else None)
+    return Run(ate_m(est, ref, dim), prec, rec, dt, cpu, ok, verdict)
 
 
 def world_table(seeds: list[int]) -> None:
@@ -479,7 +490,11 @@ def table(args: argparse.Namespace, seeds: list[int]) -> None:
     print(f"{'dataset':15s} {'K':>2s} {'p':>4s} {'method':6s} {'n':>3s} "
           f"{'ATE med':>8s} {'ATE max':>8s} {'<=.05':>6s} {'prec med':>8s} {'prec min':>8s} "
           f"{'rec med':>7s} {'rec min':>7s} {'t med s':>7s} {'t max s':>7s} {'cpu med':>7s} "
-          f"{'cpu max':>7s}")
+          f"{'cpu max':>7s} {'amb':>3s}")
+    print("# amb: seeds whose every wrong decision the reference does not decide either (a "
+          "true closure the file's other edges reject, or an injected one they accept, at "
+          "the stated covariances and the merge's chi2 gate); '# ... ambiguous' lines say "
+          "which")
     for name, path in graphs(args):
         try:
             data = read_g2o(path, strict=False, unit_information=True)
@@ -495,6 +510,7 @@ def table(args: argparse.Namespace, seeds: list[int]) -> None:
         print(f"# {name}: reference from the {start} start (cost from each start: {cost_s}; "
               f"{time.perf_counter() - t0:.1f} s){'' if name in TUNED else '  [not tuned on]'}",
               flush=True)
+        model = ReferenceModel(data, ref, MappingConfig().chi2_quantile)
         for k in args.K:
             if k > len(data.poses):
                 print(f"# {name}: K={k} skipped: {len(data.poses)} vertices for {k} robots",
@@ -510,7 +526,7 @@ def table(args: argparse.Namespace, seeds: list[int]) -> None:
                     for s in use:
                         sp = (splits[s] if method != "base" or not args.baseline_no_links
                               else split(data, k, p, s, False))
-                        r = run(method, sp, ref, data.dim)
+                        r = run(method, sp, ref, data.dim, model)
                         runs.append(r)
                         if args.verbose:
                             print(f"  {name} K={k} p={p} {method} seed={s}: ATE {r.ate_m:.4f} "
@@ -528,7 +544,17 @@ def table(args: argparse.Namespace, seeds: list[int]) -> None:
                           f"{np.median(a):8.4f} {a.max():8.4f} {np.mean(a <= 0.05):6.2f} "
                           f"{np.median(pc):8.4f} {pc.min():8.4f} {np.median(rc):7.4f} "
                           f"{rc.min():7.4f} {np.median(ts):7.2f} {ts.max():7.2f} "
-                          f"{np.median(cs):7.2f} {cs.max():7.2f}", flush=True)
+                          f"{np.median(cs):7.2f} {cs.max():7.2f} "
+                          f"{sum(1 for r in runs if r.verdict and r.verdict.ambiguous):3d}",
+                          flush=True)
+                    sizes = "/".join(str(b - a) for a, b in zip(splits[use[0]].bounds,
+                                                               splits[use[0]].bounds[1:],
+                                                               strict=False))
+                    for s, r in zip(use, runs, strict=True):
+                        if r.verdict is not None and r.verdict.ambiguous:
+                            print(f"#   {name} K={k} p={p} {method} seed {s} ambiguous "
+                                  f"(robots' poses {sizes}): {r.verdict.describe()}",
+                                  flush=True)
 
 
 if __name__ == "__main__":
