@@ -208,7 +208,8 @@ class MapMerger:
             if settled:
                 break
             accepted = new
-        snooped = (self._snoop(p, accepted, estimate, banned)
+        snooped = (self._snoop(p, accepted, estimate, banned,
+                               outcome if kernel == "none" else None)
                    if session is None and self.config.snoop_rounds > 0 and settled
                    and estimate is not None else None)
         if snooped is not None and (snooped_values := snooped[1].values) is not None:
@@ -311,7 +312,8 @@ class MapMerger:
         return admitted
 
     def _snoop(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
-               banned: set[Cid]) -> tuple[set[Cid], SolveOutcome] | None:
+               banned: set[Cid], settled: SolveOutcome | None = None
+               ) -> tuple[set[Cid], SolveOutcome] | None:
         """Data snooping on the settled set: drop the accepted closure the others predict
         worst while it fails the gate (MergeProblem.snoop_gate), one per round, re-testing
         the rest at each
@@ -331,12 +333,16 @@ class MapMerger:
         whose covariances overstate the noise that is none, and no marginals). Dropping
         only the worst each time keeps an outlier's pull on its neighbours from condemning
         them with it (Baarda's iterative data snooping). Dropped closures stay out
-        (reported with that chi2).
+        (reported with that chi2). settled: the plain (no kernel) solve of `accepted` that
+        the verification settled on, if it was one (self._graph is its graph): not
+        solved again.
         """
         out: set[Cid] = set()
         current = set(accepted)
         gate = p.snoop_gate(sum(1 for c in current if c[0] == "closure"))
-        solved = self._solve(p, current, estimate, "none", None)
+        solved = (settled if settled is not None and settled.converged
+                  and settled.values is not None
+                  else self._solve(p, current, estimate, "none", None))
         if solved.values is None:
             return None
         state = (solved, self._graph, self._last_wanted)
