@@ -61,6 +61,11 @@ from droneswarm.mapping.solver import IsamSession, SolveOutcome, solve_lm, solve
 from droneswarm.mapping.store import DroneStore
 from droneswarm.mapping.submap import Submap
 
+# the linearised deleted-residual chi2 (a fraction of the snooping gate) from which the
+# worst closure is judged at a solve without it; below, it passes (nonlinearity moved the
+# two by 1-2% on gtsam's noisyToyGraph, whose 1 rad rotation sigma is the worst seen)
+_EXACT_FROM = 0.5
+
 
 class MapMerger:
     """Merges drones' submaps into one map (see the module docstring)."""
@@ -327,7 +332,8 @@ class MapMerger:
         deleted residual asks how well the others predict it: the linearised one (one
         factorisation, droneswarm.mapping.leave_one_out.loo_chi2) ranks the accepted
         closures, and the worst is judged by its innovation chi2 at a solve without it
-        (innovation_chi2), as a rotation error of a radian is far from linear. Only
+        (innovation_chi2), as a rotation error of a radian is far from linear (unless
+        the linearised one is under half the gate). Only
         closures whose chi2 is above snoop_min_chi2 times the gate are examined (one below
         fails the deleted test only at a leverage above 1 - snoop_min_chi2; on graphs
         whose covariances overstate the noise that is none, and no marginals). Dropping
@@ -359,6 +365,8 @@ class MapMerger:
             except RuntimeError:  # no marginals (singular): nothing to judge by
                 break
             worst = max(sorted(fs), key=lambda c: loo[c])
+            if loo[worst] < _EXACT_FROM * gate:  # far inside: no solve without it needed
+                break
             without = self._solve(p, current - {worst}, solved.values, "none", None)
             if without.values is None:
                 break
