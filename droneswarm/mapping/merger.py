@@ -216,7 +216,8 @@ class MapMerger:
         snooped = (self._snoop(p, accepted, estimate, banned,
                                outcome if kernel == "none" else None)
                    if session is None and self.config.snoop_rounds > 0 and settled
-                   and estimate is not None else None)
+                   and estimate is not None and any(c[0] == "closure" for c in accepted)
+                   else None)
         if snooped is not None and (snooped_values := snooped[1].values) is not None:
             accepted, outcome = snooped
             estimate = snooped_values

@@ -92,3 +92,25 @@ def test_snoop_rounds_must_not_be_negative() -> None:
         MappingConfig(snoop_rounds=-1)
     assert MappingConfig(snoop_rounds=0).snoop_rounds == 0
     assert MappingConfig().snoop_rounds > 0  # on by default
+
+
+def test_a_merge_without_closures_is_the_same_bits_with_snooping_on_or_off() -> None:
+    """droneswarm's flights: drones' own graphs hold no closures and the inter-drone
+    evidence is tags, so the snooping has nothing to judge and must change no bit."""
+    import dataclasses
+
+    from world_synth import epoch_merge_args
+
+    from droneswarm.mapping.submap import EdgeKind
+    from droneswarm.world.build import merge_submaps
+
+    submaps, priors, config = epoch_merge_args(6, 300, 2)
+    assert not any(int(k) == EdgeKind.CLOSURE for s in submaps for k in s.edge_kind)
+    on, _ = merge_submaps(submaps, priors, dataclasses.replace(config, snoop_rounds=10))
+    off, _ = merge_submaps(submaps, priors, dataclasses.replace(config, snoop_rounds=0))
+    assert on is not None and off is not None
+    assert sorted(on.world_from_local) == sorted(off.world_from_local) != []
+    for d in on.world_from_local:
+        assert on.world_from_local[d].tobytes() == off.world_from_local[d].tobytes()
+        assert (on.keyframe_poses_world[d].tobytes()
+                == off.keyframe_poses_world[d].tobytes())
