@@ -207,6 +207,8 @@ class FlightJob:
         self._log(f"{name}: uploading to drones {sorted(plans)}")
         report = await self._unless_stopped(sw.run_phase(name, plans, build, tick, flying))
         for s, out in report.outcomes.items():
+            for n in out.notes:
+                self._log(f"{name}: drone {s} {n}", "warning")
             if not out.completed:
                 self._log(f"{name}: drone {s} {out.reason}", "warning")
         self.lost.update(s for s in report.outcomes if not report.outcomes[s].completed)

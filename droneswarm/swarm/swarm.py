@@ -120,6 +120,7 @@ class DroneOutcome:
     last_item: int  # furthest mission item it reported (reached or current), -1 none
     total: int
     reason: str = ""  # why it did not complete
+    notes: tuple[str, ...] = ()  # what went wrong on the way and was recovered
 
     @property
     def finished(self) -> bool:
@@ -480,6 +481,7 @@ class Swarm:
         cfg = self.settings.fly
         a = self.sup.adapters[sysid]
         last = -1
+        notes: list[str] = []
 
         def note(st: AdapterState) -> None:
             nonlocal last
@@ -490,19 +492,35 @@ class Swarm:
             return bool(st.armed and st.landed_state != LANDED_ON_GROUND)
 
         def out(done: bool, why: str = "") -> DroneOutcome:
-            return DroneOutcome(sysid, done, last, a.state.mission_total, why)
+            return DroneOutcome(sysid, done, last, a.state.mission_total, why, tuple(notes))
 
         try:
             await a.arm()
             await a.start_mission()
         except DroneswarmError as exc:
             return out(False, f"could not start its mission: {exc}")
-        try:
-            await a.wait_for(airborne, timeout_s=cfg.takeoff_grace_s)
-        except TimeoutError:
-            st = a.state
-            return out(False, f"did not take off within {cfg.takeoff_grace_s:g} s (mode "
-                              f"{st.mode}, mission item {st.mission_seq}/{st.mission_total})")
+        for attempt in (1, 2):
+            try:
+                await a.wait_for(airborne, timeout_s=cfg.takeoff_grace_s)
+                break
+            except TimeoutError:
+                st = a.state
+                if attempt == 1 and not st.armed:
+                    # disarmed on the ground before it took off: an autopilot disarms a
+                    # landed drone after its disarm delay (PX4 COM_DISARM_LAND, ArduPilot
+                    # DISARM_DELAY), which can pass between the arm and the mission start
+                    # when the last phase ended in RTL; armed again now, in AUTO
+                    notes.append(f"disarmed on the ground before it took off (mode "
+                                 f"{st.mode}); armed again")
+                    try:
+                        await a.arm()
+                    except DroneswarmError as exc:
+                        return out(False, f"disarmed before take-off and could not be "
+                                          f"armed again: {exc}")
+                    continue
+                return out(False, f"did not take off within {cfg.takeoff_grace_s:g} s "
+                                  f"(mode {st.mode}, {'armed' if st.armed else 'disarmed'}, "
+                                  f"mission item {st.mission_seq}/{st.mission_total})")
         why = await self.until_landed(sysid, note)
         return out(not why, why)
 
