@@ -509,11 +509,13 @@ class Swarm:
                     # disarmed on the ground before it took off: an autopilot disarms a
                     # landed drone after its disarm delay (PX4 COM_DISARM_LAND, ArduPilot
                     # DISARM_DELAY), which can pass between the arm and the mission start
-                    # when the last phase ended in RTL; armed again now, in AUTO
+                    # when the last phase ended in RTL. Armed and started again (arm may
+                    # leave AUTO first where the firmware cannot arm in it: ArduCopter)
                     notes.append(f"disarmed on the ground before it took off (mode "
-                                 f"{st.mode}); armed again")
+                                 f"{st.mode}); armed and started again")
                     try:
                         await a.arm()
+                        await a.start_mission()
                     except DroneswarmError as exc:
                         return out(False, f"disarmed before take-off and could not be "
                                           f"armed again: {exc}")
