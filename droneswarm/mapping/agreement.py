@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from droneswarm.mapping.config import MappingConfig
-from droneswarm.mapping.consistency import PairNoise
+from droneswarm.mapping.consistency import PairNoise, drift_variances
 from droneswarm.mapping.errors import MappingError
 from droneswarm.rotations import rotation_angle
 
@@ -122,11 +122,8 @@ def agreeing(stack: StackedPairs, pair: np.ndarray, r_from_s: np.ndarray,
     lp = np.linalg.norm(stack.p[rows] - ap, axis=-1)
     lq = np.linalg.norm(stack.q[rows] - aq, axis=-1)
     rho_t_r, rho_t_s, rho_r_r, rho_r_s = stack.rho[sp][e_sorted].T
-    var_r = 2.0 * stack.var_r_rad2[rows] + rho_r_r * lq + rho_r_s * lp
-    sep = np.maximum(lp, lq)
-    var_t = (2.0 * stack.var_t_m2[rows] + rho_t_r * lq + rho_t_s * lp
-             + 2.0 * stack.var_r_rad2[rows] * sep**2
-             + (rho_r_r * lq + rho_r_s * lp) * sep**2 / 3.0)
+    var_t, var_r = drift_variances(2.0 * stack.var_t_m2[rows], 2.0 * stack.var_r_rad2[rows],
+                                   (rho_t_r, rho_t_s, rho_r_r, rho_r_s), lp, lq)
     k = config.pcm_k_sigma
     gate_t = np.maximum(k * np.sqrt(var_t), config.pcm_gate_m)
     pred = np.empty((m, 3))

@@ -27,7 +27,13 @@ import numpy as np
 
 from droneswarm.mapping.agreement import StackedPairs, agreeing
 from droneswarm.mapping.config import MappingConfig
-from droneswarm.mapping.consistency import PairNoise, consistency_matrix, max_clique, prefilter
+from droneswarm.mapping.consistency import (
+    PairNoise,
+    consistency_matrix,
+    drift_variances,
+    max_clique,
+    prefilter,
+)
 from droneswarm.mapping.geometry import inverse, project_yaw, umeyama
 from droneswarm.rotations import rotation_angle
 
@@ -135,11 +141,9 @@ def agreeing_rows(c: Correspondences, noise: PairNoise, r_from_s: np.ndarray,
     p, q, h, oriented = c.arrays()
     lp = np.linalg.norm(p - anchor_p, axis=1)
     lq = np.linalg.norm(q - anchor_q, axis=1)
-    var_r = 2.0 * noise.var_r_rad2 + noise.rho_r_r * lq + noise.rho_r_s * lp
-    sep = np.maximum(lp, lq)
-    var_t = (2.0 * noise.var_t_m2 + noise.rho_t_r * lq + noise.rho_t_s * lp
-             + 2.0 * noise.var_r_rad2 * sep**2
-             + (noise.rho_r_r * lq + noise.rho_r_s * lp) * sep**2 / 3.0)
+    var_t, var_r = drift_variances(
+        2.0 * noise.var_t_m2, 2.0 * noise.var_r_rad2,
+        (noise.rho_t_r, noise.rho_t_s, noise.rho_r_r, noise.rho_r_s), lp, lq)
     k = config.pcm_k_sigma
     gate_t = np.maximum(k * np.sqrt(var_t), config.pcm_gate_m)
     gate_r = np.maximum(k * np.sqrt(var_r), config.pcm_gate_rad)

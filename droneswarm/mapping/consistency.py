@@ -54,18 +54,33 @@ def _dist(a: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("...k,...k->...", a, a))
 
 
+def drift_variances(var_t_m2: np.ndarray, var_r_rad2: np.ndarray,
+                    rho: tuple[np.ndarray | float, np.ndarray | float, np.ndarray | float,
+                               np.ndarray | float],
+                    lp: np.ndarray, lq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Translation and rotation variances of a difference whose constraints' own
+    variances sum to var_t_m2 / var_r_rad2, over lp (s side) and lq (r side) metres of
+    separation: each frame's drift over its side's distance, rho (rho_t_r, rho_t_s,
+    rho_r_r, rho_r_s per metre), and the rotation variance's lever arm. Elementwise (any
+    broadcastable shapes); the one rule of the PCM test (gate_variances), the agreement
+    of rows with a fitted transform (alignment.agreeing_rows) and its batched form
+    (agreement.agreeing)."""
+    rho_t_r, rho_t_s, rho_r_r, rho_r_s = rho
+    var_r = var_r_rad2 + rho_r_r * lq + rho_r_s * lp
+    sep = np.maximum(lp, lq)
+    var_t = (var_t_m2 + rho_t_r * lq + rho_t_s * lp + var_r_rad2 * sep**2
+             + (rho_r_r * lq + rho_r_s * lp) * sep**2 / 3.0)
+    return var_t, var_r
+
+
 def gate_variances(noise: PairNoise, rows: np.ndarray, cols: np.ndarray | slice,
                    lp: np.ndarray, lq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Translation and rotation variances (len(rows), n) of the difference of two
     constraints separated by lp (s side) and lq (r side) metres."""
-    var_r = (noise.var_r_rad2[rows, None] + noise.var_r_rad2[None, cols]
-             + noise.rho_r_r * lq + noise.rho_r_s * lp)
-    sep = np.maximum(lp, lq)
-    var_t = (noise.var_t_m2[rows, None] + noise.var_t_m2[None, cols]
-             + noise.rho_t_r * lq + noise.rho_t_s * lp
-             + (noise.var_r_rad2[rows, None] + noise.var_r_rad2[None, cols]) * sep**2
-             + (noise.rho_r_r * lq + noise.rho_r_s * lp) * sep**2 / 3.0)
-    return var_t, var_r
+    return drift_variances(noise.var_t_m2[rows, None] + noise.var_t_m2[None, cols],
+                           noise.var_r_rad2[rows, None] + noise.var_r_rad2[None, cols],
+                           (noise.rho_t_r, noise.rho_t_s, noise.rho_r_r, noise.rho_r_s),
+                           lp, lq)
 
 
 def consistency_rows(rows: np.ndarray, p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray,
