@@ -16,17 +16,19 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from droneswarm.mapping.clique_marginals import joint_covariances
+
 
 def loo_chi2(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
              factors: dict[tuple, gtsam.NonlinearFactor]) -> dict[tuple, float]:
-    """Deleted-residual chi2 of each factor (already in graph) at values; inf if singular."""
-    marginals = gtsam.Marginals(graph, values)
+    """Deleted-residual chi2 of each factor (already in graph) at values; inf if singular.
+    The joint marginals come from one pass over one elimination (clique_marginals)."""
+    items = list(factors.items())
+    covs = joint_covariances(graph, values, [list(f.keys()) for _, f in items])
     out: dict[tuple, float] = {}
-    for cid, f in factors.items():
+    for (cid, f), s in zip(items, covs, strict=True):
         lin = f.linearize(values)
         a, b = lin.jacobian()
-        keys = list(f.keys())
-        s = marginals.jointMarginalCovariance(keys).fullMatrix()
         m = np.eye(len(b)) - a @ s @ a.T
         try:
             out[cid] = float(b @ np.linalg.solve(m, b))
@@ -44,5 +46,5 @@ def innovation_chi2(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     Raises RuntimeError when graph has no marginals (singular)."""
     lin = factor.linearize(values)
     a, b = lin.jacobian()
-    s = gtsam.Marginals(graph, values).jointMarginalCovariance(list(factor.keys())).fullMatrix()
+    (s,) = joint_covariances(graph, values, [list(factor.keys())])
     return float(b @ np.linalg.solve(np.eye(len(b)) + a @ s @ a.T, b))
