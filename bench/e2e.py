@@ -484,6 +484,9 @@ async def run_size(n: int, args: argparse.Namespace, mode: str = "stream") -> Ro
                 probe.window_end_us = wall_time_us()
                 spans = merge_spans_s(sup.versions, probe.window_start_us,
                                       probe.window_end_us)
+                adopted_s = [(v.cut_us - probe.window_start_us) / 1e6 for v in sup.versions
+                             if v.adopt is not None
+                             and probe.window_start_us <= v.cut_us < probe.window_end_us]
                 wall = time.perf_counter() - wall0
                 cpu = time.process_time() - cpu0
                 wcpu = sum(proc_cpu_s(p) for p in pids) - wcpu0
@@ -508,6 +511,8 @@ async def run_size(n: int, args: argparse.Namespace, mode: str = "stream") -> Ro
             dropped = sum(a.state.events_dropped for a in sup.adapters.values())
     teardown_s = time.perf_counter() - t_down
     PROBE.clear()
+    if args.timeline:
+        print_timeline(probe, adopted_s)
     if args.profile_dir is not None:
         for i, prof in enumerate(probe.profiles):
             prof.dump_stats(str(args.profile_dir / f"steps-{n}-half{i + 1}.prof"))
@@ -564,6 +569,27 @@ def summarize(probe: Probe, n: int, wall: float, cpu: float, wcpu: float, fcpu: 
         inputs_ms=(_pct(probe.inputs_ms, 50), max(probe.inputs_ms, default=math.nan)),
         inputs_cpu_ms=_pct(probe.inputs_cpu_ms, 50), load=os.getloadavg()[0],
     )  # fmt: skip
+
+
+def print_timeline(probe: Probe, adopted_s: list[float], bin_s: float = 5.0) -> None:
+    """Each bin_s of the window whose world latency reached 1 s: where the p99 comes from."""
+    bins: dict[int, list[float]] = {}
+    for t, lat in probe.world:
+        bins.setdefault(int(t // bin_s), []).append(lat)
+    print("  timeline (bins with world latency >= 1 s): t s | max / p50 ms | version CPU "
+          "max ms | loop lag max ms | adoptions (cut s)")
+    for b in sorted(bins):
+        lats = bins[b]
+        if max(lats) < 1000.0:
+            continue
+        lo, hi = b * bin_s, (b + 1) * bin_s
+        vc = [c for t, c in probe.version_cpu if lo <= t < hi]
+        lag = [x for (t, _), x in zip(probe.queue, probe.loop_lag_ms, strict=False)
+               if lo <= t < hi]
+        ad = [f"{a:.1f}" for a in adopted_s if lo - bin_s <= a < hi]
+        print(f"    {lo:6.0f} | {max(lats):6.0f} / {_pct(lats, 50):5.0f} | "
+              f"{max(vc, default=math.nan):7.0f} | {max(lag, default=math.nan):6.0f} | "
+              f"{', '.join(ad) or '-'}", flush=True)
 
 
 def merge_spans_s(versions: list[VersionRecord], t0_us: int, t1_us: int) -> list[float]:
@@ -640,6 +666,9 @@ async def main() -> None:
                     help="a setting for every run (repeatable), e.g. supervisor.merge_duty=1")
     ap.add_argument("--profile-dir", type=Path, default=None,
                     help="cProfile the versions of each half of the window, written here")
+    ap.add_argument("--timeline", action="store_true",
+                    help="print each 5 s of the window whose world latency reached 1 s: "
+                         "its max latency, version CPU, loop lag and adoptions")
     args = ap.parse_args()
     if args.sizes is None:
         args.sizes = "4,16" if args.quick else "4,16,64"

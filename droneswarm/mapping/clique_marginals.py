@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dtrtri
 
 
 @dataclass
@@ -139,7 +139,9 @@ def joint_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
 def _joint(cl: _Clique, parent: tuple[_Clique, np.ndarray] | None,
            dims: dict[int, int]) -> np.ndarray:
     """(n, n) joint covariance of cl's keys (frontal then separator)."""
-    r_inv = solve_triangular(cl.r, np.eye(cl.n_frontal), lower=False)
+    r_inv, info = dtrtri(cl.r, lower=0)  # LAPACK directly: scipy's wrapper costs more
+    if info != 0:  # on these small blocks than the inverse itself
+        raise RuntimeError(f"joint_covariances: a singular conditional (dtrtri info {info})")
     if parent is None or cl.s.shape[1] == 0:
         return r_inv @ r_inv.T
     pc, pj = parent
