@@ -59,8 +59,8 @@ def observations(seed: int, n: int) -> list[Contribution]:
 
 
 def per_obs_ms(mod: ModuleType, held: list[Contribution], new: list[Contribution],
-               late: bool) -> float:
-    """Median ms of add + estimate(newest) over the new observations."""
+               late: bool) -> tuple[float, float]:
+    """Median and largest ms of add + estimate(newest) over the new observations."""
     trk = mod.TargetTracker()
     for o in held:
         trk.add(o)
@@ -76,7 +76,7 @@ def per_obs_ms(mod: ModuleType, held: list[Contribution], new: list[Contribution
         newest = max(newest, o.time_us)
         trk.estimate(newest)
         costs.append(time.perf_counter() - t0)
-    return 1000 * statistics.median(costs)
+    return 1000 * statistics.median(costs), 1000 * max(costs)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -91,18 +91,22 @@ def main(argv: list[str] | None = None) -> int:
     seeds = [int(s) for s in args.seeds.split(",")]
     print(f"add + estimate per new observation, ms (median per run; range over seeds "
           f"{seeds}); late={args.late}")
-    print(f"{'held':>7} {'this':>17} {args.baseline:>19} {'speed-up':>9}")
+    print(f"{'held':>7} {'this median':>17} {args.baseline + ' median':>19} {'speed-up':>9} "
+          f"{'this max':>17} {args.baseline + ' max':>19}")
     for n in [int(s) for s in args.sizes.split(",")]:
         mine, theirs = [], []
         for seed in seeds:
             obs = observations(seed, n + args.new)
             held, new = obs[:n], obs[n:]
             mine.append(per_obs_ms(ours, held, new, args.late))
-            # the baseline re-filters everything per query: fewer timed observations
-            theirs.append(per_obs_ms(base, held, new[:max(3, args.new * 100 // max(n, 1))],
+            # the baseline may re-filter everything per query: fewer timed observations
+            theirs.append(per_obs_ms(base, held, new[:max(6, args.new * 100 // max(n, 1))],
                                      args.late))
-        print(f"{n:>7} {min(mine):7.3f}-{max(mine):7.3f} {min(theirs):9.3f}-"
-              f"{max(theirs):9.3f} {statistics.median(theirs) / statistics.median(mine):8.0f}x")
+        med_m, max_m = [m for m, _ in mine], [x for _, x in mine]
+        med_t, max_t = [m for m, _ in theirs], [x for _, x in theirs]
+        print(f"{n:>7} {min(med_m):7.3f}-{max(med_m):9.3f} {min(med_t):9.3f}-"
+              f"{max(med_t):9.3f} {statistics.median(med_t) / statistics.median(med_m):8.0f}x "
+              f"{min(max_m):7.3f}-{max(max_m):9.3f} {min(max_t):9.3f}-{max(max_t):9.3f}")
         sys.stdout.flush()
     return 0
 

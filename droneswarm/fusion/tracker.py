@@ -6,8 +6,12 @@ canonical order (time_us, source, seq), each gated by a chi-squared test of its
 innovation against the prediction, so the track is a function of the set of observations
 whatever the arrival order. The filter keeps its walk up to the newest observation it
 has processed and extends it when observations arrive after that tail (the common case:
-cost per observation flat over the flight); one older than the tail makes it filter the
-whole set again (counted in late_observations and refilters). Both give the same bits.
+cost per observation flat over the flight). One older than the tail (counted in
+late_observations and refilters) makes it filter again from the last step before it
+that the new observation cannot have changed: an accepted step whose walk so far read
+only observations before it (a start test reads its whole window and the next one). With
+many drones one link is often a little behind another, so a late sighting is usually
+seconds old and this re-walks seconds, not the flight. All give the same bits.
 Process noise: white acceleration of std tracker_accel_std_mps2.
 
 Robust start: the track starts at the first observation that has, within
@@ -102,12 +106,18 @@ class TargetTracker:
         # of the start tests the walk made whose window may still take new observations.
         self._states: list[_State | None] = []
         self._accepted: list[bool] = []
+        # _reach[i]: the highest index the walk had read when it finished step i (an upper
+        # bound); with _accepted[i], the walk may resume at i + 1 after an insertion above it
+        self._reach: list[int] = []
         self._done = 0
         self._tail: tuple[_State | None, int, int] | None = None
+        self._tail_reach = -1
         self._starts: list[int] = []
-        self._stale = False  # a change before the processed tail: filter everything again
+        self._stale = False  # a removal: filter everything again
+        self._late_from: int | None = None  # lowest index of an observation added late
         self.late_observations = 0  # observations that came before the processed tail
-        self.refilters = 0  # full re-filters (late observations, removals)
+        self.refilters = 0  # re-filters from before the tail (late observations, removals)
+        self.steps_walked = 0  # filter steps taken (a re-filter's cost, for tests / benches)
         self._equivocated: dict[ContributionId, set[bytes]] = {}
         self.duplicates = 0
         self.invalid = 0
@@ -155,7 +165,7 @@ class TargetTracker:
         self._by_id[cid] = obs
         if pos < self._done:
             self.late_observations += 1
-            self._stale = True
+            self._late_from = pos if self._late_from is None else min(self._late_from, pos)
         return AddResult("accepted", cid)
 
     @property
@@ -250,13 +260,19 @@ class TargetTracker:
         obs = self._obs
         if self._done == len(obs) and not self._stale:
             return
+        late, self._late_from = self._late_from, None
         full = self._stale or self._done == 0
-        if full:
+        if full or late is not None:
             if self._done > 0:
                 self.refilters += 1
-            self._states, self._accepted, self._starts = [], [], []
-            self._done, self._tail = 0, None
-            i = 0
+            i = 0 if full or late is None else self._resume_point(late)
+            del self._states[i:], self._accepted[i:], self._reach[i:]
+            self._starts = [j for j in self._starts if j < i]
+            if i == 0:
+                self._tail, self._tail_reach = None, -1
+            else:  # the walk as it stood after accepting step i - 1
+                self._tail, self._tail_reach = (self._states[i - 1], 0, 0), self._reach[i - 1]
+            self._done = i
         else:
             t_new = obs[self._done].time_us
             window = self.config.tracker_init_window_us
@@ -266,36 +282,56 @@ class TargetTracker:
                 k += 1
             if k < len(starts):  # a start test that the new observations could change
                 i = starts[k]
-                del self._states[i:], self._accepted[i:], starts[k:]
-                self._tail = None
+                del self._states[i:], self._accepted[i:], self._reach[i:], starts[k:]
+                self._tail = None  # (its reach stays the old tail's: an upper bound)
             else:
                 i = self._done
             del starts[:k]  # older start tests can no longer be changed by appends
         self._stale = False
         self._walk(i)
 
+    def _resume_point(self, late: int) -> int:
+        """The step to filter again from after observations were inserted at index late
+        and above: one after the last accepted step before late whose walk had read only
+        observations below late (then nothing it did can change, and the loop's state there
+        is that step's: the track, no streak of rejections), else 0."""
+        accepted, reach = self._accepted, self._reach
+        i = min(late, len(accepted))
+        while i > 0 and not (accepted[i - 1] and reach[i - 1] < late):
+            i -= 1
+        return i
+
     def _walk(self, i: int) -> None:
         """The filter loop from step i on (states and accepted hold the steps before)."""
         bound = chi2_bound(self.config.gate_confidence, _H_DIM)
+        window = self.config.tracker_init_window_us
         obs = self._obs
-        states, accepted = self._states, self._accepted
+        states, accepted, reach_at = self._states, self._accepted, self._reach
         grow = len(obs) - len(states)
         states.extend([None] * grow)
         accepted.extend([False] * grow)
+        reach_at.extend([len(obs)] * grow)
         if self._tail is not None:
             track, streak, streak_start = self._tail
         else:
             track, streak, streak_start = None, 0, 0
+        reach = self._tail_reach
         while i < len(obs):
             ob = obs[i]
+            self.steps_walked += 1
             if track is None:
                 self._starts.append(i)
+                # the test reads its window and, by where the window ends, the next one
+                reach = max(reach, bisect.bisect_right(
+                    self._orders, (ob.time_us + window, (3, 0, ""), 0)))
                 if self._consistent_start(i):
                     track = self._start(ob)
                     accepted[i], streak = True, 0
                 states[i] = track
+                reach_at[i] = reach
                 i += 1
                 continue
+            reach = max(reach, i)
             y_mat, y_vec = self._predict(track.y_mat, track.y_vec,
                                          (ob.time_us - track.time_us) * 1e-6)
             p = np.linalg.inv(y_mat)
@@ -311,6 +347,7 @@ class TargetTracker:
                 track = _State(ob.time_us, y_mat, y_vec)
                 accepted[i], streak = True, 0
                 states[i] = track
+                reach_at[i] = reach
                 i += 1
                 continue
             streak += 1
@@ -325,6 +362,7 @@ class TargetTracker:
                 continue
             i += 1
         self._tail = (track, streak, streak_start)
+        self._tail_reach = reach
         self._done = len(obs)
 
     def estimate(self, time_us: int) -> TrackEstimate:

@@ -133,3 +133,94 @@ def test_a_pending_start_is_decided_again_when_its_window_fills() -> None:
     batch.add(a)
     assert batch.estimate(b.time_us).mean.tobytes() == est.mean.tobytes()
     assert trk.estimate(a.time_us).accepted_ids == (a.id,)
+
+
+@settings(max_examples=100, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 70), n_sources=st.integers(1, 3),
+       gap_every=st.sampled_from([0, 5, 11]), outlier_rate=st.sampled_from([0.1, 0.3, 0.6]),
+       jump_at=st.integers(0, 80), reinit=st.integers(1, 4),
+       window_s=st.sampled_from([1, 3, 10]), late=st.lists(st.integers(0, 69), max_size=8),
+       hold=st.integers(1, 40))
+def test_a_re_filter_from_the_last_safe_step_equals_a_full_one(
+        seed: int, n: int, n_sources: int, gap_every: int, outlier_rate: float,
+        jump_at: int, reinit: int, window_s: int, late: list[int], hold: int) -> None:
+    """Late sightings resume the walk from the last accepted step before them whose walk
+    read nothing at or above them. Short re-start streaks and windows make re-starts and
+    pending start tests common, so a resume point that is one step too high, a start
+    test's window end read one short, or a stale tail would show here: the live tracker,
+    queried after every sighting, against a fresh one fed the same set."""
+    cfg = FusionConfig(tracker_reinit_after=reinit, tracker_init_window_us=window_s * 1_000_000)
+    obs = flight(seed, n, n_sources, gap_every, outlier_rate, jump_at)
+    held = sorted({i for i in late if i < n})
+    order = [i for i in range(n) if i not in held]
+    for k, i in enumerate(held):  # each held one arrives `hold` sightings after its time
+        order.insert(min(len(order), i + hold + k), i)
+    times = sorted({o.time_us for o in obs} | {obs[-1].time_us + 3_000_000})
+    live = TargetTracker(cfg)
+    for k, i in enumerate(order):
+        assert live.add(obs[i]).ok
+        if k % 2:  # queries extend the walk in between
+            snapshot(live, times[-1:])
+        if i in held or k == len(order) - 1:  # where a resume happens, and the end
+            batch = TargetTracker(cfg)
+            for j in sorted(order[:k + 1]):
+                batch.add(obs[j])
+            assert snapshot(live, times) == snapshot(batch, times)
+
+
+def test_a_late_sighting_re_walks_from_just_before_it_not_the_flight() -> None:
+    """300 sightings in time order, then one from a second drone's slower link, a few
+    sightings old: the walk resumes just before it (a handful of steps), not from the
+    start (300), and gives the full re-filter's bits."""
+    obs = flight(3, 300, 1, 0, 0.0, 10_000)
+    trk = TargetTracker()
+    for o in obs[:2]:
+        trk.add(o)
+    for o in obs[2:]:
+        trk.add(o)
+        trk.estimate(o.time_us)
+    walked = trk.steps_walked
+    t_late = (obs[-4].time_us + obs[-3].time_us) // 2
+    z = np.array([5.0, 2.0, -15.0]) + np.array([1.5, -0.5, 0.0]) * t_late * 1e-6
+    late = Contribution.from_mean_cov(9, 0, t_late, "target", z, R)
+    trk.add(late)
+    got = trk.estimate(obs[-1].time_us)
+    assert trk.late_observations == 1 and trk.refilters == 1
+    assert trk.steps_walked - walked <= 5, trk.steps_walked - walked
+    assert late.id in got.accepted_ids
+    batch = TargetTracker()
+    for o in [*obs, late]:
+        batch.add(o)
+    want = batch.estimate(obs[-1].time_us)
+    assert (got.mean.tobytes(), got.cov.tobytes(), got.accepted_ids) == (
+        want.mean.tobytes(), want.cov.tobytes(), want.accepted_ids)
+
+
+def test_a_late_sighting_inside_a_start_window_decides_that_start_again() -> None:
+    """Drone 1 starts the track from two sightings (0 s, 1 s); drone 2's sighting at 5 s,
+    far from them, arrives after drone 1's sightings at 12 s and on. It lands just past
+    the start test's window end in canonical order (the next index, which the test read to
+    know where its window ends), yet inside the window in time: with two drones in the
+    window and only drone 1's sightings consistent, that start no longer holds. Resuming
+    after the start would keep it; the walk must re-decide it."""
+    def at(src: int, seq: int, t_s: float, x_m: float) -> Contribution:
+        return Contribution.from_mean_cov(src, seq, int(t_s * 1e6), "target",
+                                          [x_m, 0.0, -10.0], R)
+    early = [at(1, 0, 0.0, 0.0), at(1, 1, 1.0, 1.0)]
+    later = [at(1, 2 + k, 12.0 + k, 12.0 + k) for k in range(6)]
+    odd = at(2, 0, 5.0, 80.0)
+    trk = TargetTracker()
+    for o in early + later:
+        trk.add(o)
+        if o is not early[0]:
+            trk.estimate(o.time_us)
+    assert early[0].id in trk.estimate(later[-1].time_us).accepted_ids
+    trk.add(odd)
+    got = trk.estimate(later[-1].time_us)
+    batch = TargetTracker()
+    for o in [odd, *later, *early]:
+        batch.add(o)
+    want = batch.estimate(later[-1].time_us)
+    assert early[0].id not in want.accepted_ids  # the two-drone rule undid that start
+    assert (got.mean.tobytes(), got.accepted_ids, got.rejected_ids) == (
+        want.mean.tobytes(), want.accepted_ids, want.rejected_ids)
