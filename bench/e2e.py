@@ -63,6 +63,7 @@ import contextlib
 import cProfile
 import math
 import os
+import pstats
 import signal
 import statistics
 import sys
@@ -96,6 +97,7 @@ ALT_M = 20.0  # flight altitude above the origin
 FIELD_M = 100.0  # the default survey field: 0..100 m north and east
 GOTO_PERIOD_S = 6.0  # each drone gets a new point this often
 SAMPLE_PERIOD_S = 0.5  # queue depth / loop lag sampling
+SLOW_VERSION_S = 0.2  # --profile-dir: versions of at least this much CPU profiled apart
 
 
 # ---- CPU time of other processes --------------------------------------------------------
@@ -179,8 +181,8 @@ class Probe:
     window_start_us: int = 0
     window_end_us: int = 2**62
     half_s: float = math.inf  # the window's first half ends here (s after its start)
-    profiles: tuple[cProfile.Profile, cProfile.Profile] = field(
-        default_factory=lambda: (cProfile.Profile(), cProfile.Profile()))
+    profile_parts: tuple[list[cProfile.Profile], ...] = field(
+        default_factory=lambda: ([], [], []))  # first half, second half, slow versions
     pending: dict[int, deque[tuple[int, int]]] = field(default_factory=dict)
     ingest: list[tuple[float, float]] = field(default_factory=list)  # (t_s, latency_ms)
     world: list[tuple[float, float]] = field(default_factory=list)
@@ -247,7 +249,8 @@ def patch_build_timers(probe_of: list[Probe], profile_dir: Path | None = None) -
     """Time every version's build and every background merge in the thread that runs it
     (module functions, looked up at call time by the supervisor and the stream); with
     profile_dir, also cProfile the versions of each half of the window (written there as
-    `steps-N-half{1,2}.prof` at the end of the run of N drones)."""
+    `steps-N-half{1,2}.prof` at the end of the run of N drones; versions of at least
+    SLOW_VERSION_S of CPU go to `steps-N-slow.prof` instead)."""
     step, batch, epoch = supervisor_mod._stream_step, supervisor_mod._build, stream_mod._run_epoch
 
     def timed(fn: Any, merge: bool) -> Any:
@@ -255,15 +258,17 @@ def patch_build_timers(probe_of: list[Probe], profile_dir: Path | None = None) -
             p = probe_of[0] if probe_of else None
             prof = None
             if profile_dir is not None and not merge and p is not None and p.window_start_us:
-                t_s = (wall_time_us() - p.window_start_us) / 1e6
-                prof = p.profiles[0 if t_s < p.half_s else 1]
+                prof = cProfile.Profile()  # one per version: slow ones are kept apart
                 prof.enable()
             c0 = time.thread_time()
             try:
                 return fn(*a)
             finally:
-                if prof is not None:
+                if prof is not None and p is not None:
                     prof.disable()
+                    t_s = (wall_time_us() - p.window_start_us) / 1e6
+                    slow = time.thread_time() - c0 >= SLOW_VERSION_S
+                    p.profile_parts[2 if slow else 0 if t_s < p.half_s else 1].append(prof)
                 if p is not None and p.window_start_us:
                     cpu = time.thread_time() - c0
                     t_s = (wall_time_us() - p.window_start_us) / 1e6
@@ -514,8 +519,13 @@ async def run_size(n: int, args: argparse.Namespace, mode: str = "stream") -> Ro
     if args.timeline:
         print_timeline(probe, adopted_s)
     if args.profile_dir is not None:
-        for i, prof in enumerate(probe.profiles):
-            prof.dump_stats(str(args.profile_dir / f"steps-{n}-half{i + 1}.prof"))
+        for name, part in zip(("half1", "half2", "slow"), probe.profile_parts, strict=True):
+            if part:
+                stats = pstats.Stats(part[0])
+                for prof in part[1:]:
+                    stats.add(prof)
+                stats.dump_stats(str(args.profile_dir / f"steps-{n}-{name}.prof"))
+            print(f"  profile {name}: {len(part)} versions", flush=True)
     return summarize(probe, n, wall, cpu, wcpu, fcpu, dropped, fails[0], args.duration_s,
                      setup_s, teardown_s, mode, mb, spans)
 
@@ -665,7 +675,8 @@ async def main() -> None:
     ap.add_argument("--config", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="a setting for every run (repeatable), e.g. supervisor.merge_duty=1")
     ap.add_argument("--profile-dir", type=Path, default=None,
-                    help="cProfile the versions of each half of the window, written here")
+                    help="cProfile the versions of each half of the window, written here "
+                         "(steps-N-half1/2.prof; versions of over 0.2 s CPU in steps-N-slow.prof)")
     ap.add_argument("--timeline", action="store_true",
                     help="print each 5 s of the window whose world latency reached 1 s: "
                          "its max latency, version CPU, loop lag and adoptions")
