@@ -43,6 +43,10 @@ def _dims(values: gtsam.Values) -> dict[int, int]:
     return {int(k): int(zero.at(k).shape[0]) for k in values.keys()}
 
 
+class _Unsupported(Exception):
+    """A conditional this pass does not read (a constrained noise model): use gtsam's."""
+
+
 def joint_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                       key_sets: Sequence[Sequence[int]]) -> list[np.ndarray]:
     """The joint marginal covariance of each key set (the keys of one factor of graph,
@@ -50,8 +54,19 @@ def joint_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
 
     Returns one (sum of dims, sum of dims) array per set. A set whose keys share no
     clique (keys of no common factor, such as a factor not in graph) is answered by
-    gtsam.Marginals, at its cost. Raises RuntimeError when the linearised graph is
-    singular, as gtsam.Marginals does."""
+    gtsam.Marginals, at its cost, and so is every set when the elimination holds a
+    constrained (zero-sigma) conditional. Raises RuntimeError when the linearised graph
+    is singular, as gtsam.Marginals does."""
+    try:
+        return _joint_covariances(graph, values, key_sets)
+    except _Unsupported:
+        marginals = gtsam.Marginals(graph, values)
+        return [marginals.jointMarginalCovariance([int(k) for k in ks]).fullMatrix()
+                for ks in key_sets]
+
+
+def _joint_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                       key_sets: Sequence[Sequence[int]]) -> list[np.ndarray]:
     lin = graph.linearize(values)
     tree = lin.eliminateMultifrontal()
     dims = _dims(values)
@@ -66,7 +81,7 @@ def joint_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         first = int(cond.firstFrontalKey())
         if first not in cliques:
             if cond.get_model() is not None:  # not a unit conditional (constrained)
-                raise RuntimeError("joint_covariances: a constrained conditional")
+                raise _Unsupported
             r = np.asarray(cond.R(), dtype=float)
             keys = [int(k) for k in cond.keys()]
             offsets: dict[int, int] = {}

@@ -14,6 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from droneswarm.mapping import clique_marginals
 from droneswarm.mapping.clique_marginals import joint_covariances
 from droneswarm.mapping.leave_one_out import loo_chi2
 
@@ -137,3 +138,17 @@ def test_loo_chi2_is_the_deleted_residual_of_linear_least_squares() -> None:
         s = gtsam.Marginals(rest, opt).jointMarginalCovariance(keys).fullMatrix()
         want = float(r @ np.linalg.solve(np.eye(len(r)) + a @ s @ a.T, r))
         assert chi == pytest.approx(want, rel=1e-6, abs=1e-9)
+
+
+def test_a_constrained_prior_falls_back_to_gtsam() -> None:
+    """A zero-sigma prior eliminates to a constrained conditional, which the pass does
+    not read: every set is then gtsam's own answer, not an error."""
+    g, v = _graph(5, 12, 3, False, prior=False)
+    g.add(gtsam.PriorFactorPose2(0, gtsam.Pose2(), gtsam.noiseModel.Constrained.All(3)))
+    sets = [[0, 1], [3, 4], [7]]
+    with pytest.raises(clique_marginals._Unsupported):  # the pass itself does not read it
+        clique_marginals._joint_covariances(g, v, sets)
+    got = joint_covariances(g, v, sets)
+    ref = gtsam.Marginals(g, v)
+    for ks, s in zip(sets, got, strict=True):
+        np.testing.assert_array_equal(s, ref.jointMarginalCovariance(ks).fullMatrix())
