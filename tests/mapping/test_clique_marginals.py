@@ -25,34 +25,23 @@ def _graph(seed: int, n: int, n_closures: int, three_d: bool,
     rng = np.random.default_rng(seed)
     g = gtsam.NonlinearFactorGraph()
     v = gtsam.Values()
-    if three_d:
-        noise = gtsam.noiseModel.Diagonal.Sigmas(rng.uniform(0.01, 0.2, 6))
+    dof = 6 if three_d else 3
+    noise = gtsam.noiseModel.Diagonal.Sigmas(rng.uniform(0.01, 0.2, dof))
+    pose_t, between, prior_t = ((gtsam.Pose3, gtsam.BetweenFactorPose3, gtsam.PriorFactorPose3)
+                                if three_d else
+                                (gtsam.Pose2, gtsam.BetweenFactorPose2, gtsam.PriorFactorPose2))
 
-        def rel() -> gtsam.Pose3:
+    def rel() -> gtsam.Pose2 | gtsam.Pose3:
+        if three_d:
             return gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(0, 0.3, 3)), rng.normal(0, 1, 3))
+        return gtsam.Pose2(*rng.normal(0, 1, 2), rng.normal(0, 0.5))
 
-        pose = gtsam.Pose3()
-        for i in range(n):
-            v.insert(i, pose)
-            pose = pose.compose(rel())
-        between = gtsam.BetweenFactorPose3
-        if prior:
-            g.add(gtsam.PriorFactorPose3(0, gtsam.Pose3(),
-                                         gtsam.noiseModel.Isotropic.Sigma(6, 0.01)))
-    else:
-        noise = gtsam.noiseModel.Diagonal.Sigmas(rng.uniform(0.01, 0.2, 3))
-
-        def rel() -> gtsam.Pose2:  # type: ignore[misc]
-            return gtsam.Pose2(*rng.normal(0, 1, 2), rng.normal(0, 0.5))
-
-        pose = gtsam.Pose2()
-        for i in range(n):
-            v.insert(i, pose)
-            pose = pose.compose(rel())
-        between = gtsam.BetweenFactorPose2
-        if prior:
-            g.add(gtsam.PriorFactorPose2(0, gtsam.Pose2(),
-                                         gtsam.noiseModel.Isotropic.Sigma(3, 0.01)))
+    pose = pose_t()
+    for i in range(n):
+        v.insert(i, pose)
+        pose = pose.compose(rel())
+    if prior:
+        g.add(prior_t(0, pose_t(), gtsam.noiseModel.Isotropic.Sigma(dof, 0.01)))
     for i in range(n - 1):
         g.add(between(i, i + 1, rel(), noise))
     for _ in range(n_closures):
