@@ -29,6 +29,7 @@ again. The same id with two contents is an equivocation: both versions are exclu
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass
 from itertools import compress
 from operator import not_
@@ -43,6 +44,7 @@ from droneswarm.fusion.gating import chi2_bound
 from droneswarm.fusion.results import AddResult
 
 _H_DIM = 3
+_DIAG3 = np.arange(3)
 
 
 @dataclass(frozen=True)
@@ -182,10 +184,21 @@ class TargetTracker:
 
     # ------------------------------------------------------------------ filtering
     def _q(self, dt_s: float) -> np.ndarray:
+        """(6, 6) white-acceleration process noise over dt_s: q [[dt^3/3 I, dt^2/2 I],
+        [dt^2/2 I, dt I]]. Filled in place rather than with np.block, which was a quarter
+        of a re-filter's time; the same bits for dt_s >= +0.0 (the zeros are +0.0 either
+        way), so a negative one, -0.0 included, takes the np.block path."""
         q = self.config.tracker_accel_std_mps2 ** 2
-        i3 = np.eye(3)
-        return q * np.block([[dt_s ** 3 / 3 * i3, dt_s ** 2 / 2 * i3],
-                             [dt_s ** 2 / 2 * i3, dt_s * i3]])
+        if not (dt_s >= 0.0 and math.copysign(1.0, dt_s) > 0.0):
+            i3 = np.eye(3)
+            return q * np.block([[dt_s ** 3 / 3 * i3, dt_s ** 2 / 2 * i3],
+                                 [dt_s ** 2 / 2 * i3, dt_s * i3]])
+        out = np.zeros((6, 6))
+        out[_DIAG3, _DIAG3] = dt_s ** 3 / 3
+        out[_DIAG3, _DIAG3 + 3] = dt_s ** 2 / 2
+        out[_DIAG3 + 3, _DIAG3] = dt_s ** 2 / 2
+        out[_DIAG3 + 3, _DIAG3 + 3] = dt_s
+        return q * out
 
     def _predict(self, y_mat: np.ndarray, y_vec: np.ndarray, dt_s: float,
                  ) -> tuple[np.ndarray, np.ndarray]:

@@ -224,3 +224,17 @@ def test_a_late_sighting_inside_a_start_window_decides_that_start_again() -> Non
     assert early[0].id not in want.accepted_ids  # the two-drone rule undid that start
     assert (got.mean.tobytes(), got.accepted_ids, got.rejected_ids) == (
         want.mean.tobytes(), want.accepted_ids, want.rejected_ids)
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(dt_s=st.one_of(st.floats(0.0, 1e4), st.floats(-10.0, 0.0), st.just(0.0),
+                      st.floats(1e-300, 1e-290)),
+       accel=st.floats(1e-3, 50.0))
+def test_process_noise_has_the_bits_of_the_block_formula(dt_s: float, accel: float) -> None:
+    """The filled-in-place Q is byte for byte the np.block one the tracker used, so the
+    track (and every recorded world version holding it) keeps its bits."""
+    trk = TargetTracker(FusionConfig(tracker_accel_std_mps2=accel))
+    i3 = np.eye(3)
+    want = accel ** 2 * np.block([[dt_s ** 3 / 3 * i3, dt_s ** 2 / 2 * i3],
+                                  [dt_s ** 2 / 2 * i3, dt_s * i3]])
+    assert trk._q(dt_s).tobytes() == want.tobytes()
