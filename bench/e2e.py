@@ -163,7 +163,10 @@ class FleetProcess:
             return
         p.send_signal(signal.SIGTERM)
         try:
-            await asyncio.wait_for(p.communicate(), 10.0)
+            out, _ = await asyncio.wait_for(p.communicate(), 10.0)
+            for line in out.decode(errors="replace").splitlines():
+                if line.startswith("sitl: stopped"):  # did the fleet keep real time?
+                    print(f"  {line}", flush=True)
         except TimeoutError:
             p.kill()
             await p.wait()

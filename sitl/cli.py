@@ -86,7 +86,7 @@ async def _run(fleet: SimFleet) -> None:
                 print(f"  vehicle {sysid}: listens on {fleet.host}:{port}   connect: {url}")
         print("Ctrl-C to stop.", flush=True)
         await stop.wait()
-    print(f"sitl: stopped at sim time {fleet.sim_time_s:.1f} s")
+    print(f"sitl: stopped at sim time {fleet.sim_time_s:.1f} s; the fleet {fleet.pacing()}")
 
 
 def _host_port(text: str) -> tuple[str, int]:

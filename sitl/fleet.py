@@ -306,6 +306,21 @@ class SimFleet:
                     wall0, sim0 = loop.time(), self._now_us
                 await asyncio.sleep(0)
 
+    def pacing(self) -> str:
+        """How well the fleet kept its pace against the wall clock, in words (for the end
+        of a run: a fleet that fell behind makes every latency measured against it late)."""
+        if self.speedup == 0.0:
+            return "stepped by its caller (no wall-clock pace)"
+        if math.isinf(self.speedup):
+            return "ran as fast as the CPU allowed"
+        if self.resyncs:
+            return (f"fell behind the wall clock by up to {self.max_lag_s:.1f} s and gave up "
+                    f"catching up {self.resyncs} time(s) (over {_MAX_LAG_S:g} s behind): "
+                    f"its sim time ran slower than speed-up {self.speedup:g}; too many "
+                    f"vehicles for this CPU?")
+        return (f"kept speed-up {self.speedup:g} (at most {1e3 * self.max_lag_s:.0f} ms behind "
+                f"the wall clock)")
+
     def stats(self) -> dict[str, Any]:
         return {
             "sim_time_s": self.sim_time_s,

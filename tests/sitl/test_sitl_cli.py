@@ -46,6 +46,7 @@ async def test_cli_prints_ports_and_exits_cleanly_on_sigint(make_gcs: object) ->
         out = (await proc.stdout.read()).decode()
         assert rc == 0
         assert "stopped at sim time" in out
+        assert "the fleet kept speed-up 5" in out or "fell behind the wall clock" in out
     finally:
         if proc.returncode is None:
             proc.kill()
@@ -90,3 +91,17 @@ def test_signing_key_file_gives_the_fleet_its_key(tmp_path) -> None:  # type: ig
     assert _signing_key(from_file) == kf.key
     hexed = argparse.Namespace(signing_key=None, signing_key_hex=kf.key_hex)
     assert _signing_key(hexed) == kf.key  # the hex `droneswarm keys new` prints: the same key
+
+
+def test_the_pacing_line_says_whether_the_fleet_kept_real_time() -> None:
+    """A fleet that fell behind says so at the end (a latency measured against it is
+    late by that much), one that kept its pace says how close it stayed."""
+    fleet = SimFleet(load_scenario(scenario_path("tiny")), speedup=1.0)
+    fleet.max_lag_s = 0.04
+    assert fleet.pacing() == "kept speed-up 1 (at most 40 ms behind the wall clock)"
+    fleet.max_lag_s, fleet.resyncs = 2.6, 3
+    assert fleet.pacing().startswith("fell behind the wall clock by up to 2.6 s and gave up "
+                                     "catching up 3 time(s)")
+    assert "stepped" in SimFleet(load_scenario(scenario_path("tiny")), speedup=0).pacing()
+    assert "as fast as" in SimFleet(load_scenario(scenario_path("tiny")),
+                                    speedup=float("inf")).pacing()
