@@ -111,6 +111,24 @@ class LiveDisplay:
         self._console.print(message, markup=False, highlight=False)
 
 
+def _quarantine_change(world: WorldModel, sysid: int) -> str:
+    """'QUARANTINED (why)' or 'quarantine cleared (...)' for a drone whose state changed.
+
+    A drone quarantined early because it disagreed with a liar not yet out is released
+    once its tests are re-run without that liar: the line says so, so a user watching a
+    flight sees a release as the rule working, not the trust flapping."""
+    d = world.drones[sysid]
+    if d.faulty:
+        why = d.fault_evidence.removeprefix("quarantined: ").split(";", 1)[0].strip()
+        return f"QUARANTINED ({why})" if why else "QUARANTINED"
+    others = sorted(s for s, o in world.drones.items() if o.faulty and s != sysid)
+    if others:
+        names = ", ".join(map(str, others))
+        return (f"quarantine cleared (its tests pass without drone{'s' if len(others) > 1 else ''}"
+                f" {names})")
+    return "quarantine cleared (its tests pass)"
+
+
 class LineDisplay:
     """Plain progress lines for logs and pipes (make, CI, nohup): every status line; a
     progress line at each phase change and at most every `every_s` wall seconds; and a
@@ -161,7 +179,7 @@ class LineDisplay:
             if was[2] != now[2]:
                 what.append("link back" if now[2] else "link LOST")
             if was[3] != now[3]:
-                what.append("QUARANTINED" if now[3] else "quarantine cleared")
+                what.append(_quarantine_change(world, s))
             out.setdefault(", ".join(what), []).append(s)
         return [f"drone{'s' if len(ss) > 1 else ''} {', '.join(map(str, ss))}: {what}"
                 for what, ss in out.items()]

@@ -97,8 +97,35 @@ def test_line_display_prints_changes_at_once_and_progress_at_most_every_period()
     lines = [line.split("] ", 1)[1] for line in out.getvalue().splitlines()]
     assert lines[0].startswith("survey  10% | world v9: 6 tags, 147 obs rejected | "
                                "drone 1 AUTO 3 obs | drone 2 AUTO | drone 3 AUTO LINK LOST")
-    assert lines[1:3] == ["drones 1, 4: mode AUTO -> RTL", "drone 3: link back, QUARANTINED"]
+    assert lines[1:3] == ["drones 1, 4: mode AUTO -> RTL",
+                          "drone 3: link back, QUARANTINED"]  # no evidence text: no reason
     assert lines[3].startswith("revisit   0% |") and "drone 3 AUTO QUARANTINED" in lines[3]
     assert len(lines) == 4
     d.status("survey: uploading")
     assert out.getvalue().splitlines()[-1].endswith("] survey: uploading")
+
+
+def test_line_display_says_why_a_drone_is_quarantined_and_why_it_is_released() -> None:
+    """The demo's early transient: an honest drone quarantined while it disagrees with the
+    liar, released once re-tested without it. Both lines say why, with the liar named."""
+    out = io.StringIO()
+    d = LineDisplay(out, every_s=3600.0)
+    w = rd.world(faulty=None)
+    d.update(w, 0.1, "survey")
+    why = ("quarantined: the consistency test is significant (log10 p=-5.2 < -4.0); "
+           "12 of 40 rows rejected")
+    w2 = _with(w, 1, faulty=True, fault_evidence=why)
+    d.update(w2, 0.2, "survey")
+    w3 = _with(_with(w2, 2, faulty=True, fault_evidence="quarantined: the rejections test "
+                     "is significant (log10 p=-90.0 < -4.0)"), 1, faulty=False,
+               fault_evidence="")
+    d.update(w3, 0.3, "survey")
+    w4 = _with(w3, 2, faulty=False, fault_evidence="")
+    d.update(w4, 0.4, "survey")
+    lines = [line.split("] ", 1)[1] for line in out.getvalue().splitlines()[1:]]
+    assert lines == [
+        "drone 1: QUARANTINED (the consistency test is significant (log10 p=-5.2 < -4.0))",
+        "drone 1: quarantine cleared (its tests pass without drone 2)",
+        "drone 2: QUARANTINED (the rejections test is significant (log10 p=-90.0 < -4.0))",
+        "drone 2: quarantine cleared (its tests pass)",
+    ]
