@@ -119,7 +119,10 @@ def _quarantine_change(world: WorldModel, sysid: int) -> str:
     flight sees a release as the rule working, not the trust flapping."""
     d = world.drones[sysid]
     if d.faulty:
-        why = d.fault_evidence.removeprefix("quarantined: ").split(";", 1)[0].strip()
+        # the test's name only: the summary has its p-value (a live p at the threshold
+        # prints as "log10 p=-4.0 < -4.0", which reads as a contradiction)
+        why = d.fault_evidence.removeprefix("quarantined: ").split(";", 1)[0]
+        why = why.split(" (log10", 1)[0].strip()
         return f"QUARANTINED ({why})" if why else "QUARANTINED"
     others = sorted(s for s, o in world.drones.items() if o.faulty and s != sysid)
     if others:

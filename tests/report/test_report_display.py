@@ -124,8 +124,8 @@ def test_line_display_says_why_a_drone_is_quarantined_and_why_it_is_released() -
     d.update(w4, 0.4, "survey")
     lines = [line.split("] ", 1)[1] for line in out.getvalue().splitlines()[1:]]
     assert lines == [
-        "drone 1: QUARANTINED (the consistency test is significant (log10 p=-5.2 < -4.0))",
+        "drone 1: QUARANTINED (the consistency test is significant)",
         "drone 1: quarantine cleared (its tests pass without drone 2)",
-        "drone 2: QUARANTINED (the rejections test is significant (log10 p=-90.0 < -4.0))",
+        "drone 2: QUARANTINED (the rejections test is significant)",
         "drone 2: quarantine cleared (its tests pass)",
     ]
