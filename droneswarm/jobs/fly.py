@@ -24,7 +24,7 @@ import contextlib
 import dataclasses
 import json
 import shutil
-from collections.abc import Awaitable, Mapping
+from collections.abc import Awaitable, Iterable, Mapping, Set
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -113,6 +113,24 @@ def layered(plans: Mapping[int, MissionPlan], step_m: float) -> dict[int, Missio
         )
         out[sysid] = dataclasses.replace(plan, items=items)
     return out
+
+
+def replan_drones(homes_m: Mapping[int, np.ndarray], lost: Set[int],
+                  faulty: Iterable[int]) -> tuple[dict[int, np.ndarray], str]:
+    """Who flies a dropped drone's region: every drone still flying but the quarantined
+    ones (their camera's looks are excluded from the map, so a region given to them stays
+    unmapped), unless only quarantined ones are left. Returns (homes of the chosen, a note
+    to print or "")."""
+    rest = {s: h for s, h in homes_m.items() if s not in lost}
+    bad = sorted(set(faulty) & set(rest))
+    trusted = {s: h for s, h in rest.items() if s not in bad}
+    if not bad:
+        return rest, ""
+    if trusted:
+        return trusted, (f"re-plan: quarantined drone{'s' if len(bad) > 1 else ''} {bad} "
+                         "not given any of it (their looks are excluded from the map)")
+    return rest, (f"re-plan: only quarantined drones {bad} are left to fly it; their looks "
+                  "count only if they are cleared")
 
 
 class FlightJob:
@@ -287,7 +305,11 @@ class FlightJob:
         owed = LostRegions(survey)
         while todo := owed.take(frozenset(self.lost)):
             for k, (lost, region) in enumerate(todo):
-                rest = {s: h for s, h in sw.homes_m.items() if s not in self.lost}
+                latest = sw.sup.latest
+                rest, out = replan_drones(sw.homes_m, self.lost, latest.world.faulty_drones
+                                          if latest is not None else ())
+                if out:
+                    self._log(out, "warning")
                 if not rest:
                     left = sorted({s for s, _r in todo[k:]})
                     self._log(f"drones {left} dropped out and no drone is left to fly "
