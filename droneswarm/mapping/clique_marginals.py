@@ -43,6 +43,20 @@ def _dims(values: gtsam.Values) -> dict[int, int]:
     return {int(k): int(zero.at(k).shape[0]) for k in values.keys()}
 
 
+def _rows(offsets: dict[int, int], keys: Sequence[int], dims: dict[int, int]) -> np.ndarray:
+    """The rows (and columns) of keys, in their order, in a joint laid out by offsets."""
+    return np.concatenate([np.arange(offsets[int(k)], offsets[int(k)] + dims[int(k)])
+                           for k in keys])
+
+
+def _gtsam_joints(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                  key_sets: Sequence[Sequence[int]]) -> list[np.ndarray]:
+    """gtsam.Marginals' own answer, one query per set (the fallback)."""
+    marginals = gtsam.Marginals(graph, values)
+    return [marginals.jointMarginalCovariance([int(k) for k in ks]).fullMatrix()
+            for ks in key_sets]
+
+
 class _Unsupported(Exception):
     """A conditional this pass does not read (a constrained noise model): use gtsam's."""
 
@@ -60,9 +74,7 @@ def joint_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     try:
         return _joint_covariances(graph, values, key_sets)
     except _Unsupported:
-        marginals = gtsam.Marginals(graph, values)
-        return [marginals.jointMarginalCovariance([int(k) for k in ks]).fullMatrix()
-                for ks in key_sets]
+        return _gtsam_joints(graph, values, key_sets)
 
 
 def _joint_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
@@ -110,10 +122,9 @@ def _joint_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         else:
             apart.append(i)
     if apart:
-        marginals = gtsam.Marginals(graph, values)
-        for i in apart:
-            out[i] = marginals.jointMarginalCovariance([int(k) for k in key_sets[i]]
-                                                       ).fullMatrix()
+        for i, joint in zip(apart, _gtsam_joints(graph, values, [key_sets[i] for i in apart]),
+                            strict=True):
+            out[i] = joint
     # the cliques on a path from a root to one asked for, and their children among them
     children: dict[int, list[int]] = {}
     roots: list[int] = []
@@ -137,8 +148,7 @@ def _joint_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         joints[cid] = _joint(cl, None if cl.parent is None else
                              (cliques[cl.parent], joints[cl.parent]), dims)
         for i in wanted.get(cid, ()):
-            idx = np.concatenate([np.arange(cl.offsets[int(k)], cl.offsets[int(k)]
-                                            + dims[int(k)]) for k in key_sets[i]])
+            idx = _rows(cl.offsets, key_sets[i], dims)
             out[i] = joints[cid][np.ix_(idx, idx)]
         if cl.parent is not None:
             left[cl.parent] -= 1
@@ -161,7 +171,7 @@ def _joint(cl: _Clique, parent: tuple[_Clique, np.ndarray] | None,
         return r_inv @ r_inv.T
     pc, pj = parent
     sep = [k for k in cl.keys if cl.offsets[k] >= cl.n_frontal]
-    idx = np.concatenate([np.arange(pc.offsets[k], pc.offsets[k] + dims[k]) for k in sep])
+    idx = _rows(pc.offsets, sep, dims)
     s_ss = pj[np.ix_(idx, idx)]
     x = r_inv @ cl.s
     s_fs = -x @ s_ss
