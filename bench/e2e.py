@@ -267,14 +267,14 @@ def patch_build_timers(probe_of: list[Probe], profile_dir: Path | None = None) -
             try:
                 return fn(*a)
             finally:
-                if prof is not None and p is not None:
+                if prof is not None:
                     prof.disable()
-                    t_s = (wall_time_us() - p.window_start_us) / 1e6
-                    slow = time.thread_time() - c0 >= SLOW_VERSION_S
-                    p.profile_parts[2 if slow else 0 if t_s < p.half_s else 1].append(prof)
                 if p is not None and p.window_start_us:
                     cpu = time.thread_time() - c0
                     t_s = (wall_time_us() - p.window_start_us) / 1e6
+                    if prof is not None:
+                        part = 2 if cpu >= SLOW_VERSION_S else 0 if t_s < p.half_s else 1
+                        p.profile_parts[part].append(prof)
                     if merge:
                         p.merge_cpu_s.append(cpu)
                     elif wall_time_us() < p.window_end_us:
