@@ -214,18 +214,23 @@ class TargetTracker:
         y2 = (y2 + y2.T) / 2.0
         return y2, y2 @ (f @ x)
 
-    def _consistent_start(self, i: int) -> bool:
+    def _window_end(self, i: int) -> int:
+        """One past the last observation in observation i's start window (its time plus
+        tracker_init_window_us, inclusive, in canonical order)."""
+        return bisect.bisect_right(self._orders, (self._obs[i].time_us
+                                                  + self.config.tracker_init_window_us,
+                                                  (3, 0, ""), 0))
+
+    def _consistent_start(self, i: int, end: int) -> bool:
         """Whether observation i can start the track: the observations within the window
         after it that a constant-velocity line through them fits (residuals inside the
         chi-squared bound, with white-acceleration slack) include i and number at least
         tracker_init_count, from two sources when more than one source observes the
-        target within the window."""
+        target within the window. end: _window_end(i), which the walk also needs."""
         cfg = self.config
         obs = self._obs
         a = obs[i]
         bound = chi2_bound(cfg.gate_confidence, _H_DIM)
-        end = bisect.bisect_right(self._orders, (a.time_us + cfg.tracker_init_window_us,
-                                                 (3, 0, ""), 0))
         group = obs[i:end]
         if len(group) < cfg.tracker_init_count:
             return False
@@ -317,7 +322,6 @@ class TargetTracker:
     def _walk(self, i: int) -> None:
         """The filter loop from step i on (states and accepted hold the steps before)."""
         bound = chi2_bound(self.config.gate_confidence, _H_DIM)
-        window = self.config.tracker_init_window_us
         obs = self._obs
         states, accepted, reach_at = self._states, self._accepted, self._reach
         grow = len(obs) - len(states)
@@ -335,9 +339,9 @@ class TargetTracker:
             if track is None:
                 self._starts.append(i)
                 # the test reads its window and, by where the window ends, the next one
-                reach = max(reach, bisect.bisect_right(
-                    self._orders, (ob.time_us + window, (3, 0, ""), 0)))
-                if self._consistent_start(i):
+                end = self._window_end(i)
+                reach = max(reach, end)
+                if self._consistent_start(i, end):
                     track = self._start(ob)
                     accepted[i], streak = True, 0
                 states[i] = track
