@@ -61,6 +61,15 @@ class MappingConfig:
     # in the probe's solve, and hundreds of random ones make its factorisation dense
     # (parking-garage K=3 p=0.5: 3,138 candidates, one 5-iteration solve 32 s of 34)
     probe_max_per_pose: float = 0.1
+    # ... and of those, the probe's solve holds the ones whose DCS weight at its estimate
+    # is at least this, for the residual weighed by the closure's loosest precision
+    # (MergeProblem.loose_closure_chi2 <= dcs_phi * (2 / sqrt(w) - 1): 1990 at the
+    # defaults), in tiers: a candidate joins when an earlier tier's solve brings it
+    # there, up to probe_tiers solves. A candidate far outside pulls nothing under DCS
+    # but is still a long-range edge of the factorisation (torus3D K=5 p=0.5: 387
+    # candidates, 8 of them near the gate, one 5-iteration solve 5.7 s)
+    probe_min_dcs_weight: float = 1e-4
+    probe_tiers: int = 4
     leave_one_out: bool = False  # accepted closures must be predicted by the others
     # once the accepted set settles (batch merges), the accepted closure the others predict
     # worst (deleted-residual chi2) is dropped while it fails the closure gate, up to this
@@ -109,7 +118,7 @@ class MappingConfig:
             "odom_min_sigma_m", "odom_min_sigma_rad", "tilt_sigma_rad", "anchor_sigma_m",
             "anchor_sigma_rad", "pcm_gate_m", "pcm_gate_rad", "pcm_k_sigma", "dcs_phi",
             "lm_max_iterations", "lm_relative_error_tol", "isam_relinearize_threshold",
-            "probe_max_per_pose", "own_scale_floor",
+            "probe_max_per_pose", "own_scale_floor", "probe_min_dcs_weight",
         )
         for name in positive:
             if not float(getattr(self, name)) > 0.0:
@@ -125,6 +134,9 @@ class MappingConfig:
         if not 0.5 < self.own_scale_confidence < 1.0:
             raise ConfigError(f"MappingConfig.own_scale_confidence must be in (0.5, 1), "
                               f"got {self.own_scale_confidence}")
+        if not self.probe_min_dcs_weight <= 1.0:
+            raise ConfigError(f"MappingConfig.probe_min_dcs_weight must be <= 1, "
+                              f"got {self.probe_min_dcs_weight}")
         if not self.own_scale_floor <= 1.0:
             raise ConfigError(f"MappingConfig.own_scale_floor must be <= 1, "
                               f"got {self.own_scale_floor}")
@@ -138,6 +150,6 @@ class MappingConfig:
                               f"got {self.chi2_quantile}")
         for name in ("min_alignment_support", "verify_rounds", "alignment_hypotheses",
                      "quarantine_min_passed", "lm_continuations", "grow_rounds",
-                     "lm_round_iterations", "own_scale_min_dof"):
+                     "lm_round_iterations", "own_scale_min_dof", "probe_tiers"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"MappingConfig.{name} must be >= 1, got {getattr(self, name)}")

@@ -42,6 +42,7 @@ all rejected, a trajectory with a gap) get a weak prior at their guess, reported
 from __future__ import annotations
 
 import copy
+import math
 import time
 from collections.abc import Callable
 
@@ -292,13 +293,13 @@ class MapMerger:
         cands = frozenset(cid for _, cid in ranked[:n_max])
         if not cands:
             return set()
-        wanted, initial = _factors_and_values(p, accepted, estimate, "none", cands)
-        out = solve_lm_round(_graph_of(wanted), initial, self.config, round_cap)
-        if out.values is None:
-            return set()
-        chi = p.chi2(out.values)
         gate = p.gate_pose  # the nominal gate, or the calibrated one when lower
-        passed = [i for i, cl in enumerate(p.closures) if cl.cid in cands and chi[cl.cid] < gate]
+        active = self._probe_solve(p, accepted, estimate, cands, gate, round_cap)
+        if active is None:
+            return set()
+        chi, probed = active
+        passed = [i for i, cl in enumerate(p.closures)
+                  if cl.cid in probed and chi[cl.cid] < gate]
         if not self.config.probe_confirm:
             return {p.closures[i].cid for i in passed}
         by_pair: dict[tuple[int, int], list[int]] = {}
@@ -316,6 +317,48 @@ class MapMerger:
             admitted |= p._confirmed(estimate, pair, idx, drift=True)
             admitted |= p._confirmed(estimate, pair, idx, support=tuple(held.get(pair, ())))
         return admitted
+
+    def _probe_solve(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
+                     cands: frozenset[Cid], gate: float, round_cap: int
+                     ) -> tuple[dict[Cid, float], frozenset[Cid]] | None:
+        """The probe's DCS solve of accepted plus the candidates within reach, in tiers:
+        (every closure's chi2 at its last estimate, the candidates it held), or None when
+        no candidate is within reach or a solve failed.
+
+        Within reach: a DCS weight of at least probe_min_dcs_weight at the estimate the
+        tier starts from, for the closure's residual weighed by its loosest precision
+        (MergeProblem.loose_closure_chi2 <= dcs_phi (2 / sqrt(w) - 1), and never below the
+        gate, so a candidate left out cannot have passed: the loose chi2 is at most the
+        chi2). DCS scales a closure's pull by that weight, so one far outside moves
+        nothing, but each is a long-range edge that makes the factorisation dense:
+        hundreds of random closures cost 1.1 s per LM iteration on torus3D against 0.2 s
+        without them. A candidate an earlier tier's solve brings within reach joins the
+        next; at most probe_tiers solves.
+        """
+        w = self.config.probe_min_dcs_weight
+        reach = max(self.config.dcs_phi * (2.0 / math.sqrt(w) - 1.0), gate)
+        index = {cl.cid: i for i, cl in enumerate(p.closures)}
+
+        def within(values: gtsam.Values, among: frozenset[Cid]) -> frozenset[Cid]:
+            loose = p.loose_closure_chi2(values)
+            return frozenset(c for c in among if loose[index[c]] <= reach)
+
+        probed = within(estimate, cands)
+        if not probed:
+            return None
+        values, chi = estimate, {}
+        for tier in range(self.config.probe_tiers):
+            wanted, initial = _factors_and_values(p, accepted, values, "none", probed)
+            out = solve_lm_round(_graph_of(wanted), initial, self.config, round_cap)
+            if out.values is None:
+                return None
+            values = out.values
+            chi = p.chi2(values)
+            joining = within(values, cands - probed)
+            if not joining or tier + 1 == self.config.probe_tiers:
+                break
+            probed |= joining
+        return chi, probed
 
     def _snoop(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
                banned: set[Cid], settled: SolveOutcome | None = None

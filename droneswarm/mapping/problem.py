@@ -133,6 +133,7 @@ class MergeProblem:
         self.tag_groups.sort(key=lambda c: (c[1], c[2]))
         self._factor_memo: dict[tuple[int, int, str], F.Factor] = {}
         self._closure_arrays: tuple[np.ndarray, np.ndarray] | None = None
+        self._loosest: np.ndarray | None = None  # each closure's smallest information eigenvalue
         self._path_cache: dict[int, np.ndarray] = {}
         self.frames: dict[int, np.ndarray] = {}
         self.known: dict[int, bool] = {}
@@ -465,6 +466,20 @@ class MergeProblem:
         else:
             xi = np.column_stack([rotvec, dlt[:, :3, 3]])
         return xi, info
+
+    def loose_closure_chi2(self, values: gtsam.Values) -> np.ndarray:
+        """(n,) each closure's squared residual at values weighed by its loosest precision:
+        the smallest eigenvalue of its information matrix times |xi|^2 (xi as in
+        _closure_residuals), a lower bound of its chi2.
+
+        A closure precise in one direction reads as far out in chi2 for a residual the
+        map gives up for nothing: manhattan's true closures know one direction to 0.35 mm
+        and start the probe at chi2 up to 6e4, at most 688 so weighed (random ones there
+        and on torus3D stay in the thousands)."""
+        xi, info = self._closure_residuals(values)
+        if self._loosest is None or len(self._loosest) != len(info):
+            self._loosest = np.linalg.eigvalsh(info)[:, 0] if len(info) else np.zeros(0)
+        return np.asarray(self._loosest * np.einsum("na,na->n", xi, xi))
 
     def _approx_closure_chi2(self, values: gtsam.Values) -> np.ndarray:
         xi, info = self._closure_residuals(values)

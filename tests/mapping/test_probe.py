@@ -145,19 +145,16 @@ def test_the_probe_holds_at_most_probe_max_per_pose_candidates_per_pose(
     many as there are accepted closures made one 5-iteration solve take 32 of 34 s on
     parking-garage (fill-in: 3,138 candidates on 1,661 poses). The probe takes at most
     probe_max_per_pose per pose (and at least probe_min)."""
-    import droneswarm.mapping.merger as merger
-
     bench = load_bench()
     sp = bench.split(manhattan_slice, 3, 0.9, seed=3)
     sizes: list[int] = []
-    real = merger._factors_and_values
+    real = MapMerger._probe_solve
 
-    def spy(p, accepted, estimate, kernel, probed=frozenset()):  # type: ignore[no-untyped-def]
-        if probed:
-            sizes.append(len(probed))
-        return real(p, accepted, estimate, kernel, probed)
+    def spy(self, p, accepted, estimate, cands, gate, round_cap):  # type: ignore[no-untyped-def]
+        sizes.append(len(cands))
+        return real(self, p, accepted, estimate, cands, gate, round_cap)
 
-    monkeypatch.setattr(merger, "_factors_and_values", spy)
+    monkeypatch.setattr(MapMerger, "_probe_solve", spy)
     r = _merge(bench, sp, probe_max_per_pose=10.0)  # no pose cap: the accepted count binds
     assert r.converged, r.message
     free = list(sizes)
@@ -167,3 +164,77 @@ def test_the_probe_holds_at_most_probe_max_per_pose_candidates_per_pose(
         r = _merge(bench, sp, probe_max_per_pose=cap)
         assert r.converged, r.message
         assert sizes and max(sizes) == want, (cap, sizes, free)
+
+
+def test_the_probe_solves_only_the_candidates_within_dcs_reach(
+        manhattan_slice, ref, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Random closures far outside the estimate pull nothing under DCS but make the probe's
+    factorisation dense (torus3D: 1.1 s per LM iteration against 0.2 s). The solve holds
+    the candidates whose DCS weight reaches probe_min_dcs_weight, and those an earlier
+    tier's solve brings there; the merge is as good as with every candidate held."""
+    import droneswarm.mapping.merger as merger
+
+    bench = load_bench()
+    sp = bench.split(manhattan_slice, 3, 0.9, seed=3)
+    solved: list[tuple[int, int]] = []  # (candidates in the solve, candidates ranked)
+    real = MapMerger._probe_solve
+    real_fv = merger._factors_and_values
+    ranked: list[int] = []
+
+    def spy(self, p, accepted, estimate, cands, gate, round_cap):  # type: ignore[no-untyped-def]
+        ranked.append(len(cands))
+        return real(self, p, accepted, estimate, cands, gate, round_cap)
+
+    def spy_fv(p, accepted, estimate, kernel, probed=frozenset()):  # type: ignore[no-untyped-def]
+        if probed:
+            solved.append((len(probed), ranked[-1]))
+        return real_fv(p, accepted, estimate, kernel, probed)
+
+    monkeypatch.setattr(MapMerger, "_probe_solve", spy)
+    monkeypatch.setattr(merger, "_factors_and_values", spy_fv)
+    r = _merge(bench, sp)
+    assert r.converged, r.message
+    assert solved and all(n <= m for n, m in solved), solved
+    assert sum(n for n, _ in solved) < sum(ranked) / 2, (solved, ranked)  # most stay out
+    ate, precision, recall = _score(bench, r, sp, ref)
+    everything = _merge(bench, sp, probe_min_dcs_weight=1e-300)  # every candidate held
+    ate_all, precision_all, recall_all = _score(bench, everything, sp, ref)
+    assert ate <= ate_all + 1e-3 and precision >= precision_all - 0.01, (
+        (ate, precision, recall), (ate_all, precision_all, recall_all))
+    assert recall >= 0.999
+
+
+def test_probe_min_dcs_weight_is_checked() -> None:
+    from droneswarm.mapping import MappingConfig
+    from droneswarm.errors import ConfigError
+
+    for bad in (0.0, -1.0, 1.5, float("nan")):
+        with pytest.raises(ConfigError, match="probe_min_dcs_weight"):
+            MappingConfig(probe_min_dcs_weight=bad)
+    with pytest.raises(ConfigError, match="probe_tiers"):
+        MappingConfig(probe_tiers=0)
+
+
+def test_the_loose_chi2_is_a_lower_bound_of_the_chi2(manhattan_slice) -> None:
+    """MergeProblem.loose_closure_chi2 weighs each closure's residual by its loosest
+    precision: never above its chi2 (so a candidate the probe leaves out could not have
+    passed the gate), equal to it where the information is isotropic, and far below it
+    for manhattan's closures, which know one direction to a fraction of a millimetre."""
+    bench = load_bench()
+    sp = bench.split(manhattan_slice, 3, 0.5, seed=3)
+    m = MapMerger(dataclasses.replace(bench.bench_config(2), **PROBE))
+    for s in sp.submaps:
+        m.add_submap(s)
+    p = m.problem()
+    values = p.initial_values(set(p.initial_accepted), None)
+    xi, info = p._closure_residuals(values)
+    chi = np.einsum("na,nab,nb->n", xi, info, xi)
+    loose = p.loose_closure_chi2(values)
+    assert len(loose) == len(p.closures) > 50
+    assert np.all(loose <= chi * (1 + 1e-12) + 1e-12)
+    ratio = loose / np.maximum(chi, 1e-300)
+    assert np.quantile(ratio, 0.1) < 1e-3  # anisotropic: far looser (1e-4 at the 10% point)
+    iso = np.repeat(np.eye(3)[None] * 4.0, len(info), axis=0)
+    p._closure_arrays = (iso, p._closure_arrays[1])  # type: ignore[index]
+    p._loosest = None
+    assert np.allclose(p.loose_closure_chi2(values), 4.0 * np.einsum("na,na->n", xi, xi))
