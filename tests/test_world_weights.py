@@ -29,6 +29,8 @@ from droneswarm.world.build import (
     _fuse_tags,
     _group_covs,
     _tag_batch,
+    _world_obs,
+    _world_obs_many,
 )
 
 CFG = WorldBuildConfig()
@@ -240,3 +242,56 @@ def test_the_batched_framing_gives_the_one_by_one_bits(seed: int, n: int, n_kf: 
     means, covs = _tag_batch(looks, frame, CFG)
     assert means.tobytes() == want_means.tobytes()
     assert covs.tobytes() == want_covs.tobytes()
+
+
+def _random_frame(rng: np.random.Generator, seed: int, n_kf: int) -> DroneFrame:
+    """A merged frame (n_kf per-keyframe corrections and covariances) or a rigid one."""
+    if n_kf:
+        from scipy.spatial.transform import Rotation
+
+        times = np.sort(rng.integers(0, 40, n_kf)) * 500
+        corr = np.repeat(np.eye(4)[None], n_kf, axis=0)
+        corr[:, :3, :3] = Rotation.random(n_kf, random_state=seed).as_matrix()
+        corr[:, :3, 3] = rng.normal(0, 50, (n_kf, 3))
+        kf_cov = np.array([_spd(rng, 0.1) for _ in range(n_kf)])
+        return DroneFrame(np.eye(4), np.eye(3) * 0.3**2, times.astype(np.int64), corr, kf_cov)
+    t = np.eye(4)
+    t[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    t[:3, 3] = rng.normal(0, 50, 3)
+    return DroneFrame(t, _spd(rng, 0.1))
+
+
+@settings(max_examples=80, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 120), n_drones=st.integers(1, 4),
+       n_kf=st.integers(0, 12), n_bad=st.integers(0, 3))
+def test_the_streams_batched_framing_gives_world_obs_bits(seed: int, n: int, n_drones: int,
+                                                          n_kf: int, n_bad: int) -> None:
+    """The world stream frames a version's new tag looks with _world_obs_many: the same
+    bits as _world_obs look by look, for looks of several drones interleaved (rigid and
+    merged frames, looks before, between, at and after the keyframes, shared-frame counts
+    of 1 to 50, broken looks handed on as they are for the ledger to refuse)."""
+    rng = np.random.default_rng(seed)
+    frames = {s: _random_frame(rng, seed + s, n_kf if s % 2 else 0)
+              for s in range(1, n_drones + 1)}
+    rows = []
+    for o in _looks(rng, n):
+        s = int(rng.integers(1, n_drones + 1))
+        rows.append((s, replace(o, source=s, object_id=int(rng.integers(0, 4)),
+                                time_us=int(rng.integers(0, 40)) * 500),
+                     int(rng.integers(1, 51))))
+    for _ in range(n_bad):
+        i = int(rng.integers(0, n))
+        s, o, k = rows[i]
+        bad = rng.choice(["nan_pos", "inf_cov", "neg"])
+        if bad == "nan_pos":
+            o = replace(o, position_local_m=np.array([np.nan, 0.0, 0.0]))
+        elif bad == "inf_cov":
+            o = replace(o, cov_m2=np.full((3, 3), np.inf))
+        else:
+            o = replace(o, cov_m2=-np.asarray(o.cov_m2))
+        rows[i] = (s, o, k)
+    with np.errstate(invalid="ignore"):  # inf x 0 in a broken look's products
+        one = [_world_obs(o, frames[s], k, CFG) for s, o, k in rows]
+        means, covs = _world_obs_many(rows, frames, CFG)
+    assert means.tobytes() == np.array([m for m, _c in one]).tobytes()
+    assert covs.tobytes() == np.array([c for _m, c in one]).tobytes()

@@ -14,7 +14,7 @@ flight (see supervisor.py), so everything in and out is picklable.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -274,6 +274,35 @@ def _world_obs(
     mean, camera_m2 = _framed(obs, frame)
     cov = camera_m2 + n_same * frame.cov_at(obs.time_us) + cfg.obs_std_floor_m**2 * np.eye(3)
     return mean, cov
+
+
+def _world_obs_many(rows: Sequence[tuple[int, Observation, int]],
+                    frames: Mapping[int, DroneFrame], cfg: WorldBuildConfig
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """`_world_obs` of every row (sysid, observation, n_same), framed one drone at a time
+    with batched products: (n, 3) means and (n, 3, 3) covariances, row order. The same
+    bits as `_world_obs` row by row (the same products, association and sums in the same
+    order; a test holds them): the world stream frames each version's new tag looks so,
+    where one call per look was a third of an adoption's catch-up (41,711 looks, 1.4 s)."""
+    n = len(rows)
+    means, covs = np.empty((n, 3)), np.empty((n, 3, 3))
+    by_drone: dict[int, list[int]] = {}
+    for i, (s, _o, _n) in enumerate(rows):
+        by_drone.setdefault(s, []).append(i)
+    floor = cfg.obs_std_floor_m**2 * np.eye(3)
+    for s, idx in by_drone.items():
+        frame = frames[s]
+        looks = [rows[i][1] for i in idx]
+        times = np.array([o.time_us for o in looks], dtype=np.int64)
+        pos = np.array([o.position_local_m for o in looks], dtype=float).reshape(-1, 3)
+        cam = np.array([o.cov_m2 for o in looks], dtype=float).reshape(-1, 3, 3)
+        n_same = np.array([rows[i][2] for i in idx], dtype=float)
+        T = frame.at_many(times)
+        R = T[:, :3, :3]
+        means[idx] = (R @ pos[:, :, None])[:, :, 0] + T[:, :3, 3]
+        covs[idx] = (R @ cam @ np.swapaxes(R, 1, 2)
+                     + n_same[:, None, None] * frame.cov_at_many(times) + floor)
+    return means, covs
 
 
 def _framed(obs: Observation, frame: DroneFrame) -> tuple[np.ndarray, np.ndarray]:

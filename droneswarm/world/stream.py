@@ -68,7 +68,7 @@ from droneswarm.world.build import (
     WorldBuild,
     _direct,
     _targets,
-    _world_obs,
+    _world_obs_many,
     assemble,
     batch_state,
     quarantined_drones,
@@ -387,13 +387,12 @@ class WorldStream:
         no bit of them. Refused rows are counted per drone."""
         if not new:
             return
-        world = [_world_obs(obs, self.frames[s], n, self.build.world) for s, obs, n in new]
+        means, covs = _world_obs_many(new, self.frames, self.build.world)
         res = self.ledger.add_arrays(
             np.array([s for s, _o, _n in new], dtype=np.int64),
             np.array([o.seq for _s, o, _n in new], dtype=np.int64),
             np.array([o.time_us for _s, o, _n in new], dtype=np.int64),
-            [("tag", o.object_id) for _s, o, _n in new], np.array([m for m, _c in world]),
-            np.array([c for _m, c in world]))
+            [("tag", o.object_id) for _s, o, _n in new], means, covs)
         for err in res.errors:
             src = int(err.source) if isinstance(err.source, int | np.integer) else -1
             self.invalid[src] = self.invalid.get(src, 0) + 1
