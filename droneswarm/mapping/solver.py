@@ -23,6 +23,8 @@ import numpy as np
 
 from droneswarm.mapping.config import MappingConfig
 
+LAMBDA_INITIAL = 1e-5  # GTSAM's LevenbergMarquardtParams default
+
 
 @dataclass
 class SolveOutcome:
@@ -31,26 +33,28 @@ class SolveOutcome:
     message: str
     iterations: int
     error: float
+    lm_lambda: float = LAMBDA_INITIAL  # LM's damping at the end: where a next solve starts
 
 
 def _lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, config: MappingConfig,
-        max_iterations: int | None = None, continuations: int | None = None
-        ) -> tuple[gtsam.Values, int, bool]:
-    """LM from initial; continued from its own result up to lm_continuations more times
-    while it hits the iteration cap (lm_max_iterations unless max_iterations is given).
-    Returns (values, iterations, converged). A graph with CustomFactors (tag observations)
-    is stepped by `levenberg_marquardt`; one without (pose graphs) by gtsam's optimizer,
-    which builds its damped systems in C++ and is the faster there."""
+        max_iterations: int | None = None, continuations: int | None = None,
+        lambda_initial: float = LAMBDA_INITIAL) -> tuple[gtsam.Values, int, bool, float]:
+    """LM from initial, its damping starting at lambda_initial; continued from its own
+    result (and damping) up to lm_continuations more times while it hits the iteration cap
+    (lm_max_iterations unless max_iterations is given). Returns (values, iterations,
+    converged, final damping). A graph with CustomFactors (tag observations) is stepped by
+    `levenberg_marquardt`; one without (pose graphs) by gtsam's optimizer, which builds its
+    damped systems in C++ and is the faster there."""
     cap = config.lm_max_iterations if max_iterations is None else max_iterations
     more = config.lm_continuations if continuations is None else continuations
     run = levenberg_marquardt if has_custom_factors(graph) else gtsam_levenberg_marquardt
-    values, total = initial, 0
+    values, total, lam = initial, 0, lambda_initial
     for _ in range(1 + more):
-        values, its = run(graph, values, cap, config.lm_relative_error_tol)
+        values, its, lam = run(graph, values, cap, config.lm_relative_error_tol, lam)
         total += its
         if its < cap:
-            return values, total, True
-    return values, total, False
+            return values, total, True, lam
+    return values, total, False, lam
 
 
 def has_custom_factors(graph: gtsam.NonlinearFactorGraph) -> bool:
@@ -59,15 +63,18 @@ def has_custom_factors(graph: gtsam.NonlinearFactorGraph) -> bool:
 
 
 def gtsam_levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
-                              max_iterations: int, relative_error_tol: float
-                              ) -> tuple[gtsam.Values, int]:
-    """gtsam.LevenbergMarquardtOptimizer with its default parameters: (values, iterations)."""
+                              max_iterations: int, relative_error_tol: float,
+                              lambda_initial: float = LAMBDA_INITIAL
+                              ) -> tuple[gtsam.Values, int, float]:
+    """gtsam.LevenbergMarquardtOptimizer with its default parameters but the initial
+    damping: (values, iterations, final damping)."""
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(max_iterations)
     params.setRelativeErrorTol(relative_error_tol)
+    params.setlambdaInitial(lambda_initial)
     opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
     values = opt.optimize()
-    return values, int(opt.iterations())
+    return values, int(opt.iterations()), float(opt.lambda_())
 
 
 def _damped(linear: gtsam.GaussianFactorGraph, dims: list[tuple[int, int]],
@@ -84,11 +91,13 @@ def _damped(linear: gtsam.GaussianFactorGraph, dims: list[tuple[int, int]],
 
 
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
-                        max_iterations: int, relative_error_tol: float
-                        ) -> tuple[gtsam.Values, int]:
-    """GTSAM's Levenberg-Marquardt (its default parameters: lambda from 1e-5, factor 10,
-    up to 1e5; COLAMD ordering of `graph`; multifrontal Cholesky; model fidelity 1e-3;
-    absolute error tol 1e-5), driven from Python. Returns (values, iterations).
+                        max_iterations: int, relative_error_tol: float,
+                        lambda_initial: float = LAMBDA_INITIAL
+                        ) -> tuple[gtsam.Values, int, float]:
+    """GTSAM's Levenberg-Marquardt (its default parameters: lambda from 1e-5 unless
+    lambda_initial says otherwise, factor 10, up to 1e5; COLAMD ordering of `graph`;
+    multifrontal Cholesky; model fidelity 1e-3; absolute error tol 1e-5), driven from
+    Python. Returns (values, iterations, final lambda).
 
     Why not gtsam.LevenbergMarquardtOptimizer: the landmark factors are CustomFactors,
     and a CustomFactor called on a Values that C++ owns (the optimizer's state) gets a
@@ -100,14 +109,14 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values
     convergence test), with the same C++ linearize, elimination, retract and error.
     Raises RuntimeError as GTSAM does (e.g. a factor that cannot be linearized).
     """
-    lam, factor, upper = 1e-5, 10.0, 1e5
+    lam, factor, upper = lambda_initial, 10.0, 1e5
     min_fidelity, abs_tol = 1e-3, 1e-5
     ordering = gtsam.Ordering.ColamdNonlinearFactorGraph(graph)
     values = initial
     error = float(graph.error(values))
     its = 0
     if error <= 0.0 or max_iterations <= 0:
-        return values, its
+        return values, its, lam
     dims = sorted((int(k), int(d)) for k, d in values.dims().items())  # retract keeps them
     while True:
         current = error
@@ -146,7 +155,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values
         if not (its < max_iterations and not _converged(relative_error_tol, abs_tol,
                                                          current, error)
                 and math.isfinite(current)):
-            return values, its
+            return values, its, lam
 
 
 def _converged(relative_tol: float, absolute_tol: float, current: float,
@@ -159,19 +168,22 @@ def _converged(relative_tol: float, absolute_tol: float, current: float,
 
 
 def solve_lm_round(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
-                   config: MappingConfig, max_iterations: int) -> SolveOutcome:
+                   config: MappingConfig, max_iterations: int,
+                   lambda_initial: float = LAMBDA_INITIAL) -> SolveOutcome:
     """At most max_iterations of LM, no continuation or fallback: the estimate of one
     verification round, which only has to be good enough to test constraints against
-    (the merger solves the settled set out with solve_lm). converged = False when cut."""
+    (the merger solves the settled set out with solve_lm). converged = False when cut.
+    lambda_initial: LM's starting damping (the merger passes the last round's)."""
     try:
-        values, its, converged = _lm(graph, initial, config, max_iterations, 0)
+        values, its, converged, lam = _lm(graph, initial, config, max_iterations, 0,
+                                          lambda_initial)
     except RuntimeError as e:
         return SolveOutcome(None, False, f"LM failed: {str(e).strip()[:200]}", 0, math.nan)
     err = float(graph.error(values))
     if not math.isfinite(err):
         return SolveOutcome(None, False, "LM ended with a non-finite error", its, err)
     return SolveOutcome(values, converged, f"LM {'converged' if converged else 'stopped'} "
-                        f"after {its} iterations", its, err)
+                        f"after {its} iterations", its, err, lam)
 
 
 def chordal_start(graph: gtsam.NonlinearFactorGraph, dim: int) -> gtsam.Values | None:
@@ -185,39 +197,41 @@ def chordal_start(graph: gtsam.NonlinearFactorGraph, dim: int) -> gtsam.Values |
 
 
 def solve_lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
-             config: MappingConfig, dim: int | None = None) -> SolveOutcome:
+             config: MappingConfig, dim: int | None = None,
+             lambda_initial: float = LAMBDA_INITIAL) -> SolveOutcome:
     """LM that does not give up at its cap: it continues from its best estimate, and when
-    that still does not converge (and dim is given), also tries a chordal / LAGO start and
-    keeps whichever ends lower. converged = False then, with the estimate and the why."""
+    that still does not converge (and dim is given), also tries a chordal / LAGO start
+    (damping from GTSAM's default again) and keeps whichever ends lower. converged = False
+    then, with the estimate and the why."""
     try:
-        values, its, converged = _lm(graph, initial, config)
+        values, its, converged, lam = _lm(graph, initial, config, lambda_initial=lambda_initial)
     except RuntimeError as e:
         return SolveOutcome(None, False, f"LM failed: {str(e).strip()[:200]}", 0, math.nan)
     err = float(graph.error(values))
     if not math.isfinite(err):
         return SolveOutcome(None, False, "LM ended with a non-finite error", its, err)
     if converged:
-        return SolveOutcome(values, True, f"LM converged in {its} iterations", its, err)
+        return SolveOutcome(values, True, f"LM converged in {its} iterations", its, err, lam)
     msg = f"LM did not converge in {its} iterations (error {err:.6g})"
     start = chordal_start(graph, dim) if dim is not None else None
     if start is not None:
         try:
-            v2, its2, conv2 = _lm(graph, _merged(initial, start), config)
+            v2, its2, conv2, lam2 = _lm(graph, _merged(initial, start), config)
             err2 = float(graph.error(v2))
         except RuntimeError:
             err2, conv2 = math.inf, False
         if math.isfinite(err2) and err2 < err:
-            values, err = v2, err2
+            values, err, lam = v2, err2, lam2
             its += its2
             if conv2:
                 return SolveOutcome(values, True, f"{msg}; converged from a chordal start "
-                                    f"(error {err:.6g})", its, err)
+                                    f"(error {err:.6g})", its, err, lam)
             msg += f"; a chordal start reached error {err:.6g}"
         else:
             msg += "; a chordal start did no better"
     elif dim is not None:
         msg += "; GTSAM could not build a chordal start"
-    return SolveOutcome(values, False, f"{msg}; returned the best estimate", its, err)
+    return SolveOutcome(values, False, f"{msg}; returned the best estimate", its, err, lam)
 
 
 def _merged(base: gtsam.Values, poses: gtsam.Values) -> gtsam.Values:
