@@ -12,12 +12,12 @@ optimize():
 3. grows: re-tests every provisional constraint against that estimate with the nominal
    chi2 gate, and a rejected closure also against the estimate's drift between its
    keyframes when another closure at the same revisit confirms it; re-solves until the
-   accepted set stops changing (a re-tested closure whose solve breaks accepted ones is
-   taken back out for good); when it settles (and probe_rounds > 0), the rejected
-   closures the estimate's drift explains best are probed against a solve that holds
-   them under DCS (a region only they hold together is bent in an estimate without them),
-   and the grow goes on from those that pass and agree with another closure (PCM); then
-   prunes: the gates shrink to the residual scale the
+   accepted set stops changing (when re-tested closures' solve breaks accepted ones, the
+   smaller of the two sets is taken out for good); when it settles (and
+   probe_rounds > 0), the rejected closures the estimate's drift explains best are probed
+   against a solve that holds them under DCS (a region only they hold together is bent
+   in an estimate without them), and the grow goes on from those that pass and agree
+   with another closure (PCM); then prunes: the gates shrink to the residual scale the
    consensus set shows (datasets and sensors often state covariances far looser than
    their noise) and the set is re-tested and re-solved until it settles again. A drone
    most of whose shared tags fail is quarantined; a drone no accepted constraint joins to
@@ -194,9 +194,10 @@ class MapMerger:
                 p.grow_gates = (p.gate_pose, p.gate_tag)
                 new, chi = p.verify(estimate, adaptive=False, accepted=accepted)
             if tentative:  # did last round's re-tested closures break accepted ones?
-                if (accepted - tentative) - new:
-                    banned |= tentative
-                    new -= tentative
+                broken = (accepted - tentative) - new
+                if broken:
+                    banned |= _outvoted(broken, tentative & new)
+                    new -= banned
                 tentative = set()
             if not pruning:
                 tentative = p.retested - banned
@@ -581,6 +582,19 @@ class MapMerger:
             out.append(ConstraintReport("landmark", d, t, -1, "accepted" if ok else "rejected",
                                         reason, float(chi.get(cid, float("nan")))))
         return out
+
+
+def _outvoted(broken: set[Cid], held: set[Cid]) -> set[Cid]:
+    """Which side of a probation conflict stays out for good: the re-tested (probed)
+    closures that passed a round, `held`, broke `broken`, accepted closures that passed
+    the round before without them. Each side passes its gates at an estimate without
+    the other, so they are two consensus hypotheses, and the larger one wins, as PCM's
+    largest consistent set does; a tie keeps what was accepted first.
+
+    Always keeping the earlier side let one random closure, admitted first into a drone
+    pair whose true closures all failed against a bent estimate, veto the 107 true ones
+    the probe brought back (M3500 K=3 p 0.3 seed 5: 0.44 m of ATE, precision 0.65)."""
+    return set(broken) if len(held) > len(broken) else set(held)
 
 
 def _factors_and_values(p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values | None,

@@ -238,3 +238,31 @@ def test_the_loose_chi2_is_a_lower_bound_of_the_chi2(manhattan_slice) -> None:
     p._closure_arrays = (iso, p._closure_arrays[1])  # type: ignore[index]
     p._loosest = None
     assert np.allclose(p.loose_closure_chi2(values), 4.0 * np.einsum("na,na->n", xi, xi))
+
+
+def test_a_probed_group_outvotes_the_lone_closure_it_breaks(shared_data: Path) -> None:
+    """M3500 K=3 p 0.3 seed 5: drones 0 and 2 share 107 true closures, and every one fails
+    against the first estimate (drone 2 hangs off drone 1 by odometry), while one random
+    closure passes and is accepted. The probe brings the 107 back together, and the
+    random one fails at their solve. Keeping the side accepted first vetoed all 107
+    (0.44 m of ATE, precision 0.65); the larger set now stays and the lone one is out."""
+    bench = load_bench()
+    data = _graph(shared_data, "M3500")
+    sp = bench.split(data, 3, 0.3, seed=5)
+    r = _merge(bench, sp)
+    assert r.converged, r.message
+    outliers_in, true_out = _decided(r, sp)
+    assert not outliers_in and not true_out, (sorted(outliers_in), len(true_out))
+    ref = bench.reference(data)[0]
+    est = np.concatenate([r.keyframe_poses_world[i] for i in range(len(sp.submaps))])
+    assert bench.ate_m(est, ref, 2) < 0.01
+
+
+def test_the_larger_side_of_a_probation_conflict_stays() -> None:
+    from droneswarm.mapping.merger import _outvoted
+
+    a, b, c = ("closure", 0, 1), ("closure", 0, 2), ("closure", 1, 3)
+    assert _outvoted({a}, {b, c}) == {a}  # one broken by two: the one goes
+    assert _outvoted({a, b}, {c}) == {c}  # two broken by one: the one goes
+    assert _outvoted({a}, {c}) == {c}  # a tie keeps what was accepted first
+    assert _outvoted({a}, set()) == set()
