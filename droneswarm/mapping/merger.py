@@ -58,13 +58,7 @@ from droneswarm.mapping.geometry import from_gtsam, inverse, project_yaw
 from droneswarm.mapping.leave_one_out import innovation_chi2, loo_chi2
 from droneswarm.mapping.problem import Cid, FramePrior, MergeProblem, refine_local
 from droneswarm.mapping.results import ConstraintReport, MergeResult
-from droneswarm.mapping.solver import (
-    LAMBDA_INITIAL,
-    IsamSession,
-    SolveOutcome,
-    solve_lm,
-    solve_lm_round,
-)
+from droneswarm.mapping.solver import IsamSession, SolveOutcome, solve_lm, solve_lm_round
 from droneswarm.mapping.store import DroneStore
 from droneswarm.mapping.submap import Submap
 
@@ -85,10 +79,6 @@ class MapMerger:
         self._isam: IsamSession | None = None
         self._isam_state: tuple | None = None
         self._last_good: MergeResult | None = None
-        # LM's damping where the last solve of this merge ended: the next starts there
-        # (never below GTSAM's default) instead of climbing from 1e-5 again, which cost
-        # 8 factorisations a round on cubicle's first rounds. Reset per optimize().
-        self._lm_lambda = LAMBDA_INITIAL
 
     # -- inputs --
     def add_submap(self, s: Submap | bytes) -> bool:
@@ -148,7 +138,6 @@ class MapMerger:
     def optimize(self, incremental: bool = True) -> MergeResult:
         """Align, solve, verify, read out. See the module docstring."""
         t0 = time.perf_counter()
-        self._lm_lambda = LAMBDA_INITIAL
         p = self.problem()
         self._last_problem = p
         if not p.ids:
@@ -266,12 +255,9 @@ class MapMerger:
         if session is not None:
             return session.update(wanted, initial)
         self._graph = graph = _graph_of(wanted)
-        lam = self._lm_lambda
-        out = (solve_lm_round(graph, initial, self.config, max_iterations, lam)
-               if max_iterations is not None else solve_lm(graph, initial, self.config, p.dim, lam))
-        if out.values is not None:
-            self._lm_lambda = max(out.lm_lambda, LAMBDA_INITIAL)
-        return out
+        if max_iterations is not None:
+            return solve_lm_round(graph, initial, self.config, max_iterations)
+        return solve_lm(graph, initial, self.config, p.dim)
 
     def _probe(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
                round_cap: int) -> set[Cid]:
@@ -361,13 +347,13 @@ class MapMerger:
         probed = within(estimate, cands)
         if not probed:
             return None
-        values, chi, lam = estimate, {}, self._lm_lambda
+        values, chi = estimate, {}
         for tier in range(self.config.probe_tiers):
             wanted, initial = _factors_and_values(p, accepted, values, "none", probed)
-            out = solve_lm_round(_graph_of(wanted), initial, self.config, round_cap, lam)
+            out = solve_lm_round(_graph_of(wanted), initial, self.config, round_cap)
             if out.values is None:
                 return None
-            values, lam = out.values, max(out.lm_lambda, LAMBDA_INITIAL)
+            values = out.values
             chi = p.chi2(values)
             joining = within(values, cands - probed)
             if not joining or tier + 1 == self.config.probe_tiers:

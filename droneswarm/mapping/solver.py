@@ -23,8 +23,6 @@ import numpy as np
 
 from droneswarm.mapping.config import MappingConfig
 
-LAMBDA_INITIAL = 1e-5  # GTSAM's LevenbergMarquardtParams default
-
 
 @dataclass
 class SolveOutcome:
@@ -33,28 +31,26 @@ class SolveOutcome:
     message: str
     iterations: int
     error: float
-    lm_lambda: float = LAMBDA_INITIAL  # LM's damping at the end: where a next solve starts
 
 
 def _lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, config: MappingConfig,
-        max_iterations: int | None = None, continuations: int | None = None,
-        lambda_initial: float = LAMBDA_INITIAL) -> tuple[gtsam.Values, int, bool, float]:
-    """LM from initial, its damping starting at lambda_initial; continued from its own
-    result (and damping) up to lm_continuations more times while it hits the iteration cap
-    (lm_max_iterations unless max_iterations is given). Returns (values, iterations,
-    converged, final damping). A graph with CustomFactors (tag observations) is stepped by
-    `levenberg_marquardt`; one without (pose graphs) by gtsam's optimizer, which builds its
-    damped systems in C++ and is the faster there."""
+        max_iterations: int | None = None, continuations: int | None = None
+        ) -> tuple[gtsam.Values, int, bool]:
+    """LM from initial; continued from its own result up to lm_continuations more times
+    while it hits the iteration cap (lm_max_iterations unless max_iterations is given).
+    Returns (values, iterations, converged). A graph with CustomFactors (tag observations)
+    is stepped by `levenberg_marquardt`; one without (pose graphs) by gtsam's optimizer,
+    which builds its damped systems in C++ and is the faster there."""
     cap = config.lm_max_iterations if max_iterations is None else max_iterations
     more = config.lm_continuations if continuations is None else continuations
     run = levenberg_marquardt if has_custom_factors(graph) else gtsam_levenberg_marquardt
-    values, total, lam = initial, 0, lambda_initial
+    values, total = initial, 0
     for _ in range(1 + more):
-        values, its, lam = run(graph, values, cap, config.lm_relative_error_tol, lam)
+        values, its = run(graph, values, cap, config.lm_relative_error_tol)
         total += its
         if its < cap:
-            return values, total, True, lam
-    return values, total, False, lam
+            return values, total, True
+    return values, total, False
 
 
 def has_custom_factors(graph: gtsam.NonlinearFactorGraph) -> bool:
@@ -63,18 +59,15 @@ def has_custom_factors(graph: gtsam.NonlinearFactorGraph) -> bool:
 
 
 def gtsam_levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
-                              max_iterations: int, relative_error_tol: float,
-                              lambda_initial: float = LAMBDA_INITIAL
-                              ) -> tuple[gtsam.Values, int, float]:
-    """gtsam.LevenbergMarquardtOptimizer with its default parameters but the initial
-    damping: (values, iterations, final damping)."""
+                              max_iterations: int, relative_error_tol: float
+                              ) -> tuple[gtsam.Values, int]:
+    """gtsam.LevenbergMarquardtOptimizer with its default parameters: (values, iterations)."""
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(max_iterations)
     params.setRelativeErrorTol(relative_error_tol)
-    params.setlambdaInitial(lambda_initial)
     opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
     values = opt.optimize()
-    return values, int(opt.iterations()), float(opt.lambda_())
+    return values, int(opt.iterations())
 
 
 def _damped(linear: gtsam.GaussianFactorGraph, dims: list[tuple[int, int]],
@@ -91,13 +84,11 @@ def _damped(linear: gtsam.GaussianFactorGraph, dims: list[tuple[int, int]],
 
 
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
-                        max_iterations: int, relative_error_tol: float,
-                        lambda_initial: float = LAMBDA_INITIAL
-                        ) -> tuple[gtsam.Values, int, float]:
-    """GTSAM's Levenberg-Marquardt (its default parameters: lambda from 1e-5 unless
-    lambda_initial says otherwise, factor 10, up to 1e5; COLAMD ordering of `graph`;
-    multifrontal Cholesky; model fidelity 1e-3; absolute error tol 1e-5), driven from
-    Python. Returns (values, iterations, final lambda).
+                        max_iterations: int, relative_error_tol: float
+                        ) -> tuple[gtsam.Values, int]:
+    """GTSAM's Levenberg-Marquardt (its default parameters: lambda from 1e-5, factor 10,
+    up to 1e5; COLAMD ordering of `graph`; multifrontal Cholesky; model fidelity 1e-3;
+    absolute error tol 1e-5), driven from Python. Returns (values, iterations).
 
     Why not gtsam.LevenbergMarquardtOptimizer: the landmark factors are CustomFactors,
     and a CustomFactor called on a Values that C++ owns (the optimizer's state) gets a
@@ -109,14 +100,14 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values
     convergence test), with the same C++ linearize, elimination, retract and error.
     Raises RuntimeError as GTSAM does (e.g. a factor that cannot be linearized).
     """
-    lam, factor, upper = lambda_initial, 10.0, 1e5
+    lam, factor, upper = 1e-5, 10.0, 1e5
     min_fidelity, abs_tol = 1e-3, 1e-5
     ordering = gtsam.Ordering.ColamdNonlinearFactorGraph(graph)
     values = initial
     error = float(graph.error(values))
     its = 0
     if error <= 0.0 or max_iterations <= 0:
-        return values, its, lam
+        return values, its
     dims = sorted((int(k), int(d)) for k, d in values.dims().items())  # retract keeps them
     while True:
         current = error
@@ -155,7 +146,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values
         if not (its < max_iterations and not _converged(relative_error_tol, abs_tol,
                                                          current, error)
                 and math.isfinite(current)):
-            return values, its, lam
+            return values, its
 
 
 def _converged(relative_tol: float, absolute_tol: float, current: float,
@@ -168,22 +159,19 @@ def _converged(relative_tol: float, absolute_tol: float, current: float,
 
 
 def solve_lm_round(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
-                   config: MappingConfig, max_iterations: int,
-                   lambda_initial: float = LAMBDA_INITIAL) -> SolveOutcome:
+                   config: MappingConfig, max_iterations: int) -> SolveOutcome:
     """At most max_iterations of LM, no continuation or fallback: the estimate of one
     verification round, which only has to be good enough to test constraints against
-    (the merger solves the settled set out with solve_lm). converged = False when cut.
-    lambda_initial: LM's starting damping (the merger passes the last round's)."""
+    (the merger solves the settled set out with solve_lm). converged = False when cut."""
     try:
-        values, its, converged, lam = _lm(graph, initial, config, max_iterations, 0,
-                                          lambda_initial)
+        values, its, converged = _lm(graph, initial, config, max_iterations, 0)
     except RuntimeError as e:
         return SolveOutcome(None, False, f"LM failed: {str(e).strip()[:200]}", 0, math.nan)
     err = float(graph.error(values))
     if not math.isfinite(err):
         return SolveOutcome(None, False, "LM ended with a non-finite error", its, err)
     return SolveOutcome(values, converged, f"LM {'converged' if converged else 'stopped'} "
-                        f"after {its} iterations", its, err, lam)
+                        f"after {its} iterations", its, err)
 
 
 def chordal_start(graph: gtsam.NonlinearFactorGraph, dim: int) -> gtsam.Values | None:
@@ -197,41 +185,39 @@ def chordal_start(graph: gtsam.NonlinearFactorGraph, dim: int) -> gtsam.Values |
 
 
 def solve_lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
-             config: MappingConfig, dim: int | None = None,
-             lambda_initial: float = LAMBDA_INITIAL) -> SolveOutcome:
+             config: MappingConfig, dim: int | None = None) -> SolveOutcome:
     """LM that does not give up at its cap: it continues from its best estimate, and when
-    that still does not converge (and dim is given), also tries a chordal / LAGO start
-    (damping from GTSAM's default again) and keeps whichever ends lower. converged = False
-    then, with the estimate and the why."""
+    that still does not converge (and dim is given), also tries a chordal / LAGO start and
+    keeps whichever ends lower. converged = False then, with the estimate and the why."""
     try:
-        values, its, converged, lam = _lm(graph, initial, config, lambda_initial=lambda_initial)
+        values, its, converged = _lm(graph, initial, config)
     except RuntimeError as e:
         return SolveOutcome(None, False, f"LM failed: {str(e).strip()[:200]}", 0, math.nan)
     err = float(graph.error(values))
     if not math.isfinite(err):
         return SolveOutcome(None, False, "LM ended with a non-finite error", its, err)
     if converged:
-        return SolveOutcome(values, True, f"LM converged in {its} iterations", its, err, lam)
+        return SolveOutcome(values, True, f"LM converged in {its} iterations", its, err)
     msg = f"LM did not converge in {its} iterations (error {err:.6g})"
     start = chordal_start(graph, dim) if dim is not None else None
     if start is not None:
         try:
-            v2, its2, conv2, lam2 = _lm(graph, _merged(initial, start), config)
+            v2, its2, conv2 = _lm(graph, _merged(initial, start), config)
             err2 = float(graph.error(v2))
         except RuntimeError:
             err2, conv2 = math.inf, False
         if math.isfinite(err2) and err2 < err:
-            values, err, lam = v2, err2, lam2
+            values, err = v2, err2
             its += its2
             if conv2:
                 return SolveOutcome(values, True, f"{msg}; converged from a chordal start "
-                                    f"(error {err:.6g})", its, err, lam)
+                                    f"(error {err:.6g})", its, err)
             msg += f"; a chordal start reached error {err:.6g}"
         else:
             msg += "; a chordal start did no better"
     elif dim is not None:
         msg += "; GTSAM could not build a chordal start"
-    return SolveOutcome(values, False, f"{msg}; returned the best estimate", its, err, lam)
+    return SolveOutcome(values, False, f"{msg}; returned the best estimate", its, err)
 
 
 def _merged(base: gtsam.Values, poses: gtsam.Values) -> gtsam.Values:

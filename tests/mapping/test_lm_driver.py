@@ -76,19 +76,15 @@ def _bits(v: gtsam.Values) -> bytes:
 
 @settings(max_examples=25, deadline=None, derandomize=True)
 @given(seed=st.integers(0, 10_000), n_poses=st.integers(2, 12), n_tags=st.integers(1, 4),
-       start_noise=st.sampled_from([0.01, 0.1, 0.5]), cap=st.sampled_from([1, 5, 100]),
-       lam0=st.sampled_from([solver.LAMBDA_INITIAL, 1e-2, 10.0]))
+       start_noise=st.sampled_from([0.01, 0.1, 0.5]), cap=st.sampled_from([1, 5, 100]))
 def test_same_steps_as_gtsam(seed: int, n_poses: int, n_tags: int, start_noise: float,
-                             cap: int, lam0: float) -> None:
-    """The same iterations, estimate and final damping as gtsam's optimizer, from its
-    default damping and from one a merge carries over from its last solve."""
+                             cap: int) -> None:
     g, v = _graph(seed, n_poses, n_tags, start_noise)
-    ref, ref_its, ref_lam = _gtsam_lm(g, v, cap, 1e-7, lam0)
-    got, its, lam = levenberg_marquardt(g, v, cap, 1e-7, lam0)
+    ref, ref_its = _gtsam_lm(g, v, cap, 1e-7)
+    got, its = levenberg_marquardt(g, v, cap, 1e-7)
     assert its == ref_its
-    assert lam == pytest.approx(ref_lam, rel=1e-12)
     assert _max_diff(got, ref) < TOL
-    again, _, _ = levenberg_marquardt(g, v, cap, 1e-7, lam0)
+    again, _ = levenberg_marquardt(g, v, cap, 1e-7)
     assert _bits(again) == _bits(got)  # a pure function of the graph and the start
 
 
@@ -96,8 +92,8 @@ def test_same_steps_as_gtsam(seed: int, n_poses: int, n_tags: int, start_noise: 
 def test_bad_start_rejects_steps_like_gtsam(seed: int) -> None:
     """A start 1.5 rad / m off: LM must raise lambda and retry (the rejected-step path)."""
     g, v = _graph(seed, 8, 3, 1.5)
-    ref, ref_its, _ = _gtsam_lm(g, v, 100, 1e-7)
-    got, its, _ = levenberg_marquardt(g, v, 100, 1e-7)
+    ref, ref_its = _gtsam_lm(g, v, 100, 1e-7)
+    got, its = levenberg_marquardt(g, v, 100, 1e-7)
     assert its == ref_its
     assert float(g.error(got)) == pytest.approx(float(g.error(ref)), rel=1e-9)
     assert _max_diff(got, ref) < 1e-5
@@ -107,8 +103,8 @@ def test_bad_start_rejects_steps_like_gtsam(seed: int) -> None:
 def test_free_gauge_is_damped_like_gtsam() -> None:
     """No prior at all: the undamped system is singular, the damped one is not."""
     g, v = _graph(3, 6, 2, 0.05, anchored=False)
-    ref, ref_its, _ = _gtsam_lm(g, v, 20, 1e-7)
-    got, its, _ = levenberg_marquardt(g, v, 20, 1e-7)
+    ref, ref_its = _gtsam_lm(g, v, 20, 1e-7)
+    got, its = levenberg_marquardt(g, v, 20, 1e-7)
     assert its == ref_its
     assert float(g.error(got)) == pytest.approx(float(g.error(ref)), rel=1e-9)
 
@@ -128,7 +124,7 @@ def test_custom_factors_choose_the_python_stepped_lm(monkeypatch: pytest.MonkeyP
     used: list[str] = []
     real = solver.levenberg_marquardt
 
-    def spy(*a: object) -> tuple[gtsam.Values, int, float]:
+    def spy(*a: object) -> tuple[gtsam.Values, int]:
         used.append("python")
         return real(*a)  # type: ignore[arg-type]
 
@@ -142,8 +138,8 @@ def test_custom_factors_choose_the_python_stepped_lm(monkeypatch: pytest.MonkeyP
 
 def test_a_converged_start_takes_no_step() -> None:
     g, v = _graph(4, 5, 2, 0.1)
-    done, _, _ = levenberg_marquardt(g, v, 100, 1e-7)
-    again, its, _ = levenberg_marquardt(g, done, 100, 1e-7)
+    done, _ = levenberg_marquardt(g, v, 100, 1e-7)
+    again, its = levenberg_marquardt(g, done, 100, 1e-7)
     assert its <= 1
     assert _max_diff(again, done) < 1e-6
 
