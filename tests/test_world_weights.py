@@ -176,6 +176,23 @@ def test_a_second_drone_adds_its_frame_worth_not_its_look_count() -> None:
     assert share <= frame_info / (frame_info + np.trace(gps_info)) * (1 + 1e-9)
 
 
+def _random_frame(rng: np.random.Generator, seed: int, n_kf: int) -> DroneFrame:
+    """A merged frame (n_kf per-keyframe corrections and covariances) or a rigid one."""
+    if n_kf:
+        from scipy.spatial.transform import Rotation
+
+        times = np.sort(rng.integers(0, 40, n_kf)) * 500
+        corr = np.repeat(np.eye(4)[None], n_kf, axis=0)
+        corr[:, :3, :3] = Rotation.random(n_kf, random_state=seed).as_matrix()
+        corr[:, :3, 3] = rng.normal(0, 50, (n_kf, 3))
+        kf_cov = np.array([_spd(rng, 0.1) for _ in range(n_kf)])
+        return DroneFrame(np.eye(4), np.eye(3) * 0.3**2, times.astype(np.int64), corr, kf_cov)
+    t = np.eye(4)
+    t[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    t[:3, 3] = rng.normal(0, 50, 3)
+    return DroneFrame(t, _spd(rng, 0.1))
+
+
 def _tag_batch_one_by_one(tags: list[Observation], frame: DroneFrame
                           ) -> tuple[np.ndarray, np.ndarray]:
     """_tag_batch as written before it was vectorised: one look at a time."""
@@ -225,40 +242,11 @@ def test_the_batched_framing_gives_the_one_by_one_bits(seed: int, n: int, n_kf: 
             looks[i] = replace(looks[i], cov_m2=c)
         else:
             looks[i] = replace(looks[i], cov_m2=-c)
-    if n_kf:
-        from scipy.spatial.transform import Rotation
-
-        times = np.sort(rng.integers(0, 40, n_kf)) * 500
-        corr = np.repeat(np.eye(4)[None], n_kf, axis=0)
-        corr[:, :3, :3] = Rotation.random(n_kf, random_state=seed).as_matrix()
-        corr[:, :3, 3] = rng.normal(0, 50, (n_kf, 3))
-        kf_cov = np.array([_spd(rng, 0.1) for _ in range(n_kf)])
-        frame = DroneFrame(np.eye(4), np.eye(3) * 0.3**2, times.astype(np.int64), corr, kf_cov)
-    else:
-        t = np.eye(4)
-        t[:3, 3] = rng.normal(0, 50, 3)
-        frame = DroneFrame(t, _spd(rng, 0.1))
+    frame = _random_frame(rng, seed, n_kf)
     want_means, want_covs = _tag_batch_one_by_one(looks, frame)
     means, covs = _tag_batch(looks, frame, CFG)
     assert means.tobytes() == want_means.tobytes()
     assert covs.tobytes() == want_covs.tobytes()
-
-
-def _random_frame(rng: np.random.Generator, seed: int, n_kf: int) -> DroneFrame:
-    """A merged frame (n_kf per-keyframe corrections and covariances) or a rigid one."""
-    if n_kf:
-        from scipy.spatial.transform import Rotation
-
-        times = np.sort(rng.integers(0, 40, n_kf)) * 500
-        corr = np.repeat(np.eye(4)[None], n_kf, axis=0)
-        corr[:, :3, :3] = Rotation.random(n_kf, random_state=seed).as_matrix()
-        corr[:, :3, 3] = rng.normal(0, 50, (n_kf, 3))
-        kf_cov = np.array([_spd(rng, 0.1) for _ in range(n_kf)])
-        return DroneFrame(np.eye(4), np.eye(3) * 0.3**2, times.astype(np.int64), corr, kf_cov)
-    t = np.eye(4)
-    t[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0]
-    t[:3, 3] = rng.normal(0, 50, 3)
-    return DroneFrame(t, _spd(rng, 0.1))
 
 
 @settings(max_examples=80, deadline=None, derandomize=True)
