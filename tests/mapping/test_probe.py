@@ -205,8 +205,8 @@ def test_the_probe_solves_only_the_candidates_within_dcs_reach(
 
 
 def test_probe_min_dcs_weight_is_checked() -> None:
-    from droneswarm.mapping import MappingConfig
     from droneswarm.errors import ConfigError
+    from droneswarm.mapping import MappingConfig
 
     for bad in (0.0, -1.0, 1.5, float("nan")):
         with pytest.raises(ConfigError, match="probe_min_dcs_weight"):
