@@ -276,6 +276,9 @@ def _world_obs(
     return mean, cov
 
 
+_BATCH_MIN_LOOKS = 6  # fewer looks of one drone are framed one by one (bench/framing.py)
+
+
 def _world_obs_many(rows: Sequence[tuple[int, Observation, int]],
                     frames: Mapping[int, DroneFrame], cfg: WorldBuildConfig
                     ) -> tuple[np.ndarray, np.ndarray]:
@@ -283,7 +286,9 @@ def _world_obs_many(rows: Sequence[tuple[int, Observation, int]],
     with batched products: (n, 3) means and (n, 3, 3) covariances, row order. The same
     bits as `_world_obs` row by row (the same products, association and sums in the same
     order; a test holds them): the world stream frames each version's new tag looks so,
-    where one call per look was a third of an adoption's catch-up (41,711 looks, 1.4 s)."""
+    where one call per look was a third of an adoption's catch-up (41,711 looks, 1.4 s).
+    A drone with fewer than _BATCH_MIN_LOOKS looks is framed look by look: an ordinary
+    version holds one or two per drone, and a batch's fixed cost is several looks'."""
     n = len(rows)
     means, covs = np.empty((n, 3)), np.empty((n, 3, 3))
     by_drone: dict[int, list[int]] = {}
@@ -292,6 +297,10 @@ def _world_obs_many(rows: Sequence[tuple[int, Observation, int]],
     floor = cfg.obs_std_floor_m**2 * np.eye(3)
     for s, idx in by_drone.items():
         frame = frames[s]
+        if len(idx) < _BATCH_MIN_LOOKS:  # a batch's fixed cost is a few looks' worth
+            for i in idx:
+                means[i], covs[i] = _world_obs(rows[i][1], frame, rows[i][2], cfg)
+            continue
         looks = [rows[i][1] for i in idx]
         times = np.array([o.time_us for o in looks], dtype=np.int64)
         pos = np.array([o.position_local_m for o in looks], dtype=float).reshape(-1, 3)
