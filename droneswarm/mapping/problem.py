@@ -477,7 +477,7 @@ class MergeProblem:
         and start the probe at chi2 up to 6e4, at most 688 so weighed (random ones there
         and on torus3D stay in the thousands)."""
         xi, info = self._closure_residuals(values)
-        if self._loosest is None or len(self._loosest) != len(info):
+        if self._loosest is None:  # the closures and their information are fixed
             self._loosest = np.linalg.eigvalsh(info)[:, 0] if len(info) else np.zeros(0)
         return np.asarray(self._loosest * np.einsum("na,na->n", xi, xi))
 

@@ -301,17 +301,25 @@ def _world_obs_many(rows: Sequence[tuple[int, Observation, int]],
             for i in idx:
                 means[i], covs[i] = _world_obs(rows[i][1], frame, rows[i][2], cfg)
             continue
-        looks = [rows[i][1] for i in idx]
-        times = np.array([o.time_us for o in looks], dtype=np.int64)
-        pos = np.array([o.position_local_m for o in looks], dtype=float).reshape(-1, 3)
-        cam = np.array([o.cov_m2 for o in looks], dtype=float).reshape(-1, 3, 3)
+        means[idx], camera_m2, frame_m2 = _framed_many([rows[i][1] for i in idx], frame)
         n_same = np.array([rows[i][2] for i in idx], dtype=float)
-        T = frame.at_many(times)
-        R = T[:, :3, :3]
-        means[idx] = (R @ pos[:, :, None])[:, :, 0] + T[:, :3, 3]
-        covs[idx] = (R @ cam @ np.swapaxes(R, 1, 2)
-                     + n_same[:, None, None] * frame.cov_at_many(times) + floor)
+        covs[idx] = camera_m2 + n_same[:, None, None] * frame_m2 + floor
     return means, covs
+
+
+def _framed_many(looks: Sequence[Observation], frame: DroneFrame
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`_framed` of one drone's n looks at once, plus the frame covariance at each: (n, 3)
+    world means, (n, 3, 3) camera covariances rotated into the world, (n, 3, 3) frame
+    covariances. Batched matmuls: the same bits as `_framed` one look at a time (a test
+    holds them)."""
+    times = np.array([o.time_us for o in looks], dtype=np.int64)
+    pos = np.array([o.position_local_m for o in looks], dtype=float).reshape(-1, 3)
+    cam = np.array([o.cov_m2 for o in looks], dtype=float).reshape(-1, 3, 3)
+    T = frame.at_many(times)
+    R = T[:, :3, :3]
+    means = (R @ pos[:, :, None])[:, :, 0] + T[:, :3, 3]
+    return means, R @ cam @ np.swapaxes(R, 1, 2), frame.cov_at_many(times)
 
 
 def _framed(obs: Observation, frame: DroneFrame) -> tuple[np.ndarray, np.ndarray]:
@@ -351,15 +359,8 @@ def _tag_batch(tags: list[Observation], frame: DroneFrame, cfg: WorldBuildConfig
     order), with the shared frame error of each tag's looks taken once (`_group_covs`).
     A look with a non-finite value or a covariance that is not positive definite is left
     out of its tag's group and handed on as it is, for the ledger to refuse and count."""
-    times = np.array([o.time_us for o in tags], dtype=np.int64)
-    pos = np.array([o.position_local_m for o in tags], dtype=float).reshape(-1, 3)
-    cam = np.array([o.cov_m2 for o in tags], dtype=float).reshape(-1, 3, 3)
-    T = frame.at_many(times)
-    R = T[:, :3, :3]
-    # batched matmul: the same bits as _framed's one look at a time (a test holds them)
-    means = (R @ pos[:, :, None])[:, :, 0] + T[:, :3, 3]
-    own = R @ cam @ np.swapaxes(R, 1, 2) + cfg.obs_std_floor_m**2 * np.eye(3)
-    fcov = frame.cov_at_many(times)
+    means, camera_m2, fcov = _framed_many(tags, frame)
+    own = camera_m2 + cfg.obs_std_floor_m**2 * np.eye(3)
     covs = own + fcov  # what the ledger is handed for a look it will refuse
     ids = np.array([o.object_id for o in tags], dtype=np.int64)
     usable = _usable_many(means, own)
