@@ -70,6 +70,12 @@ class MappingConfig:
     # candidates, 8 of them near the gate, one 5-iteration solve 5.7 s)
     probe_min_dcs_weight: float = 1e-4
     probe_tiers: int = 4
+    # LM iterations of each of the probe's DCS solves (alone, 10 took manhattan K=5 p=0.3's
+    # precision from 0.974 to 0.987; with probe_plain, 5 and 10 give the same merges)
+    probe_iterations: int = 5
+    # ... and the candidates the DCS solve left over the gate that agree (as probe_confirm
+    # asks) are solved once more at full weight with the accepted set (MapMerger._probe_plain)
+    probe_plain: bool = True
     leave_one_out: bool = False  # accepted closures must be predicted by the others
     # once the accepted set settles (batch merges), the accepted closure the others predict
     # worst (deleted-residual chi2) is dropped while it fails the closure gate, up to this
@@ -150,6 +156,7 @@ class MappingConfig:
                               f"got {self.chi2_quantile}")
         for name in ("min_alignment_support", "verify_rounds", "alignment_hypotheses",
                      "quarantine_min_passed", "lm_continuations", "grow_rounds",
-                     "lm_round_iterations", "own_scale_min_dof", "probe_tiers"):
+                     "lm_round_iterations", "own_scale_min_dof", "probe_tiers",
+                     "probe_iterations"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"MappingConfig.{name} must be >= 1, got {getattr(self, name)}")

@@ -16,7 +16,8 @@ optimize():
    smaller of the two sets is taken out for good); when it settles (and
    probe_rounds > 0), the rejected closures the estimate's drift explains best are probed
    against a solve that holds them under DCS (a region only they hold together is bent
-   in an estimate without them), and the grow goes on from those that pass and agree
+   in an estimate without them), those it leaves far that agree with another closure are
+   solved once more at full weight, and the grow goes on from those that pass and agree
    with another closure (PCM); then prunes: the gates shrink to the residual scale the
    consensus set shows (datasets and sensors often state covariances far looser than
    their noise) and the set is re-tested and re-solved until it settles again. A drone
@@ -164,6 +165,7 @@ class MapMerger:
         budget = self.config.grow_rounds
         full = False  # this round's solve runs to convergence (else lm_round_iterations)
         round_cap = min(self.config.lm_round_iterations, self.config.lm_max_iterations)
+        probe_cap = min(self.config.probe_iterations, self.config.lm_max_iterations)
         probes = 0 if incremental else self.config.probe_rounds  # batch merges only
         for rounds in range(1, self.config.grow_rounds + self.config.verify_rounds + 1):  # noqa: B007
             outcome = self._solve(p, accepted, estimate, kernel, session,
@@ -195,7 +197,7 @@ class MapMerger:
             if grown and not cut and not pruning and probes > 0:
                 if self.config.adaptive_gate:  # the probe's gate: the data's residual scale
                     p.calibrate(chi, p.initial_accepted)
-                admitted = self._probe(p, accepted, estimate, round_cap) - banned
+                admitted = self._probe(p, accepted, estimate, probe_cap) - banned
                 probes = probes - 1 if admitted else 0  # again while it admits some
             if grown and cut:  # settle only on a solved-out estimate: once more, in full
                 full = True
@@ -299,25 +301,49 @@ class MapMerger:
         if active is None:
             return set()
         chi, probed = active
+        held = _by_pair(p, [i for i, cl in enumerate(p.closures) if cl.cid in accepted]
+                        if self.config.probe_support else [])
+        if self.config.probe_plain:
+            chi = self._probe_plain(p, accepted, estimate, chi, probed, held, gate, round_cap)
         passed = [i for i, cl in enumerate(p.closures)
                   if cl.cid in probed and chi[cl.cid] < gate]
         if not self.config.probe_confirm:
             return {p.closures[i].cid for i in passed}
-        by_pair: dict[tuple[int, int], list[int]] = {}
-        for i in passed:
-            cl = p.closures[i]
-            by_pair.setdefault((min(cl.drone, cl.other), max(cl.drone, cl.other)), []).append(i)
-        held: dict[tuple[int, int], list[int]] = {}
-        if self.config.probe_support:
-            for i, cl in enumerate(p.closures):
-                if cl.cid in accepted:
-                    held.setdefault((min(cl.drone, cl.other), max(cl.drone, cl.other)),
-                                    []).append(i)
-        admitted: set[Cid] = set()
-        for pair, idx in sorted(by_pair.items()):
-            admitted |= p._confirmed(estimate, pair, idx, drift=True)
-            admitted |= p._confirmed(estimate, pair, idx, support=tuple(held.get(pair, ())))
-        return admitted
+        return _agreeing(p, estimate, _by_pair(p, passed), held)
+
+    def _probe_plain(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
+                     chi: dict[Cid, float], probed: frozenset[Cid],
+                     held: dict[tuple[int, int], list[int]], gate: float, round_cap: int
+                     ) -> dict[Cid, float]:
+        """The probe's plain tier: chi with the probed closures that the DCS solve left
+        over the gate but that agree with another of them or with an accepted closure of
+        their drone pair (as the probe's confirmation asks) set to their chi2 at a plain
+        solve of accepted plus those closures.
+
+        A true closure that starts far (chi2 in the thousands: manhattan's closures know
+        one direction to 0.35 mm) has a DCS weight of 1e-5 or less and pulls nothing in
+        the DCS solve however long it runs (manhattan K=3 p=0.3: 8 true closures of one
+        drone pair at chi2 1e4 after 5, 10 or 20 iterations); at full weight, together,
+        they pull their region into shape and pass. Only closures that fail along their
+        precise directions alone are held: weighed by their loosest precision
+        (MergeProblem.loose_closure_chi2) they pass the gate (manhattan's: 0.2-1.6 against
+        21), as a random closure, off in every direction, does not (parking-garage: 0.9-3
+        against its calibrated 0.004; agreement alone let 166 of them into one such
+        solve). Agreement then keeps lone ones out; whatever passes is still confirmed
+        and on probation."""
+        index = {cl.cid: i for i, cl in enumerate(p.closures)}
+        loose = p.loose_closure_chi2(estimate)
+        stuck = _by_pair(p, [index[c] for c in sorted(probed)
+                             if chi[c] >= gate and loose[index[c]] <= gate])
+        group = _agreeing(p, estimate, stuck, held)
+        if not group:
+            return chi
+        wanted, initial = _factors_and_values(p, accepted | group, estimate, "none")
+        out = solve_lm_round(_graph_of(wanted), initial, self.config, round_cap)
+        if out.values is None:
+            return chi
+        plain = p.chi2(out.values)
+        return {**chi, **{c: plain[c] for c in group}}
 
     def _probe_solve(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
                      cands: frozenset[Cid], gate: float, round_cap: int
@@ -568,6 +594,27 @@ class MapMerger:
             out.append(ConstraintReport("landmark", d, t, -1, "accepted" if ok else "rejected",
                                         reason, float(chi.get(cid, float("nan")))))
         return out
+
+
+def _by_pair(p: MergeProblem, idx: list[int]) -> dict[tuple[int, int], list[int]]:
+    """Closure indices (into p.closures) grouped by drone pair (lower id first)."""
+    out: dict[tuple[int, int], list[int]] = {}
+    for i in idx:
+        cl = p.closures[i]
+        out.setdefault((min(cl.drone, cl.other), max(cl.drone, cl.other)), []).append(i)
+    return out
+
+
+def _agreeing(p: MergeProblem, estimate: gtsam.Values, by_pair: dict[tuple[int, int], list[int]],
+              held: dict[tuple[int, int], list[int]]) -> set[Cid]:
+    """The closures of by_pair pairwise consistent (PCM at estimate) with another of their
+    pair, the pair's drift between them allowed, or with one of held of the pair (the
+    accepted closures), no drift allowed."""
+    out: set[Cid] = set()
+    for pair, idx in sorted(by_pair.items()):
+        out |= p._confirmed(estimate, pair, idx, drift=True)
+        out |= p._confirmed(estimate, pair, idx, support=tuple(held.get(pair, ())))
+    return out
 
 
 def _outvoted(broken: set[Cid], held: set[Cid]) -> set[Cid]:

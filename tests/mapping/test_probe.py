@@ -213,6 +213,8 @@ def test_probe_min_dcs_weight_is_checked() -> None:
             MappingConfig(probe_min_dcs_weight=bad)
     with pytest.raises(ConfigError, match="probe_tiers"):
         MappingConfig(probe_tiers=0)
+    with pytest.raises(ConfigError, match="probe_iterations"):
+        MappingConfig(probe_iterations=0)
 
 
 def test_the_loose_chi2_is_a_lower_bound_of_the_chi2(manhattan_slice) -> None:
@@ -266,3 +268,46 @@ def test_the_larger_side_of_a_probation_conflict_stays() -> None:
     assert _outvoted({a, b}, {c}) == {c}  # two broken by one: the one goes
     assert _outvoted({a}, {c}) == {c}  # a tie keeps what was accepted first
     assert _outvoted({a}, set()) == set()
+
+
+@pytest.fixture(scope="module")
+def manhattan_1500(shared_data: Path) -> PoseGraphData:
+    return _graph(shared_data, "manhattan", 1500)
+
+
+@pytest.mark.parametrize("p", [0.3, 0.9])
+def test_agreeing_closures_the_dcs_solve_leaves_far_come_back_at_full_weight(
+        manhattan_1500, p, monkeypatch: pytest.MonkeyPatch) -> None:
+    """manhattan's first 1500 poses, K=3: two true closures of one drone pair start at
+    chi2 in the thousands, where their DCS weight is 1e-5, and stay there in the probe's
+    DCS solve (0.016 m of ATE without the plain tier). Solved at full weight with the
+    accepted set, they pass. No random closure enters that solve, even among 1,377 (p
+    0.9): one is off in every direction, so it fails the gate even weighed by its loosest
+    precision, where these two pass (agreement alone let one of the 1,377 in)."""
+    from droneswarm.mapping import merger as merger_mod
+
+    bench = load_bench()
+    sp = bench.split(manhattan_1500, 3, p, seed=0)
+    ref = bench.reference(manhattan_1500)[0]
+    groups: list[set] = []
+    real = merger_mod.MapMerger._probe_plain
+
+    def spy(self, pr, accepted, estimate, chi, probed, held, gate, cap):  # type: ignore[no-untyped-def]
+        out = real(self, pr, accepted, estimate, chi, probed, held, gate, cap)
+        groups.append({c for c in out if out[c] != chi[c]})
+        return out
+
+    monkeypatch.setattr(merger_mod.MapMerger, "_probe_plain", spy)
+    r = _merge(bench, sp)
+    assert r.converged, r.message
+    outliers_in, true_out = _decided(r, sp)
+    assert not outliers_in and not true_out, (sorted(outliers_in), sorted(true_out))
+    ate, _, _ = _score(bench, r, sp, ref)
+    assert ate < 1e-3, ate
+    held = set().union(*groups)
+    assert held and not held & sp.outliers, (len(held), sorted(held & sp.outliers))
+    monkeypatch.setattr(merger_mod.MapMerger, "_probe_plain", real)
+    without = _merge(bench, sp, probe_plain=False)
+    _, true_out0 = _decided(without, sp)
+    assert true_out0 and true_out0 <= held, (sorted(true_out0), sorted(held))
+    assert _score(bench, without, sp, ref)[0] > 0.01
