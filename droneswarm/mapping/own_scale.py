@@ -16,6 +16,14 @@ and says nothing). Pooled over the drones:
 The factor applied is clip(s2_upper, floor, 1): it only ever tightens, it is loose when the
 evidence is thin (a few dof give an upper bound far above s2_hat), and below min_dof
 redundant dof it is not applied at all (factor 1, the stated covariances kept).
+
+The factor is a variance: it says how wide the bulk is, not how far the tail reaches. Some
+graphs' own closures are far heavier-tailed than a Gaussian at that scale (cubicle K=3: 103
+of 6,051 own closures over the gate it gives, where the chi2 quantile promises 1 in
+10,000). tail_chi2 is what the own edges show of the tail: the chi2 that at most
+(1 - quantile) of them exceed. No gate is tightened below it (MergeProblem.closure_gate,
+calibrate): a gate that would reject the closures a drone trusts in its own graph rejects
+true inter-robot closures of the same sensor as well.
 """
 
 from __future__ import annotations
@@ -50,13 +58,15 @@ class OwnScale:
     factor: float
     applied: bool
     drones: tuple[int, ...]  # the drones whose own graphs gave evidence
+    tail_chi2: float = 0.0  # at most (1 - quantile) of the own edges' chi2 exceed it
 
     @property
     def reason(self) -> str:
         if self.applied:
             return (f"own graphs of drones {list(self.drones)}: variance factor "
                     f"{self.s2_hat:.3g} ({self.dof} dof), upper bound {self.s2_upper:.3g}, "
-                    f"gates scaled by {self.factor:.3g}")
+                    f"gates scaled by {self.factor:.3g}, never below the own edges' tail "
+                    f"chi2 {self.tail_chi2:.3g}")
         return f"stated covariances kept: {self.dof} redundant dof in the drones' own graphs"
 
 
@@ -79,20 +89,35 @@ def own_edge_chi2(d: DroneData, local: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 def own_scale(drones: Mapping[int, DroneData], local: Mapping[int, np.ndarray],
-              min_dof: int, confidence: float, floor: float) -> OwnScale:
+              min_dof: int, confidence: float, floor: float,
+              quantile: float = 0.9999) -> OwnScale:
     """The pooled OwnScale of drones (id -> data) at their refined local poses
-    (id -> (n_kf, 4, 4)); see the module docstring."""
+    (id -> (n_kf, 4, 4)); quantile: the gates' chi2 quantile (tail_chi2). See the module
+    docstring."""
     total, red, used = 0.0, 0, []
+    tails = []
     for i in sorted(drones):
         chi, r = own_edge_chi2(drones[i], local[i])
         if r > 0:
             total += float(np.sum(chi))
             red += r
             used.append(i)
+            tails.append(chi)
     if red == 0:
         return NOT_MEASURED
     s2_hat = total / red
     s2_upper = total / float(chi2_dist.ppf(1.0 - confidence, red))
     applied = red >= min_dof and np.isfinite(s2_upper)
     factor = float(np.clip(s2_upper, floor, 1.0)) if applied else 1.0
-    return OwnScale(total, red, s2_hat, s2_upper, factor, bool(applied), tuple(used))
+    return OwnScale(total, red, s2_hat, s2_upper, factor, bool(applied), tuple(used),
+                    tail_chi2(np.concatenate(tails), quantile))
+
+
+def tail_chi2(chi: np.ndarray, quantile: float) -> float:
+    """The chi2 that at most floor((1 - quantile) n) of the n values chi exceed (0 for
+    none): the largest one when n < 1 / (1 - quantile)."""
+    finite = np.sort(chi[np.isfinite(chi)])
+    if finite.size == 0:
+        return 0.0
+    allowed = int(np.floor((1.0 - quantile) * finite.size))
+    return float(finite[finite.size - 1 - min(allowed, finite.size - 1)])

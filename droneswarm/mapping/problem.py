@@ -113,7 +113,8 @@ class MergeProblem:
         self.links: list[InterClosure] = []  # inter-robot odometry: trusted like odometry
         self.pending: list[InterClosure] = []
         self.own = (own_scale(self.data, self.local, config.own_scale_min_dof,
-                              config.own_scale_confidence, config.own_scale_floor)
+                              config.own_scale_confidence, config.own_scale_floor,
+                              config.chi2_quantile)
                     if config.own_scale_gates else NOT_MEASURED)
         scales = {d: closure_scale2(self.data[d], self.local[d]) for d in self.ids}
         known_scales = [v for v in scales.values() if v is not None]
@@ -354,11 +355,13 @@ class MergeProblem:
     def closure_gate(self) -> float:
         """The chi2 gate of an inter-robot closure before any consensus: the nominal one,
         tightened by the scale of the drones' own graphs (own_scale_gates; self.own) with
-        adaptive_gate_factor's allowance, never loosened."""
+        adaptive_gate_factor's allowance, but not below the chi2 their own edges' tail
+        reaches (OwnScale.tail_chi2); never loosened."""
         nominal = self.gate(self.dof)
         if not self.own.applied:
             return nominal
-        return min(nominal, self.config.adaptive_gate_factor * self.own.factor * nominal)
+        return min(nominal, max(self.config.adaptive_gate_factor * self.own.factor * nominal,
+                                self.own.tail_chi2))
 
     def snoop_gate(self, n_tested: int) -> float:
         """The gate of the largest of n_tested deleted-residual chi2 (the merger's data
@@ -419,7 +422,9 @@ class MergeProblem:
         min(closure_gate, adaptive_gate_factor * s2 * nominal): the median ignores the few
         trusted ones an outlier may still distort. closure_gate is the nominal gate, or the
         one the drones' own graphs tighten it to (own_scale_gates): a consensus the
-        outliers got into cannot loosen it again.
+        outliers got into cannot loosen it again. A closure gate is not tightened below
+        the chi2 the own edges' tail reaches (OwnScale.tail_chi2), as a median says
+        nothing of a tail.
         """
         c = self.config
         self.gate_pose, self.gate_tag = self.closure_gate(), self.gate(3)
@@ -431,7 +436,8 @@ class MergeProblem:
                 continue
             s2 = float(np.median(vals)) / float(chi2_dist.ppf(0.5, dof))
             base = self.gate_pose if kind == "closure" else self.gate_tag
-            gate = min(base, c.adaptive_gate_factor * s2 * self.gate(dof))
+            tail = self.own.tail_chi2 if kind == "closure" and self.own.applied else 0.0
+            gate = min(base, max(c.adaptive_gate_factor * s2 * self.gate(dof), tail))
             if kind == "closure":
                 self.gate_pose = gate
             else:

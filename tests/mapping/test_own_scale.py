@@ -224,3 +224,67 @@ def test_w100_grows_at_its_own_scale() -> None:
     assert learnt.ate_m <= 0.05 and learnt.precision >= 0.99 and learnt.recall >= 0.999
     own = _problem(bench, sp, own_scale_gates=True).own
     assert own.applied and own.dof >= 100 and 1e-3 < own.s2_hat < 4e-3, own
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(0.0, 1e6, allow_nan=False), min_size=1, max_size=300),
+       st.sampled_from([0.9, 0.99, 0.9999]))
+def test_the_tail_chi2_is_exceeded_by_at_most_the_quantiles_share(
+        values: list[float], quantile: float) -> None:
+    from droneswarm.mapping.own_scale import tail_chi2
+
+    chi = np.array(values)
+    t = tail_chi2(chi, quantile)
+    allowed = int(np.floor((1.0 - quantile) * len(chi)))
+    assert t in chi
+    assert int(np.sum(chi > t)) <= allowed
+    assert int(np.sum(chi >= t)) >= min(allowed + 1, len(chi))  # the smallest such value
+    assert tail_chi2(np.r_[chi, np.nan, np.inf], quantile) >= t or not np.isfinite(t)
+
+
+def test_no_gate_is_tightened_below_the_tail_the_own_closures_show(shared_data) -> None:
+    """cubicle's first 2,000 poses, K=3, p 0.3: the own closures are far heavier-tailed
+    than a Gaussian at their variance factor, and the true inter-robot closures are too:
+    with the prune phase's gate learnt from the consensus's median alone, 7 of them are
+    rejected (0.010 m); held at the own edges' tail, 2 (0.007 m), and no random closure
+    gets in either way."""
+    import droneswarm.mapping.own_scale as own_mod
+
+    path = shared_data / "posegraph" / "cubicle.g2o"
+    if not path.is_file():
+        pytest.skip(f"{path} is missing (set DRONESWARM_SHARED_DATA)")
+    bench = load_bench()
+    d = read_g2o(path, strict=False, unit_information=True)
+    n = 2000
+    data = PoseGraphData(dim=3, poses={i: d.poses[i] for i in sorted(d.poses)[:n]},
+                         edges=[e for e in d.edges if e[0] < n and e[1] < n])
+    ref = bench.reference(data)[0]
+    sp = bench.split(data, 3, 0.3, 0)
+
+    def merge() -> tuple[Any, MergeProblem]:
+        m = MapMerger(bench.bench_config(3))
+        for s in sp.submaps:
+            m.add_submap(s)
+        r = m.optimize(incremental=False)
+        assert r.converged, r.message
+        return r, m._last_problem
+
+    def decided(r: Any) -> tuple[float, set, set]:
+        est = np.concatenate([r.keyframe_poses_world[i] for i in range(3)])
+        rej = {("closure", c.drone_id, c.item) for c in r.rejected()}
+        return float(bench.ate_m(est, ref, 3)), rej - sp.outliers, sp.outliers - rej
+
+    r, p = merge()
+    assert p.own.applied and p.closure_gate() >= p.own.tail_chi2
+    assert p.gate_pose == pytest.approx(p.own.tail_chi2)  # the prune phase's: held there
+    ate, true_out, outliers_in = decided(r)
+    assert not outliers_in and len(true_out) <= 3 and ate < 0.009, (ate, len(true_out))
+    real = own_mod.tail_chi2
+    try:
+        own_mod.tail_chi2 = lambda chi, q: 0.0  # gated by the variance factor alone
+        r0, _ = merge()
+    finally:
+        own_mod.tail_chi2 = real
+    ate0, true_out0, outliers_in0 = decided(r0)
+    assert not outliers_in0 and len(true_out0) >= 2 * len(true_out) + 3, (len(true_out0),)
+    assert ate0 > ate + 0.002, (ate0, ate)
