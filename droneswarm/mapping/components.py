@@ -44,14 +44,15 @@ def connected_to(root: int, links: list[tuple[int, int]]) -> set[int]:
 def float_anchors(wanted: list[tuple[tuple, F.Factor]], initial: gtsam.Values,
                   p: MergeProblem) -> list[tuple[tuple, F.Factor]]:
     """Weak priors (id ("float", key)) for the pieces of `wanted` that no prior holds."""
-    keys = sorted({int(k) for _, f in wanted for k in f.keys()})
+    fkeys = [p.factor_keys(fid, f) for fid, f in wanted]
+    keys = sorted({k for ks_ in fkeys for k in ks_})
     if not keys:
         return []
     index = {k: i for i, k in enumerate(keys)}
     rows, cols = [], []
     held = np.zeros(len(keys), dtype=bool)
-    for fid, f in wanted:
-        ks = [index[int(k)] for k in f.keys()]
+    for (fid, _f), fk in zip(wanted, fkeys, strict=True):
+        ks = [index[k] for k in fk]
         if len(ks) == 1 and fid[0] in ("gps", "anchor", "float"):
             held[ks[0]] = True
         for a in ks[1:]:

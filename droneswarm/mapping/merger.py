@@ -64,9 +64,13 @@ from droneswarm.mapping.store import DroneStore
 from droneswarm.mapping.submap import Submap
 
 # the linearised deleted-residual chi2 (a fraction of the snooping gate) from which the
-# worst closure is judged at a solve without it; below, it passes (nonlinearity moved the
-# two by 1-2% on gtsam's noisyToyGraph, whose 1 rad rotation sigma is the worst seen)
-_EXACT_FROM = 0.5
+# worst closure is judged at a solve without it; below, it passes. The exact one was at
+# most 1.20x the linearised on the sparse loop's lone closure moved by up to 3 m and
+# 1.5 rad (tests/mapping/test_snoop.py holds 1 / _EXACT_FROM), 1-2% off on gtsam's
+# noisyToyGraph and 0-0.6% on intel, manhattan and torus3D; the solve without it and its
+# marginals cost 1.4 s of a 12 s torus3D K=5 merge, whose worst true closure sits at 0.58
+# of the gate
+_EXACT_FROM = 0.75
 
 
 class MapMerger:
@@ -404,7 +408,7 @@ class MapMerger:
         factorisation, droneswarm.mapping.leave_one_out.loo_chi2) ranks the accepted
         closures, and the worst is judged by its innovation chi2 at a solve without it
         (innovation_chi2), as a rotation error of a radian is far from linear (unless
-        the linearised one is under half the gate). Only
+        the linearised one is under _EXACT_FROM of the gate). Only
         closures whose chi2 is above snoop_min_chi2 times the gate are examined (one below
         fails the deleted test only at a leverage above 1 - snoop_min_chi2; on graphs
         whose covariances overstate the noise that is none, and no marginals). Dropping

@@ -133,6 +133,8 @@ class MergeProblem:
                                       for d in self.tag_drones[t]]
         self.tag_groups.sort(key=lambda c: (c[1], c[2]))
         self._factor_memo: dict[tuple[int, int, str], F.Factor] = {}
+        self._own_edge_memo: dict[int, list[tuple[int, bool, tuple, F.Factor]]] = {}
+        self._keys_memo: dict[tuple, tuple[int, ...]] = {}
         self._closure_arrays: tuple[np.ndarray, np.ndarray] | None = None
         self._loosest: np.ndarray | None = None  # each closure's smallest information eigenvalue
         self._path_cache: dict[int, np.ndarray] = {}
@@ -285,11 +287,9 @@ class MergeProblem:
                 out.append((("gravity", d), F.gravity(k0, c.tilt_sigma_rad)))
                 out += [(("gravity", d, k), F.gravity(F.pose_key(d, k), c.tilt_sigma_rad))
                         for k in range(1, dd.n_kf)]
-            for e in np.flatnonzero(dd.intra_mask()):
-                known = dd.e_kind[e] == EdgeKind.ODOMETRY or c.trust_intra_closures
-                if not known and ("closure", d, int(e)) not in accepted:
-                    continue
-                out.append((("edge", d, int(e)), self._edge_factor(d, int(e))))
+            for e, known, fid, f in self._own_edges(d):
+                if known or ("closure", d, e) in accepted:
+                    out.append((fid, f))
             for o in range(len(dd.o_kf)):
                 t = int(dd.o_tag[o])
                 shared = t in self.shared_tags
@@ -308,6 +308,26 @@ class MergeProblem:
             out.append((cl.cid, self._edge_factor(cl.drone, cl.edge,
                                                   "dcs" if cl.cid in probed else kernel)))
         return out
+
+    def _own_edges(self, d: int) -> list[tuple[int, bool, tuple, F.Factor]]:
+        """(edge, known inlier, factor id, factor) of drone d's own edges in edge order,
+        built once: every verification round lists them again."""
+        got = self._own_edge_memo.get(d)
+        if got is None:
+            dd = self.data[d]
+            trust = self.config.trust_intra_closures
+            got = [(int(e), bool(dd.e_kind[e] == EdgeKind.ODOMETRY or trust), ("edge", d, int(e)),
+                    self._edge_factor(d, int(e))) for e in np.flatnonzero(dd.intra_mask())]
+            self._own_edge_memo[d] = got
+        return got
+
+    def factor_keys(self, fid: tuple, f: F.Factor) -> tuple[int, ...]:
+        """The keys of factor f, whose id is fid (an id names the same keys in every
+        round), remembered: reading them from a GTSAM factor costs a call per factor."""
+        keys = self._keys_memo.get(fid)
+        if keys is None:
+            keys = self._keys_memo[fid] = tuple(int(k) for k in f.keys())
+        return keys
 
     def _edge_factor(self, d: int, e: int, kernel: str = "none") -> F.Factor:
         """The between factor of drone d's edge e (to the keyframe and drone the edge

@@ -114,3 +114,45 @@ def test_a_merge_without_closures_is_the_same_bits_with_snooping_on_or_off() -> 
         assert on.world_from_local[d].tobytes() == off.world_from_local[d].tobytes()
         assert (on.keyframe_poses_world[d].tobytes()
                 == off.keyframe_poses_world[d].tobytes())
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(st.floats(0.05, 3.0), st.floats(-np.pi, np.pi), st.floats(-1.5, 1.5), st.integers(0, 50))
+def test_the_linearised_deleted_residual_is_close_enough_to_skip_the_exact_one(
+        shift_m: float, heading_rad: float, yaw_rad: float, seed: int) -> None:
+    """The snooping takes a closure whose linearised deleted residual is under _EXACT_FROM
+    of the gate as passing, without the solve without it: that needs the exact innovation
+    chi2 (at the solve without it) to stay within 1 / _EXACT_FROM of the linearised one
+    wherever the linearised one is below the gate. Tried on the sparse loop's lone
+    closure moved by up to 3 m and 1.5 rad, where a closure bends its estimate most."""
+    from droneswarm.mapping import MapMerger
+    from droneswarm.mapping import merger as merger_mod
+    from droneswarm.mapping.leave_one_out import innovation_chi2, loo_chi2
+    from droneswarm.mapping.solver import solve_lm
+
+    bench = load_bench()
+    _, dirty = sparse_loop((shift_m * np.cos(heading_rad), shift_m * np.sin(heading_rad),
+                            yaw_rad), seed)
+    sp = bench.split(dirty, 3, 0.0, 0)
+    m = MapMerger(bench.bench_config(2))
+    for s in sp.submaps:
+        m.add_submap(s)
+    p = m.problem()
+    every = {cl.cid for cl in p.closures}
+    assert WRONG_CID in every
+
+    def solved(accepted: set) -> tuple:
+        wanted, initial = merger_mod._factors_and_values(p, accepted, None, "none")
+        graph = merger_mod._graph_of(wanted)
+        out = solve_lm(graph, initial, m.config, 2)
+        assert out.values is not None and out.converged, out.message
+        return graph, out.values, dict(wanted)
+
+    graph, values, factors = solved(every)
+    linear = loo_chi2(graph, values, {WRONG_CID: factors[WRONG_CID]})[WRONG_CID]
+    gate = p.snoop_gate(len(every))
+    if linear >= gate:
+        return  # judged exactly anyway
+    graph0, values0, _ = solved(every - {WRONG_CID})
+    exact = innovation_chi2(graph0, values0, factors[WRONG_CID])
+    assert exact <= linear / merger_mod._EXACT_FROM, (linear, exact, gate)
