@@ -112,6 +112,11 @@ class MappingConfig:
     lm_max_iterations: int = 100
     lm_continuations: int = 3  # more LM runs from the best estimate when it hits the cap
     lm_relative_error_tol: float = 1e-7
+    # ... of a verification round's full solve (the set is settled on it; the answer is then
+    # solved to lm_relative_error_tol): GTSAM's default. At 1e-7 one cubicle K=5 round crept
+    # 97.942 -> 97.918 over 202 iterations, 40 s of an 86 s merge, for a set the probe
+    # then grew by 70%
+    lm_round_tol: float = 1e-5
     lm_round_iterations: int = 5  # per verification round (and probe); the settled set is
     # solved out in full
     isam_relinearize_threshold: float = 0.01
@@ -124,6 +129,7 @@ class MappingConfig:
             "odom_min_sigma_m", "odom_min_sigma_rad", "tilt_sigma_rad", "anchor_sigma_m",
             "anchor_sigma_rad", "pcm_gate_m", "pcm_gate_rad", "pcm_k_sigma", "dcs_phi",
             "lm_max_iterations", "lm_relative_error_tol", "isam_relinearize_threshold",
+            "lm_round_tol",
             "probe_max_per_pose", "own_scale_floor", "probe_min_dcs_weight",
         )
         for name in positive:

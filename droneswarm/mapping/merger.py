@@ -43,6 +43,7 @@ all rejected, a trajectory with a gap) get a weak prior at their guess, reported
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -171,13 +172,20 @@ class MapMerger:
         round_cap = min(self.config.lm_round_iterations, self.config.lm_max_iterations)
         probe_cap = min(self.config.probe_iterations, self.config.lm_max_iterations)
         probes = 0 if incremental else self.config.probe_rounds  # batch merges only
+        # a round's full solve converges at lm_round_tol (decisions need no more); the
+        # answer is solved to lm_relative_error_tol after the loop
+        decide = dataclasses.replace(self.config, lm_relative_error_tol=max(
+            self.config.lm_round_tol, self.config.lm_relative_error_tol))
+        coarse = False  # the last solve converged only to lm_round_tol
         for rounds in range(1, self.config.grow_rounds + self.config.verify_rounds + 1):  # noqa: B007
             outcome = self._solve(p, accepted, estimate, kernel, session,
-                                  None if full else round_cap)
+                                  None if full else round_cap, decide if full else None)
             if outcome.values is None:
                 return self._failed(outcome, t0)
             estimate = outcome.values  # an iteration cap mid-way still improved it: go on
             cut = not full and not outcome.converged  # decide nothing final on it
+            coarse = full and session is None and (decide.lm_relative_error_tol
+                                                   != self.config.lm_relative_error_tol)
             full = False
             if self.config.leave_one_out and kernel == "none":
                 banned |= self._loo_rejects(p, accepted, estimate, session, rounds == 1)
@@ -222,7 +230,7 @@ class MapMerger:
                 break
             accepted = new
         snooped = (self._snoop(p, accepted, estimate, banned,
-                               outcome if kernel == "none" else None)
+                               outcome if kernel == "none" and not coarse else None)
                    if session is None and self.config.snoop_rounds > 0 and settled
                    and estimate is not None and any(c[0] == "closure" for c in accepted)
                    else None)
@@ -230,8 +238,9 @@ class MapMerger:
             accepted, outcome = snooped
             estimate = snooped_values
             _, chi = p.verify(snooped_values)
+            coarse = False
         detached = self._detach_unlinked(p, accepted)
-        if (kernel != "none" or not settled or detached
+        if (kernel != "none" or not settled or detached or coarse
                 or (outcome is not None and not outcome.converged)):
             outcome = self._solve(p, accepted, estimate, "none", session)
             if outcome.values is None:
@@ -253,9 +262,11 @@ class MapMerger:
 
     def _solve(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values | None,
                kernel: str, session: IsamSession | None,
-               max_iterations: int | None = None) -> SolveOutcome:
-        """Solve the accepted set: in full (solve_lm), or at most max_iterations of LM
-        (a verification round's estimate; ISAM2 sessions ignore it)."""
+               max_iterations: int | None = None,
+               config: MappingConfig | None = None) -> SolveOutcome:
+        """Solve the accepted set: in full (solve_lm, with config's tolerances if given),
+        or at most max_iterations of LM (a verification round's estimate; ISAM2 sessions
+        ignore both)."""
         wanted, initial = _factors_and_values(p, accepted, estimate, kernel)
         self._last_wanted = wanted
         if session is not None:
@@ -263,7 +274,7 @@ class MapMerger:
         self._graph = graph = _graph_of(wanted)
         if max_iterations is not None:
             return solve_lm_round(graph, initial, self.config, max_iterations)
-        return solve_lm(graph, initial, self.config, p.dim)
+        return solve_lm(graph, initial, config or self.config, p.dim)
 
     def _probe(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
                round_cap: int) -> set[Cid]:

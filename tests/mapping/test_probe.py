@@ -215,6 +215,8 @@ def test_probe_min_dcs_weight_is_checked() -> None:
         MappingConfig(probe_tiers=0)
     with pytest.raises(ConfigError, match="probe_iterations"):
         MappingConfig(probe_iterations=0)
+    with pytest.raises(ConfigError, match="lm_round_tol"):
+        MappingConfig(lm_round_tol=0.0)
 
 
 def test_the_loose_chi2_is_a_lower_bound_of_the_chi2(manhattan_slice) -> None:
@@ -311,3 +313,33 @@ def test_agreeing_closures_the_dcs_solve_leaves_far_come_back_at_full_weight(
     _, true_out0 = _decided(without, sp)
     assert true_out0 and true_out0 <= held, (sorted(true_out0), sorted(held))
     assert _score(bench, without, sp, ref)[0] > 0.01
+
+
+def test_rounds_settle_at_lm_round_tol_and_the_answer_is_solved_to_the_full_tolerance(
+        manhattan_slice, ref, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A round's full solve stops at lm_round_tol (decisions need no more; at 1e-7 one
+    cubicle round crept through 202 iterations), and the answer is solved once more to
+    lm_relative_error_tol from there: the same set and, to a micrometre, the same poses as
+    rounds solved to the full tolerance."""
+    from droneswarm.mapping import merger as merger_mod
+
+    bench = load_bench()
+    sp = bench.split(manhattan_slice, 3, 0.5, seed=3)
+    tols: list[float] = []
+    real = merger_mod.solve_lm
+
+    def spy(graph, initial, config, dim=None):  # type: ignore[no-untyped-def]
+        tols.append(config.lm_relative_error_tol)
+        return real(graph, initial, config, dim)
+
+    monkeypatch.setattr(merger_mod, "solve_lm", spy)
+    r = _merge(bench, sp, lm_round_iterations=2)  # rounds cut short: full solves to settle
+    cfg = bench.bench_config(2)
+    assert r.converged, r.message
+    assert cfg.lm_round_tol in tols and tols[-1] == cfg.lm_relative_error_tol, tols
+    tight = _merge(bench, sp, lm_round_iterations=2, lm_round_tol=cfg.lm_relative_error_tol)
+    assert {(c.kind, c.drone_id, c.item, c.status) for c in r.constraints} == {
+        (c.kind, c.drone_id, c.item, c.status) for c in tight.constraints}
+    for d, poses in tight.keyframe_poses_world.items():
+        assert np.abs(r.keyframe_poses_world[d][:, :3, 3] - poses[:, :3, 3]).max() < 1e-6
+    assert _score(bench, r, sp, ref)[0] < 0.01
