@@ -19,11 +19,12 @@ redundant dof it is not applied at all (factor 1, the stated covariances kept).
 
 The factor is a variance: it says how wide the bulk is, not how far the tail reaches. Some
 graphs' own closures are far heavier-tailed than a Gaussian at that scale (cubicle K=3: 103
-of 6,051 own closures over the gate it gives, where the chi2 quantile promises 1 in
-10,000). tail_chi2 is what the own edges show of the tail: the chi2 that at most
-(1 - quantile) of them exceed. No gate is tightened below it (MergeProblem.closure_gate,
-calibrate): a gate that would reject the closures a drone trusts in its own graph rejects
-true inter-robot closures of the same sensor as well.
+of 6,051 own closures over that scale's chi2 quantile, 11 even over the merge's first gate
+with its 10x allowance, where the quantile promises fewer than one). tail_chi2 is what
+the own edges show of the tail: the chi2 that at most (1 - quantile) of them exceed. No
+gate is tightened below it (MergeProblem.closure_gate, calibrate): a gate that would reject
+the closures a drone trusts in its own graph rejects true inter-robot closures of the same
+sensor as well.
 """
 
 from __future__ import annotations
