@@ -176,6 +176,8 @@ class MapMerger:
         # answer is solved to lm_relative_error_tol after the loop
         decide = dataclasses.replace(self.config, lm_relative_error_tol=max(
             self.config.lm_round_tol, self.config.lm_relative_error_tol))
+        looser = session is None and (decide.lm_relative_error_tol
+                                      != self.config.lm_relative_error_tol)
         coarse = False  # the last solve converged only to lm_round_tol
         for rounds in range(1, self.config.grow_rounds + self.config.verify_rounds + 1):  # noqa: B007
             outcome = self._solve(p, accepted, estimate, kernel, session,
@@ -184,8 +186,7 @@ class MapMerger:
                 return self._failed(outcome, t0)
             estimate = outcome.values  # an iteration cap mid-way still improved it: go on
             cut = not full and not outcome.converged  # decide nothing final on it
-            coarse = full and session is None and (decide.lm_relative_error_tol
-                                                   != self.config.lm_relative_error_tol)
+            coarse = full and looser
             full = False
             if self.config.leave_one_out and kernel == "none":
                 banned |= self._loo_rejects(p, accepted, estimate, session, rounds == 1)
@@ -312,14 +313,16 @@ class MapMerger:
         if not cands:
             return set()
         gate = p.gate_pose  # the nominal gate, or the calibrated one when lower
-        active = self._probe_solve(p, accepted, estimate, cands, gate, round_cap)
+        loose = p.loose_closure_chi2(estimate)  # what both tiers judge reach by at estimate
+        active = self._probe_solve(p, accepted, estimate, loose, cands, gate, round_cap)
         if active is None:
             return set()
         chi, probed = active
         held = _by_pair(p, [i for i, cl in enumerate(p.closures) if cl.cid in accepted]
                         if self.config.probe_support else [])
         if self.config.probe_plain:
-            chi = self._probe_plain(p, accepted, estimate, chi, probed, held, gate, round_cap)
+            chi = self._probe_plain(p, accepted, estimate, loose, chi, probed, held, gate,
+                                    round_cap)
         passed = [i for i, cl in enumerate(p.closures)
                   if cl.cid in probed and chi[cl.cid] < gate]
         if not self.config.probe_confirm:
@@ -327,7 +330,7 @@ class MapMerger:
         return _agreeing(p, estimate, _by_pair(p, passed), held)
 
     def _probe_plain(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
-                     chi: dict[Cid, float], probed: frozenset[Cid],
+                     loose: np.ndarray, chi: dict[Cid, float], probed: frozenset[Cid],
                      held: dict[tuple[int, int], list[int]], gate: float, round_cap: int
                      ) -> dict[Cid, float]:
         """The probe's plain tier: chi with the probed closures that the DCS solve left
@@ -345,9 +348,8 @@ class MapMerger:
         21), as a random closure, off in every direction, does not (parking-garage: 0.9-3
         against its calibrated 0.004; agreement alone let 166 of them into one such
         solve). Agreement then keeps lone ones out; whatever passes is still confirmed
-        and on probation."""
-        index = {cl.cid: i for i, cl in enumerate(p.closures)}
-        loose = p.loose_closure_chi2(estimate)
+        and on probation. loose: MergeProblem.loose_closure_chi2 at estimate."""
+        index = p.closure_index
         stuck = _by_pair(p, [index[c] for c in sorted(probed)
                              if chi[c] >= gate and loose[index[c]] <= gate])
         group = _agreeing(p, estimate, stuck, held)
@@ -361,7 +363,7 @@ class MapMerger:
         return {**chi, **{c: plain[c] for c in group}}
 
     def _probe_solve(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
-                     cands: frozenset[Cid], gate: float, round_cap: int
+                     loose: np.ndarray, cands: frozenset[Cid], gate: float, round_cap: int
                      ) -> tuple[dict[Cid, float], frozenset[Cid]] | None:
         """The probe's DCS solve of accepted plus the candidates within reach, in tiers:
         (every closure's chi2 at its last estimate, the candidates it held), or None when
@@ -375,17 +377,17 @@ class MapMerger:
         nothing, but each is a long-range edge that makes the factorisation dense:
         hundreds of random closures cost 1.1 s per LM iteration on torus3D against 0.2 s
         without them. A candidate an earlier tier's solve brings within reach joins the
-        next; at most probe_tiers solves.
+        next; at most probe_tiers solves. loose: MergeProblem.loose_closure_chi2 at
+        estimate.
         """
         w = self.config.probe_min_dcs_weight
         reach = max(self.config.dcs_phi * (2.0 / math.sqrt(w) - 1.0), gate)
-        index = {cl.cid: i for i, cl in enumerate(p.closures)}
+        index = p.closure_index
 
-        def within(values: gtsam.Values, among: frozenset[Cid]) -> frozenset[Cid]:
-            loose = p.loose_closure_chi2(values)
-            return frozenset(c for c in among if loose[index[c]] <= reach)
+        def within(at: np.ndarray, among: frozenset[Cid]) -> frozenset[Cid]:
+            return frozenset(c for c in among if at[index[c]] <= reach)
 
-        probed = within(estimate, cands)
+        probed = within(loose, cands)
         if not probed:
             return None
         values, chi = estimate, {}
@@ -396,7 +398,7 @@ class MapMerger:
                 return None
             values = out.values
             chi = p.chi2(values)
-            joining = within(values, cands - probed)
+            joining = within(p.loose_closure_chi2(values), cands - probed)
             if not joining or tier + 1 == self.config.probe_tiers:
                 break
             probed |= joining

@@ -90,8 +90,7 @@ def own_edge_chi2(d: DroneData, local: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 def own_scale(drones: Mapping[int, DroneData], local: Mapping[int, np.ndarray],
-              min_dof: int, confidence: float, floor: float,
-              quantile: float = 0.9999) -> OwnScale:
+              min_dof: int, confidence: float, floor: float, quantile: float) -> OwnScale:
     """The pooled OwnScale of drones (id -> data) at their refined local poses
     (id -> (n_kf, 4, 4)); quantile: the gates' chi2 quantile (tail_chi2). See the module
     docstring."""

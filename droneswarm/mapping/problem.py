@@ -135,6 +135,7 @@ class MergeProblem:
         self._factor_memo: dict[tuple[int, int, str], F.Factor] = {}
         self._own_edge_memo: dict[int, list[tuple[int, bool, tuple, F.Factor]]] = {}
         self._keys_memo: dict[tuple, tuple[int, ...]] = {}
+        self._closure_index: dict[Cid, int] | None = None
         self._closure_arrays: tuple[np.ndarray, np.ndarray] | None = None
         self._loosest: np.ndarray | None = None  # each closure's smallest information eigenvalue
         self._path_cache: dict[int, np.ndarray] = {}
@@ -320,6 +321,13 @@ class MergeProblem:
                     self._edge_factor(d, int(e))) for e in np.flatnonzero(dd.intra_mask())]
             self._own_edge_memo[d] = got
         return got
+
+    @property
+    def closure_index(self) -> dict[Cid, int]:
+        """closure id -> its index in self.closures (the closures are fixed)."""
+        if self._closure_index is None:
+            self._closure_index = {cl.cid: i for i, cl in enumerate(self.closures)}
+        return self._closure_index
 
     def factor_keys(self, fid: tuple, f: F.Factor) -> tuple[int, ...]:
         """The keys of factor f, whose id is fid (an id names the same keys in every

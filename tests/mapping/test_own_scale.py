@@ -196,7 +196,8 @@ def test_redundancy_counts_cycles_and_pieces() -> None:
     assert 0 < inside < n_cl
     drones2, local2 = _store(PoseGraphData(dim=2, poses=dict(data.poses), edges=cut))
     assert own_edge_chi2(drones2[0], local2[0])[1] == 3 * inside
-    own = own_scale(drones, local, min_dof=3 * n_cl + 1, confidence=0.99, floor=1e-4)
+    own = own_scale(drones, local, min_dof=3 * n_cl + 1, confidence=0.99, floor=1e-4,
+                    quantile=MappingConfig().chi2_quantile)
     assert not own.applied and own.factor == 1.0  # one dof short of the minimum
 
 

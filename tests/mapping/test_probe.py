@@ -150,9 +150,9 @@ def test_the_probe_holds_at_most_probe_max_per_pose_candidates_per_pose(
     sizes: list[int] = []
     real = MapMerger._probe_solve
 
-    def spy(self, p, accepted, estimate, cands, gate, round_cap):  # type: ignore[no-untyped-def]
+    def spy(self, p, accepted, estimate, loose, cands, gate, round_cap):  # type: ignore[no-untyped-def]
         sizes.append(len(cands))
-        return real(self, p, accepted, estimate, cands, gate, round_cap)
+        return real(self, p, accepted, estimate, loose, cands, gate, round_cap)
 
     monkeypatch.setattr(MapMerger, "_probe_solve", spy)
     r = _merge(bench, sp, probe_max_per_pose=10.0)  # no pose cap: the accepted count binds
@@ -181,9 +181,9 @@ def test_the_probe_solves_only_the_candidates_within_dcs_reach(
     real_fv = merger._factors_and_values
     ranked: list[int] = []
 
-    def spy(self, p, accepted, estimate, cands, gate, round_cap):  # type: ignore[no-untyped-def]
+    def spy(self, p, accepted, estimate, loose, cands, gate, round_cap):  # type: ignore[no-untyped-def]
         ranked.append(len(cands))
-        return real(self, p, accepted, estimate, cands, gate, round_cap)
+        return real(self, p, accepted, estimate, loose, cands, gate, round_cap)
 
     def spy_fv(p, accepted, estimate, kernel, probed=frozenset()):  # type: ignore[no-untyped-def]
         if probed:
@@ -294,8 +294,8 @@ def test_agreeing_closures_the_dcs_solve_leaves_far_come_back_at_full_weight(
     groups: list[set] = []
     real = merger_mod.MapMerger._probe_plain
 
-    def spy(self, pr, accepted, estimate, chi, probed, held, gate, cap):  # type: ignore[no-untyped-def]
-        out = real(self, pr, accepted, estimate, chi, probed, held, gate, cap)
+    def spy(self, pr, accepted, estimate, loose, chi, probed, held, gate, cap):  # type: ignore[no-untyped-def]
+        out = real(self, pr, accepted, estimate, loose, chi, probed, held, gate, cap)
         groups.append({c for c in out if out[c] != chi[c]})
         return out
 
