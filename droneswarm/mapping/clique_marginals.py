@@ -16,11 +16,20 @@ frontal and separator keys from the separator's, which its parent's joint holds:
 So one pass from the roots down to the cliques that are asked for answers every query;
 each clique's joint is dropped once its children have used it. Results agree with
 gtsam's to rounding (tests/mapping/test_clique_marginals.py), not bit for bit.
+
+Cholesky squares the linearised system's condition number. A long graph held at one end
+by a tight prior (ais2klinik: 15,115 poses, a 1e-6 prior, the far poses determined to
+0.3 m) is full rank, yet gtsam's Cholesky calls it indeterminate: the Jacobian's
+diagonal ratio 3e-9 becomes 1e-17 in the Hessian. `eliminate` then factors the same
+ordering by Householder QR (the Jacobian's own conditioning) and refuses only a system
+QR shows rank deficient (a free gauge: a diagonal under eps x dimension of the largest),
+so "singular" keeps meaning singular. Only graphs Cholesky refuses take that path; the
+others keep gtsam's Cholesky bits.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import gtsam
@@ -49,12 +58,63 @@ def _rows(offsets: dict[int, int], keys: Sequence[int], dims: dict[int, int]) ->
                            for k in keys])
 
 
+def _indeterminate(exc: RuntimeError) -> bool:
+    return "Indeterminant" in str(exc) or "Indeterminate" in str(exc)
+
+
+def eliminate(lin: gtsam.GaussianFactorGraph) -> gtsam.GaussianBayesTree:
+    """gtsam's multifrontal Cholesky (COLAMD ordering); where it finds the system
+    indeterminate, QR of the same ordering (see the module docstring). RuntimeError when
+    QR shows the system rank deficient too."""
+    try:
+        return lin.eliminateMultifrontal()
+    except RuntimeError as exc:
+        if not _indeterminate(exc):
+            raise
+        first = exc
+    tree = lin.eliminateMultifrontal(gtsam.Ordering.OrderingType.COLAMD, gtsam.EliminateQR)
+    diag: list[np.ndarray] = []
+    seen: set[int] = set()
+    for key in lin.keyVector():  # (a KeySet does not iterate)
+        cond = tree[key].conditional()
+        front = int(cond.firstFrontalKey())
+        if front not in seen:
+            seen.add(front)
+            diag.append(np.abs(np.diag(np.asarray(cond.R(), dtype=float))))
+    d = np.concatenate(diag) if diag else np.zeros(0)
+    if d.size and not d.min() > d.max() * d.size * np.finfo(float).eps:
+        raise first  # rank deficient under QR as well: singular, as Cholesky said
+    return tree
+
+
+def marginal_covariance(graph: gtsam.NonlinearFactorGraph,
+                        values: gtsam.Values) -> Callable[[int], np.ndarray]:
+    """key -> its marginal covariance at values: gtsam.Marginals', or where its Cholesky
+    finds the system indeterminate, the QR tree's of `eliminate`. RuntimeError when
+    the system is singular."""
+    try:
+        return gtsam.Marginals(graph, values).marginalCovariance
+    except RuntimeError as exc:
+        if not _indeterminate(exc):
+            raise
+    tree = eliminate(graph.linearize(values))
+    return lambda key: np.asarray(tree.marginalCovariance(key), dtype=float)
+
+
 def _gtsam_joints(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                   key_sets: Sequence[Sequence[int]]) -> list[np.ndarray]:
-    """gtsam.Marginals' own answer, one query per set (the fallback)."""
-    marginals = gtsam.Marginals(graph, values)
-    return [marginals.jointMarginalCovariance([int(k) for k in ks]).fullMatrix()
-            for ks in key_sets]
+    """gtsam.Marginals' own answer, one query per set (the fallback); the QR tree's
+    where Marginals' Cholesky finds the system indeterminate."""
+    try:
+        marginals = gtsam.Marginals(graph, values)
+        return [marginals.jointMarginalCovariance([int(k) for k in ks]).fullMatrix()
+                for ks in key_sets]
+    except RuntimeError as exc:
+        if not _indeterminate(exc):
+            raise
+    tree = eliminate(graph.linearize(values))
+    return [np.asarray(tree.jointMarginalCovariance([int(k) for k in ks]).fullMatrix(),
+                       dtype=float) for ks in key_sets]
 
 
 class _Unsupported(Exception):
@@ -80,7 +140,7 @@ def joint_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
 def _joint_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                        key_sets: Sequence[Sequence[int]]) -> list[np.ndarray]:
     lin = graph.linearize(values)
-    tree = lin.eliminateMultifrontal()
+    tree = eliminate(lin)
     dims = _dims(values)
     cliques: dict[int, _Clique] = {}
     home: dict[int, int] = {}  # key -> first frontal key of the clique it is frontal in
@@ -92,8 +152,9 @@ def _joint_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         cond = c.conditional()
         first = int(cond.firstFrontalKey())
         if first not in cliques:
-            if cond.get_model() is not None:  # not a unit conditional (constrained)
-                raise _Unsupported
+            model = cond.get_model()  # Cholesky's: none; QR's: unit
+            if model is not None and not isinstance(model, gtsam.noiseModel.Unit):
+                raise _Unsupported  # constrained
             r = np.asarray(cond.R(), dtype=float)
             keys = [int(k) for k in cond.keys()]
             offsets: dict[int, int] = {}

@@ -53,6 +53,7 @@ import numpy as np
 
 from droneswarm.mapping import factors as F
 from droneswarm.mapping.alignment import WORLD
+from droneswarm.mapping.clique_marginals import marginal_covariance
 from droneswarm.mapping.components import connected_to, float_anchors
 from droneswarm.mapping.config import MappingConfig
 from droneswarm.mapping.errors import MappingError
@@ -571,7 +572,7 @@ class MapMerger:
         try:
             cov: Callable[[int], np.ndarray] = (
                 session.isam.marginalCovariance if session is not None
-                else gtsam.Marginals(self._graph, values).marginalCovariance)
+                else marginal_covariance(self._graph, values))
             for t in r.landmarks_world:
                 r.landmark_cov[t] = np.asarray(cov(F.tag_key(t)))
             for d in p.ids:

@@ -3,10 +3,13 @@
 The data snooping ranks every accepted closure by a deleted residual built on these
 joints; a wrong block (a separator index off by one, a parent's joint freed too early,
 the sign of the cross term) would rank the wrong closure. Random graphs in 2D and 3D,
-every factor's keys, keys that share no clique, and a singular graph.
+every factor's keys, keys that share no clique, a singular graph, and a full-rank one
+gtsam's Cholesky calls indeterminate (answered by QR).
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import gtsam
 import numpy as np
@@ -14,8 +17,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from droneswarm.mapping import clique_marginals
+from droneswarm.mapping import clique_marginals, read_g2o
+from droneswarm.mapping import factors as F
 from droneswarm.mapping.clique_marginals import joint_covariances
+from droneswarm.mapping.geometry import to_gtsam
 from droneswarm.mapping.leave_one_out import loo_chi2
 
 
@@ -141,3 +146,57 @@ def test_a_constrained_prior_falls_back_to_gtsam() -> None:
     ref = gtsam.Marginals(g, v)
     for ks, s in zip(sets, got, strict=True):
         np.testing.assert_array_equal(s, ref.jointMarginalCovariance(ks).fullMatrix())
+
+
+def _ais2klinik_prefix(shared_data: Path, n_poses: int) -> tuple[gtsam.NonlinearFactorGraph,
+                                                                  gtsam.Values]:
+    """The first n_poses of ais2klinik and their edges, held by a 1e-6 prior on pose 0
+    (as bench/posegraph.py's reference is), at the file's own poses."""
+    path = shared_data / "posegraph" / "ais2klinik.g2o"
+    if not path.is_file():
+        pytest.skip(f"{path} is missing (set DRONESWARM_SHARED_DATA)")
+    d = read_g2o(path)
+    g = gtsam.NonlinearFactorGraph()
+    v = gtsam.Values()
+    g.add(F.prior(0, d.poses[0], 1e-6, 1e-6, d.dim))
+    for i, j, rel, cov in d.edges:
+        if i < n_poses and j < n_poses:
+            g.add(F.between(i, j, rel, F.gaussian(cov), d.dim))
+    for i in range(n_poses):
+        v.insert(i, to_gtsam(d.poses[i], d.dim))
+    return g, v
+
+
+def test_a_graph_cholesky_calls_indeterminate_is_answered_by_qr(shared_data: Path) -> None:
+    """ais2klinik's first 10,400 poses are full rank, yet gtsam's Cholesky calls them
+    indeterminate (the far poses are known to hundreds of metres against a 1e-6 prior):
+    bench/posegraph.py's reference check crashed on it, and the merge's snooping gave up
+    silently. QR of the same ordering answers, as gtsam's own joint of that tree does."""
+    g, v = _ais2klinik_prefix(shared_data, 10_400)
+    with pytest.raises(RuntimeError, match="Indeterminate"):
+        gtsam.Marginals(g, v)
+    factors = {("f", i): g.at(i) for i in range(g.size() - 40, g.size())}  # the far end
+    sets = [list(f.keys()) for f in factors.values()] + [[0, 10_399]]  # and no clique
+    got = joint_covariances(g, v, sets)
+    tree = g.linearize(v).eliminateMultifrontal(gtsam.Ordering.OrderingType.COLAMD,
+                                                gtsam.EliminateQR)
+    for ks, s in zip(sets, got, strict=True):
+        want = tree.jointMarginalCovariance(ks).fullMatrix()
+        np.testing.assert_allclose(s, want, rtol=1e-5, atol=1e-6 * np.abs(want).max())
+        w = np.linalg.eigvalsh(s)  # positive semi-definite, to rounding
+        assert w.min() > -1e-12 * w.max()
+    cov = clique_marginals.marginal_covariance(g, v)
+    np.testing.assert_allclose(cov(10_399), got[-1][3:, 3:], rtol=1e-5)
+    assert max(np.sqrt(cov(10_399)[0, 0]), np.sqrt(cov(10_399)[1, 1])) > 10.0  # weakly held
+    loo = loo_chi2(g, v, factors)  # the reference check's question
+    assert all(np.isfinite(c) and c >= 0 for c in loo.values())
+
+
+def test_the_qr_fallback_still_refuses_a_free_gauge() -> None:
+    """QR does not throw on a rank-deficient system; `eliminate` reads its diagonal, so a
+    graph without a prior is refused through either factorisation."""
+    g, v = _graph(3, 30, 5, True, prior=False)
+    with pytest.raises(RuntimeError):
+        clique_marginals.eliminate(g.linearize(v))
+    with pytest.raises(RuntimeError):
+        clique_marginals.marginal_covariance(g, v)
