@@ -30,7 +30,10 @@ Protocol (issues 6 and 13, as in the multi-robot SLAM literature):
    the reference over the merge's gate), an accepted injected one within the stated noise
    (innovation chi2 under the gate); a seed whose every wrong decision is of these kinds
    is counted in the 'amb' column and named on a '# ... ambiguous' line with the robots'
-   pose counts: its reference does not decide it, the cell is kept, not hidden.
+   pose counts: its reference does not decide it, the cell is kept, not hidden. A seed
+   over 0.05 m of ATE whose poses the file's own edges find no worse than the reference
+   (chi2 excess under chi2(1, 0.99): ReferenceModel.ate_undecided) is counted in 'ate?'
+   and named on a '# ... ATE undecided' line.
 Methods: ours (droneswarm.mapping.MapMerger, batch), base (the MapMerger of another
 checkout, --baseline-root DIR, run by bench/merge_worker.py in a subprocess on the same
 splits), lm (plain LM, no robustness), gnc (GTSAM GncLMOptimizer with TLS, odometry +
@@ -58,7 +61,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from bench.merge_worker import MergeWorker  # noqa: E402
-from bench.reference_check import ReferenceModel, Verdict  # noqa: E402
+from bench.reference_check import UNDECIDED_CHI2, ReferenceModel, Verdict  # noqa: E402
 from droneswarm.mapping import MapMerger, MappingConfig, MappingError, Submap, read_g2o  # noqa: E402,E501
 from droneswarm.mapping import factors as F  # noqa: E402
 from droneswarm.mapping.g2o import PoseGraphData  # noqa: E402
@@ -117,9 +120,11 @@ def parse_override(text: str) -> tuple[str, object]:
 
 
 # -- reference and split --
-def reference(data: PoseGraphData) -> tuple[np.ndarray, dict[str, float], str]:
+def reference(data: PoseGraphData
+              ) -> tuple[np.ndarray, dict[str, float], str, dict[str, str]]:
     """(N, 4, 4) outlier-free centralized optimum (poses in id order), the cost reached
-    from each start, and the winning start (lowest final cost)."""
+    from each start, the winning start (lowest final cost), and why each start that gave
+    no cost failed."""
     ids = sorted(data.poses)
     graph = gtsam.NonlinearFactorGraph()
     graph.add(F.prior(ids[0], data.poses[ids[0]], 1e-6, 1e-6, data.dim))
@@ -128,12 +133,14 @@ def reference(data: PoseGraphData) -> tuple[np.ndarray, dict[str, float], str]:
     cfg = MappingConfig(lm_max_iterations=500)
     starts = ["odometry", "chordal"] + (["lago"] if data.dim == 2 else [])
     costs: dict[str, float] = {}
+    failed: dict[str, str] = {}
     best: tuple[float, str, gtsam.Values] | None = None
     for name in starts:
         try:
             guess = initial_poses(name, ids, data.edges, data.dim)
-        except MappingError:
+        except MappingError as e:
             costs[name] = float("nan")
+            failed[name] = str(e)
             continue
         shift = data.poses[ids[0]] @ np.linalg.inv(guess[ids[0]])
         values = gtsam.Values()
@@ -141,12 +148,14 @@ def reference(data: PoseGraphData) -> tuple[np.ndarray, dict[str, float], str]:
             values.insert(i, to_gtsam(shift @ guess[i], data.dim))
         out = solve_lm(graph, values, cfg)
         costs[name] = out.error if out.values is not None else float("nan")
+        if out.values is None:
+            failed[name] = f"LM from it gave no estimate: {out.message}"
         if out.values is not None and (best is None or out.error < best[0]):
             best = (out.error, name, out.values)
     if best is None:
         raise RuntimeError("reference solve failed from every start")
     get = best[2].atPose2 if data.dim == 2 else best[2].atPose3
-    return np.array([from_gtsam(get(i)) for i in ids]), costs, best[1]
+    return np.array([from_gtsam(get(i)) for i in ids]), costs, best[1], failed
 
 
 def random_transform(rng: np.random.Generator, dim: int, shift_m: float) -> np.ndarray:
@@ -269,6 +278,14 @@ class Run:
     cpu_s: float  # process_time of the merge (all threads; the machine's load inflates wall)
     ok: bool
     verdict: Verdict | None = None  # its wrong decisions judged against the reference
+    # 2 x (cost - the reference's) on the outlier-free graph, for runs over 0.05 m of ATE
+    chi2_excess: float = float("nan")
+
+    @property
+    def ate_undecided(self) -> bool:
+        """ATE over 0.05 m, yet the file's own edges find the estimate no worse than the
+        reference (ReferenceModel.ate_undecided: chi2 excess under chi2(1, 0.99))."""
+        return self.ate_m > 0.05 and self.chi2_excess <= UNDECIDED_CHI2
 
 
 def _stack(values: gtsam.Values, sp: Split, dim: int) -> np.ndarray:
@@ -354,7 +371,9 @@ def run(method: str, sp: Split, ref: np.ndarray, dim: int,
     prec, rec = pr(rejected, sp.outliers)
     verdict = (model.judge(sp.submaps, sp.bounds, sp.outliers, rejected)
                if model is not None else None)
-    return Run(ate_m(est, ref, dim), prec, rec, dt, cpu, ok, verdict)
+    ate = ate_m(est, ref, dim)
+    excess = model.chi2_excess(est) if model is not None and ate > 0.05 else float("nan")
+    return Run(ate, prec, rec, dt, cpu, ok, verdict, excess)
 
 
 def world_table(seeds: list[int]) -> None:
@@ -490,11 +509,15 @@ def table(args: argparse.Namespace, seeds: list[int]) -> None:
     print(f"{'dataset':15s} {'K':>2s} {'p':>4s} {'method':6s} {'n':>3s} "
           f"{'ATE med':>8s} {'ATE max':>8s} {'<=.05':>6s} {'prec med':>8s} {'prec min':>8s} "
           f"{'rec med':>7s} {'rec min':>7s} {'t med s':>7s} {'t max s':>7s} {'cpu med':>7s} "
-          f"{'cpu max':>7s} {'amb':>3s}")
+          f"{'cpu max':>7s} {'amb':>3s} {'ate?':>4s}")
     print("# amb: seeds whose every wrong decision the reference does not decide either (a "
           "true closure the file's other edges reject, or an injected one they accept, at "
           "the stated covariances and the merge's chi2 gate); '# ... ambiguous' lines say "
           "which")
+    print("# ate?: seeds whose ATE is over 0.05 m but whose poses the file's own edges find "
+          "no worse than the reference's (chi2 excess under chi2(1 dof, 0.99) = "
+          f"{UNDECIDED_CHI2:.2f}): the reference does not decide their ATE either; "
+          "'# ... ATE undecided' lines name them")
     for name, path in graphs(args):
         try:
             data = read_g2o(path, strict=False, unit_information=True)
@@ -505,11 +528,13 @@ def table(args: argparse.Namespace, seeds: list[int]) -> None:
         for msg in (data.errors + data.refused)[:3]:
             print(f"#   {msg}")
         t0 = time.perf_counter()
-        ref, costs, start = reference(data)
+        ref, costs, start, failed = reference(data)
         cost_s = ", ".join(f"{k} {v:.6g}" for k, v in costs.items())
         print(f"# {name}: reference from the {start} start (cost from each start: {cost_s}; "
               f"{time.perf_counter() - t0:.1f} s){'' if name in TUNED else '  [not tuned on]'}",
               flush=True)
+        for k_, why in failed.items():
+            print(f"#   {name}: the {k_} start failed: {why}", flush=True)
         model = ReferenceModel(data, ref, MappingConfig().chi2_quantile)
         for k in args.K:
             if k > len(data.poses):
@@ -545,12 +570,17 @@ def table(args: argparse.Namespace, seeds: list[int]) -> None:
                           f"{np.median(pc):8.4f} {pc.min():8.4f} {np.median(rc):7.4f} "
                           f"{rc.min():7.4f} {np.median(ts):7.2f} {ts.max():7.2f} "
                           f"{np.median(cs):7.2f} {cs.max():7.2f} "
-                          f"{sum(1 for r in runs if r.verdict and r.verdict.ambiguous):3d}",
+                          f"{sum(1 for r in runs if r.verdict and r.verdict.ambiguous):3d} "
+                          f"{sum(1 for r in runs if r.ate_undecided):4d}",
                           flush=True)
                     sizes = "/".join(str(b - a) for a, b in zip(splits[use[0]].bounds,
                                                                splits[use[0]].bounds[1:],
                                                                strict=False))
                     for s, r in zip(use, runs, strict=True):
+                        if r.ate_undecided:
+                            print(f"#   {name} K={k} p={p} {method} seed {s} ATE undecided: "
+                                  f"{r.ate_m:.3f} m from the reference at a chi2 excess of "
+                                  f"{r.chi2_excess:.4g}", flush=True)
                         if r.verdict is not None and r.verdict.ambiguous:
                             print(f"#   {name} K={k} p={p} {method} seed {s} ambiguous "
                                   f"(robots' poses {sizes}): {r.verdict.describe()}",

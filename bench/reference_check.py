@@ -10,6 +10,9 @@ reference cost 18,853); an injected closure whose innovation chi2 against the re
 stated noise can tell from a true closure (a random closure within the 1 m / 1 rad that
 noisyToyGraph states). A run whose every wrong decision is of these kinds is "ambiguous":
 its reference is not a ground truth for it, and the table says so instead of hiding it.
+The same question of the ATE (ReferenceModel.ate_undecided): an estimate the file's own
+edges find no worse than the reference, to within a 99% likelihood-ratio test, is one
+the reference does not decide either, however far from it it lies.
 """
 
 from __future__ import annotations
@@ -22,11 +25,12 @@ from scipy.stats import chi2 as chi2_dist
 
 from droneswarm.mapping import factors as F
 from droneswarm.mapping.g2o import PoseGraphData
-from droneswarm.mapping.geometry import to_gtsam
+from droneswarm.mapping.geometry import from_gtsam, to_gtsam
 from droneswarm.mapping.leave_one_out import innovation_chi2, loo_chi2
 from droneswarm.mapping.submap import EdgeKind, Submap
 
 MAX_CHECKED = 50  # wrong decisions per run looked at (plain LM accepts every outlier)
+UNDECIDED_CHI2 = float(chi2_dist.ppf(0.99, 1))  # 6.63: ReferenceModel.ate_undecided
 
 
 @dataclass
@@ -82,6 +86,7 @@ class ReferenceModel:
             self.values.insert(i, to_gtsam(ref[n], data.dim))
         self.gate = float(chi2_dist.ppf(quantile, 3 if data.dim == 2 else 6))
         self._graph: gtsam.NonlinearFactorGraph | None = None
+        self._cost: float | None = None
 
     def graph(self) -> gtsam.NonlinearFactorGraph:
         if self._graph is None:
@@ -92,6 +97,33 @@ class ReferenceModel:
                 g.add(F.between(i, j, rel, F.gaussian(cov), d.dim))
             self._graph = g
         return self._graph
+
+    def chi2_excess(self, est: np.ndarray) -> float:
+        """2 x (cost of est - cost of the reference) on the outlier-free graph (every edge
+        of the file, est's first pose moved onto the reference's so the gauge prior costs
+        the same): how much worse the file's own edges find est than the reference.
+        est: (N, 4, 4) poses in id order. inf if est holds a non-finite pose."""
+        if not np.all(np.isfinite(est)):
+            return float("inf")
+        g = self.graph()
+        if self._cost is None:
+            self._cost = float(g.error(self.values))
+        first = self.values.atPose2(self.ids[0]) if self.data.dim == 2 else self.values.atPose3(
+            self.ids[0])
+        shift = from_gtsam(first) @ np.linalg.inv(est[0])
+        v = gtsam.Values()
+        for n, i in enumerate(self.ids):
+            v.insert(i, to_gtsam(shift @ est[n], self.data.dim))
+        return 2.0 * (float(g.error(v)) - self._cost)
+
+    def ate_undecided(self, est: np.ndarray) -> bool:
+        """Whether the file's own edges do not tell est from the reference: its chi2
+        excess is under chi2(1 dof, 0.99) (UNDECIDED_CHI2), so no test along the line
+        between the two rejects either at 99% (a likelihood-ratio test). On a graph whose
+        far poses are known to hundreds of metres (ais2klinik) an estimate tens of metres
+        from the reference can cost a hundredth more: its ATE is then not a miss of the
+        merge but of what the reference can say."""
+        return self.chi2_excess(est) <= UNDECIDED_CHI2
 
     def _factor(self, subs: list[Submap], bounds: list[int], cid: tuple) -> F.Factor:
         _, r, e = cid
