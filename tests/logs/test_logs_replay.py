@@ -116,3 +116,58 @@ async def test_replay_keeps_the_live_order_when_the_clock_steps_back(tmp_path: P
     got: list[RawFrame] = []
     await replay_frames(path, got.append)
     assert got == stepped
+
+
+async def test_small_batches_keep_the_order_and_a_failing_feed_stops_cleanly(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Frames are read from the log in batches, in a thread: across many small batches
+    they still arrive exactly as recorded, and a feed that raises mid-way ends the replay
+    with its error, the log intact for the next replay."""
+    import droneswarm.logs.replay as replay_mod
+
+    monkeypatch.setattr(replay_mod, "_BATCH", 7)
+    frames = flight_frames(2, 20.0, 3.0)  # 120 frames: 18 batches
+    path = tmp_path / "f.mcap"
+    with FlightRecorder(path, config={}) as rec:
+        for f in frames:
+            rec.tap(f)
+    got: list[RawFrame] = []
+    stats = await replay_frames(path, got.append)
+    assert got == frames and stats.frames == len(frames)
+
+    class Boom(Exception):
+        pass
+
+    fed: list[RawFrame] = []
+
+    def failing(fr: RawFrame) -> None:
+        if len(fed) == 30:
+            raise Boom("feed failed")
+        fed.append(fr)
+
+    with pytest.raises(Boom):
+        await replay_frames(path, failing)
+    assert fed == frames[:30]
+    got2: list[RawFrame] = []  # the log is intact and replays again
+    await replay_frames(path, got2.append)
+    assert got2 == frames
+
+
+async def test_a_cancelled_replay_ends_cancelled(tmp_path: Path) -> None:
+    frames = flight_frames(2, 20.0, 3.0)
+    path = tmp_path / "f.mcap"
+    with FlightRecorder(path, config={}) as rec:
+        for f in frames:
+            rec.tap(f)
+    first = asyncio.Event()
+
+    def feed(fr: RawFrame) -> None:
+        first.set()
+
+    task = asyncio.create_task(replay_frames(path, feed, rate=1.0))  # paced: 3 s of flight
+    async with asyncio.timeout(10):
+        await first.wait()
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    assert task.cancelled()
