@@ -18,8 +18,8 @@ each clique's joint is dropped once its children have used it. Results agree wit
 gtsam's to rounding (tests/mapping/test_clique_marginals.py), not bit for bit.
 
 Cholesky squares the linearised system's condition number. A long graph held at one end
-by a tight prior (ais2klinik: 15,115 poses, a 1e-6 prior, the far poses determined to
-0.3 m) is full rank, yet gtsam's Cholesky calls it indeterminate: the Jacobian's
+by a tight prior (ais2klinik: 15,115 poses, a 1e-6 prior, the far poses known only to
+hundreds of metres) is full rank, yet gtsam's Cholesky calls it indeterminate: the Jacobian's
 diagonal ratio 3e-9 becomes 1e-17 in the Hessian. `eliminate` then factors the same
 ordering by Householder QR (the Jacobian's own conditioning) and refuses only a system
 QR shows rank deficient (a free gauge: a diagonal under eps x dimension of the largest),
