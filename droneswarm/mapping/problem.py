@@ -137,6 +137,8 @@ class MergeProblem:
         self._keys_memo: dict[tuple, tuple[int, ...]] = {}
         self._closure_index: dict[Cid, int] | None = None
         self._closure_arrays: tuple[np.ndarray, np.ndarray] | None = None
+        # the keyframes closures touch (drone, kf), and each closure's two rows among them
+        self._closure_ends: tuple[list[tuple[int, int]], np.ndarray, np.ndarray] | None = None
         self._loosest: np.ndarray | None = None  # each closure's smallest information eigenvalue
         self._path_cache: dict[int, np.ndarray] = {}
         self.frames: dict[int, np.ndarray] = {}
@@ -484,10 +486,16 @@ class MergeProblem:
             zinv = inverse(np.array([self.data[c.drone].e_rel[c.edge] for c in self.closures]))
             self._closure_arrays = (info, zinv)
         info, zinv = self._closure_arrays
-        world = {d: np.array([from_gtsam(_pose(values, F.pose_key(d, k), self.dim))
-                              for k in range(self.data[d].n_kf)]) for d in self.ids}
-        a = np.array([world[c.drone][self.data[c.drone].e_from[c.edge]] for c in self.closures])
-        b = np.array([world[c.other][c.to_kf] for c in self.closures])
+        if self._closure_ends is None:  # read only the keyframes closures touch (ais2klinik:
+            rows: dict[tuple[int, int], int] = {}  # 1.6k of 15k poses, 63 reads a merge)
+            ia = [rows.setdefault((c.drone, int(self.data[c.drone].e_from[c.edge])), len(rows))
+                  for c in self.closures]
+            ib = [rows.setdefault((c.other, int(c.to_kf)), len(rows)) for c in self.closures]
+            self._closure_ends = (list(rows), np.array(ia), np.array(ib))
+        ends, ia_, ib_ = self._closure_ends
+        world = np.array([from_gtsam(_pose(values, F.pose_key(d, k), self.dim))
+                          for d, k in ends])
+        a, b = world[ia_], world[ib_]
         dlt = zinv @ inverse(a) @ b
         r = dlt[:, :3, :3]
         ang = rotation_angle(r)

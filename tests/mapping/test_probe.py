@@ -12,7 +12,9 @@ import pytest
 from bench_module import load_bench
 
 from droneswarm.mapping import MapMerger, MergeResult, read_g2o
+from droneswarm.mapping import factors as F
 from droneswarm.mapping.g2o import PoseGraphData
+from droneswarm.mapping.geometry import to_gtsam
 
 N_POSES = 800
 
@@ -343,3 +345,34 @@ def test_rounds_settle_at_lm_round_tol_and_the_answer_is_solved_to_the_full_tole
     for d, poses in tight.keyframe_poses_world.items():
         assert np.abs(r.keyframe_poses_world[d][:, :3, 3] - poses[:, :3, 3]).max() < 1e-6
     assert _score(bench, r, sp, ref)[0] < 0.01
+
+
+def test_the_vectorised_closure_chi2_is_each_closures_factor_error(manhattan_slice) -> None:
+    """MergeProblem._closure_residuals reads only the keyframes closures touch, each once,
+    and gives every closure its two rows: at the merge's answer its chi2 is 2 x the
+    closure's own GTSAM factor error to first order (within 2x each, 5% at the median),
+    closure by closure, so a row handed to the wrong closure (or drone) would show here."""
+    bench = load_bench()
+    sp = bench.split(manhattan_slice, 3, 0.0, seed=0)
+    m = MapMerger(bench.bench_config(2))
+    for s in sp.submaps:
+        m.add_submap(s)
+    r = m.optimize(incremental=False)
+    assert r.converged
+    p = m._last_problem
+    values = p.initial_values(set(p.provisional), None)
+    for d in p.ids:  # the merge's answer, in one frame
+        for k, pose in enumerate(r.keyframe_poses_world[d]):
+            values.update(F.pose_key(d, k), to_gtsam(pose, 2))
+    approx = p._approx_closure_chi2(values)
+    exact = np.array([2.0 * p._edge_factor(cl.drone, cl.edge).error(values)
+                      for cl in p.closures])
+    assert len(p.closures) >= 40
+    assert len({(cl.drone, cl.other) for cl in p.closures}) >= 2  # several drone pairs
+    small = exact < 10.0
+    assert small.sum() > 0.9 * len(exact)
+    ratio = (approx[small] + 1e-9) / (exact[small] + 1e-9)  # first order: not the same
+    assert 0.5 < ratio.min() and ratio.max() < 2.0  # digits, but another keyframe's row
+    assert abs(np.median(ratio) - 1.0) < 0.05  # would be metres off: chi2 in thousands
+    ends, ia, ib = p._closure_ends  # type: ignore[misc]
+    assert len(ends) == len(set(ends)) <= 2 * len(p.closures)  # each keyframe read once
