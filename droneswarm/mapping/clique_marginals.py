@@ -71,7 +71,12 @@ def eliminate(lin: gtsam.GaussianFactorGraph) -> gtsam.GaussianBayesTree:
     except RuntimeError as exc:
         if not _indeterminate(exc):
             raise
-        first = exc
+        return _qr(lin, exc)
+
+
+def _qr(lin: gtsam.GaussianFactorGraph, refused: RuntimeError) -> gtsam.GaussianBayesTree:
+    """QR of lin in COLAMD order, after Cholesky refused it (`refused`, raised again when
+    QR shows the system rank deficient: a diagonal under eps x dimension x the largest)."""
     tree = lin.eliminateMultifrontal(gtsam.Ordering.OrderingType.COLAMD, gtsam.EliminateQR)
     diag: list[np.ndarray] = []
     seen: set[int] = set()
@@ -83,38 +88,35 @@ def eliminate(lin: gtsam.GaussianFactorGraph) -> gtsam.GaussianBayesTree:
             diag.append(np.abs(np.diag(np.asarray(cond.R(), dtype=float))))
     d = np.concatenate(diag) if diag else np.zeros(0)
     if d.size and not d.min() > d.max() * d.size * np.finfo(float).eps:
-        raise first  # rank deficient under QR as well: singular, as Cholesky said
+        raise refused  # rank deficient under QR as well: singular, as Cholesky said
     return tree
+
+
+def _marginals(graph: gtsam.NonlinearFactorGraph,
+               values: gtsam.Values) -> gtsam.Marginals | gtsam.GaussianBayesTree:
+    """gtsam.Marginals of graph at values or, where its Cholesky finds the system
+    indeterminate, the QR tree of `_qr`: both answer marginalCovariance(key) and
+    jointMarginalCovariance(keys). RuntimeError when the system is singular."""
+    try:
+        return gtsam.Marginals(graph, values)
+    except RuntimeError as exc:
+        if not _indeterminate(exc):
+            raise
+        return _qr(graph.linearize(values), exc)
 
 
 def marginal_covariance(graph: gtsam.NonlinearFactorGraph,
                         values: gtsam.Values) -> Callable[[int], np.ndarray]:
-    """key -> its marginal covariance at values: gtsam.Marginals', or where its Cholesky
-    finds the system indeterminate, the QR tree's of `eliminate`. RuntimeError when
-    the system is singular."""
-    try:
-        return gtsam.Marginals(graph, values).marginalCovariance
-    except RuntimeError as exc:
-        if not _indeterminate(exc):
-            raise
-    tree = eliminate(graph.linearize(values))
-    return lambda key: np.asarray(tree.marginalCovariance(key), dtype=float)
+    """key -> its marginal covariance at values (`_marginals`)."""
+    return _marginals(graph, values).marginalCovariance
 
 
 def _gtsam_joints(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                   key_sets: Sequence[Sequence[int]]) -> list[np.ndarray]:
-    """gtsam.Marginals' own answer, one query per set (the fallback); the QR tree's
-    where Marginals' Cholesky finds the system indeterminate."""
-    try:
-        marginals = gtsam.Marginals(graph, values)
-        return [marginals.jointMarginalCovariance([int(k) for k in ks]).fullMatrix()
-                for ks in key_sets]
-    except RuntimeError as exc:
-        if not _indeterminate(exc):
-            raise
-    tree = eliminate(graph.linearize(values))
-    return [np.asarray(tree.jointMarginalCovariance([int(k) for k in ks]).fullMatrix(),
-                       dtype=float) for ks in key_sets]
+    """gtsam's own answer (`_marginals`), one query per set (the fallback)."""
+    marginals = _marginals(graph, values)
+    return [marginals.jointMarginalCovariance([int(k) for k in ks]).fullMatrix()
+            for ks in key_sets]
 
 
 class _Unsupported(Exception):
