@@ -94,6 +94,20 @@ def _pose(values: gtsam.Values, key: int, dim: int) -> gtsam.Pose2 | gtsam.Pose3
     return values.atPose2(key) if dim == 2 else values.atPose3(key)
 
 
+@dataclass(frozen=True)
+class _ClosureArrays:
+    """What MergeProblem._closure_residuals needs of the (fixed) closures, built once.
+
+    Only the keyframes closures touch are read from an estimate, each once (ais2klinik:
+    1.6k of 15k poses, read 63 times a merge); ia / ib are each closure's two rows."""
+
+    info: np.ndarray  # (n, dof, dof) each closure's information matrix
+    zinv: np.ndarray  # (n, 4, 4) the inverse of each closure's measured relative pose
+    ends: list[tuple[int, int]]  # (drone, keyframe) of every keyframe a closure touches
+    ia: np.ndarray  # (n,) the row in ends of each closure's own keyframe
+    ib: np.ndarray  # (n,) the row of the keyframe it closes on
+
+
 class MergeProblem:
     """See the module docstring. drones: id -> data; local: id -> refined (n, 4, 4)."""
 
@@ -136,9 +150,7 @@ class MergeProblem:
         self._own_edge_memo: dict[int, list[tuple[int, bool, tuple, F.Factor]]] = {}
         self._keys_memo: dict[tuple, tuple[int, ...]] = {}
         self._closure_index: dict[Cid, int] | None = None
-        self._closure_arrays: tuple[np.ndarray, np.ndarray] | None = None
-        # the keyframes closures touch (drone, kf), and each closure's two rows among them
-        self._closure_ends: tuple[list[tuple[int, int]], np.ndarray, np.ndarray] | None = None
+        self._closure_arrays: _ClosureArrays | None = None
         self._loosest: np.ndarray | None = None  # each closure's smallest information eigenvalue
         self._path_cache: dict[int, np.ndarray] = {}
         self.frames: dict[int, np.ndarray] = {}
@@ -481,21 +493,19 @@ class MergeProblem:
         if n == 0:
             return np.zeros((0, self.dof)), np.zeros((0, self.dof, self.dof))
         if self._closure_arrays is None:
-            info = np.array([np.linalg.inv(self.data[c.drone].e_cov[c.edge])
-                             for c in self.closures])
-            zinv = inverse(np.array([self.data[c.drone].e_rel[c.edge] for c in self.closures]))
-            self._closure_arrays = (info, zinv)
-        info, zinv = self._closure_arrays
-        if self._closure_ends is None:  # read only the keyframes closures touch (ais2klinik:
-            rows: dict[tuple[int, int], int] = {}  # 1.6k of 15k poses, 63 reads a merge)
+            rows: dict[tuple[int, int], int] = {}
             ia = [rows.setdefault((c.drone, int(self.data[c.drone].e_from[c.edge])), len(rows))
                   for c in self.closures]
             ib = [rows.setdefault((c.other, int(c.to_kf)), len(rows)) for c in self.closures]
-            self._closure_ends = (list(rows), np.array(ia), np.array(ib))
-        ends, ia_, ib_ = self._closure_ends
+            self._closure_arrays = _ClosureArrays(
+                np.array([np.linalg.inv(self.data[c.drone].e_cov[c.edge])
+                          for c in self.closures]),
+                inverse(np.array([self.data[c.drone].e_rel[c.edge] for c in self.closures])),
+                list(rows), np.array(ia), np.array(ib))
+        arr = self._closure_arrays
         world = np.array([from_gtsam(_pose(values, F.pose_key(d, k), self.dim))
-                          for d, k in ends])
-        a, b = world[ia_], world[ib_]
+                          for d, k in arr.ends])
+        info, zinv, a, b = arr.info, arr.zinv, world[arr.ia], world[arr.ib]
         dlt = zinv @ inverse(a) @ b
         r = dlt[:, :3, :3]
         ang = rotation_angle(r)

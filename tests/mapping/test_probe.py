@@ -241,7 +241,7 @@ def test_the_loose_chi2_is_a_lower_bound_of_the_chi2(manhattan_slice) -> None:
     ratio = loose / np.maximum(chi, 1e-300)
     assert np.quantile(ratio, 0.1) < 1e-3  # anisotropic: far looser (1e-4 at the 10% point)
     iso = np.repeat(np.eye(3)[None] * 4.0, len(info), axis=0)
-    p._closure_arrays = (iso, p._closure_arrays[1])  # type: ignore[index]
+    p._closure_arrays = dataclasses.replace(p._closure_arrays, info=iso)  # type: ignore[arg-type]
     p._loosest = None
     assert np.allclose(p.loose_closure_chi2(values), 4.0 * np.einsum("na,na->n", xi, xi))
 
@@ -374,5 +374,5 @@ def test_the_vectorised_closure_chi2_is_each_closures_factor_error(manhattan_sli
     ratio = (approx[small] + 1e-9) / (exact[small] + 1e-9)  # first order: not the same
     assert 0.5 < ratio.min() and ratio.max() < 2.0  # digits, but another keyframe's row
     assert abs(np.median(ratio) - 1.0) < 0.05  # would be metres off: chi2 in thousands
-    ends, ia, ib = p._closure_ends  # type: ignore[misc]
+    ends = p._closure_arrays.ends  # type: ignore[union-attr]
     assert len(ends) == len(set(ends)) <= 2 * len(p.closures)  # each keyframe read once
