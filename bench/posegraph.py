@@ -32,7 +32,7 @@ Protocol (issues 6 and 13, as in the multi-robot SLAM literature):
    is counted in the 'amb' column and named on a '# ... ambiguous' line with the robots'
    pose counts: its reference does not decide it, the cell is kept, not hidden. A seed
    over 0.05 m of ATE whose poses the file's own edges find no worse than the reference
-   (chi2 excess under chi2(1, 0.99): ReferenceModel.ate_undecided) is counted in 'ate?'
+   (chi2 excess under chi2(1, 0.99): reference_check.UNDECIDED_CHI2) is counted in 'ate?'
    and named on a '# ... ATE undecided' line.
 Methods: ours (droneswarm.mapping.MapMerger, batch), base (the MapMerger of another
 checkout, --baseline-root DIR, run by bench/merge_worker.py in a subprocess on the same
@@ -284,7 +284,7 @@ class Run:
     @property
     def ate_undecided(self) -> bool:
         """ATE over 0.05 m, yet the file's own edges find the estimate no worse than the
-        reference (ReferenceModel.ate_undecided: chi2 excess under chi2(1, 0.99))."""
+        reference (ReferenceModel.chi2_excess under UNDECIDED_CHI2, chi2(1, 0.99))."""
         return self.ate_m > 0.05 and self.chi2_excess <= UNDECIDED_CHI2
 
 

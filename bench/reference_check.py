@@ -10,7 +10,8 @@ reference cost 18,853); an injected closure whose innovation chi2 against the re
 stated noise can tell from a true closure (a random closure within the 1 m / 1 rad that
 noisyToyGraph states). A run whose every wrong decision is of these kinds is "ambiguous":
 its reference is not a ground truth for it, and the table says so instead of hiding it.
-The same question of the ATE (ReferenceModel.ate_undecided): an estimate the file's own
+The same question of the ATE (ReferenceModel.chi2_excess, UNDECIDED_CHI2): an estimate
+the file's own
 edges find no worse than the reference, to within a 99% likelihood-ratio test, is one
 the reference does not decide either, however far from it it lies.
 """
@@ -25,12 +26,17 @@ from scipy.stats import chi2 as chi2_dist
 
 from droneswarm.mapping import factors as F
 from droneswarm.mapping.g2o import PoseGraphData
-from droneswarm.mapping.geometry import from_gtsam, to_gtsam
+from droneswarm.mapping.geometry import to_gtsam
 from droneswarm.mapping.leave_one_out import innovation_chi2, loo_chi2
 from droneswarm.mapping.submap import EdgeKind, Submap
 
 MAX_CHECKED = 50  # wrong decisions per run looked at (plain LM accepts every outlier)
-UNDECIDED_CHI2 = float(chi2_dist.ppf(0.99, 1))  # 6.63: ReferenceModel.ate_undecided
+# an estimate whose chi2 excess over the reference (ReferenceModel.chi2_excess) is under
+# this, chi2(1 dof, 0.99) = 6.63, is one no test along the line between the two tells from
+# it at 99% (a likelihood-ratio test): on a graph whose far poses are known to hundreds of
+# metres (ais2klinik) an estimate tens of metres from the reference can cost a hundredth
+# more, and its ATE is then not a miss of the merge but of what the reference can say
+UNDECIDED_CHI2 = float(chi2_dist.ppf(0.99, 1))
 
 
 @dataclass
@@ -81,6 +87,7 @@ class ReferenceModel:
         """ref: (N, 4, 4) reference poses in id order; quantile: the merge's chi2 gate."""
         self.data = data
         self.ids = sorted(data.poses)
+        self.ref = ref
         self.values = gtsam.Values()
         for n, i in enumerate(self.ids):
             self.values.insert(i, to_gtsam(ref[n], data.dim))
@@ -108,22 +115,11 @@ class ReferenceModel:
         g = self.graph()
         if self._cost is None:
             self._cost = float(g.error(self.values))
-        first = self.values.atPose2(self.ids[0]) if self.data.dim == 2 else self.values.atPose3(
-            self.ids[0])
-        shift = from_gtsam(first) @ np.linalg.inv(est[0])
+        shift = self.ref[0] @ np.linalg.inv(est[0])
         v = gtsam.Values()
         for n, i in enumerate(self.ids):
             v.insert(i, to_gtsam(shift @ est[n], self.data.dim))
         return 2.0 * (float(g.error(v)) - self._cost)
-
-    def ate_undecided(self, est: np.ndarray) -> bool:
-        """Whether the file's own edges do not tell est from the reference: its chi2
-        excess is under chi2(1 dof, 0.99) (UNDECIDED_CHI2), so no test along the line
-        between the two rejects either at 99% (a likelihood-ratio test). On a graph whose
-        far poses are known to hundreds of metres (ais2klinik) an estimate tens of metres
-        from the reference can cost a hundredth more: its ATE is then not a miss of the
-        merge but of what the reference can say."""
-        return self.chi2_excess(est) <= UNDECIDED_CHI2
 
     def _factor(self, subs: list[Submap], bounds: list[int], cid: tuple) -> F.Factor:
         _, r, e = cid

@@ -62,20 +62,24 @@ def test_a_decidable_miss_is_not_excused() -> None:
 def test_the_ate_of_an_estimate_the_file_cannot_tell_from_the_reference_is_undecided() -> None:
     """ReferenceModel.chi2_excess: 0 at the reference and at any rigid motion of it (the
     gauge), chi2(1, 0.99) or more for a pose the file's edges hold being moved; the ATE
-    column's 'ate?' rests on it (ais2klinik: 22 m from the reference at an excess of 0.02)."""
+    column's 'ate?' (Run.ate_undecided) rests on it (ais2klinik: 22 m from the reference
+    at an excess of 0.02)."""
     bench, data, ref, sp, model = _cell("pose2example.txt", 3, 0.0, 0)
-    assert abs(model.chi2_excess(ref)) < 1e-6 and model.ate_undecided(ref)
+    assert abs(model.chi2_excess(ref)) < 1e-6
     moved = bench.random_transform(np.random.default_rng(3), 2, 50.0)
     assert abs(model.chi2_excess(np.einsum("ij,njk->nik", moved, ref))) < 1e-6
     bent = ref.copy()
     bent[len(ref) // 2, :2, 3] += 1.0  # one pose a metre off
     assert model.chi2_excess(bent) > 10 * bench.UNDECIDED_CHI2
-    assert not model.ate_undecided(bent)
     nan = ref.copy()
     nan[3, 0, 3] = float("nan")
-    assert model.chi2_excess(nan) == float("inf") and not model.ate_undecided(nan)
-    r = bench.Run(0.2, 1.0, 1.0, 0.0, 0.0, True, None, model.chi2_excess(bent))
-    assert not r.ate_undecided  # over 0.05 m and decided: a miss
+    assert model.chi2_excess(nan) == float("inf")
+    def run(excess: float):
+        return bench.Run(0.2, 1.0, 1.0, 0.0, 0.0, True, None, excess)  # 0.2 m of ATE
+
+    assert run(model.chi2_excess(ref)).ate_undecided
+    assert not run(model.chi2_excess(bent)).ate_undecided  # over 0.05 m and decided: a miss
+    assert not run(model.chi2_excess(nan)).ate_undecided
     r = bench.Run(0.2, 1.0, 1.0, 0.0, 0.0, True, None, 0.5)
     assert r.ate_undecided
     assert not bench.Run(0.01, 1.0, 1.0, 0.0, 0.0, True, None, 0.5).ate_undecided  # no miss
