@@ -198,6 +198,8 @@ class Probe:
     worlds: int = 0
     version_cpu: list[tuple[float, float]] = field(default_factory=list)  # (t_s, cpu ms)
     merge_cpu_s: list[float] = field(default_factory=list)
+    adopt_cpu_ms: list[float] = field(default_factory=list)  # versions that adopted a merge
+    advance_cpu_ms: list[float] = field(default_factory=list)  # merges advanced (merge thread)
     observations: int = 0  # tag / target observations folded in the window
     unpublished: int = 0  # window poses no world model had included at the end
 
@@ -255,8 +257,9 @@ def patch_build_timers(probe_of: list[Probe], profile_dir: Path | None = None) -
     `steps-N-half{1,2}.prof` at the end of the run of N drones; versions of at least
     SLOW_VERSION_S of CPU go to `steps-N-slow.prof` instead)."""
     step, batch, epoch = supervisor_mod._stream_step, supervisor_mod._build, stream_mod._run_epoch
+    advance = getattr(stream_mod, "_advance", None)  # None: a checkout without advances
 
-    def timed(fn: Any, merge: bool) -> Any:
+    def timed(fn: Any, merge: bool, kind: str = "") -> Any:
         def run(*a: Any) -> Any:
             p = probe_of[0] if probe_of else None
             prof = None
@@ -275,13 +278,19 @@ def patch_build_timers(probe_of: list[Probe], profile_dir: Path | None = None) -
                     if prof is not None:
                         part = 2 if cpu >= SLOW_VERSION_S else 0 if t_s < p.half_s else 1
                         p.profile_parts[part].append(prof)
-                    if merge:
+                    if kind == "advance":
+                        p.advance_cpu_ms.append(1e3 * cpu)
+                    elif merge:
                         p.merge_cpu_s.append(cpu)
                     elif wall_time_us() < p.window_end_us:
                         p.version_cpu.append((t_s, 1e3 * cpu))
+                        if kind == "step" and a[4]:  # (stream, inputs, origin, version, adopt..
+                            p.adopt_cpu_ms.append(1e3 * cpu)
         return run
 
-    setattr(supervisor_mod, "_stream_step", timed(step, False))  # noqa: B010 (bench only)
+    setattr(supervisor_mod, "_stream_step", timed(step, False, "step"))  # noqa: B010 (bench)
+    if advance is not None:
+        setattr(stream_mod, "_advance", timed(advance, True, "advance"))  # noqa: B010
     setattr(supervisor_mod, "_build", timed(batch, False))  # noqa: B010
     setattr(stream_mod, "_run_epoch", timed(epoch, True))  # noqa: B010
 
@@ -427,6 +436,8 @@ class Row:
     merges: int
     merge_median_s: float
     merge_spans_s: list[float]  # adopted in the window: start cut -> adopting cut, s
+    adopt_cpu_ms: list[float]  # CPU of each version in the window that adopted a merge
+    advance_cpu_ms: list[float]  # CPU of each merge's advance (merge thread) from the window
     mb_per_drone: float
     ingest_why: str  # "-" when ingest keeps up, else the failed criteria
     world_why: str
@@ -577,6 +588,7 @@ def summarize(probe: Probe, n: int, wall: float, cpu: float, wcpu: float, fcpu: 
         poses=len(ing), unpublished=probe.unpublished, observations=probe.observations,
         mode=mode, version_cpu_ms=(_pct(v1, 50), _pct(v2, 50)), merges=len(probe.merge_cpu_s),
         merge_median_s=_pct(probe.merge_cpu_s, 50), merge_spans_s=spans or [], mb_per_drone=mb,
+        adopt_cpu_ms=list(probe.adopt_cpu_ms), advance_cpu_ms=list(probe.advance_cpu_ms),
         ingest_why=",".join(why) or "-",
         world_why=",".join(wwhy) or "-", setup_s=setup_s, teardown_s=teardown_s,
         inputs_ms=(_pct(probe.inputs_ms, 50), max(probe.inputs_ms, default=math.nan)),
@@ -624,7 +636,9 @@ def print_row(r: Row) -> None:
           f"{r.sup_cpu_pct:.1f} | {r.cpu_ms_per_drone_s:.2f} | {v1:.1f} / {v2:.1f} | "
           f"{r.merges} ({r.merge_median_s:.2f}) | {r.mb_per_drone:.2f} | {r.load:.1f} | "
           f"merge process {r.merge_proc_cpu_pct:.1f} % | merge spans s "
-          f"{', '.join(f'{x:.1f}' for x in r.merge_spans_s) or '-'} |", flush=True)
+          f"{', '.join(f'{x:.1f}' for x in r.merge_spans_s) or '-'} | adopting versions ms "
+          f"{', '.join(f'{x:.0f}' for x in r.adopt_cpu_ms) or '-'} | advances ms "
+          f"{', '.join(f'{x:.0f}' for x in r.advance_cpu_ms) or '-'} |", flush=True)
 
 
 def print_table(rows: list[Row]) -> None:

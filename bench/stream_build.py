@@ -18,6 +18,13 @@ target: minute 2 within 1.2x of minute 1).
     nice -n 10 .venv/bin/python bench/stream_build.py --drones 16,64 --duration-s 120 \
         --wait-merge --sync-at-s 10 --merge-s 50
     ... --profile 64   # cProfile of the steps of each half, for that fleet size
+    ... --advance-s 1  # each merge folded by the merge thread 1 s before its adoption
+
+`--advance-s S` (with --wait-merge): the merge thread folds each merge up to the version
+S seconds before the one that adopts it (`WorldStream.step(advance=True)`, what the
+supervisor does with the first version after a merge finishes), so the adopting
+version folds only those S seconds; 0 is the adopting version folding everything since
+the merge's cut.
 """
 
 from __future__ import annotations
@@ -53,7 +60,7 @@ class Run:
 
 
 def run(n: int, duration_s: float, seed: int, version_s: float, merge_s: float,
-        profile: bool, wait_merge: bool, sync_at_s: float) -> Run:
+        profile: bool, wait_merge: bool, sync_at_s: float, advance_s: float = 0.0) -> Run:
     ticks = int(duration_s * 1e6 / PERIOD_US)
     events = fleet_events(ticks, seed, n)
     records = {s: DroneRecord(s, MappingConfig(), ORIGIN) for s in events}
@@ -61,6 +68,9 @@ def run(n: int, duration_s: float, seed: int, version_s: float, merge_s: float,
     vt = max(1, int(version_s * 1e6 / PERIOD_US))
     mt = max(vt, int(merge_s * 1e6 / PERIOD_US))
     st = int(sync_at_s * 1e6 / PERIOD_US) // vt * vt  # the on-demand version's tick
+    at = int(advance_s * 1e6 / PERIOD_US) // vt * vt  # ticks from an advance to its adoption
+    if at >= mt:
+        raise SystemExit(f"--advance-s {advance_s} must be under --merge-s {merge_s}")
     cpu: tuple[list[float], list[float]] = ([], [])
     adopt_ms: list[float] = []
     profs = (cProfile.Profile(), cProfile.Profile()) if profile else None
@@ -75,6 +85,7 @@ def run(n: int, duration_s: float, seed: int, version_s: float, merge_s: float,
             inputs = {s: r.inputs() for s, r in sorted(records.items())}
             version += 1
             sync = t == st
+            advance = False
             if sync:  # an on-demand version: merged at once, the first epoch
                 adopt = start = False
                 last_merge = t
@@ -82,8 +93,12 @@ def run(n: int, duration_s: float, seed: int, version_s: float, merge_s: float,
                 due = t > st and (t - st) % mt == 0
                 adopt = stream.merge_pending and due  # waits for it: deterministic
                 start = due
+                # advance_s before the adoption, the merge thread folds it up to here
+                advance = (at > 0 and stream.merge_pending and not stream.merge_advanced
+                           and t > st and (t - st) % mt == mt - at)
             else:  # as the supervisor decides
-                adopt = stream.merge_done
+                adopt = stream.merge_done and (stream.merge_advanced or at == 0)
+                advance = at > 0 and stream.merge_done and not stream.merge_advanced
                 due = last_merge is None or t - last_merge >= mt
                 start = due and (adopt or not stream.merge_pending)
             if start and not sync:
@@ -94,7 +109,7 @@ def run(n: int, duration_s: float, seed: int, version_s: float, merge_s: float,
             if p is not None:
                 p.enable()
             stream.step(inputs, version=version, adopt=adopt, start_merge=start,
-                        sync_merge=sync)
+                        sync_merge=sync, advance=advance)
             if p is not None:
                 p.disable()
             cpu[half].append(1e3 * (time.thread_time() - c0))
@@ -119,6 +134,11 @@ def main() -> None:
     ap.add_argument("--wait-merge", action="store_true", help="deterministic merge cadence")
     ap.add_argument("--sync-at-s", type=float, default=-1.0,
                     help="an on-demand version (merged at once) at this flight time")
+    ap.add_argument("--advance-s", type=float, default=0.0,
+                    help="with --wait-merge: the merge thread folds each merge up to the "
+                         "version this long before its adoption (0: the adopting version "
+                         "folds everything since the merge's cut); without it: advance "
+                         "each finished merge first, as the supervisor does")
     ap.add_argument("--label", default="", help="a name for this code in the table")
     args = ap.parse_args()
     print("| code | drones | seed | versions | CPU ms / version median, 1st / 2nd half (ratio)"
@@ -128,7 +148,7 @@ def main() -> None:
     for n in (int(x) for x in args.drones.split(",")):
         for seed in (int(x) for x in args.seeds.split(",")):
             r = run(n, args.duration_s, seed, args.version_s, args.merge_s,
-                    args.profile == n, args.wait_merge, args.sync_at_s)
+                    args.profile == n, args.wait_merge, args.sync_at_s, args.advance_s)
             a, b = r.cpu_ms
             m1, m2 = statistics.median(a), statistics.median(b)
             print(f"| {args.label} | {n} | {seed} | {r.versions} | {m1:.2f} / {m2:.2f} "

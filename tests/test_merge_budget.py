@@ -101,8 +101,13 @@ async def test_a_flight_starts_each_merge_only_after_the_last_ones_span_over_the
     last_start_us: int | None = None
     span_us: int | None = None
     checked = 0
+    advanced: set[int] = set()
     for v in recs:
+        if v.advance is not None:
+            advanced.add(v.advance)
         if v.adopt is not None and not v.sync:
+            # supervisor.merge_advance: the merge thread folded it up to an earlier version
+            assert v.adopt in advanced, (v, "adopted without an advance")
             span_us = v.cut_us - started_at[v.adopt]
         if v.start_merge and last_start_us is not None:
             gap_us = v.cut_us - last_start_us

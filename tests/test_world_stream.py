@@ -24,8 +24,9 @@ from droneswarm.mavlink.events import Event, Observation
 from droneswarm.swarm.supervisor import world_digest
 from droneswarm.world import WorldModel
 from droneswarm.world.build import BuildSettings, build_world
+from droneswarm.world.fold import TagBatches
 from droneswarm.world.records import DroneInputs, DroneRecord
-from droneswarm.world.stream import TagBatches, WorldStream, WorldStreamError
+from droneswarm.world.stream import WorldStream, WorldStreamError
 from droneswarm.world.versions import (
     CutGrid,
     ReplayPlan,
@@ -86,13 +87,18 @@ def test_every_version_replays_bit_for_bit_whatever_the_arrival_order(
             sync = roll == 0  # an on-demand version: merges its own inputs at once
             adopt = live.merge_version if (want_adopt and live.merge_pending
                                            and not sync) else None
-            start = want_start and not sync and (adopt is not None or not live.merge_pending)
+            # roll 1-2: the pending merge is folded up to this version in the merge thread
+            advance = live.merge_version if (adopt is None and roll in (1, 2)
+                                             and live.merge_pending
+                                             and not live.merge_advanced) else None
+            start = (want_start and not sync and advance is None
+                     and (adopt is not None or not live.merge_pending))
             inputs = _inputs(records)
             w = live.step(inputs, version=v, adopt=adopt is not None, start_merge=start,
-                          sync_merge=sync).world
+                          sync_merge=sync, advance=advance is not None).world
             recs.append(VersionRecord(v, 0, "cut", tuple((s, i.n_events)
                                       for s, i in inputs.items()), start, adopt,
-                                      world_digest(w), sync))
+                                      world_digest(w), sync, advance))
     # replay: another arrival order, cut by the recorded counts only
     plan = ReplayPlan(recs)
     records = _records()
@@ -106,7 +112,8 @@ def test_every_version_replays_bit_for_bit_whatever_the_arrival_order(
         for rec in plan.records:
             inputs = plan.snaps[rec.version]
             w = again.step(inputs, version=rec.version, adopt=rec.adopt is not None,
-                           start_merge=rec.start_merge, sync_merge=rec.sync).world
+                           start_merge=rec.start_merge, sync_merge=rec.sync,
+                           advance=rec.advance is not None).world
             assert world_digest(w) == rec.digest, f"version {rec.version} differs"
 
 
@@ -128,11 +135,11 @@ def test_an_epoch_converges_to_the_batch_build_and_holds_each_observation_once()
         assert world_digest(w1) == world_digest(batch)
         assert all(d.frame_known for d in w1.drones.values())
         n_tags = sum(1 for i in inputs.values() for o in i.observations if o.kind == "tag")
-        assert stream.ledger.stats.stored == n_tags
+        assert stream.fold.ledger.stats.stored == n_tags
         # a second epoch re-frames every contribution: still each observation once
         stream.step(inputs, version=3, start_merge=True)
         stream.step(inputs, version=4, adopt=True)
-        assert stream.ledger.stats.stored == n_tags
+        assert stream.fold.ledger.stats.stored == n_tags
 
 
 def test_between_epochs_only_new_contributions_are_fused() -> None:
@@ -144,18 +151,18 @@ def test_between_epochs_only_new_contributions_are_fused() -> None:
     with WorldStream(ORIGIN, SETTINGS, tag_batch_fraction=0.0) as stream:
         stream.step(_inputs(records), version=1, start_merge=True)
         stream.step(_inputs(records), version=2, adopt=True)
-        before = stream.ledger.stats.stored
+        before = stream.fold.ledger.stats.stored
         for s, ev in events[half:half + 60]:
             records[s].on_event(ev)
         inputs = _inputs(records)
         stream.step(inputs, version=3)
-        framed = set(stream.frames)
+        framed = set(stream.fold.frames)
         new = sum(1 for s in framed for o in inputs[s].observations if o.kind == "tag")
         assert stream.stats.new_tags == new - before > 0
-        assert stream.ledger.stats.stored == new
+        assert stream.fold.ledger.stats.stored == new
         # the same inputs again: nothing new, nothing fused
         stream.step(inputs, version=4)
-        assert stream.stats.new_tags == 0 and stream.ledger.stats.stored == new
+        assert stream.stats.new_tags == 0 and stream.fold.ledger.stats.stored == new
 
 
 def test_an_on_demand_version_is_the_batch_build_of_its_inputs() -> None:
@@ -174,6 +181,71 @@ def test_an_on_demand_version_is_the_batch_build_of_its_inputs() -> None:
                             mapping_config=SETTINGS.mapping, config=SETTINGS.world,
                             version=2).world
         assert world_digest(w) == world_digest(batch)
+
+
+def test_an_advanced_merge_adopted_later_is_the_merge_adopted_at_the_advance() -> None:
+    # live: merge at v1, advance it to v2's inputs in the merge thread, build v3 and v4 on
+    # the old epoch, adopt at v5. Against: adopt at v2's inputs, then v5's inputs at once.
+    records = _records()
+    events = _interleave([1, 2, 3] * 2000)
+    marks = [len(events) * k // 10 for k in (3, 5, 6, 7, 8)]
+    cuts: list[dict[int, DroneInputs]] = []
+    done = 0
+    for m in marks:
+        for s, ev in events[done:m]:
+            records[s].on_event(ev)
+        done = m
+        cuts.append(_inputs(records))
+    with WorldStream(ORIGIN, SETTINGS) as live, WorldStream(ORIGIN, SETTINGS) as direct:
+        live.step(cuts[0], version=1, start_merge=True)
+        direct.step(cuts[0], version=1, start_merge=True)
+        live._job.result()  # the merge is done: the live decision would advance now
+        live.step(cuts[1], version=2, advance=True)
+        assert live.merge_pending and live.merge_advanced and live.merge_version == 1
+        old_frames = dict(live.fold.frames)
+        for v in (3, 4):
+            live.step(cuts[v - 1], version=v)
+            assert all(live.fold.frames[s] is f for s, f in old_frames.items())  # old epoch
+        w_live = live.step(cuts[4], version=5, adopt=True).world
+        direct.step(cuts[1], version=2, adopt=True)
+        w_direct = direct.step(cuts[4], version=5).world
+        assert world_digest(w_live) == world_digest(w_direct)
+        assert not live.merge_pending and live.stats.epochs_adopted == 1
+        # the merge thread fused v2's part of the catch-up; the adopting version the rest
+        n = {s: len(c.observations) for s, c in cuts[1].items()}
+        assert live.stats.catch_up_background > 0
+        assert live.stats.catch_up < sum(n.values()) - sum(
+            len(c.observations) for c in cuts[0].values())
+        assert live.fold.ledger.stats.stored == direct.fold.ledger.stats.stored
+
+
+def test_advance_decisions_that_do_not_fit_are_refused_before_anything_is_fused() -> None:
+    records = _records()
+    for s, ev in _interleave([]):
+        records[s].on_event(ev)
+    full = _inputs(records)
+    with WorldStream(ORIGIN, SETTINGS) as stream:
+        with pytest.raises(WorldStreamError, match="no pending merge to advance"):
+            stream.step(full, version=1, advance=True)
+        assert stream.fold.consumed == {}
+        stream.step(full, version=1, start_merge=True)
+        with pytest.raises(WorldStreamError, match="exclude each other"):
+            stream.step(full, version=2, adopt=True, advance=True)
+        with pytest.raises(WorldStreamError, match="still pending"):
+            stream.step(full, version=2, advance=True, start_merge=True)
+        with pytest.raises(WorldStreamError, match="sync_merge excludes"):
+            stream.step(full, version=2, advance=True, sync_merge=True)
+        assert stream.merge_pending and not stream.merge_advanced
+        stream.step(full, version=2, advance=True)
+        with pytest.raises(WorldStreamError, match="already advanced"):
+            stream.step(full, version=3, advance=True)
+        stream.step(full, version=3, adopt=True)
+        assert stream.stats.epochs_adopted == 1 and stream.stats.merges_advanced == 1
+    rec = VersionRecord(7, 0, "cut", ((1, 5),), False, None, "d", False, 3)
+    assert VersionRecord.from_json(rec.to_json()) == rec
+    old = rec.to_json()
+    del old["advance"]  # a log written before advances existed
+    assert VersionRecord.from_json(old).advance is None
 
 
 def test_bad_input_is_refused_by_name() -> None:
@@ -236,7 +308,7 @@ def test_a_merge_in_its_own_process_gives_the_same_versions_bit_for_bit() -> Non
         with WorldStream(ORIGIN, SETTINGS, merge_process=in_process) as stream:
             stream.step(inputs, version=1, start_merge=True)
             digests.append(world_digest(stream.step(inputs, version=2, adopt=True).world))
-            assert stream.frames and stream.merge is not None
+            assert stream.fold.frames and stream.fold.merge is not None
     assert digests[0] == digests[1]
 
 
@@ -291,25 +363,25 @@ def test_a_refused_contribution_is_counted_for_its_drone_and_the_rest_are_fused(
         records[s].on_event(ev)
     with WorldStream(ORIGIN, SETTINGS, tag_batch_fraction=0.0) as stream:
         stream.step(_inputs(records), version=1, sync_merge=True)
-        stored = stream.ledger.stats.stored
-        invalid_before = dict(stream.invalid)
-        assert len(stream.frames) >= 2
-        bad_drone = max(stream.frames)
+        stored = stream.fold.ledger.stats.stored
+        invalid_before = dict(stream.fold.invalid)
+        assert len(stream.fold.frames) >= 2
+        bad_drone = max(stream.fold.frames)
         for s, ev in events[half:half + 300]:
             records[s].on_event(ev)
         # a value the local map would refuse, put straight into the record: the world
         # layer's own check (the ledger's validation) must refuse it by itself
         obs = records[bad_drone].observations
-        i = next(i for i in range(stream.consumed.get(bad_drone, 0), len(obs))
+        i = next(i for i in range(stream.fold.consumed.get(bad_drone, 0), len(obs))
                  if obs[i].kind == "tag")
         obs[i] = replace(obs[i], position_local_m=np.array([np.nan, 0.0, 0.0]))
         inputs = _inputs(records)
         stream.step(inputs, version=2)
-        assert stream.invalid.get(bad_drone, 0) == invalid_before.get(bad_drone, 0) + 1
-        assert all(stream.invalid.get(d, 0) == invalid_before.get(d, 0)
+        assert stream.fold.invalid.get(bad_drone, 0) == invalid_before.get(bad_drone, 0) + 1
+        assert all(stream.fold.invalid.get(d, 0) == invalid_before.get(d, 0)
                    for d in records if d != bad_drone)
         new = stream.stats.new_tags
-        assert new >= 2 and stream.ledger.stats.stored == stored + new - 1
+        assert new >= 2 and stream.fold.ledger.stats.stored == stored + new - 1
 
 
 def test_a_drone_quarantined_between_epochs_leaves_the_track_at_once(monkeypatch) -> None:
@@ -326,22 +398,22 @@ def test_a_drone_quarantined_between_epochs_leaves_the_track_at_once(monkeypatch
         records[s].on_event(ev)
     with WorldStream(ORIGIN, SETTINGS) as stream:
         stream.step(_inputs(records), version=1, sync_merge=True)
-        assert 1 in stream.frames and 0 in stream.targets.estimates()
+        assert 1 in stream.fold.frames and 0 in stream.fold.targets.estimates()
         quarantined: list[int] = [1]
-        monkeypatch.setattr(stream.ledger, "quarantined_sources", lambda: list(quarantined))
+        monkeypatch.setattr(stream.fold.ledger, "quarantined_sources", lambda: list(quarantined))
         for s, ev in events[third:2 * third]:
             records[s].on_event(ev)
         stream.step(_inputs(records), version=2)
         assert stream.stats.targets_rebuilt == 1 and stream.stats.new_targets == 0
-        assert stream.targets.estimates() == {}  # no sighting of drone 1 is left
+        assert stream.fold.targets.estimates() == {}  # no sighting of drone 1 is left
         quarantined.clear()
         for s, ev in events[2 * third:]:
             records[s].on_event(ev)
         inputs = _inputs(records)
         stream.step(inputs, version=3)
         assert stream.stats.targets_rebuilt == 2
-        batch = _targets(inputs, stream.frames, SETTINGS.fusion, SETTINGS.world, frozenset())
-        got, want = stream.targets.estimates(), batch.estimates()
+        batch = _targets(inputs, stream.fold.frames, SETTINGS.fusion, SETTINGS.world, frozenset())
+        got, want = stream.fold.targets.estimates(), batch.estimates()
         assert list(got) == list(want) == [0]
         assert got[0].n_accepted == want[0].n_accepted > 0
         np.testing.assert_array_equal(got[0].position_m, want[0].position_m)
@@ -401,7 +473,7 @@ def test_deferred_tags_wait_between_epochs_and_an_epoch_takes_them() -> None:
         records[s].on_event(ev)
     with WorldStream(ORIGIN, SETTINGS, tag_batch_fraction=0.5) as stream:
         stream.step(_inputs(records), version=1, sync_merge=True)
-        stored = stream.ledger.stats.stored
+        stored = stream.fold.ledger.stats.stored
         assert stored > 20
         for s, ev in events[half:half + 60]:
             records[s].on_event(ev)
@@ -409,10 +481,10 @@ def test_deferred_tags_wait_between_epochs_and_an_epoch_takes_them() -> None:
         stream.step(inputs, version=2)
         new = stream.stats.new_tags
         assert new > 0  # fewer than half of any key's rows: they all wait, counted
-        assert stream.ledger.stats.stored == stored and stream.stats.tags_pending == new
+        assert stream.fold.ledger.stats.stored == stored and stream.stats.tags_pending == new
         # an epoch holds them (the batch build of these inputs), and nothing pends
         w = stream.step(inputs, version=3, sync_merge=True).world
-        assert stream.stats.tags_pending == 0 and stream.ledger.stats.stored == stored + new
+        assert stream.stats.tags_pending == 0 and stream.fold.ledger.stats.stored == stored + new
         batch = build_world(inputs, origin=ORIGIN, fusion_config=SETTINGS.fusion,
                             mapping_config=SETTINGS.mapping, config=SETTINGS.world,
                             version=3).world

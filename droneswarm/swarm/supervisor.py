@@ -11,8 +11,9 @@ merge solved with the key of its inputs (TOPIC_MERGE: a replay may reuse it), ev
 Versions (`supervisor.streaming`, the default): cut every `world_interval_s` of receipt
 time (droneswarm.world.versions.CutGrid) and built incrementally by a WorldStream (new
 contributions only; a full robust batch merge every `merge_interval_s` in its own thread,
-adopted by the first version after it finishes, and running at most `merge_duty` of the
-time: droneswarm.swarm.merge_budget). With streaming off, every version is
+folded by that thread up to the first version after it finishes (`merge_advance`),
+adopted by the first version after that, and running at most `merge_duty` of the time:
+droneswarm.swarm.merge_budget). With streaming off, every version is
 `build_world` of everything so far (the batch path, kept to measure against).
 
 The same supervisor runs live and on replay: for replay, pass `feed://` URLs, feed the
@@ -89,6 +90,10 @@ class SupervisorConfig:
     # the share of wall time background merges may run (droneswarm.swarm.merge_budget:
     # the next starts no sooner than the last one's span / merge_duty; 1: back to back)
     merge_duty: float = 0.3
+    # a finished merge is first folded up to the next version's inputs in the merge thread
+    # and adopted when that is done (droneswarm.world.stream; False: the adopting version
+    # folds everything since the merge's cut itself)
+    merge_advance: bool = True
     cut_wait_s: float = 1.0  # at a cut, wait at most this long for queued events before it
     merge_process: bool = True  # GTSAM solves of the background merge in their own process
     # a tag key's new observations wait for the ledger until they are this fraction of its
@@ -120,11 +125,11 @@ def _build(inputs: dict[int, DroneInputs], origin: GeoOrigin, build: BuildSettin
 
 
 def _stream_step(stream: WorldStream, inputs: dict[int, DroneInputs], origin: GeoOrigin,
-                 version: int, adopt: bool, start_merge: bool, sync: bool = False
-                 ) -> WorldBuild:
+                 version: int, adopt: bool, start_merge: bool, sync: bool = False,
+                 advance: bool = False) -> WorldBuild:
     stream.origin = origin
     return stream.step(inputs, version=version, adopt=adopt, start_merge=start_merge,
-                       sync_merge=sync)
+                       sync_merge=sync, advance=advance)
 
 
 class SwarmSupervisor:
@@ -460,32 +465,40 @@ class SwarmSupervisor:
             self._version += 1
             version = self._version
             self._dirty = False
+            advance: int | None = None
             if decided is not None:
                 if decided.version != version:
                     raise SupervisorError(f"replay rebuilds version {version}, the record "
                                           f"says {decided.version}")
                 start, adopt, sync = decided.start_merge, decided.adopt, decided.sync
+                advance = decided.advance
             elif sync:
                 start, adopt = False, None
             else:
-                adopt = stream.merge_version if stream.merge_done else None
+                adopt = None
+                if stream.merge_done:
+                    if stream.merge_advanced or not self.config.merge_advance:
+                        adopt = stream.merge_version
+                    else:
+                        advance = stream.merge_version
                 if adopt is not None and self._last_merge_us is not None:
                     self._merge_span_us = max(0, cut_us - self._last_merge_us)
                 idle = adopt is not None or not stream.merge_pending
                 due = self._budget.due(cut_us, self._last_merge_us, self._merge_span_us)
                 start = idle and due and bool(inputs)
-            if adopt is not None and adopt != stream.merge_version:
-                raise SupervisorError(f"version {version} adopts the merge of version "
-                                      f"{adopt}, the pending one is {stream.merge_version}")
+            for what, u in (("adopts", adopt), ("advances", advance)):
+                if u is not None and u != stream.merge_version:
+                    raise SupervisorError(f"version {version} {what} the merge of version "
+                                          f"{u}, the pending one is {stream.merge_version}")
             if start or sync:
                 self._last_merge_us = cut_us
             origin = self._origin_of(inputs)
             loop = asyncio.get_running_loop()
             build = await loop.run_in_executor(
                 self._executor, _stream_step, stream, inputs, origin, version,
-                adopt is not None, start, sync)
+                adopt is not None, start, sync, advance is not None)
             self._record_version(VersionRecord(version, cut_us, kind, _counts(inputs), start,
-                                               adopt, "", sync), build)
+                                               adopt, "", sync, advance), build)
             self._publish(build)
             return build
 
@@ -496,7 +509,7 @@ class SwarmSupervisor:
                 self.recorder.write_json(TOPIC_MERGE, rec.cut_us, merge_to_json(m),
                                          SCHEMA_MERGE)
             rec = VersionRecord(rec.version, rec.cut_us, rec.kind, rec.events, rec.start_merge,
-                                rec.adopt, world_digest(build.world), rec.sync)
+                                rec.adopt, world_digest(build.world), rec.sync, rec.advance)
             self.recorder.write_json(TOPIC_WORLD_VERSION, rec.cut_us, rec.to_json(),
                                      "droneswarm.Json")
         self.versions.append(rec)

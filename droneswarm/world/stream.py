@@ -1,21 +1,27 @@
 """WorldStream: world versions whose cost follows what changed, not the flight so far.
 
-A version is built in two parts:
+A version is built in two parts, and a merge is taken in by a third:
 
 - foreground (`step`, every version): the contributions that are new since the previous
   version (each drone's observations past the count it had, drones in sysid order,
   observations in seq order) are moved into the world frame with the frames of the
-  current *epoch* and added to one persistent Ledger and persistent TargetTrackers; the
-  world model is read out of them. A tag key's new observations go to the ledger once
-  they are `tag_batch_fraction` (10 %) of its rows (`TagBatches`: the ledger re-gates a
-  key from all its rows, so feeding every key every version grew with the flight). Its
-  cost is the new observations plus one pass over the drones and the keys given rows;
+  current *epoch* and added to one persistent Ledger and persistent TargetTrackers (the
+  epoch's `Fold`, droneswarm.world.fold); the world model is read out of them. A tag
+  key's new observations go to the ledger once they are `tag_batch_fraction` (10 %) of
+  its rows (`TagBatches`: the ledger re-gates a key from all its rows, so feeding every
+  key every version grew with the flight). Its cost is the new observations plus one
+  pass over the drones and the keys given rows;
 - background (`start_merge`, every few seconds of receipt time): the full robust batch
   build (`batch_state`: GPS frames, the robust pose-graph merge with its consistency
   tests and quarantine exclusion, a ledger and trackers rebuilt from the whole set with
   those frames) runs in its own thread on the version's immutable inputs. It becomes the
   new epoch when a later version adopts it (`adopt`): the foreground takes its frames,
   ledger and trackers and catches up with the observations received since its cut.
+- advance (`advance`, the first version after the merge finished): the merge thread
+  folds the finished merge up to that version's inputs (a long merge's catch-up: at 64
+  drones tens of thousands of looks, seconds of CPU that held up the adopting version
+  and every pose behind it), while the foreground goes on building versions on the old
+  epoch; the version that adopts it then only folds what came after.
 
 Re-framed contributions. A contribution's world-frame value depends on its drone's frame,
 which a merge moves. Frames therefore change only at an epoch: between epochs every
@@ -35,10 +41,11 @@ the foreground the count so far (so between epochs a drone's tag is at most
 Merges go through `merge_log` (droneswarm.world.mergelog) when one is given: every solve
 is recorded by the key of its inputs, and a replay given the recorded ones reuses them.
 
-Determinism. A version is a function of its inputs and of the two decisions it was built
-with (start a merge, adopt the merge started at version u), given the versions before
-it. The supervisor records the decisions and each drone's event count per version, so a
-replay rebuilds every version bit for bit (`droneswarm.swarm.cuts`). The final world
+Determinism. A version is a function of its inputs and of the decisions it was built
+with (start a merge, advance the pending merge to these inputs, adopt the merge started
+at version u), given the versions before it. The supervisor records the decisions and
+each drone's event count per version (`droneswarm.world.versions`), so a replay rebuilds
+every version bit for bit. The final world
 model is still `build_world` of the whole set.
 """
 
@@ -52,27 +59,18 @@ from collections.abc import Callable, Mapping
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from droneswarm.errors import DroneswarmError
-from droneswarm.fusion import Ledger
 from droneswarm.geo import GeoOrigin
-from droneswarm.mavlink.events import Observation
 from droneswarm.world.build import (
     BatchState,
     BuildSettings,
-    DroneFrame,
-    MergeResult,
     MergeRunner,
-    TargetState,
     WorldBuild,
     _direct,
-    _targets,
-    _world_obs_many,
     assemble,
     batch_state,
-    quarantined_drones,
 )
+from droneswarm.world.fold import Fold, Folded
 from droneswarm.world.mergelog import MergeLog, Solved
 from droneswarm.world.records import DroneInputs
 
@@ -127,55 +125,6 @@ def _run_epoch(inputs: Mapping[int, DroneInputs], build: BuildSettings, version:
     return Epoch(version, st, consumed, n_same)
 
 
-class TagBatches:
-    """Which of a version's new tag observations go into the ledger now.
-
-    The ledger re-gates a key it is given new rows for from all of that key's rows, so
-    adding every new observation at every version costs the rows of every seen key, per
-    version: it grows with the flight. Instead a key's new observations wait until they
-    are at least `fraction` of the rows the ledger holds for it (a key new to the ledger,
-    or fraction 0, takes them at once). A key then costs its rows once per `fraction` of
-    growth, so a version costs about (keys x new rows per key) / fraction: flat over the
-    flight. What waits is at most that fraction of a landmark's evidence, and only until
-    the next epoch: an adopted batch merge holds every observation to its cut, and the
-    ones after it are read again (`reset`). Deterministic: a function of the observations
-    in arrival order and the epochs, so a replay with the same cuts and decisions defers
-    the same rows.
-    """
-
-    def __init__(self, fraction: float) -> None:
-        self.fraction = fraction
-        self.held: dict[int, int] = {}  # tag id -> rows the ledger holds (framed drones)
-        self.pending: dict[int, list[tuple[int, Observation, int]]] = {}
-
-    @property
-    def n_pending(self) -> int:
-        return sum(len(v) for v in self.pending.values())
-
-    def reset(self, n_same: Mapping[tuple[int, int], int]) -> None:
-        """A new epoch: its ledger holds n_same[(sysid, tag)] rows; nothing pends."""
-        self.held = {}
-        for (_s, tag), n in sorted(n_same.items()):
-            self.held[tag] = self.held.get(tag, 0) + n
-        self.pending = {}
-
-    def take(self, new: list[tuple[int, Observation, int]]
-             ) -> list[tuple[int, Observation, int]]:
-        """Queue `new` (sysid, observation, shared-frame count; arrival order) and return
-        the rows of the keys that are due, in (tag id, arrival) order."""
-        for row in new:
-            self.pending.setdefault(row[1].object_id, []).append(row)
-        out: list[tuple[int, Observation, int]] = []
-        for tag in sorted(self.pending):
-            rows = self.pending[tag]
-            held = self.held.get(tag, 0)
-            if held == 0 or len(rows) >= self.fraction * held:
-                out += rows
-                self.held[tag] = held + len(rows)
-                del self.pending[tag]
-        return out
-
-
 @dataclass
 class StreamStats:
     """What the last step did (for benchmarks and the live table)."""
@@ -184,9 +133,34 @@ class StreamStats:
     new_targets: int = 0
     epochs_adopted: int = 0
     merges_started: int = 0
-    catch_up: int = 0  # observations fused right after the last adoption
+    catch_up: int = 0  # observations the last adopting version fused itself
+    catch_up_background: int = 0  # ... the merge thread fused for it (its advance)
+    merges_advanced: int = 0
     targets_rebuilt: int = 0  # trackers rebuilt because the quarantined set changed
     tags_pending: int = 0  # tag observations framed, not in the ledger yet (see TagBatches)
+
+
+
+
+@dataclass
+class Advanced:
+    """A finished merge, folded by the merge thread up to the inputs of a later version
+    (`WorldStream.step(advance=True)`): the Fold an adoption takes as it is."""
+
+    started_version: int
+    advanced_version: int
+    fold: Fold
+    folded: Folded
+
+
+def _advance(job: Future[Epoch], inputs: Mapping[int, DroneInputs], build: BuildSettings,
+             tag_batch_fraction: float, version: int) -> Advanced:
+    """Merge thread: the epoch's Fold with `inputs` folded in, as an adoption at `version`
+    would fold them. The thread runs its jobs in order, so the merge is done by now."""
+    ep = job.result()
+    fold = Fold.of_epoch(ep.state, ep.consumed, ep.n_same, tag_batch_fraction)
+    folded = fold.fuse_new(inputs, build)
+    return Advanced(ep.started_version, version, fold, folded)
 
 
 @dataclass
@@ -198,22 +172,13 @@ class WorldStream:
     origin: GeoOrigin
     build: BuildSettings = field(default_factory=BuildSettings)
     merge_process: bool = False
-    frames: dict[int, DroneFrame] = field(default_factory=dict)
-    ledger: Ledger = field(init=False)
-    targets: TargetState = field(default_factory=TargetState)
-    targets_without: frozenset[int] = frozenset()  # the drones the trackers leave out
-    merge: MergeResult | None = None
-    exclude: frozenset[int] = frozenset()
-    invalid: dict[int, int] = field(default_factory=dict)
-    notes: tuple[str, ...] = ()
-    consumed: dict[int, int] = field(default_factory=dict)
-    n_same: dict[tuple[int, int], int] = field(default_factory=dict)
     tag_batch_fraction: float = 0.1  # see TagBatches (0: every tag at the next version)
-    batches: TagBatches = field(init=False)
+    fold: Fold = field(init=False)  # the current epoch's, with what was fused since
     stats: StreamStats = field(default_factory=StreamStats)
+    merge_log: MergeLog | None = None  # records (and on replay reuses) every merge
     _job: Future[Epoch] | None = None
     _job_version: int | None = None
-    merge_log: MergeLog | None = None  # records (and on replay reuses) every merge
+    _advance: Future[Advanced] | None = None  # the pending merge, folded further
     _executor: ThreadPoolExecutor | None = None
     _process: ProcessPoolExecutor | None = None
     _process_lock: threading.Lock = field(default_factory=threading.Lock)
@@ -223,8 +188,7 @@ class WorldStream:
         if not 0.0 <= self.tag_batch_fraction < 1.0:
             raise WorldStreamError(f"tag_batch_fraction must be in [0, 1), got "
                                    f"{self.tag_batch_fraction}")
-        self.ledger = Ledger(self.build.fusion)
-        self.batches = TagBatches(self.tag_batch_fraction)
+        self.fold = Fold.empty(self.build.fusion, self.tag_batch_fraction)
 
     def __enter__(self) -> WorldStream:
         return self
@@ -255,24 +219,57 @@ class WorldStream:
 
     @property
     def merge_done(self) -> bool:
-        """The pending merge has finished (adopting it would not wait)."""
-        return self._job is not None and self._job.done()
+        """The pending merge, and its advance if it was given one, have finished
+        (adopting it, or advancing it, would not wait)."""
+        job = self._advance if self._advance is not None else self._job
+        return job is not None and job.done()
+
+    @property
+    def merge_advanced(self) -> bool:
+        """The pending merge is being (or has been) folded up to a later version."""
+        return self._advance is not None
 
     @property
     def merge_version(self) -> int | None:
         """The version the pending merge was started at."""
         return self._job_version
 
+    def _pool(self) -> ThreadPoolExecutor:
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="merge")
+        return self._executor
+
     def _start(self, inputs: Mapping[int, DroneInputs], version: int) -> None:
         if self._job is not None:
             raise WorldStreamError(f"version {version}: a merge (started at version "
                                    f"{self._job_version}) is still pending")
-        if self._executor is None:
-            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="merge")
-        self._job = self._executor.submit(_run_epoch, dict(inputs), self.build, version,
-                                          self._runner())
+        self._job = self._pool().submit(_run_epoch, dict(inputs), self.build, version,
+                                        self._runner())
         self._job_version = version
         self.stats.merges_started += 1
+
+    def _check_decisions(self, version: int, adopt: bool, advance: bool,
+                         start_merge: bool) -> None:
+        """Refuse, before anything is fused, decisions the pending merge does not fit."""
+        if adopt and self._job is None:
+            raise WorldStreamError(f"version {version}: no merge to adopt")
+        if advance:
+            if adopt:
+                raise WorldStreamError(f"version {version}: adopt and advance exclude each "
+                                       f"other (an adopted merge is no longer pending)")
+            if self._job is None:
+                raise WorldStreamError(f"version {version}: no pending merge to advance")
+            if self._advance is not None:
+                raise WorldStreamError(f"version {version}: the merge of version "
+                                       f"{self._job_version} was already advanced")
+        if start_merge and self._job is not None and not adopt:
+            raise WorldStreamError(f"version {version}: a merge (started at version "
+                                   f"{self._job_version}) is still pending")
+
+    def _advance_to(self, inputs: Mapping[int, DroneInputs], version: int) -> None:
+        self._advance = self._pool().submit(_advance, self._job, dict(inputs), self.build,
+                                            self.tag_batch_fraction, version)
+        self.stats.merges_advanced += 1
 
     def _runner(self) -> MergeRunner:
         run = self._in_process if self.merge_process else _direct
@@ -293,106 +290,65 @@ class WorldStream:
         return pool.submit(fn, *args).result()
 
     def _adopt(self, version: int) -> None:
-        job = self._job
+        """The pending merge becomes the epoch: its Fold as the merge thread advanced it,
+        or the merge's own (waits when it is not done: replay of a live decision)."""
+        job, adv = self._job, self._advance
         if job is None:
             raise WorldStreamError(f"version {version}: no merge to adopt")
-        self._job, self._job_version = None, None
-        ep = job.result()  # waits when the merge is not done (replay of a live decision)
-        st = ep.state
-        self.frames, self.ledger, self.targets = dict(st.frames), st.ledger, st.targets
-        self.targets_without = st.faulty
-        self.merge, self.exclude, self.notes = st.merge, st.exclude, st.notes
-        self.invalid = dict(st.invalid)
-        self.consumed, self.n_same = dict(ep.consumed), dict(ep.n_same)
-        self.batches.reset(ep.n_same)  # the pending rows are in the epoch or re-read now
+        self._job, self._job_version, self._advance = None, None, None
+        if adv is not None:
+            advanced = adv.result()
+            self.fold = advanced.fold
+            self.stats.catch_up_background = (advanced.folded.new_tags
+                                              + advanced.folded.new_targets)
+        else:
+            ep = job.result()
+            self.fold = Fold.of_epoch(ep.state, ep.consumed, ep.n_same,
+                                      self.tag_batch_fraction)
+            self.stats.catch_up_background = 0
         self.stats.epochs_adopted += 1
 
     # ---- one version ------------------------------------------------------------------
     def step(self, inputs: Mapping[int, DroneInputs], *, version: int, adopt: bool = False,
-             start_merge: bool = False, sync_merge: bool = False) -> WorldBuild:
+             start_merge: bool = False, sync_merge: bool = False, advance: bool = False
+             ) -> WorldBuild:
         """The world model of `inputs` (each drone's copy at or after the previous
-        version's): adopt the pending merge first if asked, fuse what is new, start a
-        merge on these inputs if asked. sync_merge: instead, drop any pending merge
-        (never adopted) and merge these inputs now, as a batch build would (what an
-        on-demand version that a planner acts on does). Raises WorldStreamError on
-        inputs that go back."""
+        version's): adopt the pending merge first if asked, fuse what is new, advance
+        the pending merge to these inputs in the merge thread if asked (so the version
+        that adopts it later only fuses what came after), start a merge on these inputs
+        if asked. sync_merge: instead, drop any pending merge (never adopted) and merge
+        these inputs now, as a batch build would (what an on-demand version that a
+        planner acts on does). Raises WorldStreamError on inputs that go back and on
+        decisions that do not fit the pending merge."""
         for s, inp in inputs.items():
-            if inp.n_observations < self.consumed.get(s, 0):
+            if inp.n_observations < self.fold.consumed.get(s, 0):
                 raise WorldStreamError(
                     f"version {version}: drone {s} has {inp.n_observations} observations, "
-                    f"fewer than the {self.consumed[s]} already fused")
+                    f"fewer than the {self.fold.consumed[s]} already fused")
         if sync_merge:
-            if adopt or start_merge:
-                raise WorldStreamError(f"version {version}: sync_merge excludes adopt and "
-                                       f"start_merge")
-            self._job, self._job_version = None, None  # its result is never used
+            if adopt or start_merge or advance:
+                raise WorldStreamError(f"version {version}: sync_merge excludes adopt, "
+                                       f"advance and start_merge")
+            # a pending merge or advance is never used
+            self._job, self._job_version, self._advance = None, None, None
             done: Future[Epoch] = Future()
             done.set_result(_run_epoch(dict(inputs), self.build, version, self._runner()))
             self._job, self._job_version = done, version
             adopt = True
+        self._check_decisions(version, adopt, advance, start_merge)
         if adopt:
             self._adopt(version)
-        self._fuse_new(inputs, catch_up=adopt)
+        folded = self.fold.fuse_new(inputs, self.build)
+        self.stats.new_tags, self.stats.new_targets = folded.new_tags, folded.new_targets
+        self.stats.tags_pending = folded.pending
+        self.stats.targets_rebuilt += folded.rebuilt
+        if adopt:
+            self.stats.catch_up = folded.new_tags + folded.new_targets
+        if advance:
+            self._advance_to(inputs, version)
         if start_merge:
             self._start(inputs, version)
-        return assemble(inputs, origin=self.origin, version=version, frames=self.frames,
-                        ledger=self.ledger, targets=self.targets.estimates(), merge=self.merge,
-                        exclude=self.exclude, invalid=self.invalid, notes=self.notes)
-
-    def _fuse_new(self, inputs: Mapping[int, DroneInputs], *, catch_up: bool) -> None:
-        """Fuse what is new: the tags first (they decide who is quarantined), then the
-        target sightings of drones not quarantined now. When the quarantined set has
-        changed since the trackers were built, the trackers are rebuilt from every framed,
-        trusted drone's sightings, as the batch build does (`build._targets`): a drone
-        quarantined between epochs takes its earlier sightings out of the track at once,
-        not at the next adoption, and a cleared one brings them back."""
-        cfg, fusion = self.build.world, self.build.fusion
-        new_tags: list[tuple[int, Observation, int]] = []
-        new_targets: list[tuple[int, Observation]] = []
-        for s in sorted(inputs):
-            frame = self.frames.get(s)
-            if frame is None:
-                continue
-            inp = inputs[s]
-            for obs in inp.observations_since(self.consumed.get(s, 0)):
-                if obs.kind == "tag":
-                    k = (s, obs.object_id)
-                    n = self.n_same[k] = self.n_same.get(k, 0) + 1
-                    new_tags.append((s, obs, n))
-                elif obs.kind == "target":
-                    new_targets.append((s, obs))
-            self.consumed[s] = inp.n_observations
-        ready = self.batches.take(new_tags)
-        self._add_tags(ready)
-        self.stats.tags_pending = self.batches.n_pending
-        faulty = quarantined_drones(self.ledger)
-        kept = [(s, obs) for s, obs in new_targets if s not in faulty]
-        if faulty != self.targets_without:
-            self.targets = _targets(inputs, self.frames, fusion, cfg, faulty)
-            self.targets_without = faulty
-            self.stats.targets_rebuilt += 1
-        else:
-            for s, obs in kept:
-                self.targets.add(s, obs, self.frames[s], fusion, cfg)
-        targets = len(kept)
-        self.stats.new_tags, self.stats.new_targets = len(new_tags), targets
-        if catch_up:
-            self.stats.catch_up = len(new_tags) + targets
-
-    def _add_tags(self, new: list[tuple[int, Observation, int]]) -> None:
-        """The version's new tag observations (sysid, observation, shared-frame count),
-        framed and added as one columnar batch: one ledger insert per version, not one
-        per observation (an insert looks up the held ids of its sources, which grow with
-        the flight). The ledger's beliefs are functions of its set, so batching changes
-        no bit of them. Refused rows are counted per drone."""
-        if not new:
-            return
-        means, covs = _world_obs_many(new, self.frames, self.build.world)
-        res = self.ledger.add_arrays(
-            np.array([s for s, _o, _n in new], dtype=np.int64),
-            np.array([o.seq for _s, o, _n in new], dtype=np.int64),
-            np.array([o.time_us for _s, o, _n in new], dtype=np.int64),
-            [("tag", o.object_id) for _s, o, _n in new], means, covs)
-        for err in res.errors:
-            src = int(err.source) if isinstance(err.source, int | np.integer) else -1
-            self.invalid[src] = self.invalid.get(src, 0) + 1
+        f = self.fold
+        return assemble(inputs, origin=self.origin, version=version, frames=f.frames,
+                        ledger=f.ledger, targets=f.targets.estimates(), merge=f.merge,
+                        exclude=f.exclude, invalid=f.invalid, notes=f.notes)
