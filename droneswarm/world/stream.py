@@ -267,7 +267,10 @@ class WorldStream:
                                    f"{self._job_version}) is still pending")
 
     def _advance_to(self, inputs: Mapping[int, DroneInputs], version: int) -> None:
-        self._advance = self._pool().submit(_advance, self._job, dict(inputs), self.build,
+        job = self._job
+        if job is None:  # refused by _check_decisions before anything was fused
+            raise WorldStreamError(f"version {version}: no pending merge to advance")
+        self._advance = self._pool().submit(_advance, job, dict(inputs), self.build,
                                             self.tag_batch_fraction, version)
         self.stats.merges_advanced += 1
 
