@@ -437,6 +437,9 @@ class Row:
     merge_median_s: float
     merge_spans_s: list[float]  # adopted in the window: start cut -> adopting cut, s
     adopt_cpu_ms: list[float]  # CPU of each version in the window that adopted a merge
+    slow_versions: int  # versions in the window of at least SLOW_VERSION_S of CPU
+    version_cpu_max_ms: float
+    world_max_ms: float  # the largest world latency of the window
     advance_cpu_ms: list[float]  # CPU of each merge's advance (merge thread) from the window
     mb_per_drone: float
     ingest_why: str  # "-" when ingest keeps up, else the failed criteria
@@ -589,6 +592,9 @@ def summarize(probe: Probe, n: int, wall: float, cpu: float, wcpu: float, fcpu: 
         mode=mode, version_cpu_ms=(_pct(v1, 50), _pct(v2, 50)), merges=len(probe.merge_cpu_s),
         merge_median_s=_pct(probe.merge_cpu_s, 50), merge_spans_s=spans or [], mb_per_drone=mb,
         adopt_cpu_ms=list(probe.adopt_cpu_ms), advance_cpu_ms=list(probe.advance_cpu_ms),
+        slow_versions=sum(1 for _, c in probe.version_cpu if c >= 1e3 * SLOW_VERSION_S),
+        version_cpu_max_ms=max((c for _, c in probe.version_cpu), default=math.nan),
+        world_max_ms=max(wld, default=math.nan),
         ingest_why=",".join(why) or "-",
         world_why=",".join(wwhy) or "-", setup_s=setup_s, teardown_s=teardown_s,
         inputs_ms=(_pct(probe.inputs_ms, 50), max(probe.inputs_ms, default=math.nan)),
@@ -638,7 +644,10 @@ def print_row(r: Row) -> None:
           f"merge process {r.merge_proc_cpu_pct:.1f} % | merge spans s "
           f"{', '.join(f'{x:.1f}' for x in r.merge_spans_s) or '-'} | adopting versions ms "
           f"{', '.join(f'{x:.0f}' for x in r.adopt_cpu_ms) or '-'} | advances ms "
-          f"{', '.join(f'{x:.0f}' for x in r.advance_cpu_ms) or '-'} |", flush=True)
+          f"{', '.join(f'{x:.0f}' for x in r.advance_cpu_ms) or '-'} | versions >= "
+          f"{1e3 * SLOW_VERSION_S:.0f} ms CPU {r.slow_versions}, largest "
+          f"{r.version_cpu_max_ms:.0f} ms | world latency max {r.world_max_ms:.0f} ms |",
+          flush=True)
 
 
 def print_table(rows: list[Row]) -> None:

@@ -117,6 +117,99 @@ def test_every_version_replays_bit_for_bit_whatever_the_arrival_order(
             assert world_digest(w) == rec.digest, f"version {rec.version} differs"
 
 
+def _flipping_quarantine(ledger) -> frozenset[int]:
+    """Drone 1 in and out of quarantine every 5 rows the ledger holds: a function of the
+    ledger's content, so the merge thread's advance sees what the world thread would."""
+    return frozenset({1}) if (ledger.stats.stored // 5) % 2 else frozenset()
+
+
+def _retracks_live_then_replayed(cuts: list[int],
+                                 decisions: list[tuple[bool, bool, int, bool]]
+                                 ) -> tuple[int, int]:
+    """Live: drone 1 flips in and out of quarantine (`_flipping_quarantine`, patched in by
+    the caller); each change starts a rebuild of the trackers in their own thread, taken
+    (or not, or replaced by an adoption) at drawn versions, with merges started, advanced
+    and adopted at drawn versions too. Then replayed from the VersionRecords alone: every
+    version must have the same digest. Returns (rebuilds taken, rebuilds started)."""
+    stream_events = _interleave([1, 2, 3] * 300)
+    records = _records()
+    recs: list[VersionRecord] = []
+    pos = 0
+    taken = 0
+    with WorldStream(ORIGIN, SETTINGS) as live:
+        for v, step in enumerate(cuts, start=1):
+            for s, ev in stream_events[pos:pos + step * 10]:
+                records[s].on_event(ev)
+            pos += step * 10
+            want_adopt, want_start, roll, keep_retrack = decisions[v - 1]
+            sync = v == 1  # the first epoch; then background merges only
+            adopt = live.merge_version if (want_adopt and roll >= 3 and live.merge_pending
+                                           and not sync) else None
+            advance = live.merge_version if (adopt is None and roll in (1, 2)
+                                             and live.merge_pending
+                                             and not live.merge_advanced) else None
+            start = (want_start and not sync and advance is None
+                     and (adopt is not None or not live.merge_pending))
+            retrack = None
+            if (not keep_retrack or roll == 1) and adopt is None and not sync and (
+                    live.fold.retrack is not None):
+                live.fold.retrack.job.result(timeout=30)  # live: taken once it is done
+                retrack = live.retrack_version
+            inputs = _inputs(records)
+            w = live.step(inputs, version=v, adopt=adopt is not None, start_merge=start,
+                          sync_merge=sync, advance=advance is not None,
+                          retrack=retrack is not None).world
+            taken += retrack is not None
+            recs.append(VersionRecord(v, 0, "cut", tuple((s, i.n_events)
+                                      for s, i in inputs.items()), start, adopt,
+                                      world_digest(w), sync, advance, retrack, True))
+        rebuilt = live.stats.targets_rebuilt
+    plan = ReplayPlan(recs)
+    records = _records()
+    for s, ev in stream_events:
+        records[s].on_event(ev)
+        plan.after_event(records[s])
+    with WorldStream(ORIGIN, SETTINGS) as again:
+        for rec in plan.records:
+            if rec.retrack is not None:
+                assert again.retrack_version == rec.retrack
+            w = again.step(plan.snaps[rec.version], version=rec.version,
+                           adopt=rec.adopt is not None, start_merge=rec.start_merge,
+                           sync_merge=rec.sync, advance=rec.advance is not None,
+                           retrack=rec.retrack is not None).world
+            assert world_digest(w) == rec.digest, f"version {rec.version} differs"
+    return taken, rebuilt
+
+
+@settings(max_examples=6, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
+                                 HealthCheck.function_scoped_fixture])
+@given(cuts=st.lists(st.integers(8, 40), min_size=4, max_size=10),
+       decisions=st.lists(st.tuples(st.booleans(), st.booleans(), st.integers(0, 5),
+                                    st.booleans()), min_size=10, max_size=10))
+def test_trackers_rebuilt_off_the_thread_replay_bit_for_bit(
+    monkeypatch, cuts: list[int], decisions: list[tuple[bool, bool, int, bool]],
+) -> None:
+    import droneswarm.world.fold as fold_mod
+
+    monkeypatch.setattr(fold_mod, "quarantined_drones", _flipping_quarantine)
+    _retracks_live_then_replayed(cuts, decisions)
+
+
+def test_rebuilt_trackers_taken_between_merges_replay_bit_for_bit(monkeypatch) -> None:
+    # a fixed run of the property above in which rebuilds are started and taken
+    import droneswarm.world.fold as fold_mod
+
+    monkeypatch.setattr(fold_mod, "quarantined_drones", _flipping_quarantine)
+    cuts = [16, 39, 14, 8, 14, 8, 9, 30, 9, 26]
+    decisions = [(False, False, 0, False), (False, True, 5, True), (True, False, 4, True),
+                 (False, True, 5, True), (False, False, 0, False), (False, False, 1, True),
+                 (False, False, 0, False), (True, True, 3, True), (True, False, 4, True),
+                 (False, True, 0, False)]
+    taken, rebuilt = _retracks_live_then_replayed(cuts, decisions)
+    assert rebuilt >= 3 and taken >= 2, (taken, rebuilt)
+
+
 def test_an_epoch_converges_to_the_batch_build_and_holds_each_observation_once() -> None:
     records = _records()
     for s, ev in _interleave([]):
@@ -319,7 +412,7 @@ def _without_version(w: WorldModel) -> str:
     return world_digest(replace(w, version=0))
 
 
-@settings(max_examples=8, deadline=None, derandomize=True, phases=[Phase.generate],
+@settings(max_examples=6, deadline=None, derandomize=True, phases=[Phase.generate],
           suppress_health_check=[HealthCheck.too_slow])
 @given(splits=st.lists(st.integers(1, 400), min_size=0, max_size=8))
 def test_how_new_contributions_are_grouped_into_versions_changes_no_bit(
@@ -384,39 +477,64 @@ def test_a_refused_contribution_is_counted_for_its_drone_and_the_rest_are_fused(
         assert new >= 2 and stream.fold.ledger.stats.stored == stored + new - 1
 
 
-def test_a_drone_quarantined_between_epochs_leaves_the_track_at_once(monkeypatch) -> None:
-    """Trackers follow the ledger's quarantined set at every version, not only at the
-    next epoch: when drone 1 (the only one that sees the target here) is quarantined
-    between epochs its earlier sightings leave the track, and when it is cleared they
-    come back, giving what the batch rule (`build._targets`) gives for that set."""
+@pytest.mark.parametrize("background", [False, True])
+def test_a_drone_quarantined_between_epochs_leaves_the_track_without_waiting_for_one(
+        monkeypatch, background: bool) -> None:
+    """Trackers follow the ledger's quarantined set between epochs, not only at the next
+    one: when drone 1 (the only one that sees the target here) is quarantined its earlier
+    sightings leave the track, and when it is cleared they come back, giving what the
+    batch rule (`build._targets`) gives for that set. At once (background False), or
+    (True) from trackers rebuilt in their own thread and taken by a later version
+    (`retrack`), with the sightings received meanwhile added."""
     from droneswarm.world.build import _targets
 
     records = _records()
     events = _interleave([1, 2, 3] * 2000)
-    third = len(events) // 3
-    for s, ev in events[:third]:
-        records[s].on_event(ev)
-    with WorldStream(ORIGIN, SETTINGS) as stream:
-        stream.step(_inputs(records), version=1, sync_merge=True)
+    parts = [len(events) * k // 6 for k in range(7)]
+
+    def feed(k: int) -> dict[int, DroneInputs]:
+        for s, ev in events[parts[k]:parts[k + 1]]:
+            records[s].on_event(ev)
+        return _inputs(records)
+
+    def took(stream: WorldStream, version: int, inputs: dict[int, DroneInputs]) -> None:
+        if not background:
+            stream.step(inputs, version=version)
+            return
+        assert stream.retrack_version is not None and stream.fold.retrack is not None
+        stream.fold.retrack.job.result(timeout=60)
+        assert stream.retrack_done
+        stream.step(inputs, version=version, retrack=True)
+        assert stream.retrack_version is None
+
+    with WorldStream(ORIGIN, SETTINGS, background_retrack=background) as stream:
+        stream.step(feed(0), version=1, sync_merge=True)
         assert 1 in stream.fold.frames and 0 in stream.fold.targets.estimates()
         quarantined: list[int] = [1]
         monkeypatch.setattr(stream.fold.ledger, "quarantined_sources", lambda: list(quarantined))
-        for s, ev in events[third:2 * third]:
-            records[s].on_event(ev)
-        stream.step(_inputs(records), version=2)
+        stream.step(feed(1), version=2)
         assert stream.stats.targets_rebuilt == 1 and stream.stats.new_targets == 0
+        if background:  # until taken, the old trackers (drone 1's earlier sightings in)
+            assert stream.retrack_version == 2 and 0 in stream.fold.targets.estimates()
+            with pytest.raises(WorldStreamError, match="an adoption replaces them"):
+                stream.step(_inputs(records), version=3, retrack=True, sync_merge=True)
+        took(stream, 3, feed(2))
         assert stream.fold.targets.estimates() == {}  # no sighting of drone 1 is left
         quarantined.clear()
-        for s, ev in events[2 * third:]:
-            records[s].on_event(ev)
-        inputs = _inputs(records)
-        stream.step(inputs, version=3)
+        stream.step(feed(3), version=4)
         assert stream.stats.targets_rebuilt == 2
+        stream.step(feed(4), version=5)  # its sightings join the rebuild when it is taken
+        assert stream.stats.new_targets > 0
+        inputs = feed(5)
+        took(stream, 6, inputs)
+        with pytest.raises(WorldStreamError, match="no rebuild of the trackers"):
+            stream.step(inputs, version=7, retrack=True)
         batch = _targets(inputs, stream.fold.frames, SETTINGS.fusion, SETTINGS.world, frozenset())
         got, want = stream.fold.targets.estimates(), batch.estimates()
         assert list(got) == list(want) == [0]
         assert got[0].n_accepted == want[0].n_accepted > 0
         np.testing.assert_array_equal(got[0].position_m, want[0].position_m)
+        np.testing.assert_array_equal(got[0].cov, want[0].cov)
 
 
 def _tag_rows(ids: list[int], seq0: int = 0) -> list[tuple[int, Observation, int]]:

@@ -94,6 +94,9 @@ class SupervisorConfig:
     # and adopted when that is done (droneswarm.world.stream; False: the adopting version
     # folds everything since the merge's cut itself)
     merge_advance: bool = True
+    # when the quarantined set changes, the target trackers are rebuilt in a thread of
+    # their own and taken by a later version (False: by the version that saw the change)
+    retrack_background: bool = True
     cut_wait_s: float = 1.0  # at a cut, wait at most this long for queued events before it
     merge_process: bool = True  # GTSAM solves of the background merge in their own process
     # a tag key's new observations wait for the ledger until they are this fraction of its
@@ -126,10 +129,10 @@ def _build(inputs: dict[int, DroneInputs], origin: GeoOrigin, build: BuildSettin
 
 def _stream_step(stream: WorldStream, inputs: dict[int, DroneInputs], origin: GeoOrigin,
                  version: int, adopt: bool, start_merge: bool, sync: bool = False,
-                 advance: bool = False) -> WorldBuild:
+                 advance: bool = False, retrack: bool = False) -> WorldBuild:
     stream.origin = origin
     return stream.step(inputs, version=version, adopt=adopt, start_merge=start_merge,
-                       sync_merge=sync, advance=advance)
+                       sync_merge=sync, advance=advance, retrack=retrack)
 
 
 class SwarmSupervisor:
@@ -217,7 +220,12 @@ class SwarmSupervisor:
             WorldStream(GeoOrigin(0.0, 0.0, 0.0), self.build_settings,
                         merge_process=self.config.merge_process,
                         tag_batch_fraction=self.config.tag_batch_fraction,
-                        merge_log=self.merge_log)
+                        merge_log=self.merge_log,
+                        # a replay rebuilds the trackers as the recorded run did
+                        background_retrack=(self.config.retrack_background
+                                            if replay_plan is None else
+                                            bool(replay_plan.records)
+                                            and replay_plan.records[0].background_retrack))
             if self.config.streaming else None)
         self.versions: list[VersionRecord] = []  # how each published version was cut
         self.final_world_json: bytes | None = None  # final_build()'s world, exact JSON
@@ -466,12 +474,13 @@ class SwarmSupervisor:
             version = self._version
             self._dirty = False
             advance: int | None = None
+            retrack: int | None = None
             if decided is not None:
                 if decided.version != version:
                     raise SupervisorError(f"replay rebuilds version {version}, the record "
                                           f"says {decided.version}")
                 start, adopt, sync = decided.start_merge, decided.adopt, decided.sync
-                advance = decided.advance
+                advance, retrack = decided.advance, decided.retrack
             elif sync:
                 start, adopt = False, None
             else:
@@ -486,19 +495,26 @@ class SwarmSupervisor:
                 idle = adopt is not None or not stream.merge_pending
                 due = self._budget.due(cut_us, self._last_merge_us, self._merge_span_us)
                 start = idle and due and bool(inputs)
+                if adopt is None and stream.retrack_done:  # (an adoption replaces them)
+                    retrack = stream.retrack_version
             for what, u in (("adopts", adopt), ("advances", advance)):
                 if u is not None and u != stream.merge_version:
                     raise SupervisorError(f"version {version} {what} the merge of version "
                                           f"{u}, the pending one is {stream.merge_version}")
+            if retrack is not None and retrack != stream.retrack_version:
+                raise SupervisorError(f"version {version} takes the trackers rebuilt at "
+                                      f"version {retrack}, the pending rebuild is from "
+                                      f"{stream.retrack_version}")
             if start or sync:
                 self._last_merge_us = cut_us
             origin = self._origin_of(inputs)
             loop = asyncio.get_running_loop()
             build = await loop.run_in_executor(
                 self._executor, _stream_step, stream, inputs, origin, version,
-                adopt is not None, start, sync, advance is not None)
-            self._record_version(VersionRecord(version, cut_us, kind, _counts(inputs), start,
-                                               adopt, "", sync, advance), build)
+                adopt is not None, start, sync, advance is not None, retrack is not None)
+            self._record_version(VersionRecord(
+                version, cut_us, kind, _counts(inputs), start, adopt, "", sync, advance,
+                retrack, stream.background_retrack), build)
             self._publish(build)
             return build
 
@@ -509,7 +525,8 @@ class SwarmSupervisor:
                 self.recorder.write_json(TOPIC_MERGE, rec.cut_us, merge_to_json(m),
                                          SCHEMA_MERGE)
             rec = VersionRecord(rec.version, rec.cut_us, rec.kind, rec.events, rec.start_merge,
-                                rec.adopt, world_digest(build.world), rec.sync, rec.advance)
+                                rec.adopt, world_digest(build.world), rec.sync, rec.advance,
+                                rec.retrack, rec.background_retrack)
             self.recorder.write_json(TOPIC_WORLD_VERSION, rec.cut_us, rec.to_json(),
                                      "droneswarm.Json")
         self.versions.append(rec)

@@ -13,7 +13,8 @@ gets the same bits.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -82,6 +83,21 @@ class TagBatches:
         return out
 
 
+Retracker = Callable[..., "Future[TargetState]"]  # runs _targets(...) off this thread
+
+
+@dataclass(frozen=True)
+class Retrack:
+    """Trackers being rebuilt off the world thread because the quarantined set changed:
+    started at `version` from inputs holding `counts` observations per drone, without
+    the drones in `faulty`."""
+
+    version: int
+    faulty: frozenset[int]
+    counts: dict[int, int]
+    job: Future[TargetState]
+
+
 @dataclass(frozen=True)
 class Folded:
     """What one `Fold.fuse_new` did: tag looks read (framed drones), target sightings
@@ -110,6 +126,7 @@ class Fold:
     notes: tuple[str, ...] = ()
     consumed: dict[int, int] = field(default_factory=dict)
     n_same: dict[tuple[int, int], int] = field(default_factory=dict)
+    retrack: Retrack | None = None  # a rebuild of the trackers not taken yet
 
     @classmethod
     def empty(cls, fusion: FusionConfig, tag_batch_fraction: float) -> Fold:
@@ -126,13 +143,21 @@ class Fold:
         return cls(st.ledger, batches, dict(st.frames), st.targets, st.faulty, st.merge,
                    st.exclude, dict(st.invalid), st.notes, dict(consumed), dict(n_same))
 
-    def fuse_new(self, inputs: Mapping[int, DroneInputs], build: BuildSettings) -> Folded:
+    def fuse_new(self, inputs: Mapping[int, DroneInputs], build: BuildSettings, *,
+                 version: int = 0, retracker: Retracker | None = None) -> Folded:
         """Fuse what is new: the tags first (they decide who is quarantined), then the
         target sightings of drones not quarantined now. When the quarantined set has
         changed since the trackers were built, the trackers are rebuilt from every framed,
         trusted drone's sightings, as the batch build does (`build._targets`): a drone
-        quarantined between epochs takes its earlier sightings out of the track at once,
-        not at the next adoption, and a cleared one brings them back."""
+        quarantined between epochs takes its earlier sightings out of the track, and a
+        cleared one brings them back, without waiting for the next adoption.
+
+        Without `retracker` the rebuild is done here. With one, it is handed to it (a
+        rebuild walks every sighting of the flight: 0.4-1 s at 64 drones after a few
+        minutes) and recorded as `retrack`; until a later version takes it
+        (`take_retrack`), new sightings of the drones trusted now go to the current
+        trackers. A change while one is pending hands over a new rebuild, and the older
+        one is never taken."""
         cfg, fusion = build.world, build.fusion
         new_tags: list[tuple[int, Observation, int]] = []
         new_targets: list[tuple[int, Observation]] = []
@@ -152,14 +177,42 @@ class Fold:
         self._add_tags(self.batches.take(new_tags), build)
         faulty = quarantined_drones(self.ledger)
         kept = [(s, obs) for s, obs in new_targets if s not in faulty]
-        rebuilt = faulty != self.targets_without
-        if rebuilt:
+        wanted = self.retrack.faulty if self.retrack is not None else self.targets_without
+        rebuilt = faulty != wanted
+        if rebuilt and retracker is None:
             self.targets = _targets(inputs, self.frames, fusion, cfg, faulty)
-            self.targets_without = faulty
-        else:
-            for s, obs in kept:
-                self.targets.add(s, obs, self.frames[s], fusion, cfg)
+            self.targets_without, self.retrack = faulty, None
+            return Folded(len(new_tags), len(kept), rebuilt, self.batches.n_pending)
+        if rebuilt:
+            assert retracker is not None
+            self.retrack = Retrack(
+                version, faulty, {s: inputs[s].n_observations for s in sorted(inputs)},
+                retracker(_targets, dict(inputs), dict(self.frames), fusion, cfg, faulty))
+        for s, obs in kept:
+            self.targets.add(s, obs, self.frames[s], fusion, cfg)
         return Folded(len(new_tags), len(kept), rebuilt, self.batches.n_pending)
+
+    def take_retrack(self, inputs: Mapping[int, DroneInputs], build: BuildSettings
+                     ) -> int:
+        """Take the pending rebuild (waits for it when it is not done: a replay of a live
+        decision) and add to it the sightings fused since it started, of the drones it
+        keeps; returns the version it was started at."""
+        r = self.retrack
+        if r is None:
+            raise ValueError("no rebuild of the trackers is pending")
+        self.retrack = None
+        targets = r.job.result()
+        cfg, fusion = build.world, build.fusion
+        for s in sorted(self.frames):
+            if s in r.faulty or s not in inputs:
+                continue
+            inp = inputs[s]
+            end = min(self.consumed.get(s, 0), inp.n_observations)
+            for o in inp.observations_list[r.counts.get(s, 0):end]:
+                if o.kind == "target":
+                    targets.add(s, o, self.frames[s], fusion, cfg)
+        self.targets, self.targets_without = targets, r.faulty
+        return r.version
 
     def _add_tags(self, new: list[tuple[int, Observation, int]], build: BuildSettings
                   ) -> None:

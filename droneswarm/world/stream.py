@@ -65,6 +65,7 @@ from droneswarm.world.build import (
     BatchState,
     BuildSettings,
     MergeRunner,
+    TargetState,
     WorldBuild,
     _direct,
     assemble,
@@ -179,7 +180,12 @@ class WorldStream:
     _job: Future[Epoch] | None = None
     _job_version: int | None = None
     _advance: Future[Advanced] | None = None  # the pending merge, folded further
+    # rebuild the trackers, when the quarantined set changes, in a thread of their own and
+    # take them at a later version (`retrack`); False: at once, in the version that saw
+    # the change (what logs written before this option replay with)
+    background_retrack: bool = True
     _executor: ThreadPoolExecutor | None = None
+    _retracker: ThreadPoolExecutor | None = None
     _process: ProcessPoolExecutor | None = None
     _process_lock: threading.Lock = field(default_factory=threading.Lock)
     _closed: bool = False
@@ -207,9 +213,10 @@ class WorldStream:
                 proc.terminate()
             for proc in procs:
                 proc.join(timeout=10.0)
-        if self._executor is not None:
-            self._executor.shutdown(wait=True, cancel_futures=True)
-            self._executor = None
+        for ex in (self._executor, self._retracker):
+            if ex is not None:
+                ex.shutdown(wait=True, cancel_futures=True)
+        self._executor = self._retracker = None
 
     # ---- the background merge ---------------------------------------------------------
     @property
@@ -233,6 +240,25 @@ class WorldStream:
     def merge_version(self) -> int | None:
         """The version the pending merge was started at."""
         return self._job_version
+
+    @property
+    def retrack_version(self) -> int | None:
+        """The version a pending rebuild of the trackers was started at (None: none)."""
+        r = self.fold.retrack
+        return None if r is None else r.version
+
+    @property
+    def retrack_done(self) -> bool:
+        """A rebuild of the trackers is pending and finished (taking it would not wait)."""
+        r = self.fold.retrack
+        return r is not None and r.job.done()
+
+    def _retrack_submit(self, fn: Callable[..., TargetState], *args: object
+                        ) -> Future[TargetState]:
+        if self._retracker is None:
+            self._retracker = ThreadPoolExecutor(max_workers=1,
+                                                 thread_name_prefix="retrack")
+        return self._retracker.submit(fn, *args)
 
     def _pool(self) -> ThreadPoolExecutor:
         if self._executor is None:
@@ -313,21 +339,27 @@ class WorldStream:
 
     # ---- one version ------------------------------------------------------------------
     def step(self, inputs: Mapping[int, DroneInputs], *, version: int, adopt: bool = False,
-             start_merge: bool = False, sync_merge: bool = False, advance: bool = False
-             ) -> WorldBuild:
+             start_merge: bool = False, sync_merge: bool = False, advance: bool = False,
+             retrack: bool = False) -> WorldBuild:
         """The world model of `inputs` (each drone's copy at or after the previous
         version's): adopt the pending merge first if asked, fuse what is new, advance
         the pending merge to these inputs in the merge thread if asked (so the version
         that adopts it later only fuses what came after), start a merge on these inputs
         if asked. sync_merge: instead, drop any pending merge (never adopted) and merge
         these inputs now, as a batch build would (what an on-demand version that a
-        planner acts on does). Raises WorldStreamError on inputs that go back and on
-        decisions that do not fit the pending merge."""
+        planner acts on does). retrack: first take the pending rebuild of the trackers
+        (`Fold.fuse_new`; with background_retrack it is started by the version whose
+        quarantined set changed). Raises WorldStreamError on inputs that go back and on
+        decisions that do not fit the pending merge or rebuild."""
         for s, inp in inputs.items():
             if inp.n_observations < self.fold.consumed.get(s, 0):
                 raise WorldStreamError(
                     f"version {version}: drone {s} has {inp.n_observations} observations, "
                     f"fewer than the {self.fold.consumed[s]} already fused")
+        if retrack and (adopt or sync_merge or self.fold.retrack is None):
+            raise WorldStreamError(f"version {version}: no rebuild of the trackers to take"
+                                   + (" (an adoption replaces them)" if adopt or sync_merge
+                                      else ""))
         if sync_merge:
             if adopt or start_merge or advance:
                 raise WorldStreamError(f"version {version}: sync_merge excludes adopt, "
@@ -339,9 +371,13 @@ class WorldStream:
             self._job, self._job_version = done, version
             adopt = True
         self._check_decisions(version, adopt, advance, start_merge)
+        if retrack:
+            self.fold.take_retrack(inputs, self.build)
         if adopt:
             self._adopt(version)
-        folded = self.fold.fuse_new(inputs, self.build)
+        folded = self.fold.fuse_new(
+            inputs, self.build, version=version,
+            retracker=self._retrack_submit if self.background_retrack else None)
         self.stats.new_tags, self.stats.new_targets = folded.new_tags, folded.new_targets
         self.stats.tags_pending = folded.pending
         self.stats.targets_rebuilt += folded.rebuilt

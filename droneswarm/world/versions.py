@@ -9,7 +9,8 @@ a cut does not depend on when the world loop wakes up. An on-demand version
 Whatever the cut, what a version was built from is recorded as one `VersionRecord`:
 each drone's count of folded events, and the WorldStream decisions (start a merge,
 advance the merge of version u to this version's inputs, adopt the merge of version u,
-or merge this version's inputs at once: `sync`). Adapters turn
+take the trackers rebuilt since version u, or merge this version's inputs at once:
+`sync`). Adapters turn
 the same frames into the same events, so a replay that stops each drone's record at the
 recorded counts and takes the recorded decisions rebuilds every version bit for bit; the
 recorded digest says whether it did.
@@ -37,7 +38,9 @@ class VersionRecord:
     """How one world version was cut and built. events: (sysid, events folded), sysids
     ascending; adopt: the version whose merge this one adopted (None: none); advance: the
     version whose merge the merge thread folded up to this one's inputs (None: none; logs
-    written before advances existed hold none, and their adoptions fold everything)."""
+    written before advances existed hold none, and their adoptions fold everything);
+    retrack: the version whose rebuild of the target trackers (the quarantined set had
+    changed) this one took."""
 
     version: int
     cut_us: int
@@ -48,12 +51,16 @@ class VersionRecord:
     digest: str  # sha256 of the world model's exact JSON ("" when not computed)
     sync: bool = False  # merged its own inputs and adopted that at once (on-demand builds)
     advance: int | None = None
+    retrack: int | None = None  # took the trackers rebuilt from that version's inputs
+    background_retrack: bool = False  # the stream rebuilt trackers off its thread (older
+    # logs: False, each rebuild was made by the version whose quarantined set changed)
 
     def to_json(self) -> dict[str, Any]:
         return {"version": self.version, "cut_us": self.cut_us, "kind": self.kind,
                 "events": [list(e) for e in self.events], "start_merge": self.start_merge,
                 "adopt": self.adopt, "digest": self.digest, "sync": self.sync,
-                "advance": self.advance}
+                "advance": self.advance, "retrack": self.retrack,
+                "background_retrack": self.background_retrack}
 
     @classmethod
     def from_json(cls, doc: Mapping[str, Any]) -> VersionRecord:
@@ -63,7 +70,9 @@ class VersionRecord:
                        bool(doc["start_merge"]),
                        None if doc["adopt"] is None else int(doc["adopt"]), str(doc["digest"]),
                        bool(doc.get("sync", False)),
-                       None if doc.get("advance") is None else int(doc["advance"]))
+                       None if doc.get("advance") is None else int(doc["advance"]),
+                       None if doc.get("retrack") is None else int(doc["retrack"]),
+                       bool(doc.get("background_retrack", False)))
         except (KeyError, TypeError, ValueError) as exc:
             raise VersionRecordError(f"a recorded world version is malformed ({exc!r}): "
                                      f"{dict(doc)!r:.200}") from None
