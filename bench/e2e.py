@@ -120,6 +120,9 @@ def worker_pids(sup: SwarmSupervisor) -> list[int]:
 
 
 # ---- the fleet in its own process -------------------------------------------------------
+FLEET_CPUS: list[int] = []  # --supervisor-core: the CPUs the fleet process may use
+
+
 class FleetProcess:
     """`python -m sitl --drones N --speedup 1 --base-port 0` as a child process."""
 
@@ -136,6 +139,8 @@ class FleetProcess:
             cwd=ROOT, stdout=asyncio.subprocess.PIPE,
         )  # fmt: skip
         assert self.proc.stdout is not None
+        if FLEET_CPUS:  # --supervisor-core: the fleet stays off the supervisor's CPU
+            os.sched_setaffinity(self.proc.pid, set(FLEET_CPUS))
         try:
             async with asyncio.timeout(60.0):
                 while True:
@@ -703,6 +708,9 @@ async def main() -> None:
     ap.add_argument("--profile-dir", type=Path, default=None,
                     help="cProfile the versions of each half of the window, written here "
                          "(steps-N-half1/2.prof; versions of over 0.2 s CPU in steps-N-slow.prof)")
+    ap.add_argument("--supervisor-core", type=int, default=None, metavar="K",
+                    help="pin this process (and so its merge process) to CPU K and the "
+                         "sitl fleet to the others: the issue's 'supervisor on one core'")
     ap.add_argument("--timeline", action="store_true",
                     help="print each 5 s of the window whose world latency reached 1 s: "
                          "its max latency, version CPU, loop lag and adoptions")
@@ -724,6 +732,15 @@ async def main() -> None:
         ap.error(f"--config: {e}")
     if args.profile_dir is not None:
         args.profile_dir.mkdir(parents=True, exist_ok=True)
+    if args.supervisor_core is not None:
+        cpus = os.sched_getaffinity(0)
+        if args.supervisor_core not in cpus or len(cpus) < 2:
+            ap.error(f"--supervisor-core {args.supervisor_core}: this process may run on "
+                     f"CPUs {sorted(cpus)}; it needs that one and another for the fleet")
+        FLEET_CPUS[:] = sorted(cpus - {args.supervisor_core})
+        os.sched_setaffinity(0, {args.supervisor_core})  # children spawned later inherit
+        print(f"supervisor pinned to CPU {args.supervisor_core}, the fleet to {FLEET_CPUS}",
+              flush=True)
     patch_build_timers(PROBE, args.profile_dir)
     print(f"e2e at speed-up 1: grid_fleet(N) in its own process, modes {modes}, "
           f"{args.duration_s:g} s measured after "

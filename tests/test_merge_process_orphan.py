@@ -12,6 +12,14 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
+from droneswarm.errors import ConfigError
+from droneswarm.geo import GeoOrigin
+from droneswarm.settings import SwarmSettings
+from droneswarm.world.build import BuildSettings
+from droneswarm.world.stream import WorldStream
+
 ROOT = Path(__file__).resolve().parent.parent
 
 CHILD = r"""
@@ -46,3 +54,17 @@ def test_a_killed_supervisor_leaves_no_merge_process() -> None:
     while _alive(merge_pid) and time.monotonic() < deadline:
         time.sleep(0.05)  # polling the event (the process's exit), bounded by the deadline
     assert not _alive(merge_pid), f"merge process {merge_pid} outlived its killed parent"
+
+
+def test_the_merge_process_runs_below_the_supervisors_priority() -> None:
+    ours = os.nice(0)
+    with WorldStream(GeoOrigin(47.0, 8.0, 400.0), BuildSettings(), merge_process=True,
+                     merge_nice=7) as stream:
+        child = stream._in_process(os.nice, 0)  # the merge process's own niceness
+    assert child == min(19, ours + 7)
+
+
+def test_a_merge_niceness_out_of_range_is_refused_by_name() -> None:
+    for bad in ("-1", "20"):
+        with pytest.raises(ConfigError, match="merge_nice"):
+            SwarmSettings().override([f"supervisor.merge_nice={bad}"])

@@ -99,6 +99,9 @@ class SupervisorConfig:
     retrack_background: bool = True
     cut_wait_s: float = 1.0  # at a cut, wait at most this long for queued events before it
     merge_process: bool = True  # GTSAM solves of the background merge in their own process
+    # that process's niceness above the supervisor's: where they share a core, the links
+    # and the world versions come first and the merge takes what is left (0: same)
+    merge_nice: int = 10
     # a tag key's new observations wait for the ledger until they are this fraction of its
     # rows (droneswarm.world.stream.TagBatches; 0: every one at the next version)
     tag_batch_fraction: float = 0.1
@@ -113,6 +116,8 @@ class SupervisorConfig:
         if not 0.0 <= self.tag_batch_fraction < 1.0:
             raise ConfigError(f"supervisor.tag_batch_fraction must be in [0, 1), got "
                               f"{self.tag_batch_fraction}")
+        if not 0 <= self.merge_nice <= 19:
+            raise ConfigError(f"supervisor.merge_nice must be in 0..19, got {self.merge_nice}")
         if not 0.0 < self.merge_duty <= 1.0:
             raise ConfigError(f"supervisor.merge_duty must be in (0, 1], got {self.merge_duty}")
         if self.event_queue_size < 1:
@@ -219,6 +224,7 @@ class SwarmSupervisor:
         self._stream: WorldStream | None = (
             WorldStream(GeoOrigin(0.0, 0.0, 0.0), self.build_settings,
                         merge_process=self.config.merge_process,
+                        merge_nice=self.config.merge_nice,
                         tag_batch_fraction=self.config.tag_batch_fraction,
                         merge_log=self.merge_log,
                         # a replay rebuilds the trackers as the recorded run did

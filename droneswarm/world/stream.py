@@ -111,6 +111,15 @@ def exit_with_parent(parent_pid: int, poll_s: float = PARENT_POLL_S) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
+def merge_process_init(parent_pid: int, nice: int) -> None:
+    """Merge-process initializer: lower its priority by `nice` (its solves then take what
+    the world thread and the links leave of a shared core, instead of competing with
+    them), and exit with the parent (`exit_with_parent`)."""
+    if nice > 0:
+        os.nice(nice)
+    exit_with_parent(parent_pid)
+
+
 def _run_epoch(inputs: Mapping[int, DroneInputs], build: BuildSettings, version: int,
                run_merge: MergeRunner = _direct) -> Epoch:
     st = batch_state(inputs, fusion_config=build.fusion, mapping_config=build.mapping,
@@ -173,6 +182,7 @@ class WorldStream:
     origin: GeoOrigin
     build: BuildSettings = field(default_factory=BuildSettings)
     merge_process: bool = False
+    merge_nice: int = 10  # the merge process's niceness above this process's (0: same)
     tag_batch_fraction: float = 0.1  # see TagBatches (0: every tag at the next version)
     fold: Fold = field(init=False)  # the current epoch's, with what was fused since
     stats: StreamStats = field(default_factory=StreamStats)
@@ -194,6 +204,8 @@ class WorldStream:
         if not 0.0 <= self.tag_batch_fraction < 1.0:
             raise WorldStreamError(f"tag_batch_fraction must be in [0, 1), got "
                                    f"{self.tag_batch_fraction}")
+        if not 0 <= self.merge_nice <= 19:
+            raise WorldStreamError(f"merge_nice must be in 0..19, got {self.merge_nice}")
         self.fold = Fold.empty(self.build.fusion, self.tag_batch_fraction)
 
     def __enter__(self) -> WorldStream:
@@ -314,7 +326,7 @@ class WorldStream:
             if self._process is None:
                 self._process = ProcessPoolExecutor(
                     max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                    initializer=exit_with_parent, initargs=(os.getpid(),))
+                    initializer=merge_process_init, initargs=(os.getpid(), self.merge_nice))
             pool = self._process
         return pool.submit(fn, *args).result()
 
