@@ -230,8 +230,8 @@ class SwarmSupervisor:
                         # a replay rebuilds the trackers as the recorded run did
                         background_retrack=(self.config.retrack_background
                                             if replay_plan is None else
-                                            bool(replay_plan.records)
-                                            and replay_plan.records[0].background_retrack))
+                                            any(r.background_retrack
+                                                for r in replay_plan.records)))
             if self.config.streaming else None)
         self.versions: list[VersionRecord] = []  # how each published version was cut
         self.final_world_json: bytes | None = None  # final_build()'s world, exact JSON
