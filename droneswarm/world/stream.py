@@ -43,10 +43,11 @@ is recorded by the key of its inputs, and a replay given the recorded ones reuse
 
 Determinism. A version is a function of its inputs and of the decisions it was built
 with (start a merge, advance the pending merge to these inputs, adopt the merge started
-at version u), given the versions before it. The supervisor records the decisions and
-each drone's event count per version (`droneswarm.world.versions`), so a replay rebuilds
-every version bit for bit. The final world
-model is still `build_world` of the whole set.
+at version u, take the trackers rebuilt since version u: `Fold.fuse_new` starts such a
+rebuild off this thread when the quarantined set changes), given the versions before it.
+The supervisor records the decisions and each drone's event count per version
+(`droneswarm.world.versions`), so a replay rebuilds every version bit for bit. The final
+world model is still `build_world` of the whole set.
 """
 
 from __future__ import annotations
