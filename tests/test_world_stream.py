@@ -276,9 +276,12 @@ def test_an_on_demand_version_is_the_batch_build_of_its_inputs() -> None:
         assert world_digest(w) == world_digest(batch)
 
 
-def test_an_advanced_merge_adopted_later_is_the_merge_adopted_at_the_advance() -> None:
-    # live: merge at v1, advance it to v2's inputs in the merge thread, build v3 and v4 on
-    # the old epoch, adopt at v5. Against: adopt at v2's inputs, then v5's inputs at once.
+@pytest.mark.parametrize("again", [False, True])
+def test_an_advanced_merge_adopted_later_is_the_merge_adopted_at_the_advance(
+        again: bool) -> None:
+    # live: merge at v1, advance it to v2's inputs in the merge thread (again: and to v3's
+    # from there), build v3 and v4 on the old epoch, adopt at v5. Against: adopt at v2's
+    # inputs (again: then v3's), then v5's inputs at once.
     records = _records()
     events = _interleave([1, 2, 3] * 2000)
     marks = [len(events) * k // 10 for k in (3, 5, 6, 7, 8)]
@@ -297,10 +300,12 @@ def test_an_advanced_merge_adopted_later_is_the_merge_adopted_at_the_advance() -
         assert live.merge_pending and live.merge_advanced and live.merge_version == 1
         old_frames = dict(live.fold.frames)
         for v in (3, 4):
-            live.step(cuts[v - 1], version=v)
+            live.step(cuts[v - 1], version=v, advance=again and v == 3)
             assert all(live.fold.frames[s] is f for s, f in old_frames.items())  # old epoch
         w_live = live.step(cuts[4], version=5, adopt=True).world
         direct.step(cuts[1], version=2, adopt=True)
+        if again:
+            direct.step(cuts[2], version=3)
         w_direct = direct.step(cuts[4], version=5).world
         assert world_digest(w_live) == world_digest(w_direct)
         assert not live.merge_pending and live.stats.epochs_adopted == 1
@@ -330,10 +335,9 @@ def test_advance_decisions_that_do_not_fit_are_refused_before_anything_is_fused(
             stream.step(full, version=2, advance=True, sync_merge=True)
         assert stream.merge_pending and not stream.merge_advanced
         stream.step(full, version=2, advance=True)
-        with pytest.raises(WorldStreamError, match="already advanced"):
-            stream.step(full, version=3, advance=True)
-        stream.step(full, version=3, adopt=True)
-        assert stream.stats.epochs_adopted == 1 and stream.stats.merges_advanced == 1
+        stream.step(full, version=3, advance=True)  # again, from the first advance
+        stream.step(full, version=4, adopt=True)
+        assert stream.stats.epochs_adopted == 1 and stream.stats.merges_advanced == 2
     rec = VersionRecord(7, 0, "cut", ((1, 5),), False, None, "d", False, 3)
     assert VersionRecord.from_json(rec.to_json()) == rec
     old = rec.to_json()

@@ -74,6 +74,7 @@ TOPIC_REPLAY_CUT = "/swarm/replay_cut"  # frames per link that world model is bu
 TOPIC_SECURITY = "/swarm/security"  # every SecurityEvent of every link, as JSON
 TOPIC_ORIGIN = "/swarm/origin"  # the world origin taken from a GPS event, and which event
 _LINE_MARGIN_S = 0.002  # the world loop wakes this long after a grid line has passed
+_ADVANCES_MAX = 3  # a pending merge is advanced at most this many times, then adopted
 
 
 class SupervisorError(DroneswarmError):
@@ -215,6 +216,8 @@ class SwarmSupervisor:
         self._last_cut = -1  # the latest cut index built (or passed by an on-demand build)
         self._last_merge_us: int | None = None  # the cut the last merge started at
         self._merge_span_us: int | None = None  # the last adopted merge: start to adoption
+        self._advances = 0  # of the pending merge
+        self._advance_cut_us: int | None = None  # the cut of its last advance
         self._budget = MergeBudget(self.config.merge_interval_s, self.config.merge_duty)
         self._plan = replay_plan
         self._plan_ready = asyncio.Event()
@@ -492,10 +495,16 @@ class SwarmSupervisor:
             else:
                 adopt = None
                 if stream.merge_done:
-                    if stream.merge_advanced or not self.config.merge_advance:
-                        adopt = stream.merge_version
-                    else:
+                    # advance a finished merge first; again (from that advance) while the
+                    # last advance took more than two versions, at most _ADVANCES_MAX times
+                    late = (self._advance_cut_us is not None and cut_us - self._advance_cut_us
+                            > 2 * self._grid.interval_us)
+                    if self.config.merge_advance and (
+                            not stream.merge_advanced
+                            or (late and self._advances < _ADVANCES_MAX)):
                         advance = stream.merge_version
+                    else:
+                        adopt = stream.merge_version
                 if adopt is not None and self._last_merge_us is not None:
                     self._merge_span_us = max(0, cut_us - self._last_merge_us)
                 idle = adopt is not None or not stream.merge_pending
@@ -513,6 +522,11 @@ class SwarmSupervisor:
                                       f"{stream.retrack_version}")
             if start or sync:
                 self._last_merge_us = cut_us
+            if advance is not None:
+                self._advances += 1
+                self._advance_cut_us = cut_us
+            if adopt is not None or sync:
+                self._advances, self._advance_cut_us = 0, None
             origin = self._origin_of(inputs)
             loop = asyncio.get_running_loop()
             build = await loop.run_in_executor(

@@ -21,7 +21,8 @@ A version is built in two parts, and a merge is taken in by a third:
   folds the finished merge up to that version's inputs (a long merge's catch-up: at 64
   drones tens of thousands of looks, seconds of CPU that held up the adopting version
   and every pose behind it), while the foreground goes on building versions on the old
-  epoch; the version that adopts it then only folds what came after.
+  epoch; the version that adopts it then only folds what came after. A merge may be
+  advanced again (from its last advance) when that one took long.
 
 Re-framed contributions. A contribution's world-frame value depends on its drone's frame,
 which a merge moves. Frames therefore change only at an epoch: between epochs every
@@ -72,7 +73,7 @@ from droneswarm.world.build import (
     assemble,
     batch_state,
 )
-from droneswarm.world.fold import Fold, Folded
+from droneswarm.world.fold import Fold
 from droneswarm.world.mergelog import MergeLog, Solved
 from droneswarm.world.records import DroneInputs
 
@@ -156,22 +157,29 @@ class StreamStats:
 @dataclass
 class Advanced:
     """A finished merge, folded by the merge thread up to the inputs of a later version
-    (`WorldStream.step(advance=True)`): the Fold an adoption takes as it is."""
+    (`WorldStream.step(advance=True)`): the Fold an adoption takes as it is. fused: the
+    looks and sightings its advances fused, in all."""
 
     started_version: int
     advanced_version: int
     fold: Fold
-    folded: Folded
+    fused: int
 
 
-def _advance(job: Future[Epoch], inputs: Mapping[int, DroneInputs], build: BuildSettings,
-             tag_batch_fraction: float, version: int) -> Advanced:
-    """Merge thread: the epoch's Fold with `inputs` folded in, as an adoption at `version`
-    would fold them. The thread runs its jobs in order, so the merge is done by now."""
-    ep = job.result()
-    fold = Fold.of_epoch(ep.state, ep.consumed, ep.n_same, tag_batch_fraction)
+def _advance(job: Future[Epoch] | Future[Advanced], inputs: Mapping[int, DroneInputs],
+             build: BuildSettings, tag_batch_fraction: float, version: int) -> Advanced:
+    """Merge thread: the epoch's Fold (or the Fold of the advance before: a merge may be
+    advanced again while its advance took long) with `inputs` folded in, as an adoption
+    at `version` would fold them. The thread runs its jobs in order, so `job` is done."""
+    done = job.result()
+    if isinstance(done, Advanced):
+        fold, fused = done.fold, done.fused
+    else:
+        fold = Fold.of_epoch(done.state, done.consumed, done.n_same, tag_batch_fraction)
+        fused = 0
     folded = fold.fuse_new(inputs, build)
-    return Advanced(ep.started_version, version, fold, folded)
+    return Advanced(done.started_version, version, fold,
+                    fused + folded.new_tags + folded.new_targets)
 
 
 @dataclass
@@ -298,9 +306,6 @@ class WorldStream:
                                        f"other (an adopted merge is no longer pending)")
             if self._job is None:
                 raise WorldStreamError(f"version {version}: no pending merge to advance")
-            if self._advance is not None:
-                raise WorldStreamError(f"version {version}: the merge of version "
-                                       f"{self._job_version} was already advanced")
         if start_merge and self._job is not None and not adopt:
             raise WorldStreamError(f"version {version}: a merge (started at version "
                                    f"{self._job_version}) is still pending")
@@ -309,7 +314,9 @@ class WorldStream:
         job = self._job
         if job is None:  # refused by _check_decisions before anything was fused
             raise WorldStreamError(f"version {version}: no pending merge to advance")
-        self._advance = self._pool().submit(_advance, job, dict(inputs), self.build,
+        prev: Future[Epoch] | Future[Advanced] = (self._advance if self._advance is not None
+                                                  else job)
+        self._advance = self._pool().submit(_advance, prev, dict(inputs), self.build,
                                             self.tag_batch_fraction, version)
         self.stats.merges_advanced += 1
 
@@ -341,8 +348,7 @@ class WorldStream:
         if adv is not None:
             advanced = adv.result()
             self.fold = advanced.fold
-            self.stats.catch_up_background = (advanced.folded.new_tags
-                                              + advanced.folded.new_targets)
+            self.stats.catch_up_background = advanced.fused
         else:
             ep = job.result()
             self.fold = Fold.of_epoch(ep.state, ep.consumed, ep.n_same,
