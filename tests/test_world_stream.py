@@ -60,6 +60,14 @@ def _inputs(records: dict[int, DroneRecord]) -> dict[int, DroneInputs]:
     return {s: r.inputs() for s, r in sorted(records.items())}
 
 
+def _whole_flight() -> dict[int, DroneInputs]:
+    """Every drone's inputs after its whole stream, drone by drone."""
+    records = _records()
+    for s, ev in _interleave([]):
+        records[s].on_event(ev)
+    return _inputs(records)
+
+
 orders = st.lists(st.sampled_from(sorted(EVENTS)), min_size=0, max_size=900)
 
 
@@ -318,10 +326,7 @@ def test_an_advanced_merge_adopted_later_is_the_merge_adopted_at_the_advance(
 
 
 def test_advance_decisions_that_do_not_fit_are_refused_before_anything_is_fused() -> None:
-    records = _records()
-    for s, ev in _interleave([]):
-        records[s].on_event(ev)
-    full = _inputs(records)
+    full = _whole_flight()
     with WorldStream(ORIGIN, SETTINGS) as stream:
         with pytest.raises(WorldStreamError, match="no pending merge to advance"):
             stream.step(full, version=1, advance=True)
@@ -338,18 +343,17 @@ def test_advance_decisions_that_do_not_fit_are_refused_before_anything_is_fused(
         stream.step(full, version=3, advance=True)  # again, from the first advance
         stream.step(full, version=4, adopt=True)
         assert stream.stats.epochs_adopted == 1 and stream.stats.merges_advanced == 2
-    rec = VersionRecord(7, 0, "cut", ((1, 5),), False, None, "d", False, 3)
+    rec = VersionRecord(7, 0, "cut", ((1, 5),), False, None, "d", False, 3, 5, True)
     assert VersionRecord.from_json(rec.to_json()) == rec
     old = rec.to_json()
-    del old["advance"]  # a log written before advances existed
-    assert VersionRecord.from_json(old).advance is None
+    for key in ("advance", "retrack", "background_retrack"):
+        del old[key]  # a log written before advances and rebuild threads existed
+    was = VersionRecord.from_json(old)
+    assert was.advance is None and was.retrack is None and not was.background_retrack
 
 
 def test_bad_input_is_refused_by_name() -> None:
-    records = _records()
-    for s, ev in _interleave([]):
-        records[s].on_event(ev)
-    full = _inputs(records)
+    full = _whole_flight()
     with WorldStream(ORIGIN, SETTINGS) as stream:
         with pytest.raises(WorldStreamError, match="no merge to adopt"):
             stream.step(full, version=1, adopt=True)
