@@ -31,7 +31,7 @@ import json
 import logging
 from collections.abc import AsyncIterator, Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -544,9 +544,7 @@ class SwarmSupervisor:
             for m in merges:
                 self.recorder.write_json(TOPIC_MERGE, rec.cut_us, merge_to_json(m),
                                          SCHEMA_MERGE)
-            rec = VersionRecord(rec.version, rec.cut_us, rec.kind, rec.events, rec.start_merge,
-                                rec.adopt, world_digest(build.world), rec.sync, rec.advance,
-                                rec.retrack, rec.background_retrack)
+            rec = replace(rec, digest=world_digest(build.world))
             self.recorder.write_json(TOPIC_WORLD_VERSION, rec.cut_us, rec.to_json(),
                                      "droneswarm.Json")
         self.versions.append(rec)

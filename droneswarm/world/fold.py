@@ -179,12 +179,11 @@ class Fold:
         kept = [(s, obs) for s, obs in new_targets if s not in faulty]
         wanted = self.retrack.faulty if self.retrack is not None else self.targets_without
         rebuilt = faulty != wanted
-        if rebuilt and retracker is None:
-            self.targets = _targets(inputs, self.frames, fusion, cfg, faulty)
-            self.targets_without, self.retrack = faulty, None
-            return Folded(len(new_tags), len(kept), rebuilt, self.batches.n_pending)
         if rebuilt:
-            assert retracker is not None
+            if retracker is None:
+                self.targets = _targets(inputs, self.frames, fusion, cfg, faulty)
+                self.targets_without, self.retrack = faulty, None
+                return Folded(len(new_tags), len(kept), rebuilt, self.batches.n_pending)
             self.retrack = Retrack(
                 version, faulty, {s: inputs[s].n_observations for s in sorted(inputs)},
                 retracker(_targets, dict(inputs), dict(self.frames), fusion, cfg, faulty))

@@ -287,17 +287,25 @@ class WorldStream:
         return self._executor
 
     def _start(self, inputs: Mapping[int, DroneInputs], version: int) -> None:
-        if self._job is not None:
-            raise WorldStreamError(f"version {version}: a merge (started at version "
-                                   f"{self._job_version}) is still pending")
+        assert self._job is None  # refused by _check_decisions
         self._job = self._pool().submit(_run_epoch, dict(inputs), self.build, version,
                                         self._runner())
         self._job_version = version
         self.stats.merges_started += 1
 
-    def _check_decisions(self, version: int, adopt: bool, advance: bool,
-                         start_merge: bool) -> None:
-        """Refuse, before anything is fused, decisions the pending merge does not fit."""
+    def _check_decisions(self, version: int, adopt: bool, advance: bool, start_merge: bool,
+                         sync_merge: bool, retrack: bool) -> None:
+        """Refuse, before anything is changed, decisions the pending merge or rebuild does
+        not fit (the one place `step`'s decisions are checked)."""
+        if retrack and (adopt or sync_merge or self.fold.retrack is None):
+            raise WorldStreamError(f"version {version}: no rebuild of the trackers to take"
+                                   + (" (an adoption replaces them)" if adopt or sync_merge
+                                      else ""))
+        if sync_merge:
+            if adopt or start_merge or advance:
+                raise WorldStreamError(f"version {version}: sync_merge excludes adopt, "
+                                       f"advance and start_merge")
+            return  # it replaces any pending merge with its own and adopts that
         if adopt and self._job is None:
             raise WorldStreamError(f"version {version}: no merge to adopt")
         if advance:
@@ -312,8 +320,7 @@ class WorldStream:
 
     def _advance_to(self, inputs: Mapping[int, DroneInputs], version: int) -> None:
         job = self._job
-        if job is None:  # refused by _check_decisions before anything was fused
-            raise WorldStreamError(f"version {version}: no pending merge to advance")
+        assert job is not None  # refused by _check_decisions
         prev: Future[Epoch] | Future[Advanced] = (self._advance if self._advance is not None
                                                   else job)
         self._advance = self._pool().submit(_advance, prev, dict(inputs), self.build,
@@ -342,8 +349,7 @@ class WorldStream:
         """The pending merge becomes the epoch: its Fold as the merge thread advanced it,
         or the merge's own (waits when it is not done: replay of a live decision)."""
         job, adv = self._job, self._advance
-        if job is None:
-            raise WorldStreamError(f"version {version}: no merge to adopt")
+        assert job is not None  # refused by _check_decisions
         self._job, self._job_version, self._advance = None, None, None
         if adv is not None:
             advanced = adv.result()
@@ -375,21 +381,14 @@ class WorldStream:
                 raise WorldStreamError(
                     f"version {version}: drone {s} has {inp.n_observations} observations, "
                     f"fewer than the {self.fold.consumed[s]} already fused")
-        if retrack and (adopt or sync_merge or self.fold.retrack is None):
-            raise WorldStreamError(f"version {version}: no rebuild of the trackers to take"
-                                   + (" (an adoption replaces them)" if adopt or sync_merge
-                                      else ""))
+        self._check_decisions(version, adopt, advance, start_merge, sync_merge, retrack)
         if sync_merge:
-            if adopt or start_merge or advance:
-                raise WorldStreamError(f"version {version}: sync_merge excludes adopt, "
-                                       f"advance and start_merge")
             # a pending merge or advance is never used
             self._job, self._job_version, self._advance = None, None, None
             done: Future[Epoch] = Future()
             done.set_result(_run_epoch(dict(inputs), self.build, version, self._runner()))
             self._job, self._job_version = done, version
             adopt = True
-        self._check_decisions(version, adopt, advance, start_merge)
         if retrack:
             self.fold.take_retrack(inputs, self.build)
         if adopt:
