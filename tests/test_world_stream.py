@@ -12,6 +12,7 @@ not add); bad input is refused by name.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -68,6 +69,44 @@ def _whole_flight() -> dict[int, DroneInputs]:
     return _inputs(records)
 
 
+def _cut_every(events: list[tuple[int, Event]], cuts: list[int]
+               ) -> Iterator[tuple[int, dict[int, DroneInputs]]]:
+    """Fed to fresh records in order, cut after every cuts[i] * 10 more events: yields
+    (version from 1, every drone's inputs at that cut)."""
+    records = _records()
+    pos = 0
+    for v, step in enumerate(cuts, start=1):
+        for s, ev in events[pos:pos + step * 10]:
+            records[s].on_event(ev)
+        pos += step * 10
+        yield v, _inputs(records)
+
+
+def _advance_and_start(live: WorldStream, adopt: int | None, sync: bool, roll: int,
+                       want_start: bool) -> tuple[int | None, bool]:
+    """The drawn advance (roll 1-2: the pending merge is folded up to this version in the
+    merge thread) and merge start, kept to what the pending merge allows."""
+    advance = live.merge_version if (adopt is None and roll in (1, 2) and live.merge_pending
+                                     and not live.merge_advanced) else None
+    start = (want_start and not sync and advance is None
+             and (adopt is not None or not live.merge_pending))
+    return advance, start
+
+
+def _rebuild_each_recorded_version(plan: ReplayPlan) -> None:
+    """A fresh stream steps every recorded version from its cut with its recorded
+    decisions (as the supervisor's replay does); each digest must be the recorded one."""
+    with WorldStream(ORIGIN, SETTINGS) as again:
+        for rec in plan.records:
+            if rec.retrack is not None:
+                assert again.retrack_version == rec.retrack
+            w = again.step(plan.snaps[rec.version], version=rec.version,
+                           adopt=rec.adopt is not None, start_merge=rec.start_merge,
+                           sync_merge=rec.sync, advance=rec.advance is not None,
+                           retrack=rec.retrack is not None).world
+            assert world_digest(w) == rec.digest, f"version {rec.version} differs"
+
+
 orders = st.lists(st.sampled_from(sorted(EVENTS)), min_size=0, max_size=900)
 
 
@@ -82,26 +121,14 @@ def test_every_version_replays_bit_for_bit_whatever_the_arrival_order(
     decisions: list[tuple[bool, bool, int]],
 ) -> None:
     # live: cut after every `cuts[i]` more events, merge decisions drawn (kept valid)
-    stream_events = _interleave(live_order)
-    records = _records()
     recs: list[VersionRecord] = []
-    pos = 0
     with WorldStream(ORIGIN, SETTINGS) as live:
-        for v, step in enumerate(cuts, start=1):
-            for s, ev in stream_events[pos:pos + step * 10]:
-                records[s].on_event(ev)
-            pos += step * 10
+        for v, inputs in _cut_every(_interleave(live_order), cuts):
             want_adopt, want_start, roll = decisions[v - 1]
             sync = roll == 0  # an on-demand version: merges its own inputs at once
             adopt = live.merge_version if (want_adopt and live.merge_pending
                                            and not sync) else None
-            # roll 1-2: the pending merge is folded up to this version in the merge thread
-            advance = live.merge_version if (adopt is None and roll in (1, 2)
-                                             and live.merge_pending
-                                             and not live.merge_advanced) else None
-            start = (want_start and not sync and advance is None
-                     and (adopt is not None or not live.merge_pending))
-            inputs = _inputs(records)
+            advance, start = _advance_and_start(live, adopt, sync, roll, want_start)
             w = live.step(inputs, version=v, adopt=adopt is not None, start_merge=start,
                           sync_merge=sync, advance=advance is not None).world
             recs.append(VersionRecord(v, 0, "cut", tuple((s, i.n_events)
@@ -116,13 +143,7 @@ def test_every_version_replays_bit_for_bit_whatever_the_arrival_order(
         records[s].on_event(ev)
         plan.after_event(records[s])
     assert plan.finish(records) == []
-    with WorldStream(ORIGIN, SETTINGS) as again:
-        for rec in plan.records:
-            inputs = plan.snaps[rec.version]
-            w = again.step(inputs, version=rec.version, adopt=rec.adopt is not None,
-                           start_merge=rec.start_merge, sync_merge=rec.sync,
-                           advance=rec.advance is not None).world
-            assert world_digest(w) == rec.digest, f"version {rec.version} differs"
+    _rebuild_each_recorded_version(plan)
 
 
 def _flipping_quarantine(ledger) -> frozenset[int]:
@@ -140,30 +161,20 @@ def _retracks_live_then_replayed(cuts: list[int],
     and adopted at drawn versions too. Then replayed from the VersionRecords alone: every
     version must have the same digest. Returns (rebuilds taken, rebuilds started)."""
     stream_events = _interleave([1, 2, 3] * 300)
-    records = _records()
     recs: list[VersionRecord] = []
-    pos = 0
     taken = 0
     with WorldStream(ORIGIN, SETTINGS) as live:
-        for v, step in enumerate(cuts, start=1):
-            for s, ev in stream_events[pos:pos + step * 10]:
-                records[s].on_event(ev)
-            pos += step * 10
+        for v, inputs in _cut_every(stream_events, cuts):
             want_adopt, want_start, roll, keep_retrack = decisions[v - 1]
             sync = v == 1  # the first epoch; then background merges only
             adopt = live.merge_version if (want_adopt and roll >= 3 and live.merge_pending
                                            and not sync) else None
-            advance = live.merge_version if (adopt is None and roll in (1, 2)
-                                             and live.merge_pending
-                                             and not live.merge_advanced) else None
-            start = (want_start and not sync and advance is None
-                     and (adopt is not None or not live.merge_pending))
+            advance, start = _advance_and_start(live, adopt, sync, roll, want_start)
             retrack = None
             if (not keep_retrack or roll == 1) and adopt is None and not sync and (
                     live.fold.retrack is not None):
                 live.fold.retrack.job.result(timeout=30)  # live: taken once it is done
                 retrack = live.retrack_version
-            inputs = _inputs(records)
             w = live.step(inputs, version=v, adopt=adopt is not None, start_merge=start,
                           sync_merge=sync, advance=advance is not None,
                           retrack=retrack is not None).world
@@ -177,15 +188,7 @@ def _retracks_live_then_replayed(cuts: list[int],
     for s, ev in stream_events:
         records[s].on_event(ev)
         plan.after_event(records[s])
-    with WorldStream(ORIGIN, SETTINGS) as again:
-        for rec in plan.records:
-            if rec.retrack is not None:
-                assert again.retrack_version == rec.retrack
-            w = again.step(plan.snaps[rec.version], version=rec.version,
-                           adopt=rec.adopt is not None, start_merge=rec.start_merge,
-                           sync_merge=rec.sync, advance=rec.advance is not None,
-                           retrack=rec.retrack is not None).world
-            assert world_digest(w) == rec.digest, f"version {rec.version} differs"
+    _rebuild_each_recorded_version(plan)
     return taken, rebuilt
 
 
