@@ -9,9 +9,11 @@ loss) runs once to check the liar is flagged and fusion beats every single drone
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import json
 import socket
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +21,9 @@ import pytest
 
 from droneswarm.errors import ConfigError
 from droneswarm.jobs.fly import FlightResult, FlyRequest, fly
-from droneswarm.jobs.replay import ReplayRequest, replay
+from droneswarm.jobs.replay import ReplayRequest, ReplayResult, replay
+from droneswarm.logs import FlightLog
+from droneswarm.logs.inputcodec import TOPIC_INPUTS
 from droneswarm.mavlink.dialect import load_dialect
 from droneswarm.missions.formats import read_plan
 from droneswarm.settings import SwarmSettings
@@ -35,6 +39,104 @@ async def _fly(tmp_path: Path, scenario: str, sim: int, extra: list[str] | None 
     req = FlyRequest(FleetSpec(sim=sim, scenario=scenario_path(scenario)), settings=settings,
                      logs_root=tmp_path / "logs", name="test")
     return await fly(req)
+
+
+def _rewrite(src: Path, dst: Path, edit: Callable[[int, bytes], bytes | None]) -> Path:
+    """A copy of log `src` with each /swarm/inputs message i replaced by edit(i, data)
+    (None: left out), everything else as it was."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with src.open("rb") as f_in, dst.open("wb") as f_out:
+        reader, w = make_reader(f_in), Writer(f_out)
+        w.start(profile="", library="droneswarm tests")
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        i = 0
+        for schema, channel, msg in reader.iter_messages(log_time_order=False):
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding,
+                                                       schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding,
+                    schemas.get(channel.schema_id, 0), dict(channel.metadata))
+            data: bytes | None = msg.data
+            if channel.topic == TOPIC_INPUTS:
+                data, i = edit(i, msg.data), i + 1
+            if data is not None:
+                w.add_message(channels[channel.id], msg.log_time, data, msg.publish_time,
+                              msg.sequence)
+        for meta in reader.iter_metadata():
+            w.add_metadata(meta.name, dict(meta.metadata))
+        for att in reader.iter_attachments():
+            w.add_attachment(att.create_time, att.log_time, att.name, att.media_type,
+                             att.data)
+        w.finish()
+    return dst
+
+
+async def _fast_replays_from_the_recorded_inputs(log: Path, fast: ReplayResult,
+                                                 tmp_path: Path) -> None:
+    """--fast rebuilt every version from the log's /swarm/inputs, not from its frames; its
+    own log replays --fast in turn; inputs that lie are caught by the versions' digests,
+    damaged or missing ones send the replay back to the frames, saying why."""
+    assert fast.from_inputs and fast.events_folded > 1000 and fast.inputs_note == ""
+    assert "from /swarm/inputs (no MAVLink parsed again)" in str(fast)
+    again = await replay(ReplayRequest(log=fast.out_log, logs_root=tmp_path / "replays",
+                                       reuse_merges=True))
+    assert again.from_inputs and again.reproduced is True, again.difference
+    assert again.versions_checked == fast.versions_checked and again.merges_solved == 0
+    assert again.events_folded == fast.events_folded
+
+    def moved(i: int, data: bytes) -> bytes:  # one tag sighting 1 cm off, well formed
+        doc = json.loads(data)
+        for _s, _start, block in doc["drones"]:
+            obs = block["classes"].get("2")  # Observation: position_local_m is float column 0
+            if obs is not None and obs["x"][0] == ["tag"] and not done:
+                f = np.frombuffer(base64.b64decode(obs["f"]), "<f8").copy()
+                f[0] += 0.01
+                obs["f"] = base64.b64encode(f.tobytes()).decode()
+                done.append(True)
+        return json.dumps(doc).encode()
+
+    done: list[bool] = []
+    forged = _rewrite(log, tmp_path / "forged.mcap", moved)
+    lied = await replay(ReplayRequest(log=forged, logs_root=tmp_path / "replays",
+                                      reuse_merges=True))
+    assert lied.from_inputs and lied.reproduced is False and lied.versions_differ
+    assert "DIFFER" in str(lied)
+    # a message that does not read sends --fast back to the frames, which are intact
+    def damaged(i: int, data: bytes) -> bytes:  # message 4's first block damaged
+        doc = json.loads(data)
+        if i == 3:
+            doc["drones"][0][2]["order"] = "not base64!"
+        return json.dumps(doc).encode()
+
+    broken = _rewrite(log, tmp_path / "broken.mcap", damaged)
+    fell = await replay(ReplayRequest(log=broken, logs_root=tmp_path / "replays",
+                                      reuse_merges=True))
+    assert not fell.from_inputs and fell.reproduced is True, fell.difference
+    assert fell.inputs_note.startswith("message 4 on /swarm/inputs: drone ")
+    assert "the events' order is not base64" in fell.inputs_note
+    assert "recorded world inputs not used: message 4" in str(fell)
+    # a log written before the channel existed: the same, said so
+    older = _rewrite(log, tmp_path / "older.mcap", lambda i, d: None)
+    old = await replay(ReplayRequest(log=older, logs_root=tmp_path / "replays",
+                                     reuse_merges=True))
+    assert not old.from_inputs and old.reproduced is True, old.difference
+    assert "has no /swarm/inputs" in old.inputs_note
+    # a log cut short of its final events: the frames again (the last message left out)
+    n = sum(1 for _ in _inputs_messages(log))
+    short = _rewrite(log, tmp_path / "short.mcap", lambda i, d: None if i == n - 1 else d)
+    cut = await replay(ReplayRequest(log=short, logs_root=tmp_path / "replays",
+                                     reuse_merges=True))
+    assert not cut.from_inputs and "a log cut short?" in cut.inputs_note
+
+
+def _inputs_messages(log: Path) -> list[bytes]:
+    with FlightLog(log) as f:
+        return [m.data for m in f.messages([TOPIC_INPUTS])]
 
 
 @pytest.mark.timeout(180)
@@ -82,6 +184,7 @@ async def test_tiny_flight_then_replay_bit_identical(tmp_path: Path,
     assert fast.versions_checked == same.versions_checked and fast.versions_differ == ()
     assert fast.merges_reused >= 2 and fast.merges_solved <= 1  # one may end unlogged
     assert "reused from the log" in str(fast)
+    await _fast_replays_from_the_recorded_inputs(r.log_path, fast, tmp_path)
     # a recorded merge that lies (same key, another answer) shows in the versions rebuilt
     # from it: reported, not reproduced
     import droneswarm.jobs.replay as replay_job

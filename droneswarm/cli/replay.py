@@ -13,9 +13,12 @@ Re-run the supervisor on a recorded flight (a droneswarm MCAP log, or a MAVLink 
 the recorded MAVLink bytes go through the same links, adapters and world builds. With
 the recorded settings it checks that the final world model is bit-identical to the
 recorded one (exit 1 if not); with --set or --config it is a what-if. It always writes
-a new log, under --logs.
+a new log, under --logs. --fast trusts the log for the two costly stages and rebuilds
+and compares every world version from them: the recorded merges, and each drone's
+recorded events (/swarm/inputs) instead of the frames (--frames: parse the frames again).
 
   droneswarm replay logs/latest/flight.mcap
+  droneswarm replay logs/latest/flight.mcap --fast
   droneswarm replay logs/latest/flight.mcap --set fusion.gate_confidence=0.99
 """
 
@@ -28,11 +31,16 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     speed.add_argument("--fast", action="store_true",
                        help="as fast as possible, and take each pose-graph merge the log "
                             "recorded (/swarm/merge) instead of solving it again when its "
-                            "inputs match bit for bit; everything after the merges is "
-                            "rebuilt and compared as always (without --fast and --rate: as "
-                            "fast as possible, every merge solved again)")
+                            "inputs match bit for bit, and each drone's recorded events "
+                            "(/swarm/inputs) instead of parsing the frames again; every "
+                            "version is rebuilt and compared as always (without --fast and "
+                            "--rate: as fast as possible, frames parsed and every merge "
+                            "solved again)")
     speed.add_argument("--rate", type=float, metavar="R",
                        help="replay at R times the recorded speed")
+    p.add_argument("--frames", action="store_true",
+                   help="with --fast: parse the recorded frames again (transport, "
+                        "signatures, adapters) instead of taking the recorded events")
     p.add_argument("--start", type=float, metavar="S", help="start S seconds into the log")
     p.add_argument("--end", type=float, metavar="E", help="stop E seconds into the log")
     p.add_argument("--out", type=Path, metavar="FILE",
@@ -47,12 +55,16 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def main(args: argparse.Namespace) -> int:
+    from droneswarm.errors import ConfigError
     from droneswarm.jobs.replay import ReplayRequest, replay
 
+    if args.frames and not args.fast:
+        raise ConfigError("--frames goes with --fast (without --fast the frames are always "
+                          "parsed again)")
     req = ReplayRequest(log=args.log, overrides=tuple(args.overrides), config_file=args.config,
                         rate=args.rate, start_s=args.start, end_s=args.end, out=args.out,
                         logs_root=args.logs, signing_key=args.signing_key,
-                        reuse_merges=args.fast)
+                        reuse_merges=args.fast, from_frames=args.frames)
 
     async def go(_register: Callable[[Callable[[], None]], None]) -> int:
         result = await replay(req)

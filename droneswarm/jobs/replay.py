@@ -13,7 +13,14 @@ writes a new log (under ./logs unless `out` is given) and never overwrites anyth
 recorded (`/swarm/merge`, droneswarm.world.mergelog) takes the recorded result instead of
 solving again; everything downstream of the merges is rebuilt and compared as always, so
 a recorded merge that does not fit still shows as differing versions. Logs without the
-channel replay with every merge solved.
+channel replay with every merge solved. With `--fast`, a whole-flight replay with the
+recorded settings also takes each drone's folded events from the log's `/swarm/inputs`
+(droneswarm.logs.inputcodec) instead of parsing the frames again: every version is still
+rebuilt from its cut and compared, the final model too, but the transport, signatures,
+adapters and stage channels are not re-run (a replay without --fast re-derives the events
+from the frames, and checks that stage as well). Its new log holds the rebuilt versions,
+the world models and the inputs, not the frames. A log without usable inputs (older, cut
+short, damaged, or a what-if) replays from its frames, and the result says why.
 Recorded settings this version does not know (a log from another droneswarm version, an
 imported .tlog) are reported in `ReplayResult.ignored_settings` and otherwise ignored.
 """
@@ -30,10 +37,12 @@ from pathlib import Path
 from typing import Any
 
 from droneswarm.errors import ConfigError
+from droneswarm.fusion.kernels import warm as warm_kernels
 from droneswarm.geo import GeoOrigin
 from droneswarm.logs import FlightLog, FlightRecorder, LogError, ReplayStats, replay_frames
 from droneswarm.logs.compare import first_difference
-from droneswarm.logs.mergecodec import TOPIC_MERGE, merge_from_json
+from droneswarm.logs.inputcodec import SCHEMA_INPUTS, TOPIC_INPUTS, InputStreams
+from droneswarm.logs.mergecodec import SCHEMA_MERGE, TOPIC_MERGE, merge_from_json
 from droneswarm.logs.replay import check_range, recorded_links
 from droneswarm.logs.whatif import WhatIfDiff, whatif_diff
 from droneswarm.logs.worldcodec import world_from_json
@@ -65,6 +74,7 @@ class ReplayRequest:
     logs_root: Path = Path("logs")
     signing_key: Path | None = None  # None: the recorded signing.key_file, if it is there
     reuse_merges: bool = False  # take recorded merge solves whose inputs match (--fast)
+    from_frames: bool = False  # with reuse_merges: parse the frames, not /swarm/inputs
 
 
 @dataclass(frozen=True)
@@ -84,6 +94,9 @@ class ReplayResult:
     wall_s: float = 0.0  # the whole replay: feeding, every version, the final build
     merges_reused: int = 0  # merges answered from the log (their inputs matched bit for bit)
     merges_solved: int = 0  # merges solved again (not asked to reuse, or no recorded match)
+    events_folded: int = 0  # from_inputs: the recorded events folded into the records
+    from_inputs: bool = False  # the versions were rebuilt from the log's /swarm/inputs
+    inputs_note: str = ""  # --fast, from the frames: why the recorded inputs were not used
 
     @property
     def speedup(self) -> float:
@@ -92,7 +105,14 @@ class ReplayResult:
 
     def __str__(self) -> str:
         w = self.build.world
-        lines = [str(self.stats),
+        head = str(self.stats)
+        if self.from_inputs:
+            head = (f"replayed {self.events_folded} recorded events of "
+                    f"{len(self.build.world.drones)} drones from /swarm/inputs (no MAVLink "
+                    f"parsed again): {self.stats.recorded_s:.1f} s of flight")
+        elif self.inputs_note:
+            head += f"\nrecorded world inputs not used: {self.inputs_note}"
+        lines = [head,
                  f"whole replay (every version and the final build): {self.wall_s:.2f} s, "
                  f"{self.speedup:.1f}x real time",
                  f"merges: {self.merges_reused} reused from the log (inputs matched bit for "
@@ -140,6 +160,11 @@ class _Recorded:
     versions: tuple[VersionRecord, ...] = ()
     origin_event: tuple[GeoOrigin, int, int] | None = None  # the origin and its GPS event
     merges: dict[str, Solved] = field(default_factory=dict)  # key -> a merge it solved
+    inputs: InputStreams | None = None  # /swarm/inputs put together (None: none read)
+    inputs_problem: str = ""  # why they cannot be used (damaged, a gap)
+    input_messages: tuple[tuple[int, bytes], ...] = ()  # (log time us, bytes), to copy
+    merge_messages: tuple[tuple[int, bytes], ...] = ()  # likewise the merges read
+    origin_message: tuple[int, bytes] | None = None  # and the origin's event
 
 
 def _read_recorded(path: Path, merges: bool = False) -> _Recorded:
@@ -149,18 +174,32 @@ def _read_recorded(path: Path, merges: bool = False) -> _Recorded:
     versions: list[VersionRecord] = []
     origin_event: tuple[GeoOrigin, int, int] | None = None
     solved: dict[str, Solved] = {}
+    streams = InputStreams() if merges else None
+    problem = ""
+    raw_inputs: list[tuple[int, bytes]] = []
+    raw_merges: list[tuple[int, bytes]] = []
+    origin_message: tuple[int, bytes] | None = None
     topics = [TOPIC_WORLD_FINAL, TOPIC_REPLAY_CUT, TOPIC_WORLD_VERSION, TOPIC_ORIGIN]
     with FlightLog(path) as log:
-        for m in log.messages(topics + ([TOPIC_MERGE] if merges else [])):
-            if m.topic == TOPIC_MERGE:
+        for m in log.messages(topics + ([TOPIC_MERGE, TOPIC_INPUTS] if merges else [])):
+            if m.topic == TOPIC_INPUTS:
+                if streams is not None and not problem:
+                    try:
+                        streams.add(m.decoded)
+                        raw_inputs.append((m.time_us, m.data))
+                    except ValueError as exc:
+                        problem = f"message {streams.messages + 1} on {TOPIC_INPUTS}: {exc}"
+            elif m.topic == TOPIC_MERGE:
                 key, got = merge_from_json(m.decoded, path)
                 solved[key] = got
+                raw_merges.append((m.time_us, m.data))
             elif m.topic == TOPIC_WORLD_VERSION:
                 versions.append(VersionRecord.from_json(m.decoded))
             elif m.topic == TOPIC_ORIGIN:
                 o = m.decoded
                 origin_event = (GeoOrigin(float(o["lat_deg"]), float(o["lon_deg"]),
                                           float(o["alt_m"])), int(o["sysid"]), int(o["n_events"]))
+                origin_message = (m.time_us, m.data)
             elif m.topic == TOPIC_REPLAY_CUT:
                 cut = m
             else:
@@ -170,7 +209,8 @@ def _read_recorded(path: Path, merges: bool = False) -> _Recorded:
         None if final is None else world_from_json(final.decoded),
         None if cut is None else {str(k): int(v) for k, v in
                                   cut.decoded["rx_frames"].items()},
-        tuple(versions), origin_event, solved)
+        tuple(versions), origin_event, solved, streams, problem, tuple(raw_inputs),
+        tuple(raw_merges), origin_message)
 
 
 def _world_bytes(doc: dict[str, Any]) -> bytes:
@@ -181,18 +221,20 @@ def _world_bytes(doc: dict[str, Any]) -> bytes:
                       sort_keys=True).encode()
 
 
-def _recorded(path: Path) -> tuple[dict[str, Any], GeoOrigin | None]:
+def _recorded(path: Path) -> tuple[dict[str, Any], GeoOrigin | None, dict[str, Any] | None]:
+    """The recorded settings, the scenario's origin and the scenario (None: none)."""
     if path.suffix.lower() == ".tlog":
-        return {}, None
+        return {}, None, None
     with FlightLog(path) as log:
         cfg = log.config()
         scen = log.attachments().get("scenario.json")
     origin = None
-    if scen:
-        o = json.loads(scen).get("origin")
+    scenario = json.loads(scen) if scen else None
+    if isinstance(scenario, dict):
+        o = scenario.get("origin")
         if o:
             origin = GeoOrigin(float(o["lat_deg"]), float(o["lon_deg"]), float(o.get("alt_m", 0)))
-    return cfg, origin
+    return cfg, origin, scenario if isinstance(scenario, dict) else None
 
 
 def _out_path(req: ReplayRequest) -> Path:
@@ -213,8 +255,11 @@ async def replay(req: ReplayRequest) -> ReplayResult:
     """Replay `req.log` through a fresh supervisor; see the module docstring."""
     if not req.log.exists():
         raise LogError(req.log, "no such file")
-    recorded_cfg, origin = _recorded(req.log)
-    rec = await asyncio.to_thread(_read_recorded, req.log, req.reuse_merges)
+    recorded_cfg, origin, scenario = _recorded(req.log)
+    # the fusion kernels load (from numba's cache) while the log is read: start-up, as the
+    # imports are, not the rebuild of any version
+    rec, _ = await asyncio.gather(asyncio.to_thread(_read_recorded, req.log, req.reuse_merges),
+                                  asyncio.to_thread(warm_kernels))
     try:
         recorded, ignored = (SwarmSettings.from_dict_lenient(recorded_cfg) if recorded_cfg
                              else (SwarmSettings(), []))
@@ -223,28 +268,55 @@ async def replay(req: ReplayRequest) -> ReplayResult:
     settings = (settings_from(req.config_file, req.overrides) if req.config_file
                 else recorded.override(req.overrides))
     what_if = settings.as_dict() != recorded.as_dict()
-    names = recorded_links(req.log)
-    if not names:
-        raise LogError(req.log, "holds no recorded MAVLink frames to replay")
-    urls = [f"feed://link{i}" for i in range(len(names))]
-    key = await _replay_key(req, settings)
-    check_range(req.log, req.start_s, req.end_s)  # before anything is written
-    out = _out_path(req)
     whole = req.start_s is None and req.end_s is None
     # the final batch build is not a streaming version: it is compared on its own below
     recorded_versions = [v for v in rec.versions if v.kind != "final"]
     plan = ReplayPlan(recorded_versions) if whole and recorded_versions else None
+    note = ""
+    if req.reuse_merges:
+        note = _inputs_unusable(req, rec, plan, what_if, whole)
+    from_inputs = req.reuse_merges and not note
+    names = recorded_links(req.log)
+    if not names and not from_inputs:  # (a log a replay from the inputs wrote has none)
+        raise LogError(req.log, "holds no recorded MAVLink frames to replay"
+                       + (f", and its recorded world inputs cannot be used: {note}"
+                          if note else ""))
+    urls = [f"feed://link{i}" for i in range(max(1, len(names)))]
+    key = await _replay_key(req, settings)
+    check_range(req.log, req.start_s, req.end_s)  # before anything is written
+    out = _out_path(req)
+    final_rec = next((v for v in rec.versions if v.kind == "final"), None)
+    folded = 0
     t0 = time.perf_counter()
-    with FlightRecorder(out, config=settings.as_dict(), name="replay") as recorder:
+    # the new log carries the scenario and the origin's event, so it replays as this one
+    with FlightRecorder(out, config=settings.as_dict(), name="replay",
+                        scenario=scenario) as recorder:
         async with SwarmSupervisor.from_settings(urls, settings, origin=origin,
                                                  recorder=recorder, signing_key=key,
                                                  replay_plan=plan,
                                                  origin_event=rec.origin_event,
-                                                 recorded_merges=rec.merges) as sup:
-            links = {name: sup.links[url] for name, url in zip(names, urls, strict=True)}
-            stats = await replay_frames(req.log, links, rate=req.rate, start_s=req.start_s,
-                                        end_s=req.end_s,
-                                        max_frames_per_link=rec.cut)
+                                                 recorded_merges=rec.merges,
+                                                 record_inputs=not from_inputs,
+                                                 log_reused_merges=False) as sup:
+            # the new log holds the merges it reuses (and on a replay from the inputs,
+            # those) as read, so it replays --fast in turn
+            if rec.origin_message is not None:
+                recorder.write_json_bytes(TOPIC_ORIGIN, *rec.origin_message)
+            for t_us, data in rec.merge_messages:
+                recorder.write_json_bytes(TOPIC_MERGE, t_us, data, SCHEMA_MERGE)
+            if from_inputs:
+                assert plan is not None and rec.inputs is not None and final_rec is not None
+                for t_us, data in rec.input_messages:
+                    recorder.write_json_bytes(TOPIC_INPUTS, t_us, data, SCHEMA_INPUTS)
+                stops = [(v.cut_us, v.events) for v in plan.records]
+                folded = await sup.fold_recorded(
+                    rec.inputs.events, [*stops, (final_rec.cut_us, final_rec.events)])
+                stats = _input_stats(rec.inputs, time.perf_counter() - t0)
+            else:
+                links = {name: sup.links[url] for name, url in zip(names, urls, strict=True)}
+                stats = await replay_frames(req.log, links, rate=req.rate,
+                                            start_s=req.start_s, end_s=req.end_s,
+                                            max_frames_per_link=rec.cut)
             await sup.drain(timeout_s=600.0)  # versions are rebuilt meanwhile: be patient
             problems = await sup.replayed_versions()
             build = await sup.final_build()
@@ -276,7 +348,46 @@ async def replay(req: ReplayRequest) -> ReplayResult:
                         versions_checked=len(checked),
                         versions_differ=() if what_if else differ,
                         version_problems=tuple(problems), wall_s=wall_s,
-                        merges_reused=sup.merge_log.reused, merges_solved=sup.merge_log.solved)
+                        merges_reused=sup.merge_log.reused, merges_solved=sup.merge_log.solved,
+                        events_folded=folded, from_inputs=from_inputs, inputs_note=note)
+
+
+def _inputs_unusable(req: ReplayRequest, rec: _Recorded, plan: ReplayPlan | None,
+                     what_if: bool, whole: bool) -> str:
+    """Why a --fast replay cannot rebuild from the recorded inputs ("" when it can)."""
+    final = next((v for v in rec.versions if v.kind == "final"), None)
+    if req.from_frames:
+        return "asked to parse the frames (--frames)"
+    if what_if:
+        return "a what-if (other settings may fold other events): replayed from the frames"
+    if not whole or req.rate is not None:
+        return "a part of the flight, or paced: replayed from the frames"
+    if rec.inputs is None or not rec.inputs.messages:
+        return f"the log has no {TOPIC_INPUTS} (recorded by an older droneswarm)"
+    if rec.inputs_problem:
+        return rec.inputs_problem
+    if plan is None or final is None or rec.final_json is None:
+        return "the log holds no recorded versions or no final world model"
+    for v in [*plan.records, final]:
+        if missing := rec.inputs.covers(v.events):
+            return f"version {v.version}: {missing} (a log cut short?)"
+    return ""
+
+
+def _input_stats(inputs: InputStreams, wall_s: float) -> ReplayStats:
+    """The span of receipt time the recorded events cover, as a frame replay reports it."""
+    first: int | None = None
+    last: int | None = None
+    for evs in inputs.events.values():
+        for ev in evs:
+            if (t := getattr(ev, "rx_time_us", None)) is not None:
+                first = t if first is None else min(first, t)
+                break
+        for ev in reversed(evs):
+            if (t := getattr(ev, "rx_time_us", None)) is not None:
+                last = t if last is None else max(last, t)
+                break
+    return ReplayStats(first_us=first, last_us=last, wall_s=wall_s)
 
 
 async def _replay_key(req: ReplayRequest, settings: SwarmSettings) -> bytes | None:

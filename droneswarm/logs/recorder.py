@@ -416,6 +416,18 @@ class FlightRecorder:
         pub_ns = None if publish_time_us is None else max(int(publish_time_us), 0) * 1000
         self._q.append(("json", topic, schema, time_us * 1000, data, pub_ns))
 
+    def write_json_bytes(self, topic: str, time_us: int, data: bytes,
+                         schema: str = "droneswarm.Json") -> None:
+        """A JSON message already encoded (a replay copying what it read and checked from
+        another log); time_us as write_json's."""
+        self._check()
+        time_us = int(time_us)
+        if time_us < UNIX_2001_US:
+            self._off_clock(topic, time_us)
+        if schema not in KNOWN_SCHEMAS:
+            raise LogError(self.path, f"unknown schema {schema!r} for {topic}")
+        self._q.append(("json", topic, schema, time_us * 1000, bytes(data), None))
+
     def _off_clock(self, topic: str, time_us: int) -> None:
         self.off_clock += 1
         if self.off_clock == 1:

@@ -18,6 +18,7 @@ Layout of a droneswarm MCAP log (format version 1):
 | `/events` | json / foxglove.Log | link lost, outlier rejected, quarantine, upload, security |
 | `/swarm/security` | json / droneswarm.Json | each SecurityEvent: sysid, reason, count, link |
 | `/swarm/merge` | json / droneswarm.MergeResult | each pose-graph merge: input key, result |
+| `/swarm/inputs` | json / droneswarm.WorldInputs | each version's newly folded events per drone |
 
 One clock: every message's log_time is receipt time, Unix ns (the link's time: the wall
 clock live, the recorded time on replay); a vehicle's or simulator's own time, where a
@@ -164,6 +165,16 @@ DRONESWARM_SCHEMAS: dict[str, dict[str, Any]] = {
         "properties": {"key": {"type": "string"}, "why": {"type": "string"},
                        "result": {"type": ["object", "null"]}},
         "required": ["key", "why", "result"],
+    },
+    "droneswarm.WorldInputs": {
+        "title": "droneswarm.WorldInputs",
+        "description": "The events each drone's record folded since the previous message, "
+                       "per world version: drones is a list of [sysid, count before them, "
+                       "[event, ...]], an event its type code and fields, exact floats "
+                       "(droneswarm.logs.inputcodec).",
+        "type": "object",
+        "properties": {"version": {"type": "integer"}, "drones": {"type": "array"}},
+        "required": ["version", "drones"],
     },
     "droneswarm.Json": {
         "title": "droneswarm.Json",

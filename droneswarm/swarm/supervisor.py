@@ -41,6 +41,7 @@ from droneswarm.errors import ConfigError, DroneswarmError
 from droneswarm.geo import GeoOrigin
 from droneswarm.logs import FlightRecorder
 from droneswarm.logs.exactjson import dumps as exact_dumps
+from droneswarm.logs.inputcodec import SCHEMA_INPUTS, TOPIC_INPUTS, inputs_doc
 from droneswarm.logs.mergecodec import SCHEMA_MERGE, TOPIC_MERGE, merge_to_json
 from droneswarm.mavlink.adapter import AdapterConfig, DroneAdapter
 from droneswarm.mavlink.events import (
@@ -57,7 +58,7 @@ from droneswarm.swarm.merge_budget import MergeBudget
 from droneswarm.world import WorldModel
 from droneswarm.world.build import BuildSettings, MergeRunner, WorldBuild, _direct, build_world
 from droneswarm.world.mergelog import MergeLog, Solved
-from droneswarm.world.records import DroneInputs, DroneRecord
+from droneswarm.world.records import Counted, DroneInputs, DroneRecord
 from droneswarm.world.stream import WorldStream
 from droneswarm.world.versions import (
     TOPIC_WORLD_VERSION,
@@ -164,6 +165,8 @@ class SwarmSupervisor:
         replay_plan: ReplayPlan | None = None,
         origin_event: tuple[GeoOrigin, int, int] | None = None,
         recorded_merges: Mapping[str, Solved] | None = None,
+        record_inputs: bool = True,
+        log_reused_merges: bool = True,
     ) -> None:
         if isinstance(urls, str) or not all(isinstance(u, str) for u in urls):
             raise SupervisorError(f"urls must be a list of URL strings, got {urls!r}")
@@ -237,6 +240,13 @@ class SwarmSupervisor:
                                                 for r in replay_plan.records)))
             if self.config.streaming else None)
         self.versions: list[VersionRecord] = []  # how each published version was cut
+        # every folded event goes to the log's /swarm/inputs with the version that holds it
+        # (droneswarm.logs.inputcodec), so `replay --fast` need not parse the frames again
+        self._record_inputs = record_inputs and recorder is not None
+        self._inputs_buf: dict[int, list[Event | Counted]] = {}  # folded, not yet written
+        self._inputs_written: dict[int, int] = {}  # per drone: events written so far
+        self._clock_us = 0  # a replay from recorded inputs: the latest cut fed (no links)
+        self._log_reused_merges = log_reused_merges  # False: the caller copies them
         self.final_world_json: bytes | None = None  # final_build()'s world, exact JSON
 
     @classmethod
@@ -334,14 +344,11 @@ class SwarmSupervisor:
         sub = adapter.events(maxsize=self.config.event_queue_size)
         adapter.attach()  # synchronously: we are inside the dispatch of its first HEARTBEAT
         self._stack.push_async_exit(adapter)
-        record = DroneRecord(sysid, self.build_settings.mapping, self.origin)
         self.adapters[sysid] = adapter
-        self.records[sysid] = record
+        record = self._add_record(sysid)
         self._subs[sysid] = sub
         self._spawn(self._ingest(sysid, record, sub), f"ingest {sysid}")
         self._ingest_tasks[sysid] = self._tasks[-1]
-        if self._plan is not None:
-            self._plan_step(record)  # versions recorded at 0 events of this drone
         self._log_event(link.now_us(), "info", f"drone {sysid} connected on {link.url}")
         self._new_drone.set()
 
@@ -363,13 +370,23 @@ class SwarmSupervisor:
             ) from None
         return sorted(self.adapters)
 
+    def _add_record(self, sysid: int) -> DroneRecord:
+        record = DroneRecord(sysid, self.build_settings.mapping, self.origin)
+        self.records[sysid] = record
+        if self._plan is not None:
+            self._plan_step(record)  # versions recorded at 0 events of this drone
+        return record
+
     # ---- ingest -----------------------------------------------------------------------------
     async def _ingest(self, sysid: int, record: DroneRecord, sub: Any) -> None:
         async with sub:
             async for ev in sub:
                 self._on_event(sysid, record, ev)
 
-    def _on_event(self, sysid: int, record: DroneRecord, ev: Event) -> None:
+    def _on_event(self, sysid: int, record: DroneRecord, ev: Event | Counted,
+                  taps: bool = True) -> None:
+        if self._record_inputs:
+            self._inputs_buf.setdefault(sysid, []).append(ev)
         if self.origin is None and isinstance(ev, GlobalPositionEvent):
             self.origin = GeoOrigin(ev.lat_deg, ev.lon_deg, ev.alt_m)
             self._origin_at = (sysid, record.n_events + 1)
@@ -393,7 +410,7 @@ class SwarmSupervisor:
                 self._plan_step(record)
         self._dirty = True
         rec = self.recorder
-        if rec is None:
+        if rec is None or not taps:
             return
         if isinstance(ev, PoseEvent):
             last = self._last_pose_log.get(sysid, -(10**18))
@@ -438,7 +455,8 @@ class SwarmSupervisor:
         return self.origin if self.origin is not None and held else GeoOrigin(0.0, 0.0, 0.0)
 
     def _now_us(self) -> int:
-        return max((link.now_us() for link in self.links.values()), default=0)
+        return max(max((link.now_us() for link in self.links.values()), default=0),
+                   self._clock_us)
 
     async def build_now(self) -> WorldBuild:
         """Build and publish a world model from everything received so far, merged now
@@ -542,12 +560,59 @@ class SwarmSupervisor:
         merges = self.merge_log.drain()  # finished since the last version (any thread)
         if self.recorder is not None:
             for m in merges:
-                self.recorder.write_json(TOPIC_MERGE, rec.cut_us, merge_to_json(m),
-                                         SCHEMA_MERGE)
+                if self._log_reused_merges or not m.reused:
+                    self.recorder.write_json(TOPIC_MERGE, rec.cut_us, merge_to_json(m),
+                                             SCHEMA_MERGE)
             rec = replace(rec, digest=world_digest(build.world))
             self.recorder.write_json(TOPIC_WORLD_VERSION, rec.cut_us, rec.to_json(),
                                      "droneswarm.Json")
+            if self._record_inputs:
+                self._write_inputs(rec)
         self.versions.append(rec)
+
+    def _write_inputs(self, rec: VersionRecord) -> None:
+        """The events of each drone that `rec` holds and no earlier message did."""
+        assert self.recorder is not None
+        slices = []
+        for s, n in rec.events:
+            start = self._inputs_written.get(s, 0)
+            if n > start:
+                buf = self._inputs_buf.get(s, [])
+                slices.append((s, start, buf[:n - start]))
+                del buf[:n - start]
+                self._inputs_written[s] = n
+        if slices:
+            self.recorder.write_json(TOPIC_INPUTS, rec.cut_us, inputs_doc(rec.version, slices),
+                                     SCHEMA_INPUTS)
+
+    async def fold_recorded(self, events: Mapping[int, Sequence[Event | Counted]],
+                            stops: Sequence[tuple[int, Sequence[tuple[int, int]]]]) -> int:
+        """A replay from recorded inputs (droneswarm.logs.inputcodec) instead of frames:
+        fold each drone's recorded events into its record, stop by stop (each a version's
+        cut_us and per-drone counts, in version order), yielding to the version rebuilds
+        after each. No link, adapter or stage channel is involved. Returns the events
+        folded; SupervisorError if a stop asks for more events than are recorded."""
+        if self._plan is None:
+            raise SupervisorError("fold_recorded() needs a replay plan (the recorded versions)")
+        for s in sorted(events):
+            if s not in self.records:
+                self._add_record(s)
+        done = {s: 0 for s in self.records}
+        folded = 0
+        for cut_us, counts in stops:
+            self._clock_us = max(self._clock_us, cut_us)  # what the log's messages are timed by
+            for s, n in counts:
+                have = events.get(s, ())
+                if n > len(have):
+                    raise SupervisorError(f"drone {s}: a version holds {n} events, the log "
+                                          f"recorded {len(have)}")
+                record = self.records[s]
+                for i in range(done[s], n):
+                    self._on_event(s, record, have[i], taps=False)
+                folded += max(0, n - done[s])
+                done[s] = max(done[s], n)
+            await asyncio.sleep(0)  # the plan loop rebuilds what is complete
+        return folded
 
     async def _cut_inputs(self, k: int) -> dict[int, DroneInputs]:
         """Every drone's copy at cut k: the grid's copy, or its record once the events

@@ -79,6 +79,15 @@ class DroneInputs:
         return self.local_map.version > 0
 
 
+@dataclass(frozen=True, slots=True)
+class Counted:
+    """An event a record only counts (attitude, GPS status, status text, a raw detection),
+    as a replay from recorded inputs feeds it (droneswarm.logs.inputcodec)."""
+
+
+COUNTED = Counted()
+
+
 @dataclass(frozen=True)
 class DroneStatus:
     """What the live table shows and the world model reports beside the estimate."""
@@ -111,7 +120,7 @@ class DroneRecord:
     def __post_init__(self) -> None:
         self.local_map = LocalMap(self.sysid, self.mapping_config)
 
-    def on_event(self, ev: Event) -> None:
+    def on_event(self, ev: Event | Counted) -> None:
         """Fold one adapter event into the record."""
         self.n_events += 1
         if isinstance(ev, PoseEvent):
