@@ -10,15 +10,23 @@ cut that counts every received chunk.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import json
 from pathlib import Path
 
+import numpy as np
+import pytest
+
+from droneswarm.errors import DroneswarmError
 from droneswarm.geo import GeoOrigin
 from droneswarm.logs import FlightLog, FlightRecorder
 from droneswarm.logs.info import log_info
+from droneswarm.logs.inputcodec import TOPIC_INPUTS, InputStreams
 from droneswarm.mavlink.dialect import load_dialect
 from droneswarm.settings import SwarmSettings
 from droneswarm.swarm.supervisor import TOPIC_REPLAY_CUT, TOPIC_WORLD_FINAL, SwarmSupervisor
+from droneswarm.world.records import Counted, DroneRecord
 
 D = load_dialect()
 URL = "feed://rec-test"
@@ -77,3 +85,68 @@ async def test_one_clock_fixes_only_and_the_cut(tmp_path: Path) -> None:
     assert pubs["/drone/1/detections"] < T0_US * 1000  # vehicle time as publish_time
     assert pubs[TOPIC_WORLD_FINAL] < T0_US * 1000
     assert cut == {URL: chunks} and len(raw) == chunks
+
+
+async def test_the_log_holds_every_folded_event_bad_ones_included(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """/swarm/inputs: every event each record folded, in order, bit for bit, with the one
+    the record refused (a pose back in time) in its place, and every version's cut
+    covered; folded again into a fresh record they give the same record."""
+    folded: list[object] = []
+    on_event = DroneRecord.on_event
+
+    def spy(self: DroneRecord, ev: object) -> None:
+        folded.append(ev)
+        on_event(self, ev)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(DroneRecord, "on_event", spy)
+    mav = D.MAVLink(None, srcSystem=1, srcComponent=1)
+    settings = SwarmSettings().override(["supervisor.world_interval_s=0.01"])
+    path = tmp_path / "f.mcap"
+    origin = GeoOrigin(47.397742, 8.545594, 488.0)
+    async with FlightRecorder(path, config=settings.as_dict()) as rec:
+        async with SwarmSupervisor.from_settings([URL], settings, origin=origin, recorder=rec,
+                                                 expected_sysids=[1]) as sup:
+            link = sup.links[URL]
+            for k in range(20):
+                frames = _frames(mav, k)
+                if k == 10:  # a pose from the past: the record refuses it, and counts it
+                    frames.append(bytes(D.MAVLink_local_position_ned_message(
+                        500, 0.0, 0.0, -15.0, 0.0, 0.0, 0.0).pack(mav)))
+                for f in frames:
+                    link.feed(f, T0_US + k * PERIOD_US, boundary=True)
+                await asyncio.sleep(0)
+            await sup.drain(timeout_s=WAIT_S)
+            await sup.final_build()
+            live = sup.records[1]
+            versions = list(sup.versions)
+    streams = InputStreams()
+    with FlightLog(path) as log:
+        for m in log.messages([TOPIC_INPUTS]):
+            streams.add(m.decoded)
+        warned = [m.decoded["message"] for m in log.messages(["/events"])]
+    assert any("goes back in time" in w for w in warned)
+    got = streams.events[1]
+    assert len(got) == len(folded) == live.n_events
+    for a, b in zip(folded, got, strict=True):
+        if isinstance(b, Counted):
+            assert type(a).__name__ in ("AttitudeEvent", "GpsEvent", "StatusTextEvent",
+                                        "DetectionEvent")
+            continue
+        assert type(a) is type(b)
+        for name in a.__slots__:  # type: ignore[attr-defined]
+            x, y = getattr(a, name), getattr(b, name)
+            assert (x.tobytes() == y.tobytes() if isinstance(x, np.ndarray) else x == y), name
+    assert all(streams.covers(v.events) == "" for v in versions)
+    monkeypatch.setattr(DroneRecord, "on_event", on_event)
+    again = DroneRecord(1, settings.build.mapping, origin)
+    for ev in got:
+        with contextlib.suppress(DroneswarmError):
+            again.on_event(ev)
+    again.local_map.flush()
+    assert again.n_events == live.n_events
+    assert again.local_map.version == live.local_map.version
+    a_sub, l_sub = again.inputs().submap, live.inputs().submap
+    assert a_sub.kf_poses.tobytes() == l_sub.kf_poses.tobytes()
+    assert [o.seq for o in again.observations] == [o.seq for o in live.observations]
+    assert len(again.gps_offsets_m) == len(live.gps_offsets_m) > 0

@@ -362,10 +362,10 @@ def _inputs_unusable(req: ReplayRequest, rec: _Recorded, plan: ReplayPlan | None
         return "a what-if (other settings may fold other events): replayed from the frames"
     if not whole or req.rate is not None:
         return "a part of the flight, or paced: replayed from the frames"
-    if rec.inputs is None or not rec.inputs.messages:
-        return f"the log has no {TOPIC_INPUTS} (recorded by an older droneswarm)"
     if rec.inputs_problem:
         return rec.inputs_problem
+    if rec.inputs is None or not rec.inputs.messages:
+        return f"the log has no {TOPIC_INPUTS} (recorded by an older droneswarm)"
     if plan is None or final is None or rec.final_json is None:
         return "the log holds no recorded versions or no final world model"
     for v in [*plan.records, final]:
