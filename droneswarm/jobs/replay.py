@@ -109,7 +109,9 @@ class ReplayResult:
         if self.from_inputs:
             head = (f"replayed {self.events_folded} recorded events of "
                     f"{len(self.build.world.drones)} drones from /swarm/inputs (no MAVLink "
-                    f"parsed again): {self.stats.recorded_s:.1f} s of flight")
+                    f"parsed again): {self.stats.recorded_s:.1f} s of flight\n"
+                    f"frames, signatures and adapters taken from the log as recorded "
+                    f"(--fast --frames checks them too)")
         elif self.inputs_note:
             head += f"\nrecorded world inputs not used: {self.inputs_note}"
         lines = [head,
@@ -167,21 +169,22 @@ class _Recorded:
     origin_message: tuple[int, bytes] | None = None  # and the origin's event
 
 
-def _read_recorded(path: Path, merges: bool = False) -> _Recorded:
+def _read_recorded(path: Path, merges: bool = False, inputs: bool = False) -> _Recorded:
     if path.suffix.lower() != ".mcap":
         return _Recorded()
     final = cut = None
     versions: list[VersionRecord] = []
     origin_event: tuple[GeoOrigin, int, int] | None = None
     solved: dict[str, Solved] = {}
-    streams = InputStreams() if merges else None
+    streams = InputStreams() if inputs else None
     problem = ""
     raw_inputs: list[tuple[int, bytes]] = []
     raw_merges: list[tuple[int, bytes]] = []
     origin_message: tuple[int, bytes] | None = None
     topics = [TOPIC_WORLD_FINAL, TOPIC_REPLAY_CUT, TOPIC_WORLD_VERSION, TOPIC_ORIGIN]
     with FlightLog(path) as log:
-        for m in log.messages(topics + ([TOPIC_MERGE, TOPIC_INPUTS] if merges else [])):
+        for m in log.messages(topics + ([TOPIC_MERGE] if merges else [])
+                              + ([TOPIC_INPUTS] if inputs else [])):
             if m.topic == TOPIC_INPUTS:
                 if streams is not None and not problem:
                     try:
@@ -258,8 +261,10 @@ async def replay(req: ReplayRequest) -> ReplayResult:
     recorded_cfg, origin, scenario = _recorded(req.log)
     # the fusion kernels load (from numba's cache) while the log is read: start-up, as the
     # imports are, not the rebuild of any version
-    rec, _ = await asyncio.gather(asyncio.to_thread(_read_recorded, req.log, req.reuse_merges),
-                                  asyncio.to_thread(warm_kernels))
+    rec, _ = await asyncio.gather(
+        asyncio.to_thread(_read_recorded, req.log, req.reuse_merges,
+                          req.reuse_merges and not req.from_frames),
+        asyncio.to_thread(warm_kernels))
     try:
         recorded, ignored = (SwarmSettings.from_dict_lenient(recorded_cfg) if recorded_cfg
                              else (SwarmSettings(), []))
