@@ -166,8 +166,19 @@ async def test_tiny_flight_then_replay_bit_identical(tmp_path: Path,
     config = json.loads((r.run_dir / "config.json").read_text())
     assert config["sim"]["speedup"] == 25.0
     assert config["survey"]["alt_m"] == 15.0  # the scenario's survey, as it flew
-    # replay with the recorded settings: the same final world model, bit for bit
-    same = await replay(ReplayRequest(log=r.log_path, logs_root=tmp_path / "replays"))
+    # replay with the recorded settings: the same final world model, bit for bit; its
+    # progress counts the versions rebuilt
+    import droneswarm.jobs.replay as replay_job
+
+    seen: list[tuple[float, str]] = []
+    with monkeypatch.context() as m:
+        m.setattr(replay_job, "_PROGRESS_EVERY_S", 0.005)
+        same = await replay(ReplayRequest(log=r.log_path, logs_root=tmp_path / "replays"),
+                            lambda f, what: seen.append((f, what)))
+    fracs = [f for f, _ in seen]
+    assert seen[-1] == (1.0, "done") and fracs == sorted(fracs)
+    assert ("the final world model" in dict((w, f) for f, w in seen))
+    assert sum("world version" in w for _, w in seen) >= 3, seen
     assert same.reproduced is True, same.difference
     # ... and every world version the flight published, at its recorded cut
     assert same.versions_recorded > 10 and same.versions_checked == same.versions_recorded
@@ -187,8 +198,6 @@ async def test_tiny_flight_then_replay_bit_identical(tmp_path: Path,
     await _fast_replays_from_the_recorded_inputs(r.log_path, fast, tmp_path)
     # a recorded merge that lies (same key, another answer) shows in the versions rebuilt
     # from it: reported, not reproduced
-    import droneswarm.jobs.replay as replay_job
-
     def forged(doc: dict, path: object = "") -> tuple:  # type: ignore[type-arg]
         return (str(doc["key"]), (None, "map merge failed: forged"))
 

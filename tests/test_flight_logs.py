@@ -147,8 +147,18 @@ async def test_live_view_during_a_flight_and_one_clock_in_its_log(
     assert imp.frames == len(records) and imp.bad_frames == 0
     with_fix = _pymavlink_fixes(tlog)  # an independent reading of the same file
     assert imp.location_fixes == with_fix >= n_fix_live and imp.frame_transforms > 0
-    again = await replay(ReplayRequest(log=imp.out, logs_root=tmp_path / "replays"))
+    # no versions recorded: its progress is the share of the log's time replayed
+    import droneswarm.jobs.replay as replay_job
+
+    seen: list[tuple[float, str]] = []
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(replay_job, "_PROGRESS_EVERY_S", 0.005)
+        again = await replay(ReplayRequest(log=imp.out, logs_root=tmp_path / "replays"),
+                             lambda f, what: seen.append((f, what)))
     assert again.stats.frames == imp.frames and "imported_from" in again.ignored_settings
+    fracs = [f for f, _ in seen]
+    assert seen[-1] == (1.0, "done") and fracs == sorted(fracs) and 0.0 <= fracs[0]
+    assert any(what.endswith(" s replayed") and 0 < f < 1 for f, what in seen), seen[:5]
     with FlightLog(imp.out) as log:
         ex = export_tum(log, tmp_path / "tum")
     assert ex.rows["drone1_world"] > 0 and not ex.warnings

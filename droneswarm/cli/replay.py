@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
+import contextlib
+import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from droneswarm.cli.common import HelpFormatter, add_config_args, run
@@ -54,6 +56,27 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.set_defaults(handler=main)
 
 
+@contextlib.contextmanager
+def _progress_bar() -> Iterator[Callable[[float, str], None] | None]:
+    """A transient bar on stderr while a replay runs, when stderr is a terminal (else
+    nothing: the result is what a pipe or a log file wants)."""
+    if not sys.stderr.isatty():
+        yield None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("replay"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                  TextColumn("{task.description}"), TimeElapsedColumn(),
+                  console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task("reading the log", total=1.0)
+
+        def update(done: float, what: str) -> None:
+            bar.update(task, completed=done, description=what)
+
+        yield update
+
+
 def main(args: argparse.Namespace) -> int:
     from droneswarm.errors import ConfigError
     from droneswarm.jobs.replay import ReplayRequest, replay
@@ -67,7 +90,8 @@ def main(args: argparse.Namespace) -> int:
                         reuse_merges=args.fast, from_frames=args.frames)
 
     async def go(_register: Callable[[Callable[[], None]], None]) -> int:
-        result = await replay(req)
+        with _progress_bar() as progress:
+            result = await replay(req, progress)
         print(result)
         return 1 if result.reproduced is False else 0
 

@@ -28,14 +28,17 @@ imported .tlog) are reported in `ReplayResult.ignored_settings` and otherwise ig
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import time
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from droneswarm.aio import cancel_all
 from droneswarm.errors import ConfigError
 from droneswarm.fusion.kernels import warm as warm_kernels
 from droneswarm.geo import GeoOrigin
@@ -254,8 +257,53 @@ def _out_path(req: ReplayRequest) -> Path:
     return out
 
 
-async def replay(req: ReplayRequest) -> ReplayResult:
-    """Replay `req.log` through a fresh supervisor; see the module docstring."""
+ReplayProgress = Callable[[float, str], None]  # (fraction done 0..1, what is being done)
+_PROGRESS_EVERY_S = 0.5
+
+
+@contextlib.asynccontextmanager
+async def _reporting(progress: ReplayProgress | None, sup: SwarmSupervisor,
+                     plan: ReplayPlan | None, log: Path) -> AsyncIterator[None]:
+    """_report runs while the block does (nothing without `progress`)."""
+    if progress is None:
+        yield
+        return
+    span = None if plan else await asyncio.to_thread(_span_us, log)
+    task = asyncio.create_task(_report(progress, sup, plan, span))
+    try:
+        yield
+    finally:
+        await cancel_all([task])
+
+
+async def _report(progress: ReplayProgress, sup: SwarmSupervisor, plan: ReplayPlan | None,
+                  span_us: tuple[int, int] | None) -> None:
+    """Every _PROGRESS_EVERY_S: the share of the recorded versions rebuilt, or (no
+    versions to rebuild) of the log's time replayed."""
+    while True:
+        await asyncio.sleep(_PROGRESS_EVERY_S)
+        if plan is not None and plan.records:
+            n = len(plan.records)
+            done = min(len(sup.versions), n)
+            progress(done / n, f"world version {done} of {n} rebuilt")
+        elif span_us is not None and span_us[1] > span_us[0]:
+            now = max((link.now_us() for link in sup.links.values()), default=span_us[0])
+            frac = min(1.0, max(0.0, (now - span_us[0]) / (span_us[1] - span_us[0])))
+            progress(frac, f"{(now - span_us[0]) / 1e6:.0f} s of "
+                           f"{(span_us[1] - span_us[0]) / 1e6:.0f} s replayed")
+
+
+def _span_us(path: Path) -> tuple[int, int] | None:
+    if path.suffix.lower() != ".mcap":
+        return None
+    with FlightLog(path) as log:
+        return log.span_us
+
+
+async def replay(req: ReplayRequest, progress: ReplayProgress | None = None) -> ReplayResult:
+    """Replay `req.log` through a fresh supervisor; see the module docstring. progress:
+    called about twice a second from the event loop with the fraction done and what is
+    being done, and once with 1.0 at the end."""
     if not req.log.exists():
         raise LogError(req.log, "no such file")
     recorded_cfg, origin, scenario = _recorded(req.log)
@@ -302,7 +350,8 @@ async def replay(req: ReplayRequest) -> ReplayResult:
                                                  origin_event=rec.origin_event,
                                                  recorded_merges=rec.merges,
                                                  record_inputs=not from_inputs,
-                                                 log_reused_merges=False) as sup:
+                                                 log_reused_merges=False) as sup, \
+                _reporting(progress, sup, plan, req.log):
             # the new log holds the merges it reuses (and on a replay from the inputs,
             # those) as read, so it replays --fast in turn
             if rec.origin_message is not None:
@@ -324,8 +373,13 @@ async def replay(req: ReplayRequest) -> ReplayResult:
                                             max_frames_per_link=rec.cut)
             await sup.drain(timeout_s=600.0)  # versions are rebuilt meanwhile: be patient
             problems = await sup.replayed_versions()
+            if progress is not None:
+                progress(len(plan.records) / (len(plan.records) + 1) if plan else 1.0,
+                         "the final world model")
             build = await sup.final_build()
             rebuilt = {v.version: v.digest for v in sup.versions}
+    if progress is not None:
+        progress(1.0, "done")
     wall_s = time.perf_counter() - t0
     checked = [v for v in (plan.records if plan else []) if v.version in rebuilt]
     differ = tuple(v.version for v in checked if v.digest != rebuilt[v.version])
