@@ -79,6 +79,7 @@ import droneswarm.swarm.supervisor as supervisor_mod
 import droneswarm.world.stream as stream_mod
 from droneswarm.errors import ConfigError
 from droneswarm.geo import GeoOrigin
+from droneswarm.logs import FlightRecorder
 from droneswarm.mavlink.adapter import DroneAdapter
 from droneswarm.mavlink.events import Event, Observation, PoseEvent
 from droneswarm.mavlink.link import wall_time_us
@@ -476,6 +477,16 @@ def _thirds(samples: list[tuple[float, float]], dur_s: float) -> tuple[float, fl
 MODES = {"stream": [], "batch": ["supervisor.streaming=false", "supervisor.world_interval_s=1"]}
 
 
+def _recorder(args: argparse.Namespace, n: int, mode: str,
+              settings: SwarmSettings) -> contextlib.AbstractContextManager[Any]:
+    """With --record: a FlightRecorder, what `fly` records (raw frames, stage channels,
+    versions, merges, /swarm/inputs); its writer thread's CPU is the supervisor's."""
+    if args.record is None:
+        return contextlib.nullcontext()
+    return FlightRecorder(args.record / f"e2e-{n}-{mode}-{int(time.time())}.mcap",
+                          config=settings.as_dict(), name="e2e")
+
+
 async def run_size(n: int, args: argparse.Namespace, mode: str = "stream") -> Row:
     scenario = grid_fleet(n)
     origin = scenario.origin.geo()
@@ -486,56 +497,59 @@ async def run_size(n: int, args: argparse.Namespace, mode: str = "stream") -> Ro
     rss0 = rss_mb()
     fails = [0]
     t_setup = time.perf_counter()
-    async with FleetProcess(n, args.seed) as fleet:
-        sup = SwarmSupervisor.from_settings(fleet.urls, settings, origin=origin,
-                              expected_sysids=list(range(1, n + 1)))
-        attach_probe(sup, probe)
-        async with sup:
-            await sup.wait_for_drones(n, timeout_s=60.0)
-            failed = await take_off(sup)
-            if failed:
-                print(f"  {failed} of {n} drones did not take off", file=sys.stderr)
-            tasks = [asyncio.create_task(wander(sup, origin, args.seed, fails)),
-                     asyncio.create_task(sample(sup, probe))]
-            try:
-                await asyncio.sleep(args.warmup_s)  # climbing, first builds, worker started
-                setup_s = time.perf_counter() - t_setup
-                pids = worker_pids(sup)
-                cpu0 = time.process_time()
-                wcpu0 = sum(proc_cpu_s(p) for p in pids)
-                fcpu0 = fleet.cpu_s()
-                wall0 = time.perf_counter()
-                fails[0] = 0
-                probe.window_start_us = wall_time_us()
-                await asyncio.sleep(args.duration_s)
-                probe.window_end_us = wall_time_us()
-                spans = merge_spans_s(sup.versions, probe.window_start_us,
-                                      probe.window_end_us)
-                adopted_s = [(v.cut_us - probe.window_start_us) / 1e6 for v in sup.versions
-                             if v.adopt is not None
-                             and probe.window_start_us <= v.cut_us < probe.window_end_us]
-                wall = time.perf_counter() - wall0
-                cpu = time.process_time() - cpu0
-                wcpu = sum(proc_cpu_s(p) for p in pids) - wcpu0
-                mb = (rss_mb() - rss0) / n
-                fcpu = fleet.cpu_s() - fcpu0
-                t_down = time.perf_counter()
-                with contextlib.suppress(TimeoutError):  # publishes the window's last poses
-                    if mode == "stream":  # the next periodic version (build_now merges)
-                        await asyncio.wait_for(next_version(sup), args.final_build_s)
-                    else:
-                        await asyncio.wait_for(sup.build_now(), args.final_build_s)
-                probe.censor(wall_time_us())
-                for pid in worker_pids(sup):  # a build still running: do not wait for it
-                    with contextlib.suppress(OSError):
-                        os.kill(pid, signal.SIGTERM)
-            finally:
-                for t in tasks:
-                    t.cancel()
-                for t in tasks:
-                    with contextlib.suppress(asyncio.CancelledError):
-                        await t
-            dropped = sum(a.state.events_dropped for a in sup.adapters.values())
+    with _recorder(args, n, mode, settings) as recorder:
+        async with FleetProcess(n, args.seed) as fleet:
+            sup = SwarmSupervisor.from_settings(fleet.urls, settings, origin=origin,
+                                                expected_sysids=list(range(1, n + 1)),
+                                                recorder=recorder,
+                                                record_inputs=not args.record_no_inputs)
+            attach_probe(sup, probe)
+            async with sup:
+                await sup.wait_for_drones(n, timeout_s=60.0)
+                failed = await take_off(sup)
+                if failed:
+                    print(f"  {failed} of {n} drones did not take off", file=sys.stderr)
+                tasks = [asyncio.create_task(wander(sup, origin, args.seed, fails)),
+                         asyncio.create_task(sample(sup, probe))]
+                try:
+                    await asyncio.sleep(args.warmup_s)  # climbing, first builds, worker started
+                    setup_s = time.perf_counter() - t_setup
+                    pids = worker_pids(sup)
+                    cpu0 = time.process_time()
+                    wcpu0 = sum(proc_cpu_s(p) for p in pids)
+                    fcpu0 = fleet.cpu_s()
+                    wall0 = time.perf_counter()
+                    fails[0] = 0
+                    probe.window_start_us = wall_time_us()
+                    await asyncio.sleep(args.duration_s)
+                    probe.window_end_us = wall_time_us()
+                    spans = merge_spans_s(sup.versions, probe.window_start_us,
+                                          probe.window_end_us)
+                    adopted_s = [(v.cut_us - probe.window_start_us) / 1e6 for v in sup.versions
+                                 if v.adopt is not None
+                                 and probe.window_start_us <= v.cut_us < probe.window_end_us]
+                    wall = time.perf_counter() - wall0
+                    cpu = time.process_time() - cpu0
+                    wcpu = sum(proc_cpu_s(p) for p in pids) - wcpu0
+                    mb = (rss_mb() - rss0) / n
+                    fcpu = fleet.cpu_s() - fcpu0
+                    t_down = time.perf_counter()
+                    with contextlib.suppress(TimeoutError):  # publishes the window's last poses
+                        if mode == "stream":  # the next periodic version (build_now merges)
+                            await asyncio.wait_for(next_version(sup), args.final_build_s)
+                        else:
+                            await asyncio.wait_for(sup.build_now(), args.final_build_s)
+                    probe.censor(wall_time_us())
+                    for pid in worker_pids(sup):  # a build still running: do not wait for it
+                        with contextlib.suppress(OSError):
+                            os.kill(pid, signal.SIGTERM)
+                finally:
+                    for t in tasks:
+                        t.cancel()
+                    for t in tasks:
+                        with contextlib.suppress(asyncio.CancelledError):
+                            await t
+                dropped = sum(a.state.events_dropped for a in sup.adapters.values())
     teardown_s = time.perf_counter() - t_down
     PROBE.clear()
     if args.timeline:
@@ -711,6 +725,10 @@ async def main() -> None:
     ap.add_argument("--supervisor-core", type=int, default=None, metavar="K",
                     help="pin this process (and so its merge process) to CPU K and the "
                          "sitl fleet to the others: the issue's 'supervisor on one core'")
+    ap.add_argument("--record", type=Path, default=None, metavar="DIR",
+                    help="record each run as `fly` does, in DIR (see _recorder)")
+    ap.add_argument("--record-no-inputs", action="store_true",
+                    help="with --record: leave /swarm/inputs out (its cost, by difference)")
     ap.add_argument("--timeline", action="store_true",
                     help="print each 5 s of the window whose world latency reached 1 s: "
                          "its max latency, version CPU, loop lag and adoptions")
