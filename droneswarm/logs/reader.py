@@ -36,6 +36,7 @@ from droneswarm.logs.scan import (
     check_magic,
     linear_scan,
     read_chunk,
+    read_chunk_for,
     read_summary,
 )
 from droneswarm.logs.schemas import (
@@ -280,7 +281,8 @@ class FlightLog:
                                    f"{ch.message_encoding!r} that this reader cannot decode")
         start_ns = None if start_us is None else start_us * 1000
         end_ns = None if end_us is None else end_us * 1000
-        for msg, ch, offset in self._raw_messages(start_ns, end_ns):
+        only = None if want is None else frozenset(want)
+        for msg, ch, offset in self._raw_messages(start_ns, end_ns, only):
             if ch.message_encoding not in DECODABLE or (want is not None and ch.topic not in want):
                 continue
             decoded = self._decode(msg, ch, offset)
@@ -365,8 +367,11 @@ class FlightLog:
 
     # ----- internals -----
 
-    def _raw_messages(self, start_ns: int | None,
-                      end_ns: int | None) -> Iterator[tuple[Message, Channel, int]]:
+    def _raw_messages(self, start_ns: int | None, end_ns: int | None,
+                      topics: frozenset[str] | None = None
+                      ) -> Iterator[tuple[Message, Channel, int]]:
+        """topics: only chunk messages on these are parsed (None: every one); loose
+        messages all come through, for the caller to filter."""
         chunks = [c for c in self.layout.chunks
                   if (start_ns is None or c.end_ns >= start_ns)
                   and (end_ns is None or c.start_ns < end_ns)]
@@ -379,7 +384,7 @@ class FlightLog:
         while i < len(chunks) or heap:
             # load every chunk that may hold a message before the heap's head
             while i < len(chunks) and (not heap or chunks[i].start_ns <= heap[0][0]):
-                for rec_order, m in enumerate(self._chunk_messages(chunks[i])):
+                for rec_order, m in enumerate(self._chunk_messages(chunks[i], topics)):
                     heapq.heappush(heap, (m.log_time, chunks[i].offset, rec_order, m,
                                           chunks[i].offset))
                 i += 1
@@ -397,7 +402,15 @@ class FlightLog:
                 continue
             yield m, ch, off
 
-    def _chunk_messages(self, ref: ChunkRef) -> list[Message]:
+    def _chunk_messages(self, ref: ChunkRef, topics: frozenset[str] | None = None
+                        ) -> list[Message]:
+        if topics is not None:
+            try:
+                return read_chunk_for(self.path, self._f, ref, topics, self.layout.channels,
+                                      self.layout.schemas)
+            except LogError as e:
+                self._problem(e)
+                return []
         try:
             records = read_chunk(self.path, self._f, ref)
         except LogError as e:

@@ -23,12 +23,13 @@ from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
-from mcap.stream_reader import breakup_chunk
+from mcap.stream_reader import breakup_chunk, get_chunk_data_stream
 from mcap.writer import MCAP0_MAGIC
 
 from droneswarm.logs.errors import LogError
 
 _HEAD = struct.Struct("<BQ")
+_MSG_HEAD = struct.Struct("<HIQQ")  # a message's channel id, sequence, log and publish time
 _MAX_OPCODE = max(int(o) for o in Opcode)
 _CHUNK_OP = bytes([int(Opcode.CHUNK)])
 _COMPRESSIONS = ("", "zstd", "lz4")
@@ -221,6 +222,62 @@ def read_chunk(path: Path, f: IO[bytes], ref: ChunkRef) -> list[Schema | Channel
         return [r for r in records if isinstance(r, Schema | Channel | Message)]
     except Exception as e:  # noqa: BLE001 (zstd, CRC or record errors: one message)
         raise LogError(path, f"corrupt chunk: {e}", ref.offset) from e
+
+
+def read_chunk_for(path: Path, f: IO[bytes], ref: ChunkRef, topics: frozenset[str],
+                   channels: dict[int, Channel], schemas: dict[int, Schema]) -> list[Message]:
+    """The messages of one chunk on `topics` only (CRC checked, as read_chunk): the other
+    messages are stepped over by their length, not parsed. The chunk's channel and schema
+    records go into `channels` / `schemas` (setdefault), so a file without a summary
+    still names its channels. Raises LogError naming the chunk's offset."""
+    f.seek(ref.offset)
+    head = f.read(9)
+    if len(head) < 9:
+        raise LogError(path, "chunk lies past the end of the file", ref.offset)
+    op, length = _HEAD.unpack(head)
+    if op != Opcode.CHUNK:
+        raise LogError(path, f"expected a chunk, found opcode 0x{op:02x}", ref.offset)
+    body = f.read(length)
+    if len(body) < length:
+        raise LogError(path, "chunk truncated", ref.offset)
+    try:
+        chunk = Chunk.read(ReadDataStream(BytesIO(body)))
+        stream, n = get_chunk_data_stream(chunk, validate_crc=True)
+        buf = stream.read(n)
+    except Exception as e:  # noqa: BLE001 (zstd or CRC errors: one message)
+        raise LogError(path, f"corrupt chunk: {e}", ref.offset) from e
+    want = {i for i, ch in channels.items() if ch.topic in topics}
+    out: list[Message] = []
+    pos, msg_op, ch_op, sc_op = 0, int(Opcode.MESSAGE), int(Opcode.CHANNEL), int(Opcode.SCHEMA)
+    while pos < n:
+        if pos + 9 > n:
+            raise LogError(path, "corrupt chunk: a record header past its end", ref.offset)
+        op, length = _HEAD.unpack_from(buf, pos)
+        start, end = pos + 9, pos + 9 + length
+        if end > n:
+            raise LogError(path, "corrupt chunk: a record past its end", ref.offset)
+        if op == msg_op:
+            if length < 22:
+                raise LogError(path, "corrupt chunk: a message shorter than its header",
+                               ref.offset)
+            ch_id, seq, log_time, pub = _MSG_HEAD.unpack_from(buf, start)
+            if ch_id in want:
+                out.append(Message(channel_id=ch_id, log_time=log_time, data=buf[start + 22:end],
+                                   publish_time=pub, sequence=seq))
+        elif op in (ch_op, sc_op):
+            try:
+                rec = (Channel if op == ch_op else Schema).read(
+                    ReadDataStream(BytesIO(buf[start:end])))
+            except Exception as e:  # noqa: BLE001
+                raise LogError(path, f"corrupt chunk: {e}", ref.offset) from e
+            if isinstance(rec, Channel):
+                channels.setdefault(rec.id, rec)
+                if rec.topic in topics:
+                    want.add(rec.id)
+            else:
+                schemas.setdefault(rec.id, rec)
+        pos = end
+    return out
 
 
 def _name(op: int) -> str:
