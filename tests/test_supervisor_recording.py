@@ -25,8 +25,14 @@ from droneswarm.logs.info import log_info
 from droneswarm.logs.inputcodec import TOPIC_INPUTS, InputStreams
 from droneswarm.mavlink.dialect import load_dialect
 from droneswarm.settings import SwarmSettings
-from droneswarm.swarm.supervisor import TOPIC_REPLAY_CUT, TOPIC_WORLD_FINAL, SwarmSupervisor
-from droneswarm.world.records import Counted, DroneRecord
+from droneswarm.swarm.supervisor import (
+    TOPIC_REPLAY_CUT,
+    TOPIC_WORLD_FINAL,
+    SupervisorError,
+    SwarmSupervisor,
+)
+from droneswarm.world.records import COUNTED, Counted, DroneRecord
+from droneswarm.world.versions import ReplayPlan, VersionRecord
 
 D = load_dialect()
 URL = "feed://rec-test"
@@ -150,3 +156,24 @@ async def test_the_log_holds_every_folded_event_bad_ones_included(
     assert a_sub.kf_poses.tobytes() == l_sub.kf_poses.tobytes()
     assert [o.seq for o in again.observations] == [o.seq for o in live.observations]
     assert len(again.gps_offsets_m) == len(live.gps_offsets_m) > 0
+
+
+async def test_fold_recorded_names_every_drone_and_refuses_a_short_stream() -> None:
+    """A drone a version holds at 0 events (connected, nothing folded yet) gets its record;
+    a version that needs more events than the stream holds is refused by name."""
+    plan = ReplayPlan([VersionRecord(1, T0_US, "cut", ((1, 2), (2, 0)), False, None, "")])
+    settings = SwarmSettings()
+    async with SwarmSupervisor.from_settings([URL], settings, replay_plan=plan) as sup:
+        n = await sup.fold_recorded({1: [COUNTED, COUNTED]}, [(T0_US, ((1, 2), (2, 0)))])
+        assert n == 2 and sorted(sup.records) == [1, 2]
+        assert sup.records[1].n_events == 2 and sup.records[2].n_events == 0
+        assert await sup.replayed_versions(timeout_s=WAIT_S) == []
+        assert [v.version for v in sup.versions] == [1]
+    plan = ReplayPlan([VersionRecord(1, T0_US, "cut", ((1, 3),), False, None, "")])
+    async with SwarmSupervisor.from_settings([URL], settings, replay_plan=plan) as sup:
+        with pytest.raises(SupervisorError, match="drone 1: a version holds 3 events, the "
+                                                  "log recorded 2"):
+            await sup.fold_recorded({1: [COUNTED, COUNTED]}, [(T0_US, ((1, 3),))])
+    async with SwarmSupervisor.from_settings([URL], settings) as sup:
+        with pytest.raises(SupervisorError, match="needs a replay plan"):
+            await sup.fold_recorded({}, [])

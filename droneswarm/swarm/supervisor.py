@@ -594,7 +594,9 @@ class SwarmSupervisor:
         folded; SupervisorError if a stop asks for more events than are recorded."""
         if self._plan is None:
             raise SupervisorError("fold_recorded() needs a replay plan (the recorded versions)")
-        for s in sorted(events):
+        # every drone a version or the stream names has a record, as live from its first
+        # HEARTBEAT (a drone may be in a version with no event yet)
+        for s in sorted({*events, *(s for _, counts in stops for s, _ in counts)}):
             if s not in self.records:
                 self._add_record(s)
         done = {s: 0 for s in self.records}
