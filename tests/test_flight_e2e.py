@@ -88,6 +88,18 @@ async def _fast_replays_from_the_recorded_inputs(log: Path, fast: ReplayResult,
     assert again.from_inputs and again.reproduced is True, again.difference
     assert again.versions_checked == fast.versions_checked and again.merges_solved == 0
     assert again.events_folded == fast.events_folded
+    # a what-if on fusion is rebuilt from the recorded events too; one on the adapter,
+    # which decides the events, goes back to the frames
+    what = await replay(ReplayRequest(log=log, logs_root=tmp_path / "replays",
+                                      reuse_merges=True,
+                                      overrides=("fusion.gate_confidence=0.9",)))
+    assert what.what_if and what.from_inputs and what.what_if_diff is not None
+    assert what.versions_checked == fast.versions_checked
+    frames = await replay(ReplayRequest(log=log, logs_root=tmp_path / "replays",
+                                        reuse_merges=True,
+                                        overrides=("adapter.heartbeat_timeout_s=4",)))
+    assert frames.what_if and not frames.from_inputs
+    assert frames.inputs_note.startswith("a what-if on the adapter settings")
 
     def moved(i: int, data: bytes) -> bytes:  # one tag sighting 1 cm off, well formed
         doc = json.loads(data)

@@ -13,14 +13,15 @@ writes a new log (under ./logs unless `out` is given) and never overwrites anyth
 recorded (`/swarm/merge`, droneswarm.world.mergelog) takes the recorded result instead of
 solving again; everything downstream of the merges is rebuilt and compared as always, so
 a recorded merge that does not fit still shows as differing versions. Logs without the
-channel replay with every merge solved. With `--fast`, a whole-flight replay with the
-recorded settings also takes each drone's folded events from the log's `/swarm/inputs`
+channel replay with every merge solved. With `--fast`, a whole-flight replay (a what-if
+too, unless it changes the adapter or signing settings, which decide the events) also
+takes each drone's folded events from the log's `/swarm/inputs`
 (droneswarm.logs.inputcodec) instead of parsing the frames again: every version is still
 rebuilt from its cut and compared, the final model too, but the transport, signatures,
 adapters and stage channels are not re-run (a replay without --fast re-derives the events
 from the frames, and checks that stage as well). Its new log holds the rebuilt versions,
 the world models and the inputs, not the frames. A log without usable inputs (older, cut
-short, damaged, or a what-if) replays from its frames, and the result says why.
+short, damaged) replays from its frames, and the result says why.
 Recorded settings this version does not know (a log from another droneswarm version, an
 imported .tlog) are reported in `ReplayResult.ignored_settings` and otherwise ignored.
 """
@@ -327,7 +328,7 @@ async def replay(req: ReplayRequest, progress: ReplayProgress | None = None) -> 
     plan = ReplayPlan(recorded_versions) if whole and recorded_versions else None
     note = ""
     if req.reuse_merges:
-        note = _inputs_unusable(req, rec, plan, what_if, whole)
+        note = _inputs_unusable(req, rec, plan, settings, recorded, whole)
     from_inputs = req.reuse_merges and not note
     names = recorded_links(req.log)
     if not names and not from_inputs:  # (a log a replay from the inputs wrote has none)
@@ -412,19 +413,24 @@ async def replay(req: ReplayRequest, progress: ReplayProgress | None = None) -> 
 
 
 def _inputs_unusable(req: ReplayRequest, rec: _Recorded, plan: ReplayPlan | None,
-                     what_if: bool, whole: bool) -> str:
-    """Why a --fast replay cannot rebuild from the recorded inputs ("" when it can)."""
+                     settings: SwarmSettings, recorded: SwarmSettings, whole: bool) -> str:
+    """Why a --fast replay cannot rebuild from the recorded inputs ("" when it can). A
+    what-if can, unless it changes what turns frames into events: the adapter's or the
+    signing settings (the local maps, fusion and versions are rebuilt from the events)."""
     final = next((v for v in rec.versions if v.kind == "final"), None)
     if req.from_frames:
         return "asked to parse the frames (--frames)"
-    if what_if:
-        return "a what-if (other settings may fold other events): replayed from the frames"
+    for name in ("adapter", "signing"):
+        if getattr(settings, name) != getattr(recorded, name):
+            return (f"a what-if on the {name} settings, which decide the events: replayed "
+                    f"from the frames")
     if not whole or req.rate is not None:
         return "a part of the flight, or paced: replayed from the frames"
     if rec.inputs_problem:
         return rec.inputs_problem
     if rec.inputs is None or not rec.inputs.messages:
-        return f"the log has no {TOPIC_INPUTS} (recorded by an older droneswarm)"
+        return (f"the log has no {TOPIC_INPUTS} (a .tlog, or recorded by an older "
+                f"droneswarm)")
     if plan is None or final is None or rec.final_json is None:
         return "the log holds no recorded versions or no final world model"
     for v in [*plan.records, final]:
