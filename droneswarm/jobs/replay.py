@@ -279,14 +279,15 @@ async def _reporting(progress: ReplayProgress | None, sup: SwarmSupervisor,
 
 async def _report(progress: ReplayProgress, sup: SwarmSupervisor, plan: ReplayPlan | None,
                   span_us: tuple[int, int] | None) -> None:
-    """Every _PROGRESS_EVERY_S: the share of the recorded versions rebuilt, or (no
-    versions to rebuild) of the log's time replayed."""
+    """Every _PROGRESS_EVERY_S: the share of the recorded versions rebuilt (the final
+    build counted as one more step, so the fractions only grow), or (no versions to
+    rebuild) of the log's time replayed."""
     while True:
         await asyncio.sleep(_PROGRESS_EVERY_S)
         if plan is not None and plan.records:
-            n = len(plan.records)
+            n = len(plan.records)  # the final build is the (n + 1)th step
             done = min(len(sup.versions), n)
-            progress(done / n, f"world version {done} of {n} rebuilt")
+            progress(done / (n + 1), f"world version {done} of {n} rebuilt")
         elif span_us is not None and span_us[1] > span_us[0]:
             now = max((link.now_us() for link in sup.links.values()), default=span_us[0])
             frac = min(1.0, max(0.0, (now - span_us[0]) / (span_us[1] - span_us[0])))
