@@ -100,6 +100,13 @@ async def _fast_replays_from_the_recorded_inputs(log: Path, fast: ReplayResult,
                                         overrides=("adapter.heartbeat_timeout_s=4",)))
     assert frames.what_if and not frames.from_inputs
     assert frames.inputs_note.startswith("a what-if on the adapter settings")
+    # a key given asks for the signatures: the frames, verified with it
+    key = log.parent / "keys" / "fleet.key"
+    assert key.exists()
+    signed = await replay(ReplayRequest(log=log, logs_root=tmp_path / "replays",
+                                        reuse_merges=True, signing_key=key))
+    assert not signed.from_inputs and signed.reproduced is True, signed.difference
+    assert signed.inputs_note.startswith("--signing-key asks for the frames' signatures")
 
     def moved(i: int, data: bytes) -> bytes:  # one tag sighting 1 cm off, well formed
         doc = json.loads(data)

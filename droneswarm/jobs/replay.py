@@ -337,7 +337,8 @@ async def replay(req: ReplayRequest, progress: ReplayProgress | None = None) -> 
                        + (f", and its recorded world inputs cannot be used: {note}"
                           if note else ""))
     urls = [f"feed://link{i}" for i in range(max(1, len(names)))]
-    key = await _replay_key(req, settings)
+    # (no frame is verified on a replay from the inputs: no key, and no warning about one)
+    key = None if from_inputs else await _replay_key(req, settings)
     check_range(req.log, req.start_s, req.end_s)  # before anything is written
     out = _out_path(req)
     final_rec = next((v for v in rec.versions if v.kind == "final"), None)
@@ -421,6 +422,8 @@ def _inputs_unusable(req: ReplayRequest, rec: _Recorded, plan: ReplayPlan | None
     final = next((v for v in rec.versions if v.kind == "final"), None)
     if req.from_frames:
         return "asked to parse the frames (--frames)"
+    if req.signing_key is not None:
+        return "--signing-key asks for the frames' signatures to be verified"
     for name in ("adapter", "signing"):
         if getattr(settings, name) != getattr(recorded, name):
             return (f"a what-if on the {name} settings, which decide the events: replayed "
