@@ -204,8 +204,8 @@ def _keep(lay: FileLayout, op: int, body: bytes, length: int, pos: int, path: Pa
         lay.problems.append(LogError(path, f"corrupt {_name(op)} record: {e}", pos))
 
 
-def read_chunk(path: Path, f: IO[bytes], ref: ChunkRef) -> list[Schema | Channel | Message]:
-    """Decompress one chunk (CRC checked). Raises LogError naming the chunk's offset."""
+def _chunk_body(path: Path, f: IO[bytes], ref: ChunkRef) -> bytes:
+    """The bytes of the chunk record at ref.offset (LogError if it is not one, or cut)."""
     f.seek(ref.offset)
     head = f.read(9)
     if len(head) < 9:
@@ -216,6 +216,12 @@ def read_chunk(path: Path, f: IO[bytes], ref: ChunkRef) -> list[Schema | Channel
     body = f.read(length)
     if len(body) < length:
         raise LogError(path, "chunk truncated", ref.offset)
+    return body
+
+
+def read_chunk(path: Path, f: IO[bytes], ref: ChunkRef) -> list[Schema | Channel | Message]:
+    """Decompress one chunk (CRC checked). Raises LogError naming the chunk's offset."""
+    body = _chunk_body(path, f, ref)
     try:
         chunk = Chunk.read(ReadDataStream(BytesIO(body)))
         records = breakup_chunk(chunk, validate_crc=True)
@@ -230,16 +236,7 @@ def read_chunk_for(path: Path, f: IO[bytes], ref: ChunkRef, topics: frozenset[st
     messages are stepped over by their length, not parsed. The chunk's channel and schema
     records go into `channels` / `schemas` (setdefault), so a file without a summary
     still names its channels. Raises LogError naming the chunk's offset."""
-    f.seek(ref.offset)
-    head = f.read(9)
-    if len(head) < 9:
-        raise LogError(path, "chunk lies past the end of the file", ref.offset)
-    op, length = _HEAD.unpack(head)
-    if op != Opcode.CHUNK:
-        raise LogError(path, f"expected a chunk, found opcode 0x{op:02x}", ref.offset)
-    body = f.read(length)
-    if len(body) < length:
-        raise LogError(path, "chunk truncated", ref.offset)
+    body = _chunk_body(path, f, ref)
     try:
         chunk = Chunk.read(ReadDataStream(BytesIO(body)))
         stream, n = get_chunk_data_stream(chunk, validate_crc=True)
