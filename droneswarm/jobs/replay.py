@@ -172,6 +172,11 @@ class _Recorded:
     merge_messages: tuple[tuple[int, bytes], ...] = ()  # likewise the merges read
     origin_message: tuple[int, bytes] | None = None  # and the origin's event
 
+    @property
+    def final_version(self) -> VersionRecord | None:
+        """The record of the final batch build (None: the run did not reach it)."""
+        return next((v for v in self.versions if v.kind == "final"), None)
+
 
 def _read_recorded(path: Path, merges: bool = False, inputs: bool = False) -> _Recorded:
     if path.suffix.lower() != ".mcap":
@@ -296,6 +301,8 @@ async def _report(progress: ReplayProgress, sup: SwarmSupervisor, plan: ReplayPl
 
 
 def _span_us(path: Path) -> tuple[int, int] | None:
+    """The log's span, only when a progress report needs it (a damaged log's span takes
+    reading every message)."""
     if path.suffix.lower() != ".mcap":
         return None
     with FlightLog(path) as log:
@@ -341,7 +348,7 @@ async def replay(req: ReplayRequest, progress: ReplayProgress | None = None) -> 
     key = None if from_inputs else await _replay_key(req, settings)
     check_range(req.log, req.start_s, req.end_s)  # before anything is written
     out = _out_path(req)
-    final_rec = next((v for v in rec.versions if v.kind == "final"), None)
+    final_rec = rec.final_version
     folded = 0
     t0 = time.perf_counter()
     # the new log carries the scenario and the origin's event, so it replays as this one
@@ -419,7 +426,7 @@ def _inputs_unusable(req: ReplayRequest, rec: _Recorded, plan: ReplayPlan | None
     """Why a --fast replay cannot rebuild from the recorded inputs ("" when it can). A
     what-if can, unless it changes what turns frames into events: the adapter's or the
     signing settings (the local maps, fusion and versions are rebuilt from the events)."""
-    final = next((v for v in rec.versions if v.kind == "final"), None)
+    final = rec.final_version
     if req.from_frames:
         return "asked to parse the frames (--frames)"
     if req.signing_key is not None:

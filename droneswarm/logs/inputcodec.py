@@ -37,6 +37,7 @@ from droneswarm.mavlink.events import (
     MissionProgressEvent,
     ModeEvent,
     Observation,
+    ObservationKind,
     PoseEvent,
     SecurityEvent,
     SecurityReason,
@@ -49,7 +50,7 @@ SCHEMA_INPUTS = "droneswarm.WorldInputs"
 
 _COUNTED_ONLY: Final = (AttitudeEvent, GpsEvent, StatusTextEvent, DetectionEvent, Counted)
 _REASONS: Final = frozenset(get_args(SecurityReason))
-_KINDS: Final = frozenset(("tag", "target"))
+_KINDS: Final = frozenset(get_args(ObservationKind))
 _MAX_EVENTS: Final = 10**8  # per drone and message: more is a damaged count, not a flight
 
 # type code (0: counted only) -> class; per class its fields' kinds: i int and b bool (in

@@ -403,30 +403,34 @@ class FlightRecorder:
 
         time_us: receipt time, Unix microseconds (the log's one clock: log_time);
         publish_time_us: the vehicle's or simulator's own time, if any (publish_time)."""
-        self._check()
-        time_us = int(time_us)
-        if time_us < UNIX_2001_US:
-            self._off_clock(topic, time_us)
+        time_us = self._stamp(topic, time_us)
         try:
             data = dumps(obj)
         except (TypeError, ValueError) as e:
             raise LogError(self.path, f"message on {topic} is not JSON: {e}") from e
-        if schema not in KNOWN_SCHEMAS:
-            raise LogError(self.path, f"unknown schema {schema!r} for {topic}")
-        pub_ns = None if publish_time_us is None else max(int(publish_time_us), 0) * 1000
-        self._q.append(("json", topic, schema, time_us * 1000, data, pub_ns))
+        self._queue_json(topic, time_us, data, schema, publish_time_us)
 
     def write_json_bytes(self, topic: str, time_us: int, data: bytes,
                          schema: str = "droneswarm.Json") -> None:
         """A JSON message already encoded (a replay copying what it read and checked from
         another log); time_us as write_json's."""
+        self._queue_json(topic, self._stamp(topic, time_us), bytes(data), schema, None)
+
+    def _stamp(self, topic: str, time_us: int) -> int:
+        """time_us as an int, counted when it is not on the Unix clock (the recorder must
+        still be open)."""
         self._check()
         time_us = int(time_us)
         if time_us < UNIX_2001_US:
             self._off_clock(topic, time_us)
+        return time_us
+
+    def _queue_json(self, topic: str, time_us: int, data: bytes, schema: str,
+                    publish_time_us: int | None) -> None:
         if schema not in KNOWN_SCHEMAS:
             raise LogError(self.path, f"unknown schema {schema!r} for {topic}")
-        self._q.append(("json", topic, schema, time_us * 1000, bytes(data), None))
+        pub_ns = None if publish_time_us is None else max(int(publish_time_us), 0) * 1000
+        self._q.append(("json", topic, schema, time_us * 1000, data, pub_ns))
 
     def _off_clock(self, topic: str, time_us: int) -> None:
         self.off_clock += 1

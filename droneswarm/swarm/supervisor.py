@@ -243,8 +243,9 @@ class SwarmSupervisor:
         # every folded event goes to the log's /swarm/inputs with the version that holds it
         # (droneswarm.logs.inputcodec), so `replay --fast` need not parse the frames again
         self._record_inputs = record_inputs and recorder is not None
-        self._inputs_buf: dict[int, list[Event | Counted]] = {}  # folded, not yet written
-        self._inputs_written: dict[int, int] = {}  # per drone: events written so far
+        # per drone, its folded events not written yet (a record's first n_events - len of
+        # them are in the log)
+        self._inputs_buf: dict[int, list[Event | Counted]] = {}
         self._clock_us = 0  # a replay from recorded inputs: the latest cut fed (no links)
         self._log_reused_merges = log_reused_merges  # False: the caller copies them
         self.final_world_json: bytes | None = None  # final_build()'s world, exact JSON
@@ -373,6 +374,7 @@ class SwarmSupervisor:
     def _add_record(self, sysid: int) -> DroneRecord:
         record = DroneRecord(sysid, self.build_settings.mapping, self.origin)
         self.records[sysid] = record
+        self._inputs_buf[sysid] = []
         if self._plan is not None:
             self._plan_step(record)  # versions recorded at 0 events of this drone
         return record
@@ -386,7 +388,7 @@ class SwarmSupervisor:
     def _on_event(self, sysid: int, record: DroneRecord, ev: Event | Counted,
                   taps: bool = True) -> None:
         if self._record_inputs:
-            self._inputs_buf.setdefault(sysid, []).append(ev)
+            self._inputs_buf[sysid].append(ev)
         if self.origin is None and isinstance(ev, GlobalPositionEvent):
             self.origin = GeoOrigin(ev.lat_deg, ev.lon_deg, ev.alt_m)
             self._origin_at = (sysid, record.n_events + 1)
@@ -575,12 +577,11 @@ class SwarmSupervisor:
         assert self.recorder is not None
         slices = []
         for s, n in rec.events:
-            start = self._inputs_written.get(s, 0)
+            buf = self._inputs_buf[s]
+            start = self.records[s].n_events - len(buf)  # events written so far
             if n > start:
-                buf = self._inputs_buf.get(s, [])
                 slices.append((s, start, buf[:n - start]))
                 del buf[:n - start]
-                self._inputs_written[s] = n
         if slices:
             self.recorder.write_json(TOPIC_INPUTS, rec.cut_us, inputs_doc(rec.version, slices),
                                      SCHEMA_INPUTS)
