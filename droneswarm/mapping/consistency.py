@@ -85,14 +85,17 @@ def gate_variances(noise: PairNoise, rows: np.ndarray, cols: np.ndarray | slice,
 
 def consistency_rows(rows: np.ndarray, p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray,
                      oriented: np.ndarray, noise: PairNoise,
-                     config: MappingConfig) -> np.ndarray:
-    """(len(rows), n) bool: is row i (an index into the n constraints) consistent with j."""
+                     config: MappingConfig, cols: np.ndarray | None = None) -> np.ndarray:
+    """(len(rows), n) bool: is row i (an index into the n constraints) consistent with j;
+    with cols, (len(rows), len(cols)) against those columns only (the same test)."""
+    c: np.ndarray | slice = slice(None) if cols is None else cols
     r = h[:, :3, :3]
     t = h[:, :3, 3]
-    dp = p_m[rows, None, :] - p_m[None, :, :]  # (c, n, 3)
-    dq = q_m[rows, None, :] - q_m[None, :, :]
+    p_c, q_c, o_c, r_c, t_c = p_m[c], q_m[c], oriented[c], r[c], t[c]
+    dp = p_m[rows, None, :] - p_c[None, :, :]  # (c, n, 3)
+    dq = q_m[rows, None, :] - q_c[None, :, :]
     lp, lq = _dist(dp), _dist(dq)
-    var_t, var_r = gate_variances(noise, rows, slice(None), lp, lq)
+    var_t, var_r = gate_variances(noise, rows, c, lp, lq)
     k = config.pcm_k_sigma
     gate = np.maximum(k * np.sqrt(var_t), config.pcm_gate_m)
     ok = np.abs(lp - lq) < gate
@@ -100,14 +103,14 @@ def consistency_rows(rows: np.ndarray, p_m: np.ndarray, q_m: np.ndarray, h: np.n
         ok &= np.abs(dp[..., 2] - dq[..., 2]) < gate
     o_rows = oriented[rows]
     if np.any(o_rows):  # oriented row i predicts every q_j from p_j
-        pred = np.swapaxes(r[rows] @ p_m.T, 1, 2) + t[rows, None, :]  # (c, n, 3)
-        ok &= ~o_rows[:, None] | (_dist(pred - q_m[None, :, :]) < gate)
-    if np.any(oriented):  # oriented column j predicts q_i from p_i
-        pred_c = np.swapaxes(r @ p_m[rows].T, 1, 2) + t[:, None, :]  # (n, c, 3)
-        ok &= ~oriented[None, :] | (_dist(pred_c - q_m[None, rows, :]).T < gate)
-    both = o_rows[:, None] & oriented[None, :]
+        pred = np.swapaxes(r[rows] @ p_c.T, 1, 2) + t[rows, None, :]  # (c, n, 3)
+        ok &= ~o_rows[:, None] | (_dist(pred - q_c[None, :, :]) < gate)
+    if np.any(o_c):  # oriented column j predicts q_i from p_i
+        pred_c = np.swapaxes(r_c @ p_m[rows].T, 1, 2) + t_c[:, None, :]  # (n, c, 3)
+        ok &= ~o_c[None, :] | (_dist(pred_c - q_m[None, rows, :]).T < gate)
+    both = o_rows[:, None] & o_c[None, :]
     if np.any(both):  # angle of R_i^T R_j from its trace = <R_i, R_j> (Frobenius)
-        tr = r[rows].reshape(-1, 9) @ r.reshape(-1, 9).T
+        tr = r[rows].reshape(-1, 9) @ r_c.reshape(-1, 9).T
         ang = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
         gate_rad = np.maximum(k * np.sqrt(var_r), config.pcm_gate_rad)
         ok &= ~both | (ang < gate_rad)
@@ -125,6 +128,27 @@ def consistency_matrix(p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray, oriented
     adj &= adj.T
     np.fill_diagonal(adj, True)
     return adj
+
+
+def consistency_of(m: int, p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray,
+                   oriented: np.ndarray, noise: PairNoise, config: MappingConfig) -> np.ndarray:
+    """(m, n) bool: the first m rows of consistency_matrix(...) (symmetric test, diagonal
+    True), at O(m n) instead of O(n^2): what a few candidates need against many accepted
+    constraints (w10000: 2,300 of them per drone pair, 46 s of a 111 s merge as a full
+    matrix)."""
+    n = len(p_m)
+    head = np.arange(m)
+    out = np.zeros((m, n), dtype=bool)
+    back = np.zeros((n, m), dtype=bool)  # each row j against the first m columns
+    for i0 in range(0, m, _CHUNK):
+        rows = head[i0:i0 + _CHUNK]
+        out[rows] = consistency_rows(rows, p_m, q_m, h, oriented, noise, config)
+    for j0 in range(0, n, _CHUNK):
+        rows = np.arange(j0, min(n, j0 + _CHUNK))
+        back[rows] = consistency_rows(rows, p_m, q_m, h, oriented, noise, config, cols=head)
+    out &= back.T
+    out[head, head] = True
+    return out
 
 
 def prefilter(p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray, oriented: np.ndarray,

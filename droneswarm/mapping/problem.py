@@ -35,7 +35,7 @@ from droneswarm.mapping.alignment import (
     grow_frames,
 )
 from droneswarm.mapping.config import MappingConfig
-from droneswarm.mapping.consistency import PairNoise, consistency_matrix
+from droneswarm.mapping.consistency import PairNoise, consistency_of
 from droneswarm.mapping.drift import Drift, closure_scale2, cov_traces, drift_of
 from droneswarm.mapping.errors import MappingError
 from droneswarm.mapping.geometry import from_gtsam, inverse, project_yaw, to_gtsam
@@ -649,8 +649,8 @@ class MergeProblem:
         full = self._noise(r, s, c)  # no drift between the two: the same revisit
         noise = full if drift else PairNoise(full.var_t_m2, full.var_r_rad2)
         p_m, q_m, h_m, o_m = c.arrays()
-        adj = consistency_matrix(p_m, q_m, h_m, o_m, noise, self.config)
-        deg = adj[: len(idx)].sum(axis=1) - 1
+        adj = consistency_of(len(idx), p_m, q_m, h_m, o_m, noise, self.config)
+        deg = adj.sum(axis=1) - 1
         return {self.closures[i].cid for i, dgr in zip(idx, deg, strict=True) if dgr >= 1}
 
     def _gap_m(self, d: int, k: int, marks: dict[int, int], keys: np.ndarray,
