@@ -69,6 +69,9 @@ class MappingConfig:
     # but is still a long-range edge of the factorisation (torus3D K=5 p=0.5: 387
     # candidates, 8 of them near the gate, one 5-iteration solve 5.7 s)
     probe_min_dcs_weight: float = 1e-4
+    # ... that reach judged at the data's residual scale: times the closure gate's
+    # tightening (gate_pose / nominal gate, 1 when the stated covariances are right)
+    probe_reach_scaled: bool = True
     probe_tiers: int = 4
     # LM iterations of each of the probe's DCS solves (alone, 10 took manhattan K=5 p=0.3's
     # precision from 0.974 to 0.987; with probe_plain, 5 and 10 give the same merges)

@@ -315,7 +315,9 @@ class MapMerger:
             return set()
         gate = p.gate_pose  # the nominal gate, or the calibrated one when lower
         loose = p.loose_closure_chi2(estimate)  # what both tiers judge reach by at estimate
-        active = self._probe_solve(p, accepted, estimate, loose, cands, gate, round_cap)
+        # the data's residual scale: how far the gate is tightened below the nominal one
+        scale = min(1.0, gate / p.gate(p.dof)) if self.config.probe_reach_scaled else 1.0
+        active = self._probe_solve(p, accepted, estimate, loose, cands, gate, round_cap, scale)
         if active is None:
             return set()
         chi, probed = active
@@ -364,8 +366,8 @@ class MapMerger:
         return {**chi, **{c: plain[c] for c in group}}
 
     def _probe_solve(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
-                     loose: np.ndarray, cands: frozenset[Cid], gate: float, round_cap: int
-                     ) -> tuple[dict[Cid, float], frozenset[Cid]] | None:
+                     loose: np.ndarray, cands: frozenset[Cid], gate: float, round_cap: int,
+                     scale: float = 1.0) -> tuple[dict[Cid, float], frozenset[Cid]] | None:
         """The probe's DCS solve of accepted plus the candidates within reach, in tiers:
         (every closure's chi2 at its last estimate, the candidates it held), or None when
         no candidate is within reach or a solve failed.
@@ -379,10 +381,14 @@ class MapMerger:
         hundreds of random closures cost 1.1 s per LM iteration on torus3D against 0.2 s
         without them. A candidate an earlier tier's solve brings within reach joins the
         next; at most probe_tiers solves. loose: MergeProblem.loose_closure_chi2 at
-        estimate.
+        estimate. scale (probe_reach_scaled): the reach times the closure gate's
+        tightening, the data's residual scale, so it is judged as the gate is: where the
+        stated covariances overstate the noise 560-fold (gtsam's w10000, unit
+        information), every random closure within 44 m was within an unscaled reach, and
+        the probe held 1,000 of them (5-6 s per 5-iteration solve, 1.2 s without them).
         """
         w = self.config.probe_min_dcs_weight
-        reach = max(self.config.dcs_phi * (2.0 / math.sqrt(w) - 1.0), gate)
+        reach = max(self.config.dcs_phi * scale * (2.0 / math.sqrt(w) - 1.0), gate)
         index = p.closure_index
 
         def within(at: np.ndarray, among: frozenset[Cid]) -> frozenset[Cid]:

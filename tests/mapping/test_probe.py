@@ -118,9 +118,14 @@ def test_a_lone_random_closure_the_probe_bends_the_map_to_is_not_admitted(
     of intel, seeds 0-4, such closures cost 0.17-0.50 m of ATE)."""
     bench = load_bench()
     sp = bench.split(_graph(shared_data, "intel", 900), 3, 0.7, seed=seed)
-    # the failure: it gets in (and stays, without the data snooping of the settled set)
-    unconfirmed = _merge(bench, sp, probe_confirm=False, snoop_rounds=0)
+    # the failure: it gets in (and stays, without the data snooping of the settled set),
+    # with the probe's reach in the stated covariances' units
+    unconfirmed = _merge(bench, sp, probe_confirm=False, snoop_rounds=0,
+                         probe_reach_scaled=False)
     assert _decided(unconfirmed, sp)[0], "the probe admitted no outlier without the check"
+    # at the data's residual scale it is out of the probe's reach in the first place
+    scaled = _merge(bench, sp, probe_confirm=False, snoop_rounds=0)
+    assert not _decided(scaled, sp)[0]
     r = _merge(bench, sp)
     assert r.converged, r.message
     outliers_in, true_out = _decided(r, sp)
@@ -152,9 +157,9 @@ def test_the_probe_holds_at_most_probe_max_per_pose_candidates_per_pose(
     sizes: list[int] = []
     real = MapMerger._probe_solve
 
-    def spy(self, p, accepted, estimate, loose, cands, gate, round_cap):  # type: ignore[no-untyped-def]
+    def spy(self, p, accepted, estimate, loose, cands, *rest):  # type: ignore[no-untyped-def]
         sizes.append(len(cands))
-        return real(self, p, accepted, estimate, loose, cands, gate, round_cap)
+        return real(self, p, accepted, estimate, loose, cands, *rest)
 
     monkeypatch.setattr(MapMerger, "_probe_solve", spy)
     r = _merge(bench, sp, probe_max_per_pose=10.0)  # no pose cap: the accepted count binds
@@ -183,9 +188,9 @@ def test_the_probe_solves_only_the_candidates_within_dcs_reach(
     real_fv = merger._factors_and_values
     ranked: list[int] = []
 
-    def spy(self, p, accepted, estimate, loose, cands, gate, round_cap):  # type: ignore[no-untyped-def]
+    def spy(self, p, accepted, estimate, loose, cands, *rest):  # type: ignore[no-untyped-def]
         ranked.append(len(cands))
-        return real(self, p, accepted, estimate, loose, cands, gate, round_cap)
+        return real(self, p, accepted, estimate, loose, cands, *rest)
 
     def spy_fv(p, accepted, estimate, kernel, probed=frozenset()):  # type: ignore[no-untyped-def]
         if probed:
@@ -376,3 +381,49 @@ def test_the_vectorised_closure_chi2_is_each_closures_factor_error(manhattan_sli
     assert abs(np.median(ratio) - 1.0) < 0.05  # would be metres off: chi2 in thousands
     ends = p._closure_arrays.ends  # type: ignore[union-attr]
     assert len(ends) == len(set(ends)) <= 2 * len(p.closures)  # each keyframe read once
+
+
+def test_the_probes_reach_is_judged_at_the_datas_residual_scale(
+        manhattan_slice, ref, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Covariances that overstate the noise (every one of manhattan's 10,000x here, as unit
+    information does on gtsam's w10000) put random closures within the DCS reach of the
+    stated chi2: the probe held 1,000 of them on w10000. With probe_reach_scaled the reach
+    is tightened as the closure gate is, by the data's residual scale: a probe's first
+    solve holds fewer candidates (later tiers bring in those its solve moves within
+    reach), the merge is as good, and where the gate is not tightened (the file's own
+    covariances) nothing changes."""
+    import droneswarm.mapping.merger as merger
+
+    bench = load_bench()
+    loose = PoseGraphData(dim=manhattan_slice.dim, poses=manhattan_slice.poses,
+                          edges=[(i, j, rel, cov * 1e4)
+                                 for i, j, rel, cov in manhattan_slice.edges])
+    sp = bench.split(loose, 3, 0.9, seed=3)
+    real_fv = merger._factors_and_values
+    held: list[int] = []
+
+    def spy_fv(p, accepted, estimate, kernel, probed=frozenset()):  # type: ignore[no-untyped-def]
+        if probed:
+            held.append(len(probed))
+        return real_fv(p, accepted, estimate, kernel, probed)
+
+    monkeypatch.setattr(merger, "_factors_and_values", spy_fv)
+    results, sizes = [], []
+    for scaled in (False, True):
+        held.clear()
+        r = _merge(bench, sp, probe_reach_scaled=scaled)
+        assert r.converged, r.message
+        results.append(_score(bench, r, sp, ref))
+        sizes.append(list(held))
+    (ate0, precision0, _), (ate1, precision1, recall1) = results
+    # each probe's first solve holds the candidates within reach of the estimate it starts
+    # from: fewer at the data's scale (the merge here: 47 against 30)
+    assert sizes[0] and sizes[1] and sizes[1][0] < sizes[0][0], sizes
+    assert ate1 <= ate0 + 1e-3 and precision1 >= precision0 - 0.01 and recall1 >= 0.999, (
+        results)
+    own = bench.split(manhattan_slice, 3, 0.9, seed=3)
+    a = _merge(bench, own, probe_reach_scaled=False)
+    b = _merge(bench, own, probe_reach_scaled=True)
+    assert a.message == b.message
+    assert all(np.array_equal(a.keyframe_poses_world[d], b.keyframe_poses_world[d])
+               for d in a.keyframe_poses_world)
