@@ -14,10 +14,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
+from test_agreement_batched import pair, transform
 
 from droneswarm.mapping import MappingConfig
 from droneswarm.mapping.consistency import PairNoise, consistency_matrix, consistency_of
-from tests.mapping.test_agreement_batched import pair, transform
 
 
 @settings(max_examples=40, deadline=None, derandomize=True)
