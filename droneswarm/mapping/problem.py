@@ -586,13 +586,17 @@ class MergeProblem:
                 dd = self.data[cid[1]]
                 for k in dd.o_kf[dd.o_tag == cid[2]]:
                     mark(cid[1], int(k), 1)
-        keys = {d: np.array(sorted(k for k, v in m.items() if v > 0), dtype=np.int64)
-                for d, m in marks.items()}
+        self_w = np.array([1 if cl.cid in accepted else 0 for cl in self.closures])
+        ends = np.array(own, dtype=np.int64).reshape(n, 4)  # (drone a, kf a, drone b, kf b)
         lengths = np.zeros((n, 2))
-        for i, (cl, (da, ka, db, kb)) in enumerate(zip(self.closures, own, strict=True)):
-            self_w = 1 if cl.cid in accepted else 0
-            lengths[i, 0] = self._gap_m(da, ka, marks[da], keys[da], self_w)
-            lengths[i, 1] = self._gap_m(db, kb, marks[db], keys[db], self_w)
+        for d, m in marks.items():
+            keys = np.array(sorted(k for k, v in m.items() if v > 0), dtype=np.int64)
+            counts = np.array([m[int(k)] for k in keys], dtype=np.int64)
+            for side in (0, 1):
+                sel = np.flatnonzero(ends[:, 2 * side] == d)
+                if len(sel):
+                    lengths[sel, side] = _gaps_m(self._path_m(d), ends[sel, 2 * side + 1],
+                                                 self_w[sel], keys, counts)
         var_t = np.zeros(n)
         var_r = np.zeros(n)
         for i, (da, _, db, _) in enumerate(own):
@@ -652,20 +656,6 @@ class MergeProblem:
         adj = consistency_of(len(idx), p_m, q_m, h_m, o_m, noise, self.config)
         deg = adj.sum(axis=1) - 1
         return {self.closures[i].cid for i, dgr in zip(idx, deg, strict=True) if dgr >= 1}
-
-    def _gap_m(self, d: int, k: int, marks: dict[int, int], keys: np.ndarray,
-               self_w: int) -> float:
-        """Path distance from keyframe k of d to the nearest marked keyframe (own mark of
-        weight self_w at k discounted); the whole path when nothing else is marked."""
-        path = self._path_m(d)
-        if marks.get(k, 0) - self_w > 0:
-            return 0.0
-        pos = int(np.searchsorted(keys, k))
-        best = float(path[-1]) if len(path) else 0.0
-        for j in (pos - 1, pos, pos + 1):
-            if 0 <= j < len(keys) and keys[j] != k:
-                best = min(best, abs(float(path[keys[j]]) - float(path[k])))
-        return best
 
     def verify(self, values: gtsam.Values, adaptive: bool = True,
                accepted: set[Cid] | None = None) -> tuple[set[Cid], dict[Cid, float]]:
@@ -731,3 +721,28 @@ class MergeProblem:
                 self.known[d] = False
                 self.quarantined.add(d)
                 ok.difference_update(cids)
+
+
+def _gaps_m(path: np.ndarray, ks: np.ndarray, self_w: np.ndarray, keys: np.ndarray,
+            counts: np.ndarray) -> np.ndarray:
+    """(len(ks),) path distance from each keyframe ks[i] of one drone to the nearest marked
+    keyframe (keys, sorted, each marked counts times; ks[i]'s own mark of weight self_w[i]
+    discounted): 0 where another constraint marks ks[i] itself, the whole path when
+    nothing else is marked. path: (n_kf,) distance travelled up to each keyframe. One
+    array pass per drone: the verification asks it of every closure's two ends each round
+    (w10000: 2.8 million calls, 12 s of a 157 s merge, one at a time)."""
+    n_keys = len(keys)
+    best = np.full(len(ks), float(path[-1]) if len(path) else 0.0)
+    if n_keys == 0:
+        return best
+    pos = np.searchsorted(keys, ks)
+    at = np.minimum(pos, n_keys - 1)
+    here = (pos < n_keys) & (keys[at] == ks)
+    others = np.where(here, counts[at], 0) - self_w > 0  # another constraint marks ks[i]
+    at_k = path[ks]
+    for off in (-1, 0, 1):
+        j = pos + off
+        jj = np.clip(j, 0, n_keys - 1)
+        ok = (j >= 0) & (j < n_keys) & (keys[jj] != ks)
+        best = np.where(ok, np.minimum(best, np.abs(path[keys[jj]] - at_k)), best)
+    return np.where(others, 0.0, best)
