@@ -139,11 +139,12 @@ def consistency_of(m: int, p_m: np.ndarray, q_m: np.ndarray, h: np.ndarray,
     n = len(p_m)
     head = np.arange(m)
     out = np.zeros((m, n), dtype=bool)
-    back = np.zeros((n, m), dtype=bool)  # each row j against the first m columns
     for i0 in range(0, m, _CHUNK):
         rows = head[i0:i0 + _CHUNK]
         out[rows] = consistency_rows(rows, p_m, q_m, h, oriented, noise, config)
-    for j0 in range(0, n, _CHUNK):
+    back = np.zeros((n, m), dtype=bool)  # each row j against the first m columns
+    back[:m] = out[:, :m]  # the first m rows are computed above
+    for j0 in range(m, n, _CHUNK):
         rows = np.arange(j0, min(n, j0 + _CHUNK))
         back[rows] = consistency_rows(rows, p_m, q_m, h, oriented, noise, config, cols=head)
     out &= back.T
