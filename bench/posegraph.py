@@ -101,6 +101,16 @@ def bench_config(dim: int) -> MappingConfig:
     return MappingConfig(gravity_aligned=False, compute_marginals=False, **extra)
 
 
+def reference_starts(text: str) -> tuple[str, ...]:
+    """--reference-starts: a comma-separated subset of REFERENCE_STARTS."""
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    bad = [n for n in names if n not in REFERENCE_STARTS]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(
+            f"--reference-starts {text!r}: need one or more of {', '.join(REFERENCE_STARTS)}")
+    return names
+
+
 def parse_override(text: str) -> tuple[str, object]:
     """KEY=VALUE of a MappingConfig field, VALUE typed as the field's default."""
     key, sep, value = text.partition("=")
@@ -120,18 +130,21 @@ def parse_override(text: str) -> tuple[str, object]:
 
 
 # -- reference and split --
-def reference(data: PoseGraphData
+REFERENCE_STARTS = ("odometry", "chordal", "lago")
+
+
+def reference(data: PoseGraphData, starts: tuple[str, ...] = REFERENCE_STARTS
               ) -> tuple[np.ndarray, dict[str, float], str, dict[str, str]]:
     """(N, 4, 4) outlier-free centralized optimum (poses in id order), the cost reached
-    from each start, the winning start (lowest final cost), and why each start that gave
-    no cost failed."""
+    from each start (of starts; LAGO only in 2D), the winning start (lowest final cost),
+    and why each start that gave no cost failed."""
     ids = sorted(data.poses)
     graph = gtsam.NonlinearFactorGraph()
     graph.add(F.prior(ids[0], data.poses[ids[0]], 1e-6, 1e-6, data.dim))
     for i, j, rel, cov in data.edges:
         graph.add(F.between(i, j, rel, F.gaussian(cov), data.dim))
     cfg = MappingConfig(lm_max_iterations=500)
-    starts = ["odometry", "chordal"] + (["lago"] if data.dim == 2 else [])
+    starts = tuple(n for n in starts if n != "lago" or data.dim == 2)
     costs: dict[str, float] = {}
     failed: dict[str, str] = {}
     best: tuple[float, str, gtsam.Values] | None = None
@@ -480,6 +493,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="verification policy of 'ours' (default: MappingConfig's)")
     ap.add_argument("--config", action="append", default=[], type=parse_override,
                     metavar="KEY=VALUE", help="a MappingConfig field for 'ours' (repeatable)")
+    ap.add_argument("--reference-starts", default=",".join(REFERENCE_STARTS),
+                    type=reference_starts, metavar="A,B",
+                    help="the starts the reference optimum is the best of (default: all "
+                         "three; on gtsam's w20000 LM from odometry runs past 10 CPU "
+                         "minutes, from chordal 7 s)")
     ap.add_argument("--world", action="store_true",
                     help="the synthetic 4-drone world table instead of the g2o datasets")
     args = ap.parse_args(argv)
@@ -528,7 +546,7 @@ def table(args: argparse.Namespace, seeds: list[int]) -> None:
         for msg in (data.errors + data.refused)[:3]:
             print(f"#   {msg}")
         t0 = time.perf_counter()
-        ref, costs, start, failed = reference(data)
+        ref, costs, start, failed = reference(data, args.reference_starts)
         cost_s = ", ".join(f"{k} {v:.6g}" for k, v in costs.items())
         print(f"# {name}: reference from the {start} start (cost from each start: {cost_s}; "
               f"{time.perf_counter() - t0:.1f} s){'' if name in TUNED else '  [not tuned on]'}",
