@@ -79,6 +79,12 @@ class MappingConfig:
     # ... and the candidates the DCS solve left over the gate that agree (as probe_confirm
     # asks) are solved once more at full weight with the accepted set (MapMerger._probe_plain)
     probe_plain: bool = True
+    # ... and so are candidates beyond the DCS reach that at least this many others of
+    # their drone pair agree with, no drift allowed between them (a revisit closed by
+    # several closures at once; 0: off). The DCS solve cannot pull them (gtsam's w20000
+    # K=3 p 0: 13 adjacent true closures at chi2 1.1e4-1.6e4, drone 2 28 m off), and
+    # random closures are not revisits of one another
+    probe_far_agree: int = 2
     leave_one_out: bool = False  # accepted closures must be predicted by the others
     # once the accepted set settles (batch merges), the accepted closure the others predict
     # worst (deleted-residual chi2) is dropped while it fails the closure gate, up to this
@@ -122,6 +128,12 @@ class MappingConfig:
     lm_round_tol: float = 1e-5
     lm_round_iterations: int = 5  # per verification round (and probe); the settled set is
     # solved out in full
+    # the batch answer is also solved from a chordal start of the accepted graph and that
+    # one kept when its error is lower by more than this fraction of it (of 1 at least;
+    # 0 < margin < 1), when an odometry edge fails the pose gate at the converged answer
+    # (MapMerger._strain; pose graphs only; mapping.solver.chordal_second_start)
+    second_start: bool = True
+    second_start_margin: float = 1e-3
     isam_relinearize_threshold: float = 0.01
     isam_extra_updates: int = 3
     compute_marginals: bool = True
@@ -158,6 +170,12 @@ class MappingConfig:
         if not 0.0 <= self.snoop_min_chi2 < 1.0:
             raise ConfigError(f"MappingConfig.snoop_min_chi2 must be in [0, 1), "
                               f"got {self.snoop_min_chi2}")
+        if not 0.0 < self.second_start_margin < 1.0:
+            raise ConfigError(f"MappingConfig.second_start_margin must be in (0, 1), "
+                              f"got {self.second_start_margin}")
+        if int(self.probe_far_agree) < 0:
+            raise ConfigError(f"MappingConfig.probe_far_agree must be >= 0, "
+                              f"got {self.probe_far_agree}")
         if int(self.snoop_rounds) < 0:
             raise ConfigError(f"MappingConfig.snoop_rounds must be >= 0, got {self.snoop_rounds}")
         if not 0.5 < self.chi2_quantile < 1.0:

@@ -61,7 +61,13 @@ from droneswarm.mapping.geometry import from_gtsam, inverse, project_yaw
 from droneswarm.mapping.leave_one_out import innovation_chi2, loo_chi2
 from droneswarm.mapping.problem import Cid, FramePrior, MergeProblem, refine_local
 from droneswarm.mapping.results import ConstraintReport, MergeResult
-from droneswarm.mapping.solver import IsamSession, SolveOutcome, solve_lm, solve_lm_round
+from droneswarm.mapping.solver import (
+    IsamSession,
+    SolveOutcome,
+    chordal_second_start,
+    solve_lm,
+    solve_lm_round,
+)
 from droneswarm.mapping.store import DroneStore
 from droneswarm.mapping.submap import Submap
 
@@ -250,6 +256,21 @@ class MapMerger:
             estimate = outcome.values
             _, chi = p.verify(estimate)
         assert outcome is not None and estimate is not None
+        strain = (self._strain(p, accepted, estimate)
+                  if session is None and self.config.second_start and outcome.converged
+                  and any(c[0] == "closure" for c in accepted) else None)
+        if strain is not None:
+            wanted, _ = _factors_and_values(p, accepted, estimate, "none")
+            second = chordal_second_start(_graph_of(wanted), estimate, outcome.error, p.dim,
+                                          self.config)
+            note = (f"; an odometry edge at chi2 {strain[1]:.3g} over the gate "
+                    f"{p.gate_pose:.3g} ({strain[0]})")
+            if second is not None and second.values is not None:
+                outcome, estimate = second, second.values
+                _, chi = p.verify(estimate)
+                outcome.message += note
+            else:
+                outcome.message += note + ": a chordal start did no better"
         result = self._read_out(p, estimate, accepted, chi, session)
         result.converged = outcome.converged
         result.incremental = session is not None
@@ -303,6 +324,8 @@ class MapMerger:
         region ask for the same correction of it, a random closure that the DCS solve
         bent the map towards asks for its own (on intel such closures fit within 0.06 of
         chi2 at the probe's solve and cost 0.17-0.50 m of ATE).
+        Candidates beyond the DCS solve's reach join the plain tier when they are a
+        revisit closed several times (_far_revisits, probe_far_agree).
         """
         innov = p.innovation_chi2(estimate, accepted)
         ranked = sorted((float(innov[i]), cl.cid) for i, cl in enumerate(p.closures)
@@ -318,24 +341,27 @@ class MapMerger:
         # the data's residual scale: how far the gate is tightened below the nominal one
         scale = min(1.0, gate / p.gate(p.dof)) if self.config.probe_reach_scaled else 1.0
         active = self._probe_solve(p, accepted, estimate, loose, cands, gate, round_cap, scale)
-        if active is None:
+        chi, probed = active if active is not None else ({}, frozenset())
+        far = (self._far_revisits(p, estimate, cands - probed, gate)
+               if self.config.probe_plain else frozenset())
+        if active is None and not far:
             return set()
-        chi, probed = active
         held = _by_pair(p, [i for i, cl in enumerate(p.closures) if cl.cid in accepted]
                         if self.config.probe_support else [])
         if self.config.probe_plain:
             chi = self._probe_plain(p, accepted, estimate, loose, chi, probed, held, gate,
-                                    round_cap)
+                                    round_cap, far)
+        probed |= far
         passed = [i for i, cl in enumerate(p.closures)
-                  if cl.cid in probed and chi[cl.cid] < gate]
+                  if cl.cid in probed and chi.get(cl.cid, math.inf) < gate]
         if not self.config.probe_confirm:
             return {p.closures[i].cid for i in passed}
         return _agreeing(p, estimate, _by_pair(p, passed), held)
 
     def _probe_plain(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
                      loose: np.ndarray, chi: dict[Cid, float], probed: frozenset[Cid],
-                     held: dict[tuple[int, int], list[int]], gate: float, round_cap: int
-                     ) -> dict[Cid, float]:
+                     held: dict[tuple[int, int], list[int]], gate: float, round_cap: int,
+                     far: frozenset[Cid] = frozenset()) -> dict[Cid, float]:
         """The probe's plain tier: chi with the probed closures that the DCS solve left
         over the gate but that agree with another of them or with an accepted closure of
         their drone pair (as the probe's confirmation asks) set to their chi2 at a plain
@@ -351,10 +377,13 @@ class MapMerger:
         21), as a random closure, off in every direction, does not (parking-garage: 0.9-3
         against its calibrated 0.004; agreement alone let 166 of them into one such
         solve). Agreement then keeps lone ones out; whatever passes is still confirmed
-        and on probation. loose: MergeProblem.loose_closure_chi2 at estimate."""
+        and on probation. loose: MergeProblem.loose_closure_chi2 at estimate. far: the
+        candidates beyond the DCS solve's reach that are revisits (_far_revisits), held
+        with them."""
         index = p.closure_index
         stuck = _by_pair(p, [index[c] for c in sorted(probed)
-                             if chi[c] >= gate and loose[index[c]] <= gate])
+                             if chi[c] >= gate and loose[index[c]] <= gate]
+                         + [index[c] for c in sorted(far)])
         group = _agreeing(p, estimate, stuck, held)
         if not group:
             return chi
@@ -364,6 +393,28 @@ class MapMerger:
             return chi
         plain = p.chi2(out.values)
         return {**chi, **{c: plain[c] for c in group}}
+
+    def _far_revisits(self, p: MergeProblem, estimate: gtsam.Values, beyond: frozenset[Cid],
+                      gate: float) -> frozenset[Cid]:
+        """The candidates beyond the DCS solve's reach (beyond: closure ids) that at least
+        probe_far_agree others of them in their drone pair agree with, no drift allowed
+        (PCM at estimate): one revisit closed by several closures at once.
+
+        A bent region's true closures can start so far off (gtsam's w20000, K=3 p 0: 13
+        adjacent closures between drones 0 and 2 at chi2 1.1e4-1.6e4, their residual at
+        the outlier-free optimum 0.001-0.15) that no DCS weight pulls them, and, failing
+        in every direction, the plain tier's precise-direction rule does not hold them
+        either. A revisit closed several times agrees with itself without any drift,
+        which random closures, each between its own pair of places, do not."""
+        need = self.config.probe_far_agree
+        if need < 1 or len(beyond) < 1 + need:
+            return frozenset()
+        index = p.closure_index
+        out: set[Cid] = set()
+        for pair, idx in sorted(_by_pair(p, [index[c] for c in sorted(beyond)]).items()):
+            if len(idx) > need:
+                out |= p._confirmed(estimate, pair, idx, min_agree=need)
+        return frozenset(out)
 
     def _probe_solve(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values,
                      loose: np.ndarray, cands: frozenset[Cid], gate: float, round_cap: int,
@@ -488,6 +539,26 @@ class MapMerger:
             return None
         p.gate_loo = min(p.gate_loo, gate)
         return current, solved
+
+    def _strain(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values
+                ) -> tuple[tuple, float] | None:
+        """The trusted edge (odometry, the drones' own known closures, links) that fails
+        the pose gate worst at estimate, as (its id, its chi2), or None when all pass.
+
+        Verification judges only the closures; an odometry edge far over the gate at a
+        converged solve says the estimate is strained, the mark of another basin than
+        the optimum (gtsam's w20000, K=3 p 0: an odometry edge at chi2 30 against a gate
+        of 12.5, the estimate 28 m off where a chordal start finds the optimum)."""
+        wanted, _ = _factors_and_values(p, accepted, estimate, "none")
+        worst: tuple[tuple, float] | None = None
+        gate = p.gate_pose
+        for fid, f in wanted:
+            if fid[0] not in ("edge", "link"):  # a drone's own edges, odometry across drones
+                continue
+            chi2 = 2.0 * float(f.error(estimate))
+            if chi2 > gate and (worst is None or chi2 > worst[1]):
+                worst = (fid, chi2)
+        return worst
 
     def _detach_unlinked(self, p: MergeProblem, accepted: set[Cid]) -> bool:
         """Aligned drones that no accepted constraint joins to the root lose their frame

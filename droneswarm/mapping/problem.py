@@ -620,13 +620,13 @@ class MergeProblem:
 
     def _confirmed(self, values: gtsam.Values, pair: tuple[int, int],
                    idx: list[int], drift: bool = False,
-                   support: tuple[int, ...] = ()) -> set[Cid]:
-        """The closures of idx (indices into self.closures) consistent with at least one
-        other of idx or of support (with drift: the pair's drift between them allowed,
-        else none)."""
+                   support: tuple[int, ...] = (), min_agree: int = 1) -> set[Cid]:
+        """The closures of idx (indices into self.closures) consistent with at least
+        min_agree others of idx or of support (with drift: the pair's drift between them
+        allowed, else none)."""
         mine = set(idx)
         rows = list(idx) + [i for i in support if i not in mine]
-        if len(idx) < 1 or len(rows) < 2:
+        if len(idx) < 1 or len(rows) < 1 + min_agree:
             return set()
         r, s = pair
         ps, qs, hs, vt, vr = [], [], [], [], []
@@ -655,7 +655,8 @@ class MergeProblem:
         p_m, q_m, h_m, o_m = c.arrays()
         adj = consistency_of(len(idx), p_m, q_m, h_m, o_m, noise, self.config)
         deg = adj.sum(axis=1) - 1
-        return {self.closures[i].cid for i, dgr in zip(idx, deg, strict=True) if dgr >= 1}
+        return {self.closures[i].cid for i, dgr in zip(idx, deg, strict=True)
+                if dgr >= min_agree}
 
     def verify(self, values: gtsam.Values, adaptive: bool = True,
                accepted: set[Cid] | None = None) -> tuple[set[Cid], dict[Cid, float]]:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import sys
 from dataclasses import dataclass
+from typing import Any
 
 import gtsam
 import numpy as np
@@ -218,6 +219,65 @@ def solve_lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
     elif dim is not None:
         msg += "; GTSAM could not build a chordal start"
     return SolveOutcome(values, False, f"{msg}; returned the best estimate", its, err)
+
+
+_BETWEEN = (gtsam.BetweenFactorPose2, gtsam.BetweenFactorPose3)
+_PRIOR = (gtsam.PriorFactorPose2, gtsam.PriorFactorPose3)
+
+
+def chordal_second_start(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                         error: float, dim: int, config: MappingConfig
+                         ) -> SolveOutcome | None:
+    """LM on graph from a chordal start of its between factors (priors ignored by the
+    start, held by LM), aligned on the lowest key of values; the outcome when it converges
+    to an error lower than `error` (values' own) by more than config.second_start_margin
+    times max(error, 1) (numerical noise at an optimum is no second answer), else None. None too when graph holds any factor but pose betweens and
+    priors (tag observations, attitude factors: the start would ignore what fixes them),
+    or the start or LM fails.
+
+    A merge grows its estimate round by round from the frames' alignment; where a drone
+    was bent far before the closures that hold it were admitted, LM from there can settle
+    in another basin than the same graph reaches from a chordal start (gtsam's w20000, K=3
+    p 0, every closure accepted: error 295.3 against 221.2, drone 2 28 m off)."""
+    from droneswarm.mapping.errors import MappingError
+    from droneswarm.mapping.geometry import from_gtsam, to_gtsam
+    from droneswarm.mapping.initialization import chordal
+
+    edges = []
+    for i in range(graph.size()):
+        f = graph.at(i)
+        if isinstance(f, _BETWEEN):
+            ends = f.keys()
+            model: Any = f.noiseModel()
+            if not hasattr(model, "covariance"):  # a robust kernel: not a plain Gaussian
+                return None
+            edges.append((int(ends[0]), int(ends[1]), from_gtsam(f.measured()),
+                          np.asarray(model.covariance(), dtype=np.float64)))
+        elif not isinstance(f, _PRIOR):
+            return None
+    keys = sorted(int(k) for k in values.keys())
+    if not edges or not keys:
+        return None
+    try:
+        start = chordal(keys, edges, dim)
+    except (MappingError, RuntimeError, np.linalg.LinAlgError):
+        return None
+    get = values.atPose2 if dim == 2 else values.atPose3
+    shift = from_gtsam(get(keys[0])) @ np.linalg.inv(start[keys[0]])
+    initial = gtsam.Values()
+    for k in keys:
+        initial.insert(k, to_gtsam(shift @ start[k], dim))
+    try:
+        v2, its, converged = _lm(graph, initial, config)
+    except RuntimeError:
+        return None
+    err2 = float(graph.error(v2))
+    if not (converged and math.isfinite(err2)
+            and err2 < error - config.second_start_margin * max(error, 1.0)):
+        return None
+    return SolveOutcome(v2, True, f"LM converged in {its} iterations from a chordal start "
+                        f"(error {err2:.6g}, against {error:.6g} from the rounds' estimate)",
+                        its, err2)
 
 
 def _merged(base: gtsam.Values, poses: gtsam.Values) -> gtsam.Values:

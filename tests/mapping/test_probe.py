@@ -301,8 +301,8 @@ def test_agreeing_closures_the_dcs_solve_leaves_far_come_back_at_full_weight(
     groups: list[set] = []
     real = merger_mod.MapMerger._probe_plain
 
-    def spy(self, pr, accepted, estimate, loose, chi, probed, held, gate, cap):  # type: ignore[no-untyped-def]
-        out = real(self, pr, accepted, estimate, loose, chi, probed, held, gate, cap)
+    def spy(self, pr, accepted, estimate, loose, chi, probed, held, gate, cap, *rest):  # type: ignore[no-untyped-def]
+        out = real(self, pr, accepted, estimate, loose, chi, probed, held, gate, cap, *rest)
         groups.append({c for c in out if out[c] != chi[c]})
         return out
 
