@@ -267,6 +267,8 @@ class MapMerger:
                     f"{p.gate_pose:.3g} ({strain[0]})")
             if second is not None and second.values is not None:
                 outcome, estimate = second, second.values
+                accepted, outcome, estimate = self._reverify(p, accepted, banned, outcome,
+                                                             estimate)
                 _, chi = p.verify(estimate)
                 outcome.message += note
             else:
@@ -539,6 +541,34 @@ class MapMerger:
             return None
         p.gate_loo = min(p.gate_loo, gate)
         return current, solved
+
+    def _reverify(self, p: MergeProblem, accepted: set[Cid], banned: set[Cid],
+                  outcome: SolveOutcome, estimate: gtsam.Values
+                  ) -> tuple[set[Cid], SolveOutcome, gtsam.Values]:
+        """Verification rounds (the pruning gates) from an estimate in another basin
+        than the one the accepted set was decided in: closures rejected there may pass
+        here, accepted ones may fail; once the set settles, one probe (_probe) of the
+        rejected ones at this estimate, whose admissions must pass the next round. At
+        most verify_rounds solves, each in full. Banned closures stay out.
+        (accepted, outcome, estimate)."""
+        probed = self.config.probe_rounds < 1
+        cap = min(self.config.probe_iterations, self.config.lm_max_iterations)
+        for _ in range(self.config.verify_rounds):
+            new, _ = p.verify(estimate, adaptive=True)
+            new -= banned
+            if new == accepted:
+                if probed:
+                    break
+                probed = True
+                admitted = self._probe(p, accepted, estimate, cap) - banned
+                if not admitted:
+                    break
+                new = accepted | admitted
+            nxt = self._solve(p, new, estimate, "none", None)
+            if nxt.values is None or not nxt.converged:
+                break
+            accepted, outcome, estimate = new, nxt, nxt.values
+        return accepted, outcome, estimate
 
     def _strain(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values
                 ) -> tuple[tuple, float] | None:

@@ -231,9 +231,9 @@ def chordal_second_start(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values
     """LM on graph from a chordal start of its between factors (priors ignored by the
     start, held by LM), aligned on the lowest key of values; the outcome when it converges
     to an error lower than `error` (values' own) by more than config.second_start_margin
-    times max(error, 1) (numerical noise at an optimum is no second answer), else None. None too when graph holds any factor but pose betweens and
-    priors (tag observations, attitude factors: the start would ignore what fixes them),
-    or the start or LM fails.
+    times max(error, 1) (numerical noise at an optimum is no second answer), else None.
+    None too when graph holds any factor but pose betweens and priors (tag observations,
+    attitude factors: the start would ignore what fixes them), or the start or LM fails.
 
     A merge grows its estimate round by round from the frames' alignment; where a drone
     was bent far before the closures that hold it were admitted, LM from there can settle

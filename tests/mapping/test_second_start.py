@@ -136,3 +136,40 @@ def test_the_strain_is_the_worst_trusted_edge_over_the_gate(shared_data: Path) -
     dd = p.data[1]
     assert 50 in (int(dd.e_from[e]), int(dd.e_to[e]))
     assert chi2 > p.gate_pose and (calm is None or chi2 > 100 * calm[1])
+
+
+def test_a_set_decided_in_another_basin_is_verified_again(shared_data: Path) -> None:
+    """After a second start is kept, closures rejected at the old estimate that pass at the
+    new one come back, banned ones stay out, and no outlier gets in (manhattan's first 600
+    poses, K=3 p 0.3: the merge's own accepted set with five true closures taken out)."""
+    from droneswarm.mapping import merger as merger_mod
+
+    path = shared_data / "posegraph" / "manhattan.g2o"
+    if not path.is_file():
+        pytest.skip(f"{path} is missing (set DRONESWARM_SHARED_DATA)")
+    d = read_g2o(path, strict=False)
+    n = 600
+    data = PoseGraphData(dim=d.dim, poses={i: d.poses[i] for i in range(n)},
+                         edges=[e for e in d.edges if e[0] < n and e[1] < n])
+    bench = load_bench()
+    sp = bench.split(data, 3, 0.3, seed=0)
+    m = MapMerger(bench.bench_config(2))
+    for s in sp.submaps:
+        m.add_submap(s)
+    r = m.optimize(incremental=False)
+    p = m._last_problem
+    kept = {("closure", c.drone_id, c.item) for c in r.constraints
+            if c.kind == "closure" and c.status == "accepted"}
+    wanted, initial = merger_mod._factors_and_values(p, kept, None, "none")
+    solved = solve_lm(merger_mod._graph_of(wanted), initial, m.config)
+    assert solved.values is not None and solved.converged
+    settled, _ = p.verify(solved.values, adaptive=True)
+    true = sorted(c for c in settled if c[0] == "closure" and c not in sp.outliers)
+    assert len(true) > 20
+    taken, banned = set(true[:5]), {true[5]}
+    start = settled - taken - banned
+    accepted, outcome, _ = m._reverify(p, start, banned, solved, solved.values)
+    assert taken <= accepted, sorted(taken - accepted)
+    assert not banned & accepted
+    assert not accepted & sp.outliers
+    assert outcome.converged
