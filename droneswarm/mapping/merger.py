@@ -263,8 +263,7 @@ class MapMerger:
             wanted, _ = _factors_and_values(p, accepted, estimate, "none")
             second = chordal_second_start(_graph_of(wanted), estimate, outcome.error, p.dim,
                                           self.config)
-            note = (f"; an odometry edge at chi2 {strain[1]:.3g} over the gate "
-                    f"{p.gate_pose:.3g} ({strain[0]})")
+            note = f"; an odometry edge strained to chi2 {strain[1]:.3g} ({strain[0]})"
             if second is not None and second.values is not None:
                 outcome, estimate = second, second.values
                 accepted, outcome, estimate = self._reverify(p, accepted, banned, outcome,
@@ -573,15 +572,19 @@ class MapMerger:
     def _strain(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values
                 ) -> tuple[tuple, float] | None:
         """The trusted edge (odometry, the drones' own known closures, links) that fails
-        the pose gate worst at estimate, as (its id, its chi2), or None when all pass.
+        the strain gate worst at estimate, as (its id, its chi2), or None when all pass.
 
         Verification judges only the closures; an odometry edge far over the gate at a
         converged solve says the estimate is strained, the mark of another basin than
-        the optimum (gtsam's w20000, K=3 p 0: an odometry edge at chi2 30 against a gate
-        of 12.5, the estimate 28 m off where a chordal start finds the optimum)."""
+        the optimum (gtsam's w20000, K=3 p 0: an odometry edge at chi2 30.5, the estimate
+        28 m off where a chordal start finds the optimum). The strain gate: the nominal
+        pose gate (21.1 there), or adaptive_gate_factor times the calibrated one where
+        that is lower (graphs whose covariances overstate the noise): an edge just over
+        the calibrated gate (sphere_smallnoise: 0.095 against 0.086) is the tail of the
+        noise, not a strain."""
         wanted, _ = _factors_and_values(p, accepted, estimate, "none")
         worst: tuple[tuple, float] | None = None
-        gate = p.gate_pose
+        gate = min(p.gate(p.dof), self.config.adaptive_gate_factor * p.gate_pose)
         for fid, f in wanted:
             if fid[0] not in ("edge", "link"):  # a drone's own edges, odometry across drones
                 continue
