@@ -1,4 +1,4 @@
-"""Shared test fixtures: where the public data lives."""
+"""Shared test fixtures: where the public data lives; hypothesis derandomized."""
 
 from __future__ import annotations
 
@@ -6,8 +6,15 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 ROOT = Path(__file__).resolve().parent.parent
+
+# Every property test draws the same examples on every run and machine (tests are
+# deterministic): derandomized, and no example database, so a failure found once is not
+# replayed only where it was found. A test's own @settings keeps these unless it says.
+settings.register_profile("droneswarm", derandomize=True, database=None)
+settings.load_profile("droneswarm")
 
 
 def shared_data_dir() -> Path:

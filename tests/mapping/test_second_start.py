@@ -25,6 +25,18 @@ N = 24
 R_M = 10.0
 
 
+@pytest.fixture(scope="module")
+def manhattan_600(shared_data: Path) -> PoseGraphData:
+    """manhattan's first 600 poses and the edges among them."""
+    path = shared_data / "posegraph" / "manhattan.g2o"
+    if not path.is_file():
+        pytest.skip(f"{path} is missing (set DRONESWARM_SHARED_DATA)")
+    d = read_g2o(path, strict=False)
+    n = 600
+    return PoseGraphData(dim=d.dim, poses={i: d.poses[i] for i in range(n)},
+                         edges=[e for e in d.edges if e[0] < n and e[1] < n])
+
+
 def _ring(winding: int, seed: int = 0) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values,
                                                 list[gtsam.Pose2]]:
     """A loop of N poses closed by odometry, and a start whose headings wind `winding`
@@ -61,7 +73,7 @@ def test_a_wound_loop_is_solved_from_a_chordal_start() -> None:
         assert math.hypot(got.x() - truth[i].x(), got.y() - truth[i].y()) < 1e-6
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, derandomize=True)
 @given(winding=st.integers(-2, 2), seed=st.integers(0, 2**16))
 def test_the_second_start_is_kept_only_when_it_is_lower(winding: int, seed: int) -> None:
     g, v, _ = _ring(winding, seed)
@@ -106,14 +118,9 @@ def test_second_start_margin_is_checked() -> None:
             MappingConfig(second_start_margin=bad)
 
 
-def test_the_strain_is_the_worst_trusted_edge_over_the_gate(shared_data: Path) -> None:
-    path = shared_data / "posegraph" / "manhattan.g2o"
-    if not path.is_file():
-        pytest.skip(f"{path} is missing (set DRONESWARM_SHARED_DATA)")
-    d = read_g2o(path, strict=False)
-    n = 600
-    data = PoseGraphData(dim=d.dim, poses={i: d.poses[i] for i in range(n)},
-                         edges=[e for e in d.edges if e[0] < n and e[1] < n])
+def test_the_strain_is_the_worst_trusted_edge_over_the_gate(
+        manhattan_600: PoseGraphData) -> None:
+    data = manhattan_600
     bench = load_bench()
     sp = bench.split(data, 3, 0.0, seed=0)
     m = MapMerger(dataclasses.replace(bench.bench_config(2)))
@@ -138,21 +145,15 @@ def test_the_strain_is_the_worst_trusted_edge_over_the_gate(shared_data: Path) -
     assert chi2 > p.gate_pose and (calm is None or chi2 > 100 * calm[1])
 
 
-def test_a_set_decided_in_another_basin_is_verified_again(shared_data: Path) -> None:
+def test_a_set_decided_in_another_basin_is_verified_again(
+        manhattan_600: PoseGraphData) -> None:
     """After a second start is kept, closures rejected at the old estimate that pass at the
     new one come back, banned ones stay out, and no outlier gets in (manhattan's first 600
     poses, K=3 p 0.3: the merge's own accepted set with five true closures taken out)."""
     from droneswarm.mapping import merger as merger_mod
 
-    path = shared_data / "posegraph" / "manhattan.g2o"
-    if not path.is_file():
-        pytest.skip(f"{path} is missing (set DRONESWARM_SHARED_DATA)")
-    d = read_g2o(path, strict=False)
-    n = 600
-    data = PoseGraphData(dim=d.dim, poses={i: d.poses[i] for i in range(n)},
-                         edges=[e for e in d.edges if e[0] < n and e[1] < n])
     bench = load_bench()
-    sp = bench.split(data, 3, 0.3, seed=0)
+    sp = bench.split(manhattan_600, 3, 0.3, seed=0)
     m = MapMerger(bench.bench_config(2))
     for s in sp.submaps:
         m.add_submap(s)
