@@ -81,10 +81,11 @@ class MappingConfig:
     probe_plain: bool = True
     # ... and so are candidates beyond the DCS reach that at least this many others of
     # their drone pair agree with, no drift allowed between them (a revisit closed by
-    # several closures at once; 0: off). The DCS solve cannot pull them (gtsam's w20000
-    # K=3 p 0: 13 adjacent true closures at chi2 1.1e4-1.6e4, drone 2 28 m off), and
-    # random closures are not revisits of one another
-    probe_far_agree: int = 2
+    # several closures at once; 0: off, the default). The DCS solve cannot pull them
+    # (gtsam's w20000 K=3 p 0: 13 adjacent true closures at chi2 1.1e4-1.6e4), but the
+    # second start below brings them back there too, and at 2 a random closure agreeing
+    # with true ones got into city10000 K=3 p 0.5 / 0.7 (1.26 -> 6.49 m, 7.55 -> 14.1 m)
+    probe_far_agree: int = 0
     leave_one_out: bool = False  # accepted closures must be predicted by the others
     # once the accepted set settles (batch merges), the accepted closure the others predict
     # worst (deleted-residual chi2) is dropped while it fails the closure gate, up to this

@@ -1,7 +1,8 @@
-"""The probe's far revisits (MapMerger._far_revisits, mapping.probe_far_agree): candidates
-beyond the DCS solve's reach are held at full weight only when at least probe_far_agree
-others of their drone pair agree with them with no drift allowed, as several closures of
-one revisit do and random closures, each between its own pair of places, do not."""
+"""The probe's far revisits (MapMerger._far_revisits, mapping.probe_far_agree: opt-in, 2
+here): candidates beyond the DCS solve's reach are held at full weight only when at least
+probe_far_agree others of their drone pair agree with them with no drift allowed, as
+several closures of one revisit do and random closures, each between its own pair of
+places, do not."""
 
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ def manhattan(shared_data: Path) -> PoseGraphData:
 def _problem(manhattan: PoseGraphData, k: int, p: float, seed: int, **over: object):  # type: ignore[no-untyped-def]
     bench = load_bench()
     sp = bench.split(manhattan, k, p, seed=seed)
-    m = MapMerger(dataclasses.replace(bench.bench_config(2), **over))
+    m = MapMerger(dataclasses.replace(bench.bench_config(2), **{"probe_far_agree": 2, **over}))
     for s in sp.submaps:
         m.add_submap(s)
     prob = m.problem()
