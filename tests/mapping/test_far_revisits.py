@@ -13,9 +13,10 @@ import pytest
 from bench_module import load_bench
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_probe import _graph
 
 from droneswarm.errors import ConfigError
-from droneswarm.mapping import MapMerger, MappingConfig, read_g2o
+from droneswarm.mapping import MapMerger, MappingConfig
 from droneswarm.mapping.g2o import PoseGraphData
 
 N_POSES = 800
@@ -23,12 +24,7 @@ N_POSES = 800
 
 @pytest.fixture(scope="module")
 def manhattan(shared_data: Path) -> PoseGraphData:
-    path = shared_data / "posegraph" / "manhattan.g2o"
-    if not path.is_file():
-        pytest.skip(f"{path} is missing (set DRONESWARM_SHARED_DATA)")
-    d = read_g2o(path, strict=False)
-    return PoseGraphData(dim=d.dim, poses={i: d.poses[i] for i in range(N_POSES)},
-                         edges=[e for e in d.edges if e[0] < N_POSES and e[1] < N_POSES])
+    return _graph(shared_data, "manhattan", N_POSES)
 
 
 def _problem(manhattan: PoseGraphData, k: int, p: float, seed: int, **over: object):  # type: ignore[no-untyped-def]

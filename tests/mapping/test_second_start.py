@@ -14,9 +14,10 @@ import pytest
 from bench_module import load_bench
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_probe import _graph
 
 from droneswarm.errors import ConfigError
-from droneswarm.mapping import MapMerger, MappingConfig, read_g2o
+from droneswarm.mapping import MapMerger, MappingConfig
 from droneswarm.mapping import factors as F
 from droneswarm.mapping.g2o import PoseGraphData
 from droneswarm.mapping.solver import chordal_second_start, solve_lm
@@ -28,13 +29,7 @@ R_M = 10.0
 @pytest.fixture(scope="module")
 def manhattan_600(shared_data: Path) -> PoseGraphData:
     """manhattan's first 600 poses and the edges among them."""
-    path = shared_data / "posegraph" / "manhattan.g2o"
-    if not path.is_file():
-        pytest.skip(f"{path} is missing (set DRONESWARM_SHARED_DATA)")
-    d = read_g2o(path, strict=False)
-    n = 600
-    return PoseGraphData(dim=d.dim, poses={i: d.poses[i] for i in range(n)},
-                         edges=[e for e in d.edges if e[0] < n and e[1] < n])
+    return _graph(shared_data, "manhattan", 600)
 
 
 def _ring(winding: int, seed: int = 0) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values,
