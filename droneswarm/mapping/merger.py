@@ -256,13 +256,14 @@ class MapMerger:
             estimate = outcome.values
             _, chi = p.verify(estimate)
         assert outcome is not None and estimate is not None
-        strain = (self._strain(p, accepted, estimate)
+        # self._last_wanted: the factors of the solve that gave estimate (_read_out reads
+        # the same)
+        strain = (self._strain(p, self._last_wanted, estimate)
                   if session is None and self.config.second_start and outcome.converged
                   and any(c[0] == "closure" for c in accepted) else None)
         if strain is not None:
-            wanted, _ = _factors_and_values(p, accepted, estimate, "none")
-            second = chordal_second_start(_graph_of(wanted), estimate, outcome.error, p.dim,
-                                          self.config)
+            second = chordal_second_start(_graph_of(self._last_wanted), estimate,
+                                          outcome.error, p.dim, self.config)
             note = f"; an odometry edge strained to chi2 {strain[1]:.3g} ({strain[0]})"
             if second is not None and second.values is not None:
                 outcome, estimate = second, second.values
@@ -569,10 +570,11 @@ class MapMerger:
             accepted, outcome, estimate = new, nxt, nxt.values
         return accepted, outcome, estimate
 
-    def _strain(self, p: MergeProblem, accepted: set[Cid], estimate: gtsam.Values
-                ) -> tuple[tuple, float] | None:
-        """The trusted edge (odometry, the drones' own known closures, links) that fails
-        the strain gate worst at estimate, as (its id, its chi2), or None when all pass.
+    def _strain(self, p: MergeProblem, wanted: list[tuple[Cid, F.Factor]],
+                estimate: gtsam.Values) -> tuple[tuple, float] | None:
+        """The trusted edge (odometry, the drones' own known closures, links) of wanted
+        (the factors solved for estimate) that fails the strain gate worst at estimate, as
+        (its id, its chi2), or None when all pass.
 
         Verification judges only the closures; an odometry edge far over the gate at a
         converged solve says the estimate is strained, the mark of another basin than
@@ -582,7 +584,6 @@ class MapMerger:
         that is lower (graphs whose covariances overstate the noise): an edge just over
         the calibrated gate (sphere_smallnoise: 0.095 against 0.086) is the tail of the
         noise, not a strain."""
-        wanted, _ = _factors_and_values(p, accepted, estimate, "none")
         worst: tuple[tuple, float] | None = None
         gate = min(p.gate(p.dof), self.config.adaptive_gate_factor * p.gate_pose)
         for fid, f in wanted:

@@ -23,6 +23,9 @@ import gtsam
 import numpy as np
 
 from droneswarm.mapping.config import MappingConfig
+from droneswarm.mapping.errors import MappingError
+from droneswarm.mapping.geometry import from_gtsam, to_gtsam
+from droneswarm.mapping.initialization import chordal
 
 
 @dataclass
@@ -239,10 +242,6 @@ def chordal_second_start(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values
     was bent far before the closures that hold it were admitted, LM from there can settle
     in another basin than the same graph reaches from a chordal start (gtsam's w20000, K=3
     p 0, every closure accepted: error 295.3 against 221.2, drone 2 28 m off)."""
-    from droneswarm.mapping.errors import MappingError
-    from droneswarm.mapping.geometry import from_gtsam, to_gtsam
-    from droneswarm.mapping.initialization import chordal
-
     edges = []
     for i in range(graph.size()):
         f = graph.at(i)

@@ -124,13 +124,16 @@ def test_the_strain_is_the_worst_trusted_edge_over_the_gate(
     p = m.problem()
     accepted = set(p.initial_accepted)
     est = p.initial_values(accepted)
-    calm = m._strain(p, accepted, est)
+    from droneswarm.mapping import merger as merger_mod
+
+    wanted, _ = merger_mod._factors_and_values(p, accepted, est, "none")
+    calm = m._strain(p, wanted, est)
     # one keyframe of drone 1 moved by 30 m: its odometry edges are strained, no other
     key = F.pose_key(1, 50)
     moved = gtsam.Values(est)
     pose = est.atPose2(key)
     moved.update(key, gtsam.Pose2(pose.x() + 30.0, pose.y(), pose.theta()))
-    strained = m._strain(p, accepted, moved)
+    strained = m._strain(p, wanted, moved)
     assert strained is not None
     fid, chi2 = strained
     assert fid[0] == "edge" and fid[1] == 1, fid
