@@ -8,7 +8,10 @@ EKF_STATUS_REPORT, SIMSTATE, ...) decode on live links, replay and import. We sh
 the first time it is needed. The module is cached under a name that hashes the XML and
 the pymavlink version, so an upgrade of either regenerates it; generation writes to a
 temporary file and renames it, so two processes (the supervisor and a sitl fleet) racing
-on first use both end with a complete module.
+on first use both end with a complete module. Its bytecode is written beside it
+(`__pycache__`, also atomically) even where Python is told not to write bytecode
+(PYTHONDONTWRITEBYTECODE): the module is 2.3 MB of source, and compiling it took 0.35 s of
+every process start (each CLI run, each sitl fleet) against 0.03 s to load it compiled.
 
 Everything in droneswarm and sitl gets its MAVLink classes from `load_dialect()`.
 """
@@ -20,6 +23,7 @@ import hashlib
 import importlib.util
 import io
 import os
+import py_compile
 import shutil
 import sys
 import tempfile
@@ -83,6 +87,19 @@ def _generate(out_py: Path) -> None:
         os.replace(tmp_out, out_py)
 
 
+def _compile(py: Path) -> None:
+    """Write py's bytecode where the import system looks for it, unless it is there and
+    current. py_compile writes atomically (a racing process reads old or new bytes, never
+    half) and ignores sys.dont_write_bytecode, which the import would obey."""
+    pyc = Path(importlib.util.cache_from_source(str(py)))
+    if pyc.exists() and pyc.stat().st_mtime >= py.stat().st_mtime:
+        return
+    try:
+        py_compile.compile(str(py), cfile=str(pyc), doraise=True)
+    except py_compile.PyCompileError as exc:
+        raise DialectError(f"generated dialect {py} does not compile: {exc.msg}") from exc
+
+
 @cache
 def load_dialect() -> types.ModuleType:
     """Return the generated pymavlink module (MAVLink class, MAVLink_*_message, constants)."""
@@ -96,6 +113,8 @@ def load_dialect() -> types.ModuleType:
         except OSError as exc:  # read-only install dir: try the next cache
             errors.append(f"{d}: {exc}")
             continue
+        with contextlib.suppress(OSError):  # a read-only cache: import it from source
+            _compile(path)
         spec = importlib.util.spec_from_file_location(MODULE_NAME, path)
         if spec is None or spec.loader is None:
             raise DialectError(f"cannot import generated dialect {path}")

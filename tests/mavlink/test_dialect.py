@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import importlib.util
+import os
+import sys
+from pathlib import Path
+
 import pytest
 
+from droneswarm.mavlink import dialect
 from droneswarm.mavlink.dialect import load_dialect
 
 
@@ -53,3 +59,36 @@ def test_ardupilot_messages_decode(msg_id: int, name: str) -> None:
     frame = msg.pack(m.MAVLink(None, srcSystem=1, srcComponent=1))
     (out,) = m.MAVLink(None).parse_buffer(frame)
     assert out.get_type() == name
+
+
+def test_bytecode_written_where_python_is_told_not_to(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """The generated module's bytecode goes beside it even under PYTHONDONTWRITEBYTECODE
+    (compiling its 2.3 MB of source was 0.35 s of every process start), is rewritten when
+    the source is newer, and a module that does not compile is named."""
+    monkeypatch.setattr(sys, "dont_write_bytecode", True)
+    py = tmp_path / "gen.py"
+    py.write_text("X = 1\n")
+    pyc = Path(importlib.util.cache_from_source(str(py)))
+    dialect._compile(py)
+    assert pyc.is_file()
+    first = pyc.read_bytes()
+    py.write_text("X = 22\n")
+    os.utime(py, (pyc.stat().st_mtime + 10, pyc.stat().st_mtime + 10))
+    dialect._compile(py)
+    assert pyc.read_bytes() != first
+    spec = importlib.util.spec_from_file_location("gen_under_test", py)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.X == 22
+    bad = tmp_path / "bad.py"
+    bad.write_text("def (:\n")
+    with pytest.raises(dialect.DialectError, match="does not compile"):
+        dialect._compile(bad)
+
+
+def test_loaded_dialect_has_bytecode_beside_it() -> None:
+    m = load_dialect()
+    assert m.__file__ is not None
+    assert Path(importlib.util.cache_from_source(m.__file__)).is_file()
