@@ -116,6 +116,15 @@ class MappingConfig:
     own_scale_min_dof: int = 6
     own_scale_confidence: float = 0.99
     own_scale_floor: float = 1e-4
+    # where the own graphs measure nothing (no own loops), the factor is learnt from the
+    # tightest large cluster of one drone pair's closures (droneswarm.mapping.pair_scale),
+    # a pair with at least pair_scale_min_closures of them, and applied only when it is at
+    # most pair_scale_max_factor (the estimate errs wide by a few times, so a factor near
+    # 1 says nothing: kitti_00's 0.41 cost it a true closure): gtsam's w100_30 at p 0.3
+    # 1.9 m -> 0 (10 of 10 seeds), a synthetic loose graph without own loops (README)
+    pair_scale_gates: bool = True
+    pair_scale_min_closures: int = 8
+    pair_scale_max_factor: float = 0.1
     trust_intra_closures: bool = True  # a drone's own loop closures are known inliers
     refine_local: bool = True  # optimize each drone's own graph before aligning frames
     # -- optimizers --
@@ -165,6 +174,9 @@ class MappingConfig:
         if not self.probe_min_dcs_weight <= 1.0:
             raise ConfigError(f"MappingConfig.probe_min_dcs_weight must be <= 1, "
                               f"got {self.probe_min_dcs_weight}")
+        if not 0.0 < self.pair_scale_max_factor <= 1.0:
+            raise ConfigError(f"MappingConfig.pair_scale_max_factor must be in (0, 1], "
+                              f"got {self.pair_scale_max_factor}")
         if not self.own_scale_floor <= 1.0:
             raise ConfigError(f"MappingConfig.own_scale_floor must be <= 1, "
                               f"got {self.own_scale_floor}")
@@ -184,7 +196,7 @@ class MappingConfig:
                               f"got {self.chi2_quantile}")
         for name in ("min_alignment_support", "verify_rounds", "alignment_hypotheses",
                      "quarantine_min_passed", "lm_continuations", "grow_rounds",
-                     "lm_round_iterations", "own_scale_min_dof", "probe_tiers",
-                     "probe_iterations"):
+                     "lm_round_iterations", "own_scale_min_dof", "pair_scale_min_closures",
+                     "probe_tiers", "probe_iterations"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"MappingConfig.{name} must be >= 1, got {getattr(self, name)}")

@@ -6,7 +6,8 @@ optimize():
    consensus hypotheses per drone pair and frames grown from the best-supported ones,
    droneswarm.mapping.alignment; gates from the data's covariances and drift, tightened
    with own_scale_gates by the residual scale of the drones' own graphs,
-   droneswarm.mapping.own_scale);
+   droneswarm.mapping.own_scale, or where those measure nothing by the tightest cluster
+   of one drone pair's closures, droneswarm.mapping.pair_scale);
 2. solves the known inliers (odometry, inter-robot odometry, own closures, priors) plus
    the consensus set, batch LM or incremental ISAM2;
 3. grows: re-tests every provisional constraint against that estimate with the nominal

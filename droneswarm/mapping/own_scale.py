@@ -60,9 +60,12 @@ class OwnScale:
     applied: bool
     drones: tuple[int, ...]  # the drones whose own graphs gave evidence
     tail_chi2: float = 0.0  # at most (1 - quantile) of the own edges' chi2 exceed it
+    learnt_from: str = ""  # set when the factor came from elsewhere (pair_scale): says what
 
     @property
     def reason(self) -> str:
+        if self.applied and self.learnt_from:
+            return f"{self.learnt_from}: gates scaled by {self.factor:.3g}"
         if self.applied:
             return (f"own graphs of drones {list(self.drones)}: variance factor "
                     f"{self.s2_hat:.3g} ({self.dof} dof), upper bound {self.s2_upper:.3g}, "

@@ -39,7 +39,8 @@ from droneswarm.mapping.consistency import PairNoise, consistency_of
 from droneswarm.mapping.drift import Drift, closure_scale2, cov_traces, drift_of
 from droneswarm.mapping.errors import MappingError
 from droneswarm.mapping.geometry import from_gtsam, inverse, project_yaw, to_gtsam
-from droneswarm.mapping.own_scale import NOT_MEASURED, own_scale
+from droneswarm.mapping.own_scale import NOT_MEASURED, OwnScale, own_scale
+from droneswarm.mapping.pair_scale import PairClosures, pair_scale
 from droneswarm.mapping.store import DroneData
 from droneswarm.mapping.submap import EdgeKind, dof_of
 from droneswarm.rotations import rotation_angle
@@ -130,6 +131,9 @@ class MergeProblem:
                               config.own_scale_confidence, config.own_scale_floor,
                               config.chi2_quantile)
                     if config.own_scale_gates else NOT_MEASURED)
+        self._collect_closures()
+        if config.own_scale_gates and config.pair_scale_gates and not self.own.applied:
+            self.own = self._pair_scale(self.own)
         scales = {d: closure_scale2(self.data[d], self.local[d]) for d in self.ids}
         known_scales = [v for v in scales.values() if v is not None]
         # a drone too few own closures measure takes the others' scale, else the fleet's
@@ -137,7 +141,6 @@ class MergeProblem:
         self.drift: dict[int, Drift] = {
             d: drift_of(self.data[d], pooled if (v := scales[d]) is None else v)
             for d in self.ids}
-        self._collect_closures()
         self.tag_drones: dict[int, list[int]] = {}
         for d in self.ids:
             for t in sorted(set(self.data[d].o_tag.tolist())):
@@ -182,6 +185,36 @@ class MergeProblem:
                                                    c.to_kf))
                 else:
                     self.closures.append(c)
+
+    def _pair_scale(self, own: OwnScale) -> OwnScale:
+        """own, or where the drones' own graphs measured nothing, the factor the tightest
+        large cluster of one drone pair's closures shows (droneswarm.mapping.pair_scale)."""
+        rows: dict[tuple[int, int], list[InterClosure]] = {}
+        for c in self.closures:
+            rows.setdefault((min(c.drone, c.other), max(c.drone, c.other)), []).append(c)
+        pairs = []
+        for (r, s), cls in sorted(rows.items()):
+            if len(cls) < self.config.pair_scale_min_closures:
+                continue
+            hyp = [self._hypothesis(c) for c in cls]
+            traces = [cov_traces(self.data[c.drone].e_cov[c.edge], self.dim) for c in cls]
+            dr, ds = drift_of(self.data[r], 1.0), drift_of(self.data[s], 1.0)
+            noise = PairNoise(np.array([float(t[0][0]) for t in traces]),
+                              np.array([float(t[1][0]) for t in traces]),
+                              dr.rho_t_m2_per_m, ds.rho_t_m2_per_m, dr.rho_r_rad2_per_m,
+                              ds.rho_r_rad2_per_m)
+            pairs.append(PairClosures((r, s), np.array([x[3] for x in hyp]),
+                                      np.array([x[4] for x in hyp]),
+                                      np.array([x[2] for x in hyp]), noise))
+        ps = pair_scale(pairs, self.config, self.config.own_scale_floor,
+                        self.config.pair_scale_min_closures)
+        if not ps.applied or ps.factor > self.config.pair_scale_max_factor:
+            return own  # (within the estimate's own uncertainty of the stated scale)
+        assert ps.pair is not None
+        return OwnScale(0.0, 0, ps.factor, ps.factor, ps.factor, True, ps.pair, 0.0,
+                        f"no own-graph evidence ({own.dof} redundant dof); the closures of "
+                        f"drones {ps.pair[0]} and {ps.pair[1]} ({ps.members} in their tightest "
+                        f"consistent set, {ps.rounds} round(s))")
 
     @property
     def provisional(self) -> list[Cid]:

@@ -105,12 +105,13 @@ def test_too_little_own_evidence_changes_nothing() -> None:
     data = _keep_own_closures(loose_grid_graph(0), 3, 1)
     ref = bench.reference(data)[0]
     sp = bench.split(data, 3, 0.5, 0)
-    p = _problem(bench, sp, own_scale_gates=True)
+    # (the closures' own scale, pair_scale_gates, would learn one here: test_pair_scale)
+    p = _problem(bench, sp, own_scale_gates=True, pair_scale_gates=False)
     assert p.own.dof == 3 and not p.own.applied and p.own.factor == 1.0
     assert "stated covariances kept" in p.own.reason
     assert p.gate_pose == p.gate(p.dof) and p.grow_gates is None
     off = _merge(bench, sp, ref, 3, own_scale_gates=False)
-    on = _merge(bench, sp, ref, 3, own_scale_gates=True)
+    on = _merge(bench, sp, ref, 3, own_scale_gates=True, pair_scale_gates=False)
     assert on.rejected == off.rejected
     for d, poses in off.result.keyframe_poses_world.items():
         np.testing.assert_array_equal(on.result.keyframe_poses_world[d], poses)
