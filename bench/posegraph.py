@@ -17,7 +17,8 @@ Protocol (issues 6 and 13, as in the multi-robot SLAM literature):
    from one robot's last pose to the next one's first is an inter-robot odometry edge
    (known, as odometry is), every other edge between robots is an inter-robot closure
    (for a baseline older than inter-robot odometry, --baseline-no-links, those edges are
-   closures too);
+   closures too); --no-own-closures drops the intra-robot closures first (robots that
+   never revisit their own path; the reference is solved again per K);
 4. add outliers: random closures between random pose pairs of different robots with random
    relative poses (translation uniform in +-10 m per axis, rotation uniform), a fraction p
    of all inter-robot closures, fixed seeds;
@@ -48,6 +49,7 @@ intra closures as known inliers), dcs (DCS kernel on inter-robot closures).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -184,6 +186,21 @@ def random_transform(rng: np.random.Generator, dim: int, shift_m: float) -> np.n
 def random_rel(rng: np.random.Generator, dim: int) -> np.ndarray:
     t = random_transform(rng, dim, 10.0)
     return t
+
+
+def without_own_closures(data: PoseGraphData, k: int) -> PoseGraphData:
+    """data with every closure that split(data, k, ...) would give a robot within its own
+    trajectory dropped (odometry and the closures between robots kept): each robot then
+    flies once and never revisits its own path, so its own graph measures nothing of the
+    stated covariances' scale (--no-own-closures)."""
+    ids = sorted(data.poses)
+    index = {v: n for n, v in enumerate(ids)}
+    n = len(ids)
+    bounds = [round(i * n / k) for i in range(k + 1)]
+    robot = np.searchsorted(bounds, np.arange(n), side="right") - 1
+    edges = [e for e in data.edges
+             if index[e[1]] == index[e[0]] + 1 or robot[index[e[0]]] != robot[index[e[1]]]]
+    return dataclasses.replace(data, edges=edges)
 
 
 @dataclass
@@ -498,6 +515,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="the starts the reference optimum is the best of (default: all "
                          "three; on gtsam's w20000 LM from odometry runs past 10 CPU "
                          "minutes, from chordal 7 s)")
+    ap.add_argument("--no-own-closures", action="store_true",
+                    help="drop every closure within one robot's trajectory (per K; the "
+                         "reference is solved again on what is left): robots that never "
+                         "revisit their own path")
     ap.add_argument("--world", action="store_true",
                     help="the synthetic 4-drone world table instead of the g2o datasets")
     args = ap.parse_args(argv)
@@ -523,6 +544,20 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _reference_of(name: str, data: PoseGraphData, args: argparse.Namespace
+                  ) -> tuple[np.ndarray, ReferenceModel]:
+    """The reference optimum of data and its model, with the lines that say how."""
+    t0 = time.perf_counter()
+    ref, costs, start, failed = reference(data, args.reference_starts)
+    cost_s = ", ".join(f"{k} {v:.6g}" for k, v in costs.items())
+    print(f"# {name}: reference from the {start} start (cost from each start: {cost_s}; "
+          f"{time.perf_counter() - t0:.1f} s){'' if name in TUNED else '  [not tuned on]'}",
+          flush=True)
+    for k_, why in failed.items():
+        print(f"#   {name}: the {k_} start failed: {why}", flush=True)
+    return ref, ReferenceModel(data, ref, MappingConfig().chi2_quantile)
+
+
 def table(args: argparse.Namespace, seeds: list[int]) -> None:
     print(f"{'dataset':15s} {'K':>2s} {'p':>4s} {'method':6s} {'n':>3s} "
           f"{'ATE med':>8s} {'ATE max':>8s} {'<=.05':>6s} {'prec med':>8s} {'prec min':>8s} "
@@ -545,20 +580,22 @@ def table(args: argparse.Namespace, seeds: list[int]) -> None:
         print(f"# {name}: {data.summary()}", flush=True)
         for msg in (data.errors + data.refused)[:3]:
             print(f"#   {msg}")
-        t0 = time.perf_counter()
-        ref, costs, start, failed = reference(data, args.reference_starts)
-        cost_s = ", ".join(f"{k} {v:.6g}" for k, v in costs.items())
-        print(f"# {name}: reference from the {start} start (cost from each start: {cost_s}; "
-              f"{time.perf_counter() - t0:.1f} s){'' if name in TUNED else '  [not tuned on]'}",
-              flush=True)
-        for k_, why in failed.items():
-            print(f"#   {name}: the {k_} start failed: {why}", flush=True)
-        model = ReferenceModel(data, ref, MappingConfig().chi2_quantile)
+        whole = data
+        solved: dict[int, tuple[np.ndarray, ReferenceModel]] = {}
         for k in args.K:
-            if k > len(data.poses):
-                print(f"# {name}: K={k} skipped: {len(data.poses)} vertices for {k} robots",
+            if k > len(whole.poses):
+                print(f"# {name}: K={k} skipped: {len(whole.poses)} vertices for {k} robots",
                       flush=True)
                 continue
+            key = k if args.no_own_closures else 0
+            if key not in solved:
+                data = without_own_closures(whole, k) if args.no_own_closures else whole
+                if args.no_own_closures:
+                    print(f"# {name} K={k}: own closures dropped, {len(whole.edges)} -> "
+                          f"{len(data.edges)} edges", flush=True)
+                solved[key] = _reference_of(name, data, args)
+            data = without_own_closures(whole, k) if args.no_own_closures else whole
+            ref, model = solved[key]
             for p in args.p:
                 splits = {s: split(data, k, p, s) for s in seeds}
                 for method in args.methods:

@@ -24,10 +24,16 @@ until f stops falling by 10%. It starts at f0, the smallest factor of a descendi
 whose maximum clique is consistent by its own scale (`_start`): from 1, a clique mostly of
 random closures (consistent with one another at the stated scale) is a fixed point, while
 at a tighter factor they fall apart and a true cluster holds (w100_30 at p 0.9: 28 true
-closures among 121). f_ij is read on a log grid (GRID_STEPS from `floor` to f).
-`margin` (2) takes D's median as 1/2, the looser end of where it lies, so the factor errs
-wide. The drone pair whose final clique is largest (at least `min_closures`) gives the
-factor, clipped to [floor, 1]; with none, nothing is learnt.
+closures among 121). f_ij is read on a log grid (GRID_STEPS from `floor` to f), on the
+variances alone (PCM's absolute floors, which pass a tight cluster at any factor, are left
+out while it is read); a pair of more than MAX_ROWS closures and a clique of more than
+MAX_MEMBERS are read on evenly spaced subsets (a scale needs no more, and each grid step
+is a consistency matrix). `margin` (2) takes D's median as 1/2, the looser end of where it
+lies, so the factor errs wide. Of the drone pairs whose final clique holds at least
+`min_closures`, the tightest gives the factor, clipped to [floor, 1] (random closures do
+not form such a clique at a tight factor, and a pair of only random closures reads near
+1); with none, nothing is learnt. A cluster tighter than the grid reaches reads as its
+bottom (margin k^2 floor = 0.0032 at floor 1e-4): it is then at most that.
 
 Random closures are what this rejects; closures that agree with one another (a repeated
 structure seen twice) are a cluster like true ones, and their spread is still the sensor's.
@@ -36,6 +42,7 @@ droneswarm's flights are unchanged: their inter-robot evidence is shared tags, n
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -44,10 +51,12 @@ import numpy as np
 from droneswarm.mapping.config import MappingConfig
 from droneswarm.mapping.consistency import PairNoise, consistency_matrix, max_clique
 
-GRID_STEPS = 40  # log-spaced factors between floor and the current one
+GRID_STEPS = 24  # log-spaced factors between floor and the current one
 MAX_ROUNDS = 8
-MAX_MEMBERS = 200  # a larger clique's scale is read on this many of its members
+MAX_MEMBERS = 64  # a larger clique's scale is read on this many of its members
+MAX_ROWS = 400  # a pair with more closures is read on this many of them
 MARGIN = 2.0
+FLOOR_FREE = 1e-12  # PCM's absolute floors while the scale is read
 START_STEPS = 9  # the start's grid: 1 to floor in steps of 10^0.5 (floor 1e-4)
 
 
@@ -88,6 +97,15 @@ def scaled(noise: PairNoise, f: float) -> PairNoise:
                      noise.rho_t_s * f, noise.rho_r_r * f, noise.rho_r_s * f)
 
 
+def _spread(n: int, m: int) -> np.ndarray:
+    """m indices spread evenly over 0..n-1 (m < n; no repeats)."""
+    return np.unique(np.linspace(0, n - 1, m).round().astype(np.int64))
+
+
+def _subset(pc: PairClosures, idx: np.ndarray) -> PairClosures:
+    return PairClosures(pc.pair, pc.p_m[idx], pc.q_m[idx], pc.h[idx], pc.noise.take(idx))
+
+
 def _factor_matrix(pc: PairClosures, idx: np.ndarray, grid: np.ndarray,
                    config: MappingConfig) -> np.ndarray:
     """(m, m) the smallest grid factor at which each pair of rows idx passes PCM (inf
@@ -110,7 +128,7 @@ def _set_scale(pc: PairClosures, idx: np.ndarray, f: float, floor: float,
     """k^2 x the median over members of their median pairwise factor (see the module
     docstring), read on a log grid from floor to f."""
     if len(idx) > MAX_MEMBERS:  # evenly spaced: deterministic, the same replica to replica
-        idx = idx[np.linspace(0, len(idx) - 1, MAX_MEMBERS).round().astype(np.int64)]
+        idx = idx[_spread(len(idx), MAX_MEMBERS)]
     grid = np.geomspace(floor, f, GRID_STEPS)
     need = _factor_matrix(pc, idx, grid, config)
     np.fill_diagonal(need, np.nan)
@@ -142,11 +160,17 @@ def _start(pc: PairClosures, floor: float, min_closures: int, config: MappingCon
 def pair_scale(pairs: Sequence[PairClosures], config: MappingConfig, floor: float,
                min_closures: int) -> PairScale:
     """The PairScale of the drone pairs' closures (see the module docstring)."""
+    # PCM's absolute floors (pcm_gate_m, pcm_gate_rad) pass a tight cluster at any factor,
+    # which would read as the bottom of the grid: the scale is read on the variances alone
+    config = dataclasses.replace(config, pcm_gate_m=FLOOR_FREE, pcm_gate_rad=FLOOR_FREE)
     best = NOT_LEARNT
     for pc in sorted(pairs, key=lambda x: x.pair):
         n = len(pc.p_m)
         if n < min_closures:
             continue
+        if n > MAX_ROWS:  # evenly spaced: deterministic; a scale needs no more
+            pc = _subset(pc, _spread(n, MAX_ROWS))
+            n = MAX_ROWS
         ori = np.ones(n, dtype=bool)
         f, members, rounds = _start(pc, floor, min_closures, config), 0, 0
         while rounds < MAX_ROUNDS:

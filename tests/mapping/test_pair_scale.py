@@ -140,3 +140,18 @@ def test_a_loose_graph_without_own_loops() -> None:
 def test_bad_pair_scale_config_is_refused_by_name(field: str, value: float) -> None:
     with pytest.raises(ConfigError, match=field):
         MappingConfig(**{field: value})
+
+
+def test_the_bench_drops_exactly_the_own_closures() -> None:
+    # bench/posegraph.py --no-own-closures: robots that never revisit their own path
+    bench = load_bench()
+    data = loose_grid_graph(1)
+    for k in (3, 5):
+        kept = bench.without_own_closures(data, k)
+        assert kept.edges == _keep_own_closures(data, k, 0).edges
+        assert 0 < len(kept.edges) < len(data.edges)
+        sp = bench.split(kept, k, 0.0, 0)
+        m = MapMerger(bench.bench_config(2))
+        for s in sp.submaps:
+            m.add_submap(s)
+        assert m.problem().own.dof == 0  # no own cycle is left to measure a scale on
