@@ -155,3 +155,16 @@ def test_the_bench_drops_exactly_the_own_closures() -> None:
         for s in sp.submaps:
             m.add_submap(s)
         assert m.problem().own.dof == 0  # no own cycle is left to measure a scale on
+
+
+def test_the_bench_runs_without_own_closures(capsys: pytest.CaptureFixture[str]) -> None:
+    bench = load_bench()
+    try:
+        assert bench.main(["--gtsam-data", "w100_30.g2o", "--K", "3", "--p", "0.3",
+                           "--seed-list", "0", "--methods", "ours", "--no-own-closures"]) == 0
+    finally:
+        bench.OVERRIDES.clear()
+    out = capsys.readouterr().out
+    assert "w100_30 K=3: own closures dropped, 59 -> 59 edges" in out  # it has none
+    row = next(line for line in out.splitlines() if line.startswith("w100_30 "))
+    assert float(row.split()[5]) < 0.05  # ATE median, one seed
