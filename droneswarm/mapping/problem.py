@@ -189,23 +189,15 @@ class MergeProblem:
     def _pair_scale(self, own: OwnScale) -> OwnScale:
         """own, or where the drones' own graphs measured nothing, the factor the tightest
         large cluster of one drone pair's closures shows (droneswarm.mapping.pair_scale)."""
-        rows: dict[tuple[int, int], list[InterClosure]] = {}
-        for c in self.closures:
-            rows.setdefault((min(c.drone, c.other), max(c.drone, c.other)), []).append(c)
         pairs = []
-        for (r, s), cls in sorted(rows.items()):
-            if len(cls) < self.config.pair_scale_min_closures:
+        for (r, s), c in sorted(self._closure_pairs().items()):
+            if len(c.ids) < self.config.pair_scale_min_closures:
                 continue
-            hyp = [self._hypothesis(c) for c in cls]
-            traces = [cov_traces(self.data[c.drone].e_cov[c.edge], self.dim) for c in cls]
+            p, q, h, _ = c.arrays()
             dr, ds = drift_of(self.data[r], 1.0), drift_of(self.data[s], 1.0)
-            noise = PairNoise(np.array([float(t[0][0]) for t in traces]),
-                              np.array([float(t[1][0]) for t in traces]),
-                              dr.rho_t_m2_per_m, ds.rho_t_m2_per_m, dr.rho_r_rad2_per_m,
-                              ds.rho_r_rad2_per_m)
-            pairs.append(PairClosures((r, s), np.array([x[3] for x in hyp]),
-                                      np.array([x[4] for x in hyp]),
-                                      np.array([x[2] for x in hyp]), noise))
+            noise = PairNoise(np.array(c.var_t), np.array(c.var_r), dr.rho_t_m2_per_m,
+                              ds.rho_t_m2_per_m, dr.rho_r_rad2_per_m, ds.rho_r_rad2_per_m)
+            pairs.append(PairClosures((r, s), p, q, h, noise))
         ps = pair_scale(pairs, self.config, self.config.own_scale_floor,
                         self.config.pair_scale_min_closures)
         if not ps.applied or ps.factor > self.config.pair_scale_max_factor:
@@ -246,13 +238,19 @@ class MergeProblem:
             return r, s, a @ z @ inverse(b), b[:3, 3], (a @ z)[:3, 3]
         return r, s, b @ inverse(a @ z), (a @ z)[:3, 3], b[:3, 3]  # a in s, b in r
 
-    def align(self) -> None:
+    def _closure_pairs(self) -> dict[tuple[int, int], Correspondences]:
+        """Each drone pair's (r < s) relative-pose closures as PCM takes them, one row per
+        closure in closure order: the rows align() fits and pair_scale reads."""
         pairs: dict[tuple[int, int], Correspondences] = {}
         for c in self.closures:
             r, s, h, p, q = self._hypothesis(c)
             vt, vr = cov_traces(self.data[c.drone].e_cov[c.edge], self.dim)
             pairs.setdefault((r, s), Correspondences(r, s)).add(p, q, h, (c.cid,), float(vt[0]),
                                                                  float(vr[0]))
+        return pairs
+
+    def align(self) -> None:
+        pairs = self._closure_pairs()
         for t in sorted(self.shared_tags):
             ds = self.tag_drones[t]
             # once per (drone, tag), not once per pair: each scans the drone's observations
