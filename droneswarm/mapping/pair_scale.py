@@ -136,23 +136,33 @@ def _set_scale(pc: PairClosures, idx: np.ndarray, f: float, floor: float,
     return MARGIN * config.pcm_k_sigma**2 * float(np.median(per_member))
 
 
+def _clique(pc: PairClosures, f: float, config: MappingConfig) -> np.ndarray:
+    """PCM's maximum clique of pc's closures at variance factor f."""
+    ori = np.ones(len(pc.p_m), dtype=bool)
+    return max_clique(consistency_matrix(pc.p_m, pc.q_m, pc.h, ori, scaled(pc.noise, f),
+                                         config))
+
+
+_Read = tuple[np.ndarray, float]  # a clique at some factor and its _set_scale
+
+
 def _start(pc: PairClosures, floor: float, min_closures: int, config: MappingConfig
-           ) -> float:
+           ) -> tuple[float, _Read | None]:
     """Where the iteration starts: the smallest factor of a descending log grid (1 to
     floor, START_STEPS) whose maximum clique, of at least min_closures, is consistent at
-    that factor by its own scale (_set_scale <= f); 1 when none is. From 1 a clique mostly
-    of random closures (consistent with one another at the stated scale) is a fixed point
+    that factor by its own scale (_set_scale <= f), with that clique and scale (the
+    iteration's first round at it); 1 and None when none is. From 1 a clique mostly of
+    random closures (consistent with one another at the stated scale) is a fixed point
     of the iteration; at a tighter factor they fall apart while a true cluster holds."""
-    ori = np.ones(len(pc.p_m), dtype=bool)
-    best = 1.0
+    best: tuple[float, _Read | None] = (1.0, None)
     for f in np.geomspace(1.0, floor, START_STEPS)[1:]:
-        clique = max_clique(consistency_matrix(pc.p_m, pc.q_m, pc.h, ori,
-                                               scaled(pc.noise, float(f)), config))
+        clique = _clique(pc, float(f), config)
         if len(clique) < min_closures:
             break  # (a tighter factor keeps fewer)
-        if _set_scale(pc, clique, float(f), floor, config) <= f:
-            best = float(f)
-        elif best < 1.0:
+        scale = _set_scale(pc, clique, float(f), floor, config)
+        if scale <= f:
+            best = (float(f), (clique, scale))
+        elif best[1] is not None:
             break  # below the cluster's own scale
     return best
 
@@ -170,16 +180,17 @@ def pair_scale(pairs: Sequence[PairClosures], config: MappingConfig, floor: floa
             continue
         if n > MAX_ROWS:  # evenly spaced: deterministic; a scale needs no more
             pc = _subset(pc, _spread(n, MAX_ROWS))
-            n = MAX_ROWS
-        ori = np.ones(n, dtype=bool)
-        f, members, rounds = _start(pc, floor, min_closures, config), 0, 0
+        f, read = _start(pc, floor, min_closures, config)
+        members, rounds = 0, 0
         while rounds < MAX_ROUNDS:
-            clique = max_clique(consistency_matrix(pc.p_m, pc.q_m, pc.h, ori,
-                                                   scaled(pc.noise, f), config))
-            if len(clique) < min_closures:
-                break  # (at a tightened f: the factor before it stands, with its clique)
+            if read is None:
+                clique = _clique(pc, f, config)
+                if len(clique) < min_closures:
+                    break  # (at a tightened f: the factor before it stands, with its clique)
+                read = (clique, _set_scale(pc, clique, f, floor, config))
+            (clique, scale), read = read, None
             members, rounds = int(len(clique)), rounds + 1
-            new = min(f, _set_scale(pc, clique, f, floor, config))
+            new = min(f, scale)
             if not np.isfinite(new) or new >= 0.9 * f:
                 break
             f = max(new, floor)
