@@ -193,14 +193,21 @@ def without_own_closures(data: PoseGraphData, k: int) -> PoseGraphData:
     trajectory dropped (odometry and the closures between robots kept): each robot then
     flies once and never revisits its own path, so its own graph measures nothing of the
     stated covariances' scale (--no-own-closures)."""
+    _, index, bounds, robot = robots(data, k)
+    edges = [e for e in data.edges
+             if index[e[1]] == index[e[0]] + 1 or robot[index[e[0]]] != robot[index[e[1]]]]
+    return dataclasses.replace(data, edges=edges)
+
+
+def robots(data: PoseGraphData, k: int
+           ) -> tuple[list[int], dict[int, int], list[int], np.ndarray]:
+    """How split() gives the vertices to k robots: the ids in order, each id's index,
+    bounds (robot r owns indices bounds[r] .. bounds[r+1]-1) and each index's robot (n,)."""
     ids = sorted(data.poses)
     index = {v: n for n, v in enumerate(ids)}
     n = len(ids)
     bounds = [round(i * n / k) for i in range(k + 1)]
-    robot = np.searchsorted(bounds, np.arange(n), side="right") - 1
-    edges = [e for e in data.edges
-             if index[e[1]] == index[e[0]] + 1 or robot[index[e[0]]] != robot[index[e[1]]]]
-    return dataclasses.replace(data, edges=edges)
+    return ids, index, bounds, np.searchsorted(bounds, np.arange(n), side="right") - 1
 
 
 @dataclass
@@ -215,11 +222,7 @@ def split(data: PoseGraphData, k: int, p: float, seed: int,
           inter_odometry: bool = True) -> Split:
     """K robots over the vertices in id order (see the module docstring, step 3-4)."""
     rng = np.random.default_rng([seed, k, int(round(p * 100))])
-    ids = sorted(data.poses)
-    index = {v: n for n, v in enumerate(ids)}
-    n = len(ids)
-    bounds = [round(i * n / k) for i in range(k + 1)]
-    robot = np.searchsorted(bounds, np.arange(n), side="right") - 1
+    ids, index, bounds, robot = robots(data, k)
     odom = {}
     for i, j, rel, _ in data.edges:
         if index[j] == index[i] + 1:
@@ -581,21 +584,20 @@ def table(args: argparse.Namespace, seeds: list[int]) -> None:
         for msg in (data.errors + data.refused)[:3]:
             print(f"#   {msg}")
         whole = data
-        solved: dict[int, tuple[np.ndarray, ReferenceModel]] = {}
+        solved: dict[int, tuple[PoseGraphData, np.ndarray, ReferenceModel]] = {}
         for k in args.K:
             if k > len(whole.poses):
                 print(f"# {name}: K={k} skipped: {len(whole.poses)} vertices for {k} robots",
                       flush=True)
                 continue
-            key = k if args.no_own_closures else 0
+            key = k if args.no_own_closures else 0  # (one reference unless edges differ)
             if key not in solved:
                 data = without_own_closures(whole, k) if args.no_own_closures else whole
                 if args.no_own_closures:
                     print(f"# {name} K={k}: own closures dropped, {len(whole.edges)} -> "
                           f"{len(data.edges)} edges", flush=True)
-                solved[key] = _reference_of(name, data, args)
-            data = without_own_closures(whole, k) if args.no_own_closures else whole
-            ref, model = solved[key]
+                solved[key] = (data, *_reference_of(name, data, args))
+            data, ref, model = solved[key]
             for p in args.p:
                 splits = {s: split(data, k, p, s) for s in seeds}
                 for method in args.methods:
