@@ -32,17 +32,22 @@ class Scored(NamedTuple):
     rejected: set[tuple[str, int, int]]
 
 
+def merger_of(sp: Any, config: Any) -> Any:
+    """A MapMerger of config holding every submap of the bench split sp."""
+    from droneswarm.mapping import MapMerger
+
+    m = MapMerger(config)
+    for s in sp.submaps:
+        m.add_submap(s)
+    return m
+
+
 def merge_and_score(bench: ModuleType, sp: Any, ref: Any, k: int, dim: int) -> Scored:
     """ATE m against ref and precision / recall of rejection of the batch MapMerger on a
     bench split `sp` of k robots (and the result and rejected set they came from)."""
     import numpy as np
 
-    from droneswarm.mapping import MapMerger
-
-    m = MapMerger(bench.bench_config(dim))
-    for s in sp.submaps:
-        m.add_submap(s)
-    r = m.optimize(incremental=False)
+    r = merger_of(sp, bench.bench_config(dim)).optimize(incremental=False)
     assert r.converged, r.message
     est = np.concatenate([r.keyframe_poses_world[i] for i in range(k)])
     rejected = {("closure", c.drone_id, c.item) for c in r.rejected()}

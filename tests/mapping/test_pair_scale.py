@@ -9,14 +9,14 @@ from typing import Any
 
 import numpy as np
 import pytest
-from bench_module import load_bench, merge_and_score
+from bench_module import load_bench, merge_and_score, merger_of
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from loose_graph import loose_grid_graph
 from test_own_scale import _keep_own_closures
 
 from droneswarm.errors import ConfigError
-from droneswarm.mapping import MapMerger, MappingConfig, read_g2o
+from droneswarm.mapping import MappingConfig, read_g2o
 from droneswarm.mapping.consistency import PairNoise
 from droneswarm.mapping.geometry import yaw_pose
 from droneswarm.mapping.pair_scale import PairClosures, pair_scale
@@ -112,10 +112,7 @@ def test_a_factor_near_one_is_not_applied() -> None:
     sp = bench.split(data, 3, 0.3, 0)
     bench.OVERRIDES.update(pair_scale_max_factor=1e-6)
     try:
-        m = MapMerger(bench.bench_config(2))
-        for s in sp.submaps:
-            m.add_submap(s)
-        p = m.problem()
+        p = merger_of(sp, bench.bench_config(2)).problem()
     finally:
         bench.OVERRIDES.clear()
     assert not p.own.applied and p.own.factor == 1.0 and p.gate_pose == p.gate(p.dof)
@@ -151,10 +148,8 @@ def test_the_bench_drops_exactly_the_own_closures() -> None:
         assert kept.edges == _keep_own_closures(data, k, 0).edges
         assert 0 < len(kept.edges) < len(data.edges)
         sp = bench.split(kept, k, 0.0, 0)
-        m = MapMerger(bench.bench_config(2))
-        for s in sp.submaps:
-            m.add_submap(s)
-        assert m.problem().own.dof == 0  # no own cycle is left to measure a scale on
+        # no own cycle is left to measure a scale on
+        assert merger_of(sp, bench.bench_config(2)).problem().own.dof == 0
 
 
 def test_the_bench_runs_without_own_closures(capsys: pytest.CaptureFixture[str]) -> None:

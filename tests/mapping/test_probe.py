@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bench_module import load_bench
+from bench_module import load_bench, merger_of
 
 from droneswarm.mapping import MapMerger, MergeResult, read_g2o
 from droneswarm.mapping import factors as F
@@ -33,9 +33,7 @@ PROBE = {"probe_rounds": 3}  # the default (see MappingConfig.probe_rounds)
 
 
 def _merge(bench, sp, **overrides: object) -> MergeResult:
-    m = MapMerger(dataclasses.replace(bench.bench_config(2), **{**PROBE, **overrides}))
-    for s in sp.submaps:
-        m.add_submap(s)
+    m = merger_of(sp, dataclasses.replace(bench.bench_config(2), **{**PROBE, **overrides}))
     return m.optimize(incremental=False)
 
 
@@ -78,9 +76,8 @@ def test_rounds_cut_short_still_settle_on_a_converged_solve(manhattan_slice, ref
                                                             cap) -> None:
     bench = load_bench()
     sp = bench.split(manhattan_slice, 3, 0.5, seed=3)
-    m = MapMerger(dataclasses.replace(bench.bench_config(2), lm_round_iterations=cap, **PROBE))
-    for s in sp.submaps:
-        m.add_submap(s)
+    m = merger_of(sp, dataclasses.replace(bench.bench_config(2), lm_round_iterations=cap,
+                                          **PROBE))
     r = m.optimize(incremental=False)
     assert r.converged, r.message
     ate, precision, recall = _score(bench, r, sp, ref)
@@ -233,9 +230,7 @@ def test_the_loose_chi2_is_a_lower_bound_of_the_chi2(manhattan_slice) -> None:
     for manhattan's closures, which know one direction to a fraction of a millimetre."""
     bench = load_bench()
     sp = bench.split(manhattan_slice, 3, 0.5, seed=3)
-    m = MapMerger(dataclasses.replace(bench.bench_config(2), **PROBE))
-    for s in sp.submaps:
-        m.add_submap(s)
+    m = merger_of(sp, dataclasses.replace(bench.bench_config(2), **PROBE))
     p = m.problem()
     values = p.initial_values(set(p.initial_accepted), None)
     xi, info = p._closure_residuals(values)
@@ -359,9 +354,7 @@ def test_the_vectorised_closure_chi2_is_each_closures_factor_error(manhattan_sli
     closure by closure, so a row handed to the wrong closure (or drone) would show here."""
     bench = load_bench()
     sp = bench.split(manhattan_slice, 3, 0.0, seed=0)
-    m = MapMerger(bench.bench_config(2))
-    for s in sp.submaps:
-        m.add_submap(s)
+    m = merger_of(sp, bench.bench_config(2))
     r = m.optimize(incremental=False)
     assert r.converged
     p = m._last_problem

@@ -11,13 +11,13 @@ from pathlib import Path
 import gtsam
 import numpy as np
 import pytest
-from bench_module import load_bench
+from bench_module import load_bench, merger_of
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_probe import _graph
 
 from droneswarm.errors import ConfigError
-from droneswarm.mapping import MapMerger, MappingConfig
+from droneswarm.mapping import MappingConfig
 from droneswarm.mapping import factors as F
 from droneswarm.mapping.g2o import PoseGraphData
 from droneswarm.mapping.solver import chordal_second_start, solve_lm
@@ -118,9 +118,7 @@ def test_the_strain_is_the_worst_trusted_edge_over_the_gate(
     data = manhattan_600
     bench = load_bench()
     sp = bench.split(data, 3, 0.0, seed=0)
-    m = MapMerger(dataclasses.replace(bench.bench_config(2)))
-    for s in sp.submaps:
-        m.add_submap(s)
+    m = merger_of(sp, dataclasses.replace(bench.bench_config(2)))
     p = m.problem()
     accepted = set(p.initial_accepted)
     est = p.initial_values(accepted)
@@ -152,9 +150,7 @@ def test_a_set_decided_in_another_basin_is_verified_again(
 
     bench = load_bench()
     sp = bench.split(manhattan_600, 3, 0.3, seed=0)
-    m = MapMerger(bench.bench_config(2))
-    for s in sp.submaps:
-        m.add_submap(s)
+    m = merger_of(sp, bench.bench_config(2))
     r = m.optimize(incremental=False)
     p = m._last_problem
     kept = {("closure", c.drone_id, c.item) for c in r.constraints
