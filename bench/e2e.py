@@ -114,10 +114,9 @@ def proc_cpu_s(pid: int) -> float:
 
 def worker_pids(sup: SwarmSupervisor) -> list[int]:
     """PIDs of the supervisor's worker processes (the streaming merge's solver)."""
-    procs = dict(getattr(sup._executor, "_processes", None) or {})
     stream = getattr(sup, "_stream", None)  # the streaming merge's solver process
-    procs.update(getattr(getattr(stream, "_process", None), "_processes", None) or {})
-    return sorted(int(p) for p in procs)
+    pid = stream.merge_process_pid if stream is not None else None
+    return [] if pid is None else [pid]
 
 
 # ---- the fleet in its own process -------------------------------------------------------

@@ -292,11 +292,12 @@ class SwarmSupervisor:
             unwatch()
         self._unwatch.clear()
         await self._stack.aclose()
+        # off the loop: they wait for the merge process to stop and a build to end
         if self._stream is not None:  # first: a build waiting on a merge then ends
-            self._stream.close()
+            await asyncio.to_thread(self._stream.close)
         if self._executor is not None:
-            self._executor.shutdown(wait=True, cancel_futures=True)
-            self._executor = None
+            executor, self._executor = self._executor, None
+            await asyncio.to_thread(executor.shutdown, wait=True, cancel_futures=True)
 
     def _spawn(self, coro: Any, name: str) -> None:
         task = asyncio.create_task(coro, name=name)

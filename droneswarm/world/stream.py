@@ -53,12 +53,11 @@ world model is still `build_world` of the whole set.
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import threading
 import time
 from collections.abc import Callable, Mapping
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 from droneswarm.errors import DroneswarmError
@@ -76,6 +75,7 @@ from droneswarm.world.build import (
 from droneswarm.world.fold import Fold
 from droneswarm.world.mergelog import MergeLog, Solved
 from droneswarm.world.records import DroneInputs
+from droneswarm.world.solver_process import SolverProcess, SolverProcessError
 
 
 class WorldStreamError(DroneswarmError):
@@ -100,10 +100,11 @@ def exit_with_parent(parent_pid: int, poll_s: float = PARENT_POLL_S) -> None:
     """Merge-process initializer: exit when the supervisor's process is gone.
 
     A supervisor killed outright (SIGKILL, a crash; SIGTERM where nothing handles it)
-    never runs close(), and a spawned pool worker would wait on its pipe forever (an
-    orphan found after a killed bench run). A daemon thread polls the parent pid (a dead
-    parent's children are re-parented) and ends the process, a solve in progress
-    included: its result has nobody to go to.
+    never runs close(); the merge process sees its pipe's end of file only between
+    solves, and a pool worker waited on its pipe forever (an orphan found after a killed
+    bench run). A daemon thread polls the parent pid (a dead parent's children are
+    re-parented) and ends the process, a solve in progress included: its result has
+    nobody to go to.
     """
     def watch() -> None:
         while os.getppid() == parent_pid:
@@ -205,7 +206,7 @@ class WorldStream:
     background_retrack: bool = True
     _executor: ThreadPoolExecutor | None = None
     _retracker: ThreadPoolExecutor | None = None
-    _process: ProcessPoolExecutor | None = None
+    _process: SolverProcess | None = None
     _process_lock: threading.Lock = field(default_factory=threading.Lock)
     _closed: bool = False
 
@@ -226,14 +227,9 @@ class WorldStream:
     def close(self) -> None:
         """Stop the merge process (a solve in progress is abandoned), then the thread."""
         with self._process_lock:
-            pool, self._process, self._closed = self._process, None, True
-        if pool is not None:  # a solve in progress is not waited for: stop it
-            procs = list(getattr(pool, "_processes", {}).values())
-            pool.shutdown(wait=False, cancel_futures=True)
-            for proc in procs:
-                proc.terminate()
-            for proc in procs:
-                proc.join(timeout=10.0)
+            proc, self._process, self._closed = self._process, None, True
+        if proc is not None:  # a solve in progress is not waited for: stop it
+            proc.close()
         for ex in (self._executor, self._retracker):
             if ex is not None:
                 ex.shutdown(wait=True, cancel_futures=True)
@@ -339,11 +335,20 @@ class WorldStream:
             if self._closed:
                 raise WorldStreamError("the world stream is closed: no merge process")
             if self._process is None:
-                self._process = ProcessPoolExecutor(
-                    max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                    initializer=merge_process_init, initargs=(os.getpid(), self.merge_nice))
-            pool = self._process
-        return pool.submit(fn, *args).result()
+                self._process = SolverProcess(merge_process_init, (os.getpid(), self.merge_nice),
+                                              name="droneswarm-merge")
+            proc = self._process
+        try:
+            result: Solved = proc.call(fn, *args)
+        except SolverProcessError as exc:
+            raise WorldStreamError(f"merge not solved: {exc}") from exc
+        return result
+
+    @property
+    def merge_process_pid(self) -> int | None:
+        """The merge process's pid while it runs (None: not started, or closed)."""
+        proc = self._process
+        return proc.pid if proc is not None and proc.alive else None
 
     def _adopt(self, version: int) -> None:
         """The pending merge becomes the epoch: its Fold as the merge thread advanced it,
