@@ -9,10 +9,10 @@ from __future__ import annotations
 
 from functools import cache
 
-from scipy.stats import chi2
+from droneswarm.stats import chi2_ppf
 
 
 @cache
 def chi2_bound(confidence: float, dim: int) -> float:
     """Squared Mahalanobis distance bound at `confidence` for a dim-dimensional residual."""
-    return float(chi2.ppf(confidence, dim))
+    return chi2_ppf(confidence, dim)

@@ -35,7 +35,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.special import bdtrc, chdtrc
-from scipy.stats import binom, chi2
 
 from droneswarm.fusion.config import FusionConfig
 from droneswarm.fusion.evaluation import (
@@ -51,6 +50,7 @@ from droneswarm.fusion.evaluation import (
     E_TESTED,
     EVIDENCE,
 )
+from droneswarm.stats import binom_logsf, chi2_logsf
 
 TESTS = ("rejections", "consistency", "minority", "equivocation")
 
@@ -109,12 +109,12 @@ def _log10(sf: np.ndarray, exact: Callable[[np.ndarray], np.ndarray]) -> np.ndar
 
 def _log10_binom_sf(r: np.ndarray, n: np.ndarray, p: float, ok: np.ndarray) -> np.ndarray:
     """log10 P(X >= r), X ~ Binomial(n, p); 0 where not ok or r == 0. The ufunc (fast)
-    first; scipy.stats' logsf only where that underflows."""
+    first; scipy.stats' logsf (droneswarm.stats) only where that underflows."""
     out = np.zeros(r.shape)
     use = np.flatnonzero(ok & (r > 0))
     if use.size:
         k, m = r[use] - 1, n[use]
-        out[use] = _log10(bdtrc(k, m, p), lambda s: binom.logsf(k[s], m[s], p))
+        out[use] = _log10(bdtrc(k, m, p), lambda s: binom_logsf(k[s], m[s], p))
     return out
 
 
@@ -147,7 +147,7 @@ def tests(tot: np.ndarray, equivocated: np.ndarray, ids: np.ndarray, cfg: Fusion
     use = (keys >= cfg.trust_min_keys) & (dof > 0)
     if use.any():
         x, f = d2[use] / scale[use], dof[use].astype(float)
-        lp_c[use] = _log10(chdtrc(f, x), lambda s: chi2.logsf(x[s], f[s]))
+        lp_c[use] = _log10(chdtrc(f, x), lambda s: chi2_logsf(x[s], f[s]))
     mino, present = tot[:, E_MINORITY], tot[:, E_PRESENT]
     lp_m = _log10_binom_sf(mino, present, cfg.trust_minority_base_rate,
                            present >= cfg.trust_min_keys)

@@ -14,11 +14,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2 as chi2_dist
 
 from droneswarm.mapping.geometry import inverse
 from droneswarm.mapping.store import DroneData
 from droneswarm.mapping.submap import EdgeKind, dof_of
+from droneswarm.stats import chi2_ppf
 
 MIN_CLOSURES = 10  # intra closures needed to measure a drone's residual scale
 CHAIN_LOOPS_PER_KF = 0.15  # below: the map drifts like its odometry chain (kitti, CSAIL)
@@ -80,7 +80,7 @@ def closure_scale2(d: DroneData, local: np.ndarray) -> float | None:
     if len(sel) < MIN_CLOSURES:
         return None
     chi = edge_chi2(d, local, sel)
-    return float(np.clip(np.median(chi) / chi2_dist.ppf(0.5, dof_of(d.dim)), 1e-4, 1.0))
+    return float(np.clip(np.median(chi) / chi2_ppf(0.5, dof_of(d.dim)), 1e-4, 1.0))
 
 
 def edge_chi2(d: DroneData, local: np.ndarray, sel: np.ndarray) -> np.ndarray:

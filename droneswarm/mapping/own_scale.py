@@ -35,11 +35,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.stats import chi2 as chi2_dist
 
 from droneswarm.mapping.drift import edge_chi2
 from droneswarm.mapping.store import DroneData
 from droneswarm.mapping.submap import dof_of
+from droneswarm.stats import chi2_ppf
 
 
 @dataclass(frozen=True)
@@ -109,7 +109,7 @@ def own_scale(drones: Mapping[int, DroneData], local: Mapping[int, np.ndarray],
     if red == 0:
         return NOT_MEASURED
     s2_hat = total / red
-    s2_upper = total / float(chi2_dist.ppf(1.0 - confidence, red))
+    s2_upper = total / chi2_ppf(1.0 - confidence, red)
     applied = red >= min_dof and np.isfinite(s2_upper)
     factor = float(np.clip(s2_upper, floor, 1.0)) if applied else 1.0
     return OwnScale(total, red, s2_hat, s2_upper, factor, bool(applied), tuple(used),

@@ -22,7 +22,6 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from scipy.stats import chi2 as chi2_dist
 
 from droneswarm.mapping import factors as F
 from droneswarm.mapping.alignment import (
@@ -44,6 +43,7 @@ from droneswarm.mapping.pair_scale import PairClosures, pair_scale
 from droneswarm.mapping.store import DroneData
 from droneswarm.mapping.submap import EdgeKind, dof_of
 from droneswarm.rotations import rotation_angle
+from droneswarm.stats import chi2_ppf
 
 Cid = tuple[str, int, int]  # ("closure", drone, edge index) | ("tag", drone, tag id)
 
@@ -423,7 +423,7 @@ class MergeProblem:
 
     # -- step 5 --
     def gate(self, dof: int) -> float:
-        return float(chi2_dist.ppf(self.config.chi2_quantile, dof))
+        return chi2_ppf(self.config.chi2_quantile, dof)
 
     def closure_gate(self) -> float:
         """The chi2 gate of an inter-robot closure before any consensus: the nominal one,
@@ -444,7 +444,7 @@ class MergeProblem:
         the deleted residuals of the same closures (FR079 K=5: a true closure at 4.1
         against the calibrated 3.3)."""
         q = 1.0 - (1.0 - self.config.chi2_quantile) / max(n_tested, 1)
-        return self.closure_gate() * float(chi2_dist.ppf(q, self.dof)) / self.gate(self.dof)
+        return self.closure_gate() * chi2_ppf(q, self.dof) / self.gate(self.dof)
 
     def chi2(self, values: gtsam.Values) -> dict[Cid, float]:
         """Normalised squared residual of every provisional constraint at `values`.
@@ -507,7 +507,7 @@ class MergeProblem:
             vals = [chi[x] for x in trusted if x[0] == kind and x in chi]
             if len(vals) < c.adaptive_gate_min:
                 continue
-            s2 = float(np.median(vals)) / float(chi2_dist.ppf(0.5, dof))
+            s2 = float(np.median(vals)) / chi2_ppf(0.5, dof)
             base = self.gate_pose if kind == "closure" else self.gate_tag
             tail = self.own.tail_chi2 if kind == "closure" and self.own.applied else 0.0
             gate = min(base, max(c.adaptive_gate_factor * s2 * self.gate(dof), tail))
