@@ -55,7 +55,10 @@ def _serve(conn: Connection, init: Callable[..., None] | None, init_args: tuple[
             reply = ("error", exc, "".join(traceback.format_exception(exc)))
         try:
             conn.send(reply)
-        except Exception:  # the result or the exception does not pickle
+        except (EOFError, OSError):  # the parent is gone: nobody to answer
+            return
+        except Exception:  # the result or the exception does not pickle (before a byte
+            # of it is written: send pickles first)
             text = reply[2] or f"the result of {getattr(fn, '__name__', fn)!r} does not pickle"
             conn.send(("error", RemoteError(text), text))
 
