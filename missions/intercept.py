@@ -142,7 +142,8 @@ async def wait_for_track(args: argparse.Namespace, swarm: Swarm,
                 break
     build = await swarm.sup.build_now()
     if not build.world.targets:
-        raise _common.ScriptError("survey done and no target seen: nothing to intercept")
+        raise _common.ScriptError(f"survey done and no target seen: nothing to intercept "
+                                  f"({survey_report(swarm, flights)})")
     print(f"intercept: warning: survey done without a fresh track "
           f"({_newest(build.world, vehicle_time_us(swarm))}): chasing the last known one")
     return build
@@ -498,6 +499,27 @@ def score(sim: Any, sysid: int, target_id: int, arrived_us: int, hold_s: float,
 def _off_truth(swarm: Swarm, tid: int, tg: Any) -> float:
     true_m = swarm.fleet.truth.target_position_m(tid, tg.time_us)
     return float(np.linalg.norm(tg.position_m[:2] - true_m[:2]))
+
+
+def survey_report(swarm: Swarm, flights: dict[int, asyncio.Task[_common.DroneResult]]
+                  ) -> str:
+    """What a survey that found no target came to: each drone's target sightings (a
+    track needs two that agree within 10 s; two drones disagreeing start none) and how
+    its survey flight ended."""
+    inputs = swarm.sup.inputs()
+    seen = ", ".join(f"drone {s}: {sum(1 for o in inp.observations if o.kind == 'target')}"
+                     for s, inp in sorted(inputs.items()))
+    ends = []
+    for s, t in sorted(flights.items()):
+        if not t.done() or t.cancelled():
+            ends.append(f"drone {s}: not finished")
+        elif (exc := t.exception()) is not None:
+            ends.append(f"drone {s}: failed: {exc}")
+        else:
+            r = t.result()
+            ends.append(f"drone {s}: " + (f"completed item {r.last_item + 1}/{r.total}"
+                                          if r.completed else f"did not complete: {r.reason}"))
+    return f"target sightings {seen or 'none'}; survey flights {'; '.join(ends) or 'none'}"
 
 
 def _newest(world: WorldModel, now_us: int) -> str:

@@ -265,3 +265,32 @@ def test_before_any_trust_is_established_only_the_best_tested_may_chase(script, 
     assert m.chasers(args, untested, {s: cands[s] for s in (2, 3)}) == (3,)
     tested = build(shared=8)  # every one established (p-values above the 1e-2 bar)
     assert m.chasers(args, tested, dict(tested.world.drones)) == (1, 2, 3)
+
+
+async def test_a_survey_that_found_no_target_says_what_each_drone_saw_and_how_it_ended(
+        script) -> None:  # type: ignore[no-untyped-def]
+    """The exit-2 message of an intercept whose survey found nothing names, per drone, its
+    target sightings and how its survey flight ended (it said only "no target seen")."""
+    from droneswarm.swarm.swarm import DroneOutcome
+    mod = script("intercept")
+    target = types.SimpleNamespace(kind="target")
+    tag = types.SimpleNamespace(kind="tag")
+    inputs = {1: types.SimpleNamespace(observations=[target, tag, target]),
+              2: types.SimpleNamespace(observations=[tag])}
+    swarm = types.SimpleNamespace(sup=types.SimpleNamespace(inputs=lambda: inputs))
+
+    async def done(r: DroneOutcome) -> DroneOutcome:
+        return r
+
+    async def fails() -> DroneOutcome:
+        raise RuntimeError("link gone")
+
+    flights = {1: asyncio.create_task(done(DroneOutcome(1, True, 6, 7))),
+               2: asyncio.create_task(done(DroneOutcome(2, False, 2, 7, "lost its link"))),
+               3: asyncio.create_task(fails())}
+    await asyncio.gather(*flights.values(), return_exceptions=True)
+    text = mod.survey_report(swarm, flights)
+    assert "drone 1: 2, drone 2: 0" in text
+    assert "drone 1: completed item 7/7" in text
+    assert "drone 2: did not complete: lost its link" in text
+    assert "drone 3: failed: link gone" in text
