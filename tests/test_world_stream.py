@@ -660,3 +660,34 @@ def test_a_late_sighting_is_counted_in_the_world_model_and_changes_no_bit_of_the
                             version=2).world.targets[0]
         np.testing.assert_array_equal(t2.position_m, batch.position_m)
         np.testing.assert_array_equal(t2.cov, batch.cov)
+
+
+def test_a_merge_process_that_died_is_replaced_at_the_next_merge() -> None:
+    """Killed by the system (memory) or crashed between merges: the next merge starts a
+    new process and is adopted as if nothing had happened (a dead pool failed every merge
+    after it for the rest of the flight). One killed during a solve fails that solve:
+    tests/test_solver_process.py."""
+    import os
+    import signal
+    from dataclasses import replace
+
+    records = _records()
+    for s, ev in _interleave([1, 2, 3] * 2000):
+        records[s].on_event(ev)
+    inputs = _inputs(records)
+    with WorldStream(ORIGIN, SETTINGS, merge_process=True) as ref:
+        ref.step(inputs, version=1, start_merge=True)
+        want = world_digest(ref.step(inputs, version=2, adopt=True).world)
+    with WorldStream(ORIGIN, SETTINGS, merge_process=True) as stream:
+        stream.step(inputs, version=1, start_merge=True)
+        stream.step(inputs, version=2, adopt=True)
+        first = stream.merge_process_pid
+        assert first is not None and stream._process is not None  # solved in its process
+        os.kill(first, signal.SIGKILL)
+        stream._process._proc.join(30)
+        assert stream.merge_process_pid is None
+        stream.step(inputs, version=3, start_merge=True)
+        got = stream.step(inputs, version=4, adopt=True).world
+        assert stream.merge_process_pid not in (None, first)
+        assert stream.stats.merge_process_restarts == 1
+    assert world_digest(replace(got, version=2)) == want

@@ -53,6 +53,7 @@ world model is still `build_world` of the whole set.
 
 from __future__ import annotations
 
+import logging
 import os
 import threading
 import time
@@ -76,6 +77,8 @@ from droneswarm.world.fold import Fold
 from droneswarm.world.mergelog import MergeLog, Solved
 from droneswarm.world.records import DroneInputs
 from droneswarm.world.solver_process import SolverProcess, SolverProcessError
+
+log = logging.getLogger(__name__)
 
 
 class WorldStreamError(DroneswarmError):
@@ -151,6 +154,7 @@ class StreamStats:
     merges_advanced: int = 0
     targets_rebuilt: int = 0  # trackers rebuilt because the quarantined set changed
     tags_pending: int = 0  # tag observations framed, not in the ledger yet (see TagBatches)
+    merge_process_restarts: int = 0  # the merge process died and a new one was started
 
 
 
@@ -330,10 +334,18 @@ class WorldStream:
     def _in_process(self, fn: Callable[..., Solved], *args: object
                     ) -> Solved:
         """Solve in the merge process, started at the first solve (a replay that reuses
-        every merge never starts it)."""
+        every merge never starts it) and again after it died (killed by the system for
+        memory, a crash in the solver): the solve it was running fails, the next gets a
+        new process."""
         with self._process_lock:
             if self._closed:
                 raise WorldStreamError("the world stream is closed: no merge process")
+            if self._process is not None and not self._process.alive:
+                log.warning("the merge process (pid %s) ended: starting a new one",
+                            self._process.pid)
+                self._process.close()
+                self._process = None
+                self.stats.merge_process_restarts += 1
             if self._process is None:
                 self._process = SolverProcess(merge_process_init, (os.getpid(), self.merge_nice),
                                               name="droneswarm-merge")
