@@ -1,11 +1,11 @@
 """The chi-squared and binomial tails droneswarm's gates and trust tests use, from
-scipy.special, without importing scipy.stats (0.3 s of every process that builds a world:
-`droneswarm fly`, `replay`, a mission script).
+scipy.special, without importing scipy.stats (0.3-0.5 s: of every process start, or of
+whichever world version first needed it mid-flight).
 
-`chi2_ppf` is scipy.stats.chi2.ppf's own formula (2 gammaincinv(df / 2, q)), bit for bit
-(`tests/test_stats.py` holds them equal). The log tails are needed only where the ufunc
-tail underflows (below 1e-300, a source rejected hundreds of times over its base rate);
-there scipy.stats is imported at first use, so those values are scipy.stats' own.
+Each is scipy.stats' own formula on the same ufuncs, bit for bit (`tests/test_stats.py`
+holds them equal): chi2.ppf is 2 gammaincinv(df / 2, q); chi2.logsf is log(chdtrc) above
+the median and log1p(-chdtr) below; binom.logsf is the log of the ufunc scipy.stats' binom
+calls (`_binom_sf`, Boost's), with their values outside the support.
 """
 
 from __future__ import annotations
@@ -13,7 +13,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.special import gammaincinv
+from scipy.special import _ufuncs, chdtr, chdtrc, gammaincinv
+
+_binom_sf = _ufuncs._binom_sf  # what scipy.stats.binom's sf calls
 
 
 def chi2_ppf(q: float, df: float) -> float:
@@ -29,14 +31,30 @@ def chi2_ppf(q: float, df: float) -> float:
 
 
 def chi2_logsf(x: np.ndarray, df: np.ndarray) -> np.ndarray:
-    """scipy.stats.chi2.logsf(x, df) (imported at the first call)."""
-    from scipy.stats import chi2
-
-    return np.asarray(chi2.logsf(x, df), dtype=float)
+    """scipy.stats.chi2.logsf(x, df), elementwise: 0 at x <= 0, -inf at x = inf, nan for
+    df <= 0 or x nan."""
+    x, df = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(df, dtype=float))
+    ok = df > 0
+    out = np.full(x.shape, -np.inf)
+    out[~ok | np.isnan(x)] = np.nan
+    out[ok & (x <= 0)] = 0.0
+    inside = ok & (x > 0) & (x < np.inf)
+    xi, fi = x[inside], df[inside]
+    above = xi > 2 * gammaincinv(fi / 2, 0.5)
+    with np.errstate(divide="ignore"):
+        out[inside] = np.where(above, np.log(chdtrc(fi, xi)), np.log1p(-chdtr(fi, xi)))
+    return out
 
 
 def binom_logsf(k: np.ndarray, n: np.ndarray, p: float) -> np.ndarray:
-    """scipy.stats.binom.logsf(k, n, p) (imported at the first call)."""
-    from scipy.stats import binom
-
-    return np.asarray(binom.logsf(k, n, p), dtype=float)
+    """scipy.stats.binom.logsf(k, n, p), elementwise: 0 for k < 0, -inf for k >= n, nan
+    for an n that is not a whole number >= 0, p outside [0, 1], or k nan."""
+    k, n = np.broadcast_arrays(np.asarray(k, dtype=float), np.asarray(n, dtype=float))
+    ok = (n >= 0) & (n == np.floor(n)) & (0 <= p <= 1)
+    out = np.full(k.shape, -np.inf)
+    out[~ok | np.isnan(k)] = np.nan
+    out[ok & (k < 0)] = 0.0
+    inside = ok & (k >= 0) & (k < n)
+    with np.errstate(divide="ignore"):
+        out[inside] = np.log(_binom_sf(np.floor(k[inside]), n[inside], p))
+    return out
