@@ -15,7 +15,9 @@ import math
 import numpy as np
 from scipy.special import _ufuncs, chdtr, chdtrc, gammaincinv
 
-_binom_sf = _ufuncs._binom_sf  # what scipy.stats.binom's sf calls
+# what scipy.stats.binom's sf calls (scipy 1.17 here; older releases keep it in
+# scipy.stats._boost, and binom_logsf then asks scipy.stats itself, imported at first use)
+_binom_sf = getattr(_ufuncs, "_binom_sf", None)
 
 
 def chi2_ppf(q: float, df: float) -> float:
@@ -50,6 +52,10 @@ def binom_logsf(k: np.ndarray, n: np.ndarray, p: float) -> np.ndarray:
     """scipy.stats.binom.logsf(k, n, p), elementwise: 0 for k < 0, -inf for k >= n, nan
     for an n that is not a whole number >= 0, p outside [0, 1], or k nan."""
     k, n = np.broadcast_arrays(np.asarray(k, dtype=float), np.asarray(n, dtype=float))
+    if _binom_sf is None:
+        from scipy.stats import binom
+
+        return np.asarray(binom.logsf(k, n, p), dtype=float)
     ok = (n >= 0) & (n == np.floor(n)) & (0 <= p <= 1)
     out = np.full(k.shape, -np.inf)
     out[~ok | np.isnan(k)] = np.nan

@@ -71,6 +71,15 @@ def test_the_log_tails_where_the_ufuncs_underflow_and_outside_their_domain() -> 
     assert np.isnan(binom_logsf(np.array([3.0]), np.array([10.0]), 1.5)).all()
 
 
+def test_without_the_ufunc_binom_logsf_asks_scipy_stats(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """An older scipy keeps binom's ufunc under scipy.stats: the same values from there."""
+    import droneswarm.stats as S
+
+    monkeypatch.setattr(S, "_binom_sf", None)
+    k, n = np.array([-1.0, 3.0, 900.0, 1000.0]), np.full(4, 1000.0)
+    assert _same(S.binom_logsf(k, n, 0.05), binom.logsf(k, n, 0.05))
+
+
 def test_building_a_world_does_not_import_scipy_stats() -> None:
     """What the module is for: scipy.stats is 0.3-0.5 s of a process start, or of the
     world version that first needs a log tail (a 550 ms version at 64 drones)."""
