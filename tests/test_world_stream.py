@@ -690,4 +690,14 @@ def test_a_merge_process_that_died_is_replaced_at_the_next_merge() -> None:
         got = stream.step(inputs, version=4, adopt=True).world
         assert stream.merge_process_pid not in (None, first)
         assert stream.stats.merge_process_restarts == 1
+        # what the supervisor reports, and the run summary's warning from it
+        from types import SimpleNamespace
+
+        from droneswarm.jobs.fly import merge_warnings
+        from droneswarm.swarm.supervisor import SwarmSupervisor
+        restarts = SwarmSupervisor.merge_process_restarts.fget(  # type: ignore[attr-defined]
+            SimpleNamespace(_stream=stream))
+        assert restarts == 1
+        assert merge_warnings(restarts) and "died once and was replaced" in merge_warnings(1)[0]
+        assert merge_warnings(0) == [] and "died 3 times" in merge_warnings(3)[0]
     assert world_digest(replace(got, version=2)) == want

@@ -99,6 +99,16 @@ class FlightResult:
     on_exit: Mapping[int, str] = field(default_factory=dict)  # what each vehicle was told
 
 
+def merge_warnings(restarts: int) -> list[str]:
+    """The run summary's warning when the merge process died during the flight."""
+    if restarts <= 0:
+        return []
+    times = "once" if restarts == 1 else f"{restarts} times"
+    return [f"the merge process died {times} and was replaced: the merge it was solving "
+            f"each time was lost (GPS-denied drones rode on odometry until the next one); "
+            f"see the log"]
+
+
 def layered(plans: Mapping[int, MissionPlan], step_m: float) -> dict[int, MissionPlan]:
     """The plans with drone k (in sysid order) flying step_m * k higher: drones whose paths
     cross in plan view then pass above each other."""
@@ -365,6 +375,8 @@ class FlightJob:
                               frames={d.sysid: d.frame for d in summary.drones},
                               field_ne_m=sw.polygon_m, geofence_ne_m=fence,
                               rejected_m=excluded, title=f"droneswarm {self.req.name}"))
+        for message in merge_warnings(sw.sup.merge_process_restarts):
+            self._log(message, "warning")
         run = RunInfo.of(self.phases, self.warnings, interrupted, on_exit)
         files += write_summary_files(self.run_dir, summary, run)
         return files

@@ -778,6 +778,12 @@ class SwarmSupervisor:
                 self._log_event(self._now_us(), "error", f"world build failed: {exc!r}")
 
     @property
+    def merge_process_restarts(self) -> int:
+        """How often the streaming merge's process died and was replaced (each time the
+        merge it was solving was lost); 0 without a stream."""
+        return 0 if self._stream is None else self._stream.stats.merge_process_restarts
+
+    @property
     def latest(self) -> WorldBuild | None:
         return self._latest
 
