@@ -132,11 +132,16 @@ async def run_script(name: str, body: Callable[[argparse.Namespace], Awaitable[N
     return 0
 
 
+def outcome_text(r: DroneOutcome) -> str:
+    """How one drone's flight ended, as the scripts print it."""
+    state = "completed" if r.finished else f"INCOMPLETE{': ' + r.reason if r.reason else ''}"
+    return f"got to item {r.last_item + 1}/{r.total} and landed ({state})"
+
+
 def print_results(name: str, results: Mapping[int, DroneOutcome]) -> None:
     """One line per drone; then ScriptError if any landed before its last item."""
     for s, r in sorted(results.items()):
-        state = "completed" if r.finished else f"INCOMPLETE{': ' + r.reason if r.reason else ''}"
-        print(f"{name}: drone {s} got to item {r.last_item + 1}/{r.total} and landed ({state})")
+        print(f"{name}: drone {s} {outcome_text(r)}")
     short = [s for s, r in sorted(results.items()) if not r.finished]
     if short:
         raise ScriptError(f"{name}: drones {short} did not complete their missions")

@@ -516,9 +516,7 @@ def survey_report(swarm: Swarm, flights: dict[int, asyncio.Task[_common.DroneRes
         elif (exc := t.exception()) is not None:
             ends.append(f"drone {s}: failed: {exc}")
         else:
-            r = t.result()
-            ends.append(f"drone {s}: " + (f"completed item {r.last_item + 1}/{r.total}"
-                                          if r.completed else f"did not complete: {r.reason}"))
+            ends.append(f"drone {s}: {_common.outcome_text(t.result())}")
     return f"target sightings {seen or 'none'}; survey flights {'; '.join(ends) or 'none'}"
 
 

@@ -291,6 +291,6 @@ async def test_a_survey_that_found_no_target_says_what_each_drone_saw_and_how_it
     await asyncio.gather(*flights.values(), return_exceptions=True)
     text = mod.survey_report(swarm, flights)
     assert "drone 1: 2, drone 2: 0" in text
-    assert "drone 1: completed item 7/7" in text
-    assert "drone 2: did not complete: lost its link" in text
+    assert "drone 1: got to item 7/7 and landed (completed)" in text
+    assert "drone 2: got to item 3/7 and landed (INCOMPLETE: lost its link)" in text
     assert "drone 3: failed: link gone" in text
