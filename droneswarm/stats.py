@@ -20,6 +20,11 @@ from scipy.special import _ufuncs, chdtr, chdtrc, gammaincinv
 _binom_sf = getattr(_ufuncs, "_binom_sf", None)
 
 
+def _chi2_ppf(q: float | np.ndarray, df: float | np.ndarray) -> np.ndarray:
+    """scipy.stats.chi2's own quantile formula, inside its domain (0 < q < 1, df > 0)."""
+    return np.asarray(2 * gammaincinv(df / 2, q))
+
+
 def chi2_ppf(q: float, df: float) -> float:
     """The q quantile of chi-squared with df degrees of freedom: scipy.stats.chi2.ppf(q,
     df) for scalars (0 at q = 0, inf at q = 1, nan outside [0, 1] or for df <= 0)."""
@@ -29,7 +34,7 @@ def chi2_ppf(q: float, df: float) -> float:
         return 0.0
     if q == 1.0:
         return math.inf
-    return float(2 * gammaincinv(df / 2, q))
+    return float(_chi2_ppf(q, df))
 
 
 def chi2_logsf(x: np.ndarray, df: np.ndarray) -> np.ndarray:
@@ -42,7 +47,7 @@ def chi2_logsf(x: np.ndarray, df: np.ndarray) -> np.ndarray:
     out[ok & (x <= 0)] = 0.0
     inside = ok & (x > 0) & (x < np.inf)
     xi, fi = x[inside], df[inside]
-    above = xi > 2 * gammaincinv(fi / 2, 0.5)
+    above = xi > _chi2_ppf(0.5, fi)  # the median, as scipy.stats splits there
     with np.errstate(divide="ignore"):
         out[inside] = np.where(above, np.log(chdtrc(fi, xi)), np.log1p(-chdtr(fi, xi)))
     return out
