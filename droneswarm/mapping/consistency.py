@@ -49,6 +49,11 @@ class PairNoise:
         return PairNoise(self.var_t_m2[idx], self.var_r_rad2[idx], self.rho_t_r, self.rho_t_s,
                          self.rho_r_r, self.rho_r_s)
 
+    def scaled(self, f: float) -> PairNoise:
+        """Every variance and drift rate times f (a variance factor)."""
+        return PairNoise(self.var_t_m2 * f, self.var_r_rad2 * f, self.rho_t_r * f,
+                         self.rho_t_s * f, self.rho_r_r * f, self.rho_r_s * f)
+
 
 def _dist(a: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("...k,...k->...", a, a))

@@ -91,12 +91,6 @@ class PairScale:
 NOT_LEARNT = PairScale(1.0, None, 0, 0)
 
 
-def scaled(noise: PairNoise, f: float) -> PairNoise:
-    """noise with every variance and drift rate times f."""
-    return PairNoise(noise.var_t_m2 * f, noise.var_r_rad2 * f, noise.rho_t_r * f,
-                     noise.rho_t_s * f, noise.rho_r_r * f, noise.rho_r_s * f)
-
-
 def _spread(n: int, m: int) -> np.ndarray:
     """m indices spread evenly over 0..n-1 (m < n; no repeats)."""
     return np.unique(np.linspace(0, n - 1, m).round().astype(np.int64))
@@ -115,7 +109,7 @@ def _factor_matrix(pc: PairClosures, idx: np.ndarray, grid: np.ndarray,
     ori = np.ones(m, dtype=bool)
     noise = pc.noise.take(idx)
     for f in grid[::-1]:  # largest first: a pair failing at f fails below it
-        ok = consistency_matrix(pc.p_m[idx], pc.q_m[idx], pc.h[idx], ori, scaled(noise, f),
+        ok = consistency_matrix(pc.p_m[idx], pc.q_m[idx], pc.h[idx], ori, noise.scaled(f),
                                 config)
         need[ok] = f
         if not ok.any():
@@ -139,7 +133,7 @@ def _set_scale(pc: PairClosures, idx: np.ndarray, f: float, floor: float,
 def _clique(pc: PairClosures, f: float, config: MappingConfig) -> np.ndarray:
     """PCM's maximum clique of pc's closures at variance factor f."""
     ori = np.ones(len(pc.p_m), dtype=bool)
-    return max_clique(consistency_matrix(pc.p_m, pc.q_m, pc.h, ori, scaled(pc.noise, f),
+    return max_clique(consistency_matrix(pc.p_m, pc.q_m, pc.h, ori, pc.noise.scaled(f),
                                          config))
 
 
