@@ -6,10 +6,10 @@ from a pipe whose write end the parent holds too. A worker stopped while it is w
 result (a merge solution is megabytes) leaves a partial message that no end of file will
 ever finish, the manager thread waits on it for good, and the interpreter, which joins
 that thread at exit, never exits: a mission script printed its result and then hung
-(1 run in 40), and `tests/test_solver_process.py` reproduces it with the pool. Here the
-parent closes its copy of the process's end once the process has started, so the
-process's death is an end of file to whoever is reading: `call` raises
-SolverProcessError and `close` always returns.
+(1 run in 40; with a 400 MB reply stopped 0.3-1.0 s in, the pool hung in 6 of 7 runs).
+Here the parent closes its copy of the process's end once the process has started, so
+the process's death is an end of file to whoever is reading (`tests/test_solver_process.py`
+kills it mid-reply): `call` raises SolverProcessError and `close` always returns.
 """
 
 from __future__ import annotations
