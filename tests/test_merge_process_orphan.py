@@ -68,3 +68,17 @@ def test_a_merge_niceness_out_of_range_is_refused_by_name() -> None:
     for bad in ("-1", "20"):
         with pytest.raises(ConfigError, match="merge_nice"):
             SwarmSettings().override([f"supervisor.merge_nice={bad}"])
+
+
+def test_the_merge_timeout_settings_are_checked_and_reach_the_stream() -> None:
+    for bad, name in (("supervisor.merge_timeout_s=-1", "merge_timeout_s"),
+                      ("supervisor.merge_timeout_s=nan", "merge_timeout_s"),
+                      ("supervisor.merge_timeout_factor=0.5", "merge_timeout_factor")):
+        with pytest.raises(ConfigError, match=name):
+            SwarmSettings().override([bad])
+    from droneswarm.swarm.supervisor import SwarmSupervisor
+
+    for given, want in (("60", 60.0), ("0", None)):
+        settings = SwarmSettings().override([f"supervisor.merge_timeout_s={given}"])
+        sup = SwarmSupervisor(["udpin:127.0.0.1:14551"], config=settings.supervisor)
+        assert sup._stream is not None and sup._stream.merge_timeout == want

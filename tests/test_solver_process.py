@@ -149,3 +149,21 @@ def test_a_program_that_closes_its_stream_during_a_large_reply_exits() -> None:
                          text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "exited"
+
+
+def test_a_solve_past_its_timeout_stops_the_process_and_says_so() -> None:
+    """A hung solve must not hold the merge for the rest of the flight: the call gives up
+    after its timeout, the process is stopped, and later calls are refused by name."""
+    from droneswarm.world.solver_process import SolverTimeoutError
+
+    with SolverProcess() as proc:
+        assert proc.call(_square, 4, timeout_s=30.0) == 16  # answered in time: nothing stops
+        t0 = time.monotonic()
+        with pytest.raises(SolverTimeoutError, match=r"_sleep.*did not answer within 0.2 s"):
+            proc.call(_sleep, 600.0, timeout_s=0.2)
+        assert time.monotonic() - t0 < 15.0  # not the 600 s the solve wanted
+        assert not proc.alive
+        with pytest.raises(SolverProcessError, match="closed"):
+            proc.call(_square, 2)
+        with pytest.raises(ValueError, match="timeout_s must be > 0"):
+            proc.call(_square, 2, timeout_s=0.0)

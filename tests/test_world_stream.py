@@ -26,6 +26,7 @@ from droneswarm.swarm.supervisor import world_digest
 from droneswarm.world import WorldModel
 from droneswarm.world.build import BuildSettings, build_world
 from droneswarm.world.fold import TagBatches
+from droneswarm.world.mergelog import MergeLog
 from droneswarm.world.records import DroneInputs, DroneRecord
 from droneswarm.world.stream import WorldStream, WorldStreamError
 from droneswarm.world.versions import (
@@ -701,3 +702,106 @@ def test_a_merge_process_that_died_is_replaced_at_the_next_merge() -> None:
         assert merge_warnings(restarts) and "died once and was replaced" in merge_warnings(1)[0]
         assert merge_warnings(0) == [] and "died 3 times" in merge_warnings(3)[0]
     assert world_digest(replace(got, version=2)) == want
+
+
+def _failing(inputs: dict[int, DroneInputs], why: str) -> MergeLog:
+    """A MergeLog that answers every merge of `inputs` (as a batch build asks them) with
+    a failure: what a replay holds of a live merge that failed."""
+
+    probe = MergeLog()
+    build_world(inputs, origin=ORIGIN, fusion_config=SETTINGS.fusion,
+                mapping_config=SETTINGS.mapping, config=SETTINGS.world, version=1,
+                run_merge=probe.wrap(lambda fn, *a: fn(*a)))
+    keys = [m.key for m in probe.drain()]
+    assert keys
+    return MergeLog({k: (None, f"map merge failed: {why}") for k in keys})
+
+
+@pytest.mark.parametrize("advance", [False, True])
+def test_a_failed_merge_is_not_adopted_over_one_that_solved(advance: bool) -> None:
+    """A merge that fails (a solver error, a dead or stopped merge process) would take
+    every GPS-denied drone's frame away: the version that adopts it keeps the last merge
+    that solved, frames and all, and says why in the world's notes."""
+    records = _records()
+    events = _interleave([1, 2, 3] * 2000)
+    cut = len(events) * 9 // 10  # both GPS-denied drones are aligned by then
+    for s, ev in events[:cut]:
+        records[s].on_event(ev)
+    half = _inputs(records)
+    for s, ev in events[cut:]:
+        records[s].on_event(ev)
+    whole = _inputs(records)
+    with WorldStream(ORIGIN, SETTINGS, merge_log=_failing(whole, "injected")) as stream:
+        stream.step(half, version=1, start_merge=True)
+        w2 = stream.step(half, version=2, adopt=True).world
+        merged = stream.fold.merge
+        assert merged is not None and w2.drones[2].frame_known and w2.drones[3].frame_known
+        stream.step(whole, version=3, start_merge=True)
+        v = 4
+        if advance:
+            stream.step(whole, version=v, advance=True)
+            v += 1
+        w = stream.step(whole, version=v, adopt=True).world
+        assert stream.fold.merge is merged  # the failed one was not taken
+        assert stream.stats.merges_failed == 1 and stream.stats.epochs_adopted == 1
+        assert w.drones[2].frame_known and w.drones[3].frame_known
+        failed = [n for n in w.notes if n.startswith("map merge failed")]
+        assert len(failed) == 1 and "injected" in failed[0] and "not adopted" in failed[0]
+        # what came since is fused with the kept frames: every look of the whole flight
+        assert stream.fold.consumed == {s: whole[s].n_observations for s in (1, 2, 3)}
+    # the first merge of a flight has nothing to keep: a failure is adopted (GPS frames)
+    with WorldStream(ORIGIN, SETTINGS, merge_log=_failing(whole, "injected")) as first:
+        first.step(whole, version=1, start_merge=True)
+        w = first.step(whole, version=2, adopt=True).world
+        assert first.fold.merge is None and first.stats.merges_failed == 0
+        assert w.drones[1].frame_known and not w.drones[2].frame_known
+        assert any("injected" in n for n in w.notes)
+
+
+def test_a_solve_past_its_timeout_is_a_failed_merge_and_the_next_gets_a_new_process() -> None:
+    """A hung solve holds the merge for the rest of the flight unless it is stopped: past
+    merge_timeout it is a failed merge that says so, its process is stopped, and the next
+    merge solves in a new one (not counted as a death)."""
+    from dataclasses import replace
+
+    records = _records()
+    for s, ev in _interleave([1, 2, 3] * 2000):
+        records[s].on_event(ev)
+    inputs = _inputs(records)
+    with WorldStream(ORIGIN, SETTINGS) as ref:
+        ref.step(inputs, version=1, start_merge=True)
+        want = world_digest(ref.step(inputs, version=2, adopt=True).world)
+    # 10 ms: a spawned process has not even imported the solver by then
+    with WorldStream(ORIGIN, SETTINGS, merge_process=True, merge_timeout_s=0.01) as stream:
+        assert stream.merge_timeout == 0.01
+        stream.step(inputs, version=1, start_merge=True)
+        w = stream.step(inputs, version=2, adopt=True).world
+        assert stream.stats.merge_timeouts >= 1 and stream.merge_process_pid is None
+        assert any("did not answer within 0.01 s" in n for n in w.notes), w.notes
+        assert not w.drones[2].frame_known  # nothing to keep yet: GPS frames only
+        stream.merge_timeout_s = None
+        stream.step(inputs, version=3, start_merge=True)
+        got = stream.step(inputs, version=4, adopt=True).world
+        assert stream.merge_process_pid is not None
+        assert stream.stats.merge_process_restarts == 0
+        assert stream.merge_timeout is None
+        # what the supervisor reports, live and in the run summary
+        from types import SimpleNamespace
+
+        from droneswarm.jobs.fly import merge_health_lines, merge_warnings
+        from droneswarm.swarm.supervisor import SwarmSupervisor
+        sup = SimpleNamespace(_stream=stream)
+        timeouts = SwarmSupervisor.merge_timeouts.fget(sup)  # type: ignore[attr-defined]
+        failed = SwarmSupervisor.merges_failed.fget(sup)  # type: ignore[attr-defined]
+        assert (timeouts, failed) == (stream.stats.merge_timeouts, 0)
+        said = merge_warnings(0, timeouts, failed)
+        assert len(said) == 1 and "stopped past its timeout" in said[0]
+        assert merge_health_lines((0, 0, 0), (0, timeouts, 0)) == [
+            f"a merge solve was stopped past its timeout ({timeouts} so far)"]
+        assert merge_health_lines((1, 2, 3), (1, 2, 3)) == []
+        assert "2 failed merges were not adopted" in merge_warnings(0, 0, 2)[0]
+    assert world_digest(replace(got, version=2)) == want
+    with pytest.raises(WorldStreamError, match="merge_timeout_s must be > 0"):
+        WorldStream(ORIGIN, SETTINGS, merge_timeout_s=0.0)
+    with pytest.raises(WorldStreamError, match="merge_timeout_factor must be >= 1"):
+        WorldStream(ORIGIN, SETTINGS, merge_timeout_factor=0.5)

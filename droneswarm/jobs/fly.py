@@ -99,14 +99,41 @@ class FlightResult:
     on_exit: Mapping[int, str] = field(default_factory=dict)  # what each vehicle was told
 
 
-def merge_warnings(restarts: int) -> list[str]:
-    """The run summary's warning when the merge process died during the flight."""
-    if restarts <= 0:
-        return []
-    times = "once" if restarts == 1 else f"{restarts} times"
-    return [f"the merge process died {times} and was replaced: the merge it was solving "
-            f"each time was lost (GPS-denied drones rode on odometry until the next one); "
-            f"see the log"]
+def _times(n: int) -> str:
+    return "once" if n == 1 else f"{n} times"
+
+
+def merge_warnings(restarts: int, timeouts: int = 0, failed: int = 0) -> list[str]:
+    """The run summary's warnings when the merge process died, a solve was stopped past
+    its timeout (`supervisor.merge_timeout_s`), or a failed merge was not adopted."""
+    out = []
+    if restarts > 0:
+        out.append(f"the merge process died {_times(restarts)} and was replaced: the merge "
+                   f"it was solving each time was lost (GPS-denied drones rode on odometry "
+                   f"until the next one); see the log")
+    if timeouts > 0:
+        out.append(f"a merge solve was stopped past its timeout {_times(timeouts)} "
+                   f"(supervisor.merge_timeout_s, merge_timeout_factor): each was a failed "
+                   f"merge; see the log")
+    if failed > 0:
+        out.append(f"{failed} failed merge{'s were' if failed > 1 else ' was'} not adopted: "
+                   f"the world kept the last merge that solved (GPS-denied drones rode on "
+                   f"odometry from it); the world model's notes say why")
+    return out
+
+
+def merge_health_lines(was: tuple[int, int, int], now: tuple[int, int, int]) -> list[str]:
+    """What to say live when the merge's troubles (process restarts, solves stopped past
+    their timeout, failed merges not adopted) grew since `was`."""
+    out = []
+    if now[0] > was[0]:
+        out.append(f"the merge process died and was replaced ({now[0]} so far)")
+    if now[1] > was[1]:
+        out.append(f"a merge solve was stopped past its timeout ({now[1]} so far)")
+    if now[2] > was[2]:
+        out.append(f"a failed merge was not adopted; the last merge that solved is kept "
+                   f"({now[2]} so far)")
+    return out
 
 
 def layered(plans: Mapping[int, MissionPlan], step_m: float) -> dict[int, MissionPlan]:
@@ -159,6 +186,7 @@ class FlightJob:
         self.on_phase_started: Any = None  # test hook: called with (job, phase name)
         self.live: LiveServer | None = None  # the live view, while the flight runs
         self._stop = asyncio.Event()
+        self._merge_health = (0, 0, 0)  # merge process restarts, timeouts, failed merges
 
     def stop(self) -> None:
         """End the flight early, cleanly (see the module docstring). Safe from a signal
@@ -166,8 +194,10 @@ class FlightJob:
         self._stop.set()
 
     # ---- helpers --------------------------------------------------------------------------
-    def _log(self, message: str, level: str = "info") -> None:
-        if level in ("warning", "error"):
+    def _log(self, message: str, level: str = "info", summary: bool = True) -> None:
+        """Print, record in the log, and (warnings and errors, unless summary is False:
+        the run summary says it another way) keep for the run summary."""
+        if level in ("warning", "error") and summary:
             self.warnings.append(message)
         self.progress.status(f"{level}: {message}" if level != "info" else message)
         sw = self.swarm
@@ -221,6 +251,11 @@ class FlightJob:
 
         def tick(progress: float) -> None:
             self._record_truth(sw)
+            health = (sw.sup.merge_process_restarts, sw.sup.merge_timeouts,
+                      sw.sup.merges_failed)
+            for line in merge_health_lines(self._merge_health, health):
+                self._log(line, "warning", summary=False)  # the summary counts them
+            self._merge_health = health
             latest = sw.sup.latest
             if latest is not None:
                 detections = {s: r.status.detections for s, r in sw.sup.records.items()}
@@ -375,7 +410,8 @@ class FlightJob:
                               frames={d.sysid: d.frame for d in summary.drones},
                               field_ne_m=sw.polygon_m, geofence_ne_m=fence,
                               rejected_m=excluded, title=f"droneswarm {self.req.name}"))
-        for message in merge_warnings(sw.sup.merge_process_restarts):
+        for message in merge_warnings(sw.sup.merge_process_restarts, sw.sup.merge_timeouts,
+                                      sw.sup.merges_failed):
             self._log(message, "warning")
         run = RunInfo.of(self.phases, self.warnings, interrupted, on_exit)
         files += write_summary_files(self.run_dir, summary, run)

@@ -104,6 +104,12 @@ class SupervisorConfig:
     # that process's niceness above the supervisor's: where they share a core, the links
     # and the world versions come first and the merge takes what is left (0: same)
     merge_nice: int = 10
+    # a solve in that process that has not answered within max(merge_timeout_s,
+    # merge_timeout_factor x the longest solve so far) is stopped and counts as a failed
+    # merge (the world keeps the last merge that solved; the next solve gets a new
+    # process); 0: no timeout
+    merge_timeout_s: float = 60.0
+    merge_timeout_factor: float = 10.0
     # a tag key's new observations wait for the ledger until they are this fraction of its
     # rows (droneswarm.world.stream.TagBatches; 0: every one at the next version)
     tag_batch_fraction: float = 0.1
@@ -120,6 +126,12 @@ class SupervisorConfig:
                               f"{self.tag_batch_fraction}")
         if not 0 <= self.merge_nice <= 19:
             raise ConfigError(f"supervisor.merge_nice must be in 0..19, got {self.merge_nice}")
+        if not self.merge_timeout_s >= 0:
+            raise ConfigError(f"supervisor.merge_timeout_s must be >= 0 (0: none), got "
+                              f"{self.merge_timeout_s}")
+        if not self.merge_timeout_factor >= 1:
+            raise ConfigError(f"supervisor.merge_timeout_factor must be >= 1, got "
+                              f"{self.merge_timeout_factor}")
         if not 0.0 < self.merge_duty <= 1.0:
             raise ConfigError(f"supervisor.merge_duty must be in (0, 1], got {self.merge_duty}")
         if self.event_queue_size < 1:
@@ -231,6 +243,8 @@ class SwarmSupervisor:
             WorldStream(GeoOrigin(0.0, 0.0, 0.0), self.build_settings,
                         merge_process=self.config.merge_process,
                         merge_nice=self.config.merge_nice,
+                        merge_timeout_s=self.config.merge_timeout_s or None,
+                        merge_timeout_factor=self.config.merge_timeout_factor,
                         tag_batch_fraction=self.config.tag_batch_fraction,
                         merge_log=self.merge_log,
                         # a replay rebuilds the trackers as the recorded run did
@@ -782,6 +796,16 @@ class SwarmSupervisor:
         """How often the streaming merge's process died and was replaced (each time the
         merge it was solving was lost); 0 without a stream."""
         return 0 if self._stream is None else self._stream.stats.merge_process_restarts
+
+    @property
+    def merge_timeouts(self) -> int:
+        """Solves of the streaming merge stopped past their timeout (each a failed merge)."""
+        return 0 if self._stream is None else self._stream.stats.merge_timeouts
+
+    @property
+    def merges_failed(self) -> int:
+        """Failed merges a version did not adopt, keeping the last one that solved."""
+        return 0 if self._stream is None else self._stream.stats.merges_failed
 
     @property
     def latest(self) -> WorldBuild | None:

@@ -198,6 +198,8 @@ def _keyframe_covs(observed: Mapping[int, np.ndarray], kf_world: np.ndarray,
     return out
 
 
+MERGE_FAILED = "map merge failed: "  # how a merge that did not solve says why
+
 # sysid, world_from_local, sigma m, sigma rad, on every keyframe (not only the first)
 FramePriorArgs = tuple[int, np.ndarray, float, float, bool]
 
@@ -215,7 +217,7 @@ def merge_submaps(submaps: tuple[Submap, ...], priors: tuple[FramePriorArgs, ...
     try:
         return merger.optimize(incremental=False), ""
     except MappingError as exc:
-        return None, f"map merge failed: {exc}"
+        return None, f"{MERGE_FAILED}{exc}"
 
 
 def _direct(fn: Callable[..., Solved], *args: object
@@ -501,6 +503,7 @@ class BatchState:
     exclude: frozenset[int]
     targets: TargetState
     notes: tuple[str, ...]
+    merge_failed: str = ""  # why the map merge failed ("map merge failed: ..."), or ""
 
 
 def batch_state(
@@ -542,7 +545,8 @@ def batch_state(
     notes += _frame_notes(inputs, gps, frames, merge)
     # 5. targets
     targets = _targets(inputs, frames, fusion_config, config, faulty)
-    return BatchState(merge, frames, ledger, invalid, faulty, exclude, targets, tuple(notes))
+    return BatchState(merge, frames, ledger, invalid, faulty, exclude, targets, tuple(notes),
+                      why if why.startswith(MERGE_FAILED) else "")
 
 
 def assemble(

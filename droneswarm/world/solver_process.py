@@ -10,6 +10,10 @@ that thread at exit, never exits: a mission script printed its result and then h
 Here the parent closes its copy of the process's end once the process has started, so
 the process's death is an end of file to whoever is reading (`tests/test_solver_process.py`
 kills it mid-reply): `call` raises SolverProcessError and `close` always returns.
+
+A call may be given a timeout: a solve that has not started answering by then (a hung
+solver, a graph far beyond what the fleet was sized for) stops the process, and the call
+raises SolverTimeoutError; the caller starts a new process for its next solve.
 """
 
 from __future__ import annotations
@@ -29,6 +33,11 @@ JOIN_TIMEOUT_S = 10.0  # how long close() waits for the stopped process before k
 
 class SolverProcessError(DroneswarmError):
     """The solver process is closed, or ended (killed, crashed) during a call."""
+
+
+class SolverTimeoutError(SolverProcessError):
+    """A solve did not answer within its timeout: the process was stopped (it is no longer
+    alive; a new SolverProcess is needed)."""
 
 
 class RemoteError(DroneswarmError):
@@ -76,6 +85,7 @@ class SolverProcess:
         self._proc = ctx.Process(target=_serve, args=(theirs, init, init_args), name=name,
                                  daemon=True)
         self._call_lock = threading.Lock()
+        self._stop_lock = threading.Lock()
         self._closed = False
         try:
             self._proc.start()
@@ -96,15 +106,27 @@ class SolverProcess:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def call(self, fn: Callable[..., Any], *args: object) -> Any:
+    def call(self, fn: Callable[..., Any], *args: object, timeout_s: float | None = None
+             ) -> Any:
         """fn(*args) in the process; its exception is raised here as itself (its traceback
-        there as the cause). Raises
-        SolverProcessError when the process is closed or ends during the call."""
+        there as the cause). Raises SolverProcessError when the process is closed or ends
+        during the call, SolverTimeoutError (stopping the process) when the reply has not
+        begun within timeout_s of sending (None: wait as long as it takes; a reply that has
+        begun is read to its end, or to the process's end)."""
+        if timeout_s is not None and not timeout_s > 0:
+            raise ValueError(f"timeout_s must be > 0 or None, got {timeout_s}")
         with self._call_lock:
             if self._closed:
                 raise SolverProcessError("the solver process is closed")
             try:
                 self._conn.send((fn, args))
+                if timeout_s is not None and not self._conn.poll(timeout_s):
+                    self._closed = True
+                    self._stop()
+                    raise SolverTimeoutError(
+                        f"the solve ({getattr(fn, '__name__', fn)}) did not answer within "
+                        f"{timeout_s:g} s: the solver process (pid {self._proc.pid}) was "
+                        f"stopped")
                 kind, value, remote_tb = self._conn.recv()
             except (EOFError, OSError) as exc:
                 code = self._proc.exitcode
@@ -118,16 +140,22 @@ class SolverProcess:
             raise value from RemoteError(f"in the solver process:\n{remote_tb}")
         return value
 
+    def _stop(self) -> None:
+        """Terminate the process (kill it if it has not ended JOIN_TIMEOUT_S later); one
+        thread at a time (a timed-out call and close() may both stop it)."""
+        with self._stop_lock:
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join(JOIN_TIMEOUT_S)
+                if self._proc.is_alive():
+                    self._proc.kill()
+                    self._proc.join(JOIN_TIMEOUT_S)
+
     def close(self) -> None:
         """Stop the process (a solve in progress is abandoned: its caller gets
         SolverProcessError) and wait for it; idempotent."""
         self._closed = True
-        if self._proc.is_alive():
-            self._proc.terminate()
-            self._proc.join(JOIN_TIMEOUT_S)
-            if self._proc.is_alive():
-                self._proc.kill()
-                self._proc.join(JOIN_TIMEOUT_S)
+        self._stop()
         # a call in progress has had its end of file; close the pipe once it let go
         if self._call_lock.acquire(timeout=JOIN_TIMEOUT_S):
             try:

@@ -39,6 +39,14 @@ frame covariance, `build._world_obs`) needs n: the batch job uses the count at i
 the foreground the count so far (so between epochs a drone's tag is at most
 1 + ln((n + m) / n) frames' worth after m new observations; the next epoch restores 1).
 
+A merge that fails (the solver's own error; with merge_process, a process that died or a
+solve stopped past its timeout: `merge_timeout`) is a merge whose result is None and
+whose reason says why, recorded like any other (a replay reuses the failure). It is not
+adopted while the current epoch holds a merge: a version that would adopt it keeps the
+current epoch, frames and all, and adds the failure to its notes
+(`StreamStats.merges_failed`); GPS-denied drones go on riding on odometry from their last
+merged pose until a merge succeeds.
+
 Merges go through `merge_log` (droneswarm.world.mergelog) when one is given: every solve
 is recorded by the key of its inputs, and a replay given the recorded ones reuses them.
 
@@ -64,6 +72,7 @@ from dataclasses import dataclass, field
 from droneswarm.errors import DroneswarmError
 from droneswarm.geo import GeoOrigin
 from droneswarm.world.build import (
+    MERGE_FAILED,
     BatchState,
     BuildSettings,
     MergeRunner,
@@ -76,7 +85,7 @@ from droneswarm.world.build import (
 from droneswarm.world.fold import Fold
 from droneswarm.world.mergelog import MergeLog, Solved
 from droneswarm.world.records import DroneInputs
-from droneswarm.world.solver_process import SolverProcess, SolverProcessError
+from droneswarm.world.solver_process import SolverProcess, SolverProcessError, SolverTimeoutError
 
 log = logging.getLogger(__name__)
 
@@ -155,6 +164,8 @@ class StreamStats:
     targets_rebuilt: int = 0  # trackers rebuilt because the quarantined set changed
     tags_pending: int = 0  # tag observations framed, not in the ledger yet (see TagBatches)
     merge_process_restarts: int = 0  # the merge process died and a new one was started
+    merge_timeouts: int = 0  # solves stopped past their timeout (their process with them)
+    merges_failed: int = 0  # failed merges not adopted: the epoch before was kept
 
 
 
@@ -169,6 +180,7 @@ class Advanced:
     advanced_version: int
     fold: Fold
     fused: int
+    failed: str = ""  # the merge failed (BatchState.merge_failed)
 
 
 def _advance(job: Future[Epoch] | Future[Advanced], inputs: Mapping[int, DroneInputs],
@@ -182,9 +194,10 @@ def _advance(job: Future[Epoch] | Future[Advanced], inputs: Mapping[int, DroneIn
     else:
         fold = Fold.of_epoch(done.state, done.consumed, done.n_same, tag_batch_fraction)
         fused = 0
+    failed = done.failed if isinstance(done, Advanced) else done.state.merge_failed
     folded = fold.fuse_new(inputs, build)
     return Advanced(done.started_version, version, fold,
-                    fused + folded.new_tags + folded.new_targets)
+                    fused + folded.new_tags + folded.new_targets, failed)
 
 
 @dataclass
@@ -197,6 +210,10 @@ class WorldStream:
     build: BuildSettings = field(default_factory=BuildSettings)
     merge_process: bool = False
     merge_nice: int = 10  # the merge process's niceness above this process's (0: same)
+    # a solve in the merge process is stopped when it has not answered within
+    # max(merge_timeout_s, merge_timeout_factor x the longest solve so far) (None: never)
+    merge_timeout_s: float | None = 60.0
+    merge_timeout_factor: float = 10.0
     tag_batch_fraction: float = 0.1  # see TagBatches (0: every tag at the next version)
     fold: Fold = field(init=False)  # the current epoch's, with what was fused since
     stats: StreamStats = field(default_factory=StreamStats)
@@ -213,6 +230,7 @@ class WorldStream:
     _process: SolverProcess | None = None
     _process_lock: threading.Lock = field(default_factory=threading.Lock)
     _closed: bool = False
+    _longest_solve_s: float = 0.0  # of the solves answered in the merge process
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.tag_batch_fraction < 1.0:
@@ -220,6 +238,12 @@ class WorldStream:
                                    f"{self.tag_batch_fraction}")
         if not 0 <= self.merge_nice <= 19:
             raise WorldStreamError(f"merge_nice must be in 0..19, got {self.merge_nice}")
+        if self.merge_timeout_s is not None and not self.merge_timeout_s > 0:
+            raise WorldStreamError(f"merge_timeout_s must be > 0 or None, got "
+                                   f"{self.merge_timeout_s}")
+        if not self.merge_timeout_factor >= 1:
+            raise WorldStreamError(f"merge_timeout_factor must be >= 1, got "
+                                   f"{self.merge_timeout_factor}")
         self.fold = Fold.empty(self.build.fusion, self.tag_batch_fraction)
 
     def __enter__(self) -> WorldStream:
@@ -331,12 +355,22 @@ class WorldStream:
         run = self._in_process if self.merge_process else _direct
         return run if self.merge_log is None else self.merge_log.wrap(run)
 
+    @property
+    def merge_timeout(self) -> float | None:
+        """Seconds the next solve in the merge process may take before it is stopped:
+        merge_timeout_s, or merge_timeout_factor x the longest solve so far when that is
+        more (a merge grows with the flight; a hung one does not answer at all)."""
+        if self.merge_timeout_s is None:
+            return None
+        return max(self.merge_timeout_s, self.merge_timeout_factor * self._longest_solve_s)
+
     def _in_process(self, fn: Callable[..., Solved], *args: object
                     ) -> Solved:
         """Solve in the merge process, started at the first solve (a replay that reuses
         every merge never starts it) and again after it died (killed by the system for
-        memory, a crash in the solver): the solve it was running fails, the next gets a
-        new process."""
+        memory, a crash in the solver) or was stopped past its timeout (`merge_timeout`):
+        the solve it was running is a failed merge (None and why), the next gets a new
+        process."""
         with self._process_lock:
             if self._closed:
                 raise WorldStreamError("the world stream is closed: no merge process")
@@ -350,10 +384,23 @@ class WorldStream:
                 self._process = SolverProcess(merge_process_init, (os.getpid(), self.merge_nice),
                                               name="droneswarm-merge")
             proc = self._process
+        timeout_s = self.merge_timeout
+        t0 = time.monotonic()
         try:
-            result: Solved = proc.call(fn, *args)
+            result: Solved = proc.call(fn, *args, timeout_s=timeout_s)
+        except SolverTimeoutError as exc:
+            with self._process_lock:
+                if self._process is proc:  # stopped: the next solve starts a new one
+                    self._process = None
+                self.stats.merge_timeouts += 1
+            log.warning("merge stopped: %s", exc)
+            return None, f"{MERGE_FAILED}{exc}"
         except SolverProcessError as exc:
-            raise WorldStreamError(f"merge not solved: {exc}") from exc
+            if self._closed:  # closing: nobody adopts it
+                raise WorldStreamError(f"merge not solved: {exc}") from exc
+            log.warning("merge lost: %s", exc)
+            return None, f"{MERGE_FAILED}{exc}"
+        self._longest_solve_s = max(self._longest_solve_s, time.monotonic() - t0)
         return result
 
     @property
@@ -368,12 +415,24 @@ class WorldStream:
         job, adv = self._job, self._advance
         assert job is not None  # refused by _check_decisions
         self._job, self._job_version, self._advance = None, None, None
-        if adv is not None:
-            advanced = adv.result()
+        advanced = adv.result() if adv is not None else None
+        ep = job.result() if advanced is None else None
+        failed = advanced.failed if advanced is not None else ep.state.merge_failed if ep else ""
+        if failed and self.fold.merge is not None:
+            # a failed merge would take every merged drone's frame away: keep this epoch
+            # (the module docstring), and say why in its notes
+            kept = tuple(n for n in self.fold.notes if not n.startswith(MERGE_FAILED))
+            self.fold.notes = (*kept, f"{failed} (not adopted: the world keeps the last "
+                               f"merge that solved)")
+            self.stats.merges_failed += 1
+            self.stats.catch_up_background = 0
+            log.warning("a failed merge was not adopted; the last merge is kept: %s", failed)
+            return
+        if advanced is not None:
             self.fold = advanced.fold
             self.stats.catch_up_background = advanced.fused
         else:
-            ep = job.result()
+            assert ep is not None
             self.fold = Fold.of_epoch(ep.state, ep.consumed, ep.n_same,
                                       self.tag_batch_fraction)
             self.stats.catch_up_background = 0
