@@ -177,3 +177,97 @@ async def test_fold_recorded_names_every_drone_and_refuses_a_short_stream() -> N
     async with SwarmSupervisor.from_settings([URL], settings) as sup:
         with pytest.raises(SupervisorError, match="needs a replay plan"):
             await sup.fold_recorded({}, [])
+
+
+async def test_a_version_that_failed_live_leaves_the_log_replayable(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A world version whose build raised was never recorded; its number was, in effect,
+    skipped, and the replay (which numbers the versions it rebuilds) stopped at the gap
+    with the rest of the flight unchecked. The next version now takes the number: the
+    replay rebuilds and checks every recorded version."""
+    from droneswarm.jobs.replay import ReplayRequest, replay
+    from droneswarm.swarm import supervisor as sv
+
+    calls = 0
+    step = sv._stream_step
+
+    def failing_once(*args: object) -> object:
+        nonlocal calls
+        calls += 1
+        if calls == 2:
+            raise RuntimeError("injected: one world version fails")
+        return step(*args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(sv, "_stream_step", failing_once)
+    mav = D.MAVLink(None, srcSystem=1, srcComponent=1)
+    settings = SwarmSettings().override(["supervisor.world_interval_s=0.01"])
+    path = tmp_path / "f.mcap"
+    failed = 0
+    async with FlightRecorder(path, config=settings.as_dict()) as rec:
+        async with SwarmSupervisor.from_settings(
+                [URL], settings, origin=GeoOrigin(47.397742, 8.545594, 488.0), recorder=rec,
+                expected_sysids=[1]) as sup:
+            link = sup.links[URL]
+            for k in range(24):
+                for f in _frames(mav, k):
+                    link.feed(f, T0_US + k * PERIOD_US, boundary=True)
+                if k % 6 == 5:
+                    await sup.drain(timeout_s=WAIT_S)
+                    try:
+                        await sup.build_now()
+                    except RuntimeError:
+                        failed += 1
+            await sup.drain(timeout_s=WAIT_S)
+            await sup.final_build()
+            numbers = [v.version for v in sup.versions]
+    # the second build failed (a build_now, or a cut version of the world loop, which
+    # logs it and goes on) and builds came after it
+    assert calls >= 3 and failed <= 1
+    assert numbers == list(range(1, len(numbers) + 1))  # no gap where the build failed
+    monkeypatch.setattr(sv, "_stream_step", step)
+    again = await replay(ReplayRequest(log=path, logs_root=tmp_path / "replays",
+                                       reuse_merges=True))
+    assert again.version_problems == ()
+    assert again.versions_checked == again.versions_recorded >= 3
+    assert again.versions_differ == () and again.reproduced
+
+
+@pytest.mark.parametrize("fast", [True, False])
+async def test_a_flight_given_its_origin_replays_with_that_origin(
+        tmp_path: Path, fast: bool) -> None:
+    """A script that gives the supervisor its world origin (not the first GPS fix's, as
+    here: 20 m away) recorded a log whose replay took the first GPS event's instead: every
+    version and the final world differed (by 0.56 m in this flight). The log now says the
+    origin was given, and the replay uses it."""
+    from droneswarm.jobs.replay import ReplayRequest, replay
+    from droneswarm.swarm.supervisor import TOPIC_ORIGIN
+
+    mav = D.MAVLink(None, srcSystem=1, srcComponent=1)
+    settings = SwarmSettings().override(["supervisor.world_interval_s=0.01"])
+    path = tmp_path / "f.mcap"
+    given = GeoOrigin(47.397742 + 20 / 111_000, 8.545594, 488.0)
+    async with FlightRecorder(path, config=settings.as_dict()) as rec:
+        async with SwarmSupervisor.from_settings([URL], settings, origin=given, recorder=rec,
+                                                 expected_sysids=[1]) as sup:
+            link = sup.links[URL]
+            for k in range(24):
+                for f in _frames(mav, k):
+                    link.feed(f, T0_US + k * PERIOD_US, boundary=True)
+                if k % 6 == 5:
+                    await sup.drain(timeout_s=WAIT_S)
+                    await sup.build_now()
+            await sup.drain(timeout_s=WAIT_S)
+            live = await sup.final_build()
+    with FlightLog(path) as log:
+        said = [m.decoded for m in log.messages([TOPIC_ORIGIN])]
+        assert log_info(path).off_clock == 0  # written at the first event, on its clock
+    assert said == [{"lat_deg": given.lat_deg, "lon_deg": given.lon_deg,
+                     "alt_m": given.alt_m, "given": True}]
+    again = await replay(ReplayRequest(log=path, logs_root=tmp_path / "replays",
+                                       reuse_merges=fast))
+    assert again.build.world.origin == live.world.origin == given
+    assert again.reproduced, again.difference
+    assert again.versions_checked == again.versions_recorded >= 4
+    assert again.versions_differ == () and again.version_problems == ()
+    with FlightLog(again.out_log) as log:  # and the replay's own log says so in turn
+        assert [m.decoded for m in log.messages([TOPIC_ORIGIN])] == said

@@ -171,6 +171,7 @@ class _Recorded:
     input_messages: tuple[tuple[int, bytes], ...] = ()  # (log time us, bytes), to copy
     merge_messages: tuple[tuple[int, bytes], ...] = ()  # likewise the merges read
     origin_message: tuple[int, bytes] | None = None  # and the origin's event
+    origin_given: GeoOrigin | None = None  # the origin the live run's caller gave
 
     @property
     def final_version(self) -> VersionRecord | None:
@@ -190,6 +191,7 @@ def _read_recorded(path: Path, merges: bool = False, inputs: bool = False) -> _R
     raw_inputs: list[tuple[int, bytes]] = []
     raw_merges: list[tuple[int, bytes]] = []
     origin_message: tuple[int, bytes] | None = None
+    origin_given: GeoOrigin | None = None
     topics = [TOPIC_WORLD_FINAL, TOPIC_REPLAY_CUT, TOPIC_WORLD_VERSION, TOPIC_ORIGIN]
     with FlightLog(path) as log:
         for m in log.messages(topics + ([TOPIC_MERGE] if merges else [])
@@ -209,9 +211,12 @@ def _read_recorded(path: Path, merges: bool = False, inputs: bool = False) -> _R
                 versions.append(VersionRecord.from_json(m.decoded))
             elif m.topic == TOPIC_ORIGIN:
                 o = m.decoded
-                origin_event = (GeoOrigin(float(o["lat_deg"]), float(o["lon_deg"]),
-                                          float(o["alt_m"])), int(o["sysid"]), int(o["n_events"]))
-                origin_message = (m.time_us, m.data)
+                at = GeoOrigin(float(o["lat_deg"]), float(o["lon_deg"]), float(o["alt_m"]))
+                if o.get("given"):  # the caller gave it: the replay's supervisor is given
+                    origin_given = at  # it too (and logs it as the live one did)
+                else:
+                    origin_event = (at, int(o["sysid"]), int(o["n_events"]))
+                    origin_message = (m.time_us, m.data)
             elif m.topic == TOPIC_REPLAY_CUT:
                 cut = m
             else:
@@ -222,7 +227,7 @@ def _read_recorded(path: Path, merges: bool = False, inputs: bool = False) -> _R
         None if cut is None else {str(k): int(v) for k, v in
                                   cut.decoded["rx_frames"].items()},
         tuple(versions), origin_event, solved, streams, problem, tuple(raw_inputs),
-        tuple(raw_merges), origin_message)
+        tuple(raw_merges), origin_message, origin_given)
 
 
 def _world_bytes(doc: dict[str, Any]) -> bytes:
@@ -349,6 +354,8 @@ async def replay(req: ReplayRequest, progress: ReplayProgress | None = None) -> 
     check_range(req.log, req.start_s, req.end_s)  # before anything is written
     out = _out_path(req)
     final_rec = rec.final_version
+    if rec.origin_given is not None:  # what the live run was given, not the scenario's
+        origin = rec.origin_given
     folded = 0
     t0 = time.perf_counter()
     # the new log carries the scenario and the origin's event, so it replays as this one

@@ -205,6 +205,9 @@ class SwarmSupervisor:
         self._origin_at: tuple[int, int] | None = None
         if origin_event is not None and origin is None:  # a replay: the live run's choice
             self.origin, self._origin_at = origin_event[0], (origin_event[1], origin_event[2])
+        # a caller-given origin goes to the log with the first event (the log's clock starts
+        # there), marked "given": a replay takes it instead of the first GPS event's
+        self._given_origin_unlogged = origin is not None and recorder is not None
         self.recorder = recorder
         self.signing_key = signing_key
         self.expected_sysids = sorted(expected_sysids) if expected_sysids else None
@@ -404,6 +407,12 @@ class SwarmSupervisor:
                   taps: bool = True) -> None:
         if self._record_inputs:
             self._inputs_buf[sysid].append(ev)
+        if self._given_origin_unlogged and self.origin is not None and self.recorder is not None:
+            self._given_origin_unlogged = False
+            o = self.origin
+            self.recorder.write_json(TOPIC_ORIGIN, self._now_us(), {
+                "lat_deg": o.lat_deg, "lon_deg": o.lon_deg, "alt_m": o.alt_m, "given": True},
+                "droneswarm.Json")
         if self.origin is None and isinstance(ev, GlobalPositionEvent):
             self.origin = GeoOrigin(ev.lat_deg, ev.lon_deg, ev.alt_m)
             self._origin_at = (sysid, record.n_events + 1)
@@ -497,9 +506,13 @@ class SwarmSupervisor:
             version = self._version
             self._dirty = False
             loop = asyncio.get_running_loop()
-            build = await loop.run_in_executor(
-                self._executor, _build, inputs, origin, self.build_settings, version,
-                self.merge_log.wrap(_direct))
+            try:
+                build = await loop.run_in_executor(
+                    self._executor, _build, inputs, origin, self.build_settings, version,
+                    self.merge_log.wrap(_direct))
+            except Exception:
+                self._version -= 1  # as in _stream_version: nothing recorded under it
+                raise
             self._record_version(VersionRecord(
                 version, self._now_us(), kind, _counts(inputs), False, None, ""), build)
             self._publish(build)
@@ -564,9 +577,16 @@ class SwarmSupervisor:
                 self._advances, self._advance_cut_us = 0, None
             origin = self._origin_of(inputs)
             loop = asyncio.get_running_loop()
-            build = await loop.run_in_executor(
-                self._executor, _stream_step, stream, inputs, origin, version,
-                adopt is not None, start, sync, advance is not None, retrack is not None)
+            try:
+                build = await loop.run_in_executor(
+                    self._executor, _stream_step, stream, inputs, origin, version,
+                    adopt is not None, start, sync, advance is not None, retrack is not None)
+            except Exception:
+                # nothing is recorded under this number: the next version takes it, so the
+                # log's versions stay numbered as a replay rebuilds them (a gap stopped
+                # the replay of the whole flight at the failed version)
+                self._version -= 1
+                raise
             self._record_version(VersionRecord(
                 version, cut_us, kind, _counts(inputs), start, adopt, "", sync, advance,
                 retrack, stream.background_retrack), build)
