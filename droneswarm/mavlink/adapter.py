@@ -72,6 +72,10 @@ class AdapterConfig:
     )
     stream_request_timeout_s: float = 0.5
     stream_request_retries: int = 4
+    # commands (arm, mode, take-off, mission start, ...): wait this long for each ACK and
+    # resend this many times (droneswarm.mavlink.commands: sized for lossy radios)
+    command_timeout_s: float = 1.0
+    command_retries: int = 7
     home_timeout_s: float = 3.0  # PX4 takeoff waits this long for HOME_POSITION
     queue_size: int = 1000  # per events() subscriber
     target_component: int = 1
@@ -81,12 +85,16 @@ class AdapterConfig:
     def __post_init__(self) -> None:
         positive = (
             "connect_timeout_s", "heartbeat_timeout_s", "health_check_period_s",
-            "stream_request_timeout_s", "home_timeout_s", "queue_size",
+            "stream_request_timeout_s", "home_timeout_s", "queue_size", "command_timeout_s",
         )  # fmt: skip
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and value > 0):
                 raise ConfigError(f"AdapterConfig.{name} must be > 0, got {value!r}")
+        if self.command_retries < 0:
+            raise ConfigError(
+                f"AdapterConfig.command_retries must be >= 0, got {self.command_retries!r}"
+            )
         if self.stream_request_retries < 0:
             raise ConfigError(
                 f"AdapterConfig.stream_request_retries must be >= 0, got "
@@ -130,7 +138,8 @@ class DroneAdapter:
         self._unlisten: list[Callable[[], None]] = []
         self._health = LinkHealth(round(self.config.heartbeat_timeout_s * 1e6), self._on_health)
         self._obs = ObservationBuilder(sysid, self.config.observation, self._emit)
-        self._commands = CommandClient(self)
+        self._commands = CommandClient(self, self.config.command_timeout_s,
+                                       self.config.command_retries)
         self._missions = MissionClient(self, self.config.mission)
         self.streams_ready = asyncio.Event()
         self._telemetry = Telemetry(
@@ -387,8 +396,11 @@ class DroneAdapter:
 
     # ---- actions ------------------------------------------------------------------------
     async def command(
-        self, cmd_id: int, *params: float, timeout_s: float = 1.0, retries: int = 3
+        self, cmd_id: int, *params: float, timeout_s: float | None = None,
+        retries: int | None = None,
     ) -> CommandAck:
+        """COMMAND_LONG cmd_id until its ACK (droneswarm.mavlink.commands); None: the
+        config's command_timeout_s and command_retries."""
         return await self._commands.command(cmd_id, *params, timeout_s=timeout_s, retries=retries)
 
     async def arm(self) -> CommandAck:

@@ -1,6 +1,6 @@
 """COMMAND_LONG with COMMAND_ACK: retries, timeouts, and errors that carry MAV_RESULT.
 
-`CommandClient.command(cmd_id, *params, timeout_s=1.0, retries=3)` sends COMMAND_LONG
+`CommandClient.command(cmd_id, *params, timeout_s=..., retries=...)` sends COMMAND_LONG
 (`command_int` COMMAND_INT, for commands that carry a position in a stated frame),
 waits timeout_s for the COMMAND_ACK of that command, resends up to `retries` times with
 the confirmation field counting up (so the vehicle can tell a resend from a new
@@ -8,6 +8,13 @@ command), and treats MAV_RESULT_IN_PROGRESS as "still working": the wait restart
 without a resend. Anything but ACCEPTED raises CommandError(result, command); no answer
 at all raises CommandError(CommandResult.TIMEOUT, command). Commands with the same id
 are serialised (an ACK names only the command id); different ids run concurrently.
+
+The defaults (the client's, from `AdapterConfig.command_timeout_s` and `command_retries`:
+1 s, 7 resends) are sized for lossy radios: an attempt needs the command and its ACK
+through, so on a link that loses 10% of frames each way 19% of attempts fail, and 4
+attempts (3 resends) lose 1 command in 770, which a flight of a few dozen commands per
+drone met in about 1 run in 20 (the default scenario); 8 attempts lose 1 in 590,000.
+A vehicle that never answers costs the caller 8 timeouts.
 
 The helpers follow the vehicle's profile (profiles.py): PX4's DO_SET_MODE takes main and
 sub mode in param2/param3, ArduPilot's the mode number in param2; ArduCopter takes off
@@ -54,17 +61,27 @@ class CommandAck:
     result_param2: int
 
 
+DEFAULT_TIMEOUT_S = 1.0  # per attempt
+DEFAULT_RETRIES = 7  # resends after the first attempt (see the module docstring)
+
+
 class CommandClient:
-    def __init__(self, endpoint: Endpoint) -> None:
+    def __init__(self, endpoint: Endpoint, timeout_s: float = DEFAULT_TIMEOUT_S,
+                 retries: int = DEFAULT_RETRIES) -> None:
+        if not timeout_s > 0 or retries < 0:
+            raise MavlinkError(f"timeout_s must be > 0 and retries >= 0 ({timeout_s}, {retries})")
         self._ep = endpoint
+        self.timeout_s, self.retries = timeout_s, retries
         self._locks: dict[int, asyncio.Lock] = {}
         self.sent = 0
         self.timeouts = 0
 
     async def command(
-        self, cmd_id: int, *params: float, timeout_s: float = 1.0, retries: int = 3
+        self, cmd_id: int, *params: float, timeout_s: float | None = None,
+        retries: int | None = None,
     ) -> CommandAck:
-        """Send COMMAND_LONG cmd_id with up to 7 params; see the module docstring."""
+        """Send COMMAND_LONG cmd_id with up to 7 params; see the module docstring (None:
+        the client's timeout and retries)."""
         if len(params) > 7:
             raise MavlinkError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
@@ -79,7 +96,7 @@ class CommandClient:
 
     async def command_int(
         self, cmd_id: int, frame: int, x: int, y: int, z: float, *params: float,
-        timeout_s: float = 1.0, retries: int = 3,
+        timeout_s: float | None = None, retries: int | None = None,
     ) -> CommandAck:
         """Send COMMAND_INT cmd_id: a position (x, y: degE7 in global frames; z: metres in
         `frame`) and up to 4 params; ACK, retries and errors as for `command` (COMMAND_INT
@@ -99,9 +116,12 @@ class CommandClient:
         return await self._send_until_ack(cmd_id, message, timeout_s, retries)
 
     async def _send_until_ack(
-        self, cmd_id: int, message: Callable[[int], Any], timeout_s: float, retries: int
+        self, cmd_id: int, message: Callable[[int], Any], timeout_s: float | None,
+        retries: int | None,
     ) -> CommandAck:
         """Send message(attempt) until cmd_id's COMMAND_ACK, as the module docstring says."""
+        timeout_s = self.timeout_s if timeout_s is None else timeout_s
+        retries = self.retries if retries is None else retries
         if timeout_s <= 0 or retries < 0:
             raise MavlinkError(f"timeout_s must be > 0 and retries >= 0 ({timeout_s}, {retries})")
         ep = self._ep

@@ -58,6 +58,31 @@ async def test_retry_succeeds_after_lost_acks() -> None:
             assert ack.attempts == 3
 
 
+async def test_the_helpers_survive_a_lossy_radio_by_default() -> None:
+    """Five attempts in a row without an ACK (a 10%-loss radio meets that about once in
+    4,000 commands): the default 7 resends get the mission started; 3, the old default,
+    would have failed the drone's whole survey (what ended 1 in 10 intercept runs)."""
+    async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
+        fv.vehicles[1].command_script[300] = [None] * 5 + [0]  # MISSION_START
+        fast = AdapterConfig(request_streams=False, heartbeat_timeout_s=1.0,
+                             command_timeout_s=0.05)
+        assert fast.command_retries == 7
+        async with DroneAdapter(link, 1, config=fast) as drone:
+            ack = await drone.start_mission()
+            assert ack.attempts == 6 and len(fv.vehicles[1].commands_seen) == 6
+        fv.vehicles[1].commands_seen.clear()  # the script counts from the first seen
+        few = AdapterConfig(request_streams=False, heartbeat_timeout_s=1.0,
+                            command_timeout_s=0.05, command_retries=3)
+        async with DroneAdapter(link, 1, config=few) as drone:
+            with pytest.raises(CommandError, match="after 4 attempts") as info:
+                await drone.start_mission()
+            assert info.value.result == CommandResult.TIMEOUT
+    with pytest.raises(Exception, match="command_retries must be >= 0"):
+        AdapterConfig(command_retries=-1)
+    with pytest.raises(Exception, match="command_timeout_s must be > 0"):
+        AdapterConfig(command_timeout_s=0.0)
+
+
 async def test_in_progress_extends_the_wait() -> None:
     async with FakeVehicle([1]) as fv, open_link(fv.url, gcs_heartbeat_hz=20) as link:
         fv.vehicles[1].command_script[22] = [CommandResult.IN_PROGRESS]  # final ACK after 0.3 s
