@@ -50,7 +50,7 @@ import argparse
 import asyncio
 import contextlib
 import dataclasses
-from collections.abc import AsyncGenerator
+from collections.abc import AsyncGenerator, Callable
 from dataclasses import dataclass
 from typing import Any, cast
 
@@ -120,6 +120,7 @@ async def intercept(args: argparse.Namespace) -> None:
                     flights = {s: asyncio.create_task(swarm.fly_one(s, "survey"))
                                for s in totals}
                     build = await wait_for_track(args, swarm, flights)
+                    build = await wait_for_chaser(args, swarm, build, flights)
                 chains = await chase(args, swarm, build, flights)
         finally:  # on error: stop following the drones (their missions carry on)
             for t in flights.values():
@@ -149,6 +150,39 @@ async def wait_for_track(args: argparse.Namespace, swarm: Swarm,
     return build
 
 
+def _candidates(build: WorldBuild) -> dict[int, Any]:
+    """The drones a chaser is chosen from: not quarantined, linked, framed."""
+    return {s: d for s, d in build.world.drones.items()
+            if not d.faulty and d.link_ok and d.frame_known}
+
+
+def _quiet(_line: str) -> None:
+    pass
+
+
+async def wait_for_chaser(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
+                          flights: dict[int, asyncio.Task[_common.DroneResult]]) -> WorldBuild:
+    """`build` if a drone may chase in it; else, while the survey flies, the first later
+    build with a tracked target and a drone that may (early in a flight no drone's trust
+    or frame is established yet: giving up at the first track ended runs whose drones
+    qualified seconds later); once the survey is over, the latest build (chase() then
+    says why nobody may)."""
+    if chasers(args, build, _candidates(build), say=_quiet) or not flights:
+        return build
+    print("intercept: no drone may chase yet (trust and frames build up as the drones fly): "
+          "surveying on until one may")
+    worlds = cast(AsyncGenerator[WorldModel, None], swarm.sup.world())
+    async with contextlib.aclosing(worlds):
+        async for world in worlds:
+            latest = swarm.sup.latest
+            if (latest is not None and tracked(world, vehicle_time_us(swarm), args)
+                    and chasers(args, latest, _candidates(latest), say=_quiet)):
+                return latest
+            if all(t.done() for t in flights.values()):
+                break
+    return await swarm.sup.build_now()
+
+
 async def chase(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
                 flights: dict[int, asyncio.Task[_common.DroneResult]],
                 ) -> dict[int, list[Chase]]:
@@ -157,8 +191,7 @@ async def chase(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
     newest_us = max(t.time_us for t in build.world.targets.values())
     plan_us = min(vehicle_time_us(swarm), newest_us + int(args.max_predict_s * 1e6))
     world = dataclasses.replace(build.world, time_us=plan_us)  # predicted no further
-    usable = {s: d for s, d in world.drones.items()
-              if not d.faulty and d.link_ok and d.frame_known}
+    usable = _candidates(build)
     usable = {s: usable[s] for s in chasers(args, build, usable)}
     if not usable:
         raise _common.ScriptError("no drone may chase: none is trusted with a frame known "
@@ -193,33 +226,33 @@ async def chase(args: argparse.Namespace, swarm: Swarm, build: WorldBuild,
 
 
 def trusted(args: argparse.Namespace, build: WorldBuild, candidates: dict[int, Any],
-            ) -> ChaserChoice:
+            say: Callable[[str], None] = print) -> ChaserChoice:
     """The candidates allowed to chase (droneswarm.missions.chaser), saying which were
     left out and why."""
     choice = choose_chasers(build.world.drones, candidates, build.accepted, build.rejected,
                             ChaserTrustConfig(min_accepted=args.chaser_min_accepted))
     for s, st in sorted(choice.standings.items()):
         if s not in choice.allowed:
-            print(f"intercept: drone {s} may not chase: {st.reason}")
+            say(f"intercept: drone {s} may not chase: {st.reason}")
     if not choice.established and choice.allowed:
-        print(f"intercept: warning: no drone's trust is established yet: chasing with the "
-              f"best standing ({', '.join(map(str, choice.allowed))})")
+        say(f"intercept: warning: no drone's trust is established yet: chasing with the "
+            f"best standing ({', '.join(map(str, choice.allowed))})")
     return choice
 
 
 def chasers(args: argparse.Namespace, build: WorldBuild, candidates: dict[int, Any],
-            ) -> tuple[int, ...]:
+            say: Callable[[str], None] = print) -> tuple[int, ...]:
     """The candidates that may chase, best first: trusted (trusted), then by their own
     frame (precise_first). Before any drone's trust is established only the first of
     them may: left a choice, the planner takes the nearest, and in 10 of 20 default-scenario
     runs that was drone 2, the confidently wrong camera, whose own sightings make the track
     it then chases (the one miss of the 20, 3.64 m); in 7 of the 10 drone 1 ranked above
     it."""
-    choice = trusted(args, build, candidates)
-    ranked = precise_first(args, build, choice.allowed)
+    choice = trusted(args, build, candidates, say)
+    ranked = precise_first(args, build, choice.allowed, say)
     if not choice.established and len(ranked) > 1:
-        print(f"intercept: only the best tested may chase before any trust is established: "
-              f"drone {ranked[0]} (not {', '.join(map(str, ranked[1:]))})")
+        say(f"intercept: only the best tested may chase before any trust is established: "
+            f"drone {ranked[0]} (not {', '.join(map(str, ranked[1:]))})")
         return ranked[:1]
     return ranked
 
@@ -230,16 +263,16 @@ def frame_rule(args: argparse.Namespace) -> FrameRule:
 
 
 def precise_first(args: argparse.Namespace, build: WorldBuild, allowed: tuple[int, ...],
-                  ) -> tuple[int, ...]:
+                  say: Callable[[str], None] = print) -> tuple[int, ...]:
     """The allowed chasers whose own frame is precise (droneswarm.missions.own_frame),
     else the able ones by frame sigma, saying which were left out and why."""
     rank = rank_chasers(allowed, {s: f.sigma_m for s, f in own_frames(build).items()},
                         frame_rule(args))
     for s, why in sorted(rank.left_out.items()):
-        print(f"intercept: drone {s} may not chase: {why}")
+        say(f"intercept: drone {s} may not chase: {why}")
     if rank.chasers and not rank.precise:
-        print(f"intercept: warning: no chaser's frame is precise: chasing with the best "
-              f"known ({', '.join(f'{s}: sigma {rank.sigma_m[s]:.2f} m' for s in rank.chasers)})")
+        say(f"intercept: warning: no chaser's frame is precise: chasing with the best "
+            f"known ({', '.join(f'{s}: sigma {rank.sigma_m[s]:.2f} m' for s in rank.chasers)})")
     return rank.chasers
 
 

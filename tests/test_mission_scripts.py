@@ -294,3 +294,44 @@ async def test_a_survey_that_found_no_target_says_what_each_drone_saw_and_how_it
     assert "drone 1: got to item 7/7 and landed (completed)" in text
     assert "drone 2: got to item 3/7 and landed (INCOMPLETE: lost its link)" in text
     assert "drone 3: failed: link gone" in text
+
+
+async def test_an_intercept_waits_for_a_chaser_while_the_survey_flies(  # type: ignore[no-untyped-def]
+        script, capsys, monkeypatch) -> None:
+    """A track seen before any drone may chase (no trust established, GPS-denied frames
+    too loose) ended the run with exit 2 seconds before a drone qualified (1 in 8 runs
+    of seed 1). While the survey flies, the script now takes the first later build with
+    a chaser; after the survey, the latest, for chase() to refuse by name."""
+    mod = script("intercept")
+    builds = [types.SimpleNamespace(name=f"b{i}", world=types.SimpleNamespace(drones={}))
+              for i in range(4)]
+    may = {"b2"}  # the builds in which some drone may chase
+    monkeypatch.setattr(mod, "chasers", lambda args, b, c, say=print:
+                        (1,) if b.name in may else ())
+    monkeypatch.setattr(mod, "tracked", lambda world, now_us, args: True)
+    monkeypatch.setattr(mod, "vehicle_time_us", lambda swarm: 0)
+
+    class Sup:
+        latest = builds[0]
+
+        async def world(self):  # type: ignore[no-untyped-def]
+            for b in builds[1:3]:
+                self.latest = b
+                yield b.world
+
+        async def build_now(self):  # type: ignore[no-untyped-def]
+            return builds[3]
+
+    survey_done = asyncio.Event()
+    flights = {1: asyncio.create_task(survey_done.wait())}
+    swarm = types.SimpleNamespace(sup=Sup())
+    got = await mod.wait_for_chaser(None, swarm, builds[0], flights)
+    assert got is builds[2]
+    assert "surveying on until one may" in capsys.readouterr().out
+    may.clear()  # nobody ever may: once the survey is over, the latest build
+    survey_done.set()
+    await flights[1]
+    swarm = types.SimpleNamespace(sup=Sup())
+    assert await mod.wait_for_chaser(None, swarm, builds[0], flights) is builds[3]
+    may.add("b0")  # the first build has a chaser: taken as it is
+    assert await mod.wait_for_chaser(None, swarm, builds[0], flights) is builds[0]
