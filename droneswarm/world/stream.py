@@ -393,6 +393,7 @@ class WorldStream:
                 if self._process is proc:  # stopped: the next solve starts a new one
                     self._process = None
                 self.stats.merge_timeouts += 1
+            proc.close()  # its pipe (the process is already stopped)
             log.warning("merge stopped: %s", exc)
             return None, f"{MERGE_FAILED}{exc}"
         except SolverProcessError as exc:
