@@ -31,6 +31,7 @@ from droneswarm.swarm.supervisor import (
     SupervisorError,
     SwarmSupervisor,
 )
+from droneswarm.world.build import WorldBuild
 from droneswarm.world.records import COUNTED, Counted, DroneRecord
 from droneswarm.world.versions import ReplayPlan, VersionRecord
 
@@ -179,6 +180,31 @@ async def test_fold_recorded_names_every_drone_and_refuses_a_short_stream() -> N
             await sup.fold_recorded({}, [])
 
 
+async def _fly_and_record(path: Path, origin: GeoOrigin) -> tuple[WorldBuild, list[int], int]:
+    """24 ticks of the feed:// vehicle through a recorded supervisor given `origin`, an
+    on-demand version every 6: (the final build, the recorded version numbers, how many
+    on-demand builds raised)."""
+    mav = D.MAVLink(None, srcSystem=1, srcComponent=1)
+    settings = SwarmSettings().override(["supervisor.world_interval_s=0.01"])
+    failed = 0
+    async with FlightRecorder(path, config=settings.as_dict()) as rec:
+        async with SwarmSupervisor.from_settings([URL], settings, origin=origin, recorder=rec,
+                                                 expected_sysids=[1]) as sup:
+            link = sup.links[URL]
+            for k in range(24):
+                for f in _frames(mav, k):
+                    link.feed(f, T0_US + k * PERIOD_US, boundary=True)
+                if k % 6 == 5:
+                    await sup.drain(timeout_s=WAIT_S)
+                    try:
+                        await sup.build_now()
+                    except RuntimeError:
+                        failed += 1
+            await sup.drain(timeout_s=WAIT_S)
+            final = await sup.final_build()
+            return final, [v.version for v in sup.versions], failed
+
+
 async def test_a_version_that_failed_live_leaves_the_log_replayable(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A world version whose build raised was never recorded; its number was, in effect,
@@ -199,27 +225,8 @@ async def test_a_version_that_failed_live_leaves_the_log_replayable(
         return step(*args)  # type: ignore[arg-type]
 
     monkeypatch.setattr(sv, "_stream_step", failing_once)
-    mav = D.MAVLink(None, srcSystem=1, srcComponent=1)
-    settings = SwarmSettings().override(["supervisor.world_interval_s=0.01"])
     path = tmp_path / "f.mcap"
-    failed = 0
-    async with FlightRecorder(path, config=settings.as_dict()) as rec:
-        async with SwarmSupervisor.from_settings(
-                [URL], settings, origin=GeoOrigin(47.397742, 8.545594, 488.0), recorder=rec,
-                expected_sysids=[1]) as sup:
-            link = sup.links[URL]
-            for k in range(24):
-                for f in _frames(mav, k):
-                    link.feed(f, T0_US + k * PERIOD_US, boundary=True)
-                if k % 6 == 5:
-                    await sup.drain(timeout_s=WAIT_S)
-                    try:
-                        await sup.build_now()
-                    except RuntimeError:
-                        failed += 1
-            await sup.drain(timeout_s=WAIT_S)
-            await sup.final_build()
-            numbers = [v.version for v in sup.versions]
+    _, numbers, failed = await _fly_and_record(path, GeoOrigin(47.397742, 8.545594, 488.0))
     # the second build failed (a build_now, or a cut version of the world loop, which
     # logs it and goes on) and builds came after it
     assert calls >= 3 and failed <= 1
@@ -242,22 +249,9 @@ async def test_a_flight_given_its_origin_replays_with_that_origin(
     from droneswarm.jobs.replay import ReplayRequest, replay
     from droneswarm.swarm.supervisor import TOPIC_ORIGIN
 
-    mav = D.MAVLink(None, srcSystem=1, srcComponent=1)
-    settings = SwarmSettings().override(["supervisor.world_interval_s=0.01"])
     path = tmp_path / "f.mcap"
     given = GeoOrigin(47.397742 + 20 / 111_000, 8.545594, 488.0)
-    async with FlightRecorder(path, config=settings.as_dict()) as rec:
-        async with SwarmSupervisor.from_settings([URL], settings, origin=given, recorder=rec,
-                                                 expected_sysids=[1]) as sup:
-            link = sup.links[URL]
-            for k in range(24):
-                for f in _frames(mav, k):
-                    link.feed(f, T0_US + k * PERIOD_US, boundary=True)
-                if k % 6 == 5:
-                    await sup.drain(timeout_s=WAIT_S)
-                    await sup.build_now()
-            await sup.drain(timeout_s=WAIT_S)
-            live = await sup.final_build()
+    live, _, _ = await _fly_and_record(path, given)
     with FlightLog(path) as log:
         said = [m.decoded for m in log.messages([TOPIC_ORIGIN])]
         assert log_info(path).off_clock == 0  # written at the first event, on its clock
