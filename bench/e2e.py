@@ -69,7 +69,7 @@ import statistics
 import sys
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -451,6 +451,10 @@ class Row:
     world_why: str
     setup_s: float
     teardown_s: float
+    # the merge process's troubles: restarts, solves stopped past their timeout, failed
+    # merges not adopted; and the longest solve it answered (s)
+    merge_troubles: tuple[int, int, int] = (0, 0, 0)
+    longest_solve_s: float = math.nan
 
     @property
     def ingest_keeps_up(self) -> bool:
@@ -549,6 +553,9 @@ async def run_size(n: int, args: argparse.Namespace, mode: str = "stream") -> Ro
                         with contextlib.suppress(asyncio.CancelledError):
                             await t
                 dropped = sum(a.state.events_dropped for a in sup.adapters.values())
+                troubles = (sup.merge_process_restarts, sup.merge_timeouts, sup.merges_failed)
+                stream = sup._stream
+                longest = stream._longest_solve_s if stream is not None else math.nan
     teardown_s = time.perf_counter() - t_down
     PROBE.clear()
     if args.timeline:
@@ -561,8 +568,9 @@ async def run_size(n: int, args: argparse.Namespace, mode: str = "stream") -> Ro
                     stats.add(prof)
                 stats.dump_stats(str(args.profile_dir / f"steps-{n}-{name}.prof"))
             print(f"  profile {name}: {len(part)} versions", flush=True)
-    return summarize(probe, n, wall, cpu, wcpu, fcpu, dropped, fails[0], args.duration_s,
-                     setup_s, teardown_s, mode, mb, spans)
+    row = summarize(probe, n, wall, cpu, wcpu, fcpu, dropped, fails[0], args.duration_s,
+                    setup_s, teardown_s, mode, mb, spans)
+    return replace(row, merge_troubles=troubles, longest_solve_s=longest)
 
 
 def summarize(probe: Probe, n: int, wall: float, cpu: float, wcpu: float, fcpu: float,
@@ -664,8 +672,9 @@ def print_row(r: Row) -> None:
           f"{', '.join(f'{x:.0f}' for x in r.adopt_cpu_ms) or '-'} | advances ms "
           f"{', '.join(f'{x:.0f}' for x in r.advance_cpu_ms) or '-'} | versions >= "
           f"{1e3 * SLOW_VERSION_S:.0f} ms CPU {r.slow_versions}, largest "
-          f"{r.version_cpu_max_ms:.0f} ms | world latency max {r.world_max_ms:.0f} ms |",
-          flush=True)
+          f"{r.version_cpu_max_ms:.0f} ms | world latency max {r.world_max_ms:.0f} ms | "
+          f"merge restarts / timeouts / failed {'/'.join(map(str, r.merge_troubles))}, "
+          f"longest solve {r.longest_solve_s:.1f} s |", flush=True)
 
 
 def print_table(rows: list[Row]) -> None:
