@@ -91,15 +91,11 @@ class AdapterConfig:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and value > 0):
                 raise ConfigError(f"AdapterConfig.{name} must be > 0, got {value!r}")
-        if self.command_retries < 0:
-            raise ConfigError(
-                f"AdapterConfig.command_retries must be >= 0, got {self.command_retries!r}"
-            )
-        if self.stream_request_retries < 0:
-            raise ConfigError(
-                f"AdapterConfig.stream_request_retries must be >= 0, got "
-                f"{self.stream_request_retries!r}"
-            )
+        for name in ("command_retries", "stream_request_retries"):
+            if getattr(self, name) < 0:
+                raise ConfigError(
+                    f"AdapterConfig.{name} must be >= 0, got {getattr(self, name)!r}"
+                )
         for msg, rate in self.stream_rates_hz.items():
             if not isinstance(rate, int | float) or rate != rate:
                 raise ConfigError(f"AdapterConfig.stream_rates_hz[{msg!r}] is not a rate: {rate!r}")

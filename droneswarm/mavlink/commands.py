@@ -12,9 +12,10 @@ are serialised (an ACK names only the command id); different ids run concurrentl
 The defaults (the client's, from `AdapterConfig.command_timeout_s` and `command_retries`:
 1 s, 7 resends) are sized for lossy radios: an attempt needs the command and its ACK
 through, so on a link that loses 10% of frames each way 19% of attempts fail, and 4
-attempts (3 resends) lose 1 command in 770, which a flight of a few dozen commands per
-drone met in about 1 run in 20 (the default scenario); 8 attempts lose 1 in 590,000.
-A vehicle that never answers costs the caller 8 timeouts.
+attempts (3 resends) lose 1 command in 770 when losses are independent; bursts make it
+worse (in the default scenario a lost ARM or MISSION_START ended the intercept of one
+seed in 4 of 19 runs). 8 attempts lose 1 in 590,000 independent ones. A vehicle that
+never answers costs the caller 8 timeouts.
 
 The helpers follow the vehicle's profile (profiles.py): PX4's DO_SET_MODE takes main and
 sub mode in param2/param3, ArduPilot's the mode number in param2; ArduCopter takes off
@@ -65,11 +66,15 @@ DEFAULT_TIMEOUT_S = 1.0  # per attempt
 DEFAULT_RETRIES = 7  # resends after the first attempt (see the module docstring)
 
 
+def _check_timing(timeout_s: float, retries: int) -> None:
+    if not timeout_s > 0 or retries < 0:
+        raise MavlinkError(f"timeout_s must be > 0 and retries >= 0 ({timeout_s}, {retries})")
+
+
 class CommandClient:
     def __init__(self, endpoint: Endpoint, timeout_s: float = DEFAULT_TIMEOUT_S,
                  retries: int = DEFAULT_RETRIES) -> None:
-        if not timeout_s > 0 or retries < 0:
-            raise MavlinkError(f"timeout_s must be > 0 and retries >= 0 ({timeout_s}, {retries})")
+        _check_timing(timeout_s, retries)
         self._ep = endpoint
         self.timeout_s, self.retries = timeout_s, retries
         self._locks: dict[int, asyncio.Lock] = {}
@@ -122,8 +127,7 @@ class CommandClient:
         """Send message(attempt) until cmd_id's COMMAND_ACK, as the module docstring says."""
         timeout_s = self.timeout_s if timeout_s is None else timeout_s
         retries = self.retries if retries is None else retries
-        if timeout_s <= 0 or retries < 0:
-            raise MavlinkError(f"timeout_s must be > 0 and retries >= 0 ({timeout_s}, {retries})")
+        _check_timing(timeout_s, retries)
         ep = self._ep
         loop = asyncio.get_running_loop()
         lock = self._locks.setdefault(cmd_id, asyncio.Lock())
