@@ -555,7 +555,7 @@ async def run_size(n: int, args: argparse.Namespace, mode: str = "stream") -> Ro
                 dropped = sum(a.state.events_dropped for a in sup.adapters.values())
                 troubles = (sup.merge_process_restarts, sup.merge_timeouts, sup.merges_failed)
                 stream = sup._stream
-                longest = stream._longest_solve_s if stream is not None else math.nan
+                longest = stream.stats.longest_solve_s if stream is not None else math.nan
     teardown_s = time.perf_counter() - t_down
     PROBE.clear()
     if args.timeline:

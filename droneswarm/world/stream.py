@@ -166,6 +166,7 @@ class StreamStats:
     merge_process_restarts: int = 0  # the merge process died and a new one was started
     merge_timeouts: int = 0  # solves stopped past their timeout (their process with them)
     merges_failed: int = 0  # failed merges not adopted: the epoch before was kept
+    longest_solve_s: float = 0.0  # of the solves answered in the merge process (wall s)
 
 
 
@@ -194,10 +195,14 @@ def _advance(job: Future[Epoch] | Future[Advanced], inputs: Mapping[int, DroneIn
     else:
         fold = Fold.of_epoch(done.state, done.consumed, done.n_same, tag_batch_fraction)
         fused = 0
-    failed = done.failed if isinstance(done, Advanced) else done.state.merge_failed
     folded = fold.fuse_new(inputs, build)
     return Advanced(done.started_version, version, fold,
-                    fused + folded.new_tags + folded.new_targets, failed)
+                    fused + folded.new_tags + folded.new_targets, _failed(done))
+
+
+def _failed(done: Epoch | Advanced) -> str:
+    """Why the merge of a finished epoch (or of its advance) failed, or ""."""
+    return done.failed if isinstance(done, Advanced) else done.state.merge_failed
 
 
 @dataclass
@@ -230,7 +235,6 @@ class WorldStream:
     _process: SolverProcess | None = None
     _process_lock: threading.Lock = field(default_factory=threading.Lock)
     _closed: bool = False
-    _longest_solve_s: float = 0.0  # of the solves answered in the merge process
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.tag_batch_fraction < 1.0:
@@ -362,7 +366,8 @@ class WorldStream:
         more (a merge grows with the flight; a hung one does not answer at all)."""
         if self.merge_timeout_s is None:
             return None
-        return max(self.merge_timeout_s, self.merge_timeout_factor * self._longest_solve_s)
+        return max(self.merge_timeout_s,
+                   self.merge_timeout_factor * self.stats.longest_solve_s)
 
     def _in_process(self, fn: Callable[..., Solved], *args: object
                     ) -> Solved:
@@ -401,7 +406,7 @@ class WorldStream:
                 raise WorldStreamError(f"merge not solved: {exc}") from exc
             log.warning("merge lost: %s", exc)
             return None, f"{MERGE_FAILED}{exc}"
-        self._longest_solve_s = max(self._longest_solve_s, time.monotonic() - t0)
+        self.stats.longest_solve_s = max(self.stats.longest_solve_s, time.monotonic() - t0)
         return result
 
     @property
@@ -416,9 +421,8 @@ class WorldStream:
         job, adv = self._job, self._advance
         assert job is not None  # refused by _check_decisions
         self._job, self._job_version, self._advance = None, None, None
-        advanced = adv.result() if adv is not None else None
-        ep = job.result() if advanced is None else None
-        failed = advanced.failed if advanced is not None else ep.state.merge_failed if ep else ""
+        done: Advanced | Epoch = adv.result() if adv is not None else job.result()
+        failed = _failed(done)
         if failed and self.fold.merge is not None:
             # a failed merge would take every merged drone's frame away: keep this epoch
             # (the module docstring), and say why in its notes
@@ -429,12 +433,11 @@ class WorldStream:
             self.stats.catch_up_background = 0
             log.warning("a failed merge was not adopted; the last merge is kept: %s", failed)
             return
-        if advanced is not None:
-            self.fold = advanced.fold
-            self.stats.catch_up_background = advanced.fused
+        if isinstance(done, Advanced):
+            self.fold = done.fold
+            self.stats.catch_up_background = done.fused
         else:
-            assert ep is not None
-            self.fold = Fold.of_epoch(ep.state, ep.consumed, ep.n_same,
+            self.fold = Fold.of_epoch(done.state, done.consumed, done.n_same,
                                       self.tag_batch_fraction)
             self.stats.catch_up_background = 0
         self.stats.epochs_adopted += 1
