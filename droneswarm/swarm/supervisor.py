@@ -207,7 +207,7 @@ class SwarmSupervisor:
             self.origin, self._origin_at = origin_event[0], (origin_event[1], origin_event[2])
         # a caller-given origin goes to the log with the first event (the log's clock starts
         # there), marked "given": a replay takes it instead of the first GPS event's
-        self._given_origin_unlogged = origin is not None and recorder is not None
+        self._given_origin_unlogged = origin if recorder is not None else None
         self.recorder = recorder
         self.signing_key = signing_key
         self.expected_sysids = sorted(expected_sysids) if expected_sysids else None
@@ -407,9 +407,9 @@ class SwarmSupervisor:
                   taps: bool = True) -> None:
         if self._record_inputs:
             self._inputs_buf[sysid].append(ev)
-        if self._given_origin_unlogged and self.origin is not None and self.recorder is not None:
-            self._given_origin_unlogged = False
-            o = self.origin
+        if (o := self._given_origin_unlogged) is not None:
+            self._given_origin_unlogged = None
+            assert self.recorder is not None  # only set with one
             self.recorder.write_json(TOPIC_ORIGIN, self._now_us(), {
                 "lat_deg": o.lat_deg, "lon_deg": o.lon_deg, "alt_m": o.alt_m, "given": True},
                 "droneswarm.Json")
